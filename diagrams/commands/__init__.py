@@ -1,0 +1,1 @@
+"""Sub-commands of `dvrk-sf`; see `diagrams.cli`."""

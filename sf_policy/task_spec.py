@@ -1,0 +1,73 @@
+"""What a learning agent needs to know about a task, without knowing Drake.
+
+`diagrams.tasks` builds one of these for each simulated or real task; agents, the representation
+maps f and g, and the metrics read it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+EMBODIMENTS = ("psm", "ecm")
+SCORES = ("success", "fraction")
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    name: str
+    embodiment: str
+    observation_dim: int
+    action_dim: int
+    history: int
+    action_low: tuple
+    action_high: tuple
+    observation_offset: tuple
+    state_scale: float
+    max_episode_steps: int
+    success_threshold: float
+    score: str = "success"
+    control_period: float = 0.1
+    image_jacobian: tuple | None = None
+    extras: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.embodiment not in EMBODIMENTS:
+            raise ValueError(f"TaskSpec.embodiment: expected one of {EMBODIMENTS}, got {self.embodiment!r}")
+        if self.score not in SCORES:
+            raise ValueError(f"TaskSpec.score: expected one of {SCORES}, got {self.score!r}")
+        frame_dim = self.observation_dim // max(self.history, 1)
+        if frame_dim * self.history != self.observation_dim:
+            raise ValueError(
+                f"TaskSpec.observation_dim: {self.observation_dim} is not history ({self.history}) x frame size")
+        for name in ("action_low", "action_high"):
+            if len(getattr(self, name)) != self.action_dim:
+                raise ValueError(f"TaskSpec.{name}: expected {self.action_dim} values, got {len(getattr(self, name))}")
+        if len(self.observation_offset) != self.observation_dim:
+            raise ValueError(
+                f"TaskSpec.observation_offset: expected {self.observation_dim} values, got {len(self.observation_offset)}")
+        if not self.state_scale > 0:
+            raise ValueError(f"TaskSpec.state_scale: expected a positive number, got {self.state_scale}")
+        if self.image_jacobian is not None and len(self.image_jacobian) != self.action_dim * 2:
+            raise ValueError("TaskSpec.image_jacobian: expected a row-major 2 x action_dim matrix")
+
+    @property
+    def frame_dim(self) -> int:
+        return self.observation_dim // self.history
+
+    @property
+    def low(self) -> np.ndarray:
+        return np.asarray(self.action_low, dtype=float)
+
+    @property
+    def high(self) -> np.ndarray:
+        return np.asarray(self.action_high, dtype=float)
+
+    @property
+    def offset(self) -> np.ndarray:
+        return np.asarray(self.observation_offset, dtype=float)
+
+    def image_jacobian_matrix(self) -> np.ndarray | None:
+        if self.image_jacobian is None:
+            return None
+        return np.asarray(self.image_jacobian, dtype=float).reshape(2, self.action_dim)
