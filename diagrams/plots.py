@@ -1,0 +1,62 @@
+"""Learning curves and activation heatmaps (matplotlib, headless), written atomically."""
+from __future__ import annotations
+
+import os
+import pathlib
+import tempfile
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def save_figure(figure, path) -> pathlib.Path:
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp" + path.suffix)
+    os.close(handle)
+    try:
+        figure.savefig(temporary, dpi=120, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
+        os.replace(temporary, path)
+    finally:
+        plt.close(figure)
+        if os.path.exists(temporary):
+            os.remove(temporary)
+    return path
+
+
+def plot_learning_curves(curves: dict, path, title: str, ylabel: str = "episode score", smooth: int = 1):
+    """`curves` maps a method name to an array (seeds, episodes); draws the mean with a min-max band."""
+    figure, axes = plt.subplots(figsize=(6.4, 4.0))
+    for name, values in curves.items():
+        values = np.atleast_2d(np.asarray(values, dtype=float))
+        if smooth > 1:
+            kernel = np.ones(smooth) / smooth
+            values = np.array([np.convolve(v, kernel, mode="valid") for v in values])
+        episodes = np.arange(1, values.shape[1] + 1)
+        mean = values.mean(axis=0)
+        axes.plot(episodes, mean, label=f"{name} (n={values.shape[0]})")
+        axes.fill_between(episodes, values.min(axis=0), values.max(axis=0), alpha=0.2)
+    axes.set_xlabel("episode")
+    axes.set_ylabel(ylabel)
+    axes.set_ylim(-0.05, 1.05)
+    axes.set_title(title)
+    axes.grid(alpha=0.3)
+    axes.legend(loc="lower right", fontsize=8)
+    return save_figure(figure, path)
+
+
+def plot_activations(times, activations, module_names, path, title: str):
+    """Module activation heatmap over time (the paper's Figures 12 and 17)."""
+    activations = np.asarray(activations, dtype=float)
+    figure, axes = plt.subplots(figsize=(7.0, 1.0 + 0.3 * len(module_names)))
+    image = axes.imshow(activations.T, aspect="auto", cmap="viridis", vmin=0.0, vmax=1.0, interpolation="nearest",
+                        extent=[0, len(times), len(module_names) - 0.5, -0.5])
+    axes.set_yticks(range(len(module_names)))
+    axes.set_yticklabels(module_names, fontsize=7)
+    axes.set_xlabel("step")
+    axes.set_title(title)
+    figure.colorbar(image, ax=axes, label="activation")
+    return save_figure(figure, path)

@@ -1,0 +1,69 @@
+"""A Drake LeafSystem that holds any `sf_policy` agent and acts at a fixed control period.
+
+The action is discrete state, updated by a periodic event and exposed as a state output port, so the
+plant's steps between ticks read it without running Python (zero-order hold). When a `reward` input
+is connected, every tick also hands the agent the transition that ended there, so the agent can adapt
+online inside a diagram just as it does in the gymnasium loop.
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+
+class AgentPolicySystem(LeafSystem):
+    """Wraps `agent` (reset / act / observe, see docs/contracts.md).
+
+    Ports: input `observation` (task_spec.observation_dim); optional input `reward` (1); output
+    `action` (task_spec.action_dim) in robot units: Cartesian increment of the PSM tip (m) or ECM
+    joint increments (rad).
+    """
+
+    def __init__(self, agent, task_spec, control_period=None, learn_online=False):
+        super().__init__()
+        self._agent = agent
+        self._spec = task_spec
+        self._learn = bool(learn_online)
+        period = float(control_period if control_period is not None else task_spec.control_period)
+        if not period > 0:
+            raise ValueError(f"control_period: expected a positive number of seconds, got {period}")
+        self.observation_port = self.DeclareVectorInputPort("observation", task_spec.observation_dim)
+        self.reward_port = self.DeclareVectorInputPort("reward", 1) if self._learn else None
+        self._action_index = self.DeclareDiscreteState(task_spec.action_dim)
+        # Previous observation/action, NaN until the first tick, for the online transitions.
+        self._previous_index = self.DeclareDiscreteState(
+            BasicVector(np.full(task_spec.observation_dim + task_spec.action_dim, np.nan)))
+        self.action_port = self.DeclareStateOutputPort("action", self._action_index)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._tick)
+        self.activations = []
+
+    @property
+    def agent(self):
+        return self._agent
+
+    def _tick(self, context, discrete_state):
+        observation = np.asarray(self.observation_port.Eval(context), dtype=float)
+        previous = np.asarray(context.get_discrete_state(self._previous_index).get_value())
+        n_obs = self._spec.observation_dim
+        if self._learn and np.all(np.isfinite(previous)):
+            reward = float(self.reward_port.Eval(context)[0])
+            self._agent.observe(previous[:n_obs], previous[n_obs:], reward, observation, False, False)
+        action = np.asarray(self._agent.act(observation), dtype=float)
+        if action.shape != (self._spec.action_dim,) or not np.all(np.isfinite(action)):
+            # A policy fault must never move the arm: emit a zero increment (hold).
+            action = np.zeros(self._spec.action_dim)
+        discrete_state.get_mutable_vector(self._action_index).SetFromVector(action)
+        discrete_state.get_mutable_vector(self._previous_index).SetFromVector(
+            np.concatenate([observation, action]))
+        activations = getattr(self._agent, "last_activations", None)
+        if activations is not None:
+            self.activations.append((context.get_time(), np.asarray(activations, dtype=float).copy()))
+        return EventStatus.Succeeded()
+
+    def reset_state(self, context):
+        """Zero action, forget the previous transition (call at episode start)."""
+        context.get_mutable_discrete_state(self._action_index).SetFromVector(np.zeros(self._spec.action_dim))
+        context.get_mutable_discrete_state(self._previous_index).SetFromVector(
+            np.full(self._spec.observation_dim + self._spec.action_dim, np.nan))
+        self.activations.clear()
+        self._agent.reset()
