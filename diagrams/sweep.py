@@ -1,0 +1,139 @@
+"""Sweeps of independent runs: local processes by default, a Ray cluster on request, resumable.
+
+A job is a JSON-serialisable dict naming a function (`"module:function"`) and its keyword arguments.
+Each job owns a run folder `<sweep>/<job id>/` holding `config.json` (the job, seed, versions) and, once
+finished, `result.json` (the function's return value and timings). A sweep skips every job whose
+`result.json` exists, so an interrupted sweep resumes where it stopped. All files are written atomically.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import hashlib
+import importlib
+import json
+import os
+import pathlib
+import platform
+import tempfile
+import time
+from importlib import metadata
+
+RESULT_FILE = "result.json"
+CONFIG_FILE = "config.json"
+
+
+def write_json_atomic(path, payload) -> pathlib.Path:
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w") as stream:
+            json.dump(payload, stream, indent=2, sort_keys=True, default=float)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+    return path
+
+
+def versions() -> dict:
+    found = {"python": platform.python_version()}
+    for name in ("dvrk-sf", "drake", "torch", "pin", "numpy", "gymnasium"):
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = None
+    return found
+
+
+def job_id(job: dict) -> str:
+    """Readable and unique: the job's `name` (if any) plus a hash of its full definition."""
+    digest = hashlib.sha1(json.dumps(job, sort_keys=True).encode()).hexdigest()[:10]
+    name = str(job.get("name", "job")).replace("/", "-").replace(" ", "_")
+    return f"{name}-{digest}"
+
+
+def _resolve(target: str):
+    module_name, _, function_name = target.partition(":")
+    if not function_name:
+        raise ValueError(f"job 'function': expected 'module:function', got {target!r}")
+    return getattr(importlib.import_module(module_name), function_name)
+
+
+def execute_job(job: dict, run_dir: str) -> dict:
+    """Run one job in this process and write its run folder; returns the result record."""
+    folder = pathlib.Path(run_dir)
+    write_json_atomic(folder / CONFIG_FILE, {"job": job, "versions": versions(), "host": platform.node()})
+    started = time.time()
+    clock = time.perf_counter()
+    value = _resolve(job["function"])(**job.get("kwargs", {}))
+    record = {"job": job, "value": value, "timings": {"started_unix": started,
+                                                     "wall_seconds": time.perf_counter() - clock}}
+    write_json_atomic(folder / RESULT_FILE, record)
+    return record
+
+
+def load_result(run_dir) -> dict | None:
+    path = pathlib.Path(run_dir) / RESULT_FILE
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path}: not valid JSON ({error}); delete it to re-run that job") from error
+
+
+def run_sweep(jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | None = None,
+              on_result=None) -> dict:
+    """Run `jobs` (skipping finished ones) and return {job id: result record}.
+
+    `workers` > 1 uses a local process pool; `ray_address` ('auto' or 'host:port', or 'local' for an
+    in-process Ray instance) runs the same jobs as Ray tasks instead.
+    """
+    sweep_dir = pathlib.Path(sweep_dir)
+    sweep_dir.mkdir(parents=True, exist_ok=True)
+    results, pending = {}, []
+    for job in jobs:
+        if "function" not in job:
+            raise ValueError(f"job {job!r}: missing 'function' (expected 'module:function')")
+        identifier = job_id(job)
+        existing = load_result(sweep_dir / identifier)
+        if existing is not None:
+            results[identifier] = existing
+        else:
+            pending.append((identifier, job))
+    write_json_atomic(sweep_dir / "sweep.json", {"jobs": {job_id(j): j for j in jobs}, "versions": versions()})
+
+    def _finish(identifier, record):
+        results[identifier] = record
+        if on_result is not None:
+            on_result(identifier, record)
+
+    if not pending:
+        return results
+    if ray_address is not None:
+        import ray  # optional: `pip install dvrk-sf[ray]`
+
+        if not ray.is_initialized():
+            if ray_address == "local":
+                ray.init(num_cpus=max(workers, 1), include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=ray_address, log_to_driver=False)
+        remote = ray.remote(execute_job)
+        futures = {remote.remote(job, str(sweep_dir / identifier)): identifier for identifier, job in pending}
+        while futures:
+            done, _ = ray.wait(list(futures), num_returns=1)
+            for future in done:
+                _finish(futures.pop(future), ray.get(future))
+    elif workers > 1:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = {pool.submit(execute_job, job, str(sweep_dir / identifier)): identifier
+                       for identifier, job in pending}
+            for future in concurrent.futures.as_completed(futures):
+                _finish(futures[future], future.result())
+    else:
+        for identifier, job in pending:
+            _finish(identifier, execute_job(job, str(sweep_dir / identifier)))
+    return results

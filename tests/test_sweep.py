@@ -1,0 +1,52 @@
+"""Sweeps resume without re-running finished jobs, locally and on a local Ray instance."""
+import json
+
+import pytest
+
+from diagrams.sweep import RESULT_FILE, job_id, run_sweep
+
+
+def _jobs(*payloads):
+    return [{"name": f"dump{i}", "function": "json:dumps", "kwargs": {"obj": p, "sort_keys": True}}
+            for i, p in enumerate(payloads)]
+
+
+def _started(sweep_dir, job):
+    return json.loads((sweep_dir / job_id(job) / RESULT_FILE).read_text())["timings"]["started_unix"]
+
+
+def test_local_sweep_skips_finished_jobs(tmp_path):
+    first, second = _jobs({"a": 1}, {"b": 2})
+    results = run_sweep([first], tmp_path)
+    assert results[job_id(first)]["value"] == '{"a": 1}'
+    before = _started(tmp_path, first)
+    ran = []
+    results = run_sweep([first, second], tmp_path, on_result=lambda identifier, record: ran.append(identifier))
+    assert ran == [job_id(second)]
+    assert _started(tmp_path, first) == before
+    assert results[job_id(second)]["value"] == '{"b": 2}'
+    config = json.loads((tmp_path / job_id(second) / "config.json").read_text())
+    assert config["job"] == second and config["versions"]["python"]
+
+
+def test_bad_job_is_refused_with_its_name(tmp_path):
+    with pytest.raises(ValueError, match="function"):
+        run_sweep([{"name": "x", "kwargs": {}}], tmp_path)
+    with pytest.raises(ValueError, match="module:function"):
+        run_sweep([{"name": "x", "function": "json.dumps"}], tmp_path)
+
+
+def test_ray_sweep_resumes(tmp_path):
+    ray = pytest.importorskip("ray")
+    first, second = _jobs([1, 2], [3])
+    try:
+        run_sweep([first], tmp_path, workers=2, ray_address="local")
+        before = _started(tmp_path, first)
+        ran = []
+        results = run_sweep([first, second], tmp_path, workers=2, ray_address="local",
+                            on_result=lambda identifier, record: ran.append(identifier))
+    finally:
+        ray.shutdown()
+    assert ran == [job_id(second)]
+    assert _started(tmp_path, first) == before
+    assert results[job_id(second)]["value"] == "[3]"
