@@ -1,0 +1,250 @@
+"""PSM Cartesian increments -> joint goals: damped least squares on Pinocchio's model of models/psm.urdf.
+
+``PsmCartesianIK`` is a LeafSystem running at the control period (periodic discrete update; outputs
+are state, so reading them runs no Python):
+
+* input ``cartesian_increment`` (3, m): displacement of the tracked point (default the **jaw tip**)
+  per control tick, expressed in ``IkConfig.increment_frame``: ``'world'`` (default; the RCM pose in
+  world, ``X_W_rcm``, is given at construction) or ``'rcm'`` (the PSM RCM frame = DH frame 0);
+* input ``psm_position_measured`` (6): read only at initialisation (``Simulator.Initialize``) and by
+  ``reset``: the IK latches the measured joints, their point position (the goal) and tool
+  orientation (held from then on unless ``IkConfig``/``reset`` gives one);
+* output ``psm_position_command`` (6), contract joint order; output ``ik_status`` (1), see below.
+
+Each tick: goal += increment; solve from the previous command (DLS on the LOCAL_WORLD_ALIGNED
+frame Jacobian, position + weighted orientation error, joints clipped to the DH limits and to the
+45 mm RCM rule q3 >= 0.0606 m, as dVRK's PSM IK does). When the goal cannot be met the command is the
+closest reachable solution found from the previous command, never a jump: the joint change per tick is
+capped (scaled as a whole, so the direction is kept), and the goal is pulled back to the point actually
+reached, so later increments start from where the tool is. ``ik_status``: 0 reached, 1 not reached
+(limit, RCM rule or out of reach), 2 step capped, 3 increment not finite (ignored, command held).
+
+The RCM holds by construction: the model is the serial DH chain (yaw and pitch axes through the RCM,
+insertion along the shaft), so any joint vector keeps the shaft on the RCM.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from dvrk_drake import kinematics
+from dvrk_drake.paths import model_path
+
+STATUS_REACHED, STATUS_NOT_REACHED, STATUS_STEP_CAPPED, STATUS_BAD_INPUT = 0, 1, 2, 3
+POINT_FRAMES = {"jaw_tip": "psm_jaw_tip_link", "control_point": "psm_tool_tip_link"}
+
+
+@dataclass
+class IkConfig:
+    control_period: float = 0.1       # s, match TaskSpec.control_period
+    increment_frame: str = "world"    # 'world' | 'rcm'
+    point: str = "jaw_tip"            # 'jaw_tip' | 'control_point' (dVRK measured_cp)
+    damping: float = 1e-6             # DLS lambda^2 (m^2)
+    orientation_weight: float = 0.05  # m per rad in the error and Jacobian
+    max_iterations: int = 30
+    converged_tolerance: float = 1e-10  # m (and rad x weight): stop iterating
+    reach_tolerance: float = 1e-6     # m / rad: a larger final error reports STATUS_NOT_REACHED
+    # Cap on the joint change per tick (rad, rad, m, rad, rad, rad) [sugg, well below dVRK PID tolerances].
+    max_joint_step: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.02, 0.6, 0.6, 0.6])
+    apply_rcm_rule: bool = True       # q3 >= kinematics.PSM_INSERTION_MIN (45 mm SafeDistanceFromRCM)
+
+    def validate(self) -> None:
+        if self.increment_frame not in ("world", "rcm"):
+            raise ValueError(f"IkConfig.increment_frame: expected 'world' or 'rcm', got {self.increment_frame!r}")
+        if self.point not in POINT_FRAMES:
+            raise ValueError(f"IkConfig.point: expected one of {sorted(POINT_FRAMES)}, got {self.point!r}")
+        for name in ("control_period", "damping", "orientation_weight", "converged_tolerance", "reach_tolerance"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"IkConfig.{name}: expected a positive number, got {getattr(self, name)!r}")
+        if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
+            raise ValueError(f"IkConfig.max_iterations: expected an integer >= 1, got {self.max_iterations!r}")
+        step = np.asarray(self.max_joint_step, float)
+        if step.shape != (6,) or np.any(step <= 0):
+            raise ValueError(f"IkConfig.max_joint_step: expected 6 positive values, got {self.max_joint_step!r}")
+
+
+class PsmPinocchioModel:
+    """Pinocchio model of models/psm.urdf (mimic joints reduced), addressed by the contract joint names."""
+
+    def __init__(self, urdf_path=None, point: str = "jaw_tip"):
+        if point not in POINT_FRAMES:
+            raise ValueError(f"point: expected one of {sorted(POINT_FRAMES)}, got {point!r}")
+        path = str(urdf_path or model_path("psm.urdf"))
+        self.model = pin.buildModelFromUrdf(path, mimic=True)
+        self.data = self.model.createData()
+        names = tuple(kinematics.PSM_JOINTS) + ("jaw",)
+        for name in names:
+            if not self.model.existJointName(name):
+                raise ValueError(f"{path}: Pinocchio model has no joint '{name}'")
+        self.q_index = np.array([self.model.joints[self.model.getJointId(n)].idx_q for n in names[:6]])
+        self.v_index = np.array([self.model.joints[self.model.getJointId(n)].idx_v for n in names[:6]])
+        self.jaw_index = self.model.joints[self.model.getJointId("jaw")].idx_q
+        self.frame_id = self.model.getFrameId(POINT_FRAMES[point])
+        self.control_point_id = self.model.getFrameId(POINT_FRAMES["control_point"])
+        self._q = pin.neutral(self.model)
+
+    def _full(self, q6, jaw=0.0) -> np.ndarray:
+        self._q[self.q_index] = q6
+        self._q[self.jaw_index] = jaw
+        return self._q
+
+    def pose(self, q6, frame_id=None) -> pin.SE3:
+        """Pose of the tracked frame (or `frame_id`) in the RCM frame."""
+        pin.forwardKinematics(self.model, self.data, self._full(q6))
+        return pin.updateFramePlacement(self.model, self.data, self.frame_id if frame_id is None else frame_id)
+
+    def control_point(self, q6) -> np.ndarray:
+        return self.pose(q6, self.control_point_id).homogeneous
+
+    def pose_and_jacobian(self, q6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, rotation, 6x6 Jacobian) of the tracked frame from one kinematics pass."""
+        J = pin.computeFrameJacobian(self.model, self.data, self._full(q6), self.frame_id,
+                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        X = self.data.oMf[self.frame_id]  # updated by computeFrameJacobian
+        return X.translation.copy(), X.rotation.copy(), J[:, self.v_index]
+
+    def jacobian(self, q6) -> np.ndarray:
+        """6x6 [linear; angular] Jacobian of the tracked frame, RCM-aligned, contract joint columns."""
+        J = pin.computeFrameJacobian(self.model, self.data, self._full(q6), self.frame_id,
+                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        return J[:, self.v_index]
+
+
+class PsmCartesianIK(LeafSystem):
+    """See the module docstring."""
+
+    def __init__(self, config: IkConfig | None = None, X_W_rcm: RigidTransform | None = None,
+                 orientation=None, urdf_path=None):
+        super().__init__()
+        self.config = config or IkConfig()
+        self.config.validate()
+        if self.config.increment_frame == "world" and X_W_rcm is None:
+            raise ValueError("X_W_rcm: required when IkConfig.increment_frame is 'world' (use station.X_W_psm_rcm)")
+        self._R_rcm_W = (X_W_rcm.rotation().matrix().T if X_W_rcm is not None else np.eye(3))
+        self._X_W_rcm = X_W_rcm if X_W_rcm is not None else RigidTransform()
+        self.pin_model = PsmPinocchioModel(urdf_path, self.config.point)
+        self._fixed_R = None if orientation is None else self._orientation_in_rcm(orientation)
+        lower, upper = kinematics.PSM_LIMITS
+        self._lower, self._upper = np.array(lower, float), np.array(upper, float)
+        if self.config.apply_rcm_rule:
+            self._lower[2] = max(self._lower[2], kinematics.PSM_INSERTION_MIN)
+        self._max_step = np.asarray(self.config.max_joint_step, float)
+        self.increment_input = self.DeclareVectorInputPort("cartesian_increment", 3)
+        self.measured_input = self.DeclareVectorInputPort("psm_position_measured", 6)
+        home = np.asarray(kinematics.PSM_HOME, float)
+        X = self.pin_model.pose(home)
+        self._command = self.DeclareDiscreteState(home)
+        self._goal_p = self.DeclareDiscreteState(X.translation)
+        self._goal_R = self.DeclareDiscreteState(X.rotation.reshape(-1))
+        self._status = self.DeclareDiscreteState(1)
+        self.DeclareStateOutputPort("psm_position_command", self._command)
+        self.DeclareStateOutputPort("ik_status", self._status)
+        self.DeclareInitializationDiscreteUpdateEvent(self._latch_measured)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.config.control_period, 0.0, self._tick)
+
+    # ------------------------------------------------------------------------------------------
+
+    def _orientation_in_rcm(self, R) -> np.ndarray:
+        R = R.rotation().matrix() if isinstance(R, RigidTransform) else np.asarray(R, float)
+        if R.shape != (3, 3) or np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
+            raise ValueError(f"orientation: expected a 3x3 rotation (in world when increment_frame is 'world'), got {R!r}")
+        return self._R_rcm_W @ R if self.config.increment_frame == "world" else R
+
+    def _latch(self, discrete_state, q, orientation=None) -> None:
+        q = np.clip(np.asarray(q, float), kinematics.PSM_LIMITS[0], kinematics.PSM_LIMITS[1])
+        X = self.pin_model.pose(q)
+        R = orientation if orientation is not None else (self._fixed_R if self._fixed_R is not None else X.rotation)
+        discrete_state.get_mutable_vector(self._command).SetFromVector(q)
+        discrete_state.get_mutable_vector(self._goal_p).SetFromVector(X.translation)
+        discrete_state.get_mutable_vector(self._goal_R).SetFromVector(np.asarray(R).reshape(-1))
+        discrete_state.get_mutable_vector(self._status).SetFromVector([STATUS_REACHED])
+
+    def _latch_measured(self, context, discrete_state):
+        if self.measured_input.HasValue(context):
+            self._latch(discrete_state, self.measured_input.Eval(context))
+        else:
+            self._latch(discrete_state, context.get_discrete_state(self._command).get_value())
+
+    def _own(self, context):
+        """This system's context from its own context or from a root context containing it."""
+        try:
+            self.ValidateContext(context)
+        except (RuntimeError, ValueError, TypeError):
+            return self.GetMyMutableContextFromRoot(context)
+        return context
+
+    def reset(self, context, q=None, orientation=None) -> None:
+        """Latch joints `q` (default: the measured input) and hold `orientation` (a rotation in the
+        increment frame; default: that of `q`). `context`: this system's or the root context."""
+        context = self._own(context)
+        if q is None:
+            if not self.measured_input.HasValue(context):
+                raise ValueError("q: required when psm_position_measured is not connected")
+            q = self.measured_input.Eval(context)
+        q = np.asarray(q, float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"q: expected 6 finite PSM joints, got {q!r}")
+        R = None if orientation is None else self._orientation_in_rcm(orientation)
+        self._latch(context.get_mutable_discrete_state(), q, R)
+
+    def goal_position(self, context) -> np.ndarray:
+        """Current goal of the tracked point, in the increment frame."""
+        context = self._own(context)
+        p = context.get_discrete_state(self._goal_p).get_value()
+        return self._X_W_rcm @ p if self.config.increment_frame == "world" else p.copy()
+
+    # ------------------------------------------------------------------------------------------
+
+    def solve(self, seed, p_goal, R_goal):
+        """DLS from `seed` towards (p_goal, R_goal) in the RCM frame. Returns (q, position error, angle error)."""
+        cfg = self.config
+        model = self.pin_model
+        w = cfg.orientation_weight
+        q = np.array(seed, float)
+        lower = self._lower.copy()
+        lower[2] = min(lower[2], q[2])  # already shallower than the RCM rule: never pull out, never jump
+        identity = np.eye(6) * cfg.damping
+        p, R, J = model.pose_and_jacobian(q)
+        error = np.empty(6)
+        for _ in range(cfg.max_iterations):
+            error[:3] = p_goal - p
+            error[3:] = w * pin.log3(R_goal @ R.T)
+            if np.abs(error).max() < cfg.converged_tolerance:
+                break
+            J[3:] *= w
+            q_next = np.minimum(np.maximum(q + J.T @ np.linalg.solve(J @ J.T + identity, error), lower), self._upper)
+            stalled = np.abs(q_next - q).max() < cfg.converged_tolerance  # pinned at a limit: no progress
+            q = q_next
+            p, R, J = model.pose_and_jacobian(q)
+            if stalled:
+                break
+        return q, float(np.linalg.norm(p_goal - p)), float(np.linalg.norm(pin.log3(R_goal @ R.T)))
+
+    def _tick(self, context, discrete_state):
+        seed = context.get_discrete_state(self._command).get_value()
+        p_goal = context.get_discrete_state(self._goal_p).get_value().copy()
+        R_goal = context.get_discrete_state(self._goal_R).get_value().reshape(3, 3)
+        increment = self.increment_input.Eval(context) if self.increment_input.HasValue(context) else np.zeros(3)
+        if not np.all(np.isfinite(increment)):
+            discrete_state.get_mutable_vector(self._status).SetFromVector([STATUS_BAD_INPUT])
+            return
+        if not np.any(increment):
+            return  # nothing asked: keep command, goal and status
+        if self.config.increment_frame == "world":
+            increment = self._R_rcm_W @ increment
+        p_goal += increment
+        q, position_error, angle_error = self.solve(seed, p_goal, R_goal)
+        status = STATUS_REACHED if max(position_error, angle_error) <= self.config.reach_tolerance else STATUS_NOT_REACHED
+        step = q - seed
+        ratio = np.max(np.abs(step) / self._max_step)
+        if ratio > 1.0:
+            q = seed + step / ratio
+            status = STATUS_STEP_CAPPED
+        if status != STATUS_REACHED:
+            p_goal = self.pin_model.pose(q).translation  # the goal follows what was reached
+        discrete_state.get_mutable_vector(self._command).SetFromVector(q)
+        discrete_state.get_mutable_vector(self._goal_p).SetFromVector(p_goal)
+        discrete_state.get_mutable_vector(self._status).SetFromVector([status])

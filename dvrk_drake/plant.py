@@ -1,0 +1,390 @@
+"""The dVRK MultibodyPlant: PSM + ECM + scene, configured by typed dataclasses.
+
+World frame: z up; the PSM and ECM are welded to the world at their RCM (``psm_rcm`` / ``ecm_rcm``
+frames, the arms' DH frame 0). Scene defaults are SurRoL's PSM scene in real metres
+(surgical-tasks.md section 4). Joints are always addressed by name (``DvrkPlant.joint``).
+
+Position control is plant-side PD on every active joint (``JointActuator`` gains, fed through the
+plant's desired-state input ports) with gravity switched off for the arms: perfect gravity
+compensation, the pattern of manipulation's ``JointStiffnessDriver``. The mimic couplers (visual
+parallelogram, jaw fingers) need the SAP solver, so the plant is always discrete SAP.
+
+The movable scene parts (gauze, target and distractor cubes) are not plant bodies: ``ScenePartsSource``
+registers them with SceneGraph as its own geometry source and poses them from an input port and
+its state, so they move exactly and for free in both station modes.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (
+    Box,
+    FramePoseVector,
+    GeometryFrame,
+    GeometryInstance,
+    IllustrationProperties,
+    PerceptionProperties,
+    RenderLabel,
+    Rgba,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
+from pydrake.multibody.tree import PdControllerGains
+from pydrake.systems.framework import LeafSystem
+
+from dvrk_drake import kinematics, urdf_builder
+from dvrk_drake.paths import model_path
+
+PSM_ACTIVE = tuple(kinematics.PSM_JOINTS) + ("jaw",)
+ECM_ACTIVE = tuple(kinematics.ECM_JOINTS)
+
+
+# ----------------------------------------------------------------------------------------------
+# configuration (every default lives here)
+
+
+@dataclass
+class MountConfig:
+    """World pose of an arm's RCM frame (DH frame 0): position (m) and roll-pitch-yaw (degrees)."""
+
+    xyz: list[float]
+    rpy_deg: list[float]
+
+    def transform(self, name: str = "mount") -> RigidTransform:
+        xyz, rpy = np.asarray(self.xyz, float), np.asarray(self.rpy_deg, float)
+        if xyz.shape != (3,) or rpy.shape != (3,) or not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(rpy))):
+            raise ValueError(f"{name}: expected xyz and rpy_deg as 3 finite numbers each, got {self.xyz}, {self.rpy_deg}")
+        return RigidTransform(RollPitchYaw(np.radians(rpy)), xyz)
+
+
+def _psm_mount() -> MountConfig:
+    # SurRoL PSM1 RCM in real metres, Rz(-110 deg) (surgical-tasks.md section 4).
+    return MountConfig(xyz=[0.5071, 0.0736, 0.8524], rpy_deg=[0.0, 0.0, -110.0])
+
+
+def _ecm_mount() -> MountConfig:
+    # [sugg] Scope 60 deg below horizontal, looking along +x at the tray centre: at home insertion
+    # (0.12 m) the scope tip is 0.15 m from the pad centre (0.55, 0, 0.6813). The roll about the scope
+    # (R = Ry(-30 deg) Rz(90 deg)) makes the image upright with the camera mount Rz(pi) of camera.py:
+    # image right = world -y, image down = towards the viewer (-x). The arm arches over from +x.
+    return MountConfig(xyz=[0.415, 0.0, 0.916], rpy_deg=[-30.0, 0.0, 90.0])
+
+
+@dataclass
+class GainsConfig:
+    """Plant-side PD gains per active joint, contract order (PSM: 6 joints + jaw; ECM: 4)."""
+
+    kp: list[float]
+    kd: list[float]
+
+
+def _psm_gains() -> GainsConfig:
+    # [sugg] Measured on the generated URDF at time_step 0.01: a joint step settles to < 1.5 % within
+    # 0.05 s and to < 0.1 % within 0.1 s (one control period).
+    return GainsConfig(kp=[4800.0, 4800.0, 32000.0, 32.0, 16.0, 16.0, 16.0],
+                       kd=[40.0, 40.0, 240.0, 0.08, 0.02, 0.02, 0.02])
+
+
+def _ecm_gains() -> GainsConfig:
+    return GainsConfig(kp=[12800.0, 12800.0, 64000.0, 320.0], kd=[160.0, 160.0, 600.0, 2.0])
+
+
+@dataclass
+class SceneConfig:
+    """Scene placement (world, m). The target is the body `scene_target_position` moves."""
+
+    table_top_xyz: list[float] = field(default_factory=lambda: [0.5, 0.0, 0.676])   # centre of the table top
+    tray_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.6751])     # tray base (pad top 0.6813)
+    include_table: bool = True
+    include_tray: bool = True
+    target: str = "gauze"            # 'gauze' (PSM task) | 'cube' (ECM tasks)
+    target_xyz: list[float] | None = None  # default: on the pad centre (gauze) or on the table (cube)
+    cube_size: float = urdf_builder.DEFAULT_CUBE_SIZE
+    distractor_count: int = 0        # extra cubes, colours cycling through urdf_builder.DISTRACTOR_COLOURS
+
+    def validate(self) -> None:
+        if self.target not in ("gauze", "cube"):
+            raise ValueError(f"SceneConfig.target: expected 'gauze' or 'cube', got {self.target!r}")
+        if not self.cube_size > 0:
+            raise ValueError(f"SceneConfig.cube_size: expected a positive length (m), got {self.cube_size!r}")
+        if not isinstance(self.distractor_count, int) or self.distractor_count < 0:
+            raise ValueError(f"SceneConfig.distractor_count: expected an integer >= 0, got {self.distractor_count!r}")
+        for name in ("table_top_xyz", "tray_xyz") + (("target_xyz",) if self.target_xyz is not None else ()):
+            value = np.asarray(getattr(self, name), float)
+            if value.shape != (3,) or not np.all(np.isfinite(value)):
+                raise ValueError(f"SceneConfig.{name}: expected 3 finite numbers, got {getattr(self, name)!r}")
+
+    @property
+    def pad_top_z(self) -> float:
+        return float(self.tray_xyz[2]) + urdf_builder.TRAY_PAD_TOP
+
+    def default_target_xyz(self) -> np.ndarray:
+        if self.target_xyz is not None:
+            return np.asarray(self.target_xyz, float)
+        if self.target == "gauze":
+            return np.array([self.tray_xyz[0], self.tray_xyz[1], self.pad_top_z + 0.5 * urdf_builder.GAUZE_SIZE[2]])
+        return np.array([self.tray_xyz[0], self.tray_xyz[1], self.table_top_xyz[2] + 0.5 * self.cube_size])
+
+
+@dataclass
+class PlantConfig:
+    # s; multibody mode. ~0.26 ms per SAP step for both arms here (2-core VM), so 0.01 s gives ~390
+    # env-steps/s at a 0.1 s control period (0.004 s: ~150); PD tracking stays exact at rest.
+    time_step: float = 0.01
+    psm_mount: MountConfig = field(default_factory=_psm_mount)
+    ecm_mount: MountConfig = field(default_factory=_ecm_mount)
+    psm_gains: GainsConfig = field(default_factory=_psm_gains)
+    ecm_gains: GainsConfig = field(default_factory=_ecm_gains)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    # Actuator effort limits = this x dVRK ftmax. [sugg] 10: the primitive-shape inertias are estimates and
+    # the real arm is counterbalanced; at 1x, large joint steps saturate the PD and overshoot.
+    effort_scale: float = 10.0
+
+    def validate(self) -> None:
+        if not self.effort_scale > 0:
+            raise ValueError(f"PlantConfig.effort_scale: expected a positive factor, got {self.effort_scale!r}")
+        if not self.time_step > 0:
+            raise ValueError(f"PlantConfig.time_step: expected a positive step (s), got {self.time_step!r}")
+        for name, count in (("psm_gains", len(PSM_ACTIVE)), ("ecm_gains", len(ECM_ACTIVE))):
+            gains = getattr(self, name)
+            kp, kd = np.asarray(gains.kp, float), np.asarray(gains.kd, float)
+            if kp.shape != (count,) or kd.shape != (count,) or np.any(kp < 0) or np.any(kd < 0):
+                raise ValueError(f"PlantConfig.{name}: expected {count} non-negative kp and kd, got {gains}")
+        self.psm_mount.transform("PlantConfig.psm_mount")
+        self.ecm_mount.transform("PlantConfig.ecm_mount")
+        self.scene.validate()
+
+
+# ----------------------------------------------------------------------------------------------
+# joints by name
+
+
+@dataclass(frozen=True)
+class Mimic:
+    follower: str
+    leader: str
+    multiplier: float
+
+
+def mimic_joints(arm: str) -> tuple[Mimic, ...]:
+    """The mimic followers of an arm's URDF, read from the generator's description."""
+    robot = urdf_builder.psm_robot() if arm == "psm" else urdf_builder.ecm_robot()
+    return tuple(Mimic(j.name, j.mimic[0], float(j.mimic[1])) for j in robot.joints if j.mimic is not None)
+
+
+@dataclass
+class DvrkPlant:
+    """A finalised plant and the handles to address it by name."""
+
+    plant: MultibodyPlant
+    psm: object                      # ModelInstanceIndex
+    ecm: object
+    config: PlantConfig
+    X_W_psm_rcm: RigidTransform
+    X_W_ecm_rcm: RigidTransform
+
+    def joint(self, arm: str, name: str):
+        return self.plant.GetJointByName(name, self.psm if arm == "psm" else self.ecm)
+
+    def position_indices(self, arm: str, names) -> np.ndarray:
+        """Indices in the full plant position vector of the named joints."""
+        return np.array([self.joint(arm, n).position_start() for n in names], dtype=int)
+
+    def command_to_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Matrix M (nq x 11) and offset b with q_plant = M @ [psm 6, jaw, ecm 4] + b, mimic joints included."""
+        plant = self.plant
+        M = np.zeros((plant.num_positions(), len(PSM_ACTIVE) + len(ECM_ACTIVE)))
+        columns = {("psm", n): i for i, n in enumerate(PSM_ACTIVE)}
+        columns.update({("ecm", n): len(PSM_ACTIVE) + i for i, n in enumerate(ECM_ACTIVE)})
+        for (arm, name), column in columns.items():
+            M[self.joint(arm, name).position_start(), column] = 1.0
+        for arm in ("psm", "ecm"):
+            for mimic in mimic_joints(arm):
+                M[self.joint(arm, mimic.follower).position_start(), columns[(arm, mimic.leader)]] = mimic.multiplier
+        return M, np.zeros(plant.num_positions())
+
+    def set_positions(self, context, psm_q=None, jaw=None, ecm_q=None) -> None:
+        """Set arm joints (and their mimic followers) in a plant context; zero their velocities."""
+        plant = self.plant
+        values = {}
+        for arm, names, q in (("psm", kinematics.PSM_JOINTS, psm_q), ("psm", ("jaw",), None if jaw is None else [jaw]),
+                              ("ecm", kinematics.ECM_JOINTS, ecm_q)):
+            if q is None:
+                continue
+            q = np.asarray(q, float).reshape(-1)
+            if q.shape != (len(names),) or not np.all(np.isfinite(q)):
+                raise ValueError(f"{arm} joints {names}: expected {len(names)} finite values, got {q}")
+            values.update({(arm, n): float(v) for n, v in zip(names, q)})
+        for arm in ("psm", "ecm"):
+            for mimic in mimic_joints(arm):
+                if (arm, mimic.leader) in values:
+                    values[(arm, mimic.follower)] = mimic.multiplier * values[(arm, mimic.leader)]
+        q = plant.GetPositions(context)
+        v = plant.GetVelocities(context)
+        for (arm, name), value in values.items():
+            joint = self.joint(arm, name)
+            q[joint.position_start()] = value
+            v[joint.velocity_start()] = 0.0
+        plant.SetPositions(context, q)
+        plant.SetVelocities(context, v)
+
+
+def _add_arm(parser: Parser, plant: MultibodyPlant, arm: str, X_W_rcm: RigidTransform, gains: GainsConfig,
+             effort_scale: float):
+    (instance,) = parser.AddModels(str(model_path(f"{arm}.urdf")))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(f"{arm}_rcm", instance), X_W_rcm)
+    names = PSM_ACTIVE if arm == "psm" else ECM_ACTIVE
+    effort = kinematics.PSM_MODEL.effort_max if arm == "psm" else kinematics.ECM_MODEL.effort_max
+    for i, name in enumerate(names):
+        joint = plant.GetJointByName(name, instance)
+        actuator = plant.AddJointActuator(f"{arm}_{name}", joint, float(effort_scale * effort[i]))
+        actuator.set_controller_gains(PdControllerGains(p=float(gains.kp[i]), d=float(gains.kd[i])))
+    # Perfect gravity compensation (the real arms compensate gravity in their controller).
+    plant.set_gravity_enabled(instance, False)
+    return instance
+
+
+def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | None = None,
+                builder=None) -> DvrkPlant:
+    """PSM + ECM + static scene (table, tray) in a discrete SAP plant, finalised.
+
+    With `builder`, the plant is added to it (and wired to `scene_graph`, which must be in the builder);
+    without, it stays outside any diagram (the kinematic station poses its geometry from joint values).
+    """
+    config = config or PlantConfig()
+    config.validate()
+    plant = MultibodyPlant(config.time_step)
+    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
+    if scene_graph is not None:
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+    parser = Parser(plant)
+    X_W_psm = config.psm_mount.transform("PlantConfig.psm_mount")
+    X_W_ecm = config.ecm_mount.transform("PlantConfig.ecm_mount")
+    psm = _add_arm(parser, plant, "psm", X_W_psm, config.psm_gains, config.effort_scale)
+    ecm = _add_arm(parser, plant, "ecm", X_W_ecm, config.ecm_gains, config.effort_scale)
+    scene = config.scene
+    for include, name, xyz in ((scene.include_table, "table", scene.table_top_xyz),
+                               (scene.include_tray, "tray_pad", scene.tray_xyz)):
+        if include:
+            (instance,) = parser.AddModels(str(model_path(f"{name}.urdf")))
+            plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(name, instance),
+                             RigidTransform(np.asarray(xyz, float)))
+    plant.Finalize()
+    if builder is not None:
+        builder.AddSystem(plant)
+        plant.set_name("plant")
+        if scene_graph is not None:
+            builder.Connect(plant.get_geometry_pose_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+            builder.Connect(scene_graph.get_query_output_port(), plant.get_geometry_query_input_port())
+    return DvrkPlant(plant, psm, ecm, config, X_W_psm, X_W_ecm)
+
+
+# ----------------------------------------------------------------------------------------------
+# movable scene parts
+
+
+@dataclass(frozen=True)
+class ScenePart:
+    name: str
+    spec: urdf_builder.PartSpec
+    label: int                       # RenderLabel value in the camera's label image
+
+
+def scene_parts(scene: SceneConfig) -> tuple[ScenePart, ...]:
+    """The target first, then the distractor cubes."""
+    parts = []
+    if scene.target == "gauze":
+        parts.append(ScenePart("target", urdf_builder.gauze_spec(), 1000))
+    else:
+        parts.append(ScenePart("target", urdf_builder.cube_spec(urdf_builder.TARGET_CUBE_COLOUR, scene.cube_size), 1000))
+    colours = urdf_builder.DISTRACTOR_COLOURS
+    for k in range(scene.distractor_count):
+        parts.append(ScenePart(f"distractor_{k}", urdf_builder.cube_spec(colours[k % len(colours)], scene.cube_size),
+                               1001 + k))
+    return tuple(parts)
+
+
+class ScenePartsSource(LeafSystem):
+    """Poses the movable scene parts in SceneGraph.
+
+    Input ``target_position`` (3, world): the target's position (orientation: its yaw in the state).
+    Abstract state: the distractors' poses and the target yaw, set at reset via ``set_poses``. The
+    pose output depends only on the input and that state, so it is computed only when geometry is
+    queried after one of them changed.
+    """
+
+    def __init__(self, scene_graph: SceneGraph, scene: SceneConfig):
+        super().__init__()
+        scene.validate()
+        self.parts = scene_parts(scene)
+        self.source_id = scene_graph.RegisterSource("dvrk_scene_parts")
+        self.frame_ids = []
+        for part in self.parts:
+            frame_id = scene_graph.RegisterFrame(self.source_id, GeometryFrame(part.name))
+            geometry_id = scene_graph.RegisterGeometry(
+                self.source_id, frame_id, GeometryInstance(RigidTransform(), Box(*part.spec.size), part.spec.name))
+            rgba = Rgba(*part.spec.rgba)
+            illustration = IllustrationProperties()
+            illustration.AddProperty("phong", "diffuse", rgba)
+            scene_graph.AssignRole(self.source_id, geometry_id, illustration)
+            perception = PerceptionProperties()
+            perception.AddProperty("phong", "diffuse", rgba)
+            perception.AddProperty("label", "id", RenderLabel(part.label))
+            scene_graph.AssignRole(self.source_id, geometry_id, perception)
+            self.frame_ids.append(frame_id)
+        self.target_input = self.DeclareVectorInputPort("target_position", 3)
+        default = {"target_yaw": 0.0, "distractors": [self._default_distractor(scene, k)
+                                                     for k in range(len(self.parts) - 1)]}
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(default))
+        self._default_target = scene.default_target_xyz()
+        self.DeclareAbstractOutputPort(
+            "geometry_pose", lambda: AbstractValue.Make(FramePoseVector()), self._calc_poses,
+            prerequisites_of_calc={self.target_input.ticket(), self.abstract_state_ticket(self._state_index)})
+
+    @staticmethod
+    def _default_distractor(scene: SceneConfig, k: int) -> RigidTransform:
+        # A row along the table's far edge until a task places them.
+        x0, y0, z0 = scene.table_top_xyz
+        return RigidTransform([x0 + 0.15, y0 - 0.2 + 0.03 * k, z0 + 0.5 * scene.cube_size])
+
+    def _calc_poses(self, context, output):
+        state = context.get_abstract_state(self._state_index).get_value()
+        if self.target_input.HasValue(context):
+            p_target = self.target_input.Eval(context)
+        else:
+            p_target = self._default_target
+        poses = output.get_mutable_value()
+        poses.clear()
+        poses.set_value(self.frame_ids[0], RigidTransform(RollPitchYaw(0, 0, state["target_yaw"]), p_target))
+        for frame_id, X in zip(self.frame_ids[1:], state["distractors"]):
+            poses.set_value(frame_id, X)
+
+    def set_poses(self, context, target_yaw=None, distractors=None) -> None:
+        state = dict(context.get_abstract_state(self._state_index).get_value())
+        if target_yaw is not None:
+            state["target_yaw"] = float(target_yaw)
+        if distractors is not None:
+            distractors = list(distractors)
+            if len(distractors) != len(self.parts) - 1:
+                raise ValueError(f"distractors: expected {len(self.parts) - 1} poses "
+                                 f"(SceneConfig.distractor_count), got {len(distractors)}")
+            state["distractors"] = [X if isinstance(X, RigidTransform) else _pose_from(X) for X in distractors]
+        context.get_mutable_abstract_state(self._state_index).set_value(state)
+
+    def get_poses(self, context) -> dict:
+        return dict(context.get_abstract_state(self._state_index).get_value())
+
+
+def _pose_from(value) -> RigidTransform:
+    """A RigidTransform from a 4x4 matrix, (x, y, z) or (x, y, z, yaw)."""
+    array = np.asarray(value, float)
+    if array.shape == (4, 4):
+        return RigidTransform(array)
+    if array.shape == (3,):
+        return RigidTransform(array)
+    if array.shape == (4,):
+        return RigidTransform(RollPitchYaw(0, 0, array[3]), array[:3])
+    raise ValueError(f"distractor pose: expected a RigidTransform, 4x4 matrix, (x, y, z) or (x, y, z, yaw), got {value!r}")

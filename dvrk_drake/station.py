@@ -1,0 +1,418 @@
+"""The simulated dVRK station: PSM + ECM + scene behind the port contract of docs/contracts.md.
+
+``make_station(config, meshcat=None)`` returns a :class:`Station` (a Drake ``Diagram``) exporting
+exactly the contract ports (``camera_rgb`` only when ``config.camera.enabled``). With
+``config.hardware`` it returns ``dvrk_drake.hardware_station.make_hardware_station(...)`` instead.
+
+Modes:
+
+* ``kinematic``: no physics. The plant is built (outside the diagram) only to pose geometry. A
+  discrete sample-and-hold samples the commands (clipped to the joint limits) once per
+  ``control_period``, at ``sample_offset`` x period after each control tick, so the measurement at
+  the end of a control step equals the command its tick produced; mimic joints are computed from
+  the held joints (one matrix product) and drive SceneGraph through ``MultibodyPositionToGeometryPose``.
+  One Python call per control period, none per query.
+* ``multibody``: the plant steps (discrete SAP, ``plant.time_step``), plant-side PD on every active
+  joint, gravity off for the arms (perfect compensation), joint limits enforced by SAP. Commands
+  pass through C++ saturation and gain blocks; measurements are the plant state.
+
+``measurement_time`` is the context time (kinematic: the arm sits at its held joints at every
+instant) or the time of the latest plant step (multibody); ``arm_fault`` is always 0 in simulation.
+In both modes ``scene_target_position`` moves the target (gauze or cube, ``plant.scene.target``)
+exactly, through a SceneGraph geometry source (no plant dynamics).
+
+Set ``control_period`` to the controller's period upstream (TaskSpec.control_period). Throughput:
+``python -m dvrk_drake.station`` prints env-steps per CPU-second per mode, with and without the IK.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, Multiplexer, Saturation
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+
+from dvrk_drake import kinematics
+from dvrk_drake.camera import CameraConfig, CameraModel, add_ecm_camera
+from dvrk_drake.plant import ECM_ACTIVE, PSM_ACTIVE, DvrkPlant, PlantConfig, ScenePartsSource, build_plant
+
+MODES = ("kinematic", "multibody")
+
+
+@dataclass
+class StationConfig:
+    """Everything the simulated station needs; every default lives here (or in PlantConfig/CameraConfig)."""
+
+    mode: str = "kinematic"                 # 'kinematic' | 'multibody'
+    control_period: float = 0.1             # s; kinematic sampling period (match TaskSpec.control_period)
+    sample_offset: float = 0.5              # kinematic: sample at this fraction of the period after a tick
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    visualizer_publish_period: float = 1.0 / 32.0  # s, only with a Meshcat
+    psm_initial: list[float] = field(default_factory=lambda: list(kinematics.PSM_HOME))
+    jaw_initial: float = 0.0
+    ecm_initial: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
+    hardware: bool = False                  # True: make_station returns the hardware station
+    # The hardware station's own config (dvrk_drake.hardware_station.HardwareConfig); None = its defaults.
+    hardware_config: object | None = None
+
+    def validate(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"StationConfig.mode: expected one of {MODES}, got {self.mode!r}")
+        if not self.control_period > 0:
+            raise ValueError(f"StationConfig.control_period: expected a positive period (s), got {self.control_period!r}")
+        if not 0.0 < self.sample_offset < 1.0:
+            raise ValueError(f"StationConfig.sample_offset: expected a fraction in (0, 1), got {self.sample_offset!r}")
+        if self.mode == "multibody" and self.plant.time_step > self.control_period:
+            raise ValueError(f"StationConfig.plant.time_step ({self.plant.time_step}) must not exceed "
+                             f"control_period ({self.control_period})")
+        _check_joints("StationConfig.psm_initial", self.psm_initial, kinematics.PSM_LIMITS)
+        _check_joints("StationConfig.ecm_initial", self.ecm_initial, kinematics.ECM_LIMITS)
+        _check_joints("StationConfig.jaw_initial", [self.jaw_initial],
+                      ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]]))
+        self.plant.validate()
+        self.camera.validate()
+
+
+def _check_joints(name, values, limits):
+    q = np.asarray(values, float).reshape(-1)
+    lower, upper = np.asarray(limits[0], float), np.asarray(limits[1], float)
+    if q.shape != lower.shape or not np.all(np.isfinite(q)):
+        raise ValueError(f"{name}: expected {lower.size} finite joint values, got {values!r}")
+    if np.any(q < lower - 1e-12) or np.any(q > upper + 1e-12):
+        raise ValueError(f"{name}: {q.tolist()} outside the joint limits [{lower.tolist()}, {upper.tolist()}]")
+    return q
+
+
+def _command_limits():
+    lower = np.concatenate([kinematics.PSM_LIMITS[0], [kinematics.PSM_JAW_LIMITS[0]], kinematics.ECM_LIMITS[0]])
+    upper = np.concatenate([kinematics.PSM_LIMITS[1], [kinematics.PSM_JAW_LIMITS[1]], kinematics.ECM_LIMITS[1]])
+    return lower, upper
+
+
+class KinematicArms(LeafSystem):
+    """Sample-and-hold of the joint commands; outputs the held joints, their time and the plant positions."""
+
+    def __init__(self, M: np.ndarray, initial: np.ndarray, period: float, offset: float):
+        super().__init__()
+        self._M = np.asarray(M, float)
+        self._lower, self._upper = _command_limits()
+        self._inputs = [self.DeclareVectorInputPort("psm_position_command", 6),
+                        self.DeclareVectorInputPort("psm_jaw_command", 1),
+                        self.DeclareVectorInputPort("ecm_position_command", 4)]
+        initial = np.asarray(initial, float)
+        self._groups = [self.DeclareDiscreteState(initial[0:6]), self.DeclareDiscreteState(initial[6:7]),
+                        self.DeclareDiscreteState(initial[7:11]), self.DeclareDiscreteState(1),
+                        self.DeclareDiscreteState(self._M @ initial)]
+        for name, group in zip(("psm_position_measured", "psm_jaw_measured", "ecm_position_measured",
+                                "sample_time", "plant_positions"), self._groups):
+            self.DeclareStateOutputPort(name, group)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._sample)
+
+    def _sample(self, context, discrete_state):
+        held = np.concatenate([discrete_state.get_vector(g).get_value() for g in self._groups[:3]])
+        start = 0
+        for port, size in zip(self._inputs, (6, 1, 4)):
+            if port.HasValue(context):
+                held[start:start + size] = port.Eval(context)
+            start += size
+        self.write(discrete_state, held, context.get_time())
+
+    def write(self, discrete_state, held, time) -> np.ndarray:
+        held = np.clip(np.where(np.isfinite(held), held, np.concatenate(
+            [discrete_state.get_vector(g).get_value() for g in self._groups[:3]])), self._lower, self._upper)
+        discrete_state.get_mutable_vector(self._groups[0]).SetFromVector(held[0:6])
+        discrete_state.get_mutable_vector(self._groups[1]).SetFromVector(held[6:7])
+        discrete_state.get_mutable_vector(self._groups[2]).SetFromVector(held[7:11])
+        discrete_state.get_mutable_vector(self._groups[3]).SetFromVector([time])
+        discrete_state.get_mutable_vector(self._groups[4]).SetFromVector(self._M @ held)
+        return held
+
+    def held(self, context) -> np.ndarray:
+        return np.concatenate([context.get_discrete_state(g).get_value() for g in self._groups[:3]])
+
+
+class PlantMeasurementTime(LeafSystem):
+    """Time (s) of the latest measurement: the latest plant step floor(t / dt) * dt, or with no
+    time step the context time (the kinematic arm sits exactly at its held joints at every instant,
+    so a measurement taken now is fresh). Python only when someone reads it."""
+
+    def __init__(self, time_step: float | None):
+        super().__init__()
+        self._dt = None if time_step is None else float(time_step)
+        self.DeclareVectorOutputPort("measurement_time", 1, self._calc,
+                                     prerequisites_of_calc={self.time_ticket()})
+
+    def _calc(self, context, output):
+        t = context.get_time()
+        output.SetAtIndex(0, t if self._dt is None else np.floor(t / self._dt + 1e-9) * self._dt)
+
+
+class Station(Diagram):
+    """The simulated station Diagram plus reset-time helpers (outside simulation steps)."""
+
+    def __init__(self, config: StationConfig, meshcat=None):
+        super().__init__()
+        config.validate()
+        self.config = config
+        self.mode = config.mode
+        self.camera_model = CameraModel(config.camera)
+        builder = DiagramBuilder()
+        scene_graph = builder.AddSystem(SceneGraph())
+        scene_graph.set_name("scene_graph")
+        self.scene_graph = scene_graph
+        initial = np.concatenate([config.psm_initial, [config.jaw_initial], config.ecm_initial])
+        self.kinematic_arms = None
+        if self.mode == "kinematic":
+            self.dvrk: DvrkPlant = build_plant(config.plant, scene_graph)
+            plant = self.dvrk.plant
+            M, _ = self.dvrk.command_to_positions()
+            arms = builder.AddSystem(KinematicArms(M, initial, config.control_period,
+                                                   config.sample_offset * config.control_period))
+            arms.set_name("kinematic_arms")
+            to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
+            to_pose.set_name("joints_to_geometry")
+            builder.Connect(arms.GetOutputPort("plant_positions"), to_pose.get_input_port())
+            builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+            for name in ("psm_position_command", "psm_jaw_command", "ecm_position_command"):
+                builder.ExportInput(arms.GetInputPort(name), name)
+            for name in ("psm_position_measured", "psm_jaw_measured", "ecm_position_measured"):
+                builder.ExportOutput(arms.GetOutputPort(name), name)
+            clock = builder.AddSystem(PlantMeasurementTime(None))
+            clock.set_name("measurement_clock")
+            builder.ExportOutput(clock.get_output_port(), "measurement_time")
+            self.kinematic_arms = arms
+        else:
+            self.dvrk = build_plant(config.plant, scene_graph, builder)
+            self._wire_multibody(builder)
+        plant = self.dvrk.plant
+        scene = builder.AddSystem(ScenePartsSource(scene_graph, config.plant.scene))
+        scene.set_name("scene_parts")
+        builder.Connect(scene.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(scene.source_id))
+        builder.ExportInput(scene.GetInputPort("target_position"), "scene_target_position")
+        self.scene_parts = scene
+        fault = builder.AddSystem(ConstantVectorSource([0.0]))
+        fault.set_name("arm_fault_never")
+        builder.ExportOutput(fault.get_output_port(), "arm_fault")
+        self.camera_sensor = None
+        if config.camera.enabled:
+            tip = plant.GetBodyByName("ecm_tool_tip_link", self.dvrk.ecm)
+            self.camera_sensor = add_ecm_camera(builder, plant, scene_graph, tip, config.camera)
+            builder.ExportOutput(self.camera_sensor.color_image_output_port(), "camera_rgb")
+        self.meshcat = meshcat
+        self.visualizer = None
+        if meshcat is not None:
+            self.visualizer = MeshcatVisualizer.AddToBuilder(
+                builder, scene_graph, meshcat,
+                MeshcatVisualizerParams(role=Role.kIllustration, publish_period=config.visualizer_publish_period))
+        builder.BuildInto(self)
+        self.set_name("dvrk_station")
+        self._initial = initial
+        self._plant_initialised = False
+
+    def _wire_multibody(self, builder):
+        dvrk = self.dvrk
+        plant = dvrk.plant
+        lower, upper = _command_limits()
+        # PSM: [6 joints, jaw] -> clip -> desired state [q_d (actuator order = PSM_ACTIVE), v_d = 0].
+        psm_mux = builder.AddSystem(Multiplexer([6, 1]))
+        psm_clip = builder.AddSystem(Saturation(lower[:7], upper[:7]))
+        psm_desired = builder.AddSystem(MatrixGain(np.vstack([np.eye(7), np.zeros((7, 7))])))
+        builder.Connect(psm_mux.get_output_port(), psm_clip.get_input_port())
+        builder.Connect(psm_clip.get_output_port(), psm_desired.get_input_port())
+        builder.Connect(psm_desired.get_output_port(), plant.get_desired_state_input_port(dvrk.psm))
+        builder.ExportInput(psm_mux.get_input_port(0), "psm_position_command")
+        builder.ExportInput(psm_mux.get_input_port(1), "psm_jaw_command")
+        ecm_clip = builder.AddSystem(Saturation(lower[7:], upper[7:]))
+        ecm_desired = builder.AddSystem(MatrixGain(np.vstack([np.eye(4), np.zeros((4, 4))])))
+        builder.Connect(ecm_clip.get_output_port(), ecm_desired.get_input_port())
+        builder.Connect(ecm_desired.get_output_port(), plant.get_desired_state_input_port(dvrk.ecm))
+        builder.ExportInput(ecm_clip.get_input_port(), "ecm_position_command")
+        for actuators, instance in ((PSM_ACTIVE, dvrk.psm), (ECM_ACTIVE, dvrk.ecm)):
+            order = [plant.get_joint_actuator(i).joint().name() for i in plant.GetJointActuatorIndices(instance)]
+            if tuple(order) != tuple(actuators):
+                raise RuntimeError(f"actuator order {order} differs from the contract order {actuators}")
+        nx = plant.num_multibody_states()
+        for name, arm, joints in (("psm_position_measured", "psm", kinematics.PSM_JOINTS),
+                                  ("psm_jaw_measured", "psm", ("jaw",)),
+                                  ("ecm_position_measured", "ecm", kinematics.ECM_JOINTS)):
+            select = np.zeros((len(joints), nx))
+            select[np.arange(len(joints)), dvrk.position_indices(arm, joints)] = 1.0
+            gain = builder.AddSystem(MatrixGain(select))
+            gain.set_name(name)
+            builder.Connect(plant.get_state_output_port(), gain.get_input_port())
+            builder.ExportOutput(gain.get_output_port(), name)
+        clock = builder.AddSystem(PlantMeasurementTime(plant.time_step()))
+        clock.set_name("measurement_clock")
+        builder.ExportOutput(clock.get_output_port(), "measurement_time")
+
+    # ------------------------------------------------------------------------------------------
+    # helpers
+
+    @property
+    def plant(self) -> MultibodyPlant:
+        return self.dvrk.plant
+
+    @property
+    def X_W_psm_rcm(self) -> RigidTransform:
+        return self.dvrk.X_W_psm_rcm
+
+    @property
+    def X_W_ecm_rcm(self) -> RigidTransform:
+        return self.dvrk.X_W_ecm_rcm
+
+    def _subcontext(self, system, context):
+        """`system`'s mutable context from the station's context or from a root context containing it."""
+        try:
+            self.ValidateContext(context)
+        except (RuntimeError, ValueError, TypeError):
+            return system.GetMyMutableContextFromRoot(context)
+        return self.GetMutableSubsystemContext(system, context)
+
+    def plant_context(self, context=None):
+        """A plant context holding the station's current joints (kinematic mode: a fresh copy, for queries)."""
+        if self.mode == "multibody":
+            return self._subcontext(self.plant, context)
+        plant_context = self.plant.CreateDefaultContext()
+        if context is not None:
+            held = self.kinematic_arms.held(self._subcontext(self.kinematic_arms, context))
+            self.dvrk.set_positions(plant_context, held[0:6], held[6], held[7:11])
+        return plant_context
+
+    def set_arm_positions(self, context, psm_q=None, ecm_q=None, jaw=None) -> None:
+        """Set the measured joints (multibody mode: the plant state, velocities zeroed); None keeps a part.
+
+        `context` is the station's context or the root context of a diagram containing it. Upstream
+        commands are not touched: reset the controller too (PsmCartesianIK latches the measured joints
+        when the simulator initialises).
+        """
+        if psm_q is not None:
+            psm_q = _check_joints("psm_q", psm_q, kinematics.PSM_LIMITS)
+        if ecm_q is not None:
+            ecm_q = _check_joints("ecm_q", ecm_q, kinematics.ECM_LIMITS)
+        if jaw is not None:
+            jaw = float(_check_joints("jaw", [jaw], ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]]))[0])
+        if self.mode == "kinematic":
+            arms = self.kinematic_arms
+            arms_context = self._subcontext(arms, context)
+            held = arms.held(arms_context)
+            for value, part in ((psm_q, slice(0, 6)), (jaw, slice(6, 7)), (ecm_q, slice(7, 11))):
+                if value is not None:
+                    held[part] = value
+            arms.write(arms_context.get_mutable_discrete_state(), held, arms_context.get_time())
+        else:
+            self.dvrk.set_positions(self._subcontext(self.plant, context), psm_q=psm_q, jaw=jaw, ecm_q=ecm_q)
+
+    def set_scene_poses(self, context, target=None, distractors=None) -> None:
+        """Target yaw (rad, or (x, y, z, yaw) whose yaw is used: the position comes from the
+        `scene_target_position` port) and the distractor poses (RigidTransforms, 4x4 matrices,
+        (x, y, z) or (x, y, z, yaw); exactly SceneConfig.distractor_count of them)."""
+        target_yaw = None
+        if target is not None:
+            values = np.asarray(target, float).reshape(-1)
+            if values.size not in (1, 4) or not np.all(np.isfinite(values)):
+                raise ValueError(f"target: expected a yaw (rad) or (x, y, z, yaw), got {target!r}")
+            target_yaw = float(values[-1])
+        self.scene_parts.set_poses(self._subcontext(self.scene_parts, context), target_yaw=target_yaw,
+                                   distractors=distractors)
+
+    def measured_joints(self, context) -> tuple[np.ndarray, float, np.ndarray]:
+        """(psm 6, jaw, ecm 4) as measured now."""
+        own = self._subcontext(self, context) if context is not None else None
+        psm = self.GetOutputPort("psm_position_measured").Eval(own)
+        jaw = self.GetOutputPort("psm_jaw_measured").Eval(own)[0]
+        ecm = self.GetOutputPort("ecm_position_measured").Eval(own)
+        return np.array(psm), float(jaw), np.array(ecm)
+
+    def X_W_psm_jaw_tip(self, context) -> RigidTransform:
+        """World pose of the PSM jaw tip at the measured joints (analytic FK, no plant query)."""
+        psm, _, _ = self.measured_joints(context)
+        return self.X_W_psm_rcm @ RigidTransform(kinematics.psm_jaw_tip(psm))
+
+    def X_W_ecm_tip(self, context) -> RigidTransform:
+        """World pose of the ECM tool tip (camera mount) at the measured joints; with `camera_model`,
+        ``camera_model.X_W_camera(station.X_W_ecm_tip(context))`` is the camera pose."""
+        _, _, ecm = self.measured_joints(context)
+        return self.X_W_ecm_rcm @ RigidTransform(kinematics.ecm_forward(ecm))
+
+    def scene_labels(self) -> dict:
+        """RenderLabel value of each movable scene part (target first), for the camera's label image."""
+        return {part.name: part.label for part in self.scene_parts.parts}
+
+
+def make_station(config: StationConfig | None = None, meshcat=None):
+    """The station for `config` (simulated, or the hardware station when config.hardware)."""
+    config = config or StationConfig()
+    if config.hardware:
+        from dvrk_drake.hardware_station import HardwareConfig, make_hardware_station
+
+        return make_hardware_station(config.hardware_config or HardwareConfig(), meshcat)
+    return Station(config, meshcat)
+
+
+def benchmark(mode: str, with_ik: bool, steps: int, seed: int = 0) -> float:
+    """Env-steps per CPU-second of a station (+ PsmCartesianIK) stepped one control period at a time
+    with a bounded motion (2 cm circle of the jaw tip, or a joint ramp without the IK)."""
+    import time
+
+    from pydrake.systems.analysis import Simulator
+
+    from dvrk_drake.ik import IkConfig, PsmCartesianIK
+
+    rng = np.random.default_rng(seed)
+    config = StationConfig(mode=mode)
+    builder = DiagramBuilder()
+    station = builder.AddSystem(make_station(config))
+    if with_ik:
+        ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=config.control_period),
+                                              X_W_rcm=station.X_W_psm_rcm))
+        builder.Connect(ik.GetOutputPort("psm_position_command"), station.GetInputPort("psm_position_command"))
+        builder.Connect(station.GetOutputPort("psm_position_measured"), ik.GetInputPort("psm_position_measured"))
+        builder.ExportInput(ik.GetInputPort("cartesian_increment"), "action")
+    else:
+        builder.ExportInput(station.GetInputPort("psm_position_command"), "action")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    station_context = station.GetMyMutableContextFromRoot(context)
+    for name, value in (("psm_jaw_command", [0.0]), ("ecm_position_command", kinematics.ECM_HOME),
+                        ("scene_target_position", config.plant.scene.default_target_xyz())):
+        station.GetInputPort(name).FixValue(station_context, value)
+    q = np.array([0.1, -0.2, 0.12, 0.3, -0.4, 0.5])
+    station.set_arm_positions(context, psm_q=q)
+    action = diagram.GetInputPort("action")
+    action.FixValue(context, np.zeros(3) if with_ik else q)
+    simulator.Initialize()
+    phase = rng.uniform(0, 2 * np.pi)
+    start = time.process_time()
+    for k in range(steps):
+        if with_ik:
+            action.FixValue(context, [0.002 * np.cos(k / 10 + phase), 0.002 * np.sin(k / 10 + phase), 0.0])
+        else:
+            q[0] = 0.1 + 0.2 * np.sin(k / 10 + phase)
+            action.FixValue(context, q)
+        simulator.AdvanceTo(context.get_time() + config.control_period)
+        station.GetOutputPort("psm_position_measured").Eval(station_context)
+    return steps / (time.process_time() - start)
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Print station throughput (env-steps per CPU-second).")
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    for mode in MODES:
+        for with_ik in (False, True):
+            rate = benchmark(mode, with_ik, args.steps if mode == "kinematic" else max(args.steps // 3, 1), args.seed)
+            print(f"{mode:10s} {'station + IK' if with_ik else 'station     '}  {rate:8.0f} env-steps/s "
+                  f"(control period {StationConfig.control_period} s, plant dt {PlantConfig.time_step} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

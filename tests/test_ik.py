@@ -1,0 +1,151 @@
+"""PsmCartesianIK on Pinocchio's model of the generated URDF, closed around the real station."""
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from dvrk_drake import kinematics
+from dvrk_drake.ik import (STATUS_BAD_INPUT, STATUS_NOT_REACHED, STATUS_REACHED, STATUS_STEP_CAPPED, IkConfig,
+                           PsmCartesianIK, PsmPinocchioModel)
+from dvrk_drake.station import StationConfig, make_station
+
+START = np.array([0.1, -0.2, 0.12, 0.3, -0.4, 0.5])
+
+
+def test_pinocchio_control_point_equals_analytic_fk():
+    model = PsmPinocchioModel()
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        q = rng.uniform(*kinematics.PSM_LIMITS)
+        np.testing.assert_allclose(model.control_point(q), kinematics.psm_forward(q), atol=1e-9)
+        np.testing.assert_allclose(model.pose(q).homogeneous, kinematics.psm_jaw_tip(q), atol=1e-9)
+        J = model.jacobian(q)
+        J_analytic = kinematics.psm_jacobian(q)  # control point, rows [v; omega]
+        np.testing.assert_allclose(J[3:], J_analytic[3:], atol=1e-9)  # angular part is point-independent
+
+
+class Loop:
+    """Station + IK, increments fixed on an exported port."""
+
+    def __init__(self, mode="kinematic", q0=START, ik_config=None):
+        builder = DiagramBuilder()
+        self.station = builder.AddSystem(make_station(StationConfig(mode=mode)))
+        self.ik = builder.AddSystem(PsmCartesianIK(ik_config or IkConfig(), X_W_rcm=self.station.X_W_psm_rcm))
+        builder.Connect(self.ik.GetOutputPort("psm_position_command"), self.station.GetInputPort("psm_position_command"))
+        builder.Connect(self.station.GetOutputPort("psm_position_measured"), self.ik.GetInputPort("psm_position_measured"))
+        builder.ExportInput(self.ik.GetInputPort("cartesian_increment"), "increment")
+        self.diagram = builder.Build()
+        self.simulator = Simulator(self.diagram)
+        self.context = self.simulator.get_mutable_context()
+        station_context = self.station.GetMyMutableContextFromRoot(self.context)
+        self.station.GetInputPort("psm_jaw_command").FixValue(station_context, [0.0])
+        self.station.GetInputPort("ecm_position_command").FixValue(station_context, kinematics.ECM_HOME)
+        self.station.GetInputPort("scene_target_position").FixValue(station_context, [0.55, 0, 0.69])
+        self.station.set_arm_positions(self.context, psm_q=q0)
+        self.increment([0, 0, 0])
+        self.simulator.Initialize()
+
+    def increment(self, value):
+        self.diagram.GetInputPort("increment").FixValue(self.context, np.asarray(value, float))
+
+    def step(self, value=None, periods=1):
+        if value is not None:
+            self.increment(value)
+        self.simulator.AdvanceTo(self.context.get_time() + 0.1 * periods)
+
+    def measured(self):
+        return self.station.GetOutputPort("psm_position_measured").Eval(self.station.GetMyContextFromRoot(self.context))
+
+    def status(self):
+        return self.ik.GetOutputPort("ik_status").Eval(self.ik.GetMyContextFromRoot(self.context))[0]
+
+    def tip_world(self):
+        """Jaw tip in world from the Drake plant's frames at the measured joints."""
+        plant = self.station.plant
+        plant_context = self.station.plant_context(self.context)
+        frame = plant.GetFrameByName("psm_jaw_tip_link", self.station.dvrk.psm)
+        return plant.CalcRelativeTransform(plant_context, plant.world_frame(), frame)
+
+    def shaft_miss(self):
+        plant = self.station.plant
+        plant_context = self.station.plant_context(self.context)
+        rcm = plant.GetFrameByName("psm_rcm", self.station.dvrk.psm)
+        a, b = (plant.CalcRelativeTransform(plant_context, rcm, plant.GetFrameByName(name, self.station.dvrk.psm))
+                .translation() for name in ("psm_insertion_link", "psm_roll_link"))
+        return np.linalg.norm(np.cross(b - a, a)) / np.linalg.norm(b - a)
+
+
+@pytest.mark.parametrize("mode", ["kinematic", "multibody"])
+def test_one_millimetre_increment_moves_the_tip_one_millimetre(mode):
+    loop = Loop(mode)
+    directions = [[1, 0, 0], [0, 1, 0], [0, 0, -1], [0.6, -0.8, 0]] if mode == "kinematic" else [[1, 0, 0], [0, 0, -1]]
+    for direction in directions:
+        command = 0.001 * np.asarray(direction, float)
+        before = loop.tip_world().translation()
+        loop.step(command)
+        moved = loop.tip_world().translation() - before
+        assert np.linalg.norm(moved - command) < 5e-5, (direction, moved)
+        assert loop.status() == STATUS_REACHED
+        loop.step([0, 0, 0])
+
+
+def test_rcm_and_orientation_hold_under_ik():
+    loop = Loop("kinematic")
+    R0 = loop.tip_world().rotation().matrix()
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        loop.step(rng.uniform(-0.004, 0.004, 3))
+        assert loop.shaft_miss() < 1e-6
+        assert np.abs(loop.tip_world().rotation().matrix() - R0).max() < 1e-6
+
+
+def test_rcm_rule_stops_retraction_without_a_jump():
+    loop = Loop("kinematic", q0=np.array([0.0, 0.0, 0.07, 0.0, 0.0, 0.0]))
+    X_W_rcm = loop.station.X_W_psm_rcm
+    out_of_body = X_W_rcm.rotation().matrix() @ np.array([0.0, 0.0, 0.004])  # up the shaft at q = 0
+    previous = loop.measured()
+    for _ in range(10):
+        loop.step(out_of_body)
+        q = loop.measured()
+        assert q[2] >= kinematics.PSM_INSERTION_MIN - 1e-12
+        assert np.abs(q - previous).max() < 0.01
+        previous = q
+    assert q[2] == pytest.approx(kinematics.PSM_INSERTION_MIN, abs=1e-9)
+    assert loop.status() == STATUS_NOT_REACHED
+    np.testing.assert_allclose(loop.ik.goal_position(loop.context), loop.tip_world().translation(), atol=1e-9)
+    # The goal was pulled back: the first increment down moves the tip at once.
+    before = loop.tip_world().translation()
+    loop.step(-out_of_body / 4)
+    assert np.linalg.norm(loop.tip_world().translation() - before - (-out_of_body / 4)) < 5e-5
+
+
+def test_large_increment_is_step_capped_and_bad_input_is_ignored():
+    loop = Loop("kinematic", ik_config=IkConfig(max_joint_step=[0.01, 0.01, 0.002, 0.05, 0.05, 0.05]))
+    q_before = loop.measured()
+    loop.step([0.02, 0.0, 0.0])
+    q_after = loop.measured()
+    assert loop.status() == STATUS_STEP_CAPPED
+    assert np.all(np.abs(q_after - q_before) <= np.array([0.01, 0.01, 0.002, 0.05, 0.05, 0.05]) + 1e-12)
+    loop.step([np.nan, 0.0, 0.0])
+    assert loop.status() == STATUS_BAD_INPUT
+    np.testing.assert_array_equal(loop.measured(), q_after)
+
+
+def test_reset_latches_given_joints_from_the_root_context():
+    loop = Loop("kinematic")
+    q_new = np.array([-0.1, 0.1, 0.1, 0.0, 0.2, -0.2])
+    loop.station.set_arm_positions(loop.context, psm_q=q_new)
+    loop.ik.reset(loop.context)  # latches the measured joints
+    loop.step([0.0, 0.0, -0.001])
+    np.testing.assert_allclose(loop.ik.goal_position(loop.context),
+                               loop.tip_world().translation(), atol=1e-9)
+    assert np.abs(loop.measured() - q_new).max() < 0.02
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="increment_frame"):
+        PsmCartesianIK(IkConfig(increment_frame="camera"))
+    with pytest.raises(ValueError, match="X_W_rcm"):
+        PsmCartesianIK(IkConfig())
+    ik = PsmCartesianIK(IkConfig(increment_frame="rcm"))
+    assert ik.GetOutputPort("psm_position_command").size() == 6
