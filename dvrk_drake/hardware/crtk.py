@@ -1,0 +1,308 @@
+"""`CrtkArm`: a CRTK-shaped client of one dVRK arm over any transport.
+
+Method names follow crtk_python_client / dvrk_python (reference dvrk-interface.md section 2): every
+read returns ``(data, timestamp)`` in SI units, with the dVRK's timestamp, and ``timestamp == 0``
+means invalid (nothing received yet, or the arm marked the value invalid, e.g. Cartesian data before
+homing). Commands go out as sawSocketStreamer write/void commands.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dvrk_drake import kinematics
+from dvrk_drake.hardware import wire
+from dvrk_drake.hardware.transport import DEFAULT_BIND_ADDRESS, ReadCommand, SocketStreamerTransport
+
+
+@dataclass(frozen=True)
+class ArmKind:
+    """What differs between PSM and ECM for the client."""
+
+    name: str
+    dof: int
+    has_jaw: bool
+    lower: np.ndarray
+    upper: np.ndarray
+    goal_tolerance: float
+
+
+PSM_KIND = ArmKind("PSM", 6, True, *kinematics.PSM_LIMITS, kinematics.PSM_MODEL.goal_tolerance)
+ECM_KIND = ArmKind("ECM", 4, False, *kinematics.ECM_LIMITS, kinematics.ECM_MODEL.goal_tolerance)
+
+
+def arm_kind(arm_name: str) -> ArmKind:
+    """PSM1/PSM2/PSM3 -> PSM, ECM -> ECM (the dVRK's arm names)."""
+    upper = str(arm_name).upper()
+    if upper.startswith("PSM"):
+        return PSM_KIND
+    if upper.startswith("ECM"):
+        return ECM_KIND
+    raise ValueError(f"arm name must start with PSM or ECM (e.g. 'PSM1', 'ECM'), got {arm_name!r}")
+
+
+def read_commands(kind: ArmKind) -> list[ReadCommand]:
+    """The read commands and events a streamer config for this arm lists (streamerPSM1.json style)."""
+    commands = [
+        ReadCommand("measured_js", "prmStateJoint", kind.dof),
+        ReadCommand("setpoint_js", "prmStateJoint", kind.dof),
+        ReadCommand("measured_cp", "prmPositionCartesianGet"),
+        ReadCommand("local/measured_cp", "prmPositionCartesianGet"),
+        ReadCommand("operating_state", "prmOperatingState", is_event=True),
+    ]
+    if kind.has_jaw:
+        commands += [ReadCommand("jaw/measured_js", "prmStateJoint", 1),
+                     ReadCommand("jaw/setpoint_js", "prmStateJoint", 1)]
+    return commands
+
+
+class MoveHandle:
+    """Returned by ``move_*``: ``wait()`` blocks until the arm has started and finished the move."""
+
+    # How long to wait for the arm to report is_busy before judging by the setpoint alone.
+    BUSY_START_TIMEOUT = 0.5
+
+    def __init__(self, arm: "CrtkArm", goal: np.ndarray | None, setpoint_name: str, start_sequence: int):
+        self._arm = arm
+        self._goal = goal
+        self._setpoint_name = setpoint_name
+        self._start_sequence = start_sequence
+        self._seen_busy = False
+
+    def _state_after_start(self):
+        sample = self._arm.transport.latest("operating_state")
+        if sample is None or sample.sequence <= self._start_sequence:
+            return None
+        return sample.value
+
+    def is_busy(self) -> bool:
+        state = self._state_after_start()
+        if state is not None and state.is_busy:
+            self._seen_busy = True
+        return state is None or state.is_busy
+
+    def _at_goal(self) -> bool:
+        if self._goal is None:
+            return False
+        sample = self._arm.transport.latest(self._setpoint_name)
+        return sample is not None and bool(np.all(np.abs(sample.value.position - self._goal) <= self._arm.kind.goal_tolerance))
+
+    def wait(self, is_busy: bool = False, timeout: float = 30.0) -> bool:
+        """Wait for the move to finish (``is_busy=True``: only for it to start). True on success."""
+        deadline = time.monotonic() + timeout
+        transport = self._arm.transport
+
+        def started():
+            state = self._state_after_start()
+            if state is not None and state.is_busy:
+                self._seen_busy = True
+            return self._seen_busy
+
+        transport.wait_until(started, min(self.BUSY_START_TIMEOUT, timeout))
+        if is_busy:
+            return self._seen_busy
+        if not self._seen_busy:
+            return bool(self._at_goal())
+
+        def finished():
+            state = self._state_after_start()
+            return state is not None and not state.is_busy
+
+        if not transport.wait_until(finished, max(0.0, deadline - time.monotonic())):
+            return False
+        return self._arm.operating_state()[0].state == "ENABLED"
+
+
+class _Jaw:
+    """``arm.jaw``: the PSM jaw as a 1-joint arm (``jaw/measured_js`` etc.)."""
+
+    def __init__(self, arm: "CrtkArm"):
+        self._arm = arm
+
+    def measured_js(self):
+        return self._arm._joint_state("jaw/measured_js")
+
+    def measured_jp(self):
+        return self._arm._joint_position("jaw/measured_js")
+
+    def setpoint_js(self):
+        return self._arm._joint_state("jaw/setpoint_js")
+
+    def setpoint_jp(self):
+        return self._arm._joint_position("jaw/setpoint_js")
+
+    def servo_jp(self, goal) -> None:
+        self._arm.transport.send("jaw/servo_jp", wire.joint_set_payload(_check_goal(goal, 1, "jaw goal")))
+
+    def move_jp(self, goal) -> MoveHandle:
+        goal = _check_goal(goal, 1, "jaw goal")
+        return self._arm._move("jaw/move_jp", wire.joint_set_payload(goal), goal, "jaw/setpoint_js")
+
+
+def _check_goal(goal, length: int, name: str) -> np.ndarray:
+    array = np.asarray(goal, dtype=float).reshape(-1)
+    if array.size != length:
+        raise ValueError(f"{name} must have {length} entries, got {array.size}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array.tolist()}")
+    return array
+
+
+class CrtkArm:
+    """CRTK client of one arm (``PSM1``, ``ECM``, ...) over a transport (`SocketStreamerTransport` default)."""
+
+    def __init__(self, transport, name: str):
+        self.name = name
+        self.kind = arm_kind(name)
+        self.transport = transport
+        self.jaw = _Jaw(self) if self.kind.has_jaw else None
+
+    @classmethod
+    def socket_streamer(cls, name: str, *, port: int = 0, bind_address: str = DEFAULT_BIND_ADDRESS,
+                        streamer_address: tuple[str, int] | None = None) -> "CrtkArm":
+        """Client bound to ``bind_address:port`` (the port the arm's streamer sends to)."""
+        transport = SocketStreamerTransport(read_commands(arm_kind(name)), port=port, bind_address=bind_address,
+                                            streamer_address=streamer_address)
+        return cls(transport, name)
+
+    # -- reads
+
+    def _joint_state(self, name: str):
+        sample = self.transport.latest(name)
+        if sample is None:
+            return (None, None, None), 0.0
+        value = sample.value
+        return (value.position.copy(), value.velocity, value.effort), sample.timestamp
+
+    def _joint_position(self, name: str):
+        sample = self.transport.latest(name)
+        if sample is None:
+            return None, 0.0
+        return sample.value.position.copy(), sample.timestamp
+
+    def _pose(self, name: str):
+        sample = self.transport.latest(name)
+        if sample is None:
+            return None, 0.0
+        return sample.value.pose.copy(), sample.timestamp
+
+    def measured_js(self):
+        """((position, velocity, effort), ts)."""
+        return self._joint_state("measured_js")
+
+    def measured_jp(self):
+        return self._joint_position("measured_js")
+
+    def setpoint_js(self):
+        return self._joint_state("setpoint_js")
+
+    def setpoint_jp(self):
+        return self._joint_position("setpoint_js")
+
+    def measured_cp(self):
+        """(4x4 pose in the arm's base frame, ts)."""
+        return self._pose("measured_cp")
+
+    def local_measured_cp(self):
+        """(4x4 pose in the RCM frame, ts)."""
+        return self._pose("local/measured_cp")
+
+    def operating_state(self):
+        """(wire.OperatingState or None, ts)."""
+        sample = self.transport.latest("operating_state")
+        if sample is None:
+            return None, 0.0
+        return sample.value, sample.timestamp
+
+    def _state_is(self, predicate) -> bool:
+        state, _ = self.operating_state()
+        return state is not None and predicate(state)
+
+    def is_enabled(self) -> bool:
+        return self._state_is(lambda s: s.state == "ENABLED")
+
+    def is_homed(self) -> bool:
+        return self._state_is(lambda s: s.is_homed)
+
+    def is_busy(self) -> bool:
+        return self._state_is(lambda s: s.is_busy)
+
+    def is_fault(self) -> bool:
+        return self._state_is(lambda s: s.state == "FAULT")
+
+    def last_receive_age(self, name: str = "measured_js") -> float:
+        """Seconds since the latest accepted sample of ``name`` arrived (inf if none)."""
+        sample = self.transport.latest(name)
+        return float("inf") if sample is None else time.monotonic() - sample.received_at
+
+    # -- state commands
+
+    def state_command(self, command: str) -> None:
+        self.transport.send("state_command", wire.parse_state_command(command))
+
+    def _command_and_wait(self, command: str, predicate, timeout: float) -> bool:
+        self.state_command(command)
+        return self.transport.wait_until(lambda: self._state_is(predicate), timeout)
+
+    def enable(self, timeout: float = 5.0) -> bool:
+        return self._command_and_wait("enable", lambda s: s.state == "ENABLED", timeout)
+
+    def disable(self, timeout: float = 5.0) -> bool:
+        return self._command_and_wait("disable", lambda s: s.state == "DISABLED", timeout)
+
+    def home(self, timeout: float = 30.0) -> bool:
+        """Home and wait until ENABLED, homed and not busy."""
+        return self._command_and_wait(
+            "home", lambda s: s.state == "ENABLED" and s.is_homed and not s.is_busy, timeout)
+
+    def unhome(self, timeout: float = 5.0) -> bool:
+        return self._command_and_wait("unhome", lambda s: not s.is_homed, timeout)
+
+    def pause(self, timeout: float = 5.0) -> bool:
+        return self._command_and_wait("pause", lambda s: s.state == "PAUSED", timeout)
+
+    def resume(self, timeout: float = 5.0) -> bool:
+        return self._command_and_wait("resume", lambda s: s.state == "ENABLED", timeout)
+
+    # -- motion commands
+
+    def _sequence(self) -> int:
+        sample = self.transport.latest("operating_state")
+        return 0 if sample is None else sample.sequence
+
+    def _move(self, command, payload, goal, setpoint_name) -> MoveHandle:
+        start = self._sequence()
+        self.transport.send(command, payload)
+        return MoveHandle(self, goal, setpoint_name, start)
+
+    def servo_jp(self, goal) -> None:
+        """Stream a joint goal; the arm jumps to it at its next tick (keep steps small)."""
+        self.transport.send("servo_jp", wire.joint_set_payload(_check_goal(goal, self.kind.dof, "servo_jp goal")))
+
+    def move_jp(self, goal) -> MoveHandle:
+        """Joint goal reached through the arm's trapezoidal trajectory; returns a wait handle."""
+        goal = _check_goal(goal, self.kind.dof, "move_jp goal")
+        return self._move("move_jp", wire.joint_set_payload(goal), goal, "setpoint_js")
+
+    def servo_cp(self, pose) -> None:
+        self.transport.send("servo_cp", wire.cartesian_set_payload(pose))
+
+    def move_cp(self, pose) -> MoveHandle:
+        return self._move("move_cp", wire.cartesian_set_payload(pose), None, "setpoint_js")
+
+    def hold(self) -> None:
+        self.transport.send("hold", "")
+
+    def free(self) -> None:
+        self.transport.send("free", "")
+
+    def close(self) -> None:
+        self.transport.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

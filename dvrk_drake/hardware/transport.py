@@ -1,0 +1,431 @@
+"""Transports between a `CrtkArm` client and one dVRK arm.
+
+`SocketStreamerTransport` (default, stdlib ``socket`` + ``json``) talks to sawSocketStreamer: it binds
+the client port (loopback unless an address is configured), receives the stream with ``recvfrom`` and
+sends commands back to the address it last received a valid datagram from (the streamer's
+reply-to-sender pattern, reference dvrk-interface.md section 3.3). A background thread validates
+every datagram, keeps the latest value and timestamp per read command and counts rejects by reason.
+
+`RosbridgeTransport` offers the same interface over rosbridge with roslibpy (the ``ros`` extra).
+"""
+from __future__ import annotations
+
+import collections
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from dvrk_drake.hardware import wire
+
+#: Loopback only unless the user names an address (DESIGN.md conventions).
+DEFAULT_BIND_ADDRESS = "127.0.0.1"
+# recvfrom buffer larger than the streamer limit, so oversized datagrams are seen and rejected
+# instead of silently truncated.
+_RECEIVE_BUFFER = 65536
+# How often the receive thread checks for shutdown.
+_POLL_SECONDS = 0.05
+
+
+@dataclass(frozen=True)
+class ReadCommand:
+    """A read command (or event) the client subscribes to: cisst type and expected vector length."""
+
+    name: str
+    cisst_type: str
+    length: int | None = None
+    # Events may fire several times within one dVRK tick with the same timestamp.
+    is_event: bool = False
+
+
+@dataclass(frozen=True)
+class Sample:
+    """Latest accepted value of one read command. ``timestamp`` is the dVRK's (0 = invalid);
+    ``received_at`` is the client's ``time.monotonic()`` at reception."""
+
+    value: object
+    timestamp: float
+    received_at: float
+    sequence: int
+
+
+class _LatestStore:
+    """Thread-safe latest-value store with reject counters and a condition for waiting."""
+
+    def __init__(self, read_commands):
+        self.read_commands = {c.name: c for c in read_commands}
+        self._latest: dict[str, Sample] = {}
+        self._last_timestamp: dict[str, float] = {}
+        self._condition = threading.Condition()
+        self._sequence = 0
+        self.accepted = collections.Counter()
+        self.rejected = collections.Counter()
+        self.last_reject = ""
+        self.listeners = []  # callables (name, Sample) run on the receiving thread for every accepted sample
+
+    def reject(self, reason: str, message: str = "") -> None:
+        with self._condition:
+            self.rejected[reason] += 1
+            self.last_reject = f"{reason}: {message}" if message else reason
+
+    def offer(self, name: str, value, timestamp: float, valid: bool) -> bool:
+        """Store a parsed value unless it is older than the latest (out of order) or a repeat."""
+        command = self.read_commands[name]
+        with self._condition:
+            if valid and timestamp > 0.0:
+                last = self._last_timestamp.get(name, 0.0)
+                if timestamp < last:
+                    self.rejected["out_of_order"] += 1
+                    self.last_reject = f"out_of_order: {name} timestamp {timestamp} < {last}"
+                    return False
+                if timestamp == last and not command.is_event:
+                    self.rejected["duplicate"] += 1
+                    return False
+                self._last_timestamp[name] = timestamp
+            stored_timestamp = timestamp if valid else 0.0
+            self._sequence += 1
+            sample = Sample(value, stored_timestamp, time.monotonic(), self._sequence)
+            self._latest[name] = sample
+            self.accepted[name] += 1
+            self._condition.notify_all()
+        for listener in list(self.listeners):
+            listener(name, sample)
+        return True
+
+    def latest(self, name: str) -> Sample | None:
+        if name not in self.read_commands:
+            raise KeyError(f"'{name}' is not a subscribed read command; known: {sorted(self.read_commands)}")
+        with self._condition:
+            return self._latest.get(name)
+
+    def wait_until(self, predicate, timeout: float) -> bool:
+        """Wait until ``predicate()`` is true (checked after every accepted sample)."""
+        deadline = time.monotonic() + timeout
+        with self._condition:
+            while not predicate():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    return False
+                self._condition.wait(remaining)
+            return True
+
+    def counters(self) -> dict:
+        with self._condition:
+            return {"accepted": dict(self.accepted), "rejected": dict(self.rejected),
+                    "rejected_total": int(sum(self.rejected.values())), "last_reject": self.last_reject}
+
+
+class SocketStreamerTransport:
+    """UDP client of one sawSocketStreamer.
+
+    ``port`` is the client port the streamer sends to (48051 for PSM1, 48053 for ECM in the dVRK
+    examples; 0 picks a free one, read it back from ``.port``). ``streamer_address`` is where commands
+    go before the first datagram arrives; afterwards they go to the last valid sender.
+
+    With ``background=True`` a daemon thread receives continuously. With ``background=False`` (or
+    after ``set_background(False)``) nothing runs behind the caller's back: ``latest()`` first drains
+    the socket and ``wait_until()`` polls it. The hardware station uses the latter, because a
+    Simulator pacing to real time holds the GIL while it sleeps and would starve a receive thread.
+    """
+
+    def __init__(self, read_commands, *, port: int = 0, bind_address: str = DEFAULT_BIND_ADDRESS,
+                 streamer_address: tuple[str, int] | None = None, background: bool = True):
+        if not isinstance(port, int) or not 0 <= port <= 65535:
+            raise ValueError(f"port must be an integer in [0, 65535], got {port!r}")
+        if not bind_address:
+            raise ValueError("bind_address must be an address; use '127.0.0.1' for loopback")
+        self._store = _LatestStore(read_commands)
+        self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._socket.bind((bind_address, port))
+        except OSError as error:
+            self._socket.close()
+            raise OSError(f"cannot bind the dVRK client socket to {bind_address}:{port}: {error}") from None
+        self._socket.settimeout(_POLL_SECONDS)
+        self.bind_address, self.port = self._socket.getsockname()[:2]
+        self._peer = streamer_address
+        self._peer_lock = threading.Lock()
+        self._running = True
+        self._receive_lock = threading.Lock()  # one reader at a time keeps datagrams in arrival order
+        self.sent = 0
+        self._thread = None
+        if background:
+            self.set_background(True)
+
+    def set_background(self, enabled: bool) -> None:
+        """Start or stop the receive thread (see the class docstring)."""
+        if enabled and self._thread is None:
+            self._background = True
+            self._thread = threading.Thread(target=self._receive_loop, name=f"dvrk-udp-{self.port}", daemon=True)
+            self._thread.start()
+        elif not enabled and self._thread is not None:
+            self._background = False
+            self._thread.join(timeout=2 * _POLL_SECONDS + 1.0)
+            self._thread = None
+
+    @property
+    def background(self) -> bool:
+        return self._thread is not None
+
+    # -- receiving
+
+    def _receive_loop(self) -> None:
+        while self._running and self._background:
+            self.poll(_POLL_SECONDS)
+
+    def poll(self, timeout: float = 0.0) -> int:
+        """Handle every datagram waiting (waiting up to ``timeout`` s for the first); returns how many."""
+        handled = 0
+        with self._receive_lock:
+            while self._running:
+                try:
+                    readable, _, _ = select.select([self._socket], [], [], timeout if handled == 0 else 0.0)
+                    if not readable:
+                        return handled
+                    data, sender = self._socket.recvfrom(_RECEIVE_BUFFER)
+                except (socket.timeout, BlockingIOError, InterruptedError):
+                    return handled
+                except (OSError, ValueError):  # closed under us
+                    if self._running:
+                        self._store.reject("socket_error")
+                    return handled
+                self.handle_datagram(data, sender)
+                handled += 1
+        return handled
+
+    def handle_datagram(self, data: bytes, sender=None) -> bool:
+        """Validate one datagram and store it; returns whether it was accepted. Never raises on bad data."""
+        try:
+            command, payload = wire.decode(data)
+            read = self._store.read_commands.get(command)
+            if read is None:
+                raise wire.WireError("unknown_command", f"'{command}' is not a subscribed read command")
+            parser = wire.READ_PARSERS[read.cisst_type]
+            value = parser(payload, read.length) if read.cisst_type == "prmStateJoint" else parser(payload)
+        except wire.WireError as error:
+            self._store.reject(error.reason, str(error))
+            return False
+        except Exception as error:  # a decoder bug must not kill the receive thread
+            self._store.reject("internal", repr(error))
+            return False
+        accepted = self._store.offer(command, value, value.timestamp, value.valid)
+        if accepted and sender is not None:
+            with self._peer_lock:
+                self._peer = sender
+        return accepted
+
+    # -- the common transport interface
+
+    def latest(self, name: str) -> Sample | None:
+        if self._thread is None:
+            self.poll(0.0)
+        return self._store.latest(name)
+
+    def wait_until(self, predicate, timeout: float) -> bool:
+        if self._thread is not None:
+            return self._store.wait_until(predicate, timeout)
+        deadline = time.monotonic() + timeout
+        while True:
+            self.poll(0.0)
+            if predicate():
+                return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return False
+            self.poll(min(remaining, _POLL_SECONDS))
+
+    def add_listener(self, listener) -> None:
+        """Call ``listener(name, sample)`` on the receiving thread for every accepted sample (keep it short)."""
+        self._store.listeners.append(listener)
+
+    def remove_listener(self, listener) -> None:
+        self._store.listeners.remove(listener)
+
+    def counters(self) -> dict:
+        counters = self._store.counters()
+        counters["sent"] = self.sent
+        return counters
+
+    @property
+    def peer(self):
+        with self._peer_lock:
+            return self._peer
+
+    def send(self, command: str, payload) -> None:
+        data = wire.encode(command, payload)
+        peer = self.peer
+        if peer is None:
+            raise ConnectionError(
+                f"no datagram received yet on {self.bind_address}:{self.port}, so the dVRK streamer's address "
+                "is unknown; check that the streamer's 'ip'/'port' point at this client")
+        self._socket.sendto(data, peer)
+        self.sent += 1
+
+    def close(self) -> None:
+        self._running = False
+        if self._thread is not None:
+            self._thread.join(timeout=2 * _POLL_SECONDS + 1.0)
+        self._socket.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+# ----------------------------------------------------------------------------------------------
+# rosbridge
+
+
+def _ros_stamp(header) -> float:
+    stamp = (header or {}).get("stamp", {}) or {}
+    seconds = stamp.get("secs", stamp.get("sec", 0))
+    nanoseconds = stamp.get("nsecs", stamp.get("nanosec", 0))
+    return float(seconds) + 1e-9 * float(nanoseconds)
+
+
+def _ros_joint_state(message, length):
+    position = np.asarray(message.get("position", []), dtype=float)
+    if length is not None and position.size != length:
+        raise wire.WireError("length", f"JointState.position must have {length} entries, got {position.size}")
+    if not np.all(np.isfinite(position)):
+        raise wire.WireError("nan", "JointState.position is not finite")
+    velocity = np.asarray(message.get("velocity") or [], dtype=float)
+    effort = np.asarray(message.get("effort") or [], dtype=float)
+    stamp = _ros_stamp(message.get("header"))
+    return wire.JointState(position=position, velocity=velocity if velocity.size == position.size else None,
+                           effort=effort if effort.size == position.size else None, timestamp=stamp,
+                           valid=stamp > 0.0, names=tuple(message.get("name", [])))
+
+
+def _ros_pose(message):
+    from scipy.spatial.transform import Rotation
+
+    pose_message = message["pose"]
+    p, o = pose_message["position"], pose_message["orientation"]
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_quat([o["x"], o["y"], o["z"], o["w"]]).as_matrix()
+    pose[:3, 3] = [p["x"], p["y"], p["z"]]
+    if not np.all(np.isfinite(pose)):
+        raise wire.WireError("nan", "PoseStamped is not finite")
+    stamp = _ros_stamp(message.get("header"))
+    return wire.CartesianPose(pose=pose, timestamp=stamp, valid=stamp > 0.0,
+                              reference_frame=(message.get("header") or {}).get("frame_id", ""))
+
+
+def _ros_operating_state(message):
+    state = message.get("state")
+    if state not in wire.OPERATING_STATES:
+        raise wire.WireError("range", f"OperatingState.state must be one of {wire.OPERATING_STATES}, got {state!r}")
+    return wire.OperatingState(state=state, is_homed=bool(message.get("is_homed")),
+                               is_busy=bool(message.get("is_busy")), timestamp=_ros_stamp(message.get("header")))
+
+
+_ROS_READ_TYPES = {
+    "prmStateJoint": ("sensor_msgs/JointState", _ros_joint_state),
+    "prmPositionCartesianGet": ("geometry_msgs/PoseStamped", _ros_pose),
+    "prmOperatingState": ("crtk_msgs/OperatingState", _ros_operating_state),
+}
+
+
+class RosbridgeTransport:
+    """The same interface over a rosbridge v2 WebSocket (roslibpy), topics ``/<arm>/<command>``.
+
+    Needs ``pip install 'dvrk-sf[ros]'`` and ``rosbridge_server`` beside the dVRK ROS node.
+    """
+
+    def __init__(self, read_commands, *, arm_name: str, host: str = DEFAULT_BIND_ADDRESS, port: int = 9090,
+                 connect_timeout: float = 5.0):
+        try:
+            import roslibpy
+        except ImportError:
+            raise ImportError("RosbridgeTransport needs roslibpy: install the 'ros' extra "
+                              "(pip install 'dvrk-sf[ros]')") from None
+        self._roslibpy = roslibpy
+        self._store = _LatestStore(read_commands)
+        self._arm = arm_name.strip("/")
+        self._ros = roslibpy.Ros(host=host, port=port)
+        self._ros.run(timeout=connect_timeout)
+        self._subscriptions = []
+        self._publishers = {}
+        self.sent = 0
+        for command in read_commands:
+            message_type, converter = _ROS_READ_TYPES[command.cisst_type]
+            topic = roslibpy.Topic(self._ros, f"/{self._arm}/{command.name}", message_type)
+            topic.subscribe(self._callback(command, converter))
+            self._subscriptions.append(topic)
+
+    def _callback(self, command, converter):
+        def on_message(message):
+            try:
+                value = converter(message, command.length) if command.cisst_type == "prmStateJoint" \
+                    else converter(message)
+            except wire.WireError as error:
+                self._store.reject(error.reason, str(error))
+                return
+            except (KeyError, TypeError, ValueError) as error:
+                self._store.reject("malformed", repr(error))
+                return
+            self._store.offer(command.name, value, value.timestamp, value.valid)
+        return on_message
+
+    def latest(self, name: str) -> Sample | None:
+        return self._store.latest(name)
+
+    def wait_until(self, predicate, timeout: float) -> bool:
+        return self._store.wait_until(predicate, timeout)
+
+    def add_listener(self, listener) -> None:
+        """Call ``listener(name, sample)`` on the receiving thread for every accepted sample (keep it short)."""
+        self._store.listeners.append(listener)
+
+    def remove_listener(self, listener) -> None:
+        self._store.listeners.remove(listener)
+
+    def counters(self) -> dict:
+        counters = self._store.counters()
+        counters["sent"] = self.sent
+        return counters
+
+    def _publisher(self, command: str, message_type: str):
+        if command not in self._publishers:
+            self._publishers[command] = self._roslibpy.Topic(self._ros, f"/{self._arm}/{command}", message_type)
+        return self._publishers[command]
+
+    def send(self, command: str, payload) -> None:
+        """Translate a streamer-style (command, payload) into the CRTK ROS message."""
+        if command == "state_command":
+            message_type, message = "crtk_msgs/StringStamped", {"string": wire.parse_state_command(payload)}
+        elif command in ("hold", "free"):
+            wire.parse_void(payload)
+            message_type, message = "std_msgs/Empty", {}
+        elif command in ("servo_jp", "move_jp", "jaw/servo_jp", "jaw/move_jp"):
+            goal = wire.parse_joint_set(payload, len(payload.get("Goal", [])) if isinstance(payload, dict) else 0)
+            message_type, message = "sensor_msgs/JointState", {"position": goal.tolist()}
+        elif command in ("servo_cp", "move_cp"):
+            from scipy.spatial.transform import Rotation
+
+            pose = wire.parse_cartesian_set(payload)
+            x, y, z, w = Rotation.from_matrix(pose[:3, :3]).as_quat()
+            message_type = "geometry_msgs/PoseStamped"
+            message = {"pose": {"position": dict(zip("xyz", pose[:3, 3].tolist())),
+                                "orientation": {"x": x, "y": y, "z": z, "w": w}}}
+        else:
+            raise ValueError(f"RosbridgeTransport cannot send command '{command}'")
+        self._publisher(command, message_type).publish(self._roslibpy.Message(message))
+        self.sent += 1
+
+    def close(self) -> None:
+        for topic in self._subscriptions + list(self._publishers.values()):
+            topic.unsubscribe() if topic in self._subscriptions else topic.unadvertise()
+        self._ros.terminate()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

@@ -1,0 +1,258 @@
+"""The hardware station: contract ports, configuration, start-up, and a closed loop through the
+safety filter against the fake dVRK in a separate process, under each injected fault."""
+import time
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource
+
+from dvrk_drake import kinematics
+from dvrk_drake.hardware.crtk import CrtkArm
+from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
+from dvrk_drake.hardware_station import (ArmConnection, HardwareConfig, default_max_step, load_hardware_config,
+                                         make_hardware_station, start_hardware)
+from dvrk_drake.safety import SafetyConfig, SafetyFilter
+
+CONTRACT_INPUTS = {"psm_position_command": 6, "psm_jaw_command": 1, "ecm_position_command": 4,
+                   "scene_target_position": 3}
+CONTRACT_OUTPUTS = {"psm_position_measured": 6, "psm_jaw_measured": 1, "ecm_position_measured": 4,
+                    "measurement_time": 1, "arm_fault": 1}
+
+
+def _ports(system):
+    inputs = {system.get_input_port(i).get_name(): system.get_input_port(i).size()
+              for i in range(system.num_input_ports())}
+    outputs = {system.get_output_port(i).get_name(): system.get_output_port(i).size()
+               for i in range(system.num_output_ports())}
+    return inputs, outputs
+
+
+def _psm_only(**kwargs):
+    return HardwareConfig(ecm=ArmConnection(name="ECM", port=0, enabled=False), **kwargs)
+
+
+def test_ports_are_exactly_the_contract_and_the_simulated_stations():
+    station = make_hardware_station(HardwareConfig(psm=ArmConnection(name="PSM1", port=0),
+                                                   ecm=ArmConnection(name="ECM", port=0)))
+    try:
+        assert _ports(station) == (CONTRACT_INPUTS, CONTRACT_OUTPUTS)
+        for arm in station.arms.values():
+            assert arm.transport.bind_address == "127.0.0.1"
+    finally:
+        station.close()
+    from dvrk_drake.station import StationConfig, make_station
+
+    assert _ports(make_station(StationConfig())) == (CONTRACT_INPUTS, CONTRACT_OUTPUTS)
+
+
+def test_a_configured_camera_adds_camera_rgb(tmp_path):
+    import cv2
+
+    from dvrk_drake.hardware_station import HardwareCameraConfig
+
+    video = str(tmp_path / "scope.avi")
+    writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
+    for k in range(3):
+        writer.write(np.full((48, 64, 3), 40 * k, np.uint8))
+    writer.release()
+    config = _psm_only(psm=ArmConnection(name="PSM1", port=0),
+                       camera=HardwareCameraConfig(enabled=True, source=video, width=64, height=48))
+    station = make_hardware_station(config)
+    try:
+        inputs, outputs = _ports(station)
+        assert inputs == CONTRACT_INPUTS and set(outputs) == set(CONTRACT_OUTPUTS) | {"camera_rgb"}
+        context = station.CreateDefaultContext()
+        image = station.GetOutputPort("camera_rgb").Eval(context)
+        assert (image.width(), image.height()) == (64, 48)
+    finally:
+        station.close()
+
+
+def test_config_loads_from_yaml_and_rejects_bad_fields(tmp_path):
+    path = tmp_path / "hardware.yaml"
+    path.write_text("psm: {name: PSM2, port: 48055}\necm: {enabled: false}\ncontrol_period: 0.005\n")
+    config = load_hardware_config(path)
+    assert (config.psm.name, config.psm.port, config.ecm.enabled, config.control_period) == ("PSM2", 48055, False, 0.005)
+    assert config.bind_address == "127.0.0.1" and config.ecm.port == 48053
+    with pytest.raises(ValueError, match="unknown"):
+        load_hardware_config(data="psm: {nmae: PSM1}")
+    with pytest.raises(ValueError, match="psm.name"):
+        load_hardware_config(data="psm: {name: ECM}")
+    with pytest.raises(ValueError, match="stale_after"):
+        load_hardware_config(data="stale_after: 0")
+
+
+def test_start_up_times_out_with_a_clear_error_when_no_dvrk_streams():
+    station = make_hardware_station(_psm_only(connect_timeout=0.2, psm=ArmConnection(name="PSM1", port=0)))
+    try:
+        with pytest.raises(TimeoutError, match=r"PSM1 \(client 127\.0\.0\.1:\d+\): no data"):
+            start_hardware(station)
+        builder = DiagramBuilder()
+        builder.AddSystem(station)
+        with pytest.raises(RuntimeError, match="start_hardware"):
+            _fix_unused_inputs(builder, station)
+            Simulator(builder.Build()).Initialize()
+    finally:
+        station.close()
+
+
+class _Goal(LeafSystem):
+    """An aggressive PSM goal: a fast yaw sine plus a far insertion step, so the filter and the
+    station caps must work."""
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareVectorOutputPort("q", 6, self._calc)
+
+    def _calc(self, context, output):
+        t = context.get_time()
+        q = np.array(kinematics.PSM_HOME, dtype=float)
+        q[0] += 0.3 * np.sin(2 * np.pi * 2.0 * t)
+        q[2] = 0.2 if t > 0.2 else q[2]
+        q[3] = 2.0 if t > 0.3 else 0.0
+        output.SetFromVector(q)
+
+
+def _fix_unused_inputs(builder, station, skip=()):
+    for name, size in CONTRACT_INPUTS.items():
+        if name not in skip:
+            source = builder.AddSystem(ConstantVectorSource(np.zeros(size)))
+            builder.Connect(source.get_output_port(), station.GetInputPort(name))
+
+
+def _closed_loop(extra_args, duration=0.6):
+    arm = CrtkArm.socket_streamer("PSM1", port=0)
+    sent, used = [], {}
+    send, measured_jp = arm.transport.send, arm.measured_jp
+
+    def recording_measured_jp():  # the measurement the station bases its next command on
+        used["q"] = measured_jp()[0]
+        return used["q"], 0.0
+
+    def recording_send(command, payload):  # what actually leaves the client
+        if command == "servo_jp":
+            sent.append((np.array(payload["Goal"]), used["q"]))
+        send(command, payload)
+
+    arm.measured_jp = recording_measured_jp
+    arm.transport.send = recording_send
+    fake = FakeDvrkProcess("PSM1", arm.transport.port, extra_args=["--initial", *kinematics.PSM_HOME, *extra_args])
+    station = make_hardware_station(_psm_only(), arms={"psm": arm})
+    try:
+        start_hardware(station)
+        builder = DiagramBuilder()
+        builder.AddSystem(station)
+        safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="psm", control_period=0.01)))
+        goal = builder.AddSystem(_Goal())
+        builder.Connect(goal.get_output_port(), safety.GetInputPort("position_command"))
+        builder.Connect(station.GetOutputPort("psm_position_measured"), safety.GetInputPort("position_measured"))
+        builder.Connect(station.GetOutputPort("measurement_time"), safety.GetInputPort("measurement_time"))
+        builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
+        builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("psm_position_command"))
+        _fix_unused_inputs(builder, station, skip=("psm_position_command",))
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        simulator.set_target_realtime_rate(1.0)
+        simulator.Initialize()
+        simulator.AdvanceTo(duration)
+        context = simulator.get_context()
+        station_context = station.GetMyContextFromRoot(context)
+        result = {
+            "measured": station.GetOutputPort("psm_position_measured").Eval(station_context).copy(),
+            "age": context.get_time() - station.GetOutputPort("measurement_time").Eval(station_context)[0],
+            "fault": station.GetOutputPort("arm_fault").Eval(station_context)[0],
+            "safety": safety.intervention_counts(context), "station": station.interventions["psm"],
+            "client": arm.transport.counters(), "sent": sent,
+        }
+    finally:
+        station.close()
+        result_fake = fake.stop()
+    result["fake"] = result_fake
+    return result
+
+
+def _assert_commands_safe(result):
+    lower, upper = kinematics.PSM_LIMITS
+    cap = default_max_step("PSM")[:6]
+    assert result["sent"], "the station sent nothing"
+    for goal, measured in result["sent"]:
+        assert np.all(goal >= lower) and np.all(goal <= upper)
+        assert np.all(np.abs(goal - measured) <= cap + 1e-12)
+        assert goal[2] >= kinematics.PSM_INSERTION_MIN - 1e-12
+    assert result["fake"]["tracking_faults"] == 0, result["fake"]["fault_reasons"]
+    jump = np.array(result["fake"]["max_servo_jump"])
+    assert np.all(jump < 0.5 * np.array([0.5, 0.5, 0.05, 0.38, 0.38, 0.38])), jump
+
+
+def test_closed_loop_tracks_through_the_safety_filter():
+    result = _closed_loop([])
+    _assert_commands_safe(result)
+    assert result["fault"] == 0.0 and result["fake"]["state"] == "ENABLED"
+    assert 0.0 <= result["age"] < 0.1, "fresh data maps to a recent measurement_time"
+    assert result["safety"]["joint_step"] > 0, "the goal is aggressive enough that the filter limits it"
+    assert result["measured"][2] > kinematics.PSM_HOME[2] + 0.01, "insertion moved toward the 0.2 m goal"
+    assert result["client"]["rejected_total"] == 0
+
+
+@pytest.mark.parametrize("fault, args, reject_reason", [
+    ("drop", ["--drop", 0.3], None),
+    ("delay", ["--delay", 0.03, "--delay-probability", 0.5], "out_of_order"),
+    ("duplicate", ["--duplicate", 0.3], "duplicate"),
+    ("reorder", ["--reorder", 0.3], "out_of_order"),
+    ("malformed", ["--malformed", 0.2], "malformed"),
+])
+def test_injected_stream_faults_never_make_the_client_unsafe(fault, args, reject_reason):
+    result = _closed_loop(args + ["--seed", 3])
+    _assert_commands_safe(result)
+    assert result["fake"]["state"] == "ENABLED"
+    if reject_reason:
+        assert result["client"]["rejected"].get(reject_reason, 0) > 0, result["client"]
+    if fault == "drop":
+        assert result["fake"]["stats"]["injected_drop"] > 0
+
+
+def test_forced_fault_stops_the_command_stream():
+    result = _closed_loop(["--fault-after", 0.4], duration=0.8)
+    assert result["fake"]["state"] == "FAULT" and result["fake"]["tracking_faults"] == 0
+    assert result["fault"] == 1.0
+    assert result["safety"]["fault"] > 0 and result["station"]["held_not_ready"] > 0
+    _assert_commands_safe(result)
+
+
+def test_reset_helpers_move_the_real_arm_and_reload_the_context():
+    from pydrake.geometry import Meshcat
+
+    arm = CrtkArm.socket_streamer("PSM1", port=0)
+    fake = FakeDvrkProcess("PSM1", arm.transport.port, extra_args=["--initial", *kinematics.PSM_HOME])
+    station = make_hardware_station(_psm_only(), meshcat=Meshcat(port=0), arms={"psm": arm})
+    try:
+        assert station.X_W_psm_rcm.translation().shape == (3,) and station.camera_model.width == 640
+        start_hardware(station)
+        builder = DiagramBuilder()
+        builder.AddSystem(station)
+        _fix_unused_inputs(builder, station)
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        simulator.Initialize()
+        target = np.array([0.1, -0.05, 0.13, 0.2, 0.1, 0.0])
+        station.set_arm_positions(simulator.get_mutable_context(), psm_q=target, jaw=0.4, timeout=3.0)
+        station_context = station.GetMyContextFromRoot(simulator.get_context())
+        np.testing.assert_allclose(station.GetOutputPort("psm_position_measured").Eval(station_context), target,
+                                   atol=1e-12)
+        assert station.GetOutputPort("psm_jaw_measured").Eval(station_context)[0] == pytest.approx(0.4)
+        assert np.all(np.isnan(station.GetOutputPort("ecm_position_measured").Eval(station_context)))
+        # The Meshcat copy of the plant shows the measured joints.
+        mapper = station.GetSubsystemByName("measured_to_plant_positions")
+        positions = mapper.get_output_port().Eval(mapper.GetMyContextFromRoot(simulator.get_context()))
+        M, b = station.dvrk.command_to_positions()
+        np.testing.assert_allclose(positions, M @ np.concatenate([target, [0.4], kinematics.ECM_HOME]) + b, atol=1e-9)
+        with pytest.raises(ValueError, match="ECM is not enabled"):
+            station.set_arm_positions(simulator.get_mutable_context(), ecm_q=kinematics.ECM_HOME)
+        with pytest.raises(ValueError, match="psm_q"):
+            station.set_arm_positions(simulator.get_mutable_context(), psm_q=[0, 0, 0.5, 0, 0, 0])
+    finally:
+        station.close()
+        summary = fake.stop()
+    assert summary["tracking_faults"] == 0

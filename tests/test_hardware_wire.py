@@ -1,0 +1,240 @@
+"""sawSocketStreamer wire format and the client transport's validation, on real loopback UDP."""
+import json
+import socket
+
+import numpy as np
+import pytest
+
+from dvrk_drake.hardware import wire
+from dvrk_drake.hardware.crtk import CrtkArm, read_commands, PSM_KIND
+from dvrk_drake.hardware.transport import SocketStreamerTransport
+
+
+def _joint(position, ts, **kw):
+    return wire.encode("measured_js", wire.joint_state_payload(position, ts, **kw))
+
+
+def test_datagrams_are_compact_one_key_objects_and_round_trip():
+    data = _joint([0.1, -0.2, 0.12, 0.0, 0.3, -0.4], 2.5, names=("yaw",) * 6)
+    assert b" " not in data and len(data) <= wire.MAX_DATAGRAM_BYTES
+    command, payload = wire.decode(data)
+    assert command == "measured_js" and set(json.loads(data)) == {"measured_js"}
+    state = wire.parse_joint_state(payload, 6)
+    np.testing.assert_allclose(state.position, [0.1, -0.2, 0.12, 0.0, 0.3, -0.4])
+    assert state.timestamp == 2.5 and state.valid
+    pose = np.eye(4)
+    pose[:3, 3] = [0.01, 0.02, -0.1]
+    command, payload = wire.decode(wire.encode("measured_cp", wire.cartesian_get_payload(
+        pose, 3.0, moving_frame="PSM1", reference_frame="PSM1_base")))
+    assert payload["Position"]["Rotation"] == [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]  # row-major
+    np.testing.assert_allclose(wire.parse_cartesian_get(payload).pose, pose)
+    assert wire.decode(wire.encode("hold", "")) == ("hold", "")
+    assert wire.parse_joint_set(wire.decode(wire.encode("servo_jp", wire.joint_set_payload([1, 2, 3, 4])))[1],
+                                4).tolist() == [1, 2, 3, 4]
+
+
+@pytest.mark.parametrize("data, reason", [
+    (b'{"measured_js": {"Position": [0.1', "malformed"),
+    (b"\xff\xfe\x00garbage", "malformed"),
+    (b'["measured_js"]', "malformed"),
+    (b'{"measured_js": {}, "setpoint_js": {}}', "malformed"),
+    (b'{"measured_js":{"Position":[NaN,0,0,0,0,0],"Timestamp":1.0,"Valid":true}}', "nan"),
+    (b'{"measured_js":{"Position":[Infinity,0,0,0,0,0],"Timestamp":1.0,"Valid":true}}', "nan"),
+    (b'{"measured_js":' + b' ' * 1100 + b'""}', "oversized"),
+])
+def test_decode_rejects_bad_datagrams_with_a_reason(data, reason):
+    with pytest.raises(wire.WireError) as error:
+        command, payload = wire.decode(data)
+        wire.parse_joint_state(payload, 6)
+    assert error.value.reason == reason
+
+
+@pytest.mark.parametrize("payload, reason", [
+    ({"Position": [0.0] * 5, "Timestamp": 1.0, "Valid": True}, "length"),
+    ({"Position": "abc", "Timestamp": 1.0, "Valid": True}, "type"),
+    ({"Position": [0.0] * 6, "Timestamp": "1", "Valid": True}, "type"),
+    ({"Position": [0.0] * 6, "Timestamp": 1.0, "Valid": 1}, "type"),
+    ({"Position": [True] * 6, "Timestamp": 1.0, "Valid": True}, "type"),
+    ({"Position": [0.0] * 6, "Timestamp": -1.0, "Valid": True}, "range"),
+    ({"Position": [0.0] * 6, "Surprise": 1}, "unknown_field"),
+    ({"Timestamp": 1.0}, "missing_field"),
+])
+def test_joint_state_payload_is_validated_strictly(payload, reason):
+    with pytest.raises(wire.WireError) as error:
+        wire.parse_joint_state(payload, 6)
+    assert error.value.reason == reason
+
+
+def test_encode_refuses_oversized_and_non_finite_commands():
+    with pytest.raises(ValueError, match="1024"):
+        wire.encode("servo_jp", wire.joint_set_payload(np.zeros(200) + 0.123456789))
+    with pytest.raises(ValueError, match="finite"):
+        wire.joint_set_payload([0.0, np.nan])
+    with pytest.raises(wire.WireError):
+        wire.parse_state_command("explode")
+    rotation_not_orthonormal = {"Goal": {"Rotation": [[2, 0, 0], [0, 1, 0], [0, 0, 1]], "Translation": [0, 0, 0]}}
+    with pytest.raises(wire.WireError, match="orthonormal"):
+        wire.parse_cartesian_set(rotation_not_orthonormal)
+
+
+def test_client_counts_bad_udp_datagrams_and_keeps_the_latest_good_value():
+    """A raw UDP sender plays a hostile streamer: every bad datagram is counted, none crashes the
+    receive thread, out-of-order samples never replace newer ones."""
+    with SocketStreamerTransport(read_commands(PSM_KIND), port=0) as transport:
+        assert transport.bind_address == "127.0.0.1"
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sender.bind(("127.0.0.1", 0))
+        target = ("127.0.0.1", transport.port)
+        good = [0.1, 0.2, 0.12, 0.0, 0.0, 0.0]
+        datagrams = [
+            _joint(good, 5.0),                                   # accepted
+            b'{"measured_js": {"Position": [0.1',                # malformed
+            b'{"measured_js":' + b'[' + b'0.0,' * 400 + b'0.0]}',  # oversized (> 1024)
+            b'{"no_such_command": ""}',                          # unknown command
+            _joint([9.0] * 5, 6.0),                              # wrong length
+            b'{"measured_js":{"Position":[NaN,0,0,0,0,0],"Timestamp":7.0,"Valid":true}}',
+            _joint([0.3] * 6, 4.0),                              # out of order (older than 5.0)
+            _joint(good, 5.0),                                   # duplicate timestamp
+            b'{"measured_js":{"Position":[0,0,0,0,0,0],"Timestamp":8.0,"Valid":true,"Extra":1}}',
+        ]
+        for data in datagrams:
+            sender.sendto(data, target)
+        assert transport.wait_until(lambda: transport.counters()["rejected_total"] >= 8, 2.0), transport.counters()
+        counters = transport.counters()["rejected"]
+        assert counters == {"malformed": 1, "oversized": 1, "unknown_command": 1, "length": 1, "nan": 1,
+                            "out_of_order": 1, "duplicate": 1, "unknown_field": 1}
+        sample = transport.latest("measured_js")
+        np.testing.assert_allclose(sample.value.position, good)
+        assert sample.timestamp == 5.0
+        # The thread is alive: a newer sample still gets through, and replies go to the sender.
+        sender.sendto(_joint([0.2] * 6, 9.0), target)
+        assert transport.wait_until(lambda: transport.latest("measured_js").timestamp == 9.0, 2.0)
+        assert transport.peer == sender.getsockname()
+        transport.send("hold", "")
+        sender.settimeout(1.0)
+        assert sender.recvfrom(2048)[0] == b'{"hold":""}'
+        sender.close()
+
+
+def test_crtk_reads_report_invalid_as_zero_timestamp():
+    with SocketStreamerTransport(read_commands(PSM_KIND), port=0) as transport:
+        arm = CrtkArm(transport, "PSM1")
+        assert arm.measured_jp() == (None, 0.0) and arm.measured_cp() == (None, 0.0)
+        invalid = wire.encode("measured_cp", wire.cartesian_get_payload(
+            np.eye(4), 0.0, moving_frame="PSM1", reference_frame="PSM1_base", valid=False))
+        assert transport.handle_datagram(invalid)
+        pose, ts = arm.measured_cp()
+        assert ts == 0.0 and pose.shape == (4, 4)
+        with pytest.raises(ConnectionError, match="no datagram received"):
+            arm.servo_jp(np.zeros(6))
+        with pytest.raises(ValueError, match="6 entries"):
+            arm.servo_jp(np.zeros(5))
+
+
+def test_nothing_binds_beyond_loopback_by_default():
+    from dvrk_drake.hardware.fake_dvrk import FakeDvrk, FakeDvrkConfig
+    from dvrk_drake.hardware_station import HardwareConfig
+
+    assert HardwareConfig().bind_address == "127.0.0.1"
+    arm = CrtkArm.socket_streamer("ECM", port=0)
+    fake = FakeDvrk(FakeDvrkConfig(arm="ECM", client_port=arm.transport.port))
+    try:
+        assert arm.transport.bind_address == "127.0.0.1"
+        assert fake.address[0] == "127.0.0.1"
+        # The kernel's own table: no UDP socket of ours on a non-loopback address.
+        ports = {arm.transport.port, fake.address[1]}
+        with open("/proc/net/udp") as table:
+            rows = [line.split() for line in table.readlines()[1:]]
+        ours = [row[1] for row in rows if int(row[1].split(":")[1], 16) in ports]
+        assert ours and all(address.split(":")[0] == "0100007F" for address in ours), ours
+    finally:
+        fake._socket.close()
+        arm.close()
+
+
+def test_rosbridge_transport_names_the_ros_extra_when_roslibpy_is_missing(monkeypatch):
+    import builtins
+
+    from dvrk_drake.hardware.transport import RosbridgeTransport
+
+    real_import = builtins.__import__
+
+    def no_roslibpy(name, *args, **kwargs):
+        if name == "roslibpy":
+            raise ImportError("No module named 'roslibpy'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_roslibpy)
+    with pytest.raises(ImportError, match=r"'ros' extra"):
+        RosbridgeTransport(read_commands(PSM_KIND), arm_name="PSM1")
+
+
+class _FakeRoslibpy:
+    """Stands in for roslibpy (not installed): records topics, lets the test deliver messages."""
+
+    class Ros:
+        def __init__(self, host, port):
+            self.address = (host, port)
+            self.running = False
+
+        def run(self, timeout):
+            self.running = True
+
+        def terminate(self):
+            self.running = False
+
+    class Message(dict):
+        pass
+
+    topics = {}
+
+    class Topic:
+        def __init__(self, ros, name, message_type):
+            self.name, self.message_type, self.published, self.callback = name, message_type, [], None
+            _FakeRoslibpy.topics[name] = self
+
+        def subscribe(self, callback):
+            self.callback = callback
+
+        def unsubscribe(self):
+            self.callback = None
+
+        def publish(self, message):
+            self.published.append(dict(message))
+
+        def unadvertise(self):
+            pass
+
+
+def test_rosbridge_transport_converts_crtk_topics(monkeypatch):
+    import sys
+
+    from dvrk_drake.hardware.transport import RosbridgeTransport
+
+    monkeypatch.setitem(sys.modules, "roslibpy", _FakeRoslibpy)
+    _FakeRoslibpy.topics.clear()
+    transport = RosbridgeTransport(read_commands(PSM_KIND), arm_name="PSM1")
+    arm = CrtkArm(transport, "PSM1")
+    topics = _FakeRoslibpy.topics
+    assert topics["/PSM1/measured_js"].message_type == "sensor_msgs/JointState"
+    topics["/PSM1/measured_js"].callback({"header": {"stamp": {"secs": 12, "nsecs": 500000000}},
+                                          "position": [0.1, 0.2, 0.12, 0.0, 0.0, 0.0], "velocity": [], "effort": []})
+    q, ts = arm.measured_jp()
+    assert ts == 12.5 and q.tolist() == [0.1, 0.2, 0.12, 0.0, 0.0, 0.0]
+    topics["/PSM1/measured_js"].callback({"header": {"stamp": {"sec": 13, "nanosec": 0}}, "position": [0.0] * 5})
+    assert transport.counters()["rejected"] == {"length": 1}
+    half = np.sqrt(0.5)
+    topics["/PSM1/measured_cp"].callback({"header": {"stamp": {"sec": 13, "nanosec": 0}, "frame_id": "PSM1_base"},
+                                          "pose": {"position": {"x": 0.01, "y": 0.0, "z": -0.1},
+                                                   "orientation": {"x": 0.0, "y": 0.0, "z": half, "w": half}}})
+    pose, ts = arm.measured_cp()
+    np.testing.assert_allclose(pose[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+    topics["/PSM1/operating_state"].callback({"header": {}, "state": "ENABLED", "is_homed": True, "is_busy": False})
+    assert arm.is_enabled() and arm.is_homed()
+    arm.servo_jp([0.0, 0.0, 0.12, 0.0, 0.0, 0.0])
+    arm.state_command("home")
+    arm.hold()
+    assert topics["/PSM1/servo_jp"].published == [{"position": [0.0, 0.0, 0.12, 0.0, 0.0, 0.0]}]
+    assert topics["/PSM1/state_command"].published == [{"string": "home"}]
+    assert topics["/PSM1/hold"].message_type == "std_msgs/Empty"
+    transport.close()
