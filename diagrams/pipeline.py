@@ -1,0 +1,120 @@
+"""The method's pipeline as library calls: ADL data → pretrained modules → online adaptation on a task.
+
+`dvrk-sf pretrain`, `adapt`, `demo`, `compare` and `ablate` are thin layers over these functions.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import pathlib
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from sf_policy.adl import ADL_SETS, Representation, load_adl, make_transitions
+from sf_policy.pretrain import PretrainConfig, group_transitions, pretrain
+
+TASKS = ("psm-reach", "ecm-static", "ecm-active")
+
+
+def resolve_skills(text, available) -> list[str]:
+    """A named ADL set (`ours`, `set1-text`, …) or comma-separated activity names, checked against `available`."""
+    if isinstance(text, (list, tuple)):
+        skills = [str(s) for s in text]
+    elif text in ADL_SETS:
+        skills = list(ADL_SETS[text])
+    else:
+        skills = [s.strip() for s in str(text).split(",") if s.strip()]
+    if not skills:
+        raise ValueError(f"skills: expected activity names or a set name ({', '.join(ADL_SETS)}), got {text!r}")
+    unknown = [s for s in skills if s not in available]
+    if unknown:
+        raise ValueError(f"skills: unknown activities {unknown}; available: {', '.join(sorted(available))}")
+    return skills
+
+
+@dataclass(frozen=True)
+class PretrainRequest:
+    """Everything that decides a pretrained checkpoint (so equal requests can share one file)."""
+    task: str
+    skills: tuple
+    adl: str = "builtin"
+    steps: int = 3000
+    seed: int = 0
+    grouping: str = "modular"
+    augment: int = 2
+    builtin_trials: int | None = None
+    feature_dim: int = PretrainConfig.feature_dim
+
+    def key(self) -> str:
+        payload = json.dumps({f.name: getattr(self, f.name) for f in fields(self)}, sort_keys=True, default=list)
+        return hashlib.sha1(payload.encode()).hexdigest()[:12]
+
+
+def task_spec_for(task: str):
+    if task not in TASKS:
+        raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
+    from diagrams.tasks import task_spec
+
+    return task_spec(task)
+
+
+def module_transitions(request: PretrainRequest, spec=None, dataset=None):
+    """(representation, {module name: Transitions in Z}) for `request`."""
+    spec = spec or task_spec_for(request.task)
+    dataset = dataset or load_adl(request.adl, seed=request.seed, trials_per_activity=request.builtin_trials)
+    skills = resolve_skills(list(request.skills), dataset.activities())
+    trials = [t for s in skills for t in dataset.trials(s)]
+    representation = Representation().fit(trials, spec)
+    rng = np.random.default_rng(request.seed)
+    by_activity = {}
+    for skill in skills:
+        transitions = make_transitions(dataset.trials(skill), spec, representation, rng,
+                                       augment_copies=request.augment)
+        if len(transitions) == 0:
+            raise ValueError(f"skills: activity {skill!r} of {request.adl} gives no transitions")
+        by_activity[skill] = transitions
+    return representation, group_transitions(by_activity, request.grouping), dataset
+
+
+def pretrain_checkpoint(request: PretrainRequest, out_path, resume: bool = True, progress: bool = False,
+                        dataset=None):
+    """Pretrain the modules of `request` into `out_path` (resuming a partial file); returns the PretrainResult."""
+    spec = task_spec_for(request.task)
+    representation, modules, dataset = module_transitions(request, spec, dataset)
+    config = PretrainConfig(steps=request.steps, seed=request.seed, feature_dim=request.feature_dim)
+    progress_bar = None
+    if progress:
+        from tqdm import tqdm
+
+        progress_bar = lambda **kw: tqdm(dynamic_ncols=True, **kw)  # noqa: E731
+    extra = {"adl": request.adl, "skills": list(request.skills), "task": spec.name, "grouping": request.grouping,
+             "augment": request.augment, "builtin_trials": request.builtin_trials}
+    return pretrain(modules, config, out_path=out_path, resume=resume, representation=representation.to_dict(),
+                    task_spec={f.name: getattr(spec, f.name) for f in fields(spec)}, extra_config=extra,
+                    progress_bar=progress_bar)
+
+
+def cached_checkpoint(request: PretrainRequest, cache_dir, progress: bool = False, dataset=None) -> pathlib.Path:
+    """The checkpoint for `request` in `cache_dir`, pretrained there first if it is not complete yet."""
+    from sf_policy.checkpoint import load_checkpoint
+
+    path = pathlib.Path(cache_dir) / f"sf-{request.task}-{request.key()}.pt"
+    if path.exists():
+        checkpoint = load_checkpoint(path)
+        if checkpoint.complete and checkpoint.step >= request.steps:
+            return path
+    pretrain_checkpoint(request, path, resume=True, progress=progress, dataset=dataset)
+    return path
+
+
+def make_env(task: str, mode: str = "kinematic", vision: str = "analytic", meshcat=None):
+    from diagrams.envs import DvrkTaskEnv
+
+    return DvrkTaskEnv(task=task, mode=mode, vision=None if task == "psm-reach" else vision, meshcat=meshcat)
+
+
+def make_sf_agent(checkpoint_path, task_spec, seed: int = 0, config=None):
+    from sf_policy.agents import SFGPIAgent
+
+    return SFGPIAgent(str(checkpoint_path), task_spec=task_spec, config=config, seed=seed)

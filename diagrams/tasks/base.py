@@ -1,0 +1,93 @@
+"""What the three simulated tasks share: a built Diagram, its Simulator, snapshot reset and stepping.
+
+A task Diagram exports one input, ``action`` (the policy's action, robot units per step), and the
+task system's outputs ``observation``, ``reward`` and ``task_signals``. Every controller in it (IK or
+joint increments, safety filter, task system) acts at ticks of the control period; between ticks only
+C++ systems (plant, saturation, gains) run.
+
+Reset restores a snapshot of the freshly built context, sets joint positions and scene poses, and
+re-initialises the simulator (drake-notes.md section 3), so nothing is rebuilt between episodes.
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from dvrk_drake.station import Station
+from diagrams.tasks.systems import SIGNAL_FIELDS
+
+
+class SimTask:
+    """Base class: subclasses build the diagram in `_build(builder)` and draw a reset in `_reset(rng)`."""
+
+    name: str = ""
+
+    def __init__(self, config, spec, meshcat=None):
+        self.config = config
+        self.spec = spec
+        self.meshcat = meshcat
+        builder = DiagramBuilder()
+        self._build(builder)
+        self.diagram = builder.Build()
+        self.diagram.set_name(f"{self.name}_task")
+        self.simulator = Simulator(self.diagram)
+        self.context = self.simulator.get_mutable_context()
+        self._snapshot = self.context.Clone()
+        self._action_port = self.diagram.GetInputPort("action")
+        self._signals_port = self.diagram.GetOutputPort("task_signals")
+        self._observation_dim = spec.observation_dim
+        self._signal_index = {field: spec.observation_dim + i for i, field in enumerate(SIGNAL_FIELDS)}
+        self.steps = 0
+
+    # subclasses ---------------------------------------------------------------------------------
+    station: Station
+
+    def _build(self, builder):
+        raise NotImplementedError
+
+    def _reset(self, rng: np.random.Generator) -> None:
+        raise NotImplementedError
+
+    def _extra_info(self) -> dict:
+        return {}
+
+    # running ------------------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
+        """New episode drawn from `rng`; returns (observation, info)."""
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng: expected a numpy Generator, got {type(rng).__name__}")
+        self.context.SetTimeStateAndParametersFrom(self._snapshot)
+        self._action_port.FixValue(self.context, np.zeros(self.spec.action_dim))
+        self._reset(rng)
+        self.simulator.Initialize()
+        self.steps = 0
+        signals = self.signals()
+        return signals[:self._observation_dim].copy(), self.info_from(signals)
+
+    def step(self, action: np.ndarray) -> np.ndarray:
+        """Apply `action` (already within bounds) for one control period; returns the task signals."""
+        self._action_port.FixValue(self.context, action)
+        self.simulator.AdvanceTo(self.context.get_time() + self.config.control_period)
+        self.steps += 1
+        return self.signals()
+
+    def signals(self) -> np.ndarray:
+        """[observation..., reward, distance, success, in_view] at the current time."""
+        return np.array(self._signals_port.Eval(self.context), dtype=float)
+
+    def observation(self, signals=None) -> np.ndarray:
+        signals = self.signals() if signals is None else signals
+        return signals[:self._observation_dim].copy()
+
+    def reward(self, signals) -> float:
+        return float(signals[self._signal_index["reward"]])
+
+    def info_from(self, signals) -> dict:
+        info = {"success": bool(signals[self._signal_index["success"]] > 0.5),
+                "distance": float(signals[self._signal_index["distance"]])}
+        info.update(self._extra_info())
+        return info
+
+    def in_view(self, signals) -> bool:
+        return bool(signals[self._signal_index["in_view"]] > 0.5)

@@ -1,0 +1,134 @@
+"""Typed configuration of the three simulated tasks; every default lives here.
+
+Geometry comes from the station's defaults (dvrk_drake.plant): the PSM reaches over SurRoL's tray pad,
+the ECM looks down at the table in front of it from about 0.15 m.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dvrk_drake.camera import CameraConfig
+from dvrk_drake.vision import VisionConfig
+
+TASK_NAMES = ("psm-reach", "ecm-static", "ecm-active")
+MODES = ("kinematic", "multibody")
+VISIONS = ("analytic", "rendered")
+
+# Per-step bounds from the dVRK speed limits (dvrk-kinematics.md section 7):
+# PSM: the safety filter caps the control point at 0.1 m/s [sugg], i.e. 5 mm per half-period tick (it
+# ticks twice a period, see psm_reach.py); 2.5 mm per axis keeps even a diagonal step (4.3 mm) inside one
+# tick's cap, so no step is split (delayed). That is 25 mm/s per axis, 43 mm/s diagonally.
+# ECM: 0.25 rad/s (SurRoL's effective 0.025 rad per 0.1 s step), under the ECM's 30 deg/s = 0.52 rad/s.
+PSM_STEP_BOUND = 0.0025     # m per step per axis
+ECM_STEP_BOUND = 0.025      # rad per step, yaw and pitch
+CONTROL_PERIOD = 0.1        # s per environment step
+
+
+@dataclass
+class PsmReachConfig:
+    """PSM Reaching Gauze (paper C.2): put the jaw tip 5 mm above a gauze placed at random on the tray pad."""
+
+    mode: str = "kinematic"
+    control_period: float = CONTROL_PERIOD
+    step_bound: float = PSM_STEP_BOUND
+    max_episode_steps: int = 300
+    success_threshold: float = 0.005          # m (paper C.2; the real protocol uses 0.003)
+    terminate_on_success: bool = True
+    goal_height: float = 0.005                # m above the gauze centre (SurRoL's 5 mm)
+    gauze_margin: float = 0.005               # m kept between the gauze and the pad edge
+    # Jaw-tip start (world, m): above the pad centre, 58 mm above the goal height like SurRoL's NeedleReach.
+    start_tip_xyz: tuple = (0.55, 0.0, 0.745)
+    start_noise: float = 0.005                # m, uniform per axis around the start
+    tool_yaw: float = 0.0                     # rad; jaw frame = Rx(pi) Rz(tool_yaw): pointing straight down
+    state_scale: float = 0.07                 # m; about the mean start distance to the goal
+    time_step: float = 0.01                   # s, multibody plant step (SAP, implicit PD: 10 steps per control period) [sugg]
+    # The ECM camera looks at the tray; enabled only for rgb_array rendering (the task needs no image).
+    camera: CameraConfig = field(default_factory=lambda: CameraConfig(width=320, height=240))
+
+    def validate(self) -> None:
+        _check_common(self, "PsmReachConfig")
+        self.camera.validate()
+        for name in ("goal_height", "gauze_margin", "start_noise"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"PsmReachConfig.{name}: expected a non-negative length (m), got {getattr(self, name)!r}")
+        start = np.asarray(self.start_tip_xyz, dtype=float)
+        if start.shape != (3,) or not np.all(np.isfinite(start)):
+            raise ValueError(f"PsmReachConfig.start_tip_xyz: expected 3 finite numbers, got {self.start_tip_xyz!r}")
+
+
+@dataclass
+class EcmTrackConfig:
+    """ECM Localizing Static Cube (moving=False) and Tracking Moving Cube (moving=True), paper C.2."""
+
+    mode: str = "kinematic"
+    vision: str = "analytic"                  # 'analytic' (camera model) | 'rendered' (VTK + OpenCV)
+    moving: bool = False
+    control_period: float = CONTROL_PERIOD
+    step_bound: float = ECM_STEP_BOUND
+    max_episode_steps: int = 150
+    success_threshold: float = 10.0           # px, in the image of `camera` (640x480 by default)
+    terminate_on_success: bool = True
+    history: int = 3                          # frames in the observation (paper C.2; DESIGN.md)
+    camera: CameraConfig = field(default_factory=CameraConfig)  # rendered when vision is 'rendered' or enabled
+    vision_config: VisionConfig = field(default_factory=VisionConfig)
+    start_ecm_q: tuple = (0.0, 0.0, 0.12, 0.0)  # yaw, pitch, insertion, roll: the station's home
+    park_psm_q: tuple = (0.9, -0.6, 0.02, 0.0, 0.0, 0.0)  # PSM kept out of the camera's view
+    distractor_count: int = 6                 # green, yellow, blue, orange, purple, cyan
+    distractor_min_distance: float = 0.03     # m between cube centres, so the 12 mm cubes do not hide each other in the start view
+    # Target placement: uniform on the table in the central `placement_fraction` of the start view.
+    placement_fraction: float = 0.7
+    # Moving target: closed path (surgical-tasks.md 5.1) inside the central `path_fraction` of the view.
+    path_fraction: float = 0.6
+    path_points: int = 2000
+    points_per_step: int = 2                  # "the cube advances twice" per environment step
+    state_scale: float = 100.0                # px; about the mean start error at 640x480
+    time_step: float = 0.01                   # s, multibody plant step (SAP, implicit PD: 10 steps per control period) [sugg]
+
+    def validate(self) -> None:
+        _check_common(self, "EcmTrackConfig")
+        if self.vision not in VISIONS:
+            raise ValueError(f"EcmTrackConfig.vision: expected one of {VISIONS}, got {self.vision!r}")
+        if not 1 <= int(self.history) <= 3:
+            raise ValueError(f"EcmTrackConfig.history: expected 1..3 frames, got {self.history!r}")
+        for name in ("placement_fraction", "path_fraction"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"EcmTrackConfig.{name}: expected a fraction in (0, 1], got {getattr(self, name)!r}")
+        if int(self.path_points) < 16:
+            raise ValueError(f"EcmTrackConfig.path_points: expected >= 16, got {self.path_points!r}")
+        if int(self.points_per_step) < 0:
+            raise ValueError(f"EcmTrackConfig.points_per_step: expected >= 0, got {self.points_per_step!r}")
+        if int(self.distractor_count) < 0:
+            raise ValueError(f"EcmTrackConfig.distractor_count: expected >= 0, got {self.distractor_count!r}")
+        for name, n in (("start_ecm_q", 4), ("park_psm_q", 6)):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != (n,) or not np.all(np.isfinite(value)):
+                raise ValueError(f"EcmTrackConfig.{name}: expected {n} finite joint values, got {getattr(self, name)!r}")
+        self.camera.validate()
+        self.vision_config.validate()
+
+
+def _check_common(config, what: str) -> None:
+    if config.mode not in MODES:
+        raise ValueError(f"{what}.mode: expected one of {MODES}, got {config.mode!r}")
+    for name in ("control_period", "step_bound", "success_threshold", "state_scale", "time_step"):
+        value = getattr(config, name)
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{what}.{name}: expected a positive number, got {value!r}")
+    if int(config.max_episode_steps) < 1:
+        raise ValueError(f"{what}.max_episode_steps: expected >= 1, got {config.max_episode_steps!r}")
+    if config.time_step > config.control_period:
+        raise ValueError(f"{what}.time_step: {config.time_step} s is longer than control_period {config.control_period} s")
+
+
+def default_config(name: str):
+    """The paper's configuration of task `name` (C.2)."""
+    if name == "psm-reach":
+        return PsmReachConfig()
+    if name == "ecm-static":
+        return EcmTrackConfig()
+    if name == "ecm-active":
+        return EcmTrackConfig(moving=True, max_episode_steps=800, success_threshold=25.0,
+                              terminate_on_success=False)
+    raise ValueError(f"task name: expected one of {TASK_NAMES}, got {name!r}")

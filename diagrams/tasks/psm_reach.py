@@ -1,0 +1,131 @@
+"""PSM Reaching Gauze (paper C.2) as a Drake Diagram.
+
+    action (3, m, world) -> Saturation -> PsmCartesianIK (Pinocchio DLS, jaw orientation held)
+      -> SafetyFilter(psm) -> station.psm_position_command
+    station.psm_position_measured -> PsmReachTaskSystem -> observation (tip - goal), reward, signals
+    task.target_position (gauze) -> station.scene_target_position;  ECM held at home, jaw closed.
+
+Timing within one control period P (no step of delay between an action and its effect): the IK ticks
+at 0 with the new action; the safety filter ticks at 0 and P/2 (period P/2; its per-tick caps scale
+with its period, so the speed limits are unchanged) and takes the IK's new command at P/2; the
+kinematic station samples at 3P/4, so the observation at the end of the step shows the action's effect.
+(A same-instant tick of IK and filter would read the IK's previous command: a one-step delay.)
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.primitives import ConstantVectorSource, Saturation
+
+from dvrk_drake import kinematics, urdf_builder
+from dvrk_drake.ik import IkConfig, PsmCartesianIK
+from dvrk_drake.plant import PlantConfig, SceneConfig
+from dvrk_drake.safety import SafetyConfig, SafetyFilter
+from dvrk_drake.station import StationConfig, make_station
+from diagrams.tasks.base import SimTask
+from diagrams.tasks.config import PsmReachConfig
+from diagrams.tasks.spec import task_spec
+from diagrams.tasks.systems import PsmReachTaskSystem
+
+# Pad of SurRoL's tray_pad (surgical-tasks.md section 4): 0.101 x 0.170 m, centred on the tray.
+PAD_SIZE_XY = (0.101, 0.170)
+# Kinematic station: sample the held commands at this fraction of the period (after the filter's P/2 tick).
+KINEMATIC_SAMPLE_OFFSET = 0.75
+
+
+class PsmReachTask(SimTask):
+    name = "psm-reach"
+
+    def __init__(self, config: PsmReachConfig | None = None, meshcat=None):
+        config = config or PsmReachConfig()
+        config.validate()
+        super().__init__(config, task_spec(self.name, config), meshcat)
+
+    def _build(self, builder):
+        c = self.config
+        scene = SceneConfig(target="gauze", include_tray=True)
+        self.plant_config = PlantConfig(time_step=c.time_step, scene=scene)
+        self.jaw_rotation_W = (RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix()
+                               @ RollPitchYaw(0.0, 0.0, c.tool_yaw).ToRotationMatrix())
+        X_W_psm_rcm = self.plant_config.psm_mount.transform("PlantConfig.psm_mount")
+        self.X_W_psm_rcm = X_W_psm_rcm
+        start_q = self.start_joints(np.asarray(c.start_tip_xyz, float))
+        station_config = StationConfig(mode=c.mode, control_period=c.control_period, plant=self.plant_config,
+                                       sample_offset=KINEMATIC_SAMPLE_OFFSET, psm_initial=list(start_q),
+                                       camera=c.camera)
+        station = builder.AddSystem(make_station(station_config, self.meshcat))
+        self.station = station
+
+        bound = np.full(3, c.step_bound)
+        clip = builder.AddSystem(Saturation(-bound, bound))
+        clip.set_name("action_bound")
+        ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=c.control_period, increment_frame="world",
+                                                       point="jaw_tip"),
+                                              X_W_rcm=station.X_W_psm_rcm))
+        ik.set_name("psm_ik")  # latches the start joints (and so the jaw orientation) at Initialize
+        self.ik = ik
+        # The kinematic station measures once per period: a measurement up to one period old is fresh.
+        safety = builder.AddSystem(SafetyFilter(SafetyConfig(
+            arm="psm", control_period=0.5 * c.control_period,
+            measurement_timeout=max(c.control_period, SafetyConfig.measurement_timeout))))
+        safety.set_name("psm_safety")
+        self.safety = safety
+        builder.ExportInput(clip.get_input_port(), "action")
+        builder.Connect(clip.get_output_port(), ik.GetInputPort("cartesian_increment"))
+        builder.Connect(station.GetOutputPort("psm_position_measured"), ik.GetInputPort("psm_position_measured"))
+        builder.Connect(ik.GetOutputPort("psm_position_command"), safety.GetInputPort("position_command"))
+        builder.Connect(station.GetOutputPort("psm_position_measured"), safety.GetInputPort("position_measured"))
+        builder.Connect(station.GetOutputPort("measurement_time"), safety.GetInputPort("measurement_time"))
+        builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
+        builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("psm_position_command"))
+        jaw = builder.AddSystem(ConstantVectorSource([0.0]))
+        jaw.set_name("jaw_closed")
+        builder.Connect(jaw.get_output_port(), station.GetInputPort("psm_jaw_command"))
+        ecm = builder.AddSystem(ConstantVectorSource(np.asarray(kinematics.ECM_HOME, float)))
+        ecm.set_name("ecm_home")
+        builder.Connect(ecm.get_output_port(), station.GetInputPort("ecm_position_command"))
+
+        task = builder.AddSystem(PsmReachTaskSystem(station.X_W_psm_rcm, c.success_threshold))
+        task.set_name("psm_reach_task")
+        self.task_system = task
+        builder.Connect(station.GetOutputPort("psm_position_measured"), task.GetInputPort("psm_position_measured"))
+        builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
+        for name in ("observation", "reward", "task_signals"):
+            builder.ExportOutput(task.GetOutputPort(name), name)
+
+        # Where the gauze centre may be: the pad, shrunk by the gauze's half size and the margin.
+        half_gauze = 0.5 * np.asarray(urdf_builder.GAUZE_SIZE[:2])
+        half_range = 0.5 * np.asarray(PAD_SIZE_XY) - half_gauze - c.gauze_margin
+        if np.any(half_range <= 0):
+            raise ValueError(f"PsmReachConfig.gauze_margin: {c.gauze_margin} m leaves no room on the pad")
+        tray = np.asarray(scene.tray_xyz, float)
+        self.gauze_low, self.gauze_high = tray[:2] - half_range, tray[:2] + half_range
+        self.gauze_z = scene.pad_top_z + 0.5 * urdf_builder.GAUZE_SIZE[2]
+
+    def start_joints(self, tip_W: np.ndarray) -> np.ndarray:
+        """PSM joints putting the jaw tip at tip_W (world) with the task's fixed jaw orientation."""
+        X_W_jaw = RigidTransform(self.jaw_rotation_W, tip_W)
+        X_rcm_jaw = (self.X_W_psm_rcm.inverse() @ X_W_jaw).GetAsMatrix4()
+        return kinematics.psm_inverse(kinematics.psm_control_point_from_jaw_tip(X_rcm_jaw))
+
+    def _reset(self, rng):
+        c = self.config
+        start_tip = np.asarray(c.start_tip_xyz, float) + rng.uniform(-c.start_noise, c.start_noise, 3)
+        gauze = np.array([*rng.uniform(self.gauze_low, self.gauze_high), self.gauze_z])
+        goal = gauze + np.array([0.0, 0.0, c.goal_height])
+        self.station.set_arm_positions(self.context, psm_q=self.start_joints(start_tip), jaw=0.0,
+                                       ecm_q=np.asarray(kinematics.ECM_HOME, float))
+        self.station.set_scene_poses(self.context, target=float(rng.uniform(-np.pi, np.pi)))
+        self.task_system.set_goal(self.context, goal, gauze)
+        self._goal = goal
+
+    def _extra_info(self) -> dict:
+        return {"goal": self._goal.copy()}
+
+    # Privileged state, for oracles and tests.
+    def jaw_tip(self) -> np.ndarray:
+        q = self.station.GetOutputPort("psm_position_measured").Eval(self.station.GetMyContextFromRoot(self.context))
+        return self.task_system.jaw_tip_in_world(q)
+
+    def goal(self) -> np.ndarray:
+        return self.task_system.goal(self.context)
