@@ -1,0 +1,49 @@
+"""Human daily-activity (ADL) data for skill pretraining: trials, datasets, loaders, augmentation, the
+transferable representation (f, g) and (s, a, r, s') transitions in Z.
+
+`load_adl('builtin')` gives the synthetic stand-in set (see `builtin`); `dim:PATH` and `egodex:PATH` load
+recorded data.
+"""
+from __future__ import annotations
+
+from .augment import AugmentConfig, augment, resample, transform_trial
+from .builtin import BUILTIN_ACTIVITIES, BuiltinConfig, builtin_dataset, synthesize_trial
+from .dim import DimSchema, load_dim, read_dim_file, write_dim
+from .egodex import load_egodex, read_egodex_file, write_egodex_file
+from .features import NearestCentroid, held_out_accuracy, kinematic_features
+from .representation import Representation, RepresentationConfig, robot_step_bound_z
+from .transitions import Transitions, make_transitions
+from .trial import Dataset, Trial
+
+ADL_SETS: dict[str, list[str]] = {
+    "ours": ["spoon-pick", "fork-spear", "measuring-cup-scoop-pour"],
+    "set1-text": ["spoon-pick", "fork-spear", "spoon-scoop-pour"],
+    "set2-text": ["spoon-pick", "fork-spear", "pizza-wheel"],
+    "set1-fig": ["hand-wipe", "stir-cup", "place-object"],
+    "set2-fig": ["hammer", "paint", "sweep"],
+}
+
+
+def load_adl(spec: str = "builtin", seed: int = 0, progress=None, dim_schema: DimSchema | None = None,
+             egodex_joint: str = "rightThumbTip", trials_per_activity: int | None = None) -> Dataset:
+    """'builtin' (synthetic stand-in, seeded; `trials_per_activity` defaults to 50), 'dim:PATH' or
+    'egodex:PATH' → Dataset.
+
+    `progress`, if given, wraps long iterables (e.g. tqdm); sf_policy itself does not import tqdm."""
+    if not isinstance(spec, str):
+        raise ValueError(f"spec: expected 'builtin', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
+    if spec == "builtin":
+        return builtin_dataset(seed, trials_per_activity=trials_per_activity, progress=progress)
+    kind, _, path = spec.partition(":")
+    if kind == "dim" and path:
+        return load_dim(path, dim_schema or DimSchema(), progress=progress)
+    if kind == "egodex" and path:
+        return load_egodex(path, joint=egodex_joint, progress=progress)
+    raise ValueError(f"spec: expected 'builtin', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
+
+
+def adl_set(name: str) -> list[str]:
+    """The activities of a named ADL set (see ADL_SETS)."""
+    if name not in ADL_SETS:
+        raise ValueError(f"ADL set {name!r} unknown; expected one of {', '.join(ADL_SETS)}")
+    return list(ADL_SETS[name])

@@ -1,0 +1,249 @@
+"""The transferable space Z (paper App. D.1): f maps human and robot (s, a) into Z, g maps Z actions to the robot.
+
+Z is goal-relative and scaled so that a typical start distance is about 1 on both sides.
+
+Robot side (from the TaskSpec):
+  state  z = (observation − observation_offset) / state_scale, per frame (PSM: tip − goal in m; ECM: three
+         pixel centroids minus the image centre, oldest first);
+  action PSM: z_a = Δp / state_scale (Cartesian increment, m);
+         ECM: z_a = J·Δq / state_scale, with J = TaskSpec.image_jacobian = d(pixel)/d(yaw, pitch). Sign
+         convention: a Z action is the motion of the target's pixel centroid that the joint increment causes
+         (the change of the newest Z frame), the same meaning as a human Z action (the change of the
+         goal-relative position). g is the exact inverse: Δq = J⁻¹ (z_a · state_scale) (least squares via the
+         pseudo-inverse), then clipped to the task's per-step bound.
+Human side (fitted by `Representation.fit` on the ADL trials, saved in `to_dict`):
+  state  PSM: (p_t − p_goal) / human_scale with p_goal the trial's end point;
+         ECM: the same, after projecting the trial onto its own principal plane (the two directions of
+         largest spread; each axis signed so its largest component is positive), `history` frames stacked.
+  human_scale: the median over trials of the start distance ‖p_0 − p_goal‖ (after projection for ECM), so
+         a typical human start distance is 1 in Z, as the robot's state_scale makes a typical robot start 1.
+  human_period_s: trials are resampled in time at this period so that the median human step in Z is
+         `step_fraction_of_bound` (default 1/2) times the robot's per-step bound in Z (fitted by a few
+         fixed-point iterations, since tremor makes the step length not quite proportional to the period).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..task_spec import TaskSpec
+from .trial import Trial
+
+
+@dataclass(frozen=True)
+class RepresentationConfig:
+    step_fraction_of_bound: float = 0.5   # human median step in Z = this × robot step bound in Z
+    period_iterations: int = 4            # fixed-point iterations of the resampling period fit
+    min_period_s: float = 1e-3
+    max_period_s: float = 10.0
+
+
+def robot_step_bound_z(task_spec: TaskSpec) -> float:
+    """Radius of the largest ball (in Z) that every direction of robot step can reach within the bound.
+
+    PSM: min_i bound_i / state_scale. ECM: the bound box maps through J to a parallelogram with half-edges
+    c_k = J[:, k] b_k; its inscribed radius is |c_1 × c_2| / max(|c_1|, |c_2|)."""
+    half = np.minimum(np.abs(task_spec.low), np.abs(task_spec.high))
+    if task_spec.embodiment == "psm":
+        return float(half.min() / task_spec.state_scale)
+    jacobian = task_spec.image_jacobian_matrix()
+    if jacobian is None or jacobian.shape != (2, 2):
+        raise ValueError(f"TaskSpec.image_jacobian ({task_spec.name}): an ECM task needs a 2x2 image Jacobian, "
+                         f"got {task_spec.image_jacobian}")
+    c1, c2 = jacobian[:, 0] * half[0], jacobian[:, 1] * half[1]
+    area = abs(c1[0] * c2[1] - c1[1] * c2[0])
+    if area <= 1e-12:
+        raise ValueError(f"TaskSpec.image_jacobian ({task_spec.name}): singular, {task_spec.image_jacobian}")
+    return float(area / max(np.linalg.norm(c1), np.linalg.norm(c2)) / task_spec.state_scale)
+
+
+def principal_plane(points: np.ndarray) -> np.ndarray:
+    """(2, 3) orthonormal rows spanning the plane of largest spread; each row signed so that its largest
+    component is positive (deterministic)."""
+    centred = points - points.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    axes = vt[:2].copy()
+    if axes.shape[0] < 2:  # fewer than two points: any plane
+        axes = np.eye(3)[:2]
+    for k in range(2):
+        if axes[k][np.argmax(np.abs(axes[k]))] < 0:
+            axes[k] = -axes[k]
+    return axes
+
+
+class Representation:
+    """f and g. Fit with `fit(trials, task_spec)` (returns self); save with `to_dict`, restore with `from_dict`."""
+
+    def __init__(self, config: RepresentationConfig = RepresentationConfig()):
+        self.config = config
+        self.task_spec: TaskSpec | None = None
+        self.human_scale: float | None = None
+        self.human_period_s: float | None = None
+        self.fit_report: dict = {}
+
+    # ----- robot side -------------------------------------------------------------------------------
+    def _spec(self) -> TaskSpec:
+        if self.task_spec is None:
+            raise ValueError("Representation: not fitted; call fit(trials, task_spec) or from_dict() first")
+        return self.task_spec
+
+    @property
+    def state_dim(self) -> int:
+        return self._spec().observation_dim
+
+    @property
+    def action_dim(self) -> int:
+        spec = self._spec()
+        return 3 if spec.embodiment == "psm" else 2
+
+    @property
+    def step_bound_z(self) -> float:
+        return robot_step_bound_z(self._spec())
+
+    def state_to_z(self, observation) -> np.ndarray:
+        """f on robot observations: (..., observation_dim) → (..., observation_dim) in Z."""
+        spec = self._spec()
+        observation = np.asarray(observation, dtype=float)
+        if observation.shape[-1:] != (spec.observation_dim,):
+            raise ValueError(f"observation: expected last dimension {spec.observation_dim} for {spec.name}, "
+                             f"got shape {observation.shape}")
+        return (observation - spec.offset) / spec.state_scale
+
+    def action_to_z(self, action) -> np.ndarray:
+        """f on robot actions: (..., action_dim) in robot units → (..., Z action dim)."""
+        spec = self._spec()
+        action = np.asarray(action, dtype=float)
+        if action.shape[-1:] != (spec.action_dim,):
+            raise ValueError(f"action: expected last dimension {spec.action_dim} for {spec.name}, "
+                             f"got shape {action.shape}")
+        if spec.embodiment == "psm":
+            return action / spec.state_scale
+        return action @ spec.image_jacobian_matrix().T / spec.state_scale
+
+    def z_to_action(self, z_action) -> np.ndarray:
+        """g: (..., Z action dim) → robot action within [action_low, action_high]."""
+        spec = self._spec()
+        z_action = np.asarray(z_action, dtype=float)
+        if z_action.shape[-1:] != (self.action_dim,):
+            raise ValueError(f"z_action: expected last dimension {self.action_dim} for {spec.name}, "
+                             f"got shape {z_action.shape}")
+        if not np.isfinite(z_action).all():
+            raise ValueError("z_action: contains NaN or Inf")
+        scaled = z_action * spec.state_scale
+        if spec.embodiment == "psm":
+            action = scaled
+        else:
+            action = scaled @ np.linalg.pinv(spec.image_jacobian_matrix()).T
+        return np.clip(action, spec.low, spec.high)
+
+    def sample_z_actions(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """`count` Z actions of uniformly random robot actions within the bound (GPI candidates)."""
+        spec = self._spec()
+        return self.action_to_z(rng.uniform(spec.low, spec.high, size=(count, spec.action_dim)))
+
+    # ----- human side -------------------------------------------------------------------------------
+    def _goal_relative_frames(self, position: np.ndarray) -> np.ndarray:
+        relative = position - position[-1]
+        if self._spec().embodiment == "psm":
+            return relative
+        return relative @ principal_plane(position).T
+
+    @staticmethod
+    def _resample_positions(time: np.ndarray, position: np.ndarray, period: float) -> np.ndarray:
+        count = int(np.floor((time[-1] - time[0]) / period + 1e-9)) + 1
+        times = time[0] + np.arange(count) * period
+        return np.stack([np.interp(times, time, position[:, k]) for k in range(position.shape[1])], axis=1)
+
+    def fit(self, trials, task_spec: TaskSpec) -> "Representation":
+        if not isinstance(task_spec, TaskSpec):
+            raise ValueError(f"task_spec: expected a TaskSpec, got {type(task_spec).__name__}")
+        usable = [t for t in trials if len(t) >= 2]
+        if not usable:
+            raise ValueError("trials: no trial with at least two samples to fit the representation on")
+        self.task_spec = task_spec
+        bound = robot_step_bound_z(task_spec)
+        frames = [self._goal_relative_frames(t.position) for t in usable]
+        start = np.array([np.linalg.norm(f[0]) for f in frames])
+        scale = float(np.median(start))
+        if not scale > 0:
+            raise ValueError("trials: the median start-to-end distance is zero; cannot fit a scale")
+        target = self.config.step_fraction_of_bound * bound
+        native_dt = float(np.median([t.sample_period for t in usable]))
+        period = native_dt
+        median_step = float("nan")
+        for _ in range(self.config.period_iterations):
+            steps = np.concatenate([
+                np.linalg.norm(np.diff(self._resample_positions(t.time, f, period), axis=0), axis=1)
+                for t, f in zip(usable, frames)]) / scale
+            median_step = float(np.median(steps)) if steps.size else float("nan")
+            if not median_step > 0:
+                break
+            period = float(np.clip(period * target / median_step, self.config.min_period_s,
+                                   self.config.max_period_s))
+        self.human_scale = scale
+        self.human_period_s = period
+        steps = np.concatenate([
+            np.linalg.norm(np.diff(self._resample_positions(t.time, f, period), axis=0), axis=1)
+            for t, f in zip(usable, frames)]) / scale
+        self.fit_report = {
+            "trials": len(usable),
+            "median_start_distance_m": scale,
+            "native_sample_period_s": native_dt,
+            "robot_step_bound_z": bound,
+            "target_median_step_z": target,
+            "median_step_z": float(np.median(steps)) if steps.size else float("nan"),
+            "fraction_steps_over_bound": float(np.mean(steps > bound)) if steps.size else 0.0,
+            "time_scale_robot_over_human": task_spec.control_period / period,
+        }
+        return self
+
+    def human_frames(self, trial: Trial, in_plane_rotation: float = 0.0) -> np.ndarray:
+        """A human trial in Z, one row per robot step: resampled at human_period_s, goal-relative to its end
+        point, projected (ECM) and scaled; ECM frames optionally rotated in the image plane."""
+        spec = self._spec()
+        if len(trial) < 2:
+            return np.zeros((len(trial), spec.frame_dim))
+        position = self._resample_positions(trial.time, trial.position, self.human_period_s)
+        frames = self._goal_relative_frames(position) / self.human_scale
+        if in_plane_rotation and spec.embodiment == "ecm":
+            c, s = np.cos(in_plane_rotation), np.sin(in_plane_rotation)
+            frames = frames @ np.array([[c, -s], [s, c]]).T
+        return frames
+
+    # ----- checkpoints ------------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        spec = self._spec()
+        spec_dict = asdict(spec)
+        for key, value in spec_dict.items():
+            if isinstance(value, tuple):
+                spec_dict[key] = list(value)
+        return {
+            "kind": "dvrk-sf/representation",
+            "version": 1,
+            "config": asdict(self.config),
+            "task_spec": spec_dict,
+            "human_scale_m": self.human_scale,
+            "human_period_s": self.human_period_s,
+            "ecm_projection": "principal-plane per trial",
+            "fit": dict(self.fit_report),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Representation":
+        if not isinstance(data, dict) or data.get("kind") != "dvrk-sf/representation":
+            raise ValueError("from_dict: expected a dict written by Representation.to_dict "
+                             "(key 'kind' == 'dvrk-sf/representation')")
+        for key in ("config", "task_spec", "human_scale_m", "human_period_s"):
+            if key not in data:
+                raise ValueError(f"from_dict: missing key {key!r}")
+        spec_fields = dict(data["task_spec"])
+        for key, value in spec_fields.items():
+            if isinstance(value, list):
+                spec_fields[key] = tuple(value)
+        representation = cls(RepresentationConfig(**data["config"]))
+        representation.task_spec = TaskSpec(**spec_fields)
+        representation.human_scale = float(data["human_scale_m"])
+        representation.human_period_s = float(data["human_period_s"])
+        representation.fit_report = dict(data.get("fit", {}))
+        return representation

@@ -1,0 +1,113 @@
+"""(s, a, r, s', a', done) transitions in Z from human trials, ready for successor-feature training.
+
+For a trial with goal p_goal = its end point, in Z (see `representation`): s_t = p_t − p_goal (ECM: the
+last `history` projected frames, oldest first, the first frames padded by repeating the first),
+a_t = p_{t+1} − p_t, r_t = −‖p_{t+1} − p_goal‖, next_action a_{t+1} is the demonstrated next action (zero on
+the last transition, where done = 1 so the TD target does not use it).
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from ..task_spec import TaskSpec
+from .augment import AugmentConfig, augment
+from .representation import Representation
+
+
+@dataclass
+class Transitions:
+    """Arrays in Z, float32: state (N, ds), action (N, da), reward (N,), next_state (N, ds),
+    next_action (N, da), done (N,) with 1.0 on a trial's last transition."""
+    state: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    next_state: np.ndarray
+    next_action: np.ndarray
+    done: np.ndarray
+
+    def __post_init__(self):
+        for f in fields(self):
+            setattr(self, f.name, np.asarray(getattr(self, f.name), dtype=np.float32))
+        n = self.state.shape[0]
+        for f in fields(self):
+            if getattr(self, f.name).shape[0] != n:
+                raise ValueError(f"Transitions.{f.name}: expected {n} rows like state, "
+                                 f"got {getattr(self, f.name).shape[0]}")
+
+    def __len__(self) -> int:
+        return int(self.state.shape[0])
+
+    @classmethod
+    def empty(cls, state_dim: int, action_dim: int) -> "Transitions":
+        return cls(np.zeros((0, state_dim)), np.zeros((0, action_dim)), np.zeros(0), np.zeros((0, state_dim)),
+                   np.zeros((0, action_dim)), np.zeros(0))
+
+    @classmethod
+    def concatenate(cls, parts) -> "Transitions":
+        parts = list(parts)
+        if not parts:
+            raise ValueError("Transitions.concatenate: expected at least one Transitions")
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})
+
+    def __add__(self, other: "Transitions") -> "Transitions":
+        return Transitions.concatenate([self, other])
+
+
+def _stack_history(frames: np.ndarray, history: int) -> np.ndarray:
+    """(T, d) → (T, history·d): row t holds frames t−history+1 … t, the missing first ones repeat frame 0."""
+    padded = np.concatenate([np.repeat(frames[:1], history - 1, axis=0), frames])
+    return np.concatenate([padded[k:k + len(frames)] for k in range(history)], axis=1)
+
+
+def trial_transitions(frames: np.ndarray, history: int) -> Transitions | None:
+    """Transitions of one trial given its Z frames (T, d); None if T < 2 (not even one transition)."""
+    if len(frames) < 2:
+        return None
+    states = _stack_history(frames, history)
+    actions = np.diff(frames, axis=0)
+    count = len(actions)
+    next_action = np.concatenate([actions[1:], np.zeros((1, actions.shape[1]))])
+    done = np.zeros(count)
+    done[-1] = 1.0
+    return Transitions(state=states[:-1], action=actions, reward=-np.linalg.norm(frames[1:], axis=1),
+                       next_state=states[1:], next_action=next_action, done=done)
+
+
+def make_transitions(trials, task_spec: TaskSpec, representation: Representation, rng: np.random.Generator,
+                     augment_copies: int = 0, augment_config: AugmentConfig = AugmentConfig()) -> Transitions:
+    """Transitions in Z of `trials` plus `augment_copies` randomly rotated/translated copies of each.
+
+    `representation` must be fitted (for the same task). PSM copies are 3-D rotations (Appendix C.1); an ECM
+    principal-plane projection does not change under a 3-D rotation, so ECM copies are rotated within the
+    image plane instead. Trials that give no transition after resampling are skipped with one warning that
+    counts them."""
+    if representation.task_spec is None:
+        raise ValueError("representation: not fitted; call Representation().fit(trials, task_spec) first")
+    if representation.task_spec.name != task_spec.name or representation.task_spec.observation_dim != \
+            task_spec.observation_dim:
+        raise ValueError(f"representation: fitted for task {representation.task_spec.name!r}, "
+                         f"not {task_spec.name!r}")
+    trials = list(trials)
+    copies = int(augment_copies)
+    if task_spec.embodiment == "psm":
+        jobs = [(t, 0.0) for t in augment(trials, rng, copies, augment_config)]
+    else:
+        originals = [(t, 0.0) for t in trials] if augment_config.include_original else []
+        angles = rng.uniform(-np.pi, np.pi, size=(copies, len(trials)))
+        jobs = originals + [(t, angles[c, i]) for c in range(copies) for i, t in enumerate(trials)]
+    parts, skipped = [], 0
+    for trial, angle in jobs:
+        part = trial_transitions(representation.human_frames(trial, angle), task_spec.history)
+        if part is None:
+            skipped += 1
+        else:
+            parts.append(part)
+    if skipped:
+        warnings.warn(f"make_transitions: skipped {skipped} of {len(jobs)} trials shorter than one transition "
+                      f"at the resampling period {representation.human_period_s:.4g} s", stacklevel=2)
+    if not parts:
+        return Transitions.empty(task_spec.observation_dim, representation.action_dim)
+    return Transitions.concatenate(parts)

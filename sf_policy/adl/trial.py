@@ -1,0 +1,100 @@
+"""The trajectory model: one recorded trial of a human daily activity, and a dataset of trials by activity."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _as_array(name: str, value, shape_tail: tuple, source: str, n: int | None) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail:
+        raise ValueError(f"Trial.{name} ({source}): expected shape (N, {', '.join(map(str, shape_tail))})"
+                         f"{'' if shape_tail else ' i.e. (N,)'}, got {array.shape}")
+    if n is not None and array.shape[0] != n:
+        raise ValueError(f"Trial.{name} ({source}): expected {n} rows like Trial.time, got {array.shape[0]}")
+    bad = ~np.isfinite(array.reshape(array.shape[0], -1)).all(axis=1)
+    if bad.any():
+        raise ValueError(f"Trial.{name} ({source}): non-finite value in row {int(np.argmax(bad))}")
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class Trial:
+    """One trial: time stamps (s), tool-tip position (m), optional orientation (unit quaternion w, x, y, z),
+    optional force (N) and torque (N m), the activity name, where it came from (file or generator) and an
+    optional free-text description (EgoDex's task description)."""
+    time: np.ndarray
+    position: np.ndarray
+    orientation: np.ndarray | None
+    force: np.ndarray | None
+    torque: np.ndarray | None
+    activity: str
+    source: str
+    description: str = ""
+
+    def __post_init__(self):
+        time = _as_array("time", self.time, (), self.source, None)
+        if time.shape[0] >= 2 and not (np.diff(time) > 0).all():
+            row = int(np.argmax(~(np.diff(time) > 0))) + 1
+            raise ValueError(f"Trial.time ({self.source}): expected strictly increasing time stamps, "
+                             f"row {row} is {time[row]} after {time[row - 1]}")
+        n = time.shape[0]
+        object.__setattr__(self, "time", time)
+        object.__setattr__(self, "position", _as_array("position", self.position, (3,), self.source, n))
+        if self.orientation is not None:
+            quaternion = _as_array("orientation", self.orientation, (4,), self.source, n)
+            norm = np.linalg.norm(quaternion, axis=1)
+            if (norm < 1e-9).any():
+                raise ValueError(f"Trial.orientation ({self.source}): zero quaternion in row {int(np.argmin(norm))}")
+            object.__setattr__(self, "orientation", quaternion / norm[:, None])
+        for name in ("force", "torque"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, _as_array(name, getattr(self, name), (3,), self.source, n))
+        if not isinstance(self.activity, str) or not self.activity:
+            raise ValueError(f"Trial.activity ({self.source}): expected a non-empty name, got {self.activity!r}")
+
+    def __len__(self) -> int:
+        return int(self.time.shape[0])
+
+    @property
+    def duration(self) -> float:
+        return float(self.time[-1] - self.time[0]) if len(self) else 0.0
+
+    @property
+    def sample_period(self) -> float:
+        """Median time between samples (s)."""
+        return float(np.median(np.diff(self.time))) if len(self) >= 2 else float("nan")
+
+    def replace(self, **changes) -> "Trial":
+        return dataclasses.replace(self, **changes)
+
+
+class Dataset:
+    """Trials grouped by activity, in the order the activities were first seen."""
+
+    def __init__(self, trials_by_activity: dict[str, list[Trial]], source: str):
+        self._trials = {name: list(trials) for name, trials in trials_by_activity.items()}
+        self.source = source
+
+    def activities(self) -> list[str]:
+        return list(self._trials)
+
+    def trials(self, activity: str) -> list[Trial]:
+        if activity not in self._trials:
+            raise ValueError(f"activity {activity!r} is not in dataset {self.source}; "
+                             f"available: {', '.join(self._trials) or '(none)'}")
+        return list(self._trials[activity])
+
+    def all_trials(self) -> list[Trial]:
+        return [trial for trials in self._trials.values() for trial in trials]
+
+    def subset(self, activities) -> "Dataset":
+        return Dataset({name: self.trials(name) for name in activities}, self.source)
+
+    def __len__(self) -> int:
+        return sum(len(trials) for trials in self._trials.values())
+
+    def __repr__(self) -> str:
+        return f"Dataset({self.source!r}, {len(self._trials)} activities, {len(self)} trials)"
