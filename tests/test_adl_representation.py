@@ -120,22 +120,24 @@ def _check_transition_structure(tr: Transitions, frame_dim: int):
 
 def test_psm_transitions(fitted, trials):
     rep = fitted["psm-reach"]
-    tr = make_transitions(trials, PSM, rep, np.random.default_rng(0))
+    tr = make_transitions(trials, PSM, rep, np.random.default_rng(0), counterfactual_copies=0)
     assert tr.state.shape[1] == 3 and tr.action.shape[1] == 3 and len(tr) == tr.reward.shape[0]
     assert int(tr.done.sum()) == len(trials)
     _check_transition_structure(tr, 3)
-    augmented = make_transitions(trials, PSM, rep, np.random.default_rng(0), augment_copies=2)
+    augmented = make_transitions(trials, PSM, rep, np.random.default_rng(0), augment_copies=2,
+                                 counterfactual_copies=0)
     assert int(augmented.done.sum()) == 3 * len(trials)
     # rotating a trial keeps distances to the goal, so rewards are the same multiset
     np.testing.assert_allclose(np.sort(augmented.reward[len(tr):2 * len(tr)]), np.sort(tr.reward), atol=1e-5)
     assert not np.allclose(augmented.state[len(tr):2 * len(tr)], tr.state)
-    again = make_transitions(trials, PSM, rep, np.random.default_rng(0), augment_copies=2)
+    again = make_transitions(trials, PSM, rep, np.random.default_rng(0), augment_copies=2,
+                             counterfactual_copies=0)
     np.testing.assert_array_equal(again.state, augmented.state)
 
 
 def test_ecm_transitions_stack_three_frames(fitted, trials):
     rep = fitted["ecm-static"]
-    tr = make_transitions(trials, ECM, rep, np.random.default_rng(0), augment_copies=1)
+    tr = make_transitions(trials, ECM, rep, np.random.default_rng(0), augment_copies=1, counterfactual_copies=0)
     assert tr.state.shape[1] == 6 and tr.action.shape[1] == 2
     _check_transition_structure(tr, 2)
     starts = np.concatenate([[0], np.flatnonzero(tr.done)[:-1] + 1])
@@ -151,7 +153,7 @@ def test_trial_shorter_than_one_transition_is_skipped_with_a_count(fitted, trial
     short = Trial(time=[0.0, rep.human_period_s / 3], position=[[0, 0, 0], [0.001, 0, 0]], orientation=None,
                   force=None, torque=None, activity="blip", source="test")
     with pytest.warns(UserWarning, match=r"skipped 2 of 3 trials"):
-        tr = make_transitions([short, trials[0], short], PSM, rep, np.random.default_rng(0))
+        tr = make_transitions([short, trials[0], short], PSM, rep, np.random.default_rng(0), counterfactual_copies=0)
     assert int(tr.done.sum()) == 1
 
 
@@ -160,3 +162,27 @@ def test_transitions_concatenate_and_validate():
     assert len(a + a) == 4 and len(Transitions.concatenate([a, a, a])) == 6
     with pytest.raises(ValueError, match="reward"):
         Transitions(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(3), np.zeros((2, 3)), np.zeros((2, 3)), [0, 1])
+
+
+def test_counterfactual_replays_follow_the_known_z_dynamics(fitted, trials):
+    """Every demonstrated transition is replayed with a random in-bound action; s' and r follow from it."""
+    for spec, frame_dim in ((PSM, 3), (ECM, 2)):
+        rep = fitted[spec.name]
+        demonstrated = make_transitions(trials, spec, rep, np.random.default_rng(3), counterfactual_copies=0)
+        both = make_transitions(trials, spec, rep, np.random.default_rng(3), counterfactual_copies=2)
+        n = len(demonstrated)
+        assert len(both) == 3 * n
+        np.testing.assert_array_equal(both.state[:n], demonstrated.state)
+        replay = both.state[n:]
+        np.testing.assert_array_equal(replay, np.concatenate([demonstrated.state] * 2))
+        latest = slice(-frame_dim, None)
+        np.testing.assert_allclose(both.next_state[n:, latest] - replay[:, latest], both.action[n:], atol=1e-5)
+        np.testing.assert_allclose(both.reward[n:], -np.linalg.norm(both.next_state[n:, latest], axis=1), atol=1e-5)
+        if spec.history > 1:  # older frames shift by one, as in a real step
+            np.testing.assert_array_equal(both.next_state[n:, :-frame_dim], replay[:, frame_dim:])
+        robot = rep.z_to_action(both.action[n:])
+        assert np.all(robot >= spec.low - 1e-9) and np.all(robot <= spec.high + 1e-9)
+        np.testing.assert_allclose(rep.action_to_z(robot), both.action[n:], atol=1e-5)
+        assert not np.allclose(both.action[n:2 * n], demonstrated.action)
+    with pytest.raises(ValueError, match="counterfactual_copies"):
+        make_transitions(trials, PSM, fitted["psm-reach"], np.random.default_rng(0), counterfactual_copies=-1)

@@ -4,6 +4,14 @@ For a trial with goal p_goal = its end point, in Z (see `representation`): s_t =
 last `history` projected frames, oldest first, the first frames padded by repeating the first),
 a_t = p_{t+1} − p_t, r_t = −‖p_{t+1} − p_goal‖, next_action a_{t+1} is the demonstrated next action (zero on
 the last transition, where done = 1 so the TD target does not use it).
+
+Counterfactual actions: demonstrations cover only the actions a human took, so a value learned on them
+alone is unreliable for other actions, and GPI's argmax over sampled candidates finds exactly those
+errors (with a frame history the demonstrations also tie the action to the past velocity, and the
+values learned momentum instead of the goal). Because a Z action is by construction the displacement of
+the tracked point, s' is known for any action: the newest frame moves by a. Each demonstrated transition
+is therefore also replayed with actions drawn uniformly within the robot's bound in Z, with the reward of
+the displaced point and the demonstrated next action (the human carries on with the plan).
 """
 from __future__ import annotations
 
@@ -76,9 +84,21 @@ def trial_transitions(frames: np.ndarray, history: int) -> Transitions | None:
                        next_state=states[1:], next_action=next_action, done=done)
 
 
+def counterfactual_transitions(demonstrated: Transitions, frame_dim: int, representation: Representation,
+                               rng: np.random.Generator) -> Transitions:
+    """`demonstrated` replayed with random actions within the robot's bound in Z (see the module docstring)."""
+    actions = representation.sample_z_actions(rng, len(demonstrated)).astype(np.float32)
+    newest = demonstrated.state[:, -frame_dim:] + actions
+    next_state = np.concatenate([demonstrated.state[:, frame_dim:], newest], axis=1)
+    return Transitions(state=demonstrated.state, action=actions, reward=-np.linalg.norm(newest, axis=1),
+                       next_state=next_state, next_action=demonstrated.next_action, done=demonstrated.done)
+
+
 def make_transitions(trials, task_spec: TaskSpec, representation: Representation, rng: np.random.Generator,
-                     augment_copies: int = 0, augment_config: AugmentConfig = AugmentConfig()) -> Transitions:
-    """Transitions in Z of `trials` plus `augment_copies` randomly rotated/translated copies of each.
+                     augment_copies: int = 0, augment_config: AugmentConfig = AugmentConfig(),
+                     counterfactual_copies: int = 1) -> Transitions:
+    """Transitions in Z of `trials` plus `augment_copies` randomly rotated/translated copies of each, plus
+    `counterfactual_copies` replays of every transition with random actions (module docstring).
 
     `representation` must be fitted (for the same task). PSM copies are 3-D rotations (Appendix C.1); an ECM
     principal-plane projection does not change under a 3-D rotation, so ECM copies are rotated within the
@@ -110,4 +130,9 @@ def make_transitions(trials, task_spec: TaskSpec, representation: Representation
                       f"at the resampling period {representation.human_period_s:.4g} s", stacklevel=2)
     if not parts:
         return Transitions.empty(task_spec.observation_dim, representation.action_dim)
-    return Transitions.concatenate(parts)
+    demonstrated = Transitions.concatenate(parts)
+    if counterfactual_copies < 0:
+        raise ValueError(f"counterfactual_copies: expected a count >= 0, got {counterfactual_copies}")
+    replays = [counterfactual_transitions(demonstrated, task_spec.frame_dim, representation, rng)
+               for _ in range(int(counterfactual_copies))]
+    return Transitions.concatenate([demonstrated, *replays])
