@@ -1,0 +1,102 @@
+"""`dvrk-sf adapt`: online adaptation of pretrained SF modules on a simulated task.
+
+    dvrk-sf adapt --task psm-reach|ecm-static|ecm-active [--checkpoint CKPT] [--episodes 5] [--seed S]
+                  [--mode kinematic|multibody] [--vision analytic|rendered] [--json] [--meshcat] [--record out.html]
+
+Only the reward weights w_surg are regressed online (recursive least squares on φ(s, a) and the task's
+reward); generalized policy improvement over the modules picks each action. Without `--checkpoint`,
+modules are pretrained on the built-in ADL set (`--skills`, default `ours`: spoon-pick, fork-spear,
+measuring-cup-scoop-pour) and cached in `--cache`. Prints one line per episode; with `--json` the last
+line is {"task", "seed", "jumpstart", "successes", "scores", "steps"}; jumpstart is the mean score of
+the first five episodes (Table 2).
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+from diagrams.pipeline import TASKS, PretrainRequest, cached_checkpoint, make_env, make_sf_agent, resolve_skills
+
+DEFAULT_CACHE = "runs/cache"
+DEFAULT_PRETRAIN_STEPS = 3000
+
+
+def register(parser):
+    parser.add_argument("--task", required=True, choices=TASKS)
+    parser.add_argument("--checkpoint", default=None, help="pretrained modules (default: pretrain and cache)")
+    parser.add_argument("--skills", default="ours", help="ADL set or activities, when pretraining (default ours)")
+    parser.add_argument("--adl", default="builtin", help="builtin | dim:PATH | egodex:PATH, when pretraining")
+    parser.add_argument("--pretrain-steps", type=int, default=DEFAULT_PRETRAIN_STEPS)
+    parser.add_argument("--cache", default=DEFAULT_CACHE, help=f"checkpoint cache folder (default {DEFAULT_CACHE})")
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mode", choices=("kinematic", "multibody"), default="kinematic")
+    parser.add_argument("--vision", choices=("analytic", "rendered"), default="analytic", help="ECM tasks only")
+    parser.add_argument("--meshcat", action="store_true", help="watch live in Meshcat on localhost (real time)")
+    parser.add_argument("--record", metavar="OUT.html", default=None, help="write episode 1 as a Meshcat page")
+    parser.add_argument("--port", type=int, default=None, help="Meshcat port")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON on the last line")
+
+
+def checkpoint_for(args, progress: bool = True) -> str:
+    if args.checkpoint:
+        return args.checkpoint
+    from sf_policy.adl import BUILTIN_ACTIVITIES
+
+    available = BUILTIN_ACTIVITIES if args.adl == "builtin" else None
+    skills = resolve_skills(args.skills, available) if available is not None else tuple(args.skills.split(","))
+    request = PretrainRequest(task=args.task, skills=tuple(skills), adl=args.adl, steps=args.pretrain_steps,
+                              seed=args.seed)
+    print(f"pretraining {', '.join(skills)} for {args.task} ({args.pretrain_steps} steps; cached in {args.cache})")
+    return str(cached_checkpoint(request, args.cache, progress=progress))
+
+
+def run(args) -> int:
+    from diagrams.recording import finish_recording, start_recording
+    from diagrams.runner import run_episode
+
+    if args.episodes < 1:
+        print(f"dvrk-sf adapt: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
+        return 2
+    try:
+        checkpoint = checkpoint_for(args)
+    except ValueError as error:
+        print(f"dvrk-sf adapt: {error}", file=sys.stderr)
+        return 2
+    meshcat = None
+    if args.meshcat or args.record:
+        from dvrk_drake.meshcat_tools import DEFAULT_CAMERA, start_meshcat
+
+        meshcat = start_meshcat(args.port)
+        meshcat.SetCameraPose(*DEFAULT_CAMERA)
+        if args.meshcat:
+            print(f"Meshcat: {meshcat.web_url()}")
+    env = make_env(args.task, mode=args.mode, vision=args.vision, meshcat=meshcat)
+    if args.meshcat:
+        env.task.simulator.set_target_realtime_rate(1.0)
+    spec = env.task_spec
+    try:
+        agent = make_sf_agent(checkpoint, spec, seed=args.seed)
+    except ValueError as error:
+        print(f"dvrk-sf adapt: {error}", file=sys.stderr)
+        return 2
+    records = []
+    for index in range(args.episodes):
+        recording = args.record and index == 0
+        if recording:
+            start_recording(env)
+        record = run_episode(env, agent, spec, seed=args.seed * 100_003 + index, episode=index)
+        if recording:
+            print(f"recorded episode 1 to {finish_recording(env, meshcat, args.record)}")
+        records.append(record)
+        print(f"episode {index + 1}: score {record.score:.3f} success {int(record.success)} steps {record.steps}")
+    scores = [r.score for r in records]
+    result = {"task": args.task, "seed": args.seed, "checkpoint": checkpoint,
+              "jumpstart": float(np.mean(scores[:5])), "successes": [int(r.success) for r in records],
+              "scores": scores, "steps": [r.steps for r in records]}
+    print(f"{args.task}: jumpstart {result['jumpstart']:.3f} over the first {min(5, len(records))} episodes")
+    if args.json:
+        print(json.dumps(result))
+    return 0
