@@ -1,0 +1,131 @@
+"""`dvrk-sf bench policy`: GPI decision latency for K modules × N candidates, and module memory.
+
+Two figures per (K, N), each the median and 99th percentile over repeated decisions (time.perf_counter):
+* `gpi`: the batched pass alone — ψ of all K modules at N candidates for one state, contracted with w,
+  max over modules, argmax over candidates (`sf_policy.gpi.gpi_select`);
+* `act`: a whole `SFGPIAgent.act` — observation → Z, candidate sampling in the robot action space, → Z,
+  the GPI pass, the clipped robot action (what the policy LeafSystem pays per control tick).
+Modules are freshly initialised (the cost does not depend on the weights), Table 3 sizes, PSM reach spec.
+`act` is timed with float32 and with bfloat16 decision weights (`GPIConfig.precision`).
+Memory: parameter bytes of 32 resident modules, and the process RSS growth when they are built and run.
+The machine's load average is printed with the table: on a shared CPU the figures vary with it.
+"""
+from __future__ import annotations
+
+import gc
+import json
+import os
+import platform
+import time
+
+import numpy as np
+import torch
+
+from sf_policy.adl import Representation, builtin_dataset
+from sf_policy.agents import SFGPIAgent, SFGPIConfig
+from sf_policy.gpi import PRECISIONS, GPIConfig, gpi_select, sample_candidates
+from sf_policy.networks import ModuleBank, ModuleShape
+from sf_policy.task_spec import TaskSpec
+
+SPEC = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
+                action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
+                state_scale=0.03, max_episode_steps=300, success_threshold=0.005)
+GOALS_MS = {(3, 256): 1.0, (32, 256): 5.0}  # median latency goals of the brief
+
+
+def register(parser):
+    parser.add_argument("--modules", default="3,10,32", help="values of K (default 3,10,32)")
+    parser.add_argument("--candidates", default="64,256,1024", help="values of N (default 64,256,1024)")
+    parser.add_argument("--repeats", type=int, default=200, help="decisions timed per figure (default 200)")
+    parser.add_argument("--budget-s", type=float, default=3.0, help="stop repeating a figure after this long")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as the agent)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print one JSON object with all figures as the last line")
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as stream:
+        return int(stream.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def _time(call, repeats: int, budget_s: float) -> dict:
+    for _ in range(5):
+        call()
+    samples = []
+    deadline = time.perf_counter() + budget_s
+    for _ in range(repeats):
+        start = time.perf_counter()
+        call()
+        samples.append(time.perf_counter() - start)
+        if time.perf_counter() > deadline:
+            break
+    ms = np.array(samples) * 1e3
+    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "n": len(samples)}
+
+
+def _ints(text: str, name: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError as error:
+        raise ValueError(f"--{name}: expected comma-separated integers, got {text!r}") from error
+    if not values or min(values) <= 0:
+        raise ValueError(f"--{name}: expected positive integers, got {text!r}")
+    return values
+
+
+def run(args) -> int:
+    try:
+        module_counts, candidate_counts = _ints(args.modules, "modules"), _ints(args.candidates, "candidates")
+    except ValueError as error:
+        print(f"dvrk-sf bench policy: {error}")
+        return 2
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(args.seed)
+    representation = Representation().fit(builtin_dataset(args.seed, trials_per_activity=3).all_trials(), SPEC)
+    figures = {"threads": args.threads, "python": platform.python_version(), "torch": str(torch.__version__),
+               "cpu_count": os.cpu_count(), "spec": SPEC.name, "results": []}
+    # Memory first, in a process that has not yet allocated and freed other banks.
+    observation = np.array([0.02, -0.01, 0.005])
+    gc.collect()
+    before = _rss_bytes()
+    bank = ModuleBank(ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(32)], seed=args.seed).eval()
+    agent = SFGPIAgent(bank, representation, SPEC, SFGPIConfig(threads=args.threads), seed=args.seed)
+    for _ in range(10):
+        agent.act(observation)
+    rss_delta = _rss_bytes() - before
+    both = bank.parameter_bytes() + agent.bank.parameter_bytes()  # the agent holds its own copy
+    figures["memory_32_modules"] = {"parameter_bytes_per_bank": bank.parameter_bytes(),
+                                    "parameter_bytes_bank_and_agent_copy": both,
+                                    "rss_delta_bytes": rss_delta, "goal_bytes": 1 << 30}
+    print(f"32 resident modules: {bank.parameter_bytes() / 1e6:.1f} MB of parameters per bank "
+          f"({both / 1e6:.1f} MB with the agent's copy); RSS grew {rss_delta / 1e6:.1f} MB building them and "
+          f"running 10 decisions (goal < 1 GB: {'met' if rss_delta < (1 << 30) else 'NOT met'})")
+    del bank, agent
+    gc.collect()
+
+    print(f"GPI decision latency (ms, median / p99), torch {torch.__version__}, {args.threads} thread(s), "
+          f"PSM spec, Table 3 module sizes; load average {os.getloadavg()[0]:.1f}")
+    print(f"{'K':>4s} {'N':>6s} {'gpi fp32':>17s} {'act fp32':>17s} {'act bf16':>17s}  goal (act median)")
+    for k in module_counts:
+        bank = ModuleBank(ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(k)],
+                          seed=args.seed).eval()
+        weights = bank.reward_weights.detach().numpy()
+        state_z = representation.state_to_z(observation)
+        for n in candidate_counts:
+            candidates_z = representation.action_to_z(sample_candidates(rng, SPEC.low, SPEC.high, n))
+            row = {"modules": k, "candidates": n, "goal_median_ms": GOALS_MS.get((k, n))}
+            row["gpi"] = _time(lambda: gpi_select(bank, state_z, candidates_z, weights), args.repeats, args.budget_s)
+            for precision in PRECISIONS:
+                config = SFGPIConfig(gpi=GPIConfig(candidates=n, precision=precision), threads=args.threads)
+                agent = SFGPIAgent(bank, representation, SPEC, config, seed=args.seed)
+                row[f"act_{precision}"] = _time(lambda: agent.act(observation), args.repeats, args.budget_s)
+            goal = row["goal_median_ms"]
+            cells = " ".join(f"{row[key]['median_ms']:8.3f}/{row[key]['p99_ms']:<8.3f}"
+                             for key in ("gpi", "act_float32", "act_bfloat16"))
+            verdict = "" if goal is None else (f"< {goal:g}: fp32 {'met' if row['act_float32']['median_ms'] < goal else 'NOT met'}, "
+                                               f"bf16 {'met' if row['act_bfloat16']['median_ms'] < goal else 'NOT met'}")
+            print(f"{k:4d} {n:6d} {cells}  {verdict}")
+            figures["results"].append(row)
+    if args.json:
+        print(json.dumps(figures))
+    return 0

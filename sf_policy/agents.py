@@ -1,0 +1,315 @@
+"""Agents (contract in docs/contracts.md) and the SF-GPI agent (Algorithm 1, stages 2–3).
+
+`SFGPIAgent` acts by GPI over pretrained skill modules (eq. 10) and adapts online only the reward
+weights w_Surg by recursive least squares on (φ(s, a), r) (eq. 9). Two regression layouts:
+
+* 'per-module' (default): w_k is regressed on module k's own cumulant φ_k alone, so that
+  Q_k = ψ_kᵀ w_k estimates the surgical value of module k's policy — the quantity GPI maximises
+  (eq. 4). K regressions of dimension d, run together.
+* 'joint' (eq. 9 read literally): one regression of r on the concatenation [φ_1, …, φ_K] ∈ R^{Kd};
+  w_k is block k of the answer and Q_k = ψ_kᵀ w_k.
+
+Before any task data, w starts from the pretrained ADL weights w_k (joint: w_k / K, so the sum
+predicts the same reward) and the RLS prior is centred there: the first episode is already
+goal-directed (the jumpstart). Optional extras: softmax attention over modules trained on the
+episode returns (`composition='attention'` uses it to score actions), and TD fine-tuning of ψ on the
+task's replay buffer (SARSA target with the next executed action, φ frozen).
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from sf_policy.adaptation import ModuleAttention, RecursiveLeastSquares
+from sf_policy.gpi import GPIConfig, gpi_select, sample_candidates
+from sf_policy.networks import ModuleBank
+
+REGRESSIONS = ("per-module", "joint")
+
+
+def _finite_array(name: str, value, size: int | None = None) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name}: expected a numeric array, got {value!r}") from error
+    if size is not None and array.size != size:
+        raise ValueError(f"{name}: expected {size} values, got {array.size}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name}: expected finite values, got {array}")
+    return array
+
+
+class Agent:
+    """Base class: what a task runner calls. Subclasses implement `act` and usually `observe`."""
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start of an episode."""
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def observe(self, observation, action, reward, next_observation, terminated, truncated) -> None:
+        """One environment transition."""
+
+    def end_episode(self) -> dict:
+        return {}
+
+
+@dataclass(frozen=True)
+class SFGPIConfig:
+    gpi: GPIConfig = field(default_factory=GPIConfig)
+    regression: str = "per-module"
+    ridge: float = 1.0  # RLS prior strength λ around the pretrained weights (P₀ = I/λ)
+    forgetting: float = 1.0  # RLS forgetting factor (1 = none)
+    attention_learning_rate: float = 0.05
+    finetune_psi: bool = False
+    finetune_batch: int = 128
+    finetune_every: int = 1  # gradient steps happen every this many environment steps
+    finetune_learning_rate: float = 3e-4
+    buffer_capacity: int = 100_000
+    gamma: float = 0.99
+    tau: float = 0.005
+    # Task rewards are multiplied by this before regression; None = 1/TaskSpec.state_scale, which puts a
+    # reward −distance (m or px) into the units of the ADL reward −‖s'‖ in Z that w_k was fitted on.
+    reward_scale: float | None = None
+    threads: int = 1  # decisions are small; one thread avoids contention with the simulator
+
+    def __post_init__(self):
+        if self.regression not in REGRESSIONS:
+            raise ValueError(f"SFGPIConfig.regression: expected one of {REGRESSIONS}, got {self.regression!r}")
+        if not self.ridge > 0:
+            raise ValueError(f"SFGPIConfig.ridge: expected a positive number, got {self.ridge}")
+        if not 0 < self.forgetting <= 1:
+            raise ValueError(f"SFGPIConfig.forgetting: expected a value in (0, 1], got {self.forgetting}")
+        for name in ("finetune_batch", "finetune_every", "buffer_capacity", "threads"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"SFGPIConfig.{name}: expected a positive integer, got {getattr(self, name)}")
+
+
+class ReplayBuffer:
+    """Ring buffer of Z transitions (s, a, r, s', a', done), float32."""
+
+    def __init__(self, state_dim: int, action_dim: int, capacity: int):
+        self.capacity = int(capacity)
+        self.arrays = {
+            "state": np.zeros((capacity, state_dim), np.float32), "action": np.zeros((capacity, action_dim), np.float32),
+            "reward": np.zeros(capacity, np.float32), "next_state": np.zeros((capacity, state_dim), np.float32),
+            "next_action": np.zeros((capacity, action_dim), np.float32), "done": np.zeros(capacity, np.float32),
+        }
+        self.size = 0
+        self.cursor = 0
+
+    def add(self, **row) -> None:
+        for key, array in self.arrays.items():
+            array[self.cursor] = row[key]
+        self.cursor = (self.cursor + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, rng: np.random.Generator, count: int) -> dict:
+        index = rng.integers(0, self.size, size=count)
+        return {key: torch.from_numpy(array[index]) for key, array in self.arrays.items()}
+
+
+class SFGPIAgent(Agent):
+    """GPI over pretrained modules with online reward regression.
+
+    source: a `ModuleBank`, a `sf_policy.checkpoint.Checkpoint`, or a checkpoint path.
+    representation: f and g (`state_to_z`, `action_to_z`); taken from the checkpoint when None.
+    """
+
+    def __init__(self, source, representation=None, task_spec=None, config: SFGPIConfig | None = None, seed: int = 0):
+        from sf_policy.checkpoint import Checkpoint, load_checkpoint
+
+        self.config = config or SFGPIConfig()
+        checkpoint = load_checkpoint(source) if isinstance(source, (str, bytes)) or hasattr(source, "__fspath__") else source
+        if isinstance(checkpoint, Checkpoint):
+            if task_spec is not None and checkpoint.embodiment not in (None, task_spec.embodiment):
+                raise ValueError(f"checkpoint {checkpoint.path}: field 'embodiment' is {checkpoint.embodiment!r} "
+                                 f"in the checkpoint but {task_spec.embodiment!r} in the task")
+            bank = checkpoint.bank()
+            representation = representation if representation is not None else checkpoint.make_representation()
+            task_spec = task_spec if task_spec is not None else checkpoint.make_task_spec()
+        elif isinstance(checkpoint, ModuleBank):
+            bank = checkpoint
+        else:
+            raise ValueError(f"source: expected a ModuleBank, a Checkpoint or a checkpoint path, got {type(source).__name__}")
+        if representation is None or task_spec is None:
+            raise ValueError("SFGPIAgent: a representation and a task_spec are needed when source is a ModuleBank")
+        z_state = np.asarray(representation.state_to_z(task_spec.offset)).reshape(-1)
+        z_action = np.asarray(representation.action_to_z(np.zeros(task_spec.action_dim))).reshape(-1)
+        for field_name, have, want in (("state_dim", bank.shape.state_dim, z_state.size),
+                                       ("action_dim", bank.shape.action_dim, z_action.size)):
+            if have != want:
+                raise ValueError(f"SFGPIAgent: field {field_name!r} is {have} in the modules but the representation "
+                                 f"gives {want} for task {task_spec.name!r}")
+        self.bank = copy.deepcopy(bank).eval()
+        # Decisions may run on a reduced-precision copy of the bank (GPIConfig.precision).
+        self._decision_bank = self.bank
+        if self.config.gpi.precision == "bfloat16":
+            self._decision_bank = copy.deepcopy(self.bank).to(torch.bfloat16).eval()
+        self.representation = representation
+        self.task_spec = task_spec
+        self.reward_scale = (1.0 / task_spec.state_scale) if self.config.reward_scale is None else float(self.config.reward_scale)
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(self.seed)
+        torch.set_num_threads(self.config.threads)
+
+        k, d = self.bank.count, self.bank.shape.feature_dim
+        pretrained = self.bank.reward_weights.detach().numpy().astype(float)
+        if self.config.regression == "per-module":
+            self.rls = RecursiveLeastSquares(d, count=k, l2=self.config.ridge, forgetting=self.config.forgetting,
+                                             prior=pretrained)
+        else:
+            self.rls = RecursiveLeastSquares(k * d, count=1, l2=self.config.ridge, forgetting=self.config.forgetting,
+                                             prior=(pretrained / k).reshape(1, -1))
+        self.attention = ModuleAttention(k, learning_rate=self.config.attention_learning_rate, gamma=self.config.gamma)
+        self.buffer = ReplayBuffer(self.bank.shape.state_dim, self.bank.shape.action_dim, self.config.buffer_capacity)
+        self._optimizer = None
+        self._target_psi = None
+        self.last_activations = np.full(k, 1.0 / k)
+        self.last_module = -1
+        self.total_steps = 0
+        self.episodes = 0
+        self._reset_episode()
+
+    # ----------------------------------------------------------------------------------- helpers
+    @property
+    def module_names(self) -> list:
+        return list(self.bank.names)
+
+    @property
+    def weights(self) -> np.ndarray:
+        """w_Surg as (K, d): row k weights module k's SF."""
+        return self.rls.weights.reshape(self.bank.count, self.bank.shape.feature_dim).copy()
+
+    def _reset_episode(self) -> None:
+        self.previous_action = None
+        self._pending = None  # transition waiting for its next action (SARSA target)
+        self._episode_values, self._episode_rewards, self._episode_activations = [], [], []
+        self._episode_bootstrap = None
+
+    def _state_z(self, observation) -> np.ndarray:
+        return np.asarray(self.representation.state_to_z(observation), dtype=np.float32).reshape(-1)
+
+    def _action_z(self, action) -> np.ndarray:
+        return np.asarray(self.representation.action_to_z(action), dtype=np.float32).reshape(-1, self.bank.shape.action_dim)
+
+    def _decide(self, state_z: np.ndarray):
+        spec, gpi = self.task_spec, self.config.gpi
+        candidates = sample_candidates(self.rng, spec.low, spec.high, gpi.candidates, self.previous_action,
+                                       gpi.local_fraction, gpi.local_std)
+        decision = gpi_select(self._decision_bank, state_z, self._action_z(candidates), self.weights, gpi.composition,
+                              self.attention.weights)
+        return np.clip(candidates[decision.index], spec.low, spec.high), decision
+
+    def _module_values(self, state_z, action_z):
+        with torch.inference_mode():
+            phi, psi = self.bank.features(torch.from_numpy(state_z).reshape(1, -1), torch.from_numpy(action_z).reshape(1, -1))
+        phi, psi = phi[:, 0].numpy().astype(float), psi[:, 0].numpy().astype(float)
+        return phi, np.einsum("kd,kd->k", psi, self.weights)
+
+    # ------------------------------------------------------------------------------ the contract
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self.rng = np.random.default_rng(int(seed))
+        if self._pending is not None:
+            self._flush_pending(None)
+        self._reset_episode()
+
+    def act(self, observation) -> np.ndarray:
+        observation = _finite_array("observation", observation, self.task_spec.observation_dim)
+        state_z = self._state_z(observation)
+        action, decision = self._decide(state_z)
+        if self._pending is not None:
+            self._flush_pending(self._action_z(action)[0])
+        self.previous_action = action
+        self.last_activations = decision.activations
+        self.last_module = decision.module
+        self._episode_activations.append(decision.activations)
+        return action
+
+    def observe(self, observation, action, reward, next_observation, terminated, truncated) -> None:
+        # Validate everything before touching any state.
+        spec = self.task_spec
+        observation = _finite_array("observation", observation, spec.observation_dim)
+        next_observation = _finite_array("next_observation", next_observation, spec.observation_dim)
+        action = _finite_array("action", action, spec.action_dim)
+        reward = float(_finite_array("reward", reward, 1)[0]) * self.reward_scale
+        state_z, next_z = self._state_z(observation), self._state_z(next_observation)
+        action_z = self._action_z(action)[0]
+
+        phi, values = self._module_values(state_z, action_z)
+        if self.config.regression == "per-module":
+            self.rls.update(phi, np.full(self.bank.count, reward))
+        else:
+            self.rls.update(phi.reshape(1, -1), [reward])
+        self._episode_values.append(values)
+        self._episode_rewards.append(reward)
+        self.total_steps += 1
+
+        row = {"state": state_z, "action": action_z, "reward": reward, "next_state": next_z, "done": float(bool(terminated))}
+        if terminated:
+            self.buffer.add(next_action=np.zeros_like(action_z), **row)
+        else:
+            self._pending = row
+        if truncated and not terminated:
+            next_action, _ = self._decide(next_z)
+            self._episode_bootstrap = self._module_values(next_z, self._action_z(next_action)[0])[1]
+        if self.config.finetune_psi and self.buffer.size > 0 and self.total_steps % self.config.finetune_every == 0:
+            self.finetune_step()
+
+    def end_episode(self) -> dict:
+        if self._pending is not None:
+            self._flush_pending(None)
+        attention_error = self.attention.update(np.array(self._episode_values).reshape(-1, self.bank.count),
+                                                np.array(self._episode_rewards), self._episode_bootstrap)
+        self.episodes += 1
+        stats = {
+            "steps": len(self._episode_rewards),
+            "return": float(np.sum(self._episode_rewards)) if self._episode_rewards else 0.0,
+            "attention": dict(zip(self.module_names, self.attention.weights.round(4).tolist())),
+            "mean_activations": dict(zip(self.module_names, (np.mean(self._episode_activations, axis=0)
+                                                             if self._episode_activations else self.last_activations).round(4).tolist())),
+            "attention_return_mse": attention_error,
+            "weight_norms": dict(zip(self.module_names, np.linalg.norm(self.weights, axis=1).round(4).tolist())),
+        }
+        self._reset_episode()
+        return stats
+
+    # ----------------------------------------------------------------------- optional ψ fine-tuning
+    def _flush_pending(self, next_action_z) -> None:
+        row = self._pending
+        self._pending = None
+        if next_action_z is None:
+            next_action_z, _ = self._decide(row["next_state"])
+            next_action_z = self._action_z(next_action_z)[0]
+        self.buffer.add(next_action=next_action_z, **row)
+
+    def finetune_step(self) -> float:
+        """One TD step on ψ of every module from the replay buffer (φ and w frozen). Returns the loss."""
+        from sf_policy.pretrain import _polyak
+
+        if self.buffer.size == 0:
+            raise ValueError("finetune_step: the replay buffer is empty")
+        if self._optimizer is None:
+            self._target_psi = copy.deepcopy(self.bank.psi_net).requires_grad_(False)
+            self._optimizer = torch.optim.Adam(self.bank.psi_net.parameters(), lr=self.config.finetune_learning_rate)
+        batch = self.buffer.sample(self.rng, self.config.finetune_batch)
+        inputs = torch.cat([batch["state"], batch["action"]], dim=-1)
+        with torch.no_grad():
+            phi = self.bank.phi_net(inputs)
+            next_psi = self._target_psi(torch.cat([batch["next_state"], batch["next_action"]], dim=-1))
+            target = phi + self.config.gamma * (1.0 - batch["done"]).reshape(1, -1, 1) * next_psi
+        loss = ((target - self.bank.psi_net(inputs)) ** 2).sum(-1).mean()
+        self._optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self._optimizer.step()
+        _polyak(self._target_psi, self.bank.psi_net, self.config.tau)
+        if self._decision_bank is not self.bank:
+            with torch.no_grad():
+                for low, full in zip(self._decision_bank.psi_net.parameters(), self.bank.psi_net.parameters()):
+                    low.copy_(full)
+        return float(loss.detach())
