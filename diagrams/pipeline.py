@@ -18,15 +18,16 @@ TASKS = ("psm-reach", "ecm-static", "ecm-active")
 
 
 def resolve_skills(text, available) -> list[str]:
-    """A named ADL set (`ours`, `set1-text`, …) or comma-separated activity names, checked against `available`."""
-    if isinstance(text, (list, tuple)):
-        skills = [str(s) for s in text]
-    elif text in ADL_SETS:
-        skills = list(ADL_SETS[text])
-    else:
-        skills = [s.strip() for s in str(text).split(",") if s.strip()]
+    """A named ADL set (`ours`, `set1-text`, …) or activity names (comma-separated text or a list),
+    checked against `available`."""
+    skills = [str(s).strip() for s in (text if isinstance(text, (list, tuple)) else str(text).split(","))]
+    skills = [s for s in skills if s]
+    if len(skills) == 1 and skills[0] in ADL_SETS:
+        skills = list(ADL_SETS[skills[0]])
     if not skills:
         raise ValueError(f"skills: expected activity names or a set name ({', '.join(ADL_SETS)}), got {text!r}")
+    if len(set(skills)) != len(skills):
+        raise ValueError(f"skills: an activity is listed twice in {skills}")
     unknown = [s for s in skills if s not in available]
     if unknown:
         raise ValueError(f"skills: unknown activities {unknown}; available: {', '.join(sorted(available))}")
@@ -78,11 +79,16 @@ def module_transitions(request: PretrainRequest, spec=None, dataset=None):
 
 
 def pretrain_checkpoint(request: PretrainRequest, out_path, resume: bool = True, progress: bool = False,
-                        dataset=None):
-    """Pretrain the modules of `request` into `out_path` (resuming a partial file); returns the PretrainResult."""
+                        dataset=None, on_data=None, **training):
+    """Pretrain the modules of `request` into `out_path` (resuming a partial file); returns the PretrainResult.
+
+    `training` overrides PretrainConfig fields that do not change the result's meaning (batch_size,
+    checkpoint_every, threads, log_every); `on_data(modules)` is told the training sets before training."""
     spec = task_spec_for(request.task)
     representation, modules, dataset = module_transitions(request, spec, dataset)
-    config = PretrainConfig(steps=request.steps, seed=request.seed, feature_dim=request.feature_dim)
+    if on_data is not None:
+        on_data(modules)
+    config = PretrainConfig(steps=request.steps, seed=request.seed, feature_dim=request.feature_dim, **training)
     progress_bar = None
     if progress:
         from tqdm import tqdm

@@ -45,8 +45,8 @@ def checkpoint_for(args, progress: bool = True) -> str:
         return args.checkpoint
     from sf_policy.adl import BUILTIN_ACTIVITIES
 
-    available = BUILTIN_ACTIVITIES if args.adl == "builtin" else None
-    skills = resolve_skills(args.skills, available) if available is not None else tuple(args.skills.split(","))
+    # Built-in names are checked now; a dataset's own names are checked once it is loaded.
+    skills = resolve_skills(args.skills, BUILTIN_ACTIVITIES) if args.adl == "builtin" else args.skills.split(",")
     request = PretrainRequest(task=args.task, skills=tuple(skills), adl=args.adl, steps=args.pretrain_steps,
                               seed=args.seed)
     print(f"pretraining {', '.join(skills)} for {args.task} ({args.pretrain_steps} steps; cached in {args.cache})")

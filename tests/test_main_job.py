@@ -1,0 +1,50 @@
+"""The main job and `dvrk-sf adapt` end to end, at a small pretraining budget."""
+import json
+
+import pytest
+
+from diagrams.cli import main
+
+
+def _last_json(capsys):
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
+    return json.loads(lines[-1])
+
+
+def test_adapt_prints_per_episode_success_and_a_json_summary(tmp_path, capsys):
+    code = main(["adapt", "--task", "psm-reach", "--episodes", "2", "--seed", "3", "--pretrain-steps", "600",
+                 "--cache", str(tmp_path), "--json"])
+    assert code == 0
+    result = _last_json(capsys)
+    assert result["task"] == "psm-reach" and len(result["successes"]) == 2
+    assert result["jumpstart"] == pytest.approx(sum(result["scores"][:5]) / len(result["scores"][:5]))
+    # Pretrained modules make the very first episodes goal-directed (the paper's jumpstart).
+    assert result["jumpstart"] >= 0.5
+    assert all(steps <= 300 for steps in result["steps"])
+
+
+def test_adapt_refuses_a_checkpoint_of_another_embodiment(tmp_path, capsys):
+    assert main(["adapt", "--task", "psm-reach", "--episodes", "1", "--pretrain-steps", "50",
+                 "--cache", str(tmp_path)]) == 0
+    (checkpoint,) = tmp_path.glob("sf-psm-reach-*.pt")
+    capsys.readouterr()
+    assert main(["adapt", "--task", "ecm-static", "--episodes", "1", "--checkpoint", str(checkpoint)]) == 2
+    assert "embodiment" in capsys.readouterr().err
+
+
+def test_demo_writes_curves_page_and_summary(tmp_path, capsys):
+    code = main(["demo", "--out", str(tmp_path), "--tasks", "psm-reach", "--episodes", "2",
+                 "--pretrain-steps", "200", "--json"])
+    assert code == 0
+    summary = _last_json(capsys)
+    assert set(summary["tasks"]) == {"psm-reach"}
+    assert (tmp_path / "learning_curves.png").stat().st_size > 1000
+    page = (tmp_path / "psm-reach-episode1.html").read_text()
+    assert "<html" in page.lower() and len(page) > 100_000
+    assert json.loads((tmp_path / "summary.json").read_text())["tasks"]["psm-reach"]["scores"] == \
+        summary["tasks"]["psm-reach"]["scores"]
+
+
+def test_demo_rejects_unknown_task(capsys):
+    assert main(["demo", "--tasks", "psm-reach,juggling"]) == 2
+    assert "--tasks" in capsys.readouterr().err
