@@ -1,5 +1,19 @@
-"""Finish a Meshcat recording of a task environment and write it as a self-contained HTML page."""
+"""Meshcat for task environments: a viewer for a command's `--meshcat`/`--record`, and recordings
+written as self-contained HTML pages."""
 from __future__ import annotations
+
+
+def viewer_for(live: bool, record: bool, port: int | None = None):
+    """A localhost Meshcat aimed at the workspace when the scene is watched live or recorded, else None."""
+    if not (live or record):
+        return None
+    from dvrk_drake.meshcat_tools import DEFAULT_CAMERA, start_meshcat
+
+    meshcat = start_meshcat(port)
+    meshcat.SetCameraPose(*DEFAULT_CAMERA)
+    if live:
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    return meshcat
 
 
 def start_recording(env) -> None:

@@ -54,7 +54,7 @@ def checkpoint_for(args, progress: bool = True) -> str:
 
 
 def run(args) -> int:
-    from diagrams.recording import finish_recording, start_recording
+    from diagrams.recording import finish_recording, start_recording, viewer_for
     from diagrams.runner import run_episode
 
     if args.episodes < 1:
@@ -65,14 +65,7 @@ def run(args) -> int:
     except ValueError as error:
         print(f"dvrk-sf adapt: {error}", file=sys.stderr)
         return 2
-    meshcat = None
-    if args.meshcat or args.record:
-        from dvrk_drake.meshcat_tools import DEFAULT_CAMERA, start_meshcat
-
-        meshcat = start_meshcat(args.port)
-        meshcat.SetCameraPose(*DEFAULT_CAMERA)
-        if args.meshcat:
-            print(f"Meshcat: {meshcat.web_url()}")
+    meshcat = viewer_for(args.meshcat, bool(args.record), args.port)
     env = make_env(args.task, mode=args.mode, vision=args.vision, meshcat=meshcat)
     if args.meshcat:
         env.task.simulator.set_target_realtime_rate(1.0)

@@ -44,9 +44,8 @@ def _tasks(text: str) -> list[str]:
 
 def run(args) -> int:
     from diagrams.plots import plot_learning_curves
-    from diagrams.recording import finish_recording, start_recording
+    from diagrams.recording import finish_recording, start_recording, viewer_for
     from diagrams.runner import run_episode
-    from dvrk_drake.meshcat_tools import DEFAULT_CAMERA, start_meshcat
 
     try:
         tasks = _tasks(args.tasks)
@@ -66,9 +65,7 @@ def run(args) -> int:
               f"({args.pretrain_steps} gradient steps per module)", flush=True)
         request = PretrainRequest(task=task, skills=skills, steps=args.pretrain_steps, seed=args.seed)
         checkpoint = cached_checkpoint(request, out / "cache", progress=True)
-        meshcat = start_meshcat() if task == "psm-reach" else None
-        if meshcat is not None:
-            meshcat.SetCameraPose(*DEFAULT_CAMERA)
+        meshcat = viewer_for(live=False, record=task == "psm-reach")
         env = make_env(task, meshcat=meshcat)
         spec = env.task_spec
         agent = make_sf_agent(checkpoint, spec, seed=args.seed)

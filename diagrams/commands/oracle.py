@@ -30,35 +30,24 @@ def register(parser):
 def run(args) -> int:
     from diagrams.envs import DvrkTaskEnv
     from diagrams.oracles import run_oracle
+    from diagrams.recording import finish_recording, start_recording, viewer_for
 
     if args.episodes < 1:
         print(f"dvrk-sf oracle: --episodes must be >= 1, got {args.episodes}")
         return 2
-    meshcat = None
-    if args.meshcat or args.record:
-        from dvrk_drake.meshcat_tools import DEFAULT_CAMERA, start_meshcat
-
-        meshcat = start_meshcat(args.port)
-        meshcat.SetCameraPose(*DEFAULT_CAMERA)
-        if args.meshcat:
-            print(f"Meshcat: {meshcat.web_url()}")
+    meshcat = viewer_for(args.meshcat, bool(args.record), args.port)
     env = DvrkTaskEnv(args.task, mode=args.mode, vision=None if args.task == "psm-reach" else args.vision,
                       meshcat=meshcat)
-    visualizer = env.task.station.visualizer
     started = time.perf_counter()
     results = []
     for index in range(args.episodes):
         record = bool(args.record) and index == 0
         if record:
-            visualizer.StartRecording(set_transforms_while_recording=False)
+            start_recording(env)
         # One episode at a time through run_oracle (reusing the env), so the first can be recorded.
         (episode,) = run_oracle(args.task, episodes=1, seed=args.seed + index, env=env)
         if record:
-            visualizer.StopRecording()
-            visualizer.PublishRecording()
-            from dvrk_drake.meshcat_tools import write_text_atomically
-
-            path = write_text_atomically(args.record, meshcat.StaticHtml())
+            path = finish_recording(env, meshcat, args.record)
             print(f"recorded episode 0 to {path}")
         results.append(episode)
         print(f"episode {index} seed {episode.seed}: success={episode.success} score={episode.score:.3f} "
