@@ -11,12 +11,18 @@ are state, so reading them runs no Python):
   orientation (held from then on unless ``IkConfig``/``reset`` gives one);
 * output ``psm_position_command`` (6), contract joint order; output ``ik_status`` (1), see below.
 
+It ticks ``IkConfig.tick_offset`` after each period start (default 0, with the action); a safety
+filter downstream must tick later in the period (``SafetyConfig.tick_offset``) to read the new command.
+
 Each tick: goal += increment; solve from the previous command (DLS on the LOCAL_WORLD_ALIGNED
 frame Jacobian, position + weighted orientation error, joints clipped to the DH limits and to the
-45 mm RCM rule q3 >= 0.0606 m, as dVRK's PSM IK does). When the goal cannot be met the command is the
-closest reachable solution found from the previous command, never a jump: the joint change per tick is
-capped (scaled as a whole, so the direction is kept), and the goal is pulled back to the point actually
-reached, so later increments start from where the tool is. ``ik_status``: 0 reached, 1 not reached
+45 mm RCM rule q3 >= 0.0606 m, as dVRK's PSM IK does). When the goal has a closed-form solution
+(``kinematics.psm_inverse``, roll nearest the previous command) inside those limits, the DLS starts
+from it and only confirms it on Pinocchio's model (one kinematics pass instead of ~4 iterations).
+When the goal cannot be met the command is the closest reachable solution found from the previous
+command, never a jump: the joint change per tick is capped (scaled as a whole, so the direction is
+kept), and the goal is pulled back to the point actually reached, so later increments start from where
+the tool is. ``ik_status``: 0 reached, 1 not reached
 (limit, RCM rule or out of reach), 2 step capped, 3 increment not finite (ignored, command held).
 
 The RCM holds by construction: the model is the serial DH chain (yaw and pitch axes through the RCM,
@@ -40,6 +46,7 @@ POINT_FRAMES = {"jaw_tip": "psm_jaw_tip_link", "control_point": "psm_tool_tip_li
 @dataclass
 class IkConfig:
     control_period: float = 0.1       # s, match TaskSpec.control_period
+    tick_offset: float = 0.0          # s in [0, control_period): when within each period the IK ticks
     increment_frame: str = "world"    # 'world' | 'rcm'
     point: str = "jaw_tip"            # 'jaw_tip' | 'control_point' (dVRK measured_cp)
     damping: float = 1e-6             # DLS lambda^2 (m^2)
@@ -61,6 +68,9 @@ class IkConfig:
                 raise ValueError(f"IkConfig.{name}: expected a positive number, got {getattr(self, name)!r}")
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"IkConfig.max_iterations: expected an integer >= 1, got {self.max_iterations!r}")
+        if not (np.isfinite(self.tick_offset) and 0.0 <= self.tick_offset < self.control_period):
+            raise ValueError(f"IkConfig.tick_offset: expected a value in [0, control_period = {self.control_period}) s, "
+                             f"got {self.tick_offset!r}")
         step = np.asarray(self.max_joint_step, float)
         if step.shape != (6,) or np.any(step <= 0):
             raise ValueError(f"IkConfig.max_joint_step: expected 6 positive values, got {self.max_joint_step!r}")
@@ -143,7 +153,7 @@ class PsmCartesianIK(LeafSystem):
         self.DeclareStateOutputPort("psm_position_command", self._command)
         self.DeclareStateOutputPort("ik_status", self._status)
         self.DeclareInitializationDiscreteUpdateEvent(self._latch_measured)
-        self.DeclarePeriodicDiscreteUpdateEvent(self.config.control_period, 0.0, self._tick)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.config.control_period, self.config.tick_offset, self._tick)
 
     # ------------------------------------------------------------------------------------------
 
@@ -198,14 +208,32 @@ class PsmCartesianIK(LeafSystem):
 
     # ------------------------------------------------------------------------------------------
 
-    def solve(self, seed, p_goal, R_goal):
-        """DLS from `seed` towards (p_goal, R_goal) in the RCM frame. Returns (q, position error, angle error)."""
+    def closed_form(self, seed, p_goal, R_goal, lower=None):
+        """Closed-form joints for the tracked frame at (p_goal, R_goal) (RCM frame), roll nearest
+        `seed`; None when there is none within [lower (default the IK's), upper]."""
+        lower = self._lower if lower is None else lower
+        X = np.eye(4)
+        X[:3, :3] = R_goal
+        X[:3, 3] = p_goal
+        if self.config.point == "jaw_tip":
+            X[:3, 3] -= kinematics.PSM_JAW_TIP_OFFSET * X[:3, 2]
+        try:
+            q = kinematics.psm_inverse(X, q_current=seed, apply_insertion_rule=False)
+        except ValueError:  # unreachable, singular or outside the DH limits
+            return None
+        if np.any(q < lower) or np.any(q > self._upper):
+            return None
+        return q
+
+    def solve(self, seed, p_goal, R_goal, start=None):
+        """DLS from `start` (default `seed`, the previous command: it sets the RCM-rule bound) towards
+        (p_goal, R_goal) in the RCM frame. Returns (q, position error, angle error)."""
         cfg = self.config
         model = self.pin_model
         w = cfg.orientation_weight
-        q = np.array(seed, float)
+        q = np.array(seed if start is None else start, float)
         lower = self._lower.copy()
-        lower[2] = min(lower[2], q[2])  # already shallower than the RCM rule: never pull out, never jump
+        lower[2] = min(lower[2], seed[2])  # already shallower than the RCM rule: never pull out, never jump
         identity = np.eye(6) * cfg.damping
         p, R, J = model.pose_and_jacobian(q)
         error = np.empty(6)
@@ -236,7 +264,10 @@ class PsmCartesianIK(LeafSystem):
         if self.config.increment_frame == "world":
             increment = self._R_rcm_W @ increment
         p_goal += increment
-        q, position_error, angle_error = self.solve(seed, p_goal, R_goal)
+        lower = self._lower.copy()
+        lower[2] = min(lower[2], seed[2])
+        start = self.closed_form(seed, p_goal, R_goal, lower)
+        q, position_error, angle_error = self.solve(seed, p_goal, R_goal, start)
         status = STATUS_REACHED if max(position_error, angle_error) <= self.config.reach_tolerance else STATUS_NOT_REACHED
         step = q - seed
         ratio = np.max(np.abs(step) / self._max_step)

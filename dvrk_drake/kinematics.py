@@ -156,8 +156,6 @@ _PSM_SHAFT_SHORTFALL = -(PSM_MODEL.offset[2] + PSM_MODEL.d[3])
 # Distance from the RCM to the ECM scope tip (frame 4) is q3 + this (0.0007 m).
 _ECM_TIP_EXTENSION = ECM_MODEL.offset[2] + ECM_MODEL.d[3]
 _PSM_WRIST_YAW_A = float(PSM_MODEL.a[5])
-_COS_ALPHA = {arm.name: [math.cos(x) for x in arm.alpha] for arm in (PSM_MODEL, ECM_MODEL)}
-_SIN_ALPHA = {arm.name: [math.sin(x) for x in arm.alpha] for arm in (PSM_MODEL, ECM_MODEL)}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -172,7 +170,7 @@ def _joints(q, arm: ArmKinematics, name: str = "q") -> np.ndarray:
     if array.ndim < 1 or array.shape[-1] != arm.dof:
         raise ValueError(f"{name} must have shape (..., {arm.dof}) for the {arm.name.upper()} "
                          f"({', '.join(arm.joint_names)}), got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite, got NaN/Inf in {arm.name.upper()} joints")
     return array
 
@@ -297,25 +295,56 @@ def _frames(arm: ArmKinematics, q: np.ndarray) -> np.ndarray:
     return frames
 
 
-def _forward_single(arm: ArmKinematics, q: np.ndarray) -> np.ndarray:
-    """One configuration: plain 4x4 products beat the batch layout's per-call overhead (~10x)."""
-    T = np.eye(4)
+def _scalar_links(arm: ArmKinematics) -> tuple:
+    """Per link (revolute, cos alpha, sin alpha, a, theta + offset, d + offset) as Python floats, for
+    the single-configuration path (the joint offset goes to theta or d by joint type)."""
+    links = []
     for i in range(arm.dof):
-        joint = arm.offset[i] + float(q[i])
-        theta = arm.theta[i] + (joint if arm.revolute[i] else 0.0)
-        d = arm.d[i] + (0.0 if arm.revolute[i] else joint)
-        ct, st = math.cos(theta), math.sin(theta)
-        ca, sa = _COS_ALPHA[arm.name][i], _SIN_ALPHA[arm.name][i]
-        T = T @ np.array([[ct, -st, 0.0, arm.a[i]],
-                          [st * ca, ct * ca, -sa, -sa * d],
-                          [st * sa, ct * sa, ca, ca * d],
-                          [0.0, 0.0, 0.0, 1.0]])
+        revolute = bool(arm.revolute[i])
+        links.append((revolute, _snap(math.cos(arm.alpha[i])), _snap(math.sin(arm.alpha[i])), float(arm.a[i]),
+                      float(arm.theta[i] + (arm.offset[i] if revolute else 0.0)),
+                      float(arm.d[i] + (0.0 if revolute else arm.offset[i]))))
+    return tuple(links)
+
+
+def _chain_single(arm: ArmKinematics, q) -> tuple:
+    """One configuration: _chain on Python floats (numpy's per-call overhead dominates on 3-vectors).
+    q: the first k joints (a sequence of floats); returns DH frame k as 12 floats, its columns x, y,
+    z, p in turn."""
+    x0, x1, x2, y0, y1, y2, z0, z1, z2 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    p0 = p1 = p2 = 0.0
+    for (revolute, ca, sa, a, theta, d), joint in zip(_SCALAR_LINKS[arm.name], q):
+        # F Rx(alpha) Tx(a): the x column is unchanged; y, z rotate about it.
+        if a != 0.0:
+            p0, p1, p2 = p0 + a * x0, p1 + a * x1, p2 + a * x2
+        g0, g1, g2 = ca * y0 + sa * z0, ca * y1 + sa * z1, ca * y2 + sa * z2
+        z0, z1, z2 = ca * z0 - sa * y0, ca * z1 - sa * y1, ca * z2 - sa * y2
+        # ... Rz(theta) Tz(d)
+        if revolute:
+            theta += joint
+        else:
+            d += joint
+        c, s = math.cos(theta), math.sin(theta)
+        x0, x1, x2, y0, y1, y2 = (c * x0 + s * g0, c * x1 + s * g1, c * x2 + s * g2,
+                                  c * g0 - s * x0, c * g1 - s * x1, c * g2 - s * x2)
+        if d != 0.0:
+            p0, p1, p2 = p0 + d * z0, p1 + d * z1, p2 + d * z2
+    return x0, x1, x2, y0, y1, y2, z0, z1, z2, p0, p1, p2
+
+
+def _forward_single(arm: ArmKinematics, q) -> np.ndarray:
+    """One configuration (n floats) -> its 4x4 pose; ~4x faster than 4x4 products per link."""
+    x0, x1, x2, y0, y1, y2, z0, z1, z2, p0, p1, p2 = _chain_single(arm, q)
+    T = np.array(((x0, y0, z0, p0), (x1, y1, z1, p1), (x2, y2, z2, p2), (0.0, 0.0, 0.0, 1.0)))
     return T @ arm.tooltip
+
+
+_SCALAR_LINKS = {arm.name: _scalar_links(arm) for arm in (PSM_MODEL, ECM_MODEL)}
 
 
 def _forward(arm: ArmKinematics, q: np.ndarray) -> np.ndarray:
     if q.ndim == 1:
-        return _forward_single(arm, q)
+        return _forward_single(arm, q.tolist())
     frame = _chain(arm, q, 0, arm.dof)
     return _to_matrices(_times_constant(frame, arm.tooltip), q.shape[:-1])
 
@@ -367,7 +396,9 @@ def psm_jaw_tip(q_or_X) -> np.ndarray:
         raise ValueError("q_or_X must be PSM joints (..., 6) or control-point poses (..., 4, 4)") from None
     if array.ndim >= 2 and array.shape[-2:] == (4, 4):
         return psm_jaw_tip_from_control_point(array)
-    return psm_jaw_tip_from_control_point(psm_forward(array))
+    X = psm_forward(array)  # a rigid pose by construction: no need to validate it again
+    X[..., :3, 3] += PSM_JAW_TIP_OFFSET * X[..., :3, 2]
+    return X
 
 
 # ----------------------------------------------------------------------------------------------
@@ -491,9 +522,90 @@ def psm_inverse(X, q_current=None, *, apply_insertion_rule: bool = True, return_
     Raises ValueError for wrong shapes, NaN, goals within 1 mm of the RCM, unreachable poses and
     solutions outside the joint limits (after the rules).
     """
-    X, columns = _poses_and_columns(X)
-    batch = X.shape[:-2]
-    current = _current(q_current, PSM_MODEL, batch)
+    single = _single_pose(X)
+    if single is not None:
+        batch = ()
+        current = _current(q_current, PSM_MODEL, batch)
+        q = np.array(_psm_inverse_geometry_single(single))
+    else:
+        X, columns = _poses_and_columns(X)
+        batch = X.shape[:-2]
+        current = _current(q_current, PSM_MODEL, batch)
+        q = _assemble(_psm_inverse_geometry(columns, batch), batch)
+    q[..., 3] = _unwrap_roll(q[..., 3], None if current is None else current[..., 3],
+                             PSM_MODEL.lower[3], PSM_MODEL.upper[3])
+    adjusted = np.zeros(batch, dtype=bool)
+    if apply_insertion_rule:
+        floor = PSM_INSERTION_MIN
+        too_shallow = q[..., 2] < floor
+        if current is None:
+            raised = np.full(batch, floor)
+        else:
+            raised = np.where(current[..., 2] < floor, np.maximum(current[..., 2], q[..., 2]), floor)
+        new_insertion = np.where(too_shallow, raised, q[..., 2])
+        adjusted = new_insertion != q[..., 2]
+        q[..., 2] = new_insertion
+    q = _check_limits(q, PSM_MODEL, "psm_inverse")
+    return (q, adjusted) if return_adjusted else q
+
+
+def _single_pose(X):
+    """A single pose (4, 4) validated as _poses_and_columns does (same errors), as 16 row-major floats;
+    None for anything else (batches and bad shapes take the batch path)."""
+    if not (isinstance(X, np.ndarray) and X.shape == (4, 4)):
+        return None
+    array = np.asarray(X, dtype=float)
+    if not np.isfinite(array).all():
+        raise ValueError("X must be finite, got NaN/Inf")
+    m = array.ravel().tolist()
+    if max(abs(m[12]), abs(m[13]), abs(m[14]), abs(m[15] - 1.0)) > _POSE_TOLERANCE:
+        raise ValueError("X bottom row must be [0, 0, 0, 1]")
+    c0, c1, c2 = (m[0], m[4], m[8]), (m[1], m[5], m[9]), (m[2], m[6], m[10])
+    dot = lambda u, v: u[0] * v[0] + u[1] * v[1] + u[2] * v[2]  # noqa: E731
+    gram_error = max(abs(dot(c0, c0) - 1.0), abs(dot(c1, c1) - 1.0), abs(dot(c2, c2) - 1.0),
+                     abs(dot(c0, c1)), abs(dot(c0, c2)), abs(dot(c1, c2)))
+    det = (c2[0] * (c0[1] * c1[2] - c0[2] * c1[1]) + c2[1] * (c0[2] * c1[0] - c0[0] * c1[2])
+           + c2[2] * (c0[0] * c1[1] - c0[1] * c1[0]))
+    if gram_error > _POSE_TOLERANCE or det < 0.0:
+        raise ValueError(f"X rotation part must be a proper rotation (orthonormal, det +1) to {_POSE_TOLERANCE}")
+    return m
+
+
+def _raise_single(message: str) -> None:
+    _raise_where(np.array(True), message)  # the batch path's message for one pose
+
+
+def _psm_inverse_geometry_single(m) -> list:
+    """_psm_inverse_geometry for one pose given as 16 row-major floats (same steps, Python floats)."""
+    px, py, pz = m[3], m[7], m[11]
+    xx, xy, xz = m[0], m[4], m[8]
+    if math.sqrt(px * px + py * py + pz * pz) < PSM_MODEL.min_goal_distance_from_rcm:
+        _raise_single(f"psm_inverse: goal within {PSM_MODEL.min_goal_distance_from_rcm} m of the RCM")
+    along = px * xx + py * xy + pz * xz
+    vx, vy, vz = along * xx - px, along * xy - py, along * xz - pz
+    v_norm = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if v_norm < 1e-9:
+        _raise_single("psm_inverse: pose is singular (tip x axis through the RCM, |wrist_pitch| = 90 deg)")
+    scale = _PSM_WRIST_YAW_A / v_norm
+    x5, y5, z5 = px + scale * vx, py + scale * vy, pz + scale * vz
+    q1 = math.atan2(x5, -z5)
+    q2 = -math.atan2(y5, math.hypot(x5, z5))
+    q3 = math.sqrt(x5 * x5 + y5 * y5 + z5 * z5) + _PSM_SHAFT_SHORTFALL
+    a0, a1, a2, b0, b1, b2, c0, c1, c2, _, _, _ = _chain_single(PSM_MODEL, (q1, q2, q3))
+    M00, M10, M20 = a0 * xx + a1 * xy + a2 * xz, b0 * xx + b1 * xy + b2 * xz, c0 * xx + c1 * xy + c2 * xz
+    M21, M22 = c0 * m[1] + c1 * m[5] + c2 * m[9], c0 * m[2] + c1 * m[6] + c2 * m[10]
+    q4 = math.atan2(-M10, -M00)
+    q5 = math.atan2(M20, -(M00 * math.cos(q4) + M10 * math.sin(q4)))
+    q6 = math.atan2(-M21, M22)
+    rows = [q1, q2, q3, q4, q5, q6]
+    reached = _forward_single(PSM_MODEL, rows)[:3].ravel().tolist()
+    if max(abs(r - g) for r, g in zip(reached, m[:12])) > _REACH_TOLERANCE:
+        _raise_single("psm_inverse: pose is out of reach of the PSM")
+    return rows
+
+
+def _psm_inverse_geometry(columns, batch) -> list:
+    """The six joint rows (each (N,)) of the closed-form PSM IK for validated poses in the batch layout."""
     p, x_tip = columns[3], columns[0]
     distance = np.sqrt(_dot(p, p))
     _raise_where(distance.reshape(batch) < PSM_MODEL.min_goal_distance_from_rcm,
@@ -522,23 +634,7 @@ def psm_inverse(X, q_current=None, *, apply_insertion_rule: bool = True, return_
     reached = _times_constant(_chain(PSM_MODEL, rows, 3, 6, columns=frame3), PSM_MODEL.tooltip)
     _raise_where(_column_error(reached, columns).reshape(batch) > _REACH_TOLERANCE,
                  "psm_inverse: pose is out of reach of the PSM")
-
-    q = _assemble(rows, batch)
-    q[..., 3] = _unwrap_roll(q[..., 3], None if current is None else current[..., 3],
-                             PSM_MODEL.lower[3], PSM_MODEL.upper[3])
-    adjusted = np.zeros(batch, dtype=bool)
-    if apply_insertion_rule:
-        floor = PSM_INSERTION_MIN
-        too_shallow = q[..., 2] < floor
-        if current is None:
-            raised = np.full(batch, floor)
-        else:
-            raised = np.where(current[..., 2] < floor, np.maximum(current[..., 2], q[..., 2]), floor)
-        new_insertion = np.where(too_shallow, raised, q[..., 2])
-        adjusted = new_insertion != q[..., 2]
-        q[..., 2] = new_insertion
-    q = _check_limits(q, PSM_MODEL, "psm_inverse")
-    return (q, adjusted) if return_adjusted else q
+    return rows
 
 
 _ECM_TOOLTIP_INVERSE = np.linalg.inv(ECM_MODEL.tooltip)

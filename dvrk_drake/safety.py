@@ -3,7 +3,9 @@
 `SafetyFilter` is a Drake LeafSystem with a zero-order-hold output: a periodic unrestricted update at
 the control period decides the next safe command from the last safe one; `position_safe` is a state
 output port, so reading it between ticks runs no Python and has no direct feedthrough (no algebraic
-loop through a station whose measurement follows its command).
+loop through a station whose measurement follows its command). The tick comes `tick_offset` after
+each period start, so that a chain of state-output controllers (IK -> filter -> station sample) runs
+in order within one period instead of each reading its upstream's previous output.
 
 Rules, in order, each counted per kind and logged as (time, kind, detail):
 
@@ -59,6 +61,8 @@ DEFAULT_WORKSPACE_LOW = (-0.2, -0.2, -0.26)
 DEFAULT_WORKSPACE_HIGH = (0.2, 0.2, 0.0)
 # [sugg] Five 100 Hz dVRK publish periods; the dVRK FPGA watchdog itself trips at 30 ms.
 DEFAULT_MEASUREMENT_TIMEOUT = 0.05
+# Event times are sums of float periods: an age this much over the timeout is rounding, not staleness.
+TIME_ROUNDING_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -68,11 +72,14 @@ class SafetyConfig:
     joint_velocity_max: per-joint cap (rad/s, m/s for insertion); None uses dVRK's move_jp limits
     from models/dvrk_kinematics.yaml. cartesian_speed_max (m/s) caps the control-point translation
     per step; None disables it. workspace_low/high (m, RCM frame) bound the control point; None
-    disables the box.
+    disables the box. tick_offset (s, in [0, control_period)) delays the periodic tick within the
+    period: a filter fed by another state-output controller ticking at 0 (the PSM IK) must tick after
+    it, or it reads that controller's previous command (one period of delay).
     """
 
     arm: str = "psm"
     control_period: float = 0.01
+    tick_offset: float = 0.0
     measurement_timeout: float = DEFAULT_MEASUREMENT_TIMEOUT
     joint_velocity_max: tuple | None = None
     cartesian_speed_max: float | None = DEFAULT_CARTESIAN_SPEED_MAX
@@ -90,6 +97,9 @@ class SafetyConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"SafetyConfig.{name} must be a positive number of seconds, got {value}")
+        if not (np.isfinite(self.tick_offset) and 0.0 <= self.tick_offset < self.control_period):
+            raise ValueError(f"SafetyConfig.tick_offset must be in [0, control_period = {self.control_period}) s, "
+                             f"got {self.tick_offset}")
         n = len(_model(self.arm).joint_names)
         if self.joint_velocity_max is not None:
             v = np.asarray(self.joint_velocity_max, dtype=float)
@@ -202,7 +212,10 @@ class SafetyFilter(LeafSystem):
         self._log_index = self.DeclareAbstractState(AbstractValue.Make(InterventionLog()))
         self.safe_port = self.DeclareStateOutputPort("position_safe", self._safe_index)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._on_initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(config.control_period, 0.0, self._on_tick)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(config.control_period, config.tick_offset, self._on_tick)
+        # Control-point positions of the last few joint vectors: a tick's candidate is the next tick's
+        # last safe output, so each tick computes one forward kinematics instead of two.
+        self._control_point_memo = {}
 
     @property
     def config(self) -> SafetyConfig:
@@ -252,7 +265,7 @@ class SafetyFilter(LeafSystem):
         if not (np.all(np.isfinite(measured)) and np.isfinite(stamp)):
             return "invalid_measurement", f"measurement {measured} at t={stamp} is not finite"
         age = now - stamp
-        if age > self._config.measurement_timeout:
+        if age > self._config.measurement_timeout + TIME_ROUNDING_TOLERANCE:
             return "stale_measurement", f"measurement age {age:.4g} s > {self._config.measurement_timeout:.4g} s"
         return None
 
@@ -349,8 +362,8 @@ class SafetyFilter(LeafSystem):
                 f"{names[i]} step {step[i]:.4g} -> {capped[i]:.4g}" for i in over)))
         candidate = last + capped
 
-        p_last = self._forward(last)[:3, 3]
-        p_candidate = self._forward(candidate)[:3, 3]
+        p_last = self._control_point(last)
+        p_candidate = self._control_point(candidate)
         if self._cartesian_step_max is not None:
             candidate, p_candidate = self._cap_cartesian_step(last, p_last, candidate, p_candidate, events)
 
@@ -362,6 +375,18 @@ class SafetyFilter(LeafSystem):
                                             f"{violation:.4g} m: holding"))
                 return last
         return candidate
+
+    def _control_point(self, q) -> np.ndarray:
+        """Control-point position (RCM frame) of joints q; a pure function of q, memoised (read-only)."""
+        key = q.tobytes()
+        p = self._control_point_memo.get(key)
+        if p is None:
+            p = self._forward(q)[:3, 3].copy()
+            p.setflags(write=False)
+            if len(self._control_point_memo) >= 8:
+                self._control_point_memo.clear()
+            self._control_point_memo[key] = p
+        return p
 
     def _box_violation(self, p) -> float:
         """Distance (m) of a control-point position from the workspace box (0 inside)."""

@@ -113,17 +113,15 @@ class KinematicArms(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._sample)
 
     def _sample(self, context, discrete_state):
-        held = np.concatenate([discrete_state.get_vector(g).get_value() for g in self._groups[:3]])
-        start = 0
-        for port, size in zip(self._inputs, (6, 1, 4)):
-            if port.HasValue(context):
-                held[start:start + size] = port.Eval(context)
-            start += size
-        self.write(discrete_state, held, context.get_time())
+        parts = [port.Eval(context) if port.HasValue(context) else discrete_state.get_vector(group).get_value()
+                 for port, group in zip(self._inputs, self._groups)]
+        self.write(discrete_state, np.concatenate(parts), context.get_time())
 
     def write(self, discrete_state, held, time) -> np.ndarray:
-        held = np.clip(np.where(np.isfinite(held), held, np.concatenate(
-            [discrete_state.get_vector(g).get_value() for g in self._groups[:3]])), self._lower, self._upper)
+        if not np.isfinite(held).all():  # keep the held value of any non-finite command
+            held = np.where(np.isfinite(held), held, np.concatenate(
+                [discrete_state.get_vector(g).get_value() for g in self._groups[:3]]))
+        held = np.minimum(np.maximum(held, self._lower), self._upper)
         discrete_state.get_mutable_vector(self._groups[0]).SetFromVector(held[0:6])
         discrete_state.get_mutable_vector(self._groups[1]).SetFromVector(held[6:7])
         discrete_state.get_mutable_vector(self._groups[2]).SetFromVector(held[7:11])

@@ -151,6 +151,7 @@ class AnalyticTargetVision(LeafSystem):
         self._X_tip_cam = camera.X_ecmtip_camera.GetAsMatrix4()
         self._corners = _UNIT_CUBE_CORNERS * self.target_size
         self._memo_key, self._memo_pose = None, None
+        self._centroid_key, self._centroid = None, None
         self._q = self.DeclareVectorInputPort("ecm_position_measured", 4)
         self._pose = self.DeclareVectorInputPort("target_pose", 4)
         self.DeclareVectorOutputPort("centroid", 3, self._calc_centroid,
@@ -166,8 +167,17 @@ class AnalyticTargetVision(LeafSystem):
         return self._memo_pose
 
     def centroid_for(self, ecm_q, target_pose4) -> np.ndarray:
-        X_W_C = self.X_W_camera(ecm_q)
         pose = np.asarray(target_pose4, dtype=float)
+        key = (np.asarray(ecm_q, dtype=float).tobytes(), pose.tobytes())
+        # One-entry memo (a pure function): a task reads the step's final centroid at the step's end and
+        # again at the next tick, where a state update has invalidated Drake's cache but not the inputs.
+        if key != self._centroid_key:
+            self._centroid = self._compute_centroid(ecm_q, pose)
+            self._centroid_key = key
+        return self._centroid.copy()
+
+    def _compute_centroid(self, ecm_q, pose) -> np.ndarray:
+        X_W_C = self.X_W_camera(ecm_q)
         c, s = np.cos(pose[3]), np.sin(pose[3])
         R_C_W = X_W_C[:3, :3].T
         R_C_T = R_C_W @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -147,5 +147,37 @@ def test_config_errors_name_the_field():
         PsmCartesianIK(IkConfig(increment_frame="camera"))
     with pytest.raises(ValueError, match="X_W_rcm"):
         PsmCartesianIK(IkConfig())
+    for bad in (-0.01, 0.1, float("nan")):
+        with pytest.raises(ValueError, match="IkConfig.tick_offset"):
+            PsmCartesianIK(IkConfig(increment_frame="rcm", tick_offset=bad))
     ik = PsmCartesianIK(IkConfig(increment_frame="rcm"))
     assert ik.GetOutputPort("psm_position_command").size() == 6
+
+
+def test_closed_form_start_is_confirmed_in_one_pinocchio_pass_and_matches_the_dls():
+    loop = Loop("kinematic")
+    ik = loop.ik
+    calls = []
+    original = ik.pin_model.pose_and_jacobian
+
+    def counted(q6):
+        calls.append(1)
+        return original(q6)
+
+    ik.pin_model.pose_and_jacobian = counted
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        seed = np.array(loop.measured())
+        goal_before = ik.goal_position(loop.context)
+        calls.clear()
+        loop.step(rng.uniform(-0.004, 0.004, 3))
+        assert loop.status() == STATUS_REACHED and len(calls) == 1  # the closed form needed no iteration
+        command = np.array(loop.measured())
+        # Plain DLS from the previous command (no closed-form start) lands on the same joints.
+        p_goal = loop.station.X_W_psm_rcm.inverse() @ ik.goal_position(loop.context)
+        R_goal = original(command)[1]
+        dls, position_error, _ = ik.solve(seed, p_goal, R_goal)
+        np.testing.assert_allclose(dls, command, atol=1e-8)
+        assert position_error < 1e-9 and np.linalg.norm(ik.goal_position(loop.context) - goal_before) > 0
+    # Out of reach of the closed form within limits (the RCM rule): no start, the DLS handles it.
+    assert ik.closed_form(seed, np.array([0.0, 0.0, -0.01]), np.eye(3)) is None

@@ -1,4 +1,6 @@
 """Analytic dVRK kinematics: reference values, round trips, Jacobians, RCM, rules and bad input."""
+import re
+
 import numpy as np
 import pytest
 
@@ -115,6 +117,35 @@ def test_inverse_keeps_leading_batch_dims_and_single_pose():
     np.testing.assert_allclose(kin.psm_inverse(kin.psm_forward(q[0, 0]), q[0, 0]), q[0, 0], atol=1e-12)
     e = random_ecm(np.random.default_rng(2), 6).reshape(2, 3, 4)
     np.testing.assert_allclose(kin.ecm_inverse(kin.ecm_forward(e), e), e, atol=1e-12)
+
+
+def test_single_configuration_paths_match_the_batch_paths():
+    """The one-configuration fast paths (FK, jaw tip, PSM IK) give the batch results and the same errors."""
+    rng = np.random.default_rng(12)
+    q = rng.uniform(*kin.PSM_LIMITS, (300, 6))  # the whole range, rule-breaking insertions included
+    e = rng.uniform(*kin.ECM_LIMITS, (100, 4))
+    np.testing.assert_allclose(np.array([kin.psm_forward(x) for x in q]), kin.psm_forward(q), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.array([kin.ecm_forward(x) for x in e]), kin.ecm_forward(e), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.array([kin.psm_jaw_tip(x) for x in q]), kin.psm_jaw_tip(q), rtol=0, atol=1e-15)
+    current = q + rng.normal(0.0, 0.2, q.shape)
+    solved = errors = 0
+    for X, near in zip(kin.psm_forward(q), current):
+        try:
+            batch, batch_adjusted = kin.psm_inverse(X[None], near[None], return_adjusted=True)
+        except ValueError as error:  # e.g. a wrist at its 90 deg singularity
+            with pytest.raises(ValueError, match=re.escape(str(error).split(" (")[0])):
+                kin.psm_inverse(X, near)
+            errors += 1
+            continue
+        single, adjusted = kin.psm_inverse(X, near, return_adjusted=True)
+        np.testing.assert_allclose(single, batch[0], rtol=0, atol=1e-12)
+        assert adjusted == batch_adjusted[0]
+        solved += 1
+    assert solved > 250 and errors > 0
+    for bad, match in ((np.full((4, 4), np.nan), "finite"), (np.zeros((4, 4)), "bottom row"),
+                       (np.diag([1.0, 1.0, -1.0, 1.0]), "proper rotation"), (np.eye(4), "within 0.001 m")):
+        with pytest.raises(ValueError, match=match):
+            kin.psm_inverse(bad)
 
 
 def test_roll_unwrapped_toward_current():

@@ -301,3 +301,32 @@ def test_set_initial_output_and_config_errors():
     with pytest.raises(ValueError, match="SafetyConfig"):
         SafetyFilter(config={"arm": "psm"})
     assert set(rig.counts()) == set(INTERVENTION_KINDS)
+
+
+def test_measurement_exactly_timeout_old_is_not_stale_despite_float_rounding():
+    config = SafetyConfig(measurement_timeout=0.03)
+    rig = Rig(config)
+    rig.run(3)
+    rig.set(freeze=1.0)
+    rig.run(1)
+    stamp = float(rig.arm.GetOutputPort("measurement_time").Eval(rig.arm.GetMyContextFromRoot(rig.context))[0])
+    assert stamp == 0.02
+    edge_tick = 5 * PERIOD  # the tick at which the frozen measurement is exactly one timeout old
+    assert edge_tick - stamp > config.measurement_timeout  # ... and float subtraction says a hair more
+    rig.run(4)
+    stale = [entry for entry in rig.log() if entry.kind == "stale_measurement"]
+    assert stale and stale[0].time == pytest.approx(edge_tick + PERIOD)
+
+
+def test_tick_offset_delays_the_filter_within_the_period():
+    config = SafetyConfig(tick_offset=0.004)
+    rig = Rig(config)
+    target = PSM_HOME + [0.005, 0.0, 0.0, 0.0, 0.0, 0.0]
+    rig.set(command=target)
+    rig.simulator.AdvanceTo(0.002)
+    np.testing.assert_array_equal(rig.safe(), PSM_HOME)  # no tick at 0: the first is at 0.004
+    rig.simulator.AdvanceTo(0.006)
+    np.testing.assert_allclose(rig.safe(), target)
+    for bad in (-0.001, config.control_period, np.nan):
+        with pytest.raises(ValueError, match="SafetyConfig.tick_offset"):
+            dataclasses.replace(config, tick_offset=bad)

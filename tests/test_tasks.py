@@ -9,6 +9,7 @@ import pytest
 from diagrams.tasks import EcmTrackConfig, PsmReachConfig, default_config, make_task, task_spec
 from diagrams.tasks.trajectory import closed_path, view_workspace
 from dvrk_drake.camera import CameraConfig
+from dvrk_drake.hardware_station import HardwareConfig
 from sf_policy.task_spec import TaskSpec
 
 
@@ -37,7 +38,7 @@ def test_task_specs_follow_the_paper():
     assert (static.max_episode_steps, static.success_threshold) == (150, 10.0)
     np.testing.assert_allclose(static.offset, [319.5, 239.5] * 3)
     np.testing.assert_allclose(static.high, [0.025, 0.025])
-    assert psm.high[0] * np.sqrt(3) / (psm.control_period / 2) <= 0.1 + 1e-12  # inside the filter's 0.1 m/s tick cap
+    assert psm.high[0] * np.sqrt(3) / psm.control_period <= 0.1 + 1e-12  # a diagonal step inside the filter's 0.1 m/s cap
     J = static.image_jacobian_matrix()
     assert J[0, 0] > 100 and J[1, 1] > 100 and abs(J[0, 1]) < 1e-3 * J[0, 0]  # +yaw -> +u, +pitch -> +v
     with pytest.raises(ValueError, match="task name"):
@@ -91,6 +92,88 @@ def test_psm_reset_places_goal_above_gauze_and_actions_move_the_tip_exactly(psm_
     np.testing.assert_allclose(signals[:3], task.jaw_tip() - task.goal(), atol=1e-9)
     assert task.reward(signals) == pytest.approx(-np.linalg.norm(signals[:3]))
     assert sum(task.safety.intervention_counts(task.context).values()) == 0
+
+
+def test_psm_ik_filter_and_station_run_in_order_once_per_step(psm_task):
+    """A full diagonal step: the IK takes it just after the step's start, the filter passes it unclipped
+    right after, the station samples it mid-period, so it shows in the measured tip at the end of the same
+    step, at every step (also where float rounding puts the step boundary a hair before k * P)."""
+    task = psm_task
+    c = task.config
+    period = c.control_period
+    assert (task.ik.config.control_period, task.ik.config.tick_offset) == (period, c.ik_tick_offset)
+    assert (task.safety.config.control_period, task.safety.config.tick_offset) == (period, c.filter_tick_offset)
+    assert 0.0 < c.ik_tick_offset < c.filter_tick_offset < 0.5 * period
+    # The staleness limit is the hardware station's own (simulated measurements are never that old).
+    assert task.safety.config.measurement_timeout == c.measurement_timeout == HardwareConfig().stale_after
+    task.reset(np.random.default_rng(21))
+    ik_context = task.ik.GetMyContextFromRoot(task.context)
+    safety_context = task.safety.GetMyContextFromRoot(task.context)
+    station_context = task.station.GetMyContextFromRoot(task.context)
+
+    def ik_command():
+        return np.array(task.ik.GetOutputPort("psm_position_command").Eval(ik_context))
+
+    def safe():
+        return np.array(task.safety.GetOutputPort("position_safe").Eval(safety_context))
+
+    def measured():
+        return np.array(task.station.GetOutputPort("psm_position_measured").Eval(station_context))
+
+    signs = np.array([[1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [1.0, 1.0, 1.0], [-1.0, -1.0, 1.0]])
+    for k in range(24):  # through times where the summed step boundaries drift below k * P
+        action = task.spec.high * signs[k % 4]  # 4 mm per axis, 6.9 mm diagonally
+        tip, q = task.jaw_tip(), measured()
+        if k % 6 == 5:  # now and then, look inside the step
+            t0 = task.context.get_time()
+            task.diagram.GetInputPort("action").FixValue(task.context, action)
+            task.simulator.AdvanceTo(t0 + 0.5 * c.ik_tick_offset)  # nothing has ticked yet
+            np.testing.assert_array_equal(ik_command(), q)
+            task.simulator.AdvanceTo(0.5 * (c.ik_tick_offset + c.filter_tick_offset) + t0)  # the IK has
+            assert np.abs(ik_command() - q).max() > 1e-3
+            np.testing.assert_array_equal(safe(), q)
+            task.simulator.AdvanceTo(t0 + 2.0 * c.filter_tick_offset)  # the filter took it, unclipped
+            np.testing.assert_array_equal(safe(), ik_command())
+            np.testing.assert_array_equal(measured(), q)
+            task.simulator.AdvanceTo(t0 + 0.75 * period)  # the station sampled it
+            np.testing.assert_array_equal(measured(), safe())
+            task.simulator.AdvanceTo(t0 + period)
+        else:
+            task.step(action)
+        np.testing.assert_allclose(task.jaw_tip() - tip, action, atol=1e-6)
+    assert sum(task.safety.intervention_counts(task.context).values()) == 0
+
+
+def test_ecm_action_and_target_motion_show_at_the_end_of_the_same_step_every_step(ecm_active):
+    task = ecm_active
+    observation, _ = task.reset(np.random.default_rng(3))
+    rng = np.random.default_rng(4)
+    for _ in range(40):  # through times where the summed step boundaries drift below k * P
+        q, index = task.ecm_position(), task.task_system.path_index(task.context)
+        action = rng.uniform(task.spec.low, task.spec.high)
+        signals = task.step(action)
+        np.testing.assert_allclose(task.ecm_position() - q, [*action, 0.0, 0.0], atol=1e-12)
+        assert task.task_system.path_index(task.context) == (index + task.task_system.points_per_step) % 2000
+        np.testing.assert_array_equal(signals[:4], observation[2:])  # one frame shift per step
+        np.testing.assert_allclose(signals[4:6], task.centroid_for(task.ecm_position(), task.target_pose())[:2])
+        observation = signals[:6]
+
+
+@pytest.mark.parametrize("mode, tolerance", [("kinematic", 1e-6), ("multibody", 0.01)])
+def test_psm_step_shows_at_the_end_of_the_same_step_and_the_measurement_is_fresh_at_the_filter(mode, tolerance):
+    base = default_config("psm-reach")
+    # At the filter's tick the measurement is current (kinematic) or from the plant step 1 ms before
+    # (multibody), so even a 2 ms staleness limit never trips.
+    config = replace(base, mode=mode, measurement_timeout=2.0 * base.filter_tick_offset)
+    task = make_task("psm-reach", config)
+    task.reset(np.random.default_rng(4))
+    for k in range(8):
+        action = task.spec.high * np.array([1.0, -1.0, -1.0]) * (1 if k % 2 == 0 else -1)
+        tip = task.jaw_tip()
+        task.step(action)
+        # Multibody: the PD tracks within 1 % of the step (0.07 mm) by the end of the step that commanded it.
+        np.testing.assert_allclose(task.jaw_tip() - tip, action, atol=tolerance * np.linalg.norm(action))
+    assert sum(task.safety.intervention_counts(task.context).values()) == 0  # stale_measurement included
 
 
 def test_psm_state_scale_matches_start_distances(psm_task):
@@ -178,3 +261,11 @@ def test_make_task_rejects_mismatched_configs():
         make_task("ecm-active", EcmTrackConfig(moving=False))
     with pytest.raises(ValueError, match="vision"):
         make_task("ecm-static", EcmTrackConfig(vision="stereo"))
+    for bad in (dict(ik_tick_offset=0.0), dict(ik_tick_offset=0.003), dict(filter_tick_offset=0.05)):
+        with pytest.raises(ValueError, match="tick_offset"):
+            replace(PsmReachConfig(), **bad).validate()  # ticks: 0 < IK < filter < min(plant step, P/2)
+    for bad in (0.0, 0.05):
+        with pytest.raises(ValueError, match="EcmTrackConfig.tick_offset"):
+            EcmTrackConfig(tick_offset=bad).validate()
+    with pytest.raises(ValueError, match="measurement_timeout"):
+        PsmReachConfig(measurement_timeout=0.0).validate()

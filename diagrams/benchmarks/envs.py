@@ -27,8 +27,10 @@ PLAN = {
     "ecm-active": ("kinematic-analytic", "multibody-analytic", "kinematic-rendered"),
 }
 
+# The peak is the child's own VmHWM: getrusage's ru_maxrss would also count the parent's (bench) memory,
+# which Linux folds into a child's maxrss when it execs from the parent's address space.
 _RSS_SCRIPT = """
-import resource, numpy as np
+import numpy as np
 from diagrams.benchmarks.envs import make_env
 env = make_env("ecm-static", "kinematic-rendered")
 env.reset(seed=0)
@@ -38,8 +40,8 @@ for _ in range(50):
     if terminated or truncated:
         env.reset(seed=1)
 with open("/proc/self/status") as status:
-    rss_kb = next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
-print(rss_kb / 1024.0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+    kb = {line.split(":")[0]: int(line.split()[1]) for line in status if line.startswith(("VmRSS:", "VmHWM:"))}
+print(kb["VmRSS"] / 1024.0, kb["VmHWM"] / 1024.0)
 """
 
 
@@ -63,18 +65,20 @@ def make_env(task: str, mode_key: str):
     return DvrkTaskEnv(task, mode=mode, vision=vision or None, config=config)
 
 
-def steps_per_second(env, steps: int, seed: int) -> float:
+def steps_per_second(env, steps: int, seed: int, cpu: bool = False):
+    """env.step() calls per wall-clock second; with `cpu`, (wall rate, rate per CPU-second of this process)."""
     rng = np.random.default_rng(seed)
     low, high = env.action_space.low, env.action_space.high
     episode = 0
     env.reset(seed=seed)
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     for _ in range(steps):
         _, _, terminated, truncated, _ = env.step(rng.uniform(low, high))
         if terminated or truncated:
             episode += 1
             env.reset(seed=seed + episode)
-    return steps / (time.perf_counter() - started)
+    wall = steps / (time.perf_counter() - started)
+    return (wall, steps / max(time.process_time() - cpu_started, 1e-9)) if cpu else wall
 
 
 def rendered_env_rss_mb() -> tuple[float, float]:
@@ -94,9 +98,11 @@ def run(args) -> int:
         for mode_key in PLAN[task]:
             env = make_env(task, mode_key)
             steps = args.steps if mode_key in ("kinematic", "kinematic-analytic") else args.slow_steps
-            rate = steps_per_second(env, steps, args.seed)
+            rate, cpu_rate = steps_per_second(env, steps, args.seed, cpu=True)
             results[task][mode_key] = round(rate, 1)
-            print(f"{task:11s} {mode_key:20s} {rate:9.1f} steps/s  ({steps} steps)", flush=True)
+            # The CPU figure (this process's CPU time) is less sensitive to other load on the machine.
+            print(f"{task:11s} {mode_key:20s} {rate:9.1f} steps/s  ({steps} steps; {cpu_rate:.1f} per CPU-second)",
+                  flush=True)
             env.close()
     if not args.no_rss:
         current, peak = rendered_env_rss_mb()

@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from dvrk_drake.station import Station
+from dvrk_drake.station import Station, make_station
 from diagrams.tasks.systems import SIGNAL_FIELDS
 
 
@@ -23,8 +23,10 @@ class SimTask:
 
     name: str = ""
 
-    def __init__(self, config, spec, meshcat=None):
+    def __init__(self, config, spec, meshcat=None, station_factory=None):
         self.config = config
+        # (StationConfig, meshcat) -> station; default the simulated one (diagrams.real_tasks: hardware).
+        self.station_factory = station_factory or make_station
         self.spec = spec
         self.meshcat = meshcat
         builder = DiagramBuilder()
@@ -66,9 +68,13 @@ class SimTask:
         return signals[:self._observation_dim].copy(), self.info_from(signals)
 
     def step(self, action: np.ndarray) -> np.ndarray:
-        """Apply `action` (already within bounds) for one control period; returns the task signals."""
+        """Apply `action` (already within bounds) for one control period; returns the task signals.
+
+        The step ends exactly on the next multiple k·P of the period: a clock summed period by period
+        drifts off k·P (15 × 0.1 ≠ 1.5), and the stages' ticks must fall inside the same step every time."""
         self._action_port.FixValue(self.context, action)
-        self.simulator.AdvanceTo(self.context.get_time() + self.config.control_period)
+        period = self.config.control_period
+        self.simulator.AdvanceTo((round(self.context.get_time() / period) + 1) * period)
         self.steps += 1
         return self.signals()
 

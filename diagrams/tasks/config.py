@@ -17,13 +17,27 @@ MODES = ("kinematic", "multibody")
 VISIONS = ("analytic", "rendered")
 
 # Per-step bounds from the dVRK speed limits (dvrk-kinematics.md section 7):
-# PSM: the safety filter caps the control point at 0.1 m/s [sugg], i.e. 5 mm per half-period tick (it
-# ticks twice a period, see psm_reach.py); 2.5 mm per axis keeps even a diagonal step (4.3 mm) inside one
-# tick's cap, so no step is split (delayed). That is 25 mm/s per axis, 43 mm/s diagonally.
+# PSM: 4 mm per axis per 0.1 s step, 40 mm/s per axis and 69 mm/s for a full diagonal step (6.9 mm),
+# inside the safety filter's 0.1 m/s tip cap [sugg] (10 mm per tick, one tick per step, see
+# psm_reach.py), so no step is ever clipped or split.
 # ECM: 0.25 rad/s (SurRoL's effective 0.025 rad per 0.1 s step), under the ECM's 30 deg/s = 0.52 rad/s.
-PSM_STEP_BOUND = 0.0025     # m per step per axis
+PSM_STEP_BOUND = 0.004      # m per step per axis
 ECM_STEP_BOUND = 0.025      # rad per step, yaw and pitch
 CONTROL_PERIOD = 0.1        # s per environment step
+# [sugg] Multibody plant step (SAP, implicit PD): 5 steps per control period, half the cost of 0.01 s.
+# Measured: a full action step is tracked to 0.5 % (PSM tip, 6.9 mm diagonal) / 1.1 % (ECM, 0.025 rad)
+# by the end of the step that commanded it (0.01 s: 0.02 % / 0.03 %).
+MULTIBODY_TIME_STEP = 0.02
+# [sugg] Safety-filter staleness limit of the task diagrams (s). The simulated station's measurements are
+# at most one plant step old (kinematic: never old), so it only bites on the hardware station, whose
+# measurements arrive on the wall clock: 0.1 s is HardwareConfig.stale_after, the age at which that
+# station stops streaming commands itself. SafetyConfig's 0.05 s flagged a real-time fake dVRK on a loaded
+# 2-core machine (tests/test_hardware_psm_reach.py failed 1 run in 2).
+MEASUREMENT_TIMEOUT = 0.1
+# Controllers tick this long after each step starts (s), never at a step boundary: env steps end at sums
+# of float periods, a hair before or after k * P, so a tick at k * P would fall at the end of one step or
+# the start of the next by rounding (half the steps: the action's effect a step late).
+CONTROLLER_TICK_OFFSET = 0.001
 
 
 @dataclass
@@ -43,7 +57,13 @@ class PsmReachConfig:
     start_noise: float = 0.005                # m, uniform per axis around the start
     tool_yaw: float = 0.0                     # rad; jaw frame = Rx(pi) Rz(tool_yaw): pointing straight down
     state_scale: float = 0.07                 # m; about the mean start distance to the goal
-    time_step: float = 0.01                   # s, multibody plant step (SAP, implicit PD: 10 steps per control period) [sugg]
+    time_step: float = MULTIBODY_TIME_STEP    # s, multibody plant step [sugg]
+    # Once per control period each, in order: the IK (reads the action), then the safety filter (reads the
+    # IK's new command), then the kinematic station's sample at P/2. Below time_step, so every multibody
+    # plant step of the period but the first (at its start) tracks the filtered command.
+    ik_tick_offset: float = CONTROLLER_TICK_OFFSET       # s
+    filter_tick_offset: float = 2 * CONTROLLER_TICK_OFFSET  # s
+    measurement_timeout: float = MEASUREMENT_TIMEOUT  # s, the safety filter's (see above)
     # The ECM camera looks at the tray; enabled only for rgb_array rendering (the task needs no image).
     camera: CameraConfig = field(default_factory=lambda: CameraConfig(width=320, height=240))
 
@@ -53,6 +73,10 @@ class PsmReachConfig:
         for name in ("goal_height", "gauze_margin", "start_noise"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PsmReachConfig.{name}: expected a non-negative length (m), got {getattr(self, name)!r}")
+        if not 0.0 < self.ik_tick_offset < self.filter_tick_offset < min(self.time_step, 0.5 * self.control_period):
+            raise ValueError(f"PsmReachConfig.ik_tick_offset / filter_tick_offset: expected 0 < ik < filter < "
+                             f"min(time_step, control_period / 2) (the station samples at P/2), got "
+                             f"{self.ik_tick_offset!r} / {self.filter_tick_offset!r}")
         start = np.asarray(self.start_tip_xyz, dtype=float)
         if start.shape != (3,) or not np.all(np.isfinite(start)):
             raise ValueError(f"PsmReachConfig.start_tip_xyz: expected 3 finite numbers, got {self.start_tip_xyz!r}")
@@ -84,10 +108,17 @@ class EcmTrackConfig:
     path_points: int = 2000
     points_per_step: int = 2                  # "the cube advances twice" per environment step
     state_scale: float = 100.0                # px; about the mean start error at 640x480
-    time_step: float = 0.01                   # s, multibody plant step (SAP, implicit PD: 10 steps per control period) [sugg]
+    time_step: float = MULTIBODY_TIME_STEP    # s, multibody plant step [sugg]
+    measurement_timeout: float = MEASUREMENT_TIMEOUT  # s, the safety filter's (see above)
+    # The safety filter and the task system (frame history, target motion) tick this long after each step
+    # starts; the kinematic station samples at P/2 and rendered vision at 0.9 P.
+    tick_offset: float = CONTROLLER_TICK_OFFSET  # s
 
     def validate(self) -> None:
         _check_common(self, "EcmTrackConfig")
+        if not 0.0 < self.tick_offset < min(self.time_step, 0.5 * self.control_period):
+            raise ValueError(f"EcmTrackConfig.tick_offset: expected a value in (0, min(time_step, control_period / 2)) "
+                             f"s, got {self.tick_offset!r}")
         if self.vision not in VISIONS:
             raise ValueError(f"EcmTrackConfig.vision: expected one of {VISIONS}, got {self.vision!r}")
         if not 1 <= int(self.history) <= 3:
@@ -112,7 +143,8 @@ class EcmTrackConfig:
 def _check_common(config, what: str) -> None:
     if config.mode not in MODES:
         raise ValueError(f"{what}.mode: expected one of {MODES}, got {config.mode!r}")
-    for name in ("control_period", "step_bound", "success_threshold", "state_scale", "time_step"):
+    for name in ("control_period", "step_bound", "success_threshold", "state_scale", "time_step",
+                 "measurement_timeout"):
         value = getattr(config, name)
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{what}.{name}: expected a positive number, got {value!r}")

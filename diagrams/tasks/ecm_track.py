@@ -22,7 +22,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain, 
 from dvrk_drake.camera import CameraModel
 from dvrk_drake.plant import PlantConfig, SceneConfig
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
-from dvrk_drake.station import StationConfig, make_station
+from dvrk_drake.station import StationConfig
 from dvrk_drake.vision import AnalyticTargetVision, RenderedTargetVision
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.config import EcmTrackConfig
@@ -43,11 +43,11 @@ _VIEW_MARGIN_PX = 20.0
 class EcmTrackTask(SimTask):
     """ECM static (config.moving False) or active (True) tracking task."""
 
-    def __init__(self, config: EcmTrackConfig | None = None, meshcat=None):
+    def __init__(self, config: EcmTrackConfig | None = None, meshcat=None, station_factory=None):
         config = config or EcmTrackConfig()
         config.validate()
         self.name = "ecm-active" if config.moving else "ecm-static"
-        super().__init__(config, task_spec(self.name, config), meshcat)
+        super().__init__(config, task_spec(self.name, config), meshcat, station_factory)
 
     # -- construction -----------------------------------------------------------------------------
     def _build(self, builder):
@@ -58,7 +58,7 @@ class EcmTrackTask(SimTask):
         station_config = StationConfig(mode=c.mode, control_period=c.control_period, plant=self.plant_config,
                                        camera=camera_config, psm_initial=list(c.park_psm_q),
                                        ecm_initial=list(c.start_ecm_q))
-        station = builder.AddSystem(make_station(station_config, self.meshcat))
+        station = builder.AddSystem(self.station_factory(station_config, self.meshcat))
         self.station = station
         self.camera = CameraModel(camera_config)
 
@@ -69,10 +69,11 @@ class EcmTrackTask(SimTask):
         to_joints.set_name("yaw_pitch_increment")
         add = builder.AddSystem(Adder(2, 4))
         add.set_name("increment_plus_measured")
-        # The kinematic station measures once per period: a measurement up to one period old is fresh.
-        safety = builder.AddSystem(SafetyFilter(SafetyConfig(
-            arm="ecm", control_period=c.control_period,
-            measurement_timeout=max(c.control_period, SafetyConfig.measurement_timeout))))
+        # Its command (action + measured joints) comes through direct-feedthrough C++ blocks, so at its tick
+        # (tick_offset into the step) it is the step's; the station samples the filtered command at P/2.
+        safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="ecm", control_period=c.control_period,
+                                                             tick_offset=c.tick_offset,
+                                                             measurement_timeout=c.measurement_timeout)))
         safety.set_name("ecm_safety")
         self.safety = safety
         builder.ExportInput(clip.get_input_port(), "action")
@@ -92,7 +93,8 @@ class EcmTrackTask(SimTask):
         builder.Connect(jaw.get_output_port(), station.GetInputPort("psm_jaw_command"))
 
         task = builder.AddSystem(EcmTrackTaskSystem(self.camera.image_centre, c.history, c.success_threshold,
-                                                    c.control_period, c.points_per_step if c.moving else 0))
+                                                    c.control_period, c.points_per_step if c.moving else 0,
+                                                    tick_offset=c.tick_offset))
         task.set_name("ecm_track_task")
         self.task_system = task
         self.cube_size = float(scene.cube_size)

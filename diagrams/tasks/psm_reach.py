@@ -5,11 +5,13 @@
     station.psm_position_measured -> PsmReachTaskSystem -> observation (tip - goal), reward, signals
     task.target_position (gauze) -> station.scene_target_position;  ECM held at home, jaw closed.
 
-Timing within one control period P (no step of delay between an action and its effect): the IK ticks
-at 0 with the new action; the safety filter ticks at 0 and P/2 (period P/2; its per-tick caps scale
-with its period, so the speed limits are unchanged) and takes the IK's new command at P/2; the
-kinematic station samples at 3P/4, so the observation at the end of the step shows the action's effect.
-(A same-instant tick of IK and filter would read the IK's previous command: a one-step delay.)
+Timing within one control period P (no step of delay between an action and its effect), each stage
+once per period and in order: the IK ticks at ``ik_tick_offset`` (1 ms) with the step's action; the
+safety filter at ``filter_tick_offset`` (2 ms) filters the IK's new command (at the same instant it would
+read the IK's previous one: a step of delay); the kinematic station samples the filtered command at P/2,
+so the observation at the end of the step shows the action's effect. No tick sits on a step boundary,
+which float rounding could put on either side. Multibody: every plant step after the filter's tick
+tracks the new command.
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from dvrk_drake import kinematics, urdf_builder
 from dvrk_drake.ik import IkConfig, PsmCartesianIK
 from dvrk_drake.plant import PlantConfig, SceneConfig
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
-from dvrk_drake.station import StationConfig, make_station
+from dvrk_drake.station import StationConfig
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.spec import task_spec
@@ -29,17 +31,15 @@ from diagrams.tasks.systems import PsmReachTaskSystem
 
 # Pad of SurRoL's tray_pad (surgical-tasks.md section 4): 0.101 x 0.170 m, centred on the tray.
 PAD_SIZE_XY = (0.101, 0.170)
-# Kinematic station: sample the held commands at this fraction of the period (after the filter's P/2 tick).
-KINEMATIC_SAMPLE_OFFSET = 0.75
 
 
 class PsmReachTask(SimTask):
     name = "psm-reach"
 
-    def __init__(self, config: PsmReachConfig | None = None, meshcat=None):
+    def __init__(self, config: PsmReachConfig | None = None, meshcat=None, station_factory=None):
         config = config or PsmReachConfig()
         config.validate()
-        super().__init__(config, task_spec(self.name, config), meshcat)
+        super().__init__(config, task_spec(self.name, config), meshcat, station_factory)
 
     def _build(self, builder):
         c = self.config
@@ -51,23 +51,22 @@ class PsmReachTask(SimTask):
         self.X_W_psm_rcm = X_W_psm_rcm
         start_q = self.start_joints(np.asarray(c.start_tip_xyz, float))
         station_config = StationConfig(mode=c.mode, control_period=c.control_period, plant=self.plant_config,
-                                       sample_offset=KINEMATIC_SAMPLE_OFFSET, psm_initial=list(start_q),
+                                       psm_initial=list(start_q),
                                        camera=c.camera)
-        station = builder.AddSystem(make_station(station_config, self.meshcat))
+        station = builder.AddSystem(self.station_factory(station_config, self.meshcat))
         self.station = station
 
         bound = np.full(3, c.step_bound)
         clip = builder.AddSystem(Saturation(-bound, bound))
         clip.set_name("action_bound")
-        ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=c.control_period, increment_frame="world",
-                                                       point="jaw_tip"),
+        ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=c.control_period, tick_offset=c.ik_tick_offset,
+                                                       increment_frame="world", point="jaw_tip"),
                                               X_W_rcm=station.X_W_psm_rcm))
         ik.set_name("psm_ik")  # latches the start joints (and so the jaw orientation) at Initialize
         self.ik = ik
-        # The kinematic station measures once per period: a measurement up to one period old is fresh.
-        safety = builder.AddSystem(SafetyFilter(SafetyConfig(
-            arm="psm", control_period=0.5 * c.control_period,
-            measurement_timeout=max(c.control_period, SafetyConfig.measurement_timeout))))
+        safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="psm", control_period=c.control_period,
+                                                             tick_offset=c.filter_tick_offset,
+                                                             measurement_timeout=c.measurement_timeout)))
         safety.set_name("psm_safety")
         self.safety = safety
         builder.ExportInput(clip.get_input_port(), "action")

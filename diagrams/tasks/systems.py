@@ -72,12 +72,13 @@ class EcmTrackTaskSystem(LeafSystem):
     ``history - 1`` centroids (oldest first), the target pose [x, y, z, yaw] (world) and the path index.
     A periodic update at the control period pushes the current centroid into the history and advances
     the target ``points_per_step`` points along its closed path (abstract parameter, (N, 3) world points;
-    one point = a static target). Outputs: ``observation`` (2 * history) = centroids oldest first, the
-    last one current; ``reward`` = -|s_t - c|; ``task_signals``; ``target_pose`` (4, state output).
+    one point = a static target), ``tick_offset`` s into each period. Outputs: ``observation``
+    (2 * history) = centroids oldest first, the last one current; ``reward`` = -|s_t - c|;
+    ``task_signals``; ``target_pose`` (4, state output).
     """
 
     def __init__(self, image_centre, history: int, success_threshold: float, control_period: float,
-                 points_per_step: int = 0):
+                 points_per_step: int = 0, tick_offset: float = 0.0):
         super().__init__()
         if int(history) < 1:
             raise ValueError(f"history: expected at least 1 frame, got {history!r}")
@@ -101,7 +102,10 @@ class EcmTrackTaskSystem(LeafSystem):
         self.DeclareVectorOutputPort("task_signals", 2 * self.history + len(SIGNAL_FIELDS), self._calc_signals,
                                      prerequisites_of_calc=depends)
         self.DeclareStateOutputPort("target_pose", self._pose)
-        self.DeclarePeriodicDiscreteUpdateEvent(control_period, 0.0, self._on_tick)
+        if not 0.0 <= tick_offset < control_period:
+            raise ValueError(f"tick_offset: expected a value in [0, control_period = {control_period}) s, "
+                             f"got {tick_offset!r}")
+        self.DeclarePeriodicDiscreteUpdateEvent(control_period, tick_offset, self._on_tick)
 
     # -- reset helpers (outside a simulation step) --------------------------------------------------
     def _own(self, context):
