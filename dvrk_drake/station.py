@@ -185,6 +185,9 @@ class Station(Diagram):
             self.kinematic_arms = arms
         else:
             self.dvrk = build_plant(config.plant, scene_graph, builder)
+            M, b = self.dvrk.command_to_positions()
+            # The configured start joints (mimic followers included) are the plant's default state.
+            self.dvrk.plant.SetDefaultPositions(M @ initial + b)
             self._wire_multibody(builder)
         plant = self.dvrk.plant
         scene = builder.AddSystem(ScenePartsSource(scene_graph, config.plant.scene))
@@ -209,7 +212,6 @@ class Station(Diagram):
         builder.BuildInto(self)
         self.set_name("dvrk_station")
         self._initial = initial
-        self._plant_initialised = False
 
     def _wire_multibody(self, builder):
         dvrk = self.dvrk

@@ -17,13 +17,11 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.systems.primitives import ConstantVectorSource, Saturation
 
 from dvrk_drake import kinematics, urdf_builder
-from dvrk_drake.ik import IkConfig, PsmCartesianIK
 from dvrk_drake.plant import PlantConfig, SceneConfig
-from dvrk_drake.safety import SafetyConfig, SafetyFilter
 from dvrk_drake.station import StationConfig
+from diagrams.compose import add_psm_cartesian_control, hold_other_inputs
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.spec import task_spec
@@ -56,34 +54,12 @@ class PsmReachTask(SimTask):
         station = builder.AddSystem(self.station_factory(station_config, self.meshcat))
         self.station = station
 
-        bound = np.full(3, c.step_bound)
-        clip = builder.AddSystem(Saturation(-bound, bound))
-        clip.set_name("action_bound")
-        ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=c.control_period, tick_offset=c.ik_tick_offset,
-                                                       increment_frame="world", point="jaw_tip"),
-                                              X_W_rcm=station.X_W_psm_rcm))
-        ik.set_name("psm_ik")  # latches the start joints (and so the jaw orientation) at Initialize
-        self.ik = ik
-        safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="psm", control_period=c.control_period,
-                                                             tick_offset=c.filter_tick_offset,
-                                                             measurement_timeout=c.measurement_timeout)))
-        safety.set_name("psm_safety")
-        self.safety = safety
-        builder.ExportInput(clip.get_input_port(), "action")
-        builder.Connect(clip.get_output_port(), ik.GetInputPort("cartesian_increment"))
-        builder.Connect(station.GetOutputPort("psm_position_measured"), ik.GetInputPort("psm_position_measured"))
-        builder.Connect(ik.GetOutputPort("psm_position_command"), safety.GetInputPort("position_command"))
-        builder.Connect(station.GetOutputPort("psm_position_measured"), safety.GetInputPort("position_measured"))
-        builder.Connect(station.GetOutputPort("measurement_time"), safety.GetInputPort("measurement_time"))
-        builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
-        builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("psm_position_command"))
-        jaw = builder.AddSystem(ConstantVectorSource([0.0]))
-        jaw.set_name("jaw_closed")
-        builder.Connect(jaw.get_output_port(), station.GetInputPort("psm_jaw_command"))
-        ecm = builder.AddSystem(ConstantVectorSource(np.asarray(kinematics.ECM_HOME, float)))
-        ecm.set_name("ecm_home")
-        builder.Connect(ecm.get_output_port(), station.GetInputPort("ecm_position_command"))
-
+        control = add_psm_cartesian_control(builder, station, control_period=c.control_period, step_bound=c.step_bound,
+                                            ik_tick_offset=c.ik_tick_offset,
+                                            filter_tick_offset=c.filter_tick_offset,
+                                            measurement_timeout=c.measurement_timeout)
+        self.ik, self.safety = control.ik, control.safety
+        builder.ExportInput(control.increment_input, "action")
         task = builder.AddSystem(PsmReachTaskSystem(station.X_W_psm_rcm, c.success_threshold))
         task.set_name("psm_reach_task")
         self.task_system = task
@@ -91,6 +67,7 @@ class PsmReachTask(SimTask):
         builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
         for name in ("observation", "reward", "task_signals"):
             builder.ExportOutput(task.GetOutputPort(name), name)
+        hold_other_inputs(builder, station)  # jaw closed, ECM at home
 
         # Where the gauze centre may be: the pad, shrunk by the gauze's half size and the margin.
         half_gauze = 0.5 * np.asarray(urdf_builder.GAUZE_SIZE[:2])

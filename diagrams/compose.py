@@ -1,0 +1,82 @@
+"""Building blocks for composing dVRK diagrams by hand (the README's example uses them, so do the tasks).
+
+`add_psm_cartesian_control` puts the Pinocchio IK and the safety filter between a Cartesian-increment
+input and the station's PSM command, ticking in order within each control period so an increment
+acts in the same period; `hold_other_inputs` feeds every station input left unconnected with a
+holding value (jaw closed, ECM at home, scene target at rest).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.primitives import ConstantVectorSource, Saturation
+
+from dvrk_drake import kinematics
+from dvrk_drake.ik import IkConfig, PsmCartesianIK
+from dvrk_drake.safety import SafetyConfig, SafetyFilter
+
+# Within a control period: the IK ticks 1 ms in, the filter 2 ms in (after the IK), and the kinematic
+# station samples at half the period; ticks off the period boundary cannot fall into the previous step.
+IK_TICK_OFFSET = 0.001
+FILTER_TICK_OFFSET = 0.002
+# Staleness limit of the filter's measurements; equals HardwareConfig.stale_after on real arms.
+MEASUREMENT_TIMEOUT = 0.1
+
+
+@dataclass
+class PsmCartesianControl:
+    bound: Saturation
+    ik: PsmCartesianIK
+    safety: SafetyFilter
+
+    @property
+    def increment_input(self):
+        """Input port: jaw-tip increment per control period (m, world frame), clipped to the step bound."""
+        return self.bound.get_input_port()
+
+
+def add_psm_cartesian_control(builder, station, control_period: float | None = None, step_bound: float = 0.004,
+                              ik_tick_offset: float = IK_TICK_OFFSET, filter_tick_offset: float = FILTER_TICK_OFFSET,
+                              measurement_timeout: float = MEASUREMENT_TIMEOUT) -> PsmCartesianControl:
+    """Bound → PsmCartesianIK → SafetyFilter → station, ticking at `control_period` (default: the simulated
+    station's; a hardware station streams at its own, faster servo rate, so pass the task's period)."""
+    period = station.config.control_period if control_period is None else control_period
+    bound = builder.AddSystem(Saturation(np.full(3, -step_bound), np.full(3, step_bound)))
+    bound.set_name("action_bound")
+    ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=period, tick_offset=ik_tick_offset,
+                                                   increment_frame="world", point="jaw_tip"),
+                                          X_W_rcm=station.X_W_psm_rcm))
+    ik.set_name("psm_ik")  # latches the start joints (and so the jaw orientation) at Initialize
+    safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="psm", control_period=period,
+                                                         tick_offset=filter_tick_offset,
+                                                         measurement_timeout=measurement_timeout)))
+    safety.set_name("psm_safety")
+    measured = station.GetOutputPort("psm_position_measured")
+    builder.Connect(bound.get_output_port(), ik.GetInputPort("cartesian_increment"))
+    builder.Connect(measured, ik.GetInputPort("psm_position_measured"))
+    builder.Connect(ik.GetOutputPort("psm_position_command"), safety.GetInputPort("position_command"))
+    builder.Connect(measured, safety.GetInputPort("position_measured"))
+    builder.Connect(station.GetOutputPort("measurement_time"), safety.GetInputPort("measurement_time"))
+    builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
+    builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("psm_position_command"))
+    return PsmCartesianControl(bound, ik, safety)
+
+
+def hold_other_inputs(builder, station, target_position=None) -> dict:
+    """Constant sources for the station inputs nothing feeds yet: jaw closed, ECM at home, target still."""
+    if target_position is None:  # a hardware station has no scene config: it ignores the target anyway
+        plant_config = getattr(station.config, "plant", None)
+        target_position = plant_config.scene.default_target_xyz() if plant_config is not None else np.zeros(3)
+    holds = {"psm_jaw_command": np.zeros(1), "ecm_position_command": np.asarray(kinematics.ECM_HOME, float),
+             "scene_target_position": np.asarray(target_position, float)}
+    sources = {}
+    for name, value in holds.items():
+        port = station.GetInputPort(name)
+        if builder.IsConnectedOrExported(port):
+            continue
+        source = builder.AddSystem(ConstantVectorSource(value))
+        source.set_name(f"hold_{name}")
+        builder.Connect(source.get_output_port(), port)
+        sources[name] = source
+    return sources
