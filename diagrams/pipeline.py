@@ -12,6 +12,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from sf_policy.adl import ADL_SETS, Representation, load_adl, make_transitions
+from sf_policy.checkpoint import package_version
 from sf_policy.pretrain import PretrainConfig, group_transitions, pretrain
 
 TASKS = ("psm-reach", "ecm-static", "ecm-active")
@@ -46,9 +47,14 @@ class PretrainRequest:
     augment: int = 2
     builtin_trials: int | None = None
     feature_dim: int = PretrainConfig.feature_dim
+    counterfactual: int = 1  # replays of each transition with random actions (sf_policy.adl.transitions)
 
     def key(self) -> str:
-        payload = json.dumps({f.name: getattr(self, f.name) for f in fields(self)}, sort_keys=True, default=list)
+        """Hash of the request and of the training recipe it runs with (network sizes, losses, package
+        version), so a cache never serves a checkpoint trained by another recipe."""
+        recipe = {k: v for k, v in PretrainConfig().to_dict().items() if k not in ("steps", "seed", "progress")}
+        payload = json.dumps({"request": {f.name: getattr(self, f.name) for f in fields(self)}, "recipe": recipe,
+                              "version": package_version()}, sort_keys=True, default=list)
         return hashlib.sha1(payload.encode()).hexdigest()[:12]
 
 
@@ -71,7 +77,7 @@ def module_transitions(request: PretrainRequest, spec=None, dataset=None):
     by_activity = {}
     for skill in skills:
         transitions = make_transitions(dataset.trials(skill), spec, representation, rng,
-                                       augment_copies=request.augment)
+                                       augment_copies=request.augment, counterfactual_copies=request.counterfactual)
         if len(transitions) == 0:
             raise ValueError(f"skills: activity {skill!r} of {request.adl} gives no transitions")
         by_activity[skill] = transitions
