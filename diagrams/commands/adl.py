@@ -12,7 +12,7 @@ from sf_policy.adl.features import FEATURE_NAMES
 
 
 def register(parser):
-    parser.add_argument("--data", default="builtin", help="builtin | dim:PATH | egodex:PATH (default builtin)")
+    parser.add_argument("--adl", "--data", dest="data", default="builtin", help="builtin | dim:PATH | egodex:PATH (default builtin)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the built-in set (default 0)")
     parser.add_argument("--builtin-trials", type=int, default=None, metavar="N",
                         help="trials per activity of the built-in set (default 50)")
