@@ -1,0 +1,148 @@
+"""Experiments: the Table 2 writer, a tiny resumable compare run through the real sweep and CLI, and an ablation."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from diagrams import experiments
+from diagrams.cli import main
+from diagrams.sweep import RESULT_FILE
+from sf_policy.metrics import summarize
+
+
+def _run(task, method, scores, steps_each=100):
+    scores = [float(s) for s in scores]
+    return {"task": task, "method": method, "scores": scores, "steps": [steps_each] * len(scores),
+            "metrics": summarize(scores, np.full(len(scores), steps_each, dtype=int)).to_dict()}
+
+
+def _converging_at(episode, budget=30, first=0.0):
+    """Scores 0 up to and including `episode` (1-based), then 1, so the forward 10-episode mean first reaches
+    0.9 (one failure in ten) at `episode`; the first five scores are `first` (for the jumpstart)."""
+    scores = [0.0] * episode + [1.0] * (budget - episode)
+    for i in range(min(5, episode - 2)):
+        scores[i] = first
+    return scores
+
+
+def test_table_writer_markdown_csv_and_improvement_direction(tmp_path):
+    runs = [
+        _run("psm-reach", "sf-gpi", _converging_at(3)), _run("psm-reach", "sf-gpi", _converging_at(5)),
+        _run("psm-reach", "mbpo", _converging_at(20)), _run("psm-reach", "mbpo", _converging_at(20)),
+        _run("psm-reach", "mbpo-adl", _converging_at(12, first=1.0)),
+        _run("psm-reach", "mbpo-adl", _converging_at(12, first=1.0)),
+        _run("psm-reach", "combo-adl", [0.0] * 30),  # never converges: censored at the budget
+    ]
+    summary = experiments.aggregate(runs)
+    entry = summary["psm-reach"]
+    assert entry["methods"]["sf-gpi"]["convergence_episodes"]["mean"] == 4.0
+    assert entry["methods"]["sf-gpi"]["convergence_episodes"]["std"] == pytest.approx(np.std([3, 5], ddof=1))
+    assert entry["methods"]["combo-adl"]["converged"] == 0
+    # lower is better: strongest baseline = the smallest mean (MBPO+ADL, 12), factor = 12 / 4
+    conv = entry["improvement"]["convergence_episodes"]
+    assert conv["baseline"] == "mbpo-adl" and conv["factor"] == pytest.approx(3.0) and conv["lower_is_better"]
+    data = entry["improvement"]["data_interactions"]
+    assert data["baseline"] == "mbpo-adl" and data["factor"] == pytest.approx(1200 / 400)
+    # higher is better: strongest baseline = the largest jumpstart (MBPO+ADL: its first episodes succeed)
+    jump = entry["improvement"]["jumpstart"]
+    ours_jump = entry["methods"]["sf-gpi"]["jumpstart"]["mean"]
+    assert jump["baseline"] == "mbpo-adl" and not jump["lower_is_better"]
+    assert jump["factor"] == pytest.approx(ours_jump / entry["methods"]["mbpo-adl"]["jumpstart"]["mean"])
+    assert jump["factor"] < 1.0  # a baseline that starts better gives a factor below one, not above
+
+    files = experiments.write_table(summary, tmp_path, header="hand-made")
+    markdown = files["markdown"].read_text()
+    assert "| PSM reach | Conv. (episodes) | 4.0 ± 1.4 | 20.0 ± 0.0 | 12.0 ± 0.0 | 30.0 ± 0.0 (c 1/1) | 3.00 | MBPO+ADL |" \
+        in markdown
+    assert "hand-made" in markdown and "convergence_episode" in markdown
+    with open(files["csv"]) as stream:
+        rows = list(csv.DictReader(stream))
+    assert [r["metric"] for r in rows] == ["convergence_episodes", "data_interactions", "jumpstart"]
+    assert float(rows[0]["improvement_factor"]) == pytest.approx(3.0) and rows[0]["versus_baseline"] == "mbpo-adl"
+    assert float(rows[1]["sf-gpi_mean"]) == 400.0 and rows[0]["combo-adl_censored"] == "1"
+    assert rows[2]["lower_is_better"] == "0"
+    assert experiments.headline(summary)["psm-reach"]["mbpo"] == {
+        "convergence_episodes": 20.0, "data_interactions": 2000.0, "jumpstart": 0.0}
+
+
+def test_bad_names_are_refused():
+    with pytest.raises(ValueError, match="--tasks: unknown 'psm'"):
+        experiments.parse_list("psm", experiments.TASKS, "--tasks")
+    with pytest.raises(ValueError, match="profile"):
+        experiments.get_profile("fast")
+    with pytest.raises(ValueError, match="runs"):
+        experiments.aggregate([])
+    assert main(["compare", "--methods", "sf-gpi,ppo"]) == 2
+
+
+TINY = ["--tasks", "ecm-static", "--methods", "sf-gpi,mbpo", "--seeds", "1", "--episodes", "3",
+        "--pretrain-steps", "40", "--workers", "1"]
+
+
+def test_tiny_compare_writes_table_curves_and_resumes(tmp_path, capsys, monkeypatch):
+    # a smaller ADL set than the quick profile's, to keep the test short
+    monkeypatch.setitem(experiments.PROFILES, "quick",
+                        experiments.get_profile("quick", trials_per_activity=3, gpi_candidates=32))
+    out = tmp_path / "run"
+    assert main(["compare", *TINY, "--out", str(out), "--json"]) == 0
+    printed = capsys.readouterr().out.strip().splitlines()
+    headline = json.loads(printed[-1])
+    assert set(headline) == {"ecm-static"} and set(headline["ecm-static"]) == {"sf-gpi", "mbpo"}
+    for metrics in headline["ecm-static"].values():
+        assert set(metrics) == {"convergence_episodes", "data_interactions", "jumpstart"}
+        assert 1 <= metrics["convergence_episodes"] <= 3 and 0.0 <= metrics["jumpstart"] <= 1.0
+        assert metrics["data_interactions"] >= metrics["convergence_episodes"]
+    for name in ("table2.md", "table2.csv", "curves-ecm-static.png", "summary.json", "profile.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert "profile 'quick'" in (out / "table2.md").read_text()
+    run_folders = sorted(p for p in (out / "runs").iterdir() if p.is_dir())
+    assert len(run_folders) == 2
+    config = json.loads((run_folders[0] / "config.json").read_text())
+    assert config["versions"]["python"] and "seed" in config["job"]["kwargs"]
+    finished = {p.name: json.loads((p / RESULT_FILE).read_text())["timings"]["started_unix"] for p in run_folders}
+    assert list((out / "checkpoints").glob("*/sf-modules.pt"))
+
+    assert main(["compare", *TINY, "--out", str(out), "--json"]) == 0
+    printed = capsys.readouterr().out.strip().splitlines()
+    assert json.loads(printed[-1]) == headline
+    assert any("jobs run now: 0, resumed: 2" in line for line in printed)
+    assert {p.name: json.loads((p / RESULT_FILE).read_text())["timings"]["started_unix"]
+            for p in run_folders} == finished
+
+
+def test_egodex_style_files_load_back_hand_centred(tmp_path):
+    from sf_policy.adl import builtin_dataset, load_adl
+
+    import h5py
+
+    config = experiments.HandPostureConfig(low_confidence_fraction=0.2)
+    written = experiments.write_egodex_style(tmp_path, ["spoon-pick"], trials_per_activity=2, seed=0, config=config)
+    assert written["files"] == 2
+    with h5py.File(tmp_path / "spoon-pick" / "0.hdf5", "r") as handle:
+        frames = handle["transforms/rightThumbTip"].shape[0]
+        assert set(handle["transforms"]) == {"camera", "rightThumbTip", "rightIndexFingerTip", "rightHand"}
+    hand = load_adl(f"egodex:{tmp_path}")
+    tool = builtin_dataset(seed=0, trials_per_activity=2, activities=["spoon-pick"])
+    thumb, tip = hand.trials("spoon-pick")[0], tool.trials("spoon-pick")[0]
+    assert 1.0 / np.median(np.diff(thumb.time)) == pytest.approx(30.0)
+    tip_at = np.stack([np.interp(thumb.time, tip.time, tip.position[:, k]) for k in range(3)], axis=1)
+    offset = np.linalg.norm(thumb.position - tip_at, axis=1)
+    # the thumb is held a hand-posture offset (about 9 cm) away from the tool tip, not on it
+    assert 0.05 < np.median(offset) < 0.15
+    assert len(thumb) < frames  # the low-confidence frames were dropped by the real loader
+
+
+def test_dataset_source_ablation_writes_summary_and_plot(tmp_path, monkeypatch):
+    monkeypatch.setitem(experiments.PROFILES, "quick",
+                        experiments.get_profile("quick", trials_per_activity=2, gpi_candidates=32))
+    assert main(["ablate", "dataset-source", "--episodes", "1", "--pretrain-steps", "10", "--workers", "1", "--out", str(tmp_path),
+                 "--json"]) == 0
+    folder = tmp_path / "dataset-source"
+    assert (folder / "dataset-source-psm-reach.png").stat().st_size > 0
+    text = (folder / "dataset-source.md").read_text()
+    assert "builtin-tool" in text and "egodex-hand" in text
+    assert len(list((folder / "egodex").rglob("*.hdf5"))) == experiments.DATASET_SOURCE_ACTIVITIES * 2
+    with open(folder / "dataset-source.csv") as stream:
+        rows = list(csv.DictReader(stream))
+    assert [r["variant"] for r in rows] == ["builtin-tool", "egodex-hand"]
