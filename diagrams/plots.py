@@ -52,7 +52,9 @@ def plot_activations(times, activations, module_names, path, title: str):
     """Module activation heatmap over time (the paper's Figures 12 and 17)."""
     activations = np.asarray(activations, dtype=float)
     figure, axes = plt.subplots(figsize=(7.0, 1.0 + 0.3 * len(module_names)))
-    image = axes.imshow(activations.T, aspect="auto", cmap="viridis", vmin=0.0, vmax=1.0, interpolation="nearest",
+    # Scaled to the data: with K modules the activations sum to 1, so a fixed 0-1 scale hides 32 of them.
+    top = float(activations.max()) if activations.size and activations.max() > 0 else 1.0
+    image = axes.imshow(activations.T, aspect="auto", cmap="viridis", vmin=0.0, vmax=top, interpolation="nearest",
                         extent=[0, len(times), len(module_names) - 0.5, -0.5])
     axes.set_yticks(range(len(module_names)))
     axes.set_yticklabels(module_names, fontsize=7)
