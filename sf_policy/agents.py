@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from sf_policy.adaptation import ModuleAttention, RecursiveLeastSquares
-from sf_policy.gpi import GPIConfig, gpi_select, sample_candidates
+from sf_policy.gpi import GPIConfig, GPISelector, sample_candidates
 from sf_policy.networks import ModuleBank
 
 REGRESSIONS = ("per-module", "joint")
@@ -146,10 +146,8 @@ class SFGPIAgent(Agent):
                 raise ValueError(f"SFGPIAgent: field {field_name!r} is {have} in the modules but the representation "
                                  f"gives {want} for task {task_spec.name!r}")
         self.bank = copy.deepcopy(bank).eval()
-        # Decisions may run on a reduced-precision copy of the bank (GPIConfig.precision).
-        self._decision_bank = self.bank
-        if self.config.gpi.precision == "bfloat16":
-            self._decision_bank = copy.deepcopy(self.bank).to(torch.bfloat16).eval()
+        # The fast decision pass (GPIConfig.precision: 'mixed' screens in bfloat16, re-scores in float32).
+        self.selector = GPISelector(self.bank, self.config.gpi.precision, self.config.gpi.rescore)
         self.representation = representation
         self.task_spec = task_spec
         self.reward_scale = (1.0 / task_spec.state_scale) if self.config.reward_scale is None else float(self.config.reward_scale)
@@ -201,8 +199,8 @@ class SFGPIAgent(Agent):
         spec, gpi = self.task_spec, self.config.gpi
         candidates = sample_candidates(self.rng, spec.low, spec.high, gpi.candidates, self.previous_action,
                                        gpi.local_fraction, gpi.local_std)
-        decision = gpi_select(self._decision_bank, state_z, self._action_z(candidates), self.weights, gpi.composition,
-                              self.attention.weights)
+        decision = self.selector.select(state_z, self._action_z(candidates), self.weights, gpi.composition,
+                                        self.attention.weights)
         return np.clip(candidates[decision.index], spec.low, spec.high), decision
 
     def _module_values(self, state_z, action_z):
@@ -308,8 +306,5 @@ class SFGPIAgent(Agent):
         loss.backward()
         self._optimizer.step()
         _polyak(self._target_psi, self.bank.psi_net, self.config.tau)
-        if self._decision_bank is not self.bank:
-            with torch.no_grad():
-                for low, full in zip(self._decision_bank.psi_net.parameters(), self.bank.psi_net.parameters()):
-                    low.copy_(full)
+        self.selector.refresh()
         return float(loss.detach())

@@ -7,7 +7,11 @@ samples around the previous action, plus the previous action itself and zero), t
 with the representation's `action_to_z`. So the chosen action is always one of the candidates and
 is within the bound by construction; g (`z_to_action`) is not needed at decision time.
 
-All K modules score all N candidates in one batched pass (`ModuleBank.psi_candidates`).
+All K modules score all N candidates in one batched pass (`ModuleBank.psi_candidates`, the reference
+evaluation used by `gpi_select`). `GPISelector` makes the same decision fast at control rate: the
+value pass of `networks.PsiValuePass` (preallocated, no autograd) screens all candidates, in bfloat16
+on CPUs with AMX/AVX512-BF16 ('mixed'), and the candidates that could be best are then scored again
+in float32 (equal to the reference up to rounding order), so the chosen candidate is the float32 one.
 Activations (Section 7.1): a_k = |Q_k(s, a*)| / Σ_j |Q_j(s, a*)| at the chosen action a* [sugg].
 
 Composition rules: 'max' is eq. 10 (max over modules); 'attention' scores each candidate by
@@ -21,7 +25,10 @@ import numpy as np
 import torch
 
 COMPOSITIONS = ("max", "attention")
-PRECISIONS = ("float32", "bfloat16")
+# 'float32': exact float32 evaluation; 'mixed': bfloat16 screening + float32 re-scoring of the best
+# candidates (the float32 decision, fast on AMX); 'bfloat16': screening values alone (no re-scoring);
+# 'auto': 'mixed' where the CPU has bfloat16 matrix units, else 'float32'.
+PRECISIONS = ("auto", "float32", "mixed", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -30,13 +37,15 @@ class GPIConfig:
     local_fraction: float = 0.25  # share of candidates drawn around the previous action
     local_std: float = 0.2  # std of those samples, as a fraction of the half-range of the bound
     composition: str = "max"
-    # 'bfloat16' runs the decision pass on a bfloat16 copy of ψ (≈0.4 % relative error in ψ; 2–7×
-    # faster on CPUs with AMX/AVX512-BF16); training and regression stay float32.
-    precision: str = "float32"
+    # Decision arithmetic (see PRECISIONS); training and regression stay float32.
+    precision: str = "auto"
+    rescore: int = 8  # 'mixed': candidates re-scored in float32 (more when the screening error demands)
 
     def __post_init__(self):
         if self.precision not in PRECISIONS:
             raise ValueError(f"GPIConfig.precision: expected one of {PRECISIONS}, got {self.precision!r}")
+        if not (isinstance(self.rescore, int) and self.rescore >= 1):
+            raise ValueError(f"GPIConfig.rescore: expected a positive integer, got {self.rescore!r}")
         if self.candidates < 2:
             raise ValueError(f"GPIConfig.candidates: expected at least 2, got {self.candidates}")
         if not 0 <= self.local_fraction <= 1:
@@ -130,3 +139,161 @@ def gpi_actions(bank, states_z: torch.Tensor, candidates_z: torch.Tensor, weight
     if candidates_z.dim() == 2:
         return candidates_z[index]
     return candidates_z[torch.arange(candidates_z.shape[0]), index]
+
+
+def bfloat16_matmul_supported() -> bool:
+    """Whether this CPU has bfloat16 matrix units (AMX-BF16 or AVX512-BF16) that make 'mixed' fast."""
+    capabilities = torch.cpu.get_capabilities()
+    return bool(capabilities.get("amx_bf16") or capabilities.get("avx512_bf16"))
+
+
+def resolve_precision(precision: str) -> str:
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: expected one of {PRECISIONS}, got {precision!r}")
+    if precision == "auto":
+        return "mixed" if bfloat16_matmul_supported() else "float32"
+    return precision
+
+
+class GPISelector:
+    """Eq. 10 for one state per call, fast; the same decision as `gpi_select(bank, ...)`.
+
+    precision 'float32': `PsiValuePass` in float32 (the reference up to float rounding order).
+    'mixed': the pass in bfloat16 screens all N candidates; then the best-screened candidates are scored
+    again in float32 and the choice is the argmax of those float32 scores:
+      * at least `rescore` candidates, more when recent screening errors say more could be the best
+        (sets are rounded up to powers of two so that buffers are reused);
+      * afterwards the screening error is measured on them: e = the largest deviation of
+        (float32 − screened score) from its median (a common offset cannot change the ranking), and
+        every other candidate whose screened score is within 2e of the best float32 score (after the
+        offset) is scored in float32 too. So the float32 argmax is among the re-scored candidates
+        unless a screening error exceeds twice the largest one measured;
+      * with 'max' composition only the modules that can be the max at those candidates are re-scored:
+        a module is skipped where its screened value is below the screened max by more than 4× the
+        largest value error of recent decisions (all modules at the first decision, and again whenever
+        a measured error exceeds twice that estimate).
+    The chosen candidate and its module come from float32 values; `values` holds float32 values where
+    re-scored and screened values elsewhere (so activations of skipped modules are screened, ≈0.4 %).
+    The screening pass is given the last decision's values as offsets, so that it rounds Q − offset.
+    'bfloat16': screened values alone (no float32 re-scoring; ≈0.4 % relative value error).
+    Call `refresh()` after the bank's ψ weights change (e.g. fine-tuning). Not thread-safe (buffers).
+    """
+
+    def __init__(self, bank, precision: str = "auto", rescore: int = 8):
+        if not (isinstance(rescore, int) and rescore >= 1):
+            raise ValueError(f"rescore: expected a positive integer, got {rescore!r}")
+        from sf_policy.networks import PsiValuePass
+
+        self.bank = bank
+        self.precision = resolve_precision(precision)
+        self.rescore = rescore
+        self.exact_pass = PsiValuePass(bank, torch.float32)
+        self.value_pass = self.exact_pass if self.precision == "float32" else PsiValuePass(bank, torch.bfloat16)
+        self.rescored_last = 0  # candidates scored in float32 by the latest 'mixed' decision
+        self.modules_last = 0  # modules scored in float32 by the latest 'mixed' decision (largest set)
+        self._score_error = float("inf")  # largest screening errors measured in the previous decision
+        self._value_error = float("inf")
+        self._offsets = None  # (K,) the last decision's values: the screening pass rounds Q − offset
+
+    def refresh(self) -> None:
+        self.exact_pass.refresh()
+        if self.value_pass is not self.exact_pass:
+            self.value_pass.refresh()
+        self._score_error = self._value_error = float("inf")
+        self._offsets = None
+
+    @torch.inference_mode()
+    def select(self, state_z, candidates_z, weights, composition: str = "max", attention=None) -> GPIDecision:
+        """state_z (ds,), candidates_z (N, da), weights (K, d); as `gpi_select`."""
+        state = torch.as_tensor(np.asarray(state_z, dtype=np.float32)).reshape(-1)
+        candidates = torch.as_tensor(np.asarray(candidates_z, dtype=np.float32))
+        w = torch.as_tensor(np.asarray(weights, dtype=np.float32))
+        if w.shape != (self.bank.count, self.bank.shape.feature_dim):
+            raise ValueError(f"weights: expected shape ({self.bank.count}, {self.bank.shape.feature_dim}), got {tuple(w.shape)}")
+        if candidates.dim() != 2 or candidates.shape[0] < 1:
+            raise ValueError(f"candidates_z: expected (N, {self.bank.shape.action_dim}) with N >= 1, got {tuple(candidates.shape)}")
+        offsets = self._offsets if self.value_pass is not self.exact_pass else None
+        values = self.value_pass(state, candidates, w, offsets=offsets).numpy()  # (K, N), a fresh array
+        if composition not in COMPOSITIONS:
+            raise ValueError(f"composition: expected one of {COMPOSITIONS}, got {composition!r}")
+        if composition == "attention" and attention is None:
+            raise ValueError("compose: composition 'attention' needs attention weights")
+        alpha = None if composition == "max" else np.asarray(attention, dtype=np.float32).reshape(-1, 1)
+        scores = _compose_numpy(values, alpha)
+        if self.precision == "mixed":
+            index = self._rescore(state, candidates, w, values, scores, alpha)
+        else:
+            index = int(np.argmax(scores))
+        at_choice = values[:, index].astype(float)
+        if np.all(np.isfinite(at_choice)):
+            self._offsets = torch.from_numpy(values[:, index].copy())
+        return GPIDecision(index=index, module=int(np.argmax(at_choice)), values=values,
+                           activations=activations_at(at_choice))
+
+    # Small arrays: the bookkeeping runs in numpy (≈1 µs per operation against ≈5 µs in torch).
+    def _exact_scores(self, state, candidates, w, values, scores, columns, alpha):
+        """float32 scores at `columns`; writes the float32 values into `values`; returns (scores, value error)."""
+        screened = values[:, columns]
+        modules = None
+        if alpha is None and np.isfinite(self._value_error):
+            gap = (screened - scores[columns]).max(axis=1)  # ≤ 0; 0 where a module is the screened max
+            keep = np.flatnonzero(gap >= -4.0 * self._value_error)
+            if 2 * keep.size <= values.shape[0]:  # module by module pays only for few modules
+                modules = keep
+        picked = torch.from_numpy(candidates.numpy()[columns])  # numpy gather: cheaper than torch indexing
+        exact = self.exact_pass(state, picked, w, None if modules is None else torch.from_numpy(modules)).numpy()
+        value_error = float(np.abs(exact - (screened if modules is None else screened[modules])).max())
+        if modules is not None and value_error > 2.0 * self._value_error:  # the skip margin was too small
+            modules, exact = None, self.exact_pass(state, picked, w).numpy()
+            value_error = float(np.abs(exact - screened).max())
+        if modules is None:
+            values[:, columns] = exact
+        else:
+            values[np.ix_(modules, columns)] = exact
+        self.modules_last = max(self.modules_last, exact.shape[0])
+        return _compose_numpy(exact, None if alpha is None else alpha[modules] if modules is not None else alpha), value_error
+
+    def _rescore(self, state, candidates, w, values, scores, alpha) -> int:
+        """Scores the candidates that could be best in float32; returns the float32 argmax.
+
+        Screening errors are mostly common to all candidates (the rounded state part and weights), and a
+        common offset cannot change the ranking: the error that counts is e = max |δ_n − median δ| over
+        the float32-scored candidates, δ_n = exact − screened score.
+        """
+        self.modules_last = 0
+        order = np.argsort(-scores, kind="stable")
+        first = self.rescore
+        if np.isfinite(self._score_error):  # widen by what recent decisions' errors allow (2e, 2× margin)
+            first = max(first, int((scores >= scores[order[0]] - 4.0 * self._score_error).sum()))
+        columns = order[:_round_up(first, scores.size)]
+        exact_scores, value_error = self._exact_scores(state, candidates, w, values, scores, columns, alpha)
+        deltas = exact_scores - scores[columns]
+        offset = float(np.median(deltas))
+        error = float(np.abs(deltas - offset).max())
+        best = float(exact_scores.max())
+        rest = order[columns.size:]
+        # A candidate left out could only win if its error beyond the common offset were larger than 2× the
+        # largest seen (`rest` is sorted, so these candidates are a prefix of it).
+        threshold = best - offset - 2.0 * error - 1e-6 * abs(best)
+        doubtful = rest[:_round_up(int((scores[rest] >= threshold).sum()), rest.size)]
+        if doubtful.size:
+            more, more_error = self._exact_scores(state, candidates, w, values, scores, doubtful, alpha)
+            error = max(error, float(np.abs(more - scores[doubtful] - offset).max()))
+            value_error = max(value_error, more_error)
+            columns, exact_scores = np.concatenate([columns, doubtful]), np.concatenate([exact_scores, more])
+        # Error estimates for the next decision: the largest recent errors, slowly forgotten.
+        self._score_error = max(error, 0.9 * self._score_error) if np.isfinite(self._score_error) else error
+        self._value_error = max(value_error, 0.9 * self._value_error) if np.isfinite(self._value_error) else value_error
+        self.rescored_last = int(columns.size)
+        return int(columns[int(np.argmax(exact_scores))])
+
+
+def _round_up(count: int, limit: int) -> int:
+    """count rounded up to a power of two (at most limit; 0 stays 0): re-scoring sets of a few fixed sizes
+    reuse the value pass's buffers as they are (and score a few more candidates exactly, for free)."""
+    return 0 if count <= 0 else min(limit, 1 << (count - 1).bit_length())
+
+
+def _compose_numpy(values: np.ndarray, alpha) -> np.ndarray:
+    """`compose` on a (K, N) array: max over modules, or Σ α_k Q_k with alpha (K, 1)."""
+    return values.max(axis=0) if alpha is None else (alpha * values).sum(axis=0)

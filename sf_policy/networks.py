@@ -182,3 +182,159 @@ class ModuleBank(nn.Module):
 
     def parameter_bytes(self) -> int:
         return sum(p.numel() * p.element_size() for p in self.parameters())
+
+
+def _relu_inplace(x: torch.Tensor) -> torch.Tensor:
+    """ReLU in place by clearing values whose sign bit is set (integer view of the same memory).
+
+    Exact for every finite value (−0 becomes +0); a NaN with the sign bit set becomes 0. Integer clamps
+    are vectorised natively, where ATen's bfloat16 ReLU converts each element to float and back
+    (measured ≈3× slower on a (32, 256, 256) bfloat16 tensor on this project's 2-core AMX machine).
+    """
+    view = {torch.bfloat16: torch.int16, torch.float16: torch.int16, torch.float32: torch.int32,
+            torch.float64: torch.int64}.get(x.dtype)
+    if view is None:
+        return x.relu_()
+    x.view(view).clamp_min_(0)
+    return x
+
+
+class PsiValuePass:
+    """Module values Q_k(s, a_n) = ψ_k(s, a_n)ᵀ w_k for ONE state and N candidate actions, built for speed.
+
+    The same function as `ModuleBank.psi_candidates` followed by the contraction with w (the reference
+    evaluation), rearranged without changing it:
+      * the first layer on [s; a] splits into W_s s + b (once per decision, float32) + W_a a (per candidate);
+      * the last layer folds into w: ψ_kᵀ w_k = h_k (W_k w_k) + b_kᵀ w_k, one matrix–vector product per module;
+      * every layer is one batched GEMM over all modules into preallocated buffers, with the bias folded
+        into the GEMM: each activation buffer carries a constant-1 column (and zero padding to an
+        aligned width) and each weight matrix the bias as the matching row; ReLU in place; no autograd.
+    `dtype` float32 reproduces the reference up to float rounding order; bfloat16 runs the GEMMs on
+    AMX/AVX512-BF16 units (≈0.4 % relative error in Q), meant for screening candidates (`sf_policy.gpi`).
+    Weights are copied at construction; call `refresh()` after the bank's ψ weights change.
+    """
+
+    # Padding of the GEMM inner dimension (the constant-1 column plus zeros): 32 keeps bfloat16 AMX tiles
+    # aligned, measured faster than baddbmm's separate bias pass; 16 floats are one AVX-512 register.
+    PAD = {torch.bfloat16: 32, torch.float32: 16}
+
+    def __init__(self, bank: "ModuleBank", dtype: torch.dtype = torch.float32):
+        if dtype not in self.PAD:
+            raise ValueError(f"PsiValuePass.dtype: expected torch.float32 or torch.bfloat16, got {dtype}")
+        if len(bank.psi_net.weights) < 2:
+            raise ValueError("PsiValuePass: the ψ network needs at least one hidden layer")
+        self.bank = bank
+        self.dtype = dtype
+        self.state_dim = bank.shape.state_dim
+        self.action_dim = bank.shape.action_dim
+        self._buffers: dict = {}
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Copy the bank's current ψ weights into the decision layout."""
+        ds, dt, pad = self.state_dim, self.dtype, self.PAD[self.dtype]
+        with torch.no_grad():
+            # Copies (clone): the decision layout must not alias the trainable parameters.
+            weights = [w.detach().float().clone() for w in self.bank.psi_net.weights]
+            biases = [b.detach().float().clone() for b in self.bank.psi_net.biases]
+            count = weights[0].shape[0]
+            self.first_state = weights[0][:, :ds, :].contiguous()  # (K, ds, H1) float32
+            self.first_bias = biases[0]  # (K, 1, H1) float32
+            # (K, da + 1, H1): the last row receives W_s s + b at each decision.
+            self.first_action = torch.cat([weights[0][:, ds:, :], torch.zeros_like(biases[0])], dim=1).to(dt)
+            self.hidden = []
+            for weight, bias in zip(weights[1:-1], biases[1:-1]):
+                fan_in, fan_out = weight.shape[1], weight.shape[2]
+                augmented = torch.zeros(count, fan_in + pad, fan_out)
+                augmented[:, :fan_in] = weight
+                augmented[:, fan_in] = bias[:, 0]
+                self.hidden.append(augmented.to(dt))
+            self.last_weight = weights[-1]  # (K, H, d) float32
+            self.last_bias = biases[-1][:, 0, :]  # (K, d) float32
+
+    def _buffers_for(self, count: int, n: int) -> tuple:
+        """Contiguous buffers for `count` modules × n candidates.
+
+        Storage is allocated for a power of two ≥ n, so that re-scoring sets of varying size reuse it
+        (allocating costs ≈0.3 ms a call); the views are contiguous (strided GEMM outputs fall back to
+        slow per-batch loops). When n changes, the constant-1 column and zero padding are rewritten.
+        """
+        capacity = 1 << max(3, (n - 1).bit_length())
+        entry = self._buffers.get((count, capacity))
+        dt, pad = self.dtype, self.PAD[self.dtype]
+        widths = [self.first_action.shape[2]] + [w.shape[2] for w in self.hidden]
+        if entry is None:
+            storage = [torch.empty(count * capacity * (self.action_dim + 1), dtype=dt)]
+            storage += [torch.empty(count * capacity * (width + pad), dtype=dt) for width in widths]
+            storage.append(torch.empty(count * capacity, dtype=dt))
+            folded = torch.zeros(count, widths[-1] + pad, 1, dtype=dt)
+            if len(self._buffers) >= 6:  # a few shapes (N, re-scoring sizes); memory stays bounded
+                self._buffers.pop(next(iter(self._buffers)))
+            entry = self._buffers[(count, capacity)] = {"storage": storage, "folded": folded, "n": None}
+        if entry["n"] != n:
+            storage = entry["storage"]
+            actions = storage[0][:count * n * (self.action_dim + 1)].view(count, n, self.action_dim + 1)
+            actions[:, :, -1] = 1.0  # the bias row of the first layer
+            layers = []
+            for flat, width in zip(storage[1:-1], widths):
+                layer = flat[:count * n * (width + pad)].view(count, n, width + pad)
+                layer[:, :, width:] = 0.0
+                layer[:, :, width] = 1.0  # the bias column of the next layer's GEMM
+                layers.append(layer)
+            entry["views"] = (actions, layers, entry["folded"], storage[-1][:count * n].view(count, n, 1))
+            entry["n"] = n
+        return entry["views"]
+
+    @torch.inference_mode()
+    def __call__(self, state: torch.Tensor, candidates: torch.Tensor, weights: torch.Tensor,
+                 modules: torch.Tensor | None = None, offsets: torch.Tensor | None = None) -> torch.Tensor:
+        """state (ds,), candidates (N, da), weights (K, d), float32 → Q (K, N) float32.
+
+        modules: optional index tensor; then only those modules are evaluated and rows follow its order.
+        offsets: optional (K,) guesses of the values (e.g. the last decision's); Q − offset is what the
+        GEMM rounds to `dtype`, so values close to the guess keep fine resolution in bfloat16 (a rounding
+        step of 2⁻⁸·|Q − offset| instead of 2⁻⁸·|Q|). The result does not depend on them otherwise.
+        """
+        if state.shape != (self.state_dim,):
+            raise ValueError(f"state: expected shape ({self.state_dim},), got {tuple(state.shape)}")
+        if candidates.dim() != 2 or candidates.shape[1] != self.action_dim:
+            raise ValueError(f"candidates: expected (N, {self.action_dim}), got {tuple(candidates.shape)}")
+        if weights.shape != self.last_bias.shape:
+            raise ValueError(f"weights: expected shape {tuple(self.last_bias.shape)}, got {tuple(weights.shape)}")
+        if offsets is not None and offsets.shape != (weights.shape[0],):
+            raise ValueError(f"offsets: expected shape ({weights.shape[0]},), got {tuple(offsets.shape)}")
+        if modules is None:
+            return self._run(slice(None), state, candidates, weights, offsets)
+        # Module by module on views of the stacked weights: a gather would copy them (slower for few modules).
+        rows = [self._run(slice(k, k + 1), state, candidates, weights, offsets) for k in modules.tolist()]
+        return torch.cat(rows, dim=0) if rows else torch.empty(0, candidates.shape[0])
+
+    def _run(self, part: slice, state, candidates, weights, offsets=None) -> torch.Tensor:
+        first_state, first_bias, first_action = self.first_state[part], self.first_bias[part], self.first_action[part]
+        hidden = [w[part] for w in self.hidden]
+        last_weight, last_bias, weights = self.last_weight[part], self.last_bias[part], weights[part]
+        count = first_state.shape[0]
+        actions, layers, folded, values = self._buffers_for(count, candidates.shape[0])
+        # W_s s + b, once for all candidates, into the bias row of the first layer (our own copy).
+        state_part = torch.baddbmm(first_bias, state.reshape(1, 1, -1).expand(count, 1, -1), first_state)
+        first_action[:, -1:, :] = state_part
+        actions[:, :, :-1] = candidates
+        x = layers[0]
+        torch.bmm(actions, first_action, out=x[:, :, :first_action.shape[2]])
+        _relu_inplace(x)  # the constant-1 column and the zero padding are unchanged by ReLU
+        for weight, out in zip(hidden, layers[1:]):
+            torch.bmm(x, weight, out=out[:, :, :weight.shape[2]])
+            x = _relu_inplace(out)
+        width = last_weight.shape[1]
+        folded[:, :width] = torch.bmm(last_weight, weights.unsqueeze(2))  # W_k w_k; padding rows stay 0
+        constant = (last_bias * weights).sum(dim=1, keepdim=True)  # (K, 1) bᵀw, float32
+        if offsets is not None:
+            # The row at `width` meets the constant-1 column: the GEMM subtracts the (rounded) offset in its
+            # float32 accumulator, and the same rounded value is added back here in float32.
+            shift = (offsets[part].reshape(-1, 1) - constant).to(self.dtype)
+            folded[:, width] = -shift
+            constant = constant + shift.float()
+        torch.bmm(x, folded, out=values)
+        if offsets is not None:
+            folded[:, width] = 0.0
+        return values[:, :, 0].float() + constant

@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 import torch
 
-from sf_policy.gpi import GPIConfig, activations_at, gpi_actions, gpi_select, sample_candidates
-from sf_policy.networks import ModuleBank, ModuleShape
+from sf_policy.gpi import (GPIConfig, GPISelector, activations_at, gpi_actions, gpi_select, module_values,
+                           resolve_precision, sample_candidates)
+from sf_policy.networks import ModuleBank, ModuleShape, PsiValuePass, _relu_inplace
 
 
 def test_batched_bank_equals_a_loop_over_ordinary_modules():
@@ -115,3 +116,126 @@ def test_candidates_stay_in_bounds_and_include_previous_and_zero():
 def test_activations_are_normalised_contributions():
     np.testing.assert_allclose(activations_at([-1.0, -3.0]), [0.25, 0.75])
     np.testing.assert_allclose(activations_at([0.0, 0.0, 0.0]), [1 / 3] * 3)
+
+
+def _table3_problem(modules=3, seed=0):
+    """A Table 3 sized bank (ψ 3×256, d = 16) on PSM dims with small Z-space candidates, as at decision time."""
+    bank = ModuleBank(ModuleShape(3, 3), [f"m{k}" for k in range(modules)], seed=seed).eval()
+    return bank, np.random.default_rng(seed)
+
+
+def test_integer_view_relu_equals_relu():
+    x = torch.tensor([-2.5, -0.0, 0.0, 1e-30, 3.0, -1e-30, float("inf"), -float("inf")])
+    for dtype in (torch.float32, torch.bfloat16):
+        y = _relu_inplace(x.to(dtype).clone())
+        assert torch.equal(y, torch.relu(x.to(dtype))) and not torch.signbit(y).any()
+
+
+def test_value_pass_equals_the_reference_evaluation():
+    bank, rng = _table3_problem(modules=4, seed=2)
+    weights = torch.from_numpy(rng.normal(size=(4, 16)).astype(np.float32))
+    for n in (1, 37, 256):
+        state = torch.from_numpy(rng.normal(size=3).astype(np.float32))
+        candidates = torch.from_numpy(rng.uniform(-1, 1, size=(n, 3)).astype(np.float32))
+        with torch.no_grad():
+            reference = module_values(bank, state.reshape(1, -1), candidates, weights)[:, 0, :]
+        fast = PsiValuePass(bank, torch.float32)(state, candidates, weights)
+        torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5 * float(reference.abs().max()))
+        screened = PsiValuePass(bank, torch.bfloat16)(state, candidates, weights)
+        assert float((screened - reference).abs().max()) < 0.02 * float(reference.abs().max())
+    with pytest.raises(ValueError, match="weights"):
+        PsiValuePass(bank)(state, candidates, weights[:3])
+    with pytest.raises(ValueError, match="candidates"):
+        PsiValuePass(bank)(state, candidates[:, :2], weights)
+
+
+@pytest.mark.parametrize("precision", ["float32", "mixed"])
+@pytest.mark.parametrize("composition", ["max", "attention"])
+def test_fast_selector_makes_the_reference_decision(precision, composition):
+    bank, rng = _table3_problem(modules=5, seed=7)
+    selector = GPISelector(bank, precision, rescore=4)
+    attention = rng.dirichlet(np.ones(5))
+    low, high = np.full(3, -0.5), np.full(3, 0.5)
+    for _ in range(25):
+        state = rng.normal(size=3)
+        candidates = sample_candidates(rng, low, high, 128, previous=rng.uniform(low, high))
+        weights = rng.normal(size=(5, 16))
+        exact = gpi_select(bank, state, candidates, weights, composition, attention)
+        fast = selector.select(state, candidates, weights, composition, attention)
+        assert fast.index == exact.index and fast.module == exact.module
+        chosen, reference = fast.values[:, fast.index], exact.values[:, exact.index]
+        if precision == "float32" or composition == "attention":
+            np.testing.assert_allclose(chosen, reference, rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(fast.activations, exact.activations, rtol=1e-4, atol=1e-6)
+        else:
+            # 'max' re-scores only the modules that can be the max; the others keep screened values.
+            np.testing.assert_allclose(chosen[fast.module], reference[exact.module], rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(chosen, reference, atol=0.02 * np.abs(reference).max())
+        if precision == "mixed":
+            assert 4 <= selector.rescored_last <= 128
+
+
+def test_fast_selector_finds_the_known_best_action_and_follows_weight_changes():
+    bank = _peaked_bank(centres=[0.5, -0.3], heights=[1.0, 2.0])
+    candidates = np.linspace(-1, 1, 21).reshape(-1, 1)
+    selector = GPISelector(bank, "mixed", rescore=2)
+    decision = selector.select([0.0], candidates, np.array([[1.0, 0.0], [1.0, 0.0]]))
+    assert candidates[decision.index, 0] == pytest.approx(-0.3) and decision.module == 1
+    np.testing.assert_allclose(decision.values[:, decision.index], [0.2, 2.0], atol=1e-6)
+    with torch.no_grad():
+        bank.psi_net.biases[3][0, 0, 0] = 5.0  # module 0's peak now highest
+    assert candidates[selector.select([0.0], candidates, np.ones((2, 2))).index, 0] == pytest.approx(-0.3)
+    selector.refresh()
+    decision = selector.select([0.0], candidates, np.array([[1.0, 0.0], [1.0, 0.0]]))
+    assert candidates[decision.index, 0] == pytest.approx(0.5) and decision.module == 0
+
+
+def test_selector_rejects_bad_settings():
+    bank, _ = _table3_problem(modules=2)
+    with pytest.raises(ValueError, match="precision"):
+        GPISelector(bank, "float16")
+    with pytest.raises(ValueError, match="rescore"):
+        GPISelector(bank, "mixed", rescore=0)
+    with pytest.raises(ValueError, match="GPIConfig.precision"):
+        GPIConfig(precision="int8")
+    with pytest.raises(ValueError, match="weights"):
+        GPISelector(bank, "float32").select(np.zeros(3), np.zeros((4, 3)), np.zeros((3, 16)))
+    assert resolve_precision("auto") in ("mixed", "float32")
+
+
+def test_value_pass_subsets_and_offsets_do_not_change_the_values():
+    bank, rng = _table3_problem(modules=4, seed=3)
+    state = torch.from_numpy(rng.normal(size=3).astype(np.float32))
+    candidates = torch.from_numpy(rng.uniform(-1, 1, size=(50, 3)).astype(np.float32))
+    weights = torch.from_numpy(rng.normal(size=(4, 16)).astype(np.float32))
+    for dtype, tolerance in ((torch.float32, 1e-5), (torch.bfloat16, 0.02)):
+        value_pass = PsiValuePass(bank, dtype)
+        full = value_pass(state, candidates, weights)
+        subset = value_pass(state, candidates, weights, modules=torch.tensor([2, 0]))
+        torch.testing.assert_close(subset, full[[2, 0]], rtol=1e-5, atol=1e-6)
+        shifted = value_pass(state, candidates, weights, offsets=full[:, 0].clone())
+        scale = float(full.abs().max())
+        assert float((shifted - full).abs().max()) <= tolerance * scale
+    with pytest.raises(ValueError, match="offsets"):
+        value_pass(state, candidates, weights, offsets=torch.zeros(3))
+
+
+def test_mixed_precision_agent_acts_like_the_float32_agent():
+    from sf_policy.adl import Representation, builtin_dataset
+    from sf_policy.agents import SFGPIAgent, SFGPIConfig
+    from sf_policy.task_spec import TaskSpec
+
+    spec = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
+                    action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
+                    state_scale=0.03, max_episode_steps=50, success_threshold=0.005)
+    representation = Representation().fit(builtin_dataset(0, trials_per_activity=2).all_trials(), spec)
+    bank, _ = _table3_problem(modules=3, seed=5)
+    agents = [SFGPIAgent(bank, representation, spec, SFGPIConfig(gpi=GPIConfig(candidates=64, precision=p)), seed=1)
+              for p in ("float32", "mixed")]
+    tip = np.array([0.02, -0.01, 0.01])
+    for step in range(15):
+        exact, fast = (agent.act(tip) for agent in agents)
+        np.testing.assert_array_equal(fast, exact)
+        for agent in agents:
+            agent.observe(tip, exact, -np.linalg.norm(tip + exact), tip + exact, False, False)
+        tip = tip + exact

@@ -1,12 +1,14 @@
 """`dvrk-sf bench policy`: GPI decision latency for K modules × N candidates, and module memory.
 
 Two figures per (K, N), each the median and 99th percentile over repeated decisions (time.perf_counter):
-* `gpi`: the batched pass alone — ψ of all K modules at N candidates for one state, contracted with w,
-  max over modules, argmax over candidates (`sf_policy.gpi.gpi_select`);
+* `gpi`: the reference batched pass alone — ψ of all K modules at N candidates for one state, contracted
+  with w, max over modules, argmax over candidates (`sf_policy.gpi.gpi_select`, float32);
 * `act`: a whole `SFGPIAgent.act` — observation → Z, candidate sampling in the robot action space, → Z,
   the GPI pass, the clipped robot action (what the policy LeafSystem pays per control tick).
 Modules are freshly initialised (the cost does not depend on the weights), Table 3 sizes, PSM reach spec.
-`act` is timed with float32 and with bfloat16 decision weights (`GPIConfig.precision`).
+`act` is timed for each decision precision (`GPIConfig.precision`: float32, mixed = bfloat16 screening
+with float32 re-scoring, bfloat16 = screening alone). `agree` is the share of random states (fresh
+candidates each) where the agent's decision pass picks the same candidate as the float32 reference.
 Memory: parameter bytes of 32 resident modules, and the process RSS growth when they are built and run.
 The machine's load average is printed with the table: on a shared CPU the figures vary with it.
 """
@@ -23,7 +25,7 @@ import torch
 
 from sf_policy.adl import Representation, builtin_dataset
 from sf_policy.agents import SFGPIAgent, SFGPIConfig
-from sf_policy.gpi import PRECISIONS, GPIConfig, gpi_select, sample_candidates
+from sf_policy.gpi import GPIConfig, GPISelector, gpi_select, resolve_precision, sample_candidates
 from sf_policy.networks import ModuleBank, ModuleShape
 from sf_policy.task_spec import TaskSpec
 
@@ -31,6 +33,8 @@ SPEC = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_di
                 action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
                 state_scale=0.03, max_episode_steps=300, success_threshold=0.005)
 GOALS_MS = {(3, 256): 1.0, (32, 256): 5.0}  # median latency goals of the brief
+TIMED_PRECISIONS = ("float32", "mixed", "bfloat16")
+AGREEMENT_STATES = 50
 
 
 def register(parser):
@@ -40,6 +44,8 @@ def register(parser):
     parser.add_argument("--budget-s", type=float, default=3.0, help="stop repeating a figure after this long")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as the agent)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--precisions", default=",".join(TIMED_PRECISIONS),
+                        help=f"decision precisions timed for act (default {','.join(TIMED_PRECISIONS)})")
     parser.add_argument("--json", action="store_true", help="print one JSON object with all figures as the last line")
 
 
@@ -73,9 +79,25 @@ def _ints(text: str, name: str) -> list[int]:
     return values
 
 
+def _agreement(bank, representation, precision: str, n: int, rng: np.random.Generator) -> float:
+    """Share of random (state, candidates) draws where the selector picks the reference's candidate."""
+    selector = GPISelector(bank, precision)
+    weights = bank.reward_weights.detach().numpy()
+    same = 0
+    for _ in range(AGREEMENT_STATES):
+        state_z = representation.state_to_z(rng.uniform(-0.03, 0.03, size=SPEC.observation_dim))
+        candidates_z = representation.action_to_z(sample_candidates(rng, SPEC.low, SPEC.high, n))
+        same += selector.select(state_z, candidates_z, weights).index == gpi_select(bank, state_z, candidates_z, weights).index
+    return same / AGREEMENT_STATES
+
+
 def run(args) -> int:
     try:
         module_counts, candidate_counts = _ints(args.modules, "modules"), _ints(args.candidates, "candidates")
+        precisions = [p.strip() for p in args.precisions.split(",") if p.strip()]
+        for precision in precisions:
+            if precision not in TIMED_PRECISIONS:
+                raise ValueError(f"--precisions: expected names from {TIMED_PRECISIONS}, got {precision!r}")
     except ValueError as error:
         print(f"dvrk-sf bench policy: {error}")
         return 2
@@ -83,7 +105,8 @@ def run(args) -> int:
     rng = np.random.default_rng(args.seed)
     representation = Representation().fit(builtin_dataset(args.seed, trials_per_activity=3).all_trials(), SPEC)
     figures = {"threads": args.threads, "python": platform.python_version(), "torch": str(torch.__version__),
-               "cpu_count": os.cpu_count(), "spec": SPEC.name, "results": []}
+               "cpu_count": os.cpu_count(), "spec": SPEC.name, "default_precision": resolve_precision("auto"),
+               "results": []}
     # Memory first, in a process that has not yet allocated and freed other banks.
     observation = np.array([0.02, -0.01, 0.005])
     gc.collect()
@@ -103,9 +126,11 @@ def run(args) -> int:
     del bank, agent
     gc.collect()
 
+    default = figures["default_precision"]
     print(f"GPI decision latency (ms, median / p99), torch {torch.__version__}, {args.threads} thread(s), "
-          f"PSM spec, Table 3 module sizes; load average {os.getloadavg()[0]:.1f}")
-    print(f"{'K':>4s} {'N':>6s} {'gpi fp32':>17s} {'act fp32':>17s} {'act bf16':>17s}  goal (act median)")
+          f"PSM spec, Table 3 module sizes, default precision {default}; load average {os.getloadavg()[0]:.1f}")
+    print(f"{'K':>4s} {'N':>6s} {'gpi ref fp32':>17s} " + " ".join(f"{'act ' + p:>17s}" for p in precisions)
+          + f" {'agree':>6s}  goal (act {default} median)")
     for k in module_counts:
         bank = ModuleBank(ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(k)],
                           seed=args.seed).eval()
@@ -115,16 +140,18 @@ def run(args) -> int:
             candidates_z = representation.action_to_z(sample_candidates(rng, SPEC.low, SPEC.high, n))
             row = {"modules": k, "candidates": n, "goal_median_ms": GOALS_MS.get((k, n))}
             row["gpi"] = _time(lambda: gpi_select(bank, state_z, candidates_z, weights), args.repeats, args.budget_s)
-            for precision in PRECISIONS:
+            for precision in precisions:
                 config = SFGPIConfig(gpi=GPIConfig(candidates=n, precision=precision), threads=args.threads)
                 agent = SFGPIAgent(bank, representation, SPEC, config, seed=args.seed)
                 row[f"act_{precision}"] = _time(lambda: agent.act(observation), args.repeats, args.budget_s)
+            row["agreement_default"] = _agreement(bank, representation, default, n, rng)
             goal = row["goal_median_ms"]
             cells = " ".join(f"{row[key]['median_ms']:8.3f}/{row[key]['p99_ms']:<8.3f}"
-                             for key in ("gpi", "act_float32", "act_bfloat16"))
-            verdict = "" if goal is None else (f"< {goal:g}: fp32 {'met' if row['act_float32']['median_ms'] < goal else 'NOT met'}, "
-                                               f"bf16 {'met' if row['act_bfloat16']['median_ms'] < goal else 'NOT met'}")
-            print(f"{k:4d} {n:6d} {cells}  {verdict}")
+                             for key in ["gpi"] + [f"act_{p}" for p in precisions])
+            timed_default = row.get(f"act_{default}")
+            verdict = "" if goal is None or timed_default is None else \
+                f"< {goal:g}: {'met' if timed_default['median_ms'] < goal else 'NOT met'}"
+            print(f"{k:4d} {n:6d} {cells} {row['agreement_default']:6.2f}  {verdict}")
             figures["results"].append(row)
     if args.json:
         print(json.dumps(figures))
