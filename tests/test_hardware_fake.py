@@ -221,3 +221,29 @@ def test_the_fake_rejects_and_counts_bad_commands_and_keeps_serving():
     assert fake.summary["rejects"] == {"malformed": 1, "oversized": 1, "unknown_command": 1, "length": 1,
                                        "nan": 1, "range": 1}
     assert fake.summary["state"] == "ENABLED"
+
+
+def test_commands_are_validated_on_arrival_and_applied_at_the_next_tick():
+    """The fake waits on its socket between ticks: a bad datagram is counted when it arrives, a good
+    command changes nothing until the next tick (the streamer processes commands once per period)."""
+    import socket
+
+    from dvrk_drake.hardware import wire
+    from dvrk_drake.hardware.fake_dvrk import FakeDvrk, FakeDvrkConfig
+
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    client.bind(("127.0.0.1", 0))
+    fake = FakeDvrk(FakeDvrkConfig(arm="PSM1", client_port=client.getsockname()[1], rate=1000.0))
+    try:
+        client.sendto(wire.encode("state_command", "enable"), fake.address)
+        client.sendto(b'{"servo_jp": {"Goal": [0.1]}}', fake.address)  # wrong length
+        fake._running = True
+        fake._receive_until(time.perf_counter() + 0.05)
+        assert fake.rejects == {"length": 1}
+        assert fake.state == "DISABLED", "a command must wait for the next tick"
+        fake.tick()
+        assert fake.state == "ENABLED" and fake.stats["command_state_command"] == 1
+        assert fake.client == client.getsockname()
+    finally:
+        fake._socket.close()
+        client.close()

@@ -1,6 +1,7 @@
 """sawSocketStreamer wire format and the client transport's validation, on real loopback UDP."""
 import json
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -238,3 +239,24 @@ def test_rosbridge_transport_converts_crtk_topics(monkeypatch):
     assert topics["/PSM1/state_command"].published == [{"string": "home"}]
     assert topics["/PSM1/hold"].message_type == "std_msgs/Empty"
     transport.close()
+
+
+def test_polling_wait_returns_at_the_datagram_that_satisfies_it_and_leaves_the_rest_queued():
+    """Without a receive thread, wait_until stops decoding as soon as its predicate holds (the
+    predicate may read through latest() without deadlocking); latest() later drains the rest."""
+    with SocketStreamerTransport(read_commands(PSM_KIND), port=0, background=False) as transport:
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sender.bind(("127.0.0.1", 0))
+        for k in range(1, 4):
+            sender.sendto(_joint([0.01 * k] * 6, float(k)), ("127.0.0.1", transport.port))
+        time.sleep(0.05)  # all three are queued before the wait starts
+
+        def first_arrived():
+            sample = transport.latest("measured_js")
+            return sample is not None and sample.timestamp >= 1.0
+
+        assert transport.wait_until(first_arrived, 2.0)
+        assert transport.counters()["accepted"] == {"measured_js": 1}
+        assert transport.latest("measured_js").timestamp == 3.0  # draining read
+        assert transport.counters()["accepted"] == {"measured_js": 3}
+        sender.close()

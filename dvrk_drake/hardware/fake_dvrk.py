@@ -7,7 +7,9 @@ applied at the next tick, the RCM insertion rule on Cartesian commands, and a FA
 jumps past the PID tracking-error tolerance. measured = setpoint (no dynamics).
 
 Wire format: exactly the streamer's (see `dvrk_drake.hardware.wire`); one datagram per read command
-per period, events on change, a 1024-byte receive buffer, replies to the last sender.
+per period, events on change, a 1024-byte receive buffer, replies to the last sender. Between ticks
+the fake waits on its socket (select until the next deadline) and validates commands as they arrive;
+it applies them at the next tick, as the streamer processes received commands once per period.
 
 Fault injection on the outgoing stream (seeded): drop, delay, duplicate, reorder and malformed
 datagrams with given probabilities, and a forced FAULT after T seconds, on SIGUSR1, or on the
@@ -21,6 +23,7 @@ import argparse
 import heapq
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -173,6 +176,7 @@ class FakeDvrk:
         self._servo_goal: np.ndarray | None = None
         self._jaw_servo_goal: float | None = None
         self._held_for_reorder: list = []
+        self._received: list = []  # (command, parsed value, sender) validated, not yet applied
         self._delayed: list = []
         self._delay_counter = 0
         self._running = False
@@ -240,53 +244,79 @@ class FakeDvrk:
     # -- incoming commands
 
     def handle_datagram(self, data: bytes, sender) -> None:
+        """Validate one incoming datagram and apply it now (``tick()`` applies the queued ones)."""
+        self._receive_datagram(data, sender)
+        self._apply_received()
+
+    def _receive_datagram(self, data: bytes, sender) -> None:
+        """Validate a datagram on arrival and queue it; the streamer processes commands once per period,
+        so `_apply_received` runs them at the next tick (parsing early only takes work off the tick)."""
+        if len(data) > _RECEIVE_BUFFER:
+            self.rejects["oversized"] += 1
+            return
         try:
             command, payload = wire.decode(data)
-            self._dispatch(command, payload)
+            value = self._parse_command(command, payload)
         except wire.WireError as error:
             self.rejects[error.reason] += 1
             return
-        self.client = sender  # the streamer replies to whoever sent the last valid command
-        self.stats[f"command_{command}"] += 1
+        self._received.append((command, value, sender))
 
-    def _dispatch(self, command: str, payload) -> None:
+    def _apply_received(self) -> None:
+        received, self._received = self._received, []
+        for command, value, sender in received:
+            self._dispatch(command, value)
+            self.client = sender  # the streamer replies to whoever sent the last valid command
+            self.stats[f"command_{command}"] += 1
+
+    def _parse_command(self, command: str, payload):
+        """The validated value of a write or void command (WireError if it is not one of this arm's)."""
         if command == "state_command":
-            self._state_command(wire.parse_state_command(payload))
+            return wire.parse_state_command(payload)
+        if command in ("servo_jp", "move_jp"):
+            return wire.parse_joint_set(payload, self.dof)
+        if command in ("servo_cp", "move_cp", "set_base_frame"):
+            return wire.parse_cartesian_set(payload)
+        if command in ("jaw/servo_jp", "jaw/move_jp") and self.kind == "psm":
+            return float(wire.parse_joint_set(payload, 1)[0])
+        if command in ("hold", "free") or (command == "fake/fault" and self.config.accept_fault_command):
+            wire.parse_void(payload)
+            return None
+        raise wire.WireError("unknown_command", f"'{command}' is not a write or void command of {self.config.arm}")
+
+    def _dispatch(self, command: str, value) -> None:
+        """Apply a command parsed by `_parse_command`."""
+        if command == "state_command":
+            self._state_command(value)
         elif command == "servo_jp":
-            self._servo_jp(wire.parse_joint_set(payload, self.dof))
+            self._servo_jp(value)
         elif command == "move_jp":
-            self._move_jp(wire.parse_joint_set(payload, self.dof))
+            self._move_jp(value)
         elif command in ("servo_cp", "move_cp"):
-            self._cartesian(command, wire.parse_cartesian_set(payload))
-        elif command == "jaw/servo_jp" and self.kind == "psm":
-            goal = float(wire.parse_joint_set(payload, 1)[0])
+            self._cartesian(command, value)
+        elif command == "jaw/servo_jp":
             if self._ready_for_motion(command):
-                goal = float(np.clip(goal, self.jaw_lower, self.jaw_upper))
+                goal = float(np.clip(value, self.jaw_lower, self.jaw_upper))
                 failing = self._tracking_error_exceeded(self.setpoint, goal)
                 if failing:
                     self._fault(f"tracking error on {failing} (jaw/servo_jp)")
                 else:
                     self._jaw_move, self._jaw_servo_goal = None, goal
-        elif command == "jaw/move_jp" and self.kind == "psm":
-            goal = float(wire.parse_joint_set(payload, 1)[0])
+        elif command == "jaw/move_jp":
             if self._ready_for_motion(command):
-                goal = float(np.clip(goal, self.jaw_lower, self.jaw_upper))
+                goal = float(np.clip(value, self.jaw_lower, self.jaw_upper))
                 self._jaw_servo_goal = None
                 self._jaw_move = TrapezoidalMove([self.jaw], [goal], [self.jaw_velocity_max],
                                                  [self.jaw_acceleration_max], self.now())
         elif command in ("hold", "free"):
-            wire.parse_void(payload)
             if command == "hold" and self.state == "ENABLED" and not self._move_is_homing:
                 self._move = self._jaw_move = None
                 self._servo_goal = self._jaw_servo_goal = None
                 self._set_state(is_busy=False)
         elif command == "set_base_frame":
-            self.base_frame = wire.parse_cartesian_set(payload)
-        elif command == "fake/fault" and self.config.accept_fault_command:
-            wire.parse_void(payload)
+            self.base_frame = value
+        elif command == "fake/fault":
             self._fault("forced by fake/fault command")
-        else:
-            raise wire.WireError("unknown_command", f"'{command}' is not a write or void command of {self.config.arm}")
 
     def _state_command(self, command: str) -> None:
         if command == "enable":
@@ -484,15 +514,26 @@ class FakeDvrk:
             except OSError:
                 self.rejects["socket_error"] += 1
                 return
-            if len(data) > _RECEIVE_BUFFER:
-                self.rejects["oversized"] += 1
-                continue
-            self.handle_datagram(data, sender)
+            self._receive_datagram(data, sender)
+
+    def _receive_until(self, deadline: float) -> None:
+        """Wait on the socket until ``deadline`` (perf_counter s), validating commands as they arrive."""
+        while self._running:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0.0:
+                return
+            try:
+                readable, _, _ = select.select([self._socket], [], [], remaining)
+            except (OSError, ValueError):
+                return
+            if readable:
+                self._drain_incoming()
 
     # -- running
 
     def tick(self) -> None:
         self._drain_incoming()
+        self._apply_received()
         now = self.now()
         self._update_motion(now)
         held, self._held_for_reorder = self._held_for_reorder, []
@@ -513,7 +554,7 @@ class FakeDvrk:
             if next_tick < now - self.period:  # fell behind: skip missed ticks instead of bursting
                 self.stats["overruns"] += 1
                 next_tick = now
-            time.sleep(max(0.0, next_tick - now))
+            self._receive_until(next_tick)
         self._socket.close()
 
     def start(self) -> "FakeDvrk":

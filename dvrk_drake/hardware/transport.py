@@ -149,7 +149,10 @@ class SocketStreamerTransport:
         self._peer = streamer_address
         self._peer_lock = threading.Lock()
         self._running = True
-        self._receive_lock = threading.Lock()  # one reader at a time keeps datagrams in arrival order
+        # One reader at a time keeps datagrams in arrival order; reentrant because a ``poll(until=...)``
+        # predicate reads through latest(), which must then not drain the socket itself.
+        self._receive_lock = threading.RLock()
+        self._checking_until = False
         self.sent = 0
         self._thread = None
         if background:
@@ -176,8 +179,12 @@ class SocketStreamerTransport:
         while self._running and self._background:
             self.poll(_POLL_SECONDS)
 
-    def poll(self, timeout: float = 0.0) -> int:
-        """Handle every datagram waiting (waiting up to ``timeout`` s for the first); returns how many."""
+    def poll(self, timeout: float = 0.0, until=None) -> int:
+        """Handle every datagram waiting (waiting up to ``timeout`` s for the first); returns how many.
+
+        With ``until`` (a predicate), stop right after the accepted datagram that makes it true, so a
+        waiting caller sees a fresh measurement before the rest of the period's datagrams are decoded.
+        """
         handled = 0
         with self._receive_lock:
             while self._running:
@@ -192,8 +199,10 @@ class SocketStreamerTransport:
                     if self._running:
                         self._store.reject("socket_error")
                     return handled
-                self.handle_datagram(data, sender)
+                accepted = self.handle_datagram(data, sender)
                 handled += 1
+                if accepted and until is not None and self._predicate_without_draining(until):
+                    return handled
         return handled
 
     def handle_datagram(self, data: bytes, sender=None) -> bool:
@@ -220,7 +229,7 @@ class SocketStreamerTransport:
     # -- the common transport interface
 
     def latest(self, name: str) -> Sample | None:
-        if self._thread is None:
+        if self._thread is None and not self._checking_until:
             self.poll(0.0)
         return self._store.latest(name)
 
@@ -228,14 +237,24 @@ class SocketStreamerTransport:
         if self._thread is not None:
             return self._store.wait_until(predicate, timeout)
         deadline = time.monotonic() + timeout
+        wait = 0.0  # first handle what is already queued, then block on the socket
         while True:
-            self.poll(0.0)
-            if predicate():
+            self.poll(wait, until=predicate)
+            if self._predicate_without_draining(predicate):
                 return True
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
                 return False
-            self.poll(min(remaining, _POLL_SECONDS))
+            wait = min(remaining, _POLL_SECONDS)
+
+    def _predicate_without_draining(self, predicate) -> bool:
+        """``predicate()`` on what is stored, without latest() first decoding the rest of the queue."""
+        with self._receive_lock:
+            self._checking_until = True
+            try:
+                return bool(predicate())
+            finally:
+                self._checking_until = False
 
     def add_listener(self, listener) -> None:
         """Call ``listener(name, sample)`` on the receiving thread for every accepted sample (keep it short)."""
