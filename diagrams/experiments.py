@@ -103,7 +103,7 @@ PROFILES = {
         description="a CPU smoke-scale run, NOT the paper's budgets: few episodes and seeds, kinematic dynamics, "
                     "analytic vision, short pretraining, baselines with reduced compute",
         episodes=(("psm-reach", 20), ("ecm-static", 20), ("ecm-active", 10)), seeds=1, mode="kinematic",
-        vision="analytic", trials_per_activity=12, augment_copies=1, pretrain_steps=2000, gpi_candidates=128,
+        vision="analytic", pretrain_steps=2000,
         baseline_profile="quick", smooth=3,
         # ECM active at 10: fewer episodes than the metrics' 10-episode window can never count as converged
         ablation_episodes=(("psm-reach", 15), ("ecm-static", 15), ("ecm-active", 10)), ablation_seeds=1,
