@@ -118,6 +118,8 @@ def run_sweep(jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | 
 
         if not ray.is_initialized():
             if ray_address == "local":
+                # A throw-away instance for this sweep. Ray is opt-in: its servers bind as Ray decides
+                # (2.60 resolves 127.0.0.1 to the node's address), so use it on a trusted network.
                 ray.init(num_cpus=max(workers, 1), include_dashboard=False, log_to_driver=False)
             else:
                 ray.init(address=ray_address, log_to_driver=False)

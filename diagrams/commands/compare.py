@@ -43,7 +43,7 @@ def register(parser):
     parser.add_argument("--out", default=None, help="run folder (default: runs/compare-<profile>); re-running resumes")
     parser.add_argument("--workers", type=int, default=None,
                         help="local worker processes (default: the profile's, quick 2, paper 1)")
-    parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run the jobs on a Ray cluster ('auto', host:port or 'local')")
+    parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run the jobs on a Ray cluster ('auto', host:port, or 'local' for a throw-away instance; Ray's servers bind as Ray decides, so use it on a trusted network)")
     parser.add_argument("--json", action="store_true",
                         help="print {task: {method: {convergence_episodes, data_interactions, jumpstart}}} as the last line")
 
