@@ -23,7 +23,6 @@ from gymnasium import spaces
 
 from diagrams.tasks import TASK_NAMES, default_config, make_task
 
-from diagrams import ENV_IDS  # noqa: E402  (registered in diagrams/__init__.py)
 # PSM observation bound (m): larger than any tip - goal distance in the PSM workspace.
 PSM_OBSERVATION_BOUND = 1.0
 

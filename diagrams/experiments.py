@@ -102,7 +102,7 @@ PROFILES = {
         name="quick",
         description="a CPU smoke-scale run, NOT the paper's budgets: few episodes and seeds, kinematic dynamics, "
                     "analytic vision, short pretraining, baselines with reduced compute",
-        # ECM tracking at 14: a censored baseline then still shows a factor above the paper's 13.5x
+        # ECM tracking at 14: room to see convergence after episode 1, and factors above the paper's 13.5x
         episodes=(("psm-reach", 20), ("ecm-static", 20), ("ecm-active", 14)), seeds=1, mode="kinematic",
         vision="analytic", pretrain_steps=2000,
         baseline_profile="quick", smooth=3,

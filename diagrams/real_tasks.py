@@ -979,7 +979,7 @@ class RealRun:
     # -- the protocols
 
     def _psm_protocol(self, rng, agent):
-        task, o = self.task, self.config.psm_grasp
+        o = self.config.psm_grasp
         planned = np.column_stack([rng.uniform(o.gauze_area[0], o.gauze_area[1], o.gauze_count),
                                    rng.uniform(o.gauze_area[2], o.gauze_area[3], o.gauze_count),
                                    np.full(o.gauze_count, o.gauze_z)])

@@ -2,7 +2,6 @@
 named by file, line or key."""
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from sf_policy.adl import (Dataset, DimSchema, builtin_dataset, load_adl, load_dim, load_egodex, write_dim,
                            write_egodex_file)

@@ -1,6 +1,5 @@
 """The hardware station: contract ports, configuration, start-up, and a closed loop through the
 safety filter against the fake dVRK in a separate process, under each injected fault."""
-import time
 
 import numpy as np
 import pytest

@@ -1,5 +1,4 @@
 """Meshcat on localhost, joint sliders, and a recorded page rendered by headless Chromium."""
-import shutil
 import subprocess
 from pathlib import Path
 
