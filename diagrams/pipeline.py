@@ -120,10 +120,29 @@ def cached_checkpoint(request: PretrainRequest, cache_dir, progress: bool = Fals
     return path
 
 
-def make_env(task: str, mode: str = "kinematic", vision: str = "analytic", meshcat=None):
+def load_task_config(task: str, path):
+    """The task's typed config (PsmReachConfig or EcmTrackConfig) from YAML: fields left out keep the paper's
+    defaults; unknown, mistyped or invalid fields raise ValueError naming the file and field."""
+    from diagrams.tasks import default_config
+    from diagrams.typed_yaml import load_typed_yaml
+
+    defaults = default_config(task)
+    config = load_typed_yaml(type(defaults), path, base=defaults)
+    if hasattr(config, "moving") and config.moving != defaults.moving:
+        raise ValueError(f"config {path}: field 'moving' must be {defaults.moving} for task {task!r}")
+    try:
+        config.validate()
+    except ValueError as error:
+        raise ValueError(f"config {path}: {error}") from None
+    return config
+
+
+def make_env(task: str, mode: str = "kinematic", vision: str = "analytic", meshcat=None, config=None):
+    """The task's gymnasium env; `config` (a task config) is applied first, then mode and vision."""
     from diagrams.envs import DvrkTaskEnv
 
-    return DvrkTaskEnv(task=task, mode=mode, vision=None if task == "psm-reach" else vision, meshcat=meshcat)
+    return DvrkTaskEnv(task=task, mode=mode, vision=None if task == "psm-reach" else vision, meshcat=meshcat,
+                       config=config)
 
 
 def make_sf_agent(checkpoint_path, task_spec, seed: int = 0, config=None):

@@ -38,8 +38,6 @@ import os
 import pathlib
 import tempfile
 import time
-import types
-import typing
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -62,6 +60,7 @@ from diagrams.tasks.base import SimTask
 from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask
 from diagrams.tasks.spec import task_spec
 from diagrams.tasks.systems import EcmTrackTaskSystem
+from diagrams.typed_yaml import load_typed_yaml
 
 REAL_TASKS = ("psm-reach-grasp", "ecm-localize", "ecm-track-tool")
 GAUZE_SOURCES = ("planned", "operator", "camera")
@@ -282,77 +281,13 @@ def _check_ecm_common(options, where):
     options.detector.detector(f"{where}.detector")
 
 
-def _from_plain(schema, data, path: str):
-    """A dataclass `schema` from parsed YAML `data`, checking every field's name and type (errors name the field)."""
-    if data is None:
-        return schema()
-    if not isinstance(data, dict):
-        raise ValueError(f"{path or 'top level'}: expected a mapping of {schema.__name__} fields, got {data!r}")
-    hints = typing.get_type_hints(schema)
-    names = [f.name for f in dataclasses.fields(schema)]
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        where = f"{path}.{unknown[0]}" if path else unknown[0]
-        raise ValueError(f"unknown field '{where}'; {schema.__name__} has: {', '.join(names)}")
-    values = {}
-    for f in dataclasses.fields(schema):
-        where = f"{path}.{f.name}" if path else f.name
-        if f.name in data:
-            values[f.name] = _typed(hints[f.name], data[f.name], where)
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ValueError(f"field '{where}' is required ({schema.__name__} has no default for it)")
-    return schema(**values)
-
-
-def _typed(hint, value, path: str):
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        (hint,) = [a for a in args if a is not type(None)]
-        return _typed(hint, value, path)
-    if dataclasses.is_dataclass(hint):
-        return _from_plain(hint, value, path)
-    if origin is list:
-        if not isinstance(value, list):
-            raise ValueError(f"field '{path}': expected a list, got {value!r}")
-        return [_typed(args[0] if args else object, v, f"{path}[{i}]") for i, v in enumerate(value)]
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"field '{path}': expected true or false, got {value!r}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"field '{path}': expected an integer, got {value!r}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"field '{path}': expected a number, got {value!r}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, (str, int)) or isinstance(value, bool):
-            raise ValueError(f"field '{path}': expected a string, got {value!r}")
-        return str(value)
-    return value
-
-
 def load_real_config(path=None, *, data: str | None = None) -> RealConfig:
     """RealConfig from a YAML file (or YAML text); a bad or unknown field raises ValueError naming it."""
-    import yaml
-
-    where = str(path) if data is None else "<text>"
+    config = load_typed_yaml(RealConfig, path, data=data)
     try:
-        text = pathlib.Path(path).read_text(encoding="utf-8") if data is None else data
-    except OSError as error:
-        raise ValueError(f"config {where}: cannot read it: {error}") from None
-    try:
-        parsed = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        raise ValueError(f"config {where}: not valid YAML: {error}") from None
-    try:
-        return _from_plain(RealConfig, parsed, "").validate()
+        return config.validate()
     except ValueError as error:
-        raise ValueError(f"config {where}: {error}") from None
+        raise ValueError(f"config {path if data is None else '<text>'}: {error}") from None
 
 
 # ----------------------------------------------------------------------------------------------

@@ -17,7 +17,8 @@ import sys
 
 import numpy as np
 
-from diagrams.pipeline import TASKS, PretrainRequest, cached_checkpoint, make_env, make_sf_agent, resolve_skills
+from diagrams.pipeline import (TASKS, PretrainRequest, cached_checkpoint, load_task_config, make_env, make_sf_agent,
+                               resolve_skills)
 
 DEFAULT_CACHE = "runs/cache"
 DEFAULT_PRETRAIN_STEPS = 3000
@@ -37,6 +38,8 @@ def register(parser):
     parser.add_argument("--meshcat", action="store_true", help="watch live in Meshcat on localhost (real time)")
     parser.add_argument("--record", metavar="OUT.html", default=None, help="write episode 1 as a Meshcat page")
     parser.add_argument("--port", type=int, default=None, help="Meshcat port")
+    parser.add_argument("--task-config", metavar="YAML", default=None,
+                        help="task options (PsmReachConfig / EcmTrackConfig fields); --mode/--vision still apply")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on the last line")
 
 
@@ -61,12 +64,13 @@ def run(args) -> int:
         print(f"dvrk-sf adapt: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
         return 2
     try:
+        task_config = load_task_config(args.task, args.task_config) if args.task_config else None
         checkpoint = checkpoint_for(args)
     except ValueError as error:
         print(f"dvrk-sf adapt: {error}", file=sys.stderr)
         return 2
     meshcat = viewer_for(args.meshcat, bool(args.record), args.port)
-    env = make_env(args.task, mode=args.mode, vision=args.vision, meshcat=meshcat)
+    env = make_env(args.task, mode=args.mode, vision=args.vision, meshcat=meshcat, config=task_config)
     if args.meshcat:
         env.task.simulator.set_target_realtime_rate(1.0)
     spec = env.task_spec

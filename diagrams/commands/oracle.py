@@ -25,19 +25,25 @@ def register(parser):
     parser.add_argument("--record", metavar="OUT.html", default=None,
                         help="write the first episode as a self-contained Meshcat page")
     parser.add_argument("--port", type=int, default=None, help="Meshcat port (default: Drake picks one)")
+    parser.add_argument("--task-config", metavar="YAML", default=None,
+                        help="task options (PsmReachConfig / EcmTrackConfig fields); --mode/--vision still apply")
 
 
 def run(args) -> int:
-    from diagrams.envs import DvrkTaskEnv
+    from diagrams.pipeline import load_task_config, make_env
     from diagrams.oracles import run_oracle
     from diagrams.recording import finish_recording, start_recording, viewer_for
 
     if args.episodes < 1:
         print(f"dvrk-sf oracle: --episodes must be >= 1, got {args.episodes}")
         return 2
+    try:
+        task_config = load_task_config(args.task, args.task_config) if args.task_config else None
+    except ValueError as error:
+        print(f"dvrk-sf oracle: {error}")
+        return 2
     meshcat = viewer_for(args.meshcat, bool(args.record), args.port)
-    env = DvrkTaskEnv(args.task, mode=args.mode, vision=None if args.task == "psm-reach" else args.vision,
-                      meshcat=meshcat)
+    env = make_env(args.task, mode=args.mode, vision=args.vision, meshcat=meshcat, config=task_config)
     started = time.perf_counter()
     results = []
     for index in range(args.episodes):
