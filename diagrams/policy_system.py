@@ -42,8 +42,9 @@ class AgentPolicySystem(LeafSystem):
         return self._agent
 
     def _tick(self, context, discrete_state):
-        observation = np.asarray(self.observation_port.Eval(context), dtype=float)
-        previous = np.asarray(context.get_discrete_state(self._previous_index).get_value())
+        observation = np.array(self.observation_port.Eval(context), dtype=float)
+        # A copy: the state's buffer is reused by Drake, and the agent keeps what it is given.
+        previous = np.array(context.get_discrete_state(self._previous_index).get_value(), dtype=float)
         n_obs = self._spec.observation_dim
         if self._learn and np.all(np.isfinite(previous)):
             reward = float(self.reward_port.Eval(context)[0])

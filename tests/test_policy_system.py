@@ -1,0 +1,82 @@
+"""AgentPolicySystem: acts once per control period, holds the action between ticks, feeds transitions."""
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
+
+from diagrams.policy_system import AgentPolicySystem
+from sf_policy.task_spec import TaskSpec
+
+SPEC = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
+                action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
+                state_scale=0.07, max_episode_steps=300, success_threshold=0.005, control_period=0.1)
+
+
+class RecordingAgent:
+    """Proportional toward the goal; records every call; returns NaN once when told to."""
+
+    def __init__(self, nan_at_call=None):
+        self.acts, self.observed, self.resets = [], [], 0
+        self.nan_at_call = nan_at_call
+
+    def reset(self, seed=None):
+        self.resets += 1
+
+    def act(self, observation):
+        self.acts.append(np.array(observation))
+        if self.nan_at_call is not None and len(self.acts) == self.nan_at_call:
+            return np.full(3, np.nan)
+        return np.clip(-0.5 * np.asarray(observation), -0.004, 0.004)
+
+    def observe(self, *transition):
+        self.observed.append(transition)
+
+
+def _run(agent, learn, seconds=0.35):
+    builder = DiagramBuilder()
+    observation = builder.AddSystem(ConstantVectorSource([0.002, -0.01, 0.0]))
+    policy = builder.AddSystem(AgentPolicySystem(agent, SPEC, learn_online=learn))
+    builder.Connect(observation.get_output_port(), policy.observation_port)
+    if learn:
+        reward = builder.AddSystem(ConstantVectorSource([-0.5]))
+        builder.Connect(reward.get_output_port(), policy.reward_port)
+    log = builder.AddSystem(VectorLogSink(3, publish_period=0.05))
+    builder.Connect(policy.action_port, log.get_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    policy.reset_state(policy.GetMyMutableContextFromRoot(simulator.get_mutable_context()))
+    simulator.AdvanceTo(seconds)
+    return policy, log.FindLog(simulator.get_context())
+
+
+def test_acts_once_per_period_and_holds_the_action():
+    agent = RecordingAgent()
+    _, log = _run(agent, learn=False)
+    assert len(agent.acts) == 4  # ticks at 0, 0.1, 0.2, 0.3
+    expected = np.array([-0.001, 0.004, 0.0])
+    held = log.data()[:, log.sample_times() > 0.0]
+    np.testing.assert_allclose(held, np.tile(expected[:, None], held.shape[1]))
+    assert agent.resets == 1 and agent.observed == []
+
+
+def test_feeds_the_previous_transition_when_learning_online():
+    agent = RecordingAgent()
+    _run(agent, learn=True)
+    assert len(agent.observed) == 3  # no transition before the first action
+    previous, action, reward, observation, terminated, truncated = agent.observed[0]
+    np.testing.assert_allclose(previous, [0.002, -0.01, 0.0])
+    np.testing.assert_allclose(action, [-0.001, 0.004, 0.0])
+    assert reward == -0.5 and not terminated and not truncated
+
+
+def test_a_non_finite_action_becomes_a_hold_not_a_jump():
+    agent = RecordingAgent(nan_at_call=2)
+    _, log = _run(agent, learn=False, seconds=0.15)
+    times = log.sample_times()
+    assert np.all(log.data()[:, (times > 0.1) & (times < 0.15)] == 0.0)
+
+
+def test_control_period_must_be_positive():
+    with pytest.raises(ValueError, match="control_period"):
+        AgentPolicySystem(RecordingAgent(), SPEC, control_period=0.0)
