@@ -26,20 +26,9 @@ import torch
 from sf_policy.adaptation import ModuleAttention, RecursiveLeastSquares
 from sf_policy.gpi import GPIConfig, GPISelector, sample_candidates
 from sf_policy.networks import ModuleBank
+from sf_policy.validation import finite_array
 
 REGRESSIONS = ("per-module", "joint")
-
-
-def _finite_array(name: str, value, size: int | None = None) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name}: expected a numeric array, got {value!r}") from error
-    if size is not None and array.size != size:
-        raise ValueError(f"{name}: expected {size} values, got {array.size}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}: expected finite values, got {array}")
-    return array
 
 
 class Agent:
@@ -218,7 +207,7 @@ class SFGPIAgent(Agent):
         self._reset_episode()
 
     def act(self, observation) -> np.ndarray:
-        observation = _finite_array("observation", observation, self.task_spec.observation_dim)
+        observation = finite_array("observation", observation, (self.task_spec.observation_dim,))
         state_z = self._state_z(observation)
         action, decision = self._decide(state_z)
         if self._pending is not None:
@@ -232,10 +221,10 @@ class SFGPIAgent(Agent):
     def observe(self, observation, action, reward, next_observation, terminated, truncated) -> None:
         # Validate everything before touching any state.
         spec = self.task_spec
-        observation = _finite_array("observation", observation, spec.observation_dim)
-        next_observation = _finite_array("next_observation", next_observation, spec.observation_dim)
-        action = _finite_array("action", action, spec.action_dim)
-        reward = float(_finite_array("reward", reward, 1)[0]) * self.reward_scale
+        observation = finite_array("observation", observation, (spec.observation_dim,))
+        next_observation = finite_array("next_observation", next_observation, (spec.observation_dim,))
+        action = finite_array("action", action, (spec.action_dim,))
+        reward = float(finite_array("reward", reward, ())) * self.reward_scale
         state_z, next_z = self._state_z(observation), self._state_z(next_observation)
         action_z = self._action_z(action)[0]
 
