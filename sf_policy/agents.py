@@ -51,7 +51,9 @@ class Agent:
 class SFGPIConfig:
     gpi: GPIConfig = field(default_factory=GPIConfig)
     regression: str = "per-module"
-    ridge: float = 1.0  # RLS prior strength λ around the pretrained weights (P₀ = I/λ)
+    # RLS prior strength λ around the pretrained weights (P₀ = I/λ). 10, not 1: with λ = 1 a weakly pretrained
+    # PSM bank (2,000 steps) drifted and failed 3 of 20 episodes; λ = 10 failed none and left strong banks unchanged.
+    ridge: float = 10.0
     forgetting: float = 1.0  # RLS forgetting factor (1 = none)
     attention_learning_rate: float = 0.05
     finetune_psi: bool = False
