@@ -46,9 +46,8 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain, 
 from dvrk_drake import kinematics, urdf_builder
 from dvrk_drake.camera import CameraConfig
 from dvrk_drake.camera_input import GAUZE, BlobDetectorConfig, LabelDetector, detect_gauze
-from dvrk_drake.hardware.crtk import CrtkArm, arm_kind, read_commands
-from dvrk_drake.hardware.transport import RosbridgeTransport, SocketStreamerTransport
-from dvrk_drake.hardware_station import HardwareConfig, make_hardware_station, start_hardware
+from dvrk_drake.hardware.crtk import CrtkArm
+from dvrk_drake.hardware_station import HardwareConfig, connect_arm, make_hardware_station, start_hardware
 from dvrk_drake.plant import SceneConfig
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
 from dvrk_drake.station import StationConfig
@@ -378,33 +377,13 @@ def open_arms(hardware: HardwareConfig, log: RunLog | None = None) -> dict[str, 
             connection = getattr(hardware, label)
             if not connection.enabled:
                 continue
-            kind = arm_kind(connection.name)
-            if hardware.transport == "rosbridge":
-                transport = RosbridgeTransport(read_commands(kind), arm_name=connection.name,
-                                               host=hardware.rosbridge_host, port=hardware.rosbridge_port,
-                                               connect_timeout=hardware.connect_timeout)
-            else:
-                transport = SocketStreamerTransport(read_commands(kind), port=connection.port,
-                                                    bind_address=hardware.bind_address,
-                                                    streamer_address=_address(connection.streamer_address, label))
-            if log is not None:
-                transport = LoggedTransport(transport, connection.name, log)
-            arms[label] = CrtkArm(transport, connection.name)
+            wrap = None if log is None else (lambda transport, name=connection.name: LoggedTransport(transport, name, log))
+            arms[label] = connect_arm(hardware, connection, f"hardware.{label}.streamer_address", wrap)
     except Exception:
         for arm in arms.values():
             arm.close()
         raise
     return arms
-
-
-def _address(text: str, label: str):
-    if not text:
-        return None
-    host, _, port = text.rpartition(":")
-    try:
-        return host, int(port)
-    except ValueError:
-        raise ValueError(f"hardware.{label}.streamer_address: expected HOST:PORT, got {text!r}") from None
 
 
 # ----------------------------------------------------------------------------------------------

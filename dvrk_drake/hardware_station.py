@@ -323,24 +323,30 @@ class _MeasuredToPlantPositions(LeafSystem):
         output.SetFromVector(self._M @ measured + self._b)
 
 
-def _parse_address(text: str):
+def parse_address(text: str, field_name: str = "streamer_address"):
+    """'HOST:PORT' -> (host, port); '' -> None (the streamer's address is learnt from its first datagram)."""
     if not text:
         return None
     host, _, port = text.rpartition(":")
     try:
         return host, int(port)
     except ValueError:
-        raise ValueError(f"streamer_address must be HOST:PORT, got {text!r}") from None
+        raise ValueError(f"{field_name}: expected HOST:PORT, got {text!r}") from None
 
 
-def _connect(config: HardwareConfig, arm: ArmConnection) -> CrtkArm:
+def connect_arm(config: HardwareConfig, arm: ArmConnection, field_name: str = "streamer_address",
+                wrap_transport=None) -> CrtkArm:
+    """The CRTK client of `arm` over the configured transport; `wrap_transport(transport)` may wrap it
+    (e.g. to log every command)."""
     kind = arm_kind(arm.name)
     if config.transport == "rosbridge":
         transport = RosbridgeTransport(read_commands(kind), arm_name=arm.name, host=config.rosbridge_host,
                                        port=config.rosbridge_port, connect_timeout=config.connect_timeout)
     else:
         transport = SocketStreamerTransport(read_commands(kind), port=arm.port, bind_address=config.bind_address,
-                                            streamer_address=_parse_address(arm.streamer_address))
+                                            streamer_address=parse_address(arm.streamer_address, field_name))
+    if wrap_transport is not None:
+        transport = wrap_transport(transport)
     return CrtkArm(transport, arm.name)
 
 
@@ -358,7 +364,7 @@ class HardwareStation(Diagram):
             connection = getattr(config, label)
             arm = None
             if connection.enabled:
-                arm = (arms or {}).get(label) or _connect(config, connection)
+                arm = (arms or {}).get(label) or connect_arm(config, connection, f"{label}.streamer_address")
                 if hasattr(arm.transport, "set_background"):
                     arm.transport.set_background(False)  # read in the station's events (module docstring)
                 self.arms[label] = arm

@@ -118,7 +118,23 @@ class _LatestStore:
                     "rejected_total": int(sum(self.rejected.values())), "last_reject": self.last_reject}
 
 
-class SocketStreamerTransport:
+class _StoreBackedTransport:
+    """What both transports share: the latest-sample store (``self._store``) and the sent count."""
+
+    def add_listener(self, listener) -> None:
+        """Call ``listener(name, sample)`` on the receiving thread for every accepted sample (keep it short)."""
+        self._store.listeners.append(listener)
+
+    def remove_listener(self, listener) -> None:
+        self._store.listeners.remove(listener)
+
+    def counters(self) -> dict:
+        counters = self._store.counters()
+        counters["sent"] = self.sent
+        return counters
+
+
+class SocketStreamerTransport(_StoreBackedTransport):
     """UDP client of one sawSocketStreamer.
 
     ``port`` is the client port the streamer sends to (48051 for PSM1, 48053 for ECM in the dVRK
@@ -256,18 +272,6 @@ class SocketStreamerTransport:
             finally:
                 self._checking_until = False
 
-    def add_listener(self, listener) -> None:
-        """Call ``listener(name, sample)`` on the receiving thread for every accepted sample (keep it short)."""
-        self._store.listeners.append(listener)
-
-    def remove_listener(self, listener) -> None:
-        self._store.listeners.remove(listener)
-
-    def counters(self) -> dict:
-        counters = self._store.counters()
-        counters["sent"] = self.sent
-        return counters
-
     @property
     def peer(self):
         with self._peer_lock:
@@ -351,7 +355,7 @@ _ROS_READ_TYPES = {
 }
 
 
-class RosbridgeTransport:
+class RosbridgeTransport(_StoreBackedTransport):
     """The same interface over a rosbridge v2 WebSocket (roslibpy), topics ``/<arm>/<command>``.
 
     Needs ``pip install 'dvrk-sf[ros]'`` and ``rosbridge_server`` beside the dVRK ROS node.
@@ -397,18 +401,6 @@ class RosbridgeTransport:
 
     def wait_until(self, predicate, timeout: float) -> bool:
         return self._store.wait_until(predicate, timeout)
-
-    def add_listener(self, listener) -> None:
-        """Call ``listener(name, sample)`` on the receiving thread for every accepted sample (keep it short)."""
-        self._store.listeners.append(listener)
-
-    def remove_listener(self, listener) -> None:
-        self._store.listeners.remove(listener)
-
-    def counters(self) -> dict:
-        counters = self._store.counters()
-        counters["sent"] = self.sent
-        return counters
 
     def _publisher(self, command: str, message_type: str):
         if command not in self._publishers:
