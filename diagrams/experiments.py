@@ -112,6 +112,14 @@ PROFILES = {
 }
 
 
+def profile_from_args(args) -> "ExperimentProfile":
+    """The profile a `compare`/`ablate` command line asks for (its --profile, --seeds, --episodes,
+    --pretrain-steps, and a check of --workers); ValueError names the bad option."""
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers: expected a positive integer, got {args.workers}")
+    return get_profile(args.profile, seeds=args.seeds, episodes=args.episodes, pretrain_steps=args.pretrain_steps)
+
+
 def get_profile(name: str, **overrides) -> ExperimentProfile:
     if name not in PROFILES:
         raise ValueError(f"profile: expected one of {tuple(PROFILES)}, got {name!r}")

@@ -42,10 +42,7 @@ def run(args) -> int:
     from diagrams import experiments
 
     try:
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers: expected a positive integer, got {args.workers}")
-        profile = experiments.get_profile(args.profile, seeds=args.seeds, episodes=args.episodes,
-                                          pretrain_steps=args.pretrain_steps)
+        profile = experiments.profile_from_args(args)
     except ValueError as error:
         print(f"dvrk-sf ablate: {error}", file=sys.stderr)
         return 2

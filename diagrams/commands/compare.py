@@ -54,10 +54,7 @@ def run(args) -> int:
     try:
         tasks = experiments.parse_list(args.tasks, experiments.TASKS, "--tasks")
         methods = experiments.parse_list(args.methods, experiments.METHODS, "--methods")
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers: expected a positive integer, got {args.workers}")
-        profile = experiments.get_profile(args.profile, seeds=args.seeds, episodes=args.episodes,
-                                          pretrain_steps=args.pretrain_steps)
+        profile = experiments.profile_from_args(args)
     except ValueError as error:
         print(f"dvrk-sf compare: {error}", file=sys.stderr)
         return 2
