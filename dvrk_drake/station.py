@@ -211,7 +211,6 @@ class Station(Diagram):
                 MeshcatVisualizerParams(role=Role.kIllustration, publish_period=config.visualizer_publish_period))
         builder.BuildInto(self)
         self.set_name("dvrk_station")
-        self._initial = initial
 
     def _wire_multibody(self, builder):
         dvrk = self.dvrk
