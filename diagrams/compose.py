@@ -2,7 +2,8 @@
 
 `add_psm_cartesian_control` puts the Pinocchio IK and the safety filter between a Cartesian-increment
 input and the station's PSM command, ticking in order within each control period so an increment
-acts in the same period; `hold_other_inputs` feeds every station input left unconnected with a
+acts in the same period; `add_ecm_joint_increment_control` does the same for increments of the ECM's
+yaw and pitch (measured joints + increment → safety filter → station); `hold_other_inputs` feeds every station input left unconnected with a
 holding value (jaw closed, ECM at home, scene target at rest).
 """
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.primitives import ConstantVectorSource, Saturation
+from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain, Saturation
 
 from dvrk_drake import kinematics
 from dvrk_drake.ik import IkConfig, PsmCartesianIK
@@ -61,6 +62,39 @@ def add_psm_cartesian_control(builder, station, control_period: float | None = N
     builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
     builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("psm_position_command"))
     return PsmCartesianControl(bound, ik, safety)
+
+
+@dataclass
+class EcmJointIncrementControl:
+    bound: Saturation
+    safety: SafetyFilter
+
+    @property
+    def increment_input(self):
+        """Input port: (yaw, pitch) increment per control period (rad), clipped to the step bound."""
+        return self.bound.get_input_port()
+
+
+def add_ecm_joint_increment_control(builder, station, control_period: float, step_bound: float,
+                                    tick_offset: float = 0.0,
+                                    measurement_timeout: float = MEASUREMENT_TIMEOUT) -> EcmJointIncrementControl:
+    """Bound → (measured joints + [Δyaw, Δpitch, 0, 0]) → SafetyFilter → station. The sum is direct
+    feedthrough, so at the filter's tick the command is this period's."""
+    bound = builder.AddNamedSystem("action_bound", Saturation(np.full(2, -step_bound), np.full(2, step_bound)))
+    to_joints = builder.AddNamedSystem("yaw_pitch_increment", MatrixGain(np.vstack([np.eye(2), np.zeros((2, 2))])))
+    add = builder.AddNamedSystem("increment_plus_measured", Adder(2, 4))
+    safety = builder.AddNamedSystem("ecm_safety", SafetyFilter(SafetyConfig(
+        arm="ecm", control_period=control_period, tick_offset=tick_offset, measurement_timeout=measurement_timeout)))
+    measured = station.GetOutputPort("ecm_position_measured")
+    builder.Connect(bound.get_output_port(), to_joints.get_input_port())
+    builder.Connect(to_joints.get_output_port(), add.get_input_port(0))
+    builder.Connect(measured, add.get_input_port(1))
+    builder.Connect(add.get_output_port(), safety.GetInputPort("position_command"))
+    builder.Connect(measured, safety.GetInputPort("position_measured"))
+    builder.Connect(station.GetOutputPort("measurement_time"), safety.GetInputPort("measurement_time"))
+    builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
+    builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("ecm_position_command"))
+    return EcmJointIncrementControl(bound, safety)
 
 
 def hold_other_inputs(builder, station, target_position=None) -> dict:

@@ -41,7 +41,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain, Saturation
+from pydrake.systems.primitives import ConstantVectorSource
 
 from dvrk_drake import kinematics, urdf_builder
 from dvrk_drake.camera import CameraConfig
@@ -53,6 +53,7 @@ from dvrk_drake.safety import SafetyConfig, SafetyFilter
 from dvrk_drake.station import StationConfig
 from sf_policy.agents import Agent
 
+from diagrams.compose import add_ecm_joint_increment_control
 from diagrams.plots import plt, save_figure
 from diagrams.tasks import PSM_STEP_BOUND, ECM_STEP_BOUND, CONTROL_PERIOD, EcmTrackConfig, PsmReachConfig
 from diagrams.tasks.base import SimTask
@@ -584,22 +585,11 @@ class RealEcmTask(_ContinuingReset, SimTask):
             StationConfig(control_period=c.control_period, camera=c.camera, ecm_initial=list(c.start_ecm_q)),
             self.meshcat))
         self.station = station
-        bound = np.full(2, c.step_bound)
-        clip = builder.AddNamedSystem("action_bound", Saturation(-bound, bound))
-        to_joints = builder.AddNamedSystem("yaw_pitch_increment", MatrixGain(np.vstack([np.eye(2), np.zeros((2, 2))])))
-        add = builder.AddNamedSystem("increment_plus_measured", Adder(2, 4))
-        self.safety = builder.AddNamedSystem("ecm_safety", SafetyFilter(SafetyConfig(
-            arm="ecm", control_period=c.control_period,
-            measurement_timeout=max(c.control_period, SafetyConfig.measurement_timeout))))
-        builder.ExportInput(clip.get_input_port(), "action")
-        builder.Connect(clip.get_output_port(), to_joints.get_input_port())
-        builder.Connect(to_joints.get_output_port(), add.get_input_port(0))
-        builder.Connect(station.GetOutputPort("ecm_position_measured"), add.get_input_port(1))
-        builder.Connect(add.get_output_port(), self.safety.GetInputPort("position_command"))
-        for name in ("position_measured", "measurement_time", "arm_fault"):
-            source = "ecm_position_measured" if name == "position_measured" else name
-            builder.Connect(station.GetOutputPort(source), self.safety.GetInputPort(name))
-        builder.Connect(self.safety.GetOutputPort("position_safe"), station.GetInputPort("ecm_position_command"))
+        control = add_ecm_joint_increment_control(
+            builder, station, c.control_period, c.step_bound,
+            measurement_timeout=max(c.control_period, SafetyConfig.measurement_timeout))
+        self.safety = control.safety
+        builder.ExportInput(control.increment_input, "action")
         self._psm_hold = builder.AddNamedSystem("psm_hold", ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float)))
         self._jaw_hold = builder.AddNamedSystem("jaw_hold", ConstantVectorSource([0.0]))
         builder.Connect(self._psm_hold.get_output_port(), station.GetInputPort("psm_position_command"))

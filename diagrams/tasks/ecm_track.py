@@ -17,13 +17,13 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain, Saturation, ZeroOrderHold
+from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, ZeroOrderHold
 
 from dvrk_drake.camera import CameraModel
 from dvrk_drake.plant import PlantConfig, SceneConfig
-from dvrk_drake.safety import SafetyConfig, SafetyFilter
 from dvrk_drake.station import StationConfig
 from dvrk_drake.vision import AnalyticTargetVision, RenderedTargetVision
+from diagrams.compose import add_ecm_joint_increment_control
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.config import EcmTrackConfig
 from diagrams.tasks.spec import ecm_camera_pose, task_spec
@@ -62,29 +62,12 @@ class EcmTrackTask(SimTask):
         self.station = station
         self.camera = CameraModel(camera_config)
 
-        bound = np.full(2, c.step_bound)
-        clip = builder.AddSystem(Saturation(-bound, bound))
-        clip.set_name("action_bound")
-        to_joints = builder.AddSystem(MatrixGain(np.vstack([np.eye(2), np.zeros((2, 2))])))
-        to_joints.set_name("yaw_pitch_increment")
-        add = builder.AddSystem(Adder(2, 4))
-        add.set_name("increment_plus_measured")
-        # Its command (action + measured joints) comes through direct-feedthrough C++ blocks, so at its tick
-        # (tick_offset into the step) it is the step's; the station samples the filtered command at P/2.
-        safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="ecm", control_period=c.control_period,
-                                                             tick_offset=c.tick_offset,
-                                                             measurement_timeout=c.measurement_timeout)))
-        safety.set_name("ecm_safety")
-        self.safety = safety
-        builder.ExportInput(clip.get_input_port(), "action")
-        builder.Connect(clip.get_output_port(), to_joints.get_input_port())
-        builder.Connect(to_joints.get_output_port(), add.get_input_port(0))
-        builder.Connect(station.GetOutputPort("ecm_position_measured"), add.get_input_port(1))
-        builder.Connect(add.get_output_port(), safety.GetInputPort("position_command"))
-        builder.Connect(station.GetOutputPort("ecm_position_measured"), safety.GetInputPort("position_measured"))
-        builder.Connect(station.GetOutputPort("measurement_time"), safety.GetInputPort("measurement_time"))
-        builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
-        builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("ecm_position_command"))
+        # The filter ticks tick_offset into the step, on this step's command; the station samples it at P/2.
+        control = add_ecm_joint_increment_control(builder, station, c.control_period, c.step_bound,
+                                                  tick_offset=c.tick_offset,
+                                                  measurement_timeout=c.measurement_timeout)
+        self.safety = control.safety
+        builder.ExportInput(control.increment_input, "action")
         park = builder.AddSystem(ConstantVectorSource(np.asarray(c.park_psm_q, dtype=float)))
         park.set_name("psm_parked")
         builder.Connect(park.get_output_port(), station.GetInputPort("psm_position_command"))
