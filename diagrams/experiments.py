@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from diagrams.sweep import job_id, run_sweep, write_json_atomic
+from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atomic
 
 TASKS = ("psm-reach", "ecm-static", "ecm-active")
 METHODS = ("sf-gpi", "mbpo", "mbpo-adl", "combo-adl")
@@ -540,7 +540,7 @@ def write_table(summary: dict, run_dir, header: str = "", stem: str = "table2") 
     for key in ("convergence_episode", "data_efficiency", "jumpstart", "improvement_factor"):
         lines.append(f"- **{key}**: {DEFINITIONS[key]}")
     markdown = run_dir / f"{stem}.md"
-    _write_text(markdown, "\n".join(lines) + "\n")
+    write_text_atomic(markdown, "\n".join(lines) + "\n")
 
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
@@ -556,23 +556,8 @@ def write_table(summary: dict, run_dir, header: str = "", stem: str = "table2") 
         values += ["" if row["improvement"] is None else repr(row["improvement"]), row["versus"] or ""]
         writer.writerow(values)
     path_csv = run_dir / f"{stem}.csv"
-    _write_text(path_csv, buffer.getvalue())
+    write_text_atomic(path_csv, buffer.getvalue())
     return {"markdown": markdown, "csv": path_csv}
-
-
-def _write_text(path, text: str) -> None:
-    import os
-    import tempfile
-
-    path = pathlib.Path(path)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w") as stream:
-            stream.write(text)
-        os.replace(temporary, path)
-    finally:
-        if os.path.exists(temporary):
-            os.remove(temporary)
 
 
 def curves_by(runs: list, task: str, key: str = "method", labels=None) -> dict:
@@ -839,8 +824,8 @@ def write_study_table(summary: dict, folder, study: str, reference: str, header:
             lines.append(f"- **{variant.label}**: {variant.grouping}, source {variant.adl.split(':')[0]}, "
                          f"activities {', '.join(variant.activities)}")
     markdown, table = folder / f"{study}.md", folder / f"{study}.csv"
-    _write_text(markdown, "\n".join(lines) + "\n")
-    _write_text(table, buffer.getvalue())
+    write_text_atomic(markdown, "\n".join(lines) + "\n")
+    write_text_atomic(table, buffer.getvalue())
     return {"markdown": markdown, "csv": table}
 
 
@@ -885,10 +870,10 @@ def _run_activations(profile: ExperimentProfile, folder: pathlib.Path, workers, 
                          repr(column[-third:].mean()), len(activations), repr(value["scores"][0])])
         lines.append("")
     markdown, table = folder / "activations.md", folder / "activations.csv"
-    _write_text(markdown, "\n".join(lines) + "\n")
+    write_text_atomic(markdown, "\n".join(lines) + "\n")
     buffer = io.StringIO()
     csv.writer(buffer, lineterminator="\n").writerows(rows)
-    _write_text(table, buffer.getvalue())
+    write_text_atomic(table, buffer.getvalue())
     files.update({"markdown": markdown, "csv": table})
     summary = {f"{r['task']}": r["metrics"] for r in runs}
     return StudyResult("activations", folder, runs, summary, files)

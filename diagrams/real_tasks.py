@@ -36,7 +36,6 @@ import json
 import math
 import os
 import pathlib
-import tempfile
 import time
 from dataclasses import dataclass, field, replace
 
@@ -60,6 +59,7 @@ from diagrams.tasks.base import SimTask
 from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask
 from diagrams.tasks.spec import task_spec
 from diagrams.tasks.systems import EcmTrackTaskSystem
+from diagrams.sweep import write_text_atomic
 from diagrams.typed_yaml import load_typed_yaml
 
 REAL_TASKS = ("psm-reach-grasp", "ecm-localize", "ecm-track-tool")
@@ -1083,7 +1083,7 @@ class RealRun:
             summary["interventions"] = dict(self.monitor.interventions)
             summary["station_interventions"] = getattr(self.task.station, "interventions", {})
         self.log.write("run_end", **summary)
-        _write_json_atomically(self.run_dir / "summary.json", summary)
+        write_text_atomic(self.run_dir / "summary.json", json.dumps(_plain(summary), allow_nan=False, indent=1))
         self.close()
         return summary
 
@@ -1140,18 +1140,6 @@ def _parse_position(text: str, default_z: float) -> np.ndarray:
     if len(values) not in (2, 3) or not np.all(np.isfinite(values)):
         raise ValueError(f"gauze position: expected 2 or 3 finite numbers 'x y [z]' (m), got {text!r}")
     return np.array(values if len(values) == 3 else [*values, default_z], float)
-
-
-def _write_json_atomically(path, value) -> None:
-    path = pathlib.Path(path)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            json.dump(_plain(value), stream, allow_nan=False, indent=1)
-        os.replace(temporary, path)
-    finally:
-        if os.path.exists(temporary):
-            os.remove(temporary)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -22,13 +22,15 @@ RESULT_FILE = "result.json"
 CONFIG_FILE = "config.json"
 
 
-def write_json_atomic(path, payload) -> pathlib.Path:
+def write_text_atomic(path, text: str) -> pathlib.Path:
+    """Write `text` via a synced temporary file in the same folder and os.replace: readers see the old file
+    or the new one, never half of one."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
-        with os.fdopen(handle, "w") as stream:
-            json.dump(payload, stream, indent=2, sort_keys=True, default=float)
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            stream.write(text)
             stream.flush()
             os.fsync(stream.fileno())
         os.replace(temporary, path)
@@ -36,6 +38,10 @@ def write_json_atomic(path, payload) -> pathlib.Path:
         if os.path.exists(temporary):
             os.remove(temporary)
     return path
+
+
+def write_json_atomic(path, payload) -> pathlib.Path:
+    return write_text_atomic(path, json.dumps(payload, indent=2, sort_keys=True, default=float))
 
 
 def versions() -> dict:
