@@ -102,8 +102,9 @@ PROFILES = {
         name="quick",
         description="a CPU smoke-scale run, NOT the paper's budgets: few episodes and seeds, kinematic dynamics, "
                     "analytic vision, short pretraining, baselines with reduced compute",
-        # ECM tracking at 14: room to see convergence after episode 1, and factors above the paper's 13.5x
-        episodes=(("psm-reach", 20), ("ecm-static", 20), ("ecm-active", 14)), seeds=1, mode="kinematic",
+        # Budgets that leave MBPO room to converge after its 5000-step random warm-up (about 17 PSM, 34 ECM
+        # static and 7 ECM tracking episodes) plus the metrics' 10-episode window.
+        episodes=(("psm-reach", 45), ("ecm-static", 60), ("ecm-active", 24)), seeds=1, mode="kinematic",
         vision="analytic", pretrain_steps=2000,
         baseline_profile="quick", smooth=3,
         # ECM active at 10: fewer episodes than the metrics' 10-episode window can never count as converged

@@ -10,8 +10,9 @@ is within the bound by construction; g (`z_to_action`) is not needed at decision
 All K modules score all N candidates in one batched pass (`ModuleBank.psi_candidates`, the reference
 evaluation used by `gpi_select`). `GPISelector` makes the same decision fast at control rate: the
 value pass of `networks.PsiValuePass` (preallocated, no autograd) screens all candidates, in bfloat16
-on CPUs with AMX/AVX512-BF16 ('mixed'), and the candidates that could be best are then scored again
-in float32 (equal to the reference up to rounding order), so the chosen candidate is the float32 one.
+on CPUs with AMX/AVX512-BF16, and the best-screened candidates are then scored again in float32 (equal
+to the reference up to rounding order): a fixed few ('mixed', the default there), or as many as it takes
+to make the float32 decision itself ('certified').
 Activations (Section 7.1): a_k = |Q_k(s, a*)| / Σ_j |Q_j(s, a*)| at the chosen action a* [sugg].
 
 Composition rules: 'max' is eq. 10 (max over modules); 'attention' scores each candidate by
@@ -25,10 +26,12 @@ import numpy as np
 import torch
 
 COMPOSITIONS = ("max", "attention")
-# 'float32': exact float32 evaluation; 'mixed': bfloat16 screening + float32 re-scoring of the best
-# candidates (the float32 decision, fast on AMX); 'bfloat16': screening values alone (no re-scoring);
+# 'float32': exact float32 evaluation; 'certified': bfloat16 screening + float32 re-scoring of every
+# candidate that could be best (the float32 decision); 'mixed': bfloat16 screening + float32 re-scoring of
+# the `rescore` best-screened candidates (the float32 best of those: its value is within the screening
+# error, ≈0.4 % of |Q|, of the float32 best); 'bfloat16': screening values alone (no re-scoring);
 # 'auto': 'mixed' where the CPU has bfloat16 matrix units, else 'float32'.
-PRECISIONS = ("auto", "float32", "mixed", "bfloat16")
+PRECISIONS = ("auto", "float32", "certified", "mixed", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -39,7 +42,7 @@ class GPIConfig:
     composition: str = "max"
     # Decision arithmetic (see PRECISIONS); training and regression stay float32.
     precision: str = "auto"
-    rescore: int = 8  # 'mixed': candidates re-scored in float32 (more when the screening error demands)
+    rescore: int = 8  # candidates re-scored in float32: 'mixed' exactly these, 'certified' at least these
 
     def __post_init__(self):
         if self.precision not in PRECISIONS:
@@ -71,21 +74,27 @@ def sample_candidates(rng: np.random.Generator, low, high, count: int, previous=
     high = np.asarray(high, dtype=float)
     if low.shape != high.shape or np.any(high < low):
         raise ValueError(f"low/high: expected equal shapes with high >= low, got {low} and {high}")
-    fixed = [np.clip(np.zeros_like(low), low, high)]
+    out = np.empty((count, low.size))
+    fixed = min(count, 1 if previous is None else 2)
+    out[0] = np.minimum(np.maximum(0.0, low), high)  # zero, clipped into the bound
     local = 0
     if previous is not None:
-        previous = np.clip(np.asarray(previous, dtype=float).reshape(low.shape), low, high)
-        fixed.append(previous)
+        previous = np.minimum(np.maximum(np.asarray(previous, dtype=float).reshape(low.shape), low), high)
+        if fixed > 1:
+            out[1] = previous
         local = int(round(local_fraction * count))
-    uniform = max(count - len(fixed) - local, 0)
-    local = count - len(fixed) - uniform
-    parts = [np.array(fixed)[:count]]
+    uniform = max(count - fixed - local, 0)
+    local = count - fixed - uniform
+    # In place, in the same order of draws as ever (normal, then uniform): the same samples for a seed.
     if local > 0:
-        half_range = 0.5 * (high - low)
-        parts.append(np.clip(previous + rng.normal(size=(local, low.size)) * local_std * half_range, low, high))
+        part = out[fixed:fixed + local]
+        part[:] = rng.normal(size=(local, low.size))
+        part *= local_std * 0.5 * (high - low)
+        part += previous
+        np.minimum(np.maximum(part, low, out=part), high, out=part)
     if uniform > 0:
-        parts.append(rng.uniform(low, high, size=(uniform, low.size)))
-    return np.concatenate(parts, axis=0)
+        out[fixed + local:] = rng.uniform(low, high, size=(uniform, low.size))
+    return out
 
 
 def module_values(bank, states: torch.Tensor, candidates: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -159,8 +168,12 @@ class GPISelector:
     """Eq. 10 for one state per call, fast; the same decision as `gpi_select(bank, ...)`.
 
     precision 'float32': `PsiValuePass` in float32 (the reference up to float rounding order).
-    'mixed': the pass in bfloat16 screens all N candidates; then the best-screened candidates are scored
-    again in float32 and the choice is the argmax of those float32 scores:
+    'mixed': the pass in bfloat16 screens all N candidates; the `rescore` best-screened ones are scored
+    again in float32 and the choice is the float32 best of them. A better candidate can only have been
+    left out if its screened score erred by more than the gap, so the chosen value is within twice the
+    screening error (≈0.4 % of |Q|) of the float32 best (`dvrk-sf bench policy` prints the agreement and
+    this regret).
+    'certified': as 'mixed', but the re-scored set grows until the choice is the float32 argmax:
       * at least `rescore` candidates, more when recent screening errors say more could be the best
         (sets are rounded up to powers of two so that buffers are reused);
       * afterwards the screening error is measured on them: e = the largest deviation of
@@ -172,8 +185,9 @@ class GPISelector:
         a module is skipped where its screened value is below the screened max by more than 4× the
         largest value error of recent decisions (all modules at the first decision, and again whenever
         a measured error exceeds twice that estimate).
-    The chosen candidate and its module come from float32 values; `values` holds float32 values where
-    re-scored and screened values elsewhere (so activations of skipped modules are screened, ≈0.4 %).
+    With 'mixed' and 'certified' the chosen candidate and its module come from float32 values; `values`
+    holds float32 values where re-scored and screened values elsewhere (so activations of skipped
+    modules are screened, ≈0.4 %).
     The screening pass is given the last decision's values as offsets, so that it rounds Q − offset.
     'bfloat16': screened values alone (no float32 re-scoring; ≈0.4 % relative value error).
     Call `refresh()` after the bank's ψ weights change (e.g. fine-tuning). Not thread-safe (buffers).
@@ -189,11 +203,11 @@ class GPISelector:
         self.rescore = rescore
         self.exact_pass = PsiValuePass(bank, torch.float32)
         self.value_pass = self.exact_pass if self.precision == "float32" else PsiValuePass(bank, torch.bfloat16)
-        self.rescored_last = 0  # candidates scored in float32 by the latest 'mixed' decision
-        self.modules_last = 0  # modules scored in float32 by the latest 'mixed' decision (largest set)
+        self.rescored_last = 0  # candidates scored in float32 by the latest decision
+        self.modules_last = 0  # modules scored in float32 by the latest decision (largest set)
         self._score_error = float("inf")  # largest screening errors measured in the previous decision
         self._value_error = float("inf")
-        self._offsets = None  # (K,) the last decision's values: the screening pass rounds Q − offset
+        self._offsets = None  # (K,) float32, the last decision's values: the screening pass rounds Q − offset
 
     def refresh(self) -> None:
         self.exact_pass.refresh()
@@ -205,46 +219,53 @@ class GPISelector:
     @torch.inference_mode()
     def select(self, state_z, candidates_z, weights, composition: str = "max", attention=None) -> GPIDecision:
         """state_z (ds,), candidates_z (N, da), weights (K, d); as `gpi_select`."""
-        state = torch.as_tensor(np.asarray(state_z, dtype=np.float32)).reshape(-1)
-        candidates = torch.as_tensor(np.asarray(candidates_z, dtype=np.float32))
-        w = torch.as_tensor(np.asarray(weights, dtype=np.float32))
-        if w.shape != (self.bank.count, self.bank.shape.feature_dim):
-            raise ValueError(f"weights: expected shape ({self.bank.count}, {self.bank.shape.feature_dim}), got {tuple(w.shape)}")
-        if candidates.dim() != 2 or candidates.shape[0] < 1:
-            raise ValueError(f"candidates_z: expected (N, {self.bank.shape.action_dim}) with N >= 1, got {tuple(candidates.shape)}")
-        offsets = self._offsets if self.value_pass is not self.exact_pass else None
-        values = self.value_pass(state, candidates, w, offsets=offsets).numpy()  # (K, N), a fresh array
+        bank = self.bank
+        state = np.asarray(state_z, dtype=np.float32).reshape(-1)
+        candidates = np.ascontiguousarray(candidates_z, dtype=np.float32)
+        w = np.asarray(weights, dtype=np.float32)
+        if w.shape != (bank.count, bank.shape.feature_dim):
+            raise ValueError(f"weights: expected shape ({bank.count}, {bank.shape.feature_dim}), got {w.shape}")
+        if candidates.ndim != 2 or candidates.shape[0] < 1:
+            raise ValueError(f"candidates_z: expected (N, {bank.shape.action_dim}) with N >= 1, got {candidates.shape}")
         if composition not in COMPOSITIONS:
             raise ValueError(f"composition: expected one of {COMPOSITIONS}, got {composition!r}")
         if composition == "attention" and attention is None:
             raise ValueError("compose: composition 'attention' needs attention weights")
+        # Shared by both passes: W_s s + b (float32) and the last layer folded into w.
+        inputs = (self.exact_pass.state_part(torch.from_numpy(state)), torch.from_numpy(candidates)) \
+            + self.exact_pass.fold(w)
+        offsets = self._offsets if self.value_pass is not self.exact_pass else None
+        values = self.value_pass.values(*inputs, offsets=offsets)  # (K, N), a fresh array
         alpha = None if composition == "max" else np.asarray(attention, dtype=np.float32).reshape(-1, 1)
         scores = _compose_numpy(values, alpha)
-        if self.precision == "mixed":
-            index = self._rescore(state, candidates, w, values, scores, alpha)
+        if self.precision == "certified":
+            index = self._rescore(inputs, values, scores, alpha)
+        elif self.precision == "mixed":
+            index = self._rescore_best(inputs, values, scores, alpha)
         else:
             index = int(np.argmax(scores))
         at_choice = values[:, index].astype(float)
-        if np.all(np.isfinite(at_choice)):
-            self._offsets = torch.from_numpy(values[:, index].copy())
+        if np.isfinite(at_choice).all():
+            self._offsets = values[:, index].copy()
         return GPIDecision(index=index, module=int(np.argmax(at_choice)), values=values,
                            activations=activations_at(at_choice))
 
     # Small arrays: the bookkeeping runs in numpy (≈1 µs per operation against ≈5 µs in torch).
-    def _exact_scores(self, state, candidates, w, values, scores, columns, alpha):
+    def _exact_scores(self, inputs, values, scores, columns, alpha):
         """float32 scores at `columns`; writes the float32 values into `values`; returns (scores, value error)."""
+        state_part, candidates, folded, constant = inputs
         screened = values[:, columns]
         modules = None
-        if alpha is None and np.isfinite(self._value_error):
+        if alpha is None and self._value_error < np.inf:
             gap = (screened - scores[columns]).max(axis=1)  # ≤ 0; 0 where a module is the screened max
             keep = np.flatnonzero(gap >= -4.0 * self._value_error)
             if 2 * keep.size <= values.shape[0]:  # module by module pays only for few modules
                 modules = keep
         picked = torch.from_numpy(candidates.numpy()[columns])  # numpy gather: cheaper than torch indexing
-        exact = self.exact_pass(state, picked, w, None if modules is None else torch.from_numpy(modules)).numpy()
+        exact = self.exact_pass.values(state_part, picked, folded, constant, None if modules is None else modules.tolist())
         value_error = float(np.abs(exact - (screened if modules is None else screened[modules])).max())
         if modules is not None and value_error > 2.0 * self._value_error:  # the skip margin was too small
-            modules, exact = None, self.exact_pass(state, picked, w).numpy()
+            modules, exact = None, self.exact_pass.values(state_part, picked, folded, constant)
             value_error = float(np.abs(exact - screened).max())
         if modules is None:
             values[:, columns] = exact
@@ -253,7 +274,18 @@ class GPISelector:
         self.modules_last = max(self.modules_last, exact.shape[0])
         return _compose_numpy(exact, None if alpha is None else alpha[modules] if modules is not None else alpha), value_error
 
-    def _rescore(self, state, candidates, w, values, scores, alpha) -> int:
+    def _rescore_best(self, inputs, values, scores, alpha) -> int:
+        """'mixed': the float32 best of the `rescore` best-screened candidates."""
+        self.modules_last = 0
+        n = scores.size
+        count = min(self.rescore, n)
+        columns = np.argpartition(scores, n - count)[n - count:] if count < n else np.arange(n)
+        exact_scores, value_error = self._exact_scores(inputs, values, scores, columns, alpha)
+        self._value_error = value_error if self._value_error == np.inf else max(value_error, 0.9 * self._value_error)
+        self.rescored_last = int(count)
+        return int(columns[int(np.argmax(exact_scores))])
+
+    def _rescore(self, inputs, values, scores, alpha) -> int:
         """Scores the candidates that could be best in float32; returns the float32 argmax.
 
         Screening errors are mostly common to all candidates (the rounded state part and weights), and a
@@ -261,29 +293,32 @@ class GPISelector:
         the float32-scored candidates, δ_n = exact − screened score.
         """
         self.modules_last = 0
-        order = np.argsort(-scores, kind="stable")
+        n = scores.size
         first = self.rescore
-        if np.isfinite(self._score_error):  # widen by what recent decisions' errors allow (2e, 2× margin)
-            first = max(first, int((scores >= scores[order[0]] - 4.0 * self._score_error).sum()))
-        columns = order[:_round_up(first, scores.size)]
-        exact_scores, value_error = self._exact_scores(state, candidates, w, values, scores, columns, alpha)
+        if self._score_error < np.inf:  # widen by what recent decisions' errors allow (2e, 2× margin)
+            first = max(first, int(np.count_nonzero(scores >= scores.max() - 4.0 * self._score_error)))
+        first = _round_up(first, n)
+        columns = np.argpartition(scores, n - first)[n - first:] if first < n else np.arange(n)
+        exact_scores, value_error = self._exact_scores(inputs, values, scores, columns, alpha)
         deltas = exact_scores - scores[columns]
-        offset = float(np.median(deltas))
-        error = float(np.abs(deltas - offset).max())
+        ordered = np.sort(deltas)
+        offset = 0.5 * float(ordered[(ordered.size - 1) // 2] + ordered[ordered.size // 2])  # the median
+        error = float(max(ordered[-1] - offset, offset - ordered[0]))
         best = float(exact_scores.max())
-        rest = order[columns.size:]
         # A candidate left out could only win if its error beyond the common offset were larger than 2× the
-        # largest seen (`rest` is sorted, so these candidates are a prefix of it).
+        # largest seen.
         threshold = best - offset - 2.0 * error - 1e-6 * abs(best)
-        doubtful = rest[:_round_up(int((scores[rest] >= threshold).sum()), rest.size)]
-        if doubtful.size:
-            more, more_error = self._exact_scores(state, candidates, w, values, scores, doubtful, alpha)
+        doubtful = scores >= threshold
+        doubtful[columns] = False
+        if doubtful.any():
+            doubtful = np.flatnonzero(doubtful)
+            more, more_error = self._exact_scores(inputs, values, scores, doubtful, alpha)
             error = max(error, float(np.abs(more - scores[doubtful] - offset).max()))
             value_error = max(value_error, more_error)
             columns, exact_scores = np.concatenate([columns, doubtful]), np.concatenate([exact_scores, more])
         # Error estimates for the next decision: the largest recent errors, slowly forgotten.
-        self._score_error = max(error, 0.9 * self._score_error) if np.isfinite(self._score_error) else error
-        self._value_error = max(value_error, 0.9 * self._value_error) if np.isfinite(self._value_error) else value_error
+        self._score_error = error if self._score_error == np.inf else max(error, 0.9 * self._score_error)
+        self._value_error = value_error if self._value_error == np.inf else max(value_error, 0.9 * self._value_error)
         self.rescored_last = int(columns.size)
         return int(columns[int(np.argmax(exact_scores))])
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -205,7 +206,8 @@ class PsiValuePass:
     The same function as `ModuleBank.psi_candidates` followed by the contraction with w (the reference
     evaluation), rearranged without changing it:
       * the first layer on [s; a] splits into W_s s + b (once per decision, float32) + W_a a (per candidate);
-      * the last layer folds into w: ψ_kᵀ w_k = h_k (W_k w_k) + b_kᵀ w_k, one matrix–vector product per module;
+      * the last layer folds into w: ψ_kᵀ w_k = h_k (W_k w_k) + b_kᵀ w_k, one matrix–vector product per module
+        (`fold`, float32 numpy, computed once per decision and shared by passes of both precisions);
       * every layer is one batched GEMM over all modules into preallocated buffers, with the bias folded
         into the GEMM: each activation buffer carries a constant-1 column (and zero padding to an
         aligned width) and each weight matrix the bias as the matching row; ReLU in place; no autograd.
@@ -217,6 +219,7 @@ class PsiValuePass:
     # Padding of the GEMM inner dimension (the constant-1 column plus zeros): 32 keeps bfloat16 AMX tiles
     # aligned, measured faster than baddbmm's separate bias pass; 16 floats are one AVX-512 register.
     PAD = {torch.bfloat16: 32, torch.float32: 16}
+    SMALL = 32  # float32 passes on at most this many candidates run in numpy (`_run_small`)
 
     def __init__(self, bank: "ModuleBank", dtype: torch.dtype = torch.float32):
         if dtype not in self.PAD:
@@ -237,9 +240,11 @@ class PsiValuePass:
             # Copies (clone): the decision layout must not alias the trainable parameters.
             weights = [w.detach().float().clone() for w in self.bank.psi_net.weights]
             biases = [b.detach().float().clone() for b in self.bank.psi_net.biases]
-            count = weights[0].shape[0]
-            self.first_state = weights[0][:, :ds, :].contiguous()  # (K, ds, H1) float32
-            self.first_bias = biases[0]  # (K, 1, H1) float32
+            count, width = weights[0].shape[0], weights[0].shape[2]
+            self.count = count
+            # W_s s + b for all modules as one (1, ds) x (ds, K·H1) product.
+            self.first_state = weights[0][:, :ds, :].permute(1, 0, 2).reshape(ds, count * width).contiguous()
+            self.first_bias = biases[0].reshape(1, count * width).contiguous()
             # (K, da + 1, H1): the last row receives W_s s + b at each decision.
             self.first_action = torch.cat([weights[0][:, ds:, :], torch.zeros_like(biases[0])], dim=1).to(dt)
             self.hidden = []
@@ -249,8 +254,31 @@ class PsiValuePass:
                 augmented[:, :fan_in] = weight
                 augmented[:, fan_in] = bias[:, 0]
                 self.hidden.append(augmented.to(dt))
-            self.last_weight = weights[-1]  # (K, H, d) float32
-            self.last_bias = biases[-1][:, 0, :]  # (K, d) float32
+            self.last_weight = weights[-1].numpy().copy()  # (K, H, d) float32
+            self.last_bias = biases[-1][:, 0, :].numpy().copy()  # (K, d) float32
+            # float32 numpy layers for few candidates (see `values`): (K, fan_in, fan_out) and (K, 1, fan_out)
+            self._small_layers = [(w[:, ds:, :].numpy().copy() if i == 0 else w.numpy().copy(), b.numpy().copy())
+                                  for i, (w, b) in enumerate(zip(weights[:-1], biases[:-1]))]
+        self._module_layouts = {}
+
+    def fold(self, weights: np.ndarray) -> tuple:
+        """(W_k w_k (K, H), b_kᵀ w_k (K,)) for weights (K, d) float32: the folded last layer."""
+        weights = np.asarray(weights, dtype=np.float32)
+        if weights.shape != self.last_bias.shape:
+            raise ValueError(f"weights: expected shape {self.last_bias.shape}, got {weights.shape}")
+        folded = np.matmul(self.last_weight, weights[:, :, None])[:, :, 0]
+        return folded, np.einsum("kd,kd->k", self.last_bias, weights)
+
+    def _layout(self, module: int | None) -> tuple:
+        """The weights of all modules (None) or of one module, as views made once."""
+        layout = self._module_layouts.get(module)
+        if layout is None:
+            part = slice(None) if module is None else slice(module, module + 1)
+            first_action = self.first_action[part]
+            # (weights, the row that receives W_s s + b, the hidden weights, the module slice)
+            layout = (first_action, first_action[:, -1:, :], [w[part] for w in self.hidden], part)
+            self._module_layouts[module] = layout
+        return layout
 
     def _buffers_for(self, count: int, n: int) -> tuple:
         """Contiguous buffers for `count` modules × n candidates.
@@ -281,9 +309,20 @@ class PsiValuePass:
                 layer[:, :, width:] = 0.0
                 layer[:, :, width] = 1.0  # the bias column of the next layer's GEMM
                 layers.append(layer)
-            entry["views"] = (actions, layers, entry["folded"], storage[-1][:count * n].view(count, n, 1))
+            values = storage[-1][:count * n].view(count, n, 1)
+            folded = entry["folded"]
+            # Views made once: slicing a tensor costs microseconds per call.
+            outputs = [layer[:, :, :width] for layer, width in zip(layers, widths)]
+            entry["views"] = (actions, actions[:, :, :-1], layers, outputs, folded, folded[:, :widths[-1] + 1, 0],
+                              values, values.view(count, n))
             entry["n"] = n
         return entry["views"]
+
+    def state_part(self, state: torch.Tensor) -> torch.Tensor:
+        """W_s s + b of every module, (K, 1, H1) float32; once per decision, shared by both precisions."""
+        if state.shape != (self.state_dim,):
+            raise ValueError(f"state: expected shape ({self.state_dim},), got {tuple(state.shape)}")
+        return torch.addmm(self.first_bias, state.reshape(1, -1), self.first_state).view(self.count, 1, -1)
 
     @torch.inference_mode()
     def __call__(self, state: torch.Tensor, candidates: torch.Tensor, weights: torch.Tensor,
@@ -295,46 +334,66 @@ class PsiValuePass:
         GEMM rounds to `dtype`, so values close to the guess keep fine resolution in bfloat16 (a rounding
         step of 2⁻⁸·|Q − offset| instead of 2⁻⁸·|Q|). The result does not depend on them otherwise.
         """
-        if state.shape != (self.state_dim,):
-            raise ValueError(f"state: expected shape ({self.state_dim},), got {tuple(state.shape)}")
-        if candidates.dim() != 2 or candidates.shape[1] != self.action_dim:
-            raise ValueError(f"candidates: expected (N, {self.action_dim}), got {tuple(candidates.shape)}")
         if weights.shape != self.last_bias.shape:
             raise ValueError(f"weights: expected shape {tuple(self.last_bias.shape)}, got {tuple(weights.shape)}")
         if offsets is not None and offsets.shape != (weights.shape[0],):
             raise ValueError(f"offsets: expected shape ({weights.shape[0]},), got {tuple(offsets.shape)}")
-        if modules is None:
-            return self._run(slice(None), state, candidates, weights, offsets)
-        # Module by module on views of the stacked weights: a gather would copy them (slower for few modules).
-        rows = [self._run(slice(k, k + 1), state, candidates, weights, offsets) for k in modules.tolist()]
-        return torch.cat(rows, dim=0) if rows else torch.empty(0, candidates.shape[0])
+        folded, constant = self.fold(weights.detach().float().numpy())
+        values = self.values(self.state_part(state.float()), candidates, folded, constant,
+                             None if modules is None else modules.tolist(),
+                             None if offsets is None else offsets.detach().float().numpy())
+        return torch.from_numpy(values)
 
-    def _run(self, part: slice, state, candidates, weights, offsets=None) -> torch.Tensor:
-        first_state, first_bias, first_action = self.first_state[part], self.first_bias[part], self.first_action[part]
-        hidden = [w[part] for w in self.hidden]
-        last_weight, last_bias, weights = self.last_weight[part], self.last_bias[part], weights[part]
-        count = first_state.shape[0]
-        actions, layers, folded, values = self._buffers_for(count, candidates.shape[0])
-        # W_s s + b, once for all candidates, into the bias row of the first layer (our own copy).
-        state_part = torch.baddbmm(first_bias, state.reshape(1, 1, -1).expand(count, 1, -1), first_state)
-        first_action[:, -1:, :] = state_part
-        actions[:, :, :-1] = candidates
-        x = layers[0]
-        torch.bmm(actions, first_action, out=x[:, :, :first_action.shape[2]])
-        _relu_inplace(x)  # the constant-1 column and the zero padding are unchanged by ReLU
-        for weight, out in zip(hidden, layers[1:]):
-            torch.bmm(x, weight, out=out[:, :, :weight.shape[2]])
-            x = _relu_inplace(out)
-        width = last_weight.shape[1]
-        folded[:, :width] = torch.bmm(last_weight, weights.unsqueeze(2))  # W_k w_k; padding rows stay 0
-        constant = (last_bias * weights).sum(dim=1, keepdim=True)  # (K, 1) bᵀw, float32
+    def values(self, state_part: torch.Tensor, candidates: torch.Tensor, folded: np.ndarray, constant: np.ndarray,
+               modules: list | None = None, offsets: np.ndarray | None = None) -> np.ndarray:
+        """The pass on prepared inputs (`state_part`, `fold`): Q (K, N) float32 numpy, a fresh array.
+
+        modules: optional list of module indices; then only those rows are evaluated, in that order
+        (module by module on views of the stacked weights: a gather would copy them).
+        """
+        if candidates.dim() != 2 or candidates.shape[1] != self.action_dim:
+            raise ValueError(f"candidates: expected (N, {self.action_dim}), got {tuple(candidates.shape)}")
+        if self.dtype == torch.float32 and candidates.shape[0] <= self.SMALL:
+            return self._run_small(modules, state_part, candidates, folded, constant)
+        with torch.inference_mode():
+            if modules is None:
+                return self._run(None, state_part, candidates, folded, constant, offsets)
+            rows = [self._run(k, state_part, candidates, folded, constant, offsets) for k in modules]
+        return np.concatenate(rows, axis=0) if rows else np.empty((0, candidates.shape[0]), np.float32)
+
+    def _run_small(self, modules, state_part, candidates, folded, constant) -> np.ndarray:
+        """float32 in numpy for few candidates (re-scoring): its per-operation cost is a fraction of
+        torch's, which dominates at these sizes (GEMMs of a few rows)."""
+        rows = slice(None) if modules is None else np.asarray(modules, dtype=np.intp)
+        (first, _), *hidden = self._small_layers
+        x = np.matmul(candidates.numpy(), first[rows])  # (K', n, H1)
+        x += state_part.numpy()[rows]
+        np.maximum(x, 0.0, out=x)
+        for weight, bias in hidden:
+            x = np.matmul(x, weight[rows])
+            x += bias[rows]
+            np.maximum(x, 0.0, out=x)
+        return np.matmul(x, folded[rows][:, :, None])[:, :, 0] + constant[rows][:, None]
+
+    def _run(self, module, state_part, candidates, folded, constant, offsets) -> np.ndarray:
+        first_action, state_row, hidden, part = self._layout(module)
+        count = first_action.shape[0]
+        actions, action_columns, layers, outputs, folded_buffer, folded_rows, values, flat_values = \
+            self._buffers_for(count, candidates.shape[0])
+        state_row.copy_(state_part[part])  # into the bias row of the first layer (our own copy)
+        action_columns.copy_(candidates.expand(count, -1, -1))
+        torch.bmm(actions, first_action, out=outputs[0])
+        x = _relu_inplace(layers[0])  # the constant-1 column and the zero padding are unchanged by ReLU
+        for weight, out, layer in zip(hidden, outputs[1:], layers[1:]):
+            torch.bmm(x, weight, out=out)
+            x = _relu_inplace(layer)
+        # The row after the folded vector meets the constant-1 column: it carries (rounded) bᵀw − offset,
+        # so the GEMM subtracts the offset in its float32 accumulator; the same rounded value is added back
+        # here in float32. Without offsets the row holds 0 and bᵀw is added in float32.
+        constant = constant[part].astype(np.float32)
+        row = constant - offsets[part] if offsets is not None else np.zeros_like(constant)
+        folded_rows.copy_(torch.from_numpy(np.concatenate([folded[part], row[:, None]], axis=1)))
+        torch.bmm(x, folded_buffer, out=values)
         if offsets is not None:
-            # The row at `width` meets the constant-1 column: the GEMM subtracts the (rounded) offset in its
-            # float32 accumulator, and the same rounded value is added back here in float32.
-            shift = (offsets[part].reshape(-1, 1) - constant).to(self.dtype)
-            folded[:, width] = -shift
-            constant = constant + shift.float()
-        torch.bmm(x, folded, out=values)
-        if offsets is not None:
-            folded[:, width] = 0.0
-        return values[:, :, 0].float() + constant
+            constant = constant - folded_rows[:, -1].float().numpy()
+        return flat_values.float().numpy() + constant[:, None]

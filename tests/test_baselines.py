@@ -179,6 +179,15 @@ def test_mbpo_counts_model_rollouts_apart_from_real_steps():
     assert agent.sac_updates == 250 - 63
 
 
+def test_mbpo_random_warm_up_only_collects_data():
+    agent = MBPOAgent(psm_like_task(), config=small_mbpo_config(init_exploration_steps=200), seed=3)
+    run_point_mass(agent, episodes=3, steps=50)        # 150 steps, all within the warm-up
+    assert (agent.sac_updates, agent.model.trainings, agent.model_steps) == (0, 0, 0)
+    run_point_mass(agent, episodes=2, steps=50)        # steps 151..250: the warm-up ends at step 200
+    assert agent.model.trainings == 1                  # the fit at step 200 (a multiple of the freq)
+    assert agent.sac_updates == 250 - 199              # one per step from the warm-up's last step on
+
+
 def test_fractional_updates_per_step():
     agent = MBPOAgent(psm_like_task(), config=small_mbpo_config(updates_per_step=0.5, model_train_freq=1000), seed=0)
     run_point_mass(agent, episodes=1, steps=100)

@@ -149,19 +149,24 @@ def test_value_pass_equals_the_reference_evaluation():
         PsiValuePass(bank)(state, candidates[:, :2], weights)
 
 
-@pytest.mark.parametrize("precision", ["float32", "mixed"])
+def _selector_decisions(bank, rng, selector, composition, attention, draws=25):
+    """(state, candidates, weights, reference decision, selector decision) for random draws on 5 modules."""
+    low, high = np.full(3, -0.5), np.full(3, 0.5)
+    for _ in range(draws):
+        state = rng.normal(size=3)
+        candidates = sample_candidates(rng, low, high, 128, previous=rng.uniform(low, high))
+        weights = rng.normal(size=(5, 16))
+        yield (state, candidates, weights, gpi_select(bank, state, candidates, weights, composition, attention),
+               selector.select(state, candidates, weights, composition, attention))
+
+
+@pytest.mark.parametrize("precision", ["float32", "certified"])
 @pytest.mark.parametrize("composition", ["max", "attention"])
 def test_fast_selector_makes_the_reference_decision(precision, composition):
     bank, rng = _table3_problem(modules=5, seed=7)
     selector = GPISelector(bank, precision, rescore=4)
     attention = rng.dirichlet(np.ones(5))
-    low, high = np.full(3, -0.5), np.full(3, 0.5)
-    for _ in range(25):
-        state = rng.normal(size=3)
-        candidates = sample_candidates(rng, low, high, 128, previous=rng.uniform(low, high))
-        weights = rng.normal(size=(5, 16))
-        exact = gpi_select(bank, state, candidates, weights, composition, attention)
-        fast = selector.select(state, candidates, weights, composition, attention)
+    for _, _, _, exact, fast in _selector_decisions(bank, rng, selector, composition, attention):
         assert fast.index == exact.index and fast.module == exact.module
         chosen, reference = fast.values[:, fast.index], exact.values[:, exact.index]
         if precision == "float32" or composition == "attention":
@@ -171,8 +176,28 @@ def test_fast_selector_makes_the_reference_decision(precision, composition):
             # 'max' re-scores only the modules that can be the max; the others keep screened values.
             np.testing.assert_allclose(chosen[fast.module], reference[exact.module], rtol=1e-5, atol=1e-6)
             np.testing.assert_allclose(chosen, reference, atol=0.02 * np.abs(reference).max())
-        if precision == "mixed":
+        if precision == "certified":
             assert 4 <= selector.rescored_last <= 128
+
+
+@pytest.mark.parametrize("composition", ["max", "attention"])
+def test_mixed_selector_picks_a_float32_best_within_the_screening_error(composition):
+    bank, rng = _table3_problem(modules=5, seed=11)
+    selector = GPISelector(bank, "mixed", rescore=8)
+    attention, same = rng.dirichlet(np.ones(5)), 0
+    for state, candidates, weights, exact, fast in _selector_decisions(bank, rng, selector, composition, attention):
+        assert selector.rescored_last == 8
+        exact_scores = exact.values.max(axis=0) if composition == "max" else attention @ exact.values
+        screened = PsiValuePass(bank, torch.bfloat16)(torch.tensor(state, dtype=torch.float32),
+                                                       torch.tensor(candidates, dtype=torch.float32),
+                                                       torch.tensor(weights, dtype=torch.float32)).numpy()
+        screening_error = np.abs(screened - exact.values).max() * (1.0 if composition == "max" else attention.sum())
+        # Only a candidate whose screened score erred by more than the gap can have been passed over.
+        assert exact_scores[fast.index] >= exact_scores.max() - 2.0 * screening_error - 1e-6
+        np.testing.assert_allclose(fast.values[fast.module, fast.index], exact.values[fast.module, fast.index],
+                                   rtol=1e-5, atol=1e-6)  # the chosen module's value is float32
+        same += fast.index == exact.index
+    assert same >= 15  # mostly the float32 argmax itself
 
 
 def test_fast_selector_finds_the_known_best_action_and_follows_weight_changes():
@@ -220,7 +245,7 @@ def test_value_pass_subsets_and_offsets_do_not_change_the_values():
         value_pass(state, candidates, weights, offsets=torch.zeros(3))
 
 
-def test_mixed_precision_agent_acts_like_the_float32_agent():
+def test_certified_precision_agent_acts_like_the_float32_agent():
     from sf_policy.adl import Representation, builtin_dataset
     from sf_policy.agents import SFGPIAgent, SFGPIConfig
     from sf_policy.task_spec import TaskSpec
@@ -231,7 +256,7 @@ def test_mixed_precision_agent_acts_like_the_float32_agent():
     representation = Representation().fit(builtin_dataset(0, trials_per_activity=2).all_trials(), spec)
     bank, _ = _table3_problem(modules=3, seed=5)
     agents = [SFGPIAgent(bank, representation, spec, SFGPIConfig(gpi=GPIConfig(candidates=64, precision=p)), seed=1)
-              for p in ("float32", "mixed")]
+              for p in ("float32", "certified")]
     tip = np.array([0.02, -0.01, 0.01])
     for step in range(15):
         exact, fast = (agent.act(tip) for agent in agents)

@@ -6,9 +6,12 @@ Two figures per (K, N), each the median and 99th percentile over repeated decisi
 * `act`: a whole `SFGPIAgent.act` — observation → Z, candidate sampling in the robot action space, → Z,
   the GPI pass, the clipped robot action (what the policy LeafSystem pays per control tick).
 Modules are freshly initialised (the cost does not depend on the weights), Table 3 sizes, PSM reach spec.
-`act` is timed for each decision precision (`GPIConfig.precision`: float32, mixed = bfloat16 screening
-with float32 re-scoring, bfloat16 = screening alone). `agree` is the share of random states (fresh
-candidates each) where the agent's decision pass picks the same candidate as the float32 reference.
+`act` is timed for each decision precision (`GPIConfig.precision`: float32; mixed = bfloat16 screening
+with float32 re-scoring of the 8 best-screened; certified = re-scoring until the float32 argmax is
+certain; bfloat16 = screening alone). Over random states (fresh candidates each), for the default
+precision: `agree` is the share where it picks the float32 reference's candidate, and `regret` the
+reference's score gap between its best candidate and the one picked, as a share of the gap between the
+best and the median candidate (0: the same quality; mean / max over the states).
 Memory: parameter bytes of 32 resident modules, and the process RSS growth when they are built and run.
 The machine's load average is printed with the table: on a shared CPU the figures vary with it.
 """
@@ -33,7 +36,7 @@ SPEC = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_di
                 action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
                 state_scale=0.03, max_episode_steps=300, success_threshold=0.005)
 GOALS_MS = {(3, 256): 1.0, (32, 256): 5.0}  # median latency goals of the brief
-TIMED_PRECISIONS = ("float32", "mixed", "bfloat16")
+TIMED_PRECISIONS = ("float32", "mixed", "certified", "bfloat16")
 AGREEMENT_STATES = 50
 
 
@@ -79,16 +82,22 @@ def _ints(text: str, name: str) -> list[int]:
     return values
 
 
-def _agreement(bank, representation, precision: str, n: int, rng: np.random.Generator) -> float:
-    """Share of random (state, candidates) draws where the selector picks the reference's candidate."""
+def _agreement(bank, representation, precision: str, n: int, rng: np.random.Generator) -> dict:
+    """Over random (state, candidates) draws: the share where the selector picks the reference's candidate,
+    and the regret (reference score gap best − picked, over best − median), mean and max."""
     selector = GPISelector(bank, precision)
     weights = bank.reward_weights.detach().numpy()
-    same = 0
+    same, regrets = 0, []
     for _ in range(AGREEMENT_STATES):
         state_z = representation.state_to_z(rng.uniform(-0.03, 0.03, size=SPEC.observation_dim))
         candidates_z = representation.action_to_z(sample_candidates(rng, SPEC.low, SPEC.high, n))
-        same += selector.select(state_z, candidates_z, weights).index == gpi_select(bank, state_z, candidates_z, weights).index
-    return same / AGREEMENT_STATES
+        picked = selector.select(state_z, candidates_z, weights).index
+        scores = gpi_select(bank, state_z, candidates_z, weights).values.astype(float).max(axis=0)
+        same += picked == int(np.argmax(scores))
+        spread = scores.max() - np.median(scores)
+        regrets.append((scores.max() - scores[picked]) / spread if spread > 0 else 0.0)
+    return {"agreement": same / AGREEMENT_STATES, "regret_mean": float(np.mean(regrets)),
+            "regret_max": float(np.max(regrets))}
 
 
 def run(args) -> int:
@@ -130,7 +139,7 @@ def run(args) -> int:
     print(f"GPI decision latency (ms, median / p99), torch {torch.__version__}, {args.threads} thread(s), "
           f"PSM spec, Table 3 module sizes, default precision {default}; load average {os.getloadavg()[0]:.1f}")
     print(f"{'K':>4s} {'N':>6s} {'gpi ref fp32':>17s} " + " ".join(f"{'act ' + p:>17s}" for p in precisions)
-          + f" {'agree':>6s}  goal (act {default} median)")
+          + f" {'agree':>6s} {'regret mean/max':>16s}  goal (act {default} median)")
     for k in module_counts:
         bank = ModuleBank(ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(k)],
                           seed=args.seed).eval()
@@ -144,14 +153,17 @@ def run(args) -> int:
                 config = SFGPIConfig(gpi=GPIConfig(candidates=n, precision=precision), threads=args.threads)
                 agent = SFGPIAgent(bank, representation, SPEC, config, seed=args.seed)
                 row[f"act_{precision}"] = _time(lambda: agent.act(observation), args.repeats, args.budget_s)
-            row["agreement_default"] = _agreement(bank, representation, default, n, rng)
+            quality = _agreement(bank, representation, default, n, rng)
+            row["agreement_default"] = quality["agreement"]
+            row["regret_default"] = {"mean": quality["regret_mean"], "max": quality["regret_max"]}
             goal = row["goal_median_ms"]
             cells = " ".join(f"{row[key]['median_ms']:8.3f}/{row[key]['p99_ms']:<8.3f}"
                              for key in ["gpi"] + [f"act_{p}" for p in precisions])
             timed_default = row.get(f"act_{default}")
             verdict = "" if goal is None or timed_default is None else \
                 f"< {goal:g}: {'met' if timed_default['median_ms'] < goal else 'NOT met'}"
-            print(f"{k:4d} {n:6d} {cells} {row['agreement_default']:6.2f}  {verdict}")
+            regret = f"{quality['regret_mean']:.4f}/{quality['regret_max']:.4f}"
+            print(f"{k:4d} {n:6d} {cells} {row['agreement_default']:6.2f} {regret:>16s}  {verdict}")
             figures["results"].append(row)
     if args.json:
         print(json.dumps(figures))

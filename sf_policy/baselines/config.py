@@ -98,7 +98,7 @@ class MBPOConfig:
     epoch_length: int = 1000                  # real steps per MBPO "epoch" (drives the schedule)
     model_retain_epochs: int = 1
     real_ratio: float = 0.05
-    init_exploration_steps: int = 5000        # uniform random actions from scratch (skipped once pretrained)
+    init_exploration_steps: int = 5000        # mbrl-lib [src]; uniform random actions from scratch (skipped once pretrained)
     min_steps_before_updates: int = 128       # SAC updates start once the real buffer holds a batch
     real_buffer_capacity: int = 1_000_000
     pretrain_bc_steps: int = 5000             # MBPO+ADL: behaviour-cloning steps for the actor [sugg]
@@ -135,8 +135,10 @@ class MBPOConfig:
         _check_profile(profile)
         if profile == "paper":
             return cls(**overrides)
+        # The random warm-up stays at the public implementations' 5000 steps: it costs no compute here
+        # (nothing is trained during it), and shortening it would change MBPO's sample complexity, not its cost.
         quick = dict(updates_per_step=1, model_train_freq=500, rollout_batch_size=1000,
-                     rollout_schedule=(20, 150, 1, 1), init_exploration_steps=300,
+                     rollout_schedule=(20, 150, 1, 1),
                      dynamics=QUICK_DYNAMICS, pretrain_bc_steps=300)
         quick.update(overrides)
         return cls(**quick)

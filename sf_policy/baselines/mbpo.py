@@ -68,6 +68,10 @@ class MBPOAgent(BaselineAgent):
     def _record(self, state, unit_action, reward, next_state, terminated: bool) -> None:
         self.real_buffer.add(state, unit_action, reward, next_state, float(terminated))
         steps = self.real_steps + 1  # this transition included
+        if not self.pretrained and steps < self.config.init_exploration_steps:
+            # As in mbrl-lib's MBPO: the random warm-up only collects data; model fits and SAC
+            # updates start once it is complete (the fit at its last step when it is a multiple of the freq).
+            return
         if steps % self.config.model_train_freq == 0 and len(self.real_buffer) >= self.config.dynamics.min_samples:
             self.train_model()
             self.rollout(self.config.rollout_batch_size, rollout_length(
