@@ -32,6 +32,7 @@ from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atom
 
 TASKS = ("psm-reach", "ecm-static", "ecm-active")
 METHODS = ("sf-gpi", "mbpo", "mbpo-adl", "combo-adl")
+ONLINE_LEARNERS = ("mbpo", "mbpo-adl")  # methods that train networks at every real step
 BASELINES = ("mbpo", "mbpo-adl", "combo-adl")
 METHOD_LABELS = {"sf-gpi": "Ours (SF-GPI)", "mbpo": "MBPO", "mbpo-adl": "MBPO+ADL", "combo-adl": "COMBO (ADL)"}
 # make_baseline's names for our method names
@@ -104,7 +105,7 @@ PROFILES = {
                     "analytic vision, short pretraining, baselines with reduced compute",
         # Budgets that leave MBPO room to converge after its 5000-step random warm-up (about 17 PSM, 34 ECM
         # static and 7 ECM tracking episodes) plus the metrics' 10-episode window.
-        episodes=(("psm-reach", 45), ("ecm-static", 60), ("ecm-active", 24)), seeds=1, mode="kinematic",
+        episodes=(("psm-reach", 45), ("ecm-static", 60), ("ecm-active", 20)), seeds=1, mode="kinematic",
         vision="analytic", pretrain_steps=2000,
         baseline_profile="quick", smooth=3,
         # ECM active at 10: fewer episodes than the metrics' 10-episode window can never count as converged
@@ -406,6 +407,12 @@ def compare(tasks=TASKS, methods=METHODS, profile: ExperimentProfile = PROFILES[
         pretrained = run_pretraining(definitions, run_dir / "pretrain", workers, ray_address, log)
     jobs = [method_definition(t, m, s, profile.episodes_for(t), profile, pretrained.get(f"pretrain-{t}"))
             for t in tasks for m in methods for s in range(profile.seeds)]
+    # Longest first, so that parallel workers finish together (the online model-based learners dominate).
+    from diagrams.pipeline import task_spec_for
+
+    steps = {t: task_spec_for(t).max_episode_steps * profile.episodes_for(t) for t in tasks}
+    jobs.sort(key=lambda job: steps[job["kwargs"]["task"]] * (10 if job["kwargs"]["method"] in ONLINE_LEARNERS else 1),
+              reverse=True)
     executed = []
 
     def on_result(identifier, record):
