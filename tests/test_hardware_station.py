@@ -189,7 +189,9 @@ def test_closed_loop_tracks_through_the_safety_filter():
     result = _closed_loop([])
     _assert_commands_safe(result)
     assert result["fault"] == 0.0 and result["fake"]["state"] == "ENABLED"
-    assert 0.0 <= result["age"] < 0.1, "fresh data maps to a recent measurement_time"
+    # A wrong clock mapping shows as a negative or a huge age; the margin above the 1 kHz stream's period
+    # is for scheduling on a loaded 2-core machine (0.11 s seen once while the suite ran).
+    assert 0.0 <= result["age"] < 0.3, "fresh data maps to a recent measurement_time"
     assert result["safety"]["joint_step"] > 0, "the goal is aggressive enough that the filter limits it"
     assert result["measured"][2] > kinematics.PSM_HOME[2] + 0.01, "insertion moved toward the 0.2 m goal"
     assert result["client"]["rejected_total"] == 0
