@@ -185,6 +185,18 @@ class ModuleBank(nn.Module):
         return sum(p.numel() * p.element_size() for p in self.parameters())
 
 
+def _round_like(dtype: torch.dtype, values: np.ndarray) -> np.ndarray:
+    """float32 `values` rounded as a copy into a `dtype` tensor rounds them (round to nearest even), in
+    numpy: reading a few values back from torch costs more. Finite values only."""
+    if dtype == torch.float32:
+        return values.astype(np.float32)
+    if dtype != torch.bfloat16:
+        raise ValueError(f"dtype: expected torch.float32 or torch.bfloat16, got {dtype}")
+    bits = np.ascontiguousarray(values, dtype=np.float32).view(np.uint32)
+    rounded = (bits + np.uint32(0x7FFF) + ((bits >> np.uint32(16)) & np.uint32(1))) & np.uint32(0xFFFF0000)
+    return rounded.view(np.float32)
+
+
 def _relu_inplace(x: torch.Tensor) -> torch.Tensor:
     """ReLU in place by clearing values whose sign bit is set (integer view of the same memory).
 
@@ -231,6 +243,7 @@ class PsiValuePass:
         self.state_dim = bank.shape.state_dim
         self.action_dim = bank.shape.action_dim
         self._buffers: dict = {}
+        self._last_views = None  # ((count, n), views) of the latest call
         self.refresh()
 
     def refresh(self) -> None:
@@ -287,6 +300,8 @@ class PsiValuePass:
         (allocating costs ≈0.3 ms a call); the views are contiguous (strided GEMM outputs fall back to
         slow per-batch loops). When n changes, the constant-1 column and zero padding are rewritten.
         """
+        if self._last_views is not None and self._last_views[0] == (count, n):
+            return self._last_views[1]
         capacity = 1 << max(3, (n - 1).bit_length())
         entry = self._buffers.get((count, capacity))
         dt, pad = self.dtype, self.PAD[self.dtype]
@@ -296,9 +311,11 @@ class PsiValuePass:
             storage += [torch.empty(count * capacity * (width + pad), dtype=dt) for width in widths]
             storage.append(torch.empty(count * capacity, dtype=dt))
             folded = torch.zeros(count, widths[-1] + pad, 1, dtype=dt)
+            entry_stage = np.zeros((count, widths[-1] + 1), np.float32)  # float32 staging of the folded rows
             if len(self._buffers) >= 6:  # a few shapes (N, re-scoring sizes); memory stays bounded
                 self._buffers.pop(next(iter(self._buffers)))
-            entry = self._buffers[(count, capacity)] = {"storage": storage, "folded": folded, "n": None}
+            entry = self._buffers[(count, capacity)] = {"storage": storage, "folded": folded, "n": None,
+                                                        "stage": entry_stage}
         if entry["n"] != n:
             storage = entry["storage"]
             actions = storage[0][:count * n * (self.action_dim + 1)].view(count, n, self.action_dim + 1)
@@ -313,9 +330,11 @@ class PsiValuePass:
             folded = entry["folded"]
             # Views made once: slicing a tensor costs microseconds per call.
             outputs = [layer[:, :, :width] for layer, width in zip(layers, widths)]
+            stage = entry["stage"]
             entry["views"] = (actions, actions[:, :, :-1], layers, outputs, folded, folded[:, :widths[-1] + 1, 0],
-                              values, values.view(count, n))
+                              stage, torch.from_numpy(stage), values, values.view(count, n))
             entry["n"] = n
+        self._last_views = ((count, n), entry["views"])
         return entry["views"]
 
     def state_part(self, state: torch.Tensor) -> torch.Tensor:
@@ -378,8 +397,8 @@ class PsiValuePass:
     def _run(self, module, state_part, candidates, folded, constant, offsets) -> np.ndarray:
         first_action, state_row, hidden, part = self._layout(module)
         count = first_action.shape[0]
-        actions, action_columns, layers, outputs, folded_buffer, folded_rows, values, flat_values = \
-            self._buffers_for(count, candidates.shape[0])
+        actions, action_columns, layers, outputs, folded_buffer, folded_rows, stage, stage_tensor, values, \
+            flat_values = self._buffers_for(count, candidates.shape[0])
         state_row.copy_(state_part[part])  # into the bias row of the first layer (our own copy)
         action_columns.copy_(candidates.expand(count, -1, -1))
         torch.bmm(actions, first_action, out=outputs[0])
@@ -391,9 +410,12 @@ class PsiValuePass:
         # so the GEMM subtracts the offset in its float32 accumulator; the same rounded value is added back
         # here in float32. Without offsets the row holds 0 and bᵀw is added in float32.
         constant = constant[part].astype(np.float32)
-        row = constant - offsets[part] if offsets is not None else np.zeros_like(constant)
-        folded_rows.copy_(torch.from_numpy(np.concatenate([folded[part], row[:, None]], axis=1)))
-        torch.bmm(x, folded_buffer, out=values)
+        stage[:, :-1] = folded[part]
         if offsets is not None:
-            constant = constant - folded_rows[:, -1].float().numpy()
+            stage[:, -1] = constant - offsets[part]
+            constant = constant - _round_like(self.dtype, stage[:, -1])  # what the GEMM adds, after rounding
+        else:
+            stage[:, -1] = 0.0
+        folded_rows.copy_(stage_tensor)  # rounds to the pass's dtype
+        torch.bmm(x, folded_buffer, out=values)
         return flat_values.float().numpy() + constant[:, None]

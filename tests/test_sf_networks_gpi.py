@@ -5,7 +5,7 @@ import torch
 
 from sf_policy.gpi import (GPIConfig, GPISelector, activations_at, gpi_actions, gpi_select, module_values,
                            resolve_precision, sample_candidates)
-from sf_policy.networks import ModuleBank, ModuleShape, PsiValuePass, _relu_inplace
+from sf_policy.networks import ModuleBank, ModuleShape, PsiValuePass, _relu_inplace, _round_like
 
 
 def test_batched_bank_equals_a_loop_over_ordinary_modules():
@@ -129,6 +129,16 @@ def test_integer_view_relu_equals_relu():
     for dtype in (torch.float32, torch.bfloat16):
         y = _relu_inplace(x.to(dtype).clone())
         assert torch.equal(y, torch.relu(x.to(dtype))) and not torch.signbit(y).any()
+
+
+def test_numpy_rounding_matches_torch_bfloat16():
+    rng = np.random.default_rng(0)
+    values = np.concatenate([rng.normal(scale=10.0 ** rng.integers(-6, 6, 2000), size=2000),
+                             [0.0, -0.0, 1.0 + 2 ** -8, 1.0 + 3 * 2 ** -8, -(1.0 + 2 ** -8), 3e38, -1e-40]])
+    values = values.astype(np.float32)  # includes exact ties (round to even) and a subnormal
+    expected = torch.from_numpy(values).to(torch.bfloat16).float().numpy()
+    np.testing.assert_array_equal(_round_like(torch.bfloat16, values), expected)
+    np.testing.assert_array_equal(_round_like(torch.float32, values), values)
 
 
 def test_value_pass_equals_the_reference_evaluation():
