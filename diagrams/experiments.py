@@ -408,9 +408,9 @@ def compare(tasks=TASKS, methods=METHODS, profile: ExperimentProfile = PROFILES[
     jobs = [method_definition(t, m, s, profile.episodes_for(t), profile, pretrained.get(f"pretrain-{t}"))
             for t in tasks for m in methods for s in range(profile.seeds)]
     # Longest first, so that parallel workers finish together (the online model-based learners dominate).
-    from diagrams.pipeline import task_spec_for
+    from diagrams.tasks import task_spec
 
-    steps = {t: task_spec_for(t).max_episode_steps * profile.episodes_for(t) for t in tasks}
+    steps = {t: task_spec(t).max_episode_steps * profile.episodes_for(t) for t in tasks}
     jobs.sort(key=lambda job: steps[job["kwargs"]["task"]] * (10 if job["kwargs"]["method"] in ONLINE_LEARNERS else 1),
               reverse=True)
     executed = []

@@ -222,9 +222,7 @@ class GPISelector:
         bank = self.bank
         state = np.asarray(state_z, dtype=np.float32).reshape(-1)
         candidates = np.ascontiguousarray(candidates_z, dtype=np.float32)
-        w = np.asarray(weights, dtype=np.float32)
-        if w.shape != (bank.count, bank.shape.feature_dim):
-            raise ValueError(f"weights: expected shape ({bank.count}, {bank.shape.feature_dim}), got {w.shape}")
+        w = np.asarray(weights, dtype=np.float32)  # its shape is checked by `fold`
         if candidates.ndim != 2 or candidates.shape[0] < 1:
             raise ValueError(f"candidates_z: expected (N, {bank.shape.action_dim}) with N >= 1, got {candidates.shape}")
         if composition not in COMPOSITIONS:
@@ -281,7 +279,7 @@ class GPISelector:
         count = min(self.rescore, n)
         columns = np.argpartition(scores, n - count)[n - count:] if count < n else np.arange(n)
         exact_scores, value_error = self._exact_scores(inputs, values, scores, columns, alpha)
-        self._value_error = value_error if self._value_error == np.inf else max(value_error, 0.9 * self._value_error)
+        self._value_error = _recent_max(self._value_error, value_error)
         self.rescored_last = int(count)
         return int(columns[int(np.argmax(exact_scores))])
 
@@ -317,10 +315,15 @@ class GPISelector:
             value_error = max(value_error, more_error)
             columns, exact_scores = np.concatenate([columns, doubtful]), np.concatenate([exact_scores, more])
         # Error estimates for the next decision: the largest recent errors, slowly forgotten.
-        self._score_error = error if self._score_error == np.inf else max(error, 0.9 * self._score_error)
-        self._value_error = value_error if self._value_error == np.inf else max(value_error, 0.9 * self._value_error)
+        self._score_error = _recent_max(self._score_error, error)
+        self._value_error = _recent_max(self._value_error, value_error)
         self.rescored_last = int(columns.size)
         return int(columns[int(np.argmax(exact_scores))])
+
+
+def _recent_max(previous: float, measured: float) -> float:
+    """The largest of recent errors, slowly forgotten (inf before the first measurement)."""
+    return measured if previous == np.inf else max(measured, 0.9 * previous)
 
 
 def _round_up(count: int, limit: int) -> int:

@@ -353,11 +353,9 @@ class PsiValuePass:
         GEMM rounds to `dtype`, so values close to the guess keep fine resolution in bfloat16 (a rounding
         step of 2⁻⁸·|Q − offset| instead of 2⁻⁸·|Q|). The result does not depend on them otherwise.
         """
-        if weights.shape != self.last_bias.shape:
-            raise ValueError(f"weights: expected shape {tuple(self.last_bias.shape)}, got {tuple(weights.shape)}")
         if offsets is not None and offsets.shape != (weights.shape[0],):
             raise ValueError(f"offsets: expected shape ({weights.shape[0]},), got {tuple(offsets.shape)}")
-        folded, constant = self.fold(weights.detach().float().numpy())
+        folded, constant = self.fold(weights.detach().float().numpy())  # checks the weights' shape
         values = self.values(self.state_part(state.float()), candidates, folded, constant,
                              None if modules is None else modules.tolist(),
                              None if offsets is None else offsets.detach().float().numpy())
@@ -372,7 +370,7 @@ class PsiValuePass:
         """
         if candidates.dim() != 2 or candidates.shape[1] != self.action_dim:
             raise ValueError(f"candidates: expected (N, {self.action_dim}), got {tuple(candidates.shape)}")
-        if self.dtype == torch.float32 and candidates.shape[0] <= self.SMALL:
+        if self.dtype == torch.float32 and candidates.shape[0] <= self.SMALL:  # offsets round nothing in float32
             return self._run_small(modules, state_part, candidates, folded, constant)
         with torch.inference_mode():
             if modules is None:

@@ -5,7 +5,9 @@ Two figures per (K, N), each the median and 99th percentile over repeated decisi
   with w, max over modules, argmax over candidates (`sf_policy.gpi.gpi_select`, float32);
 * `act`: a whole `SFGPIAgent.act` — observation → Z, candidate sampling in the robot action space, → Z,
   the GPI pass, the clipped robot action (what the policy LeafSystem pays per control tick).
-Modules are freshly initialised (the cost does not depend on the weights), Table 3 sizes, PSM reach spec.
+Modules are freshly initialised, Table 3 sizes, PSM reach spec. The float32, mixed and bfloat16 costs do not
+depend on the weights; certified's does (it re-scores more candidates where values are near-tied, as
+across these modules' flat value landscape).
 `act` is timed for each decision precision (`GPIConfig.precision`: float32; mixed = bfloat16 screening
 with float32 re-scoring of the 8 best-screened; certified = re-scoring until the float32 argmax is
 certain; bfloat16 = screening alone). Over random states (fresh candidates each), for the default
