@@ -1,10 +1,9 @@
 """Baselines (SAC, dynamics ensemble, MBPO, MBPO+ADL, COMBO) on tiny numpy problems; no Drake, no gymnasium."""
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 import torch
 
+from sf_policy.adl import Transitions
 from sf_policy.baselines import (COMBOAgent, COMBOConfig, DynamicsConfig, DynamicsModel, MBPOAgent, MBPOConfig,
                                  ReplayBuffer, SAC, SACConfig, make_baseline, rollout_length)
 from sf_policy.task_spec import TaskSpec
@@ -42,25 +41,15 @@ class ScaledRepresentation:
         return np.clip(np.asarray(z_action, float) * self.scale, self.task.low, self.task.high)
 
 
-@dataclass
-class ZTransitions:
-    """Same fields as sf_policy.adl.Transitions (float32, in Z)."""
-    state: np.ndarray
-    action: np.ndarray
-    reward: np.ndarray
-    next_state: np.ndarray
-    next_action: np.ndarray
-    done: np.ndarray
 
-
-def reaching_transitions(rng, n=2000, step_z=0.1) -> ZTransitions:
+def reaching_transitions(rng, n=2000, step_z=0.1) -> Transitions:
     """ADL-like goal reaching in Z: move towards the origin by one bounded step."""
     state = rng.uniform(-1, 1, (n, 3))
     direction = -state / np.maximum(np.linalg.norm(state, axis=1, keepdims=True), 1e-9)
     action = direction * step_z * rng.uniform(0.5, 1.0, (n, 1))
     next_state = state + action
     f32 = lambda x: np.asarray(x, np.float32)
-    return ZTransitions(f32(state), f32(action), f32(-np.linalg.norm(next_state, axis=1)), f32(next_state),
+    return Transitions(f32(state), f32(action), f32(-np.linalg.norm(next_state, axis=1)), f32(next_state),
                         f32(np.roll(action, -1, 0)), np.zeros(n, np.float32))
 
 
@@ -365,7 +354,7 @@ def ecm_like_task() -> TaskSpec:
 
 @pytest.mark.parametrize("make_task", [psm_like_task, ecm_like_task])
 def test_baselines_pretrain_on_builtin_adl_transitions_and_act_on_the_robot(make_task):
-    from sf_policy.adl import Representation, Transitions, adl_set, load_adl, make_transitions
+    from sf_policy.adl import Representation, adl_set, load_adl, make_transitions
     from sf_policy.agents import Agent
 
     task = make_task()
