@@ -8,6 +8,7 @@ homing). Commands go out as sawSocketStreamer write/void commands.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,18 +44,33 @@ def arm_kind(arm_name: str) -> ArmKind:
     raise ValueError(f"arm name must start with PSM or ECM (e.g. 'PSM1', 'ECM'), got {arm_name!r}")
 
 
+#: Measured joints may lie this fraction of each joint's range beyond its limits (encoder noise, the
+#: PID's overshoot at a limit); anything further is not a measurement of this arm.
+LIMIT_MARGIN = 0.02
+
+
+def measurement_bounds(lower, upper) -> tuple[tuple, tuple]:
+    """(lower, upper) of an accepted measurement: the limits widened by `LIMIT_MARGIN` of the range."""
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    margin = LIMIT_MARGIN * (upper - lower)
+    return tuple((lower - margin).tolist()), tuple((upper + margin).tolist())
+
+
 def read_commands(kind: ArmKind) -> list[ReadCommand]:
-    """The read commands and events a streamer config for this arm lists (streamerPSM1.json style)."""
+    """The read commands and events a streamer config for this arm lists (streamerPSM1.json style);
+    joint states outside `measurement_bounds` are rejected by the transport."""
+    joints = measurement_bounds(kind.lower, kind.upper)
+    jaw = measurement_bounds(*([limit] for limit in kinematics.PSM_JAW_LIMITS))
     commands = [
-        ReadCommand("measured_js", "prmStateJoint", kind.dof),
-        ReadCommand("setpoint_js", "prmStateJoint", kind.dof),
+        ReadCommand("measured_js", "prmStateJoint", kind.dof, lower=joints[0], upper=joints[1]),
+        ReadCommand("setpoint_js", "prmStateJoint", kind.dof, lower=joints[0], upper=joints[1]),
         ReadCommand("measured_cp", "prmPositionCartesianGet"),
         ReadCommand("local/measured_cp", "prmPositionCartesianGet"),
         ReadCommand("operating_state", "prmOperatingState", is_event=True),
     ]
     if kind.has_jaw:
-        commands += [ReadCommand("jaw/measured_js", "prmStateJoint", 1),
-                     ReadCommand("jaw/setpoint_js", "prmStateJoint", 1)]
+        commands += [ReadCommand("jaw/measured_js", "prmStateJoint", 1, lower=jaw[0], upper=jaw[1]),
+                     ReadCommand("jaw/setpoint_js", "prmStateJoint", 1, lower=jaw[0], upper=jaw[1])]
     return commands
 
 
@@ -134,20 +150,27 @@ class _Jaw:
         return self._arm._joint_position("jaw/setpoint_js")
 
     def servo_jp(self, goal) -> None:
-        self._arm.transport.send("jaw/servo_jp", wire.joint_set_payload(_check_goal(goal, 1, "jaw goal")))
+        self._arm.transport.send("jaw/servo_jp", wire.joint_set_payload(
+            _check_goal(goal, 1, "jaw goal", *kinematics.PSM_JAW_LIMITS, self._arm.clipped_goals)))
 
     def move_jp(self, goal) -> MoveHandle:
-        goal = _check_goal(goal, 1, "jaw goal")
+        goal = _check_goal(goal, 1, "jaw goal", *kinematics.PSM_JAW_LIMITS, self._arm.clipped_goals)
         return self._arm._move("jaw/move_jp", wire.joint_set_payload(goal), goal, "jaw/setpoint_js")
 
 
-def _check_goal(goal, length: int, name: str) -> np.ndarray:
+def _check_goal(goal, length: int, name: str, lower, upper, counts=None) -> np.ndarray:
+    """The goal as an array clipped to [lower, upper], as the dVRK's clip_jp would (the last check before
+    a joint goal leaves the process; ``counts[name]`` counts the clipped ones); ValueError unless it has
+    ``length`` finite entries."""
     array = np.asarray(goal, dtype=float).reshape(-1)
     if array.size != length:
         raise ValueError(f"{name} must have {length} entries, got {array.size}")
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be finite, got {array.tolist()}")
-    return array
+    clipped = np.clip(array, lower, upper)
+    if counts is not None and np.any(clipped != array):
+        counts[name] += 1
+    return clipped
 
 
 class CrtkArm:
@@ -158,13 +181,15 @@ class CrtkArm:
         self.kind = arm_kind(name)
         self.transport = transport
         self.jaw = _Jaw(self) if self.kind.has_jaw else None
+        self.clipped_goals = Counter()  # joint goals clipped to the limits before sending, per command
 
     @classmethod
     def socket_streamer(cls, name: str, *, port: int = 0, bind_address: str = DEFAULT_BIND_ADDRESS,
-                        streamer_address: tuple[str, int] | None = None) -> "CrtkArm":
-        """Client bound to ``bind_address:port`` (the port the arm's streamer sends to)."""
+                        streamer_address: tuple[str, int] | None = None, **transport_options) -> "CrtkArm":
+        """Client bound to ``bind_address:port`` (the port the arm's streamer sends to); other keywords go
+        to `SocketStreamerTransport`."""
         transport = SocketStreamerTransport(read_commands(arm_kind(name)), port=port, bind_address=bind_address,
-                                            streamer_address=streamer_address)
+                                            streamer_address=streamer_address, **transport_options)
         return cls(transport, name)
 
     # -- reads
@@ -233,9 +258,11 @@ class CrtkArm:
         return self._state_is(lambda s: s.state == "FAULT")
 
     def last_receive_age(self, name: str = "measured_js") -> float:
-        """Seconds since the latest accepted sample of ``name`` arrived (inf if none)."""
+        """Seconds since the latest valid sample of ``name`` arrived (inf if none)."""
         sample = self.transport.latest(name)
-        return float("inf") if sample is None else time.monotonic() - sample.received_at
+        if sample is None or sample.timestamp <= 0.0:
+            return float("inf")
+        return time.monotonic() - sample.received_at
 
     # -- state commands
 
@@ -279,11 +306,12 @@ class CrtkArm:
 
     def servo_jp(self, goal) -> None:
         """Stream a joint goal; the arm jumps to it at its next tick (keep steps small)."""
-        self.transport.send("servo_jp", wire.joint_set_payload(_check_goal(goal, self.kind.dof, "servo_jp goal")))
+        goal = _check_goal(goal, self.kind.dof, "servo_jp goal", self.kind.lower, self.kind.upper, self.clipped_goals)
+        self.transport.send("servo_jp", wire.joint_set_payload(goal))
 
     def move_jp(self, goal) -> MoveHandle:
         """Joint goal reached through the arm's trapezoidal trajectory; returns a wait handle."""
-        goal = _check_goal(goal, self.kind.dof, "move_jp goal")
+        goal = _check_goal(goal, self.kind.dof, "move_jp goal", self.kind.lower, self.kind.upper, self.clipped_goals)
         return self._move("move_jp", wire.joint_set_payload(goal), goal, "setpoint_js")
 
     def servo_cp(self, pose) -> None:

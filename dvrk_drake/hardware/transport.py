@@ -2,15 +2,18 @@
 
 `SocketStreamerTransport` (default, stdlib ``socket`` + ``json``) talks to sawSocketStreamer: it binds
 the client port (loopback unless an address is configured), receives the stream with ``recvfrom`` and
-sends commands back to the address it last received a valid datagram from (the streamer's
-reply-to-sender pattern, reference dvrk-interface.md section 3.3). A background thread validates
-every datagram, keeps the latest value and timestamp per read command and counts rejects by reason.
+sends commands to one peer: the configured streamer address, or else the sender of the first valid
+datagram, fixed from then on. Datagrams from any other address are dropped and counted, so another
+process on the machine can neither inject measurements nor redirect the commands. A background thread
+(or the caller's polls) validates every datagram, keeps the latest value and timestamp per read command
+and counts rejects by reason.
 
 `RosbridgeTransport` offers the same interface over rosbridge with roslibpy (the ``ros`` extra).
 """
 from __future__ import annotations
 
 import collections
+import math
 import select
 import socket
 import threading
@@ -28,6 +31,9 @@ DEFAULT_BIND_ADDRESS = "127.0.0.1"
 _RECEIVE_BUFFER = 65536
 # How often the receive thread checks for shutdown.
 _POLL_SECONDS = 0.05
+#: How far (s) a timestamp may run ahead of the dVRK clock as predicted from this host's clock; a sample
+#: further ahead is rejected, so one far-future timestamp cannot make every later one look out of order.
+DEFAULT_MAX_CLOCK_LEAD = 5.0
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,18 @@ class ReadCommand:
     length: int | None = None
     # Events may fire several times within one dVRK tick with the same timestamp.
     is_event: bool = False
+    # Joint states: per-joint bounds (limits plus a margin); a position outside them is rejected.
+    lower: tuple | None = None
+    upper: tuple | None = None
+
+    def check_range(self, position) -> None:
+        if self.lower is None:
+            return
+        outside = ~((position >= np.asarray(self.lower)) & (position <= np.asarray(self.upper)))
+        if np.any(outside):
+            joint = int(np.argmax(outside))
+            raise wire.WireError("out_of_limits", f"{self.name} joint {joint} = {position[joint]!r} outside "
+                                 f"[{self.lower[joint]:.6g}, {self.upper[joint]:.6g}]")
 
 
 @dataclass(frozen=True)
@@ -55,14 +73,19 @@ class Sample:
 class _LatestStore:
     """Thread-safe latest-value store with reject counters and a condition for waiting."""
 
-    def __init__(self, read_commands):
+    def __init__(self, read_commands, max_clock_lead: float = DEFAULT_MAX_CLOCK_LEAD):
+        if not (isinstance(max_clock_lead, (int, float)) and math.isfinite(max_clock_lead) and max_clock_lead > 0):
+            raise ValueError(f"max_clock_lead: expected a positive number of seconds, got {max_clock_lead!r}")
         self.read_commands = {c.name: c for c in read_commands}
+        self.max_clock_lead = float(max_clock_lead)
+        self._clock_offset = None  # min(received_at - timestamp): host time minus dVRK time, least delay
         self._latest: dict[str, Sample] = {}
         self._last_timestamp: dict[str, float] = {}
         self._condition = threading.Condition()
         self._sequence = 0
         self.accepted = collections.Counter()
         self.rejected = collections.Counter()
+        self.invalid = collections.Counter()  # accepted samples that are no measurement (Valid false / ts 0)
         self.last_reject = ""
         self.listeners = []  # callables (name, Sample) run on the receiving thread for every accepted sample
 
@@ -71,25 +94,46 @@ class _LatestStore:
             self.rejected[reason] += 1
             self.last_reject = f"{reason}: {message}" if message else reason
 
+    def _refuse(self, reason: str, message: str) -> bool:
+        self.rejected[reason] += 1
+        self.last_reject = f"{reason}: {message}"
+        return False
+
     def offer(self, name: str, value, timestamp: float, valid: bool) -> bool:
-        """Store a parsed value unless it is older than the latest (out of order) or a repeat."""
+        """Store a parsed value unless it is older than the latest (out of order), a repeat, ahead of the
+        dVRK clock mapping by more than ``max_clock_lead``, or (joint states) outside the command's bounds.
+
+        A sample with ``Valid: false`` or timestamp 0 is stored with timestamp 0, the CRTK "invalid" read:
+        it is no measurement (the hardware station never uses its value) but still passes the ordering
+        checks whenever it carries a timestamp."""
         command = self.read_commands[name]
+        received_at = time.monotonic()
         with self._condition:
-            if valid and timestamp > 0.0:
+            if timestamp > 0.0:
                 last = self._last_timestamp.get(name, 0.0)
                 if timestamp < last:
-                    self.rejected["out_of_order"] += 1
-                    self.last_reject = f"out_of_order: {name} timestamp {timestamp} < {last}"
-                    return False
+                    return self._refuse("out_of_order", f"{name} timestamp {timestamp} < {last}")
                 if timestamp == last and not command.is_event:
-                    self.rejected["duplicate"] += 1
-                    return False
+                    return self._refuse("duplicate", f"{name} timestamp {timestamp} repeated")
+                if self._clock_offset is not None:
+                    lead = timestamp - (received_at - self._clock_offset)
+                    if lead > self.max_clock_lead:
+                        return self._refuse("future", f"{name} timestamp {timestamp} is {lead:.3g} s ahead of the "
+                                            f"dVRK clock (at most {self.max_clock_lead} s)")
+            try:
+                command.check_range(getattr(value, "position", None))
+            except wire.WireError as error:
+                return self._refuse(error.reason, str(error))
+            if timestamp > 0.0:
+                offset = received_at - timestamp
+                self._clock_offset = offset if self._clock_offset is None else min(self._clock_offset, offset)
                 self._last_timestamp[name] = timestamp
-            stored_timestamp = timestamp if valid else 0.0
             self._sequence += 1
-            sample = Sample(value, stored_timestamp, time.monotonic(), self._sequence)
+            sample = Sample(value, timestamp if valid else 0.0, received_at, self._sequence)
             self._latest[name] = sample
             self.accepted[name] += 1
+            if not valid or timestamp <= 0.0:
+                self.invalid[name] += 1
             self._condition.notify_all()
         for listener in list(self.listeners):
             listener(name, sample)
@@ -114,7 +158,7 @@ class _LatestStore:
 
     def counters(self) -> dict:
         with self._condition:
-            return {"accepted": dict(self.accepted), "rejected": dict(self.rejected),
+            return {"accepted": dict(self.accepted), "rejected": dict(self.rejected), "invalid": dict(self.invalid),
                     "rejected_total": int(sum(self.rejected.values())), "last_reject": self.last_reject}
 
 
@@ -138,8 +182,9 @@ class SocketStreamerTransport(_StoreBackedTransport):
     """UDP client of one sawSocketStreamer.
 
     ``port`` is the client port the streamer sends to (48051 for PSM1, 48053 for ECM in the dVRK
-    examples; 0 picks a free one, read it back from ``.port``). ``streamer_address`` is where commands
-    go before the first datagram arrives; afterwards they go to the last valid sender.
+    examples; 0 picks a free one, read it back from ``.port``). ``streamer_address`` (host, port) is the
+    only peer: datagrams from elsewhere are dropped (counted as ``foreign_sender``) and every command
+    goes there. Without it the sender of the first valid datagram becomes the peer, fixed from then on.
 
     With ``background=True`` a daemon thread receives continuously. With ``background=False`` (or
     after ``set_background(False)``) nothing runs behind the caller's back: ``latest()`` first drains
@@ -148,12 +193,15 @@ class SocketStreamerTransport(_StoreBackedTransport):
     """
 
     def __init__(self, read_commands, *, port: int = 0, bind_address: str = DEFAULT_BIND_ADDRESS,
-                 streamer_address: tuple[str, int] | None = None, background: bool = True):
+                 streamer_address: tuple[str, int] | None = None, background: bool = True,
+                 max_clock_lead: float = DEFAULT_MAX_CLOCK_LEAD):
         if not isinstance(port, int) or not 0 <= port <= 65535:
             raise ValueError(f"port must be an integer in [0, 65535], got {port!r}")
         if not bind_address:
             raise ValueError("bind_address must be an address; use '127.0.0.1' for loopback")
-        self._store = _LatestStore(read_commands)
+        if streamer_address is not None:
+            streamer_address = _resolve(streamer_address)
+        self._store = _LatestStore(read_commands, max_clock_lead)
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._socket.bind((bind_address, port))
@@ -222,7 +270,14 @@ class SocketStreamerTransport(_StoreBackedTransport):
         return handled
 
     def handle_datagram(self, data: bytes, sender=None) -> bool:
-        """Validate one datagram and store it; returns whether it was accepted. Never raises on bad data."""
+        """Validate one datagram and store it; returns whether it was accepted. Never raises on bad data.
+        ``sender`` None (a datagram handed in directly, not received) skips the peer check."""
+        if sender is not None:
+            peer = self.peer
+            if peer is not None and tuple(sender[:2]) != peer:
+                self._store.reject("foreign_sender", f"datagram from {sender[0]}:{sender[1]}, not the streamer "
+                                   f"{peer[0]}:{peer[1]}")
+                return False
         try:
             command, payload = wire.decode(data)
             read = self._store.read_commands.get(command)
@@ -237,9 +292,10 @@ class SocketStreamerTransport(_StoreBackedTransport):
             self._store.reject("internal", repr(error))
             return False
         accepted = self._store.offer(command, value, value.timestamp, value.valid)
-        if accepted and sender is not None:
+        if accepted and sender is not None and value.valid and value.timestamp > 0.0:
             with self._peer_lock:
-                self._peer = sender
+                if self._peer is None:
+                    self._peer = tuple(sender[:2])
         return accepted
 
     # -- the common transport interface
@@ -298,6 +354,18 @@ class SocketStreamerTransport(_StoreBackedTransport):
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _resolve(address) -> tuple[str, int]:
+    """(host, port) with the host as the dotted address datagrams arrive from, so the peer check compares
+    like with like ('localhost' and '127.0.0.1' are the same peer)."""
+    host, port = address
+    if not isinstance(port, int) or not 1 <= port <= 65535:
+        raise ValueError(f"streamer_address port must be an integer in [1, 65535], got {port!r}")
+    try:
+        return socket.gethostbyname(host), port
+    except OSError as error:
+        raise ValueError(f"streamer_address host {host!r} cannot be resolved: {error}") from None
 
 
 # ----------------------------------------------------------------------------------------------

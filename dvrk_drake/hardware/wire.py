@@ -16,6 +16,11 @@ import numpy as np
 
 #: The streamer's receive buffer (mtsSocketStreamer.cpp); longer datagrams are rejected.
 MAX_DATAGRAM_BYTES = 1024
+#: Most arrays/objects one datagram may open; the deepest real payload (a pose) opens 6, so counting
+#: the opening brackets before parsing rejects deeply nested JSON without recursing into it.
+MAX_CONTAINERS = 32
+#: Largest Cartesian translation accepted (m): far beyond any dVRK workspace, so only garbage fails it.
+MAX_TRANSLATION = 10.0
 
 #: Operating states of the dVRK arm state machine (reference section 1.2).
 OPERATING_STATES = ("DISABLED", "ENABLED", "PAUSED", "FAULT")
@@ -168,6 +173,9 @@ def decode(data: bytes) -> tuple[str, object]:
         raise WireError("type", f"datagram must be bytes, got {type(data).__name__}")
     if len(data) > MAX_DATAGRAM_BYTES:
         raise WireError("oversized", f"{len(data)} bytes > {MAX_DATAGRAM_BYTES}")
+    containers = data.count(b"[") + data.count(b"{")
+    if containers > MAX_CONTAINERS:
+        raise WireError("nested", f"{containers} arrays/objects > {MAX_CONTAINERS}")
     try:
         text = bytes(data).decode("utf-8")
         message = json.loads(text, parse_constant=_reject_constant)
@@ -193,9 +201,13 @@ def _require_dict(payload, cisst_type: str) -> dict:
 def _number(value, field: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise WireError("type", f"{field} must be a number, got {type(value).__name__}")
-    if not math.isfinite(value):
+    try:
+        number = float(value)
+    except OverflowError:  # an integer literal too large for a double
+        raise WireError("nan", f"{field} is not finite") from None
+    if not math.isfinite(number):
         raise WireError("nan", f"{field} is not finite")
-    return float(value)
+    return number
 
 
 def _bool(value, field: str) -> bool:
@@ -256,6 +268,8 @@ def _parse_frame(value, field: str) -> np.ndarray:
     for i, row in enumerate(rotation):
         pose[i, :3] = _vector(row, f"{field}.Rotation[{i}]", 3)
     pose[:3, 3] = _vector(value["Translation"], f"{field}.Translation", 3)
+    if np.max(np.abs(pose[:3, 3])) > MAX_TRANSLATION:
+        raise WireError("range", f"{field}.Translation {pose[:3, 3].tolist()} is beyond {MAX_TRANSLATION} m")
     # A rotation that is not orthonormal would corrupt IK and FK comparisons downstream.
     if np.max(np.abs(pose[:3, :3] @ pose[:3, :3].T - np.eye(3))) > 1e-4:
         raise WireError("range", f"{field}.Rotation is not orthonormal")
