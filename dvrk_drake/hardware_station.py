@@ -10,17 +10,19 @@ A diagram built on the simulated station runs on this one unchanged. Differences
   A constant network delay is folded into the clock offset and so cannot be seen (no shared clock).
 * The socket is read inside the station's own events (no receive thread): a Simulator pacing to
   real time sleeps holding the GIL, which starved a background thread into stale measurements.
-* ``arm_fault`` is 1 while an arm is not ENABLED and homed (FAULT, or disabled/paused after start-up).
+* ``arm_fault`` is 1 while an arm is not ENABLED and homed (FAULT, or disabled/paused after start-up),
+  and from the moment sustained staleness stopped it (``stale_stop_after``/``stale_stop_fraction``:
+  hold, disable, `HardwareStation.stop_reason`).
 * ``scene_target_position`` is accepted and ignored (the real target is physical).
 * Start-up (enable, home, wait) is `start_hardware`, a plain function called before simulating.
 * The station refuses to forward a command that is non-finite, while the arm is not ENABLED and
   homed, or while its measurements are stale; it clips goals to the joint limits and caps the step
-  from the latest measurement (a backstop below the PID tolerances; the safety filter upstream does
-  the real rate limiting). Every refusal is counted (`HardwareStation.interventions`).
+  from the latest verified measurement (a backstop below the PID tolerances; the safety filter
+  upstream does the real rate limiting), and sends nothing that is outside the limits or over the cap
+  after that. Every refusal is counted in the Context (`HardwareStation.interventions_in`).
 """
 
 import time
-from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -76,33 +78,65 @@ class HardwareConfig:
     enable_timeout: float = 5.0
     home_timeout: float = 30.0
     stale_after: float = 0.1                  # s: older measurements stop the command stream
+    # Sustained staleness stops the arm (hold, disable) and the run: stale this long in a row (s), or
+    # more than this fraction of the ticks once a second of them has passed.
+    stale_stop_after: float = 0.5
+    stale_stop_fraction: float = 0.3
+    max_clock_lead: float = 0.5               # s a dVRK timestamp may run ahead of the clock mapping
     camera: HardwareCameraConfig = field(default_factory=HardwareCameraConfig)
     # World poses of the RCMs (the lab's registration); defaults: the simulated scene's mounts.
     psm_mount: MountConfig = field(default_factory=lambda: PlantConfig().psm_mount)
     ecm_mount: MountConfig = field(default_factory=lambda: PlantConfig().ecm_mount)
 
     def validate(self) -> "HardwareConfig":
+        """Every field checked (finite, in range, in its units); ValueError naming the field and value."""
         for label, arm, expected in (("psm", self.psm, "PSM"), ("ecm", self.ecm, "ECM")):
             if arm_kind(arm.name).name != expected:
                 raise ValueError(f"HardwareConfig.{label}.name must be a {expected} arm name, got {arm.name!r}")
-            if not 0 <= arm.port <= 65535:
+            if not (isinstance(arm.port, int) and 0 <= arm.port <= 65535):
                 raise ValueError(f"HardwareConfig.{label}.port must be in [0, 65535], got {arm.port}")
-            if arm.max_step and (len(arm.max_step) != arm_kind(arm.name).dof + (1 if expected == "PSM" else 0)
-                                 or min(arm.max_step) <= 0):
-                raise ValueError(f"HardwareConfig.{label}.max_step must be empty or {arm_kind(arm.name).dof}"
-                                 f"{' + 1 (jaw)' if expected == 'PSM' else ''} positive numbers, got {arm.max_step}")
+            parse_address(arm.streamer_address, f"HardwareConfig.{label}.streamer_address")
+            if arm.max_step:
+                size = arm_kind(arm.name).dof + (1 if expected == "PSM" else 0)
+                ceiling = 5.0 * default_max_step(expected)  # the PID tracking tolerance per tick
+                step = np.asarray(arm.max_step, dtype=float)
+                if step.shape != (size,) or not np.all(np.isfinite(step)) or np.any(step <= 0) \
+                        or np.any(step > ceiling):
+                    raise ValueError(
+                        f"HardwareConfig.{label}.max_step must be empty or {arm_kind(arm.name).dof}"
+                        f"{' + 1 (jaw)' if expected == 'PSM' else ''} finite positive numbers (m/rad per tick) at "
+                        f"most the PID tolerance {np.round(ceiling, 6).tolist()}, got {arm.max_step}")
         if not self.psm.enabled and not self.ecm.enabled:
             raise ValueError("HardwareConfig: at least one of psm.enabled / ecm.enabled must be true")
         if self.transport not in ("socket-streamer", "rosbridge"):
             raise ValueError(f"HardwareConfig.transport must be 'socket-streamer' or 'rosbridge', got {self.transport!r}")
-        for name in ("control_period", "connect_timeout", "enable_timeout", "home_timeout", "stale_after"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"HardwareConfig.{name} must be > 0, got {getattr(self, name)}")
-        if self.camera.enabled and not self.camera.period > 0:
-            raise ValueError(f"HardwareConfig.camera.period must be > 0, got {self.camera.period}")
+        if not self.bind_address:
+            raise ValueError("HardwareConfig.bind_address must be an address ('127.0.0.1' for loopback)")
+        if not (isinstance(self.rosbridge_port, int) and 1 <= self.rosbridge_port <= 65535):
+            raise ValueError(f"HardwareConfig.rosbridge_port must be in [1, 65535], got {self.rosbridge_port}")
+        ranges = {"control_period": (1e-4, 1.0), "visualizer_publish_period": (1e-3, 10.0),
+                  "connect_timeout": (1e-3, 600.0), "enable_timeout": (1e-3, 600.0), "home_timeout": (1e-3, 600.0),
+                  "stale_after": (self.control_period, 10.0), "stale_stop_after": (self.control_period, 60.0),
+                  "stale_stop_fraction": (1e-3, 1.0), "max_clock_lead": (1e-3, 60.0)}
+        for name, (low, high) in ranges.items():
+            _check_range(f"HardwareConfig.{name}", getattr(self, name), low, high, "s" if "fraction" not in name else "")
+        if self.camera.enabled:
+            _check_range("HardwareConfig.camera.period", self.camera.period, 1e-3, 10.0, "s")
+            _check_range("HardwareConfig.camera.fov_y", self.camera.fov_y, 1e-3, np.pi - 1e-3, "rad")
+            for name in ("width", "height"):
+                value = getattr(self.camera, name)
+                if not (isinstance(value, int) and 1 <= value <= 16384):
+                    raise ValueError(f"HardwareConfig.camera.{name} must be an integer in [1, 16384] px, got {value!r}")
         self.psm_mount.transform("HardwareConfig.psm_mount")
         self.ecm_mount.transform("HardwareConfig.ecm_mount")
         return self
+
+
+def _check_range(field_name: str, value, low: float, high: float, unit: str) -> None:
+    """ValueError unless ``value`` is a finite number in [low, high] (bool is not a number)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+        raise ValueError(f"{field_name} must be a finite number in [{low:g}, {high:g}]{' ' + unit if unit else ''}, "
+                         f"got {value!r}")
 
 
 def load_hardware_config(path=None, *, data: str | None = None) -> HardwareConfig:
@@ -127,48 +161,60 @@ def default_max_step(kind_name: str) -> np.ndarray:
     return 0.2 * np.asarray(kinematics.ECM_MODEL.pid_tracking_error_tolerance, dtype=float)
 
 
-class _ClockMap:
-    """Maps dVRK timestamps onto this host's monotonic clock: offset = min(received_at - ts), the
-    usual minimum-delay estimate, so a sample's host time is ts + offset."""
+#: What `ArmHardwareInterface` counts (in its Context): every refusal, correction and send.
+COUNTS = ("sent", "held_not_ready", "held_stale", "held_nonfinite", "held_unsafe_goal", "held_stopped",
+          "position_clipped_to_limits", "position_step_capped", "jaw_clipped_to_limits", "jaw_step_capped",
+          "jaw_held", "send_failed", "stopped_stale", "ticks_ready")
+# Bookkeeping slots before the counts: the dVRK clock offset, the sequence and host arrival time of the
+# measurements in the state, the current stale streak (ticks) and whether the arm was stopped (1) for
+# sustained staleness.
+_OFFSET, _SEQUENCE, _RECEIVED, _JAW_SEQUENCE, _JAW_RECEIVED, _STREAK, _STOPPED = range(7)
+_FIRST_COUNT = 7
 
-    def __init__(self):
-        self.offset = None
 
-    def host_time(self, sample) -> float:
-        if sample.timestamp <= 0.0:
-            return sample.received_at
-        offset = sample.received_at - sample.timestamp
-        if self.offset is None or offset < self.offset:
-            self.offset = offset
-        return sample.timestamp + self.offset
+def _host_time(book, sample) -> float:
+    """The sample's time on this host's monotonic clock: dVRK timestamp + offset, with the offset the
+    usual minimum-delay estimate min(received_at - timestamp) kept in ``book``."""
+    offset = sample.received_at - sample.timestamp
+    if np.isnan(book[_OFFSET]) or offset < book[_OFFSET]:
+        book[_OFFSET] = offset
+    return sample.timestamp + book[_OFFSET]
 
 
 class ArmHardwareInterface(LeafSystem):
-    """One arm: sends ``servo_jp`` (and ``jaw/servo_jp``) at the control rate and outputs the latest
-    measurements as discrete state sampled at the same rate.
+    """One arm: each control period reads the latest measurement into discrete state, then sends
+    ``servo_jp`` (and ``jaw/servo_jp``) computed from that verified measurement.
 
     Inputs: ``position_command`` (n), ``jaw_command`` (1, PSM). Outputs: ``position_measured`` (n),
     ``jaw_measured`` (1, PSM), ``measurement_time`` (1, context clock), ``arm_fault`` (1).
     With ``arm=None`` (arm not configured) the measured outputs are NaN and nothing is sent.
+
+    Only a valid measurement (``Valid`` true, timestamp > 0, accepted by the client's checks) updates the
+    state, and the step cap is taken from it. Staleness that lasts ``stale_stop_after`` s, or covers more
+    than ``stale_stop_fraction`` of the ticks once a second of them has passed, stops the arm: hold, then
+    disable, ``arm_fault`` stays 1 and `stop_reason` says why. The counters, the clock offset and the stop
+    live in the Context (`counts`).
     """
 
     def __init__(self, arm: CrtkArm | None, kind_name: str, control_period: float, stale_after: float,
-                 max_step=None):
+                 max_step=None, stale_stop_after: float = float("inf"), stale_stop_fraction: float = 1.0):
         super().__init__()
         self._arm = arm
         self._dof = 6 if kind_name == "PSM" else 4
         self._has_jaw = kind_name == "PSM"
+        self._period = control_period
         self._stale_after = stale_after
+        self._stale_stop_ticks = stale_stop_after / control_period
+        self._stale_stop_fraction = stale_stop_fraction
         model = kinematics.PSM_MODEL if self._has_jaw else kinematics.ECM_MODEL
         self._lower, self._upper = np.asarray(model.lower), np.asarray(model.upper)
         self._jaw_limits = kinematics.PSM_JAW_LIMITS
         self._max_step = np.asarray(max_step if max_step else default_max_step(kind_name), dtype=float)
-        self._clock = _ClockMap()
-        self._last_sequence = -1
-        self.interventions = Counter()
-        self.sent = 0
         n_state = self._dof + (1 if self._has_jaw else 0) + 2
         self._state_index = self.DeclareDiscreteState(np.full(n_state, np.nan))
+        book = np.zeros(_FIRST_COUNT + len(COUNTS))
+        book[[_OFFSET, _SEQUENCE, _RECEIVED, _JAW_SEQUENCE, _JAW_RECEIVED]] = np.nan, -1, -np.inf, -1, -np.inf
+        self._book_index = self.DeclareDiscreteState(book)
         self._command = self.DeclareVectorInputPort("position_command", self._dof)
         self._jaw_command = self.DeclareVectorInputPort("jaw_command", 1) if self._has_jaw else None
         self.DeclareVectorOutputPort("position_measured", self._dof, self._output_slice(0, self._dof),
@@ -183,9 +229,8 @@ class ArmHardwareInterface(LeafSystem):
                                      prerequisites_of_calc={self.xd_ticket()})
         self._time_index, self._fault_index = offset, offset + 1
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        self.DeclarePeriodicDiscreteUpdateEvent(control_period, 0.0, self._sample)
-        if arm is not None:
-            self.DeclarePeriodicPublishEvent(control_period, 0.0, self._send)
+        self.DeclarePeriodicDiscreteUpdateEvent(control_period, 0.0, self._update)
+        self.last_counts = {}  # the counts of the latest update, for callers without a Context
 
     @property
     def arm(self) -> CrtkArm | None:
@@ -196,92 +241,163 @@ class ArmHardwareInterface(LeafSystem):
             output.SetFromVector(context.get_discrete_state(self._state_index).value()[start:start + size])
         return calc
 
+    def counts(self, context) -> dict:
+        """This arm's counters in ``context`` (this system's context) by name (`COUNTS`), non-zero only."""
+        book = context.get_discrete_state(self._book_index).value()
+        return {name: int(book[_FIRST_COUNT + i]) for i, name in enumerate(COUNTS) if book[_FIRST_COUNT + i]}
+
+    def stopped(self, context) -> bool:
+        return bool(context.get_discrete_state(self._book_index).value()[_STOPPED])
+
+    def stop_reason(self, context) -> str:
+        """Why the arm was stopped, with the counts ('' if it was not)."""
+        if not self.stopped(context):
+            return ""
+        counts = self.counts(context)
+        client = self._arm.transport.counters() if self._arm is not None else {}
+        return (f"{self._arm.name}: measurements stale (older than {self._stale_after} s) for too long "
+                f"({counts.get('held_stale', 0)} of {counts.get('ticks_ready', 0)} ready ticks stale); held and "
+                f"disabled. Client: rejected {client.get('rejected', {})}, last reject {client.get('last_reject', '')!r}")
+
+    @staticmethod
+    def _count(book, name: str, amount: int = 1) -> None:
+        book[_FIRST_COUNT + COUNTS.index(name)] += amount
+
     # -- measurements
 
-    def _read(self, context, state_vector, *, initial: bool) -> None:
-        values = state_vector.get_mutable_value()
+    def _read(self, context, values, book, *, initial: bool) -> None:
         if self._arm is None:
             values[:] = np.nan
             values[self._time_index] = context.get_time()  # nothing to be stale
             values[self._fault_index] = 0.0
             return
         sample = self._arm.transport.latest("measured_js")
-        if sample is None:
+        if sample is None or (initial and sample.timestamp <= 0.0):
             if initial:
-                raise RuntimeError(f"no measurement from {self._arm.name} yet; call start_hardware(station) "
+                raise RuntimeError(f"no valid measurement from {self._arm.name} yet; call start_hardware(station) "
                                    "before simulating")
             return
-        if sample.sequence != self._last_sequence:
-            self._last_sequence = sample.sequence
-            age = time.monotonic() - self._clock.host_time(sample)
+        # One read per tick: the command below is capped from exactly this measurement.
+        if sample.timestamp > 0.0 and sample.sequence != book[_SEQUENCE]:
+            book[_SEQUENCE], book[_RECEIVED] = sample.sequence, sample.received_at
+            age = time.monotonic() - _host_time(book, sample)
             values[:self._dof] = sample.value.position
             values[self._time_index] = context.get_time() - max(age, 0.0)
         if self._has_jaw:
             jaw = self._arm.transport.latest("jaw/measured_js")
-            if jaw is not None:
+            if jaw is not None and jaw.timestamp > 0.0 and jaw.sequence != book[_JAW_SEQUENCE]:
+                book[_JAW_SEQUENCE], book[_JAW_RECEIVED] = jaw.sequence, jaw.received_at
                 values[self._dof] = jaw.value.position[0]
-        state, _ = self._arm.operating_state()
         # A FAULT, or an arm no longer enabled and homed after start-up, is a fault for the diagram.
-        ok = state is not None and state.state == "ENABLED" and state.is_homed
-        values[self._fault_index] = 0.0 if ok else 1.0
+        values[self._fault_index] = 0.0 if self._ready() and not book[_STOPPED] else 1.0
+
+    def _ready(self) -> bool:
+        state, _ = self._arm.operating_state()
+        return state is not None and state.valid and state.state == "ENABLED" and state.is_homed
 
     def _initialize(self, context, discrete_state):
-        self._read(context, discrete_state.get_mutable_vector(self._state_index), initial=True)
+        book = discrete_state.get_mutable_vector(self._book_index).get_mutable_value()
+        self._read(context, discrete_state.get_mutable_vector(self._state_index).get_mutable_value(), book,
+                   initial=True)
         return EventStatus.Succeeded()
 
     def refresh(self, context) -> None:
         """Re-read the latest measurement into this system's state in ``context`` (reset time)."""
-        self._last_sequence = -1
-        self._read(context, context.get_mutable_discrete_state(self._state_index), initial=True)
+        book = context.get_mutable_discrete_state(self._book_index).get_mutable_value()
+        book[[_SEQUENCE, _JAW_SEQUENCE]] = -1
+        self._read(context, context.get_mutable_discrete_state(self._state_index).get_mutable_value(), book,
+                   initial=True)
 
-    def _sample(self, context, discrete_state):
-        vector = discrete_state.get_mutable_vector(self._state_index)
-        vector.SetFromVector(context.get_discrete_state(self._state_index).value())
-        self._read(context, vector, initial=False)
+    def _update(self, context, discrete_state):
+        values = discrete_state.get_mutable_vector(self._state_index).get_mutable_value()
+        book = discrete_state.get_mutable_vector(self._book_index).get_mutable_value()
+        values[:] = context.get_discrete_state(self._state_index).value()
+        book[:] = context.get_discrete_state(self._book_index).value()
+        self._read(context, values, book, initial=False)
+        if self._arm is not None:
+            self._send(context, values, book)
+            values[self._fault_index] = 0.0 if self._ready() and not book[_STOPPED] else 1.0
+            self.last_counts = {name: int(book[_FIRST_COUNT + i]) for i, name in enumerate(COUNTS)
+                                if book[_FIRST_COUNT + i]}
+        return EventStatus.Succeeded()
 
     # -- commands
 
-    def _capped(self, goal, measured, max_step, lower, upper, what: str) -> np.ndarray:
+    def _capped(self, book, goal, measured, max_step, lower, upper, what: str) -> np.ndarray:
         clipped = np.clip(goal, lower, upper)
         if np.any(clipped != goal):
-            self.interventions[f"{what}_clipped_to_limits"] += 1
+            self._count(book, f"{what}_clipped_to_limits")
         step = np.clip(clipped - measured, -max_step, max_step)
         if np.any(measured + step != clipped):
-            self.interventions[f"{what}_step_capped"] += 1
+            self._count(book, f"{what}_step_capped")
         return measured + step
 
-    def _send(self, context):
+    @staticmethod
+    def _safe(goal, measured, max_step, lower, upper) -> bool:
+        """The last check before a goal leaves: within the limits and within the cap of the measurement."""
+        return bool(np.all(goal >= lower) and np.all(goal <= upper)
+                    and np.all(np.abs(goal - measured) <= max_step * (1.0 + 1e-9)))
+
+    def _stale(self, book) -> None:
+        self._count(book, "held_stale")
+        book[_STREAK] += 1
+        ticks = book[_FIRST_COUNT + COUNTS.index("ticks_ready")]
+        stale = book[_FIRST_COUNT + COUNTS.index("held_stale")]
+        if book[_STREAK] >= self._stale_stop_ticks or (
+                ticks * self._period >= 1.0 and stale > self._stale_stop_fraction * ticks):
+            book[_STOPPED] = 1.0
+            self._count(book, "stopped_stale")
+            try:  # hold where it is, then disable, as the dVRK expects before anything else happens
+                self._arm.hold()
+                self._arm.state_command("disable")
+            except (OSError, ConnectionError):
+                self._count(book, "send_failed")
+
+    def _send(self, context, values, book) -> None:
         arm = self._arm
-        command = self._command.Eval(context)
-        state, _ = arm.operating_state()
-        if state is None or state.state != "ENABLED" or not state.is_homed:
-            self.interventions["held_not_ready"] += 1
-            return EventStatus.DidNothing()
-        if arm.last_receive_age() > self._stale_after:
-            self.interventions["held_stale"] += 1
-            return EventStatus.DidNothing()
-        measured, _ = arm.measured_jp()
+        if book[_STOPPED]:
+            self._count(book, "held_stopped")
+            return
+        if not self._ready():
+            self._count(book, "held_not_ready")
+            return
+        self._count(book, "ticks_ready")
+        measured = values[:self._dof].copy()
+        if time.monotonic() - book[_RECEIVED] > self._stale_after or not np.all(np.isfinite(measured)):
+            self._stale(book)
+            return
+        book[_STREAK] = 0
+        command = np.asarray(self._command.Eval(context), dtype=float)
         if not np.all(np.isfinite(command)):
-            self.interventions["held_nonfinite"] += 1
-            return EventStatus.DidNothing()
-        goal = self._capped(np.asarray(command), measured, self._max_step[:self._dof], self._lower, self._upper,
-                            "position")
+            self._count(book, "held_nonfinite")
+            return
+        max_step = self._max_step[:self._dof]
+        goal = self._capped(book, command, measured, max_step, self._lower, self._upper, "position")
+        if not self._safe(goal, measured, max_step, self._lower, self._upper):
+            self._count(book, "held_unsafe_goal")  # e.g. a measurement in the margin beyond a limit
+            return
         try:
             arm.servo_jp(goal)
-            self.sent += 1
+            self._count(book, "sent")
             if self._has_jaw:
-                jaw_command = self._jaw_command.Eval(context)
-                jaw_measured, _ = arm.jaw.measured_jp()
-                if np.all(np.isfinite(jaw_command)) and jaw_measured is not None:
-                    arm.jaw.servo_jp(self._capped(np.asarray(jaw_command), jaw_measured, self._max_step[self._dof:],
-                                                  *self._jaw_limits, "jaw"))
-                else:
-                    self.interventions["jaw_held"] += 1
+                self._send_jaw(context, values, book)
         except (OSError, ConnectionError) as error:
-            self.interventions["send_failed"] += 1
+            self._count(book, "send_failed")
             self.last_send_error = str(error)
-            return EventStatus.DidNothing()
-        return EventStatus.Succeeded()
+
+    def _send_jaw(self, context, values, book) -> None:
+        jaw_command = np.asarray(self._jaw_command.Eval(context), dtype=float)
+        jaw_measured = values[self._dof:self._dof + 1].copy()
+        if not (np.all(np.isfinite(jaw_command)) and np.all(np.isfinite(jaw_measured))
+                and time.monotonic() - book[_JAW_RECEIVED] <= self._stale_after):
+            self._count(book, "jaw_held")
+            return
+        jaw_step = self._max_step[self._dof:]
+        goal = self._capped(book, jaw_command, jaw_measured, jaw_step, *self._jaw_limits, "jaw")
+        if not self._safe(goal, jaw_measured, jaw_step, *self._jaw_limits):
+            self._count(book, "jaw_held")
+            return
+        self._arm.jaw.servo_jp(goal)
 
 
 class _IgnoredInput(LeafSystem):
@@ -329,9 +445,12 @@ def parse_address(text: str, field_name: str = "streamer_address"):
         return None
     host, _, port = text.rpartition(":")
     try:
-        return host, int(port)
+        number = int(port)
     except ValueError:
-        raise ValueError(f"{field_name}: expected HOST:PORT, got {text!r}") from None
+        number = -1
+    if not host or not 1 <= number <= 65535:
+        raise ValueError(f"{field_name}: expected HOST:PORT with a port in [1, 65535], got {text!r}")
+    return host, number
 
 
 def connect_arm(config: HardwareConfig, arm: ArmConnection, field_name: str = "streamer_address",
@@ -344,7 +463,8 @@ def connect_arm(config: HardwareConfig, arm: ArmConnection, field_name: str = "s
                                        port=config.rosbridge_port, connect_timeout=config.connect_timeout)
     else:
         transport = SocketStreamerTransport(read_commands(kind), port=arm.port, bind_address=config.bind_address,
-                                            streamer_address=parse_address(arm.streamer_address, field_name))
+                                            streamer_address=parse_address(arm.streamer_address, field_name),
+                                            max_clock_lead=config.max_clock_lead)
     if wrap_transport is not None:
         transport = wrap_transport(transport)
     return CrtkArm(transport, arm.name)
@@ -369,7 +489,8 @@ class HardwareStation(Diagram):
                     arm.transport.set_background(False)  # read in the station's events (module docstring)
                 self.arms[label] = arm
             interface = builder.AddNamedSystem(f"{label}_hardware", ArmHardwareInterface(
-                arm, label.upper(), config.control_period, config.stale_after, connection.max_step))
+                arm, label.upper(), config.control_period, config.stale_after, connection.max_step,
+                config.stale_stop_after, config.stale_stop_fraction))
             interfaces[label] = interface
         psm, ecm = interfaces["psm"], interfaces["ecm"]
         builder.ExportInput(psm.GetInputPort("position_command"), "psm_position_command")
@@ -473,7 +594,18 @@ class HardwareStation(Diagram):
 
     @property
     def interventions(self) -> dict:
-        return {label: dict(interface.interventions) for label, interface in self.interfaces.items()}
+        """Each arm's counts after its latest update (`interventions_in` reads them from a Context)."""
+        return {label: dict(interface.last_counts) for label, interface in self.interfaces.items()}
+
+    def interventions_in(self, context) -> dict:
+        """Each arm's counts in ``context`` (the station's or a root context containing it)."""
+        return {label: interface.counts(self._subcontext(interface, context))
+                for label, interface in self.interfaces.items()}
+
+    def stop_reason(self, context) -> str:
+        """Why an arm was stopped for sustained staleness ('' if none was), with the counts."""
+        return "; ".join(filter(None, (interface.stop_reason(self._subcontext(interface, context))
+                                       for interface in self.interfaces.values())))
 
     def close(self) -> None:
         for arm in self.arms.values():
@@ -497,8 +629,11 @@ def start_hardware(station: HardwareStation, *, home: bool = True) -> None:
     config = station.config
     for label, arm in station.arms.items():
         where = f"{arm.name} (client {getattr(arm.transport, 'bind_address', '?')}:{getattr(arm.transport, 'port', '?')})"
-        if not arm.transport.wait_until(lambda: arm.operating_state()[0] is not None
-                                        and arm.transport.latest("measured_js") is not None, config.connect_timeout):
+        def streaming():
+            sample = arm.transport.latest("measured_js")
+            return arm.operating_state()[0] is not None and sample is not None and sample.timestamp > 0.0
+
+        if not arm.transport.wait_until(streaming, config.connect_timeout):
             raise TimeoutError(f"{where}: no data from the dVRK within {config.connect_timeout} s; is the streamer "
                                f"running and sending to this port?")
         state, _ = arm.operating_state()

@@ -124,18 +124,20 @@ def _fix_unused_inputs(builder, station, skip=()):
 def _closed_loop(extra_args, duration=0.6):
     arm = CrtkArm.socket_streamer("PSM1", port=0)
     sent, used = [], {}
-    send, measured_jp = arm.transport.send, arm.measured_jp
+    send, latest = arm.transport.send, arm.transport.latest
 
-    def recording_measured_jp():  # the measurement the station bases its next command on
-        used["q"] = measured_jp()[0]
-        return used["q"], 0.0
+    def recording_latest(name):  # the station reads one measurement a tick and bases its command on it
+        sample = latest(name)
+        if name == "measured_js" and sample is not None and sample.timestamp > 0.0:
+            used["q"] = sample.value.position.copy()
+        return sample
 
     def recording_send(command, payload):  # what actually leaves the client
         if command == "servo_jp":
             sent.append((np.array(payload["Goal"]), used["q"]))
         send(command, payload)
 
-    arm.measured_jp = recording_measured_jp
+    arm.transport.latest = recording_latest
     arm.transport.send = recording_send
     fake = FakeDvrkProcess("PSM1", arm.transport.port, extra_args=["--initial", *kinematics.PSM_HOME, *extra_args])
     station = make_hardware_station(_psm_only(), arms={"psm": arm})
