@@ -133,7 +133,6 @@ class PsmGraspOptions:
 
     def validate(self, where: str = "psm_grasp") -> "PsmGraspOptions":
         _positive_ints(self, where, ("gauze_count", "attempts", "max_steps", "jaw_steps"))
-        _positive_floats(self, where, ("success_threshold", "grasp_distance", "step_bound", "control_period"))
         if self.gauze_source not in GAUZE_SOURCES:
             raise ValueError(f"{where}.gauze_source: expected one of {GAUZE_SOURCES}, got {self.gauze_source!r}")
         low, high = kinematics.PSM_JAW_LIMITS
@@ -144,13 +143,21 @@ class PsmGraspOptions:
         if not self.jaw_closed < self.jaw_open:
             raise ValueError(f"{where}.jaw_closed ({self.jaw_closed}) must be below jaw_open ({self.jaw_open})")
         area = np.asarray(self.gauze_area, float)
-        if area.shape != (4,) or not np.all(np.isfinite(area)) or area[0] > area[1] or area[2] > area[3]:
-            raise ValueError(f"{where}.gauze_area: expected [x_min, x_max, y_min, y_max] (m), got {self.gauze_area!r}")
-        if len(self.start_tip_xyz) != 3 or not np.all(np.isfinite(self.start_tip_xyz)):
-            raise ValueError(f"{where}.start_tip_xyz: expected 3 finite numbers (m), got {self.start_tip_xyz!r}")
-        for name in ("start_noise", "goal_height"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{where}.{name}: expected a length >= 0 (m), got {getattr(self, name)!r}")
+        if area.shape != (4,) or not np.all(np.abs(area) <= _WORKSPACE) or area[0] > area[1] or area[2] > area[3]:
+            raise ValueError(f"{where}.gauze_area: expected [x_min, x_max, y_min, y_max] (m, world, each within "
+                             f"+-{_WORKSPACE} m), got {self.gauze_area!r}")
+        tip = np.asarray(self.start_tip_xyz, float)
+        if tip.shape != (3,) or not np.all(np.abs(tip) <= _WORKSPACE):
+            raise ValueError(f"{where}.start_tip_xyz: expected 3 numbers (m, world, each within +-{_WORKSPACE} m), "
+                             f"got {self.start_tip_xyz!r}")
+        _in_range(self, where, "gauze_z", -_WORKSPACE, _WORKSPACE, "m (world height of the gauze centre)")
+        _in_range(self, where, "start_noise", 0.0, 0.05, "m")
+        _in_range(self, where, "goal_height", 0.0, 0.1, "m")
+        _in_range(self, where, "tool_yaw", -math.pi, math.pi, "rad")
+        _in_range(self, where, "success_threshold", 1e-4, 0.05, "m")
+        _in_range(self, where, "grasp_distance", 1e-4, 0.05, "m")
+        _in_range(self, where, "step_bound", 1e-5, 0.01, "m per step")
+        _in_range(self, where, "control_period", 1e-3, 1.0, "s")
         self.detector.detector(f"{where}.detector")
         return self
 
@@ -181,7 +188,6 @@ class EcmLocalizeOptions:
 
     def validate(self, where: str = "ecm_localize"):
         _positive_ints(self, where, ("trials", "max_steps"))
-        _positive_floats(self, where, ("success_threshold", "step_bound", "control_period"))
         _check_ecm_common(self, where)
         return self
 
@@ -203,7 +209,6 @@ class EcmTrackToolOptions:
 
     def validate(self, where: str = "ecm_track"):
         _positive_ints(self, where, ("runs", "steps"))
-        _positive_floats(self, where, ("success_threshold", "step_bound", "control_period"))
         _check_ecm_common(self, where)
         return self
 
@@ -220,8 +225,7 @@ class PolicyOptions:
             raise ValueError(f"{where}.kind: expected one of {POLICIES}, got {self.kind!r}")
         if self.kind == "sf-gpi" and not self.checkpoint:
             raise ValueError(f"{where}.checkpoint: the sf-gpi policy needs a checkpoint path")
-        if not self.gain > 0:
-            raise ValueError(f"{where}.gain: expected a positive number, got {self.gain!r}")
+        _in_range(self, where, "gain", 1e-3, 10.0, "(fraction of the error corrected per step)")
         return self
 
 
@@ -248,23 +252,30 @@ class RealConfig:
         self.psm_grasp.validate()
         self.ecm_localize.validate()
         self.ecm_track.validate()
-        if not self.realtime_rate > 0:
-            raise ValueError(f"realtime_rate: expected a positive rate (1.0 = real time), got {self.realtime_rate!r}")
+        _in_range(self, "RealConfig", "realtime_rate", 0.01, 10.0, "(1.0 = real time)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**32:
+            raise ValueError(f"seed: expected an integer in [0, 2**32), got {self.seed!r}")
         return self
+
+
+# Largest coordinate (m) a world position in the lab may have; far beyond any dVRK's reach.
+_WORKSPACE = 2.0
+# Most trials, attempts or steps a protocol may ask for (a typo guard: the paper's largest is 800 steps).
+_MAX_COUNT = 100000
 
 
 def _positive_ints(options, where, names):
     for name in names:
         value = getattr(options, name)
-        if not (isinstance(value, int) and value >= 1):
-            raise ValueError(f"{where}.{name}: expected an integer >= 1, got {value!r}")
+        if not (isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= _MAX_COUNT):
+            raise ValueError(f"{where}.{name}: expected an integer in [1, {_MAX_COUNT}], got {value!r}")
 
 
-def _positive_floats(options, where, names):
-    for name in names:
-        value = getattr(options, name)
-        if not (np.isfinite(value) and value > 0):
-            raise ValueError(f"{where}.{name}: expected a positive number, got {value!r}")
+def _in_range(options, where, name, low, high, unit):
+    """ValueError unless ``options.<name>`` is a finite number in [low, high] (NaN and inf fail)."""
+    value = getattr(options, name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+        raise ValueError(f"{where}.{name}: expected a finite number in [{low:g}, {high:g}] {unit}, got {value!r}")
 
 
 def _check_ecm_common(options, where):
@@ -272,8 +283,10 @@ def _check_ecm_common(options, where):
     lower, upper = kinematics.ECM_LIMITS
     if q.shape != (4,) or not np.all(np.isfinite(q)) or np.any(q < lower) or np.any(q > upper):
         raise ValueError(f"{where}.start_ecm_q: expected 4 joints within the ECM limits, got {options.start_ecm_q!r}")
-    if not options.start_offset >= 0:
-        raise ValueError(f"{where}.start_offset: expected an angle >= 0 (rad), got {options.start_offset!r}")
+    _in_range(options, where, "start_offset", 0.0, 0.5, "rad")
+    _in_range(options, where, "success_threshold", 1.0, 1000.0, "px")
+    _in_range(options, where, "step_bound", 1e-4, 0.2, "rad per step")
+    _in_range(options, where, "control_period", 1e-3, 1.0, "s")
     if options.image_jacobian and (len(options.image_jacobian) != 4 or not np.all(np.isfinite(options.image_jacobian))
                                    or abs(np.linalg.det(np.reshape(options.image_jacobian, (2, 2)))) < 1e-9):
         raise ValueError(f"{where}.image_jacobian: expected empty or 4 numbers of an invertible 2x2, "
@@ -710,6 +723,12 @@ class RunStopped(Exception):
         self.status = status
 
 
+def station_counts(task) -> dict:
+    """The hardware station's counts per arm in the task's Context ({} on a simulated station)."""
+    counts = getattr(task.station, "interventions_in", None)
+    return {} if counts is None else counts(task.context)
+
+
 class _Monitor:
     """Logs what changed since the last look: safety interventions (with the filter's details), the
     station's refusals, operating states; reports an arm fault."""
@@ -734,14 +753,15 @@ class _Monitor:
             entries = safety.intervention_log(task.context)
             if entries:
                 self._filter_seen[name] = max(self._filter_seen[name], entries[-1].time)
-        for label, counts in getattr(task.station, "interventions", {}).items():
+        for label, counts in station_counts(task).items():
             for kind, count in counts.items():
                 key = f"station_{label}/{kind}"
-                new = count - self._station_counts.get(key, 0)
-                if new > 0:
+                seen = self._station_counts.get(key, 0)
+                new = count - seen if count >= seen else count  # the counts restart with each reset
+                self._station_counts[key] = count
+                if new > 0 and kind not in ("sent", "ticks_ready"):
                     self.log.write("intervention", source=f"station_{label}", kind=kind, count=new, **where)
-                    self._station_counts[key] = count
-                    self.interventions[key] = count
+                    self.interventions[key] = self.interventions.get(key, 0) + new
         for label, arm in getattr(task.station, "arms", {}).items():
             state, stamp = arm.operating_state()
             summary = None if state is None else {"state": state.state, "is_homed": state.is_homed,
@@ -845,12 +865,15 @@ class RealRun:
         for label, arm in self.arms.items():
             state, _ = arm.operating_state()
             details[arm.name] = None if state is None else state.state
-        self.log.write("fault", arms=details, what="an arm reported a fault; the station holds every command "
-                       "(no servo goal is sent while an arm is not ENABLED and homed) and the run stops",
-                       station_interventions=getattr(self.task.station, "interventions", {}),
+        stale = self.task.station.stop_reason(self.task.context) if hasattr(self.task.station, "stop_reason") else ""
+        what = stale or ("an arm reported a fault; the station holds every command (no servo goal is sent while "
+                         "an arm is not ENABLED and homed) and the run stops")
+        self.log.write("stale" if stale else "fault", arms=details, what=what,
+                       station_interventions=station_counts(self.task),
                        safety=[{f.get_name(): f.intervention_counts(self.task.context)} for f in self.monitor.filters],
                        **labels, **self._arm_state())
-        self._hold_all("arm fault")
+        if stale:
+            raise RunStopped("stale", f"stopped, the measurement stream is stale: {stale}")
         raise RunStopped("fault", f"arm fault: {details}")
 
     def _act(self, agent, observation, labels):
@@ -966,7 +989,8 @@ class RealRun:
             self.log.write("grasp", opened=opened, closed=closed, jaw=task.jaw(), **labels)
             outcome.update(jaw_opened=opened, jaw_closed=closed)
         outcome["distance"] = task.gauze_distance()
-        outcome["success"] = bool(triggered and outcome["distance"] < o.success_threshold)
+        # A grasp counts only if the jaw really closed on the gauze.
+        outcome["success"] = bool(triggered and outcome.get("jaw_closed") and outcome["distance"] < o.success_threshold)
         if triggered and o.release_after_grasp:
             self._move_jaw(o.jaw_open, "release", labels)
         return outcome
@@ -1033,7 +1057,8 @@ class RealRun:
 
     def run(self) -> dict:
         """Build, start the hardware, run the protocol; returns the summary (also in summary.json).
-        summary['status']: 'completed', 'fault', 'stopped' (operator), 'interrupted' (Ctrl-C) or 'error'."""
+        summary['status']: 'completed', 'fault', 'stale' (the measurements stopped coming: the station held and
+        disabled the arm), 'stopped' (operator), 'interrupted' (Ctrl-C) or 'error'."""
         status, message = "completed", ""
         try:
             task = self._build()
@@ -1052,26 +1077,23 @@ class RealRun:
                 self._ecm_protocol(rng, agent)
         except KeyboardInterrupt:
             status, message = "interrupted", "Ctrl-C: every arm told to hold"
-            self._hold_all("interrupted (Ctrl-C)")
         except RunStopped as stop:
             status, message = stop.status, str(stop)
-            if stop.status != "fault":
-                self._hold_all(stop.status)
         except Exception as error:
             faulted = {arm.name: arm.operating_state()[0].state for arm in self.arms.values() if arm.is_fault()}
             if faulted:  # e.g. a reset move that timed out because the arm faulted on the way
                 status, message = "fault", f"arm fault during {type(error).__name__}: {error}"
                 self.log.write("fault", arms=faulted, what=message)
-                self._hold_all("arm fault")
             else:  # log it, stop the arms, then let the caller see it
                 status, message = "error", f"{type(error).__name__}: {error}"
                 self.log.write("error", what=message)
-                self._hold_all("error")
                 self._finish(status, message)
                 raise
         return self._finish(status, message)
 
     def _finish(self, status: str, message: str) -> dict:
+        """Hold every arm (whatever the status: a completed run ends still too), then log and summarise."""
+        self._hold_all(f"run end: {status}")
         summary = {"task": self.task_name, "status": status, "message": message, "run_dir": str(self.run_dir),
                    "seed": self.config.seed, "policy": self.config.policy.kind, "figures": []}
         try:
@@ -1081,7 +1103,7 @@ class RealRun:
             summary["plot_error"] = f"{type(error).__name__}: {error}"
         if self.task is not None:
             summary["interventions"] = dict(self.monitor.interventions)
-            summary["station_interventions"] = getattr(self.task.station, "interventions", {})
+            summary["station_interventions"] = station_counts(self.task)
         self.log.write("run_end", **summary)
         write_text_atomic(self.run_dir / "summary.json", json.dumps(_plain(summary), allow_nan=False, indent=1))
         self.close()

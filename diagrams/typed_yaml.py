@@ -77,6 +77,11 @@ def typed_value(hint, value, path: str):
     return value
 
 
+def yaml_error_place(error) -> str:
+    """', line L, column C' of a PyYAML error (1-based), or '' when it carries no position."""
+    mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
+    return "" if mark is None else f", line {mark.line + 1}, column {mark.column + 1}"
+
 
 def load_typed_yaml(schema, path=None, *, data: str | None = None, base=None):
     """An instance of the dataclass `schema` from a YAML file (or YAML text), over `base` when given; unknown
@@ -88,10 +93,13 @@ def load_typed_yaml(schema, path=None, *, data: str | None = None, base=None):
         text = pathlib.Path(path).read_text(encoding="utf-8") if data is None else data
     except OSError as error:
         raise ValueError(f"config {where}: cannot read it: {error}") from None
+    except UnicodeDecodeError as error:
+        raise ValueError(f"config {where}: not UTF-8 text (byte {error.start}: {error.reason})") from None
     try:
         parsed = yaml.safe_load(text)
     except yaml.YAMLError as error:
-        raise ValueError(f"config {where}: not valid YAML: {error}") from None
+        raise ValueError(f"config {where}{yaml_error_place(error)}: not valid YAML: "
+                         f"{getattr(error, 'problem', None) or error}") from None
     try:
         return from_plain(schema, parsed, "", base)
     except ValueError as error:

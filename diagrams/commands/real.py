@@ -7,7 +7,8 @@ The YAML file is a `diagrams.real_tasks.RealConfig` (see docs/lab.example.yaml):
 camera, registration), the policy and the task options. The run enables and homes the arms, runs the task at
 real time, prompts the operator on the terminal (type q to stop at a prompt), and writes ``log.jsonl``,
 ``summary.json`` and the figures into a run folder. Ctrl-C tells every arm to hold and ends the run.
-Exit status: 0 completed, 1 arm fault, 2 bad configuration, 3 stopped by the operator, 130 Ctrl-C.
+Exit status: 0 completed, 1 arm fault, 2 bad configuration, 3 stopped by the operator, 4 error, 5 measurement
+stream stale (the arms were held and disabled), 130 Ctrl-C. Every run, whatever its status, ends with a hold.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import dataclasses
 import pathlib
 import sys
 
-EXIT_CODES = {"completed": 0, "fault": 1, "stopped": 3, "interrupted": 130, "error": 4}
+EXIT_CODES = {"completed": 0, "fault": 1, "stopped": 3, "interrupted": 130, "error": 4, "stale": 5}
 
 
 def register(parser):
