@@ -11,7 +11,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from sf_policy.adl import ADL_SETS, Representation, load_adl, make_transitions
+from sf_policy.adl import ACTIVITY_REWARDS, ADL_SETS, Representation, load_adl, make_transitions
 from sf_policy.checkpoint import package_version
 from sf_policy.pretrain import PretrainConfig, group_transitions, pretrain
 
@@ -48,11 +48,13 @@ class PretrainRequest:
     builtin_trials: int | None = None
     feature_dim: int = PretrainConfig.feature_dim
     counterfactual: int = 1  # replays of each transition with random actions (sf_policy.adl.transitions)
+    reward_families: tuple = ACTIVITY_REWARDS  # the rewards pretrained on (sf_policy.adl.rewards)
 
     def key(self) -> str:
         """Hash of the request and of the training recipe it runs with (network sizes, losses, package
         version), so a cache never serves a checkpoint trained by another recipe."""
-        recipe = {k: v for k, v in PretrainConfig().to_dict().items() if k not in ("steps", "seed", "progress")}
+        recipe = {k: v for k, v in PretrainConfig().to_dict().items()
+                  if k not in ("steps", "seed", "progress", "reward_families")}
         payload = json.dumps({"request": {f.name: getattr(self, f.name) for f in fields(self)}, "recipe": recipe,
                               "version": package_version()}, sort_keys=True, default=list)
         return hashlib.sha1(payload.encode()).hexdigest()[:12]
@@ -77,7 +79,8 @@ def module_transitions(request: PretrainRequest, spec=None, dataset=None):
     by_activity = {}
     for skill in skills:
         transitions = make_transitions(dataset.trials(skill), spec, representation, rng,
-                                       augment_copies=request.augment, counterfactual_copies=request.counterfactual)
+                                       augment_copies=request.augment, counterfactual_copies=request.counterfactual,
+                                       reward_families=request.reward_families)
         if len(transitions) == 0:
             raise ValueError(f"skills: activity {skill!r} of {request.adl} gives no transitions")
         by_activity[skill] = transitions
@@ -94,7 +97,8 @@ def pretrain_checkpoint(request: PretrainRequest, out_path, resume: bool = True,
     representation, modules, dataset = module_transitions(request, spec, dataset)
     if on_data is not None:
         on_data(modules)
-    config = PretrainConfig(steps=request.steps, seed=request.seed, feature_dim=request.feature_dim, **training)
+    config = PretrainConfig(steps=request.steps, seed=request.seed, feature_dim=request.feature_dim,
+                            reward_families=tuple(request.reward_families), **training)
     progress_bar = None
     if progress:
         from tqdm import tqdm
@@ -142,7 +146,7 @@ def make_env(task: str, mode: str = "kinematic", vision: str = "analytic", meshc
     from diagrams.envs import DvrkTaskEnv
 
     return DvrkTaskEnv(task=task, mode=mode, vision=None if task == "psm-reach" else vision, meshcat=meshcat,
-                       config=config)
+                       config=config, normalize=False)
 
 
 def make_sf_agent(checkpoint_path, task_spec, seed: int = 0, config=None):

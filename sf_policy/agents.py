@@ -9,9 +9,11 @@ weights w_Surg by recursive least squares on (φ(s, a), r) (eq. 9). Two regressi
 * 'joint' (eq. 9 read literally): one regression of r on the concatenation [φ_1, …, φ_K] ∈ R^{Kd};
   w_k is block k of the answer and Q_k = ψ_kᵀ w_k.
 
-Before any task data, w starts from the pretrained ADL weights w_k (joint: w_k / K, so the sum
-predicts the same reward) and the RLS prior is centred there: the first episode is already
-goal-directed (the jumpstart). Optional extras: softmax attention over modules trained on the
+The surgical reward is unknown (the paper's Challenge 2): by default w_Surg starts at zero under a weak
+Gaussian prior (`reward_prior='none'`), so the first decisions are uninformed and everything the agent
+knows of the task it regresses from the task's own (s, a, r). The labelled `known-reward` variant
+(`reward_prior='pretrained'`) starts instead from the weights of the pretrained `goal-distance` family,
+a reward equal to the surgical one, under a strong prior (joint: w_k / K, so the sum predicts it). Optional extras: softmax attention over modules trained on the
 episode returns (`composition='attention'` uses it to score actions), and TD fine-tuning of ψ on the
 task's replay buffer (SARSA target with the next executed action, φ frozen).
 """
@@ -29,6 +31,7 @@ from sf_policy.networks import ModuleBank
 from sf_policy.validation import finite_array
 
 REGRESSIONS = ("per-module", "joint")
+REWARD_PRIORS = ("none", "pretrained")
 
 
 class Agent:
@@ -51,9 +54,12 @@ class Agent:
 class SFGPIConfig:
     gpi: GPIConfig = field(default_factory=GPIConfig)
     regression: str = "per-module"
-    # RLS prior strength λ around the pretrained weights (P₀ = I/λ). 10, not 1: with λ = 1 a weakly pretrained
-    # PSM bank (2,000 steps) drifted and failed 3 of 20 episodes; λ = 10 failed none and left strong banks unchanged.
-    ridge: float = 10.0
+    # Where w_Surg starts: 'none' = zero (the surgical reward is unknown); 'pretrained' = the pretrained
+    # goal-distance weights (the known-reward variant; needs modules trained with that family).
+    reward_prior: str = "none"
+    # RLS prior strength λ around the starting weights (P₀ = I/λ): weak around zero. The known-reward variant
+    # uses 10 (a weakly pretrained bank drifted from its weights with 1; see docs/NOTES.md).
+    ridge: float = 1.0
     forgetting: float = 1.0  # RLS forgetting factor (1 = none)
     attention_learning_rate: float = 0.05
     finetune_psi: bool = False
@@ -71,6 +77,8 @@ class SFGPIConfig:
     def __post_init__(self):
         if self.regression not in REGRESSIONS:
             raise ValueError(f"SFGPIConfig.regression: expected one of {REGRESSIONS}, got {self.regression!r}")
+        if self.reward_prior not in REWARD_PRIORS:
+            raise ValueError(f"SFGPIConfig.reward_prior: expected one of {REWARD_PRIORS}, got {self.reward_prior!r}")
         if not self.ridge > 0:
             raise ValueError(f"SFGPIConfig.ridge: expected a positive number, got {self.ridge}")
         if not 0 < self.forgetting <= 1:
@@ -147,7 +155,7 @@ class SFGPIAgent(Agent):
         torch.set_num_threads(self.config.threads)
 
         k, d = self.bank.count, self.bank.shape.feature_dim
-        pretrained = self.bank.reward_weights.detach().numpy().astype(float)
+        pretrained = self._starting_weights()
         if self.config.regression == "per-module":
             self.rls = RecursiveLeastSquares(d, count=k, l2=self.config.ridge, forgetting=self.config.forgetting,
                                              prior=pretrained)
@@ -173,6 +181,17 @@ class SFGPIAgent(Agent):
     def weights(self) -> np.ndarray:
         """w_Surg as (K, d): row k weights module k's SF."""
         return self.rls.weights.reshape(self.bank.count, self.bank.shape.feature_dim).copy()
+
+    def _starting_weights(self) -> np.ndarray:
+        """(K, d) w_Surg before any task data (see the module docstring)."""
+        shape = self.bank.shape
+        if self.config.reward_prior == "none":
+            return np.zeros((self.bank.count, shape.feature_dim))
+        if "goal-distance" not in shape.rewards:
+            raise ValueError(f"SFGPIConfig.reward_prior 'pretrained': the modules were trained on the reward "
+                             f"families {shape.rewards}, not 'goal-distance'; pretrain them with the known-reward recipe")
+        family = shape.rewards.index("goal-distance")
+        return self.bank.reward_weights.detach()[:, family].numpy().astype(float)
 
     def _reset_episode(self) -> None:
         self.previous_action = None
@@ -299,3 +318,32 @@ class SFGPIAgent(Agent):
         _polyak(self._target_psi, self.bank.psi_net, self.config.tau)
         self.selector.refresh()
         return float(loss.detach())
+
+
+class GreedyZAgent(Agent):
+    """Control `greedy-z`: no network and no data. Samples the same candidates as SF-GPI and takes the one
+    whose step brings the newest Z frame closest to the origin (argmin ‖s + a‖ in Z, the goal of every paper
+    task). It shows what a one-step rule that already knows the goal achieves without any learning."""
+
+    def __init__(self, representation, task_spec, gpi: GPIConfig | None = None, seed: int = 0):
+        self.representation = representation
+        self.task_spec = task_spec
+        self.gpi = gpi or GPIConfig()
+        self.rng = np.random.default_rng(int(seed))
+        self.previous_action = None
+
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self.rng = np.random.default_rng(int(seed))
+        self.previous_action = None
+
+    def act(self, observation) -> np.ndarray:
+        spec = self.task_spec
+        observation = finite_array("observation", observation, (spec.observation_dim,))
+        newest = np.asarray(self.representation.state_to_z(observation)).reshape(-1)[-spec.frame_dim:]
+        candidates = sample_candidates(self.rng, spec.low, spec.high, self.gpi.candidates, self.previous_action,
+                                       self.gpi.local_fraction, self.gpi.local_std)
+        moved = newest + np.asarray(self.representation.action_to_z(candidates)).reshape(len(candidates), -1)
+        action = np.clip(candidates[int(np.argmin(np.linalg.norm(moved, axis=1)))], spec.low, spec.high)
+        self.previous_action = action
+        return action

@@ -31,6 +31,9 @@ class ModuleShape:
     feature_dim: int = 16  # d; not given by the paper [sugg]
     phi_hidden: tuple = (256, 256)  # Table 3
     psi_hidden: tuple = (256, 256, 256)  # Table 3
+    # Names of the reward families φ is trained to predict (one weight vector w_k,j per family j);
+    # sf_policy.adl.rewards defines them.
+    rewards: tuple = ("goal-distance",)
 
     def __post_init__(self):
         for name in ("state_dim", "action_dim", "feature_dim"):
@@ -42,6 +45,10 @@ class ModuleShape:
             if not value or any(int(h) <= 0 for h in value):
                 raise ValueError(f"ModuleShape.{name}: expected positive layer sizes, got {value!r}")
             object.__setattr__(self, name, tuple(int(h) for h in value))
+        rewards = tuple(str(r) for r in self.rewards)
+        if not rewards or len(set(rewards)) != len(rewards):
+            raise ValueError(f"ModuleShape.rewards: expected distinct reward family names, got {self.rewards!r}")
+        object.__setattr__(self, "rewards", rewards)
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
@@ -124,8 +131,9 @@ class ModuleBank(nn.Module):
         count = len(names)
         self.phi_net = StackedMLP(count, in_dim, shape.phi_hidden, shape.feature_dim, generator)
         self.psi_net = StackedMLP(count, in_dim, shape.psi_hidden, shape.feature_dim, generator)
-        # w_k initialised small, as in SFQL (U(-0.01, 0.01)).
-        self.reward_weights = nn.Parameter((torch.rand(count, shape.feature_dim, generator=generator) * 2 - 1) * 0.01)
+        # w_k,j (K, families, d) initialised small, as in SFQL (U(-0.01, 0.01)).
+        self.reward_weights = nn.Parameter(
+            (torch.rand(count, len(shape.rewards), shape.feature_dim, generator=generator) * 2 - 1) * 0.01)
 
     @property
     def count(self) -> int:

@@ -1,7 +1,8 @@
 """Offline pretraining of skill modules on ADL transitions (Algorithm 1, stage 1).
 
-For every module k, on batches of its own transitions (s, a, r, s', a', done) in Z:
-  L_φ = ‖r − φ_k(s, a)ᵀ w_k‖²                                 (trains φ_k and w_k)
+For every module k, on batches of its own transitions (s, a, r, s', a', done) in Z, r holding one reward
+per family j (the activity's own rewards, `sf_policy.adl.rewards`):
+  L_φ = Σ_j ‖r_j − φ_k(s, a)ᵀ w_k,j‖² / J                     (trains φ_k and w_k,j)
   L_ψ = ‖sg[φ_k(s, a)] + γ (1 − done) ψ̄_k(s', a') − ψ_k(s, a)‖²  (trains ψ_k only)
 with a′ the demonstrated next action (policy evaluation of the human policy), ψ̄ a Polyak-averaged
 target network (τ = 0.005), γ = 0.99, Adam 3e-4, batch 128 (Table 3); sg = stop-gradient, so φ is
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from sf_policy.adl.rewards import ACTIVITY_REWARDS
 from sf_policy.checkpoint import Checkpoint, check_matches, load_checkpoint, save_checkpoint, to_plain
 from sf_policy.networks import ModuleBank, ModuleShape
 
@@ -41,6 +43,9 @@ class PretrainConfig:
     phi_hidden: tuple = (256, 256)
     psi_hidden: tuple = (256, 256, 256)
     reward_loss_weight: float = 1.0
+    # The rewards φ learns to predict: the activity's own (default) or, for the labelled known-reward
+    # variant, the goal distance that equals the surgical reward.
+    reward_families: tuple = ACTIVITY_REWARDS
     checkpoint_every: int = 2000  # M: save every M steps when an output path is given
     log_every: int = 200
     # One thread: on a shared 2-core machine, two OpenMP threads spin-wait on each other; measured
@@ -59,13 +64,17 @@ class PretrainConfig:
             raise ValueError(f"PretrainConfig.tau: expected a value in (0, 1], got {self.tau}")
         if not self.learning_rate > 0:
             raise ValueError(f"PretrainConfig.learning_rate: expected a positive number, got {self.learning_rate}")
+        families = tuple(str(f) for f in self.reward_families)
+        if not families or len(set(families)) != len(families):
+            raise ValueError(f"PretrainConfig.reward_families: expected distinct names, got {self.reward_families!r}")
+        object.__setattr__(self, "reward_families", families)
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
 
     # Fields a resumed run must share with the run that wrote the checkpoint (steps may grow).
     RESUME_FIELDS = ("batch_size", "learning_rate", "gamma", "tau", "feature_dim", "phi_hidden",
-                     "psi_hidden", "reward_loss_weight", "seed")
+                     "psi_hidden", "reward_loss_weight", "reward_families", "seed")
 
 
 @dataclass
@@ -95,8 +104,9 @@ def transitions_to_tensors(transitions, name: str = "transitions") -> dict:
             raise ValueError(f"{name}.{key}: contains NaN or Inf")
         out[key] = torch.from_numpy(np.ascontiguousarray(array))
     count = out["state"].shape[0]
-    for key in ("reward", "done"):
-        out[key] = out[key].reshape(-1)
+    out["done"] = out["done"].reshape(-1)
+    if out["reward"].dim() == 1:
+        out["reward"] = out["reward"].reshape(-1, 1)
     for key, value in out.items():
         if value.shape[0] != count:
             raise ValueError(f"{name}.{key}: has {value.shape[0]} rows, expected {count} like 'state'")
@@ -132,8 +142,9 @@ def losses(bank: ModuleBank, target_psi: torch.nn.Module, batch: dict, gamma: fl
         next_psi = target_psi(torch.cat([batch["next_state"], batch["next_action"]], dim=-1))
         td_target = phi.detach() + gamma * (1.0 - batch["done"]).unsqueeze(-1) * next_psi
     loss_psi = ((td_target - psi) ** 2).sum(-1).mean(-1)
-    predicted_reward = (phi * bank.reward_weights.unsqueeze(1)).sum(-1)
-    loss_phi = ((batch["reward"] - predicted_reward) ** 2).mean(-1)
+    predicted_reward = torch.einsum("kbd,krd->kbr", phi, bank.reward_weights)
+    reward = batch["reward"] if batch["reward"].dim() == 3 else batch["reward"].unsqueeze(-1)  # (K, B, families)
+    loss_phi = ((reward - predicted_reward) ** 2).mean((-2, -1))
     return loss_psi, loss_phi
 
 
@@ -167,7 +178,11 @@ def pretrain(modules: dict, config: PretrainConfig = PretrainConfig(), out_path=
                              f"differ from the first module's ({state_dim}, {action_dim})")
         if d["next_state"].shape[1] != state_dim or d["next_action"].shape[1] != action_dim:
             raise ValueError(f"modules[{name!r}]: next_state/next_action dims differ from state/action")
-    shape = ModuleShape(state_dim, action_dim, config.feature_dim, tuple(config.phi_hidden), tuple(config.psi_hidden))
+        if d["reward"].shape[1] != len(config.reward_families):
+            raise ValueError(f"modules[{name!r}]: {d['reward'].shape[1]} reward columns, expected one per family "
+                             f"of PretrainConfig.reward_families {config.reward_families}")
+    shape = ModuleShape(state_dim, action_dim, config.feature_dim, tuple(config.phi_hidden), tuple(config.psi_hidden),
+                        config.reward_families)
     bank = ModuleBank(shape, names, seed=config.seed)
     target_psi = copy.deepcopy(bank.psi_net).requires_grad_(False)
     optimizer = torch.optim.Adam(bank.parameters(), lr=config.learning_rate)

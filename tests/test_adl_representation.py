@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from sf_policy.adl import (Representation, Transitions, Trial, builtin_dataset, make_transitions,
+from sf_policy.adl import (KNOWN_REWARD, Representation, Transitions, Trial, builtin_dataset, make_transitions,
                            robot_step_bound_z)
 from sf_policy.task_spec import TaskSpec
 
@@ -107,7 +107,13 @@ def test_unfitted_representation_is_refused(trials):
 def _check_transition_structure(tr: Transitions, frame_dim: int):
     latest = slice(-frame_dim, None)
     np.testing.assert_allclose(tr.next_state[:, latest] - tr.state[:, latest], tr.action, atol=1e-5)
-    np.testing.assert_allclose(tr.reward, -np.linalg.norm(tr.next_state[:, latest], axis=1), atol=1e-5)
+    # The activity's own rewards (contact, path, speed): a demonstrated step stays on the demonstrated path at
+    # the demonstrated speed, and every trial passes its contact point once.
+    contact, path, speed = tr.reward.T
+    np.testing.assert_allclose(path, 0.0, atol=1e-5)
+    np.testing.assert_allclose(speed, 0.0, atol=1e-5)
+    assert np.all(contact <= 0.0)
+    assert np.sum(np.abs(contact) < 1e-6) >= int(tr.done.sum())
     ends = tr.done == 1.0
     # every trial ends at its goal, and the demonstrated next action is the next row's action
     np.testing.assert_allclose(tr.next_state[ends][:, latest], 0.0, atol=1e-5)
@@ -128,7 +134,8 @@ def test_psm_transitions(fitted, trials):
                                  counterfactual_copies=0)
     assert int(augmented.done.sum()) == 3 * len(trials)
     # rotating a trial keeps distances to the goal, so rewards are the same multiset
-    np.testing.assert_allclose(np.sort(augmented.reward[len(tr):2 * len(tr)]), np.sort(tr.reward), atol=1e-5)
+    np.testing.assert_allclose(np.sort(augmented.reward[len(tr):2 * len(tr)], axis=0), np.sort(tr.reward, axis=0),
+                               atol=1e-5)
     assert not np.allclose(augmented.state[len(tr):2 * len(tr)], tr.state)
     again = make_transitions(trials, PSM, rep, np.random.default_rng(0), augment_copies=2,
                              counterfactual_copies=0)
@@ -177,7 +184,15 @@ def test_counterfactual_replays_follow_the_known_z_dynamics(fitted, trials):
         np.testing.assert_array_equal(replay, np.concatenate([demonstrated.state] * 2))
         latest = slice(-frame_dim, None)
         np.testing.assert_allclose(both.next_state[n:, latest] - replay[:, latest], both.action[n:], atol=1e-5)
-        np.testing.assert_allclose(both.reward[n:], -np.linalg.norm(both.next_state[n:, latest], axis=1), atol=1e-5)
+        # replayed rewards are the activity's, at the displaced point: off the path, at the replayed speed
+        demonstrated_speed = np.linalg.norm(demonstrated.action, axis=1)
+        replayed_speed = np.linalg.norm(both.action[n:], axis=1)
+        np.testing.assert_allclose(both.reward[n:, 2], -np.abs(replayed_speed - np.tile(demonstrated_speed, 2)),
+                                   atol=1e-5)
+        assert np.all(both.reward[n:, 1] <= 1e-6) and np.mean(both.reward[n:, 1] < -1e-4) > 0.5
+        known = make_transitions(trials, spec, rep, np.random.default_rng(3), counterfactual_copies=1,
+                                 reward_families=KNOWN_REWARD)
+        np.testing.assert_allclose(known.reward[:, 0], -np.linalg.norm(known.next_state[:, latest], axis=1), atol=1e-5)
         if spec.history > 1:  # older frames shift by one, as in a real step
             np.testing.assert_array_equal(both.next_state[n:, :-frame_dim], replay[:, frame_dim:])
         robot = rep.z_to_action(both.action[n:])

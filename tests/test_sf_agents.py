@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from sf_policy.adl import ADL_SETS, Representation, builtin_dataset, make_transitions
+from sf_policy.adl import ADL_SETS, KNOWN_REWARD, Representation, builtin_dataset, make_transitions
 from sf_policy.agents import SFGPIAgent, SFGPIConfig
 from sf_policy.checkpoint import load_checkpoint
 from sf_policy.gpi import GPIConfig
@@ -37,6 +37,65 @@ def pretrained_psm(tmp_path_factory):
     pretrain(modules, PretrainConfig(steps=1500, seed=0), out_path=path,
              representation=representation.to_dict(), task_spec={k: getattr(PSM, k) for k in PSM.__dataclass_fields__})
     return path, representation
+
+
+@pytest.fixture(scope="module")
+def known_reward_psm(tmp_path_factory):
+    """Modules of the labelled known-reward recipe: φ learns the goal distance (= the surgical reward)."""
+    dataset, representation = _fitted(PSM, trials_per_activity=8, activities=ADL_SETS["ours"][:2])
+    rng = np.random.default_rng(0)
+    modules = {a: make_transitions(dataset.trials(a), PSM, representation, rng, augment_copies=1,
+                                   reward_families=KNOWN_REWARD) for a in dataset.activities()}
+    path = tmp_path_factory.mktemp("ckpt") / "psm-known.pt"
+    pretrain(modules, PretrainConfig(steps=1500, seed=0, reward_families=KNOWN_REWARD), out_path=path,
+             representation=representation.to_dict(), task_spec={k: getattr(PSM, k) for k in PSM.__dataclass_fields__})
+    return path, representation
+
+
+def _point_mass_episodes(agent, episodes: int, seed: int = 11):
+    """Reach a point goal 3 cm away in a random direction, adapting online; (success, steps) per episode."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for episode in range(episodes):
+        agent.reset(seed=episode)
+        direction = rng.normal(size=3)
+        tip = direction / np.linalg.norm(direction) * 0.03  # tip − goal, metres
+        success = False
+        for step in range(60):
+            action = agent.act(tip)
+            next_tip = tip + action  # a kinematic point mass
+            success = bool(np.linalg.norm(next_tip) < PSM.success_threshold)
+            agent.observe(tip, action, -np.linalg.norm(next_tip), next_tip, success, step == 59)
+            tip = next_tip
+            if success:
+                break
+        out.append((success, step + 1))
+        agent.end_episode()
+    return out
+
+
+def test_default_agent_starts_without_knowing_the_surgical_reward(pretrained_psm):
+    """w_Surg starts at zero and the pretrained reward weights are never read: changing them changes nothing."""
+    path, _ = pretrained_psm
+    checkpoint = load_checkpoint(path)
+    agents = [SFGPIAgent(checkpoint, task_spec=PSM, seed=0) for _ in range(2)]
+    with torch.no_grad():
+        agents[1].bank.reward_weights.mul_(-3.0).add_(0.5)
+    np.testing.assert_array_equal(agents[0].weights, np.zeros_like(agents[0].weights))
+    tip = np.array([0.02, -0.01, 0.01])
+    for _ in range(10):
+        actions = [agent.act(tip) for agent in agents]
+        np.testing.assert_array_equal(actions[0], actions[1])
+        for agent in agents:
+            agent.observe(tip, actions[0], -np.linalg.norm(tip + actions[0]), tip + actions[0], False, False)
+        tip = tip + actions[0]
+    assert not np.allclose(agents[0].weights, 0.0)  # regressed from the task's rewards alone
+
+
+def test_known_reward_prior_needs_the_goal_distance_family(pretrained_psm):
+    path, _ = pretrained_psm
+    with pytest.raises(ValueError, match="goal-distance"):
+        SFGPIAgent(path, task_spec=PSM, config=SFGPIConfig(reward_prior="pretrained"))
 
 
 def _agent_state(agent):
@@ -98,32 +157,18 @@ def test_same_seed_same_actions(pretrained_psm):
     np.testing.assert_array_equal(first[0], first[1])
 
 
-def test_first_episodes_are_goal_directed_from_the_checkpoint(pretrained_psm):
-    """Jumpstart: before any task data, GPI with the pretrained weights reaches a point goal."""
-    path, _ = pretrained_psm
+def test_known_reward_variant_is_goal_directed_from_the_first_episode(known_reward_psm):
+    """The labelled known-reward variant: GPI with the pretrained goal-distance weights reaches a point goal
+    before any task data (today's jumpstart, which the default must earn instead)."""
+    path, _ = known_reward_psm
     checkpoint = load_checkpoint(path, expected={"embodiment": "psm", "observation_dim": 3})
-    agent = SFGPIAgent(checkpoint, task_spec=PSM, seed=0)
+    agent = SFGPIAgent(checkpoint, task_spec=PSM, config=SFGPIConfig(reward_prior="pretrained", ridge=10.0), seed=0)
     prior_weights = agent.weights.copy()
-    rng = np.random.default_rng(11)
-    successes = []
-    for episode in range(3):
-        agent.reset(seed=episode)
-        direction = rng.normal(size=3)
-        tip = direction / np.linalg.norm(direction) * 0.03  # tip − goal, metres
-        success = False
-        for step in range(60):
-            action = agent.act(tip)
-            next_tip = tip + action  # a kinematic point mass
-            success = bool(np.linalg.norm(next_tip) < PSM.success_threshold)
-            agent.observe(tip, action, -np.linalg.norm(next_tip), next_tip, success, step == 59)
-            tip = next_tip
-            if success:
-                break
-        successes.append(success)
-        stats = agent.end_episode()
-        assert set(stats["mean_activations"]) == set(checkpoint.activities)
-        np.testing.assert_allclose(sum(agent.last_activations), 1.0)
-    assert all(successes)
+    assert not np.allclose(prior_weights, 0.0)
+    results = _point_mass_episodes(agent, 3)
+    assert all(success for success, _ in results)
+    assert set(agent.end_episode()["mean_activations"]) == set(checkpoint.activities)
+    np.testing.assert_allclose(sum(agent.last_activations), 1.0)
     assert not np.allclose(agent.weights, prior_weights)  # RLS did update w_Surg
 
 
@@ -175,7 +220,7 @@ def test_bfloat16_decisions_pick_nearly_the_best_float32_candidate():
     from sf_policy.gpi import gpi_select
     for _ in range(5):
         state, candidates = rng.normal(size=3), rng.uniform(-0.2, 0.2, size=(128, 3))
-        weights = bank.reward_weights.detach().numpy()
+        weights = bank.reward_weights.detach()[:, 0].numpy()
         exact = gpi_select(bank, state, candidates, weights)
         fast = gpi_select(low, state, candidates, weights)
         best = exact.values.max(axis=0)

@@ -30,7 +30,7 @@ MODULES = {"reach": _transitions(0), "slow": _transitions(1)}
 
 def _config(**overrides):
     values = dict(steps=40, batch_size=16, feature_dim=4, phi_hidden=(16, 16), psi_hidden=(16, 16, 16),
-                  checkpoint_every=10, log_every=5, seed=2)
+                  checkpoint_every=10, log_every=5, seed=2, reward_families=("reward",))
     values.update(overrides)
     return PretrainConfig(**values)
 

@@ -265,7 +265,9 @@ def test_certified_precision_agent_acts_like_the_float32_agent():
                     state_scale=0.03, max_episode_steps=50, success_threshold=0.005)
     representation = Representation().fit(builtin_dataset(0, trials_per_activity=2).all_trials(), spec)
     bank, _ = _table3_problem(modules=3, seed=5)
-    agents = [SFGPIAgent(bank, representation, spec, SFGPIConfig(gpi=GPIConfig(candidates=64, precision=p)), seed=1)
+    # The pretrained weights as the prior, so that the first decisions are not all-zero ties.
+    agents = [SFGPIAgent(bank, representation, spec, SFGPIConfig(gpi=GPIConfig(candidates=64, precision=p),
+                                                                 reward_prior="pretrained"), seed=1)
               for p in ("float32", "certified")]
     tip = np.array([0.02, -0.01, 0.01])
     for step in range(15):

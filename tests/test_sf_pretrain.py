@@ -7,7 +7,7 @@ from sf_policy.pretrain import PretrainConfig, group_transitions, losses, pretra
 from sf_policy.networks import ModuleBank, ModuleShape
 
 CHAIN_REWARDS = np.array([0.5, -1.0, 2.0, 0.3])
-SMALL = dict(feature_dim=4, phi_hidden=(32, 32), psi_hidden=(64, 64, 64))
+SMALL = dict(feature_dim=4, phi_hidden=(32, 32), psi_hidden=(64, 64, 64), reward_families=("chain",))
 
 
 def chain_transitions():
@@ -29,8 +29,8 @@ def test_td_loss_matches_the_written_formula():
         next_psi = target(torch.cat([data["next_state"], data["next_action"]], -1))
         y = phi + 0.7 * (1 - data["done"])[..., None] * next_psi
         torch.testing.assert_close(loss_psi, ((y - psi) ** 2).sum(-1).mean(-1))
-        r_hat = torch.einsum("kbd,kd->kb", phi, bank.reward_weights)
-        torch.testing.assert_close(loss_phi, ((data["reward"] - r_hat) ** 2).mean(-1))
+        r_hat = torch.einsum("kbd,krd->kbr", phi, bank.reward_weights)
+        torch.testing.assert_close(loss_phi, ((data["reward"].reshape(r_hat.shape) - r_hat) ** 2).mean((-2, -1)))
 
 
 def test_pretraining_learns_the_exact_successor_features_of_a_chain():
@@ -44,7 +44,7 @@ def test_pretraining_learns_the_exact_successor_features_of_a_chain():
     transition = np.diag(np.ones(3), k=1)  # P over the four non-terminal states; 3 is absorbing-terminal
     exact = np.linalg.solve(np.eye(4) - gamma * transition, phi)  # ψ = (I − γP)⁻¹ Φ
     np.testing.assert_allclose(psi, exact, atol=0.05 * np.abs(exact).max())
-    w = result.bank.reward_weights[0].detach().numpy()
+    w = result.bank.reward_weights[0, 0].detach().numpy()
     np.testing.assert_allclose(phi @ w, CHAIN_REWARDS, atol=0.02)
     q_exact = np.linalg.solve(np.eye(4) - gamma * transition, CHAIN_REWARDS)
     np.testing.assert_allclose(psi @ w, q_exact, atol=0.1)

@@ -88,7 +88,7 @@ def _agreement(bank, representation, precision: str, n: int, rng: np.random.Gene
     """Over random (state, candidates) draws: the share where the selector picks the reference's candidate,
     and the regret (reference score gap best − picked, over best − median), mean and max."""
     selector = GPISelector(bank, precision)
-    weights = bank.reward_weights.detach().numpy()
+    weights = bank.reward_weights.detach()[:, 0].numpy()
     same, regrets = 0, []
     for _ in range(AGREEMENT_STATES):
         state_z = representation.state_to_z(rng.uniform(-0.03, 0.03, size=SPEC.observation_dim))
@@ -145,7 +145,7 @@ def run(args) -> int:
     for k in module_counts:
         bank = ModuleBank(ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(k)],
                           seed=args.seed).eval()
-        weights = bank.reward_weights.detach().numpy()
+        weights = bank.reward_weights.detach()[:, 0].numpy()
         state_z = representation.state_to_z(observation)
         for n in candidate_counts:
             candidates_z = representation.action_to_z(sample_candidates(rng, SPEC.low, SPEC.high, n))

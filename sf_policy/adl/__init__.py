@@ -2,7 +2,8 @@
 transferable representation (f, g) and (s, a, r, s') transitions in Z.
 
 `load_adl('builtin')` gives the synthetic stand-in set (see `builtin`); `dim:PATH` and `egodex:PATH` load
-recorded data.
+recorded data; `nonhuman` (or `nonhuman:SET`) gives the non-human control motion matched to the built-in
+trials of an ADL set (default `ours`, see `nonhuman`).
 """
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ from .augment import AugmentConfig, augment, resample, transform_trial
 from .builtin import BUILTIN_ACTIVITIES, BuiltinConfig, builtin_dataset, synthesize_trial
 from .dim import DimSchema, load_dim, read_dim_file, write_dim
 from .egodex import load_egodex, read_egodex_file, write_egodex_file
+from .nonhuman import NONHUMAN_ACTIVITIES, nonhuman_dataset
+from .rewards import ACTIVITY_REWARDS, KNOWN_REWARD, REWARD_FAMILIES
 from .features import NearestCentroid, held_out_accuracy, kinematic_features
 from .representation import Representation, RepresentationConfig, robot_step_bound_z
 from .transitions import Transitions, make_transitions
@@ -31,15 +34,18 @@ def load_adl(spec: str = "builtin", seed: int = 0, progress=None, dim_schema: Di
 
     `progress`, if given, wraps long iterables (e.g. tqdm); sf_policy itself does not import tqdm."""
     if not isinstance(spec, str):
-        raise ValueError(f"spec: expected 'builtin', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
+        raise ValueError(f"spec: expected 'builtin', 'nonhuman[:SET]', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
     if spec == "builtin":
         return builtin_dataset(seed, trials_per_activity=trials_per_activity, progress=progress)
     kind, _, path = spec.partition(":")
+    if kind == "nonhuman":
+        human = builtin_dataset(seed, trials_per_activity=trials_per_activity, activities=adl_set(path or "ours"))
+        return nonhuman_dataset(human, seed)
     if kind == "dim" and path:
         return load_dim(path, dim_schema or DimSchema(), progress=progress)
     if kind == "egodex" and path:
         return load_egodex(path, joint=egodex_joint, progress=progress)
-    raise ValueError(f"spec: expected 'builtin', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
+    raise ValueError(f"spec: expected 'builtin', 'nonhuman[:SET]', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
 
 
 def adl_set(name: str) -> list[str]:

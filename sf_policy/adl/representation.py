@@ -82,6 +82,15 @@ class Representation:
         self.human_period_s: float | None = None
         self.fit_report: dict = {}
 
+    @classmethod
+    def robot_side(cls, task_spec: TaskSpec) -> "Representation":
+        """f and g on the robot side only (no human data fitted): for agents that never see ADL trials."""
+        if not isinstance(task_spec, TaskSpec):
+            raise ValueError(f"task_spec: expected a TaskSpec, got {type(task_spec).__name__}")
+        representation = cls()
+        representation.task_spec = task_spec
+        return representation
+
     # ----- robot side -------------------------------------------------------------------------------
     def _spec(self) -> TaskSpec:
         if self.task_spec is None:

@@ -1,17 +1,19 @@
 """(s, a, r, s', a', done) transitions in Z from human trials, ready for successor-feature training.
 
-For a trial with goal p_goal = its end point, in Z (see `representation`): s_t = p_t − p_goal (ECM: the
-last `history` projected frames, oldest first, the first frames padded by repeating the first),
-a_t = p_{t+1} − p_t, r_t = −‖p_{t+1} − p_goal‖, next_action a_{t+1} is the demonstrated next action (zero on
-the last transition, where done = 1 so the TD target does not use it).
+For a trial in Z (see `representation`; frames relative to the trial's end point): s_t = the last
+`history` frames, oldest first (the first frames padded by repeating the first), a_t = F_{t+1} − F_t,
+r_t = the activity's own rewards of that step (`rewards`: one column per reward family), next_action
+a_{t+1} the demonstrated next action (zero on the last transition, where done = 1 so the TD target does
+not use it).
 
 Counterfactual actions: demonstrations cover only the actions a human took, so a value learned on them
 alone is unreliable for other actions, and GPI's argmax over sampled candidates finds exactly those
 errors (with a frame history the demonstrations also tie the action to the past velocity, and the
 values learned momentum instead of the goal). Because a Z action is by construction the displacement of
 the tracked point, s' is known for any action: the newest frame moves by a. Each demonstrated transition
-is therefore also replayed with actions drawn uniformly within the robot's bound in Z, with the reward of
-the displaced point and the demonstrated next action (the human carries on with the plan).
+is therefore also replayed with actions drawn uniformly within the robot's bound in Z, with the same
+activity rewards evaluated at the displaced point and the demonstrated next action (the human carries on
+with the plan). Neither the surgical reward nor the surgical goal is used.
 """
 from __future__ import annotations
 
@@ -23,12 +25,14 @@ import numpy as np
 from ..task_spec import TaskSpec
 from .augment import AugmentConfig, augment
 from .representation import Representation
+from .rewards import ACTIVITY_REWARDS, check_families, trial_rewards
 
 
 @dataclass
 class Transitions:
-    """Arrays in Z, float32: state (N, ds), action (N, da), reward (N,), next_state (N, ds),
-    next_action (N, da), done (N,) with 1.0 on a trial's last transition."""
+    """Arrays in Z, float32: state (N, ds), action (N, da), reward (N, R) (one column per reward family;
+    a 1-D reward is one family), next_state (N, ds), next_action (N, da), done (N,) with 1.0 on a trial's
+    last transition."""
     state: np.ndarray
     action: np.ndarray
     reward: np.ndarray
@@ -39,6 +43,8 @@ class Transitions:
     def __post_init__(self):
         for f in fields(self):
             setattr(self, f.name, np.asarray(getattr(self, f.name), dtype=np.float32))
+        if self.reward.ndim == 1:
+            self.reward = self.reward[:, None]
         n = self.state.shape[0]
         for f in fields(self):
             if getattr(self, f.name).shape[0] != n:
@@ -49,8 +55,8 @@ class Transitions:
         return int(self.state.shape[0])
 
     @classmethod
-    def empty(cls, state_dim: int, action_dim: int) -> "Transitions":
-        return cls(np.zeros((0, state_dim)), np.zeros((0, action_dim)), np.zeros(0), np.zeros((0, state_dim)),
+    def empty(cls, state_dim: int, action_dim: int, families: int = 1) -> "Transitions":
+        return cls(np.zeros((0, state_dim)), np.zeros((0, action_dim)), np.zeros((0, families)), np.zeros((0, state_dim)),
                    np.zeros((0, action_dim)), np.zeros(0))
 
     @classmethod
@@ -70,8 +76,8 @@ def _stack_history(frames: np.ndarray, history: int) -> np.ndarray:
     return np.concatenate([padded[k:k + len(frames)] for k in range(history)], axis=1)
 
 
-def trial_transitions(frames: np.ndarray, history: int) -> Transitions | None:
-    """Transitions of one trial given its Z frames (T, d); None if T < 2 (not even one transition)."""
+def trial_transitions(frames: np.ndarray, history: int, families=ACTIVITY_REWARDS) -> Transitions | None:
+    """Demonstrated transitions of one trial given its Z frames (T, d); None if T < 2 (no transition)."""
     if len(frames) < 2:
         return None
     states = _stack_history(frames, history)
@@ -80,25 +86,29 @@ def trial_transitions(frames: np.ndarray, history: int) -> Transitions | None:
     next_action = np.concatenate([actions[1:], np.zeros((1, actions.shape[1]))])
     done = np.zeros(count)
     done[-1] = 1.0
-    return Transitions(state=states[:-1], action=actions, reward=-np.linalg.norm(frames[1:], axis=1),
+    return Transitions(state=states[:-1], action=actions, reward=trial_rewards(frames, frames[1:], actions, families),
                        next_state=states[1:], next_action=next_action, done=done)
 
 
-def counterfactual_transitions(demonstrated: Transitions, frame_dim: int, representation: Representation,
-                               rng: np.random.Generator) -> Transitions:
-    """`demonstrated` replayed with random actions within the robot's bound in Z (see the module docstring)."""
+def counterfactual_transitions(frames: np.ndarray, demonstrated: Transitions, representation: Representation,
+                               rng: np.random.Generator, families=ACTIVITY_REWARDS) -> Transitions:
+    """One trial's `demonstrated` transitions replayed with random actions within the robot's bound in Z, the
+    activity rewards evaluated at the displaced point (see the module docstring)."""
+    frame_dim = frames.shape[1]
     actions = representation.sample_z_actions(rng, len(demonstrated)).astype(np.float32)
     newest = demonstrated.state[:, -frame_dim:] + actions
     next_state = np.concatenate([demonstrated.state[:, frame_dim:], newest], axis=1)
-    return Transitions(state=demonstrated.state, action=actions, reward=-np.linalg.norm(newest, axis=1),
-                       next_state=next_state, next_action=demonstrated.next_action, done=demonstrated.done)
+    return Transitions(state=demonstrated.state, action=actions,
+                       reward=trial_rewards(frames, newest, actions, families), next_state=next_state,
+                       next_action=demonstrated.next_action, done=demonstrated.done)
 
 
 def make_transitions(trials, task_spec: TaskSpec, representation: Representation, rng: np.random.Generator,
                      augment_copies: int = 0, augment_config: AugmentConfig = AugmentConfig(),
-                     counterfactual_copies: int = 1) -> Transitions:
+                     counterfactual_copies: int = 1, reward_families=ACTIVITY_REWARDS) -> Transitions:
     """Transitions in Z of `trials` plus `augment_copies` randomly rotated/translated copies of each, plus
-    `counterfactual_copies` replays of every transition with random actions (module docstring).
+    `counterfactual_copies` replays of every transition with random actions (module docstring); one reward
+    column per name in `reward_families` (`sf_policy.adl.rewards`).
 
     `representation` must be fitted (for the same task). PSM copies are 3-D rotations (Appendix C.1); an ECM
     principal-plane projection does not change under a 3-D rotation, so ECM copies are rotated within the
@@ -118,21 +128,23 @@ def make_transitions(trials, task_spec: TaskSpec, representation: Representation
         originals = [(t, 0.0) for t in trials] if augment_config.include_original else []
         angles = rng.uniform(-np.pi, np.pi, size=(copies, len(trials)))
         jobs = originals + [(t, angles[c, i]) for c in range(copies) for i, t in enumerate(trials)]
-    parts, skipped = [], 0
+    families = check_families(reward_families)
+    if counterfactual_copies < 0:
+        raise ValueError(f"counterfactual_copies: expected a count >= 0, got {counterfactual_copies}")
+    demonstrated_parts, skipped = [], 0
+    replay_parts = [[] for _ in range(int(counterfactual_copies))]  # copy c of every trial, in trial order
     for trial, angle in jobs:
-        part = trial_transitions(representation.human_frames(trial, angle), task_spec.history)
+        frames = representation.human_frames(trial, angle)
+        part = trial_transitions(frames, task_spec.history, families)
         if part is None:
             skipped += 1
-        else:
-            parts.append(part)
+            continue
+        demonstrated_parts.append(part)
+        for copy in replay_parts:
+            copy.append(counterfactual_transitions(frames, part, representation, rng, families))
     if skipped:
         warnings.warn(f"make_transitions: skipped {skipped} of {len(jobs)} trials shorter than one transition "
                       f"at the resampling period {representation.human_period_s:.4g} s", stacklevel=2)
-    if not parts:
-        return Transitions.empty(task_spec.observation_dim, representation.action_dim)
-    demonstrated = Transitions.concatenate(parts)
-    if counterfactual_copies < 0:
-        raise ValueError(f"counterfactual_copies: expected a count >= 0, got {counterfactual_copies}")
-    replays = [counterfactual_transitions(demonstrated, task_spec.frame_dim, representation, rng)
-               for _ in range(int(counterfactual_copies))]
-    return Transitions.concatenate([demonstrated, *replays])
+    if not demonstrated_parts:
+        return Transitions.empty(task_spec.observation_dim, representation.action_dim, len(families))
+    return Transitions.concatenate(demonstrated_parts + [part for copy in replay_parts for part in copy])

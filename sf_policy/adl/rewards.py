@@ -1,0 +1,76 @@
+"""The activities' own rewards r_ADL (the paper's per-activity reward, Algorithm 1 stage 1), in Z.
+
+Each family is a function of one trial: its Z frames F (T, d) (one row per robot step, relative to the
+trial's end point), the newest frame after a step s' and the step's action a. None of them is the
+surgical reward, and none uses a surgical goal: what the surgical task rewards is learnt online only
+(`sf_policy.agents`). See docs/contracts.md "ADL rewards" for why these three.
+
+* ``contact``: −‖s' − c‖, closeness to the activity's contact point c = the trial's frame of lowest speed
+  away from its start and end (a spoon touching the food, a fork entering it, a cup at the bottom of its
+  scoop; the tool pauses there). Only the interior `CONTACT_MARGIN` of the trial is searched, because
+  every trial is at rest at both ends.
+* ``path``: −min_j ‖s' − F_j‖, staying on the demonstrated path.
+* ``speed``: −| ‖a‖ − ‖F_{t+1} − F_t‖ |, following the demonstrated speed profile at this phase.
+
+``goal-distance`` (−‖s'‖, the distance to the trial's end point) is the reward that equals the surgical
+reward after `SFGPIConfig.reward_scale`; it exists only for the labelled `known-reward` variant.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+ACTIVITY_REWARDS = ("contact", "path", "speed")
+KNOWN_REWARD = ("goal-distance",)
+REWARD_FAMILIES = ACTIVITY_REWARDS + KNOWN_REWARD
+CONTACT_MARGIN = 0.1  # fraction of the trial excluded at each end when looking for the contact instant
+
+
+def check_families(families) -> tuple:
+    families = tuple(str(f) for f in families)
+    unknown = [f for f in families if f not in REWARD_FAMILIES]
+    if not families or unknown or len(set(families)) != len(families):
+        raise ValueError(f"reward families: expected distinct names from {REWARD_FAMILIES}, got {families}")
+    return families
+
+
+def contact_index(frames: np.ndarray) -> int:
+    """Index of the trial's contact frame: the lowest-speed frame of the interior (see the module docstring)."""
+    count = len(frames)
+    speed = np.zeros(count)
+    if count >= 2:
+        step = np.linalg.norm(np.diff(frames, axis=0), axis=1)
+        speed[1:-1] = 0.5 * (step[:-1] + step[1:])
+        speed[0], speed[-1] = step[0], step[-1]
+    first = int(np.floor(CONTACT_MARGIN * count))
+    last = max(first + 1, int(np.ceil((1.0 - CONTACT_MARGIN) * count)))
+    return first + int(np.argmin(speed[first:last]))
+
+
+def _distance_to_path(points: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """(N,) distance of each point (N, d) to the nearest frame (T, d), in chunks to bound memory."""
+    out = np.empty(len(points))
+    for start in range(0, len(points), 512):
+        chunk = points[start:start + 512]
+        out[start:start + 512] = np.sqrt(((chunk[:, None, :] - frames[None]) ** 2).sum(-1).min(axis=1))
+    return out
+
+
+def trial_rewards(frames: np.ndarray, newest: np.ndarray, actions: np.ndarray, families) -> np.ndarray:
+    """(N, len(families)) rewards of N steps of one trial: `newest` (N, d) the newest frame after each step,
+    `actions` (N, d) the steps, row i belonging to the trial's step i (so that its demonstrated speed is
+    ‖F_{i+1} − F_i‖)."""
+    frames = np.asarray(frames, dtype=float)
+    columns = []
+    demonstrated_speed = np.linalg.norm(np.diff(frames, axis=0), axis=1)
+    for family in families:
+        if family == "contact":
+            columns.append(-np.linalg.norm(newest - frames[contact_index(frames)], axis=1))
+        elif family == "path":
+            columns.append(-_distance_to_path(newest, frames))
+        elif family == "speed":
+            columns.append(-np.abs(np.linalg.norm(actions, axis=1) - demonstrated_speed[:len(actions)]))
+        elif family == "goal-distance":
+            columns.append(-np.linalg.norm(newest, axis=1))
+        else:
+            raise ValueError(f"reward family: expected one of {REWARD_FAMILIES}, got {family!r}")
+    return np.stack(columns, axis=1)
