@@ -17,7 +17,13 @@ class AgentPolicySystem(LeafSystem):
     Ports: input `observation` (task_spec.observation_dim); optional input `reward` (1); output
     `action` (task_spec.action_dim) in robot units: Cartesian increment of the PSM tip (m) or ECM
     joint increments (rad).
+
+    A non-finite observation or action (or an action of the wrong shape) gives a zero increment (hold)
+    and an action outside [task_spec.low, task_spec.high] is clipped; `counts(context)` says how often.
     """
+
+    #: What `counts` reports, in the order of the counts state.
+    COUNTS = ("held_nonfinite_observation", "held_bad_action", "clipped_action")
 
     def __init__(self, agent, task_spec, control_period=None, learn_online=False):
         super().__init__()
@@ -33,6 +39,9 @@ class AgentPolicySystem(LeafSystem):
         # Previous observation/action, NaN until the first tick, for the online transitions.
         self._previous_index = self.DeclareDiscreteState(
             BasicVector(np.full(task_spec.observation_dim + task_spec.action_dim, np.nan)))
+        self._counts_index = self.DeclareDiscreteState(len(self.COUNTS))
+        self._low = np.broadcast_to(np.asarray(task_spec.low, dtype=float), (task_spec.action_dim,))
+        self._high = np.broadcast_to(np.asarray(task_spec.high, dtype=float), (task_spec.action_dim,))
         self.action_port = self.DeclareStateOutputPort("action", self._action_index)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._tick)
         self.activations = []
@@ -46,20 +55,37 @@ class AgentPolicySystem(LeafSystem):
         # A copy: the state's buffer is reused by Drake, and the agent keeps what it is given.
         previous = np.array(context.get_discrete_state(self._previous_index).get_value(), dtype=float)
         n_obs = self._spec.observation_dim
+        counts = discrete_state.get_mutable_vector(self._counts_index)
+        hold = np.zeros(self._spec.action_dim)
+        if not np.all(np.isfinite(observation)):
+            # Nothing to act on (and no transition to learn from): hold, and start the next one afresh.
+            counts.SetAtIndex(0, counts.GetAtIndex(0) + 1)
+            discrete_state.get_mutable_vector(self._action_index).SetFromVector(hold)
+            discrete_state.get_mutable_vector(self._previous_index).SetFromVector(np.full(previous.size, np.nan))
+            return EventStatus.Succeeded()
         if self._learn and np.all(np.isfinite(previous)):
             reward = float(self.reward_port.Eval(context)[0])
             self._agent.observe(previous[:n_obs], previous[n_obs:], reward, observation, False, False)
         action = np.asarray(self._agent.act(observation), dtype=float)
         if action.shape != (self._spec.action_dim,) or not np.all(np.isfinite(action)):
             # A policy fault must never move the arm: emit a zero increment (hold).
-            action = np.zeros(self._spec.action_dim)
-        discrete_state.get_mutable_vector(self._action_index).SetFromVector(action)
+            counts.SetAtIndex(1, counts.GetAtIndex(1) + 1)
+            action = hold
+        clipped = np.clip(action, self._low, self._high)
+        if np.any(clipped != action):
+            counts.SetAtIndex(2, counts.GetAtIndex(2) + 1)
+        discrete_state.get_mutable_vector(self._action_index).SetFromVector(clipped)
         discrete_state.get_mutable_vector(self._previous_index).SetFromVector(
-            np.concatenate([observation, action]))
+            np.concatenate([observation, clipped]))
         activations = getattr(self._agent, "last_activations", None)
         if activations is not None:
             self.activations.append((context.get_time(), np.asarray(activations, dtype=float).copy()))
         return EventStatus.Succeeded()
+
+    def counts(self, context) -> dict:
+        """How often this system held or clipped (`COUNTS`), from ``context`` (this system's context)."""
+        values = context.get_discrete_state(self._counts_index).get_value()
+        return {name: int(value) for name, value in zip(self.COUNTS, values)}
 
     def reset_state(self, context):
         """Zero action, forget the previous transition (call at episode start)."""

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dvrk_drake.camera import CameraConfig
+from dvrk_drake.kinematics import ECM_LIMITS, PSM_LIMITS
 from dvrk_drake.vision import VisionConfig
 
 TASK_NAMES = ("psm-reach", "ecm-static", "ecm-active")
@@ -34,6 +35,8 @@ MULTIBODY_TIME_STEP = 0.02
 # station stops streaming commands itself. SafetyConfig's 0.05 s flagged a real-time fake dVRK on a loaded
 # 2-core machine (tests/test_hardware_psm_reach.py failed 1 run in 2).
 MEASUREMENT_TIMEOUT = 0.1
+# Most distractor cubes: about as many 12 mm cubes, 30 mm apart, as the start view's table holds.
+MAX_DISTRACTORS = 20
 # Controllers tick this long after each step starts (s), never at a step boundary: env steps end at sums
 # of float periods, a hair before or after k * P, so a tick at k * P would fall at the end of one step or
 # the start of the next by rounding (half the steps: the action's effect a step late).
@@ -80,6 +83,8 @@ class PsmReachConfig:
         start = np.asarray(self.start_tip_xyz, dtype=float)
         if start.shape != (3,) or not np.all(np.isfinite(start)):
             raise ValueError(f"PsmReachConfig.start_tip_xyz: expected 3 finite numbers, got {self.start_tip_xyz!r}")
+        if not -np.pi <= self.tool_yaw <= np.pi:
+            raise ValueError(f"PsmReachConfig.tool_yaw: expected an angle in [-pi, pi] rad, got {self.tool_yaw!r}")
 
 
 @dataclass
@@ -130,12 +135,14 @@ class EcmTrackConfig:
             raise ValueError(f"EcmTrackConfig.path_points: expected >= 16, got {self.path_points!r}")
         if int(self.points_per_step) < 0:
             raise ValueError(f"EcmTrackConfig.points_per_step: expected >= 0, got {self.points_per_step!r}")
-        if int(self.distractor_count) < 0:
-            raise ValueError(f"EcmTrackConfig.distractor_count: expected >= 0, got {self.distractor_count!r}")
-        for name, n in (("start_ecm_q", 4), ("park_psm_q", 6)):
+        if not 0 <= self.distractor_count <= MAX_DISTRACTORS:
+            raise ValueError(f"EcmTrackConfig.distractor_count: expected 0..{MAX_DISTRACTORS}, got "
+                             f"{self.distractor_count!r}")
+        for name, (lower, upper) in (("start_ecm_q", ECM_LIMITS), ("park_psm_q", PSM_LIMITS)):
             value = np.asarray(getattr(self, name), dtype=float)
-            if value.shape != (n,) or not np.all(np.isfinite(value)):
-                raise ValueError(f"EcmTrackConfig.{name}: expected {n} finite joint values, got {getattr(self, name)!r}")
+            if value.shape != lower.shape or not np.all((value >= lower) & (value <= upper)):
+                raise ValueError(f"EcmTrackConfig.{name}: expected {lower.size} joint values within the limits "
+                                 f"[{lower.tolist()}, {upper.tolist()}], got {getattr(self, name)!r}")
         self.camera.validate()
         self.vision_config.validate()
 

@@ -1,0 +1,126 @@
+"""Bad configuration values are refused at load, before any arm is enabled, with an error that names the
+file, the field, the value and what was expected; and the policy system holds on bad numbers."""
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from diagrams.cli import main as cli_main
+from diagrams.policy_system import AgentPolicySystem
+from diagrams.tasks import EcmTrackConfig, PsmReachConfig
+from diagrams.tasks.spec import task_spec
+from diagrams.typed_yaml import load_typed_yaml
+from diagrams.real_tasks import RealConfig
+
+# (YAML text, the field the error must name, a word of what was expected)
+REAL_CONFIG_ERRORS = [
+    ("hardware: {psm: {max_step: [.nan]}}\n", "psm.max_step", "finite"),
+    ("hardware: {psm: {max_step: [1, 1, 1, 1, 1, 1, 1]}}\n", "psm.max_step", "PID tolerance"),
+    ("hardware: {control_period: .inf}\n", "control_period", "finite"),
+    ("hardware: {control_period: .nan}\n", "control_period", "finite"),
+    ("hardware: {stale_after: 0.001}\n", "stale_after", "finite"),
+    ("hardware: {stale_stop_fraction: 2.0}\n", "stale_stop_fraction", "[0.001, 1]"),
+    ("hardware: {max_clock_lead: -1}\n", "max_clock_lead", "finite"),
+    ("hardware: {connect_timeout: .inf}\n", "connect_timeout", "finite"),
+    ("hardware: {psm: {streamer_address: 'localhost:99999'}}\n", "streamer_address", "HOST:PORT"),
+    ("hardware: {camera: {enabled: true, fov_y: 4.0}}\n", "camera.fov_y", "rad"),
+    ("realtime_rate: .inf\n", "realtime_rate", "finite"),
+    ("realtime_rate: 0\n", "realtime_rate", "finite"),
+    ("seed: -1\n", "seed", "integer"),
+    ("psm_grasp: {gauze_z: .nan}\n", "psm_grasp.gauze_z", "m"),
+    ("psm_grasp: {gauze_z: 1.0e+6}\n", "psm_grasp.gauze_z", "m"),
+    ("psm_grasp: {tool_yaw: .nan}\n", "psm_grasp.tool_yaw", "rad"),
+    ("psm_grasp: {tool_yaw: 7.0}\n", "psm_grasp.tool_yaw", "rad"),
+    ("psm_grasp: {control_period: .inf}\n", "psm_grasp.control_period", "s"),
+    ("psm_grasp: {step_bound: 0.5}\n", "psm_grasp.step_bound", "m per step"),
+    ("psm_grasp: {start_noise: .nan}\n", "psm_grasp.start_noise", "m"),
+    ("psm_grasp: {goal_height: .inf}\n", "psm_grasp.goal_height", "m"),
+    ("psm_grasp: {jaw_open: .nan}\n", "psm_grasp.jaw_open", "jaw angle"),
+    ("psm_grasp: {attempts: 100000000}\n", "psm_grasp.attempts", "integer"),
+    ("psm_grasp: {gauze_area: [0, 1, 0, .nan]}\n", "psm_grasp.gauze_area", "x_min"),
+    ("psm_grasp: {start_tip_xyz: [0.5, 0, 1.0e+9]}\n", "psm_grasp.start_tip_xyz", "3 numbers"),
+    ("ecm_localize: {start_ecm_q: [3.0, 0, 0.12, 0]}\n", "ecm_localize.start_ecm_q", "limits"),
+    ("ecm_localize: {start_offset: .nan}\n", "ecm_localize.start_offset", "rad"),
+    ("ecm_localize: {success_threshold: .inf}\n", "ecm_localize.success_threshold", "px"),
+    ("ecm_track: {control_period: .inf}\n", "ecm_track.control_period", "s"),
+    ("policy: {gain: .nan}\n", "policy.gain", "finite"),
+    ("policy: {kind: oracle\n  gain: 1\n", "line 2", "YAML"),
+]
+
+
+@pytest.mark.parametrize("text, field, expected", REAL_CONFIG_ERRORS)
+def test_dvrk_sf_real_refuses_a_bad_value_naming_file_field_and_expectation(tmp_path, capsys, text, field, expected):
+    path = tmp_path / "lab.yaml"
+    path.write_text(text)
+    out = tmp_path / "run"
+    assert cli_main(["real", "--config", str(path), "psm-reach-grasp", "--out", str(out)]) == 2
+    error = capsys.readouterr().err
+    assert str(path) in error and field in error and expected in error, error
+    assert "Traceback" not in error
+    assert not out.exists(), "nothing started on a bad config"
+
+
+@pytest.mark.parametrize("make, field", [
+    (lambda: PsmReachConfig(tool_yaw=float("nan")), "PsmReachConfig.tool_yaw"),
+    (lambda: PsmReachConfig(tool_yaw=10.0), "PsmReachConfig.tool_yaw"),
+    (lambda: EcmTrackConfig(start_ecm_q=(0.0, 0.0, 0.5, 0.0)), "EcmTrackConfig.start_ecm_q"),
+    (lambda: EcmTrackConfig(start_ecm_q=(float("nan"), 0.0, 0.12, 0.0)), "EcmTrackConfig.start_ecm_q"),
+    (lambda: EcmTrackConfig(park_psm_q=(9.0, 0.0, 0.1, 0.0, 0.0, 0.0)), "EcmTrackConfig.park_psm_q"),
+    (lambda: EcmTrackConfig(distractor_count=100000), "EcmTrackConfig.distractor_count"),
+    (lambda: EcmTrackConfig(distractor_count=-1), "EcmTrackConfig.distractor_count"),
+])
+def test_task_configs_refuse_bad_values_by_name(make, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        make().validate()
+
+
+def test_task_config_values_from_yaml_are_checked_by_name(tmp_path):
+    path = tmp_path / "task.yaml"
+    path.write_text("tool_yaw: .nan\n")
+    config = load_typed_yaml(PsmReachConfig, path)
+    with pytest.raises(ValueError, match="tool_yaw.*nan"):
+        config.validate()
+
+
+class _Scripted:
+    """An agent whose actions come from a list."""
+
+    def __init__(self, actions):
+        self.actions, self.seen = list(actions), []
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, observation):
+        self.seen.append(np.array(observation))
+        return self.actions.pop(0)
+
+
+@pytest.mark.parametrize("observation, action, held, expected", [
+    ([np.nan, 0.0, 0.0], [0.001, 0.0, 0.0], "held_nonfinite_observation", [0.0, 0.0, 0.0]),
+    ([0.01, 0.0, 0.0], [np.inf, 0.0, 0.0], "held_bad_action", [0.0, 0.0, 0.0]),
+    ([0.01, 0.0, 0.0], [1.0, -1.0, 0.001], "clipped_action", [0.004, -0.004, 0.001]),
+])
+def test_policy_system_holds_on_non_finite_numbers_and_clips_to_the_task_bounds(observation, action, held, expected):
+    spec = task_spec("psm-reach", PsmReachConfig())
+    agent = _Scripted([action])
+    builder = DiagramBuilder()
+    policy = builder.AddSystem(AgentPolicySystem(agent, spec))
+    source = builder.AddSystem(ConstantVectorSource(np.asarray(observation, float)))
+    builder.Connect(source.get_output_port(), policy.observation_port)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.05)  # one tick, at t = 0
+    context = policy.GetMyContextFromRoot(simulator.get_context())
+    np.testing.assert_allclose(policy.action_port.Eval(context), expected)
+    counts = policy.counts(context)
+    assert counts[held] == 1 and sum(counts.values()) == 1, counts
+    assert (len(agent.seen) == 0) == (held == "held_nonfinite_observation"), "no act() on a NaN observation"
+
+
+def test_real_config_defaults_still_validate():
+    config = RealConfig()
+    assert config.validate() is config
+    assert dataclasses.asdict(config)["hardware"]["stale_stop_after"] > 0
