@@ -1,17 +1,38 @@
 """Gymnasium environments over the task Diagrams: `dvrk/PsmReach-v0`, `dvrk/EcmStaticTrack-v0`,
-`dvrk/EcmActiveTrack-v0` (registered by `import diagrams`).
+`dvrk/EcmActiveTrack-v0` (registered by `import diagrams`, each with its ``max_episode_steps``).
 
 Options: ``mode`` ('kinematic' | 'multibody'), ``vision`` ('analytic' | 'rendered', ECM only),
-``config`` (a full task config; mode/vision override its fields when given), ``meshcat``.
+``config`` (a full task config; mode/vision override its fields when given), ``meshcat``, ``normalize``.
+
+Units. By default (``normalize=True``) the env is normalised from the task's TaskSpec, the scaling the
+project's baselines learn in (sf_policy.baselines.spaces):
+
+* observation = (physical observation - observation_offset) / state_scale, about [-1, 1] at an
+  episode's start (state_scale is the typical start error) and 0 at the goal;
+* action in [-1, 1]^da, mapped affinely onto the per-step bound box [action_low, action_high];
+* reward = physical reward / state_scale (a distance in units of the typical start error).
+
+``info`` then also carries ``observation_physical`` (reset and step), ``action_physical`` (the bounded
+physical action applied) and ``reward_physical``. ``normalize=False`` is the physical-unit env, exactly
+as before normalisation existed (the project's agents, oracles and benchmarks use it):
+
+* Observations are float32: PSM jaw tip - goal (m, world); ECM pixel centroids of the last frames,
+  oldest first. Rewards: -distance (m or px). Actions: robot units per step (m or rad).
+
+Both:
 
 * ``step(action)``: an action of the wrong shape or with NaN/Inf raises ``ValueError``; one beyond the
-  per-step bound is clipped and ``info['action_clipped']`` is True.
-* Observations are float32: PSM jaw tip - goal (m, world); ECM pixel centroids of the last frames,
-  oldest first. Rewards: -distance (m or px).
-* ``info``: ``success``, ``distance``, ``action_clipped``; PSM ``goal`` (world); ECM ``in_view``; ECM
-  active at the episode's last step ``episode_score`` (fraction of successful steps).
-* ``terminated`` on success when the task ends on success (PSM, ECM static); ``truncated`` at
-  ``max_episode_steps``. ``reset(seed=...)`` reproduces an episode exactly.
+  bound ([-1, 1] normalised, the task's bound physical) is clipped and ``info['action_clipped']`` is True.
+* ``info``: ``success``, ``distance`` (physical), ``action_clipped``; PSM ``goal`` (world); ECM
+  ``in_view``; ECM active at the episode's last step ``episode_score`` (fraction of successful steps).
+* ``terminated`` on success when the task ends on success (PSM, ECM static); ``truncated`` at the
+  config's ``max_episode_steps``, the step at which gym.make's TimeLimit also truncates (the registered
+  value is the default config's: with another ``config`` through gym.make, pass
+  ``max_episode_steps=config.max_episode_steps`` too, as `make_vector_env` does).
+  ``reset(seed=...)`` reproduces an episode exactly.
+
+`make_vector_env(task_id, num_envs)`: a gymnasium vector env of the registered env (one process per
+env by default) for batched rollouts.
 """
 from __future__ import annotations
 
@@ -25,6 +46,27 @@ from diagrams.tasks import TASK_NAMES, default_config, make_task
 
 # PSM observation bound (m): larger than any tip - goal distance in the PSM workspace.
 PSM_OBSERVATION_BOUND = 1.0
+VECTORIZATION_MODES = ("async", "sync")
+
+
+class Normalization:
+    """The affine maps between a TaskSpec's physical units and the normalised env's."""
+
+    def __init__(self, spec):
+        self.offset = spec.offset
+        self.scale = float(spec.state_scale)
+        self.low, self.high = spec.low, spec.high
+
+    def observation(self, physical) -> np.ndarray:
+        return ((np.asarray(physical, dtype=float) - self.offset) / self.scale).astype(np.float32)
+
+    def action(self, unit) -> np.ndarray:
+        """Physical action of a unit action in [-1, 1] (clipped to the bound against rounding)."""
+        physical = self.low + (np.asarray(unit, dtype=float) + 1.0) * 0.5 * (self.high - self.low)
+        return np.clip(physical, self.low, self.high)
+
+    def reward(self, physical: float) -> float:
+        return float(physical) / self.scale
 
 
 class DvrkTaskEnv(gym.Env):
@@ -33,11 +75,13 @@ class DvrkTaskEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, task: str = "psm-reach", mode: str | None = None, vision: str | None = None,
-                 config=None, meshcat=None, render_mode: str | None = None):
+                 config=None, meshcat=None, render_mode: str | None = None, normalize: bool = True):
         if task not in TASK_NAMES:
             raise ValueError(f"task: expected one of {TASK_NAMES}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if not isinstance(normalize, (bool, np.bool_)):
+            raise ValueError(f"normalize: expected True or False, got {normalize!r}")
         config = default_config(task) if config is None else config
         if mode is not None:
             config = replace(config, mode=mode)
@@ -52,16 +96,30 @@ class DvrkTaskEnv(gym.Env):
         self.task = make_task(task, config, meshcat=meshcat)
         self.task_spec = self.task.spec
         spec = self.task.spec
-        self.action_space = spaces.Box(spec.low.astype(np.float32), spec.high.astype(np.float32), dtype=np.float32)
+        # Physical spaces; the normalised ones are their images under Normalization.
+        self.physical_action_space = spaces.Box(spec.low.astype(np.float32), spec.high.astype(np.float32),
+                                                dtype=np.float32)
         if spec.embodiment == "psm":
             bound = np.full(spec.observation_dim, PSM_OBSERVATION_BOUND, dtype=np.float32)
-            self.observation_space = spaces.Box(-bound, bound, dtype=np.float32)
+            self.physical_observation_space = spaces.Box(-bound, bound, dtype=np.float32)
         else:
             camera = self.task.camera
             high = np.tile([camera.width - 1.0, camera.height - 1.0], spec.history).astype(np.float32)
             # A partly visible target's centroid can lie up to half a pixel outside the pixel centres.
-            self.observation_space = spaces.Box(np.full_like(high, -0.5), high + np.float32(0.5), dtype=np.float32)
-        self._low, self._high = spec.low, spec.high
+            self.physical_observation_space = spaces.Box(np.full_like(high, -0.5), high + np.float32(0.5),
+                                                         dtype=np.float32)
+        self.normalize = bool(normalize)
+        self.normalization = Normalization(spec) if self.normalize else None
+        if self.normalize:
+            physical = self.physical_observation_space
+            self.observation_space = spaces.Box(self.normalization.observation(physical.low),
+                                                self.normalization.observation(physical.high), dtype=np.float32)
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(spec.action_dim,), dtype=np.float32)
+        else:
+            self.observation_space = self.physical_observation_space
+            self.action_space = self.physical_action_space
+        # The clip bound in float64: the spec's own numbers when physical (not their float32 rounding).
+        self._low, self._high = (-np.ones(spec.action_dim), np.ones(spec.action_dim)) if self.normalize else (spec.low, spec.high)
         self._episode_over = True
 
     # -- gymnasium API ------------------------------------------------------------------------------
@@ -70,14 +128,15 @@ class DvrkTaskEnv(gym.Env):
         observation, info = self.task.reset(self.np_random)
         self._episode_over = False
         info["action_clipped"] = False
-        return self._observation(observation), info
+        return self._observation(observation, info), info
 
     def step(self, action):
         if self._episode_over:
             raise RuntimeError("step: the episode is over (or never started); call reset() first")
         action = self._check_action(action)
         clipped = np.clip(action, self._low, self._high)
-        signals = self.task.step(clipped)
+        physical_action = self.normalization.action(clipped) if self.normalize else clipped
+        signals = self.task.step(physical_action)
         info = self.task.info_from(signals)
         info["action_clipped"] = bool(np.any(clipped != action))
         success = info["success"]
@@ -87,8 +146,13 @@ class DvrkTaskEnv(gym.Env):
             self._episode_over = True
             if self.task_spec.score == "fraction":
                 info["episode_score"] = self.task.episode_score()
-        observation = self._observation(self.task.observation(signals))
-        return observation, self.task.reward(signals), terminated, truncated, info
+        observation = self._observation(self.task.observation(signals), info)
+        reward = self.task.reward(signals)
+        if self.normalize:
+            info["action_physical"] = physical_action
+            info["reward_physical"] = reward
+            reward = self.normalization.reward(reward)
+        return observation, reward, terminated, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -110,7 +174,38 @@ class DvrkTaskEnv(gym.Env):
             raise ValueError(f"action: expected finite values, got {array.tolist()}")
         return array
 
-    def _observation(self, observation) -> np.ndarray:
-        return np.asarray(observation, dtype=np.float32)
+    def _observation(self, observation, info: dict) -> np.ndarray:
+        physical = np.asarray(observation, dtype=np.float32)
+        if not self.normalize:
+            return physical
+        info["observation_physical"] = physical
+        return self.normalization.observation(observation)
 
 
+def make_vector_env(task_id: str, num_envs: int, vectorization_mode: str = "async", context: str | None = None,
+                    autoreset_mode=None, **env_kwargs) -> gym.vector.VectorEnv:
+    """`num_envs` copies of a registered env (`task_id`: a gymnasium id or a task name of diagrams.ENV_IDS)
+    as a gymnasium vector env; `env_kwargs` go to each env as to gym.make (normalize, mode, config, ...).
+
+    'async' runs each env in its own process (gymnasium AsyncVectorEnv) started with the multiprocessing
+    `context` (None: the platform's default, fork on Linux; 'spawn' and 'forkserver' need the calling
+    script's `if __name__ == "__main__":` guard). 'sync' steps them in this process. `autoreset_mode`:
+    gymnasium's (default next-step). `reset(seed=s)` seeds env i with s + i.
+    """
+    import diagrams
+
+    env_id = diagrams.ENV_IDS.get(task_id, task_id)
+    if env_id not in gym.registry:
+        raise ValueError(f"task_id: expected a registered id or a task name of {tuple(diagrams.ENV_IDS)}, got {task_id!r}")
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
+    if vectorization_mode not in VECTORIZATION_MODES:
+        raise ValueError(f"vectorization_mode: expected one of {VECTORIZATION_MODES}, got {vectorization_mode!r}")
+    config = env_kwargs.get("config")
+    if config is not None:  # keeps gym.make's TimeLimit on the config's episode length
+        env_kwargs.setdefault("max_episode_steps", int(config.max_episode_steps))
+    vector_kwargs = {} if autoreset_mode is None else {"autoreset_mode": autoreset_mode}
+    if vectorization_mode == "async":
+        vector_kwargs["context"] = context
+    return gym.make_vec(env_id, num_envs=int(num_envs), vectorization_mode=vectorization_mode,
+                        vector_kwargs=vector_kwargs, **env_kwargs)

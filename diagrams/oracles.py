@@ -72,7 +72,8 @@ def run_oracle(task_name: str, episodes: int = 10, seed: int = 0, mode: str = "k
     if int(episodes) < 1:
         raise ValueError(f"episodes: expected at least 1, got {episodes!r}")
     if env is None:
-        env = DvrkTaskEnv(task_name, mode=mode, vision=None if task_name == "psm-reach" else vision, meshcat=meshcat)
+        env = DvrkTaskEnv(task_name, mode=mode, vision=None if task_name == "psm-reach" else vision, meshcat=meshcat,
+                          normalize=False)
     task = env.task
     oracle = make_oracle(task)
     results = []

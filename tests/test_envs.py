@@ -35,7 +35,7 @@ def test_rendered_vision_env_passes_the_checker():
 def test_same_seed_same_episode(task):
     traces = []
     for _ in range(2):
-        env = DvrkTaskEnv(task)
+        env = DvrkTaskEnv(task, normalize=False)
         observation, info = env.reset(seed=42)
         rng = np.random.default_rng(7)
         trace = [observation]
@@ -44,13 +44,13 @@ def test_same_seed_same_episode(task):
             trace.append(np.r_[observation, reward])
         traces.append(np.concatenate(trace))
     np.testing.assert_array_equal(traces[0], traces[1])
-    env = DvrkTaskEnv(task)
+    env = DvrkTaskEnv(task, normalize=False)
     other, _ = env.reset(seed=43)
     assert not np.allclose(other, traces[0][:other.size])
 
 
 def test_bad_actions_raise_and_large_ones_are_clipped():
-    env = DvrkTaskEnv("psm-reach")
+    env = DvrkTaskEnv("psm-reach", normalize=False)
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"action: expected shape \(3,\)"):
         env.step(np.zeros(2))
@@ -69,7 +69,7 @@ def test_bad_actions_raise_and_large_ones_are_clipped():
 
 
 def test_psm_episode_terminates_on_success_and_step_after_end_raises():
-    env = DvrkTaskEnv("psm-reach")
+    env = DvrkTaskEnv("psm-reach", normalize=False)
     observation, _ = env.reset(seed=3)
     for _ in range(100):
         observation, reward, terminated, truncated, info = env.step(-observation)
@@ -83,7 +83,7 @@ def test_psm_episode_terminates_on_success_and_step_after_end_raises():
 
 def test_ecm_active_reports_episode_score_at_the_end():
     config = replace(default_config("ecm-active"), max_episode_steps=12)
-    env = gym.make("dvrk/EcmActiveTrack-v0", config=config)
+    env = gym.make("dvrk/EcmActiveTrack-v0", config=config, max_episode_steps=12, normalize=False)
     env.reset(seed=0)
     successes = []
     for step in range(12):
@@ -95,7 +95,7 @@ def test_ecm_active_reports_episode_score_at_the_end():
 
 
 def test_target_out_of_view_gives_a_defined_observation_and_flag():
-    env = DvrkTaskEnv("ecm-static")
+    env = DvrkTaskEnv("ecm-static", normalize=False)
     observation, info = env.reset(seed=1)
     assert info["in_view"]
     seen_out = False

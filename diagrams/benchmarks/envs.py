@@ -4,8 +4,16 @@ Each figure is env.step() calls per second (gymnasium API, seeded uniform random
 bound, resets included when an episode ends, timed after one warm-up episode reset). Modes:
 ``kinematic`` / ``multibody`` (PSM; no vision), ``kinematic-analytic``, ``multibody-analytic`` and
 ``kinematic-rendered`` (ECM; rendered at 320x240). The RSS of one process holding one rendered ECM env
-(after 50 steps) is measured in a fresh subprocess. With ``--json`` the last line printed is
-``{task: {mode: steps_per_second}}``.
+(after 50 steps) is measured in a fresh subprocess.
+
+Vector env (``--vector-envs N``, default 2; 0 skips it): per task, in kinematic mode, the env steps per
+wall-clock second of `diagrams.envs.make_vector_env` (N processes, same-step autoreset so every counted
+step is a real env.step) and, measured just before it in the same run, of one env built the same way
+(gym.make, normalised) in this process; the ratio of the two is the vector env's scaling. Process start-up
+and one warm-up step are not timed.
+
+With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
+keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN`` and ``MODE-vectorN-ratio`` (a ratio, not steps/s).
 """
 from __future__ import annotations
 
@@ -52,6 +60,8 @@ def register(parser):
     parser.add_argument("--tasks", nargs="+", default=list(PLAN), choices=list(PLAN))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-rss", action="store_true", help="skip the rendered-env memory figure")
+    parser.add_argument("--vector-envs", type=int, default=2,
+                        help="processes of the vector-env figure (0: skip it); timed for --steps steps per process")
 
 
 def make_env(task: str, mode_key: str):
@@ -62,7 +72,7 @@ def make_env(task: str, mode_key: str):
     config = default_config(task)
     if vision == "rendered":
         config = replace(config, camera=CameraConfig(width=RENDERED_SIZE[0], height=RENDERED_SIZE[1]))
-    return DvrkTaskEnv(task, mode=mode, vision=vision or None, config=config)
+    return DvrkTaskEnv(task, mode=mode, vision=vision or None, config=config, normalize=False)
 
 
 def steps_per_second(env, steps: int, seed: int, cpu: bool = False):
@@ -81,6 +91,41 @@ def steps_per_second(env, steps: int, seed: int, cpu: bool = False):
     return (wall, steps / max(time.process_time() - cpu_started, 1e-9)) if cpu else wall
 
 
+def vector_steps_per_second(vector_env, steps: int, seed: int) -> float:
+    """Env steps (all sub-envs) per wall-clock second over `steps` vector steps, after one warm-up step."""
+    rng = np.random.default_rng(seed)
+    low, high = vector_env.action_space.low, vector_env.action_space.high
+    vector_env.reset(seed=seed)
+    vector_env.step(rng.uniform(low, high))
+    started = time.perf_counter()
+    for _ in range(steps):
+        vector_env.step(rng.uniform(low, high))
+    return steps * vector_env.num_envs / (time.perf_counter() - started)
+
+
+def vector_figures(task: str, num_envs: int, steps: int, seed: int) -> dict:
+    """{'MODE-gym', 'MODE-vectorN', 'MODE-vectorN-ratio'} of `task` in its first (kinematic) mode."""
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
+
+    import diagrams
+    from diagrams.envs import make_vector_env
+
+    mode_key = PLAN[task][0]
+    mode = mode_key.partition("-")[0]
+    single = gym.make(diagrams.ENV_IDS[task], mode=mode)
+    single_rate = steps_per_second(single, steps, seed)
+    single.close()
+    vector_env = make_vector_env(task, num_envs, mode=mode, autoreset_mode=AutoresetMode.SAME_STEP)
+    try:
+        vector_rate = vector_steps_per_second(vector_env, steps, seed)
+    finally:
+        vector_env.close()
+    key = f"{mode_key}-vector{num_envs}"
+    return {f"{mode_key}-gym": round(single_rate, 1), key: round(vector_rate, 1),
+            f"{key}-ratio": round(vector_rate / single_rate, 3)}
+
+
 def rendered_env_rss_mb() -> tuple[float, float]:
     """(current RSS, peak RSS) in MB of a fresh process holding one rendered ECM env."""
     output = subprocess.run([sys.executable, "-c", _RSS_SCRIPT], capture_output=True, text=True, check=True)
@@ -91,6 +136,9 @@ def rendered_env_rss_mb() -> tuple[float, float]:
 def run(args) -> int:
     if args.steps < 1 or args.slow_steps < 1:
         print("bench envs: --steps and --slow-steps must be >= 1")
+        return 2
+    if args.vector_envs < 0:
+        print(f"bench envs: --vector-envs must be >= 0, got {args.vector_envs}")
         return 2
     results: dict[str, dict[str, float]] = {}
     for task in args.tasks:
@@ -104,6 +152,12 @@ def run(args) -> int:
             print(f"{task:11s} {mode_key:20s} {rate:9.1f} steps/s  ({steps} steps; {cpu_rate:.1f} per CPU-second)",
                   flush=True)
             env.close()
+        if args.vector_envs:
+            figures = vector_figures(task, args.vector_envs, args.steps, args.seed)
+            results[task].update(figures)
+            single, vector, ratio = figures.values()
+            print(f"{task:11s} {PLAN[task][0]:20s} {vector:9.1f} steps/s  vector env of {args.vector_envs} processes "
+                  f"({args.steps} steps each); one gym.make env {single:.1f} steps/s; ratio {ratio:.2f}", flush=True)
     if not args.no_rss:
         current, peak = rendered_env_rss_mb()
         print(f"rss of one ecm-static env with rendered vision ({RENDERED_SIZE[0]}x{RENDERED_SIZE[1]}): "

@@ -1,0 +1,139 @@
+"""Stable-baselines3 SAC from scratch, online, on a task's registered (normalised) gymnasium env: the
+experiments' from-scratch learner `sac-sb3`, and a check that the envs work with the ecosystem as they are.
+
+`run_sb3_sac(task_name, episodes, seed, task_config=None)` returns one record per episode, the fields of
+`diagrams.runner.EpisodeRecord` (episode, score, success, steps, episode_return, wall_seconds) that
+`run_episodes` records for the other methods, with the same episode protocol:
+
+* episode i is reset with seed ``seed * 100_003 + i`` (as `run_episodes` does), so method k and SAC see the
+  same goals; SB3 seeds its networks, its random warm-up actions and its sampling with `seed`;
+* score by `diagrams.runner.episode_score` (success for PSM / ECM static, fraction of successful steps
+  for ECM active), success = score >= 0.9 for fraction tasks and score == 1 otherwise;
+* steps are real env steps; episode_return is the sum of the *physical* rewards (info['reward_physical']),
+  in the units the other methods' returns are in; wall_seconds includes SAC's gradient steps.
+
+Hyper-parameters (`SAC_HYPERPARAMETERS`, the lead's Table 3 sizes; all are SB3 SAC's own defaults too):
+actor and critics 256x256 (ReLU), learning rate 3e-4 (actor, critics and entropy coefficient), batch 256,
+gamma 0.99, tau 0.005, replay buffer 1e6, one gradient step per env step, entropy coefficient learnt
+('auto', initial 1.0) towards SB3's target entropy 'auto' = -action_dim. SB3's default warm-up of 100
+uniformly random actions (learning_starts) is kept. `overrides` replaces any of them (tests: a short run).
+
+stable-baselines3 is an optional extra (``pip install 'dvrk-sf[sb3]'``), imported only when a run starts.
+"""
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+
+from diagrams.runner import EpisodeRecord, episode_score
+
+SAC_HYPERPARAMETERS = {
+    "learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 256, "gamma": 0.99, "tau": 0.005,
+    "ent_coef": "auto", "target_entropy": "auto", "train_freq": 1, "gradient_steps": 1, "learning_starts": 100,
+    "policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [256, 256]}},
+}
+# diagrams.runner.run_episodes resets episode i with seed * EPISODE_SEED_STRIDE + i.
+EPISODE_SEED_STRIDE = 100_003
+
+
+def require_sb3():
+    """The stable_baselines3 module, or ImportError naming the extra that installs it."""
+    try:
+        import stable_baselines3
+    except ModuleNotFoundError as error:
+        if error.name is None or error.name.split(".")[0] != "stable_baselines3":
+            raise
+        raise ImportError("stable-baselines3 is not installed: it is the optional extra 'sb3' of dvrk-sf "
+                          "(pip install 'dvrk-sf[sb3]')", name="stable_baselines3") from None
+    return stable_baselines3
+
+
+class EpisodeSeeds(gym.Wrapper):
+    """Resets episode i (counted from the first reset) with seed `seed * 100_003 + i` whatever reset is given,
+    the seeds `diagrams.runner.run_episodes` gives every other method."""
+
+    def __init__(self, env, seed: int):
+        super().__init__(env)
+        self.base = int(seed) * EPISODE_SEED_STRIDE
+        self.episodes = 0
+
+    def reset(self, *, seed=None, options=None):
+        episode_seed = self.base + self.episodes
+        self.episodes += 1
+        return self.env.reset(seed=episode_seed, options=options)
+
+
+def make_env(task_name: str, seed: int, task_config=None):
+    """The registered, normalised env of `task_name` under `task_config`, with the episode seeds above."""
+    import diagrams
+
+    if task_name not in diagrams.ENV_IDS:
+        raise ValueError(f"task_name: expected one of {tuple(diagrams.ENV_IDS)}, got {task_name!r}")
+    options = {} if task_config is None else {"config": task_config,
+                                              "max_episode_steps": int(task_config.max_episode_steps)}
+    return EpisodeSeeds(gym.make(diagrams.ENV_IDS[task_name], **options), seed)
+
+
+def run_sb3_sac(task_name: str, episodes: int, seed: int, task_config=None, on_episode=None,
+                overrides: dict | None = None, torch_threads: int | None = 1) -> list[dict]:
+    """Train SB3 SAC online for `episodes` episodes of `task_name` (config `task_config`, default the
+    task's); returns one `EpisodeRecord.as_dict()` per episode. `on_episode(record)` is called with each
+    EpisodeRecord as it ends (progress); `overrides` updates SAC_HYPERPARAMETERS. torch runs on
+    `torch_threads` threads during the run (None: as set), 1 like `method_job`: the batches are too small
+    for more to help, and more threads contend with the env and other processes on a small machine."""
+    stable_baselines3 = require_sb3()
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes: expected a positive integer, got {episodes!r}")
+    unknown = sorted(set(overrides or {}) - set(SAC_HYPERPARAMETERS))
+    if unknown:
+        raise ValueError(f"overrides: unknown SAC hyper-parameters {unknown}; expected keys of {sorted(SAC_HYPERPARAMETERS)}")
+    env = make_env(task_name, seed, task_config)
+    spec = env.unwrapped.task_spec
+    fraction = spec.score == "fraction"
+
+    class EpisodeRecorder(BaseCallback):
+        """Builds the episode records from the single env's step infos; stops training after `episodes`."""
+
+        def __init__(self):
+            super().__init__()
+            self.records: list[EpisodeRecord] = []
+            self._new_episode()
+
+        def _new_episode(self):
+            self.successes, self.total, self.started = [], 0.0, time.perf_counter()
+
+        def _on_step(self) -> bool:
+            info, done = self.locals["infos"][0], bool(self.locals["dones"][0])
+            self.successes.append(bool(info.get("success", False)))
+            self.total += float(info["reward_physical"])
+            if not done:
+                return True
+            score = episode_score(spec, self.successes, info)
+            record = EpisodeRecord(episode=len(self.records), score=score,
+                                   success=score >= (0.9 if fraction else 1.0), steps=len(self.successes),
+                                   episode_return=self.total, wall_seconds=time.perf_counter() - self.started)
+            self.records.append(record)
+            if on_episode is not None:
+                on_episode(record)
+            self._new_episode()
+            return len(self.records) < episodes
+
+    hyperparameters = {**SAC_HYPERPARAMETERS, **(overrides or {})}
+    threads = torch.get_num_threads()
+    if torch_threads is not None:
+        torch.set_num_threads(int(torch_threads))
+    try:
+        model = stable_baselines3.SAC("MlpPolicy", env, seed=int(seed), device="cpu", verbose=0, **hyperparameters)
+        recorder = EpisodeRecorder()
+        # At most `episodes` full-length episodes; the recorder stops SAC at the last episode's end.
+        model.learn(total_timesteps=episodes * spec.max_episode_steps, callback=recorder)
+    finally:
+        torch.set_num_threads(threads)
+        env.close()
+    if len(recorder.records) != episodes:
+        raise RuntimeError(f"run_sb3_sac: expected {episodes} episodes, SB3 ran {len(recorder.records)}")
+    return [record.as_dict() for record in recorder.records]
