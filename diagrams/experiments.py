@@ -173,7 +173,7 @@ def make_env(task: str, mode: str, vision: str):
     if task not in diagrams.ENV_IDS:
         raise ValueError(f"task: expected one of {tuple(diagrams.ENV_IDS)}, got {task!r}")
     options = {"mode": mode} if task == "psm-reach" else {"mode": mode, "vision": vision}
-    return gym.make(diagrams.ENV_IDS[task], **options)
+    return gym.make(diagrams.ENV_IDS[task], normalize=False, **options)
 
 
 def _digest(payload) -> str:
