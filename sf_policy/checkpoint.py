@@ -5,14 +5,21 @@ with `weights_only=True`, never unpickling code): the bank's weights, the target
 optimiser state (for resuming), the representation's fitted parameters (`Representation.to_dict()`),
 activity names, dimensions, the TaskSpec it was trained for, the training config, the step
 counter, random-generator states and versions. Files are written atomically: a temporary file in
-the same folder, then `os.replace`, so an interruption never leaves a half-written checkpoint.
+the same folder, then `os.replace`, so an interruption never leaves a half-written checkpoint (and the
+next write removes temporary files an interruption left behind).
+
+Integrity: every tensor must be finite to be saved, and the file stores a SHA-256 of all its tensors
+(names, dtypes, shapes, bytes); loading recomputes it and checks finiteness again, so a corrupted or
+NaN checkpoint is refused (never resumed from) with an error naming the file and the tensor.
 """
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
 import platform
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +30,37 @@ from sf_policy.networks import ModuleBank, ModuleShape
 
 FORMAT = "dvrk-sf/sf-modules"
 FORMAT_VERSION = 1
+# Fields every checkpoint file has; the others are optional.
+REQUIRED_FIELDS = ("format", "format_version", "shape", "activities", "bank_state")
+
+
+def _tensors(value, name: str):
+    """(dotted name, tensor) for every tensor inside nested dicts/lists, in a stable order."""
+    if isinstance(value, torch.Tensor):
+        yield name, value
+    elif isinstance(value, dict):
+        for key in sorted(value, key=str):
+            yield from _tensors(value[key], f"{name}.{key}")
+    elif isinstance(value, (list, tuple)):
+        for index, item in enumerate(value):
+            yield from _tensors(item, f"{name}[{index}]")
+
+
+def tensor_digest(payload: dict) -> str:
+    """SHA-256 of the weights and training state: each tensor's name, dtype, shape and bytes."""
+    digest = hashlib.sha256()
+    for name, tensor in _tensors({"bank_state": payload.get("bank_state"), "training": payload.get("training")}, ""):
+        data = tensor.detach().cpu().contiguous().reshape(-1)
+        digest.update(f"{name}|{data.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(data.view(torch.uint8).numpy().tobytes() if data.numel() else b"")
+    return digest.hexdigest()
+
+
+def _check_finite(payload: dict, where: str) -> None:
+    for name, tensor in _tensors({"bank_state": payload.get("bank_state"), "training": payload.get("training")}, ""):
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise ValueError(f"{where}: tensor '{name.lstrip('.')}' holds NaN or infinite values "
+                             f"({int((~torch.isfinite(tensor)).sum())} of {tensor.numel()})")
 
 
 def package_version() -> str:
@@ -157,6 +195,10 @@ def save_checkpoint(checkpoint: Checkpoint, path) -> Path:
         "history": to_plain(checkpoint.history),
         "versions": {str(k): str(v) for k, v in checkpoint.versions.items()},
     }
+    _check_finite(payload, f"save_checkpoint {path}")
+    payload["sha256"] = tensor_digest(payload)
+    for stale in path.parent.glob(f"{path.name}.*.tmp"):  # left by an interrupted write
+        stale.unlink(missing_ok=True)
     handle, tmp_name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(handle, "wb") as stream:
@@ -187,8 +229,22 @@ def load_checkpoint(path, expected: dict | None = None) -> Checkpoint:
     if payload.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"checkpoint {path}: field 'format_version' is {payload.get('format_version')!r}, "
                          f"this build reads {FORMAT_VERSION}")
+    missing = [key for key in REQUIRED_FIELDS if key not in payload]
+    if missing:
+        raise ValueError(f"checkpoint {path}: missing field {missing[0]!r} (a checkpoint has {list(REQUIRED_FIELDS)})")
+    if "sha256" not in payload:
+        warnings.warn(f"checkpoint {path}: written without a tensor checksum; its integrity cannot be checked",
+                      stacklevel=2)
+    elif tensor_digest(payload) != payload["sha256"]:
+        raise ValueError(f"checkpoint {path}: the tensors do not match the stored sha256 (the file is corrupted)")
+    _check_finite(payload, f"checkpoint {path}")
+    try:
+        shape = ModuleShape.from_dict(payload["shape"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise ValueError(f"checkpoint {path}: field 'shape' is not a module shape ({type(error).__name__}: "
+                         f"{error})") from None
     checkpoint = Checkpoint(
-        shape=ModuleShape.from_dict(payload["shape"]),
+        shape=shape,
         activities=list(payload["activities"]),
         bank_state=payload["bank_state"],
         representation=payload.get("representation"),
@@ -201,6 +257,9 @@ def load_checkpoint(path, expected: dict | None = None) -> Checkpoint:
         versions=payload.get("versions") or {},
         path=str(path),
     )
+    if not checkpoint.complete:
+        warnings.warn(f"checkpoint {path}: marked incomplete (training stopped at step {checkpoint.step}); "
+                      "resume it to finish, or use it knowing it is partly trained", stacklevel=2)
     if expected:
         check_matches(checkpoint, expected)
     return checkpoint

@@ -126,3 +126,65 @@ def test_resume_refuses_a_different_representation(tmp_path):
     other = dict(REPRESENTATION, scale=0.05)
     with pytest.raises(ValueError, match="'representation' differs"):
         pretrain(MODULES, _config(), out_path=path, resume=True, representation=other, task_spec=SPEC_DICT)
+
+
+def _rewrite(path, change):
+    """Rewrite the raw checkpoint file with ``change(payload)`` applied, keeping its stored checksum."""
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    change(payload)
+    torch.save(payload, path)
+
+
+def test_a_corrupted_tensor_or_nan_state_is_refused_naming_file_and_tensor(tmp_path):
+    path = tmp_path / "modules.pt"
+    _run(path, config={"steps": 10})
+    name = next(iter(load_checkpoint(path).bank_state))
+
+    def flip(payload):
+        payload["bank_state"][name].view(-1)[0] += 1.0
+
+    _rewrite(path, flip)
+    with pytest.raises(ValueError, match=rf"{path}.*sha256.*corrupted"):
+        load_checkpoint(path)
+    _run(path, config={"steps": 10})
+
+    def poison_optimiser(payload):  # then re-stamp the checksum: only the NaN check can catch it
+        for value in payload["training"]["optimizer"]["state"].values():
+            for tensor in value.values():
+                if tensor.is_floating_point() and tensor.numel() > 1:
+                    tensor.view(-1)[0] = float("nan")
+        from sf_policy.checkpoint import tensor_digest
+        payload["sha256"] = tensor_digest(payload)
+
+    _rewrite(path, poison_optimiser)
+    with pytest.raises(ValueError, match=rf"{path}.*training\.optimizer.*NaN"):
+        load_checkpoint(path)
+    with pytest.raises(ValueError, match="NaN"):  # a NaN resume is refused, not continued
+        _run(path, config={"steps": 20}, resume=True)
+
+
+def test_saving_refuses_non_finite_weights(tmp_path):
+    path = tmp_path / "modules.pt"
+    _run(path, config={"steps": 10})
+    checkpoint = load_checkpoint(path)
+    name = next(iter(checkpoint.bank_state))
+    checkpoint.bank_state[name].view(-1)[0] = float("inf")
+    with pytest.raises(ValueError, match=rf"bank_state\.{name}.*infinite"):
+        save_checkpoint(checkpoint, tmp_path / "bad.pt")
+    assert not (tmp_path / "bad.pt").exists()
+
+
+def test_missing_field_incomplete_and_stale_temporary_files(tmp_path):
+    path = tmp_path / "modules.pt"
+    _run(path, config={"steps": 10})
+    checkpoint = load_checkpoint(path)
+    checkpoint.complete = False
+    stale = tmp_path / "modules.pt.abc123.tmp"
+    stale.write_bytes(b"left by a SIGKILL")
+    save_checkpoint(checkpoint, path)
+    assert sorted(os.listdir(tmp_path)) == ["modules.pt"], "the next write removes the stale temporary file"
+    with pytest.warns(UserWarning, match="incomplete"):
+        load_checkpoint(path)
+    _rewrite(path, lambda payload: payload.pop("shape"))
+    with pytest.raises(ValueError, match=rf"{path}: missing field 'shape'"):
+        load_checkpoint(path)
