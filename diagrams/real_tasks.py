@@ -1093,6 +1093,8 @@ class RealRun:
 
     def _finish(self, status: str, message: str) -> dict:
         """Hold every arm (whatever the status: a completed run ends still too), then log and summarise."""
+        if status == "completed":  # let the arm apply the last goal streamed, which a hold would discard
+            time.sleep(2 * self.config.hardware.control_period)
         self._hold_all(f"run end: {status}")
         summary = {"task": self.task_name, "status": status, "message": message, "run_dir": str(self.run_dir),
                    "seed": self.config.seed, "policy": self.config.policy.kind, "figures": []}

@@ -14,6 +14,7 @@ import json
 import os
 import pathlib
 import platform
+import sys
 import tempfile
 import time
 from importlib import metadata
@@ -82,13 +83,59 @@ def execute_job(job: dict, run_dir: str) -> dict:
 
 
 def load_result(run_dir) -> dict | None:
+    """The job's result record, or None when it has none yet. A corrupt record (not JSON, or not a record)
+    is reported on stderr and moved aside to ``result.json.corrupt``, so the job runs again."""
     path = pathlib.Path(run_dir) / RESULT_FILE
     if not path.exists():
         return None
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{path}: not valid JSON ({error}); delete it to re-run that job") from error
+        record = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(record, dict) or "value" not in record:
+            raise ValueError("not a result record (an object with 'value')")
+        return record
+    except (ValueError, UnicodeDecodeError) as error:
+        aside = path.with_name(RESULT_FILE + ".corrupt")
+        os.replace(path, aside)
+        print(f"sweep: {path}: corrupt result ({error}); moved to {aside.name}, the job runs again",
+              file=sys.stderr)
+        return None
+
+
+class SweepLock:
+    """``<sweep_dir>/sweep.lock`` holding the owner's pid, so two sweeps never write one folder; a lock
+    whose process is gone (killed) is taken over."""
+
+    def __init__(self, sweep_dir):
+        self.path = pathlib.Path(sweep_dir) / "sweep.lock"
+
+    def __enter__(self):
+        for _ in range(2):
+            try:
+                handle = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                owner = self.path.read_text().strip()
+                if owner.isdigit() and _alive(int(owner)):
+                    raise RuntimeError(f"sweep folder {self.path.parent} is in use by another sweep (pid {owner}, "
+                                       f"{self.path}); wait for it or use another folder") from None
+                self.path.unlink(missing_ok=True)  # its owner died: take over
+                continue
+            os.write(handle, str(os.getpid()).encode())
+            os.close(handle)
+            return self
+        raise RuntimeError(f"cannot take the sweep lock {self.path}")
+
+    def __exit__(self, *exc):
+        self.path.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def run_sweep(jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | None = None,
@@ -100,6 +147,11 @@ def run_sweep(jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | 
     """
     sweep_dir = pathlib.Path(sweep_dir)
     sweep_dir.mkdir(parents=True, exist_ok=True)
+    with SweepLock(sweep_dir):
+        return _run_sweep(jobs, sweep_dir, workers, ray_address, on_result)
+
+
+def _run_sweep(jobs, sweep_dir, workers, ray_address, on_result) -> dict:
     results, pending = {}, []
     for job in jobs:
         if "function" not in job:

@@ -50,3 +50,31 @@ def test_ray_sweep_resumes(tmp_path):
     assert ran == [job_id(second)]
     assert _started(tmp_path, first) == before
     assert results[job_id(second)]["value"] == "[3]"
+
+
+def test_a_corrupt_record_is_reported_and_its_job_runs_again(tmp_path, capsys):
+    (job,) = _jobs({"a": 1})
+    run_sweep([job], tmp_path)
+    (tmp_path / job_id(job) / RESULT_FILE).write_text('{"value": "trunc')
+    ran = []
+    results = run_sweep([job], tmp_path, on_result=lambda identifier, record: ran.append(identifier))
+    assert ran == [job_id(job)] and results[job_id(job)]["value"] == '{"a": 1}'
+    assert "corrupt result" in capsys.readouterr().err
+    assert (tmp_path / job_id(job) / (RESULT_FILE + ".corrupt")).exists()
+
+
+def test_a_moved_sweep_folder_resumes_and_a_second_sweep_is_locked_out(tmp_path):
+    import os
+
+    (job,) = _jobs({"a": 1})
+    run_sweep([job], tmp_path / "first")
+    os.rename(tmp_path / "first", tmp_path / "moved")
+    ran = []
+    run_sweep([job], tmp_path / "moved", on_result=lambda identifier, record: ran.append(identifier))
+    assert ran == [], "job ids do not depend on the folder"
+    (tmp_path / "moved" / "sweep.lock").write_text(str(os.getppid()))  # a live process holds the folder
+    with pytest.raises(RuntimeError, match=r"in use by another sweep \(pid"):
+        run_sweep([job], tmp_path / "moved")
+    (tmp_path / "moved" / "sweep.lock").write_text("999999999")  # its owner is gone: taken over
+    run_sweep([job], tmp_path / "moved")
+    assert not (tmp_path / "moved" / "sweep.lock").exists()
