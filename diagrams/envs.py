@@ -12,6 +12,8 @@ project's baselines learn in (sf_policy.baselines.spaces):
 * action in [-1, 1]^da, mapped affinely onto the per-step bound box [action_low, action_high];
 * reward = physical reward / state_scale (a distance in units of the typical start error).
 
+The observation space is the physical one's image (PSM +-1 m -> +-14.3; ECM the image -> about +-3.2 x +-2.4).
+
 ``info`` then also carries ``observation_physical`` (reset and step), ``action_physical`` (the bounded
 physical action applied) and ``reward_physical``. ``normalize=False`` is the physical-unit env, exactly
 as before normalisation existed (the project's agents, oracles and benchmarks use it):
@@ -28,8 +30,9 @@ Both:
 * ``terminated`` on success when the task ends on success (PSM, ECM static); ``truncated`` at the
   config's ``max_episode_steps``, the step at which gym.make's TimeLimit also truncates (the registered
   value is the default config's: with another ``config`` through gym.make, pass
-  ``max_episode_steps=config.max_episode_steps`` too, as `make_vector_env` does).
-  ``reset(seed=...)`` reproduces an episode exactly.
+  ``max_episode_steps=config.max_episode_steps`` too, as `make_vector_env` does). On a step that both
+  succeeds and reaches the limit the TimeLimit also sets ``truncated`` (gymnasium's rule; the bare env
+  reports it terminated only). ``reset(seed=...)`` reproduces an episode exactly.
 
 `make_vector_env(task_id, num_envs)`: a gymnasium vector env of the registered env (one process per
 env by default) for batched rollouts.

@@ -3,6 +3,7 @@ gym.make's spec and TimeLimit, the vector env, stable-baselines3 SAC through gym
 diagrams.sb3_runner's episode records."""
 from __future__ import annotations
 
+import json
 import sys
 import warnings
 from dataclasses import fields, replace
@@ -174,3 +175,18 @@ def test_sb3_runner_names_the_extra_when_sb3_is_missing(monkeypatch):
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)
     with pytest.raises(ImportError, match=r"pip install 'dvrk-sf\[sb3\]'"):
         sb3_runner.run_sb3_sac("psm-reach", 1, seed=0)
+
+
+def test_bench_envs_prints_the_vector_env_figures(capsys):
+    from diagrams.cli import main
+
+    assert main(["bench", "envs", "--tasks", "psm-reach", "--steps", "20", "--slow-steps", "3", "--no-rss",
+                 "--vector-envs", "2", "--json"]) == 0
+    printed = capsys.readouterr().out.strip().splitlines()
+    figures = json.loads(printed[-1])["psm-reach"]
+    for mode in ("kinematic", "multibody"):
+        single, vector = figures[f"{mode}-gym"], figures[f"{mode}-vector2"]
+        assert single > 0 and vector > 0
+        assert figures[f"{mode}-vector2-ratio"] == pytest.approx(vector / single, rel=0.01)
+    assert sum("vector env of 2 processes" in line for line in printed) == 2
+    assert main(["bench", "envs", "--vector-envs", "-1"]) == 2

@@ -6,11 +6,13 @@ bound, resets included when an episode ends, timed after one warm-up episode res
 ``kinematic-rendered`` (ECM; rendered at 320x240). The RSS of one process holding one rendered ECM env
 (after 50 steps) is measured in a fresh subprocess.
 
-Vector env (``--vector-envs N``, default 2; 0 skips it): per task, in kinematic mode, the env steps per
-wall-clock second of `diagrams.envs.make_vector_env` (N processes, same-step autoreset so every counted
-step is a real env.step) and, measured just before it in the same run, of one env built the same way
-(gym.make, normalised) in this process; the ratio of the two is the vector env's scaling. Process start-up
-and one warm-up step are not timed.
+Vector env (``--vector-envs N [N ...]``, default 2; 0 skips it): per task and analytic mode (kinematic,
+multibody), the env steps per wall-clock second of `diagrams.envs.make_vector_env` (N processes, same-step
+autoreset so every counted step is a real env.step; as many vector steps as the mode's single-env figure)
+and, measured just before it in the same run, of one env built the same way (gym.make, normalised) in this
+process; the ratio of the two is the vector env's scaling. Process start-up and one warm-up step are not
+timed. The envs step in lockstep and this process merges their results between steps, so the ratio falls
+when the machine has other load or the env step is short: each line ends with the 1-minute load average.
 
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN`` and ``MODE-vectorN-ratio`` (a ratio, not steps/s).
@@ -18,6 +20,7 @@ keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN`` and ``MODE-vectorN-ra
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -60,8 +63,8 @@ def register(parser):
     parser.add_argument("--tasks", nargs="+", default=list(PLAN), choices=list(PLAN))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-rss", action="store_true", help="skip the rendered-env memory figure")
-    parser.add_argument("--vector-envs", type=int, default=2,
-                        help="processes of the vector-env figure (0: skip it); timed for --steps steps per process")
+    parser.add_argument("--vector-envs", type=int, nargs="+", default=[2],
+                        help="processes of the vector-env figures, one figure per number (0: skip them)")
 
 
 def make_env(task: str, mode_key: str):
@@ -103,27 +106,28 @@ def vector_steps_per_second(vector_env, steps: int, seed: int) -> float:
     return steps * vector_env.num_envs / (time.perf_counter() - started)
 
 
-def vector_figures(task: str, num_envs: int, steps: int, seed: int) -> dict:
-    """{'MODE-gym', 'MODE-vectorN', 'MODE-vectorN-ratio'} of `task` in its first (kinematic) mode."""
+def vector_figures(task: str, mode_key: str, counts, steps: int, seed: int) -> dict:
+    """{'MODE-gym': one gym.make env, 'MODE-vectorN': N envs, 'MODE-vectorN-ratio'} for N in `counts`."""
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode
 
     import diagrams
     from diagrams.envs import make_vector_env
 
-    mode_key = PLAN[task][0]
     mode = mode_key.partition("-")[0]
     single = gym.make(diagrams.ENV_IDS[task], mode=mode)
     single_rate = steps_per_second(single, steps, seed)
     single.close()
-    vector_env = make_vector_env(task, num_envs, mode=mode, autoreset_mode=AutoresetMode.SAME_STEP)
-    try:
-        vector_rate = vector_steps_per_second(vector_env, steps, seed)
-    finally:
-        vector_env.close()
-    key = f"{mode_key}-vector{num_envs}"
-    return {f"{mode_key}-gym": round(single_rate, 1), key: round(vector_rate, 1),
-            f"{key}-ratio": round(vector_rate / single_rate, 3)}
+    figures = {f"{mode_key}-gym": round(single_rate, 1)}
+    for num_envs in counts:
+        vector_env = make_vector_env(task, num_envs, mode=mode, autoreset_mode=AutoresetMode.SAME_STEP)
+        try:
+            vector_rate = vector_steps_per_second(vector_env, steps, seed)
+        finally:
+            vector_env.close()
+        figures[f"{mode_key}-vector{num_envs}"] = round(vector_rate, 1)
+        figures[f"{mode_key}-vector{num_envs}-ratio"] = round(vector_rate / single_rate, 3)
+    return figures
 
 
 def rendered_env_rss_mb() -> tuple[float, float]:
@@ -137,9 +141,10 @@ def run(args) -> int:
     if args.steps < 1 or args.slow_steps < 1:
         print("bench envs: --steps and --slow-steps must be >= 1")
         return 2
-    if args.vector_envs < 0:
+    if any(count < 0 for count in args.vector_envs):
         print(f"bench envs: --vector-envs must be >= 0, got {args.vector_envs}")
         return 2
+    vector_counts = [count for count in dict.fromkeys(args.vector_envs) if count > 0]
     results: dict[str, dict[str, float]] = {}
     for task in args.tasks:
         results[task] = {}
@@ -152,12 +157,15 @@ def run(args) -> int:
             print(f"{task:11s} {mode_key:20s} {rate:9.1f} steps/s  ({steps} steps; {cpu_rate:.1f} per CPU-second)",
                   flush=True)
             env.close()
-        if args.vector_envs:
-            figures = vector_figures(task, args.vector_envs, args.steps, args.seed)
-            results[task].update(figures)
-            single, vector, ratio = figures.values()
-            print(f"{task:11s} {PLAN[task][0]:20s} {vector:9.1f} steps/s  vector env of {args.vector_envs} processes "
-                  f"({args.steps} steps each); one gym.make env {single:.1f} steps/s; ratio {ratio:.2f}", flush=True)
+            if vector_counts and not mode_key.endswith("rendered"):
+                figures = vector_figures(task, mode_key, vector_counts, steps, args.seed)
+                results[task].update(figures)
+                single = figures[f"{mode_key}-gym"]
+                for count in vector_counts:
+                    key = f"{mode_key}-vector{count}"
+                    print(f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  vector env of {count} processes "
+                          f"({steps} steps each); one gym.make env {single:.1f} steps/s; "
+                          f"ratio {figures[key + '-ratio']:.2f}; load average {os.getloadavg()[0]:.1f}", flush=True)
     if not args.no_rss:
         current, peak = rendered_env_rss_mb()
         print(f"rss of one ecm-static env with rendered vision ({RENDERED_SIZE[0]}x{RENDERED_SIZE[1]}): "
