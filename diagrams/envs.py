@@ -45,6 +45,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from diagrams.task_registry import get_task
 from diagrams.tasks import TASK_NAMES, default_config, make_task
 
 # PSM observation bound (m): larger than any tip - goal distance in the PSM workspace.
@@ -89,8 +90,8 @@ class DvrkTaskEnv(gym.Env):
         if mode is not None:
             config = replace(config, mode=mode)
         if vision is not None:
-            if task == "psm-reach":
-                raise ValueError("vision: only the ECM tasks have a vision option")
+            if not get_task(task).vision:
+                raise ValueError(f"vision: task {task!r} has no vision option (only the ECM tasks have one)")
             config = replace(config, vision=vision)
         if render_mode == "rgb_array":  # the ECM camera's view (it also sees the PSM task's tray)
             config = replace(config, camera=replace(config.camera, enabled=True))
@@ -143,7 +144,8 @@ class DvrkTaskEnv(gym.Env):
         info = self.task.info_from(signals)
         info["action_clipped"] = bool(np.any(clipped != action))
         success = info["success"]
-        terminated = bool(success and self.task.config.terminate_on_success)
+        # A failure (info['failed'], e.g. touching a no-go volume) ends the episode like a success does.
+        terminated = bool((success and self.task.config.terminate_on_success) or info.get("failed", False))
         truncated = bool(not terminated and self.task.steps >= self.task.config.max_episode_steps)
         if terminated or truncated:
             self._episode_over = True

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diagrams.tasks import TASK_NAMES
+from diagrams.task_registry import get_task
+
 
 class PsmReachOracle:
     """a = clip(-gain * (tip - goal)): with gain 1 the tip covers the whole error when it is in bound."""
@@ -47,10 +48,8 @@ class EcmTrackOracle:
 
 
 def make_oracle(task, gain: float = 1.0):
-    """The oracle of a built task (diagrams.tasks.make_task or env.unwrapped.task)."""
-    if task.name == "psm-reach":
-        return PsmReachOracle(task, gain)
-    return EcmTrackOracle(task, gain)
+    """The registered oracle of a built task (diagrams.tasks.make_task or env.unwrapped.task)."""
+    return get_task(task.name).make_oracle(task, gain)
 
 
 @dataclass
@@ -67,12 +66,11 @@ def run_oracle(task_name: str, episodes: int = 10, seed: int = 0, mode: str = "k
     """`episodes` oracle episodes, episode i reset with seed `seed + i`. Pass `env` to reuse one."""
     from diagrams.envs import DvrkTaskEnv
 
-    if task_name not in TASK_NAMES:
-        raise ValueError(f"task_name: expected one of {TASK_NAMES}, got {task_name!r}")
+    entry = get_task(task_name)
     if int(episodes) < 1:
         raise ValueError(f"episodes: expected at least 1, got {episodes!r}")
     if env is None:
-        env = DvrkTaskEnv(task_name, mode=mode, vision=None if task_name == "psm-reach" else vision, meshcat=meshcat,
+        env = DvrkTaskEnv(task_name, mode=mode, vision=vision if entry.vision else None, meshcat=meshcat,
                           normalize=False)
     task = env.task
     oracle = make_oracle(task)

@@ -29,14 +29,13 @@ from dataclasses import replace
 import numpy as np
 
 from dvrk_drake.camera import CameraConfig
+from diagrams.task_registry import TASKS
 
 # Image size of the rendered-vision figures (the bench size).
 RENDERED_SIZE = (320, 240)
-PLAN = {
-    "psm-reach": ("kinematic", "multibody"),
-    "ecm-static": ("kinematic-analytic", "multibody-analytic", "kinematic-rendered"),
-    "ecm-active": ("kinematic-analytic", "multibody-analytic", "kinematic-rendered"),
-}
+# Modes per registered task: tasks with a vision option are also timed with rendered vision.
+PLAN = {name: ("kinematic-analytic", "multibody-analytic", "kinematic-rendered") if entry.vision
+        else ("kinematic", "multibody") for name, entry in TASKS.items()}
 
 # The peak is the child's own VmHWM: getrusage's ru_maxrss would also count the parent's (bench) memory,
 # which Linux folds into a child's maxrss when it execs from the parent's address space.

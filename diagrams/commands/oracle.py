@@ -1,6 +1,6 @@
 """`dvrk-sf oracle`: run the scripted controller of a simulated task, optionally in Meshcat or recorded.
 
-    dvrk-sf oracle --task psm-reach|ecm-static|ecm-active [--episodes N] [--seed S]
+    dvrk-sf oracle --task TASK (diagrams.task_registry) [--episodes N] [--seed S]
                    [--mode kinematic|multibody] [--vision analytic|rendered] [--meshcat] [--record out.html]
 
 Prints one line per episode and a summary (success rate, mean score). ``--record`` writes the first
@@ -30,8 +30,10 @@ def register(parser):
 
 
 def run(args) -> int:
-    from diagrams.pipeline import load_task_config, make_env
+    from diagrams.envs import DvrkTaskEnv
     from diagrams.oracles import run_oracle
+    from diagrams.pipeline import load_task_config
+    from diagrams.task_registry import get_task
     from diagrams.recording import finish_recording, start_recording, viewer_for
 
     if args.episodes < 1:
@@ -43,7 +45,8 @@ def run(args) -> int:
         print(f"dvrk-sf oracle: {error}")
         return 2
     meshcat = viewer_for(args.meshcat, bool(args.record), args.port)
-    env = make_env(args.task, mode=args.mode, vision=args.vision, meshcat=meshcat, config=task_config)
+    vision = args.vision if get_task(args.task).vision else None
+    env = DvrkTaskEnv(args.task, mode=args.mode, vision=vision, meshcat=meshcat, config=task_config, normalize=False)
     started = time.perf_counter()
     results = []
     for index in range(args.episodes):
@@ -62,7 +65,7 @@ def run(args) -> int:
     success = np.mean([e.success for e in results])
     score = np.mean([e.score for e in results])
     steps = sum(e.steps for e in results)
-    print(f"{args.task} ({args.mode}, {args.vision if args.task != 'psm-reach' else 'no vision'}): "
+    print(f"{args.task} ({args.mode}, {vision or 'no vision'}): "
           f"success rate {success:.3f}, mean score {score:.3f} over {len(results)} episodes "
           f"({steps} steps, {steps / elapsed:.0f} steps/s)")
     return 0

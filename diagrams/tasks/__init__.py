@@ -1,45 +1,39 @@
-"""The three simulated surgical tasks (paper C.2) as Drake Diagrams, and their TaskSpecs.
+"""The simulated surgical tasks as Drake Diagrams, and their TaskSpecs; each is registered once in
+diagrams.task_registry (name, gymnasium id, config, builder, spec, oracle).
 
 * ``task_spec(name, config=None) -> sf_policy.task_spec.TaskSpec``: bounds, scales, image Jacobian.
 * ``make_task(name, config=None, meshcat=None) -> SimTask``: the built Diagram with reset/step.
-* ``default_config(name)``: the paper's configuration (PsmReachConfig or EcmTrackConfig).
+* ``default_config(name)``: the registered default configuration (the paper's C.2 for its three tasks).
 
-Task names: ``psm-reach``, ``ecm-static``, ``ecm-active``.
+``TASK_NAMES``: every registered task, the paper's three (``psm-reach``, ``ecm-static``, ``ecm-active``)
+first.
 """
 from __future__ import annotations
 
+from diagrams.task_registry import get_task, task_names
 from diagrams.tasks.config import (
     CONTROL_PERIOD,
     ECM_STEP_BOUND,
     MODES,
     PSM_STEP_BOUND,
-    TASK_NAMES,
     VISIONS,
     EcmTrackConfig,
     PsmReachConfig,
-    default_config,
 )
 from diagrams.tasks.spec import image_jacobian, task_spec
+
+TASK_NAMES = task_names()
 
 __all__ = ["TASK_NAMES", "MODES", "VISIONS", "CONTROL_PERIOD", "PSM_STEP_BOUND", "ECM_STEP_BOUND",
            "PsmReachConfig", "EcmTrackConfig", "default_config", "task_spec", "image_jacobian", "make_task"]
 
 
-def make_task(name: str, config=None, meshcat=None):
-    """Build task `name` (its Diagram, Simulator and reset logic) under `config` (default: paper C.2)."""
-    if name not in TASK_NAMES:
-        raise ValueError(f"task name: expected one of {TASK_NAMES}, got {name!r}")
-    config = default_config(name) if config is None else config
-    if name == "psm-reach":
-        from diagrams.tasks.psm_reach import PsmReachTask
+def default_config(name: str):
+    """The registered default configuration of task `name`."""
+    return get_task(name).default_config()
 
-        if not isinstance(config, PsmReachConfig):
-            raise ValueError(f"config: task 'psm-reach' takes a PsmReachConfig, got {type(config).__name__}")
-        return PsmReachTask(config, meshcat)
-    from diagrams.tasks.ecm_track import EcmTrackTask
 
-    if not isinstance(config, EcmTrackConfig):
-        raise ValueError(f"config: task {name!r} takes an EcmTrackConfig, got {type(config).__name__}")
-    if config.moving != (name == "ecm-active"):
-        raise ValueError(f"config.moving: task {name!r} needs moving={name == 'ecm-active'}, got {config.moving}")
-    return EcmTrackTask(config, meshcat)
+def make_task(name: str, config=None, meshcat=None, station_factory=None):
+    """Build task `name` (its Diagram, Simulator and reset logic) under `config` (default: its registered
+    default); `station_factory` as in diagrams.tasks.base.SimTask (default: the simulated station)."""
+    return get_task(name).build(config, meshcat, station_factory)

@@ -1,4 +1,5 @@
-"""Typed configuration of the three simulated tasks; every default lives here.
+"""Typed configuration of the paper's three simulated tasks; every default lives here (a task's default
+config: diagrams.task_registry).
 
 Geometry comes from the station's defaults (dvrk_drake.plant): the PSM reaches over SurRoL's tray pad,
 the ECM looks down at the table in front of it from about 0.15 m.
@@ -13,7 +14,6 @@ from dvrk_drake.camera import CameraConfig
 from dvrk_drake.kinematics import ECM_LIMITS, PSM_LIMITS
 from dvrk_drake.vision import VisionConfig
 
-TASK_NAMES = ("psm-reach", "ecm-static", "ecm-active")
 MODES = ("kinematic", "multibody")
 VISIONS = ("analytic", "rendered")
 
@@ -159,15 +159,3 @@ def _check_common(config, what: str) -> None:
         raise ValueError(f"{what}.max_episode_steps: expected >= 1, got {config.max_episode_steps!r}")
     if config.time_step > config.control_period:
         raise ValueError(f"{what}.time_step: {config.time_step} s is longer than control_period {config.control_period} s")
-
-
-def default_config(name: str):
-    """The paper's configuration of task `name` (C.2)."""
-    if name == "psm-reach":
-        return PsmReachConfig()
-    if name == "ecm-static":
-        return EcmTrackConfig()
-    if name == "ecm-active":
-        return EcmTrackConfig(moving=True, max_episode_steps=800, success_threshold=25.0,
-                              terminate_on_success=False)
-    raise ValueError(f"task name: expected one of {TASK_NAMES}, got {name!r}")

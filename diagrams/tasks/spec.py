@@ -1,4 +1,6 @@
-"""`task_spec(name, config)`: what an agent needs to know about a task (sf_policy.task_spec.TaskSpec)."""
+"""`task_spec(name, config)`: what an agent needs to know about a task (sf_policy.task_spec.TaskSpec).
+
+Each task's spec function (registered in diagrams.task_registry) builds it; `task_spec` looks it up."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,7 +10,7 @@ from dvrk_drake.camera import CameraModel
 from dvrk_drake.plant import PlantConfig
 from sf_policy.task_spec import TaskSpec
 
-from diagrams.tasks.config import EcmTrackConfig, PsmReachConfig, TASK_NAMES, default_config
+from diagrams.tasks.config import EcmTrackConfig, PsmReachConfig
 
 # Finite-difference step for the image Jacobian (rad).
 _JACOBIAN_STEP = 1e-4
@@ -48,22 +50,36 @@ def image_jacobian(config: EcmTrackConfig, plant_config: PlantConfig | None = No
 
 
 def task_spec(name: str, config=None) -> TaskSpec:
-    """TaskSpec of `name` ('psm-reach' | 'ecm-static' | 'ecm-active') under `config` (default: paper C.2)."""
-    if name not in TASK_NAMES:
-        raise ValueError(f"task name: expected one of {TASK_NAMES}, got {name!r}")
-    config = default_config(name) if config is None else config
-    expected = PsmReachConfig if name == "psm-reach" else EcmTrackConfig
-    if not isinstance(config, expected):
-        raise ValueError(f"config: task {name!r} takes a {expected.__name__}, got {type(config).__name__}")
-    config.validate()
-    if name == "psm-reach":
-        bound = float(config.step_bound)
-        return TaskSpec(name=name, embodiment="psm", observation_dim=3, action_dim=3, history=1,
-                        action_low=(-bound,) * 3, action_high=(bound,) * 3, observation_offset=(0.0, 0.0, 0.0),
-                        state_scale=float(config.state_scale), max_episode_steps=int(config.max_episode_steps),
-                        success_threshold=float(config.success_threshold), score="success",
-                        control_period=float(config.control_period), image_jacobian=None,
-                        extras={"frame": "world", "observation": "jaw tip - goal (m)"})
+    """TaskSpec of registered task `name` under `config` (default: its registered default config)."""
+    from diagrams.task_registry import get_task
+
+    return get_task(name).task_spec(config)
+
+
+def psm_spec(name: str, config, context_dim: int = 0, extra_action_bounds: tuple = (), extras=None) -> TaskSpec:
+    """A PSM task's TaskSpec: observation = jaw tip - goal (m, world) then `context_dim` context components;
+    action = the 3-D tip increment (m, world, within config.step_bound) then one component per
+    (low, high) of `extra_action_bounds` (jaw, wrist). extras["context_dim"] / ["extra_action_dim"] say
+    how many trailing components a representation of the tip error must ignore."""
+    bound = float(config.step_bound)
+    low = (-bound,) * 3 + tuple(float(lo) for lo, _ in extra_action_bounds)
+    high = (bound,) * 3 + tuple(float(hi) for _, hi in extra_action_bounds)
+    observation_dim = 3 + int(context_dim)
+    info = {"frame": "world", "observation": "jaw tip - goal (m)", "context_dim": int(context_dim),
+            "extra_action_dim": len(extra_action_bounds)}
+    info.update(extras or {})
+    return TaskSpec(name=name, embodiment="psm", observation_dim=observation_dim, action_dim=len(low), history=1,
+                    action_low=low, action_high=high, observation_offset=(0.0,) * observation_dim,
+                    state_scale=float(config.state_scale), max_episode_steps=int(config.max_episode_steps),
+                    success_threshold=float(config.success_threshold), score="success",
+                    control_period=float(config.control_period), image_jacobian=None, extras=info)
+
+
+def psm_reach_spec(name: str, config: PsmReachConfig) -> TaskSpec:
+    return psm_spec(name, config)
+
+
+def ecm_track_spec(name: str, config: EcmTrackConfig) -> TaskSpec:
     camera = CameraModel(config.camera)
     bound = float(config.step_bound)
     history = int(config.history)

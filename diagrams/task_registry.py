@@ -1,0 +1,116 @@
+"""The task registry: every simulated task declared once.
+
+A `TaskEntry` names the task, its gymnasium id, label and embodiment, whether it has a vision option, and
+where its config class, builder (a `diagrams.tasks.base.SimTask` subclass), TaskSpec function and oracle
+live. `diagrams.tasks` (TASK_NAMES, default_config, make_task, task_spec), `diagrams.ENV_IDS` and the
+gymnasium registrations, `diagrams.oracles` and `diagrams.envs` read this table; adding a task is one
+module in `diagrams/tasks/` plus one `register(TaskEntry(...))` line below.
+
+References are "module:attribute" strings imported on first use, so reading the table (``import
+diagrams`` registers the gymnasium ids) imports no Drake.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import import_module
+
+EMBODIMENTS = ("psm", "ecm")
+TIERS = ("paper", "extended")   # the paper's three tasks (C.2) | the harder tier (issue 12)
+
+
+@dataclass(frozen=True)
+class TaskEntry:
+    name: str
+    env_id: str                   # gymnasium id, registered by `import diagrams`
+    label: str                    # for tables and plots
+    embodiment: str               # 'psm' | 'ecm'
+    config_class: str             # "module:Class" of the typed config
+    builder: str                  # "module:Class", Class(config, meshcat=None, station_factory=None) -> SimTask
+    spec: str                     # "module:function", function(name, config) -> TaskSpec
+    oracle: str                   # "module:Class", Class(task, gain) with act(observation) -> action
+    max_episode_steps: int        # the default config's (gym.make's TimeLimit; a test checks they agree)
+    config_defaults: dict = field(default_factory=dict)  # the default config = config_class(**config_defaults)
+    fixed_fields: tuple = ()      # config fields that identify the task: a config must keep their defaults
+    vision: bool = False          # has the 'analytic' | 'rendered' vision option
+    tier: str = "paper"
+
+    def config_type(self) -> type:
+        return _load(self.config_class)
+
+    def default_config(self):
+        return self.config_type()(**self.config_defaults)
+
+    def check_config(self, config) -> None:
+        """Raise ValueError unless `config` is this task's config class with its identifying fields."""
+        expected = self.config_type()
+        if not isinstance(config, expected):
+            raise ValueError(f"config: task {self.name!r} takes a {expected.__name__}, got {type(config).__name__}")
+        for name in self.fixed_fields:
+            if getattr(config, name) != self.config_defaults[name]:
+                raise ValueError(f"config.{name}: task {self.name!r} needs {name}={self.config_defaults[name]!r}, "
+                                 f"got {getattr(config, name)!r}")
+
+    def build(self, config=None, meshcat=None, station_factory=None):
+        config = self.default_config() if config is None else config
+        self.check_config(config)
+        return _load(self.builder)(config, meshcat, station_factory)
+
+    def task_spec(self, config=None):
+        config = self.default_config() if config is None else config
+        self.check_config(config)
+        config.validate()
+        return _load(self.spec)(self.name, config)
+
+    def make_oracle(self, task, gain: float = 1.0):
+        return _load(self.oracle)(task, gain)
+
+
+TASKS: dict[str, TaskEntry] = {}
+
+
+def register(entry: TaskEntry) -> TaskEntry:
+    if entry.name in TASKS:
+        raise ValueError(f"task {entry.name!r} is registered twice")
+    if entry.embodiment not in EMBODIMENTS:
+        raise ValueError(f"TaskEntry.embodiment ({entry.name}): expected one of {EMBODIMENTS}, got {entry.embodiment!r}")
+    if entry.tier not in TIERS:
+        raise ValueError(f"TaskEntry.tier ({entry.name}): expected one of {TIERS}, got {entry.tier!r}")
+    if any(other.env_id == entry.env_id for other in TASKS.values()):
+        raise ValueError(f"TaskEntry.env_id ({entry.name}): {entry.env_id!r} is already taken")
+    missing = [name for name in entry.fixed_fields if name not in entry.config_defaults]
+    if missing:
+        raise ValueError(f"TaskEntry.fixed_fields ({entry.name}): {missing} need a value in config_defaults")
+    TASKS[entry.name] = entry
+    return entry
+
+
+def get_task(name: str) -> TaskEntry:
+    if name not in TASKS:
+        raise ValueError(f"task name: expected one of {tuple(TASKS)}, got {name!r}")
+    return TASKS[name]
+
+
+def task_names(tiers=TIERS) -> tuple:
+    return tuple(name for name, entry in TASKS.items() if entry.tier in tiers)
+
+
+def _load(reference: str):
+    module, _, attribute = reference.partition(":")
+    return getattr(import_module(module), attribute)
+
+
+_CONFIG = "diagrams.tasks.config"
+_SPEC = "diagrams.tasks.spec"
+register(TaskEntry("psm-reach", "dvrk/PsmReach-v0", "PSM reach", "psm", f"{_CONFIG}:PsmReachConfig",
+                   "diagrams.tasks.psm_reach:PsmReachTask", f"{_SPEC}:psm_reach_spec",
+                   "diagrams.oracles:PsmReachOracle", max_episode_steps=300))
+register(TaskEntry("ecm-static", "dvrk/EcmStaticTrack-v0", "ECM static", "ecm", f"{_CONFIG}:EcmTrackConfig",
+                   "diagrams.tasks.ecm_track:EcmTrackTask", f"{_SPEC}:ecm_track_spec",
+                   "diagrams.oracles:EcmTrackOracle", max_episode_steps=150,
+                   config_defaults={"moving": False}, fixed_fields=("moving",), vision=True))
+register(TaskEntry("ecm-active", "dvrk/EcmActiveTrack-v0", "ECM active", "ecm", f"{_CONFIG}:EcmTrackConfig",
+                   "diagrams.tasks.ecm_track:EcmTrackTask", f"{_SPEC}:ecm_track_spec",
+                   "diagrams.oracles:EcmTrackOracle", max_episode_steps=800,
+                   config_defaults={"moving": True, "max_episode_steps": 800, "success_threshold": 25.0,
+                                    "terminate_on_success": False},
+                   fixed_fields=("moving",), vision=True))
