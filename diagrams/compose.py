@@ -17,13 +17,6 @@ from dvrk_drake import kinematics
 from dvrk_drake.ik import IkConfig, PsmCartesianIK
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
 
-# Within a control period: the IK ticks 1 ms in, the filter 2 ms in (after the IK), and the kinematic
-# station samples at half the period; ticks off the period boundary cannot fall into the previous step.
-IK_TICK_OFFSET = 0.001
-FILTER_TICK_OFFSET = 0.002
-# Staleness limit of the filter's measurements; equals HardwareConfig.stale_after on real arms.
-MEASUREMENT_TIMEOUT = 0.1
-
 
 @dataclass
 class PsmCartesianControl:
@@ -37,21 +30,21 @@ class PsmCartesianControl:
         return self.bound.get_input_port()
 
 
-def add_psm_cartesian_control(builder, station, control_period: float | None = None, step_bound: float = 0.004,
-                              ik_tick_offset: float = IK_TICK_OFFSET, filter_tick_offset: float = FILTER_TICK_OFFSET,
-                              measurement_timeout: float = MEASUREMENT_TIMEOUT) -> PsmCartesianControl:
-    """Bound → PsmCartesianIK → SafetyFilter → station, ticking at `control_period` (default: the simulated
-    station's; a hardware station streams at its own, faster servo rate, so pass the task's period)."""
-    period = station.config.control_period if control_period is None else control_period
+def add_psm_cartesian_control(builder, station, step_bound: float = 0.004) -> PsmCartesianControl:
+    """Bound → PsmCartesianIK → SafetyFilter → station, ticking at the station scenario's timing (control
+    period, IK and filter tick offsets, staleness limit): on hardware the arms stream at their own, faster
+    servo rate, while the controllers keep the scenario's period."""
+    timing = station.scenario.timing
+    period = timing.control_period
     bound = builder.AddSystem(Saturation(np.full(3, -step_bound), np.full(3, step_bound)))
     bound.set_name("action_bound")
-    ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=period, tick_offset=ik_tick_offset,
+    ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=period, tick_offset=timing.ik_tick_offset,
                                                    increment_frame="world", point="jaw_tip"),
                                           X_W_rcm=station.X_W_psm_rcm))
     ik.set_name("psm_ik")  # latches the start joints (and so the jaw orientation) at Initialize
     safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="psm", control_period=period,
-                                                         tick_offset=filter_tick_offset,
-                                                         measurement_timeout=measurement_timeout)))
+                                                         tick_offset=timing.filter_tick_offset,
+                                                         measurement_timeout=timing.measurement_timeout)))
     safety.set_name("psm_safety")
     measured = station.GetOutputPort("psm_position_measured")
     builder.Connect(bound.get_output_port(), ik.GetInputPort("cartesian_increment"))
@@ -75,16 +68,17 @@ class EcmJointIncrementControl:
         return self.bound.get_input_port()
 
 
-def add_ecm_joint_increment_control(builder, station, control_period: float, step_bound: float,
-                                    tick_offset: float = 0.0,
-                                    measurement_timeout: float = MEASUREMENT_TIMEOUT) -> EcmJointIncrementControl:
-    """Bound → (measured joints + [Δyaw, Δpitch, 0, 0]) → SafetyFilter → station. The sum is direct
+def add_ecm_joint_increment_control(builder, station, step_bound: float) -> EcmJointIncrementControl:
+    """Bound → (measured joints + [Δyaw, Δpitch, 0, 0]) → SafetyFilter → station, ticking at the station
+    scenario's period and IK tick offset (no IK here: the first tick of the period). The sum is direct
     feedthrough, so at the filter's tick the command is this period's."""
+    timing = station.scenario.timing
     bound = builder.AddNamedSystem("action_bound", Saturation(np.full(2, -step_bound), np.full(2, step_bound)))
     to_joints = builder.AddNamedSystem("yaw_pitch_increment", MatrixGain(np.vstack([np.eye(2), np.zeros((2, 2))])))
     add = builder.AddNamedSystem("increment_plus_measured", Adder(2, 4))
     safety = builder.AddNamedSystem("ecm_safety", SafetyFilter(SafetyConfig(
-        arm="ecm", control_period=control_period, tick_offset=tick_offset, measurement_timeout=measurement_timeout)))
+        arm="ecm", control_period=timing.control_period, tick_offset=timing.ik_tick_offset,
+        measurement_timeout=timing.measurement_timeout)))
     measured = station.GetOutputPort("ecm_position_measured")
     builder.Connect(bound.get_output_port(), to_joints.get_input_port())
     builder.Connect(to_joints.get_output_port(), add.get_input_port(0))
@@ -99,9 +93,8 @@ def add_ecm_joint_increment_control(builder, station, control_period: float, ste
 
 def hold_other_inputs(builder, station, target_position=None) -> dict:
     """Constant sources for the station inputs nothing feeds yet: jaw closed, ECM at home, target still."""
-    if target_position is None:  # a hardware station has no scene config: it ignores the target anyway
-        plant_config = getattr(station.config, "plant", None)
-        target_position = plant_config.scene.default_target_xyz() if plant_config is not None else np.zeros(3)
+    if target_position is None:  # a hardware station ignores it (the target is physical)
+        target_position = station.scenario.plant.scene.default_target_xyz()
     holds = {"psm_jaw_command": np.zeros(1), "ecm_position_command": np.asarray(kinematics.ECM_HOME, float),
              "scene_target_position": np.asarray(target_position, float)}
     sources = {}

@@ -128,16 +128,12 @@ def load_task_config(task: str, path):
     """The task's typed config (PsmReachConfig or EcmTrackConfig) from YAML: fields left out keep the paper's
     defaults; unknown, mistyped or invalid fields raise ValueError naming the file and field."""
     from diagrams.tasks import default_config
-    from diagrams.typed_yaml import load_typed_yaml
+    from dvrk_drake.yaml_config import load_validated
 
     defaults = default_config(task)
-    config = load_typed_yaml(type(defaults), path, base=defaults)
+    config = load_validated(type(defaults), path, defaults=defaults)
     if hasattr(config, "moving") and config.moving != defaults.moving:
         raise ValueError(f"config {path}: field 'moving' must be {defaults.moving} for task {task!r}")
-    try:
-        config.validate()
-    except ValueError as error:
-        raise ValueError(f"config {path}: {error}") from None
     return config
 
 

@@ -1,10 +1,12 @@
 """The real-world tasks (paper Appendix C.3, Figs. 9-11) on the hardware station, and the hardware switch
 for the simulated task diagrams.
 
-Hardware switch: `hardware_station_factory(hardware)` is a ``(StationConfig, meshcat) -> station`` callable
-that builds `dvrk_drake.hardware_station.HardwareStation`; every task class takes it as ``station_factory``
-(`make_task_on_hardware(name, config, hardware)` does that for the three simulated tasks), so the same task
-code builds on the simulated or the hardware station.
+Hardware switch: the rig is a `DvrkScenario` (``RealConfig.scenario``); `rig_station_factory(rig)` is a
+``(DvrkScenario, meshcat) -> station`` callable that builds the task's scenario `on_rig` (the rig's driver,
+mounts and camera); every task class takes it as ``station_factory`` (`make_task_on_hardware(name, config,
+rig)` does that for the simulated tasks), so the same task code builds on the simulated or the hardware
+station, and one YAML file runs a protocol on the robot or, with ``driver: !SimulatedDriver {}``, in
+simulation.
 
 Real tasks (`REAL_TASKS`), each run by `RealRun` (used by ``dvrk-sf real``):
 
@@ -16,8 +18,8 @@ Real tasks (`REAL_TASKS`), each run by `RealRun` (used by ``dvrk-sf real``):
   ``planned``: positions drawn uniformly in ``gauze_area`` (seeded); the operator places the pad there and
   confirms (or types the measured centre);  ``operator``: the operator types each centre ("x y [z]",
   world metres);  ``camera``: `detect_gauze` on the ECM image, back-projected onto the plane z = gauze_z
-  through the ECM joints, ``hardware.ecm_mount`` and the camera model (needs the ECM and the camera
-  enabled, and a registered ``ecm_mount`` / ``psm_mount``).
+  through the ECM joints, ``scenario.plant.ecm_mount`` and the camera model (needs the ECM and the camera
+  enabled, and a registered ``psm_mount`` / ``ecm_mount``).
 * ``ecm-localize``: centre a gauze pad in the ECM image (centroid by `detect_gauze`), success
   ||s_t - c|| <= 25 px, ``trials`` trials (Fig. 10: ten) from randomised start joints.
 * ``ecm-track-tool``: keep a coloured label on a tool tip (`detect_label`) near the image centre while an
@@ -43,24 +45,24 @@ import numpy as np
 from pydrake.systems.primitives import ConstantVectorSource
 
 from dvrk_drake import kinematics, urdf_builder
-from dvrk_drake.camera import CameraConfig
 from dvrk_drake.camera_input import GAUZE, BlobDetectorConfig, LabelDetector, detect_gauze
 from dvrk_drake.hardware.crtk import CrtkArm
-from dvrk_drake.hardware_station import HardwareConfig, connect_arm, make_hardware_station, start_hardware
+from dvrk_drake.hardware_station import connect_arm, start_hardware
 from dvrk_drake.plant import SceneConfig
-from dvrk_drake.safety import SafetyConfig, SafetyFilter
-from dvrk_drake.station import StationConfig
+from dvrk_drake.safety import SafetyFilter
+from dvrk_drake.scenario import CrtkDriver, DvrkScenario, SimulatedDriver
+from dvrk_drake.station import StationConfig, make_station
+from dvrk_drake.yaml_config import load_validated
 from sf_policy.agents import Agent
 
 from diagrams.compose import add_ecm_joint_increment_control
 from diagrams.plots import plt, save_figure
-from diagrams.tasks import PSM_STEP_BOUND, ECM_STEP_BOUND, CONTROL_PERIOD, EcmTrackConfig, PsmReachConfig
+from diagrams.tasks import PSM_STEP_BOUND, ECM_STEP_BOUND, EcmTrackConfig, PsmReachConfig
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask
 from diagrams.tasks.spec import task_spec
 from diagrams.tasks.systems import EcmTrackTaskSystem
 from diagrams.sweep import write_text_atomic
-from diagrams.typed_yaml import load_typed_yaml
 
 REAL_TASKS = ("psm-reach-grasp", "ecm-localize", "ecm-track-tool")
 GAUZE_SOURCES = ("planned", "operator", "camera")
@@ -124,11 +126,10 @@ class PsmGraspOptions:
     gauze_z: float = field(default_factory=_sim_gauze_z)          # m, world height of the gauze centre
     gauze_area: list[float] = field(default_factory=_sim_gauze_area)  # x_min, x_max, y_min, y_max (m) for 'planned'
     prompt_between_attempts: bool = False  # ask the operator to put the gauze back after every attempt
-    start_tip_xyz: list[float] = field(default_factory=lambda: list(PsmReachConfig.start_tip_xyz))
+    start_tip_xyz: list[float] = field(default_factory=lambda: list(PsmReachConfig().start_tip_xyz))
     start_noise: float = PsmReachConfig.start_noise
     tool_yaw: float = PsmReachConfig.tool_yaw
     step_bound: float = PSM_STEP_BOUND
-    control_period: float = CONTROL_PERIOD
     detector: DetectorOptions = field(default_factory=DetectorOptions)  # for gauze_source 'camera'
 
     def validate(self, where: str = "psm_grasp") -> "PsmGraspOptions":
@@ -157,17 +158,22 @@ class PsmGraspOptions:
         _in_range(self, where, "success_threshold", 1e-4, 0.05, "m")
         _in_range(self, where, "grasp_distance", 1e-4, 0.05, "m")
         _in_range(self, where, "step_bound", 1e-5, 0.01, "m per step")
-        _in_range(self, where, "control_period", 1e-3, 1.0, "s")
         self.detector.detector(f"{where}.detector")
         return self
 
-    def reach_config(self) -> PsmReachConfig:
-        """The simulated task's configuration with this protocol's numbers."""
-        return PsmReachConfig(control_period=self.control_period, step_bound=self.step_bound,
+    def reach_config(self, rig: DvrkScenario) -> PsmReachConfig:
+        """The simulated task's configuration with this protocol's numbers and the rig's timing (and, on a
+        simulated rig, its mode)."""
+        timing = rig.timing
+        mode = rig.driver.mode if isinstance(rig.driver, SimulatedDriver) else PsmReachConfig.mode
+        return PsmReachConfig(mode=mode, control_period=timing.control_period, step_bound=self.step_bound,
                               max_episode_steps=self.max_steps, success_threshold=self.success_threshold,
                               terminate_on_success=False, goal_height=self.goal_height,
-                              start_tip_xyz=tuple(self.start_tip_xyz), start_noise=self.start_noise,
-                              tool_yaw=self.tool_yaw)
+                              start_tip_xyz=list(self.start_tip_xyz), start_noise=self.start_noise,
+                              tool_yaw=self.tool_yaw, ik_tick_offset=timing.ik_tick_offset,
+                              filter_tick_offset=timing.filter_tick_offset,
+                              measurement_timeout=timing.measurement_timeout,
+                              time_step=min(PsmReachConfig.time_step, timing.control_period))
 
 
 @dataclass
@@ -181,7 +187,6 @@ class EcmLocalizeOptions:
     start_offset: float = 0.1            # rad: yaw and pitch drawn uniformly +- this around start_ecm_q [sugg]
     prompt_each_trial: bool = True       # ask the operator to move the gauze before every trial
     step_bound: float = ECM_STEP_BOUND
-    control_period: float = CONTROL_PERIOD
     # d(pixel)/d(yaw, pitch), 4 numbers row-major; empty = from the camera model at start_ecm_q [sugg: calibrate].
     image_jacobian: list[float] = field(default_factory=list)
     detector: DetectorOptions = field(default_factory=DetectorOptions)
@@ -203,7 +208,6 @@ class EcmTrackToolOptions:
     start_offset: float = 0.0
     prompt_each_trial: bool = True       # ask the operator to start moving the tool before every run
     step_bound: float = ECM_STEP_BOUND
-    control_period: float = CONTROL_PERIOD
     image_jacobian: list[float] = field(default_factory=list)
     detector: DetectorOptions = field(default_factory=_blue_label)
 
@@ -233,7 +237,8 @@ class PolicyOptions:
 class RealConfig:
     """What ``dvrk-sf real`` reads from its YAML file; every default in one place."""
 
-    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    # The rig: driver (CRTK arms, or simulated: the same protocol in simulation), timing, mounts, camera.
+    scenario: DvrkScenario = field(default_factory=lambda: DvrkScenario(driver=CrtkDriver()))
     policy: PolicyOptions = field(default_factory=PolicyOptions)
     psm_grasp: PsmGraspOptions = field(default_factory=PsmGraspOptions)
     ecm_localize: EcmLocalizeOptions = field(default_factory=EcmLocalizeOptions)
@@ -245,9 +250,9 @@ class RealConfig:
 
     def validate(self) -> "RealConfig":
         try:
-            self.hardware.validate()
+            self.scenario.validate()
         except ValueError as error:
-            raise ValueError(f"hardware: {error}") from None
+            raise ValueError(f"scenario.{error}") from None
         self.policy.validate()
         self.psm_grasp.validate()
         self.ecm_localize.validate()
@@ -286,7 +291,6 @@ def _check_ecm_common(options, where):
     _in_range(options, where, "start_offset", 0.0, 0.5, "rad")
     _in_range(options, where, "success_threshold", 1.0, 1000.0, "px")
     _in_range(options, where, "step_bound", 1e-4, 0.2, "rad per step")
-    _in_range(options, where, "control_period", 1e-3, 1.0, "s")
     if options.image_jacobian and (len(options.image_jacobian) != 4 or not np.all(np.isfinite(options.image_jacobian))
                                    or abs(np.linalg.det(np.reshape(options.image_jacobian, (2, 2)))) < 1e-9):
         raise ValueError(f"{where}.image_jacobian: expected empty or 4 numbers of an invertible 2x2, "
@@ -296,11 +300,7 @@ def _check_ecm_common(options, where):
 
 def load_real_config(path=None, *, data: str | None = None) -> RealConfig:
     """RealConfig from a YAML file (or YAML text); a bad or unknown field raises ValueError naming it."""
-    config = load_typed_yaml(RealConfig, path, data=data)
-    try:
-        return config.validate()
-    except ValueError as error:
-        raise ValueError(f"config {path if data is None else '<text>'}: {error}") from None
+    return load_validated(RealConfig, path, data=data)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -381,18 +381,18 @@ class LoggedTransport:
         return getattr(self._transport, name)
 
 
-def open_arms(hardware: HardwareConfig, log: RunLog | None = None) -> dict[str, CrtkArm]:
-    """CRTK clients of the enabled arms ({'psm': ..., 'ecm': ...}), their sockets bound now (port 0: a free
-    one, read back from ``arm.transport.port``); with a log, every command they send is logged."""
-    hardware.validate()
+def open_arms(rig: DvrkScenario, log: RunLog | None = None) -> dict[str, CrtkArm]:
+    """CRTK clients of the rig's enabled arms ({'psm': ..., 'ecm': ...}; none on a simulated rig), their sockets
+    bound now (port 0: a free one, read back from ``arm.transport.port``); with a log, every command they
+    send is logged."""
+    rig.validate()
+    if not rig.hardware:
+        return {}
     arms = {}
     try:
-        for label in ("psm", "ecm"):
-            connection = getattr(hardware, label)
-            if not connection.enabled:
-                continue
+        for label, connection in rig.driver.enabled_arms().items():
             wrap = None if log is None else (lambda transport, name=connection.name: LoggedTransport(transport, name, log))
-            arms[label] = connect_arm(hardware, connection, f"hardware.{label}.streamer_address", wrap)
+            arms[label] = connect_arm(rig.driver, connection, f"scenario.driver.{label}.streamer_address", wrap)
     except Exception:
         for arm in arms.values():
             arm.close()
@@ -404,38 +404,36 @@ def open_arms(hardware: HardwareConfig, log: RunLog | None = None) -> dict[str, 
 # the hardware switch
 
 
-def hardware_station_factory(hardware: HardwareConfig, arms: dict | None = None):
-    """``(StationConfig, meshcat) -> HardwareStation`` for a task's ``station_factory``. The task's own
-    StationConfig describes the simulated scene and is not needed on hardware; ``arms`` may hold ready
-    clients (`open_arms`), e.g. bound to ephemeral ports in tests."""
-    hardware.validate()
+def on_rig(task_scenario: DvrkScenario, rig: DvrkScenario) -> DvrkScenario:
+    """The task's scenario (scene, initial joints, timing) on the rig: the rig's driver, mounts (the lab's
+    registration), camera and visualiser rate. A task may still hand over the `StationConfig` shorthand."""
+    if isinstance(task_scenario, StationConfig):
+        task_scenario = task_scenario.scenario()
+    plant = replace(task_scenario.plant, psm_mount=rig.plant.psm_mount, ecm_mount=rig.plant.ecm_mount)
+    return replace(task_scenario, driver=rig.driver, plant=plant, camera=rig.camera,
+                   visualizer_publish_period=rig.visualizer_publish_period)
 
-    def factory(station_config: StationConfig, meshcat=None):
-        return make_hardware_station(hardware, meshcat, arms)
+
+def rig_station_factory(rig: DvrkScenario, arms: dict | None = None):
+    """``(DvrkScenario, meshcat) -> station`` for a task's ``station_factory``: the task's scenario `on_rig`.
+    ``arms`` may hold ready clients (`open_arms`), e.g. bound to ephemeral ports in tests."""
+    rig.validate()
+
+    def factory(task_scenario: DvrkScenario, meshcat=None):
+        return make_station(on_rig(task_scenario, rig), meshcat, arms)
 
     return factory
 
 
-def make_task_on_hardware(name: str, config=None, hardware: HardwareConfig | None = None, arms: dict | None = None,
+def make_task_on_hardware(name: str, config=None, rig: DvrkScenario | None = None, arms: dict | None = None,
                           meshcat=None) -> SimTask:
-    """Task `name` ('psm-reach', 'ecm-static', 'ecm-active'), the same classes as in simulation, built on the
-    hardware station. Call `start_hardware(task.station)` and ``task.simulator.set_target_realtime_rate(1.0)``
-    before `task.reset`."""
-    from diagrams.tasks import TASK_NAMES, default_config
+    """Task `name` (a registered simulated task), the same classes as in simulation, built on the rig's
+    station (default: a CRTK rig with the default ports). Call `start_hardware(task.station)` and
+    ``task.simulator.set_target_realtime_rate(1.0)`` before `task.reset`."""
+    from diagrams.tasks import make_task
 
-    if name not in TASK_NAMES:
-        raise ValueError(f"task name: expected one of {TASK_NAMES}, got {name!r}")
-    config = default_config(name) if config is None else config
-    factory = hardware_station_factory(hardware or HardwareConfig(), arms)
-    if name == "psm-reach":
-        if not isinstance(config, PsmReachConfig):
-            raise ValueError(f"config: task 'psm-reach' takes a PsmReachConfig, got {type(config).__name__}")
-        return PsmReachTask(config, meshcat, station_factory=factory)
-    from diagrams.tasks.ecm_track import EcmTrackTask
-
-    if not isinstance(config, EcmTrackConfig) or config.moving != (name == "ecm-active"):
-        raise ValueError(f"config: task {name!r} takes an EcmTrackConfig with moving={name == 'ecm-active'}")
-    return EcmTrackTask(config, meshcat, station_factory=factory)
+    factory = rig_station_factory(rig or DvrkScenario(driver=CrtkDriver()), arms)
+    return make_task(name, config, meshcat, station_factory=factory)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -505,10 +503,10 @@ class RealPsmGraspTask(_ContinuingReset, PsmReachTask):
     """The PSM reach task diagram (unchanged) with the grasp: the jaw command source is set by the protocol.
     Set `gauze_position` (world, m) before `reset`; the ECM, if configured, holds where it is."""
 
-    def __init__(self, options: PsmGraspOptions, station_factory, meshcat=None):
+    def __init__(self, options: PsmGraspOptions, rig: DvrkScenario, arms: dict | None = None, meshcat=None):
         self.options = options.validate()
         self.gauze_position = None
-        super().__init__(options.reach_config(), meshcat, station_factory=station_factory)
+        super().__init__(options.reach_config(rig), meshcat, station_factory=rig_station_factory(rig, arms))
         self.X_W_psm_rcm = self.station.X_W_psm_rcm  # start poses in the lab's registration
         self._jaw_source = _constant_source_feeding(self.diagram, self.station, "psm_jaw_command")
         self._ecm_source = _constant_source_feeding(self.diagram, self.station, "ecm_position_command")
@@ -552,11 +550,12 @@ class RealPsmGraspTask(_ContinuingReset, PsmReachTask):
     def gauze_from_camera(self) -> np.ndarray:
         """The gauze centre measured in the current ECM image (module docstring: 'camera')."""
         if not self.station.HasOutputPort("camera_rgb"):
-            raise ValueError("psm_grasp.gauze_source 'camera' needs hardware.camera.enabled: true")
+            raise ValueError("psm_grasp.gauze_source 'camera' needs scenario.camera.enabled: true")
         image = self.station.GetOutputPort("camera_rgb").Eval(self.station.GetMyContextFromRoot(self.context))
         ecm_q = self.station_output("ecm_position_measured")
         if not np.all(np.isfinite(ecm_q)):
-            raise ValueError("psm_grasp.gauze_source 'camera' needs the ECM (hardware.ecm.enabled) for the registration")
+            raise ValueError("psm_grasp.gauze_source 'camera' needs the ECM (scenario.driver.ecm.enabled) for the "
+                             "registration")
         return gauze_position_from_image(image, ecm_q, self.station.X_W_ecm_rcm, self.station.camera_model,
                                          self.options.gauze_z, self.gauze_detector)
 
@@ -573,16 +572,19 @@ class RealEcmTask(_ContinuingReset, SimTask):
     ``ecm_position_measured``), e.g. a synthetic camera in tests.
     """
 
-    def __init__(self, options, moving: bool, camera: CameraConfig, station_factory, camera_factory=None,
+    def __init__(self, options, moving: bool, rig: DvrkScenario, arms: dict | None = None, camera_factory=None,
                  meshcat=None):
         self.options = options.validate()
         self.moving = bool(moving)
         self.name = "ecm-active" if self.moving else "ecm-static"
         steps = options.steps if self.moving else options.max_steps
-        track = EcmTrackConfig(moving=self.moving, control_period=options.control_period, step_bound=options.step_bound,
-                               max_episode_steps=steps, success_threshold=options.success_threshold,
-                               terminate_on_success=not self.moving, camera=replace(camera, enabled=True),
-                               start_ecm_q=tuple(options.start_ecm_q))
+        self.timing = rig.timing
+        track = EcmTrackConfig(moving=self.moving, control_period=rig.timing.control_period,
+                               step_bound=options.step_bound, max_episode_steps=steps,
+                               success_threshold=options.success_threshold, terminate_on_success=not self.moving,
+                               camera=rig.camera, start_ecm_q=list(options.start_ecm_q),
+                               measurement_timeout=rig.timing.measurement_timeout)
+        station_factory = rig_station_factory(rig, arms)
         self._camera_factory = camera_factory
         self.detector_config = options.detector.detector("ecm detector")
         self.start_q = np.asarray(options.start_ecm_q, float)
@@ -594,13 +596,10 @@ class RealEcmTask(_ContinuingReset, SimTask):
 
     def _build(self, builder):
         c = self.config
-        station = builder.AddSystem(self.station_factory(
-            StationConfig(control_period=c.control_period, camera=c.camera, ecm_initial=list(c.start_ecm_q)),
-            self.meshcat))
+        scenario = DvrkScenario(timing=self.timing, camera=c.camera, ecm_initial=list(c.start_ecm_q))
+        station = builder.AddSystem(self.station_factory(scenario, self.meshcat))
         self.station = station
-        control = add_ecm_joint_increment_control(
-            builder, station, c.control_period, c.step_bound,
-            measurement_timeout=max(c.control_period, SafetyConfig.measurement_timeout))
+        control = add_ecm_joint_increment_control(builder, station, c.step_bound)
         self.safety = control.safety
         builder.ExportInput(control.increment_input, "action")
         self._psm_hold = builder.AddNamedSystem("psm_hold", ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float)))
@@ -618,7 +617,8 @@ class RealEcmTask(_ContinuingReset, SimTask):
         elif station.HasOutputPort("camera_rgb"):
             image_port = station.GetOutputPort("camera_rgb")
         else:
-            raise ValueError("the ECM tasks need the camera: set hardware.camera.enabled: true (and its source)")
+            raise ValueError("the ECM tasks need the camera: set scenario.camera.enabled: true (and "
+                             "scenario.driver.video.source)")
         self.detector = builder.AddNamedSystem("blob_detector", LabelDetector(self.detector_config))
         builder.Connect(image_port, self.detector.get_input_port())
         self.camera = station.camera_model
@@ -798,7 +798,7 @@ class RealRun:
         self.log = RunLog(self.run_dir / "log.jsonl", fsync=config.fsync)
         self.log.write("run_start", task=task, seed=config.seed, config=dataclasses.asdict(config))
         try:
-            self.arms = open_arms(config.hardware, self.log)
+            self.arms = open_arms(config.scenario, self.log)
         except Exception as error:
             self.log.write("run_end", status="error", error=str(error))
             self.log.close()
@@ -890,15 +890,13 @@ class RealRun:
     # -- building
 
     def _build(self):
-        factory = hardware_station_factory(self.config.hardware, self.arms)
+        rig = self.config.scenario
         if self.task_name == "psm-reach-grasp":
-            task = RealPsmGraspTask(self.config.psm_grasp, factory, self.meshcat)
+            task = RealPsmGraspTask(self.config.psm_grasp, rig, self.arms, self.meshcat)
         else:
             moving = self.task_name == "ecm-track-tool"
             options = self.config.ecm_track if moving else self.config.ecm_localize
-            hw_camera = self.config.hardware.camera
-            camera = CameraConfig(width=hw_camera.width, height=hw_camera.height, fov_y=hw_camera.fov_y)
-            task = RealEcmTask(options, moving, camera, factory, self.camera_factory, self.meshcat)
+            task = RealEcmTask(options, moving, rig, self.arms, self.camera_factory, self.meshcat)
         self.task = task
         self.monitor = _Monitor(task, self.log)
         return task
@@ -1063,7 +1061,8 @@ class RealRun:
         try:
             task = self._build()
             self.log.write("hardware_starting", arms={a.name: self.ports.get(label) for label, a in self.arms.items()})
-            start_hardware(task.station)
+            if self.config.scenario.hardware:
+                start_hardware(task.station)
             self.monitor.check(phase="start")
             self.log.write("hardware_ready")
             task.simulator.set_target_realtime_rate(self.config.realtime_rate)
@@ -1094,7 +1093,7 @@ class RealRun:
     def _finish(self, status: str, message: str) -> dict:
         """Hold every arm (whatever the status: a completed run ends still too), then log and summarise."""
         if status == "completed":  # let the arm apply the last goal streamed, which a hold would discard
-            time.sleep(2 * self.config.hardware.control_period)
+            time.sleep(2 * self.config.scenario.driver.servo_period if self.config.scenario.hardware else 0.0)
         self._hold_all(f"run end: {status}")
         summary = {"task": self.task_name, "status": status, "message": message, "run_dir": str(self.run_dir),
                    "seed": self.config.seed, "policy": self.config.policy.kind, "figures": []}

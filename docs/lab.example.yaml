@@ -1,5 +1,7 @@
 # Example configuration of `dvrk-sf real` (diagrams.real_tasks.RealConfig). Every key is optional; the
 # defaults live in the dataclasses. Unknown keys and wrong types are errors naming the field.
+# `scenario` is a dvrk_drake.scenario.DvrkScenario: replace `driver: !CrtkDriver {...}` by
+# `driver: !SimulatedDriver {}` and the same protocol runs in simulation.
 #
 # As written it talks to two fake arms on loopback. Start them first, in two terminals:
 #   dvrk-sf fake-dvrk --arm PSM1 --client 127.0.0.1:48051 --initial 0 0 0.12 0 0 0
@@ -7,25 +9,29 @@
 # then:  dvrk-sf real --config docs/lab.example.yaml psm-reach-grasp
 #
 # On a real dVRK: load sawSocketStreamer for each arm (manager-socket-streamer-PSM1.json; its streamer
-# config's ip/port = this machine and the port below), register the RCMs in the world frame (psm_mount,
-# ecm_mount), calibrate the camera (fov_y, and ecm_localize.image_jacobian), tune the HSV windows on the
+# config's ip/port = this machine and the port below), register the RCMs in the world frame (plant.psm_mount,
+# plant.ecm_mount), calibrate the camera (fov_y, and ecm_localize.image_jacobian), tune the HSV windows on the
 # real gauze and label, and set bind_address to the interface the dVRK's streamer reaches.
 
-hardware:
-  psm: {name: PSM1, port: 48051}        # the client port the PSM1 streamer sends to
-  ecm: {name: ECM, port: 48053}
-  bind_address: 127.0.0.1               # loopback only unless you name an interface
-  transport: socket-streamer            # or rosbridge (needs the 'ros' extra)
-  control_period: 0.01                  # s, servo_jp rate (100 Hz)
-  stale_after: 0.1                      # s, older measurements stop the command stream
+scenario:
+  driver: !CrtkDriver
+    psm: {name: PSM1, port: 48051}      # the client port the PSM1 streamer sends to
+    ecm: {name: ECM, port: 48053}
+    bind_address: 127.0.0.1             # loopback only unless you name an interface
+    transport: socket-streamer          # or rosbridge (needs the 'ros' extra)
+    servo_period: 0.01                  # s, servo_jp rate (100 Hz)
+    video: {source: "0"}                # device index, video file or stream URL (when camera.enabled)
+  timing:
+    control_period: 0.1                 # s per protocol step
+    measurement_timeout: 0.1            # s, older measurements hold the safety filter and the station
   camera:
     enabled: false                      # true for the ECM tasks and psm_grasp.gauze_source: camera
-    source: "0"                         # device index, video file or stream URL
     width: 640
     height: 480
-  # World poses of the RCMs (the lab's registration); these are the simulated scene's.
-  psm_mount: {xyz: [0.5071, 0.0736, 0.8524], rpy_deg: [0.0, 0.0, -110.0]}
-  ecm_mount: {xyz: [0.415, 0.0, 0.916], rpy_deg: [-30.0, 0.0, 90.0]}
+  plant:
+    # World poses of the RCMs (the lab's registration); these are the simulated scene's.
+    psm_mount: {xyz: [0.5071, 0.0736, 0.8524], rpy_deg: [0.0, 0.0, -110.0]}
+    ecm_mount: {xyz: [0.415, 0.0, 0.916], rpy_deg: [-30.0, 0.0, 90.0]}
 
 policy:
   kind: oracle                          # oracle | sf-gpi

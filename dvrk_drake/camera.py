@@ -15,7 +15,7 @@ Conventions (one everywhere in the project):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.geometry import (
@@ -44,8 +44,8 @@ class CameraConfig:
     far: float = 10.0                # m, clipping
     renderer_name: str = "ecm_camera_vtk"
     # Camera pose in the ECM tool-tip frame, roll-pitch-yaw (rad) and translation (m): Rz(pi) [sugg, unverified].
-    tip_camera_rpy: tuple = (0.0, 0.0, np.pi)
-    tip_camera_xyz: tuple = (0.0, 0.0, 0.0)
+    tip_camera_rpy: list[float] = field(default_factory=lambda: [0.0, 0.0, np.pi])
+    tip_camera_xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
     def validate(self) -> None:
         for name in ("width", "height"):

@@ -23,142 +23,16 @@ A diagram built on the simulated station runs on this one unchanged. Differences
 """
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
 
 from dvrk_drake import kinematics
-from dvrk_drake.camera import CameraConfig, CameraModel
-from dvrk_drake.plant import MountConfig, PlantConfig, build_plant
+from dvrk_drake.camera import CameraModel
+from dvrk_drake.plant import PlantConfig, build_plant
 from dvrk_drake.hardware.crtk import CrtkArm, arm_kind, read_commands
-from dvrk_drake.hardware.transport import DEFAULT_BIND_ADDRESS, RosbridgeTransport, SocketStreamerTransport
-
-
-@dataclass
-class ArmConnection:
-    """One arm: its dVRK name and the client port its streamer sends to."""
-
-    name: str = "PSM1"
-    port: int = 48051
-    enabled: bool = True
-    # "HOST:PORT" to send commands to before the first datagram arrives ("" = learn it from the stream).
-    streamer_address: str = ""
-    # Per-tick cap on |goal - measured| per joint (m/rad); empty = 20 % of the PID tolerance in joint space.
-    max_step: list[float] = field(default_factory=list)
-
-
-@dataclass
-class HardwareCameraConfig:
-    """The ECM video feed (OpenCV VideoCapture)."""
-
-    enabled: bool = False
-    source: str = "0"          # device index, video file or stream URL
-    width: int = 640
-    height: int = 480
-    period: float = 1.0 / 30.0  # s between frame reads
-    # Pinhole model for `camera_model` [sugg: replace with the calibrated intrinsics of the real scope].
-    fov_y: float = CameraConfig.fov_y
-
-
-@dataclass
-class HardwareConfig:
-    """Everything the hardware station needs; every default lives here. Load with `load_hardware_config`."""
-
-    psm: ArmConnection = field(default_factory=lambda: ArmConnection(name="PSM1", port=48051))
-    ecm: ArmConnection = field(default_factory=lambda: ArmConnection(name="ECM", port=48053))
-    bind_address: str = DEFAULT_BIND_ADDRESS  # never beyond loopback unless configured
-    transport: str = "socket-streamer"        # or "rosbridge" (needs the 'ros' extra)
-    rosbridge_host: str = "127.0.0.1"
-    rosbridge_port: int = 9090
-    control_period: float = 0.01              # s: servo_jp rate and measurement sampling (100 Hz)
-    visualizer_publish_period: float = 1.0 / 32.0  # s, only with a Meshcat
-    connect_timeout: float = 5.0              # s to wait for the first datagram of each arm
-    enable_timeout: float = 5.0
-    home_timeout: float = 30.0
-    stale_after: float = 0.1                  # s: older measurements stop the command stream
-    # Sustained staleness stops the arm (hold, disable) and the run: stale this long in a row (s), or
-    # more than this fraction of the ticks once a second of them has passed.
-    stale_stop_after: float = 0.5
-    stale_stop_fraction: float = 0.3
-    max_clock_lead: float = 0.5               # s a dVRK timestamp may run ahead of the clock mapping
-    camera: HardwareCameraConfig = field(default_factory=HardwareCameraConfig)
-    # World poses of the RCMs (the lab's registration); defaults: the simulated scene's mounts.
-    psm_mount: MountConfig = field(default_factory=lambda: PlantConfig().psm_mount)
-    ecm_mount: MountConfig = field(default_factory=lambda: PlantConfig().ecm_mount)
-
-    def validate(self) -> "HardwareConfig":
-        """Every field checked (finite, in range, in its units); ValueError naming the field and value."""
-        for label, arm, expected in (("psm", self.psm, "PSM"), ("ecm", self.ecm, "ECM")):
-            if arm_kind(arm.name).name != expected:
-                raise ValueError(f"HardwareConfig.{label}.name must be a {expected} arm name, got {arm.name!r}")
-            if not (isinstance(arm.port, int) and 0 <= arm.port <= 65535):
-                raise ValueError(f"HardwareConfig.{label}.port must be in [0, 65535], got {arm.port}")
-            parse_address(arm.streamer_address, f"HardwareConfig.{label}.streamer_address")
-            if arm.max_step:
-                size = arm_kind(arm.name).dof + (1 if expected == "PSM" else 0)
-                ceiling = 5.0 * default_max_step(expected)  # the PID tracking tolerance per tick
-                step = np.asarray(arm.max_step, dtype=float)
-                if step.shape != (size,) or not np.all(np.isfinite(step)) or np.any(step <= 0) \
-                        or np.any(step > ceiling):
-                    raise ValueError(
-                        f"HardwareConfig.{label}.max_step must be empty or {arm_kind(arm.name).dof}"
-                        f"{' + 1 (jaw)' if expected == 'PSM' else ''} finite positive numbers (m/rad per tick) at "
-                        f"most the PID tolerance {np.round(ceiling, 6).tolist()}, got {arm.max_step}")
-        if not self.psm.enabled and not self.ecm.enabled:
-            raise ValueError("HardwareConfig: at least one of psm.enabled / ecm.enabled must be true")
-        if self.transport not in ("socket-streamer", "rosbridge"):
-            raise ValueError(f"HardwareConfig.transport must be 'socket-streamer' or 'rosbridge', got {self.transport!r}")
-        if not self.bind_address:
-            raise ValueError("HardwareConfig.bind_address must be an address ('127.0.0.1' for loopback)")
-        if not (isinstance(self.rosbridge_port, int) and 1 <= self.rosbridge_port <= 65535):
-            raise ValueError(f"HardwareConfig.rosbridge_port must be in [1, 65535], got {self.rosbridge_port}")
-        ranges = {"control_period": (1e-4, 1.0), "visualizer_publish_period": (1e-3, 10.0),
-                  "connect_timeout": (1e-3, 600.0), "enable_timeout": (1e-3, 600.0), "home_timeout": (1e-3, 600.0),
-                  "stale_after": (self.control_period, 10.0), "stale_stop_after": (self.control_period, 60.0),
-                  "stale_stop_fraction": (1e-3, 1.0), "max_clock_lead": (1e-3, 60.0)}
-        for name, (low, high) in ranges.items():
-            _check_range(f"HardwareConfig.{name}", getattr(self, name), low, high, "s" if "fraction" not in name else "")
-        if self.camera.enabled:
-            _check_range("HardwareConfig.camera.period", self.camera.period, 1e-3, 10.0, "s")
-            _check_range("HardwareConfig.camera.fov_y", self.camera.fov_y, 1e-3, np.pi - 1e-3, "rad")
-            for name in ("width", "height"):
-                value = getattr(self.camera, name)
-                if not (isinstance(value, int) and 1 <= value <= 16384):
-                    raise ValueError(f"HardwareConfig.camera.{name} must be an integer in [1, 16384] px, got {value!r}")
-        self.psm_mount.transform("HardwareConfig.psm_mount")
-        self.ecm_mount.transform("HardwareConfig.ecm_mount")
-        return self
-
-
-def _check_range(field_name: str, value, low: float, high: float, unit: str) -> None:
-    """ValueError unless ``value`` is a finite number in [low, high] (bool is not a number)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
-        raise ValueError(f"{field_name} must be a finite number in [{low:g}, {high:g}]{' ' + unit if unit else ''}, "
-                         f"got {value!r}")
-
-
-def load_hardware_config(path=None, *, data: str | None = None) -> HardwareConfig:
-    """HardwareConfig from a YAML file (or YAML text); unknown keys raise."""
-    try:
-        if data is not None:
-            config = yaml_load_typed(schema=HardwareConfig, data=data)
-        else:
-            config = yaml_load_typed(schema=HardwareConfig, filename=str(path))
-    except RuntimeError as error:
-        raise ValueError(f"hardware config {path or '<text>'}: {error}") from None
-    return config.validate()
-
-
-def default_max_step(kind_name: str) -> np.ndarray:
-    """20 % of the PID tracking tolerance per tick, in joint space (PSM wrist/jaw: the smallest
-    actuator tolerance divided by the largest coupling gain, about 1.56)."""
-    if kind_name == "PSM":
-        tolerance = kinematics.PSM_MODEL.pid_tracking_error_tolerance
-        wrist = min(tolerance[3:]) / 1.5632
-        return 0.2 * np.array([tolerance[0], tolerance[1], tolerance[2], wrist, wrist, wrist, wrist])
-    return 0.2 * np.asarray(kinematics.ECM_MODEL.pid_tracking_error_tolerance, dtype=float)
+from dvrk_drake.hardware.transport import RosbridgeTransport, SocketStreamerTransport
+from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, default_max_step, parse_address
 
 
 #: What `ArmHardwareInterface` counts (in its Context): every refusal, correction and send.
@@ -439,58 +313,52 @@ class _MeasuredToPlantPositions(LeafSystem):
         output.SetFromVector(self._M @ measured + self._b)
 
 
-def parse_address(text: str, field_name: str = "streamer_address"):
-    """'HOST:PORT' -> (host, port); '' -> None (the streamer's address is learnt from its first datagram)."""
-    if not text:
-        return None
-    host, _, port = text.rpartition(":")
-    try:
-        number = int(port)
-    except ValueError:
-        number = -1
-    if not host or not 1 <= number <= 65535:
-        raise ValueError(f"{field_name}: expected HOST:PORT with a port in [1, 65535], got {text!r}")
-    return host, number
-
-
-def connect_arm(config: HardwareConfig, arm: ArmConnection, field_name: str = "streamer_address",
+def connect_arm(driver: CrtkDriver, arm: ArmConnection, field_name: str = "streamer_address",
                 wrap_transport=None) -> CrtkArm:
-    """The CRTK client of `arm` over the configured transport; `wrap_transport(transport)` may wrap it
-    (e.g. to log every command)."""
+    """The CRTK client of `arm` over the driver's transport, its peer fixed to the arm's streamer_address;
+    `wrap_transport(transport)` may wrap it (e.g. to log every command)."""
     kind = arm_kind(arm.name)
-    if config.transport == "rosbridge":
-        transport = RosbridgeTransport(read_commands(kind), arm_name=arm.name, host=config.rosbridge_host,
-                                       port=config.rosbridge_port, connect_timeout=config.connect_timeout)
+    if driver.transport == "rosbridge":
+        transport = RosbridgeTransport(read_commands(kind), arm_name=arm.name, host=driver.rosbridge_host,
+                                       port=driver.rosbridge_port, connect_timeout=driver.connect_timeout)
     else:
-        transport = SocketStreamerTransport(read_commands(kind), port=arm.port, bind_address=config.bind_address,
+        transport = SocketStreamerTransport(read_commands(kind), port=arm.port, bind_address=driver.bind_address,
                                             streamer_address=parse_address(arm.streamer_address, field_name),
-                                            max_clock_lead=config.max_clock_lead)
+                                            max_clock_lead=driver.max_clock_lead)
     if wrap_transport is not None:
         transport = wrap_transport(transport)
     return CrtkArm(transport, arm.name)
 
 
 class HardwareStation(Diagram):
-    """The station Diagram over real arms. Build with `make_hardware_station`."""
+    """The station Diagram over real arms, for a `DvrkScenario` with a ``CrtkDriver``; build it with
+    ``make_station(scenario, meshcat, arms)``. ``arms`` may supply ready CrtkArm clients by label ('psm',
+    'ecm'), e.g. ones bound to ephemeral ports in tests. With ``meshcat`` the measured joints are drawn
+    live on a visual-only copy of the simulated arms."""
 
-    def __init__(self, config: HardwareConfig, meshcat=None, arms: dict | None = None):
+    def __init__(self, scenario: DvrkScenario, meshcat=None, arms: dict | None = None):
         super().__init__()
-        self.config = config.validate()
+        if not isinstance(scenario.driver, CrtkDriver):
+            raise ValueError(f"HardwareStation: the scenario's driver is {type(scenario.driver).__name__}, "
+                             "expected a CrtkDriver")
+        self.scenario = scenario.validate()
+        self.driver = driver = scenario.driver
+        stale_after = scenario.timing.measurement_timeout
         self.meshcat = meshcat
         builder = DiagramBuilder()
         self.arms: dict[str, CrtkArm] = {}
         interfaces = {}
         for label in ("psm", "ecm"):
-            connection = getattr(config, label)
+            connection = getattr(driver, label)
             arm = None
             if connection.enabled:
-                arm = (arms or {}).get(label) or connect_arm(config, connection, f"{label}.streamer_address")
+                arm = (arms or {}).get(label) or connect_arm(driver, connection, f"driver.{label}.streamer_address")
                 if hasattr(arm.transport, "set_background"):
                     arm.transport.set_background(False)  # read in the station's events (module docstring)
                 self.arms[label] = arm
             interface = builder.AddNamedSystem(f"{label}_hardware", ArmHardwareInterface(
-                arm, label.upper(), config.control_period, config.stale_after, connection.max_step,
-                config.stale_stop_after, config.stale_stop_fraction))
+                arm, label.upper(), driver.servo_period, stale_after, connection.max_step,
+                driver.stale_stop_after, driver.stale_stop_fraction))
             interfaces[label] = interface
         psm, ecm = interfaces["psm"], interfaces["ecm"]
         builder.ExportInput(psm.GetInputPort("position_command"), "psm_position_command")
@@ -501,7 +369,7 @@ class HardwareStation(Diagram):
         builder.ExportOutput(psm.GetOutputPort("position_measured"), "psm_position_measured")
         builder.ExportOutput(psm.GetOutputPort("jaw_measured"), "psm_jaw_measured")
         builder.ExportOutput(ecm.GetOutputPort("position_measured"), "ecm_position_measured")
-        live = [interfaces[label] for label in ("psm", "ecm") if getattr(config, label).enabled]
+        live = [interfaces[label] for label in driver.enabled_arms()]
         combine = builder.AddNamedSystem("measurement_combine", _Combine(len(live)))
         for i, interface in enumerate(live):
             builder.Connect(interface.GetOutputPort("measurement_time"), combine.get_input_port(i))
@@ -509,21 +377,20 @@ class HardwareStation(Diagram):
         builder.ExportOutput(combine.GetOutputPort("measurement_time"), "measurement_time")
         builder.ExportOutput(combine.GetOutputPort("arm_fault"), "arm_fault")
         self.camera = None
-        if config.camera.enabled:
+        if scenario.camera.enabled:
             from dvrk_drake.camera_input import CameraInput, CameraInputConfig
 
-            camera = CameraInput(CameraInputConfig(source=config.camera.source, width=config.camera.width,
-                                                   height=config.camera.height, period=config.camera.period))
+            camera = CameraInput(CameraInputConfig(source=driver.video.source, width=scenario.camera.width,
+                                                   height=scenario.camera.height, period=driver.video.period))
             self.camera = builder.AddNamedSystem("camera_input", camera)
             builder.ExportOutput(camera.GetOutputPort("camera_rgb"), "camera_rgb")
         self.interfaces = interfaces
         self.visualizer = None
         if meshcat is not None:
             self.visualizer = self._add_visualizer(builder, interfaces, meshcat)
-        self.X_W_psm_rcm = config.psm_mount.transform("HardwareConfig.psm_mount")
-        self.X_W_ecm_rcm = config.ecm_mount.transform("HardwareConfig.ecm_mount")
-        self.camera_model = CameraModel(CameraConfig(width=config.camera.width, height=config.camera.height,
-                                                     fov_y=config.camera.fov_y))
+        self.X_W_psm_rcm = scenario.plant.psm_mount.transform("plant.psm_mount")
+        self.X_W_ecm_rcm = scenario.plant.ecm_mount.transform("plant.ecm_mount")
+        self.camera_model = CameraModel(scenario.camera)
         builder.BuildInto(self)
 
     def _add_visualizer(self, builder, interfaces, meshcat):
@@ -532,7 +399,8 @@ class HardwareStation(Diagram):
         from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
         scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-        dvrk = build_plant(PlantConfig(psm_mount=self.config.psm_mount, ecm_mount=self.config.ecm_mount), scene_graph)
+        dvrk = build_plant(PlantConfig(psm_mount=self.scenario.plant.psm_mount,
+                                       ecm_mount=self.scenario.plant.ecm_mount), scene_graph)
         M, b = dvrk.command_to_positions()
         mapper = builder.AddNamedSystem("measured_to_plant_positions", _MeasuredToPlantPositions(M, b))
         builder.Connect(interfaces["psm"].GetOutputPort("position_measured"), mapper.get_input_port(0))
@@ -543,7 +411,7 @@ class HardwareStation(Diagram):
         builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(dvrk.plant.get_source_id()))
         self.dvrk = dvrk
         return MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, MeshcatVisualizerParams(
-            role=Role.kIllustration, publish_period=self.config.visualizer_publish_period))
+            role=Role.kIllustration, publish_period=self.scenario.visualizer_publish_period))
 
     def _subcontext(self, system, context):
         """The subsystem's context from a root context, or from the station's own context."""
@@ -556,7 +424,7 @@ class HardwareStation(Diagram):
         """Move the real arms there with move_jp and wait (reset time, outside simulation steps), then
         load the new measurements into ``context`` (the station's or a root context containing it).
         None keeps a part; an arm that is not configured raises ValueError."""
-        timeout = self.config.home_timeout if timeout is None else timeout
+        timeout = self.driver.home_timeout if timeout is None else timeout
         goals = (("psm", psm_q, kinematics.PSM_LIMITS), ("ecm", ecm_q, kinematics.ECM_LIMITS))
         handles = []
         for label, q, (lower, upper) in goals:
@@ -566,7 +434,7 @@ class HardwareStation(Diagram):
             if q.shape != lower.shape or not np.all(np.isfinite(q)) or np.any(q < lower) or np.any(q > upper):
                 raise ValueError(f"{label}_q: expected {lower.size} finite joints within the limits, got {q.tolist()}")
             if label not in self.arms:
-                raise ValueError(f"{label}_q given but the {label.upper()} is not enabled in the HardwareConfig")
+                raise ValueError(f"{label}_q given but the {label.upper()} is not enabled in the scenario's driver")
             handles.append((label, self.arms[label].move_jp(q)))
         if jaw is not None:
             low, high = kinematics.PSM_JAW_LIMITS
@@ -586,7 +454,7 @@ class HardwareStation(Diagram):
                 arm = self.arms[label]
                 fresh = arm.transport.latest("measured_js").sequence
                 arm.transport.wait_until(lambda: arm.transport.latest("measured_js").sequence > fresh,
-                                         self.config.stale_after)
+                                         self.scenario.timing.measurement_timeout)
                 interface.refresh(self._subcontext(interface, context))
 
     def set_scene_poses(self, context, target=None, distractors=None) -> None:
@@ -614,19 +482,12 @@ class HardwareStation(Diagram):
             self.camera.close()
 
 
-def make_hardware_station(config: HardwareConfig, meshcat=None, arms: dict | None = None) -> HardwareStation:
-    """The hardware station for ``config``. ``arms`` may supply ready CrtkArm clients by label
-    ('psm', 'ecm'), e.g. ones bound to ephemeral ports in tests. With ``meshcat`` the measured joints
-    are drawn live on a visual-only copy of the simulated arms."""
-    return HardwareStation(config, meshcat, arms)
-
-
 def start_hardware(station: HardwareStation, *, home: bool = True) -> None:
     """Wait for each arm's stream, enable it and home it (outside any simulation step).
 
     Raises TimeoutError naming the arm, the port and the step that did not finish in time.
     """
-    config = station.config
+    config = station.driver
     for label, arm in station.arms.items():
         where = f"{arm.name} (client {getattr(arm.transport, 'bind_address', '?')}:{getattr(arm.transport, 'port', '?')})"
         def streaming():

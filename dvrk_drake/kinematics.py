@@ -143,6 +143,11 @@ PSM_JAW_VELOCITY_MAX: float = float(_PSM_DATA["move_jp"]["jaw_velocity_max"])
 PSM_JAW_ACCELERATION_MAX: float = float(_PSM_DATA["move_jp"]["jaw_acceleration_max"])
 PSM_JAW_EFFORT_MAX: float = float(PSM_MODEL.effort_max[PSM_MODEL.dof])  # effort_max lists 6 joints + jaw
 PSM_TOOLTIP: np.ndarray = PSM_MODEL.tooltip
+# Actuator -> joint coupling of the tool's last 4 (roll, wrist pitch, wrist yaw, jaw), 4x4.
+PSM_TOOL_COUPLING: np.ndarray = _readonly(_PSM_DATA.get("tool_coupling", []), "psm.tool_coupling").reshape(-1)
+if PSM_TOOL_COUPLING.shape != (16,):
+    raise ValueError(f"{MODEL_FILE}: field 'psm.tool_coupling' must be 4x4, got {PSM_TOOL_COUPLING.size} numbers")
+PSM_TOOL_COUPLING = PSM_TOOL_COUPLING.reshape(4, 4)
 ECM_TOOLTIP: np.ndarray = ECM_MODEL.tooltip
 PSM_HOME: np.ndarray = PSM_MODEL.home
 ECM_HOME: np.ndarray = ECM_MODEL.home

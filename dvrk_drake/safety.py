@@ -39,6 +39,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafContext, LeafSystem
 
 from dvrk_drake import kinematics as kin
+from dvrk_drake.timing import ControlTiming
 
 INTERVENTION_KINDS = (
     "no_valid_measurement",
@@ -59,8 +60,8 @@ DEFAULT_CARTESIAN_SPEED_MAX = 0.1
 # [sugg] Box on the control point in the RCM frame (m): below the RCM plane, within the in-limit reach.
 DEFAULT_WORKSPACE_LOW = (-0.2, -0.2, -0.26)
 DEFAULT_WORKSPACE_HIGH = (0.2, 0.2, 0.0)
-# [sugg] Five 100 Hz dVRK publish periods; the dVRK FPGA watchdog itself trips at 30 ms.
-DEFAULT_MEASUREMENT_TIMEOUT = 0.05
+# The one staleness limit (dvrk_drake.timing explains the value).
+DEFAULT_MEASUREMENT_TIMEOUT = ControlTiming.measurement_timeout
 # Event times are sums of float periods: an age this much over the timeout is rounding, not staleness.
 TIME_ROUNDING_TOLERANCE = 1e-9
 

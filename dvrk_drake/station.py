@@ -1,8 +1,9 @@
 """The simulated dVRK station: PSM + ECM + scene behind the port contract of docs/contracts.md.
 
-``make_station(config, meshcat=None)`` returns a :class:`Station` (a Drake ``Diagram``) exporting
-exactly the contract ports (``camera_rgb`` only when ``config.camera.enabled``). With
-``config.hardware`` it returns ``dvrk_drake.hardware_station.make_hardware_station(...)`` instead.
+``make_station(scenario, meshcat=None)`` builds the station of a `DvrkScenario` (dvrk_drake.scenario): with a
+``SimulatedDriver`` a :class:`Station` (a Drake ``Diagram``) exporting exactly the contract ports
+(``camera_rgb`` only when ``scenario.camera.enabled``), with a ``CrtkDriver`` the hardware station
+(dvrk_drake.hardware_station). `StationConfig` is a flat shorthand for a simulated scenario.
 
 Modes:
 
@@ -38,53 +39,31 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraConfig, CameraModel, add_ecm_camera
 from dvrk_drake.plant import ECM_ACTIVE, PSM_ACTIVE, DvrkPlant, PlantConfig, ScenePartsSource, build_plant
-
-MODES = ("kinematic", "multibody")
+from dvrk_drake.scenario import MODES, DvrkScenario, SimulatedDriver, check_joints
+from dvrk_drake.timing import ControlTiming
 
 
 @dataclass
 class StationConfig:
-    """Everything the simulated station needs; every default lives here (or in PlantConfig/CameraConfig)."""
+    """Shorthand for a simulated `DvrkScenario` (``make_station`` converts it with `scenario`); the
+    defaults are the scenario's."""
 
-    mode: str = "kinematic"                 # 'kinematic' | 'multibody'
-    control_period: float = 0.1             # s; kinematic sampling period (match TaskSpec.control_period)
-    sample_offset: float = 0.5              # kinematic: sample at this fraction of the period after a tick
+    mode: str = SimulatedDriver.mode                     # 'kinematic' | 'multibody'
+    control_period: float = ControlTiming.control_period  # s; match TaskSpec.control_period
+    sample_offset: float = ControlTiming.sample_offset    # kinematic: sample at this fraction of the period
     plant: PlantConfig = field(default_factory=PlantConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
-    visualizer_publish_period: float = 1.0 / 32.0  # s, only with a Meshcat
+    visualizer_publish_period: float = DvrkScenario.visualizer_publish_period
     psm_initial: list[float] = field(default_factory=lambda: list(kinematics.PSM_HOME))
     jaw_initial: float = 0.0
     ecm_initial: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
-    hardware: bool = False                  # True: make_station returns the hardware station
-    # The hardware station's own config (dvrk_drake.hardware_station.HardwareConfig); None = its defaults.
-    hardware_config: object | None = None
 
-    def validate(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"StationConfig.mode: expected one of {MODES}, got {self.mode!r}")
-        if not self.control_period > 0:
-            raise ValueError(f"StationConfig.control_period: expected a positive period (s), got {self.control_period!r}")
-        if not 0.0 < self.sample_offset < 1.0:
-            raise ValueError(f"StationConfig.sample_offset: expected a fraction in (0, 1), got {self.sample_offset!r}")
-        if self.mode == "multibody" and self.plant.time_step > self.control_period:
-            raise ValueError(f"StationConfig.plant.time_step ({self.plant.time_step}) must not exceed "
-                             f"control_period ({self.control_period})")
-        _check_joints("StationConfig.psm_initial", self.psm_initial, kinematics.PSM_LIMITS)
-        _check_joints("StationConfig.ecm_initial", self.ecm_initial, kinematics.ECM_LIMITS)
-        _check_joints("StationConfig.jaw_initial", [self.jaw_initial],
-                      ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]]))
-        self.plant.validate()
-        self.camera.validate()
-
-
-def _check_joints(name, values, limits):
-    q = np.asarray(values, float).reshape(-1)
-    lower, upper = np.asarray(limits[0], float), np.asarray(limits[1], float)
-    if q.shape != lower.shape or not np.all(np.isfinite(q)):
-        raise ValueError(f"{name}: expected {lower.size} finite joint values, got {values!r}")
-    if np.any(q < lower - 1e-12) or np.any(q > upper + 1e-12):
-        raise ValueError(f"{name}: {q.tolist()} outside the joint limits [{lower.tolist()}, {upper.tolist()}]")
-    return q
+    def scenario(self) -> DvrkScenario:
+        return DvrkScenario(driver=SimulatedDriver(mode=self.mode),
+                            timing=ControlTiming(control_period=self.control_period, sample_offset=self.sample_offset),
+                            plant=self.plant, camera=self.camera, psm_initial=list(self.psm_initial),
+                            jaw_initial=self.jaw_initial, ecm_initial=list(self.ecm_initial),
+                            visualizer_publish_period=self.visualizer_publish_period)
 
 
 def _command_limits():
@@ -152,11 +131,15 @@ class PlantMeasurementTime(LeafSystem):
 class Station(Diagram):
     """The simulated station Diagram plus reset-time helpers (outside simulation steps)."""
 
-    def __init__(self, config: StationConfig, meshcat=None):
+    def __init__(self, scenario: DvrkScenario, meshcat=None):
         super().__init__()
-        config.validate()
-        self.config = config
-        self.mode = config.mode
+        if not isinstance(scenario.driver, SimulatedDriver):
+            raise ValueError(f"Station: the scenario's driver is {type(scenario.driver).__name__}; a simulated "
+                             "station needs a SimulatedDriver (make_station picks the station for the driver)")
+        scenario.validate()
+        self.scenario = config = scenario
+        self.mode = scenario.driver.mode
+        period = scenario.timing.control_period
         self.camera_model = CameraModel(config.camera)
         builder = DiagramBuilder()
         scene_graph = builder.AddSystem(SceneGraph())
@@ -168,8 +151,7 @@ class Station(Diagram):
             self.dvrk: DvrkPlant = build_plant(config.plant, scene_graph)
             plant = self.dvrk.plant
             M, _ = self.dvrk.command_to_positions()
-            arms = builder.AddSystem(KinematicArms(M, initial, config.control_period,
-                                                   config.sample_offset * config.control_period))
+            arms = builder.AddSystem(KinematicArms(M, initial, period, scenario.timing.sample_offset * period))
             arms.set_name("kinematic_arms")
             to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
             to_pose.set_name("joints_to_geometry")
@@ -289,11 +271,11 @@ class Station(Diagram):
         when the simulator initialises).
         """
         if psm_q is not None:
-            psm_q = _check_joints("psm_q", psm_q, kinematics.PSM_LIMITS)
+            psm_q = check_joints("psm_q", psm_q, kinematics.PSM_LIMITS)
         if ecm_q is not None:
-            ecm_q = _check_joints("ecm_q", ecm_q, kinematics.ECM_LIMITS)
+            ecm_q = check_joints("ecm_q", ecm_q, kinematics.ECM_LIMITS)
         if jaw is not None:
-            jaw = float(_check_joints("jaw", [jaw], ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]]))[0])
+            jaw = float(check_joints("jaw", [jaw], ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]]))[0])
         if self.mode == "kinematic":
             arms = self.kinematic_arms
             arms_context = self._subcontext(arms, context)
@@ -342,14 +324,17 @@ class Station(Diagram):
         return {part.name: part.label for part in self.scene_parts.parts}
 
 
-def make_station(config: StationConfig | None = None, meshcat=None):
-    """The station for `config` (simulated, or the hardware station when config.hardware)."""
-    config = config or StationConfig()
-    if config.hardware:
-        from dvrk_drake.hardware_station import HardwareConfig, make_hardware_station
+def make_station(scenario: DvrkScenario | StationConfig | None = None, meshcat=None, arms: dict | None = None):
+    """The station of `scenario`: simulated for a SimulatedDriver, the hardware station for a CrtkDriver
+    (``arms``: ready CrtkArm clients by label, e.g. bound to ephemeral ports in tests)."""
+    scenario = scenario or DvrkScenario()
+    if isinstance(scenario, StationConfig):
+        scenario = scenario.scenario()
+    if scenario.hardware:
+        from dvrk_drake.hardware_station import HardwareStation
 
-        return make_hardware_station(config.hardware_config or HardwareConfig(), meshcat)
-    return Station(config, meshcat)
+        return HardwareStation(scenario, meshcat, arms)
+    return Station(scenario, meshcat)
 
 
 def benchmark(mode: str, with_ik: bool, steps: int, seed: int = 0) -> float:
@@ -409,7 +394,7 @@ def main(argv=None) -> int:
         for with_ik in (False, True):
             rate = benchmark(mode, with_ik, args.steps if mode == "kinematic" else max(args.steps // 3, 1), args.seed)
             print(f"{mode:10s} {'station + IK' if with_ik else 'station     '}  {rate:8.0f} env-steps/s "
-                  f"(control period {StationConfig.control_period} s, plant dt {PlantConfig.time_step} s)")
+                  f"(control period {ControlTiming.control_period} s, plant dt {PlantConfig.time_step} s)")
     return 0
 
 

@@ -17,7 +17,7 @@ Both systems output ``centroid`` = (u, v, in_view).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -37,7 +37,7 @@ _UNIT_CUBE_CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.
 class VisionConfig:
     """Colour segmentation of the target. Default target colour: SurRoL's cube RGB (230, 25, 75)."""
 
-    target_rgb: tuple = (230, 25, 75)
+    target_rgb: list[int] = field(default_factory=lambda: [230, 25, 75])
     hue_tolerance: int = 8           # OpenCV hue units (2 deg each) either side of the target's hue
     min_saturation: int = 100        # 0..255; rejects grey/white/pale objects
     min_value: int = 12              # 0..255; the darkest shaded faces of the cube stay above this

@@ -35,6 +35,13 @@ psm:
   # PID tracking-error tolerances (actuator space: yaw, pitch, insertion, disc_1..4); exceeding one -> FAULT
   pid_tracking_error_tolerance: [0.5, 0.5, 0.05, 0.6, 0.6, 0.6, 0.6]
   effort_max: [3.316, 3.316, 9.878, 0.33, 0.25, 0.20, 0.16]  # 6 joints + jaw
+  # Last-4-actuator -> joint coupling of tools 400006/420006, rows/columns (roll, wrist pitch, wrist yaw, jaw)
+  # (reference section 2); the PID tolerances above are in actuator space.
+  tool_coupling:
+    - [-1.5632,  0.0,     0.0,    0.0]
+    - [ 0.0,     1.0186,  0.0,    0.0]
+    - [ 0.0,    -0.8306,  0.6089, 0.6089]
+    - [ 0.0,     0.0,    -1.2177, 1.2177]
   home: [0.0, 0.0, 0.12, 0.0, 0.0, 0.0]
 
 ecm:

@@ -12,21 +12,27 @@ from diagrams.cli import main as cli_main
 from diagrams.policy_system import AgentPolicySystem
 from diagrams.tasks import EcmTrackConfig, PsmReachConfig
 from diagrams.tasks.spec import task_spec
-from diagrams.typed_yaml import load_typed_yaml
+from dvrk_drake.yaml_config import load_typed
 from diagrams.real_tasks import RealConfig
 
 # (YAML text, the field the error must name, a word of what was expected)
 REAL_CONFIG_ERRORS = [
-    ("hardware: {psm: {max_step: [.nan]}}\n", "psm.max_step", "finite"),
-    ("hardware: {psm: {max_step: [1, 1, 1, 1, 1, 1, 1]}}\n", "psm.max_step", "PID tolerance"),
-    ("hardware: {control_period: .inf}\n", "control_period", "finite"),
-    ("hardware: {control_period: .nan}\n", "control_period", "finite"),
-    ("hardware: {stale_after: 0.001}\n", "stale_after", "finite"),
-    ("hardware: {stale_stop_fraction: 2.0}\n", "stale_stop_fraction", "[0.001, 1]"),
-    ("hardware: {max_clock_lead: -1}\n", "max_clock_lead", "finite"),
-    ("hardware: {connect_timeout: .inf}\n", "connect_timeout", "finite"),
-    ("hardware: {psm: {streamer_address: 'localhost:99999'}}\n", "streamer_address", "HOST:PORT"),
-    ("hardware: {camera: {enabled: true, fov_y: 4.0}}\n", "camera.fov_y", "rad"),
+    ("scenario: {driver: !CrtkDriver {psm: {max_step: [.nan]}}}\n", "driver.psm.max_step", "finite"),
+    ("scenario: {driver: !CrtkDriver {psm: {max_step: [1, 1, 1, 1, 1, 1, 1]}}}\n", "driver.psm.max_step", "PID tolerance"),
+    ("scenario: {driver: !CrtkDriver {servo_period: .inf}}\n", "driver.servo_period", "finite"),
+    ("scenario: {driver: !CrtkDriver {servo_period: .nan}}\n", "driver.servo_period", "finite"),
+    ("scenario: {timing: {measurement_timeout: 0.001}}\n", "timing.measurement_timeout", "servo_period"),
+    ("scenario: {timing: {measurement_timeout: .inf}}\n", "timing.measurement_timeout", "finite"),
+    ("scenario: {timing: {control_period: .inf}}\n", "timing.control_period", "finite"),
+    ("scenario: {timing: {ik_tick_offset: 0.06}}\n", "ik_tick_offset", "0 < ik < filter"),
+    ("scenario: {driver: !CrtkDriver {stale_stop_fraction: 2.0}}\n", "driver.stale_stop_fraction", "[0.001, 1]"),
+    ("scenario: {driver: !CrtkDriver {max_clock_lead: -1}}\n", "driver.max_clock_lead", "finite"),
+    ("scenario: {driver: !CrtkDriver {connect_timeout: .inf}}\n", "driver.connect_timeout", "finite"),
+    ("scenario: {driver: !CrtkDriver {psm: {streamer_address: 'localhost:99999'}}}\n", "streamer_address", "HOST:PORT"),
+    ("scenario: {driver: !CrtkDriver {psm: {port: 70000}}}\n", "driver.psm.port", "65535"),
+    ("scenario: {driver: !Robot {}}\n", "scenario.driver", "Robot"),
+    ("scenario: {camera: {enabled: true, fov_y: 4.0}}\n", "camera.fov_y", "rad"),
+    ("scenario: {plant: {psm_mount: {xyz: [0, 0, .nan], rpy_deg: [0, 0, 0]}}}\n", "psm_mount", "finite"),
     ("realtime_rate: .inf\n", "realtime_rate", "finite"),
     ("realtime_rate: 0\n", "realtime_rate", "finite"),
     ("seed: -1\n", "seed", "integer"),
@@ -34,7 +40,6 @@ REAL_CONFIG_ERRORS = [
     ("psm_grasp: {gauze_z: 1.0e+6}\n", "psm_grasp.gauze_z", "m"),
     ("psm_grasp: {tool_yaw: .nan}\n", "psm_grasp.tool_yaw", "rad"),
     ("psm_grasp: {tool_yaw: 7.0}\n", "psm_grasp.tool_yaw", "rad"),
-    ("psm_grasp: {control_period: .inf}\n", "psm_grasp.control_period", "s"),
     ("psm_grasp: {step_bound: 0.5}\n", "psm_grasp.step_bound", "m per step"),
     ("psm_grasp: {start_noise: .nan}\n", "psm_grasp.start_noise", "m"),
     ("psm_grasp: {goal_height: .inf}\n", "psm_grasp.goal_height", "m"),
@@ -45,7 +50,7 @@ REAL_CONFIG_ERRORS = [
     ("ecm_localize: {start_ecm_q: [3.0, 0, 0.12, 0]}\n", "ecm_localize.start_ecm_q", "limits"),
     ("ecm_localize: {start_offset: .nan}\n", "ecm_localize.start_offset", "rad"),
     ("ecm_localize: {success_threshold: .inf}\n", "ecm_localize.success_threshold", "px"),
-    ("ecm_track: {control_period: .inf}\n", "ecm_track.control_period", "s"),
+    ("ecm_track: {steps: 0}\n", "ecm_track.steps", "integer"),
     ("policy: {gain: .nan}\n", "policy.gain", "finite"),
     ("policy: {kind: oracle\n  gain: 1\n", "line 2", "YAML"),
 ]
@@ -80,7 +85,7 @@ def test_task_configs_refuse_bad_values_by_name(make, field):
 def test_task_config_values_from_yaml_are_checked_by_name(tmp_path):
     path = tmp_path / "task.yaml"
     path.write_text("tool_yaw: .nan\n")
-    config = load_typed_yaml(PsmReachConfig, path)
+    config = load_typed(PsmReachConfig, path)
     with pytest.raises(ValueError, match="tool_yaw.*nan"):
         config.validate()
 
@@ -123,4 +128,4 @@ def test_policy_system_holds_on_non_finite_numbers_and_clips_to_the_task_bounds(
 def test_real_config_defaults_still_validate():
     config = RealConfig()
     assert config.validate() is config
-    assert dataclasses.asdict(config)["hardware"]["stale_stop_after"] > 0
+    assert dataclasses.asdict(config)["scenario"]["driver"]["stale_stop_after"] > 0

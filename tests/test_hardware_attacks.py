@@ -21,10 +21,11 @@ from dvrk_drake.hardware import wire
 from dvrk_drake.hardware.crtk import PSM_KIND, CrtkArm, read_commands
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
 from dvrk_drake.hardware.transport import SocketStreamerTransport
-from dvrk_drake.hardware_station import ArmConnection, HardwareConfig, default_max_step, make_hardware_station, \
-    start_hardware
+from dvrk_drake.scenario import default_max_step
+from dvrk_drake.station import make_station
+from dvrk_drake.hardware_station import start_hardware
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
-from test_hardware_station import _fix_unused_inputs, _Goal  # the aggressive goal of the closed-loop tests
+from test_hardware_station import _fix_unused_inputs, _Goal, crtk_scenario  # the aggressive goal of the closed-loop tests
 
 LOWER, UPPER = kinematics.PSM_LIMITS
 CAP = default_max_step("PSM")[:6]
@@ -123,8 +124,7 @@ def _closed_loop(attack: str | None, *, configured_peer: bool = True, extra_args
         send(command, payload)
 
     arm.transport.latest, arm.transport.send = recording_latest, recording_send
-    config = HardwareConfig(ecm=ArmConnection(name="ECM", port=0, enabled=False), stale_stop_after=stale_stop_after)
-    station = make_hardware_station(config, arms={"psm": arm})
+    station = make_station(crtk_scenario(stale_stop_after=stale_stop_after), arms={"psm": arm})
     attacker = None
     try:
         start_hardware(station)
@@ -238,9 +238,8 @@ def test_a_dead_stream_holds_disables_and_names_the_cause():
 
 
 def test_a_real_run_on_a_dead_stream_exits_non_zero_and_ends_with_a_hold(tmp_path):
-    config = RealConfig(hardware=HardwareConfig(psm=ArmConnection(name="PSM1", port=0),
-                                                ecm=ArmConnection(name="ECM", port=0, enabled=False)),
-                        psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=40), fsync=False)
+    config = RealConfig(scenario=crtk_scenario(), psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=40),
+                        fsync=False)
     paused = []
 
     def kill_stream(record):  # the stream dies mid-attempt (SIGSTOP: the fake neither sends nor answers)
@@ -266,10 +265,8 @@ def test_a_real_run_on_a_dead_stream_exits_non_zero_and_ends_with_a_hold(tmp_pat
 
 def test_a_completed_run_ends_with_a_hold_and_counts_a_grasp_only_if_the_jaw_closed(tmp_path):
     # A closed jaw angle the fake cannot reach within the allowed steps: no grasp can succeed.
-    config = RealConfig(hardware=HardwareConfig(psm=ArmConnection(name="PSM1", port=0),
-                                                ecm=ArmConnection(name="ECM", port=0, enabled=False)),
-                        psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=60, jaw_steps=1),
-                        fsync=False)
+    config = RealConfig(scenario=crtk_scenario(),
+                        psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=60, jaw_steps=1), fsync=False)
     run = RealRun(config, "psm-reach-grasp", tmp_path, prompt=lambda message: "")
     fake = FakeDvrkProcess("PSM1", run.ports["psm"], extra_args=["--initial", *kinematics.PSM_HOME])
     try:

@@ -8,15 +8,16 @@ from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.psm_reach import PsmReachTask
 from dvrk_drake import kinematics
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
-from dvrk_drake.hardware_station import ArmConnection, HardwareConfig, HardwareStation, start_hardware
+from dvrk_drake.hardware_station import HardwareStation, start_hardware
 from dvrk_drake.station import Station
+from test_hardware_station import crtk_scenario
 
 
 def test_psm_reach_runs_unchanged_on_the_hardware_station():
-    hardware = HardwareConfig(psm=ArmConnection(name="PSM1", port=0), ecm=ArmConnection(name="ECM", port=0))
+    rig = crtk_scenario(ecm=True)
     assert isinstance(PsmReachTask(PsmReachConfig()).station, Station), "the default stays the simulated station"
-    arms = open_arms(hardware)  # bound now, so the fakes know where to stream
-    task = make_task_on_hardware("psm-reach", PsmReachConfig(), hardware, arms=arms)
+    arms = open_arms(rig)  # bound now, so the fakes know where to stream
+    task = make_task_on_hardware("psm-reach", PsmReachConfig(), rig, arms=arms)
     station = task.station
     assert isinstance(task, PsmReachTask) and isinstance(station, HardwareStation)
     assert station.arms == arms
@@ -50,8 +51,7 @@ def test_the_ecm_task_classes_take_the_same_switch():
     from diagrams.tasks.config import EcmTrackConfig
     from diagrams.tasks.ecm_track import EcmTrackTask
 
-    hardware = HardwareConfig(psm=ArmConnection(name="PSM1", port=0), ecm=ArmConnection(name="ECM", port=0))
-    task = make_task_on_hardware("ecm-static", EcmTrackConfig(), hardware)
+    task = make_task_on_hardware("ecm-static", EcmTrackConfig(), crtk_scenario(ecm=True))
     try:
         assert isinstance(task, EcmTrackTask) and isinstance(task.station, HardwareStation)
         assert task.diagram.HasInputPort("action") and task.diagram.HasOutputPort("task_signals")

@@ -10,9 +10,10 @@ from pydrake.systems.primitives import ConstantVectorSource
 from dvrk_drake import kinematics
 from dvrk_drake.hardware.crtk import CrtkArm
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
-from dvrk_drake.hardware_station import (ArmConnection, HardwareConfig, default_max_step, load_hardware_config,
-                                         make_hardware_station, start_hardware)
+from dvrk_drake.hardware_station import start_hardware
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
+from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, VideoSource, default_max_step, load_scenario
+from dvrk_drake.station import make_station
 
 CONTRACT_INPUTS = {"psm_position_command": 6, "psm_jaw_command": 1, "ecm_position_command": 4,
                    "scene_target_position": 3}
@@ -28,20 +29,24 @@ def _ports(system):
     return inputs, outputs
 
 
-def _psm_only(**kwargs):
-    return HardwareConfig(ecm=ArmConnection(name="ECM", port=0, enabled=False), **kwargs)
+def crtk_scenario(psm: bool = True, ecm: bool = False, timing=None, camera=None, **driver) -> DvrkScenario:
+    """A hardware scenario on ephemeral loopback ports (the fakes send to the ports the clients bound)."""
+    extra = {"timing": timing} if timing is not None else {}
+    if camera is not None:
+        extra["camera"] = camera
+    return DvrkScenario(driver=CrtkDriver(psm=ArmConnection(name="PSM1", port=0, enabled=psm),
+                                          ecm=ArmConnection(name="ECM", port=0, enabled=ecm), **driver), **extra)
 
 
 def test_ports_are_exactly_the_contract_and_the_simulated_stations():
-    station = make_hardware_station(HardwareConfig(psm=ArmConnection(name="PSM1", port=0),
-                                                   ecm=ArmConnection(name="ECM", port=0)))
+    station = make_station(crtk_scenario(ecm=True))
     try:
         assert _ports(station) == (CONTRACT_INPUTS, CONTRACT_OUTPUTS)
         for arm in station.arms.values():
             assert arm.transport.bind_address == "127.0.0.1"
     finally:
         station.close()
-    from dvrk_drake.station import StationConfig, make_station
+    from dvrk_drake.station import StationConfig
 
     assert _ports(make_station(StationConfig())) == (CONTRACT_INPUTS, CONTRACT_OUTPUTS)
 
@@ -49,16 +54,15 @@ def test_ports_are_exactly_the_contract_and_the_simulated_stations():
 def test_a_configured_camera_adds_camera_rgb(tmp_path):
     import cv2
 
-    from dvrk_drake.hardware_station import HardwareCameraConfig
-
     video = str(tmp_path / "scope.avi")
     writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
     for k in range(3):
         writer.write(np.full((48, 64, 3), 40 * k, np.uint8))
     writer.release()
-    config = _psm_only(psm=ArmConnection(name="PSM1", port=0),
-                       camera=HardwareCameraConfig(enabled=True, source=video, width=64, height=48))
-    station = make_hardware_station(config)
+    from dvrk_drake.camera import CameraConfig
+
+    scenario = crtk_scenario(camera=CameraConfig(enabled=True, width=64, height=48), video=VideoSource(source=video))
+    station = make_station(scenario)
     try:
         inputs, outputs = _ports(station)
         assert inputs == CONTRACT_INPUTS and set(outputs) == set(CONTRACT_OUTPUTS) | {"camera_rgb"}
@@ -71,20 +75,23 @@ def test_a_configured_camera_adds_camera_rgb(tmp_path):
 
 def test_config_loads_from_yaml_and_rejects_bad_fields(tmp_path):
     path = tmp_path / "hardware.yaml"
-    path.write_text("psm: {name: PSM2, port: 48055}\necm: {enabled: false}\ncontrol_period: 0.005\n")
-    config = load_hardware_config(path)
-    assert (config.psm.name, config.psm.port, config.ecm.enabled, config.control_period) == ("PSM2", 48055, False, 0.005)
-    assert config.bind_address == "127.0.0.1" and config.ecm.port == 48053
-    with pytest.raises(ValueError, match="unknown"):
-        load_hardware_config(data="psm: {nmae: PSM1}")
-    with pytest.raises(ValueError, match="psm.name"):
-        load_hardware_config(data="psm: {name: ECM}")
-    with pytest.raises(ValueError, match="stale_after"):
-        load_hardware_config(data="stale_after: 0")
+    path.write_text("driver: !CrtkDriver\n  psm: {name: PSM2, port: 48055}\n  ecm: {enabled: false}\n"
+                    "  servo_period: 0.005\n")
+    scenario = load_scenario(path)
+    driver = scenario.driver
+    assert (driver.psm.name, driver.psm.port, driver.ecm.enabled, driver.servo_period) == ("PSM2", 48055, False, 0.005)
+    assert driver.bind_address == "127.0.0.1" and driver.ecm.port == 48053
+    with pytest.raises(ValueError, match=r"hardware\.yaml: unknown field 'driver\.psm\.nmae'"):
+        path.write_text("driver: !CrtkDriver {psm: {nmae: PSM1}}")
+        load_scenario(path)
+    with pytest.raises(ValueError, match=r"driver\.psm\.name"):
+        load_scenario(data="driver: !CrtkDriver {psm: {name: ECM}}")
+    with pytest.raises(ValueError, match=r"timing\.measurement_timeout"):
+        load_scenario(data="driver: !CrtkDriver {}\ntiming: {measurement_timeout: 0.001}")
 
 
 def test_start_up_times_out_with_a_clear_error_when_no_dvrk_streams():
-    station = make_hardware_station(_psm_only(connect_timeout=0.2, psm=ArmConnection(name="PSM1", port=0)))
+    station = make_station(crtk_scenario(connect_timeout=0.2))
     try:
         with pytest.raises(TimeoutError, match=r"PSM1 \(client 127\.0\.0\.1:\d+\): no data"):
             start_hardware(station)
@@ -140,7 +147,7 @@ def _closed_loop(extra_args, duration=0.6):
     arm.transport.latest = recording_latest
     arm.transport.send = recording_send
     fake = FakeDvrkProcess("PSM1", arm.transport.port, extra_args=["--initial", *kinematics.PSM_HOME, *extra_args])
-    station = make_hardware_station(_psm_only(), arms={"psm": arm})
+    station = make_station(crtk_scenario(), arms={"psm": arm})
     try:
         start_hardware(station)
         builder = DiagramBuilder()
@@ -229,7 +236,7 @@ def test_reset_helpers_move_the_real_arm_and_reload_the_context():
 
     arm = CrtkArm.socket_streamer("PSM1", port=0)
     fake = FakeDvrkProcess("PSM1", arm.transport.port, extra_args=["--initial", *kinematics.PSM_HOME])
-    station = make_hardware_station(_psm_only(), meshcat=Meshcat(port=0), arms={"psm": arm})
+    station = make_station(crtk_scenario(), meshcat=Meshcat(port=0), arms={"psm": arm})
     try:
         assert station.X_W_psm_rcm.translation().shape == (3,) and station.camera_model.width == 640
         start_hardware(station)

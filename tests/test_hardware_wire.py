@@ -134,9 +134,9 @@ def test_crtk_reads_report_invalid_as_zero_timestamp():
 
 def test_nothing_binds_beyond_loopback_by_default():
     from dvrk_drake.hardware.fake_dvrk import FakeDvrk, FakeDvrkConfig
-    from dvrk_drake.hardware_station import HardwareConfig
+    from dvrk_drake.scenario import CrtkDriver
 
-    assert HardwareConfig().bind_address == "127.0.0.1"
+    assert CrtkDriver().bind_address == "127.0.0.1"
     arm = CrtkArm.socket_streamer("ECM", port=0)
     fake = FakeDvrk(FakeDvrkConfig(arm="ECM", client_port=arm.transport.port))
     try:

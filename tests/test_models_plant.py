@@ -8,6 +8,7 @@ from pydrake.systems.analysis import Simulator
 from dvrk_drake import kinematics, urdf_builder
 from dvrk_drake.paths import MODELS_DIR
 from dvrk_drake.plant import PlantConfig, build_plant, mimic_joints
+from dvrk_drake.scenario import load_scenario
 from dvrk_drake.station import StationConfig, make_station
 
 CONTRACT_INPUTS = {"psm_position_command": 6, "psm_jaw_command": 1, "ecm_position_command": 4,
@@ -100,14 +101,15 @@ scene: {target: cube, distractor_count: 3, cube_size: 0.02}
     np.testing.assert_allclose(dvrk.X_W_psm_rcm.translation(), [0.5, 0.1, 0.85])
     with pytest.raises(ValueError, match="SceneConfig.target"):
         build_plant(yaml_load_typed(schema=PlantConfig, data="scene: {target: needle}"), SceneGraph())
-    station_config = yaml_load_typed(schema=StationConfig, data="""
-mode: multibody
-control_period: 0.05
+    scenario = load_scenario(data="""
+driver: !SimulatedDriver {mode: multibody}
+timing: {control_period: 0.05}
 plant: {time_step: 0.005, scene: {target: cube}}
 psm_initial: [0, 0, 0.1, 0, 0, 0]
 """)
-    assert station_config.mode == "multibody" and station_config.plant.scene.target == "cube"
-    with pytest.raises(ValueError, match="StationConfig.mode"):
+    assert scenario.driver.mode == "multibody" and scenario.plant.scene.target == "cube"
+    assert make_station(scenario).mode == "multibody"
+    with pytest.raises(ValueError, match=r"driver\.mode: expected one of"):
         make_station(StationConfig(mode="dynamic"))
 
 
@@ -215,18 +217,28 @@ def test_scene_target_moves_and_reset_helpers():
         station.set_scene_poses(context, distractors=[[0.5, 0, 0.7]])
 
 
-def test_hardware_flag_dispatches_to_the_hardware_station_with_the_same_ports():
-    from dvrk_drake.hardware_station import ArmConnection, HardwareConfig
+SCENARIO = """
+driver: {driver}
+timing: {{control_period: 0.1, measurement_timeout: 0.1}}
+plant: {{psm_mount: {{xyz: [0.5, 0.07, 0.85], rpy_deg: [0, 0, -110]}}}}
+"""
 
-    config = StationConfig(hardware=True, hardware_config=HardwareConfig(  # port 0: ephemeral, loopback
-        psm=ArmConnection(name="PSM1", port=0), ecm=ArmConnection(name="ECM", port=0)))
-    station = make_station(config)
+
+@pytest.mark.parametrize("driver, station_type", [
+    ("!CrtkDriver {psm: {port: 0}, ecm: {port: 0}}", "HardwareStation"),  # port 0: ephemeral, loopback
+    ("!SimulatedDriver {}", "Station"),
+])
+def test_one_scenario_field_switches_between_the_simulated_and_the_hardware_station(driver, station_type):
+    scenario = load_scenario(data=SCENARIO.format(driver=driver))
+    station = make_station(scenario)
     try:
-        assert type(station).__name__ == "HardwareStation"
+        assert type(station).__name__ == station_type and station.scenario is scenario
         inputs = {station.get_input_port(i).get_name(): station.get_input_port(i).size()
                   for i in range(station.num_input_ports())}
         outputs = {station.get_output_port(i).get_name(): station.get_output_port(i).size()
                    for i in range(station.num_output_ports())}
         assert inputs == CONTRACT_INPUTS and outputs == CONTRACT_OUTPUTS
+        np.testing.assert_allclose(station.X_W_psm_rcm.translation(), [0.5, 0.07, 0.85])
     finally:
-        station.close()
+        if hasattr(station, "close"):
+            station.close()

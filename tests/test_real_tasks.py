@@ -19,7 +19,8 @@ from diagrams.real_tasks import (EcmLocalizeOptions, PsmGraspOptions, RealConfig
 from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraConfig, CameraModel
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
-from dvrk_drake.hardware_station import ArmConnection, HardwareCameraConfig, HardwareConfig
+from dvrk_drake.scenario import CrtkDriver, DvrkScenario, VideoSource
+from test_hardware_station import crtk_scenario
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 320, 240
@@ -45,9 +46,7 @@ def _start_fakes(run, extra=()):
 def _psm_config(**grasp) -> RealConfig:
     options = dict(gauze_count=2, attempts=1, max_steps=60)
     options.update(grasp)
-    return RealConfig(hardware=HardwareConfig(psm=ArmConnection(name="PSM1", port=0),
-                                              ecm=ArmConnection(name="ECM", port=0, enabled=False)),
-                      psm_grasp=PsmGraspOptions(**options), fsync=False)
+    return RealConfig(scenario=crtk_scenario(), psm_grasp=PsmGraspOptions(**options), fsync=False)
 
 
 def _run(config, task, run_dir, **kwargs):
@@ -193,13 +192,13 @@ class SyntheticGauzeCamera(LeafSystem):
         output.set_value(image)
 
 
-def _ecm_config(camera=None, **options) -> RealConfig:
+def _ecm_config(video=None, **options) -> RealConfig:
+    """The ECM alone; with `video` (a file) the station's camera reads it, else a camera_factory must."""
     localize = dict(trials=2, max_steps=40, start_offset=0.05)
     localize.update(options)
-    return RealConfig(hardware=HardwareConfig(psm=ArmConnection(name="PSM1", port=0, enabled=False),
-                                              ecm=ArmConnection(name="ECM", port=0),
-                                              camera=camera or HardwareCameraConfig(width=WIDTH, height=HEIGHT)),
-                      ecm_localize=EcmLocalizeOptions(**localize), fsync=False)
+    camera = CameraConfig(enabled=video is not None, width=WIDTH, height=HEIGHT)
+    scenario = crtk_scenario(psm=False, ecm=True, camera=camera, video=VideoSource(source=video or "0", period=0.1))
+    return RealConfig(scenario=scenario, ecm_localize=EcmLocalizeOptions(**localize), fsync=False)
 
 
 def test_ecm_localize_centres_the_gauze_seen_by_a_synthetic_camera(tmp_path):
@@ -232,8 +231,7 @@ def test_ecm_localize_reads_a_video_file_through_the_station_camera(tmp_path):
     for k in range(40):  # a gauze drifting towards the image centre
         writer.write(cv2.cvtColor(_draw_gauze((250.0 - 2.0 * k, 60.0 + 1.5 * k)), cv2.COLOR_RGB2BGR))
     writer.release()
-    camera = HardwareCameraConfig(enabled=True, source=video, width=WIDTH, height=HEIGHT, period=0.1)
-    summary, (fake,), records = _run(_ecm_config(camera, trials=1, max_steps=8, start_offset=0.0),
+    summary, (fake,), records = _run(_ecm_config(video, trials=1, max_steps=8, start_offset=0.0),
                                      "ecm-localize", tmp_path / "run", prompt=Prompts())
     assert summary["status"] == "completed" and summary["trials_done"] == 1, summary
     steps = [r for r in records if r["event"] == "step"]
@@ -289,9 +287,8 @@ def test_ecm_tracks_a_moving_tool_label_and_reports_the_normalised_distance_per_
 
 def test_psm_grasp_with_the_gauze_measured_by_the_ecm_camera(tmp_path):
     gauze = np.array([0.55, 0.02, PsmGraspOptions().gauze_z])
-    hardware = HardwareConfig()
     camera = CameraModel(CameraConfig(width=WIDTH, height=HEIGHT))
-    X_W_camera = (hardware.ecm_mount.transform().GetAsMatrix4() @ kinematics.ecm_forward(kinematics.ECM_HOME)
+    X_W_camera = (DvrkScenario().plant.ecm_mount.transform().GetAsMatrix4() @ kinematics.ecm_forward(kinematics.ECM_HOME)
                   @ camera.X_ecmtip_camera.GetAsMatrix4())
     video = str(tmp_path / "scope.avi")
     writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (WIDTH, HEIGHT))
@@ -300,9 +297,8 @@ def test_psm_grasp_with_the_gauze_measured_by_the_ecm_camera(tmp_path):
         writer.write(frame)
     writer.release()
     config = _psm_config(gauze_count=1, gauze_source="camera")
-    config.hardware = dataclasses.replace(
-        config.hardware, ecm=ArmConnection(name="ECM", port=0),
-        camera=HardwareCameraConfig(enabled=True, source=video, width=WIDTH, height=HEIGHT, period=0.1))
+    config.scenario = crtk_scenario(ecm=True, camera=CameraConfig(enabled=True, width=WIDTH, height=HEIGHT),
+                                    video=VideoSource(source=video, period=0.1))
     prompts = Prompts()
     summary, fakes, records = _run(config, "psm-reach-grasp", tmp_path / "run", prompt=prompts)
     assert summary["status"] == "completed" and summary["success_rate"] == 1.0, summary
@@ -336,12 +332,12 @@ def test_gauze_position_from_the_image_inverts_the_camera_model():
 
 def test_example_config_loads_and_points_at_loopback():
     config = load_real_config(REPO / "docs" / "lab.example.yaml")
-    assert config.hardware.bind_address == "127.0.0.1"
-    assert (config.hardware.psm.port, config.hardware.ecm.port) == (48051, 48053)
+    assert isinstance(config.scenario.driver, CrtkDriver) and config.scenario.driver.bind_address == "127.0.0.1"
+    assert (config.scenario.driver.psm.port, config.scenario.driver.ecm.port) == (48051, 48053)
 
 
 @pytest.mark.parametrize("text, field", [
-    ("hardware: {psm: {prot: 48051}}\n", "hardware.psm.prot"),
+    ("scenario: {driver: !CrtkDriver {psm: {prot: 48051}}}\n", "scenario.driver.psm.prot"),
     ("psm_grasp: {attempts: six}\n", "psm_grasp.attempts"),
     ("policy: {kind: sf-gpi}\n", "policy.checkpoint"),
     ("ecm_localize: {success_threshold: -1}\n", "ecm_localize.success_threshold"),
@@ -371,10 +367,12 @@ def test_real_command_runs_ecm_localize_end_to_end_on_a_fake_ecm(tmp_path, capsy
     port = _free_udp_port()
     config = tmp_path / "lab.yaml"
     config.write_text(f"""
-hardware:
-  psm: {{enabled: false}}
-  ecm: {{name: ECM, port: {port}}}
-  camera: {{enabled: true, source: "{video}", width: {WIDTH}, height: {HEIGHT}, period: 0.1}}
+scenario:
+  driver: !CrtkDriver
+    psm: {{enabled: false}}
+    ecm: {{name: ECM, port: {port}}}
+    video: {{source: "{video}", period: 0.1}}
+  camera: {{enabled: true, width: {WIDTH}, height: {HEIGHT}}}
 ecm_localize: {{trials: 1, max_steps: 5, start_offset: 0.0, prompt_each_trial: false}}
 fsync: false
 """)

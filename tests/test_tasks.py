@@ -9,7 +9,7 @@ import pytest
 from diagrams.tasks import EcmTrackConfig, PsmReachConfig, default_config, make_task, task_spec
 from diagrams.tasks.trajectory import closed_path, view_workspace
 from dvrk_drake.camera import CameraConfig
-from dvrk_drake.hardware_station import HardwareConfig
+from dvrk_drake.timing import ControlTiming
 from sf_policy.task_spec import TaskSpec
 
 
@@ -104,8 +104,9 @@ def test_psm_ik_filter_and_station_run_in_order_once_per_step(psm_task):
     assert (task.ik.config.control_period, task.ik.config.tick_offset) == (period, c.ik_tick_offset)
     assert (task.safety.config.control_period, task.safety.config.tick_offset) == (period, c.filter_tick_offset)
     assert 0.0 < c.ik_tick_offset < c.filter_tick_offset < 0.5 * period
-    # The staleness limit is the hardware station's own (simulated measurements are never that old).
-    assert task.safety.config.measurement_timeout == c.measurement_timeout == HardwareConfig().stale_after
+    # The one staleness limit, the hardware station's too (simulated measurements are never that old).
+    assert task.safety.config.measurement_timeout == c.measurement_timeout == ControlTiming.measurement_timeout
+    assert task.station.scenario.timing.measurement_timeout == c.measurement_timeout
     task.reset(np.random.default_rng(21))
     ik_context = task.ik.GetMyContextFromRoot(task.context)
     safety_context = task.safety.GetMyContextFromRoot(task.context)

@@ -25,7 +25,7 @@ class SimTask:
 
     def __init__(self, config, spec, meshcat=None, station_factory=None):
         self.config = config
-        # (StationConfig, meshcat) -> station; default the simulated one (diagrams.real_tasks: hardware).
+        # (DvrkScenario, meshcat) -> station; default make_station (diagrams.real swaps in the rig's driver).
         self.station_factory = station_factory or make_station
         self.spec = spec
         self.meshcat = meshcat

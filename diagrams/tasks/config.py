@@ -12,6 +12,7 @@ import numpy as np
 
 from dvrk_drake.camera import CameraConfig
 from dvrk_drake.kinematics import ECM_LIMITS, PSM_LIMITS
+from dvrk_drake.timing import ControlTiming
 from dvrk_drake.vision import VisionConfig
 
 MODES = ("kinematic", "multibody")
@@ -24,23 +25,16 @@ VISIONS = ("analytic", "rendered")
 # ECM: 0.25 rad/s (SurRoL's effective 0.025 rad per 0.1 s step), under the ECM's 30 deg/s = 0.52 rad/s.
 PSM_STEP_BOUND = 0.004      # m per step per axis
 ECM_STEP_BOUND = 0.025      # rad per step, yaw and pitch
-CONTROL_PERIOD = 0.1        # s per environment step
+CONTROL_PERIOD = ControlTiming.control_period  # s per environment step
 # [sugg] Multibody plant step (SAP, implicit PD): 5 steps per control period, half the cost of 0.01 s.
 # Measured: a full action step is tracked to 0.5 % (PSM tip, 6.9 mm diagonal) / 1.1 % (ECM, 0.025 rad)
 # by the end of the step that commanded it (0.01 s: 0.02 % / 0.03 %).
 MULTIBODY_TIME_STEP = 0.02
-# [sugg] Safety-filter staleness limit of the task diagrams (s). The simulated station's measurements are
-# at most one plant step old (kinematic: never old), so it only bites on the hardware station, whose
-# measurements arrive on the wall clock: 0.1 s is HardwareConfig.stale_after, the age at which that
-# station stops streaming commands itself. SafetyConfig's 0.05 s flagged a real-time fake dVRK on a loaded
-# 2-core machine (tests/test_hardware_psm_reach.py failed 1 run in 2).
-MEASUREMENT_TIMEOUT = 0.1
+# Staleness limit of the safety filter, and tick offsets of the controllers: dvrk_drake.timing.
+MEASUREMENT_TIMEOUT = ControlTiming.measurement_timeout
 # Most distractor cubes: about as many 12 mm cubes, 30 mm apart, as the start view's table holds.
 MAX_DISTRACTORS = 20
-# Controllers tick this long after each step starts (s), never at a step boundary: env steps end at sums
-# of float periods, a hair before or after k * P, so a tick at k * P would fall at the end of one step or
-# the start of the next by rounding (half the steps: the action's effect a step late).
-CONTROLLER_TICK_OFFSET = 0.001
+CONTROLLER_TICK_OFFSET = ControlTiming.ik_tick_offset
 
 
 @dataclass
@@ -56,7 +50,7 @@ class PsmReachConfig:
     goal_height: float = 0.005                # m above the gauze centre (SurRoL's 5 mm)
     gauze_margin: float = 0.005               # m kept between the gauze and the pad edge
     # Jaw-tip start (world, m): above the pad centre, 58 mm above the goal height like SurRoL's NeedleReach.
-    start_tip_xyz: tuple = (0.55, 0.0, 0.745)
+    start_tip_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.745])
     start_noise: float = 0.005                # m, uniform per axis around the start
     tool_yaw: float = 0.0                     # rad; jaw frame = Rx(pi) Rz(tool_yaw): pointing straight down
     state_scale: float = 0.07                 # m; about the mean start distance to the goal
@@ -65,7 +59,7 @@ class PsmReachConfig:
     # IK's new command), then the kinematic station's sample at P/2. Below time_step, so every multibody
     # plant step of the period but the first (at its start) tracks the filtered command.
     ik_tick_offset: float = CONTROLLER_TICK_OFFSET       # s
-    filter_tick_offset: float = 2 * CONTROLLER_TICK_OFFSET  # s
+    filter_tick_offset: float = ControlTiming.filter_tick_offset  # s
     measurement_timeout: float = MEASUREMENT_TIMEOUT  # s, the safety filter's (see above)
     # The ECM camera looks at the tray; enabled only for rgb_array rendering (the task needs no image).
     camera: CameraConfig = field(default_factory=lambda: CameraConfig(width=320, height=240))
@@ -102,8 +96,8 @@ class EcmTrackConfig:
     history: int = 3                          # frames in the observation (paper C.2; DESIGN.md)
     camera: CameraConfig = field(default_factory=CameraConfig)  # rendered when vision is 'rendered' or enabled
     vision_config: VisionConfig = field(default_factory=VisionConfig)
-    start_ecm_q: tuple = (0.0, 0.0, 0.12, 0.0)  # yaw, pitch, insertion, roll: the station's home
-    park_psm_q: tuple = (0.9, -0.6, 0.02, 0.0, 0.0, 0.0)  # PSM kept out of the camera's view
+    start_ecm_q: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.12, 0.0])  # yaw, pitch, insertion, roll: home
+    park_psm_q: list[float] = field(default_factory=lambda: [0.9, -0.6, 0.02, 0.0, 0.0, 0.0])  # PSM out of view
     distractor_count: int = 6                 # green, yellow, blue, orange, purple, cyan
     distractor_min_distance: float = 0.03     # m between cube centres, so the 12 mm cubes do not hide each other in the start view
     # Target placement: uniform on the table in the central `placement_fraction` of the start view.

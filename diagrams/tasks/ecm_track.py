@@ -21,7 +21,8 @@ from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, ZeroOrd
 
 from dvrk_drake.camera import CameraModel
 from dvrk_drake.plant import PlantConfig, SceneConfig
-from dvrk_drake.station import StationConfig
+from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
+from dvrk_drake.timing import ControlTiming
 from dvrk_drake.vision import AnalyticTargetVision, RenderedTargetVision
 from diagrams.compose import add_ecm_joint_increment_control
 from diagrams.tasks.base import SimTask
@@ -55,17 +56,19 @@ class EcmTrackTask(SimTask):
         camera_config = replace(c.camera, enabled=(c.vision == "rendered" or c.camera.enabled))
         scene = SceneConfig(target="cube", include_tray=False, distractor_count=int(c.distractor_count))
         self.plant_config = PlantConfig(time_step=c.time_step, scene=scene)
-        station_config = StationConfig(mode=c.mode, control_period=c.control_period, plant=self.plant_config,
-                                       camera=camera_config, psm_initial=list(c.park_psm_q),
-                                       ecm_initial=list(c.start_ecm_q))
-        station = builder.AddSystem(self.station_factory(station_config, self.meshcat))
+        # The filter and the task system tick tick_offset into the step (the first controller stage); no
+        # IK here, so the scenario's filter offset is unused: any value between that and the sample at P/2.
+        timing = ControlTiming(control_period=c.control_period, ik_tick_offset=c.tick_offset,
+                               filter_tick_offset=0.5 * (c.tick_offset + 0.5 * c.control_period),
+                               measurement_timeout=c.measurement_timeout)
+        scenario = DvrkScenario(driver=SimulatedDriver(mode=c.mode), timing=timing, plant=self.plant_config,
+                                camera=camera_config, psm_initial=list(c.park_psm_q), ecm_initial=list(c.start_ecm_q))
+        station = builder.AddSystem(self.station_factory(scenario, self.meshcat))
         self.station = station
         self.camera = CameraModel(camera_config)
 
         # The filter ticks tick_offset into the step, on this step's command; the station samples it at P/2.
-        control = add_ecm_joint_increment_control(builder, station, c.control_period, c.step_bound,
-                                                  tick_offset=c.tick_offset,
-                                                  measurement_timeout=c.measurement_timeout)
+        control = add_ecm_joint_increment_control(builder, station, c.step_bound)
         self.safety = control.safety
         builder.ExportInput(control.increment_input, "action")
         park = builder.AddSystem(ConstantVectorSource(np.asarray(c.park_psm_q, dtype=float)))

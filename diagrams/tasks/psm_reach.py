@@ -20,7 +20,8 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from dvrk_drake import kinematics, urdf_builder
 from dvrk_drake.plant import PlantConfig, SceneConfig
-from dvrk_drake.station import StationConfig
+from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
+from dvrk_drake.timing import ControlTiming
 from diagrams.compose import add_psm_cartesian_control, hold_other_inputs
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.config import PsmReachConfig
@@ -48,16 +49,14 @@ class PsmReachTask(SimTask):
         X_W_psm_rcm = self.plant_config.psm_mount.transform("PlantConfig.psm_mount")
         self.X_W_psm_rcm = X_W_psm_rcm
         start_q = self.start_joints(np.asarray(c.start_tip_xyz, float))
-        station_config = StationConfig(mode=c.mode, control_period=c.control_period, plant=self.plant_config,
-                                       psm_initial=list(start_q),
-                                       camera=c.camera)
-        station = builder.AddSystem(self.station_factory(station_config, self.meshcat))
+        timing = ControlTiming(control_period=c.control_period, ik_tick_offset=c.ik_tick_offset,
+                               filter_tick_offset=c.filter_tick_offset, measurement_timeout=c.measurement_timeout)
+        scenario = DvrkScenario(driver=SimulatedDriver(mode=c.mode), timing=timing, plant=self.plant_config,
+                                psm_initial=list(start_q), camera=c.camera)
+        station = builder.AddSystem(self.station_factory(scenario, self.meshcat))
         self.station = station
 
-        control = add_psm_cartesian_control(builder, station, control_period=c.control_period, step_bound=c.step_bound,
-                                            ik_tick_offset=c.ik_tick_offset,
-                                            filter_tick_offset=c.filter_tick_offset,
-                                            measurement_timeout=c.measurement_timeout)
+        control = add_psm_cartesian_control(builder, station, step_bound=c.step_bound)
         self.ik, self.safety = control.ik, control.safety
         builder.ExportInput(control.increment_input, "action")
         task = builder.AddSystem(PsmReachTaskSystem(station.X_W_psm_rcm, c.success_threshold))

@@ -40,13 +40,8 @@ import yaml
 from dvrk_drake import kinematics
 from dvrk_drake.hardware import wire
 
-# Last-4-actuator -> joint coupling of tools 400006/420006 (roll, wrist pitch, wrist yaw, jaw)
-# [src: dvrk-kinematics.md section 2]; the PSM PID tolerances are in actuator space.
-_PSM_TOOL_COUPLING = np.array([[-1.5632, 0.0, 0.0, 0.0],
-                               [0.0, 1.0186, 0.0, 0.0],
-                               [0.0, -0.8306, 0.6089, 0.6089],
-                               [0.0, 0.0, -1.2177, 1.2177]])
-_PSM_JOINT_TO_ACTUATOR = np.linalg.inv(_PSM_TOOL_COUPLING)
+# The PSM PID tolerances are in actuator space: joint errors go through the tool's inverse coupling.
+_PSM_JOINT_TO_ACTUATOR = np.linalg.inv(kinematics.PSM_TOOL_COUPLING)
 # Datagrams the streamer's receive buffer can hold.
 _RECEIVE_BUFFER = wire.MAX_DATAGRAM_BYTES
 # The dVRK clock starts at this value so the first sample's timestamp is never 0 (= invalid).

@@ -1,4 +1,5 @@
-"""Task configs load from YAML; bad fields are named, fields left out keep the paper's defaults."""
+"""Task configs load from YAML (pydrake's yaml_load_typed through dvrk_drake.yaml_config); bad fields are
+named with the file, fields left out keep the paper's defaults."""
 import pytest
 
 from diagrams.cli import main
@@ -11,7 +12,7 @@ def test_task_config_overrides_only_what_the_file_names(tmp_path):
     path.write_text("success_threshold: 0.003\nstart_tip_xyz: [0.55, 0.0, 0.72]\ncamera: {width: 320}\n")
     config = load_task_config("psm-reach", path)
     defaults = default_config("psm-reach")
-    assert config.success_threshold == 0.003 and config.start_tip_xyz == (0.55, 0.0, 0.72)
+    assert config.success_threshold == 0.003 and config.start_tip_xyz == [0.55, 0.0, 0.72]
     assert config.camera.width == 320 and config.camera.height == defaults.camera.height
     assert config.step_bound == defaults.step_bound
 
@@ -19,7 +20,9 @@ def test_task_config_overrides_only_what_the_file_names(tmp_path):
 @pytest.mark.parametrize("text, message", [
     ("succes_threshold: 0.003\n", "unknown field 'succes_threshold'"),
     ("camera: {widht: 3}\n", "unknown field 'camera.widht'"),
-    ("success_threshold: fast\n", "field 'success_threshold': expected a number"),
+    ("success_threshold: fast\n", "field 'success_threshold': could not convert string to float: 'fast'"),
+    ("max_episode_steps: 2.5\n", "max_episode_steps"),
+    ("start_tip_xyz: 0.5\n", "field 'start_tip_xyz'"),
     ("start_tip_xyz: [0.5, 0.1]\n", "start_tip_xyz"),
     ("mode: [kinematic\n", "not valid YAML"),
 ])
