@@ -28,15 +28,18 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from diagrams.methods import METHODS as METHOD_REGISTRY
+from diagrams.methods import BuildContext, get_method, method_names
 from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atomic
+from sf_policy.adl.rewards import ACTIVITY_REWARDS
 
 TASKS = ("psm-reach", "ecm-static", "ecm-active")
-METHODS = ("sf-gpi", "mbpo", "mbpo-adl", "combo-adl")
-ONLINE_LEARNERS = ("mbpo", "mbpo-adl")  # methods that train networks at every real step
-BASELINES = ("mbpo", "mbpo-adl", "combo-adl")
-METHOD_LABELS = {"sf-gpi": "Ours (SF-GPI)", "mbpo": "MBPO", "mbpo-adl": "MBPO+ADL", "combo-adl": "COMBO (ADL)"}
-# make_baseline's names for our method names
-_BASELINE_NAMES = {"mbpo": "mbpo", "mbpo-adl": "mbpo+adl", "combo-adl": "combo"}
+# The methods and controls live in diagrams.methods (one registration each); these are views of it.
+
+METHODS = method_names()
+BASELINES = method_names(("baseline",))
+CONTROLS = method_names(("control",))
+METHOD_LABELS = {name: m.label for name, m in METHOD_REGISTRY.items()}
 TASK_LABELS = {"psm-reach": "PSM reach", "ecm-static": "ECM static", "ecm-active": "ECM active"}
 
 # (key in the JSON/CSV, field of LearningCurveMetrics, lower is better, table label)
@@ -105,11 +108,11 @@ PROFILES = {
                     "analytic vision, short pretraining, baselines with reduced compute",
         # Budgets that leave MBPO room to converge after its 5000-step random warm-up (about 17 PSM, 34 ECM
         # static and 7 ECM tracking episodes) plus the metrics' 10-episode window.
-        episodes=(("psm-reach", 45), ("ecm-static", 60), ("ecm-active", 20)), seeds=1, mode="kinematic",
+        episodes=(("psm-reach", 45), ("ecm-static", 60), ("ecm-active", 20)), seeds=3, mode="kinematic",
         vision="analytic", pretrain_steps=2000,
         baseline_profile="quick", smooth=3,
         # ECM active at 10: fewer episodes than the metrics' 10-episode window can never count as converged
-        ablation_episodes=(("psm-reach", 15), ("ecm-static", 15), ("ecm-active", 10)), ablation_seeds=1,
+        ablation_episodes=(("psm-reach", 15), ("ecm-static", 15), ("ecm-active", 10)), ablation_seeds=3,
         module_count_steps=600, module_count_tasks=("psm-reach",), workers=2),
 }
 
@@ -183,10 +186,13 @@ def _digest(payload) -> str:
 # ------------------------------------------------------------------------------------ stage 1: pretrain
 def pretrain_job(task: str, activities: list, out_dir: str, grouping: str = "modular", adl: str = "builtin",
                  adl_seed: int = 0, trials_per_activity: int = 50, augment_copies: int = 2, steps: int = 20000,
-                 feature_dim: int = 16, seed: int = 0, mode: str = "kinematic", vision: str = "analytic") -> dict:
-    """Fit f/g on the ADL trials of `activities`, build their transitions in Z for `task`, pretrain SF modules
-    (one per activity, or one on the pooled data), write `out_dir/sf-modules.pt` and the pooled transitions
-    `out_dir/adl-transitions.npz` (for the baselines). `adl` is a load_adl spec ('builtin', 'egodex:PATH')."""
+                 feature_dim: int = 16, seed: int = 0, mode: str = "kinematic", vision: str = "analytic",
+                 reward_families=ACTIVITY_REWARDS) -> dict:
+    """Fit f/g on the ADL trials of `activities`, build their transitions in Z for `task` with the activities'
+    own rewards (`reward_families`), pretrain SF modules (one per activity, or one on the pooled data), write
+    `out_dir/sf-modules.pt` and the pooled transitions `out_dir/adl-transitions.npz` for the ADL baselines
+    (their scalar ADL reward is the first family's). `adl` is a load_adl spec ('builtin', 'nonhuman',
+    'egodex:PATH'); `seed` seeds the training and the transitions, `adl_seed` the data."""
     import torch
 
     from diagrams.tasks import task_spec
@@ -196,7 +202,8 @@ def pretrain_job(task: str, activities: list, out_dir: str, grouping: str = "mod
     torch.set_num_threads(1)
     started = time.perf_counter()
     spec = task_spec(task, task_config(task, mode, vision))
-    dataset = load_adl(adl, seed=adl_seed, trials_per_activity=trials_per_activity if adl == "builtin" else None)
+    generated = adl == "builtin" or adl.startswith("nonhuman")
+    dataset = load_adl(adl, seed=adl_seed, trials_per_activity=trials_per_activity if generated else None)
     missing = [a for a in activities if a not in dataset.activities()]
     if missing:
         raise ValueError(f"activities: {missing} not in ADL dataset {dataset.source}; "
@@ -204,7 +211,9 @@ def pretrain_job(task: str, activities: list, out_dir: str, grouping: str = "mod
     dataset = dataset.subset(activities)
     representation = Representation().fit(dataset.all_trials(), spec)
     rng = np.random.default_rng([seed, adl_seed])
-    by_activity = {a: make_transitions(dataset.trials(a), spec, representation, rng, augment_copies=augment_copies)
+    families = tuple(reward_families)
+    by_activity = {a: make_transitions(dataset.trials(a), spec, representation, rng, augment_copies=augment_copies,
+                                       reward_families=families)
                    for a in activities}
     empty = [a for a, t in by_activity.items() if len(t) == 0]
     if empty:
@@ -213,13 +222,14 @@ def pretrain_job(task: str, activities: list, out_dir: str, grouping: str = "mod
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     config = PretrainConfig(steps=int(steps), feature_dim=int(feature_dim), seed=int(seed),
-                            checkpoint_every=max(int(steps), 1))
+                            checkpoint_every=max(int(steps), 1), reward_families=families)
     spec_fields = {k: getattr(spec, k) for k in spec.__dataclass_fields__}
     result = pretrain(modules, config, out_path=out / CHECKPOINT_FILE, resume=True,
                       representation=representation.to_dict(), task_spec=spec_fields,
                       extra_config={"activities": list(activities), "grouping": grouping, "adl": adl})
     pooled = {k: np.concatenate([getattr(t, k) for t in by_activity.values()])
               for k in ("state", "action", "reward", "next_state", "next_action", "done")}
+    pooled["reward"] = pooled["reward"][:, 0]
     np.savez_compressed(out / TRANSITIONS_FILE, **pooled)
     return {"checkpoint": str(out / CHECKPOINT_FILE), "transitions": str(out / TRANSITIONS_FILE),
             "summary": result.summary(), "transitions_count": {a: len(t) for a, t in by_activity.items()},
@@ -227,16 +237,36 @@ def pretrain_job(task: str, activities: list, out_dir: str, grouping: str = "mod
 
 
 def pretrain_definition(task: str, activities, cache_dir, profile: ExperimentProfile, grouping: str = "modular",
-                        adl: str = "builtin", steps: int | None = None, name: str | None = None) -> dict:
+                        adl: str = "builtin", steps: int | None = None, name: str | None = None, seed: int = 0,
+                        reward_families=ACTIVITY_REWARDS) -> dict:
     """The pretraining job dict; its output folder is named by a digest of everything that decides the model,
     so identical pretraining is shared between runs pointed at the same cache folder."""
     kwargs = {"task": task, "activities": list(activities), "grouping": grouping, "adl": adl,
               "adl_seed": profile.adl_seed, "trials_per_activity": profile.trials_per_activity,
               "augment_copies": profile.augment_copies, "steps": int(steps or profile.pretrain_steps),
-              "feature_dim": profile.feature_dim, "seed": 0, "mode": profile.mode, "vision": profile.vision}
+              "feature_dim": profile.feature_dim, "seed": int(seed), "mode": profile.mode, "vision": profile.vision,
+              "reward_families": list(reward_families)}
     label = name or f"pretrain-{task}-{grouping}-{len(activities)}"
     kwargs["out_dir"] = str(pathlib.Path(cache_dir) / f"{label}-{_digest(kwargs)}")
     return {"name": label, "function": "diagrams.experiments:pretrain_job", "kwargs": kwargs}
+
+
+def method_pretraining(method: str, task: str, seed: int, cache_dir, profile: ExperimentProfile) -> dict | None:
+    """The pretraining job a method needs on `task` for `seed` (pretraining seeds vary with the run's seed),
+    or None. Methods that share a recipe share the job (same name and digest)."""
+    recipe = get_method(method).pretraining
+    if recipe is None:
+        return None
+    from sf_policy.adl import adl_set
+
+    activities = recipe.activities if recipe.activities is not None else tuple(adl_set(profile.adl_set))
+    data = "human" if recipe.adl == "builtin" else recipe.adl.split(":")[0]
+    steps = recipe.steps or profile.pretrain_steps
+    families = "-".join(recipe.reward_families)
+    adl = recipe.adl if recipe.adl != "nonhuman" else f"nonhuman:{profile.adl_set}"
+    return pretrain_definition(task, activities, cache_dir, profile, adl=adl, steps=steps, seed=seed,
+                               reward_families=recipe.reward_families,
+                               name=f"pretrain-{task}-{data}-{families}-{steps}steps-seed{seed}")
 
 
 def load_transitions(path):
@@ -274,31 +304,12 @@ class ActivationRecorder:
 
 def build_agent(method: str, spec, seed: int, checkpoint: str | None = None, transitions: str | None = None,
                 baseline_profile: str = "quick", gpi_candidates: int = 256, composition: str = "max"):
-    """The agent of `method` for the task `spec`; returns (agent, setup stats)."""
-    if method not in METHODS:
-        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    if method == "sf-gpi":
-        from sf_policy.agents import SFGPIAgent, SFGPIConfig
-        from sf_policy.gpi import GPIConfig
-
-        if checkpoint is None:
-            raise ValueError("checkpoint: method 'sf-gpi' needs the pretrained SF modules")
-        config = SFGPIConfig(gpi=GPIConfig(candidates=int(gpi_candidates), composition=composition))
-        return SFGPIAgent(checkpoint, task_spec=spec, config=config, seed=seed), {}
-    from sf_policy.baselines import make_baseline
-
-    if method == "mbpo":
-        return make_baseline("mbpo", spec, None, profile=baseline_profile, seed=seed), {}
-    if checkpoint is None or transitions is None:
-        raise ValueError(f"checkpoint/transitions: method {method!r} pretrains on ADL data and needs both")
-    from sf_policy.checkpoint import load_checkpoint
-
-    representation = load_checkpoint(checkpoint).make_representation()
-    agent = make_baseline(_BASELINE_NAMES[method], spec, representation, profile=baseline_profile, seed=seed)
-    started = time.perf_counter()
-    stats = agent.pretrain_on_transitions(load_transitions(transitions))
-    return agent, {"adl_pretraining_seconds": time.perf_counter() - started,
-                   "adl_pretraining": json.loads(json.dumps(stats, default=float))}
+    """The agent of `method` (diagrams.methods) for the task `spec`; returns (agent, setup stats)."""
+    entry = get_method(method)
+    if entry.build is None:
+        raise ValueError(f"method {method!r} runs its own training loop (a runner), not an agent")
+    return entry.build(spec, int(seed), BuildContext(checkpoint, transitions, baseline_profile, gpi_candidates,
+                                                     composition))
 
 
 def method_job(task: str, method: str, seed: int, episodes: int, mode: str = "kinematic", vision: str = "analytic",
@@ -307,31 +318,39 @@ def method_job(task: str, method: str, seed: int, episodes: int, mode: str = "ki
     """One online run: `episodes` episodes of `method` on `task` with `seed`; scores, steps, metrics."""
     import torch
 
-    from diagrams.runner import run_episodes
+    from diagrams.runner import EpisodeRecord, run_episodes
     from sf_policy.metrics import summarize
 
     torch.set_num_threads(1)
     torch.manual_seed(int(seed))
     started = time.perf_counter()
-    env = make_env(task, mode, vision)
-    spec = env.unwrapped.task_spec
-    agent, setup = build_agent(method, spec, int(seed), checkpoint, transitions, baseline_profile, gpi_candidates,
-                               composition)
-    runner_agent = ActivationRecorder(agent) if record_activations else agent
-    setup_seconds = time.perf_counter() - started
+    entry = get_method(method)
+
     def report(record):  # progress on stderr: a long run shows where it is
         print(f"  {method} {task} seed {seed}: episode {record.episode + 1}/{episodes} score {record.score:.2f} "
               f"steps {record.steps} ({record.wall_seconds:.1f} s)", file=sys.stderr, flush=True)
 
-    records = run_episodes(env, runner_agent, spec, int(episodes), seed=int(seed), on_episode=report)
-    env.close()
+    setup, agent = {}, None
+    if entry.runner is not None:
+        setup_seconds = 0.0
+        records = [EpisodeRecord(**r) for r in entry.runner(task, int(episodes), int(seed),
+                                                            task_config(task, mode, vision), report)]
+    else:
+        env = make_env(task, mode, vision)
+        spec = env.unwrapped.task_spec
+        agent, setup = build_agent(method, spec, int(seed), checkpoint, transitions, baseline_profile, gpi_candidates,
+                                   composition)
+        runner_agent = ActivationRecorder(agent) if record_activations else agent
+        setup_seconds = time.perf_counter() - started
+        records = run_episodes(env, runner_agent, spec, int(episodes), seed=int(seed), on_episode=report)
+        env.close()
     scores = [float(r.score) for r in records]
     steps = [int(r.steps) for r in records]
     result = {"task": task, "method": method, "seed": int(seed), "episodes": int(episodes),
               "scores": scores, "steps": steps, "returns": [float(r.episode_return) for r in records],
               "metrics": summarize(scores, np.asarray(steps, dtype=int)).to_dict(),
               "setup_seconds": setup_seconds, "run_seconds": sum(r.wall_seconds for r in records), **setup}
-    if record_activations:
+    if record_activations and agent is not None:
         result["activations"] = np.asarray(runner_agent.activations).round(5).tolist()
         result["module_names"] = list(agent.module_names)
     return result
@@ -339,14 +358,15 @@ def method_job(task: str, method: str, seed: int, episodes: int, mode: str = "ki
 
 def method_definition(task: str, method: str, seed: int, episodes: int, profile: ExperimentProfile,
                       pretrained: dict | None = None, name: str | None = None, **extra) -> dict:
+    entry = get_method(method)
     kwargs = {"task": task, "method": method, "seed": int(seed), "episodes": int(episodes), "mode": profile.mode,
               "vision": profile.vision, "baseline_profile": profile.baseline_profile,
               "gpi_candidates": profile.gpi_candidates, **extra}
-    if method != "mbpo":
+    if entry.pretraining is not None:
         if pretrained is None:
             raise ValueError(f"pretrained: method {method!r} needs the pretraining job's result")
         kwargs["checkpoint"] = pretrained["checkpoint"]
-        if method != "sf-gpi":
+        if entry.uses_transitions:
             kwargs["transitions"] = pretrained["transitions"]
     return {"name": name or f"{method}-{task}-seed{seed}", "function": "diagrams.experiments:method_job",
             "kwargs": kwargs}
@@ -383,36 +403,32 @@ class CompareResult:
 
 def compare(tasks=TASKS, methods=METHODS, profile: ExperimentProfile = PROFILES["quick"], run_dir="runs/compare",
             workers: int = 1, ray_address: str | None = None, log=None) -> CompareResult:
-    """Pretrain once per task, run methods x tasks x seeds as sweep jobs, write Table 2 and the curves."""
+    """Pretrain per task, data recipe and seed, run methods x tasks x seeds as sweep jobs, write Table 2 (means,
+    95 % bootstrap intervals, separation from every control) and the curves."""
     tasks = list(tasks)
     methods = list(methods)
     for task in tasks:
         if task not in TASKS:
             raise ValueError(f"tasks: unknown {task!r}; expected names from {', '.join(TASKS)}")
     for method in methods:
-        if method not in METHODS:
-            raise ValueError(f"methods: unknown {method!r}; expected names from {', '.join(METHODS)}")
-    from sf_policy.adl import adl_set
-
+        get_method(method)
     run_dir = pathlib.Path(run_dir).resolve()  # absolute: jobs may run in other processes or on Ray nodes
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(run_dir / "profile.json", {"profile": asdict(profile), "tasks": tasks, "methods": methods,
                                                  "description": profile.describe()})
-    activities = adl_set(profile.adl_set)
-    needs_adl = [m for m in methods if m != "mbpo"]
-    pretrained = {}
-    if needs_adl:
-        definitions = [pretrain_definition(t, activities, run_dir / "checkpoints", profile, name=f"pretrain-{t}")
-                       for t in tasks]
-        pretrained = run_pretraining(definitions, run_dir / "pretrain", workers, ray_address, log)
-    jobs = [method_definition(t, m, s, profile.episodes_for(t), profile, pretrained.get(f"pretrain-{t}"))
+    needs = {(m, t, s): method_pretraining(m, t, s, run_dir / "checkpoints", profile)
+             for t in tasks for m in methods for s in range(profile.seeds)}
+    definitions = [d for d in needs.values() if d is not None]
+    pretrained = run_pretraining(definitions, run_dir / "pretrain", workers, ray_address, log) if definitions else {}
+    jobs = [method_definition(t, m, s, profile.episodes_for(t), profile,
+                              None if needs[(m, t, s)] is None else pretrained[needs[(m, t, s)]["name"]])
             for t in tasks for m in methods for s in range(profile.seeds)]
     # Longest first, so that parallel workers finish together (the online model-based learners dominate).
     from diagrams.tasks import task_spec
 
     steps = {t: task_spec(t).max_episode_steps * profile.episodes_for(t) for t in tasks}
-    jobs.sort(key=lambda job: steps[job["kwargs"]["task"]] * (10 if job["kwargs"]["method"] in ONLINE_LEARNERS else 1),
-              reverse=True)
+    jobs.sort(key=lambda job: steps[job["kwargs"]["task"]] * (10 if get_method(job["kwargs"]["method"]).online_learner
+                                                              else 1), reverse=True)
     executed = []
 
     def on_result(identifier, record):
@@ -438,11 +454,15 @@ def _spread(values) -> float:
     return float(values.std(ddof=1)) if values.size > 1 else 0.0
 
 
-def aggregate(runs: list, tasks=None, methods=None) -> dict:
-    """{task: {method: {metric key: {"mean", "std", "values"}, "converged": k, "seeds": n}}} plus, per task,
-    "improvement": {metric key: {"factor", "baseline", "lower_is_better"}} of sf-gpi over the strongest
-    baseline present (the best baseline mean per metric, lower-is-better respected)."""
-    from sf_policy.metrics import improvement_factor
+def aggregate(runs: list, tasks=None, methods=None, ours: str = "sf-gpi") -> dict:
+    """{task: {"methods": {method: {metric key: {"mean", "std", "interval", "values"}, "converged", "seeds"}},
+    "improvement": ..., "improvement_vs_mbpo": ..., "separation": ...}}.
+
+    improvement: `ours` over the strongest other method that is not a variant of ours (the best mean per
+    metric, lower-is-better respected), with which one it was; improvement_vs_mbpo: over MBPO when it ran;
+    separation: per control and baseline, per metric, whether the 95 % bootstrap intervals of `ours` and it
+    do not overlap and whether `ours` is the better one."""
+    from sf_policy.metrics import bootstrap_interval, improvement_factor, separates
 
     if not runs:
         raise ValueError("runs: expected at least one run result")
@@ -460,26 +480,47 @@ def aggregate(runs: list, tasks=None, methods=None) -> dict:
                      "budget": int(chosen[0]["metrics"]["budget"])}
             for key, metric, _, _ in TABLE_METRICS:
                 values = [float(r["metrics"][metric]) for r in chosen]
-                stats[key] = {"mean": float(np.mean(values)), "std": _spread(values), "values": values}
+                stats[key] = {"mean": float(np.mean(values)), "std": _spread(values),
+                              "interval": list(bootstrap_interval(values)), "values": values}
             entry[method] = stats
-        improvement = {}
-        baselines = [m for m in entry if m != "sf-gpi"]
-        if "sf-gpi" in entry and baselines:
+        improvement, versus_mbpo, separation = {}, {}, {}
+        others = [m for m in entry if m != ours and (m not in METHOD_REGISTRY or METHOD_REGISTRY[m].kind != "variant")]
+        if ours in entry and others:
             for key, _, lower, _ in TABLE_METRICS:
-                means = {m: entry[m][key]["mean"] for m in baselines}
+                means = {m: entry[m][key]["mean"] for m in others}
                 strongest = (min if lower else max)(means, key=means.get)
-                improvement[key] = {"factor": improvement_factor(entry["sf-gpi"][key]["mean"], means[strongest],
+                improvement[key] = {"factor": improvement_factor(entry[ours][key]["mean"], means[strongest],
                                                                  lower_is_better=lower),
                                     "baseline": strongest, "lower_is_better": lower}
-        summary[task] = {"methods": entry, "improvement": improvement}
+                if "mbpo" in entry:
+                    versus_mbpo[key] = {"factor": improvement_factor(entry[ours][key]["mean"], entry["mbpo"][key]["mean"],
+                                                                     lower_is_better=lower), "baseline": "mbpo",
+                                        "lower_is_better": lower}
+            for other in others:
+                separation[other] = {}
+                for key, _, lower, _ in TABLE_METRICS:
+                    mine, theirs = entry[ours][key], entry[other][key]
+                    better = mine["mean"] < theirs["mean"] if lower else mine["mean"] > theirs["mean"]
+                    separation[other][key] = {"separates": separates(tuple(mine["interval"]), tuple(theirs["interval"])),
+                                              "ours_better": bool(better)}
+        summary[task] = {"methods": entry, "improvement": improvement, "improvement_vs_mbpo": versus_mbpo,
+                         "separation": separation}
     return summary
 
 
 def headline(summary: dict) -> dict:
-    """The last-line JSON of `dvrk-sf compare --json`: {task: {method: {metric key: mean}}}."""
-    return {task: {method: {key: stats[key]["mean"] for key, _, _, _ in TABLE_METRICS}
-                   for method, stats in entry["methods"].items()}
-            for task, entry in summary.items()}
+    """The last-line JSON of `dvrk-sf compare --json`: {task: {method: {metric key: mean, metric key +
+    "_interval": [low, high], "censored": k, "seeds": n}}}."""
+    out = {}
+    for task, entry in summary.items():
+        out[task] = {}
+        for method, stats in entry["methods"].items():
+            row = {"seeds": stats["seeds"], "censored": stats["seeds"] - stats["converged"]}
+            for key, _, _, _ in TABLE_METRICS:
+                row[key] = stats[key]["mean"]
+                row[f"{key}_interval"] = stats[key]["interval"]
+            out[task][method] = row
+    return out
 
 
 def _format(value: float, digits: int) -> str:
@@ -490,8 +531,20 @@ def _format(value: float, digits: int) -> str:
     return f"{value:.{digits}f}"
 
 
+def _separation_text(separation: dict, key: str) -> str:
+    """'greedy-z no; sf-gpi-nonhuman yes (better)' for one metric; controls first."""
+    parts = []
+    for other in sorted(separation, key=lambda m: (METHOD_REGISTRY[m].kind != "control" if m in METHOD_REGISTRY
+                                                   else True, m)):
+        cell = separation[other][key]
+        verdict = ("yes, better" if cell["ours_better"] else "yes, worse") if cell["separates"] else "no"
+        parts.append(f"{other} {verdict}")
+    return "; ".join(parts) or "–"
+
+
 def table_rows(summary: dict) -> list:
-    """One row per (task, metric): task, metric, per method 'mean ± sd' (censored runs marked), factor."""
+    """One row per (task, metric): task, metric, per method 'mean [low, high]' (censored runs marked), the
+    factors over the strongest other method and over MBPO, and the separation from each other method."""
     rows = []
     methods = list(dict.fromkeys(m for entry in summary.values() for m in entry["methods"]))
     for task, entry in summary.items():
@@ -503,12 +556,17 @@ def table_rows(summary: dict) -> list:
                 if stats is None:
                     row[method] = None
                     continue
-                row[method] = {"mean": stats[key]["mean"], "std": stats[key]["std"], "seeds": stats["seeds"],
-                               "censored": stats["seeds"] - stats["converged"],
-                               "text": f"{_format(stats[key]['mean'], digits)} ± {_format(stats[key]['std'], digits)}"}
+                low, high = stats[key]["interval"]
+                row[method] = {"mean": stats[key]["mean"], "std": stats[key]["std"], "low": low, "high": high,
+                               "seeds": stats["seeds"], "censored": stats["seeds"] - stats["converged"],
+                               "text": f"{_format(stats[key]['mean'], digits)} [{_format(low, digits)}, "
+                                       f"{_format(high, digits)}]"}
             factor = entry["improvement"].get(key)
             row["improvement"] = None if factor is None else factor["factor"]
             row["versus"] = None if factor is None else factor["baseline"]
+            mbpo = entry.get("improvement_vs_mbpo", {}).get(key)
+            row["improvement_vs_mbpo"] = None if mbpo is None else mbpo["factor"]
+            row["separation"] = _separation_text(entry.get("separation", {}), key)
             rows.append(row)
     return rows
 
@@ -521,14 +579,17 @@ def write_table(summary: dict, run_dir, header: str = "", stem: str = "table2") 
     methods = list(dict.fromkeys(m for entry in summary.values() for m in entry["methods"]))
     from sf_policy.metrics import DEFINITIONS
 
-    lines = ["# Table 2: SF-GPI against the baselines on the simulated tasks", ""]
+    lines = ["# Table 2: SF-GPI against the controls and the baselines on the simulated tasks", ""]
     if header:
         lines += [f"Run: {header}.", ""]
-    lines += ["Mean ± sample s.d. over seeds; `(c k/n)` marks k of n seeds censored at the budget (never converged). "
-              "Imp.(x) = SF-GPI over the strongest baseline for that metric (the best baseline mean; "
-              "baseline/ours for lower-is-better metrics, ours/baseline for jumpstart).", ""]
-    lines.append("| Task | Metric | " + " | ".join(METHOD_LABELS.get(m, m) for m in methods) + " | Imp.(x) | vs |")
-    lines.append("|---|---|" + "---|" * len(methods) + "---|---|")
+    lines += ["Mean [95 % bootstrap interval] over seeds (pretraining and adaptation seeds vary together); "
+              "`(c k/n)` marks k of n seeds censored at the budget (never converged: the value is a bound). "
+              "Imp.(x) = SF-GPI over the strongest other method for that metric (variants of SF-GPI excluded) and "
+              "over MBPO; baseline/ours for lower-is-better metrics, ours/baseline for jumpstart. "
+              "'Separates' says, per other method, whether the intervals of SF-GPI and it do not overlap.", ""]
+    lines.append("| Task | Metric | " + " | ".join(METHOD_LABELS.get(m, m) for m in methods)
+                 + " | Imp.(x) | vs | Imp. vs MBPO (x) | Separates |")
+    lines.append("|---|---|" + "---|" * len(methods) + "---|---|---|---|")
     for row in rows:
         cells = []
         for method in methods:
@@ -542,26 +603,33 @@ def write_table(summary: dict, run_dir, header: str = "", stem: str = "table2") 
             cells.append(text)
         factor = "–" if row["improvement"] is None else _format(row["improvement"], 2)
         versus = "–" if row["versus"] is None else METHOD_LABELS.get(row["versus"], row["versus"])
+        mbpo = "–" if row["improvement_vs_mbpo"] is None else _format(row["improvement_vs_mbpo"], 2)
         lines.append(f"| {TASK_LABELS.get(row['task'], row['task'])} | {row['label']} | " + " | ".join(cells)
-                     + f" | {factor} | {versus} |")
+                     + f" | {factor} | {versus} | {mbpo} | {row['separation']} |")
     lines += ["", "Definitions (sf_policy.metrics):", ""]
-    for key in ("convergence_episode", "data_efficiency", "jumpstart", "improvement_factor"):
+    for key in ("convergence_episode", "data_efficiency", "jumpstart", "improvement_factor", "interval", "separates"):
         lines.append(f"- **{key}**: {DEFINITIONS[key]}")
+    lines += ["", "Methods (diagrams.methods):", ""]
+    for method in methods:
+        if method in METHOD_REGISTRY:
+            entry = METHOD_REGISTRY[method]
+            lines.append(f"- **{entry.label}** (`{method}`, {entry.kind}): {entry.description or entry.label}")
     markdown = run_dir / f"{stem}.md"
     write_text_atomic(markdown, "\n".join(lines) + "\n")
 
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["task", "metric", "lower_is_better"]
-                    + [f"{m}_{part}" for m in methods for part in ("mean", "std", "censored", "seeds")]
-                    + ["improvement_factor", "versus_baseline"])
+                    + [f"{m}_{part}" for m in methods for part in ("mean", "std", "low", "high", "censored", "seeds")]
+                    + ["improvement_factor", "versus_baseline", "improvement_vs_mbpo", "separation"])
     for row in rows:
         values = [row["task"], row["metric"], int(row["lower_is_better"])]
         for method in methods:
             cell = row[method]
-            values += ["", "", "", ""] if cell is None else [repr(cell["mean"]), repr(cell["std"]), cell["censored"],
-                                                             cell["seeds"]]
-        values += ["" if row["improvement"] is None else repr(row["improvement"]), row["versus"] or ""]
+            values += [""] * 6 if cell is None else [repr(cell["mean"]), repr(cell["std"]), repr(cell["low"]),
+                                                     repr(cell["high"]), cell["censored"], cell["seeds"]]
+        values += ["" if row["improvement"] is None else repr(row["improvement"]), row["versus"] or "",
+                   "" if row["improvement_vs_mbpo"] is None else repr(row["improvement_vs_mbpo"]), row["separation"]]
         writer.writerow(values)
     path_csv = run_dir / f"{stem}.csv"
     write_text_atomic(path_csv, buffer.getvalue())
@@ -735,22 +803,29 @@ class StudyResult:
     files: dict = field(default_factory=dict)
 
 
-def _variant_pretraining(variants, tasks, profile, run_dir, workers, ray_address, log) -> dict:
-    definitions = {(v.label, t): pretrain_definition(t, v.activities, run_dir / "checkpoints", profile, v.grouping,
-                                                     v.adl, v.steps, name=f"pretrain-{t}-{v.label}")
-                   for v in variants for t in tasks}
+def _variant_pretraining(variants, tasks, seeds, profile, run_dir, workers, ray_address, log) -> dict:
+    """{(variant label, task, seed): pretraining result}; pretraining seeds vary with the adaptation seeds."""
+    definitions = {(v.label, t, s): pretrain_definition(t, v.activities, run_dir / "checkpoints", profile, v.grouping,
+                                                        v.adl, v.steps, name=f"pretrain-{t}-{v.label}-seed{s}", seed=s)
+                   for v in variants for t in tasks for s in seeds}
     done = run_pretraining(list(definitions.values()), run_dir / "pretrain", workers, ray_address, log)
     return {key: done[d["name"]] for key, d in definitions.items()}
 
 
+ABLATION_CONTROLS = ("greedy-z", "sf-gpi-nonhuman", "sf-gpi-untrained")
+
+
 def run_study(study: str, profile: ExperimentProfile = PROFILES["quick"], run_dir="runs/ablate", workers: int = 1,
-              ray_address: str | None = None, log=None) -> StudyResult:
-    """Run one Section 7 study end to end; writes `<study>.md/.csv` and its PNG plots into `run_dir/<study>`."""
+              ray_address: str | None = None, log=None, controls=ABLATION_CONTROLS) -> StudyResult:
+    """Run one Section 7 study end to end, with the `controls` (diagrams.methods) as extra arms on every task;
+    writes `<study>.md/.csv` and its PNG plots into `run_dir/<study>`."""
     if study not in STUDIES:
         raise ValueError(f"study: expected one of {STUDIES} or 'all', got {study!r}")
+    for control in controls:
+        get_method(control)
     folder = pathlib.Path(run_dir).resolve() / study
     folder.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(folder / "profile.json", {"study": study, "profile": asdict(profile),
+    write_json_atomic(folder / "profile.json", {"study": study, "profile": asdict(profile), "controls": list(controls),
                                                 "description": profile.describe(ablation=True)})
     if study == "activations":
         return _run_activations(profile, folder, workers, ray_address, log)
@@ -763,23 +838,36 @@ def run_study(study: str, profile: ExperimentProfile = PROFILES["quick"], run_di
                                "trials_per_activity": profile.trials_per_activity, "seed": profile.adl_seed}}],
                   folder / "data", workers=1, on_result=_logger(log, "wrote"))
     tasks, variants, reference = study_variants(study, profile, egodex_dir)
-    pretrained = _variant_pretraining(variants, tasks, profile, folder, workers, ray_address, log)
+    seeds = list(range(profile.ablation_seeds))
+    pretrained = _variant_pretraining(variants, tasks, seeds, profile, folder, workers, ray_address, log)
     jobs, labels = [], []
     for variant in variants:
         for task in tasks:
-            for seed in range(profile.ablation_seeds):
+            for seed in seeds:
                 jobs.append(method_definition(task, "sf-gpi", seed, profile.episodes_for(task, ablation=True), profile,
-                                              pretrained[(variant.label, task)], name=f"{variant.label}-{task}-seed{seed}"))
+                                              pretrained[(variant.label, task, seed)],
+                                              name=f"{variant.label}-{task}-seed{seed}"))
                 labels.append(variant.label)
+    needs = {(c, t, s): method_pretraining(c, t, s, folder / "checkpoints", profile)
+             for c in controls for t in tasks for s in seeds}
+    definitions = [d for d in needs.values() if d is not None]
+    control_data = run_pretraining(definitions, folder / "pretrain", workers, ray_address, log) if definitions else {}
+    for control in controls:
+        for task in tasks:
+            for seed in seeds:
+                need = needs[(control, task, seed)]
+                jobs.append(method_definition(task, control, seed, profile.episodes_for(task, ablation=True), profile,
+                                              None if need is None else control_data[need["name"]]))
+                labels.append(control)
     results = run_sweep(jobs, folder / "runs", workers=workers, ray_address=ray_address,
                         on_result=_logger(log, "ran"))
     runs = [{**results[job_id(j)]["value"], "method": label} for j, label in zip(jobs, labels)]
-    order = [v.label for v in variants]
-    summary = aggregate(runs, tasks, order)
+    order = [v.label for v in variants] + list(controls)
+    summary = aggregate(runs, tasks, order, ours=reference)
     files = write_study_table(summary, folder, study, reference, header=profile.describe(ablation=True),
                               variants=variants)
     files.update(write_learning_curves(runs, folder, tasks, order, smooth=profile.smooth, prefix=study))
-    write_json_atomic(folder / "summary.json", {"reference": reference, "summary": summary,
+    write_json_atomic(folder / "summary.json", {"reference": reference, "summary": summary, "controls": list(controls),
                                                 "variants": [asdict(v) for v in variants]})
     return StudyResult(study, folder, runs, summary, files)
 
@@ -791,41 +879,59 @@ def relative_gain(ours: float, reference: float) -> float:
     return 100.0 * (reference - ours) / reference
 
 
+def _with_interval(stats: dict, digits: int) -> str:
+    low, high = stats["interval"]
+    return f"{stats['mean']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
 def write_study_table(summary: dict, folder, study: str, reference: str, header: str = "", variants=()) -> dict:
-    """`<study>.md` and `<study>.csv`: per task and variant, the Table 2 metrics plus asymptotic success and the
-    data-efficiency gain of the reference arm over each other arm (percent fewer real steps)."""
+    """`<study>.md` and `<study>.csv`: per task and arm (variants and controls), the Table 2 metrics with 95 %
+    bootstrap intervals, asymptotic success, the data-efficiency gain of the reference arm over each other arm
+    (percent fewer real steps) and whether the reference separates from that arm (intervals do not overlap)."""
     folder = pathlib.Path(folder)
     names = {v.label: v for v in variants}
     lines = [f"# Ablation: {study}", "", STUDY_NOTES.get(study, ""), ""]
     if header:
         lines += [f"Run: {header}.", ""]
-    lines += [f"Mean ± sample s.d. over seeds. 'gain of {reference}' = percent fewer real steps to converge for "
-              f"'{reference}' than for that row (positive: {reference} is more sample-efficient).", "",
-              f"| Task | Variant | Modules | Conv. (episodes) | Data (env steps) | Jump. | Asymptotic | converged | gain of {reference} (%) |",
-              "|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"Mean [95 % bootstrap interval] over seeds (pretraining and adaptation seeds vary together). "
+              f"'gain of {reference}' = percent fewer real steps to converge for '{reference}' than for that row "
+              f"(positive: {reference} is more sample-efficient); 'separates' = whether {reference}'s intervals and "
+              "that row's do not overlap, per metric (conv. / data / jump.). Controls (diagrams.methods) are extra rows.",
+              "",
+              f"| Task | Arm | Modules | Conv. (episodes) | Data (env steps) | Jump. | Asymptotic | converged | "
+              f"gain of {reference} (%) | separates (conv./data/jump.) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(["task", "variant", "activities", "grouping", "convergence_mean", "convergence_std",
-                     "data_mean", "data_std", "jumpstart_mean", "jumpstart_std", "asymptotic_success",
-                     "converged", "seeds", f"gain_of_{reference}_percent"])
+    writer.writerow(["task", "variant", "activities", "grouping", "convergence_mean", "convergence_low",
+                     "convergence_high", "data_mean", "data_low", "data_high", "jumpstart_mean", "jumpstart_low",
+                     "jumpstart_high", "asymptotic_success", "converged", "seeds", f"gain_of_{reference}_percent",
+                     "separates_convergence", "separates_data", "separates_jumpstart"])
     for task, entry in summary.items():
         base = entry["methods"].get(reference)
         for label, stats in entry["methods"].items():
             gain = float("nan") if base is None else relative_gain(base["data_interactions"]["mean"],
                                                                    stats["data_interactions"]["mean"])
             variant = names.get(label)
-            modules = "–" if variant is None else (f"1 pooled ({len(variant.activities)} activities)"
-                                                   if variant.grouping == "pooled" else str(len(variant.activities)))
+            if variant is not None:
+                modules = (f"1 pooled ({len(variant.activities)} activities)" if variant.grouping == "pooled"
+                           else str(len(variant.activities)))
+            else:
+                modules = "control"
+            separation = entry.get("separation", {}).get(label)
+            flags = ["" if separation is None else ("yes" if separation[key]["separates"] else "no")
+                     for key, _, _, _ in TABLE_METRICS]
             c, d, j = stats["convergence_episodes"], stats["data_interactions"], stats["jumpstart"]
-            lines.append(f"| {TASK_LABELS.get(task, task)} | {label} | {modules} | {c['mean']:.1f} ± {c['std']:.1f} | "
-                         f"{d['mean']:.0f} ± {d['std']:.0f} | {j['mean']:.2f} ± {j['std']:.2f} | "
+            lines.append(f"| {TASK_LABELS.get(task, task)} | {label} | {modules} | {_with_interval(c, 1)} | "
+                         f"{_with_interval(d, 0)} | {_with_interval(j, 2)} | "
                          f"{stats['asymptotic_success']:.2f} | {stats['converged']}/{stats['seeds']} | "
-                         f"{'–' if label == reference else _format(gain, 1)} |")
+                         f"{'–' if label == reference else _format(gain, 1)} | "
+                         f"{'–' if separation is None else ' / '.join(flags)} |")
             writer.writerow([task, label, "" if variant is None else " ".join(variant.activities),
-                             "" if variant is None else variant.grouping, repr(c["mean"]), repr(c["std"]),
-                             repr(d["mean"]), repr(d["std"]), repr(j["mean"]), repr(j["std"]),
-                             repr(stats["asymptotic_success"]), stats["converged"], stats["seeds"],
-                             "" if label == reference else repr(gain)])
+                             "" if variant is None else variant.grouping]
+                            + [repr(x) for m in (c, d, j) for x in (m["mean"], *m["interval"])]
+                            + [repr(stats["asymptotic_success"]), stats["converged"], stats["seeds"],
+                               "" if label == reference else repr(gain)] + flags)
     if variants:
         lines += ["", "Variants:", ""]
         for variant in variants:
@@ -845,8 +951,8 @@ def _run_activations(profile: ExperimentProfile, folder: pathlib.Path, workers, 
 
     variants = [Variant("ours", tuple(adl_set(profile.adl_set))),
                 Variant("32-modules", tuple(random_activities(32, profile.adl_seed)), steps=profile.module_count_steps)]
-    pretrained = _variant_pretraining(variants, list(TASKS), profile, folder, workers, ray_address, log)
-    jobs = [method_definition(task, "sf-gpi", 0, 1, profile, pretrained[(v.label, task)],
+    pretrained = _variant_pretraining(variants, list(TASKS), [0], profile, folder, workers, ray_address, log)
+    jobs = [method_definition(task, "sf-gpi", 0, 1, profile, pretrained[(v.label, task, 0)],
                               name=f"activations-{v.label}-{task}", record_activations=True)
             for v in variants for task in TASKS]
     results = run_sweep(jobs, folder / "runs", workers=workers, ray_address=ray_address, on_result=_logger(log, "ran"))

@@ -17,6 +17,8 @@ and threshold tau (default 0.9):
 * jumpstart = mean(s_1..s_5), the mean score of the first 5 episodes (no baseline subtracted).
 * asymptotic success = mean(s_{n-W+1}..s_n), the mean score of the last W episodes.
 * area under the learning curve = mean(s_1..s_n), the mean score over the budget.
+* interval: a 95 % percentile-bootstrap interval of the mean over runs (seeds), 10,000 resamples with a
+  fixed generator; two methods *separate* on a metric when their intervals do not overlap.
 * improvement factor = baseline / ours for lower-is-better metrics (episodes, steps), ours / baseline
   for higher-is-better ones (jumpstart, success).
 """
@@ -42,7 +44,34 @@ DEFINITIONS = {
     "asymptotic_success": f"mean score of the last {WINDOW} episodes",
     "area_under_curve": "mean score over all episodes of the budget",
     "improvement_factor": "baseline/ours for lower-is-better metrics, ours/baseline otherwise",
+    "interval": "95 % percentile-bootstrap interval of the mean over seeds (10,000 resamples)",
+    "separates": "the two methods' 95 % intervals do not overlap",
 }
+BOOTSTRAP_RESAMPLES = 10_000
+CONFIDENCE = 0.95
+
+
+def bootstrap_interval(values, confidence: float = CONFIDENCE, resamples: int = BOOTSTRAP_RESAMPLES,
+                       seed: int = 0) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the mean of `values` (one value per run); a single value gives a
+    zero-width interval (nothing is known about the spread: say so next to it)."""
+    array = np.asarray(values, dtype=float).reshape(-1)
+    if array.size == 0 or not np.all(np.isfinite(array)):
+        raise ValueError(f"values: expected a non-empty sequence of finite numbers, got {array.tolist()}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence: expected a value in (0, 1), got {confidence}")
+    if array.size == 1:
+        return float(array[0]), float(array[0])
+    rng = np.random.default_rng(seed)
+    means = array[rng.integers(0, array.size, size=(_positive_int("resamples", resamples), array.size))].mean(axis=1)
+    tail = 100.0 * (1.0 - confidence) / 2.0
+    low, high = np.percentile(means, [tail, 100.0 - tail])
+    return float(low), float(high)
+
+
+def separates(first: tuple, second: tuple) -> bool:
+    """True when the intervals (low, high) do not overlap."""
+    return bool(first[1] < second[0] or second[1] < first[0])
 
 
 def _scores(name: str, scores) -> np.ndarray:

@@ -53,8 +53,14 @@ def test_table_writer_markdown_csv_and_improvement_direction(tmp_path):
 
     files = experiments.write_table(summary, tmp_path, header="hand-made")
     markdown = files["markdown"].read_text()
-    assert "| PSM reach | Conv. (episodes) | 4.0 ± 1.4 | 20.0 ± 0.0 | 12.0 ± 0.0 | 30.0 ± 0.0 (c 1/1) | 3.00 | MBPO+ADL |" \
-        in markdown
+    assert ("| PSM reach | Conv. (episodes) | 4.0 [3.0, 5.0] | 20.0 [20.0, 20.0] | 12.0 [12.0, 12.0] | "
+            "30.0 [30.0, 30.0] (c 1/1) | 3.00 | MBPO+ADL | 5.00 |") in markdown
+    # intervals of the mean over seeds, and whether SF-GPI's interval clears each other method's
+    assert entry["methods"]["sf-gpi"]["convergence_episodes"]["interval"] == [3.0, 5.0]
+    assert entry["improvement_vs_mbpo"]["convergence_episodes"]["factor"] == pytest.approx(5.0)
+    separation = entry["separation"]
+    assert separation["mbpo"]["convergence_episodes"] == {"separates": True, "ours_better": True}
+    assert separation["mbpo-adl"]["jumpstart"] == {"separates": True, "ours_better": False}
     assert "hand-made" in markdown and "convergence_episode" in markdown
     with open(files["csv"]) as stream:
         rows = list(csv.DictReader(stream))
@@ -63,7 +69,9 @@ def test_table_writer_markdown_csv_and_improvement_direction(tmp_path):
     assert float(rows[1]["sf-gpi_mean"]) == 400.0 and rows[0]["combo-adl_censored"] == "1"
     assert rows[2]["lower_is_better"] == "0"
     assert experiments.headline(summary)["psm-reach"]["mbpo"] == {
-        "convergence_episodes": 20.0, "data_interactions": 2000.0, "jumpstart": 0.0}
+        "convergence_episodes": 20.0, "data_interactions": 2000.0, "jumpstart": 0.0, "seeds": 2, "censored": 0,
+        "convergence_episodes_interval": [20.0, 20.0], "data_interactions_interval": [2000.0, 2000.0],
+        "jumpstart_interval": [0.0, 0.0]}
 
 
 def test_bad_names_are_refused():
@@ -90,7 +98,7 @@ def test_tiny_compare_writes_table_curves_and_resumes(tmp_path, capsys, monkeypa
     headline = json.loads(printed[-1])
     assert set(headline) == {"ecm-static"} and set(headline["ecm-static"]) == {"sf-gpi", "mbpo"}
     for metrics in headline["ecm-static"].values():
-        assert set(metrics) == {"convergence_episodes", "data_interactions", "jumpstart"}
+        assert {"convergence_episodes", "data_interactions", "jumpstart", "jumpstart_interval"} <= set(metrics)
         assert 1 <= metrics["convergence_episodes"] <= 3 and 0.0 <= metrics["jumpstart"] <= 1.0
         assert metrics["data_interactions"] >= metrics["convergence_episodes"]
     for name in ("table2.md", "table2.csv", "curves-ecm-static.png", "summary.json", "profile.json"):
@@ -136,7 +144,8 @@ def test_egodex_style_files_load_back_hand_centred(tmp_path):
 def test_dataset_source_ablation_writes_summary_and_plot(tmp_path, monkeypatch):
     monkeypatch.setitem(experiments.PROFILES, "quick",
                         experiments.get_profile("quick", trials_per_activity=2, gpi_candidates=32))
-    assert main(["ablate", "dataset-source", "--episodes", "1", "--pretrain-steps", "10", "--workers", "1", "--out", str(tmp_path),
+    assert main(["ablate", "dataset-source", "--episodes", "1", "--pretrain-steps", "10", "--workers", "1", "--seeds", "1",
+                 "--out", str(tmp_path),
                  "--json"]) == 0
     folder = tmp_path / "dataset-source"
     assert (folder / "dataset-source-psm-reach.png").stat().st_size > 0
@@ -145,4 +154,6 @@ def test_dataset_source_ablation_writes_summary_and_plot(tmp_path, monkeypatch):
     assert len(list((folder / "egodex").rglob("*.hdf5"))) == experiments.DATASET_SOURCE_ACTIVITIES * 2
     with open(folder / "dataset-source.csv") as stream:
         rows = list(csv.DictReader(stream))
-    assert [r["variant"] for r in rows] == ["builtin-tool", "egodex-hand"]
+    # the controls are arms of every study, each with the reference's separation from it
+    assert [r["variant"] for r in rows] == ["builtin-tool", "egodex-hand", *experiments.ABLATION_CONTROLS]
+    assert {r["separates_jumpstart"] for r in rows[1:]} <= {"yes", "no"} and rows[0]["separates_jumpstart"] == ""

@@ -1,11 +1,14 @@
-"""`dvrk-sf demo`: the main job, end to end on the built-in defaults.
+"""`dvrk-sf demo`: the main job, end to end on the built-in defaults, with the controls beside it.
 
-1. pretrain three SF modules (spoon-pick, fork-spear, measuring-cup-scoop-pour) on the built-in ADL set,
-   once per task (each task has its own representation f/g), cached in the run folder;
-2. adapt online on each simulated task for a few episodes (reward regression + GPI, kinematic mode,
-   analytic vision), printing every episode;
-3. print the jumpstart and success per task, write a learning-curve PNG, a recorded Meshcat HTML page of
-   one PSM episode, and `summary.json`, all in `--out` (default runs/demo).
+1. per task, pretrain three SF modules on the built-in human ADL set (spoon-pick, fork-spear,
+   measuring-cup-scoop-pour) and three on non-human motion at the same timing and speeds (the
+   `sf-gpi-nonhuman` control), each on the activities' own rewards, cached in the run folder;
+2. per task and adaptation seed, adapt online (w_Surg regressed from zero, GPI picks the actions) and run the
+   controls over the same episodes: `sf-gpi-nonhuman`, `greedy-z` (no network, no data) and one learner from
+   scratch (`sac-sb3`);
+3. print per task the jumpstart of each, and what the human data bought over the non-human control (the
+   difference of mean episode score, with a 95 % bootstrap interval over the adaptation seeds); write the
+   learning curves, a recorded Meshcat page of one PSM episode and `summary.json` into `--out`.
 """
 from __future__ import annotations
 
@@ -16,11 +19,12 @@ import time
 
 import numpy as np
 
-from diagrams.pipeline import TASKS, PretrainRequest, cached_checkpoint, make_env, make_sf_agent
-from sf_policy.adl import ADL_SETS
+from diagrams.pipeline import TASKS, PretrainRequest, cached_checkpoint, make_env
 
 DEFAULT_EPISODES = {"psm-reach": 10, "ecm-static": 10, "ecm-active": 5}
 DEFAULT_PRETRAIN_STEPS = 3000
+DEFAULT_SEEDS = 3
+DEMO_METHODS = ("sf-gpi", "sf-gpi-nonhuman", "greedy-z", "sac-sb3")
 
 
 def register(parser):
@@ -30,7 +34,11 @@ def register(parser):
                         help="episodes per task (default " + ", ".join(f"{t} {n}" for t, n in DEFAULT_EPISODES.items())
                         + ")")
     parser.add_argument("--pretrain-steps", type=int, default=DEFAULT_PRETRAIN_STEPS)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
+                        help=f"adaptation seeds per method and task (default {DEFAULT_SEEDS})")
+    parser.add_argument("--seed", type=int, default=0, help="pretraining seed and first adaptation seed")
+    parser.add_argument("--methods", default=",".join(DEMO_METHODS),
+                        help=f"methods to run (default {','.join(DEMO_METHODS)}; any of diagrams.methods)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
 
 
@@ -42,65 +50,119 @@ def _tasks(text: str) -> list[str]:
     return tasks
 
 
-def run(args) -> int:
-    from diagrams.plots import plot_learning_curves
+def _checkpoint(method: str, task: str, args, out: pathlib.Path):
+    """The cached modules `method` needs on `task` (None when it needs none)."""
+    from diagrams.methods import get_method
+    from sf_policy.adl import adl_set
+
+    recipe = get_method(method).pretraining
+    if recipe is None:
+        return None
+    skills = recipe.activities or tuple(adl_set("ours"))
+    request = PretrainRequest(task=task, skills=tuple(skills), adl=recipe.adl, seed=args.seed,
+                              steps=recipe.steps or args.pretrain_steps, reward_families=tuple(recipe.reward_families))
+    return cached_checkpoint(request, out / "cache", progress=True)
+
+
+def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, record_to=None):
+    """Episode records of `method` on `task` with adaptation seed `seed` (episode i reset with seed*100_003+i,
+    the same goals for every method); `record_to` records the first episode as a Meshcat page."""
+    from diagrams.methods import BuildContext, get_method
     from diagrams.recording import finish_recording, start_recording, viewer_for
-    from diagrams.runner import run_episode
+    from diagrams.runner import EpisodeRecord, run_episode
+    from diagrams.tasks import default_config
+
+    entry = get_method(method)
+    if entry.runner is not None:
+        return [EpisodeRecord(**r) for r in entry.runner(task, episodes, seed, default_config(task), None)], None
+    meshcat = viewer_for(live=False, record=True) if record_to is not None else None
+    env = make_env(task, meshcat=meshcat)
+    agent, _ = entry.build(env.task_spec, seed, BuildContext(checkpoint=None if checkpoint is None else str(checkpoint)))
+    records, page = [], None
+    for index in range(episodes):
+        if meshcat is not None and index == 0:
+            start_recording(env)
+        records.append(run_episode(env, agent, env.task_spec, seed=seed * 100_003 + index, episode=index))
+        if meshcat is not None and index == 0:
+            page = finish_recording(env, meshcat, record_to)
+    env.close()
+    return records, page
+
+
+def run(args) -> int:
+    from diagrams.methods import get_method
+    from diagrams.plots import plot_learning_curves
+    from sf_policy.metrics import bootstrap_interval, jumpstart
 
     try:
         tasks = _tasks(args.tasks)
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        for method in methods:
+            get_method(method)
         if args.episodes is not None and args.episodes < 1:
             raise ValueError(f"--episodes: expected at least 1, got {args.episodes}")
+        if args.seeds < 1:
+            raise ValueError(f"--seeds: expected at least 1, got {args.seeds}")
     except ValueError as error:
         print(f"dvrk-sf demo: {error}", file=sys.stderr)
         return 2
     out = pathlib.Path(args.out)
     started = time.perf_counter()
-    skills = tuple(ADL_SETS["ours"])
-    summary = {"skills": list(skills), "adl": "builtin (synthetic stand-in)", "seed": args.seed,
-               "mode": "kinematic", "vision": "analytic", "tasks": {}}
-    curves = {}
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    summary = {"adl": "builtin (synthetic stand-in)", "mode": "kinematic", "vision": "analytic",
+               "pretraining_seed": args.seed, "adaptation_seeds": seeds, "methods": methods, "tasks": {}}
+    figures = {}
     for number, task in enumerate(tasks, start=1):
-        print(f"[{number}/{len(tasks)}] {task}: pretraining {', '.join(skills)} "
-              f"({args.pretrain_steps} gradient steps per module)", flush=True)
-        request = PretrainRequest(task=task, skills=skills, steps=args.pretrain_steps, seed=args.seed)
-        checkpoint = cached_checkpoint(request, out / "cache", progress=True)
-        meshcat = viewer_for(live=False, record=task == "psm-reach")
-        env = make_env(task, meshcat=meshcat)
-        spec = env.task_spec
-        agent = make_sf_agent(checkpoint, spec, seed=args.seed)
         episodes = args.episodes or DEFAULT_EPISODES[task]
-        print(f"[{number}/{len(tasks)}] {task}: adapting online for {episodes} episodes", flush=True)
-        records = []
-        for index in range(episodes):
-            if meshcat is not None and index == 0:
-                start_recording(env)
-            record = run_episode(env, agent, spec, seed=args.seed * 100_003 + index, episode=index)
-            if meshcat is not None and index == 0:
-                page = finish_recording(env, meshcat, out / f"{task}-episode1.html")
-                summary["meshcat_page"] = str(page)
-            records.append(record)
-            print(f"    episode {index + 1:2d}: score {record.score:.3f}  steps {record.steps:3d}", flush=True)
-        scores = [r.score for r in records]
-        summary["tasks"][task] = {"jumpstart": float(np.mean(scores[:5])), "success_rate": float(np.mean(
-            [r.success for r in records])), "scores": scores, "steps": [r.steps for r in records],
-            "checkpoint": str(checkpoint)}
-        curves[task] = np.array([scores])
-        print(f"    {task}: jumpstart {summary['tasks'][task]['jumpstart']:.2f}, "
-              f"success rate {summary['tasks'][task]['success_rate']:.2f}", flush=True)
-    figure = plot_learning_curves(curves, out / "learning_curves.png",
-                                  title="SF-GPI online adaptation (built-in ADL, one seed)")
-    summary["learning_curves"] = str(figure)
+        row = {"episodes": episodes, "methods": {}}
+        curves = {}
+        for method in methods:
+            entry = get_method(method)
+            print(f"[{number}/{len(tasks)}] {task}: {entry.label}", flush=True)
+            checkpoint = _checkpoint(method, task, args, out)
+            scores = []
+            for seed in seeds:
+                record_to = out / f"{task}-episode1.html" if (task == "psm-reach" and method == "sf-gpi"
+                                                             and seed == seeds[0]) else None
+                records, page = _run_method(method, task, seed, episodes, checkpoint, record_to)
+                if page is not None:
+                    summary["meshcat_page"] = str(page)
+                scores.append([r.score for r in records])
+                print(f"    seed {seed}: scores " + " ".join(f"{r.score:.2f}" for r in records), flush=True)
+            scores = np.array(scores)
+            row["methods"][method] = {"label": entry.label, "scores": scores.tolist(),
+                                      "jumpstart": float(np.mean([jumpstart(s) for s in scores])),
+                                      "mean_score": float(scores.mean()),
+                                      "checkpoint": None if checkpoint is None else str(checkpoint)}
+            curves[entry.label] = scores
+        if "sf-gpi" in row["methods"] and "sf-gpi-nonhuman" in row["methods"]:
+            difference = (np.mean(row["methods"]["sf-gpi"]["scores"], axis=1)
+                          - np.mean(row["methods"]["sf-gpi-nonhuman"]["scores"], axis=1))
+            row["human_minus_nonhuman"] = {"mean": float(difference.mean()),
+                                           "interval": list(bootstrap_interval(difference)),
+                                           "per_seed": difference.tolist()}
+        summary["tasks"][task] = row
+        figures[task] = str(plot_learning_curves(
+            curves, out / f"learning_curves-{task}.png",
+            title=f"{task}: episode score, mean and min-max over {len(seeds)} adaptation seeds"))
+    summary["learning_curves"] = figures
     summary["wall_seconds"] = round(time.perf_counter() - started, 1)
     from diagrams.sweep import write_json_atomic
 
     write_json_atomic(out / "summary.json", summary)
-    print("\nsummary (jumpstart = mean score of the first 5 episodes; paper: PSM 0.88, ECM static 0.92, "
-          "ECM tracking 0.79)")
+    print("\nsummary: jumpstart = mean score of the first 5 episodes (paper: PSM 0.88, ECM static 0.92, ECM "
+          "tracking 0.79); human - non-human = mean episode score of SF-GPI on human modules minus on non-human "
+          f"modules, 95 % bootstrap interval over {len(seeds)} adaptation seeds (one pretraining seed)")
     for task, row in summary["tasks"].items():
-        print(f"  {task:11s} jumpstart {row['jumpstart']:.2f}   success rate {row['success_rate']:.2f}")
-    print(f"wrote {figure}, {summary.get('meshcat_page', 'no Meshcat page')}, {out / 'summary.json'} "
-          f"in {summary['wall_seconds']:.0f} s")
+        cells = "   ".join(f"{m} {v['jumpstart']:.2f}" for m, v in row["methods"].items())
+        print(f"  {task:11s} jumpstart: {cells}")
+        if "human_minus_nonhuman" in row:
+            gain = row["human_minus_nonhuman"]
+            low, high = gain["interval"]
+            verdict = "human data helped" if low > 0 else ("human data hurt" if high < 0 else "no difference shown")
+            print(f"  {'':11s} human - non-human: {gain['mean']:+.2f} [{low:+.2f}, {high:+.2f}]  ({verdict})")
+    print(f"wrote {', '.join(figures.values())}, {summary.get('meshcat_page', 'no Meshcat page')}, "
+          f"{out / 'summary.json'} in {summary['wall_seconds']:.0f} s")
     if args.json:
         print(json.dumps(summary))
     return 0

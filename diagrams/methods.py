@@ -1,0 +1,162 @@
+"""The method registry: every method and control the experiments run, declared once.
+
+A `Method` says what it is called and labelled, what it is (our method, a labelled variant of it, a control
+that could refute it, or a published baseline), what it is pretrained on (`Pretraining`, or None), and how
+its agent is built. `compare`, `ablate`, the demo and their JSON read this table; adding a method is one
+`register(Method(...))` (see the README's "where to change what").
+
+Controls (what the human data must beat to count as having helped):
+
+* ``greedy-z``: no network, no data: argmin over the same candidates of ‖s + a‖ in Z (knows the goal);
+* ``sf-gpi-untrained``: SF-GPI on modules that took one gradient step on the human data;
+* ``sf-gpi-nonhuman``: SF-GPI on modules pretrained on non-human motion at the human set's timing and speed
+  (`sf_policy.adl.nonhuman`), same budget and rewards;
+* ``sac-sb3``: stable-baselines3 SAC from scratch (optional extra ``sb3``).
+
+``sf-gpi-known-reward`` is today's earlier behaviour, kept as a labelled variant: φ pretrained on the goal
+distance (which equals the surgical reward) and w_Surg starting from its pretrained weights.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+
+from sf_policy.adl import ACTIVITY_REWARDS, KNOWN_REWARD, NONHUMAN_ACTIVITIES
+
+KINDS = ("ours", "variant", "control", "baseline")
+
+
+@dataclass(frozen=True)
+class Pretraining:
+    """What a method's modules are pretrained on. `adl` is a load_adl spec; `activities` None = the profile's
+    ADL set; `steps` None = the profile's pretraining steps."""
+    adl: str = "builtin"
+    activities: tuple | None = None
+    steps: int | None = None
+    reward_families: tuple = ACTIVITY_REWARDS
+
+    def key(self) -> tuple:
+        return (self.adl, self.activities, self.steps, self.reward_families)
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    label: str
+    kind: str
+    build: object                     # build(spec, seed, context) -> (agent, setup stats); None for runners
+    pretraining: Pretraining | None = None
+    uses_transitions: bool = False    # reads the pooled ADL transitions (the ADL baselines)
+    online_learner: bool = False      # trains networks at every real step (slow; scheduled first)
+    runner: object = None             # run(task, episodes, seed, task_config, on_episode) -> episode dicts
+    description: str = ""
+
+
+METHODS: dict = {}
+
+
+def register(method: Method) -> Method:
+    if method.kind not in KINDS:
+        raise ValueError(f"Method.kind ({method.name}): expected one of {KINDS}, got {method.kind!r}")
+    if method.name in METHODS:
+        raise ValueError(f"method {method.name!r} is registered twice")
+    if (method.build is None) == (method.runner is None):
+        raise ValueError(f"method {method.name!r}: give exactly one of build and runner")
+    METHODS[method.name] = method
+    return method
+
+
+def get_method(name: str) -> Method:
+    if name not in METHODS:
+        raise ValueError(f"method: unknown {name!r}; expected names from {', '.join(METHODS)}")
+    return METHODS[name]
+
+
+def method_names(kinds=KINDS) -> tuple:
+    return tuple(name for name, method in METHODS.items() if method.kind in kinds)
+
+
+def label(name: str) -> str:
+    return METHODS[name].label if name in METHODS else name
+
+
+@dataclass
+class BuildContext:
+    """What a method's agent may be built from (paths from its pretraining job, the profile's options)."""
+    checkpoint: str | None = None
+    transitions: str | None = None
+    baseline_profile: str = "quick"
+    gpi_candidates: int = 256
+    composition: str = "max"
+
+
+# ------------------------------------------------------------------------------------------- builders
+def _sf_gpi(**config_fields):
+    def build(spec, seed, context: BuildContext):
+        from sf_policy.agents import SFGPIAgent, SFGPIConfig
+        from sf_policy.gpi import GPIConfig
+
+        if context.checkpoint is None:
+            raise ValueError("checkpoint: an SF-GPI method needs its pretrained modules")
+        config = SFGPIConfig(gpi=GPIConfig(candidates=int(context.gpi_candidates), composition=context.composition),
+                             **config_fields)
+        return SFGPIAgent(context.checkpoint, task_spec=spec, config=config, seed=seed), {}
+    return build
+
+
+def _greedy_z(spec, seed, context: BuildContext):
+    from sf_policy.adl import Representation
+    from sf_policy.agents import GreedyZAgent
+    from sf_policy.gpi import GPIConfig
+
+    return GreedyZAgent(Representation.robot_side(spec), spec, GPIConfig(candidates=int(context.gpi_candidates)),
+                        seed=seed), {}
+
+
+def _baseline(name: str):
+    def build(spec, seed, context: BuildContext):
+        from sf_policy.baselines import make_baseline
+
+        if name == "mbpo":
+            return make_baseline("mbpo", spec, None, profile=context.baseline_profile, seed=seed), {}
+        if context.checkpoint is None or context.transitions is None:
+            raise ValueError(f"checkpoint/transitions: baseline {name!r} pretrains on ADL data and needs both")
+        from diagrams.experiments import load_transitions
+        from sf_policy.checkpoint import load_checkpoint
+
+        representation = load_checkpoint(context.checkpoint).make_representation()
+        agent = make_baseline(name, spec, representation, profile=context.baseline_profile, seed=seed)
+        started = time.perf_counter()
+        stats = agent.pretrain_on_transitions(load_transitions(context.transitions))
+        return agent, {"adl_pretraining_seconds": time.perf_counter() - started,
+                       "adl_pretraining": json.loads(json.dumps(stats, default=float))}
+    return build
+
+
+def _sac_sb3(task, episodes, seed, task_config, on_episode):
+    from diagrams.sb3_runner import run_sb3_sac
+
+    return run_sb3_sac(task, episodes, seed, task_config=task_config, on_episode=on_episode)
+
+
+HUMAN = Pretraining()
+register(Method("sf-gpi", "Ours (SF-GPI)", "ours", _sf_gpi(), HUMAN,
+                description="SF-GPI on human ADL modules; w_Surg regressed online from zero"))
+register(Method("sf-gpi-known-reward", "SF-GPI, known reward (not the method)", "variant",
+                _sf_gpi(reward_prior="pretrained", ridge=10.0), Pretraining(reward_families=KNOWN_REWARD),
+                description="modules pretrained on the goal distance (= the surgical reward), w_Surg starts there"))
+register(Method("greedy-z", "Greedy-Z (no network)", "control", _greedy_z,
+                description="argmin over the same candidates of ||s + a|| in Z; no data, no network"))
+register(Method("sf-gpi-untrained", "SF-GPI, untrained modules", "control", _sf_gpi(), Pretraining(steps=1),
+                description="SF-GPI on modules after one gradient step"))
+register(Method("sf-gpi-nonhuman", "SF-GPI, non-human modules", "control", _sf_gpi(),
+                Pretraining(adl="nonhuman", activities=NONHUMAN_ACTIVITIES),
+                description="SF-GPI on modules pretrained on Brownian walks, straight lines and random waypoints "
+                            "at the human set's timing and speed"))
+register(Method("sac-sb3", "SAC (stable-baselines3)", "control", None, runner=_sac_sb3,
+                description="stable-baselines3 SAC from scratch on the normalised gymnasium env"))
+register(Method("mbpo", "MBPO", "baseline", _baseline("mbpo"), online_learner=True))
+register(Method("mbpo-adl", "MBPO+ADL", "baseline", _baseline("mbpo+adl"), HUMAN, uses_transitions=True,
+                online_learner=True))
+register(Method("combo-adl", "COMBO (ADL)", "baseline", _baseline("combo"), HUMAN, uses_transitions=True))
