@@ -99,11 +99,9 @@ def pretrain_checkpoint(request: PretrainRequest, out_path, resume: bool = True,
         on_data(modules)
     config = PretrainConfig(steps=request.steps, seed=request.seed, feature_dim=request.feature_dim,
                             reward_families=tuple(request.reward_families), **training)
-    progress_bar = None
-    if progress:
-        from tqdm import tqdm
+    from diagrams.progress import progress_bar as bar
 
-        progress_bar = lambda **kw: tqdm(dynamic_ncols=True, **kw)  # noqa: E731
+    progress_bar = bar if progress else None
     extra = {"adl": request.adl, "skills": list(request.skills), "task": spec.name, "grouping": request.grouping,
              "augment": request.augment, "builtin_trials": request.builtin_trials}
     return pretrain(modules, config, out_path=out_path, resume=resume, representation=representation.to_dict(),

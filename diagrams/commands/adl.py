@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import numpy as np
-from tqdm import tqdm
 
 from sf_policy.adl import ADL_SETS, kinematic_features, load_adl
 from sf_policy.adl.features import FEATURE_NAMES
@@ -30,7 +29,9 @@ def register(parser):
 
 
 def _progress(description):
-    return lambda iterable: tqdm(iterable, desc=description, unit="item", leave=False)
+    from diagrams.progress import wrap
+
+    return lambda iterable: wrap(iterable, desc=description)
 
 
 def _summary(trials) -> dict:

@@ -3,7 +3,8 @@ transferable representation (f, g) and (s, a, r, s') transitions in Z.
 
 `load_adl('builtin')` gives the synthetic stand-in set (see `builtin`); `dim:PATH` and `egodex:PATH` load
 recorded data; `nonhuman` (or `nonhuman:SET`) gives the non-human control motion matched to the built-in
-trials of an ADL set (default `ours`, see `nonhuman`).
+trials of an ADL set (default `ours`, see `nonhuman`); `lasa[:PATH]` and `invariants[:PATH]` the real human
+recordings that ship inside packages (see `recorded`).
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from .builtin import BUILTIN_ACTIVITIES, BuiltinConfig, builtin_dataset, synthes
 from .dim import DimSchema, load_dim, read_dim_file, write_dim
 from .egodex import load_egodex, read_egodex_file, write_egodex_file
 from .nonhuman import NONHUMAN_ACTIVITIES, nonhuman_dataset
+from .recorded import load_invariants, load_lasa
 from .rewards import ACTIVITY_REWARDS, KNOWN_REWARD, REWARD_FAMILIES
 from .features import NearestCentroid, held_out_accuracy, kinematic_features
 from .representation import Representation, RepresentationConfig, robot_step_bound_z
@@ -25,6 +27,10 @@ ADL_SETS: dict[str, list[str]] = {
     "set1-fig": ["hand-wipe", "stir-cup", "place-object"],
     "set2-fig": ["hammer", "paint", "sweep"],
 }
+# Sets of the recorded data (sf_policy.adl.recorded): LASA's first three shapes in alphabetical order (chosen
+# by name, before any result), and both tool-pose activities.
+RECORDED_SETS: dict[str, list[str]] = {"lasa-3": ["Angle", "BendedLine", "CShape"],
+                                       "invariants": ["pouring", "scooping"]}
 
 
 def load_adl(spec: str = "builtin", seed: int = 0, progress=None, dim_schema: DimSchema | None = None,
@@ -34,10 +40,14 @@ def load_adl(spec: str = "builtin", seed: int = 0, progress=None, dim_schema: Di
 
     `progress`, if given, wraps long iterables (e.g. tqdm); sf_policy itself does not import tqdm."""
     if not isinstance(spec, str):
-        raise ValueError(f"spec: expected 'builtin', 'nonhuman[:SET]', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
+        raise ValueError(f"spec: expected 'builtin', 'nonhuman[:SET]', 'lasa[:PATH]', 'invariants[:PATH]', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
     if spec == "builtin":
         return builtin_dataset(seed, trials_per_activity=trials_per_activity, progress=progress)
     kind, _, path = spec.partition(":")
+    if kind == "lasa":
+        return load_lasa(path or None)
+    if kind == "invariants":
+        return load_invariants(path or None)
     if kind == "nonhuman":
         human = builtin_dataset(seed, trials_per_activity=trials_per_activity, activities=adl_set(path or "ours"))
         return nonhuman_dataset(human, seed)
@@ -45,11 +55,12 @@ def load_adl(spec: str = "builtin", seed: int = 0, progress=None, dim_schema: Di
         return load_dim(path, dim_schema or DimSchema(), progress=progress)
     if kind == "egodex" and path:
         return load_egodex(path, joint=egodex_joint, progress=progress)
-    raise ValueError(f"spec: expected 'builtin', 'nonhuman[:SET]', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
+    raise ValueError(f"spec: expected 'builtin', 'nonhuman[:SET]', 'lasa[:PATH]', 'invariants[:PATH]', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
 
 
 def adl_set(name: str) -> list[str]:
-    """The activities of a named ADL set (see ADL_SETS)."""
-    if name not in ADL_SETS:
-        raise ValueError(f"ADL set {name!r} unknown; expected one of {', '.join(ADL_SETS)}")
-    return list(ADL_SETS[name])
+    """The activities of a named ADL set (see ADL_SETS and RECORDED_SETS)."""
+    sets = {**ADL_SETS, **RECORDED_SETS}
+    if name not in sets:
+        raise ValueError(f"ADL set {name!r} unknown; expected one of {', '.join(sets)}")
+    return list(sets[name])

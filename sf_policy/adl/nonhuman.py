@@ -1,7 +1,7 @@
 """Non-human motion at human speeds: the `sf-gpi-nonhuman` control's pretraining data.
 
 Every trial copies one built-in human trial's time stamps, start point and mean speed (path length over
-duration), so the two sets differ only in the shape of the motion, not in its scale or tempo. Three
+duration; at random waypoints the sampling cuts corners, within about 2 %), so the two sets differ only in the shape of the motion, not in its scale or tempo. Three
 kinds, one "activity" each, so the control has as many modules as the human set it is compared with:
 
 * ``brownian-walk``: a 3-D Brownian path (independent Gaussian increments), rescaled to the human
