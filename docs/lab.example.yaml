@@ -1,4 +1,4 @@
-# Example configuration of `dvrk-sf real` (diagrams.real_tasks.RealConfig). Every key is optional; the
+# Example configuration of `dvrk-sf real` (diagrams.real.RealConfig). Every key is optional; the
 # defaults live in the dataclasses. Unknown keys and wrong types are errors naming the field.
 # `scenario` is a dvrk_drake.scenario.DvrkScenario: replace `driver: !CrtkDriver {...}` by
 # `driver: !SimulatedDriver {}` and the same protocol runs in simulation.

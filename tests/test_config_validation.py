@@ -13,7 +13,7 @@ from diagrams.policy_system import AgentPolicySystem
 from diagrams.tasks import EcmTrackConfig, PsmReachConfig
 from diagrams.tasks.spec import task_spec
 from dvrk_drake.yaml_config import load_typed
-from diagrams.real_tasks import RealConfig
+from diagrams.real import RealConfig
 
 # (YAML text, the field the error must name, a word of what was expected)
 REAL_CONFIG_ERRORS = [

@@ -15,7 +15,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from diagrams.commands.real import EXIT_CODES
-from diagrams.real_tasks import PsmGraspOptions, RealConfig, RealRun, read_run_log
+from diagrams.real import PsmGraspOptions, RealConfig, RealRun, read_run_log
 from dvrk_drake import kinematics
 from dvrk_drake.hardware import wire
 from dvrk_drake.hardware.crtk import PSM_KIND, CrtkArm, read_commands

@@ -1,9 +1,9 @@
 """End to end: the PSM reach task diagram, unchanged, on the hardware station (through the task's
-``station_factory`` switch, `diagrams.real_tasks.make_task_on_hardware`) against two fake dVRK arms
+``station_factory`` switch, `diagrams.real.make_task_on_hardware`) against two fake dVRK arms
 (PSM1 and ECM) in separate processes, run in real time."""
 import numpy as np
 
-from diagrams.real_tasks import make_task_on_hardware, open_arms
+from diagrams.real import make_task_on_hardware, open_arms
 from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.psm_reach import PsmReachTask
 from dvrk_drake import kinematics

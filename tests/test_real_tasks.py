@@ -14,7 +14,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
 from diagrams.cli import main as cli_main
-from diagrams.real_tasks import (EcmLocalizeOptions, PsmGraspOptions, RealConfig, RealRun, gauze_position_from_image,
+from diagrams.real import (EcmLocalizeOptions, PsmGraspOptions, RealConfig, RealRun, gauze_position_from_image,
                                  load_real_config, read_run_log)
 from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraConfig, CameraModel
@@ -387,3 +387,38 @@ fsync: false
     assert sum(r["event"] == "step" for r in records) == 5
     assert (out / "fig10_ecm_localize.png").stat().st_size > 5000
     assert "completed" in capsys.readouterr().out
+
+
+def test_one_scenario_file_runs_the_real_task_on_the_fake_dvrk_and_in_simulation_by_its_driver(
+        tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("builtins.input", lambda prompt="": "")  # the operator accepts every planned position
+    port = _free_udp_port()
+    crtk = f"!CrtkDriver {{psm: {{name: PSM1, port: {port}}}, ecm: {{enabled: false}}}}"
+    text = """
+scenario:
+  driver: {driver}
+  timing: {{control_period: 0.1, measurement_timeout: 0.1}}
+psm_grasp: {{gauze_count: 1, attempts: 1, max_steps: 60}}
+seed: 4
+fsync: false
+"""
+    hardware, simulated = tmp_path / "rig.yaml", tmp_path / "sim.yaml"
+    hardware.write_text(text.format(driver=crtk))
+    simulated.write_text(text.format(driver="!SimulatedDriver {}"))  # the one field changed
+    with FakeDvrkProcess("PSM1", port, extra_args=["--initial", *kinematics.PSM_HOME]) as fake:
+        assert cli_main(["real", "--config", str(hardware), "psm-reach-grasp", "--out", str(tmp_path / "hw")]) == 0
+    assert fake.summary["tracking_faults"] == 0
+    assert cli_main(["real", "--config", str(simulated), "psm-reach-grasp", "--out", str(tmp_path / "sim")]) == 0
+    runs = {}
+    for name in ("hw", "sim"):
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        records = read_run_log(tmp_path / name / "log.jsonl")
+        assert summary["status"] == "completed" and summary["attempts_done"] == 1, summary
+        assert summary["success_rate"] == 1.0 and summary["final_distance_m"][0][0] < 0.003, summary
+        runs[name] = (summary, records)
+    hw_records, sim_records = runs["hw"][1], runs["sim"][1]
+    # The same protocol and seed: the same planned gauze; only the hardware run sends commands.
+    assert runs["hw"][0]["gauze_positions"] == runs["sim"][0]["gauze_positions"]
+    assert sum(r["event"] == "command" and r["command"] == "servo_jp" for r in hw_records) > 50
+    assert not any(r["event"] == "command" for r in sim_records)
+    assert [r["phase"] for r in sim_records if r["event"] == "step"][-1] == "release"

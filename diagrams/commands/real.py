@@ -3,8 +3,9 @@
     dvrk-sf real --config lab.yaml psm-reach-grasp|ecm-localize|ecm-track-tool [--out DIR] [--seed S]
                  [--policy oracle|sf-gpi] [--checkpoint PATH] [--meshcat]
 
-The YAML file is a `diagrams.real_tasks.RealConfig` (see docs/lab.example.yaml): the hardware (arms, ports,
-camera, registration), the policy and the task options. The run enables and homes the arms, runs the task at
+The YAML file is a `diagrams.real.RealConfig` (see docs/lab.example.yaml): the rig as a `DvrkScenario`
+(driver: CRTK arms with their ports and streamer addresses, or ``!SimulatedDriver {}`` to run the same
+protocol in simulation; timing, registration, camera), the policy and the task options. The run enables and homes the arms, runs the task at
 real time, prompts the operator on the terminal (type q to stop at a prompt), and writes ``log.jsonl``,
 ``summary.json`` and the figures into a run folder. Ctrl-C tells every arm to hold and ends the run.
 Exit status: 0 completed, 1 arm fault, 2 bad configuration, 3 stopped by the operator, 4 error, 5 measurement
@@ -20,7 +21,7 @@ EXIT_CODES = {"completed": 0, "fault": 1, "stopped": 3, "interrupted": 130, "err
 
 
 def register(parser):
-    from diagrams.real_tasks import POLICIES, REAL_TASKS
+    from diagrams.real import POLICIES, REAL_TASKS
 
     parser.add_argument("task", choices=REAL_TASKS, help="the real-world task to run")
     parser.add_argument("--config", required=True, metavar="LAB.yaml", help="hardware, policy and task options")
@@ -33,7 +34,7 @@ def register(parser):
 
 
 def run(args) -> int:
-    from diagrams.real_tasks import RealRun, default_run_dir, load_real_config
+    from diagrams.real import RealRun, default_run_dir, load_real_config
 
     try:
         config = load_real_config(args.config)
