@@ -114,3 +114,13 @@ register(TaskEntry("ecm-active", "dvrk/EcmActiveTrack-v0", "ECM active", "ecm", 
                    config_defaults={"moving": True, "max_episode_steps": 800, "success_threshold": 25.0,
                                     "terminate_on_success": False},
                    fixed_fields=("moving",), vision=True))
+register(TaskEntry("psm-reach-around", "dvrk/PsmReachAround-v0", "PSM reach around", "psm",
+                   "diagrams.tasks.psm_reach_around:PsmReachAroundConfig",
+                   "diagrams.tasks.psm_reach_around:PsmReachAroundTask",
+                   "diagrams.tasks.psm_reach_around:reach_around_spec",
+                   "diagrams.tasks.psm_reach_around:PsmReachAroundOracle", max_episode_steps=300, tier="extended"))
+register(TaskEntry("psm-gauze-retrieve", "dvrk/PsmGauzeRetrieve-v0", "PSM gauze retrieve", "psm",
+                   "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveConfig",
+                   "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveTask",
+                   "diagrams.tasks.psm_gauze_retrieve:gauze_retrieve_spec",
+                   "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveOracle", max_episode_steps=300, tier="extended"))

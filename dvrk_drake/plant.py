@@ -104,6 +104,8 @@ class SceneConfig:
     target_xyz: list[float] | None = None  # default: on the pad centre (gauze) or on the table (cube)
     cube_size: float = urdf_builder.DEFAULT_CUBE_SIZE
     distractor_count: int = 0        # extra cubes, colours cycling through urdf_builder.DISTRACTOR_COLOURS
+    # No-go volumes (tissue, another instrument): one box per entry, its full size (m); posed at reset.
+    obstacle_sizes: list[list[float]] = field(default_factory=list)
 
     def validate(self) -> None:
         if self.target not in ("gauze", "cube"):
@@ -112,6 +114,10 @@ class SceneConfig:
             raise ValueError(f"SceneConfig.cube_size: expected a positive length (m), got {self.cube_size!r}")
         if not isinstance(self.distractor_count, int) or self.distractor_count < 0:
             raise ValueError(f"SceneConfig.distractor_count: expected an integer >= 0, got {self.distractor_count!r}")
+        for k, size in enumerate(self.obstacle_sizes):
+            size = np.asarray(size, float)
+            if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
+                raise ValueError(f"SceneConfig.obstacle_sizes[{k}]: expected 3 positive lengths (m), got {size.tolist()}")
         for name in ("table_top_xyz", "tray_xyz") + (("target_xyz",) if self.target_xyz is not None else ()):
             value = np.asarray(getattr(self, name), float)
             if value.shape != (3,) or not np.all(np.isfinite(value)):
@@ -293,8 +299,12 @@ class ScenePart:
     label: int                       # RenderLabel value in the camera's label image
 
 
+# Label of the first no-go box in the camera's label image (targets 1000, distractors 1001...).
+OBSTACLE_LABEL = 2000
+
+
 def scene_parts(scene: SceneConfig) -> tuple[ScenePart, ...]:
-    """The target first, then the distractor cubes."""
+    """The target first, then the distractor cubes, then the no-go boxes."""
     parts = []
     if scene.target == "gauze":
         parts.append(ScenePart("target", urdf_builder.gauze_spec(), 1000))
@@ -304,6 +314,9 @@ def scene_parts(scene: SceneConfig) -> tuple[ScenePart, ...]:
     for k in range(scene.distractor_count):
         parts.append(ScenePart(f"distractor_{k}", urdf_builder.cube_spec(colours[k % len(colours)], scene.cube_size),
                                1001 + k))
+    for k, size in enumerate(scene.obstacle_sizes):
+        spec = urdf_builder.PartSpec(f"obstacle_{k}", tuple(float(v) for v in size), urdf_builder.OBSTACLE_RGBA, 0.0)
+        parts.append(ScenePart(f"obstacle_{k}", spec, OBSTACLE_LABEL + k))
     return tuple(parts)
 
 
@@ -336,8 +349,11 @@ class ScenePartsSource(LeafSystem):
             scene_graph.AssignRole(self.source_id, geometry_id, perception)
             self.frame_ids.append(frame_id)
         self.target_input = self.DeclareVectorInputPort("target_position", 3)
-        default = {"target_yaw": 0.0, "distractors": [self._default_distractor(scene, k)
-                                                     for k in range(len(self.parts) - 1)]}
+        self._distractor_count = int(scene.distractor_count)
+        # Until a task places them: distractors in a row at the table's edge, no-go boxes far below the table.
+        default = {"target_yaw": 0.0,
+                   "distractors": [self._default_distractor(scene, k) for k in range(self._distractor_count)],
+                   "obstacles": [RigidTransform([0.0, 0.0, -10.0]) for _ in scene.obstacle_sizes]}
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(default))
         self._default_target = scene.default_target_xyz()
         self.DeclareAbstractOutputPort(
@@ -359,19 +375,25 @@ class ScenePartsSource(LeafSystem):
         poses = output.get_mutable_value()
         poses.clear()
         poses.set_value(self.frame_ids[0], RigidTransform(RollPitchYaw(0, 0, state["target_yaw"]), p_target))
-        for frame_id, X in zip(self.frame_ids[1:], state["distractors"]):
+        for frame_id, X in zip(self.frame_ids[1:], state["distractors"] + state["obstacles"]):
             poses.set_value(frame_id, X)
 
-    def set_poses(self, context, target_yaw=None, distractors=None) -> None:
+    def set_poses(self, context, target_yaw=None, distractors=None, obstacles=None) -> None:
         state = dict(context.get_abstract_state(self._state_index).get_value())
         if target_yaw is not None:
             state["target_yaw"] = float(target_yaw)
         if distractors is not None:
             distractors = list(distractors)
-            if len(distractors) != len(self.parts) - 1:
-                raise ValueError(f"distractors: expected {len(self.parts) - 1} poses "
+            if len(distractors) != self._distractor_count:
+                raise ValueError(f"distractors: expected {self._distractor_count} poses "
                                  f"(SceneConfig.distractor_count), got {len(distractors)}")
             state["distractors"] = [X if isinstance(X, RigidTransform) else _pose_from(X) for X in distractors]
+        if obstacles is not None:
+            obstacles = list(obstacles)
+            if len(obstacles) != len(state["obstacles"]):
+                raise ValueError(f"obstacles: expected {len(state['obstacles'])} poses (SceneConfig.obstacle_sizes), "
+                                 f"got {len(obstacles)}")
+            state["obstacles"] = [X if isinstance(X, RigidTransform) else _pose_from(X) for X in obstacles]
         context.get_mutable_abstract_state(self._state_index).set_value(state)
 
     def get_poses(self, context) -> dict:

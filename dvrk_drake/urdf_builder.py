@@ -47,6 +47,7 @@ TABLE_LEG = (0.30, 0.30, 0.32, 1.0)
 TRAY_STEEL = (0.62, 0.62, 0.64, 1.0)
 PAD_GREEN = (0.30, 0.55, 0.35, 1.0)
 GAUZE_WHITE = (0.96, 0.96, 0.93, 1.0)
+OBSTACLE_RGBA = (0.80, 0.35, 0.40, 0.6)  # no-go volumes: translucent tissue red
 # Target red and the distractor colours of SurRoL's cube tasks (surgical-tasks.md section 5).
 CUBE_COLOURS = {
     "red": (230 / 255, 25 / 255, 75 / 255, 1.0),

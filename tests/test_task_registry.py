@@ -13,8 +13,7 @@ from diagrams.task_registry import TASKS, TaskEntry, get_task, register
 
 DIAGRAMS = pathlib.Path(diagrams.__file__).parent
 # The registry itself, and files being switched to it by others (remove each once it reads the registry).
-NOT_YET_SWITCHED = {"task_registry.py", "experiments.py", "pipeline.py", "commands/demo.py", "methods.py",
-                    "real_tasks.py"}
+NOT_YET_SWITCHED = {"task_registry.py", "experiments.py", "pipeline.py", "commands/demo.py", "methods.py"}
 
 
 def name_dispatch(text: str) -> list[str]:

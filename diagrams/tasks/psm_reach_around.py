@@ -1,0 +1,124 @@
+"""PSM reach around a no-go volume (issue 12): reach 5 mm above the gauze while a wall of tissue stands
+between the start and the gauze; touching it ends the episode as a failure and is penalised.
+
+The wall is a box standing on the pad, `wall_height` tall, across the horizontal line from the start to
+the gauze at `wall_fraction` of its length (the gauze at least `min_goal_distance` from the start). The
+straight step at the goal (the one-step greedy rule: a = clip(goal - tip) to the bound) descends into it;
+going over the wall and then down reaches the gauze.
+
+Observation (8): jaw tip - goal (m, world), then context (5): jaw tip - the wall's top centre (m) and the
+wall's half width along its face (m, world xy; the wall's orientation and extent). Action: the tip increment (3, m).
+Reward: dense -|tip - goal|, sparse -1 until success; both minus `collision_penalty` on a step that
+touches the wall. Success: within `success_threshold` of the goal, never having touched the wall.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from diagrams.tasks.psm_scene import PsmSceneConfig, PsmSceneTask, PsmSceneTaskSystem
+from diagrams.tasks.spec import psm_spec
+
+CONTEXT_DIM = 5
+_PLACEMENT_TRIES = 1000
+# The oracle passes this far (m) over the wall's top, beyond the tool radius.
+ORACLE_CLEARANCE = 0.004
+
+
+@dataclass
+class PsmReachAroundConfig(PsmSceneConfig):
+    """psm-reach-around; the reach fields as PsmReachConfig (paper C.2), the wall as below (all [sugg])."""
+
+    min_goal_distance: float = 0.035          # m, horizontal start -> gauze
+    wall_fraction: float = 0.6                # of the horizontal start -> gauze line, where the wall stands
+    wall_height: float = 0.045                # m above the pad top (the start is 64 mm above it)
+    wall_width: float = 0.040                 # m across the line
+    wall_thickness: float = 0.006             # m along the line
+
+    def validate(self) -> None:
+        super().validate()
+        for name in ("min_goal_distance", "wall_height", "wall_width", "wall_thickness"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"PsmReachAroundConfig.{name}: expected a positive length (m), got {value!r}")
+        if not 0.0 < self.wall_fraction < 1.0:
+            raise ValueError(f"PsmReachAroundConfig.wall_fraction: expected a fraction in (0, 1), got "
+                             f"{self.wall_fraction!r}")
+        # The goal's column must stay clear of the wall, or the task has no solution.
+        gap = (1.0 - self.wall_fraction) * self.min_goal_distance - 0.5 * self.wall_thickness
+        if gap <= self.tool_radius:
+            raise ValueError(f"PsmReachAroundConfig.wall_fraction / min_goal_distance: the wall stands {gap:.4f} m "
+                             f"from the gauze's column, expected more than tool_radius {self.tool_radius} m")
+
+
+def reach_around_spec(name: str, config: PsmReachAroundConfig):
+    return psm_spec(name, config, context_dim=CONTEXT_DIM,
+                    extras={"context": "tip - wall top centre (m, 3), wall half width along its face (m, xy)"})
+
+
+class ReachAroundTaskSystem(PsmSceneTaskSystem):
+    context_dim = CONTEXT_DIM
+
+    def subgoal(self, tip, gauze, goal, state):
+        return goal
+
+    def context(self, tip, jaw, gauze, goal, state, boxes):
+        wall = boxes[0]
+        top = wall[:3] + np.array([0.0, 0.0, wall[5]])
+        # Metres like the rest (the env scales all components by one state_scale).
+        return np.concatenate((tip - top, wall[4] * np.array([-np.sin(wall[6]), np.cos(wall[6])])))
+
+    def success(self, tip, gauze, goal, state):
+        return np.linalg.norm(tip - goal) < self.config.success_threshold
+
+    def progress(self, tip, gauze, goal, state):
+        return float(np.linalg.norm(tip - goal))
+
+
+class PsmReachAroundTask(PsmSceneTask):
+    name = "psm-reach-around"
+
+    def obstacle_sizes(self):
+        c = self.config
+        return [(c.wall_thickness, c.wall_width, c.wall_height)]
+
+    def make_task_system(self, station):
+        return ReachAroundTaskSystem(self.config, station.X_W_psm_rcm, terminal_boxes=1, other_boxes=0)
+
+    def _reset(self, rng):
+        c = self.config
+        start_tip = np.asarray(c.start_tip_xyz, float) + rng.uniform(-c.start_noise, c.start_noise, 3)
+        for _ in range(_PLACEMENT_TRIES):
+            gauze_xy = rng.uniform(self.gauze_low, self.gauze_high)
+            if np.linalg.norm(gauze_xy - start_tip[:2]) >= c.min_goal_distance:
+                break
+        else:
+            raise ValueError(f"PsmReachAroundConfig.min_goal_distance: {c.min_goal_distance} m leaves no gauze "
+                             f"position on the pad")
+        gauze = np.array([*gauze_xy, self.gauze_z])
+        along = gauze_xy - start_tip[:2]
+        normal = along / np.linalg.norm(along)
+        centre = np.array([*(start_tip[:2] + c.wall_fraction * along),
+                           self.plant_config.scene.pad_top_z + 0.5 * c.wall_height])
+        wall = np.concatenate((centre, 0.5 * np.array(self.obstacle_sizes()[0]), [np.arctan2(normal[1], normal[0])]))
+        self.start_episode(rng, start_tip, gauze + np.array([0.0, 0.0, c.goal_height]), gauze, [wall])
+
+
+class PsmReachAroundOracle:
+    """Over the wall, then down: steps (clipped to the bound) to above the goal at the wall's top plus the
+    tool radius and a clearance, then to the goal. Privileged: the true tip, goal and wall."""
+
+    def __init__(self, task, gain: float = 1.0):
+        if not gain > 0:
+            raise ValueError(f"gain: expected a positive number, got {gain!r}")
+        self.task, self.gain = task, float(gain)
+
+    def act(self, observation) -> np.ndarray:
+        task = self.task
+        tip, goal, wall = task.jaw_tip(), task.goal(), task.boxes()[0]
+        safe_z = wall[2] + wall[5] + task.config.tool_radius + ORACLE_CLEARANCE
+        target = goal
+        if np.linalg.norm(tip[:2] - goal[:2]) > 5e-4:
+            target = np.array([goal[0], goal[1], max(safe_z, goal[2])])
+        return np.clip(self.gain * (target - tip), task.spec.low, task.spec.high)

@@ -1,0 +1,338 @@
+"""What the harder PSM tasks share (issue 12): no-go volumes, the jaw, a grasp rule and measured contact.
+
+    action (3 [+ jaw]) -> [tip increment] -> PsmCartesianIK -> SafetyFilter -> station.psm_position_command
+                          [jaw command in [-1, 1]] -> clip to [0, 1] x jaw_open_angle -> station.psm_jaw_command
+    station.psm_position_measured, psm_jaw_measured -> PsmSceneTaskSystem -> observation, reward, signals
+    task.target_position (the gauze, carried when held) -> station.scene_target_position
+
+Contact is analytic in both station modes (the models carry no collision geometry, so the multibody plant
+simulates no contact): the instrument's distal part (jaw and wrist, pointing straight down) is a vertical
+capsule of radius `tool_radius` from the jaw tip (its lowest point) to `tool_length` above it; it touches a box (a no-go volume, the
+tray pad) when the capsule's distance to it is below the radius. Once per control period the task system
+sweeps the capsule from the tip's previous position to its new one (`SWEEP_SAMPLES` positions) against
+each box; the boxes are scene parts (SceneConfig.obstacle_sizes), so the Meshcat page shows them.
+
+Grasp rule (SurRoL's attach rule, kinematic in both modes): the gauze attaches when the jaw closes (from at
+least `jaw_open_min` to at most `jaw_closed_max`) with the jaw tip within `grasp_tolerance` of the gauze
+centre, keeps its offset to the tip while held, and is released when the jaw opens past `jaw_release`;
+a released gauze drops onto the pad (or the table) below it.
+
+Task signals: [observation..., reward, distance, success, in_view, collision, contacts, failed, held].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.primitives import Demultiplexer, MatrixGain, Saturation
+
+from dvrk_drake import kinematics, urdf_builder
+from dvrk_drake.plant import PlantConfig, SceneConfig
+from dvrk_drake.station import StationConfig
+from diagrams.compose import add_psm_cartesian_control, hold_other_inputs
+from diagrams.tasks.config import PsmReachConfig
+from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask
+from diagrams.tasks.systems import SIGNAL_FIELDS
+
+EXTRA_SIGNALS = ("collision", "contacts", "failed", "held")
+REWARDS = ("dense", "sparse")
+# Capsule positions per control period in the contact sweep: a full 6.9 mm step in 1.7 mm pieces, under
+# the smallest box half-thickness (3 mm) plus the tool radius, so a step cannot pass through a box.
+SWEEP_SAMPLES = 5
+CAPSULE_SAMPLES = 4
+# The task system ticks this far into each control period: after the kinematic station's sample (P/2)
+# and the multibody plant's last step of the period, so it sees where the step ended.
+TASK_TICK_FRACTION = 0.9
+_STATE = {"previous_tip": slice(0, 3), "gauze": slice(3, 6), "held": 6, "failed": 7, "contacts": 8,
+          "collision": 9, "previous_jaw": 10, "offset": slice(11, 14)}
+_STATE_SIZE = 14
+_BOX_SIZE = 7  # centre (3), half sizes (3), yaw
+
+
+@dataclass
+class PsmSceneConfig(PsmReachConfig):
+    """The fields every harder PSM task adds to PsmReachConfig."""
+
+    reward: str = "dense"                     # 'dense' (shaped distance) | 'sparse' (-1 until success)
+    collision_penalty: float = 1.0            # subtracted (physical reward units) on each step with contact
+    tool_radius: float = 0.003                # m; the jaw and wrist as a capsule (the 8 mm tool, closed jaw)
+    tool_length: float = 0.010                # m above the jaw tip (jaw and wrist, [sugg])
+
+    def validate(self) -> None:
+        super().validate()
+        if self.reward not in REWARDS:
+            raise ValueError(f"{type(self).__name__}.reward: expected one of {REWARDS}, got {self.reward!r}")
+        for name in ("collision_penalty", "tool_radius", "tool_length"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{type(self).__name__}.{name}: expected a non-negative number, got {value!r}")
+
+
+def box_distance(points: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """Distance (m) of world points (N, 3) to a yawed box [centre 3, half sizes 3, yaw] (0 inside)."""
+    centre, half, yaw = box[:3], box[3:6], box[6]
+    c, s = np.cos(yaw), np.sin(yaw)
+    d = points - centre
+    local = np.stack((c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]), axis=1)
+    return np.linalg.norm(np.maximum(np.abs(local) - half, 0.0), axis=1)
+
+
+def capsule_sweep(start_tip: np.ndarray, end_tip: np.ndarray, radius: float, length: float) -> np.ndarray:
+    """Points on the tool capsule's axis at positions along start_tip -> end_tip. The axis runs from
+    `radius` above the tip (so the capsule's lowest point is the tip itself) to `length` above it."""
+    along = np.linspace(0.0, 1.0, SWEEP_SAMPLES)[:, None]
+    tips = start_tip + along * (end_tip - start_tip)
+    up = np.linspace(min(radius, length), length, CAPSULE_SAMPLES)
+    return (tips[:, None, :] + up[None, :, None] * np.array([0.0, 0.0, 1.0])).reshape(-1, 3)
+
+
+def gauze_range(scene: SceneConfig, margin: float, what: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """(low xy, high xy, z) of the gauze centre lying on the pad, kept `margin` from the pad edge."""
+    half_range = 0.5 * np.asarray(PAD_SIZE_XY) - 0.5 * np.asarray(urdf_builder.GAUZE_SIZE[:2]) - margin
+    if np.any(half_range <= 0):
+        raise ValueError(f"{what}.gauze_margin: {margin} m leaves no room on the pad")
+    tray = np.asarray(scene.tray_xyz, float)
+    return tray[:2] - half_range, tray[:2] + half_range, scene.pad_top_z + 0.5 * urdf_builder.GAUZE_SIZE[2]
+
+
+class PsmSceneTaskSystem(LeafSystem):
+    """Observation, reward, success, contact and grasp of a harder PSM task (see the module docstring).
+
+    Inputs ``psm_position_measured`` (6), ``psm_jaw_measured`` (1). Parameters set at reset: ``goal`` (3,
+    world; the lift goal or the reach goal) and the boxes (7 each). Discrete state (one periodic update per
+    control period): previous tip and jaw, gauze position, held, failed, contact counter, this step's
+    contact, the held gauze's offset from the tip. Subclasses define `subgoal` (the tip's current target),
+    `context` (the trailing observation components), `success` and `progress` (the dense reward's distance).
+    """
+
+    context_dim = 0
+
+    def __init__(self, config: PsmSceneConfig, X_W_psm_rcm: RigidTransform, terminal_boxes: int, other_boxes: int,
+                 grasping: bool = False, rest_height=None):
+        super().__init__()
+        self.config = config
+        self.grasping = bool(grasping)
+        self.terminal_boxes, self.box_count = int(terminal_boxes), int(terminal_boxes) + int(other_boxes)
+        # (xy -> z of a gauze centre resting there), for a released gauze.
+        self.rest_height = rest_height
+        self._X_W_rcm = X_W_psm_rcm.GetAsMatrix4()
+        self._q = self.DeclareVectorInputPort("psm_position_measured", 6)
+        self._jaw = self.DeclareVectorInputPort("psm_jaw_measured", 1)
+        self._goal = self.DeclareNumericParameter(BasicVector(np.zeros(3)))
+        self._boxes = self.DeclareNumericParameter(BasicVector(np.zeros(max(_BOX_SIZE * self.box_count, 1))))
+        self._state = self.DeclareDiscreteState(_STATE_SIZE)
+        depends = {self._q.ticket(), self._jaw.ticket(), self.all_parameters_ticket(), self.all_state_ticket()}
+        observation_dim = 3 + self.context_dim
+        self.DeclareVectorOutputPort("observation", observation_dim,
+                                     lambda c, o: o.SetFromVector(self._signals(c)[:observation_dim]),
+                                     prerequisites_of_calc=depends)
+        self.DeclareVectorOutputPort("reward", 1, lambda c, o: o.SetAtIndex(0, self._signals(c)[observation_dim]),
+                                     prerequisites_of_calc=depends)
+        self.DeclareVectorOutputPort("task_signals", observation_dim + len(SIGNAL_FIELDS) + len(EXTRA_SIGNALS),
+                                     lambda c, o: o.SetFromVector(self._signals(c)), prerequisites_of_calc=depends)
+        self.DeclareVectorOutputPort("target_position", 3, lambda c, o: o.SetFromVector(self._gauze(c)),
+                                     prerequisites_of_calc=depends)
+        period = float(config.control_period)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, TASK_TICK_FRACTION * period, self._on_tick)
+
+    # -- subclasses ---------------------------------------------------------------------------------
+    def subgoal(self, tip, gauze, goal, state) -> np.ndarray:
+        raise NotImplementedError
+
+    def context(self, tip, jaw, gauze, goal, state, boxes) -> np.ndarray:
+        raise NotImplementedError
+
+    def success(self, tip, gauze, goal, state) -> bool:
+        raise NotImplementedError
+
+    def progress(self, tip, gauze, goal, state) -> float:
+        raise NotImplementedError
+
+    # -- reset helpers (outside a simulation step) -----------------------------------------------------
+    def jaw_tip_in_world(self, q) -> np.ndarray:
+        X_rcm_tip = kinematics.psm_jaw_tip(np.asarray(q, dtype=float))
+        return self._X_W_rcm[:3, :3] @ X_rcm_tip[:3, 3] + self._X_W_rcm[:3, 3]
+
+    def set_episode(self, context, goal_W, gauze_W, boxes, start_tip_W, jaw: float) -> None:
+        own = self.GetMyMutableContextFromRoot(context)
+        boxes = np.asarray(boxes, dtype=float).reshape(-1)
+        if boxes.size != _BOX_SIZE * self.box_count:
+            raise ValueError(f"boxes: expected {self.box_count} boxes of {_BOX_SIZE} numbers, got {boxes.size} numbers")
+        own.get_mutable_numeric_parameter(self._goal).SetFromVector(np.asarray(goal_W, dtype=float))
+        if self.box_count:
+            own.get_mutable_numeric_parameter(self._boxes).SetFromVector(boxes)
+        state = np.zeros(_STATE_SIZE)
+        state[_STATE["previous_tip"]] = start_tip_W
+        state[_STATE["gauze"]] = gauze_W
+        state[_STATE["previous_jaw"]] = jaw
+        own.get_mutable_discrete_state(self._state).SetFromVector(state)
+
+    def goal(self, context) -> np.ndarray:
+        return np.array(self.GetMyContextFromRoot(context).get_numeric_parameter(self._goal).value())
+
+    def boxes(self, context) -> np.ndarray:
+        return self._boxes_of(self.GetMyContextFromRoot(context))
+
+    def state(self, context) -> np.ndarray:
+        return np.array(self.GetMyContextFromRoot(context).get_discrete_state(self._state).get_value())
+
+    # -- dynamics -----------------------------------------------------------------------------------
+    def _gauze(self, context) -> np.ndarray:
+        state = context.get_discrete_state(self._state).get_value()
+        if state[_STATE["held"]] > 0.5:
+            return self.jaw_tip_in_world(self._q.Eval(context)) + state[_STATE["offset"]]
+        return np.array(state[_STATE["gauze"]])
+
+    def _on_tick(self, context, discrete_state):
+        c = self.config
+        state = np.array(context.get_discrete_state(self._state).get_value())
+        tip = self.jaw_tip_in_world(self._q.Eval(context))
+        jaw = float(self._jaw.Eval(context)[0])
+        points = capsule_sweep(state[_STATE["previous_tip"]], tip, c.tool_radius, c.tool_length)
+        touched = [float(np.min(box_distance(points, box))) < c.tool_radius for box in self._boxes_of(context)]
+        state[_STATE["collision"]] = float(any(touched))
+        state[_STATE["contacts"]] += float(any(touched))
+        if any(touched[:self.terminal_boxes]):
+            state[_STATE["failed"]] = 1.0
+        if self.grasping:
+            self._grasp(state, tip, jaw)
+        state[_STATE["previous_tip"]] = tip
+        state[_STATE["previous_jaw"]] = jaw
+        discrete_state.get_mutable_vector(self._state).SetFromVector(state)
+
+    def _grasp(self, state, tip, jaw) -> None:
+        c = self.config
+        held = state[_STATE["held"]] > 0.5
+        gauze = state[_STATE["gauze"]]
+        if not held and state[_STATE["previous_jaw"]] >= c.jaw_open_min and jaw <= c.jaw_closed_max \
+                and np.linalg.norm(tip - gauze) <= c.grasp_tolerance:
+            state[_STATE["held"]] = 1.0
+            state[_STATE["offset"]] = gauze - tip
+        elif held and jaw > c.jaw_release:
+            state[_STATE["held"]] = 0.0
+            dropped = tip + state[_STATE["offset"]]
+            state[_STATE["gauze"]] = (dropped[0], dropped[1], self.rest_height(dropped[:2]))
+        if state[_STATE["held"]] > 0.5:
+            state[_STATE["gauze"]] = tip + state[_STATE["offset"]]
+
+    def _signals(self, context) -> np.ndarray:
+        c = self.config
+        state = context.get_discrete_state(self._state).get_value()
+        tip = self.jaw_tip_in_world(self._q.Eval(context))
+        jaw = float(self._jaw.Eval(context)[0])
+        gauze = self._gauze(context)
+        goal = np.asarray(context.get_numeric_parameter(self._goal).value())
+        error = tip - self.subgoal(tip, gauze, goal, state)
+        success = bool(self.success(tip, gauze, goal, state)) and state[_STATE["failed"]] < 0.5
+        collision = float(state[_STATE["collision"]])
+        if c.reward == "dense":
+            reward = -self.progress(tip, gauze, goal, state) - c.collision_penalty * collision
+        else:
+            reward = -float(not success) - c.collision_penalty * collision
+        context_values = self.context(tip, jaw, gauze, goal, state, self._boxes_of(context))
+        return np.concatenate((error, context_values,
+                               (reward, float(np.linalg.norm(error)), float(success), 1.0,
+                                collision, state[_STATE["contacts"]], state[_STATE["failed"]], state[_STATE["held"]])))
+
+    def _boxes_of(self, own_context) -> np.ndarray:
+        values = np.asarray(own_context.get_numeric_parameter(self._boxes).value())
+        return values[:_BOX_SIZE * self.box_count].reshape(-1, _BOX_SIZE)
+
+
+class PsmSceneTask(PsmReachTask):
+    """Base of the harder PSM tasks: the station with no-go boxes, the jaw and a PsmSceneTaskSystem.
+
+    Subclasses give `obstacle_sizes()` (full sizes (m) of the no-go boxes the scene draws),
+    `make_task_system(station)`, `jaw_action` (whether the action's 4th component commands the jaw) and
+    `_reset(rng)`, which calls `start_episode` with every contact box: the drawn ones first, in order."""
+
+    jaw_action = False
+
+    def obstacle_sizes(self) -> list:
+        return []
+
+    def make_task_system(self, station) -> PsmSceneTaskSystem:
+        raise NotImplementedError
+
+    def _build(self, builder):
+        c = self.config
+        scene = SceneConfig(target="gauze", include_tray=True,
+                            obstacle_sizes=[list(map(float, size)) for size in self.obstacle_sizes()])
+        self.plant_config = PlantConfig(time_step=c.time_step, scene=scene)
+        self.jaw_rotation_W = (RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix()
+                               @ RollPitchYaw(0.0, 0.0, c.tool_yaw).ToRotationMatrix())
+        self.X_W_psm_rcm = self.plant_config.psm_mount.transform("PlantConfig.psm_mount")
+        start_q = self.start_joints(np.asarray(c.start_tip_xyz, float))
+        station_config = StationConfig(mode=c.mode, control_period=c.control_period, plant=self.plant_config,
+                                       psm_initial=list(start_q), camera=c.camera)
+        station = builder.AddSystem(self.station_factory(station_config, self.meshcat))
+        self.station = station
+        control = add_psm_cartesian_control(builder, station, step_bound=c.step_bound)
+        self.ik, self.safety = control.ik, control.safety
+        if self.jaw_action:
+            split = builder.AddNamedSystem("action_split", Demultiplexer([3, 1]))
+            builder.Connect(split.get_output_port(0), control.increment_input)
+            # Jaw command in [-1, 1]: at most 0 closes the jaw, 1 opens it fully (jaw_open_angle).
+            jaw_clip = builder.AddNamedSystem("jaw_command_clip", Saturation([0.0], [1.0]))
+            jaw_gain = builder.AddNamedSystem("jaw_command_angle", MatrixGain(np.array([[c.jaw_open_angle]])))
+            builder.Connect(split.get_output_port(1), jaw_clip.get_input_port())
+            builder.Connect(jaw_clip.get_output_port(), jaw_gain.get_input_port())
+            builder.Connect(jaw_gain.get_output_port(), station.GetInputPort("psm_jaw_command"))
+            builder.ExportInput(split.get_input_port(), "action")
+        else:
+            builder.ExportInput(control.increment_input, "action")
+        task = builder.AddNamedSystem(f"{self.name}_task_system", self.make_task_system(station))
+        self.task_system = task
+        for name in ("psm_position_measured", "psm_jaw_measured"):
+            builder.Connect(station.GetOutputPort(name), task.GetInputPort(name))
+        builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
+        for name in ("observation", "reward", "task_signals"):
+            builder.ExportOutput(task.GetOutputPort(name), name)
+        hold_other_inputs(builder, station)  # ECM at home (and the jaw closed when the action has no jaw)
+        self.gauze_low, self.gauze_high, self.gauze_z = gauze_range(scene, c.gauze_margin, type(c).__name__)
+        self._extra_index = {name: self.spec.observation_dim + len(SIGNAL_FIELDS) + i
+                             for i, name in enumerate(EXTRA_SIGNALS)}
+
+    def start_episode(self, rng, start_tip, goal, gauze, boxes=()) -> None:
+        """Put the arm at start_tip (jaw closed), the gauze and the boxes in place, and the task state."""
+        boxes = np.asarray(boxes, dtype=float).reshape(-1, _BOX_SIZE)
+        self.station.set_arm_positions(self.context, psm_q=self.start_joints(start_tip), jaw=0.0,
+                                       ecm_q=np.asarray(kinematics.ECM_HOME, float))
+        # The first boxes are the scene's no-go parts (drawn); the rest are scene models already (the pad).
+        drawn = boxes[:len(self.plant_config.scene.obstacle_sizes)]
+        obstacles = [RigidTransform(RollPitchYaw(0.0, 0.0, box[6]), box[:3]) for box in drawn]
+        self.station.set_scene_poses(self.context, target=float(rng.uniform(-np.pi, np.pi)))
+        scene_parts = self.station.scene_parts
+        scene_parts.set_poses(scene_parts.GetMyMutableContextFromRoot(self.context), obstacles=obstacles)
+        self.task_system.set_episode(self.context, goal, gauze, boxes, start_tip, 0.0)
+        self._goal = np.asarray(goal, float)
+
+    def info_from(self, signals) -> dict:
+        info = super().info_from(signals)
+        info.update(collision=bool(signals[self._extra_index["collision"]] > 0.5),
+                    contacts=int(signals[self._extra_index["contacts"]]),
+                    failed=bool(signals[self._extra_index["failed"]] > 0.5),
+                    held=bool(signals[self._extra_index["held"]] > 0.5))
+        return info
+
+    # Privileged state, for oracles and tests.
+    def jaw_tip(self) -> np.ndarray:
+        q = self.station.GetOutputPort("psm_position_measured").Eval(self.station.GetMyContextFromRoot(self.context))
+        return self.task_system.jaw_tip_in_world(q)
+
+    def goal(self) -> np.ndarray:
+        return self.task_system.goal(self.context)
+
+    def gauze(self) -> np.ndarray:
+        return np.array(self.task_system.GetOutputPort("target_position").Eval(
+            self.task_system.GetMyContextFromRoot(self.context)))
+
+    def boxes(self) -> np.ndarray:
+        return self.task_system.boxes(self.context)
+
+    def task_state(self) -> dict:
+        state = self.task_system.state(self.context)
+        return {name: (state[index].copy() if isinstance(index, slice) else float(state[index]))
+                for name, index in _STATE.items()}

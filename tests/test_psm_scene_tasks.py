@@ -1,0 +1,146 @@
+"""The harder PSM tasks (psm-reach-around, psm-gauze-retrieve): observation layout, measured contact, the
+grasp rule, rewards, and that the oracle solves what the straight greedy step does not."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from diagrams.envs import DvrkTaskEnv
+from diagrams.oracles import make_oracle
+from diagrams.tasks import default_config, task_spec
+from diagrams.tasks.psm_gauze_retrieve import PsmGauzeRetrieveConfig
+from diagrams.tasks.psm_reach_around import PsmReachAroundConfig
+from diagrams.tasks.psm_scene import box_distance
+
+
+@pytest.fixture(scope="module")
+def around():
+    return DvrkTaskEnv("psm-reach-around", normalize=False)
+
+
+@pytest.fixture(scope="module")
+def retrieve():
+    return DvrkTaskEnv("psm-gauze-retrieve", normalize=False)
+
+
+def run(env, policy, seed):
+    """Steps `policy(observation)` to the end of an episode; returns the infos, rewards and observations."""
+    observation, info = env.reset(seed=seed)
+    infos, rewards, observations = [info], [], [observation]
+    while True:
+        observation, reward, terminated, truncated, info = env.step(policy(observation))
+        infos.append(info), rewards.append(reward), observations.append(observation)
+        if terminated or truncated:
+            return infos, rewards, observations
+
+
+def test_specs_put_the_tip_error_first_and_count_the_context_and_extra_actions():
+    around, retrieve = task_spec("psm-reach-around"), task_spec("psm-gauze-retrieve")
+    assert (around.observation_dim, around.action_dim) == (8, 3)
+    assert (around.extras["context_dim"], around.extras["extra_action_dim"]) == (5, 0)
+    assert (retrieve.observation_dim, retrieve.action_dim) == (8, 4)
+    assert (retrieve.extras["context_dim"], retrieve.extras["extra_action_dim"]) == (5, 1)
+    assert retrieve.high.tolist() == [0.004, 0.004, 0.004, 1.0] and retrieve.low[3] == -1.0
+    assert task_spec("psm-reach").extras["context_dim"] == 0
+
+
+def test_box_distance_is_zero_inside_and_euclidean_outside_a_yawed_box():
+    box = np.array([0.0, 0.0, 0.0, 0.01, 0.02, 0.03, np.pi / 2])  # yawed: its x half size lies along world y
+    points = np.array([[0.0, 0.0, 0.0], [0.0, 0.015, 0.0], [0.025, 0.0, 0.0], [0.0, 0.0, 0.04], [0.03, 0.02, 0.0]])
+    np.testing.assert_allclose(box_distance(points, box), [0.0, 0.005, 0.005, 0.01, np.hypot(0.01, 0.01)], atol=1e-12)
+
+
+def test_the_straight_step_touches_the_wall_and_ends_the_episode_as_a_penalised_failure(around):
+    task = around.task
+    infos, rewards, observations = run(around, lambda o: np.clip(-o[:3], task.spec.low, task.spec.high), seed=3)
+    assert infos[-1]["failed"] and infos[-1]["collision"] and infos[-1]["contacts"] == 1
+    assert not infos[-1]["success"] and len(rewards) < 30
+    assert rewards[-1] < -task.config.collision_penalty + 1e-9  # -distance - penalty
+    wall = task.boxes()[0]
+    np.testing.assert_allclose(observations[-1][3:6], task.jaw_tip() - (wall[:3] + [0, 0, wall[5]]), atol=1e-6)
+    assert np.linalg.norm(observations[-1][6:8]) == pytest.approx(0.5 * task.config.wall_width, rel=1e-6)
+
+
+def test_the_oracle_goes_over_the_wall_without_touching_it(around):
+    task = around.task
+    for seed in (3, 4):
+        infos, rewards, observations = run(around, make_oracle(task).act, seed)
+        assert infos[-1]["success"] and infos[-1]["contacts"] == 0 and not infos[-1]["failed"]
+        np.testing.assert_allclose(observations[-1][:3], task.jaw_tip() - task.goal(), atol=1e-6)
+        assert rewards[-1] == pytest.approx(-infos[-1]["distance"])
+
+
+def test_the_gauze_attaches_when_the_jaw_closes_on_it_follows_the_tip_and_drops_when_it_opens(retrieve):
+    task = retrieve.task
+    oracle = make_oracle(task)
+    observation, info = retrieve.reset(seed=5)
+    np.testing.assert_allclose(observation[:3], task.jaw_tip() - task.gauze(), atol=1e-6)  # sub-goal: the gauze
+    start_gauze = task.gauze()
+    while not info.get("held"):
+        observation, _, _, _, info = retrieve.step(oracle.act(observation))
+    offset = task.gauze() - task.jaw_tip()
+    assert np.linalg.norm(offset) <= task.config.grasp_tolerance and observation[7] == 1.0
+    for _ in range(3):  # lift with the jaw closed: the gauze keeps its offset to the tip
+        observation, _, _, _, info = retrieve.step(np.array([0.0, 0.0, 0.004, -1.0]))
+    np.testing.assert_allclose(task.gauze() - task.jaw_tip(), offset, atol=1e-9)
+    assert task.gauze()[2] > start_gauze[2] + 0.01
+    np.testing.assert_allclose(observation[:3], task.gauze() - task.goal(), atol=1e-6)  # sub-goal: the lift goal
+    observation, _, _, _, info = retrieve.step(np.array([0.0, 0.0, 0.0, 1.0]))  # open: released, dropped
+    assert not info["held"] and task.gauze()[2] == pytest.approx(start_gauze[2])
+    np.testing.assert_allclose(observation[:3], task.jaw_tip() - task.gauze(), atol=1e-6)
+
+
+def test_the_oracle_retrieves_the_gauze_and_a_closed_jaw_never_grasps(retrieve):
+    task = retrieve.task
+    infos, rewards, _ = run(retrieve, make_oracle(task).act, seed=6)
+    assert infos[-1]["success"] and infos[-1]["held"] and infos[-1]["contacts"] == 0
+    closed = lambda o: np.concatenate((np.clip(-o[:3], -0.004, 0.004), [-1.0]))  # noqa: E731
+    observation, info = retrieve.reset(seed=6)
+    for _ in range(40):
+        observation, _, _, _, info = retrieve.step(closed(observation))
+    assert info["distance"] < 1e-3 and not info["held"]  # at the gauze, but the jaw never opened around it
+
+
+def test_sparse_reward_is_minus_one_until_success_and_zero_at_it():
+    env = DvrkTaskEnv("psm-reach-around", config=replace(default_config("psm-reach-around"), reward="sparse"),
+                      normalize=False)
+    infos, rewards, _ = run(env, make_oracle(env.task).act, seed=3)
+    assert infos[-1]["success"] and rewards[-1] == 0.0 and set(rewards[:-1]) == {-1.0}
+
+
+def test_configs_refuse_bad_values_naming_the_field():
+    for config, message in ((PsmReachAroundConfig(reward="shaped"), "reward"),
+                            (PsmReachAroundConfig(wall_fraction=0.95), "wall_fraction"),
+                            (PsmReachAroundConfig(wall_height=-0.01), "wall_height"),
+                            (PsmGauzeRetrieveConfig(jaw_release=0.5), "jaw_release"),
+                            (PsmGauzeRetrieveConfig(lift_height=[0.05, 0.01]), "lift_height"),
+                            (PsmGauzeRetrieveConfig(grasp_tolerance=0.0), "grasp_tolerance")):
+        with pytest.raises(ValueError, match=message):
+            config.validate()
+
+
+def test_multibody_mode_measures_the_same_contact_and_the_oracle_still_succeeds():
+    from dvrk_drake.meshcat_tools import start_meshcat
+
+    meshcat = start_meshcat()
+    env = DvrkTaskEnv("psm-reach-around", mode="multibody", normalize=False, meshcat=meshcat)
+    task = env.task
+    infos, _, _ = run(env, make_oracle(task).act, seed=3)
+    assert infos[-1]["success"] and infos[-1]["contacts"] == 0
+    assert meshcat.HasPath("/drake/visualizer/obstacle_0")  # the wall is scene geometry: drawn and recorded
+    infos, _, _ = run(env, lambda o: np.clip(-o[:3], task.spec.low, task.spec.high), seed=3)
+    assert infos[-1]["failed"]
+
+
+def test_task_configs_load_from_yaml_with_their_new_fields(tmp_path):
+    from diagrams.pipeline import load_task_config
+
+    path = tmp_path / "task.yaml"
+    path.write_text("reward: sparse\nlift_height: [0.02, 0.04]\n")
+    config = load_task_config("psm-gauze-retrieve", path)
+    assert config.reward == "sparse" and list(config.lift_height) == [0.02, 0.04] and config.jaw_open_angle == 0.8
+    path.write_text("wall_height: 0.05\n")
+    assert load_task_config("psm-reach-around", path).wall_height == 0.05
+
