@@ -36,10 +36,18 @@ class TaskSpec:
             raise ValueError(f"TaskSpec.embodiment: expected one of {EMBODIMENTS}, got {self.embodiment!r}")
         if self.score not in SCORES:
             raise ValueError(f"TaskSpec.score: expected one of {SCORES}, got {self.score!r}")
-        frame_dim = self.observation_dim // max(self.history, 1)
-        if frame_dim * self.history != self.observation_dim:
-            raise ValueError(
-                f"TaskSpec.observation_dim: {self.observation_dim} is not history ({self.history}) x frame size")
+        for key in ("context_dim", "extra_action_dim"):
+            value = self.extras.get(key, 0)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f"TaskSpec.extras[{key!r}]: expected a count >= 0, got {value!r}")
+        if self.context_dim >= self.observation_dim or self.extra_action_dim >= self.action_dim:
+            raise ValueError(f"TaskSpec.extras: context_dim {self.context_dim} / extra_action_dim "
+                             f"{self.extra_action_dim} leave no Z state or Z action ({self.observation_dim}, "
+                             f"{self.action_dim})")
+        frame_dim = self.z_observation_dim // max(self.history, 1)
+        if frame_dim * self.history != self.z_observation_dim:
+            raise ValueError(f"TaskSpec.observation_dim: {self.z_observation_dim} (without {self.context_dim} context "
+                             f"components) is not history ({self.history}) x frame size")
         for name in ("action_low", "action_high"):
             if len(getattr(self, name)) != self.action_dim:
                 raise ValueError(f"TaskSpec.{name}: expected {self.action_dim} values, got {len(getattr(self, name))}")
@@ -52,8 +60,23 @@ class TaskSpec:
             raise ValueError("TaskSpec.image_jacobian: expected a row-major 2 x action_dim matrix")
 
     @property
+    def context_dim(self) -> int:
+        """Trailing observation components that are task context (obstacle, jaw, grasp), not part of Z."""
+        return int(self.extras.get("context_dim", 0))
+
+    @property
+    def extra_action_dim(self) -> int:
+        """Trailing action components (jaw, wrist) after the Cartesian or joint increment that Z describes."""
+        return int(self.extras.get("extra_action_dim", 0))
+
+    @property
+    def z_observation_dim(self) -> int:
+        return self.observation_dim - self.context_dim
+
+    @property
     def frame_dim(self) -> int:
-        return self.observation_dim // self.history
+        """One frame of the Z part of the observation (the observation without its context)."""
+        return self.z_observation_dim // self.history
 
     @property
     def low(self) -> np.ndarray:

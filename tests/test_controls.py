@@ -115,3 +115,25 @@ def test_tool_pose_recordings_load_as_pouring_and_scooping(tmp_path):
     (tmp_path / "pouring_motion.csv").write_text("0,1,2\n")
     with pytest.raises(ValueError, match="pouring_motion.csv"):
         load_adl(f"invariants:{tmp_path}")
+
+
+def test_context_and_extra_action_components_are_left_out_of_z():
+    """A harder task's observation carries context after tip − goal and its action a jaw command after the
+    tip increment; Z (and so the SF modules and greedy-z) sees only the tip parts."""
+    spec = TaskSpec(name="psm-grasp-like", embodiment="psm", observation_dim=7, action_dim=4, history=1,
+                    action_low=(-0.004,) * 3 + (-1.0,), action_high=(0.004,) * 3 + (1.0,),
+                    observation_offset=(0.0,) * 7, state_scale=0.03, max_episode_steps=100, success_threshold=0.005,
+                    extras={"context_dim": 4, "extra_action_dim": 1})
+    representation = Representation.robot_side(spec)
+    assert representation.state_dim == 3 and spec.frame_dim == 3
+    observation = np.array([0.03, 0.0, -0.03, 9.0, 9.0, 9.0, 1.0])
+    np.testing.assert_allclose(representation.state_to_z(observation), [1.0, 0.0, -1.0])
+    np.testing.assert_allclose(representation.action_to_z(np.array([0.003, 0.0, 0.0, -1.0])), [0.1, 0.0, 0.0])
+    np.testing.assert_allclose(representation.z_to_action(np.array([1.0, 0.0, 0.0])), [0.004, 0.0, 0.0])
+    assert representation.sample_z_actions(np.random.default_rng(0), 5).shape == (5, 3)
+    action = GreedyZAgent(representation, spec, GPIConfig(candidates=64), seed=0).act(observation)
+    assert action.shape == (4,) and action[0] < 0 < action[2]
+    with pytest.raises(ValueError, match="context_dim"):
+        TaskSpec(name="x", embodiment="psm", observation_dim=3, action_dim=3, history=1, action_low=(-1,) * 3,
+                 action_high=(1,) * 3, observation_offset=(0,) * 3, state_scale=1.0, max_episode_steps=1,
+                 success_threshold=0.1, extras={"context_dim": -1})

@@ -44,7 +44,8 @@ def robot_step_bound_z(task_spec: TaskSpec) -> float:
 
     PSM: min_i bound_i / state_scale. ECM: the bound box maps through J to a parallelogram with half-edges
     c_k = J[:, k] b_k; its inscribed radius is |c_1 × c_2| / max(|c_1|, |c_2|)."""
-    half = np.minimum(np.abs(task_spec.low), np.abs(task_spec.high))
+    z_part = task_spec.action_dim - task_spec.extra_action_dim
+    half = np.minimum(np.abs(task_spec.low), np.abs(task_spec.high))[:z_part]
     if task_spec.embodiment == "psm":
         return float(half.min() / task_spec.state_scale)
     jacobian = task_spec.image_jacobian_matrix()
@@ -99,7 +100,7 @@ class Representation:
 
     @property
     def state_dim(self) -> int:
-        return self._spec().observation_dim
+        return self._spec().z_observation_dim
 
     @property
     def action_dim(self) -> int:
@@ -111,27 +112,32 @@ class Representation:
         return robot_step_bound_z(self._spec())
 
     def state_to_z(self, observation) -> np.ndarray:
-        """f on robot observations: (..., observation_dim) → (..., observation_dim) in Z."""
+        """f on robot observations: (..., observation_dim) → (..., z_observation_dim) in Z; a task's trailing
+        context components (TaskSpec.context_dim) have no human counterpart and are left out."""
         spec = self._spec()
         observation = np.asarray(observation, dtype=float)
         if observation.shape[-1:] != (spec.observation_dim,):
             raise ValueError(f"observation: expected last dimension {spec.observation_dim} for {spec.name}, "
                              f"got shape {observation.shape}")
-        return (observation - spec.offset) / spec.state_scale
+        z_dims = spec.z_observation_dim
+        return (observation[..., :z_dims] - spec.offset[:z_dims]) / spec.state_scale
 
     def action_to_z(self, action) -> np.ndarray:
-        """f on robot actions: (..., action_dim) in robot units → (..., Z action dim)."""
+        """f on robot actions: (..., action_dim) in robot units → (..., Z action dim); trailing extra action
+        components (TaskSpec.extra_action_dim: jaw, wrist) are left out."""
         spec = self._spec()
         action = np.asarray(action, dtype=float)
         if action.shape[-1:] != (spec.action_dim,):
             raise ValueError(f"action: expected last dimension {spec.action_dim} for {spec.name}, "
                              f"got shape {action.shape}")
+        action = action[..., :spec.action_dim - spec.extra_action_dim]
         if spec.embodiment == "psm":
             return action / spec.state_scale
         return action @ spec.image_jacobian_matrix().T / spec.state_scale
 
     def z_to_action(self, z_action) -> np.ndarray:
-        """g: (..., Z action dim) → robot action within [action_low, action_high]."""
+        """g: (..., Z action dim) → the Z part of the robot action (its first action_dim − extra_action_dim
+        components), within the task's bounds."""
         spec = self._spec()
         z_action = np.asarray(z_action, dtype=float)
         if z_action.shape[-1:] != (self.action_dim,):
@@ -144,12 +150,16 @@ class Representation:
             action = scaled
         else:
             action = scaled @ np.linalg.pinv(spec.image_jacobian_matrix()).T
-        return np.clip(action, spec.low, spec.high)
+        z_part = spec.action_dim - spec.extra_action_dim
+        return np.clip(action, spec.low[:z_part], spec.high[:z_part])
 
     def sample_z_actions(self, rng: np.random.Generator, count: int) -> np.ndarray:
         """`count` Z actions of uniformly random robot actions within the bound (GPI candidates)."""
         spec = self._spec()
-        return self.action_to_z(rng.uniform(spec.low, spec.high, size=(count, spec.action_dim)))
+        z_part = spec.action_dim - spec.extra_action_dim
+        return self.action_to_z(np.concatenate([rng.uniform(spec.low[:z_part], spec.high[:z_part],
+                                                            size=(count, z_part)),
+                                                np.zeros((count, spec.extra_action_dim))], axis=1))
 
     # ----- human side -------------------------------------------------------------------------------
     def _goal_relative_frames(self, position: np.ndarray) -> np.ndarray:

@@ -146,5 +146,5 @@ def make_transitions(trials, task_spec: TaskSpec, representation: Representation
         warnings.warn(f"make_transitions: skipped {skipped} of {len(jobs)} trials shorter than one transition "
                       f"at the resampling period {representation.human_period_s:.4g} s", stacklevel=2)
     if not demonstrated_parts:
-        return Transitions.empty(task_spec.observation_dim, representation.action_dim, len(families))
+        return Transitions.empty(task_spec.z_observation_dim, representation.action_dim, len(families))
     return Transitions.concatenate(demonstrated_parts + [part for copy in replay_parts for part in copy])
