@@ -166,7 +166,7 @@ class ArmHardwareInterface(LeafSystem):
         values[self._fault_index] = 0.0 if self._ready() and not book[_STOPPED] else 1.0
 
     def _ready(self) -> bool:
-        state, _ = self._arm.operating_state()
+        state = self._arm.operating_state_info()
         return state is not None and state.valid and state.state == "ENABLED" and state.is_homed
 
     def _initialize(self, context, discrete_state):
@@ -272,6 +272,11 @@ class ArmHardwareInterface(LeafSystem):
             self._count(book, "jaw_held")
             return
         self._arm.jaw.servo_jp(goal)
+
+
+def _near(setpoint, goal: float) -> bool:
+    """A jaw setpoint (None before any arrives) within 1 mrad of ``goal``."""
+    return setpoint is not None and abs(float(setpoint[0]) - goal) < 1e-3
 
 
 class _IgnoredInput(LeafSystem):
@@ -444,10 +449,10 @@ class HardwareStation(Diagram):
         for label, handle in handles:
             if not handle.wait(timeout=timeout):
                 raise TimeoutError(f"{self.arms[label].name}: move_jp did not finish within {timeout} s "
-                                   f"(state {self.arms[label].operating_state()[0]})")
+                                   f"(state {self.arms[label].operating_state()})")
         if jaw is not None:
             arm = self.arms["psm"]
-            if not arm.transport.wait_until(lambda: abs(arm.jaw.setpoint_jp()[0][0] - jaw) < 1e-3, timeout):
+            if not arm.transport.wait_until(lambda: _near(arm.jaw.setpoint_jp(), jaw), timeout):
                 raise TimeoutError(f"{arm.name}: the jaw did not reach {jaw} rad within {timeout} s")
         for label, interface in self.interfaces.items():
             if label in self.arms:
@@ -492,18 +497,17 @@ def start_hardware(station: HardwareStation, *, home: bool = True) -> None:
         where = f"{arm.name} (client {getattr(arm.transport, 'bind_address', '?')}:{getattr(arm.transport, 'port', '?')})"
         def streaming():
             sample = arm.transport.latest("measured_js")
-            return arm.operating_state()[0] is not None and sample is not None and sample.timestamp > 0.0
+            return arm.operating_state() is not None and sample is not None and sample.timestamp > 0.0
 
         if not arm.transport.wait_until(streaming, config.connect_timeout):
             raise TimeoutError(f"{where}: no data from the dVRK within {config.connect_timeout} s; is the streamer "
                                f"running and sending to this port?")
-        state, _ = arm.operating_state()
-        if state.state == "FAULT":
+        if arm.operating_state() == "FAULT":
             arm.disable(config.enable_timeout)
         if not arm.is_enabled() and not arm.enable(config.enable_timeout):
             raise TimeoutError(f"{where}: not ENABLED within {config.enable_timeout} s "
-                               f"(state {arm.operating_state()[0]})")
+                               f"(state {arm.operating_state()})")
         if home and not (arm.is_homed() and not arm.is_busy()):
             if not arm.home(config.home_timeout):
                 raise TimeoutError(f"{where}: not homed within {config.home_timeout} s "
-                                   f"(state {arm.operating_state()[0]})")
+                                   f"(state {arm.operating_state()})")

@@ -15,7 +15,7 @@ def fake_arm(name="PSM1", *extra_args, rate=100.0):
     arm = CrtkArm.socket_streamer(name, port=0)  # ephemeral port: parallel runs never clash
     fake = FakeDvrkProcess(name, arm.transport.port, extra_args=extra_args, rate=rate)
     try:
-        assert arm.transport.wait_until(lambda: arm.operating_state()[0] is not None, 10.0), "fake never streamed"
+        assert arm.transport.wait_until(lambda: arm.operating_state() is not None, 10.0), "fake never streamed"
         yield arm, fake
     finally:
         fake.stop()
@@ -44,18 +44,18 @@ def _record_move(arm, goal, timeout):
 
 def test_enable_and_home_from_the_default_start():
     with fake_arm("PSM1") as (arm, fake):
-        state, ts = arm.operating_state()
+        state, ts = arm.operating_state_info(extra=True)
         assert state.state == "DISABLED" and not state.is_homed and ts > 0
-        assert arm.measured_cp()[1] == 0.0, "Cartesian data must be invalid before homing"
+        assert arm.measured_cp() is None, "Cartesian data must be invalid before homing"
         assert arm.enable(2.0) and arm.is_enabled() and not arm.is_homed()
         assert arm.home(5.0)
-        q, ts = arm.measured_jp()
+        q, ts = arm.measured_jp(extra=True)
         np.testing.assert_allclose(q, [0.0, 0.0, 0.12, 0.0, 0.0, 0.0], atol=1e-12)
-        pose, ts = arm.local_measured_cp()
+        pose, ts = arm.local_measured_cp(extra=True)
         assert ts > 0
         np.testing.assert_allclose(pose[:3, 3], [0.0, 0.0, -0.1135], atol=1e-6)  # reference section 9
-        np.testing.assert_allclose(arm.measured_cp()[0], pose, atol=1e-12)     # base frame = identity
-        assert arm.disable(2.0) and arm.operating_state()[0].state == "DISABLED"
+        np.testing.assert_allclose(arm.measured_cp(), pose, atol=1e-12)     # base frame = identity
+        assert arm.disable(2.0) and arm.operating_state() == "DISABLED"
     assert fake.summary["tracking_faults"] == 0
 
 
@@ -68,11 +68,11 @@ def test_servo_jp_is_tracked_at_the_next_tick():
             arm.servo_jp(goal)
             time.sleep(0.01)
         time.sleep(0.05)
-        q, _ = arm.measured_jp()
+        q = arm.measured_jp()
         np.testing.assert_array_equal(q, goals[-1])  # exact: JSON floats round-trip
-        assert arm.setpoint_jp()[0].tolist() == goals[-1].tolist()
+        assert arm.setpoint_jp().tolist() == goals[-1].tolist()
         arm.jaw.servo_jp([0.3])
-        assert arm.transport.wait_until(lambda: abs(arm.jaw.measured_jp()[0][0] - 0.3) < 1e-12, 1.0)
+        assert arm.transport.wait_until(lambda: abs(arm.jaw.measured_jp()[0] - 0.3) < 1e-12, 1.0)
     assert fake.summary["tracking_faults"] == 0 and fake.summary["state"] == "ENABLED"
 
 
@@ -82,7 +82,7 @@ def test_move_jp_profile_respects_the_dvrk_speed_and_acceleration_limits():
         goal = np.array([0.4, -0.2, 0.12, 0.3])
         finished, stamps, positions = _record_move(arm, goal, timeout=3.0)
         assert finished
-        np.testing.assert_allclose(arm.measured_jp()[0], goal, atol=1e-12)
+        np.testing.assert_allclose(arm.measured_jp(), goal, atol=1e-12)
         velocity = np.diff(positions, axis=0) / np.diff(stamps)[:, None]
         v_max = np.asarray(kinematics.ECM_MODEL.velocity_max)
         a_max = np.asarray(kinematics.ECM_MODEL.acceleration_max)
@@ -105,7 +105,7 @@ def test_jaw_move_is_clipped_to_its_limit():
         _ready(arm)
         arm.jaw.move_jp([3.0])  # beyond the 80 deg limit: clipped, as dVRK's clip_jp
         assert arm.transport.wait_until(
-            lambda: abs(arm.jaw.measured_jp()[0][0] - kinematics.PSM_JAW_LIMITS[1]) < 1e-12, 2.0)
+            lambda: abs(arm.jaw.measured_jp()[0] - kinematics.PSM_JAW_LIMITS[1]) < 1e-12, 2.0)
 
 
 def test_a_servo_jump_past_the_pid_tolerance_faults_until_disable_enable_home():
@@ -116,7 +116,7 @@ def test_a_servo_jump_past_the_pid_tolerance_faults_until_disable_enable_home():
         assert arm.transport.wait_until(arm.is_fault, 1.0)
         arm.servo_jp(np.asarray(kinematics.PSM_HOME) + 0.001)  # ignored while faulted
         time.sleep(0.05)
-        np.testing.assert_allclose(arm.measured_jp()[0], kinematics.PSM_HOME, atol=1e-12)
+        np.testing.assert_allclose(arm.measured_jp(), kinematics.PSM_HOME, atol=1e-12)
         assert not arm.enable(0.2), "enable alone does not leave FAULT"
         assert arm.disable(1.0) and arm.enable(1.0) and arm.home(2.0)
     assert fake.summary["tracking_faults"] == 1 and "insertion" in fake.summary["fault_reasons"][0]
@@ -132,15 +132,15 @@ def test_cartesian_commands_follow_the_rcm_insertion_rule():
             time.sleep(0.02)
         shallow = kinematics.psm_forward([0.05, -0.05, 0.05, 0.1, 0.0, 0.0])  # frame-4 distance 34 mm
         arm.servo_cp(shallow)
-        assert arm.transport.wait_until(lambda: abs(arm.measured_jp()[0][2] - kinematics.PSM_INSERTION_MIN) < 1e-9, 1.0)
-        np.testing.assert_allclose(arm.measured_jp()[0][[0, 1, 3]], [0.05, -0.05, 0.1], atol=1e-9)
-        q = arm.measured_jp()[0]
+        assert arm.transport.wait_until(lambda: abs(arm.measured_jp()[2] - kinematics.PSM_INSERTION_MIN) < 1e-9, 1.0)
+        np.testing.assert_allclose(arm.measured_jp()[[0, 1, 3]], [0.05, -0.05, 0.1], atol=1e-9)
+        q = arm.measured_jp()
         q[2] = 0.055  # joint space may go shallower than the Cartesian floor ...
         arm.servo_jp(q)
         time.sleep(0.05)
         arm.servo_cp(kinematics.psm_forward([0.0, 0.0, 0.1, 0.0, 0.0, 0.0]))  # ... but Cartesian is refused there
         time.sleep(0.05)
-        assert arm.measured_jp()[0][2] == pytest.approx(0.055)
+        assert arm.measured_jp()[2] == pytest.approx(0.055)
     assert fake.summary["rejects"].get("cartesian_too_shallow") == 1
     assert fake.summary["tracking_faults"] == 0
 
@@ -165,9 +165,9 @@ def test_pause_resume_and_unhome():
         assert arm.pause(1.0)
         arm.servo_jp([0.01, 0.0, 0.12, 0.0])  # ignored while paused
         time.sleep(0.05)
-        assert arm.measured_jp()[0][0] == 0.0
+        assert arm.measured_jp()[0] == 0.0
         assert arm.resume(1.0) and arm.unhome(1.0) and not arm.is_homed()
-        assert arm.transport.wait_until(lambda: arm.measured_cp()[1] == 0.0, 1.0)
+        assert arm.transport.wait_until(lambda: arm.measured_cp() is None, 1.0)
 
 
 def test_the_fake_dvrk_command_streams_the_wire_format_and_rejects_bad_options():
@@ -217,7 +217,7 @@ def test_the_fake_rejects_and_counts_bad_commands_and_keeps_serving():
         attacker.close()
         time.sleep(0.05)
         arm.servo_jp([0.01, 0.0, 0.12, 0.0])  # the client is still the one served
-        assert arm.transport.wait_until(lambda: arm.measured_jp()[0][0] == 0.01, 1.0)
+        assert arm.transport.wait_until(lambda: arm.measured_jp()[0] == 0.01, 1.0)
     assert fake.summary["rejects"] == {"malformed": 1, "oversized": 1, "unknown_command": 1, "length": 1,
                                        "nan": 1, "range": 1}
     assert fake.summary["state"] == "ENABLED"

@@ -120,12 +120,13 @@ def test_client_counts_bad_udp_datagrams_and_keeps_the_latest_good_value():
 def test_crtk_reads_report_invalid_as_zero_timestamp():
     with SocketStreamerTransport(read_commands(PSM_KIND), port=0) as transport:
         arm = CrtkArm(transport, "PSM1")
-        assert arm.measured_jp() == (None, 0.0) and arm.measured_cp() == (None, 0.0)
+        assert arm.measured_jp() is None and arm.measured_jp(extra=True) == (None, 0.0)
+        assert arm.measured_cp() is None and arm.measured_js() == (None, None, None)
         invalid = wire.encode("measured_cp", wire.cartesian_get_payload(
             np.eye(4), 0.0, moving_frame="PSM1", reference_frame="PSM1_base", valid=False))
         assert transport.handle_datagram(invalid)
-        pose, ts = arm.measured_cp()
-        assert ts == 0.0 and pose.shape == (4, 4)
+        assert transport.latest("measured_cp") is not None
+        assert arm.measured_cp() is None and arm.measured_cp(extra=True) == (None, 0.0), "an invalid pose is no pose"
         with pytest.raises(ConnectionError, match="no datagram received"):
             arm.servo_jp(np.zeros(6))
         with pytest.raises(ValueError, match="6 entries"):
@@ -220,18 +221,22 @@ def test_rosbridge_transport_converts_crtk_topics(monkeypatch):
     assert topics["/PSM1/measured_js"].message_type == "sensor_msgs/JointState"
     topics["/PSM1/measured_js"].callback({"header": {"stamp": {"secs": 12, "nsecs": 500000000}},
                                           "position": [0.1, 0.2, 0.12, 0.0, 0.0, 0.0], "velocity": [], "effort": []})
-    q, ts = arm.measured_jp()
+    q, ts = arm.measured_jp(extra=True)
     assert ts == 12.5 and q.tolist() == [0.1, 0.2, 0.12, 0.0, 0.0, 0.0]
+    # crtk_python_client's shapes: the array alone, the timestamp only with extra=True.
+    assert isinstance(arm.measured_jp(), np.ndarray) and arm.measured_jp().tolist() == q.tolist()
+    position, velocity, effort, stamp = arm.measured_js(extra=True)
+    assert position.tolist() == q.tolist() and stamp == 12.5 and len(arm.measured_js()) == 3
     topics["/PSM1/measured_js"].callback({"header": {"stamp": {"sec": 13, "nanosec": 0}}, "position": [0.0] * 5})
     assert transport.counters()["rejected"] == {"length": 1}
     half = np.sqrt(0.5)
     topics["/PSM1/measured_cp"].callback({"header": {"stamp": {"sec": 13, "nanosec": 0}, "frame_id": "PSM1_base"},
                                           "pose": {"position": {"x": 0.01, "y": 0.0, "z": -0.1},
                                                    "orientation": {"x": 0.0, "y": 0.0, "z": half, "w": half}}})
-    pose, ts = arm.measured_cp()
+    pose, ts = arm.measured_cp(extra=True)
     np.testing.assert_allclose(pose[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
     topics["/PSM1/operating_state"].callback({"header": {}, "state": "ENABLED", "is_homed": True, "is_busy": False})
-    assert arm.is_enabled() and arm.is_homed()
+    assert arm.is_enabled() and arm.is_homed() and arm.operating_state() == "ENABLED"
     arm.servo_jp([0.0, 0.0, 0.12, 0.0, 0.0, 0.0])
     arm.state_command("home")
     arm.hold()

@@ -53,10 +53,10 @@ def measure(rate: float, samples: int, seed: int, receive: str = "poll",
     fake = FakeDvrkProcess("PSM1", arm.transport.port, rate=1.0 / streamer_period, seed=seed,
                            extra_args=["--initial", *_START.tolist()])
     try:
-        if not arm.transport.wait_until(lambda: arm.operating_state()[0] is not None, 10.0):
+        if not arm.transport.wait_until(lambda: arm.operating_state() is not None, 10.0):
             raise RuntimeError("the fake dVRK did not start streaming within 10 s")
         if not (arm.enable(5.0) and arm.home(10.0)):
-            raise RuntimeError(f"the fake dVRK did not enable and home: {arm.operating_state()[0]}")
+            raise RuntimeError(f"the fake dVRK did not enable and home: {arm.operating_state()}")
         rng = np.random.default_rng(seed)
         latencies, late_sends = [], 0
         slot = time.perf_counter()
@@ -83,7 +83,7 @@ def measure(rate: float, samples: int, seed: int, receive: str = "poll",
             arm.servo_jp(goal)
 
             def arrived():
-                q, _ = arm.measured_jp()
+                q = arm.measured_jp()
                 return q is not None and abs(q[0] - goal[0]) < 1e-9
 
             if not arm.transport.wait_until(arrived, 1.0):

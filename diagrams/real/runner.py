@@ -61,7 +61,7 @@ class _Monitor:
                     self.log.write("intervention", source=f"station_{label}", kind=kind, count=new, **where)
                     self.interventions[key] = self.interventions.get(key, 0) + new
         for label, arm in getattr(task.station, "arms", {}).items():
-            state, stamp = arm.operating_state()
+            state, stamp = arm.operating_state_info(extra=True)
             summary = None if state is None else {"state": state.state, "is_homed": state.is_homed,
                                                   "is_busy": state.is_busy}
             if summary != self._states.get(label):
@@ -161,8 +161,7 @@ class RealRun:
     def _fault(self, labels: dict):
         details = {}
         for label, arm in self.arms.items():
-            state, _ = arm.operating_state()
-            details[arm.name] = None if state is None else state.state
+            details[arm.name] = arm.operating_state()
         stale = self.task.station.stop_reason(self.task.context) if hasattr(self.task.station, "stop_reason") else ""
         what = stale or ("an arm reported a fault; the station holds every command (no servo goal is sent while "
                          "an arm is not ENABLED and homed) and the run stops")
@@ -218,7 +217,7 @@ class RealRun:
         except RunStopped as stop:
             status, message = stop.status, str(stop)
         except Exception as error:
-            faulted = {arm.name: arm.operating_state()[0].state for arm in self.arms.values() if arm.is_fault()}
+            faulted = {arm.name: arm.operating_state() for arm in self.arms.values() if arm.is_fault()}
             if faulted:  # e.g. a reset move that timed out because the arm faulted on the way
                 status, message = "fault", f"arm fault during {type(error).__name__}: {error}"
                 self.log.write("fault", arms=faulted, what=message)

@@ -102,7 +102,7 @@ class RealPsmGraspTask(_ContinuingReset, PsmReachTask):
         self.station.set_arm_positions(self.context, jaw=o.jaw_rest)
         arms = getattr(self.station, "arms", {})
         if "ecm" in arms:  # hold the ECM where it is, never drive it to a pose it is not at
-            ecm_q, _ = arms["ecm"].measured_jp()
+            ecm_q = arms["ecm"].measured_jp()
             if ecm_q is not None:
                 _set_constant(self._ecm_source, self.context, ecm_q)
         self.set_gauze(self.gauze_position)
@@ -214,8 +214,8 @@ class RealEcmTask(_ContinuingReset, SimTask):
         self.station.set_arm_positions(self.context, ecm_q=self.start_q)
         arms = getattr(self.station, "arms", {})
         if "psm" in arms:  # hold the PSM (if configured) where it is
-            psm_q, _ = arms["psm"].measured_jp()
-            jaw, _ = arms["psm"].jaw.measured_jp()
+            psm_q = arms["psm"].measured_jp()
+            jaw = arms["psm"].jaw.measured_jp()
             if psm_q is not None:
                 _set_constant(self._psm_hold, self.context, psm_q)
             if jaw is not None:

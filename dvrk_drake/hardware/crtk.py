@@ -1,9 +1,12 @@
 """`CrtkArm`: a CRTK-shaped client of one dVRK arm over any transport.
 
-Method names follow crtk_python_client / dvrk_python (reference dvrk-interface.md section 2): every
-read returns ``(data, timestamp)`` in SI units, with the dVRK's timestamp, and ``timestamp == 0``
-means invalid (nothing received yet, or the arm marked the value invalid, e.g. Cartesian data before
-homing). Commands go out as sawSocketStreamer write/void commands.
+Method names and return shapes follow crtk_python_client (crtk/utils.py): a read returns the data in SI
+units (``q = arm.measured_jp()`` is the array), and with ``extra=True`` the data and the dVRK's timestamp
+(``q, t = arm.measured_jp(extra=True)``). Where crtk_python_client raises because nothing valid has
+arrived, these return None (timestamp 0.0 with ``extra``): nothing received yet, or the arm marked the
+value invalid (e.g. Cartesian data before homing). ``operating_state()`` is the state name, as in
+crtk_python_client; `operating_state_info` is the whole record (state, homed, busy). Commands go out as
+sawSocketStreamer write/void commands.
 """
 from __future__ import annotations
 
@@ -128,7 +131,7 @@ class MoveHandle:
 
         if not transport.wait_until(finished, max(0.0, deadline - time.monotonic())):
             return False
-        return self._arm.operating_state()[0].state == "ENABLED"
+        return self._arm.operating_state() == "ENABLED"
 
 
 class _Jaw:
@@ -137,17 +140,17 @@ class _Jaw:
     def __init__(self, arm: "CrtkArm"):
         self._arm = arm
 
-    def measured_js(self):
-        return self._arm._joint_state("jaw/measured_js")
+    def measured_js(self, extra: bool = False):
+        return self._arm._joint_state("jaw/measured_js", extra)
 
-    def measured_jp(self):
-        return self._arm._joint_position("jaw/measured_js")
+    def measured_jp(self, extra: bool = False):
+        return self._arm._read("jaw/measured_js", "position", extra)
 
-    def setpoint_js(self):
-        return self._arm._joint_state("jaw/setpoint_js")
+    def setpoint_js(self, extra: bool = False):
+        return self._arm._joint_state("jaw/setpoint_js", extra)
 
-    def setpoint_jp(self):
-        return self._arm._joint_position("jaw/setpoint_js")
+    def setpoint_jp(self, extra: bool = False):
+        return self._arm._read("jaw/setpoint_js", "position", extra)
 
     def servo_jp(self, goal) -> None:
         self._arm.transport.send("jaw/servo_jp", wire.joint_set_payload(
@@ -194,55 +197,57 @@ class CrtkArm:
 
     # -- reads
 
-    def _joint_state(self, name: str):
+    def _read(self, name: str, part: str, extra: bool):
+        """The latest valid sample's ``part`` (a copy; None if none), with its timestamp when ``extra``."""
         sample = self.transport.latest(name)
-        if sample is None:
-            return (None, None, None), 0.0
-        value = sample.value
-        return (value.position.copy(), value.velocity, value.effort), sample.timestamp
+        valid = sample is not None and sample.timestamp > 0.0  # timestamp 0: the arm marked it invalid
+        value = getattr(sample.value, part).copy() if valid else None
+        return (value, sample.timestamp if valid else 0.0) if extra else value
 
-    def _joint_position(self, name: str):
+    def _joint_state(self, name: str, extra: bool):
+        position, stamp = self._read(name, "position", True)
         sample = self.transport.latest(name)
-        if sample is None:
-            return None, 0.0
-        return sample.value.position.copy(), sample.timestamp
+        state = (None, None, None) if position is None else (position, sample.value.velocity, sample.value.effort)
+        return (*state, stamp) if extra else state
 
-    def _pose(self, name: str):
-        sample = self.transport.latest(name)
-        if sample is None:
-            return None, 0.0
-        return sample.value.pose.copy(), sample.timestamp
+    def measured_js(self, extra: bool = False):
+        """(position, velocity, effort); with ``extra`` (position, velocity, effort, timestamp)."""
+        return self._joint_state("measured_js", extra)
 
-    def measured_js(self):
-        """((position, velocity, effort), ts)."""
-        return self._joint_state("measured_js")
+    def measured_jp(self, extra: bool = False):
+        """Joint positions; with ``extra`` (positions, timestamp)."""
+        return self._read("measured_js", "position", extra)
 
-    def measured_jp(self):
-        return self._joint_position("measured_js")
+    def setpoint_js(self, extra: bool = False):
+        return self._joint_state("setpoint_js", extra)
 
-    def setpoint_js(self):
-        return self._joint_state("setpoint_js")
+    def setpoint_jp(self, extra: bool = False):
+        return self._read("setpoint_js", "position", extra)
 
-    def setpoint_jp(self):
-        return self._joint_position("setpoint_js")
+    def measured_cp(self, extra: bool = False):
+        """4x4 pose in the arm's base frame; with ``extra`` (pose, timestamp)."""
+        return self._read("measured_cp", "pose", extra)
 
-    def measured_cp(self):
-        """(4x4 pose in the arm's base frame, ts)."""
-        return self._pose("measured_cp")
+    def local_measured_cp(self, extra: bool = False):
+        """4x4 pose in the RCM frame; with ``extra`` (pose, timestamp)."""
+        return self._read("local/measured_cp", "pose", extra)
 
-    def local_measured_cp(self):
-        """(4x4 pose in the RCM frame, ts)."""
-        return self._pose("local/measured_cp")
+    def operating_state(self, extra: bool = False):
+        """The state name ('ENABLED', 'DISABLED', 'PAUSED', 'FAULT'; None before any); with ``extra``
+        (name, timestamp)."""
+        info, stamp = self.operating_state_info(extra=True)
+        name = None if info is None else info.state
+        return (name, stamp) if extra else name
 
-    def operating_state(self):
-        """(wire.OperatingState or None, ts)."""
+    def operating_state_info(self, extra: bool = False):
+        """The whole operating state (wire.OperatingState: state, is_homed, is_busy, valid; None before any);
+        with ``extra`` (state, timestamp)."""
         sample = self.transport.latest("operating_state")
-        if sample is None:
-            return None, 0.0
-        return sample.value, sample.timestamp
+        info = None if sample is None else sample.value
+        return (info, 0.0 if sample is None else sample.timestamp) if extra else info
 
     def _state_is(self, predicate) -> bool:
-        state, _ = self.operating_state()
+        state = self.operating_state_info()
         return state is not None and predicate(state)
 
     def is_enabled(self) -> bool:
