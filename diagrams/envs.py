@@ -8,7 +8,8 @@ Units. By default (``normalize=True``) the env is normalised from the task's Tas
 project's baselines learn in (sf_policy.baselines.spaces):
 
 * observation = (physical observation - observation_offset) / state_scale, about [-1, 1] at an
-  episode's start (state_scale is the typical start error) and 0 at the goal;
+  episode's start (state_scale is the typical start error) and 0 at the goal; a task whose observation
+  mixes units gives per-dimension scales in ``TaskSpec.extras['observation_scale']``;
 * action in [-1, 1]^da, mapped affinely onto the per-step bound box [action_low, action_high];
 * reward = physical reward / state_scale (a distance in units of the typical start error).
 
@@ -54,15 +55,25 @@ VECTORIZATION_MODES = ("async", "sync")
 
 
 class Normalization:
-    """The affine maps between a TaskSpec's physical units and the normalised env's."""
+    """The affine maps between a TaskSpec's physical units and the normalised env's. Observations divide by
+    state_scale, or per dimension by ``spec.extras['observation_scale']`` where a task's observation mixes
+    units (a flag or an aperture beside distances); rewards by state_scale."""
 
     def __init__(self, spec):
         self.offset = spec.offset
         self.scale = float(spec.state_scale)
+        per_dimension = spec.extras.get("observation_scale")
+        if per_dimension is None:
+            self.observation_scale = np.full(spec.observation_dim, self.scale)
+        else:
+            self.observation_scale = np.asarray(per_dimension, dtype=float)
+            if self.observation_scale.shape != (spec.observation_dim,) or not np.all(self.observation_scale > 0):
+                raise ValueError(f"TaskSpec.extras['observation_scale'] of {spec.name!r}: expected "
+                                 f"{spec.observation_dim} positive numbers, got {per_dimension!r}")
         self.low, self.high = spec.low, spec.high
 
     def observation(self, physical) -> np.ndarray:
-        return ((np.asarray(physical, dtype=float) - self.offset) / self.scale).astype(np.float32)
+        return ((np.asarray(physical, dtype=float) - self.offset) / self.observation_scale).astype(np.float32)
 
     def action(self, unit) -> np.ndarray:
         """Physical action of a unit action in [-1, 1] (clipped to the bound against rounding)."""

@@ -91,6 +91,23 @@ def test_normalised_start_observations_and_rewards_are_of_order_one(task):
     assert 0.2 < np.mean(magnitudes) < 3.0 and 0.1 < np.mean(rewards) < 5.0, (magnitudes, rewards)
 
 
+def test_normalization_takes_per_dimension_observation_scales_from_the_task_spec():
+    from diagrams.envs import Normalization
+    from sf_policy.task_spec import TaskSpec
+
+    base = dict(name="mixed", embodiment="psm", observation_dim=3, action_dim=1, history=1, action_low=(-0.5,),
+                action_high=(1.5,), observation_offset=(0.1, 0.0, 0.0), state_scale=0.07, max_episode_steps=10,
+                success_threshold=0.005)
+    plain = Normalization(TaskSpec(**base))
+    np.testing.assert_allclose(plain.observation([0.17, 0.07, 1.0]), [1.0, 1.0, 1.0 / 0.07], rtol=1e-6)
+    mixed = Normalization(TaskSpec(**base, extras={"observation_scale": (0.07, 0.07, 1.0)}))
+    np.testing.assert_allclose(mixed.observation([0.17, 0.07, 1.0]), [1.0, 1.0, 1.0], rtol=1e-6)
+    np.testing.assert_allclose([mixed.action([u])[0] for u in (-1.0, 0.0, 1.0)], [-0.5, 0.5, 1.5])
+    assert mixed.reward(-0.07) == pytest.approx(-1.0)
+    with pytest.raises(ValueError, match=r"observation_scale'\] of 'mixed': expected 3 positive numbers"):
+        Normalization(TaskSpec(**base, extras={"observation_scale": (0.07, 0.0, 1.0)}))
+
+
 def test_physical_option_keeps_the_physical_units():
     env = gym.make(diagrams.ENV_IDS["psm-reach"], normalize=False)
     bound = default_config("psm-reach").step_bound
