@@ -16,7 +16,9 @@ class AgentPolicySystem(LeafSystem):
 
     Ports: input `observation` (task_spec.observation_dim); optional input `reward` (1); output
     `action` (task_spec.action_dim) in robot units: Cartesian increment of the PSM tip (m) or ECM
-    joint increments (rad).
+    joint increments (rad); with an agent that reports ``last_activations`` (SF-GPI: one weight per
+    module), output `activations`, the latest decision's (record it with a VectorLogSink). Everything the
+    system remembers lives in its Context, so two contexts of one diagram never mix.
 
     A non-finite observation or action (or an action of the wrong shape) gives a zero increment (hold)
     and an action outside [task_spec.low, task_spec.high] is clipped; `counts(context)` says how often.
@@ -43,8 +45,13 @@ class AgentPolicySystem(LeafSystem):
         self._low = np.broadcast_to(np.asarray(task_spec.low, dtype=float), (task_spec.action_dim,))
         self._high = np.broadcast_to(np.asarray(task_spec.high, dtype=float), (task_spec.action_dim,))
         self.action_port = self.DeclareStateOutputPort("action", self._action_index)
+        initial = getattr(agent, "last_activations", None)
+        self._activations_index = self.activations_port = None
+        if initial is not None:
+            initial = np.asarray(initial, dtype=float).reshape(-1)
+            self._activations_index = self.DeclareDiscreteState(BasicVector(initial.copy()))
+            self.activations_port = self.DeclareStateOutputPort("activations", self._activations_index)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._tick)
-        self.activations = []
 
     @property
     def agent(self):
@@ -77,9 +84,11 @@ class AgentPolicySystem(LeafSystem):
         discrete_state.get_mutable_vector(self._action_index).SetFromVector(clipped)
         discrete_state.get_mutable_vector(self._previous_index).SetFromVector(
             np.concatenate([observation, clipped]))
-        activations = getattr(self._agent, "last_activations", None)
-        if activations is not None:
-            self.activations.append((context.get_time(), np.asarray(activations, dtype=float).copy()))
+        if self._activations_index is not None:
+            activations = np.asarray(self._agent.last_activations, dtype=float).reshape(-1)
+            state = discrete_state.get_mutable_vector(self._activations_index)
+            if activations.shape == (state.size(),):  # a decision of another shape is not this agent's
+                state.SetFromVector(activations)
         return EventStatus.Succeeded()
 
     def counts(self, context) -> dict:
@@ -92,5 +101,4 @@ class AgentPolicySystem(LeafSystem):
         context.get_mutable_discrete_state(self._action_index).SetFromVector(np.zeros(self._spec.action_dim))
         context.get_mutable_discrete_state(self._previous_index).SetFromVector(
             np.full(self._spec.observation_dim + self._spec.action_dim, np.nan))
-        self.activations.clear()
         self._agent.reset()

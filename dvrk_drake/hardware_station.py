@@ -104,7 +104,6 @@ class ArmHardwareInterface(LeafSystem):
         self._time_index, self._fault_index = offset, offset + 1
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(control_period, 0.0, self._update)
-        self.last_counts = {}  # the counts of the latest update, for callers without a Context
 
     @property
     def arm(self) -> CrtkArm | None:
@@ -191,8 +190,6 @@ class ArmHardwareInterface(LeafSystem):
         if self._arm is not None:
             self._send(context, values, book)
             values[self._fault_index] = 0.0 if self._ready() and not book[_STOPPED] else 1.0
-            self.last_counts = {name: int(book[_FIRST_COUNT + i]) for i, name in enumerate(COUNTS)
-                                if book[_FIRST_COUNT + i]}
         return EventStatus.Succeeded()
 
     # -- commands
@@ -255,9 +252,8 @@ class ArmHardwareInterface(LeafSystem):
             self._count(book, "sent")
             if self._has_jaw:
                 self._send_jaw(context, values, book)
-        except (OSError, ConnectionError) as error:
+        except (OSError, ConnectionError):  # counted; the client's own counters keep the reason
             self._count(book, "send_failed")
-            self.last_send_error = str(error)
 
     def _send_jaw(self, context, values, book) -> None:
         jaw_command = np.asarray(self._jaw_command.Eval(context), dtype=float)
@@ -464,11 +460,6 @@ class HardwareStation(Diagram):
 
     def set_scene_poses(self, context, target=None, distractors=None) -> None:
         """Nothing to do: on hardware the target and distractors are physical objects."""
-
-    @property
-    def interventions(self) -> dict:
-        """Each arm's counts after its latest update (`interventions_in` reads them from a Context)."""
-        return {label: dict(interface.last_counts) for label, interface in self.interfaces.items()}
 
     def interventions_in(self, context) -> dict:
         """Each arm's counts in ``context`` (the station's or a root context containing it)."""

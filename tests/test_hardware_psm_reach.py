@@ -39,7 +39,8 @@ def test_psm_reach_runs_unchanged_on_the_hardware_station():
         # Measurements are fresh: a stale one only when a loaded (2-core, shared) test machine stalls the
         # real-time loop for a moment, never on most filter ticks (two per step).
         assert counts["fault"] == 0 and counts["stale_measurement"] <= 0.1 * 2 * task.steps, counts
-        assert station.interventions["psm"].get("held_stale", 0) <= 0.1 * 10 * task.steps, station.interventions
+        counts = station.interventions_in(task.context)
+        assert counts["psm"].get("held_stale", 0) <= 0.1 * 10 * task.steps, counts
     finally:
         summaries = [fake.stop() for fake in fakes]
         station.close()

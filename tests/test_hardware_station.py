@@ -171,7 +171,7 @@ def _closed_loop(extra_args, duration=0.6):
             "measured": station.GetOutputPort("psm_position_measured").Eval(station_context).copy(),
             "age": context.get_time() - station.GetOutputPort("measurement_time").Eval(station_context)[0],
             "fault": station.GetOutputPort("arm_fault").Eval(station_context)[0],
-            "safety": safety.intervention_counts(context), "station": station.interventions["psm"],
+            "safety": safety.intervention_counts(context), "station": station.interventions_in(context)["psm"],
             "client": arm.transport.counters(), "sent": sent,
         }
     finally:

@@ -80,3 +80,37 @@ def test_a_non_finite_action_becomes_a_hold_not_a_jump():
 def test_control_period_must_be_positive():
     with pytest.raises(ValueError, match="control_period"):
         AgentPolicySystem(RecordingAgent(), SPEC, control_period=0.0)
+
+
+class WeighingAgent(RecordingAgent):
+    """Reports module activations that depend on what it saw (as SF-GPI's last_activations)."""
+
+    def __init__(self):
+        super().__init__()
+        self.last_activations = np.array([0.5, 0.5])
+
+    def act(self, observation):
+        weight = float(np.clip(10.0 * observation[0], 0.0, 1.0))
+        self.last_activations = np.array([weight, 1.0 - weight])
+        return super().act(observation)
+
+
+def test_activations_live_in_each_context_and_leave_through_a_port():
+    builder = DiagramBuilder()
+    policy = builder.AddSystem(AgentPolicySystem(WeighingAgent(), SPEC))
+    builder.ExportInput(policy.observation_port, "observation")
+    log = builder.AddSystem(VectorLogSink(2))
+    builder.Connect(policy.activations_port, log.get_input_port())
+    diagram = builder.Build()
+    simulators = []
+    for first in (0.03, 0.08):  # two contexts of one diagram, different observations
+        simulator = Simulator(diagram)
+        diagram.GetInputPort("observation").FixValue(simulator.get_mutable_context(), [first, 0.0, 0.0])
+        simulator.AdvanceTo(0.25)
+        simulators.append(simulator)
+    for simulator, expected in zip(simulators, ([0.3, 0.7], [0.8, 0.2])):
+        context = policy.GetMyContextFromRoot(simulator.get_context())
+        np.testing.assert_allclose(policy.activations_port.Eval(context), expected)
+        np.testing.assert_allclose(log.FindLog(simulator.get_context()).data()[:, -1], expected)
+    assert not hasattr(policy, "activations"), "no Python-attribute history"
+    assert AgentPolicySystem(RecordingAgent(), SPEC).activations_port is None
