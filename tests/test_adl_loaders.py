@@ -180,3 +180,37 @@ def test_dim_empty_file_is_named(tmp_path):
     (tmp_path / "wipe" / "t0.csv").write_text("time,x,y,z\n")
     with pytest.raises(ValueError, match=r"t0\.csv: no data lines after 1 header line"):
         load_dim(tmp_path)
+
+
+def test_dim_bytes_that_are_not_utf8_name_file_and_line(tmp_path, small_dataset):
+    file = _write_default(tmp_path, small_dataset)
+    lines = file.read_bytes().split(b"\n")
+    lines[4] = lines[4][:3] + b"\xff\xfe" + lines[4][3:]
+    file.write_bytes(b"\n".join(lines))
+    with pytest.raises(ValueError, match=r"trial_0001\.csv: line 5: not UTF-8 text"):
+        load_dim(tmp_path)
+
+
+def test_egodex_undecodable_datasets_and_attributes_name_file_and_key(tmp_path, small_dataset):
+    import h5py
+
+    trial = small_dataset.trials("spoon-pick")[0]
+    path = tmp_path / "task" / "0.hdf5"
+    write_egodex_file(path, trial)
+    with h5py.File(path, "a") as handle:  # text where numbers belong
+        del handle["transforms/rightThumbTip"]
+        handle["transforms/rightThumbTip"] = np.array([b"not", b"numbers"])
+    with pytest.raises(ValueError, match=r"0\.hdf5: cannot decode transforms/rightThumbTip"):
+        load_egodex(tmp_path)
+    write_egodex_file(path, trial)
+    with h5py.File(path, "a") as handle:
+        handle.attrs["llm_description"] = np.void(b"\xff\xfe\xfa")
+        handle.attrs["which_llm_description"] = b"\xff"
+    with pytest.raises(ValueError, match=r"0\.hdf5: cannot decode the description attributes"):
+        load_egodex(tmp_path)
+    write_egodex_file(path, trial)
+    with h5py.File(path, "a") as handle:  # a dataset where the group belongs
+        del handle["transforms"]
+        handle["transforms"] = np.zeros(3)
+    with pytest.raises(ValueError, match=r"0\.hdf5: missing group 'transforms'"):
+        load_egodex(tmp_path)

@@ -111,10 +111,23 @@ def _resolve_columns(schema: DimSchema, header: list[str] | None, path) -> dict:
     return resolved
 
 
+def _read_lines(path: pathlib.Path) -> list[str]:
+    """The file's lines; ValueError naming the file (and the line of the first byte that is not UTF-8)."""
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read it ({error.strerror or error})") from None
+    try:
+        return data.decode("utf-8").splitlines()
+    except UnicodeDecodeError as error:
+        line = data[:error.start].count(b"\n") + 1
+        raise ValueError(f"{path}: line {line}: not UTF-8 text (byte {error.start}: {error.reason})") from None
+
+
 def read_dim_file(path, activity: str, schema: DimSchema = DimSchema()) -> Trial:
     """One trial file → Trial (SI units, quaternion w, x, y, z)."""
     path = pathlib.Path(path)
-    lines = path.read_text().splitlines()
+    lines = _read_lines(path)
     if not any(line.strip() for line in lines[schema.header_lines:]):
         raise ValueError(f"{path}: no data lines after {schema.header_lines} header line(s) (empty or truncated file)")
     header = _split(lines[schema.header_lines - 1], schema.delimiter) if schema.header_lines else None

@@ -23,7 +23,9 @@ LOW_CONFIDENCE_MODES = ("drop", "interpolate")
 def _description(attributes) -> str:
     def text(key):
         value = attributes.get(key, "")
-        return value.decode() if isinstance(value, bytes) else str(value)
+        value = value.decode() if isinstance(value, bytes) else str(value)
+        value.encode("utf-8")  # h5py hands undecodable bytes over as lone surrogates: refuse them here
+        return value
     if text("which_llm_description") == "2" and text("llm_description2"):
         return text("llm_description2")
     return text("llm_description")
@@ -41,23 +43,33 @@ def read_egodex_file(path, activity: str, joint: str = "rightThumbTip", low_conf
         handle = h5py.File(path, "r")
     except OSError as error:
         raise ValueError(f"{path}: not a readable HDF5 file ({error})") from None
-    with handle:
-        if "transforms" not in handle:
-            raise ValueError(f"{path}: missing group 'transforms'")
-        key = f"transforms/{joint}"
-        if joint not in handle["transforms"]:
-            available = sorted(handle["transforms"].keys())
-            raise ValueError(f"{path}: unknown joint {joint!r} (no key {key!r}); available: {', '.join(available)}")
-        transforms = np.asarray(handle[key], dtype=float)
-        if transforms.ndim != 3 or transforms.shape[1:] != (4, 4):
-            raise ValueError(f"{path}: {key} has shape {transforms.shape}, expected (N, 4, 4)")
-        confidence = None
-        if "confidences" in handle and joint in handle["confidences"]:
-            confidence = np.asarray(handle[f"confidences/{joint}"], dtype=float).reshape(-1)
-            if confidence.shape[0] != transforms.shape[0]:
-                raise ValueError(f"{path}: confidences/{joint} has {confidence.shape[0]} values, expected "
-                                 f"{transforms.shape[0]} like {key}")
-        description = _description(handle.attrs)
+    where = "transforms"  # what is being decoded, for the error
+    try:
+        with handle:
+            if not isinstance(handle.get("transforms"), h5py.Group):
+                raise ValueError(f"{path}: missing group 'transforms'")
+            key = where = f"transforms/{joint}"
+            if joint not in handle["transforms"]:
+                available = sorted(handle["transforms"].keys())
+                raise ValueError(f"{path}: unknown joint {joint!r} (no key {key!r}); available: {', '.join(available)}")
+            transforms = np.asarray(handle[key], dtype=float)
+            if transforms.ndim != 3 or transforms.shape[1:] != (4, 4):
+                raise ValueError(f"{path}: {key} has shape {transforms.shape}, expected (N, 4, 4)")
+            confidence = None
+            if isinstance(handle.get("confidences"), h5py.Group) and joint in handle["confidences"]:
+                where = f"confidences/{joint}"
+                confidence = np.asarray(handle[where], dtype=float).reshape(-1)
+                if confidence.shape[0] != transforms.shape[0]:
+                    raise ValueError(f"{path}: confidences/{joint} has {confidence.shape[0]} values, expected "
+                                     f"{transforms.shape[0]} like {key}")
+            where = "the description attributes"
+            description = _description(handle.attrs)
+    except ValueError as error:  # numpy's conversions, and UnicodeError (a ValueError) from the attributes
+        if str(error).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: cannot decode {where}: {error}") from None
+    except (OSError, TypeError, KeyError) as error:  # a corrupt dataset, a wrong dtype
+        raise ValueError(f"{path}: cannot decode {where}: {type(error).__name__}: {error}") from None
     finite = np.isfinite(transforms.reshape(len(transforms), -1)).all(axis=1)
     if confidence is not None:
         finite &= np.nan_to_num(confidence, nan=-1.0) >= threshold
