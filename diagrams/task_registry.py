@@ -124,3 +124,8 @@ register(TaskEntry("psm-gauze-retrieve", "dvrk/PsmGauzeRetrieve-v0", "PSM gauze 
                    "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveTask",
                    "diagrams.tasks.psm_gauze_retrieve:gauze_retrieve_spec",
                    "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveOracle", max_episode_steps=300, tier="extended"))
+register(TaskEntry("psm-needle-pick", "dvrk/PsmNeedlePick-v0", "PSM needle pick", "psm",
+                   "diagrams.tasks.psm_needle_pick:PsmNeedlePickConfig",
+                   "diagrams.tasks.psm_needle_pick:PsmNeedlePickTask",
+                   "diagrams.tasks.psm_needle_pick:needle_pick_spec",
+                   "diagrams.tasks.psm_needle_pick:PsmNeedlePickOracle", max_episode_steps=300, tier="extended"))

@@ -9,6 +9,8 @@ are state, so reading them runs no Python):
 * input ``psm_position_measured`` (6): read only at initialisation (``Simulator.Initialize``) and by
   ``reset``: the IK latches the measured joints, their point position (the goal) and tool
   orientation (held from then on unless ``IkConfig``/``reset`` gives one);
+* input ``yaw_increment`` (1, rad, optional): rotation of the held tool orientation about the world
+  (or RCM) z axis per control tick, e.g. turning a downward-pointing jaw about its own axis;
 * output ``psm_position_command`` (6), contract joint order; output ``ik_status`` (1), see below.
 
 It ticks ``IkConfig.tick_offset`` after each period start (default 0, with the action); a safety
@@ -144,6 +146,9 @@ class PsmCartesianIK(LeafSystem):
         self._max_step = np.asarray(self.config.max_joint_step, float)
         self.increment_input = self.DeclareVectorInputPort("cartesian_increment", 3)
         self.measured_input = self.DeclareVectorInputPort("psm_position_measured", 6)
+        self.yaw_input = self.DeclareVectorInputPort("yaw_increment", 1)
+        # z of the increment frame in the RCM frame: the yaw increment's axis.
+        self._yaw_axis = self._R_rcm_W[:, 2] if self.config.increment_frame == "world" else np.array([0.0, 0.0, 1.0])
         home = np.asarray(kinematics.PSM_HOME, float)
         X = self.pin_model.pose(home)
         self._command = self.DeclareDiscreteState(home)
@@ -256,14 +261,18 @@ class PsmCartesianIK(LeafSystem):
         p_goal = context.get_discrete_state(self._goal_p).get_value().copy()
         R_goal = context.get_discrete_state(self._goal_R).get_value().reshape(3, 3)
         increment = self.increment_input.Eval(context) if self.increment_input.HasValue(context) else np.zeros(3)
-        if not np.all(np.isfinite(increment)):
+        yaw = float(self.yaw_input.Eval(context)[0]) if self.yaw_input.HasValue(context) else 0.0
+        if not (np.all(np.isfinite(increment)) and np.isfinite(yaw)):
             discrete_state.get_mutable_vector(self._status).SetFromVector([STATUS_BAD_INPUT])
             return
-        if not np.any(increment):
+        if not np.any(increment) and yaw == 0.0:
             return  # nothing asked: keep command, goal and status
         if self.config.increment_frame == "world":
             increment = self._R_rcm_W @ increment
         p_goal += increment
+        if yaw != 0.0:
+            R_goal = pin.exp3(yaw * self._yaw_axis) @ R_goal
+            discrete_state.get_mutable_vector(self._goal_R).SetFromVector(R_goal.reshape(-1))
         lower = self._lower.copy()
         lower[2] = min(lower[2], seed[2])
         start = self.closed_form(seed, p_goal, R_goal, lower)
@@ -275,7 +284,10 @@ class PsmCartesianIK(LeafSystem):
             q = seed + step / ratio
             status = STATUS_STEP_CAPPED
         if status != STATUS_REACHED:
-            p_goal = self.pin_model.pose(q).translation  # the goal follows what was reached
+            reached = self.pin_model.pose(q)
+            p_goal = reached.translation  # the goal follows what was reached
+            if yaw != 0.0:  # and so does a turned orientation (never a goal the wrist cannot meet)
+                discrete_state.get_mutable_vector(self._goal_R).SetFromVector(reached.rotation.reshape(-1))
         discrete_state.get_mutable_vector(self._command).SetFromVector(q)
         discrete_state.get_mutable_vector(self._goal_p).SetFromVector(p_goal)
         discrete_state.get_mutable_vector(self._status).SetFromVector([status])

@@ -92,6 +92,10 @@ def _ecm_gains() -> GainsConfig:
     return GainsConfig(kp=[12800.0, 12800.0, 64000.0, 320.0], kd=[160.0, 160.0, 600.0, 2.0])
 
 
+# The movable target kinds and their part specs (the cube's size is SceneConfig.cube_size).
+TARGETS = {"gauze": urdf_builder.gauze_spec, "needle": urdf_builder.needle_spec, "cube": urdf_builder.cube_spec}
+
+
 @dataclass
 class SceneConfig:
     """Scene placement (world, m). The target is the body `scene_target_position` moves."""
@@ -100,7 +104,7 @@ class SceneConfig:
     tray_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.6751])     # tray base (pad top 0.6813)
     include_table: bool = True
     include_tray: bool = True
-    target: str = "gauze"            # 'gauze' (PSM task) | 'cube' (ECM tasks)
+    target: str = "gauze"            # 'gauze' (PSM tasks) | 'needle' (psm-needle-pick) | 'cube' (ECM tasks)
     target_xyz: list[float] | None = None  # default: on the pad centre (gauze) or on the table (cube)
     cube_size: float = urdf_builder.DEFAULT_CUBE_SIZE
     distractor_count: int = 0        # extra cubes, colours cycling through urdf_builder.DISTRACTOR_COLOURS
@@ -108,8 +112,8 @@ class SceneConfig:
     obstacle_sizes: list[list[float]] = field(default_factory=list)
 
     def validate(self) -> None:
-        if self.target not in ("gauze", "cube"):
-            raise ValueError(f"SceneConfig.target: expected 'gauze' or 'cube', got {self.target!r}")
+        if self.target not in TARGETS:
+            raise ValueError(f"SceneConfig.target: expected one of {tuple(TARGETS)}, got {self.target!r}")
         if not self.cube_size > 0:
             raise ValueError(f"SceneConfig.cube_size: expected a positive length (m), got {self.cube_size!r}")
         if not isinstance(self.distractor_count, int) or self.distractor_count < 0:
@@ -130,8 +134,8 @@ class SceneConfig:
     def default_target_xyz(self) -> np.ndarray:
         if self.target_xyz is not None:
             return np.asarray(self.target_xyz, float)
-        if self.target == "gauze":
-            return np.array([self.tray_xyz[0], self.tray_xyz[1], self.pad_top_z + 0.5 * urdf_builder.GAUZE_SIZE[2]])
+        if self.target != "cube":  # lying on the pad
+            return np.array([self.tray_xyz[0], self.tray_xyz[1], self.pad_top_z + 0.5 * TARGETS[self.target]().size[2]])
         return np.array([self.tray_xyz[0], self.tray_xyz[1], self.table_top_xyz[2] + 0.5 * self.cube_size])
 
 
@@ -306,10 +310,10 @@ OBSTACLE_LABEL = 2000
 def scene_parts(scene: SceneConfig) -> tuple[ScenePart, ...]:
     """The target first, then the distractor cubes, then the no-go boxes."""
     parts = []
-    if scene.target == "gauze":
-        parts.append(ScenePart("target", urdf_builder.gauze_spec(), 1000))
-    else:
+    if scene.target == "cube":
         parts.append(ScenePart("target", urdf_builder.cube_spec(urdf_builder.TARGET_CUBE_COLOUR, scene.cube_size), 1000))
+    else:
+        parts.append(ScenePart("target", TARGETS[scene.target](), 1000))
     colours = urdf_builder.DISTRACTOR_COLOURS
     for k in range(scene.distractor_count):
         parts.append(ScenePart(f"distractor_{k}", urdf_builder.cube_spec(colours[k % len(colours)], scene.cube_size),

@@ -66,6 +66,10 @@ DISTRACTOR_COLOURS = tuple(name for name in CUBE_COLOURS if name != TARGET_CUBE_
 DEFAULT_CUBE_SIZE = 0.012          # m; a 12 mm cube is ~30 px wide at 0.15 m in a 640x480, 60 deg view [sugg]
 GAUZE_SIZE = (0.025, 0.025, 0.002)  # m; a small gauze square [sugg]
 GAUZE_MASS = 0.05                   # kg, SurRoL gauze
+# A suture needle as its chord: a 20 mm bar, 1 mm thick [sugg]; its long axis is the part's x axis.
+NEEDLE_SIZE = (0.020, 0.001, 0.001)
+NEEDLE_MASS = 0.001                 # kg [sugg]
+NEEDLE_STEEL = (0.85, 0.85, 0.90, 1.0)
 CUBE_DENSITY = 500.0                # kg/m^3 (foam/plastic) [sugg]
 TABLE_SIZE = (0.416, 0.538, 0.05)   # m, SurRoL table collision box
 TABLE_TOP_HEIGHT = 0.676            # m, only used to size the legs
@@ -438,6 +442,10 @@ def cube_spec(colour: str, size: float = DEFAULT_CUBE_SIZE) -> PartSpec:
 
 def gauze_spec() -> PartSpec:
     return PartSpec("gauze", GAUZE_SIZE, GAUZE_WHITE, GAUZE_MASS)
+
+
+def needle_spec() -> PartSpec:
+    return PartSpec("needle", NEEDLE_SIZE, NEEDLE_STEEL, NEEDLE_MASS)
 
 
 MOVABLE_PARTS = {"gauze": gauze_spec(), **{f"cube_{c}": cube_spec(c) for c in CUBE_COLOURS}}

@@ -100,7 +100,7 @@ scene: {target: cube, distractor_count: 3, cube_size: 0.02}
     dvrk = build_plant(config, SceneGraph())
     np.testing.assert_allclose(dvrk.X_W_psm_rcm.translation(), [0.5, 0.1, 0.85])
     with pytest.raises(ValueError, match="SceneConfig.target"):
-        build_plant(yaml_load_typed(schema=PlantConfig, data="scene: {target: needle}"), SceneGraph())
+        build_plant(yaml_load_typed(schema=PlantConfig, data="scene: {target: sponge}"), SceneGraph())
     scenario = load_scenario(data="""
 driver: !SimulatedDriver {mode: multibody}
 timing: {control_period: 0.05}

@@ -44,6 +44,10 @@ def test_specs_put_the_tip_error_first_and_count_the_context_and_extra_actions()
     assert (retrieve.extras["context_dim"], retrieve.extras["extra_action_dim"]) == (5, 1)
     assert retrieve.high.tolist() == [0.004, 0.004, 0.004, 1.0] and retrieve.low[3] == -1.0
     assert task_spec("psm-reach").extras["context_dim"] == 0
+    needle = task_spec("psm-needle-pick")
+    assert (needle.observation_dim, needle.action_dim) == (9, 5)
+    assert (needle.extras["context_dim"], needle.extras["extra_action_dim"]) == (6, 2)
+    assert needle.high.tolist() == [0.004, 0.004, 0.004, 1.0, 0.1]
 
 
 def test_box_distance_is_zero_inside_and_euclidean_outside_a_yawed_box():
@@ -143,4 +147,23 @@ def test_task_configs_load_from_yaml_with_their_new_fields(tmp_path):
     assert config.reward == "sparse" and list(config.lift_height) == [0.02, 0.04] and config.jaw_open_angle == 0.8
     path.write_text("wall_height: 0.05\n")
     assert load_task_config("psm-reach-around", path).wall_height == 0.05
+
+
+def test_the_yaw_action_turns_the_jaw_about_the_vertical_and_an_unaligned_jaw_cannot_pick_the_needle():
+    env = DvrkTaskEnv("psm-needle-pick", normalize=False)
+    task = env.task
+    observation, _ = env.reset(seed=2)
+    tip, error = task.jaw_tip(), task.heading_error()
+    turn = 0.1 if error < 0 else -0.1  # away from the needle
+    for _ in range(3):
+        observation, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, 1.0, turn]))
+    assert task.heading_error() == pytest.approx(error - 3 * turn, abs=1e-6)
+    np.testing.assert_allclose(task.jaw_tip(), tip, atol=1e-6)  # the tip stays; the jaw still points down
+    assert observation[6] == pytest.approx(0.01 * np.sin(task.heading_error()), abs=1e-6)
+    for _ in range(30):  # onto the needle's midpoint, misaligned, then close
+        observation, _, _, _, info = env.step(np.concatenate((np.clip(-observation[:3], -0.004, 0.004), [1.0, 0.0])))
+    observation, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, -1.0, 0.0]))
+    assert info["distance"] < 1e-3 and abs(task.heading_error()) > task.config.yaw_tolerance and not info["held"]
+    infos, _, _ = run(env, make_oracle(task).act, seed=2)
+    assert infos[-1]["success"] and infos[-1]["held"]
 

@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dvrk_drake import kinematics, urdf_builder
+from dvrk_drake import kinematics
+from dvrk_drake.plant import TARGETS
 from diagrams.tasks.psm_reach import PAD_SIZE_XY
 from diagrams.tasks.psm_scene import PsmSceneConfig, PsmSceneTask, PsmSceneTaskSystem
 from diagrams.tasks.spec import psm_spec
@@ -77,35 +78,36 @@ class GauzeRetrieveTaskSystem(PsmSceneTaskSystem):
     def subgoal(self, tip, gauze, goal, state):
         return goal - (gauze - tip) if state[6] > 0.5 else gauze
 
-    def context(self, tip, jaw, gauze, goal, state, boxes):
+    def context(self, own_context, tip, jaw, gauze, goal, state, boxes):
         return np.concatenate((goal - gauze, (jaw_aperture(jaw), state[6])))
 
     def success(self, tip, gauze, goal, state):
         return state[6] > 0.5 and np.linalg.norm(gauze - goal) < self.config.success_threshold
 
-    def progress(self, tip, gauze, goal, state):
+    def progress(self, own_context, tip, gauze, goal, state):
         lift = float(np.linalg.norm(gauze - goal))
         return lift if state[6] > 0.5 else lift + float(np.linalg.norm(tip - gauze))
 
 
 class PsmGauzeRetrieveTask(PsmSceneTask):
     name = "psm-gauze-retrieve"
-    jaw_action = True
+    extra_actions = ("jaw",)
+    system_class = GauzeRetrieveTaskSystem
 
     def make_task_system(self, station):
         scene = self.plant_config.scene
         tray = np.asarray(scene.tray_xyz, float)
         half_pad = 0.5 * np.asarray(PAD_SIZE_XY)
-        rest_on_pad = scene.pad_top_z + 0.5 * urdf_builder.GAUZE_SIZE[2]
-        rest_on_table = float(scene.table_top_xyz[2]) + 0.5 * urdf_builder.GAUZE_SIZE[2]
+        half_height = 0.5 * TARGETS[scene.target]().size[2]
+        rest_on_pad, rest_on_table = scene.pad_top_z + half_height, float(scene.table_top_xyz[2]) + half_height
 
         def rest_height(xy):  # where a released gauze comes to lie
             return rest_on_pad if np.all(np.abs(np.asarray(xy) - tray[:2]) <= half_pad) else rest_on_table
 
-        return GauzeRetrieveTaskSystem(self.config, station.X_W_psm_rcm, terminal_boxes=0, other_boxes=1,
-                                       grasping=True, rest_height=rest_height)
+        return self.system_class(self.config, station.X_W_psm_rcm, terminal_boxes=0, other_boxes=1, grasping=True,
+                                 rest_height=rest_height)
 
-    def _reset(self, rng):
+    def _reset(self, rng, target_yaw=None):
         c = self.config
         scene = self.plant_config.scene
         start_tip = np.asarray(c.start_tip_xyz, float) + rng.uniform(-c.start_noise, c.start_noise, 3)
@@ -113,7 +115,7 @@ class PsmGauzeRetrieveTask(PsmSceneTask):
         goal = np.array([*rng.uniform(self.gauze_low, self.gauze_high), scene.pad_top_z + rng.uniform(*c.lift_height)])
         pad = np.array([scene.tray_xyz[0], scene.tray_xyz[1], scene.pad_top_z - 0.5 * PAD_THICKNESS,
                         0.5 * PAD_SIZE_XY[0], 0.5 * PAD_SIZE_XY[1], 0.5 * PAD_THICKNESS, 0.0])
-        self.start_episode(rng, start_tip, goal, gauze, [pad])
+        self.start_episode(rng, start_tip, goal, gauze, [pad], target_yaw)
 
     def jaw(self) -> float:
         """Measured jaw angle (rad), privileged."""
@@ -138,10 +140,18 @@ class PsmGauzeRetrieveOracle:
         above = gauze + np.array([0.0, 0.0, ORACLE_APPROACH_HEIGHT])
         if np.linalg.norm(tip[:2] - gauze[:2]) > 5e-4:
             return self._step(above - tip, 1.0)  # to above the gauze, jaw opening
-        if np.linalg.norm(tip - gauze) > 0.5 * c.grasp_tolerance or task.jaw() < c.jaw_open_min:
+        if np.linalg.norm(tip - gauze) > 0.5 * c.grasp_tolerance or not self.ready_to_close():
             return self._step(gauze - tip, 1.0)
         return self._step(np.zeros(3), -1.0)
 
+    def ready_to_close(self) -> bool:
+        return self.task.jaw() >= self.task.config.jaw_open_min
+
+    def extra_actions(self) -> list:
+        """Action components after the jaw command."""
+        return []
+
     def _step(self, move, jaw_command: float) -> np.ndarray:
         spec = self.task.spec
-        return np.clip(np.concatenate((self.gain * move, [jaw_command])), spec.low, spec.high)
+        action = np.concatenate((self.gain * move, [jaw_command], self.extra_actions()))
+        return np.clip(action, spec.low, spec.high)

@@ -63,7 +63,7 @@ class ReachAroundTaskSystem(PsmSceneTaskSystem):
     def subgoal(self, tip, gauze, goal, state):
         return goal
 
-    def context(self, tip, jaw, gauze, goal, state, boxes):
+    def context(self, own_context, tip, jaw, gauze, goal, state, boxes):
         wall = boxes[0]
         top = wall[:3] + np.array([0.0, 0.0, wall[5]])
         # Metres like the rest (the env scales all components by one state_scale).
@@ -72,7 +72,7 @@ class ReachAroundTaskSystem(PsmSceneTaskSystem):
     def success(self, tip, gauze, goal, state):
         return np.linalg.norm(tip - goal) < self.config.success_threshold
 
-    def progress(self, tip, gauze, goal, state):
+    def progress(self, own_context, tip, gauze, goal, state):
         return float(np.linalg.norm(tip - goal))
 
 

@@ -1,6 +1,7 @@
 """What the harder PSM tasks share (issue 12): no-go volumes, the jaw, a grasp rule and measured contact.
 
-    action (3 [+ jaw]) -> [tip increment] -> PsmCartesianIK -> SafetyFilter -> station.psm_position_command
+    action (3 [+ jaw [+ yaw]]) -> [tip increment, yaw increment] -> PsmCartesianIK -> SafetyFilter
+                                    -> station.psm_position_command
                           [jaw command in [-1, 1]] -> clip to [0, 1] x jaw_open_angle -> station.psm_jaw_command
     station.psm_position_measured, psm_jaw_measured -> PsmSceneTaskSystem -> observation, reward, signals
     task.target_position (the gauze, carried when held) -> station.scene_target_position
@@ -12,10 +13,11 @@ tray pad) when the capsule's distance to it is below the radius. Once per contro
 sweeps the capsule from the tip's previous position to its new one (`SWEEP_SAMPLES` positions) against
 each box; the boxes are scene parts (SceneConfig.obstacle_sizes), so the Meshcat page shows them.
 
-Grasp rule (SurRoL's attach rule, kinematic in both modes): the gauze attaches when the jaw closes (from at
-least `jaw_open_min` to at most `jaw_closed_max`) with the jaw tip within `grasp_tolerance` of the gauze
-centre, keeps its offset to the tip while held, and is released when the jaw opens past `jaw_release`;
-a released gauze drops onto the pad (or the table) below it.
+Grasp rule (SurRoL's attach rule, kinematic in both modes): the object (gauze or needle, the scene's
+target) attaches when the jaw closes (from at least `jaw_open_min` to at most `jaw_closed_max`) with the
+jaw tip within `grasp_tolerance` of its centre (and whatever `can_grasp` adds, e.g. the jaw's alignment),
+keeps its offset to the tip while held, and is released when the jaw opens past `jaw_release`; a
+released object drops onto the pad (or the table) below it.
 
 Task signals: [observation..., reward, distance, success, in_view, collision, contacts, failed, held].
 """
@@ -28,8 +30,8 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, MatrixGain, Saturation
 
-from dvrk_drake import kinematics, urdf_builder
-from dvrk_drake.plant import PlantConfig, SceneConfig
+from dvrk_drake import kinematics
+from dvrk_drake.plant import TARGETS, PlantConfig, SceneConfig
 from dvrk_drake.station import StationConfig
 from diagrams.compose import add_psm_cartesian_control, hold_other_inputs
 from diagrams.tasks.config import PsmReachConfig
@@ -45,6 +47,8 @@ CAPSULE_SAMPLES = 4
 # The task system ticks this far into each control period: after the kinematic station's sample (P/2)
 # and the multibody plant's last step of the period, so it sees where the step ended.
 TASK_TICK_FRACTION = 0.9
+_ALONG = np.linspace(0.0, 1.0, SWEEP_SAMPLES)[:, None]
+_UP = np.linspace(0.0, 1.0, CAPSULE_SAMPLES)
 _STATE = {"previous_tip": slice(0, 3), "gauze": slice(3, 6), "held": 6, "failed": 7, "contacts": 8,
           "collision": 9, "previous_jaw": 10, "offset": slice(11, 14)}
 _STATE_SIZE = 14
@@ -72,29 +76,30 @@ class PsmSceneConfig(PsmReachConfig):
 
 def box_distance(points: np.ndarray, box: np.ndarray) -> np.ndarray:
     """Distance (m) of world points (N, 3) to a yawed box [centre 3, half sizes 3, yaw] (0 inside)."""
-    centre, half, yaw = box[:3], box[3:6], box[6]
-    c, s = np.cos(yaw), np.sin(yaw)
-    d = points - centre
-    local = np.stack((c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]), axis=1)
-    return np.linalg.norm(np.maximum(np.abs(local) - half, 0.0), axis=1)
+    c, s = np.cos(box[6]), np.sin(box[6])
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # columns: the box axes in world
+    outside = np.maximum(np.abs((points - box[:3]) @ rotation) - box[3:6], 0.0)
+    return np.sqrt(np.einsum("ij,ij->i", outside, outside))
 
 
 def capsule_sweep(start_tip: np.ndarray, end_tip: np.ndarray, radius: float, length: float) -> np.ndarray:
     """Points on the tool capsule's axis at positions along start_tip -> end_tip. The axis runs from
     `radius` above the tip (so the capsule's lowest point is the tip itself) to `length` above it."""
-    along = np.linspace(0.0, 1.0, SWEEP_SAMPLES)[:, None]
-    tips = start_tip + along * (end_tip - start_tip)
-    up = np.linspace(min(radius, length), length, CAPSULE_SAMPLES)
-    return (tips[:, None, :] + up[None, :, None] * np.array([0.0, 0.0, 1.0])).reshape(-1, 3)
+    tips = start_tip + _ALONG * (end_tip - start_tip)
+    points = np.repeat(tips, CAPSULE_SAMPLES, axis=0)
+    points[:, 2] += np.tile(min(radius, length) + _UP * (length - min(radius, length)), SWEEP_SAMPLES)
+    return points
 
 
 def gauze_range(scene: SceneConfig, margin: float, what: str) -> tuple[np.ndarray, np.ndarray, float]:
-    """(low xy, high xy, z) of the gauze centre lying on the pad, kept `margin` from the pad edge."""
-    half_range = 0.5 * np.asarray(PAD_SIZE_XY) - 0.5 * np.asarray(urdf_builder.GAUZE_SIZE[:2]) - margin
+    """(low xy, high xy, z) of the target's centre lying on the pad at any yaw, its half extent and
+    `margin` from the pad edge."""
+    size = TARGETS[scene.target]().size
+    half_range = 0.5 * np.asarray(PAD_SIZE_XY) - 0.5 * max(size[:2]) - margin
     if np.any(half_range <= 0):
         raise ValueError(f"{what}.gauze_margin: {margin} m leaves no room on the pad")
     tray = np.asarray(scene.tray_xyz, float)
-    return tray[:2] - half_range, tray[:2] + half_range, scene.pad_top_z + 0.5 * urdf_builder.GAUZE_SIZE[2]
+    return tray[:2] - half_range, tray[:2] + half_range, scene.pad_top_z + 0.5 * size[2]
 
 
 class PsmSceneTaskSystem(LeafSystem):
@@ -141,14 +146,18 @@ class PsmSceneTaskSystem(LeafSystem):
     def subgoal(self, tip, gauze, goal, state) -> np.ndarray:
         raise NotImplementedError
 
-    def context(self, tip, jaw, gauze, goal, state, boxes) -> np.ndarray:
+    def context(self, own_context, tip, jaw, gauze, goal, state, boxes) -> np.ndarray:
         raise NotImplementedError
 
     def success(self, tip, gauze, goal, state) -> bool:
         raise NotImplementedError
 
-    def progress(self, tip, gauze, goal, state) -> float:
+    def progress(self, own_context, tip, gauze, goal, state) -> float:
         raise NotImplementedError
+
+    def can_grasp(self, context, q) -> bool:
+        """Whatever the grasp needs beyond the closing jaw and the tip at the object."""
+        return True
 
     # -- reset helpers (outside a simulation step) -----------------------------------------------------
     def jaw_tip_in_world(self, q) -> np.ndarray:
@@ -197,17 +206,17 @@ class PsmSceneTaskSystem(LeafSystem):
         if any(touched[:self.terminal_boxes]):
             state[_STATE["failed"]] = 1.0
         if self.grasping:
-            self._grasp(state, tip, jaw)
+            self._grasp(context, state, tip, jaw)
         state[_STATE["previous_tip"]] = tip
         state[_STATE["previous_jaw"]] = jaw
         discrete_state.get_mutable_vector(self._state).SetFromVector(state)
 
-    def _grasp(self, state, tip, jaw) -> None:
+    def _grasp(self, context, state, tip, jaw) -> None:
         c = self.config
         held = state[_STATE["held"]] > 0.5
         gauze = state[_STATE["gauze"]]
         if not held and state[_STATE["previous_jaw"]] >= c.jaw_open_min and jaw <= c.jaw_closed_max \
-                and np.linalg.norm(tip - gauze) <= c.grasp_tolerance:
+                and np.linalg.norm(tip - gauze) <= c.grasp_tolerance and self.can_grasp(context, self._q.Eval(context)):
             state[_STATE["held"]] = 1.0
             state[_STATE["offset"]] = gauze - tip
         elif held and jaw > c.jaw_release:
@@ -228,10 +237,10 @@ class PsmSceneTaskSystem(LeafSystem):
         success = bool(self.success(tip, gauze, goal, state)) and state[_STATE["failed"]] < 0.5
         collision = float(state[_STATE["collision"]])
         if c.reward == "dense":
-            reward = -self.progress(tip, gauze, goal, state) - c.collision_penalty * collision
+            reward = -self.progress(context, tip, gauze, goal, state) - c.collision_penalty * collision
         else:
             reward = -float(not success) - c.collision_penalty * collision
-        context_values = self.context(tip, jaw, gauze, goal, state, self._boxes_of(context))
+        context_values = self.context(context, tip, jaw, gauze, goal, state, self._boxes_of(context))
         return np.concatenate((error, context_values,
                                (reward, float(np.linalg.norm(error)), float(success), 1.0,
                                 collision, state[_STATE["contacts"]], state[_STATE["failed"]], state[_STATE["held"]])))
@@ -245,10 +254,12 @@ class PsmSceneTask(PsmReachTask):
     """Base of the harder PSM tasks: the station with no-go boxes, the jaw and a PsmSceneTaskSystem.
 
     Subclasses give `obstacle_sizes()` (full sizes (m) of the no-go boxes the scene draws),
-    `make_task_system(station)`, `jaw_action` (whether the action's 4th component commands the jaw) and
-    `_reset(rng)`, which calls `start_episode` with every contact box: the drawn ones first, in order."""
+    `make_task_system(station)`, `extra_actions` (the action components after the tip increment: 'jaw',
+    then 'yaw', the IK's yaw increment), `scene_target` (SceneConfig.target) and `_reset(rng)`, which calls
+    `start_episode` with every contact box: the drawn ones first, in order."""
 
-    jaw_action = False
+    extra_actions: tuple = ()
+    scene_target = "gauze"
 
     def obstacle_sizes(self) -> list:
         return []
@@ -258,7 +269,7 @@ class PsmSceneTask(PsmReachTask):
 
     def _build(self, builder):
         c = self.config
-        scene = SceneConfig(target="gauze", include_tray=True,
+        scene = SceneConfig(target=self.scene_target, include_tray=True,
                             obstacle_sizes=[list(map(float, size)) for size in self.obstacle_sizes()])
         self.plant_config = PlantConfig(time_step=c.time_step, scene=scene)
         self.jaw_rotation_W = (RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix()
@@ -271,13 +282,17 @@ class PsmSceneTask(PsmReachTask):
         self.station = station
         control = add_psm_cartesian_control(builder, station, step_bound=c.step_bound)
         self.ik, self.safety = control.ik, control.safety
-        if self.jaw_action:
-            split = builder.AddNamedSystem("action_split", Demultiplexer([3, 1]))
+        if self.extra_actions:
+            split = builder.AddNamedSystem("action_split", Demultiplexer([3] + [1] * len(self.extra_actions)))
             builder.Connect(split.get_output_port(0), control.increment_input)
+            if "yaw" in self.extra_actions:
+                yaw_bound = builder.AddNamedSystem("yaw_bound", Saturation([-c.yaw_step_bound], [c.yaw_step_bound]))
+                builder.Connect(split.get_output_port(1 + self.extra_actions.index("yaw")), yaw_bound.get_input_port())
+                builder.Connect(yaw_bound.get_output_port(), control.ik.GetInputPort("yaw_increment"))
             # Jaw command in [-1, 1]: at most 0 closes the jaw, 1 opens it fully (jaw_open_angle).
             jaw_clip = builder.AddNamedSystem("jaw_command_clip", Saturation([0.0], [1.0]))
             jaw_gain = builder.AddNamedSystem("jaw_command_angle", MatrixGain(np.array([[c.jaw_open_angle]])))
-            builder.Connect(split.get_output_port(1), jaw_clip.get_input_port())
+            builder.Connect(split.get_output_port(1 + self.extra_actions.index("jaw")), jaw_clip.get_input_port())
             builder.Connect(jaw_clip.get_output_port(), jaw_gain.get_input_port())
             builder.Connect(jaw_gain.get_output_port(), station.GetInputPort("psm_jaw_command"))
             builder.ExportInput(split.get_input_port(), "action")
@@ -295,15 +310,17 @@ class PsmSceneTask(PsmReachTask):
         self._extra_index = {name: self.spec.observation_dim + len(SIGNAL_FIELDS) + i
                              for i, name in enumerate(EXTRA_SIGNALS)}
 
-    def start_episode(self, rng, start_tip, goal, gauze, boxes=()) -> None:
-        """Put the arm at start_tip (jaw closed), the gauze and the boxes in place, and the task state."""
+    def start_episode(self, rng, start_tip, goal, gauze, boxes=(), target_yaw=None) -> None:
+        """Put the arm at start_tip (jaw closed), the target (at `target_yaw`, default a random yaw) and the
+        boxes in place, and the task state."""
         boxes = np.asarray(boxes, dtype=float).reshape(-1, _BOX_SIZE)
         self.station.set_arm_positions(self.context, psm_q=self.start_joints(start_tip), jaw=0.0,
                                        ecm_q=np.asarray(kinematics.ECM_HOME, float))
         # The first boxes are the scene's no-go parts (drawn); the rest are scene models already (the pad).
         drawn = boxes[:len(self.plant_config.scene.obstacle_sizes)]
         obstacles = [RigidTransform(RollPitchYaw(0.0, 0.0, box[6]), box[:3]) for box in drawn]
-        self.station.set_scene_poses(self.context, target=float(rng.uniform(-np.pi, np.pi)))
+        yaw = float(rng.uniform(-np.pi, np.pi)) if target_yaw is None else float(target_yaw)
+        self.station.set_scene_poses(self.context, target=yaw)
         scene_parts = self.station.scene_parts
         scene_parts.set_poses(scene_parts.GetMyMutableContextFromRoot(self.context), obstacles=obstacles)
         self.task_system.set_episode(self.context, goal, gauze, boxes, start_tip, 0.0)
