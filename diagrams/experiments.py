@@ -31,16 +31,21 @@ import numpy as np
 from diagrams.methods import METHODS as METHOD_REGISTRY
 from diagrams.methods import BuildContext, get_method, method_names
 from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atomic
+from diagrams.task_registry import TASKS as TASK_REGISTRY
+from diagrams.task_registry import get_task, task_names
 from sf_policy.adl.rewards import ACTIVITY_REWARDS
 
-TASKS = ("psm-reach", "ecm-static", "ecm-active")
+# Every registered task may be run; compare defaults to the paper's three, the harder tier is named explicitly.
+TASKS = task_names()
+PAPER_TASKS = task_names(("paper",))
+HARDER_TASKS = task_names(("extended",))
 # The methods and controls live in diagrams.methods (one registration each); these are views of it.
 
 METHODS = method_names()
 BASELINES = method_names(("baseline",))
 CONTROLS = method_names(("control",))
 METHOD_LABELS = {name: m.label for name, m in METHOD_REGISTRY.items()}
-TASK_LABELS = {"psm-reach": "PSM reach", "ecm-static": "ECM static", "ecm-active": "ECM active"}
+TASK_LABELS = {name: entry.label for name, entry in TASK_REGISTRY.items()}
 
 # (key in the JSON/CSV, field of LearningCurveMetrics, lower is better, table label)
 TABLE_METRICS = (
@@ -61,7 +66,9 @@ class ExperimentProfile:
     """Budgets of one run of the experiments; every default of the comparison and ablations lives here."""
     name: str
     description: str
-    episodes: tuple = (("psm-reach", 200), ("ecm-static", 200), ("ecm-active", 100))  # per-task episode budget
+    # per-task episode budgets (the harder tier's are the project's: the paper has no such tasks)
+    episodes: tuple = (("psm-reach", 200), ("ecm-static", 200), ("ecm-active", 100), ("psm-reach-around", 200),
+                       ("psm-gauze-retrieve", 200))
     seeds: int = 5
     mode: str = "multibody"          # task dynamics: 'kinematic' | 'multibody'
     vision: str = "rendered"         # ECM observations: 'analytic' (camera model) | 'rendered' (VTK + OpenCV)
@@ -74,10 +81,11 @@ class ExperimentProfile:
     gpi_candidates: int = 256
     baseline_profile: str = "paper"  # sf_policy.baselines profile
     smooth: int = 5                  # learning-curve moving average (episodes) for the plots only
-    ablation_episodes: tuple = (("psm-reach", 200), ("ecm-static", 200), ("ecm-active", 100))
+    ablation_episodes: tuple = (("psm-reach", 200), ("ecm-static", 200), ("ecm-active", 100),
+                                ("psm-reach-around", 200), ("psm-gauze-retrieve", 200))
     ablation_seeds: int = 5
     module_count_steps: int = 20000  # pretraining steps of the 10..32-module banks
-    module_count_tasks: tuple = TASKS
+    module_count_tasks: tuple = PAPER_TASKS
     workers: int = 1                 # default local worker processes (the CLI's --workers overrides)
 
     def episodes_for(self, task: str, ablation: bool = False) -> int:
@@ -108,11 +116,13 @@ PROFILES = {
                     "analytic vision, short pretraining, baselines with reduced compute",
         # Budgets that leave MBPO room to converge after its 5000-step random warm-up (about 17 PSM, 34 ECM
         # static and 7 ECM tracking episodes) plus the metrics' 10-episode window.
-        episodes=(("psm-reach", 45), ("ecm-static", 60), ("ecm-active", 20)), seeds=3, mode="kinematic",
+        episodes=(("psm-reach", 45), ("ecm-static", 60), ("ecm-active", 20), ("psm-reach-around", 45),
+                  ("psm-gauze-retrieve", 45)), seeds=3, mode="kinematic",
         vision="analytic", pretrain_steps=2000,
         baseline_profile="quick", smooth=3,
         # ECM active at 10: fewer episodes than the metrics' 10-episode window can never count as converged
-        ablation_episodes=(("psm-reach", 15), ("ecm-static", 15), ("ecm-active", 10)), ablation_seeds=3,
+        ablation_episodes=(("psm-reach", 15), ("ecm-static", 15), ("ecm-active", 10), ("psm-reach-around", 15),
+                           ("psm-gauze-retrieve", 15)), ablation_seeds=3,
         module_count_steps=600, module_count_tasks=("psm-reach",), workers=2),
 }
 
@@ -163,7 +173,7 @@ def task_config(task: str, mode: str, vision: str):
 
     config = default_config(task)
     config = replace(config, mode=mode)
-    if task != "psm-reach":
+    if get_task(task).vision:
         config = replace(config, vision=vision)
     return config
 
@@ -175,7 +185,7 @@ def make_env(task: str, mode: str, vision: str):
 
     if task not in diagrams.ENV_IDS:
         raise ValueError(f"task: expected one of {tuple(diagrams.ENV_IDS)}, got {task!r}")
-    options = {"mode": mode} if task == "psm-reach" else {"mode": mode, "vision": vision}
+    options = {"mode": mode, "vision": vision} if get_task(task).vision else {"mode": mode}
     return gym.make(diagrams.ENV_IDS[task], normalize=False, **options)
 
 
@@ -401,7 +411,7 @@ class CompareResult:
     executed: list = field(default_factory=list)  # job ids run in this call (the others were resumed)
 
 
-def compare(tasks=TASKS, methods=METHODS, profile: ExperimentProfile = PROFILES["quick"], run_dir="runs/compare",
+def compare(tasks=PAPER_TASKS, methods=METHODS, profile: ExperimentProfile = PROFILES["quick"], run_dir="runs/compare",
             workers: int = 1, ray_address: str | None = None, log=None) -> CompareResult:
     """Pretrain per task, data recipe and seed, run methods x tasks x seeds as sweep jobs, write Table 2 (means,
     95 % bootstrap intervals, separation from every control) and the curves."""
@@ -778,7 +788,7 @@ def study_variants(study: str, profile: ExperimentProfile, egodex_dir=None) -> t
     if study == "module-design":
         variants = [Variant(label, (activity,)) for label, activity in PAPER_MODULES.items()]
         variants += [Variant("non-modular", ours, grouping="pooled"), Variant("composed", ours)]
-        return list(TASKS), variants, "composed"
+        return list(PAPER_TASKS), variants, "composed"
     if study == "adl-sets":
         return ["psm-reach"], [Variant(name, tuple(acts)) for name, acts in ADL_SETS.items()], "ours"
     if study == "module-count":
@@ -951,10 +961,10 @@ def _run_activations(profile: ExperimentProfile, folder: pathlib.Path, workers, 
 
     variants = [Variant("ours", tuple(adl_set(profile.adl_set))),
                 Variant("32-modules", tuple(random_activities(32, profile.adl_seed)), steps=profile.module_count_steps)]
-    pretrained = _variant_pretraining(variants, list(TASKS), [0], profile, folder, workers, ray_address, log)
+    pretrained = _variant_pretraining(variants, list(PAPER_TASKS), [0], profile, folder, workers, ray_address, log)
     jobs = [method_definition(task, "sf-gpi", 0, 1, profile, pretrained[(v.label, task, 0)],
                               name=f"activations-{v.label}-{task}", record_activations=True)
-            for v in variants for task in TASKS]
+            for v in variants for task in PAPER_TASKS]
     results = run_sweep(jobs, folder / "runs", workers=workers, ray_address=ray_address, on_result=_logger(log, "ran"))
     runs, files = [], {}
     lines = ["# Ablation: activations (Section 7.1, Figures 12 and 17)", "", STUDY_NOTES["activations"], "",
@@ -962,7 +972,7 @@ def _run_activations(profile: ExperimentProfile, folder: pathlib.Path, workers, 
              "Activation a_k = |ψ_kᵀw_k| / Σ_j |ψ_jᵀw_j| at the chosen action, per control step of one adapting "
              "episode (sf_policy.gpi). Mean activation per module over the episode and in its first/last third:", ""]
     rows = [["bank", "task", "module", "mean", "first_third", "last_third", "steps", "score"]]
-    for job, (variant, task) in zip(jobs, [(v, t) for v in variants for t in TASKS]):
+    for job, (variant, task) in zip(jobs, [(v, t) for v in variants for t in PAPER_TASKS]):
         value = results[job_id(job)]["value"]
         runs.append(value)
         activations = np.asarray(value["activations"], dtype=float)

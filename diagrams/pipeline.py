@@ -11,11 +11,13 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from diagrams.task_registry import get_task, task_names
 from sf_policy.adl import ACTIVITY_REWARDS, ADL_SETS, Representation, load_adl, make_transitions
 from sf_policy.checkpoint import package_version
 from sf_policy.pretrain import PretrainConfig, group_transitions, pretrain
 
-TASKS = ("psm-reach", "ecm-static", "ecm-active")
+TASKS = task_names()
+PAPER_TASKS = task_names(("paper",))
 
 
 def resolve_skills(text, available) -> list[str]:
@@ -139,7 +141,7 @@ def make_env(task: str, mode: str = "kinematic", vision: str = "analytic", meshc
     """The task's gymnasium env; `config` (a task config) is applied first, then mode and vision."""
     from diagrams.envs import DvrkTaskEnv
 
-    return DvrkTaskEnv(task=task, mode=mode, vision=None if task == "psm-reach" else vision, meshcat=meshcat,
+    return DvrkTaskEnv(task=task, mode=mode, vision=vision if get_task(task).vision else None, meshcat=meshcat,
                        config=config, normalize=False)
 
 

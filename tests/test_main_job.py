@@ -32,17 +32,25 @@ def test_adapt_refuses_a_checkpoint_of_another_embodiment(tmp_path, capsys):
     assert "embodiment" in capsys.readouterr().err
 
 
-def test_demo_writes_curves_page_and_summary(tmp_path, capsys):
-    code = main(["demo", "--out", str(tmp_path), "--tasks", "psm-reach", "--episodes", "2",
+def test_demo_runs_the_controls_and_says_what_the_human_data_bought(tmp_path, capsys):
+    code = main(["demo", "--out", str(tmp_path), "--tasks", "psm-reach", "--episodes", "2", "--seeds", "2",
                  "--pretrain-steps", "200", "--json"])
     assert code == 0
-    summary = _last_json(capsys)
+    printed = capsys.readouterr().out
+    summary = json.loads([line for line in printed.splitlines() if line.strip()][-1])
     assert set(summary["tasks"]) == {"psm-reach"}
-    assert (tmp_path / "learning_curves.png").stat().st_size > 1000
+    row = summary["tasks"]["psm-reach"]
+    assert set(row["methods"]) == {"sf-gpi", "sf-gpi-nonhuman", "greedy-z", "sac-sb3"}
+    for method in row["methods"].values():
+        assert len(method["scores"]) == 2 and all(len(s) == 2 for s in method["scores"])
+    gain = row["human_minus_nonhuman"]
+    assert gain["interval"][0] <= gain["mean"] <= gain["interval"][1] and len(gain["per_seed"]) == 2
+    assert "human - non-human" in printed
+    assert (tmp_path / "learning_curves-psm-reach.png").stat().st_size > 1000
     page = (tmp_path / "psm-reach-episode1.html").read_text()
     assert "<html" in page.lower() and len(page) > 100_000
-    assert json.loads((tmp_path / "summary.json").read_text())["tasks"]["psm-reach"]["scores"] == \
-        summary["tasks"]["psm-reach"]["scores"]
+    assert json.loads((tmp_path / "summary.json").read_text())["tasks"]["psm-reach"]["methods"]["sf-gpi"]["scores"] \
+        == row["methods"]["sf-gpi"]["scores"]
 
 
 def test_demo_rejects_unknown_task(capsys):

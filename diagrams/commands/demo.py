@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from diagrams.pipeline import TASKS, PretrainRequest, cached_checkpoint, make_env
+from diagrams.pipeline import PAPER_TASKS, TASKS, PretrainRequest, cached_checkpoint, make_env
 
 DEFAULT_EPISODES = {"psm-reach": 10, "ecm-static": 10, "ecm-active": 5}
 DEFAULT_PRETRAIN_STEPS = 3000
@@ -29,7 +29,8 @@ DEMO_METHODS = ("sf-gpi", "sf-gpi-nonhuman", "greedy-z", "sac-sb3")
 
 def register(parser):
     parser.add_argument("--out", default="runs/demo", help="run folder (default runs/demo)")
-    parser.add_argument("--tasks", default=",".join(TASKS), help="comma-separated tasks (default all three)")
+    parser.add_argument("--tasks", default=",".join(PAPER_TASKS),
+                        help=f"comma-separated tasks (default the paper's three; any of {', '.join(TASKS)})")
     parser.add_argument("--episodes", type=int, default=None,
                         help="episodes per task (default " + ", ".join(f"{t} {n}" for t, n in DEFAULT_EPISODES.items())
                         + ")")
@@ -92,6 +93,7 @@ def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, re
 def run(args) -> int:
     from diagrams.methods import get_method
     from diagrams.plots import plot_learning_curves
+    from diagrams.task_registry import get_task
     from sf_policy.metrics import bootstrap_interval, jumpstart
 
     try:
@@ -113,7 +115,7 @@ def run(args) -> int:
                "pretraining_seed": args.seed, "adaptation_seeds": seeds, "methods": methods, "tasks": {}}
     figures = {}
     for number, task in enumerate(tasks, start=1):
-        episodes = args.episodes or DEFAULT_EPISODES[task]
+        episodes = args.episodes or DEFAULT_EPISODES.get(task, 10)
         row = {"episodes": episodes, "methods": {}}
         curves = {}
         for method in methods:
@@ -122,7 +124,8 @@ def run(args) -> int:
             checkpoint = _checkpoint(method, task, args, out)
             scores = []
             for seed in seeds:
-                record_to = out / f"{task}-episode1.html" if (task == "psm-reach" and method == "sf-gpi"
+                first_psm = get_task(task).embodiment == "psm" and "meshcat_page" not in summary
+                record_to = out / f"{task}-episode1.html" if (first_psm and method == "sf-gpi"
                                                              and seed == seeds[0]) else None
                 records, page = _run_method(method, task, seed, episodes, checkpoint, record_to)
                 if page is not None:
