@@ -68,7 +68,7 @@ class ExperimentProfile:
     description: str
     # per-task episode budgets (the harder tier's are the project's: the paper has no such tasks)
     episodes: tuple = (("psm-reach", 200), ("ecm-static", 200), ("ecm-active", 100), ("psm-reach-around", 200),
-                       ("psm-gauze-retrieve", 200))
+                       ("psm-gauze-retrieve", 200), ("psm-needle-pick", 200))
     seeds: int = 5
     mode: str = "multibody"          # task dynamics: 'kinematic' | 'multibody'
     vision: str = "rendered"         # ECM observations: 'analytic' (camera model) | 'rendered' (VTK + OpenCV)
@@ -82,7 +82,7 @@ class ExperimentProfile:
     baseline_profile: str = "paper"  # sf_policy.baselines profile
     smooth: int = 5                  # learning-curve moving average (episodes) for the plots only
     ablation_episodes: tuple = (("psm-reach", 200), ("ecm-static", 200), ("ecm-active", 100),
-                                ("psm-reach-around", 200), ("psm-gauze-retrieve", 200))
+                                ("psm-reach-around", 200), ("psm-gauze-retrieve", 200), ("psm-needle-pick", 200))
     ablation_seeds: int = 5
     module_count_steps: int = 20000  # pretraining steps of the 10..32-module banks
     module_count_tasks: tuple = PAPER_TASKS
@@ -117,12 +117,12 @@ PROFILES = {
         # Budgets that leave MBPO room to converge after its 5000-step random warm-up (about 17 PSM, 34 ECM
         # static and 7 ECM tracking episodes) plus the metrics' 10-episode window.
         episodes=(("psm-reach", 45), ("ecm-static", 60), ("ecm-active", 20), ("psm-reach-around", 45),
-                  ("psm-gauze-retrieve", 45)), seeds=3, mode="kinematic",
+                  ("psm-gauze-retrieve", 45), ("psm-needle-pick", 45)), seeds=3, mode="kinematic",
         vision="analytic", pretrain_steps=2000,
         baseline_profile="quick", smooth=3,
         # ECM active at 10: fewer episodes than the metrics' 10-episode window can never count as converged
         ablation_episodes=(("psm-reach", 15), ("ecm-static", 15), ("ecm-active", 10), ("psm-reach-around", 15),
-                           ("psm-gauze-retrieve", 15)), ablation_seeds=3,
+                           ("psm-gauze-retrieve", 15), ("psm-needle-pick", 15)), ablation_seeds=3,
         module_count_steps=600, module_count_tasks=("psm-reach",), workers=2),
 }
 

@@ -157,3 +157,9 @@ def test_dataset_source_ablation_writes_summary_and_plot(tmp_path, monkeypatch):
     # the controls are arms of every study, each with the reference's separation from it
     assert [r["variant"] for r in rows] == ["builtin-tool", "egodex-hand", *experiments.ABLATION_CONTROLS]
     assert {r["separates_jumpstart"] for r in rows[1:]} <= {"yes", "no"} and rows[0]["separates_jumpstart"] == ""
+
+
+def test_every_profile_budgets_every_registered_task():
+    for profile in experiments.PROFILES.values():
+        for task in experiments.TASKS:
+            assert profile.episodes_for(task) >= 1 and profile.episodes_for(task, ablation=True) >= 1
