@@ -4,19 +4,21 @@
 # `driver: !SimulatedDriver {}` and the same protocol runs in simulation.
 #
 # As written it talks to two fake arms on loopback. Start them first, in two terminals:
-#   dvrk-sf fake-dvrk --arm PSM1 --client 127.0.0.1:48051 --initial 0 0 0.12 0 0 0
-#   dvrk-sf fake-dvrk --arm ECM  --client 127.0.0.1:48053 --initial 0 0 0.12 0
+#   dvrk-sf fake-dvrk --arm PSM1 --client 127.0.0.1:48051 --port 48061 --initial 0 0 0.12 0 0 0
+#   dvrk-sf fake-dvrk --arm ECM  --client 127.0.0.1:48053 --port 48063 --initial 0 0 0.12 0
 # then:  dvrk-sf real --config docs/lab.example.yaml psm-reach-grasp
 #
 # On a real dVRK: load sawSocketStreamer for each arm (manager-socket-streamer-PSM1.json; its streamer
-# config's ip/port = this machine and the port below), register the RCMs in the world frame (plant.psm_mount,
+# config's ip/port = this machine and the port below; streamer_address = the dVRK host and the port its
+# streamer sends from), register the RCMs in the world frame (plant.psm_mount,
 # plant.ecm_mount), calibrate the camera (fov_y, and ecm_localize.image_jacobian), tune the HSV windows on the
 # real gauze and label, and set bind_address to the interface the dVRK's streamer reaches.
 
 scenario:
   driver: !CrtkDriver
-    psm: {name: PSM1, port: 48051}      # the client port the PSM1 streamer sends to
-    ecm: {name: ECM, port: 48053}
+    # port: the client port the streamer sends to; streamer_address: where it sends from, the arm's only peer
+    psm: {name: PSM1, port: 48051, streamer_address: "127.0.0.1:48061"}
+    ecm: {name: ECM, port: 48053, streamer_address: "127.0.0.1:48063"}
     bind_address: 127.0.0.1             # loopback only unless you name an interface
     transport: socket-streamer          # or rosbridge (needs the 'ros' extra)
     servo_period: 0.01                  # s, servo_jp rate (100 Hz)

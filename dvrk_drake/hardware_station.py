@@ -31,7 +31,7 @@ from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraModel
 from dvrk_drake.plant import PlantConfig, build_plant
 from dvrk_drake.hardware.crtk import CrtkArm, arm_kind, read_commands
-from dvrk_drake.hardware.transport import RosbridgeTransport, SocketStreamerTransport
+from dvrk_drake.hardware.transport import RosbridgeTransport, SocketStreamerTransport, resolve_address
 from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, default_max_step, parse_address
 
 
@@ -270,6 +270,21 @@ class ArmHardwareInterface(LeafSystem):
         self._arm.jaw.servo_jp(goal)
 
 
+def _check_peer(arm: CrtkArm, connection: ArmConnection, field_name: str) -> None:
+    """A ready client handed to the station must talk to the configured streamer and to no one else (a
+    rosbridge client has no peer of its own: the bridge routes by topic)."""
+    expected = parse_address(connection.streamer_address, field_name)
+    if expected is None or not hasattr(arm.transport, "peer"):
+        return
+    peer = arm.transport.peer
+    if peer is not None and tuple(peer) != tuple(resolve_address(expected)):
+        raise ValueError(f"{field_name}: {connection.streamer_address!r}, but the {arm.name} client's peer is "
+                         f"{peer[0]}:{peer[1]}")
+    if peer is None:
+        raise ValueError(f"{field_name}: {connection.streamer_address!r}, but the {arm.name} client handed to the "
+                         "station accepts the first sender as its peer; build it with that streamer_address")
+
+
 def _near(setpoint, goal: float) -> bool:
     """A jaw setpoint (None before any arrives) within 1 mrad of ``goal``."""
     return setpoint is not None and abs(float(setpoint[0]) - goal) < 1e-3
@@ -354,6 +369,7 @@ class HardwareStation(Diagram):
             arm = None
             if connection.enabled:
                 arm = (arms or {}).get(label) or connect_arm(driver, connection, f"driver.{label}.streamer_address")
+                _check_peer(arm, connection, f"driver.{label}.streamer_address")
                 if hasattr(arm.transport, "set_background"):
                     arm.transport.set_background(False)  # read in the station's events (module docstring)
                 self.arms[label] = arm

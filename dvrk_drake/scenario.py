@@ -43,7 +43,8 @@ class ArmConnection:
     port: int = 48051
     enabled: bool = True
     # "HOST:PORT" the arm's streamer sends from: the only peer the client accepts datagrams from and sends
-    # commands to ("" = the first valid sender).
+    # commands to. Required with the socket-streamer transport, so that no other process (a first sender)
+    # can become the arm's peer; `dvrk-sf fake-dvrk` prints its own.
     streamer_address: str = ""
     # Per-tick cap on |goal - measured| per joint (m/rad); empty = 20 % of the PID tolerance in joint space.
     max_step: list[float] = field(default_factory=list)
@@ -119,6 +120,11 @@ class CrtkDriver:
             raise ValueError(f"timing.measurement_timeout ({timing.measurement_timeout} s) must be at least "
                              f"{where}.servo_period ({self.servo_period} s)")
         check_range(f"{where}.video.period", self.video.period, 1e-3, 10.0, "s")
+        for label, arm in self.enabled_arms().items():  # last, so that every other field's error comes first
+            if self.transport == "socket-streamer" and not arm.streamer_address:
+                raise ValueError(f"{where}.{label}.streamer_address: required, HOST:PORT the {arm.name} streamer sends "
+                                 "from (`dvrk-sf fake-dvrk` prints its own), so that no other process can become "
+                                 "the arm's peer")
         return self
 
 
@@ -145,6 +151,15 @@ class DvrkScenario:
 
     def validate(self) -> "DvrkScenario":
         self.timing.validate("timing")
+        check_joints("psm_initial", self.psm_initial, kinematics.PSM_LIMITS)
+        check_joints("ecm_initial", self.ecm_initial, kinematics.ECM_LIMITS)
+        check_joints("jaw_initial", [self.jaw_initial], ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]]))
+        check_range("visualizer_publish_period", self.visualizer_publish_period, 1e-3, 10.0, "s")
+        try:
+            self.plant.validate()
+            self.camera.validate()
+        except ValueError as error:  # their messages name PlantConfig.x / CameraConfig.x
+            raise ValueError(str(error).replace("PlantConfig.", "plant.").replace("CameraConfig.", "camera.")) from None
         if isinstance(self.driver, SimulatedDriver):
             if self.driver.mode not in MODES:
                 raise ValueError(f"driver.mode: expected one of {MODES}, got {self.driver.mode!r}")
@@ -155,15 +170,6 @@ class DvrkScenario:
             self.driver.validate(self.timing)
         else:
             raise ValueError(f"driver: expected a SimulatedDriver or a CrtkDriver, got {type(self.driver).__name__}")
-        check_joints("psm_initial", self.psm_initial, kinematics.PSM_LIMITS)
-        check_joints("ecm_initial", self.ecm_initial, kinematics.ECM_LIMITS)
-        check_joints("jaw_initial", [self.jaw_initial], ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]]))
-        check_range("visualizer_publish_period", self.visualizer_publish_period, 1e-3, 10.0, "s")
-        try:
-            self.plant.validate()
-            self.camera.validate()
-        except ValueError as error:  # their messages name PlantConfig.x / CameraConfig.x
-            raise ValueError(str(error).replace("PlantConfig.", "plant.").replace("CameraConfig.", "camera.")) from None
         return self
 
 

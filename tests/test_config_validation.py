@@ -31,6 +31,7 @@ REAL_CONFIG_ERRORS = [
     ("scenario: {driver: !CrtkDriver {psm: {streamer_address: 'localhost:99999'}}}\n", "streamer_address", "HOST:PORT"),
     ("scenario: {driver: !CrtkDriver {psm: {port: 70000}}}\n", "driver.psm.port", "65535"),
     ("scenario: {driver: !Robot {}}\n", "scenario.driver", "Robot"),
+    ("scenario: {driver: !CrtkDriver {ecm: {enabled: false}}}\n", "driver.psm.streamer_address", "required"),
     ("scenario: {camera: {enabled: true, fov_y: 4.0}}\n", "camera.fov_y", "rad"),
     ("scenario: {plant: {psm_mount: {xyz: [0, 0, .nan], rpy_deg: [0, 0, 0]}}}\n", "psm_mount", "finite"),
     ("realtime_rate: .inf\n", "realtime_rate", "finite"),
@@ -125,7 +126,11 @@ def test_policy_system_holds_on_non_finite_numbers_and_clips_to_the_task_bounds(
     assert (len(agent.seen) == 0) == (held == "held_nonfinite_observation"), "no act() on a NaN observation"
 
 
-def test_real_config_defaults_still_validate():
+def test_real_config_defaults_validate_once_the_streamers_are_named():
+    with pytest.raises(ValueError, match=r"scenario\.driver\.psm\.streamer_address: required"):
+        RealConfig().validate()  # no default peer: a stranger must not become one
     config = RealConfig()
+    config.scenario.driver.psm.streamer_address = "127.0.0.1:48061"
+    config.scenario.driver.ecm.streamer_address = "127.0.0.1:48063"
     assert config.validate() is config
     assert dataclasses.asdict(config)["scenario"]["driver"]["stale_stop_after"] > 0

@@ -25,7 +25,7 @@ from dvrk_drake.scenario import default_max_step
 from dvrk_drake.station import make_station
 from dvrk_drake.hardware_station import start_hardware
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
-from test_hardware_station import _fix_unused_inputs, _Goal, crtk_scenario  # the aggressive goal of the closed-loop tests
+from test_hardware_station import _fix_unused_inputs, _Goal, crtk_scenario, pinned_client, start_fake  # the aggressive goal of the closed-loop tests
 
 LOWER, UPPER = kinematics.PSM_LIMITS
 CAP = default_max_step("PSM")[:6]
@@ -86,28 +86,12 @@ class _Attacker:
         self.socket.close()
 
 
-def _fake_with_known_address(**kwargs):
-    """A fake dVRK streaming to a free client port, and its own (host, port) read from its banner."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        client_port = probe.getsockname()[1]
-    fake = FakeDvrkProcess("PSM1", client_port, **kwargs)
-    banner = fake.process.stdout.readline()  # "fake dVRK PSM1 streaming from HOST:PORT to ..."
-    host, port = banner.split("streaming from ")[1].split()[0].rsplit(":", 1)
-    return fake, client_port, (host, int(port))
-
-
-def _closed_loop(attack: str | None, *, configured_peer: bool = True, extra_args=(), duration=0.6,
-                 stale_stop_after=0.5):
+def _closed_loop(attack: str | None, *, extra_args=(), duration=0.6, stale_stop_after=0.5):
     """Station + safety filter chasing an aggressive goal on the fake PSM, with ``attack`` running from a
     second local port once the stream is up. Returns what was sent, with the measurement each was capped from."""
-    extra = ["--initial", *kinematics.PSM_HOME, *extra_args]
-    if configured_peer:
-        fake, client_port, streamer = _fake_with_known_address(extra_args=extra)
-        arm = CrtkArm.socket_streamer("PSM1", port=client_port, streamer_address=streamer)
-    else:
-        arm = CrtkArm.socket_streamer("PSM1", port=0)
-        fake = FakeDvrkProcess("PSM1", arm.transport.port, extra_args=extra)
+    scenario = crtk_scenario(stale_stop_after=stale_stop_after)
+    arm = pinned_client(scenario)
+    fake = start_fake(scenario, "psm", arm.transport.port, extra_args)
     sent, used, destinations = [], {}, set()
     send, latest = arm.transport.send, arm.transport.latest
 
@@ -124,7 +108,7 @@ def _closed_loop(attack: str | None, *, configured_peer: bool = True, extra_args
         send(command, payload)
 
     arm.transport.latest, arm.transport.send = recording_latest, recording_send
-    station = make_station(crtk_scenario(stale_stop_after=stale_stop_after), arms={"psm": arm})
+    station = make_station(scenario, arms={"psm": arm})
     attacker = None
     try:
         start_hardware(station)
@@ -184,11 +168,18 @@ def test_a_second_local_sender_is_dropped_and_never_steers_the_arm(attack):
     assert result["peer"] == (result["fake"]["config"]["bind_address"], result["peer"][1])
 
 
-def test_a_learnt_peer_is_fixed_at_the_first_datagram_so_a_later_spoofer_is_dropped():
-    result = _closed_loop("spoofed_far_pose", configured_peer=False)
-    _assert_safe(result)
-    assert result["fake"]["state"] == "ENABLED"
-    assert result["client"]["rejected"]["foreign_sender"] > 0
+def test_the_station_refuses_a_client_that_would_adopt_the_first_sender_as_its_peer():
+    scenario = crtk_scenario()
+    learning = CrtkArm.socket_streamer("PSM1", port=0)  # no streamer_address: the first sender would become the peer
+    elsewhere = CrtkArm.socket_streamer("PSM1", port=0, streamer_address=("127.0.0.1", 9))
+    try:
+        with pytest.raises(ValueError, match=r"driver\.psm\.streamer_address.*accepts the first sender"):
+            make_station(scenario, arms={"psm": learning})
+        with pytest.raises(ValueError, match=r"driver\.psm\.streamer_address.*peer is 127\.0\.0\.1:9"):
+            make_station(scenario, arms={"psm": elsewhere})
+    finally:
+        learning.close()
+        elsewhere.close()
 
 
 @pytest.mark.parametrize("name, data, reason", [
@@ -248,7 +239,7 @@ def test_a_real_run_on_a_dead_stream_exits_non_zero_and_ends_with_a_hold(tmp_pat
             paused.append(record["step"])
 
     run = RealRun(config, "psm-reach-grasp", tmp_path, prompt=lambda message: "", on_step=kill_stream)
-    fake = FakeDvrkProcess("PSM1", run.ports["psm"], extra_args=["--initial", *kinematics.PSM_HOME])
+    fake = start_fake(config.scenario, "psm", run.ports["psm"])
     try:
         summary = run.run()
     finally:
@@ -268,7 +259,7 @@ def test_a_completed_run_ends_with_a_hold_and_counts_a_grasp_only_if_the_jaw_clo
     config = RealConfig(scenario=crtk_scenario(),
                         psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=60, jaw_steps=1), fsync=False)
     run = RealRun(config, "psm-reach-grasp", tmp_path, prompt=lambda message: "")
-    fake = FakeDvrkProcess("PSM1", run.ports["psm"], extra_args=["--initial", *kinematics.PSM_HOME])
+    fake = start_fake(config.scenario, "psm", run.ports["psm"])
     try:
         summary = run.run()
     finally:

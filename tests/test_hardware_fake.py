@@ -247,3 +247,19 @@ def test_commands_are_validated_on_arrival_and_applied_at_the_next_tick():
     finally:
         fake._socket.close()
         client.close()
+
+
+def test_the_fake_streams_from_the_port_it_is_given_and_announces_it():
+    from test_hardware_station import free_udp_port
+
+    streamer = free_udp_port()
+    arm = CrtkArm.socket_streamer("ECM", port=0, streamer_address=("127.0.0.1", streamer))
+    fake = FakeDvrkProcess("ECM", arm.transport.port, port=streamer)
+    try:
+        banner = fake.process.stdout.readline()
+        assert f"streaming from 127.0.0.1:{streamer}" in banner and f"streamer_address: 127.0.0.1:{streamer}" in banner
+        assert arm.transport.wait_until(lambda: arm.operating_state() is not None, 10.0), "the pinned peer streams"
+        assert arm.transport.counters()["rejected"].get("foreign_sender", 0) == 0
+    finally:
+        fake.stop()
+        arm.close()

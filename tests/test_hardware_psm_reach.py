@@ -10,7 +10,7 @@ from dvrk_drake import kinematics
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
 from dvrk_drake.hardware_station import HardwareStation, start_hardware
 from dvrk_drake.station import Station
-from test_hardware_station import crtk_scenario
+from test_hardware_station import crtk_scenario, start_fake
 
 
 def test_psm_reach_runs_unchanged_on_the_hardware_station():
@@ -21,8 +21,7 @@ def test_psm_reach_runs_unchanged_on_the_hardware_station():
     station = task.station
     assert isinstance(task, PsmReachTask) and isinstance(station, HardwareStation)
     assert station.arms == arms
-    fakes = [FakeDvrkProcess("PSM1", arms["psm"].transport.port, extra_args=["--initial", *kinematics.PSM_HOME]),
-             FakeDvrkProcess("ECM", arms["ecm"].transport.port, extra_args=["--initial", *kinematics.ECM_HOME])]
+    fakes = [start_fake(rig, label, arms[label].transport.port) for label in ("psm", "ecm")]
     try:
         start_hardware(station)
         task.simulator.set_target_realtime_rate(1.0)

@@ -1,6 +1,8 @@
 """The hardware station: contract ports, configuration, start-up, and a closed loop through the
 safety filter against the fake dVRK in a separate process, under each injected fault."""
 
+import socket
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -29,13 +31,42 @@ def _ports(system):
     return inputs, outputs
 
 
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
 def crtk_scenario(psm: bool = True, ecm: bool = False, timing=None, camera=None, **driver) -> DvrkScenario:
-    """A hardware scenario on ephemeral loopback ports (the fakes send to the ports the clients bound)."""
+    """A hardware scenario on loopback: ephemeral client ports (the fakes send to the ports the clients
+    bound) and, per enabled arm, a free port its fake will stream from (the arm's only peer)."""
     extra = {"timing": timing} if timing is not None else {}
     if camera is not None:
         extra["camera"] = camera
-    return DvrkScenario(driver=CrtkDriver(psm=ArmConnection(name="PSM1", port=0, enabled=psm),
-                                          ecm=ArmConnection(name="ECM", port=0, enabled=ecm), **driver), **extra)
+
+    def arm(name, enabled):
+        return ArmConnection(name=name, port=0, enabled=enabled,
+                             streamer_address=f"127.0.0.1:{free_udp_port()}" if enabled else "")
+
+    return DvrkScenario(driver=CrtkDriver(psm=arm("PSM1", psm), ecm=arm("ECM", ecm), **driver), **extra)
+
+
+def streamer_port(scenario: DvrkScenario, label: str) -> int:
+    return int(getattr(scenario.driver, label).streamer_address.rsplit(":", 1)[1])
+
+
+def pinned_client(scenario: DvrkScenario, label: str = "psm") -> CrtkArm:
+    """A CRTK client on an ephemeral port that talks to the scenario's streamer of `label` only."""
+    return CrtkArm.socket_streamer(getattr(scenario.driver, label).name, port=0,
+                                   streamer_address=("127.0.0.1", streamer_port(scenario, label)))
+
+
+def start_fake(scenario: DvrkScenario, label: str, client_port: int, extra_args=(), **kwargs) -> FakeDvrkProcess:
+    """The fake arm of `label`, at home unless told otherwise, streaming from the scenario's streamer port."""
+    connection = getattr(scenario.driver, label)
+    home = kinematics.PSM_HOME if label == "psm" else kinematics.ECM_HOME
+    return FakeDvrkProcess(connection.name, client_port, port=streamer_port(scenario, label),
+                           extra_args=["--initial", *home, *extra_args], **kwargs)
 
 
 def test_ports_are_exactly_the_contract_and_the_simulated_stations():
@@ -75,8 +106,8 @@ def test_a_configured_camera_adds_camera_rgb(tmp_path):
 
 def test_config_loads_from_yaml_and_rejects_bad_fields(tmp_path):
     path = tmp_path / "hardware.yaml"
-    path.write_text("driver: !CrtkDriver\n  psm: {name: PSM2, port: 48055}\n  ecm: {enabled: false}\n"
-                    "  servo_period: 0.005\n")
+    path.write_text("driver: !CrtkDriver\n  psm: {name: PSM2, port: 48055, streamer_address: '127.0.0.1:48065'}\n"
+                    "  ecm: {enabled: false}\n  servo_period: 0.005\n")
     scenario = load_scenario(path)
     driver = scenario.driver
     assert (driver.psm.name, driver.psm.port, driver.ecm.enabled, driver.servo_period) == ("PSM2", 48055, False, 0.005)
@@ -88,6 +119,10 @@ def test_config_loads_from_yaml_and_rejects_bad_fields(tmp_path):
         load_scenario(data="driver: !CrtkDriver {psm: {name: ECM}}")
     with pytest.raises(ValueError, match=r"timing\.measurement_timeout"):
         load_scenario(data="driver: !CrtkDriver {}\ntiming: {measurement_timeout: 0.001}")
+    with pytest.raises(ValueError, match=r"driver\.ecm\.streamer_address: required"):
+        load_scenario(data="driver: !CrtkDriver {psm: {streamer_address: '127.0.0.1:48061'}}")
+    rosbridge = load_scenario(data="driver: !CrtkDriver {transport: rosbridge}")  # the bridge routes by topic
+    assert rosbridge.driver.psm.streamer_address == ""
 
 
 def test_start_up_times_out_with_a_clear_error_when_no_dvrk_streams():
@@ -129,7 +164,8 @@ def _fix_unused_inputs(builder, station, skip=()):
 
 
 def _closed_loop(extra_args, duration=0.6):
-    arm = CrtkArm.socket_streamer("PSM1", port=0)
+    scenario = crtk_scenario()
+    arm = pinned_client(scenario)
     sent, used = [], {}
     send, latest = arm.transport.send, arm.transport.latest
 
@@ -146,8 +182,8 @@ def _closed_loop(extra_args, duration=0.6):
 
     arm.transport.latest = recording_latest
     arm.transport.send = recording_send
-    fake = FakeDvrkProcess("PSM1", arm.transport.port, extra_args=["--initial", *kinematics.PSM_HOME, *extra_args])
-    station = make_station(crtk_scenario(), arms={"psm": arm})
+    fake = start_fake(scenario, "psm", arm.transport.port, extra_args)
+    station = make_station(scenario, arms={"psm": arm})
     try:
         start_hardware(station)
         builder = DiagramBuilder()
@@ -234,9 +270,10 @@ def test_forced_fault_stops_the_command_stream():
 def test_reset_helpers_move_the_real_arm_and_reload_the_context():
     from pydrake.geometry import Meshcat
 
-    arm = CrtkArm.socket_streamer("PSM1", port=0)
-    fake = FakeDvrkProcess("PSM1", arm.transport.port, extra_args=["--initial", *kinematics.PSM_HOME])
-    station = make_station(crtk_scenario(), meshcat=Meshcat(port=0), arms={"psm": arm})
+    scenario = crtk_scenario()
+    arm = pinned_client(scenario)
+    fake = start_fake(scenario, "psm", arm.transport.port)
+    station = make_station(scenario, meshcat=Meshcat(port=0), arms={"psm": arm})
     try:
         assert station.X_W_psm_rcm.translation().shape == (3,) and station.camera_model.width == 640
         start_hardware(station)

@@ -225,7 +225,9 @@ plant: {{psm_mount: {{xyz: [0.5, 0.07, 0.85], rpy_deg: [0, 0, -110]}}}}
 
 
 @pytest.mark.parametrize("driver, station_type", [
-    ("!CrtkDriver {psm: {port: 0}, ecm: {port: 0}}", "HardwareStation"),  # port 0: ephemeral, loopback
+    # port 0: ephemeral, loopback; the streamers' addresses are the arms' only peers
+    ("!CrtkDriver {psm: {port: 0, streamer_address: '127.0.0.1:48061'},"
+     " ecm: {port: 0, streamer_address: '127.0.0.1:48063'}}", "HardwareStation"),
     ("!SimulatedDriver {}", "Station"),
 ])
 def test_one_scenario_field_switches_between_the_simulated_and_the_hardware_station(driver, station_type):

@@ -20,7 +20,7 @@ from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraConfig, CameraModel
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
 from dvrk_drake.scenario import CrtkDriver, DvrkScenario, VideoSource
-from test_hardware_station import crtk_scenario
+from test_hardware_station import crtk_scenario, free_udp_port, start_fake
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 320, 240
@@ -38,9 +38,7 @@ class Prompts:
 
 
 def _start_fakes(run, extra=()):
-    initial = {"psm": ("PSM1", kinematics.PSM_HOME), "ecm": ("ECM", kinematics.ECM_HOME)}
-    return [FakeDvrkProcess(initial[label][0], port, extra_args=["--initial", *initial[label][1], *extra])
-            for label, port in run.ports.items()]
+    return [start_fake(run.config.scenario, label, port, extra) for label, port in run.ports.items()]
 
 
 def _psm_config(**grasp) -> RealConfig:
@@ -345,17 +343,12 @@ def test_example_config_loads_and_points_at_loopback():
 ])
 def test_real_command_names_the_bad_field(tmp_path, capsys, text, field):
     path = tmp_path / "lab.yaml"
-    path.write_text(text)
+    rig = "scenario: {driver: !CrtkDriver {psm: {streamer_address: '127.0.0.1:48061'}, ecm: {enabled: false}}}\n"
+    path.write_text(text if text.startswith("scenario") else rig + text)
     assert cli_main(["real", "--config", str(path), "psm-reach-grasp", "--out", str(tmp_path / "run")]) == 2
     error = capsys.readouterr().err
     assert field in error and str(path) in error, error
     assert not (tmp_path / "run").exists(), "nothing started on a bad config"
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def test_real_command_runs_ecm_localize_end_to_end_on_a_fake_ecm(tmp_path, capsys):
@@ -364,20 +357,20 @@ def test_real_command_runs_ecm_localize_end_to_end_on_a_fake_ecm(tmp_path, capsy
     for k in range(20):
         writer.write(cv2.cvtColor(_draw_gauze((200.0, 90.0)), cv2.COLOR_RGB2BGR))
     writer.release()
-    port = _free_udp_port()
+    port, streamer = free_udp_port(), free_udp_port()
     config = tmp_path / "lab.yaml"
     config.write_text(f"""
 scenario:
   driver: !CrtkDriver
     psm: {{enabled: false}}
-    ecm: {{name: ECM, port: {port}}}
+    ecm: {{name: ECM, port: {port}, streamer_address: "127.0.0.1:{streamer}"}}
     video: {{source: "{video}", period: 0.1}}
   camera: {{enabled: true, width: {WIDTH}, height: {HEIGHT}}}
 ecm_localize: {{trials: 1, max_steps: 5, start_offset: 0.0, prompt_each_trial: false}}
 fsync: false
 """)
     out = tmp_path / "run"
-    with FakeDvrkProcess("ECM", port, extra_args=["--initial", *kinematics.ECM_HOME]) as fake:
+    with FakeDvrkProcess("ECM", port, port=streamer, extra_args=["--initial", *kinematics.ECM_HOME]) as fake:
         code = cli_main(["real", "--config", str(config), "ecm-localize", "--out", str(out), "--seed", "3"])
     assert code == 0, capsys.readouterr()
     assert fake.summary["tracking_faults"] == 0
@@ -392,8 +385,10 @@ fsync: false
 def test_one_scenario_file_runs_the_real_task_on_the_fake_dvrk_and_in_simulation_by_its_driver(
         tmp_path, capsys, monkeypatch):
     monkeypatch.setattr("builtins.input", lambda prompt="": "")  # the operator accepts every planned position
-    port = _free_udp_port()
-    crtk = f"!CrtkDriver {{psm: {{name: PSM1, port: {port}}}, ecm: {{enabled: false}}}}"
+    port = free_udp_port()
+    streamer = free_udp_port()
+    crtk = (f"!CrtkDriver {{psm: {{name: PSM1, port: {port}, streamer_address: '127.0.0.1:{streamer}'}}, "
+            "ecm: {enabled: false}}")
     text = """
 scenario:
   driver: {driver}
@@ -405,7 +400,7 @@ fsync: false
     hardware, simulated = tmp_path / "rig.yaml", tmp_path / "sim.yaml"
     hardware.write_text(text.format(driver=crtk))
     simulated.write_text(text.format(driver="!SimulatedDriver {}"))  # the one field changed
-    with FakeDvrkProcess("PSM1", port, extra_args=["--initial", *kinematics.PSM_HOME]) as fake:
+    with FakeDvrkProcess("PSM1", port, port=streamer, extra_args=["--initial", *kinematics.PSM_HOME]) as fake:
         assert cli_main(["real", "--config", str(hardware), "psm-reach-grasp", "--out", str(tmp_path / "hw")]) == 0
     assert fake.summary["tracking_faults"] == 0
     assert cli_main(["real", "--config", str(simulated), "psm-reach-grasp", "--out", str(tmp_path / "sim")]) == 0

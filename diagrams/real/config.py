@@ -196,10 +196,6 @@ class RealConfig:
     fsync: bool = True              # fsync the log at each episode end
 
     def validate(self) -> "RealConfig":
-        try:
-            self.scenario.validate()
-        except ValueError as error:
-            raise ValueError(f"scenario.{error}") from None
         self.policy.validate()
         self.psm_grasp.validate()
         self.ecm_localize.validate()
@@ -207,6 +203,10 @@ class RealConfig:
         _in_range(self, "RealConfig", "realtime_rate", 0.01, 10.0, "(1.0 = real time)")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**32:
             raise ValueError(f"seed: expected an integer in [0, 2**32), got {self.seed!r}")
+        try:  # last: its final check (the streamers named) must not hide another field's error
+            self.scenario.validate()
+        except ValueError as error:
+            raise ValueError(f"scenario.{error}") from None
         return self
 
 

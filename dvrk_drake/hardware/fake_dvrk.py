@@ -62,6 +62,7 @@ class FakeDvrkConfig:
     client_host: str = "127.0.0.1"
     client_port: int = 48051
     bind_address: str = "127.0.0.1"
+    port: int = 0                          # the port it streams from (the client's streamer_address); 0: a free one
     rate: float = 100.0                    # publishing and command-processing rate (Hz)
     initial_position: tuple | None = None  # joints at start-up (zeros when None)
     initial_jaw: float = 0.0
@@ -80,6 +81,8 @@ class FakeDvrkConfig:
         kinematics_kind(self.arm)
         if not 0 < self.client_port <= 65535:
             raise ValueError(f"client_port must be in [1, 65535], got {self.client_port}")
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"port must be in [0, 65535] (0: a free one), got {self.port}")
         if not 1.0 <= self.rate <= 5000.0:
             raise ValueError(f"rate must be in [1, 5000] Hz, got {self.rate}")
         for name in ("drop", "delay_probability", "duplicate", "reorder", "malformed"):
@@ -151,7 +154,7 @@ class FakeDvrk:
         self.period = 1.0 / config.rate
         self._rng = np.random.default_rng(config.seed)
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._socket.bind((config.bind_address, 0))
+        self._socket.bind((config.bind_address, int(config.port)))
         self._socket.setblocking(False)
         self.address = self._socket.getsockname()[:2]
         self.client = (config.client_host, int(config.client_port))
@@ -592,6 +595,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--client", type=_address, required=True, metavar="HOST:PORT",
                         help="where the client listens (the streamer's 'ip'/'port'), e.g. 127.0.0.1:48051")
     parser.add_argument("--bind", default=defaults.bind_address, help="address the fake sends from (default %(default)s)")
+    parser.add_argument("--port", type=int, default=defaults.port,
+                        help="port the fake sends from: the client's streamer_address (default: a free one, printed)")
     parser.add_argument("--rate", type=float, default=defaults.rate, help="Hz (default %(default)s)")
     parser.add_argument("--initial", type=float, nargs="+", default=None, help="initial joint positions")
     parser.add_argument("--drop", type=float, default=defaults.drop, help="probability to drop a datagram")
@@ -608,7 +613,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args) -> FakeDvrkConfig:
     host, port = args.client
-    return FakeDvrkConfig(arm=args.arm, client_host=host, client_port=port, bind_address=args.bind, rate=args.rate,
+    return FakeDvrkConfig(arm=args.arm, client_host=host, client_port=port, bind_address=args.bind, port=args.port,
+                          rate=args.rate,
                           initial_position=None if args.initial is None else tuple(args.initial),
                           drop=args.drop, delay=args.delay, delay_probability=args.delay_probability,
                           duplicate=args.duplicate, reorder=args.reorder, malformed=args.malformed,
@@ -626,7 +632,8 @@ def run_from_args(args) -> int:
     if hasattr(signal, "SIGUSR1"):
         signal.signal(signal.SIGUSR1, lambda signum, frame: fake.force_fault())
     print(f"fake dVRK {fake.config.arm} streaming from {fake.address[0]}:{fake.address[1]} to "
-          f"{fake.client[0]}:{fake.client[1]} at {fake.config.rate:g} Hz", flush=True)
+          f"{fake.client[0]}:{fake.client[1]} at {fake.config.rate:g} Hz (the arm's streamer_address: "
+          f"{fake.address[0]}:{fake.address[1]})", flush=True)
     fake.run(duration=args.duration)
     summary = fake.summary()
     if args.stats:
@@ -640,11 +647,12 @@ class FakeDvrkProcess:
     """A FakeDvrk in a separate process (``python -m dvrk_drake.hardware.fake_dvrk``), for tests and
     benchmarks. ``stop()`` ends it with SIGTERM and returns its JSON summary."""
 
-    def __init__(self, arm: str, client_port: int, *, extra_args=(), rate: float = 100.0, seed: int = 0):
+    def __init__(self, arm: str, client_port: int, *, extra_args=(), rate: float = 100.0, seed: int = 0,
+                 port: int = 0):
         handle, self._stats_path = tempfile.mkstemp(prefix="fake_dvrk_", suffix=".json")
         os.close(handle)
         command = [sys.executable, "-m", "dvrk_drake.hardware.fake_dvrk", "--arm", arm,
-                   "--client", f"127.0.0.1:{client_port}", "--rate", str(rate), "--seed", str(seed),
+                   "--client", f"127.0.0.1:{client_port}", "--port", str(port), "--rate", str(rate), "--seed", str(seed),
                    "--stats", self._stats_path, *map(str, extra_args)]
         self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.summary = None

@@ -200,7 +200,7 @@ class SocketStreamerTransport(_StoreBackedTransport):
         if not bind_address:
             raise ValueError("bind_address must be an address; use '127.0.0.1' for loopback")
         if streamer_address is not None:
-            streamer_address = _resolve(streamer_address)
+            streamer_address = resolve_address(streamer_address)
         self._store = _LatestStore(read_commands, max_clock_lead)
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -356,7 +356,7 @@ class SocketStreamerTransport(_StoreBackedTransport):
         self.close()
 
 
-def _resolve(address) -> tuple[str, int]:
+def resolve_address(address) -> tuple[str, int]:
     """(host, port) with the host as the dotted address datagrams arrive from, so the peer check compares
     like with like ('localhost' and '127.0.0.1' are the same peer)."""
     host, port = address
