@@ -1,5 +1,7 @@
 """Gymnasium environments over the task Diagrams: `dvrk/PsmReach-v0`, `dvrk/EcmStaticTrack-v0`,
-`dvrk/EcmActiveTrack-v0` (registered by `import diagrams`, each with its ``max_episode_steps``).
+`dvrk/EcmActiveTrack-v0` and the harder tier (`dvrk/PsmReachAround-v0`, `dvrk/PsmGauzeRetrieve-v0`,
+`dvrk/PsmNeedlePick-v0`): every id of diagrams.task_registry, registered by `import diagrams`, each with
+its ``max_episode_steps``.
 
 Options: ``mode`` ('kinematic' | 'multibody'), ``vision`` ('analytic' | 'rendered', ECM only),
 ``config`` (a full task config; mode/vision override its fields when given), ``meshcat``, ``normalize``.
@@ -26,9 +28,11 @@ Both:
 
 * ``step(action)``: an action of the wrong shape or with NaN/Inf raises ``ValueError``; one beyond the
   bound ([-1, 1] normalised, the task's bound physical) is clipped and ``info['action_clipped']`` is True.
-* ``info``: ``success``, ``distance`` (physical), ``action_clipped``; PSM ``goal`` (world); ECM
+* ``info``: ``success``, ``distance`` (physical), ``action_clipped``; PSM ``goal`` (world), and for the
+  harder tier ``collision`` (this step), ``contacts`` (this episode), ``failed``, ``held``; ECM
   ``in_view``; ECM active at the episode's last step ``episode_score`` (fraction of successful steps).
-* ``terminated`` on success when the task ends on success (PSM, ECM static); ``truncated`` at the
+* ``terminated`` on success when the task ends on success (PSM, ECM static), and on a failure
+  (``info['failed']``: the harder PSM tasks' tool touched a no-go volume); ``truncated`` at the
   config's ``max_episode_steps``, the step at which gym.make's TimeLimit also truncates (the registered
   value is the default config's: with another ``config`` through gym.make, pass
   ``max_episode_steps=config.max_episode_steps`` too, as `make_vector_env` does). On a step that both

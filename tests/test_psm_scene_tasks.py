@@ -167,3 +167,33 @@ def test_the_yaw_action_turns_the_jaw_about_the_vertical_and_an_unaligned_jaw_ca
     infos, _, _ = run(env, make_oracle(task).act, seed=2)
     assert infos[-1]["success"] and infos[-1]["held"]
 
+
+def recorded_positions(page: str, path_suffix: str) -> np.ndarray:
+    """The recorded positions (N, 3) of the Meshcat path ending in `path_suffix` in a StaticHtml page."""
+    import base64
+    import re
+
+    msgpack = pytest.importorskip("msgpack")
+    for blob in re.findall(r'data:application/octet-binary;base64,([^"]+)"', page):
+        command = msgpack.unpackb(base64.b64decode(blob), raw=False, strict_map_key=False)
+        for animation in command.get("animations", []) if command.get("type") == "set_animation" else []:
+            if animation["path"].endswith(path_suffix):
+                track = next(t for t in animation["clip"]["tracks"] if t["name"] == ".position")
+                return np.array([key["value"] for key in track["keys"]], dtype=float).reshape(-1, 3)
+    raise AssertionError(f"no recorded positions of {path_suffix!r}")
+
+
+def test_the_recorded_oracle_page_shows_the_lift_and_the_wall(tmp_path, capsys):
+    from diagrams.cli import main
+
+    for task in ("psm-gauze-retrieve", "psm-reach-around"):
+        page = tmp_path / f"{task}.html"
+        assert main(["oracle", "--task", task, "--episodes", "1", "--record", str(page)]) == 0
+        assert "success rate 1.000" in capsys.readouterr().out
+        if task == "psm-gauze-retrieve":
+            gauze = recorded_positions(page.read_text(), "/visualizer/target")
+            assert gauze[-1, 2] - gauze[0, 2] > 0.025  # carried up off the pad (lift goal 30-60 mm above it)
+        else:
+            wall = recorded_positions(page.read_text(), "/visualizer/obstacle_0")
+            assert wall[0, 2] > 0.69  # placed on the pad, not left below the table
+
