@@ -17,15 +17,16 @@ from pydrake.systems.framework import DiagramBuilder
 from diagrams.commands.real import EXIT_CODES
 from diagrams.real import PsmGraspOptions, RealConfig, RealRun, read_run_log
 from dvrk_drake import kinematics
-from dvrk_drake.hardware import wire
 from dvrk_drake.hardware.crtk import PSM_KIND, CrtkArm, read_commands
-from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
 from dvrk_drake.hardware.transport import SocketStreamerTransport
 from dvrk_drake.scenario import default_max_step
 from dvrk_drake.station import make_station
 from dvrk_drake.hardware_station import start_hardware
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
-from test_hardware_station import _fix_unused_inputs, _Goal, crtk_scenario, pinned_client, start_fake  # the aggressive goal of the closed-loop tests
+# The aggressive goal of the closed-loop tests, and the loopback scenario with pinned peers.
+from test_hardware_station import _fix_unused_inputs, _Goal, crtk_scenario, pinned_client, start_fake
+
+pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 
 LOWER, UPPER = kinematics.PSM_LIMITS
 CAP = default_max_step("PSM")[:6]

@@ -9,6 +9,8 @@ from dvrk_drake import kinematics
 from dvrk_drake.hardware.crtk import CrtkArm
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess, TrapezoidalMove
 
+pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
+
 
 @contextlib.contextmanager
 def fake_arm(name="PSM1", *extra_args, rate=100.0):

@@ -17,6 +17,8 @@ from dvrk_drake.safety import SafetyConfig, SafetyFilter
 from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, VideoSource, default_max_step, load_scenario
 from dvrk_drake.station import make_station
 
+pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
+
 CONTRACT_INPUTS = {"psm_position_command": 6, "psm_jaw_command": 1, "ecm_position_command": 4,
                    "scene_target_position": 3}
 CONTRACT_OUTPUTS = {"psm_position_measured": 6, "psm_jaw_measured": 1, "ecm_position_measured": 4,

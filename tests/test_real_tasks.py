@@ -22,6 +22,8 @@ from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
 from dvrk_drake.scenario import CrtkDriver, DvrkScenario, VideoSource
 from test_hardware_station import crtk_scenario, free_udp_port, start_fake
 
+pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 320, 240
 
