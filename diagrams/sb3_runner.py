@@ -12,11 +12,12 @@ experiments' from-scratch learner `sac-sb3`, and a check that the envs work with
 * steps are real env steps; episode_return is the sum of the *physical* rewards (info['reward_physical']),
   in the units the other methods' returns are in; wall_seconds includes SAC's gradient steps.
 
-Hyper-parameters (`SAC_HYPERPARAMETERS`, the lead's Table 3 sizes; all are SB3 SAC's own defaults too):
-actor and critics 256x256 (ReLU), learning rate 3e-4 (actor, critics and entropy coefficient), batch 256,
-gamma 0.99, tau 0.005, replay buffer 1e6, one gradient step per env step, entropy coefficient learnt
-('auto', initial 1.0) towards SB3's target entropy 'auto' = -action_dim. SB3's default warm-up of 100
-uniformly random actions (learning_starts) is kept. `overrides` replaces any of them (tests: a short run).
+Hyper-parameters (`SAC_HYPERPARAMETERS`): the paper's Table 3 sizes of its SAC (the MBPO actor and
+critics): actor and critics 256x256 (ReLU), batch 128, gamma 0.99, tau 0.005, entropy 'auto'; the rest are
+SB3's defaults: learning rate 3e-4 (actor, critics and entropy coefficient), replay buffer 1e6, one
+gradient step per env step, entropy coefficient learnt (initial 1.0) towards SB3's target entropy
+'auto' = -action_dim, and SB3's warm-up of 100 uniformly random actions (learning_starts). Fixed before any
+comparison, not tuned. `overrides` replaces any of them (tests: a short run).
 
 stable-baselines3 is an optional extra (``pip install 'dvrk-sf[sb3]'``), imported only when a run starts.
 """
@@ -29,7 +30,7 @@ import gymnasium as gym
 from diagrams.runner import EpisodeRecord, episode_score
 
 SAC_HYPERPARAMETERS = {
-    "learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 256, "gamma": 0.99, "tau": 0.005,
+    "learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 128, "gamma": 0.99, "tau": 0.005,
     "ent_coef": "auto", "target_entropy": "auto", "train_freq": 1, "gradient_steps": 1, "learning_starts": 100,
     "policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [256, 256]}},
 }
