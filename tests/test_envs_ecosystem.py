@@ -146,7 +146,7 @@ def test_sb3_sac_trains_on_each_env_through_gym_make_alone(task, sb3):
 
     torch.set_num_threads(1)  # small batches; a second thread only contends on 2 cores
     env = gym.make(diagrams.ENV_IDS[task])
-    # Small networks and batches, for test speed only (the runner uses 256x256, batch 256).
+    # Small networks and batches, for test speed only (the runner uses 256x256, batch 128).
     model = sb3.SAC("MlpPolicy", env, learning_starts=50, batch_size=64, policy_kwargs={"net_arch": [64, 64]},
                     seed=0, device="cpu")
     before = [p.detach().clone() for p in model.critic.parameters()]
