@@ -11,6 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from diagrams.sweep import publish  # noqa: E402
+
 
 def save_figure(figure, path) -> pathlib.Path:
     path = pathlib.Path(path)
@@ -19,7 +21,7 @@ def save_figure(figure, path) -> pathlib.Path:
     os.close(handle)
     try:
         figure.savefig(temporary, dpi=120, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
-        os.replace(temporary, path)
+        publish(temporary, path)
     finally:
         plt.close(figure)
         if os.path.exists(temporary):

@@ -23,6 +23,15 @@ RESULT_FILE = "result.json"
 CONFIG_FILE = "config.json"
 
 
+def publish(temporary, path) -> None:
+    """Give a finished temporary file the permissions the user's umask asks for (mkstemp makes 0600, which a
+    colleague on a shared lab machine cannot read) and move it into place atomically."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(temporary, 0o666 & ~umask)
+    os.replace(temporary, path)
+
+
 def write_text_atomic(path, text: str) -> pathlib.Path:
     """Write `text` via a synced temporary file in the same folder and os.replace: readers see the old file
     or the new one, never half of one."""
@@ -34,7 +43,7 @@ def write_text_atomic(path, text: str) -> pathlib.Path:
             stream.write(text)
             stream.flush()
             os.fsync(stream.fileno())
-        os.replace(temporary, path)
+        publish(temporary, path)
     finally:
         if os.path.exists(temporary):
             os.remove(temporary)

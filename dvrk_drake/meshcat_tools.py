@@ -94,6 +94,9 @@ def write_text_atomically(path, text: str) -> Path:
     try:
         with os.fdopen(handle, "w", encoding="utf-8") as stream:
             stream.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600: a page for colleagues must be readable
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

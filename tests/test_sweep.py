@@ -78,3 +78,19 @@ def test_a_moved_sweep_folder_resumes_and_a_second_sweep_is_locked_out(tmp_path)
     (tmp_path / "moved" / "sweep.lock").write_text("999999999")  # its owner is gone: taken over
     run_sweep([job], tmp_path / "moved")
     assert not (tmp_path / "moved" / "sweep.lock").exists()
+
+
+def test_written_files_follow_the_users_umask(tmp_path):
+    import os
+
+    from diagrams.plots import plot_learning_curves
+    from diagrams.sweep import write_text_atomic
+
+    previous = os.umask(0o022)
+    try:
+        text = write_text_atomic(tmp_path / "table.md", "x\n")
+        figure = plot_learning_curves({"a": [[0.0, 1.0]]}, tmp_path / "curve.png", "t")
+    finally:
+        os.umask(previous)
+    for path in (text, figure):
+        assert (path.stat().st_mode & 0o777) == 0o644, path
