@@ -826,9 +826,10 @@ ABLATION_CONTROLS = ("greedy-z", "sf-gpi-nonhuman", "sf-gpi-untrained")
 
 
 def run_study(study: str, profile: ExperimentProfile = PROFILES["quick"], run_dir="runs/ablate", workers: int = 1,
-              ray_address: str | None = None, log=None, controls=ABLATION_CONTROLS) -> StudyResult:
+              ray_address: str | None = None, log=None, controls=ABLATION_CONTROLS, tasks=None) -> StudyResult:
     """Run one Section 7 study end to end, with the `controls` (diagrams.methods) as extra arms on every task;
-    writes `<study>.md/.csv` and its PNG plots into `run_dir/<study>`."""
+    `tasks` replaces the study's own tasks (e.g. the harder tier); writes `<study>.md/.csv` and its PNG plots
+    into `run_dir/<study>`."""
     if study not in STUDIES:
         raise ValueError(f"study: expected one of {STUDIES} or 'all', got {study!r}")
     for control in controls:
@@ -847,7 +848,8 @@ def run_study(study: str, profile: ExperimentProfile = PROFILES["quick"], run_di
                     "kwargs": {"out_dir": str(egodex_dir), "activities": activities,
                                "trials_per_activity": profile.trials_per_activity, "seed": profile.adl_seed}}],
                   folder / "data", workers=1, on_result=_logger(log, "wrote"))
-    tasks, variants, reference = study_variants(study, profile, egodex_dir)
+    study_tasks, variants, reference = study_variants(study, profile, egodex_dir)
+    tasks = list(study_tasks) if tasks is None else list(tasks)
     seeds = list(range(profile.ablation_seeds))
     pretrained = _variant_pretraining(variants, tasks, seeds, profile, folder, workers, ray_address, log)
     jobs, labels = [], []

@@ -35,6 +35,9 @@ def register(parser):
     parser.add_argument("--workers", type=int, default=None,
                         help="local worker processes (default: the profile's, quick 2, paper 1)")
     parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run the jobs on a Ray cluster")
+    parser.add_argument("--tasks", default=None,
+                        help="run the studies on these tasks instead of their own (e.g. the harder tier: "
+                             "psm-reach-around,psm-gauze-retrieve,psm-needle-pick)")
     parser.add_argument("--json", action="store_true", help="print {study: {task: {variant: metrics}}} as the last line")
 
 
@@ -43,6 +46,7 @@ def run(args) -> int:
 
     try:
         profile = experiments.profile_from_args(args)
+        tasks = None if args.tasks is None else experiments.parse_list(args.tasks, experiments.TASKS, "--tasks")
     except ValueError as error:
         print(f"dvrk-sf ablate: {error}", file=sys.stderr)
         return 2
@@ -53,7 +57,8 @@ def run(args) -> int:
     for study in studies:
         started = time.perf_counter()
         log(f"ablate {study}: {profile.describe(ablation=True)}; run folder {out}/{study}")
-        result = experiments.run_study(study, profile, out, workers=args.workers or profile.workers, ray_address=args.ray, log=log)
+        result = experiments.run_study(study, profile, out, workers=args.workers or profile.workers,
+                                       ray_address=args.ray, log=log, tasks=tasks)
         print(result.files["markdown"].read_text())
         for name, path in sorted(result.files.items()):
             print(f"{name}: {path}")
