@@ -12,8 +12,8 @@ from diagrams import task_registry
 from diagrams.task_registry import TASKS, TaskEntry, get_task, register
 
 DIAGRAMS = pathlib.Path(diagrams.__file__).parent
-# The registry itself, and files being switched to it by others (remove each once it reads the registry).
-NOT_YET_SWITCHED = {"task_registry.py", "experiments.py", "pipeline.py", "commands/demo.py", "methods.py"}
+# The registry itself, and a file being switched to it (DEFAULT_EPISODES; remove it once it reads the registry).
+NOT_YET_SWITCHED = {"task_registry.py", "commands/demo.py"}
 
 
 def name_dispatch(text: str) -> list[str]:
