@@ -256,9 +256,11 @@ def test_a_real_run_on_a_dead_stream_exits_non_zero_and_ends_with_a_hold(tmp_pat
 
 
 def test_a_completed_run_ends_with_a_hold_and_counts_a_grasp_only_if_the_jaw_closed(tmp_path):
-    # A closed jaw angle the fake cannot reach within the allowed steps: no grasp can succeed.
-    config = RealConfig(scenario=crtk_scenario(),
-                        psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=60, jaw_steps=1), fsync=False)
+    # A jaw that cannot move (the station caps its steps at 1e-5 rad a tick): no grasp can succeed.
+    scenario = crtk_scenario()
+    scenario.driver.psm.max_step = [*default_max_step("PSM")[:6], 1e-5]
+    config = RealConfig(scenario=scenario, psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=60),
+                        fsync=False)
     run = RealRun(config, "psm-reach-grasp", tmp_path, prompt=lambda message: "")
     fake = start_fake(config.scenario, "psm", run.ports["psm"])
     try:

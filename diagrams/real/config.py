@@ -67,7 +67,7 @@ class PsmGraspOptions:
     jaw_open: float = math.radians(60.0)    # rad, dvrk_python jaw.open() default
     jaw_closed: float = math.radians(-20.0)  # rad, dvrk_python jaw.close()
     jaw_rest: float = 0.0                # rad, jaw while reaching
-    jaw_steps: int = 5                   # control steps allowed for each jaw motion
+    jaw_steps: int = 5                   # control steps a jaw motion may go without closing in on its goal
     release_after_grasp: bool = True     # open again after the attempt, so the arm leaves the gauze behind
     gauze_source: str = "planned"        # planned | operator | camera (module docstring)
     gauze_z: float = field(default_factory=_sim_gauze_z)          # m, world height of the gauze centre

@@ -14,6 +14,12 @@ from diagrams.real.figures import plot_error_over_time, plot_grasp_grid
 from diagrams.real.tasks import RealEcmTask, RealPsmGraspTask
 
 
+# A jaw motion may take this many times jaw_steps while it keeps closing in by this fraction of the goal
+# tolerance a step (a stalled jaw, e.g. on tissue, ends after jaw_steps).
+JAW_PATIENCE = 10
+JAW_PROGRESS = 0.1
+
+
 class RunStopped(Exception):
     """The run ended early: an arm fault, a stale stream, or the operator ended it at a prompt."""
 
@@ -149,13 +155,21 @@ class PsmReachGraspProtocol(RealProtocol):
         return outcome
 
     def _move_jaw(self, real_run, angle: float, phase: str, labels) -> bool:
-        """Command the jaw and hold the arm (zero increments) until it gets there or jaw_steps pass."""
-        task = real_run.task
+        """Command the jaw and hold the arm (zero increments) until the jaw gets there. It may take as long as
+        it keeps closing in (a loaded host streams, and so steps the capped jaw, less often); ``jaw_steps``
+        steps in a row without progress, or `JAW_PATIENCE` x jaw_steps in all, and it has not."""
+        task, tolerance = real_run.task, kinematics.PSM_MODEL.goal_tolerance
         task.set_jaw(angle)
-        for _ in range(self.config.psm_grasp.jaw_steps):
+        best, stalled = abs(task.jaw() - angle), 0
+        for _ in range(JAW_PATIENCE * self.config.psm_grasp.jaw_steps):
             real_run.step(np.zeros(task.spec.action_dim), labels, phase=phase)
-            if abs(task.jaw() - angle) < kinematics.PSM_MODEL.goal_tolerance:
+            error = abs(task.jaw() - angle)
+            if error < tolerance:
                 return True
+            stalled = 0 if error < best - JAW_PROGRESS * tolerance else stalled + 1
+            best = min(best, error)
+            if stalled >= self.config.psm_grasp.jaw_steps:
+                break
         real_run.log.write("jaw_not_reached", phase=phase, goal=angle, jaw=task.jaw(), **labels)
         return False
 
