@@ -18,7 +18,7 @@ def test_adapt_prints_per_episode_success_and_a_json_summary(tmp_path, capsys):
     result = _last_json(capsys)
     assert result["task"] == "psm-reach" and len(result["successes"]) == 2
     assert result["jumpstart"] == pytest.approx(sum(result["scores"][:5]) / len(result["scores"][:5]))
-    # Pretrained modules make the very first episodes goal-directed (the paper's jumpstart).
+    # w_Surg starts at zero and is regressed within the first episode; the modules make it goal-directed.
     assert result["jumpstart"] >= 0.5
     assert all(steps <= 300 for steps in result["steps"])
 
