@@ -305,3 +305,24 @@ def test_reset_helpers_move_the_real_arm_and_reload_the_context():
         station.close()
         summary = fake.stop()
     assert summary["tracking_faults"] == 0
+
+
+def test_timing_and_the_tool_coupling_have_one_source():
+    from diagrams.tasks import EcmTrackConfig, PsmReachConfig
+    from dvrk_drake.hardware import fake_dvrk
+    from dvrk_drake.station import StationConfig
+    from dvrk_drake.timing import ControlTiming
+
+    timing = ControlTiming()
+    timeouts = {SafetyConfig().measurement_timeout, PsmReachConfig().measurement_timeout,
+                EcmTrackConfig().measurement_timeout, timing.measurement_timeout}
+    assert timeouts == {0.1}, "one staleness limit for the safety filter, the tasks and the hardware station"
+    reach = PsmReachConfig()
+    assert (reach.control_period, reach.ik_tick_offset, reach.filter_tick_offset) == (
+        timing.control_period, timing.ik_tick_offset, timing.filter_tick_offset)
+    assert StationConfig().scenario().timing == timing
+    coupling = np.asarray(kinematics.PSM_TOOL_COUPLING)
+    assert coupling.shape == (4, 4) and np.max(np.abs(coupling)) == pytest.approx(1.5632)
+    np.testing.assert_allclose(fake_dvrk._PSM_JOINT_TO_ACTUATOR @ coupling, np.eye(4), atol=1e-12)
+    wrist = default_max_step("PSM")[3]
+    assert wrist == pytest.approx(0.2 * min(kinematics.PSM_MODEL.pid_tracking_error_tolerance[3:]) / 1.5632)
