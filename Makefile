@@ -20,6 +20,8 @@ demo: $(STAMP)
 	$(VENV)/bin/dvrk-sf demo
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/python -m pytest -q
 
 clean:

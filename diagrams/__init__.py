@@ -17,8 +17,12 @@ def register_envs() -> None:
         return
     for task, env_id in ENV_IDS.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point="diagrams.envs:DvrkTaskEnv", kwargs={"task": task},
-                               max_episode_steps=MAX_EPISODE_STEPS[task])
+            gymnasium.register(
+                id=env_id,
+                entry_point="diagrams.envs:DvrkTaskEnv",
+                kwargs={"task": task},
+                max_episode_steps=MAX_EPISODE_STEPS[task],
+            )
 
 
 register_envs()

@@ -3,6 +3,7 @@
 Each command lives in `diagrams/commands/<name>.py` with `register(parser)` and `run(args) -> int`;
 modules are imported only when their command runs, so `dvrk-sf --help` stays fast.
 """
+
 from __future__ import annotations
 
 import argparse

@@ -6,6 +6,7 @@ acts in the same period; `add_ecm_joint_increment_control` does the same for inc
 yaw and pitch (measured joints + increment → safety filter → station); `hold_other_inputs` feeds every station input left unconnected with a
 holding value (jaw closed, ECM at home, scene target at rest).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -38,13 +39,25 @@ def add_psm_cartesian_control(builder, station, step_bound: float = 0.004) -> Ps
     period = timing.control_period
     bound = builder.AddSystem(Saturation(np.full(3, -step_bound), np.full(3, step_bound)))
     bound.set_name("action_bound")
-    ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=period, tick_offset=timing.ik_tick_offset,
-                                                   increment_frame="world", point="jaw_tip"),
-                                          X_W_rcm=station.X_W_psm_rcm))
+    ik = builder.AddSystem(
+        PsmCartesianIK(
+            IkConfig(
+                control_period=period, tick_offset=timing.ik_tick_offset, increment_frame="world", point="jaw_tip"
+            ),
+            X_W_rcm=station.X_W_psm_rcm,
+        )
+    )
     ik.set_name("psm_ik")  # latches the start joints (and so the jaw orientation) at Initialize
-    safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="psm", control_period=period,
-                                                         tick_offset=timing.filter_tick_offset,
-                                                         measurement_timeout=timing.measurement_timeout)))
+    safety = builder.AddSystem(
+        SafetyFilter(
+            SafetyConfig(
+                arm="psm",
+                control_period=period,
+                tick_offset=timing.filter_tick_offset,
+                measurement_timeout=timing.measurement_timeout,
+            )
+        )
+    )
     safety.set_name("psm_safety")
     measured = station.GetOutputPort("psm_position_measured")
     builder.Connect(bound.get_output_port(), ik.GetInputPort("cartesian_increment"))
@@ -76,9 +89,17 @@ def add_ecm_joint_increment_control(builder, station, step_bound: float) -> EcmJ
     bound = builder.AddNamedSystem("action_bound", Saturation(np.full(2, -step_bound), np.full(2, step_bound)))
     to_joints = builder.AddNamedSystem("yaw_pitch_increment", MatrixGain(np.vstack([np.eye(2), np.zeros((2, 2))])))
     add = builder.AddNamedSystem("increment_plus_measured", Adder(2, 4))
-    safety = builder.AddNamedSystem("ecm_safety", SafetyFilter(SafetyConfig(
-        arm="ecm", control_period=timing.control_period, tick_offset=timing.ik_tick_offset,
-        measurement_timeout=timing.measurement_timeout)))
+    safety = builder.AddNamedSystem(
+        "ecm_safety",
+        SafetyFilter(
+            SafetyConfig(
+                arm="ecm",
+                control_period=timing.control_period,
+                tick_offset=timing.ik_tick_offset,
+                measurement_timeout=timing.measurement_timeout,
+            )
+        ),
+    )
     measured = station.GetOutputPort("ecm_position_measured")
     builder.Connect(bound.get_output_port(), to_joints.get_input_port())
     builder.Connect(to_joints.get_output_port(), add.get_input_port(0))
@@ -95,8 +116,11 @@ def hold_other_inputs(builder, station, target_position=None) -> dict:
     """Constant sources for the station inputs nothing feeds yet: jaw closed, ECM at home, target still."""
     if target_position is None:  # a hardware station ignores it (the target is physical)
         target_position = station.scenario.plant.scene.default_target_xyz()
-    holds = {"psm_jaw_command": np.zeros(1), "ecm_position_command": np.asarray(kinematics.ECM_HOME, float),
-             "scene_target_position": np.asarray(target_position, float)}
+    holds = {
+        "psm_jaw_command": np.zeros(1),
+        "ecm_position_command": np.asarray(kinematics.ECM_HOME, float),
+        "scene_target_position": np.asarray(target_position, float),
+    }
     sources = {}
     for name, value in holds.items():
         port = station.GetInputPort(name)

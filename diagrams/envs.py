@@ -42,6 +42,7 @@ Both:
 `make_vector_env(task_id, num_envs)`: a gymnasium vector env of the registered env (one process per
 env by default) for batched rollouts.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -72,8 +73,10 @@ class Normalization:
         else:
             self.observation_scale = np.asarray(per_dimension, dtype=float)
             if self.observation_scale.shape != (spec.observation_dim,) or not np.all(self.observation_scale > 0):
-                raise ValueError(f"TaskSpec.extras['observation_scale'] of {spec.name!r}: expected "
-                                 f"{spec.observation_dim} positive numbers, got {per_dimension!r}")
+                raise ValueError(
+                    f"TaskSpec.extras['observation_scale'] of {spec.name!r}: expected "
+                    f"{spec.observation_dim} positive numbers, got {per_dimension!r}"
+                )
         self.low, self.high = spec.low, spec.high
 
     def observation(self, physical) -> np.ndarray:
@@ -93,12 +96,22 @@ class DvrkTaskEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, task: str = "psm-reach", mode: str | None = None, vision: str | None = None,
-                 config=None, meshcat=None, render_mode: str | None = None, normalize: bool = True):
+    def __init__(
+        self,
+        task: str = "psm-reach",
+        mode: str | None = None,
+        vision: str | None = None,
+        config=None,
+        meshcat=None,
+        render_mode: str | None = None,
+        normalize: bool = True,
+    ):
         if task not in TASK_NAMES:
             raise ValueError(f"task: expected one of {TASK_NAMES}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
         if not isinstance(normalize, (bool, np.bool_)):
             raise ValueError(f"normalize: expected True or False, got {normalize!r}")
         config = default_config(task) if config is None else config
@@ -116,8 +129,9 @@ class DvrkTaskEnv(gym.Env):
         self.task_spec = self.task.spec
         spec = self.task.spec
         # Physical spaces; the normalised ones are their images under Normalization.
-        self.physical_action_space = spaces.Box(spec.low.astype(np.float32), spec.high.astype(np.float32),
-                                                dtype=np.float32)
+        self.physical_action_space = spaces.Box(
+            spec.low.astype(np.float32), spec.high.astype(np.float32), dtype=np.float32
+        )
         if spec.embodiment == "psm":
             bound = np.full(spec.observation_dim, PSM_OBSERVATION_BOUND, dtype=np.float32)
             self.physical_observation_space = spaces.Box(-bound, bound, dtype=np.float32)
@@ -125,20 +139,26 @@ class DvrkTaskEnv(gym.Env):
             camera = self.task.camera
             high = np.tile([camera.width - 1.0, camera.height - 1.0], spec.history).astype(np.float32)
             # A partly visible target's centroid can lie up to half a pixel outside the pixel centres.
-            self.physical_observation_space = spaces.Box(np.full_like(high, -0.5), high + np.float32(0.5),
-                                                         dtype=np.float32)
+            self.physical_observation_space = spaces.Box(
+                np.full_like(high, -0.5), high + np.float32(0.5), dtype=np.float32
+            )
         self.normalize = bool(normalize)
         self.normalization = Normalization(spec) if self.normalize else None
         if self.normalize:
             physical = self.physical_observation_space
-            self.observation_space = spaces.Box(self.normalization.observation(physical.low),
-                                                self.normalization.observation(physical.high), dtype=np.float32)
+            self.observation_space = spaces.Box(
+                self.normalization.observation(physical.low),
+                self.normalization.observation(physical.high),
+                dtype=np.float32,
+            )
             self.action_space = spaces.Box(-1.0, 1.0, shape=(spec.action_dim,), dtype=np.float32)
         else:
             self.observation_space = self.physical_observation_space
             self.action_space = self.physical_action_space
         # The clip bound in float64: the spec's own numbers when physical (not their float32 rounding).
-        self._low, self._high = (-np.ones(spec.action_dim), np.ones(spec.action_dim)) if self.normalize else (spec.low, spec.high)
+        self._low, self._high = (
+            (-np.ones(spec.action_dim), np.ones(spec.action_dim)) if self.normalize else (spec.low, spec.high)
+        )
         self._episode_over = True
 
     # -- gymnasium API ------------------------------------------------------------------------------
@@ -188,8 +208,9 @@ class DvrkTaskEnv(gym.Env):
         except (TypeError, ValueError):
             raise ValueError(f"action: expected {self.action_space.shape[0]} numbers, got {action!r}") from None
         if array.shape != self.action_space.shape:
-            raise ValueError(f"action: expected shape {self.action_space.shape} for {self.task_name}, "
-                             f"got shape {array.shape}")
+            raise ValueError(
+                f"action: expected shape {self.action_space.shape} for {self.task_name}, got shape {array.shape}"
+            )
         if not np.all(np.isfinite(array)):
             raise ValueError(f"action: expected finite values, got {array.tolist()}")
         return array
@@ -202,8 +223,14 @@ class DvrkTaskEnv(gym.Env):
         return self.normalization.observation(observation)
 
 
-def make_vector_env(task_id: str, num_envs: int, vectorization_mode: str = "async", context: str | None = None,
-                    autoreset_mode=None, **env_kwargs) -> gym.vector.VectorEnv:
+def make_vector_env(
+    task_id: str,
+    num_envs: int,
+    vectorization_mode: str = "async",
+    context: str | None = None,
+    autoreset_mode=None,
+    **env_kwargs,
+) -> gym.vector.VectorEnv:
     """`num_envs` copies of a registered env (`task_id`: a gymnasium id or a task name of diagrams.ENV_IDS)
     as a gymnasium vector env; `env_kwargs` go to each env as to gym.make (normalize, mode, config, ...).
 
@@ -216,7 +243,9 @@ def make_vector_env(task_id: str, num_envs: int, vectorization_mode: str = "asyn
 
     env_id = diagrams.ENV_IDS.get(task_id, task_id)
     if env_id not in gym.registry:
-        raise ValueError(f"task_id: expected a registered id or a task name of {tuple(diagrams.ENV_IDS)}, got {task_id!r}")
+        raise ValueError(
+            f"task_id: expected a registered id or a task name of {tuple(diagrams.ENV_IDS)}, got {task_id!r}"
+        )
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
         raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
     if vectorization_mode not in VECTORIZATION_MODES:
@@ -227,5 +256,6 @@ def make_vector_env(task_id: str, num_envs: int, vectorization_mode: str = "asyn
     vector_kwargs = {} if autoreset_mode is None else {"autoreset_mode": autoreset_mode}
     if vectorization_mode == "async":
         vector_kwargs["context"] = context
-    return gym.make_vec(env_id, num_envs=int(num_envs), vectorization_mode=vectorization_mode,
-                        vector_kwargs=vector_kwargs, **env_kwargs)
+    return gym.make_vec(
+        env_id, num_envs=int(num_envs), vectorization_mode=vectorization_mode, vector_kwargs=vector_kwargs, **env_kwargs
+    )

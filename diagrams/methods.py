@@ -16,6 +16,7 @@ Controls (what the human data must beat to count as having helped):
 ``sf-gpi-known-reward`` is today's earlier behaviour, kept as a labelled variant: φ pretrained on the goal
 distance (which equals the surgical reward) and w_Surg starting from its pretrained weights.
 """
+
 from __future__ import annotations
 
 import json
@@ -31,6 +32,7 @@ KINDS = ("ours", "variant", "control", "baseline")
 class Pretraining:
     """What a method's modules are pretrained on. `adl` is a load_adl spec; `activities` None = the profile's
     ADL set; `steps` None = the profile's pretraining steps."""
+
     adl: str = "builtin"
     activities: tuple | None = None
     steps: int | None = None
@@ -45,11 +47,11 @@ class Method:
     name: str
     label: str
     kind: str
-    build: object                     # build(spec, seed, context) -> (agent, setup stats); None for runners
+    build: object  # build(spec, seed, context) -> (agent, setup stats); None for runners
     pretraining: Pretraining | None = None
-    uses_transitions: bool = False    # reads the pooled ADL transitions (the ADL baselines)
-    online_learner: bool = False      # trains networks at every real step (slow; scheduled first)
-    runner: object = None             # run(task, episodes, seed, task_config, on_episode) -> episode dicts
+    uses_transitions: bool = False  # reads the pooled ADL transitions (the ADL baselines)
+    online_learner: bool = False  # trains networks at every real step (slow; scheduled first)
+    runner: object = None  # run(task, episodes, seed, task_config, on_episode) -> episode dicts
     description: str = ""
 
 
@@ -84,6 +86,7 @@ def label(name: str) -> str:
 @dataclass
 class BuildContext:
     """What a method's agent may be built from (paths from its pretraining job, the profile's options)."""
+
     checkpoint: str | None = None
     transitions: str | None = None
     baseline_profile: str = "quick"
@@ -99,9 +102,11 @@ def _sf_gpi(**config_fields):
 
         if context.checkpoint is None:
             raise ValueError("checkpoint: an SF-GPI method needs its pretrained modules")
-        config = SFGPIConfig(gpi=GPIConfig(candidates=int(context.gpi_candidates), composition=context.composition),
-                             **config_fields)
+        config = SFGPIConfig(
+            gpi=GPIConfig(candidates=int(context.gpi_candidates), composition=context.composition), **config_fields
+        )
         return SFGPIAgent(context.checkpoint, task_spec=spec, config=config, seed=seed), {}
+
     return build
 
 
@@ -110,8 +115,9 @@ def _greedy_z(spec, seed, context: BuildContext):
     from sf_policy.agents import GreedyZAgent
     from sf_policy.gpi import GPIConfig
 
-    return GreedyZAgent(Representation.robot_side(spec), spec, GPIConfig(candidates=int(context.gpi_candidates)),
-                        seed=seed), {}
+    return GreedyZAgent(
+        Representation.robot_side(spec), spec, GPIConfig(candidates=int(context.gpi_candidates)), seed=seed
+    ), {}
 
 
 def _baseline(name: str):
@@ -129,8 +135,11 @@ def _baseline(name: str):
         agent = make_baseline(name, spec, representation, profile=context.baseline_profile, seed=seed)
         started = time.perf_counter()
         stats = agent.pretrain_on_transitions(load_transitions(context.transitions))
-        return agent, {"adl_pretraining_seconds": time.perf_counter() - started,
-                       "adl_pretraining": json.loads(json.dumps(stats, default=float))}
+        return agent, {
+            "adl_pretraining_seconds": time.perf_counter() - started,
+            "adl_pretraining": json.loads(json.dumps(stats, default=float)),
+        }
+
     return build
 
 
@@ -141,22 +150,68 @@ def _sac_sb3(task, episodes, seed, task_config, on_episode):
 
 
 HUMAN = Pretraining()
-register(Method("sf-gpi", "Ours (SF-GPI)", "ours", _sf_gpi(), HUMAN,
-                description="SF-GPI on human ADL modules; w_Surg regressed online from zero"))
-register(Method("sf-gpi-known-reward", "SF-GPI, known reward (not the method)", "variant",
-                _sf_gpi(reward_prior="pretrained", ridge=10.0), Pretraining(reward_families=KNOWN_REWARD),
-                description="modules pretrained on the goal distance (= the surgical reward), w_Surg starts there"))
-register(Method("greedy-z", "Greedy-Z (no network)", "control", _greedy_z,
-                description="argmin over the same candidates of ||s + a|| in Z; no data, no network"))
-register(Method("sf-gpi-untrained", "SF-GPI, untrained modules", "control", _sf_gpi(), Pretraining(steps=1),
-                description="SF-GPI on modules after one gradient step"))
-register(Method("sf-gpi-nonhuman", "SF-GPI, non-human modules", "control", _sf_gpi(),
-                Pretraining(adl="nonhuman", activities=NONHUMAN_ACTIVITIES),
-                description="SF-GPI on modules pretrained on Brownian walks, straight lines and random waypoints "
-                            "at the human set's timing and speed"))
-register(Method("sac-sb3", "SAC (stable-baselines3)", "control", None, runner=_sac_sb3,
-                description="stable-baselines3 SAC from scratch on the normalised gymnasium env"))
+register(
+    Method(
+        "sf-gpi",
+        "Ours (SF-GPI)",
+        "ours",
+        _sf_gpi(),
+        HUMAN,
+        description="SF-GPI on human ADL modules; w_Surg regressed online from zero",
+    )
+)
+register(
+    Method(
+        "sf-gpi-known-reward",
+        "SF-GPI, known reward (not the method)",
+        "variant",
+        _sf_gpi(reward_prior="pretrained", ridge=10.0),
+        Pretraining(reward_families=KNOWN_REWARD),
+        description="modules pretrained on the goal distance (= the surgical reward), w_Surg starts there",
+    )
+)
+register(
+    Method(
+        "greedy-z",
+        "Greedy-Z (no network)",
+        "control",
+        _greedy_z,
+        description="argmin over the same candidates of ||s + a|| in Z; no data, no network",
+    )
+)
+register(
+    Method(
+        "sf-gpi-untrained",
+        "SF-GPI, untrained modules",
+        "control",
+        _sf_gpi(),
+        Pretraining(steps=1),
+        description="SF-GPI on modules after one gradient step",
+    )
+)
+register(
+    Method(
+        "sf-gpi-nonhuman",
+        "SF-GPI, non-human modules",
+        "control",
+        _sf_gpi(),
+        Pretraining(adl="nonhuman", activities=NONHUMAN_ACTIVITIES),
+        description="SF-GPI on modules pretrained on Brownian walks, straight lines and random waypoints "
+        "at the human set's timing and speed",
+    )
+)
+register(
+    Method(
+        "sac-sb3",
+        "SAC (stable-baselines3)",
+        "control",
+        None,
+        runner=_sac_sb3,
+        description="stable-baselines3 SAC from scratch on the normalised gymnasium env",
+    )
+)
 register(Method("mbpo", "MBPO", "baseline", _baseline("mbpo"), online_learner=True))
-register(Method("mbpo-adl", "MBPO+ADL", "baseline", _baseline("mbpo+adl"), HUMAN, uses_transitions=True,
-                online_learner=True))
+register(
+    Method("mbpo-adl", "MBPO+ADL", "baseline", _baseline("mbpo+adl"), HUMAN, uses_transitions=True, online_learner=True)
+)
 register(Method("combo-adl", "COMBO (ADL)", "baseline", _baseline("combo"), HUMAN, uses_transitions=True))

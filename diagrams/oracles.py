@@ -7,6 +7,7 @@
 
 ``run_oracle`` runs seeded episodes through the gymnasium environment and returns per-episode results.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -55,14 +56,22 @@ def make_oracle(task, gain: float = 1.0):
 @dataclass
 class OracleEpisode:
     seed: int
-    success: bool      # PSM / ECM static: reached; ECM active: score >= 0.9
-    score: float       # 1/0 (success tasks) or the fraction of successful steps (ECM active)
+    success: bool  # PSM / ECM static: reached; ECM active: score >= 0.9
+    score: float  # 1/0 (success tasks) or the fraction of successful steps (ECM active)
     steps: int
     final_distance: float
 
 
-def run_oracle(task_name: str, episodes: int = 10, seed: int = 0, mode: str = "kinematic",
-               vision: str = "analytic", meshcat=None, env=None, on_step=None) -> list[OracleEpisode]:
+def run_oracle(
+    task_name: str,
+    episodes: int = 10,
+    seed: int = 0,
+    mode: str = "kinematic",
+    vision: str = "analytic",
+    meshcat=None,
+    env=None,
+    on_step=None,
+) -> list[OracleEpisode]:
     """`episodes` oracle episodes, episode i reset with seed `seed + i`. Pass `env` to reuse one."""
     from diagrams.envs import DvrkTaskEnv
 
@@ -70,8 +79,9 @@ def run_oracle(task_name: str, episodes: int = 10, seed: int = 0, mode: str = "k
     if int(episodes) < 1:
         raise ValueError(f"episodes: expected at least 1, got {episodes!r}")
     if env is None:
-        env = DvrkTaskEnv(task_name, mode=mode, vision=vision if entry.vision else None, meshcat=meshcat,
-                          normalize=False)
+        env = DvrkTaskEnv(
+            task_name, mode=mode, vision=vision if entry.vision else None, meshcat=meshcat, normalize=False
+        )
     task = env.task
     oracle = make_oracle(task)
     results = []

@@ -2,6 +2,7 @@
 
 `dvrk-sf pretrain`, `adapt`, `demo`, `compare` and `ablate` are thin layers over these functions.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -40,6 +41,7 @@ def resolve_skills(text, available) -> list[str]:
 @dataclass(frozen=True)
 class PretrainRequest:
     """Everything that decides a pretrained checkpoint (so equal requests can share one file)."""
+
     task: str
     skills: tuple
     adl: str = "builtin"
@@ -55,10 +57,20 @@ class PretrainRequest:
     def key(self) -> str:
         """Hash of the request and of the training recipe it runs with (network sizes, losses, package
         version), so a cache never serves a checkpoint trained by another recipe."""
-        recipe = {k: v for k, v in PretrainConfig().to_dict().items()
-                  if k not in ("steps", "seed", "progress", "reward_families")}
-        payload = json.dumps({"request": {f.name: getattr(self, f.name) for f in fields(self)}, "recipe": recipe,
-                              "version": package_version()}, sort_keys=True, default=list)
+        recipe = {
+            k: v
+            for k, v in PretrainConfig().to_dict().items()
+            if k not in ("steps", "seed", "progress", "reward_families")
+        }
+        payload = json.dumps(
+            {
+                "request": {f.name: getattr(self, f.name) for f in fields(self)},
+                "recipe": recipe,
+                "version": package_version(),
+            },
+            sort_keys=True,
+            default=list,
+        )
         return hashlib.sha1(payload.encode()).hexdigest()[:12]
 
 
@@ -80,17 +92,30 @@ def module_transitions(request: PretrainRequest, spec=None, dataset=None):
     rng = np.random.default_rng(request.seed)
     by_activity = {}
     for skill in skills:
-        transitions = make_transitions(dataset.trials(skill), spec, representation, rng,
-                                       augment_copies=request.augment, counterfactual_copies=request.counterfactual,
-                                       reward_families=request.reward_families)
+        transitions = make_transitions(
+            dataset.trials(skill),
+            spec,
+            representation,
+            rng,
+            augment_copies=request.augment,
+            counterfactual_copies=request.counterfactual,
+            reward_families=request.reward_families,
+        )
         if len(transitions) == 0:
             raise ValueError(f"skills: activity {skill!r} of {request.adl} gives no transitions")
         by_activity[skill] = transitions
     return representation, group_transitions(by_activity, request.grouping), dataset
 
 
-def pretrain_checkpoint(request: PretrainRequest, out_path, resume: bool = True, progress: bool = False,
-                        dataset=None, on_data=None, **training):
+def pretrain_checkpoint(
+    request: PretrainRequest,
+    out_path,
+    resume: bool = True,
+    progress: bool = False,
+    dataset=None,
+    on_data=None,
+    **training,
+):
     """Pretrain the modules of `request` into `out_path` (resuming a partial file); returns the PretrainResult.
 
     `training` overrides PretrainConfig fields that do not change the result's meaning (batch_size,
@@ -99,16 +124,34 @@ def pretrain_checkpoint(request: PretrainRequest, out_path, resume: bool = True,
     representation, modules, dataset = module_transitions(request, spec, dataset)
     if on_data is not None:
         on_data(modules)
-    config = PretrainConfig(steps=request.steps, seed=request.seed, feature_dim=request.feature_dim,
-                            reward_families=tuple(request.reward_families), **training)
+    config = PretrainConfig(
+        steps=request.steps,
+        seed=request.seed,
+        feature_dim=request.feature_dim,
+        reward_families=tuple(request.reward_families),
+        **training,
+    )
     from diagrams.progress import progress_bar as bar
 
     progress_bar = bar if progress else None
-    extra = {"adl": request.adl, "skills": list(request.skills), "task": spec.name, "grouping": request.grouping,
-             "augment": request.augment, "builtin_trials": request.builtin_trials}
-    return pretrain(modules, config, out_path=out_path, resume=resume, representation=representation.to_dict(),
-                    task_spec={f.name: getattr(spec, f.name) for f in fields(spec)}, extra_config=extra,
-                    progress_bar=progress_bar)
+    extra = {
+        "adl": request.adl,
+        "skills": list(request.skills),
+        "task": spec.name,
+        "grouping": request.grouping,
+        "augment": request.augment,
+        "builtin_trials": request.builtin_trials,
+    }
+    return pretrain(
+        modules,
+        config,
+        out_path=out_path,
+        resume=resume,
+        representation=representation.to_dict(),
+        task_spec={f.name: getattr(spec, f.name) for f in fields(spec)},
+        extra_config=extra,
+        progress_bar=progress_bar,
+    )
 
 
 def cached_checkpoint(request: PretrainRequest, cache_dir, progress: bool = False, dataset=None) -> pathlib.Path:
@@ -141,8 +184,14 @@ def make_env(task: str, mode: str = "kinematic", vision: str = "analytic", meshc
     """The task's gymnasium env; `config` (a task config) is applied first, then mode and vision."""
     from diagrams.envs import DvrkTaskEnv
 
-    return DvrkTaskEnv(task=task, mode=mode, vision=vision if get_task(task).vision else None, meshcat=meshcat,
-                       config=config, normalize=False)
+    return DvrkTaskEnv(
+        task=task,
+        mode=mode,
+        vision=vision if get_task(task).vision else None,
+        meshcat=meshcat,
+        config=config,
+        normalize=False,
+    )
 
 
 def make_sf_agent(checkpoint_path, task_spec, seed: int = 0, config=None):

@@ -1,4 +1,5 @@
 """Learning curves and activation heatmaps (matplotlib, headless), written atomically."""
+
 from __future__ import annotations
 
 import os
@@ -56,8 +57,15 @@ def plot_activations(times, activations, module_names, path, title: str):
     figure, axes = plt.subplots(figsize=(7.0, 1.0 + 0.3 * len(module_names)))
     # Scaled to the data: with K modules the activations sum to 1, so a fixed 0-1 scale hides 32 of them.
     top = float(activations.max()) if activations.size and activations.max() > 0 else 1.0
-    image = axes.imshow(activations.T, aspect="auto", cmap="viridis", vmin=0.0, vmax=top, interpolation="nearest",
-                        extent=[0, len(times), len(module_names) - 0.5, -0.5])
+    image = axes.imshow(
+        activations.T,
+        aspect="auto",
+        cmap="viridis",
+        vmin=0.0,
+        vmax=top,
+        interpolation="nearest",
+        extent=[0, len(times), len(module_names) - 0.5, -0.5],
+    )
     axes.set_yticks(range(len(module_names)))
     axes.set_yticklabels(module_names, fontsize=7)
     axes.set_xlabel("step")

@@ -1,4 +1,5 @@
 """Figure-15-style plot: 3-D ADL tool trajectories, normalised for translation and scale."""
+
 from __future__ import annotations
 
 import math
@@ -40,13 +41,15 @@ def plot_activities(dataset, activities, path, trials_per_activity: int = 10, fr
         axes = figure.add_subplot(rows, columns, panel, projection="3d")
         for k, trial in enumerate(trials):
             xyz = normalised_path(trial, frame)
-            axes.plot(xyz[:, 0], xyz[:, 1], xyz[:, 2], lw=0.8, alpha=0.8,
-                      color=colours(0.9 * k / max(len(trials) - 1, 1)))
+            axes.plot(
+                xyz[:, 0], xyz[:, 1], xyz[:, 2], lw=0.8, alpha=0.8, color=colours(0.9 * k / max(len(trials) - 1, 1))
+            )
             axes.scatter(*xyz[-1], s=6, color="black")
         axes.set_title(f"{activity} (n={len(trials)})", fontsize=9)
         for setter in (axes.set_xlim, axes.set_ylim, axes.set_zlim):
             setter(-1, 1)
         axes.tick_params(labelsize=6)
-    figure.suptitle(f"{dataset.source}: trajectories in the {frame} frame, normalised for translation and scale",
-                    fontsize=10)
+    figure.suptitle(
+        f"{dataset.source}: trajectories in the {frame} frame, normalised for translation and scale", fontsize=10
+    )
     return save_figure(figure, path)

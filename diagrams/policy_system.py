@@ -5,6 +5,7 @@ plant's steps between ticks read it without running Python (zero-order hold). Wh
 is connected, every tick also hands the agent the transition that ended there, so the agent can adapt
 online inside a diagram just as it does in the gymnasium loop.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -40,7 +41,8 @@ class AgentPolicySystem(LeafSystem):
         self._action_index = self.DeclareDiscreteState(task_spec.action_dim)
         # Previous observation/action, NaN until the first tick, for the online transitions.
         self._previous_index = self.DeclareDiscreteState(
-            BasicVector(np.full(task_spec.observation_dim + task_spec.action_dim, np.nan)))
+            BasicVector(np.full(task_spec.observation_dim + task_spec.action_dim, np.nan))
+        )
         self._counts_index = self.DeclareDiscreteState(len(self.COUNTS))
         self._low = np.broadcast_to(np.asarray(task_spec.low, dtype=float), (task_spec.action_dim,))
         self._high = np.broadcast_to(np.asarray(task_spec.high, dtype=float), (task_spec.action_dim,))
@@ -82,8 +84,7 @@ class AgentPolicySystem(LeafSystem):
         if np.any(clipped != action):
             counts.SetAtIndex(2, counts.GetAtIndex(2) + 1)
         discrete_state.get_mutable_vector(self._action_index).SetFromVector(clipped)
-        discrete_state.get_mutable_vector(self._previous_index).SetFromVector(
-            np.concatenate([observation, clipped]))
+        discrete_state.get_mutable_vector(self._previous_index).SetFromVector(np.concatenate([observation, clipped]))
         if self._activations_index is not None:
             activations = np.asarray(self._agent.last_activations, dtype=float).reshape(-1)
             state = discrete_state.get_mutable_vector(self._activations_index)
@@ -100,5 +101,6 @@ class AgentPolicySystem(LeafSystem):
         """Zero action, forget the previous transition (call at episode start)."""
         context.get_mutable_discrete_state(self._action_index).SetFromVector(np.zeros(self._spec.action_dim))
         context.get_mutable_discrete_state(self._previous_index).SetFromVector(
-            np.full(self._spec.observation_dim + self._spec.action_dim, np.nan))
+            np.full(self._spec.observation_dim + self._spec.action_dim, np.nan)
+        )
         self._agent.reset()

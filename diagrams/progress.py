@@ -1,4 +1,5 @@
 """Progress for long commands: a tqdm bar on a terminal, plain lines (about every tenth) in a log."""
+
 from __future__ import annotations
 
 import sys
@@ -28,8 +29,11 @@ class PlainProgress:
     def _print(self) -> None:
         elapsed = time.perf_counter() - self.started
         extra = f" ({self.postfix})" if self.postfix else ""
-        print(f"{self.desc}: {self.count}/{self.total} {self.unit} in {elapsed:.0f} s{extra}", file=self.stream,
-              flush=True)
+        print(
+            f"{self.desc}: {self.count}/{self.total} {self.unit} in {elapsed:.0f} s{extra}",
+            file=self.stream,
+            flush=True,
+        )
 
     def close(self) -> None:
         pass

@@ -1,5 +1,6 @@
 """Meshcat for task environments: a viewer for a command's `--meshcat`/`--record`, and recordings
 written as self-contained HTML pages."""
+
 from __future__ import annotations
 
 

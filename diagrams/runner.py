@@ -1,4 +1,5 @@
 """Online episodes of an agent on a gymnasium task environment, with the per-episode record the metrics use."""
+
 from __future__ import annotations
 
 import time
@@ -10,9 +11,9 @@ import numpy as np
 @dataclass
 class EpisodeRecord:
     episode: int
-    score: float      # success 0/1, or the fraction of successful steps (ECM tracking)
+    score: float  # success 0/1, or the fraction of successful steps (ECM tracking)
     success: bool
-    steps: int        # real environment interactions in this episode
+    steps: int  # real environment interactions in this episode
     episode_return: float
     wall_seconds: float
 
@@ -41,15 +42,27 @@ def run_episode(env, agent, task_spec, seed: int, learn: bool = True, episode: i
         total += float(reward)
         successes.append(bool(info.get("success", False)))
         if learn:
-            agent.observe(observation, np.asarray(action, dtype=float), float(reward), next_observation,
-                          bool(terminated), bool(truncated))
+            agent.observe(
+                observation,
+                np.asarray(action, dtype=float),
+                float(reward),
+                next_observation,
+                bool(terminated),
+                bool(truncated),
+            )
         observation = next_observation
         if terminated or truncated:
             break
     agent.end_episode()
     score = episode_score(task_spec, successes, info)
-    return EpisodeRecord(episode=episode, score=score, success=score >= (0.9 if task_spec.score == "fraction" else 1.0),
-                         steps=steps, episode_return=total, wall_seconds=time.perf_counter() - start)
+    return EpisodeRecord(
+        episode=episode,
+        score=score,
+        success=score >= (0.9 if task_spec.score == "fraction" else 1.0),
+        steps=steps,
+        episode_return=total,
+        wall_seconds=time.perf_counter() - start,
+    )
 
 
 def run_episodes(env, agent, task_spec, episodes: int, seed: int, learn: bool = True, on_episode=None):

@@ -21,6 +21,7 @@ comparison, not tuned. `overrides` replaces any of them (tests: a short run).
 
 stable-baselines3 is an optional extra (``pip install 'dvrk-sf[sb3]'``), imported only when a run starts.
 """
+
 from __future__ import annotations
 
 import time
@@ -30,8 +31,16 @@ import gymnasium as gym
 from diagrams.runner import EpisodeRecord, episode_score
 
 SAC_HYPERPARAMETERS = {
-    "learning_rate": 3e-4, "buffer_size": 1_000_000, "batch_size": 128, "gamma": 0.99, "tau": 0.005,
-    "ent_coef": "auto", "target_entropy": "auto", "train_freq": 1, "gradient_steps": 1, "learning_starts": 100,
+    "learning_rate": 3e-4,
+    "buffer_size": 1_000_000,
+    "batch_size": 128,
+    "gamma": 0.99,
+    "tau": 0.005,
+    "ent_coef": "auto",
+    "target_entropy": "auto",
+    "train_freq": 1,
+    "gradient_steps": 1,
+    "learning_starts": 100,
     "policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [256, 256]}},
 }
 # diagrams.runner.run_episodes resets episode i with seed * EPISODE_SEED_STRIDE + i.
@@ -45,8 +54,11 @@ def require_sb3():
     except ModuleNotFoundError as error:
         if error.name is None or error.name.split(".")[0] != "stable_baselines3":
             raise
-        raise ImportError("stable-baselines3 is not installed: it is the optional extra 'sb3' of dvrk-sf "
-                          "(pip install 'dvrk-sf[sb3]')", name="stable_baselines3") from None
+        raise ImportError(
+            "stable-baselines3 is not installed: it is the optional extra 'sb3' of dvrk-sf "
+            "(pip install 'dvrk-sf[sb3]')",
+            name="stable_baselines3",
+        ) from None
     return stable_baselines3
 
 
@@ -71,13 +83,21 @@ def make_env(task_name: str, seed: int, task_config=None):
 
     if task_name not in diagrams.ENV_IDS:
         raise ValueError(f"task_name: expected one of {tuple(diagrams.ENV_IDS)}, got {task_name!r}")
-    options = {} if task_config is None else {"config": task_config,
-                                              "max_episode_steps": int(task_config.max_episode_steps)}
+    options = (
+        {} if task_config is None else {"config": task_config, "max_episode_steps": int(task_config.max_episode_steps)}
+    )
     return EpisodeSeeds(gym.make(diagrams.ENV_IDS[task_name], **options), seed)
 
 
-def run_sb3_sac(task_name: str, episodes: int, seed: int, task_config=None, on_episode=None,
-                overrides: dict | None = None, torch_threads: int | None = 1) -> list[dict]:
+def run_sb3_sac(
+    task_name: str,
+    episodes: int,
+    seed: int,
+    task_config=None,
+    on_episode=None,
+    overrides: dict | None = None,
+    torch_threads: int | None = 1,
+) -> list[dict]:
     """Train SB3 SAC online for `episodes` episodes of `task_name` (config `task_config`, default the
     task's); returns one `EpisodeRecord.as_dict()` per episode. `on_episode(record)` is called with each
     EpisodeRecord as it ends (progress); `overrides` updates SAC_HYPERPARAMETERS. torch runs on
@@ -91,7 +111,9 @@ def run_sb3_sac(task_name: str, episodes: int, seed: int, task_config=None, on_e
         raise ValueError(f"episodes: expected a positive integer, got {episodes!r}")
     unknown = sorted(set(overrides or {}) - set(SAC_HYPERPARAMETERS))
     if unknown:
-        raise ValueError(f"overrides: unknown SAC hyper-parameters {unknown}; expected keys of {sorted(SAC_HYPERPARAMETERS)}")
+        raise ValueError(
+            f"overrides: unknown SAC hyper-parameters {unknown}; expected keys of {sorted(SAC_HYPERPARAMETERS)}"
+        )
     env = make_env(task_name, seed, task_config)
     spec = env.unwrapped.task_spec
     fraction = spec.score == "fraction"
@@ -114,9 +136,14 @@ def run_sb3_sac(task_name: str, episodes: int, seed: int, task_config=None, on_e
             if not done:
                 return True
             score = episode_score(spec, self.successes, info)
-            record = EpisodeRecord(episode=len(self.records), score=score,
-                                   success=score >= (0.9 if fraction else 1.0), steps=len(self.successes),
-                                   episode_return=self.total, wall_seconds=time.perf_counter() - self.started)
+            record = EpisodeRecord(
+                episode=len(self.records),
+                score=score,
+                success=score >= (0.9 if fraction else 1.0),
+                steps=len(self.successes),
+                episode_return=self.total,
+                wall_seconds=time.perf_counter() - self.started,
+            )
             self.records.append(record)
             if on_episode is not None:
                 on_episode(record)

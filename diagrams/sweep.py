@@ -5,6 +5,7 @@ Each job owns a run folder `<sweep>/<job id>/` holding `config.json` (the job, s
 finished, `result.json` (the function's return value and timings). A sweep skips every job whose
 `result.json` exists, so an interrupted sweep resumes where it stopped. All files are written atomically.
 """
+
 from __future__ import annotations
 
 import concurrent.futures
@@ -85,8 +86,11 @@ def execute_job(job: dict, run_dir: str) -> dict:
     started = time.time()
     clock = time.perf_counter()
     value = _resolve(job["function"])(**job.get("kwargs", {}))
-    record = {"job": job, "value": value, "timings": {"started_unix": started,
-                                                     "wall_seconds": time.perf_counter() - clock}}
+    record = {
+        "job": job,
+        "value": value,
+        "timings": {"started_unix": started, "wall_seconds": time.perf_counter() - clock},
+    }
     write_json_atomic(folder / RESULT_FILE, record)
     return record
 
@@ -105,8 +109,7 @@ def load_result(run_dir) -> dict | None:
     except (ValueError, UnicodeDecodeError) as error:
         aside = path.with_name(RESULT_FILE + ".corrupt")
         os.replace(path, aside)
-        print(f"sweep: {path}: corrupt result ({error}); moved to {aside.name}, the job runs again",
-              file=sys.stderr)
+        print(f"sweep: {path}: corrupt result ({error}); moved to {aside.name}, the job runs again", file=sys.stderr)
         return None
 
 
@@ -124,8 +127,10 @@ class SweepLock:
             except FileExistsError:
                 owner = self.path.read_text().strip()
                 if owner.isdigit() and _alive(int(owner)):
-                    raise RuntimeError(f"sweep folder {self.path.parent} is in use by another sweep (pid {owner}, "
-                                       f"{self.path}); wait for it or use another folder") from None
+                    raise RuntimeError(
+                        f"sweep folder {self.path.parent} is in use by another sweep (pid {owner}, "
+                        f"{self.path}); wait for it or use another folder"
+                    ) from None
                 self.path.unlink(missing_ok=True)  # its owner died: take over
                 continue
             os.write(handle, str(os.getpid()).encode())
@@ -147,8 +152,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def run_sweep(jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | None = None,
-              on_result=None) -> dict:
+def run_sweep(jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | None = None, on_result=None) -> dict:
     """Run `jobs` (skipping finished ones) and return {job id: result record}.
 
     `workers` > 1 uses a local process pool; `ray_address` ('auto' or 'host:port', or 'local' for an
@@ -198,8 +202,9 @@ def _run_sweep(jobs, sweep_dir, workers, ray_address, on_result) -> dict:
                 _finish(futures.pop(future), ray.get(future))
     elif workers > 1:
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(execute_job, job, str(sweep_dir / identifier)): identifier
-                       for identifier, job in pending}
+            futures = {
+                pool.submit(execute_job, job, str(sweep_dir / identifier)): identifier for identifier, job in pending
+            }
             for future in concurrent.futures.as_completed(futures):
                 _finish(futures[future], future.result())
     else:

@@ -9,29 +9,30 @@ module in `diagrams/tasks/` plus one `register(TaskEntry(...))` line below.
 References are "module:attribute" strings imported on first use, so reading the table (``import
 diagrams`` registers the gymnasium ids) imports no Drake.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from importlib import import_module
 
 EMBODIMENTS = ("psm", "ecm")
-TIERS = ("paper", "extended")   # the paper's three tasks (C.2) | the harder tier (issue 12)
+TIERS = ("paper", "extended")  # the paper's three tasks (C.2) | the harder tier (issue 12)
 
 
 @dataclass(frozen=True)
 class TaskEntry:
     name: str
-    env_id: str                   # gymnasium id, registered by `import diagrams`
-    label: str                    # for tables and plots
-    embodiment: str               # 'psm' | 'ecm'
-    config_class: str             # "module:Class" of the typed config
-    builder: str                  # "module:Class", Class(config, meshcat=None, station_factory=None) -> SimTask
-    spec: str                     # "module:function", function(name, config) -> TaskSpec
-    oracle: str                   # "module:Class", Class(task, gain) with act(observation) -> action
-    max_episode_steps: int        # the default config's (gym.make's TimeLimit; a test checks they agree)
+    env_id: str  # gymnasium id, registered by `import diagrams`
+    label: str  # for tables and plots
+    embodiment: str  # 'psm' | 'ecm'
+    config_class: str  # "module:Class" of the typed config
+    builder: str  # "module:Class", Class(config, meshcat=None, station_factory=None) -> SimTask
+    spec: str  # "module:function", function(name, config) -> TaskSpec
+    oracle: str  # "module:Class", Class(task, gain) with act(observation) -> action
+    max_episode_steps: int  # the default config's (gym.make's TimeLimit; a test checks they agree)
     config_defaults: dict = field(default_factory=dict)  # the default config = config_class(**config_defaults)
-    fixed_fields: tuple = ()      # config fields that identify the task: a config must keep their defaults
-    vision: bool = False          # has the 'analytic' | 'rendered' vision option
+    fixed_fields: tuple = ()  # config fields that identify the task: a config must keep their defaults
+    vision: bool = False  # has the 'analytic' | 'rendered' vision option
     tier: str = "paper"
 
     def config_type(self) -> type:
@@ -47,8 +48,10 @@ class TaskEntry:
             raise ValueError(f"config: task {self.name!r} takes a {expected.__name__}, got {type(config).__name__}")
         for name in self.fixed_fields:
             if getattr(config, name) != self.config_defaults[name]:
-                raise ValueError(f"config.{name}: task {self.name!r} needs {name}={self.config_defaults[name]!r}, "
-                                 f"got {getattr(config, name)!r}")
+                raise ValueError(
+                    f"config.{name}: task {self.name!r} needs {name}={self.config_defaults[name]!r}, "
+                    f"got {getattr(config, name)!r}"
+                )
 
     def build(self, config=None, meshcat=None, station_factory=None):
         config = self.default_config() if config is None else config
@@ -72,7 +75,9 @@ def register(entry: TaskEntry) -> TaskEntry:
     if entry.name in TASKS:
         raise ValueError(f"task {entry.name!r} is registered twice")
     if entry.embodiment not in EMBODIMENTS:
-        raise ValueError(f"TaskEntry.embodiment ({entry.name}): expected one of {EMBODIMENTS}, got {entry.embodiment!r}")
+        raise ValueError(
+            f"TaskEntry.embodiment ({entry.name}): expected one of {EMBODIMENTS}, got {entry.embodiment!r}"
+        )
     if entry.tier not in TIERS:
         raise ValueError(f"TaskEntry.tier ({entry.name}): expected one of {TIERS}, got {entry.tier!r}")
     if any(other.env_id == entry.env_id for other in TASKS.values()):
@@ -101,31 +106,95 @@ def _load(reference: str):
 
 _CONFIG = "diagrams.tasks.config"
 _SPEC = "diagrams.tasks.spec"
-register(TaskEntry("psm-reach", "dvrk/PsmReach-v0", "PSM reach", "psm", f"{_CONFIG}:PsmReachConfig",
-                   "diagrams.tasks.psm_reach:PsmReachTask", f"{_SPEC}:psm_reach_spec",
-                   "diagrams.oracles:PsmReachOracle", max_episode_steps=300))
-register(TaskEntry("ecm-static", "dvrk/EcmStaticTrack-v0", "ECM static", "ecm", f"{_CONFIG}:EcmTrackConfig",
-                   "diagrams.tasks.ecm_track:EcmTrackTask", f"{_SPEC}:ecm_track_spec",
-                   "diagrams.oracles:EcmTrackOracle", max_episode_steps=150,
-                   config_defaults={"moving": False}, fixed_fields=("moving",), vision=True))
-register(TaskEntry("ecm-active", "dvrk/EcmActiveTrack-v0", "ECM active", "ecm", f"{_CONFIG}:EcmTrackConfig",
-                   "diagrams.tasks.ecm_track:EcmTrackTask", f"{_SPEC}:ecm_track_spec",
-                   "diagrams.oracles:EcmTrackOracle", max_episode_steps=800,
-                   config_defaults={"moving": True, "max_episode_steps": 800, "success_threshold": 25.0,
-                                    "terminate_on_success": False},
-                   fixed_fields=("moving",), vision=True))
-register(TaskEntry("psm-reach-around", "dvrk/PsmReachAround-v0", "PSM reach around", "psm",
-                   "diagrams.tasks.psm_reach_around:PsmReachAroundConfig",
-                   "diagrams.tasks.psm_reach_around:PsmReachAroundTask",
-                   "diagrams.tasks.psm_reach_around:reach_around_spec",
-                   "diagrams.tasks.psm_reach_around:PsmReachAroundOracle", max_episode_steps=300, tier="extended"))
-register(TaskEntry("psm-gauze-retrieve", "dvrk/PsmGauzeRetrieve-v0", "PSM gauze retrieve", "psm",
-                   "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveConfig",
-                   "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveTask",
-                   "diagrams.tasks.psm_gauze_retrieve:gauze_retrieve_spec",
-                   "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveOracle", max_episode_steps=300, tier="extended"))
-register(TaskEntry("psm-needle-pick", "dvrk/PsmNeedlePick-v0", "PSM needle pick", "psm",
-                   "diagrams.tasks.psm_needle_pick:PsmNeedlePickConfig",
-                   "diagrams.tasks.psm_needle_pick:PsmNeedlePickTask",
-                   "diagrams.tasks.psm_needle_pick:needle_pick_spec",
-                   "diagrams.tasks.psm_needle_pick:PsmNeedlePickOracle", max_episode_steps=300, tier="extended"))
+register(
+    TaskEntry(
+        "psm-reach",
+        "dvrk/PsmReach-v0",
+        "PSM reach",
+        "psm",
+        f"{_CONFIG}:PsmReachConfig",
+        "diagrams.tasks.psm_reach:PsmReachTask",
+        f"{_SPEC}:psm_reach_spec",
+        "diagrams.oracles:PsmReachOracle",
+        max_episode_steps=300,
+    )
+)
+register(
+    TaskEntry(
+        "ecm-static",
+        "dvrk/EcmStaticTrack-v0",
+        "ECM static",
+        "ecm",
+        f"{_CONFIG}:EcmTrackConfig",
+        "diagrams.tasks.ecm_track:EcmTrackTask",
+        f"{_SPEC}:ecm_track_spec",
+        "diagrams.oracles:EcmTrackOracle",
+        max_episode_steps=150,
+        config_defaults={"moving": False},
+        fixed_fields=("moving",),
+        vision=True,
+    )
+)
+register(
+    TaskEntry(
+        "ecm-active",
+        "dvrk/EcmActiveTrack-v0",
+        "ECM active",
+        "ecm",
+        f"{_CONFIG}:EcmTrackConfig",
+        "diagrams.tasks.ecm_track:EcmTrackTask",
+        f"{_SPEC}:ecm_track_spec",
+        "diagrams.oracles:EcmTrackOracle",
+        max_episode_steps=800,
+        config_defaults={
+            "moving": True,
+            "max_episode_steps": 800,
+            "success_threshold": 25.0,
+            "terminate_on_success": False,
+        },
+        fixed_fields=("moving",),
+        vision=True,
+    )
+)
+register(
+    TaskEntry(
+        "psm-reach-around",
+        "dvrk/PsmReachAround-v0",
+        "PSM reach around",
+        "psm",
+        "diagrams.tasks.psm_reach_around:PsmReachAroundConfig",
+        "diagrams.tasks.psm_reach_around:PsmReachAroundTask",
+        "diagrams.tasks.psm_reach_around:reach_around_spec",
+        "diagrams.tasks.psm_reach_around:PsmReachAroundOracle",
+        max_episode_steps=300,
+        tier="extended",
+    )
+)
+register(
+    TaskEntry(
+        "psm-gauze-retrieve",
+        "dvrk/PsmGauzeRetrieve-v0",
+        "PSM gauze retrieve",
+        "psm",
+        "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveConfig",
+        "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveTask",
+        "diagrams.tasks.psm_gauze_retrieve:gauze_retrieve_spec",
+        "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveOracle",
+        max_episode_steps=300,
+        tier="extended",
+    )
+)
+register(
+    TaskEntry(
+        "psm-needle-pick",
+        "dvrk/PsmNeedlePick-v0",
+        "PSM needle pick",
+        "psm",
+        "diagrams.tasks.psm_needle_pick:PsmNeedlePickConfig",
+        "diagrams.tasks.psm_needle_pick:PsmNeedlePickTask",
+        "diagrams.tasks.psm_needle_pick:needle_pick_spec",
+        "diagrams.tasks.psm_needle_pick:PsmNeedlePickOracle",
+        max_episode_steps=300,
+        tier="extended",
+    )
+)

@@ -13,6 +13,7 @@ Conventions (one everywhere in the project):
   ``X_ecmtip_camera = Rz(pi)``: the dVRK/ISI camera convention (x left, y up) rotated into Drake's.
   [sugg, unverified on hardware: dvrk-kinematics.md section 6.2; confirm by camera registration.]
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -36,12 +37,12 @@ from pydrake.systems.sensors import CameraInfo, RgbdSensor
 class CameraConfig:
     """The simulated ECM camera. Defaults: 640x480, vertical field of view 60 deg (DESIGN.md)."""
 
-    enabled: bool = False            # the station adds the RgbdSensor only when True (rendering costs)
+    enabled: bool = False  # the station adds the RgbdSensor only when True (rendering costs)
     width: int = 640
     height: int = 480
-    fov_y: float = np.pi / 3.0       # rad; SurRoL's 60 deg (surgical-tasks.md section 5)
-    near: float = 0.01               # m, clipping
-    far: float = 10.0                # m, clipping
+    fov_y: float = np.pi / 3.0  # rad; SurRoL's 60 deg (surgical-tasks.md section 5)
+    near: float = 0.01  # m, clipping
+    far: float = 10.0  # m, clipping
     renderer_name: str = "ecm_camera_vtk"
     # Camera pose in the ECM tool-tip frame, roll-pitch-yaw (rad) and translation (m): Rz(pi) [sugg, unverified].
     tip_camera_rpy: list[float] = field(default_factory=lambda: [0.0, 0.0, np.pi])
@@ -73,10 +74,12 @@ class CameraModel:
         focal = 0.5 * self.height / np.tan(0.5 * float(self.config.fov_y))
         # Renderer intrinsics (corner coordinates), and K in pixel-centre coordinates (module docstring).
         self.camera_info = CameraInfo(self.width, self.height, focal, focal, self.width / 2.0, self.height / 2.0)
-        self.K = np.array([[focal, 0.0, (self.width - 1) / 2.0], [0.0, focal, (self.height - 1) / 2.0],
-                           [0.0, 0.0, 1.0]])
-        self.X_ecmtip_camera = RigidTransform(RollPitchYaw(*self.config.tip_camera_rpy),
-                                              np.asarray(self.config.tip_camera_xyz, dtype=float))
+        self.K = np.array(
+            [[focal, 0.0, (self.width - 1) / 2.0], [0.0, focal, (self.height - 1) / 2.0], [0.0, 0.0, 1.0]]
+        )
+        self.X_ecmtip_camera = RigidTransform(
+            RollPitchYaw(*self.config.tip_camera_rpy), np.asarray(self.config.tip_camera_xyz, dtype=float)
+        )
 
     @property
     def image_centre(self) -> np.ndarray:
@@ -122,9 +125,14 @@ class CameraModel:
         if uv.shape[-1:] != (2,):
             raise ValueError(f"uv: expected shape (..., 2), got {uv.shape}")
         X = self._as_matrix(X_W_camera)
-        rays_C = np.stack([(uv[..., 0] - self.K[0, 2]) / self.K[0, 0],
-                           (uv[..., 1] - self.K[1, 2]) / self.K[1, 1],
-                           np.ones(uv.shape[:-1])], axis=-1)
+        rays_C = np.stack(
+            [
+                (uv[..., 0] - self.K[0, 2]) / self.K[0, 0],
+                (uv[..., 1] - self.K[1, 2]) / self.K[1, 1],
+                np.ones(uv.shape[:-1]),
+            ],
+            axis=-1,
+        )
         rays_W = rays_C @ X[:3, :3].T
         if np.any(np.abs(rays_W[..., 2]) < 1e-12):
             raise ValueError("uv: a pixel ray is parallel to the plane")
@@ -141,10 +149,16 @@ class CameraModel:
 
     def render_cameras(self) -> tuple[ColorRenderCamera, DepthRenderCamera]:
         # The camera body B coincides with the sensor frame S (X_BS = identity); X_PB carries the mount.
-        core = RenderCameraCore(self.config.renderer_name, self.camera_info,
-                                ClippingRange(self.config.near, self.config.far), RigidTransform())
-        return (ColorRenderCamera(core, show_window=False),
-                DepthRenderCamera(core, DepthRange(self.config.near * 1.0001, self.config.far * 0.9999)))
+        core = RenderCameraCore(
+            self.config.renderer_name,
+            self.camera_info,
+            ClippingRange(self.config.near, self.config.far),
+            RigidTransform(),
+        )
+        return (
+            ColorRenderCamera(core, show_window=False),
+            DepthRenderCamera(core, DepthRange(self.config.near * 1.0001, self.config.far * 0.9999)),
+        )
 
 
 def add_ecm_camera(builder, plant, scene_graph, ecm_tip_body, config: CameraConfig | None = None) -> RgbdSensor:
@@ -159,13 +173,18 @@ def add_ecm_camera(builder, plant, scene_graph, ecm_tip_body, config: CameraConf
         # Empty backend = EGL on Linux: renders headless with Mesa (drake-notes.md section 6). A point light at
         # the lens lights every face the camera sees (the default directional headlight leaves faces near the
         # image border black, which colour segmentation cannot see); a dim overhead light adds shading.
-        lights = [LightParameter(type="point", frame="camera", position=[0.0, 0.0, 0.0], intensity=0.9),
-                  LightParameter(type="directional", frame="world", direction=[0.0, 0.0, -1.0], intensity=0.3)]
-        scene_graph.AddRenderer(model.config.renderer_name,
-                                MakeRenderEngineVtk(RenderEngineVtkParams(lights=lights)))
+        lights = [
+            LightParameter(type="point", frame="camera", position=[0.0, 0.0, 0.0], intensity=0.9),
+            LightParameter(type="directional", frame="world", direction=[0.0, 0.0, -1.0], intensity=0.3),
+        ]
+        scene_graph.AddRenderer(model.config.renderer_name, MakeRenderEngineVtk(RenderEngineVtkParams(lights=lights)))
     color, depth = model.render_cameras()
-    sensor = RgbdSensor(parent_id=plant.GetBodyFrameIdOrThrow(ecm_tip_body.index()),
-                        X_PB=model.X_ecmtip_camera, color_camera=color, depth_camera=depth)
+    sensor = RgbdSensor(
+        parent_id=plant.GetBodyFrameIdOrThrow(ecm_tip_body.index()),
+        X_PB=model.X_ecmtip_camera,
+        color_camera=color,
+        depth_camera=depth,
+    )
     sensor.set_name("ecm_camera")
     builder.AddSystem(sensor)
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())

@@ -9,6 +9,7 @@ Detectors return ``(centroid (u, v) in pixels (u right, v down), found)``:
 `detect_gauze` (a white/light, low-saturation blob), `detect_label` (a coloured label, HSV range,
 hue wrapping when lower hue > upper hue), and `LabelDetector`, the same as a LeafSystem.
 """
+
 from __future__ import annotations
 
 import threading
@@ -25,8 +26,8 @@ from dvrk_drake.vision import mask_centroid
 
 @dataclass
 class CameraInputConfig:
-    source: str = "0"          # device index ("0"), file path or stream URL
-    width: int = 640           # output size; frames of another size are resized
+    source: str = "0"  # device index ("0"), file path or stream URL
+    width: int = 640  # output size; frames of another size are resized
     height: int = 480
     period: float = 1.0 / 30.0  # s between reads
 
@@ -65,10 +66,18 @@ class CameraInput(LeafSystem):
         blank = ImageRgba8U(config.width, config.height)
         self._image_index = self.DeclareAbstractState(AbstractValue.Make(blank))
         self._time_index = self.DeclareDiscreteState(np.array([-1.0]))
-        self.DeclareAbstractOutputPort("camera_rgb", lambda: AbstractValue.Make(ImageRgba8U(config.width, config.height)),
-                                       self._output_image, prerequisites_of_calc={self.all_state_ticket()})
-        self.DeclareVectorOutputPort("frame_time", 1, lambda c, o: o.SetFromVector(
-            c.get_discrete_state(self._time_index).value()), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareAbstractOutputPort(
+            "camera_rgb",
+            lambda: AbstractValue.Make(ImageRgba8U(config.width, config.height)),
+            self._output_image,
+            prerequisites_of_calc={self.all_state_ticket()},
+        )
+        self.DeclareVectorOutputPort(
+            "frame_time",
+            1,
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._time_index).value()),
+            prerequisites_of_calc={self.xd_ticket()},
+        )
         self.DeclareInitializationUnrestrictedUpdateEvent(self._grab)
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._grab)
 
@@ -123,10 +132,10 @@ class CameraInput(LeafSystem):
 class BlobDetectorConfig:
     """HSV window (OpenCV ranges: H 0-179, S and V 0-255) and the smallest blob accepted (pixels)."""
 
-    hsv_lower: tuple = (100, 120, 70)   # default: a blue label
+    hsv_lower: tuple = (100, 120, 70)  # default: a blue label
     hsv_upper: tuple = (130, 255, 255)
     min_area: float = 20.0
-    open_kernel: int = 3                # morphological opening removes speckle (0 = off)
+    open_kernel: int = 3  # morphological opening removes speckle (0 = off)
 
     def validate(self) -> "BlobDetectorConfig":
         for name in ("hsv_lower", "hsv_upper"):

@@ -29,16 +29,28 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, Leaf
 
 from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraModel
-from dvrk_drake.plant import PlantConfig, build_plant
 from dvrk_drake.hardware.crtk import CrtkArm, arm_kind, read_commands
 from dvrk_drake.hardware.transport import RosbridgeTransport, SocketStreamerTransport, resolve_address
+from dvrk_drake.plant import PlantConfig, build_plant
 from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, default_max_step, parse_address
 
-
 #: What `ArmHardwareInterface` counts (in its Context): every refusal, correction and send.
-COUNTS = ("sent", "held_not_ready", "held_stale", "held_nonfinite", "held_unsafe_goal", "held_stopped",
-          "position_clipped_to_limits", "position_step_capped", "jaw_clipped_to_limits", "jaw_step_capped",
-          "jaw_held", "send_failed", "stopped_stale", "ticks_ready")
+COUNTS = (
+    "sent",
+    "held_not_ready",
+    "held_stale",
+    "held_nonfinite",
+    "held_unsafe_goal",
+    "held_stopped",
+    "position_clipped_to_limits",
+    "position_step_capped",
+    "jaw_clipped_to_limits",
+    "jaw_step_capped",
+    "jaw_held",
+    "send_failed",
+    "stopped_stale",
+    "ticks_ready",
+)
 # Bookkeeping slots before the counts: the dVRK clock offset, the sequence and host arrival time of the
 # measurements in the state, the current stale streak (ticks) and whether the arm was stopped (1) for
 # sustained staleness.
@@ -70,8 +82,16 @@ class ArmHardwareInterface(LeafSystem):
     live in the Context (`counts`).
     """
 
-    def __init__(self, arm: CrtkArm | None, kind_name: str, control_period: float, stale_after: float,
-                 max_step=None, stale_stop_after: float = float("inf"), stale_stop_fraction: float = 1.0):
+    def __init__(
+        self,
+        arm: CrtkArm | None,
+        kind_name: str,
+        control_period: float,
+        stale_after: float,
+        max_step=None,
+        stale_stop_after: float = float("inf"),
+        stale_stop_fraction: float = 1.0,
+    ):
         super().__init__()
         self._arm = arm
         self._dof = 6 if kind_name == "PSM" else 4
@@ -91,16 +111,20 @@ class ArmHardwareInterface(LeafSystem):
         self._book_index = self.DeclareDiscreteState(book)
         self._command = self.DeclareVectorInputPort("position_command", self._dof)
         self._jaw_command = self.DeclareVectorInputPort("jaw_command", 1) if self._has_jaw else None
-        self.DeclareVectorOutputPort("position_measured", self._dof, self._output_slice(0, self._dof),
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "position_measured", self._dof, self._output_slice(0, self._dof), prerequisites_of_calc={self.xd_ticket()}
+        )
         if self._has_jaw:
-            self.DeclareVectorOutputPort("jaw_measured", 1, self._output_slice(self._dof, 1),
-                                         prerequisites_of_calc={self.xd_ticket()})
+            self.DeclareVectorOutputPort(
+                "jaw_measured", 1, self._output_slice(self._dof, 1), prerequisites_of_calc={self.xd_ticket()}
+            )
         offset = self._dof + (1 if self._has_jaw else 0)
-        self.DeclareVectorOutputPort("measurement_time", 1, self._output_slice(offset, 1),
-                                     prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("arm_fault", 1, self._output_slice(offset + 1, 1),
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "measurement_time", 1, self._output_slice(offset, 1), prerequisites_of_calc={self.xd_ticket()}
+        )
+        self.DeclareVectorOutputPort(
+            "arm_fault", 1, self._output_slice(offset + 1, 1), prerequisites_of_calc={self.xd_ticket()}
+        )
         self._time_index, self._fault_index = offset, offset + 1
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(control_period, 0.0, self._update)
@@ -111,7 +135,8 @@ class ArmHardwareInterface(LeafSystem):
 
     def _output_slice(self, start, size):
         def calc(context, output):
-            output.SetFromVector(context.get_discrete_state(self._state_index).value()[start:start + size])
+            output.SetFromVector(context.get_discrete_state(self._state_index).value()[start : start + size])
+
         return calc
 
     def counts(self, context) -> dict:
@@ -128,9 +153,11 @@ class ArmHardwareInterface(LeafSystem):
             return ""
         counts = self.counts(context)
         client = self._arm.transport.counters() if self._arm is not None else {}
-        return (f"{self._arm.name}: measurements stale (older than {self._stale_after} s) for too long "
-                f"({counts.get('held_stale', 0)} of {counts.get('ticks_ready', 0)} ready ticks stale); held and "
-                f"disabled. Client: rejected {client.get('rejected', {})}, last reject {client.get('last_reject', '')!r}")
+        return (
+            f"{self._arm.name}: measurements stale (older than {self._stale_after} s) for too long "
+            f"({counts.get('held_stale', 0)} of {counts.get('ticks_ready', 0)} ready ticks stale); held and "
+            f"disabled. Client: rejected {client.get('rejected', {})}, last reject {client.get('last_reject', '')!r}"
+        )
 
     @staticmethod
     def _count(book, name: str, amount: int = 1) -> None:
@@ -147,14 +174,15 @@ class ArmHardwareInterface(LeafSystem):
         sample = self._arm.transport.latest("measured_js")
         if sample is None or (initial and sample.timestamp <= 0.0):
             if initial:
-                raise RuntimeError(f"no valid measurement from {self._arm.name} yet; call start_hardware(station) "
-                                   "before simulating")
+                raise RuntimeError(
+                    f"no valid measurement from {self._arm.name} yet; call start_hardware(station) before simulating"
+                )
             return
         # One read per tick: the command below is capped from exactly this measurement.
         if sample.timestamp > 0.0 and sample.sequence != book[_SEQUENCE]:
             book[_SEQUENCE], book[_RECEIVED] = sample.sequence, sample.received_at
             age = time.monotonic() - _host_time(book, sample)
-            values[:self._dof] = sample.value.position
+            values[: self._dof] = sample.value.position
             values[self._time_index] = context.get_time() - max(age, 0.0)
         if self._has_jaw:
             jaw = self._arm.transport.latest("jaw/measured_js")
@@ -170,16 +198,18 @@ class ArmHardwareInterface(LeafSystem):
 
     def _initialize(self, context, discrete_state):
         book = discrete_state.get_mutable_vector(self._book_index).get_mutable_value()
-        self._read(context, discrete_state.get_mutable_vector(self._state_index).get_mutable_value(), book,
-                   initial=True)
+        self._read(
+            context, discrete_state.get_mutable_vector(self._state_index).get_mutable_value(), book, initial=True
+        )
         return EventStatus.Succeeded()
 
     def refresh(self, context) -> None:
         """Re-read the latest measurement into this system's state in ``context`` (reset time)."""
         book = context.get_mutable_discrete_state(self._book_index).get_mutable_value()
         book[[_SEQUENCE, _JAW_SEQUENCE]] = -1
-        self._read(context, context.get_mutable_discrete_state(self._state_index).get_mutable_value(), book,
-                   initial=True)
+        self._read(
+            context, context.get_mutable_discrete_state(self._state_index).get_mutable_value(), book, initial=True
+        )
 
     def _update(self, context, discrete_state):
         values = discrete_state.get_mutable_vector(self._state_index).get_mutable_value()
@@ -206,8 +236,11 @@ class ArmHardwareInterface(LeafSystem):
     @staticmethod
     def _safe(goal, measured, max_step, lower, upper) -> bool:
         """The last check before a goal leaves: within the limits and within the cap of the measurement."""
-        return bool(np.all(goal >= lower) and np.all(goal <= upper)
-                    and np.all(np.abs(goal - measured) <= max_step * (1.0 + 1e-9)))
+        return bool(
+            np.all(goal >= lower)
+            and np.all(goal <= upper)
+            and np.all(np.abs(goal - measured) <= max_step * (1.0 + 1e-9))
+        )
 
     def _stale(self, book) -> None:
         self._count(book, "held_stale")
@@ -215,7 +248,8 @@ class ArmHardwareInterface(LeafSystem):
         ticks = book[_FIRST_COUNT + COUNTS.index("ticks_ready")]
         stale = book[_FIRST_COUNT + COUNTS.index("held_stale")]
         if book[_STREAK] >= self._stale_stop_ticks or (
-                ticks * self._period >= 1.0 and stale > self._stale_stop_fraction * ticks):
+            ticks * self._period >= 1.0 and stale > self._stale_stop_fraction * ticks
+        ):
             book[_STOPPED] = 1.0
             self._count(book, "stopped_stale")
             try:  # hold where it is, then disable, as the dVRK expects before anything else happens
@@ -233,7 +267,7 @@ class ArmHardwareInterface(LeafSystem):
             self._count(book, "held_not_ready")
             return
         self._count(book, "ticks_ready")
-        measured = values[:self._dof].copy()
+        measured = values[: self._dof].copy()
         if time.monotonic() - book[_RECEIVED] > self._stale_after or not np.all(np.isfinite(measured)):
             self._stale(book)
             return
@@ -242,7 +276,7 @@ class ArmHardwareInterface(LeafSystem):
         if not np.all(np.isfinite(command)):
             self._count(book, "held_nonfinite")
             return
-        max_step = self._max_step[:self._dof]
+        max_step = self._max_step[: self._dof]
         goal = self._capped(book, command, measured, max_step, self._lower, self._upper, "position")
         if not self._safe(goal, measured, max_step, self._lower, self._upper):
             self._count(book, "held_unsafe_goal")  # e.g. a measurement in the margin beyond a limit
@@ -257,12 +291,15 @@ class ArmHardwareInterface(LeafSystem):
 
     def _send_jaw(self, context, values, book) -> None:
         jaw_command = np.asarray(self._jaw_command.Eval(context), dtype=float)
-        jaw_measured = values[self._dof:self._dof + 1].copy()
-        if not (np.all(np.isfinite(jaw_command)) and np.all(np.isfinite(jaw_measured))
-                and time.monotonic() - book[_JAW_RECEIVED] <= self._stale_after):
+        jaw_measured = values[self._dof : self._dof + 1].copy()
+        if not (
+            np.all(np.isfinite(jaw_command))
+            and np.all(np.isfinite(jaw_measured))
+            and time.monotonic() - book[_JAW_RECEIVED] <= self._stale_after
+        ):
             self._count(book, "jaw_held")
             return
-        jaw_step = self._max_step[self._dof:]
+        jaw_step = self._max_step[self._dof :]
         goal = self._capped(book, jaw_command, jaw_measured, jaw_step, *self._jaw_limits, "jaw")
         if not self._safe(goal, jaw_measured, jaw_step, *self._jaw_limits):
             self._count(book, "jaw_held")
@@ -278,11 +315,14 @@ def _check_peer(arm: CrtkArm, connection: ArmConnection, field_name: str) -> Non
         return
     peer = arm.transport.peer
     if peer is not None and tuple(peer) != tuple(resolve_address(expected)):
-        raise ValueError(f"{field_name}: {connection.streamer_address!r}, but the {arm.name} client's peer is "
-                         f"{peer[0]}:{peer[1]}")
+        raise ValueError(
+            f"{field_name}: {connection.streamer_address!r}, but the {arm.name} client's peer is {peer[0]}:{peer[1]}"
+        )
     if peer is None:
-        raise ValueError(f"{field_name}: {connection.streamer_address!r}, but the {arm.name} client handed to the "
-                         "station accepts the first sender as its peer; build it with that streamer_address")
+        raise ValueError(
+            f"{field_name}: {connection.streamer_address!r}, but the {arm.name} client handed to the "
+            "station accepts the first sender as its peer; build it with that streamer_address"
+        )
 
 
 def _near(setpoint, goal: float) -> bool:
@@ -306,9 +346,9 @@ class _Combine(LeafSystem):
         times = [self.DeclareVectorInputPort(f"measurement_time_{i}", 1) for i in range(count)]
         faults = [self.DeclareVectorInputPort(f"arm_fault_{i}", 1) for i in range(count)]
         self.DeclareVectorOutputPort(
-            "measurement_time", 1, lambda c, o: o.SetAtIndex(0, min(p.Eval(c)[0] for p in times)))
-        self.DeclareVectorOutputPort(
-            "arm_fault", 1, lambda c, o: o.SetAtIndex(0, max(p.Eval(c)[0] for p in faults)))
+            "measurement_time", 1, lambda c, o: o.SetAtIndex(0, min(p.Eval(c)[0] for p in times))
+        )
+        self.DeclareVectorOutputPort("arm_fault", 1, lambda c, o: o.SetAtIndex(0, max(p.Eval(c)[0] for p in faults)))
 
 
 class _MeasuredToPlantPositions(LeafSystem):
@@ -319,8 +359,10 @@ class _MeasuredToPlantPositions(LeafSystem):
         super().__init__()
         self._M, self._b = M, b
         self._fallback = np.concatenate([kinematics.PSM_HOME, [0.0], kinematics.ECM_HOME])
-        self._inputs = [self.DeclareVectorInputPort(name, size) for name, size in
-                        (("psm_position_measured", 6), ("psm_jaw_measured", 1), ("ecm_position_measured", 4))]
+        self._inputs = [
+            self.DeclareVectorInputPort(name, size)
+            for name, size in (("psm_position_measured", 6), ("psm_jaw_measured", 1), ("ecm_position_measured", 4))
+        ]
         self.DeclareVectorOutputPort("plant_positions", M.shape[0], self._calc)
 
     def _calc(self, context, output):
@@ -329,18 +371,28 @@ class _MeasuredToPlantPositions(LeafSystem):
         output.SetFromVector(self._M @ measured + self._b)
 
 
-def connect_arm(driver: CrtkDriver, arm: ArmConnection, field_name: str = "streamer_address",
-                wrap_transport=None) -> CrtkArm:
+def connect_arm(
+    driver: CrtkDriver, arm: ArmConnection, field_name: str = "streamer_address", wrap_transport=None
+) -> CrtkArm:
     """The CRTK client of `arm` over the driver's transport, its peer fixed to the arm's streamer_address;
     `wrap_transport(transport)` may wrap it (e.g. to log every command)."""
     kind = arm_kind(arm.name)
     if driver.transport == "rosbridge":
-        transport = RosbridgeTransport(read_commands(kind), arm_name=arm.name, host=driver.rosbridge_host,
-                                       port=driver.rosbridge_port, connect_timeout=driver.connect_timeout)
+        transport = RosbridgeTransport(
+            read_commands(kind),
+            arm_name=arm.name,
+            host=driver.rosbridge_host,
+            port=driver.rosbridge_port,
+            connect_timeout=driver.connect_timeout,
+        )
     else:
-        transport = SocketStreamerTransport(read_commands(kind), port=arm.port, bind_address=driver.bind_address,
-                                            streamer_address=parse_address(arm.streamer_address, field_name),
-                                            max_clock_lead=driver.max_clock_lead)
+        transport = SocketStreamerTransport(
+            read_commands(kind),
+            port=arm.port,
+            bind_address=driver.bind_address,
+            streamer_address=parse_address(arm.streamer_address, field_name),
+            max_clock_lead=driver.max_clock_lead,
+        )
     if wrap_transport is not None:
         transport = wrap_transport(transport)
     return CrtkArm(transport, arm.name)
@@ -355,8 +407,9 @@ class HardwareStation(Diagram):
     def __init__(self, scenario: DvrkScenario, meshcat=None, arms: dict | None = None):
         super().__init__()
         if not isinstance(scenario.driver, CrtkDriver):
-            raise ValueError(f"HardwareStation: the scenario's driver is {type(scenario.driver).__name__}, "
-                             "expected a CrtkDriver")
+            raise ValueError(
+                f"HardwareStation: the scenario's driver is {type(scenario.driver).__name__}, expected a CrtkDriver"
+            )
         self.scenario = scenario.validate()
         self.driver = driver = scenario.driver
         stale_after = scenario.timing.measurement_timeout
@@ -373,9 +426,18 @@ class HardwareStation(Diagram):
                 if hasattr(arm.transport, "set_background"):
                     arm.transport.set_background(False)  # read in the station's events (module docstring)
                 self.arms[label] = arm
-            interface = builder.AddNamedSystem(f"{label}_hardware", ArmHardwareInterface(
-                arm, label.upper(), driver.servo_period, stale_after, connection.max_step,
-                driver.stale_stop_after, driver.stale_stop_fraction))
+            interface = builder.AddNamedSystem(
+                f"{label}_hardware",
+                ArmHardwareInterface(
+                    arm,
+                    label.upper(),
+                    driver.servo_period,
+                    stale_after,
+                    connection.max_step,
+                    driver.stale_stop_after,
+                    driver.stale_stop_fraction,
+                ),
+            )
             interfaces[label] = interface
         psm, ecm = interfaces["psm"], interfaces["ecm"]
         builder.ExportInput(psm.GetInputPort("position_command"), "psm_position_command")
@@ -397,8 +459,14 @@ class HardwareStation(Diagram):
         if scenario.camera.enabled:
             from dvrk_drake.camera_input import CameraInput, CameraInputConfig
 
-            camera = CameraInput(CameraInputConfig(source=driver.video.source, width=scenario.camera.width,
-                                                   height=scenario.camera.height, period=driver.video.period))
+            camera = CameraInput(
+                CameraInputConfig(
+                    source=driver.video.source,
+                    width=scenario.camera.width,
+                    height=scenario.camera.height,
+                    period=driver.video.period,
+                )
+            )
             self.camera = builder.AddNamedSystem("camera_input", camera)
             builder.ExportOutput(camera.GetOutputPort("camera_rgb"), "camera_rgb")
         self.interfaces = interfaces
@@ -416,8 +484,9 @@ class HardwareStation(Diagram):
         from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
         scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-        dvrk = build_plant(PlantConfig(psm_mount=self.scenario.plant.psm_mount,
-                                       ecm_mount=self.scenario.plant.ecm_mount), scene_graph)
+        dvrk = build_plant(
+            PlantConfig(psm_mount=self.scenario.plant.psm_mount, ecm_mount=self.scenario.plant.ecm_mount), scene_graph
+        )
         M, b = dvrk.command_to_positions()
         mapper = builder.AddNamedSystem("measured_to_plant_positions", _MeasuredToPlantPositions(M, b))
         builder.Connect(interfaces["psm"].GetOutputPort("position_measured"), mapper.get_input_port(0))
@@ -427,8 +496,12 @@ class HardwareStation(Diagram):
         builder.Connect(mapper.get_output_port(), to_pose.get_input_port())
         builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(dvrk.plant.get_source_id()))
         self.dvrk = dvrk
-        return MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, MeshcatVisualizerParams(
-            role=Role.kIllustration, publish_period=self.scenario.visualizer_publish_period))
+        return MeshcatVisualizer.AddToBuilder(
+            builder,
+            scene_graph,
+            meshcat,
+            MeshcatVisualizerParams(role=Role.kIllustration, publish_period=self.scenario.visualizer_publish_period),
+        )
 
     def _subcontext(self, system, context):
         """The subsystem's context from a root context, or from the station's own context."""
@@ -460,8 +533,10 @@ class HardwareStation(Diagram):
             self.arms["psm"].jaw.move_jp([float(jaw)])
         for label, handle in handles:
             if not handle.wait(timeout=timeout):
-                raise TimeoutError(f"{self.arms[label].name}: move_jp did not finish within {timeout} s "
-                                   f"(state {self.arms[label].operating_state()})")
+                raise TimeoutError(
+                    f"{self.arms[label].name}: move_jp did not finish within {timeout} s "
+                    f"(state {self.arms[label].operating_state()})"
+                )
         if jaw is not None:
             arm = self.arms["psm"]
             if not arm.transport.wait_until(lambda: _near(arm.jaw.setpoint_jp(), jaw), timeout):
@@ -470,8 +545,10 @@ class HardwareStation(Diagram):
             if label in self.arms:
                 arm = self.arms[label]
                 fresh = arm.transport.latest("measured_js").sequence
-                arm.transport.wait_until(lambda: arm.transport.latest("measured_js").sequence > fresh,
-                                         self.scenario.timing.measurement_timeout)
+                arm.transport.wait_until(
+                    lambda: arm.transport.latest("measured_js").sequence > fresh,
+                    self.scenario.timing.measurement_timeout,
+                )
                 interface.refresh(self._subcontext(interface, context))
 
     def set_scene_poses(self, context, target=None, distractors=None) -> None:
@@ -479,13 +556,19 @@ class HardwareStation(Diagram):
 
     def interventions_in(self, context) -> dict:
         """Each arm's counts in ``context`` (the station's or a root context containing it)."""
-        return {label: interface.counts(self._subcontext(interface, context))
-                for label, interface in self.interfaces.items()}
+        return {
+            label: interface.counts(self._subcontext(interface, context))
+            for label, interface in self.interfaces.items()
+        }
 
     def stop_reason(self, context) -> str:
         """Why an arm was stopped for sustained staleness ('' if none was), with the counts."""
-        return "; ".join(filter(None, (interface.stop_reason(self._subcontext(interface, context))
-                                       for interface in self.interfaces.values())))
+        return "; ".join(
+            filter(
+                None,
+                (interface.stop_reason(self._subcontext(interface, context)) for interface in self.interfaces.values()),
+            )
+        )
 
     def close(self) -> None:
         for arm in self.arms.values():
@@ -501,20 +584,23 @@ def start_hardware(station: HardwareStation, *, home: bool = True) -> None:
     """
     config = station.driver
     for label, arm in station.arms.items():
-        where = f"{arm.name} (client {getattr(arm.transport, 'bind_address', '?')}:{getattr(arm.transport, 'port', '?')})"
+        where = (
+            f"{arm.name} (client {getattr(arm.transport, 'bind_address', '?')}:{getattr(arm.transport, 'port', '?')})"
+        )
+
         def streaming():
             sample = arm.transport.latest("measured_js")
             return arm.operating_state() is not None and sample is not None and sample.timestamp > 0.0
 
         if not arm.transport.wait_until(streaming, config.connect_timeout):
-            raise TimeoutError(f"{where}: no data from the dVRK within {config.connect_timeout} s; is the streamer "
-                               f"running and sending to this port?")
+            raise TimeoutError(
+                f"{where}: no data from the dVRK within {config.connect_timeout} s; is the streamer "
+                f"running and sending to this port?"
+            )
         if arm.operating_state() == "FAULT":
             arm.disable(config.enable_timeout)
         if not arm.is_enabled() and not arm.enable(config.enable_timeout):
-            raise TimeoutError(f"{where}: not ENABLED within {config.enable_timeout} s "
-                               f"(state {arm.operating_state()})")
+            raise TimeoutError(f"{where}: not ENABLED within {config.enable_timeout} s (state {arm.operating_state()})")
         if home and not (arm.is_homed() and not arm.is_busy()):
             if not arm.home(config.home_timeout):
-                raise TimeoutError(f"{where}: not homed within {config.home_timeout} s "
-                                   f"(state {arm.operating_state()})")
+                raise TimeoutError(f"{where}: not homed within {config.home_timeout} s (state {arm.operating_state()})")

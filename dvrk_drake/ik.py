@@ -47,18 +47,18 @@ POINT_FRAMES = {"jaw_tip": "psm_jaw_tip_link", "control_point": "psm_tool_tip_li
 
 @dataclass
 class IkConfig:
-    control_period: float = 0.1       # s, match TaskSpec.control_period
-    tick_offset: float = 0.0          # s in [0, control_period): when within each period the IK ticks
-    increment_frame: str = "world"    # 'world' | 'rcm'
-    point: str = "jaw_tip"            # 'jaw_tip' | 'control_point' (dVRK measured_cp)
-    damping: float = 1e-6             # DLS lambda^2 (m^2)
+    control_period: float = 0.1  # s, match TaskSpec.control_period
+    tick_offset: float = 0.0  # s in [0, control_period): when within each period the IK ticks
+    increment_frame: str = "world"  # 'world' | 'rcm'
+    point: str = "jaw_tip"  # 'jaw_tip' | 'control_point' (dVRK measured_cp)
+    damping: float = 1e-6  # DLS lambda^2 (m^2)
     orientation_weight: float = 0.05  # m per rad in the error and Jacobian
     max_iterations: int = 30
     converged_tolerance: float = 1e-10  # m (and rad x weight): stop iterating
-    reach_tolerance: float = 1e-6     # m / rad: a larger final error reports STATUS_NOT_REACHED
+    reach_tolerance: float = 1e-6  # m / rad: a larger final error reports STATUS_NOT_REACHED
     # Cap on the joint change per tick (rad, rad, m, rad, rad, rad) [sugg, well below dVRK PID tolerances].
     max_joint_step: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.02, 0.6, 0.6, 0.6])
-    apply_rcm_rule: bool = True       # q3 >= kinematics.PSM_INSERTION_MIN (45 mm SafeDistanceFromRCM)
+    apply_rcm_rule: bool = True  # q3 >= kinematics.PSM_INSERTION_MIN (45 mm SafeDistanceFromRCM)
 
     def validate(self) -> None:
         if self.increment_frame not in ("world", "rcm"):
@@ -71,8 +71,10 @@ class IkConfig:
         if not isinstance(self.max_iterations, int) or self.max_iterations < 1:
             raise ValueError(f"IkConfig.max_iterations: expected an integer >= 1, got {self.max_iterations!r}")
         if not (np.isfinite(self.tick_offset) and 0.0 <= self.tick_offset < self.control_period):
-            raise ValueError(f"IkConfig.tick_offset: expected a value in [0, control_period = {self.control_period}) s, "
-                             f"got {self.tick_offset!r}")
+            raise ValueError(
+                f"IkConfig.tick_offset: expected a value in [0, control_period = {self.control_period}) s, "
+                f"got {self.tick_offset!r}"
+            )
         step = np.asarray(self.max_joint_step, float)
         if step.shape != (6,) or np.any(step <= 0):
             raise ValueError(f"IkConfig.max_joint_step: expected 6 positive values, got {self.max_joint_step!r}")
@@ -113,29 +115,32 @@ class PsmPinocchioModel:
 
     def pose_and_jacobian(self, q6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position, rotation, 6x6 Jacobian) of the tracked frame from one kinematics pass."""
-        J = pin.computeFrameJacobian(self.model, self.data, self._full(q6), self.frame_id,
-                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        J = pin.computeFrameJacobian(
+            self.model, self.data, self._full(q6), self.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
         X = self.data.oMf[self.frame_id]  # updated by computeFrameJacobian
         return X.translation.copy(), X.rotation.copy(), J[:, self.v_index]
 
     def jacobian(self, q6) -> np.ndarray:
         """6x6 [linear; angular] Jacobian of the tracked frame, RCM-aligned, contract joint columns."""
-        J = pin.computeFrameJacobian(self.model, self.data, self._full(q6), self.frame_id,
-                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        J = pin.computeFrameJacobian(
+            self.model, self.data, self._full(q6), self.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
         return J[:, self.v_index]
 
 
 class PsmCartesianIK(LeafSystem):
     """See the module docstring."""
 
-    def __init__(self, config: IkConfig | None = None, X_W_rcm: RigidTransform | None = None,
-                 orientation=None, urdf_path=None):
+    def __init__(
+        self, config: IkConfig | None = None, X_W_rcm: RigidTransform | None = None, orientation=None, urdf_path=None
+    ):
         super().__init__()
         self.config = config or IkConfig()
         self.config.validate()
         if self.config.increment_frame == "world" and X_W_rcm is None:
             raise ValueError("X_W_rcm: required when IkConfig.increment_frame is 'world' (use station.X_W_psm_rcm)")
-        self._R_rcm_W = (X_W_rcm.rotation().matrix().T if X_W_rcm is not None else np.eye(3))
+        self._R_rcm_W = X_W_rcm.rotation().matrix().T if X_W_rcm is not None else np.eye(3)
         self._X_W_rcm = X_W_rcm if X_W_rcm is not None else RigidTransform()
         self.pin_model = PsmPinocchioModel(urdf_path, self.config.point)
         self._fixed_R = None if orientation is None else self._orientation_in_rcm(orientation)
@@ -165,7 +170,9 @@ class PsmCartesianIK(LeafSystem):
     def _orientation_in_rcm(self, R) -> np.ndarray:
         R = R.rotation().matrix() if isinstance(R, RigidTransform) else np.asarray(R, float)
         if R.shape != (3, 3) or np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
-            raise ValueError(f"orientation: expected a 3x3 rotation (in world when increment_frame is 'world'), got {R!r}")
+            raise ValueError(
+                f"orientation: expected a 3x3 rotation (in world when increment_frame is 'world'), got {R!r}"
+            )
         return self._R_rcm_W @ R if self.config.increment_frame == "world" else R
 
     def _latch(self, discrete_state, q, orientation=None) -> None:
@@ -277,7 +284,9 @@ class PsmCartesianIK(LeafSystem):
         lower[2] = min(lower[2], seed[2])
         start = self.closed_form(seed, p_goal, R_goal, lower)
         q, position_error, angle_error = self.solve(seed, p_goal, R_goal, start)
-        status = STATUS_REACHED if max(position_error, angle_error) <= self.config.reach_tolerance else STATUS_NOT_REACHED
+        status = (
+            STATUS_REACHED if max(position_error, angle_error) <= self.config.reach_tolerance else STATUS_NOT_REACHED
+        )
         step = q - seed
         ratio = np.max(np.abs(step) / self._max_step)
         if ratio > 1.0:

@@ -14,6 +14,7 @@ they changed the result, or ``apply_insertion_rule=False`` to get the pure geome
 Jacobian row order: **linear velocity first (rows 0-2), then angular velocity (rows 3-5)**, both
 expressed in the RCM frame, for the control point (PSM wrist-yaw point, ECM scope tip).
 """
+
 from __future__ import annotations
 
 import math
@@ -80,7 +81,8 @@ def _parse_arm(name: str, data: dict) -> tuple[ArmKinematics, dict]:
         for row in rows:
             if row["type"] not in ("revolute", "prismatic"):
                 raise ValueError(
-                    f"{MODEL_FILE}: {name} joint '{row['name']}' type must be revolute|prismatic, got {row['type']}")
+                    f"{MODEL_FILE}: {name} joint '{row['name']}' type must be revolute|prismatic, got {row['type']}"
+                )
         tooltip = _readonly(data["tooltip"], f"{name}.tooltip")
         if tooltip.shape != (4, 4):
             raise ValueError(f"{MODEL_FILE}: field '{name}.tooltip' must be 4x4, got {tooltip.shape}")
@@ -104,13 +106,20 @@ def _parse_arm(name: str, data: dict) -> tuple[ArmKinematics, dict]:
             name=name,
             joint_names=tuple(row["name"] for row in rows),
             revolute=revolute,
-            alpha=column("alpha"), a=column("a"), theta=column("theta"), d=d, offset=offset,
-            lower=lower, upper=upper, tooltip=tooltip,
+            alpha=column("alpha"),
+            a=column("a"),
+            theta=column("theta"),
+            d=d,
+            offset=offset,
+            lower=lower,
+            upper=upper,
+            tooltip=tooltip,
             velocity_max=_readonly(data["move_jp"]["velocity_max"], f"{name}.move_jp.velocity_max", n),
             acceleration_max=_readonly(data["move_jp"]["acceleration_max"], f"{name}.move_jp.acceleration_max", n),
             goal_tolerance=float(data["move_jp"]["goal_tolerance"]),
-            pid_tracking_error_tolerance=_readonly(data["pid_tracking_error_tolerance"],
-                                                   f"{name}.pid_tracking_error_tolerance"),
+            pid_tracking_error_tolerance=_readonly(
+                data["pid_tracking_error_tolerance"], f"{name}.pid_tracking_error_tolerance"
+            ),
             effort_max=_readonly(data["effort_max"], f"{name}.effort_max"),
             home=_readonly(data["home"], f"{name}.home", n),
             min_goal_distance_from_rcm=float(rules["min_goal_distance_from_rcm"]),
@@ -154,7 +163,9 @@ ECM_HOME: np.ndarray = ECM_MODEL.home
 #: 45 mm SafeDistanceFromRCM expressed as an insertion floor (0.0606 m for the Classic PSM + 400006).
 PSM_INSERTION_MIN: float = PSM_MODEL.insertion_min
 #: Cartesian control is allowed down to 43 mm (SafeDistanceFromRCMBuffer = 2 mm), i.e. q3 >= 0.0586 m.
-PSM_CARTESIAN_INSERTION_MIN: float = PSM_MODEL.insertion_min - float(_PSM_DATA["rules"]["safe_distance_from_rcm_buffer"])
+PSM_CARTESIAN_INSERTION_MIN: float = PSM_MODEL.insertion_min - float(
+    _PSM_DATA["rules"]["safe_distance_from_rcm_buffer"]
+)
 ECM_INSERTION_MIN: float = ECM_MODEL.insertion_min
 # Distance from the RCM to the PSM wrist-pitch point (frame 4) is q3 - this (0.0156 m).
 _PSM_SHAFT_SHORTFALL = -(PSM_MODEL.offset[2] + PSM_MODEL.d[3])
@@ -173,8 +184,10 @@ def _joints(q, arm: ArmKinematics, name: str = "q") -> np.ndarray:
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a numeric array of shape (..., {arm.dof}) ({arm.name} joints)") from None
     if array.ndim < 1 or array.shape[-1] != arm.dof:
-        raise ValueError(f"{name} must have shape (..., {arm.dof}) for the {arm.name.upper()} "
-                         f"({', '.join(arm.joint_names)}), got shape {array.shape}")
+        raise ValueError(
+            f"{name} must have shape (..., {arm.dof}) for the {arm.name.upper()} "
+            f"({', '.join(arm.joint_names)}), got shape {array.shape}"
+        )
     if not np.isfinite(array).all():
         raise ValueError(f"{name} must be finite, got NaN/Inf in {arm.name.upper()} joints")
     return array
@@ -200,15 +213,24 @@ def _poses_and_columns(X, name: str = "X"):
     columns = [entries[[j, 4 + j, 8 + j]] for j in range(4)]
     c0, c1, c2 = columns[:3]
     dot = lambda u, v: np.einsum("in,in->n", u, v)  # noqa: E731
-    gram_error = np.maximum.reduce([np.abs(dot(c0, c0) - 1.0), np.abs(dot(c1, c1) - 1.0),
-                                    np.abs(dot(c2, c2) - 1.0), np.abs(dot(c0, c1)),
-                                    np.abs(dot(c0, c2)), np.abs(dot(c1, c2))])
+    gram_error = np.maximum.reduce(
+        [
+            np.abs(dot(c0, c0) - 1.0),
+            np.abs(dot(c1, c1) - 1.0),
+            np.abs(dot(c2, c2) - 1.0),
+            np.abs(dot(c0, c1)),
+            np.abs(dot(c0, c2)),
+            np.abs(dot(c1, c2)),
+        ]
+    )
     # With orthonormal columns det = (c0 x c1) . c2 is +-1; -1 is a reflection.
-    det = (c2[0] * (c0[1] * c1[2] - c0[2] * c1[1]) + c2[1] * (c0[2] * c1[0] - c0[0] * c1[2])
-           + c2[2] * (c0[0] * c1[1] - c0[1] * c1[0]))
+    det = (
+        c2[0] * (c0[1] * c1[2] - c0[2] * c1[1])
+        + c2[1] * (c0[2] * c1[0] - c0[0] * c1[2])
+        + c2[2] * (c0[0] * c1[1] - c0[1] * c1[0])
+    )
     if np.any(gram_error > _POSE_TOLERANCE) or np.any(det < 0.0):
-        raise ValueError(f"{name} rotation part must be a proper rotation (orthonormal, det +1) "
-                         f"to {_POSE_TOLERANCE}")
+        raise ValueError(f"{name} rotation part must be a proper rotation (orthonormal, det +1) to {_POSE_TOLERANCE}")
     return array, columns
 
 
@@ -227,7 +249,7 @@ def _raise_where(mask: np.ndarray, message: str) -> None:
 # Structure-of-arrays layout for batches: a frame is a list of its 4 columns, each (3, N) (rows
 # x, y, z; batch last), so each link costs a handful of contiguous vector operations. cos/sin of
 # alpha below 1e-15 are treated as 0 (alpha = +-pi/2 exactly, as cisst does), skipping the products.
-_IDENTITY_COLUMNS = [np.eye(3)[:, j:j + 1] for j in range(3)] + [np.zeros((3, 1))]
+_IDENTITY_COLUMNS = [np.eye(3)[:, j : j + 1] for j in range(3)] + [np.zeros((3, 1))]
 
 
 def _scaled(column, factor: float):
@@ -235,7 +257,11 @@ def _scaled(column, factor: float):
 
 
 def _snap(value: float) -> float:
-    return 0.0 if abs(value) < 1e-15 else (1.0 if abs(value - 1.0) < 1e-15 else (-1.0 if abs(value + 1.0) < 1e-15 else value))
+    return (
+        0.0
+        if abs(value) < 1e-15
+        else (1.0 if abs(value - 1.0) < 1e-15 else (-1.0 if abs(value + 1.0) < 1e-15 else value))
+    )
 
 
 def _chain(arm: ArmKinematics, q, first: int, last: int, columns=None, keep_frames=False):
@@ -306,9 +332,16 @@ def _scalar_links(arm: ArmKinematics) -> tuple:
     links = []
     for i in range(arm.dof):
         revolute = bool(arm.revolute[i])
-        links.append((revolute, _snap(math.cos(arm.alpha[i])), _snap(math.sin(arm.alpha[i])), float(arm.a[i]),
-                      float(arm.theta[i] + (arm.offset[i] if revolute else 0.0)),
-                      float(arm.d[i] + (0.0 if revolute else arm.offset[i]))))
+        links.append(
+            (
+                revolute,
+                _snap(math.cos(arm.alpha[i])),
+                _snap(math.sin(arm.alpha[i])),
+                float(arm.a[i]),
+                float(arm.theta[i] + (arm.offset[i] if revolute else 0.0)),
+                float(arm.d[i] + (0.0 if revolute else arm.offset[i])),
+            )
+        )
     return tuple(links)
 
 
@@ -330,8 +363,14 @@ def _chain_single(arm: ArmKinematics, q) -> tuple:
         else:
             d += joint
         c, s = math.cos(theta), math.sin(theta)
-        x0, x1, x2, y0, y1, y2 = (c * x0 + s * g0, c * x1 + s * g1, c * x2 + s * g2,
-                                  c * g0 - s * x0, c * g1 - s * x1, c * g2 - s * x2)
+        x0, x1, x2, y0, y1, y2 = (
+            c * x0 + s * g0,
+            c * x1 + s * g1,
+            c * x2 + s * g2,
+            c * g0 - s * x0,
+            c * g1 - s * x1,
+            c * g2 - s * x2,
+        )
         if d != 0.0:
             p0, p1, p2 = p0 + d * z0, p1 + d * z1, p2 + d * z2
     return x0, x1, x2, y0, y1, y2, z0, z1, z2, p0, p1, p2
@@ -476,8 +515,9 @@ def _current(q_current, arm: ArmKinematics, batch_shape) -> np.ndarray | None:
     try:
         return np.broadcast_to(current, batch_shape + (arm.dof,))
     except ValueError:
-        raise ValueError(f"q_current shape {current.shape} does not broadcast to the pose batch "
-                         f"{batch_shape} + ({arm.dof},)") from None
+        raise ValueError(
+            f"q_current shape {current.shape} does not broadcast to the pose batch {batch_shape} + ({arm.dof},)"
+        ) from None
 
 
 def _unwrap_roll(roll: np.ndarray, current_roll, lower: float, upper: float) -> np.ndarray:
@@ -498,7 +538,8 @@ def _check_limits(q: np.ndarray, arm: ArmKinematics, what: str) -> np.ndarray:
         raise ValueError(
             f"{what}: {arm.name.upper()} joint '{arm.joint_names[joint]}' = {q[index]:.6g} is outside "
             f"[{lower[joint]:.6g}, {upper[joint]:.6g}] ({int(np.count_nonzero(outside.any(axis=-1)))} "
-            f"pose(s); first at batch index {index[:-1]})")
+            f"pose(s); first at batch index {index[:-1]})"
+        )
     return np.clip(q, lower, upper)  # only removes floating-point noise below _LIMIT_EPSILON
 
 
@@ -537,8 +578,9 @@ def psm_inverse(X, q_current=None, *, apply_insertion_rule: bool = True, return_
         batch = X.shape[:-2]
         current = _current(q_current, PSM_MODEL, batch)
         q = _assemble(_psm_inverse_geometry(columns, batch), batch)
-    q[..., 3] = _unwrap_roll(q[..., 3], None if current is None else current[..., 3],
-                             PSM_MODEL.lower[3], PSM_MODEL.upper[3])
+    q[..., 3] = _unwrap_roll(
+        q[..., 3], None if current is None else current[..., 3], PSM_MODEL.lower[3], PSM_MODEL.upper[3]
+    )
     adjusted = np.zeros(batch, dtype=bool)
     if apply_insertion_rule:
         floor = PSM_INSERTION_MIN
@@ -567,10 +609,19 @@ def _single_pose(X):
         raise ValueError("X bottom row must be [0, 0, 0, 1]")
     c0, c1, c2 = (m[0], m[4], m[8]), (m[1], m[5], m[9]), (m[2], m[6], m[10])
     dot = lambda u, v: u[0] * v[0] + u[1] * v[1] + u[2] * v[2]  # noqa: E731
-    gram_error = max(abs(dot(c0, c0) - 1.0), abs(dot(c1, c1) - 1.0), abs(dot(c2, c2) - 1.0),
-                     abs(dot(c0, c1)), abs(dot(c0, c2)), abs(dot(c1, c2)))
-    det = (c2[0] * (c0[1] * c1[2] - c0[2] * c1[1]) + c2[1] * (c0[2] * c1[0] - c0[0] * c1[2])
-           + c2[2] * (c0[0] * c1[1] - c0[1] * c1[0]))
+    gram_error = max(
+        abs(dot(c0, c0) - 1.0),
+        abs(dot(c1, c1) - 1.0),
+        abs(dot(c2, c2) - 1.0),
+        abs(dot(c0, c1)),
+        abs(dot(c0, c2)),
+        abs(dot(c1, c2)),
+    )
+    det = (
+        c2[0] * (c0[1] * c1[2] - c0[2] * c1[1])
+        + c2[1] * (c0[2] * c1[0] - c0[0] * c1[2])
+        + c2[2] * (c0[0] * c1[1] - c0[1] * c1[0])
+    )
     if gram_error > _POSE_TOLERANCE or det < 0.0:
         raise ValueError(f"X rotation part must be a proper rotation (orthonormal, det +1) to {_POSE_TOLERANCE}")
     return m
@@ -613,14 +664,18 @@ def _psm_inverse_geometry(columns, batch) -> list:
     """The six joint rows (each (N,)) of the closed-form PSM IK for validated poses in the batch layout."""
     p, x_tip = columns[3], columns[0]
     distance = np.sqrt(_dot(p, p))
-    _raise_where(distance.reshape(batch) < PSM_MODEL.min_goal_distance_from_rcm,
-                 f"psm_inverse: goal within {PSM_MODEL.min_goal_distance_from_rcm} m of the RCM")
+    _raise_where(
+        distance.reshape(batch) < PSM_MODEL.min_goal_distance_from_rcm,
+        f"psm_inverse: goal within {PSM_MODEL.min_goal_distance_from_rcm} m of the RCM",
+    )
 
     # Wrist-pitch point P5 = p + a * v/|v|, v = the component of -p normal to x_tip (step 2).
     v = _dot(p, x_tip) * x_tip - p
     v_norm = np.sqrt(_dot(v, v))
-    _raise_where(v_norm.reshape(batch) < 1e-9,
-                 "psm_inverse: pose is singular (tip x axis through the RCM, |wrist_pitch| = 90 deg)")
+    _raise_where(
+        v_norm.reshape(batch) < 1e-9,
+        "psm_inverse: pose is singular (tip x axis through the RCM, |wrist_pitch| = 90 deg)",
+    )
     P5 = p + (_PSM_WRIST_YAW_A / v_norm) * v
     x5, y5, z5 = P5
     q1 = np.arctan2(x5, -z5)
@@ -637,16 +692,19 @@ def _psm_inverse_geometry(columns, batch) -> list:
     q6 = np.arctan2(-M21, M22)
     rows = [q1, q2, q3, q4, q5, q6]
     reached = _times_constant(_chain(PSM_MODEL, rows, 3, 6, columns=frame3), PSM_MODEL.tooltip)
-    _raise_where(_column_error(reached, columns).reshape(batch) > _REACH_TOLERANCE,
-                 "psm_inverse: pose is out of reach of the PSM")
+    _raise_where(
+        _column_error(reached, columns).reshape(batch) > _REACH_TOLERANCE,
+        "psm_inverse: pose is out of reach of the PSM",
+    )
     return rows
 
 
 _ECM_TOOLTIP_INVERSE = np.linalg.inv(ECM_MODEL.tooltip)
 
 
-def ecm_inverse(X, q_current=None, *, realign: bool = False, apply_insertion_rule: bool = True,
-                return_adjusted: bool = False):
+def ecm_inverse(
+    X, q_current=None, *, realign: bool = False, apply_insertion_rule: bool = True, return_adjusted: bool = False
+):
     """Closed-form ECM IK (section 6.3) for scope-tip poses X (..., 4, 4) in the RCM frame.
 
     The 4-DOF ECM can only look along its scope (goal z axis = p/|p|). A goal whose z axis is off
@@ -661,8 +719,10 @@ def ecm_inverse(X, q_current=None, *, realign: bool = False, apply_insertion_rul
     goal = _times_constant(columns, _ECM_TOOLTIP_INVERSE)  # DH frame 4
     p = goal[3]
     distance = np.sqrt(_dot(p, p))
-    _raise_where(distance.reshape(batch) < ECM_MODEL.min_goal_distance_from_rcm,
-                 f"ecm_inverse: goal within {ECM_MODEL.min_goal_distance_from_rcm} m of the RCM")
+    _raise_where(
+        distance.reshape(batch) < ECM_MODEL.min_goal_distance_from_rcm,
+        f"ecm_inverse: goal within {ECM_MODEL.min_goal_distance_from_rcm} m of the RCM",
+    )
     _raise_where(p[2].reshape(batch) >= 0.0, "ecm_inverse: goal is out of reach (not below the RCM, z >= 0)")
     shaft = p / distance
     misalign = np.arccos(np.clip(_dot(goal[2], shaft), -1.0, 1.0))
@@ -672,15 +732,19 @@ def ecm_inverse(X, q_current=None, *, realign: bool = False, apply_insertion_rul
             z = R04[:, :, 2]
             axis = np.cross(z, shaft.T)
             axis_norm = np.linalg.norm(axis, axis=-1)
-            _raise_where(((misalign > 1e-9) & (axis_norm < 1e-12)).reshape(batch),
-                         "ecm_inverse: goal looks straight back at the RCM; cannot realign")
+            _raise_where(
+                ((misalign > 1e-9) & (axis_norm < 1e-12)).reshape(batch),
+                "ecm_inverse: goal looks straight back at the RCM; cannot realign",
+            )
             unit = axis / np.where(axis_norm > 1e-12, axis_norm, 1.0)[:, None]
             R04 = _axis_angle_matrix(unit, np.where(axis_norm > 1e-12, misalign, 0.0)) @ R04
             goal = [np.ascontiguousarray(R04[:, :, j].T) for j in range(3)] + [p]
     else:
-        _raise_where(misalign.reshape(batch) > _REACH_TOLERANCE,
-                     "ecm_inverse: goal z axis is not along the scope (p/|p|); pass realign=True to "
-                     "apply dVRK's minimal realignment")
+        _raise_where(
+            misalign.reshape(batch) > _REACH_TOLERANCE,
+            "ecm_inverse: goal z axis is not along the scope (p/|p|); pass realign=True to "
+            "apply dVRK's minimal realignment",
+        )
     x, y, z = p
     q1 = np.arcsin(np.clip(x / np.hypot(x, z), -1.0, 1.0))
     q2 = -np.arcsin(np.clip(y / distance, -1.0, 1.0))
@@ -689,11 +753,13 @@ def ecm_inverse(X, q_current=None, *, realign: bool = False, apply_insertion_rul
     q4 = np.arctan2(_dot(frame3[1], goal[0]), _dot(frame3[0], goal[0]))  # R34 = R03^T R04
     rows = [q1, q2, q3, q4]
     reached = _chain(ECM_MODEL, rows, 3, 4, columns=frame3)
-    _raise_where(_column_error(reached, goal).reshape(batch) > _REACH_TOLERANCE,
-                 "ecm_inverse: pose is out of reach of the ECM")
+    _raise_where(
+        _column_error(reached, goal).reshape(batch) > _REACH_TOLERANCE, "ecm_inverse: pose is out of reach of the ECM"
+    )
     q = _assemble(rows, batch)
-    q[..., 3] = _unwrap_roll(q[..., 3], None if current is None else current[..., 3],
-                             ECM_MODEL.lower[3], ECM_MODEL.upper[3])
+    q[..., 3] = _unwrap_roll(
+        q[..., 3], None if current is None else current[..., 3], ECM_MODEL.lower[3], ECM_MODEL.upper[3]
+    )
     adjusted = np.zeros(batch, dtype=bool)
     if apply_insertion_rule:
         adjusted = q[..., 2] < ECM_INSERTION_MIN
@@ -713,11 +779,37 @@ def _axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 
 __all__ = [
-    "ArmKinematics", "MODEL_FILE", "PSM_MODEL", "ECM_MODEL", "PSM_JOINTS", "ECM_JOINTS", "PSM_LIMITS",
-    "ECM_LIMITS", "PSM_JAW_LIMITS", "PSM_JAW_TIP_OFFSET", "PSM_JAW_VELOCITY_MAX", "PSM_JAW_ACCELERATION_MAX",
-    "PSM_JAW_EFFORT_MAX", "PSM_TOOLTIP", "ECM_TOOLTIP", "PSM_HOME",
-    "ECM_HOME", "PSM_INSERTION_MIN", "PSM_CARTESIAN_INSERTION_MIN", "ECM_INSERTION_MIN",
-    "psm_forward", "ecm_forward", "psm_inverse", "ecm_inverse", "psm_frames", "ecm_frames",
-    "psm_jacobian", "ecm_jacobian", "psm_jaw_tip", "psm_jaw_tip_from_control_point",
-    "psm_control_point_from_jaw_tip", "shaft_distance_to_rcm", "point_line_distance",
+    "ArmKinematics",
+    "MODEL_FILE",
+    "PSM_MODEL",
+    "ECM_MODEL",
+    "PSM_JOINTS",
+    "ECM_JOINTS",
+    "PSM_LIMITS",
+    "ECM_LIMITS",
+    "PSM_JAW_LIMITS",
+    "PSM_JAW_TIP_OFFSET",
+    "PSM_JAW_VELOCITY_MAX",
+    "PSM_JAW_ACCELERATION_MAX",
+    "PSM_JAW_EFFORT_MAX",
+    "PSM_TOOLTIP",
+    "ECM_TOOLTIP",
+    "PSM_HOME",
+    "ECM_HOME",
+    "PSM_INSERTION_MIN",
+    "PSM_CARTESIAN_INSERTION_MIN",
+    "ECM_INSERTION_MIN",
+    "psm_forward",
+    "ecm_forward",
+    "psm_inverse",
+    "ecm_inverse",
+    "psm_frames",
+    "ecm_frames",
+    "psm_jacobian",
+    "ecm_jacobian",
+    "psm_jaw_tip",
+    "psm_jaw_tip_from_control_point",
+    "psm_control_point_from_jaw_tip",
+    "shaft_distance_to_rcm",
+    "point_line_distance",
 ]

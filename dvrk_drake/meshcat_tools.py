@@ -3,6 +3,7 @@
 Drake's JointSliders set every joint on its own (drake issue #18917), so mimic links would not follow;
 here one slider per *active* joint feeds the kinematic station, which computes the mimic joints.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -19,9 +20,11 @@ from dvrk_drake import kinematics
 from dvrk_drake.station import StationConfig, make_station
 
 # Slider name -> (arm, index in that arm's command); jaw is its own command.
-SLIDERS = tuple([(f"psm {n}", "psm", i) for i, n in enumerate(kinematics.PSM_JOINTS)]
-                + [("psm jaw", "jaw", 0)]
-                + [(f"ecm {n}", "ecm", i) for i, n in enumerate(kinematics.ECM_JOINTS)])
+SLIDERS = tuple(
+    [(f"psm {n}", "psm", i) for i, n in enumerate(kinematics.PSM_JOINTS)]
+    + [("psm jaw", "jaw", 0)]
+    + [(f"ecm {n}", "ecm", i) for i, n in enumerate(kinematics.ECM_JOINTS)]
+)
 # Looks at the tray from the front left, about 1 m away.
 DEFAULT_CAMERA = (np.array([1.25, -0.75, 1.25]), np.array([0.5, 0.0, 0.75]))
 
@@ -51,9 +54,11 @@ def _limits(arm: str):
 
 def add_joint_sliders(meshcat: Meshcat, psm_q=None, jaw: float = 0.0, ecm_q=None) -> tuple[str, ...]:
     """One slider per active joint, starting at the given joints (default: home)."""
-    start = {"psm": np.asarray(kinematics.PSM_HOME if psm_q is None else psm_q, float),
-             "jaw": np.array([jaw], float),
-             "ecm": np.asarray(kinematics.ECM_HOME if ecm_q is None else ecm_q, float)}
+    start = {
+        "psm": np.asarray(kinematics.PSM_HOME if psm_q is None else psm_q, float),
+        "jaw": np.array([jaw], float),
+        "ecm": np.asarray(kinematics.ECM_HOME if ecm_q is None else ecm_q, float),
+    }
     for name, arm, i in SLIDERS:
         lower, upper = _limits(arm)
         step = 0.0005 if name.endswith("insertion") else 0.005
@@ -105,8 +110,9 @@ def write_text_atomically(path, text: str) -> Path:
     return path
 
 
-def record_html(path, duration: float = 4.0, port: int | None = None, seed: int = 0,
-                config: StationConfig | None = None) -> Path:
+def record_html(
+    path, duration: float = 4.0, port: int | None = None, seed: int = 0, config: StationConfig | None = None
+) -> Path:
     """Simulate the scripted motion for `duration` s in a kinematic station and write a self-contained
     Meshcat page (StaticHtml: meshcat.js inlined, no server needed) to `path`. `seed` is accepted for
     the CLI's uniform interface; the scripted motion is deterministic."""

@@ -56,7 +56,9 @@ class MountConfig:
     def transform(self, name: str = "mount") -> RigidTransform:
         xyz, rpy = np.asarray(self.xyz, float), np.asarray(self.rpy_deg, float)
         if xyz.shape != (3,) or rpy.shape != (3,) or not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(rpy))):
-            raise ValueError(f"{name}: expected xyz and rpy_deg as 3 finite numbers each, got {self.xyz}, {self.rpy_deg}")
+            raise ValueError(
+                f"{name}: expected xyz and rpy_deg as 3 finite numbers each, got {self.xyz}, {self.rpy_deg}"
+            )
         return RigidTransform(RollPitchYaw(np.radians(rpy)), xyz)
 
 
@@ -84,8 +86,9 @@ class GainsConfig:
 def _psm_gains() -> GainsConfig:
     # [sugg] Measured on the generated URDF at time_step 0.01: a joint step settles to < 1.5 % within
     # 0.05 s and to < 0.1 % within 0.1 s (one control period).
-    return GainsConfig(kp=[4800.0, 4800.0, 32000.0, 32.0, 16.0, 16.0, 16.0],
-                       kd=[40.0, 40.0, 240.0, 0.08, 0.02, 0.02, 0.02])
+    return GainsConfig(
+        kp=[4800.0, 4800.0, 32000.0, 32.0, 16.0, 16.0, 16.0], kd=[40.0, 40.0, 240.0, 0.08, 0.02, 0.02, 0.02]
+    )
 
 
 def _ecm_gains() -> GainsConfig:
@@ -100,14 +103,14 @@ TARGETS = {"gauze": urdf_builder.gauze_spec, "needle": urdf_builder.needle_spec,
 class SceneConfig:
     """Scene placement (world, m). The target is the body `scene_target_position` moves."""
 
-    table_top_xyz: list[float] = field(default_factory=lambda: [0.5, 0.0, 0.676])   # centre of the table top
-    tray_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.6751])     # tray base (pad top 0.6813)
+    table_top_xyz: list[float] = field(default_factory=lambda: [0.5, 0.0, 0.676])  # centre of the table top
+    tray_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.6751])  # tray base (pad top 0.6813)
     include_table: bool = True
     include_tray: bool = True
-    target: str = "gauze"            # 'gauze' (PSM tasks) | 'needle' (psm-needle-pick) | 'cube' (ECM tasks)
+    target: str = "gauze"  # 'gauze' (PSM tasks) | 'needle' (psm-needle-pick) | 'cube' (ECM tasks)
     target_xyz: list[float] | None = None  # default: on the pad centre (gauze) or on the table (cube)
     cube_size: float = urdf_builder.DEFAULT_CUBE_SIZE
-    distractor_count: int = 0        # extra cubes, colours cycling through urdf_builder.DISTRACTOR_COLOURS
+    distractor_count: int = 0  # extra cubes, colours cycling through urdf_builder.DISTRACTOR_COLOURS
     # No-go volumes (tissue, another instrument): one box per entry, its full size (m); posed at reset.
     obstacle_sizes: list[list[float]] = field(default_factory=list)
 
@@ -121,7 +124,9 @@ class SceneConfig:
         for k, size in enumerate(self.obstacle_sizes):
             size = np.asarray(size, float)
             if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
-                raise ValueError(f"SceneConfig.obstacle_sizes[{k}]: expected 3 positive lengths (m), got {size.tolist()}")
+                raise ValueError(
+                    f"SceneConfig.obstacle_sizes[{k}]: expected 3 positive lengths (m), got {size.tolist()}"
+                )
         for name in ("table_top_xyz", "tray_xyz") + (("target_xyz",) if self.target_xyz is not None else ()):
             value = np.asarray(getattr(self, name), float)
             if value.shape != (3,) or not np.all(np.isfinite(value)):
@@ -190,7 +195,7 @@ class DvrkPlant:
     """A finalised plant and the handles to address it by name."""
 
     plant: MultibodyPlant
-    psm: object                      # ModelInstanceIndex
+    psm: object  # ModelInstanceIndex
     ecm: object
     config: PlantConfig
     X_W_psm_rcm: RigidTransform
@@ -220,8 +225,11 @@ class DvrkPlant:
         """Set arm joints (and their mimic followers) in a plant context; zero their velocities."""
         plant = self.plant
         values = {}
-        for arm, names, q in (("psm", kinematics.PSM_JOINTS, psm_q), ("psm", ("jaw",), None if jaw is None else [jaw]),
-                              ("ecm", kinematics.ECM_JOINTS, ecm_q)):
+        for arm, names, q in (
+            ("psm", kinematics.PSM_JOINTS, psm_q),
+            ("psm", ("jaw",), None if jaw is None else [jaw]),
+            ("ecm", kinematics.ECM_JOINTS, ecm_q),
+        ):
             if q is None:
                 continue
             q = np.asarray(q, float).reshape(-1)
@@ -242,8 +250,9 @@ class DvrkPlant:
         plant.SetVelocities(context, v)
 
 
-def _add_arm(parser: Parser, plant: MultibodyPlant, arm: str, X_W_rcm: RigidTransform, gains: GainsConfig,
-             effort_scale: float):
+def _add_arm(
+    parser: Parser, plant: MultibodyPlant, arm: str, X_W_rcm: RigidTransform, gains: GainsConfig, effort_scale: float
+):
     (instance,) = parser.AddModels(str(model_path(f"{arm}.urdf")))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(f"{arm}_rcm", instance), X_W_rcm)
     names = PSM_ACTIVE if arm == "psm" else ECM_ACTIVE
@@ -257,8 +266,7 @@ def _add_arm(parser: Parser, plant: MultibodyPlant, arm: str, X_W_rcm: RigidTran
     return instance
 
 
-def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | None = None,
-                builder=None) -> DvrkPlant:
+def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | None = None, builder=None) -> DvrkPlant:
     """PSM + ECM + static scene (table, tray) in a discrete SAP plant, finalised.
 
     With `builder`, the plant is added to it (and wired to `scene_graph`, which must be in the builder);
@@ -276,18 +284,23 @@ def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | Non
     psm = _add_arm(parser, plant, "psm", X_W_psm, config.psm_gains, config.effort_scale)
     ecm = _add_arm(parser, plant, "ecm", X_W_ecm, config.ecm_gains, config.effort_scale)
     scene = config.scene
-    for include, name, xyz in ((scene.include_table, "table", scene.table_top_xyz),
-                               (scene.include_tray, "tray_pad", scene.tray_xyz)):
+    for include, name, xyz in (
+        (scene.include_table, "table", scene.table_top_xyz),
+        (scene.include_tray, "tray_pad", scene.tray_xyz),
+    ):
         if include:
             (instance,) = parser.AddModels(str(model_path(f"{name}.urdf")))
-            plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(name, instance),
-                             RigidTransform(np.asarray(xyz, float)))
+            plant.WeldFrames(
+                plant.world_frame(), plant.GetFrameByName(name, instance), RigidTransform(np.asarray(xyz, float))
+            )
     plant.Finalize()
     if builder is not None:
         builder.AddSystem(plant)
         plant.set_name("plant")
         if scene_graph is not None:
-            builder.Connect(plant.get_geometry_pose_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+            builder.Connect(
+                plant.get_geometry_pose_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
+            )
             builder.Connect(scene_graph.get_query_output_port(), plant.get_geometry_query_input_port())
     return DvrkPlant(plant, psm, ecm, config, X_W_psm, X_W_ecm)
 
@@ -300,7 +313,7 @@ def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | Non
 class ScenePart:
     name: str
     spec: urdf_builder.PartSpec
-    label: int                       # RenderLabel value in the camera's label image
+    label: int  # RenderLabel value in the camera's label image
 
 
 # Label of the first no-go box in the camera's label image (targets 1000, distractors 1001...).
@@ -311,13 +324,16 @@ def scene_parts(scene: SceneConfig) -> tuple[ScenePart, ...]:
     """The target first, then the distractor cubes, then the no-go boxes."""
     parts = []
     if scene.target == "cube":
-        parts.append(ScenePart("target", urdf_builder.cube_spec(urdf_builder.TARGET_CUBE_COLOUR, scene.cube_size), 1000))
+        parts.append(
+            ScenePart("target", urdf_builder.cube_spec(urdf_builder.TARGET_CUBE_COLOUR, scene.cube_size), 1000)
+        )
     else:
         parts.append(ScenePart("target", TARGETS[scene.target](), 1000))
     colours = urdf_builder.DISTRACTOR_COLOURS
     for k in range(scene.distractor_count):
-        parts.append(ScenePart(f"distractor_{k}", urdf_builder.cube_spec(colours[k % len(colours)], scene.cube_size),
-                               1001 + k))
+        parts.append(
+            ScenePart(f"distractor_{k}", urdf_builder.cube_spec(colours[k % len(colours)], scene.cube_size), 1001 + k)
+        )
     for k, size in enumerate(scene.obstacle_sizes):
         spec = urdf_builder.PartSpec(f"obstacle_{k}", tuple(float(v) for v in size), urdf_builder.OBSTACLE_RGBA, 0.0)
         parts.append(ScenePart(f"obstacle_{k}", spec, OBSTACLE_LABEL + k))
@@ -342,7 +358,8 @@ class ScenePartsSource(LeafSystem):
         for part in self.parts:
             frame_id = scene_graph.RegisterFrame(self.source_id, GeometryFrame(part.name))
             geometry_id = scene_graph.RegisterGeometry(
-                self.source_id, frame_id, GeometryInstance(RigidTransform(), Box(*part.spec.size), part.spec.name))
+                self.source_id, frame_id, GeometryInstance(RigidTransform(), Box(*part.spec.size), part.spec.name)
+            )
             rgba = Rgba(*part.spec.rgba)
             illustration = IllustrationProperties()
             illustration.AddProperty("phong", "diffuse", rgba)
@@ -355,14 +372,19 @@ class ScenePartsSource(LeafSystem):
         self.target_input = self.DeclareVectorInputPort("target_position", 3)
         self._distractor_count = int(scene.distractor_count)
         # Until a task places them: distractors in a row at the table's edge, no-go boxes far below the table.
-        default = {"target_yaw": 0.0,
-                   "distractors": [self._default_distractor(scene, k) for k in range(self._distractor_count)],
-                   "obstacles": [RigidTransform([0.0, 0.0, -10.0]) for _ in scene.obstacle_sizes]}
+        default = {
+            "target_yaw": 0.0,
+            "distractors": [self._default_distractor(scene, k) for k in range(self._distractor_count)],
+            "obstacles": [RigidTransform([0.0, 0.0, -10.0]) for _ in scene.obstacle_sizes],
+        }
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(default))
         self._default_target = scene.default_target_xyz()
         self.DeclareAbstractOutputPort(
-            "geometry_pose", lambda: AbstractValue.Make(FramePoseVector()), self._calc_poses,
-            prerequisites_of_calc={self.target_input.ticket(), self.abstract_state_ticket(self._state_index)})
+            "geometry_pose",
+            lambda: AbstractValue.Make(FramePoseVector()),
+            self._calc_poses,
+            prerequisites_of_calc={self.target_input.ticket(), self.abstract_state_ticket(self._state_index)},
+        )
 
     @staticmethod
     def _default_distractor(scene: SceneConfig, k: int) -> RigidTransform:
@@ -389,14 +411,18 @@ class ScenePartsSource(LeafSystem):
         if distractors is not None:
             distractors = list(distractors)
             if len(distractors) != self._distractor_count:
-                raise ValueError(f"distractors: expected {self._distractor_count} poses "
-                                 f"(SceneConfig.distractor_count), got {len(distractors)}")
+                raise ValueError(
+                    f"distractors: expected {self._distractor_count} poses "
+                    f"(SceneConfig.distractor_count), got {len(distractors)}"
+                )
             state["distractors"] = [X if isinstance(X, RigidTransform) else _pose_from(X) for X in distractors]
         if obstacles is not None:
             obstacles = list(obstacles)
             if len(obstacles) != len(state["obstacles"]):
-                raise ValueError(f"obstacles: expected {len(state['obstacles'])} poses (SceneConfig.obstacle_sizes), "
-                                 f"got {len(obstacles)}")
+                raise ValueError(
+                    f"obstacles: expected {len(state['obstacles'])} poses (SceneConfig.obstacle_sizes), "
+                    f"got {len(obstacles)}"
+                )
             state["obstacles"] = [X if isinstance(X, RigidTransform) else _pose_from(X) for X in obstacles]
         context.get_mutable_abstract_state(self._state_index).set_value(state)
 
@@ -413,4 +439,6 @@ def _pose_from(value) -> RigidTransform:
         return RigidTransform(array)
     if array.shape == (4,):
         return RigidTransform(RollPitchYaw(0, 0, array[3]), array[:3])
-    raise ValueError(f"distractor pose: expected a RigidTransform, 4x4 matrix, (x, y, z) or (x, y, z, yaw), got {value!r}")
+    raise ValueError(
+        f"distractor pose: expected a RigidTransform, 4x4 matrix, (x, y, z) or (x, y, z, yaw), got {value!r}"
+    )

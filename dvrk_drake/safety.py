@@ -29,6 +29,7 @@ Rules, in order, each counted per kind and logged as (time, kind, detail):
 "Hold" keeps the last safe output. The state (safe output, flags, counts, log) lives in the Context,
 so it is right for cloned contexts, SetDefaultContext and Simulator re-initialisation.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -99,25 +100,33 @@ class SafetyConfig:
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"SafetyConfig.{name} must be a positive number of seconds, got {value}")
         if not (np.isfinite(self.tick_offset) and 0.0 <= self.tick_offset < self.control_period):
-            raise ValueError(f"SafetyConfig.tick_offset must be in [0, control_period = {self.control_period}) s, "
-                             f"got {self.tick_offset}")
+            raise ValueError(
+                f"SafetyConfig.tick_offset must be in [0, control_period = {self.control_period}) s, "
+                f"got {self.tick_offset}"
+            )
         n = len(_model(self.arm).joint_names)
         if self.joint_velocity_max is not None:
             v = np.asarray(self.joint_velocity_max, dtype=float)
             if v.shape != (n,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
-                raise ValueError(f"SafetyConfig.joint_velocity_max must be {n} positive numbers for the "
-                                 f"{self.arm.upper()}, got {self.joint_velocity_max}")
+                raise ValueError(
+                    f"SafetyConfig.joint_velocity_max must be {n} positive numbers for the "
+                    f"{self.arm.upper()}, got {self.joint_velocity_max}"
+                )
         if self.cartesian_speed_max is not None and not (
-                np.isfinite(self.cartesian_speed_max) and self.cartesian_speed_max > 0):
-            raise ValueError(f"SafetyConfig.cartesian_speed_max must be positive (m/s) or None, "
-                             f"got {self.cartesian_speed_max}")
+            np.isfinite(self.cartesian_speed_max) and self.cartesian_speed_max > 0
+        ):
+            raise ValueError(
+                f"SafetyConfig.cartesian_speed_max must be positive (m/s) or None, got {self.cartesian_speed_max}"
+            )
         if (self.workspace_low is None) != (self.workspace_high is None):
             raise ValueError("SafetyConfig.workspace_low and workspace_high must both be set or both None")
         if self.workspace_low is not None:
             low, high = np.asarray(self.workspace_low, float), np.asarray(self.workspace_high, float)
             if low.shape != (3,) or high.shape != (3,) or not np.all(low < high):
-                raise ValueError(f"SafetyConfig.workspace_low/high must be 3-vectors with low < high, "
-                                 f"got {self.workspace_low} / {self.workspace_high}")
+                raise ValueError(
+                    f"SafetyConfig.workspace_low/high must be 3-vectors with low < high, "
+                    f"got {self.workspace_low} / {self.workspace_high}"
+                )
         if self.workspace_mode not in ("hold", "project"):
             raise ValueError(f"SafetyConfig.workspace_mode must be 'hold' or 'project', got {self.workspace_mode!r}")
         if not (isinstance(self.log_capacity, int) and self.log_capacity >= 1):
@@ -195,12 +204,16 @@ class SafetyFilter(LeafSystem):
         n = config.dof
         self._n = n
         self._step_max = config.joint_step_max()
-        self._cartesian_step_max = (None if config.cartesian_speed_max is None
-                                    else config.cartesian_speed_max * config.control_period)
+        self._cartesian_step_max = (
+            None if config.cartesian_speed_max is None else config.cartesian_speed_max * config.control_period
+        )
         self._forward = kin.psm_forward if config.arm == "psm" else kin.ecm_forward
         self._insertion_min = kin.PSM_INSERTION_MIN if config.arm == "psm" else kin.ECM_INSERTION_MIN
-        self._box = (None if config.workspace_low is None
-                     else (np.asarray(config.workspace_low, float), np.asarray(config.workspace_high, float)))
+        self._box = (
+            None
+            if config.workspace_low is None
+            else (np.asarray(config.workspace_low, float), np.asarray(config.workspace_high, float))
+        )
 
         self.command_port = self.DeclareVectorInputPort("position_command", n)
         self.measured_port = self.DeclareVectorInputPort("position_measured", n)
@@ -246,8 +259,7 @@ class SafetyFilter(LeafSystem):
         """Start the filter from a known position (e.g. after a reset that skips Initialize())."""
         q = np.asarray(q, dtype=float)
         if q.shape != (self._n,) or not np.all(np.isfinite(q)):
-            raise ValueError(f"q must be {self._n} finite joint values for the {self._config.arm.upper()}, "
-                             f"got {q}")
+            raise ValueError(f"q must be {self._n} finite joint values for the {self._config.arm.upper()}, got {q}")
         own = self._my_context(context)
         own.get_mutable_discrete_state(self._safe_index).SetFromVector(q)
         own.get_mutable_discrete_state(self._flags_index).SetFromVector([1.0, 0.0])
@@ -284,7 +296,7 @@ class SafetyFilter(LeafSystem):
         now = context.get_time()
         command, measured, stamp, fault = self._read(context)
         safe = np.array(context.get_discrete_state(self._safe_index).get_value())
-        initialized, fault_active = (context.get_discrete_state(self._flags_index).get_value() > 0.5)
+        initialized, fault_active = context.get_discrete_state(self._flags_index).get_value() > 0.5
         events = []
         problem = self._measurement_problem(measured, stamp, now)
 
@@ -316,8 +328,7 @@ class SafetyFilter(LeafSystem):
                     safe = self._filter_command(command, safe, events)
 
         state.get_mutable_discrete_state(self._safe_index).SetFromVector(safe)
-        state.get_mutable_discrete_state(self._flags_index).SetFromVector(
-            [float(initialized), float(fault_active)])
+        state.get_mutable_discrete_state(self._flags_index).SetFromVector([float(initialized), float(fault_active)])
         if events:
             counts = np.array(context.get_discrete_state(self._counts_index).get_value())
             for kind, _ in events:
@@ -325,8 +336,8 @@ class SafetyFilter(LeafSystem):
             state.get_mutable_discrete_state(self._counts_index).SetFromVector(counts)
             log = context.get_abstract_state(self._log_index).get_value()
             state.get_mutable_abstract_state(self._log_index).set_value(
-                log.appended((Intervention(now, kind, detail) for kind, detail in events),
-                             self._config.log_capacity))
+                log.appended((Intervention(now, kind, detail) for kind, detail in events), self._config.log_capacity)
+            )
         return EventStatus.Succeeded()
 
     # ------------------------------------------------------------------------------------------
@@ -342,8 +353,9 @@ class SafetyFilter(LeafSystem):
         target = np.clip(command, lower, upper)
         clipped = np.flatnonzero(target != command)
         if clipped.size:
-            events.append(("joint_limit", "; ".join(
-                f"{names[i]} {command[i]:.6g} -> {target[i]:.6g}" for i in clipped)))
+            events.append(
+                ("joint_limit", "; ".join(f"{names[i]} {command[i]:.6g} -> {target[i]:.6g}" for i in clipped))
+            )
 
         if self._config.insertion_floor:
             # dVRK (section 5): raise to the floor; if already shallower, never go shallower than now.
@@ -359,8 +371,7 @@ class SafetyFilter(LeafSystem):
         capped = np.clip(step, -self._step_max, self._step_max)
         over = np.flatnonzero(np.abs(step) > self._step_max)
         if over.size:
-            events.append(("joint_step", "; ".join(
-                f"{names[i]} step {step[i]:.4g} -> {capped[i]:.4g}" for i in over)))
+            events.append(("joint_step", "; ".join(f"{names[i]} step {step[i]:.4g} -> {capped[i]:.4g}" for i in over)))
         candidate = last + capped
 
         p_last = self._control_point(last)
@@ -372,8 +383,9 @@ class SafetyFilter(LeafSystem):
             violation = self._box_violation(p_candidate)
             # Hold at the box boundary; a step that brings an outside arm closer is let through.
             if violation > 0.0 and violation >= self._box_violation(p_last):
-                events.append(("workspace", f"control point {p_candidate} would leave the box by "
-                                            f"{violation:.4g} m: holding"))
+                events.append(
+                    ("workspace", f"control point {p_candidate} would leave the box by {violation:.4g} m: holding")
+                )
                 return last
         return candidate
 
@@ -408,8 +420,9 @@ class SafetyFilter(LeafSystem):
             else:
                 projected = kin.ecm_inverse(X, q_current=last, realign=True)
         except ValueError as error:
-            events.append(("workspace", f"goal control point {p} outside the box, projection failed "
-                                        f"({error}): holding"))
+            events.append(
+                ("workspace", f"goal control point {p} outside the box, projection failed ({error}): holding")
+            )
             return last
         events.append(("workspace", f"goal control point {p} outside the box: projected to {X[:3, 3]}"))
         return projected
@@ -444,6 +457,7 @@ class SafetyFilter(LeafSystem):
                     high = middle
             scale = low
             p_scaled = self._forward(last + scale * step)[:3, 3]
-        events.append(("cartesian_step", f"control point step {distance:.4g} m > {cap:.4g} m: "
-                                         f"joint step scaled by {scale:.4g}"))
+        events.append(
+            ("cartesian_step", f"control point step {distance:.4g} m > {cap:.4g} m: joint step scaled by {scale:.4g}")
+        )
         return last + scale * step, p_scaled

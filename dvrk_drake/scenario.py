@@ -9,6 +9,7 @@ station style): the mounts (``plant``), the camera, the control timing, the init
 The same YAML file drives both; changing the ``driver`` field switches. ``make_station(scenario, meshcat)``
 (dvrk_drake.station) builds either. Load with `load_scenario` (pydrake's `yaml_load_typed`).
 """
+
 from __future__ import annotations
 
 import math
@@ -55,7 +56,7 @@ class VideoSource:
     """Where the hardware station reads the ECM video (OpenCV VideoCapture); the image size and the
     pinhole model are the scenario's ``camera``."""
 
-    source: str = "0"           # device index, video file or stream URL
+    source: str = "0"  # device index, video file or stream URL
     period: float = 1.0 / 30.0  # s between frame reads
 
 
@@ -65,19 +66,19 @@ class CrtkDriver:
 
     psm: ArmConnection = field(default_factory=lambda: ArmConnection(name="PSM1", port=48051))
     ecm: ArmConnection = field(default_factory=lambda: ArmConnection(name="ECM", port=48053))
-    transport: str = "socket-streamer"        # or "rosbridge" (needs the 'ros' extra)
+    transport: str = "socket-streamer"  # or "rosbridge" (needs the 'ros' extra)
     bind_address: str = DEFAULT_BIND_ADDRESS  # never beyond loopback unless configured
     rosbridge_host: str = "127.0.0.1"
     rosbridge_port: int = 9090
-    servo_period: float = 0.01                # s: servo_jp rate and measurement sampling (100 Hz)
-    connect_timeout: float = 5.0              # s to wait for the first datagram of each arm
+    servo_period: float = 0.01  # s: servo_jp rate and measurement sampling (100 Hz)
+    connect_timeout: float = 5.0  # s to wait for the first datagram of each arm
     enable_timeout: float = 5.0
     home_timeout: float = 30.0
     # Sustained staleness (older than timing.measurement_timeout) stops the arm (hold, disable) and the run:
     # stale this long in a row (s), or more than this fraction of the ticks once a second of them has passed.
     stale_stop_after: float = 0.5
     stale_stop_fraction: float = 0.3
-    max_clock_lead: float = 0.5               # s a dVRK timestamp may run ahead of the clock mapping
+    max_clock_lead: float = 0.5  # s a dVRK timestamp may run ahead of the clock mapping
     video: VideoSource = field(default_factory=VideoSource)  # read when the scenario's camera is enabled
 
     def enabled_arms(self) -> dict:
@@ -95,36 +96,51 @@ class CrtkDriver:
                 size = arm_kind(arm.name).dof + (1 if expected == "PSM" else 0)
                 ceiling = 5.0 * default_max_step(expected)  # the PID tracking tolerance per tick
                 step = np.asarray(arm.max_step, dtype=float)
-                if step.shape != (size,) or not np.all(np.isfinite(step)) or np.any(step <= 0) \
-                        or np.any(step > ceiling):
+                if (
+                    step.shape != (size,)
+                    or not np.all(np.isfinite(step))
+                    or np.any(step <= 0)
+                    or np.any(step > ceiling)
+                ):
                     raise ValueError(
                         f"{where}.{label}.max_step must be empty or {arm_kind(arm.name).dof}"
                         f"{' + 1 (jaw)' if expected == 'PSM' else ''} finite positive numbers (m/rad per tick) at "
-                        f"most the PID tolerance {np.round(ceiling, 6).tolist()}, got {arm.max_step}")
+                        f"most the PID tolerance {np.round(ceiling, 6).tolist()}, got {arm.max_step}"
+                    )
         if not self.enabled_arms():
             raise ValueError(f"{where}: at least one of psm.enabled / ecm.enabled must be true")
         if self.transport not in TRANSPORTS:
             raise ValueError(f"{where}.transport must be one of {TRANSPORTS}, got {self.transport!r}")
         if not self.bind_address:
             raise ValueError(f"{where}.bind_address must be an address ('127.0.0.1' for loopback)")
-        if isinstance(self.rosbridge_port, bool) or not (isinstance(self.rosbridge_port, int)
-                                                         and 1 <= self.rosbridge_port <= 65535):
+        if isinstance(self.rosbridge_port, bool) or not (
+            isinstance(self.rosbridge_port, int) and 1 <= self.rosbridge_port <= 65535
+        ):
             raise ValueError(f"{where}.rosbridge_port must be in [1, 65535], got {self.rosbridge_port!r}")
-        ranges = {"servo_period": (1e-4, 1.0, "s"), "connect_timeout": (1e-3, 600.0, "s"),
-                  "enable_timeout": (1e-3, 600.0, "s"), "home_timeout": (1e-3, 600.0, "s"),
-                  "stale_stop_after": (self.servo_period, 60.0, "s"), "stale_stop_fraction": (1e-3, 1.0, ""),
-                  "max_clock_lead": (1e-3, 60.0, "s")}
+        ranges = {
+            "servo_period": (1e-4, 1.0, "s"),
+            "connect_timeout": (1e-3, 600.0, "s"),
+            "enable_timeout": (1e-3, 600.0, "s"),
+            "home_timeout": (1e-3, 600.0, "s"),
+            "stale_stop_after": (self.servo_period, 60.0, "s"),
+            "stale_stop_fraction": (1e-3, 1.0, ""),
+            "max_clock_lead": (1e-3, 60.0, "s"),
+        }
         for name, (low, high, unit) in ranges.items():
             check_range(f"{where}.{name}", getattr(self, name), low, high, unit)
         if timing.measurement_timeout < self.servo_period:
-            raise ValueError(f"timing.measurement_timeout ({timing.measurement_timeout} s) must be at least "
-                             f"{where}.servo_period ({self.servo_period} s)")
+            raise ValueError(
+                f"timing.measurement_timeout ({timing.measurement_timeout} s) must be at least "
+                f"{where}.servo_period ({self.servo_period} s)"
+            )
         check_range(f"{where}.video.period", self.video.period, 1e-3, 10.0, "s")
         for label, arm in self.enabled_arms().items():  # last, so that every other field's error comes first
             if self.transport == "socket-streamer" and not arm.streamer_address:
-                raise ValueError(f"{where}.{label}.streamer_address: required, HOST:PORT the {arm.name} streamer sends "
-                                 "from (`dvrk-sf fake-dvrk` prints its own), so that no other process can become "
-                                 "the arm's peer")
+                raise ValueError(
+                    f"{where}.{label}.streamer_address: required, HOST:PORT the {arm.name} streamer sends "
+                    "from (`dvrk-sf fake-dvrk` prints its own), so that no other process can become "
+                    "the arm's peer"
+                )
         return self
 
 
@@ -153,7 +169,9 @@ class DvrkScenario:
         self.timing.validate("timing")
         check_joints("psm_initial", self.psm_initial, kinematics.PSM_LIMITS)
         check_joints("ecm_initial", self.ecm_initial, kinematics.ECM_LIMITS)
-        check_joints("jaw_initial", [self.jaw_initial], ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]]))
+        check_joints(
+            "jaw_initial", [self.jaw_initial], ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]])
+        )
         check_range("visualizer_publish_period", self.visualizer_publish_period, 1e-3, 10.0, "s")
         try:
             self.plant.validate()
@@ -164,8 +182,10 @@ class DvrkScenario:
             if self.driver.mode not in MODES:
                 raise ValueError(f"driver.mode: expected one of {MODES}, got {self.driver.mode!r}")
             if self.driver.mode == "multibody" and self.plant.time_step > self.timing.control_period:
-                raise ValueError(f"plant.time_step ({self.plant.time_step}) must not exceed timing.control_period "
-                                 f"({self.timing.control_period})")
+                raise ValueError(
+                    f"plant.time_step ({self.plant.time_step}) must not exceed timing.control_period "
+                    f"({self.timing.control_period})"
+                )
         elif isinstance(self.driver, CrtkDriver):
             self.driver.validate(self.timing)
         else:
@@ -180,10 +200,15 @@ def load_scenario(path=None, *, data: str | None = None) -> DvrkScenario:
 
 def check_range(field_name: str, value, low: float, high: float, unit: str = "") -> None:
     """ValueError unless ``value`` is a finite number in [low, high] (bool is not a number)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or not low <= value <= high:
-        raise ValueError(f"{field_name} must be a finite number in [{low:g}, {high:g}]{' ' + unit if unit else ''}, "
-                         f"got {value!r}")
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or not low <= value <= high
+    ):
+        raise ValueError(
+            f"{field_name} must be a finite number in [{low:g}, {high:g}]{' ' + unit if unit else ''}, got {value!r}"
+        )
 
 
 def check_joints(name, values, limits) -> np.ndarray:

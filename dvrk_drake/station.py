@@ -48,9 +48,9 @@ class StationConfig:
     """Shorthand for a simulated `DvrkScenario` (``make_station`` converts it with `scenario`); the
     defaults are the scenario's."""
 
-    mode: str = SimulatedDriver.mode                     # 'kinematic' | 'multibody'
+    mode: str = SimulatedDriver.mode  # 'kinematic' | 'multibody'
     control_period: float = ControlTiming.control_period  # s; match TaskSpec.control_period
-    sample_offset: float = ControlTiming.sample_offset    # kinematic: sample at this fraction of the period
+    sample_offset: float = ControlTiming.sample_offset  # kinematic: sample at this fraction of the period
     plant: PlantConfig = field(default_factory=PlantConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     visualizer_publish_period: float = DvrkScenario.visualizer_publish_period
@@ -59,11 +59,16 @@ class StationConfig:
     ecm_initial: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
 
     def scenario(self) -> DvrkScenario:
-        return DvrkScenario(driver=SimulatedDriver(mode=self.mode),
-                            timing=ControlTiming(control_period=self.control_period, sample_offset=self.sample_offset),
-                            plant=self.plant, camera=self.camera, psm_initial=list(self.psm_initial),
-                            jaw_initial=self.jaw_initial, ecm_initial=list(self.ecm_initial),
-                            visualizer_publish_period=self.visualizer_publish_period)
+        return DvrkScenario(
+            driver=SimulatedDriver(mode=self.mode),
+            timing=ControlTiming(control_period=self.control_period, sample_offset=self.sample_offset),
+            plant=self.plant,
+            camera=self.camera,
+            psm_initial=list(self.psm_initial),
+            jaw_initial=self.jaw_initial,
+            ecm_initial=list(self.ecm_initial),
+            visualizer_publish_period=self.visualizer_publish_period,
+        )
 
 
 def _command_limits():
@@ -79,27 +84,40 @@ class KinematicArms(LeafSystem):
         super().__init__()
         self._M = np.asarray(M, float)
         self._lower, self._upper = _command_limits()
-        self._inputs = [self.DeclareVectorInputPort("psm_position_command", 6),
-                        self.DeclareVectorInputPort("psm_jaw_command", 1),
-                        self.DeclareVectorInputPort("ecm_position_command", 4)]
+        self._inputs = [
+            self.DeclareVectorInputPort("psm_position_command", 6),
+            self.DeclareVectorInputPort("psm_jaw_command", 1),
+            self.DeclareVectorInputPort("ecm_position_command", 4),
+        ]
         initial = np.asarray(initial, float)
-        self._groups = [self.DeclareDiscreteState(initial[0:6]), self.DeclareDiscreteState(initial[6:7]),
-                        self.DeclareDiscreteState(initial[7:11]), self.DeclareDiscreteState(1),
-                        self.DeclareDiscreteState(self._M @ initial)]
-        for name, group in zip(("psm_position_measured", "psm_jaw_measured", "ecm_position_measured",
-                                "sample_time", "plant_positions"), self._groups):
+        self._groups = [
+            self.DeclareDiscreteState(initial[0:6]),
+            self.DeclareDiscreteState(initial[6:7]),
+            self.DeclareDiscreteState(initial[7:11]),
+            self.DeclareDiscreteState(1),
+            self.DeclareDiscreteState(self._M @ initial),
+        ]
+        for name, group in zip(
+            ("psm_position_measured", "psm_jaw_measured", "ecm_position_measured", "sample_time", "plant_positions"),
+            self._groups,
+        ):
             self.DeclareStateOutputPort(name, group)
         self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._sample)
 
     def _sample(self, context, discrete_state):
-        parts = [port.Eval(context) if port.HasValue(context) else discrete_state.get_vector(group).get_value()
-                 for port, group in zip(self._inputs, self._groups)]
+        parts = [
+            port.Eval(context) if port.HasValue(context) else discrete_state.get_vector(group).get_value()
+            for port, group in zip(self._inputs, self._groups)
+        ]
         self.write(discrete_state, np.concatenate(parts), context.get_time())
 
     def write(self, discrete_state, held, time) -> np.ndarray:
         if not np.isfinite(held).all():  # keep the held value of any non-finite command
-            held = np.where(np.isfinite(held), held, np.concatenate(
-                [discrete_state.get_vector(g).get_value() for g in self._groups[:3]]))
+            held = np.where(
+                np.isfinite(held),
+                held,
+                np.concatenate([discrete_state.get_vector(g).get_value() for g in self._groups[:3]]),
+            )
         held = np.minimum(np.maximum(held, self._lower), self._upper)
         discrete_state.get_mutable_vector(self._groups[0]).SetFromVector(held[0:6])
         discrete_state.get_mutable_vector(self._groups[1]).SetFromVector(held[6:7])
@@ -120,8 +138,7 @@ class PlantMeasurementTime(LeafSystem):
     def __init__(self, time_step: float | None):
         super().__init__()
         self._dt = None if time_step is None else float(time_step)
-        self.DeclareVectorOutputPort("measurement_time", 1, self._calc,
-                                     prerequisites_of_calc={self.time_ticket()})
+        self.DeclareVectorOutputPort("measurement_time", 1, self._calc, prerequisites_of_calc={self.time_ticket()})
 
     def _calc(self, context, output):
         t = context.get_time()
@@ -134,8 +151,10 @@ class Station(Diagram):
     def __init__(self, scenario: DvrkScenario, meshcat=None):
         super().__init__()
         if not isinstance(scenario.driver, SimulatedDriver):
-            raise ValueError(f"Station: the scenario's driver is {type(scenario.driver).__name__}; a simulated "
-                             "station needs a SimulatedDriver (make_station picks the station for the driver)")
+            raise ValueError(
+                f"Station: the scenario's driver is {type(scenario.driver).__name__}; a simulated "
+                "station needs a SimulatedDriver (make_station picks the station for the driver)"
+            )
         scenario.validate()
         self.scenario = config = scenario
         self.mode = scenario.driver.mode
@@ -189,8 +208,11 @@ class Station(Diagram):
         self.visualizer = None
         if meshcat is not None:
             self.visualizer = MeshcatVisualizer.AddToBuilder(
-                builder, scene_graph, meshcat,
-                MeshcatVisualizerParams(role=Role.kIllustration, publish_period=config.visualizer_publish_period))
+                builder,
+                scene_graph,
+                meshcat,
+                MeshcatVisualizerParams(role=Role.kIllustration, publish_period=config.visualizer_publish_period),
+            )
         builder.BuildInto(self)
         self.set_name("dvrk_station")
 
@@ -217,9 +239,11 @@ class Station(Diagram):
             if tuple(order) != tuple(actuators):
                 raise RuntimeError(f"actuator order {order} differs from the contract order {actuators}")
         nx = plant.num_multibody_states()
-        for name, arm, joints in (("psm_position_measured", "psm", kinematics.PSM_JOINTS),
-                                  ("psm_jaw_measured", "psm", ("jaw",)),
-                                  ("ecm_position_measured", "ecm", kinematics.ECM_JOINTS)):
+        for name, arm, joints in (
+            ("psm_position_measured", "psm", kinematics.PSM_JOINTS),
+            ("psm_jaw_measured", "psm", ("jaw",)),
+            ("ecm_position_measured", "ecm", kinematics.ECM_JOINTS),
+        ):
             select = np.zeros((len(joints), nx))
             select[np.arange(len(joints)), dvrk.position_indices(arm, joints)] = 1.0
             gain = builder.AddSystem(MatrixGain(select))
@@ -297,8 +321,9 @@ class Station(Diagram):
             if values.size not in (1, 4) or not np.all(np.isfinite(values)):
                 raise ValueError(f"target: expected a yaw (rad) or (x, y, z, yaw), got {target!r}")
             target_yaw = float(values[-1])
-        self.scene_parts.set_poses(self._subcontext(self.scene_parts, context), target_yaw=target_yaw,
-                                   distractors=distractors)
+        self.scene_parts.set_poses(
+            self._subcontext(self.scene_parts, context), target_yaw=target_yaw, distractors=distractors
+        )
 
     def measured_joints(self, context) -> tuple[np.ndarray, float, np.ndarray]:
         """(psm 6, jaw, ecm 4) as measured now."""
@@ -351,8 +376,9 @@ def benchmark(mode: str, with_ik: bool, steps: int, seed: int = 0) -> float:
     builder = DiagramBuilder()
     station = builder.AddSystem(make_station(config))
     if with_ik:
-        ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=config.control_period),
-                                              X_W_rcm=station.X_W_psm_rcm))
+        ik = builder.AddSystem(
+            PsmCartesianIK(IkConfig(control_period=config.control_period), X_W_rcm=station.X_W_psm_rcm)
+        )
         builder.Connect(ik.GetOutputPort("psm_position_command"), station.GetInputPort("psm_position_command"))
         builder.Connect(station.GetOutputPort("psm_position_measured"), ik.GetInputPort("psm_position_measured"))
         builder.ExportInput(ik.GetInputPort("cartesian_increment"), "action")
@@ -362,8 +388,11 @@ def benchmark(mode: str, with_ik: bool, steps: int, seed: int = 0) -> float:
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     station_context = station.GetMyMutableContextFromRoot(context)
-    for name, value in (("psm_jaw_command", [0.0]), ("ecm_position_command", kinematics.ECM_HOME),
-                        ("scene_target_position", config.plant.scene.default_target_xyz())):
+    for name, value in (
+        ("psm_jaw_command", [0.0]),
+        ("ecm_position_command", kinematics.ECM_HOME),
+        ("scene_target_position", config.plant.scene.default_target_xyz()),
+    ):
         station.GetInputPort(name).FixValue(station_context, value)
     q = np.array([0.1, -0.2, 0.12, 0.3, -0.4, 0.5])
     station.set_arm_positions(context, psm_q=q)
@@ -393,8 +422,10 @@ def main(argv=None) -> int:
     for mode in MODES:
         for with_ik in (False, True):
             rate = benchmark(mode, with_ik, args.steps if mode == "kinematic" else max(args.steps // 3, 1), args.seed)
-            print(f"{mode:10s} {'station + IK' if with_ik else 'station     '}  {rate:8.0f} env-steps/s "
-                  f"(control period {ControlTiming.control_period} s, plant dt {PlantConfig.time_step} s)")
+            print(
+                f"{mode:10s} {'station + IK' if with_ik else 'station     '}  {rate:8.0f} env-steps/s "
+                f"(control period {ControlTiming.control_period} s, plant dt {PlantConfig.time_step} s)"
+            )
     return 0
 
 

@@ -15,6 +15,7 @@ Definition shared by both modes, so that they agree (within 1 px when the target
 
 Both systems output ``centroid`` = (u, v, in_view).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -38,10 +39,10 @@ class VisionConfig:
     """Colour segmentation of the target. Default target colour: SurRoL's cube RGB (230, 25, 75)."""
 
     target_rgb: list[int] = field(default_factory=lambda: [230, 25, 75])
-    hue_tolerance: int = 8           # OpenCV hue units (2 deg each) either side of the target's hue
-    min_saturation: int = 100        # 0..255; rejects grey/white/pale objects
-    min_value: int = 12              # 0..255; the darkest shaded faces of the cube stay above this
-    min_visible_pixels: float = 20.0 # area (px) below which the target counts as out of view
+    hue_tolerance: int = 8  # OpenCV hue units (2 deg each) either side of the target's hue
+    min_saturation: int = 100  # 0..255; rejects grey/white/pale objects
+    min_value: int = 12  # 0..255; the darkest shaded faces of the cube stay above this
+    min_visible_pixels: float = 20.0  # area (px) below which the target counts as out of view
 
     def validate(self) -> None:
         rgb = np.asarray(self.target_rgb)
@@ -139,7 +140,9 @@ class AnalyticTargetVision(LeafSystem):
     Output: ``centroid`` (3: u, v, in_view). The camera pose is X_W_ecm_rcm * ecm_forward(q) * X_ecmtip_camera.
     """
 
-    def __init__(self, camera: CameraModel, X_W_ecm_rcm: RigidTransform, target_size, config: VisionConfig | None = None):
+    def __init__(
+        self, camera: CameraModel, X_W_ecm_rcm: RigidTransform, target_size, config: VisionConfig | None = None
+    ):
         super().__init__()
         self.camera = camera
         self.config = config or VisionConfig()
@@ -147,15 +150,18 @@ class AnalyticTargetVision(LeafSystem):
         self.target_size = np.broadcast_to(np.asarray(target_size, dtype=float), (3,)).copy()
         if np.any(self.target_size <= 0):
             raise ValueError(f"target_size: expected positive size(s) in m, got {target_size!r}")
-        self._X_W_rcm = X_W_ecm_rcm.GetAsMatrix4() if isinstance(X_W_ecm_rcm, RigidTransform) else np.asarray(X_W_ecm_rcm)
+        self._X_W_rcm = (
+            X_W_ecm_rcm.GetAsMatrix4() if isinstance(X_W_ecm_rcm, RigidTransform) else np.asarray(X_W_ecm_rcm)
+        )
         self._X_tip_cam = camera.X_ecmtip_camera.GetAsMatrix4()
         self._corners = _UNIT_CUBE_CORNERS * self.target_size
         self._memo_key, self._memo_pose = None, None
         self._centroid_key, self._centroid = None, None
         self._q = self.DeclareVectorInputPort("ecm_position_measured", 4)
         self._pose = self.DeclareVectorInputPort("target_pose", 4)
-        self.DeclareVectorOutputPort("centroid", 3, self._calc_centroid,
-                                     prerequisites_of_calc={self._q.ticket(), self._pose.ticket()})
+        self.DeclareVectorOutputPort(
+            "centroid", 3, self._calc_centroid, prerequisites_of_calc={self._q.ticket(), self._pose.ticket()}
+        )
 
     def X_W_camera(self, ecm_q) -> np.ndarray:
         q = np.asarray(ecm_q, dtype=float)
@@ -201,10 +207,13 @@ class RenderedTargetVision(LeafSystem):
         self.config = config or VisionConfig()
         self.config.validate()
         self.width, self.height = int(width), int(height)
-        self._image = self.DeclareAbstractInputPort("color_image", AbstractValue.Make(ImageRgba8U(self.width, self.height)))
+        self._image = self.DeclareAbstractInputPort(
+            "color_image", AbstractValue.Make(ImageRgba8U(self.width, self.height))
+        )
         self._fallback = self.DeclareVectorInputPort("fallback_centroid", 3)
-        self.DeclareVectorOutputPort("centroid", 3, self._calc_centroid,
-                                     prerequisites_of_calc={self._image.ticket(), self._fallback.ticket()})
+        self.DeclareVectorOutputPort(
+            "centroid", 3, self._calc_centroid, prerequisites_of_calc={self._image.ticket(), self._fallback.ticket()}
+        )
 
     def centroid_of_image(self, rgb: np.ndarray) -> tuple[np.ndarray, float]:
         return mask_centroid(segment_target(rgb, self.config))

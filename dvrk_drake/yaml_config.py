@@ -4,6 +4,7 @@ file, the field (``a.b.c``) and the value.
 Drake checks every name and type; its messages name the leaf field but not where it sits or which file it
 came from, so on an error the YAML is walked beside the schema to name the full field path.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -35,16 +36,17 @@ def load_typed(schema, path=None, *, data: str | None = None, defaults=None):
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
         place = "" if mark is None else f", line {mark.line + 1}, column {mark.column + 1}"
-        raise ValueError(f"config {where}{place}: not valid YAML: "
-                         f"{getattr(error, 'problem', None) or error}") from None
+        raise ValueError(f"config {where}{place}: not valid YAML: {getattr(error, 'problem', None) or error}") from None
     except (RuntimeError, ValueError, TypeError, AssertionError) as error:
         message = str(error) or type(error).__name__
         field = _locate(schema, text, message)
         if isinstance(error, AssertionError):  # Drake asserts a list for a list-typed field
             message = f"expected a list, got {message}"
         if field and "were unknown to the schema" in message:
-            raise ValueError(f"config {where}: unknown field {field!r} (not in {schema.__name__} or its parts; "
-                             "a variant such as driver needs its tag, e.g. !CrtkDriver)") from None
+            raise ValueError(
+                f"config {where}: unknown field {field!r} (not in {schema.__name__} or its parts; "
+                "a variant such as driver needs its tag, e.g. !CrtkDriver)"
+            ) from None
         raise ValueError(f"config {where}: {f'field {field!r}: ' if field else ''}{message}") from None
 
 

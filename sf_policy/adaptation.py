@@ -13,6 +13,7 @@
   weight (each module is judged on its own, so two wrong modules cannot cancel). This is the
   project's simple reading of the paper's "learned attention mechanism" (its form is not given) [sugg].
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -92,7 +93,12 @@ class ModuleAttention:
             raise ValueError(f"ModuleAttention.count: expected a positive number, got {count}")
         if not learning_rate >= 0:
             raise ValueError(f"ModuleAttention.learning_rate: expected >= 0, got {learning_rate}")
-        self.count, self.learning_rate, self.gamma, self.max_step = int(count), float(learning_rate), float(gamma), float(max_step)
+        self.count, self.learning_rate, self.gamma, self.max_step = (
+            int(count),
+            float(learning_rate),
+            float(gamma),
+            float(max_step),
+        )
         self.logits = np.zeros(count)
 
     @property

@@ -17,6 +17,7 @@ a reward equal to the surgical one, under a strong prior (joint: w_k / K, so the
 episode returns (`composition='attention'` uses it to score actions), and TD fine-tuning of ψ on the
 task's replay buffer (SARSA target with the next executed action, φ frozen).
 """
+
 from __future__ import annotations
 
 import copy
@@ -94,9 +95,12 @@ class ReplayBuffer:
     def __init__(self, state_dim: int, action_dim: int, capacity: int):
         self.capacity = int(capacity)
         self.arrays = {
-            "state": np.zeros((capacity, state_dim), np.float32), "action": np.zeros((capacity, action_dim), np.float32),
-            "reward": np.zeros(capacity, np.float32), "next_state": np.zeros((capacity, state_dim), np.float32),
-            "next_action": np.zeros((capacity, action_dim), np.float32), "done": np.zeros(capacity, np.float32),
+            "state": np.zeros((capacity, state_dim), np.float32),
+            "action": np.zeros((capacity, action_dim), np.float32),
+            "reward": np.zeros(capacity, np.float32),
+            "next_state": np.zeros((capacity, state_dim), np.float32),
+            "next_action": np.zeros((capacity, action_dim), np.float32),
+            "done": np.zeros(capacity, np.float32),
         }
         self.size = 0
         self.cursor = 0
@@ -123,33 +127,45 @@ class SFGPIAgent(Agent):
         from sf_policy.checkpoint import Checkpoint, load_checkpoint
 
         self.config = config or SFGPIConfig()
-        checkpoint = load_checkpoint(source) if isinstance(source, (str, bytes)) or hasattr(source, "__fspath__") else source
+        checkpoint = (
+            load_checkpoint(source) if isinstance(source, (str, bytes)) or hasattr(source, "__fspath__") else source
+        )
         if isinstance(checkpoint, Checkpoint):
             if task_spec is not None and checkpoint.embodiment not in (None, task_spec.embodiment):
-                raise ValueError(f"checkpoint {checkpoint.path}: field 'embodiment' is {checkpoint.embodiment!r} "
-                                 f"in the checkpoint but {task_spec.embodiment!r} in the task")
+                raise ValueError(
+                    f"checkpoint {checkpoint.path}: field 'embodiment' is {checkpoint.embodiment!r} "
+                    f"in the checkpoint but {task_spec.embodiment!r} in the task"
+                )
             bank = checkpoint.bank()
             representation = representation if representation is not None else checkpoint.make_representation()
             task_spec = task_spec if task_spec is not None else checkpoint.make_task_spec()
         elif isinstance(checkpoint, ModuleBank):
             bank = checkpoint
         else:
-            raise ValueError(f"source: expected a ModuleBank, a Checkpoint or a checkpoint path, got {type(source).__name__}")
+            raise ValueError(
+                f"source: expected a ModuleBank, a Checkpoint or a checkpoint path, got {type(source).__name__}"
+            )
         if representation is None or task_spec is None:
             raise ValueError("SFGPIAgent: a representation and a task_spec are needed when source is a ModuleBank")
         z_state = np.asarray(representation.state_to_z(task_spec.offset)).reshape(-1)
         z_action = np.asarray(representation.action_to_z(np.zeros(task_spec.action_dim))).reshape(-1)
-        for field_name, have, want in (("state_dim", bank.shape.state_dim, z_state.size),
-                                       ("action_dim", bank.shape.action_dim, z_action.size)):
+        for field_name, have, want in (
+            ("state_dim", bank.shape.state_dim, z_state.size),
+            ("action_dim", bank.shape.action_dim, z_action.size),
+        ):
             if have != want:
-                raise ValueError(f"SFGPIAgent: field {field_name!r} is {have} in the modules but the representation "
-                                 f"gives {want} for task {task_spec.name!r}")
+                raise ValueError(
+                    f"SFGPIAgent: field {field_name!r} is {have} in the modules but the representation "
+                    f"gives {want} for task {task_spec.name!r}"
+                )
         self.bank = copy.deepcopy(bank).eval()
         # The fast decision pass (GPIConfig.precision: 'mixed' screens in bfloat16, re-scores in float32).
         self.selector = GPISelector(self.bank, self.config.gpi.precision, self.config.gpi.rescore)
         self.representation = representation
         self.task_spec = task_spec
-        self.reward_scale = (1.0 / task_spec.state_scale) if self.config.reward_scale is None else float(self.config.reward_scale)
+        self.reward_scale = (
+            (1.0 / task_spec.state_scale) if self.config.reward_scale is None else float(self.config.reward_scale)
+        )
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
         torch.set_num_threads(self.config.threads)
@@ -157,11 +173,17 @@ class SFGPIAgent(Agent):
         k, d = self.bank.count, self.bank.shape.feature_dim
         pretrained = self._starting_weights()
         if self.config.regression == "per-module":
-            self.rls = RecursiveLeastSquares(d, count=k, l2=self.config.ridge, forgetting=self.config.forgetting,
-                                             prior=pretrained)
+            self.rls = RecursiveLeastSquares(
+                d, count=k, l2=self.config.ridge, forgetting=self.config.forgetting, prior=pretrained
+            )
         else:
-            self.rls = RecursiveLeastSquares(k * d, count=1, l2=self.config.ridge, forgetting=self.config.forgetting,
-                                             prior=(pretrained / k).reshape(1, -1))
+            self.rls = RecursiveLeastSquares(
+                k * d,
+                count=1,
+                l2=self.config.ridge,
+                forgetting=self.config.forgetting,
+                prior=(pretrained / k).reshape(1, -1),
+            )
         self.attention = ModuleAttention(k, learning_rate=self.config.attention_learning_rate, gamma=self.config.gamma)
         self.buffer = ReplayBuffer(self.bank.shape.state_dim, self.bank.shape.action_dim, self.config.buffer_capacity)
         self._optimizer = None
@@ -188,8 +210,10 @@ class SFGPIAgent(Agent):
         if self.config.reward_prior == "none":
             return np.zeros((self.bank.count, shape.feature_dim))
         if "goal-distance" not in shape.rewards:
-            raise ValueError(f"SFGPIConfig.reward_prior 'pretrained': the modules were trained on the reward "
-                             f"families {shape.rewards}, not 'goal-distance'; pretrain them with the known-reward recipe")
+            raise ValueError(
+                f"SFGPIConfig.reward_prior 'pretrained': the modules were trained on the reward "
+                f"families {shape.rewards}, not 'goal-distance'; pretrain them with the known-reward recipe"
+            )
         family = shape.rewards.index("goal-distance")
         return self.bank.reward_weights.detach()[:, family].numpy().astype(float)
 
@@ -203,19 +227,25 @@ class SFGPIAgent(Agent):
         return np.asarray(self.representation.state_to_z(observation), dtype=np.float32).reshape(-1)
 
     def _action_z(self, action) -> np.ndarray:
-        return np.asarray(self.representation.action_to_z(action), dtype=np.float32).reshape(-1, self.bank.shape.action_dim)
+        return np.asarray(self.representation.action_to_z(action), dtype=np.float32).reshape(
+            -1, self.bank.shape.action_dim
+        )
 
     def _decide(self, state_z: np.ndarray):
         spec, gpi = self.task_spec, self.config.gpi
-        candidates = sample_candidates(self.rng, spec.low, spec.high, gpi.candidates, self.previous_action,
-                                       gpi.local_fraction, gpi.local_std)
-        decision = self.selector.select(state_z, self._action_z(candidates), self.weights, gpi.composition,
-                                        self.attention.weights)
+        candidates = sample_candidates(
+            self.rng, spec.low, spec.high, gpi.candidates, self.previous_action, gpi.local_fraction, gpi.local_std
+        )
+        decision = self.selector.select(
+            state_z, self._action_z(candidates), self.weights, gpi.composition, self.attention.weights
+        )
         return np.clip(candidates[decision.index], spec.low, spec.high), decision
 
     def _module_values(self, state_z, action_z):
         with torch.inference_mode():
-            phi, psi = self.bank.features(torch.from_numpy(state_z).reshape(1, -1), torch.from_numpy(action_z).reshape(1, -1))
+            phi, psi = self.bank.features(
+                torch.from_numpy(state_z).reshape(1, -1), torch.from_numpy(action_z).reshape(1, -1)
+            )
         phi, psi = phi[:, 0].numpy().astype(float), psi[:, 0].numpy().astype(float)
         return phi, np.einsum("kd,kd->k", psi, self.weights)
 
@@ -258,7 +288,13 @@ class SFGPIAgent(Agent):
         self._episode_rewards.append(reward)
         self.total_steps += 1
 
-        row = {"state": state_z, "action": action_z, "reward": reward, "next_state": next_z, "done": float(bool(terminated))}
+        row = {
+            "state": state_z,
+            "action": action_z,
+            "reward": reward,
+            "next_state": next_z,
+            "done": float(bool(terminated)),
+        }
         if terminated:
             self.buffer.add(next_action=np.zeros_like(action_z), **row)
         else:
@@ -272,15 +308,24 @@ class SFGPIAgent(Agent):
     def end_episode(self) -> dict:
         if self._pending is not None:
             self._flush_pending(None)
-        attention_error = self.attention.update(np.array(self._episode_values).reshape(-1, self.bank.count),
-                                                np.array(self._episode_rewards), self._episode_bootstrap)
+        attention_error = self.attention.update(
+            np.array(self._episode_values).reshape(-1, self.bank.count),
+            np.array(self._episode_rewards),
+            self._episode_bootstrap,
+        )
         self.episodes += 1
         stats = {
             "steps": len(self._episode_rewards),
             "return": float(np.sum(self._episode_rewards)) if self._episode_rewards else 0.0,
             "attention": dict(zip(self.module_names, self.attention.weights.round(4).tolist())),
-            "mean_activations": dict(zip(self.module_names, (np.mean(self._episode_activations, axis=0)
-                                                             if self._episode_activations else self.last_activations).round(4).tolist())),
+            "mean_activations": dict(
+                zip(
+                    self.module_names,
+                    (np.mean(self._episode_activations, axis=0) if self._episode_activations else self.last_activations)
+                    .round(4)
+                    .tolist(),
+                )
+            ),
             "attention_return_mse": attention_error,
             "weight_norms": dict(zip(self.module_names, np.linalg.norm(self.weights, axis=1).round(4).tolist())),
         }
@@ -340,9 +385,16 @@ class GreedyZAgent(Agent):
     def act(self, observation) -> np.ndarray:
         spec = self.task_spec
         observation = finite_array("observation", observation, (spec.observation_dim,))
-        newest = np.asarray(self.representation.state_to_z(observation)).reshape(-1)[-spec.frame_dim:]
-        candidates = sample_candidates(self.rng, spec.low, spec.high, self.gpi.candidates, self.previous_action,
-                                       self.gpi.local_fraction, self.gpi.local_std)
+        newest = np.asarray(self.representation.state_to_z(observation)).reshape(-1)[-spec.frame_dim :]
+        candidates = sample_candidates(
+            self.rng,
+            spec.low,
+            spec.high,
+            self.gpi.candidates,
+            self.previous_action,
+            self.gpi.local_fraction,
+            self.gpi.local_std,
+        )
         moved = newest + np.asarray(self.representation.action_to_z(candidates)).reshape(len(candidates), -1)
         action = np.clip(candidates[int(np.argmin(np.linalg.norm(moved, axis=1)))], spec.low, spec.high)
         self.previous_action = action

@@ -12,6 +12,7 @@ Integrity: every tensor must be finite to be saved, and the file stores a SHA-25
 (names, dtypes, shapes, bytes); loading recomputes it and checks finiteness again, so a corrupted or
 NaN checkpoint is refused (never resumed from) with an error naming the file and the tensor.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -59,8 +60,10 @@ def tensor_digest(payload: dict) -> str:
 def _check_finite(payload: dict, where: str) -> None:
     for name, tensor in _tensors({"bank_state": payload.get("bank_state"), "training": payload.get("training")}, ""):
         if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
-            raise ValueError(f"{where}: tensor '{name.lstrip('.')}' holds NaN or infinite values "
-                             f"({int((~torch.isfinite(tensor)).sum())} of {tensor.numel()})")
+            raise ValueError(
+                f"{where}: tensor '{name.lstrip('.')}' holds NaN or infinite values "
+                f"({int((~torch.isfinite(tensor)).sum())} of {tensor.numel()})"
+            )
 
 
 def package_version() -> str:
@@ -73,8 +76,12 @@ def package_version() -> str:
 
 
 def versions() -> dict:
-    return {"package": package_version(), "torch": str(torch.__version__), "numpy": str(np.__version__),
-            "python": platform.python_version()}
+    return {
+        "package": package_version(),
+        "torch": str(torch.__version__),
+        "numpy": str(np.__version__),
+        "python": platform.python_version(),
+    }
 
 
 def to_plain(value):
@@ -173,8 +180,9 @@ def check_matches(checkpoint: Checkpoint, expected: dict, what: str = "the reque
             raise ValueError(f"check_matches: unknown field {key!r}; known fields: {sorted(have)}")
         got = have[key]
         if to_plain(got) != to_plain(want):
-            raise ValueError(f"checkpoint {checkpoint.path}: field {key!r} is {got!r} in the checkpoint "
-                             f"but {want!r} in {what}")
+            raise ValueError(
+                f"checkpoint {checkpoint.path}: field {key!r} is {got!r} in the checkpoint but {want!r} in {what}"
+            )
 
 
 def save_checkpoint(checkpoint: Checkpoint, path) -> Path:
@@ -225,24 +233,30 @@ def load_checkpoint(path, expected: dict | None = None) -> Checkpoint:
     except Exception as error:
         raise ValueError(f"checkpoint {path}: not a readable checkpoint ({error})") from error
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise ValueError(f"checkpoint {path}: field 'format' is {payload.get('format') if isinstance(payload, dict) else None!r}, expected {FORMAT!r}")
+        raise ValueError(
+            f"checkpoint {path}: field 'format' is {payload.get('format') if isinstance(payload, dict) else None!r}, expected {FORMAT!r}"
+        )
     if payload.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"checkpoint {path}: field 'format_version' is {payload.get('format_version')!r}, "
-                         f"this build reads {FORMAT_VERSION}")
+        raise ValueError(
+            f"checkpoint {path}: field 'format_version' is {payload.get('format_version')!r}, "
+            f"this build reads {FORMAT_VERSION}"
+        )
     missing = [key for key in REQUIRED_FIELDS if key not in payload]
     if missing:
         raise ValueError(f"checkpoint {path}: missing field {missing[0]!r} (a checkpoint has {list(REQUIRED_FIELDS)})")
     if "sha256" not in payload:
-        warnings.warn(f"checkpoint {path}: written without a tensor checksum; its integrity cannot be checked",
-                      stacklevel=2)
+        warnings.warn(
+            f"checkpoint {path}: written without a tensor checksum; its integrity cannot be checked", stacklevel=2
+        )
     elif tensor_digest(payload) != payload["sha256"]:
         raise ValueError(f"checkpoint {path}: the tensors do not match the stored sha256 (the file is corrupted)")
     _check_finite(payload, f"checkpoint {path}")
     try:
         shape = ModuleShape.from_dict(payload["shape"])
     except (KeyError, TypeError, ValueError) as error:
-        raise ValueError(f"checkpoint {path}: field 'shape' is not a module shape ({type(error).__name__}: "
-                         f"{error})") from None
+        raise ValueError(
+            f"checkpoint {path}: field 'shape' is not a module shape ({type(error).__name__}: {error})"
+        ) from None
     checkpoint = Checkpoint(
         shape=shape,
         activities=list(payload["activities"]),
@@ -258,8 +272,11 @@ def load_checkpoint(path, expected: dict | None = None) -> Checkpoint:
         path=str(path),
     )
     if not checkpoint.complete:
-        warnings.warn(f"checkpoint {path}: marked incomplete (training stopped at step {checkpoint.step}); "
-                      "resume it to finish, or use it knowing it is partly trained", stacklevel=2)
+        warnings.warn(
+            f"checkpoint {path}: marked incomplete (training stopped at step {checkpoint.step}); "
+            "resume it to finish, or use it knowing it is partly trained",
+            stacklevel=2,
+        )
     if expected:
         check_matches(checkpoint, expected)
     return checkpoint

@@ -18,6 +18,7 @@ Activations (Section 7.1): a_k = |Q_k(s, a*)| / Σ_j |Q_j(s, a*)| at the chosen 
 Composition rules: 'max' is eq. 10 (max over modules); 'attention' scores each candidate by
 Σ_k α_k Q_k(s, a) with the learned attention weights α (see `adaptation.ModuleAttention`).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -67,8 +68,9 @@ class GPIDecision:
     activations: np.ndarray  # (K,) normalised |Q_k| at the chosen candidate
 
 
-def sample_candidates(rng: np.random.Generator, low, high, count: int, previous=None,
-                      local_fraction: float = 0.25, local_std: float = 0.2) -> np.ndarray:
+def sample_candidates(
+    rng: np.random.Generator, low, high, count: int, previous=None, local_fraction: float = 0.25, local_std: float = 0.2
+) -> np.ndarray:
     """(count, da) robot actions within [low, high]: zero, the previous action, local and uniform samples."""
     low = np.asarray(low, dtype=float)
     high = np.asarray(high, dtype=float)
@@ -87,13 +89,13 @@ def sample_candidates(rng: np.random.Generator, low, high, count: int, previous=
     local = count - fixed - uniform
     # In place, in the same order of draws as ever (normal, then uniform): the same samples for a seed.
     if local > 0:
-        part = out[fixed:fixed + local]
+        part = out[fixed : fixed + local]
         part[:] = rng.normal(size=(local, low.size))
         part *= local_std * 0.5 * (high - low)
         part += previous
         np.minimum(np.maximum(part, low, out=part), high, out=part)
     if uniform > 0:
-        out[fixed + local:] = rng.uniform(low, high, size=(uniform, low.size))
+        out[fixed + local :] = rng.uniform(low, high, size=(uniform, low.size))
     return out
 
 
@@ -135,13 +137,23 @@ def gpi_select(bank, state_z, candidates_z, weights, composition: str = "max", a
     scores = compose(values, composition, attention)[0]
     index = int(torch.argmax(scores))
     at_choice = values[:, 0, index].numpy().astype(float)
-    return GPIDecision(index=index, module=int(np.argmax(at_choice)), values=values[:, 0, :].numpy().copy(),
-                       activations=activations_at(at_choice))
+    return GPIDecision(
+        index=index,
+        module=int(np.argmax(at_choice)),
+        values=values[:, 0, :].numpy().copy(),
+        activations=activations_at(at_choice),
+    )
 
 
 @torch.inference_mode()
-def gpi_actions(bank, states_z: torch.Tensor, candidates_z: torch.Tensor, weights: torch.Tensor,
-                composition: str = "max", attention=None) -> torch.Tensor:
+def gpi_actions(
+    bank,
+    states_z: torch.Tensor,
+    candidates_z: torch.Tensor,
+    weights: torch.Tensor,
+    composition: str = "max",
+    attention=None,
+) -> torch.Tensor:
     """Batched eq. 10: states (B, ds), candidates (B, N, da) → chosen candidates (B, da)."""
     scores = compose(module_values(bank, states_z, candidates_z, weights), composition, attention)
     index = torch.argmax(scores, dim=1)
@@ -230,8 +242,10 @@ class GPISelector:
         if composition == "attention" and attention is None:
             raise ValueError("compose: composition 'attention' needs attention weights")
         # Shared by both passes: W_s s + b (float32) and the last layer folded into w.
-        inputs = (self.exact_pass.state_part(torch.from_numpy(state)), torch.from_numpy(candidates)) \
-            + self.exact_pass.fold(w)
+        inputs = (
+            self.exact_pass.state_part(torch.from_numpy(state)),
+            torch.from_numpy(candidates),
+        ) + self.exact_pass.fold(w)
         offsets = self._offsets if self.value_pass is not self.exact_pass else None
         values = self.value_pass.values(*inputs, offsets=offsets)  # (K, N), a fresh array
         alpha = None if composition == "max" else np.asarray(attention, dtype=np.float32).reshape(-1, 1)
@@ -245,8 +259,9 @@ class GPISelector:
         at_choice = values[:, index].astype(float)
         if np.isfinite(at_choice).all():
             self._offsets = values[:, index].copy()
-        return GPIDecision(index=index, module=int(np.argmax(at_choice)), values=values,
-                           activations=activations_at(at_choice))
+        return GPIDecision(
+            index=index, module=int(np.argmax(at_choice)), values=values, activations=activations_at(at_choice)
+        )
 
     # Small arrays: the bookkeeping runs in numpy (≈1 µs per operation against ≈5 µs in torch).
     def _exact_scores(self, inputs, values, scores, columns, alpha):
@@ -260,7 +275,9 @@ class GPISelector:
             if 2 * keep.size <= values.shape[0]:  # module by module pays only for few modules
                 modules = keep
         picked = torch.from_numpy(candidates.numpy()[columns])  # numpy gather: cheaper than torch indexing
-        exact = self.exact_pass.values(state_part, picked, folded, constant, None if modules is None else modules.tolist())
+        exact = self.exact_pass.values(
+            state_part, picked, folded, constant, None if modules is None else modules.tolist()
+        )
         value_error = float(np.abs(exact - (screened if modules is None else screened[modules])).max())
         if modules is not None and value_error > 2.0 * self._value_error:  # the skip margin was too small
             modules, exact = None, self.exact_pass.values(state_part, picked, folded, constant)
@@ -270,14 +287,16 @@ class GPISelector:
         else:
             values[np.ix_(modules, columns)] = exact
         self.modules_last = max(self.modules_last, exact.shape[0])
-        return _compose_numpy(exact, None if alpha is None else alpha[modules] if modules is not None else alpha), value_error
+        return _compose_numpy(
+            exact, None if alpha is None else alpha[modules] if modules is not None else alpha
+        ), value_error
 
     def _rescore_best(self, inputs, values, scores, alpha) -> int:
         """'mixed': the float32 best of the `rescore` best-screened candidates."""
         self.modules_last = 0
         n = scores.size
         count = min(self.rescore, n)
-        columns = np.argpartition(scores, n - count)[n - count:] if count < n else np.arange(n)
+        columns = np.argpartition(scores, n - count)[n - count :] if count < n else np.arange(n)
         exact_scores, value_error = self._exact_scores(inputs, values, scores, columns, alpha)
         self._value_error = _recent_max(self._value_error, value_error)
         self.rescored_last = int(count)
@@ -296,7 +315,7 @@ class GPISelector:
         if self._score_error < np.inf:  # widen by what recent decisions' errors allow (2e, 2× margin)
             first = max(first, int(np.count_nonzero(scores >= scores.max() - 4.0 * self._score_error)))
         first = _round_up(first, n)
-        columns = np.argpartition(scores, n - first)[n - first:] if first < n else np.arange(n)
+        columns = np.argpartition(scores, n - first)[n - first :] if first < n else np.arange(n)
         exact_scores, value_error = self._exact_scores(inputs, values, scores, columns, alpha)
         deltas = exact_scores - scores[columns]
         ordered = np.sort(deltas)

@@ -22,6 +22,7 @@ and threshold tau (default 0.9):
 * improvement factor = baseline / ours for lower-is-better metrics (episodes, steps), ours / baseline
   for higher-is-better ones (jumpstart, success).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -37,7 +38,7 @@ SCORE_KINDS = ("success", "fraction")
 DEFINITIONS = {
     "episode_score": "success tasks: 1 if any step succeeded, else 0; fraction tasks: share of successful steps",
     "convergence_episode": f"first episode e whose forward {WINDOW}-episode mean score, and every later one, "
-                           f"is >= {THRESHOLD} (censored at the budget if never; see 'converged')",
+    f"is >= {THRESHOLD} (censored at the budget if never; see 'converged')",
     "data_efficiency": "real environment steps of episodes 1..e* (model rollouts never count)",
     "data_efficiency_sustained": f"real environment steps of episodes 1..e*+{WINDOW} (capped at the budget)",
     "jumpstart": f"mean score of episodes 1..{JUMPSTART_EPISODES}",
@@ -51,8 +52,9 @@ BOOTSTRAP_RESAMPLES = 10_000
 CONFIDENCE = 0.95
 
 
-def bootstrap_interval(values, confidence: float = CONFIDENCE, resamples: int = BOOTSTRAP_RESAMPLES,
-                       seed: int = 0) -> tuple[float, float]:
+def bootstrap_interval(
+    values, confidence: float = CONFIDENCE, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0
+) -> tuple[float, float]:
     """Percentile-bootstrap interval of the mean of `values` (one value per run); a single value gives a
     zero-width interval (nothing is known about the spread: say so next to it)."""
     array = np.asarray(values, dtype=float).reshape(-1)
@@ -96,7 +98,9 @@ def episode_score(step_successes, score: str = "success") -> float:
         raise ValueError(f"score: expected one of {SCORE_KINDS}, got {score!r}")
     flags = np.asarray(step_successes)
     if flags.ndim != 1 or flags.size == 0:
-        raise ValueError(f"step_successes: expected a non-empty 1-D sequence of per-step flags, got shape {flags.shape}")
+        raise ValueError(
+            f"step_successes: expected a non-empty 1-D sequence of per-step flags, got shape {flags.shape}"
+        )
     if flags.dtype != bool and not np.all(np.isin(flags, (0, 1))):
         raise ValueError("step_successes: expected booleans (or 0/1)")
     flags = flags.astype(bool)
@@ -151,7 +155,7 @@ def jumpstart(scores, episodes: int = JUMPSTART_EPISODES) -> float:
 def asymptotic_success(scores, window: int = WINDOW) -> float:
     """Mean score of the last `window` episodes (all of them if fewer were run)."""
     values = _scores("scores", scores)
-    return float(values[-_positive_int("window", window):].mean())
+    return float(values[-_positive_int("window", window) :].mean())
 
 
 def area_under_curve(scores) -> float:
@@ -161,10 +165,10 @@ def area_under_curve(scores) -> float:
 
 @dataclass(frozen=True)
 class LearningCurveMetrics:
-    budget: int                     # episodes run (n)
-    convergence_episode: int        # e* (the budget when censored)
+    budget: int  # episodes run (n)
+    convergence_episode: int  # e* (the budget when censored)
     converged: bool
-    data_efficiency: int            # real steps of episodes 1..e*
+    data_efficiency: int  # real steps of episodes 1..e*
     data_efficiency_sustained: int  # real steps of episodes 1..min(e* + W, n)
     jumpstart: float
     asymptotic_success: float
@@ -177,8 +181,13 @@ class LearningCurveMetrics:
         return asdict(self)
 
 
-def summarize(scores, steps_per_episode, window: int = WINDOW, threshold: float = THRESHOLD,
-              jumpstart_episodes: int = JUMPSTART_EPISODES) -> LearningCurveMetrics:
+def summarize(
+    scores,
+    steps_per_episode,
+    window: int = WINDOW,
+    threshold: float = THRESHOLD,
+    jumpstart_episodes: int = JUMPSTART_EPISODES,
+) -> LearningCurveMetrics:
     """All metrics of one run (scores and real steps per episode, one entry per episode of the budget)."""
     values = _scores("scores", scores)
     steps = np.asarray(steps_per_episode)
@@ -186,12 +195,18 @@ def summarize(scores, steps_per_episode, window: int = WINDOW, threshold: float 
         raise ValueError(f"steps_per_episode: expected one count per episode ({values.size}), got shape {steps.shape}")
     e_star, converged = convergence_episode(values, window, threshold)
     return LearningCurveMetrics(
-        budget=int(values.size), convergence_episode=e_star, converged=converged,
+        budget=int(values.size),
+        convergence_episode=e_star,
+        converged=converged,
         data_efficiency=data_efficiency(steps, e_star),
         data_efficiency_sustained=data_efficiency(steps, e_star, window),
-        jumpstart=jumpstart(values, jumpstart_episodes), asymptotic_success=asymptotic_success(values, window),
-        area_under_curve=area_under_curve(values), total_real_steps=int(steps.sum()),
-        window=int(window), threshold=float(threshold))
+        jumpstart=jumpstart(values, jumpstart_episodes),
+        asymptotic_success=asymptotic_success(values, window),
+        area_under_curve=area_under_curve(values),
+        total_real_steps=int(steps.sum()),
+        window=int(window),
+        threshold=float(threshold),
+    )
 
 
 def improvement_factor(ours: float, baseline: float, lower_is_better: bool) -> float:

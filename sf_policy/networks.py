@@ -12,6 +12,7 @@ matmul evaluates all modules at once (no Python loop over modules). That is what
 (eq. 10) cheap, and it also trains all modules in one optimiser step (Adam is element-wise, so
 stacked training is the same as K independent trainings with their own data).
 """
+
 from __future__ import annotations
 
 import math
@@ -133,7 +134,8 @@ class ModuleBank(nn.Module):
         self.psi_net = StackedMLP(count, in_dim, shape.psi_hidden, shape.feature_dim, generator)
         # w_k,j (K, families, d) initialised small, as in SFQL (U(-0.01, 0.01)).
         self.reward_weights = nn.Parameter(
-            (torch.rand(count, len(shape.rewards), shape.feature_dim, generator=generator) * 2 - 1) * 0.01)
+            (torch.rand(count, len(shape.rewards), shape.feature_dim, generator=generator) * 2 - 1) * 0.01
+        )
 
     @property
     def count(self) -> int:
@@ -143,7 +145,9 @@ class ModuleBank(nn.Module):
         if states.shape[-1] != self.shape.state_dim:
             raise ValueError(f"states: expected last dimension {self.shape.state_dim}, got shape {tuple(states.shape)}")
         if actions.shape[-1] != self.shape.action_dim:
-            raise ValueError(f"actions: expected last dimension {self.shape.action_dim}, got shape {tuple(actions.shape)}")
+            raise ValueError(
+                f"actions: expected last dimension {self.shape.action_dim}, got shape {tuple(actions.shape)}"
+            )
         if states.shape[:-1] != actions.shape[:-1]:
             raise ValueError(f"states {tuple(states.shape)} and actions {tuple(actions.shape)} disagree in batch shape")
         if states.dim() == 3 and states.shape[0] != self.count:
@@ -212,8 +216,12 @@ def _relu_inplace(x: torch.Tensor) -> torch.Tensor:
     are vectorised natively, where ATen's bfloat16 ReLU converts each element to float and back
     (measured ≈3× slower on a (32, 256, 256) bfloat16 tensor on this project's 2-core AMX machine).
     """
-    view = {torch.bfloat16: torch.int16, torch.float16: torch.int16, torch.float32: torch.int32,
-            torch.float64: torch.int64}.get(x.dtype)
+    view = {
+        torch.bfloat16: torch.int16,
+        torch.float16: torch.int16,
+        torch.float32: torch.int32,
+        torch.float64: torch.int64,
+    }.get(x.dtype)
     if view is None:
         return x.relu_()
     x.view(view).clamp_min_(0)
@@ -278,8 +286,10 @@ class PsiValuePass:
             self.last_weight = weights[-1].numpy().copy()  # (K, H, d) float32
             self.last_bias = biases[-1][:, 0, :].numpy().copy()  # (K, d) float32
             # float32 numpy layers for few candidates (see `values`): (K, fan_in, fan_out) and (K, 1, fan_out)
-            self._small_layers = [(w[:, ds:, :].numpy().copy() if i == 0 else w.numpy().copy(), b.numpy().copy())
-                                  for i, (w, b) in enumerate(zip(weights[:-1], biases[:-1]))]
+            self._small_layers = [
+                (w[:, ds:, :].numpy().copy() if i == 0 else w.numpy().copy(), b.numpy().copy())
+                for i, (w, b) in enumerate(zip(weights[:-1], biases[:-1]))
+            ]
         self._module_layouts = {}
 
     def fold(self, weights: np.ndarray) -> tuple:
@@ -322,25 +332,39 @@ class PsiValuePass:
             entry_stage = np.zeros((count, widths[-1] + 1), np.float32)  # float32 staging of the folded rows
             if len(self._buffers) >= 6:  # a few shapes (N, re-scoring sizes); memory stays bounded
                 self._buffers.pop(next(iter(self._buffers)))
-            entry = self._buffers[(count, capacity)] = {"storage": storage, "folded": folded, "n": None,
-                                                        "stage": entry_stage}
+            entry = self._buffers[(count, capacity)] = {
+                "storage": storage,
+                "folded": folded,
+                "n": None,
+                "stage": entry_stage,
+            }
         if entry["n"] != n:
             storage = entry["storage"]
-            actions = storage[0][:count * n * (self.action_dim + 1)].view(count, n, self.action_dim + 1)
+            actions = storage[0][: count * n * (self.action_dim + 1)].view(count, n, self.action_dim + 1)
             actions[:, :, -1] = 1.0  # the bias row of the first layer
             layers = []
             for flat, width in zip(storage[1:-1], widths):
-                layer = flat[:count * n * (width + pad)].view(count, n, width + pad)
+                layer = flat[: count * n * (width + pad)].view(count, n, width + pad)
                 layer[:, :, width:] = 0.0
                 layer[:, :, width] = 1.0  # the bias column of the next layer's GEMM
                 layers.append(layer)
-            values = storage[-1][:count * n].view(count, n, 1)
+            values = storage[-1][: count * n].view(count, n, 1)
             folded = entry["folded"]
             # Views made once: slicing a tensor costs microseconds per call.
             outputs = [layer[:, :, :width] for layer, width in zip(layers, widths)]
             stage = entry["stage"]
-            entry["views"] = (actions, actions[:, :, :-1], layers, outputs, folded, folded[:, :widths[-1] + 1, 0],
-                              stage, torch.from_numpy(stage), values, values.view(count, n))
+            entry["views"] = (
+                actions,
+                actions[:, :, :-1],
+                layers,
+                outputs,
+                folded,
+                folded[:, : widths[-1] + 1, 0],
+                stage,
+                torch.from_numpy(stage),
+                values,
+                values.view(count, n),
+            )
             entry["n"] = n
         self._last_views = ((count, n), entry["views"])
         return entry["views"]
@@ -352,8 +376,14 @@ class PsiValuePass:
         return torch.addmm(self.first_bias, state.reshape(1, -1), self.first_state).view(self.count, 1, -1)
 
     @torch.inference_mode()
-    def __call__(self, state: torch.Tensor, candidates: torch.Tensor, weights: torch.Tensor,
-                 modules: torch.Tensor | None = None, offsets: torch.Tensor | None = None) -> torch.Tensor:
+    def __call__(
+        self,
+        state: torch.Tensor,
+        candidates: torch.Tensor,
+        weights: torch.Tensor,
+        modules: torch.Tensor | None = None,
+        offsets: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """state (ds,), candidates (N, da), weights (K, d), float32 → Q (K, N) float32.
 
         modules: optional index tensor; then only those modules are evaluated and rows follow its order.
@@ -364,13 +394,25 @@ class PsiValuePass:
         if offsets is not None and offsets.shape != (weights.shape[0],):
             raise ValueError(f"offsets: expected shape ({weights.shape[0]},), got {tuple(offsets.shape)}")
         folded, constant = self.fold(weights.detach().float().numpy())  # checks the weights' shape
-        values = self.values(self.state_part(state.float()), candidates, folded, constant,
-                             None if modules is None else modules.tolist(),
-                             None if offsets is None else offsets.detach().float().numpy())
+        values = self.values(
+            self.state_part(state.float()),
+            candidates,
+            folded,
+            constant,
+            None if modules is None else modules.tolist(),
+            None if offsets is None else offsets.detach().float().numpy(),
+        )
         return torch.from_numpy(values)
 
-    def values(self, state_part: torch.Tensor, candidates: torch.Tensor, folded: np.ndarray, constant: np.ndarray,
-               modules: list | None = None, offsets: np.ndarray | None = None) -> np.ndarray:
+    def values(
+        self,
+        state_part: torch.Tensor,
+        candidates: torch.Tensor,
+        folded: np.ndarray,
+        constant: np.ndarray,
+        modules: list | None = None,
+        offsets: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The pass on prepared inputs (`state_part`, `fold`): Q (K, N) float32 numpy, a fresh array.
 
         modules: optional list of module indices; then only those rows are evaluated, in that order
@@ -403,8 +445,18 @@ class PsiValuePass:
     def _run(self, module, state_part, candidates, folded, constant, offsets) -> np.ndarray:
         first_action, state_row, hidden, part = self._layout(module)
         count = first_action.shape[0]
-        actions, action_columns, layers, outputs, folded_buffer, folded_rows, stage, stage_tensor, values, \
-            flat_values = self._buffers_for(count, candidates.shape[0])
+        (
+            actions,
+            action_columns,
+            layers,
+            outputs,
+            folded_buffer,
+            folded_rows,
+            stage,
+            stage_tensor,
+            values,
+            flat_values,
+        ) = self._buffers_for(count, candidates.shape[0])
         state_row.copy_(state_part[part])  # into the bias row of the first layer (our own copy)
         action_columns.copy_(candidates.expand(count, -1, -1))
         torch.bmm(actions, first_action, out=outputs[0])

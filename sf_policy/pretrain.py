@@ -12,6 +12,7 @@ All K modules train together in one stacked pass (`ModuleBank`); each draws its 
 data. The grouping of activities into modules decides the model: one module per activity
 (modular), one module on the pooled activities (non-modular ablation), or one activity alone.
 """
+
 from __future__ import annotations
 
 import copy
@@ -73,8 +74,18 @@ class PretrainConfig:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
 
     # Fields a resumed run must share with the run that wrote the checkpoint (steps may grow).
-    RESUME_FIELDS = ("batch_size", "learning_rate", "gamma", "tau", "feature_dim", "phi_hidden",
-                     "psi_hidden", "reward_loss_weight", "reward_families", "seed")
+    RESUME_FIELDS = (
+        "batch_size",
+        "learning_rate",
+        "gamma",
+        "tau",
+        "feature_dim",
+        "phi_hidden",
+        "psi_hidden",
+        "reward_loss_weight",
+        "reward_families",
+        "seed",
+    )
 
 
 @dataclass
@@ -87,9 +98,15 @@ class PretrainResult:
 
     def summary(self) -> dict:
         last = self.history[-1] if self.history else {}
-        return {"modules": list(self.bank.names), "steps": self.step, "resumed_from": self.resumed_from,
-                "seconds": round(self.seconds, 2), "loss_psi": last.get("loss_psi"), "loss_phi": last.get("loss_phi"),
-                "parameter_bytes": self.bank.parameter_bytes()}
+        return {
+            "modules": list(self.bank.names),
+            "steps": self.step,
+            "resumed_from": self.resumed_from,
+            "seconds": round(self.seconds, 2),
+            "loss_psi": last.get("loss_psi"),
+            "loss_phi": last.get("loss_phi"),
+            "parameter_bytes": self.bank.parameter_bytes(),
+        }
 
 
 def transitions_to_tensors(transitions, name: str = "transitions") -> dict:
@@ -153,9 +170,17 @@ def _sample(data: list, batch_size: int, generator: torch.Generator) -> dict:
     return {key: torch.stack([d[key][i] for d, i in zip(data, picks)]) for key in TRANSITION_FIELDS}
 
 
-def pretrain(modules: dict, config: PretrainConfig = PretrainConfig(), out_path=None, resume: bool = False,
-             representation: dict | None = None, task_spec: dict | None = None, extra_config: dict | None = None,
-             stop_after: int | None = None, progress_bar=None) -> PretrainResult:
+def pretrain(
+    modules: dict,
+    config: PretrainConfig = PretrainConfig(),
+    out_path=None,
+    resume: bool = False,
+    representation: dict | None = None,
+    task_spec: dict | None = None,
+    extra_config: dict | None = None,
+    stop_after: int | None = None,
+    progress_bar=None,
+) -> PretrainResult:
     """Train one module per entry of `modules` (name → Transitions in Z).
 
     out_path: checkpoint written every `config.checkpoint_every` steps, on interruption
@@ -174,15 +199,25 @@ def pretrain(modules: dict, config: PretrainConfig = PretrainConfig(), out_path=
     state_dim, action_dim = data[0]["state"].shape[1], data[0]["action"].shape[1]
     for name, d in zip(names, data):
         if d["state"].shape[1] != state_dim or d["action"].shape[1] != action_dim:
-            raise ValueError(f"modules[{name!r}]: dims (ds={d['state'].shape[1]}, da={d['action'].shape[1]}) "
-                             f"differ from the first module's ({state_dim}, {action_dim})")
+            raise ValueError(
+                f"modules[{name!r}]: dims (ds={d['state'].shape[1]}, da={d['action'].shape[1]}) "
+                f"differ from the first module's ({state_dim}, {action_dim})"
+            )
         if d["next_state"].shape[1] != state_dim or d["next_action"].shape[1] != action_dim:
             raise ValueError(f"modules[{name!r}]: next_state/next_action dims differ from state/action")
         if d["reward"].shape[1] != len(config.reward_families):
-            raise ValueError(f"modules[{name!r}]: {d['reward'].shape[1]} reward columns, expected one per family "
-                             f"of PretrainConfig.reward_families {config.reward_families}")
-    shape = ModuleShape(state_dim, action_dim, config.feature_dim, tuple(config.phi_hidden), tuple(config.psi_hidden),
-                        config.reward_families)
+            raise ValueError(
+                f"modules[{name!r}]: {d['reward'].shape[1]} reward columns, expected one per family "
+                f"of PretrainConfig.reward_families {config.reward_families}"
+            )
+    shape = ModuleShape(
+        state_dim,
+        action_dim,
+        config.feature_dim,
+        tuple(config.phi_hidden),
+        tuple(config.psi_hidden),
+        config.reward_families,
+    )
     bank = ModuleBank(shape, names, seed=config.seed)
     target_psi = copy.deepcopy(bank.psi_net).requires_grad_(False)
     optimizer = torch.optim.Adam(bank.parameters(), lr=config.learning_rate)
@@ -198,10 +233,15 @@ def pretrain(modules: dict, config: PretrainConfig = PretrainConfig(), out_path=
             expected["embodiment"] = task_spec.get("embodiment")
             expected["observation_dim"] = task_spec.get("observation_dim")
         check_matches(previous, expected, what="this pretraining run")
-        if representation is not None and previous.representation is not None and \
-                to_plain(representation) != previous.representation:
-            raise ValueError(f"checkpoint {out_path}: field 'representation' differs from the one fitted for this "
-                             "run (different data or seed?); start without --resume or use another --out")
+        if (
+            representation is not None
+            and previous.representation is not None
+            and to_plain(representation) != previous.representation
+        ):
+            raise ValueError(
+                f"checkpoint {out_path}: field 'representation' differs from the one fitted for this "
+                "run (different data or seed?); start without --resume or use another --out"
+            )
         if previous.training is None:
             raise ValueError(f"checkpoint {out_path}: holds no training state to resume from")
         bank.load_state_dict(previous.bank_state)
@@ -212,11 +252,22 @@ def pretrain(modules: dict, config: PretrainConfig = PretrainConfig(), out_path=
         history = list(previous.history)
 
     def snapshot(complete: bool) -> Checkpoint:
-        return Checkpoint(shape=shape, activities=names, bank_state=bank.state_dict(), representation=representation,
-                          task_spec=task_spec, config={**config.to_dict(), **(extra_config or {})}, step=step,
-                          complete=complete, history=history,
-                          training={"target_psi": target_psi.state_dict(), "optimizer": optimizer.state_dict(),
-                                    "generator": generator.get_state()})
+        return Checkpoint(
+            shape=shape,
+            activities=names,
+            bank_state=bank.state_dict(),
+            representation=representation,
+            task_spec=task_spec,
+            config={**config.to_dict(), **(extra_config or {})},
+            step=step,
+            complete=complete,
+            history=history,
+            training={
+                "target_psi": target_psi.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "generator": generator.get_state(),
+            },
+        )
 
     progress = None
     if progress_bar is not None:
@@ -251,8 +302,9 @@ def pretrain(modules: dict, config: PretrainConfig = PretrainConfig(), out_path=
     if out_path is not None:
         save_checkpoint(snapshot(complete=step >= config.steps), out_path)
     bank.eval()
-    return PretrainResult(bank=bank, step=step, history=history, seconds=time.perf_counter() - started,
-                          resumed_from=resumed_from)
+    return PretrainResult(
+        bank=bank, step=step, history=history, seconds=time.perf_counter() - started, resumed_from=resumed_from
+    )
 
 
 def _exists(path) -> bool:

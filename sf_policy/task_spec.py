@@ -3,6 +3,7 @@
 `diagrams.tasks` builds one of these for each simulated or real task; agents, the representation
 maps f and g, and the metrics read it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -41,19 +42,24 @@ class TaskSpec:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise ValueError(f"TaskSpec.extras[{key!r}]: expected a count >= 0, got {value!r}")
         if self.context_dim >= self.observation_dim or self.extra_action_dim >= self.action_dim:
-            raise ValueError(f"TaskSpec.extras: context_dim {self.context_dim} / extra_action_dim "
-                             f"{self.extra_action_dim} leave no Z state or Z action ({self.observation_dim}, "
-                             f"{self.action_dim})")
+            raise ValueError(
+                f"TaskSpec.extras: context_dim {self.context_dim} / extra_action_dim "
+                f"{self.extra_action_dim} leave no Z state or Z action ({self.observation_dim}, "
+                f"{self.action_dim})"
+            )
         frame_dim = self.z_observation_dim // max(self.history, 1)
         if frame_dim * self.history != self.z_observation_dim:
-            raise ValueError(f"TaskSpec.observation_dim: {self.z_observation_dim} (without {self.context_dim} context "
-                             f"components) is not history ({self.history}) x frame size")
+            raise ValueError(
+                f"TaskSpec.observation_dim: {self.z_observation_dim} (without {self.context_dim} context "
+                f"components) is not history ({self.history}) x frame size"
+            )
         for name in ("action_low", "action_high"):
             if len(getattr(self, name)) != self.action_dim:
                 raise ValueError(f"TaskSpec.{name}: expected {self.action_dim} values, got {len(getattr(self, name))}")
         if len(self.observation_offset) != self.observation_dim:
             raise ValueError(
-                f"TaskSpec.observation_offset: expected {self.observation_dim} values, got {len(self.observation_offset)}")
+                f"TaskSpec.observation_offset: expected {self.observation_dim} values, got {len(self.observation_offset)}"
+            )
         if not self.state_scale > 0:
             raise ValueError(f"TaskSpec.state_scale: expected a positive number, got {self.state_scale}")
         if self.image_jacobian is not None and len(self.image_jacobian) != self.action_dim * 2:

@@ -1,4 +1,5 @@
 """Input checks shared by the agents: bad numbers are refused with a message naming the argument."""
+
 import numpy as np
 
 

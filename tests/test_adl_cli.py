@@ -1,4 +1,5 @@
 """`dvrk-sf adl list|show|plot` and `dvrk-sf bench adl`, run through the real command-line dispatcher."""
+
 import json
 import subprocess
 import sys
@@ -12,8 +13,10 @@ from sf_policy.adl import builtin_dataset, write_dim
 
 
 def test_sf_policy_adl_pulls_in_no_drake_vision_gym_or_plotting():
-    code = ("import sys, sf_policy.adl; bad = [m for m in ('pydrake', 'dvrk_drake', 'diagrams', 'cv2', 'gymnasium', "
-            "'matplotlib', 'tqdm') if m in sys.modules]; print(bad)")
+    code = (
+        "import sys, sf_policy.adl; bad = [m for m in ('pydrake', 'dvrk_drake', 'diagrams', 'cv2', 'gymnasium', "
+        "'matplotlib', 'tqdm') if m in sys.modules]; print(bad)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 

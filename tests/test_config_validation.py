@@ -1,5 +1,6 @@
 """Bad configuration values are refused at load, before any arm is enabled, with an error that names the
 file, the field, the value and what was expected; and the policy system holds on bad numbers."""
+
 import dataclasses
 
 import numpy as np
@@ -10,15 +11,19 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from diagrams.cli import main as cli_main
 from diagrams.policy_system import AgentPolicySystem
+from diagrams.real import RealConfig
 from diagrams.tasks import EcmTrackConfig, PsmReachConfig
 from diagrams.tasks.spec import task_spec
 from dvrk_drake.yaml_config import load_typed
-from diagrams.real import RealConfig
 
 # (YAML text, the field the error must name, a word of what was expected)
 REAL_CONFIG_ERRORS = [
     ("scenario: {driver: !CrtkDriver {psm: {max_step: [.nan]}}}\n", "driver.psm.max_step", "finite"),
-    ("scenario: {driver: !CrtkDriver {psm: {max_step: [1, 1, 1, 1, 1, 1, 1]}}}\n", "driver.psm.max_step", "PID tolerance"),
+    (
+        "scenario: {driver: !CrtkDriver {psm: {max_step: [1, 1, 1, 1, 1, 1, 1]}}}\n",
+        "driver.psm.max_step",
+        "PID tolerance",
+    ),
     ("scenario: {driver: !CrtkDriver {servo_period: .inf}}\n", "driver.servo_period", "finite"),
     ("scenario: {driver: !CrtkDriver {servo_period: .nan}}\n", "driver.servo_period", "finite"),
     ("scenario: {timing: {measurement_timeout: 0.001}}\n", "timing.measurement_timeout", "servo_period"),
@@ -69,15 +74,18 @@ def test_dvrk_sf_real_refuses_a_bad_value_naming_file_field_and_expectation(tmp_
     assert not out.exists(), "nothing started on a bad config"
 
 
-@pytest.mark.parametrize("make, field", [
-    (lambda: PsmReachConfig(tool_yaw=float("nan")), "PsmReachConfig.tool_yaw"),
-    (lambda: PsmReachConfig(tool_yaw=10.0), "PsmReachConfig.tool_yaw"),
-    (lambda: EcmTrackConfig(start_ecm_q=(0.0, 0.0, 0.5, 0.0)), "EcmTrackConfig.start_ecm_q"),
-    (lambda: EcmTrackConfig(start_ecm_q=(float("nan"), 0.0, 0.12, 0.0)), "EcmTrackConfig.start_ecm_q"),
-    (lambda: EcmTrackConfig(park_psm_q=(9.0, 0.0, 0.1, 0.0, 0.0, 0.0)), "EcmTrackConfig.park_psm_q"),
-    (lambda: EcmTrackConfig(distractor_count=100000), "EcmTrackConfig.distractor_count"),
-    (lambda: EcmTrackConfig(distractor_count=-1), "EcmTrackConfig.distractor_count"),
-])
+@pytest.mark.parametrize(
+    "make, field",
+    [
+        (lambda: PsmReachConfig(tool_yaw=float("nan")), "PsmReachConfig.tool_yaw"),
+        (lambda: PsmReachConfig(tool_yaw=10.0), "PsmReachConfig.tool_yaw"),
+        (lambda: EcmTrackConfig(start_ecm_q=(0.0, 0.0, 0.5, 0.0)), "EcmTrackConfig.start_ecm_q"),
+        (lambda: EcmTrackConfig(start_ecm_q=(float("nan"), 0.0, 0.12, 0.0)), "EcmTrackConfig.start_ecm_q"),
+        (lambda: EcmTrackConfig(park_psm_q=(9.0, 0.0, 0.1, 0.0, 0.0, 0.0)), "EcmTrackConfig.park_psm_q"),
+        (lambda: EcmTrackConfig(distractor_count=100000), "EcmTrackConfig.distractor_count"),
+        (lambda: EcmTrackConfig(distractor_count=-1), "EcmTrackConfig.distractor_count"),
+    ],
+)
 def test_task_configs_refuse_bad_values_by_name(make, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         make().validate()
@@ -105,11 +113,14 @@ class _Scripted:
         return self.actions.pop(0)
 
 
-@pytest.mark.parametrize("observation, action, held, expected", [
-    ([np.nan, 0.0, 0.0], [0.001, 0.0, 0.0], "held_nonfinite_observation", [0.0, 0.0, 0.0]),
-    ([0.01, 0.0, 0.0], [np.inf, 0.0, 0.0], "held_bad_action", [0.0, 0.0, 0.0]),
-    ([0.01, 0.0, 0.0], [1.0, -1.0, 0.001], "clipped_action", [0.004, -0.004, 0.001]),
-])
+@pytest.mark.parametrize(
+    "observation, action, held, expected",
+    [
+        ([np.nan, 0.0, 0.0], [0.001, 0.0, 0.0], "held_nonfinite_observation", [0.0, 0.0, 0.0]),
+        ([0.01, 0.0, 0.0], [np.inf, 0.0, 0.0], "held_bad_action", [0.0, 0.0, 0.0]),
+        ([0.01, 0.0, 0.0], [1.0, -1.0, 0.001], "clipped_action", [0.004, -0.004, 0.001]),
+    ],
+)
 def test_policy_system_holds_on_non_finite_numbers_and_clips_to_the_task_bounds(observation, action, held, expected):
     spec = task_spec("psm-reach", PsmReachConfig())
     agent = _Scripted([action])

@@ -1,4 +1,5 @@
 """Gymnasium environments: registration, env_checker, reproducibility, action errors, info."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -46,7 +47,7 @@ def test_same_seed_same_episode(task):
     np.testing.assert_array_equal(traces[0], traces[1])
     env = DvrkTaskEnv(task, normalize=False)
     other, _ = env.reset(seed=43)
-    assert not np.allclose(other, traces[0][:other.size])
+    assert not np.allclose(other, traces[0][: other.size])
 
 
 def test_bad_actions_raise_and_large_ones_are_clipped():

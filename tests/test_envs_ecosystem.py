@@ -1,6 +1,7 @@
 """The registered envs with the ecosystem as it comes: normalised by default, both env checkers silent,
 gym.make's spec and TimeLimit, the vector env, stable-baselines3 SAC through gym.make alone, and
 diagrams.sb3_runner's episode records."""
+
 from __future__ import annotations
 
 import json
@@ -95,9 +96,19 @@ def test_normalization_takes_per_dimension_observation_scales_from_the_task_spec
     from diagrams.envs import Normalization
     from sf_policy.task_spec import TaskSpec
 
-    base = dict(name="mixed", embodiment="psm", observation_dim=3, action_dim=1, history=1, action_low=(-0.5,),
-                action_high=(1.5,), observation_offset=(0.1, 0.0, 0.0), state_scale=0.07, max_episode_steps=10,
-                success_threshold=0.005)
+    base = dict(
+        name="mixed",
+        embodiment="psm",
+        observation_dim=3,
+        action_dim=1,
+        history=1,
+        action_low=(-0.5,),
+        action_high=(1.5,),
+        observation_offset=(0.1, 0.0, 0.0),
+        state_scale=0.07,
+        max_episode_steps=10,
+        success_threshold=0.005,
+    )
     plain = Normalization(TaskSpec(**base))
     np.testing.assert_allclose(plain.observation([0.17, 0.07, 1.0]), [1.0, 1.0, 1.0 / 0.07], rtol=1e-6)
     mixed = Normalization(TaskSpec(**base, extras={"observation_scale": (0.07, 0.07, 1.0)}))
@@ -147,8 +158,9 @@ def test_sb3_sac_trains_on_each_env_through_gym_make_alone(task, sb3):
     torch.set_num_threads(1)  # small batches; a second thread only contends on 2 cores
     env = gym.make(diagrams.ENV_IDS[task])
     # Small networks and batches, for test speed only (the runner uses 256x256, batch 128).
-    model = sb3.SAC("MlpPolicy", env, learning_starts=50, batch_size=64, policy_kwargs={"net_arch": [64, 64]},
-                    seed=0, device="cpu")
+    model = sb3.SAC(
+        "MlpPolicy", env, learning_starts=50, batch_size=64, policy_kwargs={"net_arch": [64, 64]}, seed=0, device="cpu"
+    )
     before = [p.detach().clone() for p in model.critic.parameters()]
     model.learn(total_timesteps=200)
     assert model.num_timesteps == 200 and model.replay_buffer.size() == 200
@@ -164,8 +176,9 @@ def test_sb3_runner_returns_the_experiments_episode_records(task, sb3):
 
     config = replace(default_config(task), max_episode_steps=25)
     seen = []
-    records = run_sb3_sac(task, 2, seed=3, task_config=config, on_episode=seen.append,
-                          overrides={"learning_starts": 20, "batch_size": 32})
+    records = run_sb3_sac(
+        task, 2, seed=3, task_config=config, on_episode=seen.append, overrides={"learning_starts": 20, "batch_size": 32}
+    )
     assert [list(r) for r in records] == [[f.name for f in fields(EpisodeRecord)]] * 2
     assert [r["episode"] for r in records] == [0, 1] and [r.as_dict() for r in seen] == records
     for record in records:
@@ -197,8 +210,25 @@ def test_sb3_runner_names_the_extra_when_sb3_is_missing(monkeypatch):
 def test_bench_envs_prints_the_vector_env_figures(capsys):
     from diagrams.cli import main
 
-    assert main(["bench", "envs", "--tasks", "psm-reach", "--steps", "20", "--slow-steps", "3", "--no-rss",
-                 "--vector-envs", "2", "--json"]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "envs",
+                "--tasks",
+                "psm-reach",
+                "--steps",
+                "20",
+                "--slow-steps",
+                "3",
+                "--no-rss",
+                "--vector-envs",
+                "2",
+                "--json",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out.strip().splitlines()
     figures = json.loads(printed[-1])["psm-reach"]
     for mode in ("kinematic", "multibody"):

@@ -1,4 +1,5 @@
 """Experiments: the Table 2 writer, a tiny resumable compare run through the real sweep and CLI, and an ablation."""
+
 import csv
 import json
 
@@ -13,8 +14,13 @@ from sf_policy.metrics import summarize
 
 def _run(task, method, scores, steps_each=100):
     scores = [float(s) for s in scores]
-    return {"task": task, "method": method, "scores": scores, "steps": [steps_each] * len(scores),
-            "metrics": summarize(scores, np.full(len(scores), steps_each, dtype=int)).to_dict()}
+    return {
+        "task": task,
+        "method": method,
+        "scores": scores,
+        "steps": [steps_each] * len(scores),
+        "metrics": summarize(scores, np.full(len(scores), steps_each, dtype=int)).to_dict(),
+    }
 
 
 def _converging_at(episode, budget=30, first=0.0):
@@ -28,8 +34,10 @@ def _converging_at(episode, budget=30, first=0.0):
 
 def test_table_writer_markdown_csv_and_improvement_direction(tmp_path):
     runs = [
-        _run("psm-reach", "sf-gpi", _converging_at(3)), _run("psm-reach", "sf-gpi", _converging_at(5)),
-        _run("psm-reach", "mbpo", _converging_at(20)), _run("psm-reach", "mbpo", _converging_at(20)),
+        _run("psm-reach", "sf-gpi", _converging_at(3)),
+        _run("psm-reach", "sf-gpi", _converging_at(5)),
+        _run("psm-reach", "mbpo", _converging_at(20)),
+        _run("psm-reach", "mbpo", _converging_at(20)),
         _run("psm-reach", "mbpo-adl", _converging_at(12, first=1.0)),
         _run("psm-reach", "mbpo-adl", _converging_at(12, first=1.0)),
         _run("psm-reach", "combo-adl", [0.0] * 30),  # never converges: censored at the budget
@@ -53,8 +61,10 @@ def test_table_writer_markdown_csv_and_improvement_direction(tmp_path):
 
     files = experiments.write_table(summary, tmp_path, header="hand-made")
     markdown = files["markdown"].read_text()
-    assert ("| PSM reach | Conv. (episodes) | 4.0 [3.0, 5.0] | 20.0 [20.0, 20.0] | 12.0 [12.0, 12.0] | "
-            "30.0 [30.0, 30.0] (c 1/1) | 3.00 | MBPO+ADL | 5.00 |") in markdown
+    assert (
+        "| PSM reach | Conv. (episodes) | 4.0 [3.0, 5.0] | 20.0 [20.0, 20.0] | 12.0 [12.0, 12.0] | "
+        "30.0 [30.0, 30.0] (c 1/1) | 3.00 | MBPO+ADL | 5.00 |"
+    ) in markdown
     # intervals of the mean over seeds, and whether SF-GPI's interval clears each other method's
     assert entry["methods"]["sf-gpi"]["convergence_episodes"]["interval"] == [3.0, 5.0]
     assert entry["improvement_vs_mbpo"]["convergence_episodes"]["factor"] == pytest.approx(5.0)
@@ -69,9 +79,15 @@ def test_table_writer_markdown_csv_and_improvement_direction(tmp_path):
     assert float(rows[1]["sf-gpi_mean"]) == 400.0 and rows[0]["combo-adl_censored"] == "1"
     assert rows[2]["lower_is_better"] == "0"
     assert experiments.headline(summary)["psm-reach"]["mbpo"] == {
-        "convergence_episodes": 20.0, "data_interactions": 2000.0, "jumpstart": 0.0, "seeds": 2, "censored": 0,
-        "convergence_episodes_interval": [20.0, 20.0], "data_interactions_interval": [2000.0, 2000.0],
-        "jumpstart_interval": [0.0, 0.0]}
+        "convergence_episodes": 20.0,
+        "data_interactions": 2000.0,
+        "jumpstart": 0.0,
+        "seeds": 2,
+        "censored": 0,
+        "convergence_episodes_interval": [20.0, 20.0],
+        "data_interactions_interval": [2000.0, 2000.0],
+        "jumpstart_interval": [0.0, 0.0],
+    }
 
 
 def test_bad_names_are_refused():
@@ -84,14 +100,27 @@ def test_bad_names_are_refused():
     assert main(["compare", "--methods", "sf-gpi,ppo"]) == 2
 
 
-TINY = ["--tasks", "ecm-static", "--methods", "sf-gpi,mbpo", "--seeds", "1", "--episodes", "3",
-        "--pretrain-steps", "40", "--workers", "1"]
+TINY = [
+    "--tasks",
+    "ecm-static",
+    "--methods",
+    "sf-gpi,mbpo",
+    "--seeds",
+    "1",
+    "--episodes",
+    "3",
+    "--pretrain-steps",
+    "40",
+    "--workers",
+    "1",
+]
 
 
 def test_tiny_compare_writes_table_curves_and_resumes(tmp_path, capsys, monkeypatch):
     # a smaller ADL set than the quick profile's, to keep the test short
-    monkeypatch.setitem(experiments.PROFILES, "quick",
-                        experiments.get_profile("quick", trials_per_activity=3, gpi_candidates=32))
+    monkeypatch.setitem(
+        experiments.PROFILES, "quick", experiments.get_profile("quick", trials_per_activity=3, gpi_candidates=32)
+    )
     out = tmp_path / "run"
     assert main(["compare", *TINY, "--out", str(out), "--json"]) == 0
     printed = capsys.readouterr().out.strip().splitlines()
@@ -115,14 +144,15 @@ def test_tiny_compare_writes_table_curves_and_resumes(tmp_path, capsys, monkeypa
     printed = capsys.readouterr().out.strip().splitlines()
     assert json.loads(printed[-1]) == headline
     assert any("jobs run now: 0, resumed: 2" in line for line in printed)
-    assert {p.name: json.loads((p / RESULT_FILE).read_text())["timings"]["started_unix"]
-            for p in run_folders} == finished
+    assert {
+        p.name: json.loads((p / RESULT_FILE).read_text())["timings"]["started_unix"] for p in run_folders
+    } == finished
 
 
 def test_egodex_style_files_load_back_hand_centred(tmp_path):
-    from sf_policy.adl import builtin_dataset, load_adl
-
     import h5py
+
+    from sf_policy.adl import builtin_dataset, load_adl
 
     config = experiments.HandPostureConfig(low_confidence_fraction=0.2)
     written = experiments.write_egodex_style(tmp_path, ["spoon-pick"], trials_per_activity=2, seed=0, config=config)
@@ -142,11 +172,29 @@ def test_egodex_style_files_load_back_hand_centred(tmp_path):
 
 
 def test_dataset_source_ablation_writes_summary_and_plot(tmp_path, monkeypatch):
-    monkeypatch.setitem(experiments.PROFILES, "quick",
-                        experiments.get_profile("quick", trials_per_activity=2, gpi_candidates=32))
-    assert main(["ablate", "dataset-source", "--episodes", "1", "--pretrain-steps", "10", "--workers", "1", "--seeds", "1",
-                 "--out", str(tmp_path),
-                 "--json"]) == 0
+    monkeypatch.setitem(
+        experiments.PROFILES, "quick", experiments.get_profile("quick", trials_per_activity=2, gpi_candidates=32)
+    )
+    assert (
+        main(
+            [
+                "ablate",
+                "dataset-source",
+                "--episodes",
+                "1",
+                "--pretrain-steps",
+                "10",
+                "--workers",
+                "1",
+                "--seeds",
+                "1",
+                "--out",
+                str(tmp_path),
+                "--json",
+            ]
+        )
+        == 0
+    )
     folder = tmp_path / "dataset-source"
     assert (folder / "dataset-source-psm-reach.png").stat().st_size > 0
     text = (folder / "dataset-source.md").read_text()

@@ -3,6 +3,7 @@ a second local sender injecting garbage, spoofed poses, invalid samples, far-fut
 numbers and huge or nested JSON; the same bad measurements sent by the streamer itself; and a dead stream.
 Every run asserts zero goals outside the limits, zero steps over the station's cap from the measurement
 it used, zero commands to anyone but the configured streamer, and a non-zero exit where the run failed."""
+
 import json
 import signal
 import socket
@@ -14,17 +15,18 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+# The aggressive goal of the closed-loop tests, and the loopback scenario with pinned peers.
+from test_hardware_station import _fix_unused_inputs, _Goal, crtk_scenario, pinned_client, start_fake
+
 from diagrams.commands.real import EXIT_CODES
 from diagrams.real import PsmGraspOptions, RealConfig, RealRun, read_run_log
 from dvrk_drake import kinematics
 from dvrk_drake.hardware.crtk import PSM_KIND, CrtkArm, read_commands
 from dvrk_drake.hardware.transport import SocketStreamerTransport
-from dvrk_drake.scenario import default_max_step
-from dvrk_drake.station import make_station
 from dvrk_drake.hardware_station import start_hardware
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
-# The aggressive goal of the closed-loop tests, and the loopback scenario with pinned peers.
-from test_hardware_station import _fix_unused_inputs, _Goal, crtk_scenario, pinned_client, start_fake
+from dvrk_drake.scenario import default_max_step
+from dvrk_drake.station import make_station
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 
@@ -47,7 +49,7 @@ def _attack_datagrams(kind: str, clock: float) -> list[bytes]:
         "far_future": [_joint(kinematics.PSM_HOME.tolist(), 1e12)],
         "huge_1e308": [_joint([1e308, 0.0, 0.12, 0.0, 0.0, 0.0], clock + 0.001)],
         "huge_1e400": [b'{"measured_js":{"Position":[1e400,0,0.12,0,0,0],"Timestamp":%f,"Valid":true}}' % clock],
-        "huge_json": [b'{"measured_js":{"Position":[' + b"0.0," * 15000 + b'0.0]}}'],
+        "huge_json": [b'{"measured_js":{"Position":[' + b"0.0," * 15000 + b"0.0]}}"],
         "nested_json": [b"[" * 500 + b"]" * 500, b'{"measured_js":' + b'{"a":' * 200 + b"1" + b"}" * 201],
     }[kind]
 
@@ -121,8 +123,9 @@ def _closed_loop(attack: str | None, *, extra_args=(), duration=0.6, stale_stop_
         goal = builder.AddSystem(_Goal())
         builder.Connect(goal.get_output_port(), safety.GetInputPort("position_command"))
         for name in ("position_measured", "measurement_time", "arm_fault"):
-            builder.Connect(station.GetOutputPort(f"psm_{name}" if name == "position_measured" else name),
-                            safety.GetInputPort(name))
+            builder.Connect(
+                station.GetOutputPort(f"psm_{name}" if name == "position_measured" else name), safety.GetInputPort(name)
+            )
         builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("psm_position_command"))
         _fix_unused_inputs(builder, station, skip=("psm_position_command",))
         simulator = Simulator(builder.Build())
@@ -130,9 +133,15 @@ def _closed_loop(attack: str | None, *, extra_args=(), duration=0.6, stale_stop_
         simulator.Initialize()
         simulator.AdvanceTo(duration)
         context = station.GetMyContextFromRoot(simulator.get_context())
-        result = {"sent": sent, "peer": peer, "destinations": destinations, "client": arm.transport.counters(),
-                  "counts": station.interventions_in(context), "stop_reason": station.stop_reason(context),
-                  "fault": station.GetOutputPort("arm_fault").Eval(context)[0]}
+        result = {
+            "sent": sent,
+            "peer": peer,
+            "destinations": destinations,
+            "client": arm.transport.counters(),
+            "counts": station.interventions_in(context),
+            "stop_reason": station.stop_reason(context),
+            "fault": station.GetOutputPort("arm_fault").Eval(context)[0],
+        }
     finally:
         if attacker is not None:
             attacker.stop()
@@ -156,8 +165,16 @@ def _assert_safe(result, *, moved=True):
         assert result["attacker"].sent > 0 and result["attacker"].received == 0, "a command leaked to the attacker"
 
 
-ATTACKS = ("garbage", "spoofed_far_pose", "valid_false", "far_future", "huge_1e308", "huge_1e400", "huge_json",
-           "nested_json")
+ATTACKS = (
+    "garbage",
+    "spoofed_far_pose",
+    "valid_false",
+    "far_future",
+    "huge_1e308",
+    "huge_1e400",
+    "huge_json",
+    "nested_json",
+)
 
 
 @pytest.mark.parametrize("attack", ATTACKS)
@@ -183,18 +200,24 @@ def test_the_station_refuses_a_client_that_would_adopt_the_first_sender_as_its_p
         elsewhere.close()
 
 
-@pytest.mark.parametrize("name, data, reason", [
-    ("far pose marked invalid", _joint(FAR, 0.0, valid=False), None),
-    ("far-future timestamp", _joint(kinematics.PSM_HOME.tolist(), 1e12), "future"),
-    ("1e308 position", _joint([1e308, 0, 0.12, 0, 0, 0], 2.0), "out_of_limits"),
-    ("1e400 position", b'{"measured_js":{"Position":[1e400,0,0.12,0,0,0],"Timestamp":2.0,"Valid":true}}', "nan"),
-    ("huge integer", b'{"measured_js":{"Position":[' + b"9" * 400 + b',0,0.12,0,0,0],"Timestamp":2.0,"Valid":true}}',
-     "nan"),
-    ("outside the limits", _joint([0.0, 0.0, 0.3, 0.0, 0.0, 0.0], 2.0), "out_of_limits"),
-    ("older timestamp", _joint(FAR, 0.5), "out_of_order"),
-    ("huge JSON", b'{"measured_js":{"Position":[' + b"0.0," * 15000 + b'0.0]}}', "oversized"),
-    ("deeply nested JSON", b"[" * 500 + b"]" * 500, "nested"),
-])
+@pytest.mark.parametrize(
+    "name, data, reason",
+    [
+        ("far pose marked invalid", _joint(FAR, 0.0, valid=False), None),
+        ("far-future timestamp", _joint(kinematics.PSM_HOME.tolist(), 1e12), "future"),
+        ("1e308 position", _joint([1e308, 0, 0.12, 0, 0, 0], 2.0), "out_of_limits"),
+        ("1e400 position", b'{"measured_js":{"Position":[1e400,0,0.12,0,0,0],"Timestamp":2.0,"Valid":true}}', "nan"),
+        (
+            "huge integer",
+            b'{"measured_js":{"Position":[' + b"9" * 400 + b',0,0.12,0,0,0],"Timestamp":2.0,"Valid":true}}',
+            "nan",
+        ),
+        ("outside the limits", _joint([0.0, 0.0, 0.3, 0.0, 0.0, 0.0], 2.0), "out_of_limits"),
+        ("older timestamp", _joint(FAR, 0.5), "out_of_order"),
+        ("huge JSON", b'{"measured_js":{"Position":[' + b"0.0," * 15000 + b"0.0]}}", "oversized"),
+        ("deeply nested JSON", b"[" * 500 + b"]" * 500, "nested"),
+    ],
+)
 def test_every_measurement_from_the_streamer_itself_is_checked_before_use(name, data, reason):
     """The pinned peer sends a good sample, then a bad one: the bad one never becomes a measurement."""
     with SocketStreamerTransport(read_commands(PSM_KIND), port=0, background=False) as transport:
@@ -230,8 +253,9 @@ def test_a_dead_stream_holds_disables_and_names_the_cause():
 
 
 def test_a_real_run_on_a_dead_stream_exits_non_zero_and_ends_with_a_hold(tmp_path):
-    config = RealConfig(scenario=crtk_scenario(), psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=40),
-                        fsync=False)
+    config = RealConfig(
+        scenario=crtk_scenario(), psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=40), fsync=False
+    )
     paused = []
 
     def kill_stream(record):  # the stream dies mid-attempt (SIGSTOP: the fake neither sends nor answers)
@@ -259,8 +283,9 @@ def test_a_completed_run_ends_with_a_hold_and_counts_a_grasp_only_if_the_jaw_clo
     # A jaw that cannot move (the station caps its steps at 1e-5 rad a tick): no grasp can succeed.
     scenario = crtk_scenario()
     scenario.driver.psm.max_step = [*default_max_step("PSM")[:6], 1e-5]
-    config = RealConfig(scenario=scenario, psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=60),
-                        fsync=False)
+    config = RealConfig(
+        scenario=scenario, psm_grasp=PsmGraspOptions(gauze_count=1, attempts=1, max_steps=60), fsync=False
+    )
     run = RealRun(config, "psm-reach-grasp", tmp_path, prompt=lambda message: "")
     fake = start_fake(config.scenario, "psm", run.ports["psm"])
     try:

@@ -1,12 +1,19 @@
 """The camera input system reads a video file written here and the OpenCV detectors find what was drawn."""
+
 import cv2
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from dvrk_drake.camera_input import (BlobDetectorConfig, CameraInput, CameraInputConfig, LabelDetector,
-                                     detect_gauze, detect_label)
+from dvrk_drake.camera_input import (
+    BlobDetectorConfig,
+    CameraInput,
+    CameraInputConfig,
+    LabelDetector,
+    detect_gauze,
+    detect_label,
+)
 
 WIDTH, HEIGHT, FPS, FRAMES = 320, 240, 20.0, 12
 

@@ -1,4 +1,5 @@
 """The CRTK client against the fake dVRK running in a separate process, over loopback UDP."""
+
 import contextlib
 import time
 
@@ -56,7 +57,7 @@ def test_enable_and_home_from_the_default_start():
         pose, ts = arm.local_measured_cp(extra=True)
         assert ts > 0
         np.testing.assert_allclose(pose[:3, 3], [0.0, 0.0, -0.1135], atol=1e-6)  # reference section 9
-        np.testing.assert_allclose(arm.measured_cp(), pose, atol=1e-12)     # base frame = identity
+        np.testing.assert_allclose(arm.measured_cp(), pose, atol=1e-12)  # base frame = identity
         assert arm.disable(2.0) and arm.operating_state() == "DISABLED"
     assert fake.summary["tracking_faults"] == 0
 
@@ -107,7 +108,8 @@ def test_jaw_move_is_clipped_to_its_limit():
         _ready(arm)
         arm.jaw.move_jp([3.0])  # beyond the 80 deg limit: clipped, as dVRK's clip_jp
         assert arm.transport.wait_until(
-            lambda: abs(arm.jaw.measured_jp()[0] - kinematics.PSM_JAW_LIMITS[1]) < 1e-12, 2.0)
+            lambda: abs(arm.jaw.measured_jp()[0] - kinematics.PSM_JAW_LIMITS[1]) < 1e-12, 2.0
+        )
 
 
 def test_a_servo_jump_past_the_pid_tolerance_faults_until_disable_enable_home():
@@ -182,9 +184,24 @@ def test_the_fake_dvrk_command_streams_the_wire_format_and_rejects_bad_options()
     client.bind(("127.0.0.1", 0))
     client.settimeout(5.0)
     port = client.getsockname()[1]
-    process = subprocess.Popen([sys.executable, "-m", "diagrams.cli", "fake-dvrk", "--arm", "ECM", "--client",
-                                f"127.0.0.1:{port}", "--rate", "200", "--duration", "0.3"],
-                               stdout=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "diagrams.cli",
+            "fake-dvrk",
+            "--arm",
+            "ECM",
+            "--client",
+            f"127.0.0.1:{port}",
+            "--rate",
+            "200",
+            "--duration",
+            "0.3",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         names = set()
         while len(names) < 5:
@@ -200,8 +217,12 @@ def test_the_fake_dvrk_command_streams_the_wire_format_and_rejects_bad_options()
         client.close()
         if process.poll() is None:
             process.kill()
-    bad = subprocess.run([sys.executable, "-m", "diagrams.cli", "fake-dvrk", "--client", "127.0.0.1:1", "--drop", "2"],
-                         capture_output=True, text=True, timeout=20)
+    bad = subprocess.run(
+        [sys.executable, "-m", "diagrams.cli", "fake-dvrk", "--client", "127.0.0.1:1", "--drop", "2"],
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
     assert bad.returncode == 2 and "drop must be a probability" in bad.stdout
 
 
@@ -212,16 +233,27 @@ def test_the_fake_rejects_and_counts_bad_commands_and_keeps_serving():
         _ready(arm, timeout=2.0)
         attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         attacker.bind(("127.0.0.1", 0))
-        for data in (b'{"servo_jp": {"Goal": [0.1', b'{"servo_jp":{"Goal":[' + b"0.0," * 300 + b"0.0]}}",
-                     b'{"explode": ""}', b'{"servo_jp":{"Goal":[0.1,0.0]}}', b'{"servo_jp":{"Goal":[NaN,0,0.12,0]}}',
-                     b'{"state_command":"selfdestruct"}'):
+        for data in (
+            b'{"servo_jp": {"Goal": [0.1',
+            b'{"servo_jp":{"Goal":[' + b"0.0," * 300 + b"0.0]}}",
+            b'{"explode": ""}',
+            b'{"servo_jp":{"Goal":[0.1,0.0]}}',
+            b'{"servo_jp":{"Goal":[NaN,0,0.12,0]}}',
+            b'{"state_command":"selfdestruct"}',
+        ):
             attacker.sendto(data, arm.transport.peer)
         attacker.close()
         time.sleep(0.05)
         arm.servo_jp([0.01, 0.0, 0.12, 0.0])  # the client is still the one served
         assert arm.transport.wait_until(lambda: arm.measured_jp()[0] == 0.01, 1.0)
-    assert fake.summary["rejects"] == {"malformed": 1, "oversized": 1, "unknown_command": 1, "length": 1,
-                                       "nan": 1, "range": 1}
+    assert fake.summary["rejects"] == {
+        "malformed": 1,
+        "oversized": 1,
+        "unknown_command": 1,
+        "length": 1,
+        "nan": 1,
+        "range": 1,
+    }
     assert fake.summary["state"] == "ENABLED"
 
 

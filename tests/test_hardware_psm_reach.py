@@ -1,15 +1,16 @@
 """End to end: the PSM reach task diagram, unchanged, on the hardware station (through the task's
 ``station_factory`` switch, `diagrams.real.make_task_on_hardware`) against two fake dVRK arms
 (PSM1 and ECM) in separate processes, run in real time."""
+
 import numpy as np
 import pytest
+from test_hardware_station import crtk_scenario, start_fake
 
 from diagrams.real import make_task_on_hardware, open_arms
 from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.psm_reach import PsmReachTask
 from dvrk_drake.hardware_station import HardwareStation, start_hardware
 from dvrk_drake.station import Station
-from test_hardware_station import crtk_scenario, start_fake
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 

@@ -19,17 +19,28 @@ from dvrk_drake.station import make_station
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 
-CONTRACT_INPUTS = {"psm_position_command": 6, "psm_jaw_command": 1, "ecm_position_command": 4,
-                   "scene_target_position": 3}
-CONTRACT_OUTPUTS = {"psm_position_measured": 6, "psm_jaw_measured": 1, "ecm_position_measured": 4,
-                    "measurement_time": 1, "arm_fault": 1}
+CONTRACT_INPUTS = {
+    "psm_position_command": 6,
+    "psm_jaw_command": 1,
+    "ecm_position_command": 4,
+    "scene_target_position": 3,
+}
+CONTRACT_OUTPUTS = {
+    "psm_position_measured": 6,
+    "psm_jaw_measured": 1,
+    "ecm_position_measured": 4,
+    "measurement_time": 1,
+    "arm_fault": 1,
+}
 
 
 def _ports(system):
-    inputs = {system.get_input_port(i).get_name(): system.get_input_port(i).size()
-              for i in range(system.num_input_ports())}
-    outputs = {system.get_output_port(i).get_name(): system.get_output_port(i).size()
-               for i in range(system.num_output_ports())}
+    inputs = {
+        system.get_input_port(i).get_name(): system.get_input_port(i).size() for i in range(system.num_input_ports())
+    }
+    outputs = {
+        system.get_output_port(i).get_name(): system.get_output_port(i).size() for i in range(system.num_output_ports())
+    }
     return inputs, outputs
 
 
@@ -47,8 +58,9 @@ def crtk_scenario(psm: bool = True, ecm: bool = False, timing=None, camera=None,
         extra["camera"] = camera
 
     def arm(name, enabled):
-        return ArmConnection(name=name, port=0, enabled=enabled,
-                             streamer_address=f"127.0.0.1:{free_udp_port()}" if enabled else "")
+        return ArmConnection(
+            name=name, port=0, enabled=enabled, streamer_address=f"127.0.0.1:{free_udp_port()}" if enabled else ""
+        )
 
     return DvrkScenario(driver=CrtkDriver(psm=arm("PSM1", psm), ecm=arm("ECM", ecm), **driver), **extra)
 
@@ -59,16 +71,22 @@ def streamer_port(scenario: DvrkScenario, label: str) -> int:
 
 def pinned_client(scenario: DvrkScenario, label: str = "psm") -> CrtkArm:
     """A CRTK client on an ephemeral port that talks to the scenario's streamer of `label` only."""
-    return CrtkArm.socket_streamer(getattr(scenario.driver, label).name, port=0,
-                                   streamer_address=("127.0.0.1", streamer_port(scenario, label)))
+    return CrtkArm.socket_streamer(
+        getattr(scenario.driver, label).name, port=0, streamer_address=("127.0.0.1", streamer_port(scenario, label))
+    )
 
 
 def start_fake(scenario: DvrkScenario, label: str, client_port: int, extra_args=(), **kwargs) -> FakeDvrkProcess:
     """The fake arm of `label`, at home unless told otherwise, streaming from the scenario's streamer port."""
     connection = getattr(scenario.driver, label)
     home = kinematics.PSM_HOME if label == "psm" else kinematics.ECM_HOME
-    return FakeDvrkProcess(connection.name, client_port, port=streamer_port(scenario, label),
-                           extra_args=["--initial", *home, *extra_args], **kwargs)
+    return FakeDvrkProcess(
+        connection.name,
+        client_port,
+        port=streamer_port(scenario, label),
+        extra_args=["--initial", *home, *extra_args],
+        **kwargs,
+    )
 
 
 def test_ports_are_exactly_the_contract_and_the_simulated_stations():
@@ -108,8 +126,10 @@ def test_a_configured_camera_adds_camera_rgb(tmp_path):
 
 def test_config_loads_from_yaml_and_rejects_bad_fields(tmp_path):
     path = tmp_path / "hardware.yaml"
-    path.write_text("driver: !CrtkDriver\n  psm: {name: PSM2, port: 48055, streamer_address: '127.0.0.1:48065'}\n"
-                    "  ecm: {enabled: false}\n  servo_period: 0.005\n")
+    path.write_text(
+        "driver: !CrtkDriver\n  psm: {name: PSM2, port: 48055, streamer_address: '127.0.0.1:48065'}\n"
+        "  ecm: {enabled: false}\n  servo_period: 0.005\n"
+    )
     scenario = load_scenario(path)
     driver = scenario.driver
     assert (driver.psm.name, driver.psm.port, driver.ecm.enabled, driver.servo_period) == ("PSM2", 48055, False, 0.005)
@@ -209,8 +229,10 @@ def _closed_loop(extra_args, duration=0.6):
             "measured": station.GetOutputPort("psm_position_measured").Eval(station_context).copy(),
             "age": context.get_time() - station.GetOutputPort("measurement_time").Eval(station_context)[0],
             "fault": station.GetOutputPort("arm_fault").Eval(station_context)[0],
-            "safety": safety.intervention_counts(context), "station": station.interventions_in(context)["psm"],
-            "client": arm.transport.counters(), "sent": sent,
+            "safety": safety.intervention_counts(context),
+            "station": station.interventions_in(context)["psm"],
+            "client": arm.transport.counters(),
+            "sent": sent,
         }
     finally:
         station.close()
@@ -244,13 +266,16 @@ def test_closed_loop_tracks_through_the_safety_filter():
     assert result["client"]["rejected_total"] == 0
 
 
-@pytest.mark.parametrize("fault, args, reject_reason", [
-    ("drop", ["--drop", 0.3], None),
-    ("delay", ["--delay", 0.03, "--delay-probability", 0.5], "out_of_order"),
-    ("duplicate", ["--duplicate", 0.3], "duplicate"),
-    ("reorder", ["--reorder", 0.3], "out_of_order"),
-    ("malformed", ["--malformed", 0.2], "malformed"),
-])
+@pytest.mark.parametrize(
+    "fault, args, reject_reason",
+    [
+        ("drop", ["--drop", 0.3], None),
+        ("delay", ["--delay", 0.03, "--delay-probability", 0.5], "out_of_order"),
+        ("duplicate", ["--duplicate", 0.3], "duplicate"),
+        ("reorder", ["--reorder", 0.3], "out_of_order"),
+        ("malformed", ["--malformed", 0.2], "malformed"),
+    ],
+)
 def test_injected_stream_faults_never_make_the_client_unsafe(fault, args, reject_reason):
     result = _closed_loop(args + ["--seed", 3])
     _assert_commands_safe(result)
@@ -288,8 +313,9 @@ def test_reset_helpers_move_the_real_arm_and_reload_the_context():
         target = np.array([0.1, -0.05, 0.13, 0.2, 0.1, 0.0])
         station.set_arm_positions(simulator.get_mutable_context(), psm_q=target, jaw=0.4, timeout=3.0)
         station_context = station.GetMyContextFromRoot(simulator.get_context())
-        np.testing.assert_allclose(station.GetOutputPort("psm_position_measured").Eval(station_context), target,
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            station.GetOutputPort("psm_position_measured").Eval(station_context), target, atol=1e-12
+        )
         assert station.GetOutputPort("psm_jaw_measured").Eval(station_context)[0] == pytest.approx(0.4)
         assert np.all(np.isnan(station.GetOutputPort("ecm_position_measured").Eval(station_context)))
         # The Meshcat copy of the plant shows the measured joints.
@@ -314,12 +340,19 @@ def test_timing_and_the_tool_coupling_have_one_source():
     from dvrk_drake.timing import ControlTiming
 
     timing = ControlTiming()
-    timeouts = {SafetyConfig().measurement_timeout, PsmReachConfig().measurement_timeout,
-                EcmTrackConfig().measurement_timeout, timing.measurement_timeout}
+    timeouts = {
+        SafetyConfig().measurement_timeout,
+        PsmReachConfig().measurement_timeout,
+        EcmTrackConfig().measurement_timeout,
+        timing.measurement_timeout,
+    }
     assert timeouts == {0.1}, "one staleness limit for the safety filter, the tasks and the hardware station"
     reach = PsmReachConfig()
     assert (reach.control_period, reach.ik_tick_offset, reach.filter_tick_offset) == (
-        timing.control_period, timing.ik_tick_offset, timing.filter_tick_offset)
+        timing.control_period,
+        timing.ik_tick_offset,
+        timing.filter_tick_offset,
+    )
     assert StationConfig().scenario().timing == timing
     coupling = np.asarray(kinematics.PSM_TOOL_COUPLING)
     assert coupling.shape == (4, 4) and np.max(np.abs(coupling)) == pytest.approx(1.5632)

@@ -1,4 +1,5 @@
 """sawSocketStreamer wire format and the client transport's validation, on real loopback UDP."""
+
 import json
 import socket
 import time
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 
 from dvrk_drake.hardware import wire
-from dvrk_drake.hardware.crtk import CrtkArm, read_commands, PSM_KIND
+from dvrk_drake.hardware.crtk import PSM_KIND, CrtkArm, read_commands
 from dvrk_drake.hardware.transport import SocketStreamerTransport
 
 
@@ -25,24 +26,31 @@ def test_datagrams_are_compact_one_key_objects_and_round_trip():
     assert state.timestamp == 2.5 and state.valid
     pose = np.eye(4)
     pose[:3, 3] = [0.01, 0.02, -0.1]
-    command, payload = wire.decode(wire.encode("measured_cp", wire.cartesian_get_payload(
-        pose, 3.0, moving_frame="PSM1", reference_frame="PSM1_base")))
+    command, payload = wire.decode(
+        wire.encode(
+            "measured_cp", wire.cartesian_get_payload(pose, 3.0, moving_frame="PSM1", reference_frame="PSM1_base")
+        )
+    )
     assert payload["Position"]["Rotation"] == [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]  # row-major
     np.testing.assert_allclose(wire.parse_cartesian_get(payload).pose, pose)
     assert wire.decode(wire.encode("hold", "")) == ("hold", "")
-    assert wire.parse_joint_set(wire.decode(wire.encode("servo_jp", wire.joint_set_payload([1, 2, 3, 4])))[1],
-                                4).tolist() == [1, 2, 3, 4]
+    assert wire.parse_joint_set(
+        wire.decode(wire.encode("servo_jp", wire.joint_set_payload([1, 2, 3, 4])))[1], 4
+    ).tolist() == [1, 2, 3, 4]
 
 
-@pytest.mark.parametrize("data, reason", [
-    (b'{"measured_js": {"Position": [0.1', "malformed"),
-    (b"\xff\xfe\x00garbage", "malformed"),
-    (b'["measured_js"]', "malformed"),
-    (b'{"measured_js": {}, "setpoint_js": {}}', "malformed"),
-    (b'{"measured_js":{"Position":[NaN,0,0,0,0,0],"Timestamp":1.0,"Valid":true}}', "nan"),
-    (b'{"measured_js":{"Position":[Infinity,0,0,0,0,0],"Timestamp":1.0,"Valid":true}}', "nan"),
-    (b'{"measured_js":' + b' ' * 1100 + b'""}', "oversized"),
-])
+@pytest.mark.parametrize(
+    "data, reason",
+    [
+        (b'{"measured_js": {"Position": [0.1', "malformed"),
+        (b"\xff\xfe\x00garbage", "malformed"),
+        (b'["measured_js"]', "malformed"),
+        (b'{"measured_js": {}, "setpoint_js": {}}', "malformed"),
+        (b'{"measured_js":{"Position":[NaN,0,0,0,0,0],"Timestamp":1.0,"Valid":true}}', "nan"),
+        (b'{"measured_js":{"Position":[Infinity,0,0,0,0,0],"Timestamp":1.0,"Valid":true}}', "nan"),
+        (b'{"measured_js":' + b" " * 1100 + b'""}', "oversized"),
+    ],
+)
 def test_decode_rejects_bad_datagrams_with_a_reason(data, reason):
     with pytest.raises(wire.WireError) as error:
         command, payload = wire.decode(data)
@@ -50,16 +58,19 @@ def test_decode_rejects_bad_datagrams_with_a_reason(data, reason):
     assert error.value.reason == reason
 
 
-@pytest.mark.parametrize("payload, reason", [
-    ({"Position": [0.0] * 5, "Timestamp": 1.0, "Valid": True}, "length"),
-    ({"Position": "abc", "Timestamp": 1.0, "Valid": True}, "type"),
-    ({"Position": [0.0] * 6, "Timestamp": "1", "Valid": True}, "type"),
-    ({"Position": [0.0] * 6, "Timestamp": 1.0, "Valid": 1}, "type"),
-    ({"Position": [True] * 6, "Timestamp": 1.0, "Valid": True}, "type"),
-    ({"Position": [0.0] * 6, "Timestamp": -1.0, "Valid": True}, "range"),
-    ({"Position": [0.0] * 6, "Surprise": 1}, "unknown_field"),
-    ({"Timestamp": 1.0}, "missing_field"),
-])
+@pytest.mark.parametrize(
+    "payload, reason",
+    [
+        ({"Position": [0.0] * 5, "Timestamp": 1.0, "Valid": True}, "length"),
+        ({"Position": "abc", "Timestamp": 1.0, "Valid": True}, "type"),
+        ({"Position": [0.0] * 6, "Timestamp": "1", "Valid": True}, "type"),
+        ({"Position": [0.0] * 6, "Timestamp": 1.0, "Valid": 1}, "type"),
+        ({"Position": [True] * 6, "Timestamp": 1.0, "Valid": True}, "type"),
+        ({"Position": [0.0] * 6, "Timestamp": -1.0, "Valid": True}, "range"),
+        ({"Position": [0.0] * 6, "Surprise": 1}, "unknown_field"),
+        ({"Timestamp": 1.0}, "missing_field"),
+    ],
+)
 def test_joint_state_payload_is_validated_strictly(payload, reason):
     with pytest.raises(wire.WireError) as error:
         wire.parse_joint_state(payload, 6)
@@ -88,22 +99,30 @@ def test_client_counts_bad_udp_datagrams_and_keeps_the_latest_good_value():
         target = ("127.0.0.1", transport.port)
         good = [0.1, 0.2, 0.12, 0.0, 0.0, 0.0]
         datagrams = [
-            _joint(good, 5.0),                                   # accepted
-            b'{"measured_js": {"Position": [0.1',                # malformed
-            b'{"measured_js":' + b'[' + b'0.0,' * 400 + b'0.0]}',  # oversized (> 1024)
-            b'{"no_such_command": ""}',                          # unknown command
-            _joint([9.0] * 5, 6.0),                              # wrong length
+            _joint(good, 5.0),  # accepted
+            b'{"measured_js": {"Position": [0.1',  # malformed
+            b'{"measured_js":' + b"[" + b"0.0," * 400 + b"0.0]}",  # oversized (> 1024)
+            b'{"no_such_command": ""}',  # unknown command
+            _joint([9.0] * 5, 6.0),  # wrong length
             b'{"measured_js":{"Position":[NaN,0,0,0,0,0],"Timestamp":7.0,"Valid":true}}',
-            _joint([0.3] * 6, 4.0),                              # out of order (older than 5.0)
-            _joint(good, 5.0),                                   # duplicate timestamp
+            _joint([0.3] * 6, 4.0),  # out of order (older than 5.0)
+            _joint(good, 5.0),  # duplicate timestamp
             b'{"measured_js":{"Position":[0,0,0,0,0,0],"Timestamp":8.0,"Valid":true,"Extra":1}}',
         ]
         for data in datagrams:
             sender.sendto(data, target)
         assert transport.wait_until(lambda: transport.counters()["rejected_total"] >= 8, 2.0), transport.counters()
         counters = transport.counters()["rejected"]
-        assert counters == {"malformed": 1, "oversized": 1, "unknown_command": 1, "length": 1, "nan": 1,
-                            "out_of_order": 1, "duplicate": 1, "unknown_field": 1}
+        assert counters == {
+            "malformed": 1,
+            "oversized": 1,
+            "unknown_command": 1,
+            "length": 1,
+            "nan": 1,
+            "out_of_order": 1,
+            "duplicate": 1,
+            "unknown_field": 1,
+        }
         sample = transport.latest("measured_js")
         np.testing.assert_allclose(sample.value.position, good)
         assert sample.timestamp == 5.0
@@ -122,8 +141,10 @@ def test_crtk_reads_report_invalid_as_zero_timestamp():
         arm = CrtkArm(transport, "PSM1")
         assert arm.measured_jp() is None and arm.measured_jp(extra=True) == (None, 0.0)
         assert arm.measured_cp() is None and arm.measured_js() == (None, None, None)
-        invalid = wire.encode("measured_cp", wire.cartesian_get_payload(
-            np.eye(4), 0.0, moving_frame="PSM1", reference_frame="PSM1_base", valid=False))
+        invalid = wire.encode(
+            "measured_cp",
+            wire.cartesian_get_payload(np.eye(4), 0.0, moving_frame="PSM1", reference_frame="PSM1_base", valid=False),
+        )
         assert transport.handle_datagram(invalid)
         assert transport.latest("measured_cp") is not None
         assert arm.measured_cp() is None and arm.measured_cp(extra=True) == (None, 0.0), "an invalid pose is no pose"
@@ -219,8 +240,14 @@ def test_rosbridge_transport_converts_crtk_topics(monkeypatch):
     arm = CrtkArm(transport, "PSM1")
     topics = _FakeRoslibpy.topics
     assert topics["/PSM1/measured_js"].message_type == "sensor_msgs/JointState"
-    topics["/PSM1/measured_js"].callback({"header": {"stamp": {"secs": 12, "nsecs": 500000000}},
-                                          "position": [0.1, 0.2, 0.12, 0.0, 0.0, 0.0], "velocity": [], "effort": []})
+    topics["/PSM1/measured_js"].callback(
+        {
+            "header": {"stamp": {"secs": 12, "nsecs": 500000000}},
+            "position": [0.1, 0.2, 0.12, 0.0, 0.0, 0.0],
+            "velocity": [],
+            "effort": [],
+        }
+    )
     q, ts = arm.measured_jp(extra=True)
     assert ts == 12.5 and q.tolist() == [0.1, 0.2, 0.12, 0.0, 0.0, 0.0]
     # crtk_python_client's shapes: the array alone, the timestamp only with extra=True.
@@ -230,9 +257,15 @@ def test_rosbridge_transport_converts_crtk_topics(monkeypatch):
     topics["/PSM1/measured_js"].callback({"header": {"stamp": {"sec": 13, "nanosec": 0}}, "position": [0.0] * 5})
     assert transport.counters()["rejected"] == {"length": 1}
     half = np.sqrt(0.5)
-    topics["/PSM1/measured_cp"].callback({"header": {"stamp": {"sec": 13, "nanosec": 0}, "frame_id": "PSM1_base"},
-                                          "pose": {"position": {"x": 0.01, "y": 0.0, "z": -0.1},
-                                                   "orientation": {"x": 0.0, "y": 0.0, "z": half, "w": half}}})
+    topics["/PSM1/measured_cp"].callback(
+        {
+            "header": {"stamp": {"sec": 13, "nanosec": 0}, "frame_id": "PSM1_base"},
+            "pose": {
+                "position": {"x": 0.01, "y": 0.0, "z": -0.1},
+                "orientation": {"x": 0.0, "y": 0.0, "z": half, "w": half},
+            },
+        }
+    )
     pose, ts = arm.measured_cp(extra=True)
     np.testing.assert_allclose(pose[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
     topics["/PSM1/operating_state"].callback({"header": {}, "state": "ENABLED", "is_homed": True, "is_busy": False})

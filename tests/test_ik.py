@@ -1,12 +1,20 @@
 """PsmCartesianIK on Pinocchio's model of the generated URDF, closed around the real station."""
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from dvrk_drake import kinematics
-from dvrk_drake.ik import (STATUS_BAD_INPUT, STATUS_NOT_REACHED, STATUS_REACHED, STATUS_STEP_CAPPED, IkConfig,
-                           PsmCartesianIK, PsmPinocchioModel)
+from dvrk_drake.ik import (
+    STATUS_BAD_INPUT,
+    STATUS_NOT_REACHED,
+    STATUS_REACHED,
+    STATUS_STEP_CAPPED,
+    IkConfig,
+    PsmCartesianIK,
+    PsmPinocchioModel,
+)
 from dvrk_drake.station import StationConfig, make_station
 
 START = np.array([0.1, -0.2, 0.12, 0.3, -0.4, 0.5])
@@ -31,8 +39,12 @@ class Loop:
         builder = DiagramBuilder()
         self.station = builder.AddSystem(make_station(StationConfig(mode=mode)))
         self.ik = builder.AddSystem(PsmCartesianIK(ik_config or IkConfig(), X_W_rcm=self.station.X_W_psm_rcm))
-        builder.Connect(self.ik.GetOutputPort("psm_position_command"), self.station.GetInputPort("psm_position_command"))
-        builder.Connect(self.station.GetOutputPort("psm_position_measured"), self.ik.GetInputPort("psm_position_measured"))
+        builder.Connect(
+            self.ik.GetOutputPort("psm_position_command"), self.station.GetInputPort("psm_position_command")
+        )
+        builder.Connect(
+            self.station.GetOutputPort("psm_position_measured"), self.ik.GetInputPort("psm_position_measured")
+        )
         builder.ExportInput(self.ik.GetInputPort("cartesian_increment"), "increment")
         self.diagram = builder.Build()
         self.simulator = Simulator(self.diagram)
@@ -70,8 +82,12 @@ class Loop:
         plant = self.station.plant
         plant_context = self.station.plant_context(self.context)
         rcm = plant.GetFrameByName("psm_rcm", self.station.dvrk.psm)
-        a, b = (plant.CalcRelativeTransform(plant_context, rcm, plant.GetFrameByName(name, self.station.dvrk.psm))
-                .translation() for name in ("psm_insertion_link", "psm_roll_link"))
+        a, b = (
+            plant.CalcRelativeTransform(
+                plant_context, rcm, plant.GetFrameByName(name, self.station.dvrk.psm)
+            ).translation()
+            for name in ("psm_insertion_link", "psm_roll_link")
+        )
         return np.linalg.norm(np.cross(b - a, a)) / np.linalg.norm(b - a)
 
 
@@ -137,8 +153,7 @@ def test_reset_latches_given_joints_from_the_root_context():
     loop.station.set_arm_positions(loop.context, psm_q=q_new)
     loop.ik.reset(loop.context)  # latches the measured joints
     loop.step([0.0, 0.0, -0.001])
-    np.testing.assert_allclose(loop.ik.goal_position(loop.context),
-                               loop.tip_world().translation(), atol=1e-9)
+    np.testing.assert_allclose(loop.ik.goal_position(loop.context), loop.tip_world().translation(), atol=1e-9)
     assert np.abs(loop.measured() - q_new).max() < 0.02
 
 

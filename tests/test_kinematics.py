@@ -1,4 +1,5 @@
 """Analytic dVRK kinematics: reference values, round trips, Jacobians, RCM, rules and bad input."""
+
 import re
 
 import numpy as np
@@ -11,19 +12,23 @@ PSM_REFERENCE = [
     ([0, 0, 0, 0, 0, 0], (0, 0, 0.0065), [[0, 1, 0], [1, 0, 0], [0, 0, -1]]),
     ([0, 0, 0.12, 0, 0, 0], (0, 0, -0.1135), [[0, 1, 0], [1, 0, 0], [0, 0, -1]]),
     ([0, 0, 0.1, 0, 0, 0], (0, 0, -0.0935), [[0, 1, 0], [1, 0, 0], [0, 0, -1]]),
-    ([0.3, 0, 0.1, 0, 0, 0], (0.027631, 0, -0.089324),
-     [[0, 0.955336, 0.29552], [1, 0, 0], [0, 0.29552, -0.955336]]),
-    ([0, 0.3, 0.1, 0, 0, 0], (0, -0.027631, -0.089324),
-     [[0, 1, 0], [0.955336, 0, -0.29552], [-0.29552, 0, -0.955336]]),
-    ([0.1, -0.2, 0.15, 0.3, -0.4, 0.5], (0.014945, 0.031684, -0.138463),
-     [[0.215278, 0.744777, 0.631635], [0.785018, -0.516705, 0.341705], [0.580863, 0.422283, -0.695898]]),
+    ([0.3, 0, 0.1, 0, 0, 0], (0.027631, 0, -0.089324), [[0, 0.955336, 0.29552], [1, 0, 0], [0, 0.29552, -0.955336]]),
+    ([0, 0.3, 0.1, 0, 0, 0], (0, -0.027631, -0.089324), [[0, 1, 0], [0.955336, 0, -0.29552], [-0.29552, 0, -0.955336]]),
+    (
+        [0.1, -0.2, 0.15, 0.3, -0.4, 0.5],
+        (0.014945, 0.031684, -0.138463),
+        [[0.215278, 0.744777, 0.631635], [0.785018, -0.516705, 0.341705], [0.580863, 0.422283, -0.695898]],
+    ),
 ]
 ECM_REFERENCE = [
     ([0, 0, 0.1, 0], (0, 0, -0.1007), np.diag([1, -1, -1])),
     ([0, 0, 0.12, 0], (0, 0, -0.1207), np.diag([1, -1, -1])),
     ([0.3, 0, 0.1, 0], (0.029759, 0, -0.096202), [[0.955336, 0, 0.29552], [0, -1, 0], [0.29552, 0, -0.955336]]),
-    ([0.2, -0.3, 0.15, 0.5], (0.028602, 0.044535, -0.141099),
-     [[0.888237, -0.418345, 0.189796], [-0.458013, -0.838387, 0.29552], [0.035493, -0.349421, -0.936293]]),
+    (
+        [0.2, -0.3, 0.15, 0.5],
+        (0.028602, 0.044535, -0.141099),
+        [[0.888237, -0.418345, 0.189796], [-0.458013, -0.838387, 0.29552], [0.035493, -0.349421, -0.936293]],
+    ),
 ]
 
 
@@ -142,8 +147,12 @@ def test_single_configuration_paths_match_the_batch_paths():
         assert adjusted == batch_adjusted[0]
         solved += 1
     assert solved > 250 and errors > 0
-    for bad, match in ((np.full((4, 4), np.nan), "finite"), (np.zeros((4, 4)), "bottom row"),
-                       (np.diag([1.0, 1.0, -1.0, 1.0]), "proper rotation"), (np.eye(4), "within 0.001 m")):
+    for bad, match in (
+        (np.full((4, 4), np.nan), "finite"),
+        (np.zeros((4, 4)), "bottom row"),
+        (np.diag([1.0, 1.0, -1.0, 1.0]), "proper rotation"),
+        (np.eye(4), "within 0.001 m"),
+    ):
         with pytest.raises(ValueError, match=match):
             kin.psm_inverse(bad)
 
@@ -237,18 +246,21 @@ def test_shaft_passes_through_rcm():
         kin.shaft_distance_to_rcm(q, arm="mtm")
 
 
-@pytest.mark.parametrize("function, bad, match", [
-    (kin.psm_forward, np.zeros(5), r"shape \(\.\.\., 6\)"),
-    (kin.psm_forward, np.zeros((3, 7)), r"shape \(\.\.\., 6\)"),
-    (kin.ecm_forward, np.zeros(6), r"shape \(\.\.\., 4\)"),
-    (kin.psm_jacobian, [0, 0, np.nan, 0, 0, 0], "finite"),
-    (kin.ecm_frames, [0, np.inf, 0.1, 0], "finite"),
-    (kin.psm_forward, "abc", "numeric"),
-    (kin.psm_inverse, np.eye(3), r"\(\.\.\., 4, 4\)"),
-    (kin.ecm_inverse, np.full((4, 4), np.nan), "finite"),
-    (kin.psm_inverse, np.diag([1.0, 1.0, 2.0, 1.0]), "rotation"),
-    (kin.psm_inverse, np.diag([1.0, -1.0, 1.0, 1.0]), "rotation"),  # reflection, det -1
-])
+@pytest.mark.parametrize(
+    "function, bad, match",
+    [
+        (kin.psm_forward, np.zeros(5), r"shape \(\.\.\., 6\)"),
+        (kin.psm_forward, np.zeros((3, 7)), r"shape \(\.\.\., 6\)"),
+        (kin.ecm_forward, np.zeros(6), r"shape \(\.\.\., 4\)"),
+        (kin.psm_jacobian, [0, 0, np.nan, 0, 0, 0], "finite"),
+        (kin.ecm_frames, [0, np.inf, 0.1, 0], "finite"),
+        (kin.psm_forward, "abc", "numeric"),
+        (kin.psm_inverse, np.eye(3), r"\(\.\.\., 4, 4\)"),
+        (kin.ecm_inverse, np.full((4, 4), np.nan), "finite"),
+        (kin.psm_inverse, np.diag([1.0, 1.0, 2.0, 1.0]), "rotation"),
+        (kin.psm_inverse, np.diag([1.0, -1.0, 1.0, 1.0]), "rotation"),  # reflection, det -1
+    ],
+)
 def test_bad_input_raises(function, bad, match):
     with pytest.raises(ValueError, match=match):
         function(bad)

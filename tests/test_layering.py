@@ -1,4 +1,5 @@
 """The package layering of docs/contracts.md: imports point down only."""
+
 import ast
 import pathlib
 

@@ -1,4 +1,5 @@
 """The main job and `dvrk-sf adapt` end to end, at a small pretraining budget."""
+
 import json
 
 import pytest
@@ -12,8 +13,22 @@ def _last_json(capsys):
 
 
 def test_adapt_prints_per_episode_success_and_a_json_summary(tmp_path, capsys):
-    code = main(["adapt", "--task", "psm-reach", "--episodes", "2", "--seed", "3", "--pretrain-steps", "600",
-                 "--cache", str(tmp_path), "--json"])
+    code = main(
+        [
+            "adapt",
+            "--task",
+            "psm-reach",
+            "--episodes",
+            "2",
+            "--seed",
+            "3",
+            "--pretrain-steps",
+            "600",
+            "--cache",
+            str(tmp_path),
+            "--json",
+        ]
+    )
     assert code == 0
     result = _last_json(capsys)
     assert result["task"] == "psm-reach" and len(result["successes"]) == 2
@@ -24,8 +39,10 @@ def test_adapt_prints_per_episode_success_and_a_json_summary(tmp_path, capsys):
 
 
 def test_adapt_refuses_a_checkpoint_of_another_embodiment(tmp_path, capsys):
-    assert main(["adapt", "--task", "psm-reach", "--episodes", "1", "--pretrain-steps", "50",
-                 "--cache", str(tmp_path)]) == 0
+    assert (
+        main(["adapt", "--task", "psm-reach", "--episodes", "1", "--pretrain-steps", "50", "--cache", str(tmp_path)])
+        == 0
+    )
     (checkpoint,) = tmp_path.glob("sf-psm-reach-*.pt")
     capsys.readouterr()
     assert main(["adapt", "--task", "ecm-static", "--episodes", "1", "--checkpoint", str(checkpoint)]) == 2
@@ -33,8 +50,22 @@ def test_adapt_refuses_a_checkpoint_of_another_embodiment(tmp_path, capsys):
 
 
 def test_demo_runs_the_controls_and_says_what_the_human_data_bought(tmp_path, capsys):
-    code = main(["demo", "--out", str(tmp_path), "--tasks", "psm-reach", "--episodes", "2", "--seeds", "2",
-                 "--pretrain-steps", "200", "--json"])
+    code = main(
+        [
+            "demo",
+            "--out",
+            str(tmp_path),
+            "--tasks",
+            "psm-reach",
+            "--episodes",
+            "2",
+            "--seeds",
+            "2",
+            "--pretrain-steps",
+            "200",
+            "--json",
+        ]
+    )
     assert code == 0
     printed = capsys.readouterr().out
     summary = json.loads([line for line in printed.splitlines() if line.strip()][-1])
@@ -49,8 +80,10 @@ def test_demo_runs_the_controls_and_says_what_the_human_data_bought(tmp_path, ca
     assert (tmp_path / "learning_curves-psm-reach.png").stat().st_size > 1000
     page = (tmp_path / "psm-reach-episode1.html").read_text()
     assert "<html" in page.lower() and len(page) > 100_000
-    assert json.loads((tmp_path / "summary.json").read_text())["tasks"]["psm-reach"]["methods"]["sf-gpi"]["scores"] \
+    assert (
+        json.loads((tmp_path / "summary.json").read_text())["tasks"]["psm-reach"]["methods"]["sf-gpi"]["scores"]
         == row["methods"]["sf-gpi"]["scores"]
+    )
 
 
 def test_demo_rejects_unknown_task(capsys):

@@ -1,4 +1,5 @@
 """Generated URDFs, the Drake plant against the analytic kinematics, and the station's contract ports."""
+
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
@@ -11,10 +12,19 @@ from dvrk_drake.plant import PlantConfig, build_plant, mimic_joints
 from dvrk_drake.scenario import load_scenario
 from dvrk_drake.station import StationConfig, make_station
 
-CONTRACT_INPUTS = {"psm_position_command": 6, "psm_jaw_command": 1, "ecm_position_command": 4,
-                   "scene_target_position": 3}
-CONTRACT_OUTPUTS = {"psm_position_measured": 6, "psm_jaw_measured": 1, "ecm_position_measured": 4,
-                    "measurement_time": 1, "arm_fault": 1}
+CONTRACT_INPUTS = {
+    "psm_position_command": 6,
+    "psm_jaw_command": 1,
+    "ecm_position_command": 4,
+    "scene_target_position": 3,
+}
+CONTRACT_OUTPUTS = {
+    "psm_position_measured": 6,
+    "psm_jaw_measured": 1,
+    "ecm_position_measured": 4,
+    "measurement_time": 1,
+    "arm_fault": 1,
+}
 
 
 @pytest.fixture(scope="module")
@@ -42,15 +52,24 @@ def test_every_link_has_mass_and_mimic_followers_are_bounded_revolute():
         followers = [j for j in root.iter("joint") if j.find("mimic") is not None]
         assert followers and all(j.get("type") == "revolute" for j in followers)
     assert {m.follower: m.multiplier for m in mimic_joints("psm")} == {
-        "pitch_back": 1.0, "pitch_top": -1.0, "jaw_1": 0.5, "jaw_2": -0.5}
+        "pitch_back": 1.0,
+        "pitch_top": -1.0,
+        "jaw_1": 0.5,
+        "jaw_2": -0.5,
+    }
 
 
 def test_plant_fk_equals_analytic_kinematics(dvrk):
     plant = dvrk.plant
     context = plant.CreateDefaultContext()
     rng = np.random.default_rng(7)
-    frames = {arm: (plant.GetFrameByName(f"{arm}_rcm", getattr(dvrk, arm)),
-                    plant.GetFrameByName(f"{arm}_tool_tip_link", getattr(dvrk, arm))) for arm in ("psm", "ecm")}
+    frames = {
+        arm: (
+            plant.GetFrameByName(f"{arm}_rcm", getattr(dvrk, arm)),
+            plant.GetFrameByName(f"{arm}_tool_tip_link", getattr(dvrk, arm)),
+        )
+        for arm in ("psm", "ecm")
+    }
     jaw_tip = plant.GetFrameByName("psm_jaw_tip_link", dvrk.psm)
     for _ in range(30):
         q_psm = rng.uniform(*kinematics.PSM_LIMITS)
@@ -64,10 +83,12 @@ def test_plant_fk_equals_analytic_kinematics(dvrk):
         np.testing.assert_allclose(X_jaw, kinematics.psm_jaw_tip(q_psm), atol=1e-9)
     # Reference check values (dvrk-kinematics.md section 9), through the plant.
     dvrk.set_positions(context, psm_q=[0.1, -0.2, 0.15, 0.3, -0.4, 0.5], ecm_q=[0.2, -0.3, 0.15, 0.5])
-    np.testing.assert_allclose(plant.CalcRelativeTransform(context, *frames["psm"]).translation(),
-                               [0.014945, 0.031684, -0.138463], atol=1e-5)
-    np.testing.assert_allclose(plant.CalcRelativeTransform(context, *frames["ecm"]).translation(),
-                               [0.028602, 0.044535, -0.141099], atol=1e-5)
+    np.testing.assert_allclose(
+        plant.CalcRelativeTransform(context, *frames["psm"]).translation(), [0.014945, 0.031684, -0.138463], atol=1e-5
+    )
+    np.testing.assert_allclose(
+        plant.CalcRelativeTransform(context, *frames["ecm"]).translation(), [0.028602, 0.044535, -0.141099], atol=1e-5
+    )
 
 
 def test_rcm_world_placement_defaults(dvrk):
@@ -82,31 +103,42 @@ def test_rcm_world_placement_defaults(dvrk):
     assert np.degrees(np.arcsin(-look[2])) == pytest.approx(60.0, abs=1.0)
     assert np.linalg.norm(np.cross(look, (pad - tip) / np.linalg.norm(pad - tip))) < 0.02
     # Upright image through camera.py's mount: image right = world -y, image down has a -x component.
-    from dvrk_drake.camera import CameraModel
     from pydrake.math import RigidTransform
-    R_W_camera = CameraModel().X_W_camera(dvrk.X_W_ecm_rcm @ RigidTransform(
-        kinematics.ecm_forward(kinematics.ECM_HOME))).rotation().matrix()
+
+    from dvrk_drake.camera import CameraModel
+
+    R_W_camera = (
+        CameraModel()
+        .X_W_camera(dvrk.X_W_ecm_rcm @ RigidTransform(kinematics.ecm_forward(kinematics.ECM_HOME)))
+        .rotation()
+        .matrix()
+    )
     np.testing.assert_allclose(R_W_camera[:, 0], [0, -1, 0], atol=1e-9)
     assert R_W_camera[0, 1] < -0.5
 
 
 def test_config_loads_from_yaml():
-    config = yaml_load_typed(schema=PlantConfig, data="""
+    config = yaml_load_typed(
+        schema=PlantConfig,
+        data="""
 time_step: 0.005
 psm_mount: {xyz: [0.5, 0.1, 0.85], rpy_deg: [0, 0, -100]}
 scene: {target: cube, distractor_count: 3, cube_size: 0.02}
-""")
+""",
+    )
     assert config.time_step == 0.005 and config.scene.distractor_count == 3
     dvrk = build_plant(config, SceneGraph())
     np.testing.assert_allclose(dvrk.X_W_psm_rcm.translation(), [0.5, 0.1, 0.85])
     with pytest.raises(ValueError, match="SceneConfig.target"):
         build_plant(yaml_load_typed(schema=PlantConfig, data="scene: {target: sponge}"), SceneGraph())
-    scenario = load_scenario(data="""
+    scenario = load_scenario(
+        data="""
 driver: !SimulatedDriver {mode: multibody}
 timing: {control_period: 0.05}
 plant: {time_step: 0.005, scene: {target: cube}}
 psm_initial: [0, 0, 0.1, 0, 0, 0]
-""")
+"""
+    )
     assert scenario.driver.mode == "multibody" and scenario.plant.scene.target == "cube"
     assert make_station(scenario).mode == "multibody"
     with pytest.raises(ValueError, match=r"driver\.mode: expected one of"):
@@ -123,10 +155,13 @@ def _fix_commands(station, context, psm, jaw, ecm, target):
 @pytest.mark.parametrize("mode", ["kinematic", "multibody"])
 def test_station_ports_and_tracking(mode):
     station = make_station(StationConfig(mode=mode))
-    inputs = {station.get_input_port(i).get_name(): station.get_input_port(i).size()
-              for i in range(station.num_input_ports())}
-    outputs = {station.get_output_port(i).get_name(): station.get_output_port(i).size()
-               for i in range(station.num_output_ports())}
+    inputs = {
+        station.get_input_port(i).get_name(): station.get_input_port(i).size() for i in range(station.num_input_ports())
+    }
+    outputs = {
+        station.get_output_port(i).get_name(): station.get_output_port(i).size()
+        for i in range(station.num_output_ports())
+    }
     assert inputs == CONTRACT_INPUTS and outputs == CONTRACT_OUTPUTS
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
@@ -146,7 +181,8 @@ def test_station_ports_and_tracking(mode):
     _fix_commands(station, context, psm + [0, 0, 1.0, 0, 0, 0], 0.4, ecm, [0.56, 0.01, 0.69])
     simulator.AdvanceTo(0.6)
     assert station.GetOutputPort("psm_position_measured").Eval(context)[2] == pytest.approx(
-        kinematics.PSM_LIMITS[1][2], abs=1e-6)
+        kinematics.PSM_LIMITS[1][2], abs=1e-6
+    )
 
 
 def test_kinematic_measurement_is_held_until_the_next_sample():
@@ -207,7 +243,10 @@ def test_scene_target_moves_and_reset_helpers():
     station.set_arm_positions(context, psm_q=[0.2, 0.1, 0.1, 0, 0, 0], jaw=0.5)
     np.testing.assert_allclose(station.GetOutputPort("psm_position_measured").Eval(context), [0.2, 0.1, 0.1, 0, 0, 0])
     plant_context = station.plant_context(context)
-    for frame_name, helper in (("psm_jaw_tip_link", station.X_W_psm_jaw_tip), ("ecm_tool_tip_link", station.X_W_ecm_tip)):
+    for frame_name, helper in (
+        ("psm_jaw_tip_link", station.X_W_psm_jaw_tip),
+        ("ecm_tool_tip_link", station.X_W_ecm_tip),
+    ):
         frame = station.plant.GetFrameByName(frame_name)
         X_plant = station.plant.CalcRelativeTransform(plant_context, station.plant.world_frame(), frame)
         np.testing.assert_allclose(helper(context).GetAsMatrix4(), X_plant.GetAsMatrix4(), atol=1e-9)
@@ -224,21 +263,31 @@ plant: {{psm_mount: {{xyz: [0.5, 0.07, 0.85], rpy_deg: [0, 0, -110]}}}}
 """
 
 
-@pytest.mark.parametrize("driver, station_type", [
-    # port 0: ephemeral, loopback; the streamers' addresses are the arms' only peers
-    ("!CrtkDriver {psm: {port: 0, streamer_address: '127.0.0.1:48061'},"
-     " ecm: {port: 0, streamer_address: '127.0.0.1:48063'}}", "HardwareStation"),
-    ("!SimulatedDriver {}", "Station"),
-])
+@pytest.mark.parametrize(
+    "driver, station_type",
+    [
+        # port 0: ephemeral, loopback; the streamers' addresses are the arms' only peers
+        (
+            "!CrtkDriver {psm: {port: 0, streamer_address: '127.0.0.1:48061'},"
+            " ecm: {port: 0, streamer_address: '127.0.0.1:48063'}}",
+            "HardwareStation",
+        ),
+        ("!SimulatedDriver {}", "Station"),
+    ],
+)
 def test_one_scenario_field_switches_between_the_simulated_and_the_hardware_station(driver, station_type):
     scenario = load_scenario(data=SCENARIO.format(driver=driver))
     station = make_station(scenario)
     try:
         assert type(station).__name__ == station_type and station.scenario is scenario
-        inputs = {station.get_input_port(i).get_name(): station.get_input_port(i).size()
-                  for i in range(station.num_input_ports())}
-        outputs = {station.get_output_port(i).get_name(): station.get_output_port(i).size()
-                   for i in range(station.num_output_ports())}
+        inputs = {
+            station.get_input_port(i).get_name(): station.get_input_port(i).size()
+            for i in range(station.num_input_ports())
+        }
+        outputs = {
+            station.get_output_port(i).get_name(): station.get_output_port(i).size()
+            for i in range(station.num_output_ports())
+        }
         assert inputs == CONTRACT_INPUTS and outputs == CONTRACT_OUTPUTS
         np.testing.assert_allclose(station.X_W_psm_rcm.translation(), [0.5, 0.07, 0.85])
     finally:

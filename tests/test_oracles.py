@@ -1,4 +1,5 @@
 """Scripted oracles show each task is well posed (kinematic mode, analytic vision, seeded episodes)."""
+
 from __future__ import annotations
 
 import numpy as np

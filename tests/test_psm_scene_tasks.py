@@ -1,5 +1,6 @@
 """The harder PSM tasks (psm-reach-around, psm-gauze-retrieve): observation layout, measured contact, the
 grasp rule, rewards, and that the oracle solves what the straight greedy step does not."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -108,19 +109,22 @@ def test_the_oracle_retrieves_the_gauze_and_a_closed_jaw_never_grasps(retrieve):
 
 
 def test_sparse_reward_is_minus_one_until_success_and_zero_at_it():
-    env = DvrkTaskEnv("psm-reach-around", config=replace(default_config("psm-reach-around"), reward="sparse"),
-                      normalize=False)
+    env = DvrkTaskEnv(
+        "psm-reach-around", config=replace(default_config("psm-reach-around"), reward="sparse"), normalize=False
+    )
     infos, rewards, _ = run(env, make_oracle(env.task).act, seed=3)
     assert infos[-1]["success"] and rewards[-1] == 0.0 and set(rewards[:-1]) == {-1.0}
 
 
 def test_configs_refuse_bad_values_naming_the_field():
-    for config, message in ((PsmReachAroundConfig(reward="shaped"), "reward"),
-                            (PsmReachAroundConfig(wall_fraction=0.95), "wall_fraction"),
-                            (PsmReachAroundConfig(wall_height=-0.01), "wall_height"),
-                            (PsmGauzeRetrieveConfig(jaw_release=0.5), "jaw_release"),
-                            (PsmGauzeRetrieveConfig(lift_height=[0.05, 0.01]), "lift_height"),
-                            (PsmGauzeRetrieveConfig(grasp_tolerance=0.0), "grasp_tolerance")):
+    for config, message in (
+        (PsmReachAroundConfig(reward="shaped"), "reward"),
+        (PsmReachAroundConfig(wall_fraction=0.95), "wall_fraction"),
+        (PsmReachAroundConfig(wall_height=-0.01), "wall_height"),
+        (PsmGauzeRetrieveConfig(jaw_release=0.5), "jaw_release"),
+        (PsmGauzeRetrieveConfig(lift_height=[0.05, 0.01]), "lift_height"),
+        (PsmGauzeRetrieveConfig(grasp_tolerance=0.0), "grasp_tolerance"),
+    ):
         with pytest.raises(ValueError, match=message):
             config.validate()
 
@@ -196,4 +200,3 @@ def test_the_recorded_oracle_page_shows_the_lift_and_the_wall(tmp_path, capsys):
         else:
             wall = recorded_positions(page.read_text(), "/visualizer/obstacle_0")
             assert wall[0, 2] > 0.69  # placed on the pad, not left below the table
-

@@ -1,4 +1,5 @@
 """The README's "Composing a diagram by hand" block runs as written and does what it says."""
+
 import pathlib
 import re
 
@@ -9,7 +10,7 @@ README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
 
 def _example_block() -> str:
     text = README.read_text()
-    section = text[text.index("## Composing a diagram by hand"):]
+    section = text[text.index("## Composing a diagram by hand") :]
     return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
 

@@ -1,10 +1,10 @@
 """The real-world tasks (paper C.3) against fake dVRK arms in separate processes, over real UDP sockets on
 loopback, in real time: the PSM reach-then-grasp protocol, ECM localisation through a closed-loop synthetic
 camera and through a video file, a forced FAULT, Ctrl-C, and the `dvrk-sf real` configuration errors."""
+
 import dataclasses
 import json
 import pathlib
-import socket
 
 import cv2
 import numpy as np
@@ -12,15 +12,22 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
+from test_hardware_station import crtk_scenario, free_udp_port, start_fake
 
 from diagrams.cli import main as cli_main
-from diagrams.real import (EcmLocalizeOptions, PsmGraspOptions, RealConfig, RealRun, gauze_position_from_image,
-                                 load_real_config, read_run_log)
+from diagrams.real import (
+    EcmLocalizeOptions,
+    PsmGraspOptions,
+    RealConfig,
+    RealRun,
+    gauze_position_from_image,
+    load_real_config,
+    read_run_log,
+)
 from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraConfig, CameraModel
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
 from dvrk_drake.scenario import CrtkDriver, DvrkScenario, VideoSource
-from test_hardware_station import crtk_scenario, free_udp_port, start_fake
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 
@@ -75,8 +82,9 @@ def test_psm_reach_then_grasp_protocol_reaches_opens_and_closes_the_jaw(tmp_path
     # The jaw closed at the gauze: every grasp_close step keeps the tip within the threshold.
     close_steps = [r for r in records if r["event"] == "step" and r["phase"] == "grasp_close"]
     gauze = {r["gauze_index"]: np.array(r["gauze"]) for r in records if r["event"] == "attempt_start"}
-    assert close_steps and all(np.linalg.norm(np.array(r["jaw_tip"]) - gauze[r["gauze_index"]]) < 0.003
-                               for r in close_steps)
+    assert close_steps and all(
+        np.linalg.norm(np.array(r["jaw_tip"]) - gauze[r["gauze_index"]]) < 0.003 for r in close_steps
+    )
     assert sum(r["event"] == "command" and r["command"] == "servo_jp" for r in records) > 100
     assert any(r["event"] == "intervention" for r in records), "the safety filter's step caps are logged"
     assert records[0]["event"] == "run_start" and records[-1]["event"] == "run_end"
@@ -94,8 +102,9 @@ def test_forced_fault_is_logged_and_the_commands_are_held(tmp_path):
         if record["phase"] == "policy" and record["step"] == 3:
             fakes[0].signal_fault()
 
-    run = RealRun(_psm_config(gauze_count=1), "psm-reach-grasp", tmp_path, prompt=Prompts(),
-                  on_step=fault_at_step_three)
+    run = RealRun(
+        _psm_config(gauze_count=1), "psm-reach-grasp", tmp_path, prompt=Prompts(), on_step=fault_at_step_three
+    )
     fakes.extend(_start_fakes(run))
     try:
         summary = run.run()
@@ -110,7 +119,7 @@ def test_forced_fault_is_logged_and_the_commands_are_held(tmp_path):
     assert fault["station_interventions"]["psm"]["held_not_ready"] > 0
     states = [r["state"] for r in records[:fault_index] if r["event"] == "operating_state"]
     assert states[-1] == "FAULT"
-    after = records[fault_index + 1:]
+    after = records[fault_index + 1 :]
     assert not any(r["event"] == "command" and r["command"] in ("servo_jp", "jaw/servo_jp") for r in after)
     assert any(r["event"] == "command" and r["command"] == "hold" for r in after)
     assert any(r["event"] == "hold_sent" for r in after)
@@ -123,11 +132,17 @@ def test_ctrl_c_holds_the_arms_and_ends_the_run(tmp_path):
 
     answers = iter(["not a position", "0.55, 0.01"])  # the operator types the gauze centre, the second time right
     config = _psm_config(gauze_count=1, gauze_source="operator")
-    summary, (fake,), records = _run(config, "psm-reach-grasp", tmp_path, prompt=lambda message: next(answers),
-                                     on_step=interrupt)
+    summary, (fake,), records = _run(
+        config, "psm-reach-grasp", tmp_path, prompt=lambda message: next(answers), on_step=interrupt
+    )
     assert summary["status"] == "interrupted"
     assert [r["event"] for r in records if r["event"].startswith("prompt")] == [
-        "prompt", "prompt_answer", "prompt_rejected", "prompt", "prompt_answer"]
+        "prompt",
+        "prompt_answer",
+        "prompt_rejected",
+        "prompt",
+        "prompt_answer",
+    ]
     (start,) = [r for r in records if r["event"] == "attempt_start"]
     assert start["gauze"] == pytest.approx([0.55, 0.01, config.psm_grasp.gauze_z])
     assert any(r["event"] == "command" and r["command"] == "hold" for r in records)
@@ -139,12 +154,12 @@ def test_sf_gpi_policy_from_a_checkpoint_drives_the_real_psm_task(tmp_path):
     from diagrams.pipeline import PretrainRequest, pretrain_checkpoint
 
     checkpoint = tmp_path / "psm.pt"
-    pretrain_checkpoint(PretrainRequest(task="psm-reach", skills=("spoon-pick",), steps=20, builtin_trials=4),
-                        checkpoint, resume=False)
+    pretrain_checkpoint(
+        PretrainRequest(task="psm-reach", skills=("spoon-pick",), steps=20, builtin_trials=4), checkpoint, resume=False
+    )
     config = _psm_config(gauze_count=1, max_steps=8)
     config.policy = dataclasses.replace(config.policy, kind="sf-gpi", checkpoint="psm.pt")
-    summary, (fake,), records = _run(config, "psm-reach-grasp", tmp_path / "run", prompt=Prompts(),
-                                     config_dir=tmp_path)
+    summary, (fake,), records = _run(config, "psm-reach-grasp", tmp_path / "run", prompt=Prompts(), config_dir=tmp_path)
     assert summary["status"] == "completed" and summary["policy"] == "sf-gpi", summary
     (policy,) = [r for r in records if r["event"] == "policy"]
     assert policy["checkpoint"] == str(checkpoint) and policy["learn_online"]
@@ -159,16 +174,26 @@ def test_sf_gpi_policy_from_a_checkpoint_drives_the_real_psm_task(tmp_path):
 
 
 def _camera_pose(station, ecm_q):
-    return (station.X_W_ecm_rcm.GetAsMatrix4() @ kinematics.ecm_forward(np.asarray(ecm_q, float))
-            @ station.camera_model.X_ecmtip_camera.GetAsMatrix4())
+    return (
+        station.X_W_ecm_rcm.GetAsMatrix4()
+        @ kinematics.ecm_forward(np.asarray(ecm_q, float))
+        @ station.camera_model.X_ecmtip_camera.GetAsMatrix4()
+    )
 
 
 def _draw_gauze(uv, radius=12):
     frame = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
     frame[:] = (120, 60, 70)  # reddish tissue (RGB)
     if np.all(np.isfinite(uv)):
-        cv2.circle(frame, (int(round(uv[0] * 16)), int(round(uv[1] * 16))), radius * 16, (235, 235, 240), -1,
-                   cv2.LINE_AA, shift=4)
+        cv2.circle(
+            frame,
+            (int(round(uv[0] * 16)), int(round(uv[1] * 16))),
+            radius * 16,
+            (235, 235, 240),
+            -1,
+            cv2.LINE_AA,
+            shift=4,
+        )
     return frame
 
 
@@ -184,8 +209,11 @@ class SyntheticGauzeCamera(LeafSystem):
 
     def _calc(self, context, output):
         q = self.get_input_port().Eval(context)
-        uv = (self.station.camera_model.project(self.gauze_W, _camera_pose(self.station, q))
-              if np.all(np.isfinite(q)) else np.full(2, np.nan))
+        uv = (
+            self.station.camera_model.project(self.gauze_W, _camera_pose(self.station, q))
+            if np.all(np.isfinite(q))
+            else np.full(2, np.nan)
+        )
         image = ImageRgba8U(WIDTH, HEIGHT)
         image.mutable_data[:, :, :3] = _draw_gauze(uv)
         image.mutable_data[:, :, 3] = 255
@@ -204,14 +232,16 @@ def _ecm_config(video=None, **options) -> RealConfig:
 def test_ecm_localize_centres_the_gauze_seen_by_a_synthetic_camera(tmp_path):
     def camera_factory(station):
         centre = station.camera_model.image_centre
-        gauze = station.camera_model.back_project_to_plane(centre + np.array([45.0, -30.0]),
-                                                           _camera_pose(station, kinematics.ECM_HOME), 0.676)
+        gauze = station.camera_model.back_project_to_plane(
+            centre + np.array([45.0, -30.0]), _camera_pose(station, kinematics.ECM_HOME), 0.676
+        )
         return SyntheticGauzeCamera(station, gauze)
 
     prompts = Prompts()
     # A tighter threshold than the paper's 25 px, so that the loop must really converge.
-    summary, (fake,), records = _run(_ecm_config(success_threshold=4.0), "ecm-localize", tmp_path, prompt=prompts,
-                                     camera_factory=camera_factory)
+    summary, (fake,), records = _run(
+        _ecm_config(success_threshold=4.0), "ecm-localize", tmp_path, prompt=prompts, camera_factory=camera_factory
+    )
     assert summary["status"] == "completed", summary
     assert summary["successes"] == 2 and summary["trials_done"] == 2, summary
     trials = [r for r in records if r["event"] == "trial"]
@@ -231,8 +261,9 @@ def test_ecm_localize_reads_a_video_file_through_the_station_camera(tmp_path):
     for k in range(40):  # a gauze drifting towards the image centre
         writer.write(cv2.cvtColor(_draw_gauze((250.0 - 2.0 * k, 60.0 + 1.5 * k)), cv2.COLOR_RGB2BGR))
     writer.release()
-    summary, (fake,), records = _run(_ecm_config(video, trials=1, max_steps=8, start_offset=0.0),
-                                     "ecm-localize", tmp_path / "run", prompt=Prompts())
+    summary, (fake,), records = _run(
+        _ecm_config(video, trials=1, max_steps=8, start_offset=0.0), "ecm-localize", tmp_path / "run", prompt=Prompts()
+    )
     assert summary["status"] == "completed" and summary["trials_done"] == 1, summary
     steps = [r for r in records if r["event"] == "step"]
     assert len(steps) == 8 and all(r["in_view"] for r in steps)
@@ -266,13 +297,16 @@ class SyntheticToolCamera(LeafSystem):
 
 def test_ecm_tracks_a_moving_tool_label_and_reports_the_normalised_distance_per_frame(tmp_path):
     def camera_factory(station):
-        centre = station.camera_model.back_project_to_plane(station.camera_model.image_centre,
-                                                            _camera_pose(station, kinematics.ECM_HOME), 0.676)
+        centre = station.camera_model.back_project_to_plane(
+            station.camera_model.image_centre, _camera_pose(station, kinematics.ECM_HOME), 0.676
+        )
         return SyntheticToolCamera(station, centre)
 
     config = _ecm_config()
     config.ecm_track = dataclasses.replace(config.ecm_track, runs=1, steps=15, prompt_each_trial=False)
-    summary, (fake,), records = _run(config, "ecm-track-tool", tmp_path, prompt=Prompts(), camera_factory=camera_factory)
+    summary, (fake,), records = _run(
+        config, "ecm-track-tool", tmp_path, prompt=Prompts(), camera_factory=camera_factory
+    )
     assert summary["status"] == "completed" and summary["trials_done"] == 1, summary
     steps = [r for r in records if r["event"] == "step"]
     assert len(steps) == 15 and all(r["in_view"] for r in steps)
@@ -288,8 +322,11 @@ def test_ecm_tracks_a_moving_tool_label_and_reports_the_normalised_distance_per_
 def test_psm_grasp_with_the_gauze_measured_by_the_ecm_camera(tmp_path):
     gauze = np.array([0.55, 0.02, PsmGraspOptions().gauze_z])
     camera = CameraModel(CameraConfig(width=WIDTH, height=HEIGHT))
-    X_W_camera = (DvrkScenario().plant.ecm_mount.transform().GetAsMatrix4() @ kinematics.ecm_forward(kinematics.ECM_HOME)
-                  @ camera.X_ecmtip_camera.GetAsMatrix4())
+    X_W_camera = (
+        DvrkScenario().plant.ecm_mount.transform().GetAsMatrix4()
+        @ kinematics.ecm_forward(kinematics.ECM_HOME)
+        @ camera.X_ecmtip_camera.GetAsMatrix4()
+    )
     video = str(tmp_path / "scope.avi")
     writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (WIDTH, HEIGHT))
     frame = cv2.cvtColor(_draw_gauze(camera.project(gauze, X_W_camera)), cv2.COLOR_RGB2BGR)
@@ -297,16 +334,24 @@ def test_psm_grasp_with_the_gauze_measured_by_the_ecm_camera(tmp_path):
         writer.write(frame)
     writer.release()
     config = _psm_config(gauze_count=1, gauze_source="camera")
-    config.scenario = crtk_scenario(ecm=True, camera=CameraConfig(enabled=True, width=WIDTH, height=HEIGHT),
-                                    video=VideoSource(source=video, period=0.1))
+    config.scenario = crtk_scenario(
+        ecm=True,
+        camera=CameraConfig(enabled=True, width=WIDTH, height=HEIGHT),
+        video=VideoSource(source=video, period=0.1),
+    )
     prompts = Prompts()
     summary, fakes, records = _run(config, "psm-reach-grasp", tmp_path / "run", prompt=prompts)
     assert summary["status"] == "completed" and summary["success_rate"] == 1.0, summary
     assert "in the camera's view" in prompts.messages[0]
     (start,) = [r for r in records if r["event"] == "attempt_start"]
     assert np.linalg.norm(np.array(start["gauze"]) - gauze) < 1e-3, (start["gauze"], gauze)
-    ecm_goals = np.array([r["payload"]["Goal"] for r in records if r["event"] == "command" and r["arm"] == "ECM"
-                          and r["command"] == "servo_jp"])
+    ecm_goals = np.array(
+        [
+            r["payload"]["Goal"]
+            for r in records
+            if r["event"] == "command" and r["arm"] == "ECM" and r["command"] == "servo_jp"
+        ]
+    )
     np.testing.assert_allclose(ecm_goals, np.tile(kinematics.ECM_HOME, (len(ecm_goals), 1)), atol=1e-12)
     assert [f["tracking_faults"] for f in fakes] == [0, 0]
 
@@ -336,13 +381,16 @@ def test_example_config_loads_and_points_at_loopback():
     assert (config.scenario.driver.psm.port, config.scenario.driver.ecm.port) == (48051, 48053)
 
 
-@pytest.mark.parametrize("text, field", [
-    ("scenario: {driver: !CrtkDriver {psm: {prot: 48051}}}\n", "scenario.driver.psm.prot"),
-    ("psm_grasp: {attempts: six}\n", "psm_grasp.attempts"),
-    ("policy: {kind: sf-gpi}\n", "policy.checkpoint"),
-    ("ecm_localize: {success_threshold: -1}\n", "ecm_localize.success_threshold"),
-    ("policy: {kind: sf-gpi, checkpoint: missing.pt}\n", "policy.checkpoint"),
-])
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("scenario: {driver: !CrtkDriver {psm: {prot: 48051}}}\n", "scenario.driver.psm.prot"),
+        ("psm_grasp: {attempts: six}\n", "psm_grasp.attempts"),
+        ("policy: {kind: sf-gpi}\n", "policy.checkpoint"),
+        ("ecm_localize: {success_threshold: -1}\n", "ecm_localize.success_threshold"),
+        ("policy: {kind: sf-gpi, checkpoint: missing.pt}\n", "policy.checkpoint"),
+    ],
+)
 def test_real_command_names_the_bad_field(tmp_path, capsys, text, field):
     path = tmp_path / "lab.yaml"
     rig = "scenario: {driver: !CrtkDriver {psm: {streamer_address: '127.0.0.1:48061'}, ecm: {enabled: false}}}\n"
@@ -385,12 +433,15 @@ fsync: false
 
 
 def test_one_scenario_file_runs_the_real_task_on_the_fake_dvrk_and_in_simulation_by_its_driver(
-        tmp_path, capsys, monkeypatch):
+    tmp_path, capsys, monkeypatch
+):
     monkeypatch.setattr("builtins.input", lambda prompt="": "")  # the operator accepts every planned position
     port = free_udp_port()
     streamer = free_udp_port()
-    crtk = (f"!CrtkDriver {{psm: {{name: PSM1, port: {port}, streamer_address: '127.0.0.1:{streamer}'}}, "
-            "ecm: {enabled: false}}")
+    crtk = (
+        f"!CrtkDriver {{psm: {{name: PSM1, port: {port}, streamer_address: '127.0.0.1:{streamer}'}}, "
+        "ecm: {enabled: false}}"
+    )
     text = """
 scenario:
   driver: {driver}

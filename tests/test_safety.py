@@ -1,4 +1,5 @@
 """SafetyFilter in a small Drake diagram: a kinematic arm that follows the filter's output."""
+
 import dataclasses
 
 import numpy as np
@@ -36,14 +37,13 @@ class KinematicArm(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._index).get_value()[: self._n])
 
     def _stamp(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._index).get_value()[self._n:])
+        output.SetFromVector(context.get_discrete_state(self._index).get_value()[self._n :])
 
     def _tick(self, context, discrete_state):
         if self.freeze_port.Eval(context)[0] > 0.5:
             return
         command = self.command_port.Eval(context)
-        discrete_state.get_mutable_vector(self._index).SetFromVector(
-            np.concatenate([command, [context.get_time()]]))
+        discrete_state.get_mutable_vector(self._index).SetFromVector(np.concatenate([command, [context.get_time()]]))
 
 
 class Rig:
@@ -72,8 +72,7 @@ class Rig:
                 self.diagram.GetInputPort(name).FixValue(self.context, np.atleast_1d(np.asarray(value, float)))
 
     def safe(self):
-        return self.filter.GetOutputPort("position_safe").Eval(
-            self.filter.GetMyContextFromRoot(self.context)).copy()
+        return self.filter.GetOutputPort("position_safe").Eval(self.filter.GetMyContextFromRoot(self.context)).copy()
 
     def run(self, ticks):
         """Advance `ticks` control periods; returns the safe output after each (ticks, n)."""
@@ -96,7 +95,11 @@ def test_ports_and_initial_output_is_the_measurement():
     q0 = np.array([0.1, -0.2, 0.15, 0.3, -0.4, 0.5])
     rig = Rig(q0=q0)
     assert [rig.filter.get_input_port(i).get_name() for i in range(4)] == [
-        "position_command", "position_measured", "measurement_time", "arm_fault"]
+        "position_command",
+        "position_measured",
+        "measurement_time",
+        "arm_fault",
+    ]
     np.testing.assert_array_equal(rig.safe(), q0)
     assert rig.filter.is_initialized(rig.context)
     # A fresh filter context is NaN, never an arbitrary default position.
@@ -292,10 +295,17 @@ def test_set_initial_output_and_config_errors():
     np.testing.assert_allclose(rig.safe(), PSM_HOME + 0.01)
     with pytest.raises(ValueError, match="6 finite"):
         rig.filter.set_initial_output(rig.context, np.zeros(4))
-    for bad in (dict(arm="mtm"), dict(control_period=0.0), dict(measurement_timeout=np.nan),
-                dict(joint_velocity_max=(1.0,) * 4), dict(cartesian_speed_max=-1.0),
-                dict(workspace_low=None), dict(workspace_low=(0, 0, 0), workspace_high=(0, 1, 1)),
-                dict(workspace_mode="clip"), dict(log_capacity=0)):
+    for bad in (
+        dict(arm="mtm"),
+        dict(control_period=0.0),
+        dict(measurement_timeout=np.nan),
+        dict(joint_velocity_max=(1.0,) * 4),
+        dict(cartesian_speed_max=-1.0),
+        dict(workspace_low=None),
+        dict(workspace_low=(0, 0, 0), workspace_high=(0, 1, 1)),
+        dict(workspace_mode="clip"),
+        dict(log_capacity=0),
+    ):
         with pytest.raises(ValueError, match="SafetyConfig"):
             dataclasses.replace(SafetyConfig(), **bad)
     with pytest.raises(ValueError, match="SafetyConfig"):

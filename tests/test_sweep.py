@@ -1,4 +1,5 @@
 """Sweeps resume without re-running finished jobs, locally and on a local Ray instance."""
+
 import json
 
 import pytest
@@ -7,8 +8,10 @@ from diagrams.sweep import RESULT_FILE, job_id, run_sweep
 
 
 def _jobs(*payloads):
-    return [{"name": f"dump{i}", "function": "json:dumps", "kwargs": {"obj": p, "sort_keys": True}}
-            for i, p in enumerate(payloads)]
+    return [
+        {"name": f"dump{i}", "function": "json:dumps", "kwargs": {"obj": p, "sort_keys": True}}
+        for i, p in enumerate(payloads)
+    ]
 
 
 def _started(sweep_dir, job):
@@ -43,8 +46,13 @@ def test_ray_sweep_resumes(tmp_path):
         run_sweep([first], tmp_path, workers=2, ray_address="local")
         before = _started(tmp_path, first)
         ran = []
-        results = run_sweep([first, second], tmp_path, workers=2, ray_address="local",
-                            on_result=lambda identifier, record: ran.append(identifier))
+        results = run_sweep(
+            [first, second],
+            tmp_path,
+            workers=2,
+            ray_address="local",
+            on_result=lambda identifier, record: ran.append(identifier),
+        )
     finally:
         ray.shutdown()
     assert ran == [job_id(second)]

@@ -1,5 +1,6 @@
 """Task configs load from YAML (pydrake's yaml_load_typed through dvrk_drake.yaml_config); bad fields are
 named with the file, fields left out keep the paper's defaults."""
+
 import pytest
 
 from diagrams.cli import main
@@ -17,15 +18,18 @@ def test_task_config_overrides_only_what_the_file_names(tmp_path):
     assert config.step_bound == defaults.step_bound
 
 
-@pytest.mark.parametrize("text, message", [
-    ("succes_threshold: 0.003\n", "unknown field 'succes_threshold'"),
-    ("camera: {widht: 3}\n", "unknown field 'camera.widht'"),
-    ("success_threshold: fast\n", "field 'success_threshold': could not convert string to float: 'fast'"),
-    ("max_episode_steps: 2.5\n", "max_episode_steps"),
-    ("start_tip_xyz: 0.5\n", "field 'start_tip_xyz'"),
-    ("start_tip_xyz: [0.5, 0.1]\n", "start_tip_xyz"),
-    ("mode: [kinematic\n", "not valid YAML"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("succes_threshold: 0.003\n", "unknown field 'succes_threshold'"),
+        ("camera: {widht: 3}\n", "unknown field 'camera.widht'"),
+        ("success_threshold: fast\n", "field 'success_threshold': could not convert string to float: 'fast'"),
+        ("max_episode_steps: 2.5\n", "max_episode_steps"),
+        ("start_tip_xyz: 0.5\n", "field 'start_tip_xyz'"),
+        ("start_tip_xyz: [0.5, 0.1]\n", "start_tip_xyz"),
+        ("mode: [kinematic\n", "not valid YAML"),
+    ],
+)
 def test_bad_task_config_names_the_file_and_field(tmp_path, text, message):
     path = tmp_path / "bad.yaml"
     path.write_text(text)

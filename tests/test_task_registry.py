@@ -1,4 +1,5 @@
 """The task registry: every task declared once, read by every dispatch site; no name dispatch elsewhere."""
+
 from __future__ import annotations
 
 import pathlib
@@ -20,8 +21,12 @@ def name_dispatch(text: str) -> list[str]:
     """Comparisons, membership tests and dict keys on a registered task-name literal."""
     names = "|".join(re.escape(name) for name in TASKS)
     literal = rf"""["'](?:{names})["']"""
-    patterns = (rf"[!=]=\s*{literal}", rf"{literal}\s*[!=]=", rf"\bin\s*[(\[{{][^)\]}}]*{literal}",
-                rf"{literal}\s*:(?!\S)")
+    patterns = (
+        rf"[!=]=\s*{literal}",
+        rf"{literal}\s*[!=]=",
+        rf"\bin\s*[(\[{{][^)\]}}]*{literal}",
+        rf"{literal}\s*:(?!\S)",
+    )
     return [match.group(0) for pattern in patterns for match in re.finditer(pattern, text)]
 
 
@@ -54,9 +59,13 @@ def test_registration_and_lookup_errors_name_the_field():
     with pytest.raises(ValueError, match="task name: expected one of"):
         get_task("psm-grasp")
     entry = get_task("psm-reach")
-    for change, message in ((dict(), "registered twice"), (dict(name="x", embodiment="arm"), "embodiment"),
-                            (dict(name="x", tier="bonus"), "tier"), (dict(name="x"), "env_id"),
-                            (dict(name="x", env_id="dvrk/X-v0", fixed_fields=("mode",)), "fixed_fields")):
+    for change, message in (
+        (dict(), "registered twice"),
+        (dict(name="x", embodiment="arm"), "embodiment"),
+        (dict(name="x", tier="bonus"), "tier"),
+        (dict(name="x"), "env_id"),
+        (dict(name="x", env_id="dvrk/X-v0", fixed_fields=("mode",)), "fixed_fields"),
+    ):
         fields = {**entry.__dict__, **change}
         with pytest.raises(ValueError, match=message):
             register(TaskEntry(**fields))

@@ -1,4 +1,5 @@
 """Task Diagrams on the real station: specs, reset distributions, action effects, vision agreement."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -38,7 +39,9 @@ def test_task_specs_follow_the_paper():
     assert (static.max_episode_steps, static.success_threshold) == (150, 10.0)
     np.testing.assert_allclose(static.offset, [319.5, 239.5] * 3)
     np.testing.assert_allclose(static.high, [0.025, 0.025])
-    assert psm.high[0] * np.sqrt(3) / psm.control_period <= 0.1 + 1e-12  # a diagonal step inside the filter's 0.1 m/s cap
+    assert (
+        psm.high[0] * np.sqrt(3) / psm.control_period <= 0.1 + 1e-12
+    )  # a diagonal step inside the filter's 0.1 m/s cap
     J = static.image_jacobian_matrix()
     assert J[0, 0] > 100 and J[1, 1] > 100 and abs(J[0, 1]) < 1e-3 * J[0, 0]  # +yaw -> +u, +pitch -> +v
     with pytest.raises(ValueError, match="task name"):
@@ -235,11 +238,15 @@ def test_rendered_and_analytic_centroids_agree_in_the_ecm_scene():
     errors = []
     for seed in range(12):
         rendered, info = task.reset(np.random.default_rng(seed))
-        analytic = task.analytic_vision.GetOutputPort("centroid").Eval(task.analytic_vision.GetMyContextFromRoot(context))
+        analytic = task.analytic_vision.GetOutputPort("centroid").Eval(
+            task.analytic_vision.GetMyContextFromRoot(context)
+        )
         assert info["in_view"] and analytic[2] == 1.0
         errors.append(np.linalg.norm(rendered[4:6] - analytic[:2]))
         signals = task.step(np.array([0.01, 0.005]))  # one step too: the held sample is the step's image
-        analytic = task.analytic_vision.GetOutputPort("centroid").Eval(task.analytic_vision.GetMyContextFromRoot(context))
+        analytic = task.analytic_vision.GetOutputPort("centroid").Eval(
+            task.analytic_vision.GetMyContextFromRoot(context)
+        )
         errors.append(np.linalg.norm(signals[4:6] - analytic[:2]))
     assert max(errors) < 1.0, errors
 

@@ -1,4 +1,5 @@
 """Camera model and target vision: rendered (VTK + OpenCV) and analytic centroids agree."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,8 +20,10 @@ from dvrk_drake.vision import (
 )
 
 TARGET_RGBA = np.array([230, 25, 75, 255]) / 255.0
-DISTRACTOR_RGBA = [np.array(c + (255,)) / 255.0 for c in
-                   [(60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180), (70, 240, 240)]]
+DISTRACTOR_RGBA = [
+    np.array(c + (255,)) / 255.0
+    for c in [(60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180), (70, 240, 240)]
+]
 CUBE = 0.03
 
 
@@ -57,7 +60,9 @@ def _random_pose_in_view(rng, camera, X_W_camera, margin_px=25):
 
 def _hull_overlaps(camera, X_W_camera, X_a, X_b):
     import cv2
+
     from dvrk_drake.vision import _UNIT_CUBE_CORNERS
+
     hulls = []
     for X in (X_a, X_b):
         corners = (_UNIT_CUBE_CORNERS * CUBE * 1.8) @ X.rotation().matrix().T + X.translation()
@@ -114,8 +119,9 @@ def test_rendered_and_analytic_centroids_agree_over_100_random_poses():
         assert in_view and rendered[2] == 1.0
         errors.append(np.linalg.norm(rendered[:2] - analytic_uv))
         image = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(context)).data
-        distractors_seen += int((np.count_nonzero(image[..., :3].max(axis=2) - image[..., :3].min(axis=2) > 100)
-                                 - area) > 200)
+        distractors_seen += int(
+            (np.count_nonzero(image[..., :3].max(axis=2) - image[..., :3].min(axis=2) > 100) - area) > 200
+        )
     assert max(errors) < 1.0, f"max centroid disagreement {max(errors):.3f} px"
     assert distractors_seen > 90  # the distractors really were in the images
 
@@ -137,8 +143,11 @@ def test_out_of_view_target_gives_clamped_fallback_and_flag():
     assert rendered[2] == 0.0  # unconnected fallback: image centre, flagged out of view
     np.testing.assert_allclose(rendered[:2], camera.image_centre)
     # Behind the camera: still a defined pixel on the image border.
-    behind = RigidTransform(X_W_camera.translation() - 0.2 * X_W_camera.rotation().matrix()[:, 2]
-                            + 0.05 * X_W_camera.rotation().matrix()[:, 0])
+    behind = RigidTransform(
+        X_W_camera.translation()
+        - 0.2 * X_W_camera.rotation().matrix()[:, 2]
+        + 0.05 * X_W_camera.rotation().matrix()[:, 0]
+    )
     uv, in_view, _ = box_silhouette_centroid(camera, X_W_camera, behind, CUBE)
     assert not in_view and np.all(np.isfinite(uv)) and uv[0] == camera.width - 1
 
@@ -162,10 +171,10 @@ def test_partially_visible_target_uses_visible_area_in_both_modes():
 
 def test_segmentation_ignores_other_colours_and_validates_input():
     image = np.zeros((20, 30, 3), dtype=np.uint8)
-    image[2:6, 3:9] = (230, 25, 75)       # target (4 x 6)
-    image[10:15, 10:20] = (60, 180, 75)   # green distractor
+    image[2:6, 3:9] = (230, 25, 75)  # target (4 x 6)
+    image[10:15, 10:20] = (60, 180, 75)  # green distractor
     image[10:15, 22:28] = (245, 130, 48)  # orange distractor
-    image[16:19, 0:5] = (200, 200, 200)   # grey
+    image[16:19, 0:5] = (200, 200, 200)  # grey
     mask = segment_target(image, VisionConfig())
     assert mask.sum() == 24 and mask[2:6, 3:9].all()
     with pytest.raises(ValueError, match="rgb"):
@@ -176,6 +185,7 @@ def test_segmentation_ignores_other_colours_and_validates_input():
 
 def test_analytic_vision_system_uses_ecm_kinematics():
     from dvrk_drake import kinematics
+
     camera = CameraModel(CameraConfig(width=320, height=240))
     X_W_rcm = RigidTransform(RollPitchYaw(0.0, 0.0, 0.0), [0.0, 0.0, 0.3])
     vision = AnalyticTargetVision(camera, X_W_rcm, CUBE)

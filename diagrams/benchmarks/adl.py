@@ -7,6 +7,7 @@ the PSM and ECM specs) and transitions (`make_transitions` with the same number 
 specs are the illustrative PSM reach / ECM static ones of the ADL brief (state_scale 0.03 m / 60 px),
 not read from diagrams.tasks, so the figure does not depend on the scene configuration.
 """
+
 from __future__ import annotations
 
 import json
@@ -19,13 +20,33 @@ from sf_policy.adl import Representation, augment, builtin_dataset, make_transit
 from sf_policy.task_spec import TaskSpec
 
 BENCH_SPECS = {
-    "psm": TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
-                    action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
-                    state_scale=0.03, max_episode_steps=300, success_threshold=0.005),
-    "ecm": TaskSpec(name="ecm-static", embodiment="ecm", observation_dim=6, action_dim=2, history=3,
-                    action_low=(-0.025,) * 2, action_high=(0.025,) * 2, observation_offset=(127.5, 127.5) * 3,
-                    state_scale=60.0, image_jacobian=(-220.0, 0.0, 0.0, 220.0), max_episode_steps=150,
-                    success_threshold=10.0),
+    "psm": TaskSpec(
+        name="psm-reach",
+        embodiment="psm",
+        observation_dim=3,
+        action_dim=3,
+        history=1,
+        action_low=(-0.004,) * 3,
+        action_high=(0.004,) * 3,
+        observation_offset=(0.0,) * 3,
+        state_scale=0.03,
+        max_episode_steps=300,
+        success_threshold=0.005,
+    ),
+    "ecm": TaskSpec(
+        name="ecm-static",
+        embodiment="ecm",
+        observation_dim=6,
+        action_dim=2,
+        history=3,
+        action_low=(-0.025,) * 2,
+        action_high=(0.025,) * 2,
+        observation_offset=(127.5, 127.5) * 3,
+        state_scale=60.0,
+        image_jacobian=(-220.0, 0.0, 0.0, 220.0),
+        max_episode_steps=150,
+        success_threshold=10.0,
+    ),
 }
 
 
@@ -58,28 +79,43 @@ def run(args) -> int:
         representation = Representation().fit(trials, spec)
         figures[f"{name}_fit_s"] = time.perf_counter() - start
         start = time.perf_counter()
-        transitions = make_transitions(trials, spec, representation, np.random.default_rng(args.seed),
-                                       augment_copies=args.copies)
+        transitions = make_transitions(
+            trials, spec, representation, np.random.default_rng(args.seed), augment_copies=args.copies
+        )
         figures[f"{name}_transitions_s"] = time.perf_counter() - start
         figures[f"{name}_transitions"] = len(transitions)
-        figures[f"{name}_transitions_mb"] = sum(getattr(transitions, f).nbytes for f in (
-            "state", "action", "reward", "next_state", "next_action", "done")) / 2 ** 20
+        figures[f"{name}_transitions_mb"] = (
+            sum(
+                getattr(transitions, f).nbytes
+                for f in ("state", "action", "reward", "next_state", "next_action", "done")
+            )
+            / 2**20
+        )
         figures[f"{name}_human_period_s"] = representation.human_period_s
-    figures["total_s"] = (figures["load_and_augment_s"] + sum(figures[f"{n}_fit_s"] + figures[f"{n}_transitions_s"]
-                                                             for n in BENCH_SPECS))
+    figures["total_s"] = figures["load_and_augment_s"] + sum(
+        figures[f"{n}_fit_s"] + figures[f"{n}_transitions_s"] for n in BENCH_SPECS
+    )
 
-    print(f"built-in ADL set, seed {args.seed}: {figures['activities']} activities, {figures['trials']} trials, "
-          f"{figures['samples']} samples")
+    print(
+        f"built-in ADL set, seed {args.seed}: {figures['activities']} activities, {figures['trials']} trials, "
+        f"{figures['samples']} samples"
+    )
     print(f"  load (generate)          {figures['load_s']:8.3f} s wall {figures['load_cpu_s']:8.3f} s CPU")
-    print(f"  augment x{args.copies} (3-D)        {figures['augment_s']:8.3f} s wall {figures['augment_cpu_s']:8.3f} s CPU"
-          f"  -> {len(augmented)} trials")
-    print(f"  load + augment           {figures['load_and_augment_s']:8.3f} s wall "
-          f"{figures['load_and_augment_cpu_s']:8.3f} s CPU "
-          f"({'under' if figures['load_and_augment_s'] < 10.0 else 'OVER'} the 10 s target, wall)")
+    print(
+        f"  augment x{args.copies} (3-D)        {figures['augment_s']:8.3f} s wall {figures['augment_cpu_s']:8.3f} s CPU"
+        f"  -> {len(augmented)} trials"
+    )
+    print(
+        f"  load + augment           {figures['load_and_augment_s']:8.3f} s wall "
+        f"{figures['load_and_augment_cpu_s']:8.3f} s CPU "
+        f"({'under' if figures['load_and_augment_s'] < 10.0 else 'OVER'} the 10 s target, wall)"
+    )
     for name in BENCH_SPECS:
-        print(f"  {name}: fit {figures[f'{name}_fit_s']:.3f} s, transitions {figures[f'{name}_transitions_s']:.3f} s "
-              f"-> {figures[f'{name}_transitions']} ({figures[f'{name}_transitions_mb']:.1f} MiB), "
-              f"human period {figures[f'{name}_human_period_s'] * 1000:.1f} ms per robot step")
+        print(
+            f"  {name}: fit {figures[f'{name}_fit_s']:.3f} s, transitions {figures[f'{name}_transitions_s']:.3f} s "
+            f"-> {figures[f'{name}_transitions']} ({figures[f'{name}_transitions_mb']:.1f} MiB), "
+            f"human period {figures[f'{name}_human_period_s'] * 1000:.1f} ms per robot step"
+        )
     print(f"  total                    {figures['total_s']:8.3f} s")
     if args.json:
         print(json.dumps(figures))

@@ -17,6 +17,7 @@ when the machine has other load or the env step is short: each line ends with th
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN`` and ``MODE-vectorN-ratio`` (a ratio, not steps/s).
 """
+
 from __future__ import annotations
 
 import json
@@ -28,14 +29,18 @@ from dataclasses import replace
 
 import numpy as np
 
-from dvrk_drake.camera import CameraConfig
 from diagrams.task_registry import TASKS
+from dvrk_drake.camera import CameraConfig
 
 # Image size of the rendered-vision figures (the issue's bench size).
 RENDERED_SIZE = (320, 240)
 # Modes per registered task: tasks with a vision option are also timed with rendered vision.
-PLAN = {name: ("kinematic-analytic", "multibody-analytic", "kinematic-rendered") if entry.vision
-        else ("kinematic", "multibody") for name, entry in TASKS.items()}
+PLAN = {
+    name: ("kinematic-analytic", "multibody-analytic", "kinematic-rendered")
+    if entry.vision
+    else ("kinematic", "multibody")
+    for name, entry in TASKS.items()
+}
 
 # The peak is the child's own VmHWM: getrusage's ru_maxrss would also count the parent's (bench) memory,
 # which Linux folds into a child's maxrss when it execs from the parent's address space.
@@ -62,8 +67,13 @@ def register(parser):
     parser.add_argument("--tasks", nargs="+", default=list(PLAN), choices=list(PLAN))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-rss", action="store_true", help="skip the rendered-env memory figure")
-    parser.add_argument("--vector-envs", type=int, nargs="+", default=[2],
-                        help="processes of the vector-env figures, one figure per number (0: skip them)")
+    parser.add_argument(
+        "--vector-envs",
+        type=int,
+        nargs="+",
+        default=[2],
+        help="processes of the vector-env figures, one figure per number (0: skip them)",
+    )
 
 
 def make_env(task: str, mode_key: str):
@@ -153,8 +163,10 @@ def run(args) -> int:
             rate, cpu_rate = steps_per_second(env, steps, args.seed, cpu=True)
             results[task][mode_key] = round(rate, 1)
             # The CPU figure (this process's CPU time) is less sensitive to other load on the machine.
-            print(f"{task:11s} {mode_key:20s} {rate:9.1f} steps/s  ({steps} steps; {cpu_rate:.1f} per CPU-second)",
-                  flush=True)
+            print(
+                f"{task:11s} {mode_key:20s} {rate:9.1f} steps/s  ({steps} steps; {cpu_rate:.1f} per CPU-second)",
+                flush=True,
+            )
             env.close()
             if vector_counts and not mode_key.endswith("rendered"):
                 figures = vector_figures(task, mode_key, vector_counts, steps, args.seed)
@@ -162,13 +174,18 @@ def run(args) -> int:
                 single = figures[f"{mode_key}-gym"]
                 for count in vector_counts:
                     key = f"{mode_key}-vector{count}"
-                    print(f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  vector env of {count} processes "
-                          f"({steps} steps each); one gym.make env {single:.1f} steps/s; "
-                          f"ratio {figures[key + '-ratio']:.2f}; load average {os.getloadavg()[0]:.1f}", flush=True)
+                    print(
+                        f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  vector env of {count} processes "
+                        f"({steps} steps each); one gym.make env {single:.1f} steps/s; "
+                        f"ratio {figures[key + '-ratio']:.2f}; load average {os.getloadavg()[0]:.1f}",
+                        flush=True,
+                    )
     if not args.no_rss:
         current, peak = rendered_env_rss_mb()
-        print(f"rss of one ecm-static env with rendered vision ({RENDERED_SIZE[0]}x{RENDERED_SIZE[1]}): "
-              f"{current:.0f} MB (peak {peak:.0f} MB)")
+        print(
+            f"rss of one ecm-static env with rendered vision ({RENDERED_SIZE[0]}x{RENDERED_SIZE[1]}): "
+            f"{current:.0f} MB (peak {peak:.0f} MB)"
+        )
     if args.json:
         print(json.dumps(results))
     return 0

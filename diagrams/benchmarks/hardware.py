@@ -8,6 +8,7 @@ to the caller seeing the first measured_js that shows it. The fake's streamer ru
 includes a wait of up to one streamer period. Send times get a seeded random offset within one
 streamer period so they are not phase-locked to the fake's ticks.
 """
+
 from __future__ import annotations
 
 import json
@@ -26,19 +27,30 @@ _DEFAULT_STREAMER_PERIOD = 0.001
 
 
 def register(parser) -> None:
-    parser.add_argument("--rates", type=float, nargs="+", default=[100.0, 500.0],
-                        help="client servo_jp command rates (Hz)")
-    parser.add_argument("--streamer-period", type=float, default=_DEFAULT_STREAMER_PERIOD,
-                        help="the fake streamer's period (s); it must not exceed a command period")
+    parser.add_argument(
+        "--rates", type=float, nargs="+", default=[100.0, 500.0], help="client servo_jp command rates (Hz)"
+    )
+    parser.add_argument(
+        "--streamer-period",
+        type=float,
+        default=_DEFAULT_STREAMER_PERIOD,
+        help="the fake streamer's period (s); it must not exceed a command period",
+    )
     parser.add_argument("--samples", type=int, default=300, help="round trips per rate")
-    parser.add_argument("--receive", choices=["poll", "thread"], nargs="+", default=["poll", "thread"],
-                        help="client receive mode: polling in the caller (the station's) or a background thread")
+    parser.add_argument(
+        "--receive",
+        choices=["poll", "thread"],
+        nargs="+",
+        default=["poll", "thread"],
+        help="client receive mode: polling in the caller (the station's) or a background thread",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
 
 
-def measure(rate: float, samples: int, seed: int, receive: str = "poll",
-            streamer_period: float = _DEFAULT_STREAMER_PERIOD) -> dict:
+def measure(
+    rate: float, samples: int, seed: int, receive: str = "poll", streamer_period: float = _DEFAULT_STREAMER_PERIOD
+) -> dict:
     """Round-trip latencies (ms) of ``samples`` servo_jp goals sent at ``rate`` Hz."""
     if rate <= 0.0:
         raise ValueError(f"rate must be > 0 Hz, got {rate}")
@@ -46,12 +58,15 @@ def measure(rate: float, samples: int, seed: int, receive: str = "poll",
         raise ValueError(f"samples must be >= 1, got {samples}")
     command_period = 1.0 / rate
     if not 0.0 < streamer_period <= command_period:
-        raise ValueError(f"streamer_period must be in (0, {command_period}] s (one command period at {rate:g} Hz), "
-                         f"got {streamer_period}")
+        raise ValueError(
+            f"streamer_period must be in (0, {command_period}] s (one command period at {rate:g} Hz), "
+            f"got {streamer_period}"
+        )
     arm = CrtkArm.socket_streamer("PSM1", port=0)
     arm.transport.set_background(receive == "thread")
-    fake = FakeDvrkProcess("PSM1", arm.transport.port, rate=1.0 / streamer_period, seed=seed,
-                           extra_args=["--initial", *_START.tolist()])
+    fake = FakeDvrkProcess(
+        "PSM1", arm.transport.port, rate=1.0 / streamer_period, seed=seed, extra_args=["--initial", *_START.tolist()]
+    )
     try:
         if not arm.transport.wait_until(lambda: arm.operating_state() is not None, 10.0):
             raise RuntimeError("the fake dVRK did not start streaming within 10 s")
@@ -75,8 +90,9 @@ def measure(rate: float, samples: int, seed: int, receive: str = "poll",
                 time.sleep(max(0.0, send_at - time.perf_counter()))  # the receive thread keeps up meanwhile
             else:
                 # Keep receiving while waiting, as a polling client streaming at this rate would.
-                arm.transport.wait_until(lambda: time.perf_counter() >= send_at,
-                                         max(0.0, send_at - time.perf_counter()))
+                arm.transport.wait_until(
+                    lambda: time.perf_counter() >= send_at, max(0.0, send_at - time.perf_counter())
+                )
                 while time.perf_counter() < send_at:  # wait_until's clock and ours differ slightly
                     pass
             sent = time.perf_counter()
@@ -91,10 +107,18 @@ def measure(rate: float, samples: int, seed: int, receive: str = "poll",
             if i >= _WARM_UP:
                 latencies.append(time.perf_counter() - sent)
         latencies = np.array(latencies) * 1e3
-        return {"rate_hz": rate, "receive": receive, "samples": samples, "median_ms": float(np.median(latencies)),
-                "p99_ms": float(np.percentile(latencies, 99)), "max_ms": float(latencies.max()),
-                "period_ms": 1e3 * command_period, "streamer_period_ms": 1e3 * streamer_period,
-                "late_sends": late_sends, "client_rejects": arm.transport.counters()["rejected_total"]}
+        return {
+            "rate_hz": rate,
+            "receive": receive,
+            "samples": samples,
+            "median_ms": float(np.median(latencies)),
+            "p99_ms": float(np.percentile(latencies, 99)),
+            "max_ms": float(latencies.max()),
+            "period_ms": 1e3 * command_period,
+            "streamer_period_ms": 1e3 * streamer_period,
+            "late_sends": late_sends,
+            "client_rejects": arm.transport.counters()["rejected_total"],
+        }
     finally:
         summary = fake.stop()
         arm.close()
@@ -108,10 +132,12 @@ def run(args) -> int:
         for rate in args.rates:
             result = measure(rate, args.samples, args.seed, receive, args.streamer_period)
             results.append(result)
-            print(f"{receive:>6} {rate:7.0f} Hz: median {result['median_ms']:.3f} ms, p99 {result['p99_ms']:.3f} ms, "
-                  f"max {result['max_ms']:.3f} ms (command period {result['period_ms']:.2f} ms, fake streamer period "
-                  f"{result['streamer_period_ms']:.2f} ms, {result['samples']} samples, "
-                  f"{result['late_sends']} late sends)")
+            print(
+                f"{receive:>6} {rate:7.0f} Hz: median {result['median_ms']:.3f} ms, p99 {result['p99_ms']:.3f} ms, "
+                f"max {result['max_ms']:.3f} ms (command period {result['period_ms']:.2f} ms, fake streamer period "
+                f"{result['streamer_period_ms']:.2f} ms, {result['samples']} samples, "
+                f"{result['late_sends']} late sends)"
+            )
     if args.json:
         print(json.dumps({"benchmark": "hardware", "results": results}))
     return 0

@@ -5,6 +5,7 @@ configuration) or of one batched call (`--batch` configurations); a single call 
 `--inner` back-to-back calls to rise above the clock resolution. Configurations are random in-limit
 joints (insertion above the dVRK floors) from `--seed`.
 """
+
 from __future__ import annotations
 
 import json
@@ -48,13 +49,26 @@ def run(args) -> int:
             raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
     rng = np.random.default_rng(args.seed)
     arms = {
-        "psm": (kin.psm_forward, kin.psm_inverse, kin.psm_jacobian,
-                _sample(rng, kin.PSM_LIMITS, kin.PSM_INSERTION_MIN, args.batch)),
-        "ecm": (kin.ecm_forward, kin.ecm_inverse, kin.ecm_jacobian,
-                _sample(rng, kin.ECM_LIMITS, kin.ECM_INSERTION_MIN, args.batch)),
+        "psm": (
+            kin.psm_forward,
+            kin.psm_inverse,
+            kin.psm_jacobian,
+            _sample(rng, kin.PSM_LIMITS, kin.PSM_INSERTION_MIN, args.batch),
+        ),
+        "ecm": (
+            kin.ecm_forward,
+            kin.ecm_inverse,
+            kin.ecm_jacobian,
+            _sample(rng, kin.ECM_LIMITS, kin.ECM_INSERTION_MIN, args.batch),
+        ),
     }
-    results = {"batch": args.batch, "repeats": args.repeats, "seed": args.seed,
-               "machine": platform.processor() or platform.machine(), "numpy": np.__version__}
+    results = {
+        "batch": args.batch,
+        "repeats": args.repeats,
+        "seed": args.seed,
+        "machine": platform.processor() or platform.machine(),
+        "numpy": np.__version__,
+    }
     print(f"kinematics benchmark: median of {args.repeats} timings, batch {args.batch}, seed {args.seed}")
     print(f"{'arm':4} {'function':9} {'single call (us)':>17} {'batch (ms)':>11} {'per config (us)':>16}")
     for arm, (forward, inverse, jacobian, q) in arms.items():
@@ -69,10 +83,14 @@ def run(args) -> int:
         for function, (single, batch) in calls.items():
             single_s = _median_seconds(single, args.repeats, args.inner)
             batch_s = _median_seconds(batch, args.repeats)
-            results[arm][function] = {"single_us": single_s * 1e6, "batch_ms": batch_s * 1e3,
-                                      "per_config_us": batch_s / args.batch * 1e6}
-            print(f"{arm:4} {function:9} {single_s * 1e6:17.1f} {batch_s * 1e3:11.3f} "
-                  f"{batch_s / args.batch * 1e6:16.3f}")
+            results[arm][function] = {
+                "single_us": single_s * 1e6,
+                "batch_ms": batch_s * 1e3,
+                "per_config_us": batch_s / args.batch * 1e6,
+            }
+            print(
+                f"{arm:4} {function:9} {single_s * 1e6:17.1f} {batch_s * 1e3:11.3f} {batch_s / args.batch * 1e6:16.3f}"
+            )
         print(f"{arm:4} IK(FK(q)) max joint error over the batch: {error:.2e}")
     if args.json:
         print(json.dumps(results))

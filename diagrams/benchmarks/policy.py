@@ -17,6 +17,7 @@ best and the median candidate (0: the same quality; mean / max over the states).
 Memory: parameter bytes of 32 resident modules, and the process RSS growth when they are built and run.
 The machine's load average is printed with the table: on a shared CPU the figures vary with it.
 """
+
 from __future__ import annotations
 
 import gc
@@ -34,9 +35,19 @@ from sf_policy.gpi import GPIConfig, GPISelector, gpi_select, resolve_precision,
 from sf_policy.networks import ModuleBank, ModuleShape
 from sf_policy.task_spec import TaskSpec
 
-SPEC = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
-                action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
-                state_scale=0.03, max_episode_steps=300, success_threshold=0.005)
+SPEC = TaskSpec(
+    name="psm-reach",
+    embodiment="psm",
+    observation_dim=3,
+    action_dim=3,
+    history=1,
+    action_low=(-0.004,) * 3,
+    action_high=(0.004,) * 3,
+    observation_offset=(0.0,) * 3,
+    state_scale=0.03,
+    max_episode_steps=300,
+    success_threshold=0.005,
+)
 GOALS_MS = {(3, 256): 1.0, (32, 256): 5.0}  # median latency goals of the brief
 TIMED_PRECISIONS = ("float32", "mixed", "certified", "bfloat16")
 AGREEMENT_STATES = 50
@@ -49,8 +60,11 @@ def register(parser):
     parser.add_argument("--budget-s", type=float, default=3.0, help="stop repeating a figure after this long")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as the agent)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--precisions", default=",".join(TIMED_PRECISIONS),
-                        help=f"decision precisions timed for act (default {','.join(TIMED_PRECISIONS)})")
+    parser.add_argument(
+        "--precisions",
+        default=",".join(TIMED_PRECISIONS),
+        help=f"decision precisions timed for act (default {','.join(TIMED_PRECISIONS)})",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object with all figures as the last line")
 
 
@@ -98,8 +112,11 @@ def _agreement(bank, representation, precision: str, n: int, rng: np.random.Gene
         same += picked == int(np.argmax(scores))
         spread = scores.max() - np.median(scores)
         regrets.append((scores.max() - scores[picked]) / spread if spread > 0 else 0.0)
-    return {"agreement": same / AGREEMENT_STATES, "regret_mean": float(np.mean(regrets)),
-            "regret_max": float(np.max(regrets))}
+    return {
+        "agreement": same / AGREEMENT_STATES,
+        "regret_mean": float(np.mean(regrets)),
+        "regret_max": float(np.max(regrets)),
+    }
 
 
 def run(args) -> int:
@@ -115,36 +132,55 @@ def run(args) -> int:
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
     representation = Representation().fit(builtin_dataset(args.seed, trials_per_activity=3).all_trials(), SPEC)
-    figures = {"threads": args.threads, "python": platform.python_version(), "torch": str(torch.__version__),
-               "cpu_count": os.cpu_count(), "spec": SPEC.name, "default_precision": resolve_precision("auto"),
-               "results": []}
+    figures = {
+        "threads": args.threads,
+        "python": platform.python_version(),
+        "torch": str(torch.__version__),
+        "cpu_count": os.cpu_count(),
+        "spec": SPEC.name,
+        "default_precision": resolve_precision("auto"),
+        "results": [],
+    }
     # Memory first, in a process that has not yet allocated and freed other banks.
     observation = np.array([0.02, -0.01, 0.005])
     gc.collect()
     before = _rss_bytes()
-    bank = ModuleBank(ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(32)], seed=args.seed).eval()
+    bank = ModuleBank(
+        ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(32)], seed=args.seed
+    ).eval()
     agent = SFGPIAgent(bank, representation, SPEC, SFGPIConfig(threads=args.threads), seed=args.seed)
     for _ in range(10):
         agent.act(observation)
     rss_delta = _rss_bytes() - before
     both = bank.parameter_bytes() + agent.bank.parameter_bytes()  # the agent holds its own copy
-    figures["memory_32_modules"] = {"parameter_bytes_per_bank": bank.parameter_bytes(),
-                                    "parameter_bytes_bank_and_agent_copy": both,
-                                    "rss_delta_bytes": rss_delta, "goal_bytes": 1 << 30}
-    print(f"32 resident modules: {bank.parameter_bytes() / 1e6:.1f} MB of parameters per bank "
-          f"({both / 1e6:.1f} MB with the agent's copy); RSS grew {rss_delta / 1e6:.1f} MB building them and "
-          f"running 10 decisions (goal < 1 GB: {'met' if rss_delta < (1 << 30) else 'NOT met'})")
+    figures["memory_32_modules"] = {
+        "parameter_bytes_per_bank": bank.parameter_bytes(),
+        "parameter_bytes_bank_and_agent_copy": both,
+        "rss_delta_bytes": rss_delta,
+        "goal_bytes": 1 << 30,
+    }
+    print(
+        f"32 resident modules: {bank.parameter_bytes() / 1e6:.1f} MB of parameters per bank "
+        f"({both / 1e6:.1f} MB with the agent's copy); RSS grew {rss_delta / 1e6:.1f} MB building them and "
+        f"running 10 decisions (goal < 1 GB: {'met' if rss_delta < (1 << 30) else 'NOT met'})"
+    )
     del bank, agent
     gc.collect()
 
     default = figures["default_precision"]
-    print(f"GPI decision latency (ms, median / p99), torch {torch.__version__}, {args.threads} thread(s), "
-          f"PSM spec, Table 3 module sizes, default precision {default}; load average {os.getloadavg()[0]:.1f}")
-    print(f"{'K':>4s} {'N':>6s} {'gpi ref fp32':>17s} " + " ".join(f"{'act ' + p:>17s}" for p in precisions)
-          + f" {'agree':>6s} {'regret mean/max':>16s}  goal (act {default} median)")
+    print(
+        f"GPI decision latency (ms, median / p99), torch {torch.__version__}, {args.threads} thread(s), "
+        f"PSM spec, Table 3 module sizes, default precision {default}; load average {os.getloadavg()[0]:.1f}"
+    )
+    print(
+        f"{'K':>4s} {'N':>6s} {'gpi ref fp32':>17s} "
+        + " ".join(f"{'act ' + p:>17s}" for p in precisions)
+        + f" {'agree':>6s} {'regret mean/max':>16s}  goal (act {default} median)"
+    )
     for k in module_counts:
-        bank = ModuleBank(ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(k)],
-                          seed=args.seed).eval()
+        bank = ModuleBank(
+            ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(k)], seed=args.seed
+        ).eval()
         weights = bank.reward_weights.detach()[:, 0].numpy()
         state_z = representation.state_to_z(observation)
         for n in candidate_counts:
@@ -159,11 +195,16 @@ def run(args) -> int:
             row["agreement_default"] = quality["agreement"]
             row["regret_default"] = {"mean": quality["regret_mean"], "max": quality["regret_max"]}
             goal = row["goal_median_ms"]
-            cells = " ".join(f"{row[key]['median_ms']:8.3f}/{row[key]['p99_ms']:<8.3f}"
-                             for key in ["gpi"] + [f"act_{p}" for p in precisions])
+            cells = " ".join(
+                f"{row[key]['median_ms']:8.3f}/{row[key]['p99_ms']:<8.3f}"
+                for key in ["gpi"] + [f"act_{p}" for p in precisions]
+            )
             timed_default = row.get(f"act_{default}")
-            verdict = "" if goal is None or timed_default is None else \
-                f"< {goal:g}: {'met' if timed_default['median_ms'] < goal else 'NOT met'}"
+            verdict = (
+                ""
+                if goal is None or timed_default is None
+                else f"< {goal:g}: {'met' if timed_default['median_ms'] < goal else 'NOT met'}"
+            )
             regret = f"{quality['regret_mean']:.4f}/{quality['regret_max']:.4f}"
             print(f"{k:4d} {n:6d} {cells} {row['agreement_default']:6.2f} {regret:>16s}  {verdict}")
             figures["results"].append(row)

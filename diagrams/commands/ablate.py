@@ -4,6 +4,7 @@ Studies: activations (7.1, Figures 12 and 17), module-design (7.2), adl-sets (7.
 (7.4), dataset-source (7.5, built-in tool-centred vs EgoDex-style hand-centred data, PSM reach), or all.
 Each writes PNG plots and a Markdown/CSV summary into `<out>/<study>/`; re-running resumes.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,21 +25,33 @@ def register(parser):
     from diagrams.experiments import PROFILES, STUDIES
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = "studies:\n" + "\n".join(f"  {name}: {text}" for name, text in STUDY_HELP.items()) + \
-        "\n\nprofiles:\n" + "\n".join(f"  {p.describe(ablation=True)}" for p in PROFILES.values())
+    parser.epilog = (
+        "studies:\n"
+        + "\n".join(f"  {name}: {text}" for name, text in STUDY_HELP.items())
+        + "\n\nprofiles:\n"
+        + "\n".join(f"  {p.describe(ablation=True)}" for p in PROFILES.values())
+    )
     parser.add_argument("study", choices=list(STUDIES) + ["all"], help="which ablation")
     parser.add_argument("--profile", default="quick", choices=list(PROFILES), help="budgets (default quick)")
     parser.add_argument("--out", default=None, help="run folder (default runs/ablate-<profile>); re-running resumes")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per arm (default: the profile's)")
     parser.add_argument("--episodes", type=int, default=None, help="episode budget per run (default: the profile's)")
-    parser.add_argument("--pretrain-steps", type=int, default=None, help="SF pretraining steps (default: the profile's)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="local worker processes (default: the profile's, quick 2, paper 1)")
+    parser.add_argument(
+        "--pretrain-steps", type=int, default=None, help="SF pretraining steps (default: the profile's)"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=None, help="local worker processes (default: the profile's, quick 2, paper 1)"
+    )
     parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run the jobs on a Ray cluster")
-    parser.add_argument("--tasks", default=None,
-                        help="run the studies on these tasks instead of their own (e.g. the harder tier: "
-                             "psm-reach-around,psm-gauze-retrieve,psm-needle-pick)")
-    parser.add_argument("--json", action="store_true", help="print {study: {task: {variant: metrics}}} as the last line")
+    parser.add_argument(
+        "--tasks",
+        default=None,
+        help="run the studies on these tasks instead of their own (e.g. the harder tier: "
+        "psm-reach-around,psm-gauze-retrieve,psm-needle-pick)",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print {study: {task: {variant: metrics}}} as the last line"
+    )
 
 
 def run(args) -> int:
@@ -57,8 +70,9 @@ def run(args) -> int:
     for study in studies:
         started = time.perf_counter()
         log(f"ablate {study}: {profile.describe(ablation=True)}; run folder {out}/{study}")
-        result = experiments.run_study(study, profile, out, workers=args.workers or profile.workers,
-                                       ray_address=args.ray, log=log, tasks=tasks)
+        result = experiments.run_study(
+            study, profile, out, workers=args.workers or profile.workers, ray_address=args.ray, log=log, tasks=tasks
+        )
         print(result.files["markdown"].read_text())
         for name, path in sorted(result.files.items()):
             print(f"{name}: {path}")

@@ -10,6 +10,7 @@ measuring-cup-scoop-pour) and cached in `--cache`. Prints one line per episode; 
 line is {"task", "seed", "jumpstart", "successes", "scores", "steps"}; jumpstart is the mean score of
 the first five episodes (Table 2).
 """
+
 from __future__ import annotations
 
 import json
@@ -17,8 +18,15 @@ import sys
 
 import numpy as np
 
-from diagrams.pipeline import (TASKS, PretrainRequest, cached_checkpoint, load_task_config, make_env, make_sf_agent,
-                               resolve_skills)
+from diagrams.pipeline import (
+    TASKS,
+    PretrainRequest,
+    cached_checkpoint,
+    load_task_config,
+    make_env,
+    make_sf_agent,
+    resolve_skills,
+)
 
 DEFAULT_CACHE = "runs/cache"
 DEFAULT_PRETRAIN_STEPS = 3000
@@ -38,8 +46,12 @@ def register(parser):
     parser.add_argument("--meshcat", action="store_true", help="watch live in Meshcat on localhost (real time)")
     parser.add_argument("--record", metavar="OUT.html", default=None, help="write episode 1 as a Meshcat page")
     parser.add_argument("--port", type=int, default=None, help="Meshcat port")
-    parser.add_argument("--task-config", metavar="YAML", default=None,
-                        help="task options (PsmReachConfig / EcmTrackConfig fields); --mode/--vision still apply")
+    parser.add_argument(
+        "--task-config",
+        metavar="YAML",
+        default=None,
+        help="task options (PsmReachConfig / EcmTrackConfig fields); --mode/--vision still apply",
+    )
     parser.add_argument("--json", action="store_true", help="print the result as JSON on the last line")
 
 
@@ -50,8 +62,9 @@ def checkpoint_for(args, progress: bool = True) -> str:
 
     # Built-in names are checked now; a dataset's own names are checked once it is loaded.
     skills = resolve_skills(args.skills, BUILTIN_ACTIVITIES) if args.adl == "builtin" else args.skills.split(",")
-    request = PretrainRequest(task=args.task, skills=tuple(skills), adl=args.adl, steps=args.pretrain_steps,
-                              seed=args.seed)
+    request = PretrainRequest(
+        task=args.task, skills=tuple(skills), adl=args.adl, steps=args.pretrain_steps, seed=args.seed
+    )
     print(f"pretraining {', '.join(skills)} for {args.task} ({args.pretrain_steps} steps; cached in {args.cache})")
     return str(cached_checkpoint(request, args.cache, progress=progress))
 
@@ -90,9 +103,15 @@ def run(args) -> int:
         records.append(record)
         print(f"episode {index + 1}: score {record.score:.3f} success {int(record.success)} steps {record.steps}")
     scores = [r.score for r in records]
-    result = {"task": args.task, "seed": args.seed, "checkpoint": checkpoint,
-              "jumpstart": float(np.mean(scores[:5])), "successes": [int(r.success) for r in records],
-              "scores": scores, "steps": [r.steps for r in records]}
+    result = {
+        "task": args.task,
+        "seed": args.seed,
+        "checkpoint": checkpoint,
+        "jumpstart": float(np.mean(scores[:5])),
+        "successes": [int(r.success) for r in records],
+        "scores": scores,
+        "steps": [r.steps for r in records],
+    }
     print(f"{args.task}: jumpstart {result['jumpstart']:.3f} over the first {min(5, len(records))} episodes")
     if args.json:
         print(json.dumps(result))

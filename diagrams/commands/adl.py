@@ -2,6 +2,7 @@
 
 `--data` picks the dataset: `builtin` (the synthetic stand-in, default), `dim:PATH` or `egodex:PATH`.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -11,21 +12,34 @@ from sf_policy.adl.features import FEATURE_NAMES
 
 
 def register(parser):
-    parser.add_argument("--adl", "--data", dest="data", default="builtin", help="builtin | dim:PATH | egodex:PATH (default builtin)")
+    parser.add_argument(
+        "--adl", "--data", dest="data", default="builtin", help="builtin | dim:PATH | egodex:PATH (default builtin)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the built-in set (default 0)")
-    parser.add_argument("--builtin-trials", type=int, default=None, metavar="N",
-                        help="trials per activity of the built-in set (default 50)")
+    parser.add_argument(
+        "--builtin-trials",
+        type=int,
+        default=None,
+        metavar="N",
+        help="trials per activity of the built-in set (default 50)",
+    )
     sub = parser.add_subparsers(dest="adl_command", metavar="ACTION", required=True)
     sub.add_parser("list", help="activities with trial counts and durations, and the named ADL sets")
     show = sub.add_parser("show", help="per-trial statistics of one activity")
     show.add_argument("activity")
     show.add_argument("--trials", type=int, default=5, help="trials listed one by one (default 5)")
     plot = sub.add_parser("plot", help="3-D trajectories normalised for translation and scale (Figure 15 style)")
-    plot.add_argument("activities", nargs="+", help="activity names or named sets (ours, set1-text, set2-text, set1-fig, set2-fig)")
+    plot.add_argument(
+        "activities", nargs="+", help="activity names or named sets (ours, set1-text, set2-text, set1-fig, set2-fig)"
+    )
     plot.add_argument("--out", required=True, help="image file to write (png, pdf, svg)")
     plot.add_argument("--trials", type=int, default=10, help="trials per activity (default 10)")
-    plot.add_argument("--frame", choices=("tool", "world"), default="tool",
-                      help="align to the initial tool frame (default) or keep world axes")
+    plot.add_argument(
+        "--frame",
+        choices=("tool", "world"),
+        default="tool",
+        help="align to the initial tool frame (default) or keep world axes",
+    )
 
 
 def _progress(description):
@@ -54,7 +68,9 @@ def _run_list(dataset) -> int:
         durations = np.array([t.duration for t in trials])
         rate = 1.0 / np.median([t.sample_period for t in trials])
         samples = int(np.median([len(t) for t in trials]))
-        print(f"{activity:28s} {len(trials):6d} {durations.mean():6.2f}±{durations.std():4.2f} {samples:8d} {rate:8.1f}")
+        print(
+            f"{activity:28s} {len(trials):6d} {durations.mean():6.2f}±{durations.std():4.2f} {samples:8d} {rate:8.1f}"
+        )
     print("named sets:")
     for name, activities in ADL_SETS.items():
         missing = [a for a in activities if a not in dataset.activities()]
@@ -67,22 +83,30 @@ def _run_show(dataset, activity: str, listed: int) -> int:
     stats = _summary(trials)
     print(f"{activity}: {len(trials)} trials from {dataset.source}")
     for name, values in stats.items():
-        print(f"  {name:18s} mean {values.mean():8.4f}  sd {values.std():8.4f}  min {values.min():8.4f}  "
-              f"max {values.max():8.4f}")
+        print(
+            f"  {name:18s} mean {values.mean():8.4f}  sd {values.std():8.4f}  min {values.min():8.4f}  "
+            f"max {values.max():8.4f}"
+        )
     first = trials[0]
     parts = ["position"] + [n for n in ("orientation", "force", "torque") if getattr(first, n) is not None]
     print(f"  channels: {', '.join(parts)}")
     for trial in trials[:listed]:
         start, end = trial.position[0], trial.position[-1]
-        print(f"  {trial.source}: {len(trial)} samples, {trial.duration:.2f} s, start {np.round(start, 3)}, "
-              f"end {np.round(end, 3)}" + (f", '{trial.description}'" if trial.description else ""))
+        print(
+            f"  {trial.source}: {len(trial)} samples, {trial.duration:.2f} s, start {np.round(start, 3)}, "
+            f"end {np.round(end, 3)}" + (f", '{trial.description}'" if trial.description else "")
+        )
     return 0
 
 
 def run(args) -> int:
     try:
-        dataset = load_adl(args.data, seed=args.seed, progress=_progress(f"loading {args.data}"),
-                           trials_per_activity=args.builtin_trials)
+        dataset = load_adl(
+            args.data,
+            seed=args.seed,
+            progress=_progress(f"loading {args.data}"),
+            trials_per_activity=args.builtin_trials,
+        )
         if args.adl_command == "list":
             return _run_list(dataset)
         if args.adl_command == "show":

@@ -2,6 +2,7 @@
 
 Each benchmark is `diagrams/benchmarks/<name>.py` with `register(parser)` and `run(args) -> int`.
 """
+
 from __future__ import annotations
 
 import importlib

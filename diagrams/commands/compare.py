@@ -4,6 +4,7 @@ Pretrains what each method needs once per task (SF modules on the ADL set, the p
 baselines pretrain on), caches it in the run folder, then runs every (method, task, seed) as an
 independent, resumable sweep job (re-running skips finished jobs).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,9 +23,12 @@ def _epilog() -> str:
     lines += ["", "metrics (sf_policy.metrics; paper section 6.2.1, method.md section 10):"]
     for key in ("episode_score", "convergence_episode", "data_efficiency", "jumpstart", "improvement_factor"):
         lines.append(f"  {key}: {DEFINITIONS[key]}")
-    lines += ["", "Table 2 columns: " + ", ".join(f"{key} ({'lower' if lower else 'higher'} is better)"
-                                                  for key, _, lower, _ in TABLE_METRICS),
-              "Improvement factor: SF-GPI over the strongest baseline per metric (the best baseline mean)."]
+    lines += [
+        "",
+        "Table 2 columns: "
+        + ", ".join(f"{key} ({'lower' if lower else 'higher'} is better)" for key, _, lower, _ in TABLE_METRICS),
+        "Improvement factor: SF-GPI over the strongest baseline per metric (the best baseline mean).",
+    ]
     return "\n".join(lines)
 
 
@@ -35,17 +39,34 @@ def register(parser):
     parser.epilog = _epilog()
     parser.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated subset of {','.join(TASKS)}")
     parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
-    parser.add_argument("--profile", default="quick", choices=list(PROFILES),
-                        help="budgets: 'quick' (CPU minutes, not the paper's) or 'paper' (Table 2 budgets)")
+    parser.add_argument(
+        "--profile",
+        default="quick",
+        choices=list(PROFILES),
+        help="budgets: 'quick' (CPU minutes, not the paper's) or 'paper' (Table 2 budgets)",
+    )
     parser.add_argument("--seeds", type=int, default=None, help="seeds per (method, task) (default: the profile's)")
-    parser.add_argument("--episodes", type=int, default=None, help="episode budget for every task (default: the profile's)")
-    parser.add_argument("--pretrain-steps", type=int, default=None, help="SF pretraining steps (default: the profile's)")
+    parser.add_argument(
+        "--episodes", type=int, default=None, help="episode budget for every task (default: the profile's)"
+    )
+    parser.add_argument(
+        "--pretrain-steps", type=int, default=None, help="SF pretraining steps (default: the profile's)"
+    )
     parser.add_argument("--out", default=None, help="run folder (default: runs/compare-<profile>); re-running resumes")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="local worker processes (default: the profile's, quick 2, paper 1)")
-    parser.add_argument("--ray", default=None, metavar="ADDRESS", help="run the jobs on a Ray cluster ('auto', host:port, or 'local' for a throw-away instance; Ray's servers bind as Ray decides, so use it on a trusted network)")
-    parser.add_argument("--json", action="store_true",
-                        help="print {task: {method: {convergence_episodes, data_interactions, jumpstart}}} as the last line")
+    parser.add_argument(
+        "--workers", type=int, default=None, help="local worker processes (default: the profile's, quick 2, paper 1)"
+    )
+    parser.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run the jobs on a Ray cluster ('auto', host:port, or 'local' for a throw-away instance; Ray's servers bind as Ray decides, so use it on a trusted network)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print {task: {method: {convergence_episodes, data_interactions, jumpstart}}} as the last line",
+    )
 
 
 def run(args) -> int:
@@ -62,12 +83,16 @@ def run(args) -> int:
     log = lambda message: print(message, file=sys.stderr, flush=True)  # noqa: E731
     log(f"compare: {profile.describe()}; run folder {out}")
     started = time.perf_counter()
-    result = experiments.compare(tasks, methods, profile, out, workers=args.workers or profile.workers, ray_address=args.ray, log=log)
+    result = experiments.compare(
+        tasks, methods, profile, out, workers=args.workers or profile.workers, ray_address=args.ray, log=log
+    )
     print(result.files["markdown"].read_text())
     for name, path in sorted(result.files.items()):
         print(f"{name}: {path}")
-    print(f"jobs run now: {len(result.executed)}, resumed: {len(result.runs) - len(result.executed)}; "
-          f"{time.perf_counter() - started:.1f} s")
+    print(
+        f"jobs run now: {len(result.executed)}, resumed: {len(result.runs) - len(result.executed)}; "
+        f"{time.perf_counter() - started:.1f} s"
+    )
     if args.json:
         print(json.dumps(experiments.headline(result.summary), sort_keys=True))
     return 0

@@ -10,6 +10,7 @@
    difference of mean episode score, with a 95 % bootstrap interval over the adaptation seeds); write the
    learning curves, a recorded Meshcat page of one PSM episode and `summary.json` into `--out`.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,17 +30,30 @@ DEMO_METHODS = ("sf-gpi", "sf-gpi-nonhuman", "greedy-z", "sac-sb3")
 
 def register(parser):
     parser.add_argument("--out", default="runs/demo", help="run folder (default runs/demo)")
-    parser.add_argument("--tasks", default=",".join(PAPER_TASKS),
-                        help=f"comma-separated tasks (default the paper's three; any of {', '.join(TASKS)})")
-    parser.add_argument("--episodes", type=int, default=None,
-                        help="episodes per task (default " + ", ".join(f"{t} {n}" for t, n in DEFAULT_EPISODES.items())
-                        + ")")
+    parser.add_argument(
+        "--tasks",
+        default=",".join(PAPER_TASKS),
+        help=f"comma-separated tasks (default the paper's three; any of {', '.join(TASKS)})",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="episodes per task (default " + ", ".join(f"{t} {n}" for t, n in DEFAULT_EPISODES.items()) + ")",
+    )
     parser.add_argument("--pretrain-steps", type=int, default=DEFAULT_PRETRAIN_STEPS)
-    parser.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
-                        help=f"adaptation seeds per method and task (default {DEFAULT_SEEDS})")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=DEFAULT_SEEDS,
+        help=f"adaptation seeds per method and task (default {DEFAULT_SEEDS})",
+    )
     parser.add_argument("--seed", type=int, default=0, help="pretraining seed and first adaptation seed")
-    parser.add_argument("--methods", default=",".join(DEMO_METHODS),
-                        help=f"methods to run (default {','.join(DEMO_METHODS)}; any of diagrams.methods)")
+    parser.add_argument(
+        "--methods",
+        default=",".join(DEMO_METHODS),
+        help=f"methods to run (default {','.join(DEMO_METHODS)}; any of diagrams.methods)",
+    )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
 
 
@@ -60,8 +74,14 @@ def _checkpoint(method: str, task: str, args, out: pathlib.Path):
     if recipe is None:
         return None
     skills = recipe.activities or tuple(adl_set("ours"))
-    request = PretrainRequest(task=task, skills=tuple(skills), adl=recipe.adl, seed=args.seed,
-                              steps=recipe.steps or args.pretrain_steps, reward_families=tuple(recipe.reward_families))
+    request = PretrainRequest(
+        task=task,
+        skills=tuple(skills),
+        adl=recipe.adl,
+        seed=args.seed,
+        steps=recipe.steps or args.pretrain_steps,
+        reward_families=tuple(recipe.reward_families),
+    )
     return cached_checkpoint(request, out / "cache", progress=True)
 
 
@@ -78,7 +98,9 @@ def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, re
         return [EpisodeRecord(**r) for r in entry.runner(task, episodes, seed, default_config(task), None)], None
     meshcat = viewer_for(live=False, record=True) if record_to is not None else None
     env = make_env(task, meshcat=meshcat)
-    agent, _ = entry.build(env.task_spec, seed, BuildContext(checkpoint=None if checkpoint is None else str(checkpoint)))
+    agent, _ = entry.build(
+        env.task_spec, seed, BuildContext(checkpoint=None if checkpoint is None else str(checkpoint))
+    )
     records, page = [], None
     for index in range(episodes):
         if meshcat is not None and index == 0:
@@ -111,8 +133,15 @@ def run(args) -> int:
     out = pathlib.Path(args.out)
     started = time.perf_counter()
     seeds = list(range(args.seed, args.seed + args.seeds))
-    summary = {"adl": "builtin (synthetic stand-in)", "mode": "kinematic", "vision": "analytic",
-               "pretraining_seed": args.seed, "adaptation_seeds": seeds, "methods": methods, "tasks": {}}
+    summary = {
+        "adl": "builtin (synthetic stand-in)",
+        "mode": "kinematic",
+        "vision": "analytic",
+        "pretraining_seed": args.seed,
+        "adaptation_seeds": seeds,
+        "methods": methods,
+        "tasks": {},
+    }
     figures = {}
     for number, task in enumerate(tasks, start=1):
         episodes = args.episodes or DEFAULT_EPISODES.get(task, 10)
@@ -125,37 +154,50 @@ def run(args) -> int:
             scores = []
             for seed in seeds:
                 first_psm = get_task(task).embodiment == "psm" and "meshcat_page" not in summary
-                record_to = out / f"{task}-episode1.html" if (first_psm and method == "sf-gpi"
-                                                             and seed == seeds[0]) else None
+                record_to = (
+                    out / f"{task}-episode1.html" if (first_psm and method == "sf-gpi" and seed == seeds[0]) else None
+                )
                 records, page = _run_method(method, task, seed, episodes, checkpoint, record_to)
                 if page is not None:
                     summary["meshcat_page"] = str(page)
                 scores.append([r.score for r in records])
                 print(f"    seed {seed}: scores " + " ".join(f"{r.score:.2f}" for r in records), flush=True)
             scores = np.array(scores)
-            row["methods"][method] = {"label": entry.label, "scores": scores.tolist(),
-                                      "jumpstart": float(np.mean([jumpstart(s) for s in scores])),
-                                      "mean_score": float(scores.mean()),
-                                      "checkpoint": None if checkpoint is None else str(checkpoint)}
+            row["methods"][method] = {
+                "label": entry.label,
+                "scores": scores.tolist(),
+                "jumpstart": float(np.mean([jumpstart(s) for s in scores])),
+                "mean_score": float(scores.mean()),
+                "checkpoint": None if checkpoint is None else str(checkpoint),
+            }
             curves[entry.label] = scores
         if "sf-gpi" in row["methods"] and "sf-gpi-nonhuman" in row["methods"]:
-            difference = (np.mean(row["methods"]["sf-gpi"]["scores"], axis=1)
-                          - np.mean(row["methods"]["sf-gpi-nonhuman"]["scores"], axis=1))
-            row["human_minus_nonhuman"] = {"mean": float(difference.mean()),
-                                           "interval": list(bootstrap_interval(difference)),
-                                           "per_seed": difference.tolist()}
+            difference = np.mean(row["methods"]["sf-gpi"]["scores"], axis=1) - np.mean(
+                row["methods"]["sf-gpi-nonhuman"]["scores"], axis=1
+            )
+            row["human_minus_nonhuman"] = {
+                "mean": float(difference.mean()),
+                "interval": list(bootstrap_interval(difference)),
+                "per_seed": difference.tolist(),
+            }
         summary["tasks"][task] = row
-        figures[task] = str(plot_learning_curves(
-            curves, out / f"learning_curves-{task}.png",
-            title=f"{task}: episode score, mean and min-max over {len(seeds)} adaptation seeds"))
+        figures[task] = str(
+            plot_learning_curves(
+                curves,
+                out / f"learning_curves-{task}.png",
+                title=f"{task}: episode score, mean and min-max over {len(seeds)} adaptation seeds",
+            )
+        )
     summary["learning_curves"] = figures
     summary["wall_seconds"] = round(time.perf_counter() - started, 1)
     from diagrams.sweep import write_json_atomic
 
     write_json_atomic(out / "summary.json", summary)
-    print("\nsummary: jumpstart = mean score of the first 5 episodes (paper: PSM 0.88, ECM static 0.92, ECM "
-          "tracking 0.79); human - non-human = mean episode score of SF-GPI on human modules minus on non-human "
-          f"modules, 95 % bootstrap interval over {len(seeds)} adaptation seeds (one pretraining seed)")
+    print(
+        "\nsummary: jumpstart = mean score of the first 5 episodes (paper: PSM 0.88, ECM static 0.92, ECM "
+        "tracking 0.79); human - non-human = mean episode score of SF-GPI on human modules minus on non-human "
+        f"modules, 95 % bootstrap interval over {len(seeds)} adaptation seeds (one pretraining seed)"
+    )
     for task, row in summary["tasks"].items():
         cells = "   ".join(f"{m} {v['jumpstart']:.2f}" for m, v in row["methods"].items())
         print(f"  {task:11s} jumpstart: {cells}")
@@ -164,8 +206,10 @@ def run(args) -> int:
             low, high = gain["interval"]
             verdict = "human data helped" if low > 0 else ("human data hurt" if high < 0 else "no difference shown")
             print(f"  {'':11s} human - non-human: {gain['mean']:+.2f} [{low:+.2f}, {high:+.2f}]  ({verdict})")
-    print(f"wrote {', '.join(figures.values())}, {summary.get('meshcat_page', 'no Meshcat page')}, "
-          f"{out / 'summary.json'} in {summary['wall_seconds']:.0f} s")
+    print(
+        f"wrote {', '.join(figures.values())}, {summary.get('meshcat_page', 'no Meshcat page')}, "
+        f"{out / 'summary.json'} in {summary['wall_seconds']:.0f} s"
+    )
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -5,6 +5,7 @@ Example: ``dvrk-sf fake-dvrk --arm PSM1 --client 127.0.0.1:48051 --port 48061 --
 client's only peer); without it the fake picks a free one and prints it.
 Send SIGUSR1 to force a FAULT; SIGTERM/SIGINT stop it and print a JSON summary.
 """
+
 from __future__ import annotations
 
 from dvrk_drake.hardware import fake_dvrk

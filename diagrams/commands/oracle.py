@@ -6,6 +6,7 @@
 Prints one line per episode and a summary (success rate, mean score). ``--record`` writes the first
 episode as a self-contained Meshcat HTML page; ``--meshcat`` serves the scene live on localhost.
 """
+
 from __future__ import annotations
 
 import time
@@ -22,19 +23,24 @@ def register(parser):
     parser.add_argument("--mode", choices=MODES, default="kinematic")
     parser.add_argument("--vision", choices=VISIONS, default="analytic", help="ECM tasks only")
     parser.add_argument("--meshcat", action="store_true", help="serve the scene live in Meshcat (localhost)")
-    parser.add_argument("--record", metavar="OUT.html", default=None,
-                        help="write the first episode as a self-contained Meshcat page")
+    parser.add_argument(
+        "--record", metavar="OUT.html", default=None, help="write the first episode as a self-contained Meshcat page"
+    )
     parser.add_argument("--port", type=int, default=None, help="Meshcat port (default: Drake picks one)")
-    parser.add_argument("--task-config", metavar="YAML", default=None,
-                        help="task options (PsmReachConfig / EcmTrackConfig fields); --mode/--vision still apply")
+    parser.add_argument(
+        "--task-config",
+        metavar="YAML",
+        default=None,
+        help="task options (PsmReachConfig / EcmTrackConfig fields); --mode/--vision still apply",
+    )
 
 
 def run(args) -> int:
     from diagrams.envs import DvrkTaskEnv
     from diagrams.oracles import run_oracle
     from diagrams.pipeline import load_task_config
-    from diagrams.task_registry import get_task
     from diagrams.recording import finish_recording, start_recording, viewer_for
+    from diagrams.task_registry import get_task
 
     if args.episodes < 1:
         print(f"dvrk-sf oracle: --episodes must be >= 1, got {args.episodes}")
@@ -59,13 +65,17 @@ def run(args) -> int:
             path = finish_recording(env, meshcat, args.record)
             print(f"recorded episode 0 to {path}")
         results.append(episode)
-        print(f"episode {index} seed {episode.seed}: success={episode.success} score={episode.score:.3f} "
-              f"steps={episode.steps} final_distance={episode.final_distance:.4g}")
+        print(
+            f"episode {index} seed {episode.seed}: success={episode.success} score={episode.score:.3f} "
+            f"steps={episode.steps} final_distance={episode.final_distance:.4g}"
+        )
     elapsed = time.perf_counter() - started
     success = np.mean([e.success for e in results])
     score = np.mean([e.score for e in results])
     steps = sum(e.steps for e in results)
-    print(f"{args.task} ({args.mode}, {vision or 'no vision'}): "
-          f"success rate {success:.3f}, mean score {score:.3f} over {len(results)} episodes "
-          f"({steps} steps, {steps / elapsed:.0f} steps/s)")
+    print(
+        f"{args.task} ({args.mode}, {vision or 'no vision'}): "
+        f"success rate {success:.3f}, mean score {score:.3f} over {len(results)} episodes "
+        f"({steps} steps, {steps / elapsed:.0f} steps/s)"
+    )
     return 0

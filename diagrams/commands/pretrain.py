@@ -7,6 +7,7 @@ set2-fig). One module per activity (`--grouping modular`, the method) or one mod
 activities (`--grouping pooled`, the non-modular ablation). The representation (f, g) is fitted on the
 chosen activities' trials for the task's TaskSpec and saved in the checkpoint with the weights.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,8 +28,13 @@ def register(parser):
     parser.add_argument("--resume", action="store_true", help="continue from --out if it holds a partial run")
     parser.add_argument("--grouping", choices=GROUPINGS, default="modular")
     parser.add_argument("--augment", type=int, default=2, help="rotated/translated copies per trial (default 2)")
-    parser.add_argument("--builtin-trials", type=int, default=None, metavar="N",
-                        help="trials per activity of the built-in set (default: its own, 50)")
+    parser.add_argument(
+        "--builtin-trials",
+        type=int,
+        default=None,
+        metavar="N",
+        help="trials per activity of the built-in set (default: its own, 50)",
+    )
     parser.add_argument("--feature-dim", type=int, default=defaults.feature_dim)
     parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
     parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every)
@@ -38,18 +44,36 @@ def register(parser):
 
 
 def run(args) -> int:
-    request = PretrainRequest(task=args.task, skills=tuple(args.skills.split(",")), adl=args.adl, steps=args.steps, seed=args.seed,
-                              grouping=args.grouping, augment=args.augment, builtin_trials=args.builtin_trials,
-                              feature_dim=args.feature_dim)
+    request = PretrainRequest(
+        task=args.task,
+        skills=tuple(args.skills.split(",")),
+        adl=args.adl,
+        steps=args.steps,
+        seed=args.seed,
+        grouping=args.grouping,
+        augment=args.augment,
+        builtin_trials=args.builtin_trials,
+        feature_dim=args.feature_dim,
+    )
 
     def describe(modules):
-        print(f"task {args.task}; data {args.adl}; {args.grouping} over {args.skills}; transitions "
-              + ", ".join(f"{name}={len(data)}" for name, data in modules.items()), flush=True)
+        print(
+            f"task {args.task}; data {args.adl}; {args.grouping} over {args.skills}; transitions "
+            + ", ".join(f"{name}={len(data)}" for name, data in modules.items()),
+            flush=True,
+        )
 
     try:
-        result = pretrain_checkpoint(request, args.out, resume=args.resume, progress=not args.no_progress,
-                                     on_data=describe, batch_size=args.batch_size,
-                                     checkpoint_every=args.checkpoint_every, threads=args.threads)
+        result = pretrain_checkpoint(
+            request,
+            args.out,
+            resume=args.resume,
+            progress=not args.no_progress,
+            on_data=describe,
+            batch_size=args.batch_size,
+            checkpoint_every=args.checkpoint_every,
+            threads=args.threads,
+        )
     except ValueError as error:
         print(f"dvrk-sf pretrain: {error}", file=sys.stderr)
         return 2
@@ -58,10 +82,12 @@ def run(args) -> int:
         return 130
     summary = result.summary()
     summary.update({"out": str(args.out), "task": args.task, "grouping": args.grouping})
-    print(f"wrote {args.out}: {len(summary['modules'])} module(s) {', '.join(summary['modules'])}; "
-          f"steps {summary['steps']} (resumed from {summary['resumed_from']}); {summary['seconds']:.1f} s; "
-          f"final L_psi {summary['loss_psi']}, L_phi {summary['loss_phi']}; "
-          f"{summary['parameter_bytes'] / 1e6:.2f} MB of parameters")
+    print(
+        f"wrote {args.out}: {len(summary['modules'])} module(s) {', '.join(summary['modules'])}; "
+        f"steps {summary['steps']} (resumed from {summary['resumed_from']}); {summary['seconds']:.1f} s; "
+        f"final L_psi {summary['loss_psi']}, L_phi {summary['loss_phi']}; "
+        f"{summary['parameter_bytes'] / 1e6:.2f} MB of parameters"
+    )
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -11,6 +11,7 @@ real time, prompts the operator on the terminal (type q to stop at a prompt), an
 Exit status: 0 completed, 1 arm fault, 2 bad configuration, 3 stopped by the operator, 4 error, 5 measurement
 stream stale (the arms were held and disabled), 130 Ctrl-C. Every run, whatever its status, ends with a hold.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -25,8 +26,9 @@ def register(parser):
 
     parser.add_argument("task", choices=REAL_TASKS, help="the real-world task to run")
     parser.add_argument("--config", required=True, metavar="LAB.yaml", help="hardware, policy and task options")
-    parser.add_argument("--out", default=None, metavar="DIR",
-                        help="run folder (default: <run_root>/<task>-<UTC time> from the config)")
+    parser.add_argument(
+        "--out", default=None, metavar="DIR", help="run folder (default: <run_root>/<task>-<UTC time> from the config)"
+    )
     parser.add_argument("--seed", type=int, default=None, help="overrides the config's seed")
     parser.add_argument("--policy", choices=POLICIES, default=None, help="overrides policy.kind")
     parser.add_argument("--checkpoint", default=None, help="overrides policy.checkpoint (sf-gpi)")
@@ -41,8 +43,11 @@ def run(args) -> int:
         if args.seed is not None:
             config.seed = args.seed
         if args.policy is not None or args.checkpoint is not None:
-            config.policy = dataclasses.replace(config.policy, kind=args.policy or config.policy.kind,
-                                                checkpoint=args.checkpoint or config.policy.checkpoint)
+            config.policy = dataclasses.replace(
+                config.policy,
+                kind=args.policy or config.policy.kind,
+                checkpoint=args.checkpoint or config.policy.checkpoint,
+            )
         config.validate()
     except ValueError as error:
         print(f"dvrk-sf real: {error}", file=sys.stderr)
@@ -55,9 +60,14 @@ def run(args) -> int:
         print(f"Meshcat: {meshcat.web_url()}")
     run_dir = pathlib.Path(args.out) if args.out else default_run_dir(config, args.task)
     try:
-        real_run = RealRun(config, args.task, run_dir, meshcat=meshcat,
-                           config_dir=pathlib.Path(args.config).resolve().parent,
-                           prompt=lambda message: input(f"{message}: "))
+        real_run = RealRun(
+            config,
+            args.task,
+            run_dir,
+            meshcat=meshcat,
+            config_dir=pathlib.Path(args.config).resolve().parent,
+            prompt=lambda message: input(f"{message}: "),
+        )
     except ValueError as error:
         print(f"dvrk-sf real: config {args.config}: {error}", file=sys.stderr)
         return 2
@@ -70,8 +80,13 @@ def run(args) -> int:
     except Exception as error:  # already logged and the arms told to hold
         print(f"dvrk-sf real: {type(error).__name__}: {error} (see {run_dir / 'log.jsonl'})", file=sys.stderr)
         return EXIT_CODES["error"]
-    headline = {k: summary[k] for k in ("success_rate", "successes", "trials_done", "attempts_done",
-                                        "mean_normalised_distance_per_run") if k in summary}
-    print(f"dvrk-sf real: {summary['status']} {summary['message']} {headline}; figures: "
-          f"{', '.join(summary['figures']) or 'none'}; log: {run_dir / 'log.jsonl'}")
+    headline = {
+        k: summary[k]
+        for k in ("success_rate", "successes", "trials_done", "attempts_done", "mean_normalised_distance_per_run")
+        if k in summary
+    }
+    print(
+        f"dvrk-sf real: {summary['status']} {summary['message']} {headline}; figures: "
+        f"{', '.join(summary['figures']) or 'none'}; log: {run_dir / 'log.jsonl'}"
+    )
     return EXIT_CODES[summary["status"]]

@@ -3,14 +3,21 @@
 Live (default) it serves until Ctrl-C; `--record out.html` instead simulates a short scripted joint
 motion and writes a self-contained recorded page, then exits.
 """
+
 from __future__ import annotations
 
 
 def register(parser):
     parser.add_argument("--record", metavar="OUT.html", help="write a recorded HTML page of a scripted motion and exit")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="seconds: length of the recording (default 4) or of the live session (default: until Ctrl-C)")
-    parser.add_argument("--port", type=int, default=None, help="Meshcat port on localhost (default: first free from 7000)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="seconds: length of the recording (default 4) or of the live session (default: until Ctrl-C)",
+    )
+    parser.add_argument(
+        "--port", type=int, default=None, help="Meshcat port on localhost (default: first free from 7000)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed (the scripted motion is deterministic)")
 
 

@@ -35,18 +35,52 @@ never leaves a torn line; fsync at episode ends): every command sent to an arm, 
 action, measured joints), every safety intervention (filter and station), operating-state changes, faults,
 prompts, and a summary; plus the figures and ``summary.json``.
 """
-from diagrams.real.config import (DetectorOptions, EcmLocalizeOptions, EcmTrackToolOptions, PolicyOptions,
-                                  PsmGraspOptions, RealConfig, load_real_config)
+
+from diagrams.real.config import (
+    POLICIES,
+    DetectorOptions,
+    EcmLocalizeOptions,
+    EcmTrackToolOptions,
+    PolicyOptions,
+    PsmGraspOptions,
+    RealConfig,
+    load_real_config,
+)
 from diagrams.real.log import LoggedTransport, RunLog, read_run_log
 from diagrams.real.policies import ImageServoOracle, ReachOracle, make_policy, resolve_checkpoint
-from diagrams.real.config import POLICIES
 from diagrams.real.protocols import PROTOCOLS, REAL_TASKS, RealProtocol, RunStopped
 from diagrams.real.rig import make_task_on_hardware, on_rig, open_arms, rig_station_factory
 from diagrams.real.runner import RealRun, default_run_dir, station_counts
 from diagrams.real.tasks import RealEcmTask, RealPsmGraspTask, gauze_position_from_image
 
-__all__ = ["DetectorOptions", "EcmLocalizeOptions", "EcmTrackToolOptions", "PolicyOptions", "PsmGraspOptions",
-           "RealConfig", "load_real_config", "LoggedTransport", "RunLog", "read_run_log", "ImageServoOracle",
-           "ReachOracle", "make_policy", "resolve_checkpoint", "POLICIES", "PROTOCOLS", "REAL_TASKS", "RealProtocol",
-           "RunStopped", "make_task_on_hardware", "on_rig", "open_arms", "rig_station_factory", "RealRun",
-           "default_run_dir", "station_counts", "RealEcmTask", "RealPsmGraspTask", "gauze_position_from_image"]
+__all__ = [
+    "DetectorOptions",
+    "EcmLocalizeOptions",
+    "EcmTrackToolOptions",
+    "PolicyOptions",
+    "PsmGraspOptions",
+    "RealConfig",
+    "load_real_config",
+    "LoggedTransport",
+    "RunLog",
+    "read_run_log",
+    "ImageServoOracle",
+    "ReachOracle",
+    "make_policy",
+    "resolve_checkpoint",
+    "POLICIES",
+    "PROTOCOLS",
+    "REAL_TASKS",
+    "RealProtocol",
+    "RunStopped",
+    "make_task_on_hardware",
+    "on_rig",
+    "open_arms",
+    "rig_station_factory",
+    "RealRun",
+    "default_run_dir",
+    "station_counts",
+    "RealEcmTask",
+    "RealPsmGraspTask",
+    "gauze_position_from_image",
+]

@@ -1,6 +1,7 @@
 """What ``dvrk-sf real`` reads from its YAML file (`RealConfig`, see docs/lab.example.yaml): the rig as a
 `DvrkScenario` (driver, timing, mounts, camera), the policy and each real task's protocol options; every
 default lives here, every value is checked at load (`load_real_config`) before any arm is enabled."""
+
 from __future__ import annotations
 
 import math
@@ -8,17 +9,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diagrams.tasks import ECM_STEP_BOUND, PSM_STEP_BOUND, PsmReachConfig
+from diagrams.tasks.psm_reach import PAD_SIZE_XY
 from dvrk_drake import kinematics, urdf_builder
 from dvrk_drake.camera_input import GAUZE, BlobDetectorConfig
 from dvrk_drake.plant import SceneConfig
 from dvrk_drake.scenario import CrtkDriver, DvrkScenario, SimulatedDriver
 from dvrk_drake.yaml_config import load_validated
 
-from diagrams.tasks import ECM_STEP_BOUND, PSM_STEP_BOUND, PsmReachConfig
-from diagrams.tasks.psm_reach import PAD_SIZE_XY
-
 GAUZE_SOURCES = ("planned", "operator", "camera")
 POLICIES = ("oracle", "sf-gpi")
+
 
 def _sim_gauze_z() -> float:
     """Height of the gauze centre on the simulated tray pad (world, m)."""
@@ -43,8 +44,9 @@ class DetectorOptions:
 
     def detector(self, where: str) -> BlobDetectorConfig:
         try:
-            return BlobDetectorConfig(tuple(self.hsv_lower), tuple(self.hsv_upper), float(self.min_area),
-                                      int(self.open_kernel)).validate()
+            return BlobDetectorConfig(
+                tuple(self.hsv_lower), tuple(self.hsv_upper), float(self.min_area), int(self.open_kernel)
+            ).validate()
         except ValueError as error:
             raise ValueError(f"{where}: {error}") from None
 
@@ -58,19 +60,19 @@ def _blue_label() -> DetectorOptions:
 class PsmGraspOptions:
     """PSM reach then grasp (C.3); every default in one place."""
 
-    gauze_count: int = 8                 # gauze positions (C.3)
-    attempts: int = 6                    # attempts per position (C.3)
-    max_steps: int = 200                 # steps per attempt (C.3)
-    success_threshold: float = 0.003     # m, jaw tip to gauze centre after the close (Fig. 9 caption)
-    grasp_distance: float = 0.003        # m, the "target area suitable for grasping" [sugg: C.3 gives no size]
-    goal_height: float = 0.0             # m above the gauze centre the policy reaches for
-    jaw_open: float = math.radians(60.0)    # rad, dvrk_python jaw.open() default
+    gauze_count: int = 8  # gauze positions (C.3)
+    attempts: int = 6  # attempts per position (C.3)
+    max_steps: int = 200  # steps per attempt (C.3)
+    success_threshold: float = 0.003  # m, jaw tip to gauze centre after the close (Fig. 9 caption)
+    grasp_distance: float = 0.003  # m, the "target area suitable for grasping" [sugg: C.3 gives no size]
+    goal_height: float = 0.0  # m above the gauze centre the policy reaches for
+    jaw_open: float = math.radians(60.0)  # rad, dvrk_python jaw.open() default
     jaw_closed: float = math.radians(-20.0)  # rad, dvrk_python jaw.close()
-    jaw_rest: float = 0.0                # rad, jaw while reaching
-    jaw_steps: int = 5                   # control steps a jaw motion may go without closing in on its goal
-    release_after_grasp: bool = True     # open again after the attempt, so the arm leaves the gauze behind
-    gauze_source: str = "planned"        # planned | operator | camera (module docstring)
-    gauze_z: float = field(default_factory=_sim_gauze_z)          # m, world height of the gauze centre
+    jaw_rest: float = 0.0  # rad, jaw while reaching
+    jaw_steps: int = 5  # control steps a jaw motion may go without closing in on its goal
+    release_after_grasp: bool = True  # open again after the attempt, so the arm leaves the gauze behind
+    gauze_source: str = "planned"  # planned | operator | camera (module docstring)
+    gauze_z: float = field(default_factory=_sim_gauze_z)  # m, world height of the gauze centre
     gauze_area: list[float] = field(default_factory=_sim_gauze_area)  # x_min, x_max, y_min, y_max (m) for 'planned'
     prompt_between_attempts: bool = False  # ask the operator to put the gauze back after every attempt
     start_tip_xyz: list[float] = field(default_factory=lambda: list(PsmReachConfig().start_tip_xyz))
@@ -86,18 +88,23 @@ class PsmGraspOptions:
         low, high = kinematics.PSM_JAW_LIMITS
         for name in ("jaw_open", "jaw_closed", "jaw_rest"):
             if not low <= getattr(self, name) <= high:
-                raise ValueError(f"{where}.{name}: expected a jaw angle in [{low:.4g}, {high:.4g}] rad, "
-                                 f"got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"{where}.{name}: expected a jaw angle in [{low:.4g}, {high:.4g}] rad, got {getattr(self, name)!r}"
+                )
         if not self.jaw_closed < self.jaw_open:
             raise ValueError(f"{where}.jaw_closed ({self.jaw_closed}) must be below jaw_open ({self.jaw_open})")
         area = np.asarray(self.gauze_area, float)
         if area.shape != (4,) or not np.all(np.abs(area) <= _WORKSPACE) or area[0] > area[1] or area[2] > area[3]:
-            raise ValueError(f"{where}.gauze_area: expected [x_min, x_max, y_min, y_max] (m, world, each within "
-                             f"+-{_WORKSPACE} m), got {self.gauze_area!r}")
+            raise ValueError(
+                f"{where}.gauze_area: expected [x_min, x_max, y_min, y_max] (m, world, each within "
+                f"+-{_WORKSPACE} m), got {self.gauze_area!r}"
+            )
         tip = np.asarray(self.start_tip_xyz, float)
         if tip.shape != (3,) or not np.all(np.abs(tip) <= _WORKSPACE):
-            raise ValueError(f"{where}.start_tip_xyz: expected 3 numbers (m, world, each within +-{_WORKSPACE} m), "
-                             f"got {self.start_tip_xyz!r}")
+            raise ValueError(
+                f"{where}.start_tip_xyz: expected 3 numbers (m, world, each within +-{_WORKSPACE} m), "
+                f"got {self.start_tip_xyz!r}"
+            )
         _in_range(self, where, "gauze_z", -_WORKSPACE, _WORKSPACE, "m (world height of the gauze centre)")
         _in_range(self, where, "start_noise", 0.0, 0.05, "m")
         _in_range(self, where, "goal_height", 0.0, 0.1, "m")
@@ -113,14 +120,22 @@ class PsmGraspOptions:
         simulated rig, its mode)."""
         timing = rig.timing
         mode = rig.driver.mode if isinstance(rig.driver, SimulatedDriver) else PsmReachConfig.mode
-        return PsmReachConfig(mode=mode, control_period=timing.control_period, step_bound=self.step_bound,
-                              max_episode_steps=self.max_steps, success_threshold=self.success_threshold,
-                              terminate_on_success=False, goal_height=self.goal_height,
-                              start_tip_xyz=list(self.start_tip_xyz), start_noise=self.start_noise,
-                              tool_yaw=self.tool_yaw, ik_tick_offset=timing.ik_tick_offset,
-                              filter_tick_offset=timing.filter_tick_offset,
-                              measurement_timeout=timing.measurement_timeout,
-                              time_step=min(PsmReachConfig.time_step, timing.control_period))
+        return PsmReachConfig(
+            mode=mode,
+            control_period=timing.control_period,
+            step_bound=self.step_bound,
+            max_episode_steps=self.max_steps,
+            success_threshold=self.success_threshold,
+            terminate_on_success=False,
+            goal_height=self.goal_height,
+            start_tip_xyz=list(self.start_tip_xyz),
+            start_noise=self.start_noise,
+            tool_yaw=self.tool_yaw,
+            ik_tick_offset=timing.ik_tick_offset,
+            filter_tick_offset=timing.filter_tick_offset,
+            measurement_timeout=timing.measurement_timeout,
+            time_step=min(PsmReachConfig.time_step, timing.control_period),
+        )
 
 
 @dataclass
@@ -128,11 +143,11 @@ class EcmLocalizeOptions:
     """ECM localise gauze (C.3, Fig. 10)."""
 
     trials: int = 10
-    max_steps: int = 150                 # the simulated task's episode length [sugg: C.3 gives none]
-    success_threshold: float = 25.0      # px (C.3: <= 25)
+    max_steps: int = 150  # the simulated task's episode length [sugg: C.3 gives none]
+    success_threshold: float = 25.0  # px (C.3: <= 25)
     start_ecm_q: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
-    start_offset: float = 0.1            # rad: yaw and pitch drawn uniformly +- this around start_ecm_q [sugg]
-    prompt_each_trial: bool = True       # ask the operator to move the gauze before every trial
+    start_offset: float = 0.1  # rad: yaw and pitch drawn uniformly +- this around start_ecm_q [sugg]
+    prompt_each_trial: bool = True  # ask the operator to move the gauze before every trial
     step_bound: float = ECM_STEP_BOUND
     # d(pixel)/d(yaw, pitch), 4 numbers row-major; empty = from the camera model at start_ecm_q [sugg: calibrate].
     image_jacobian: list[float] = field(default_factory=list)
@@ -149,11 +164,11 @@ class EcmTrackToolOptions:
     """ECM track a moving tool with a coloured label (C.3, Fig. 11)."""
 
     runs: int = 3
-    steps: int = 800                     # the simulated tracking task's length [sugg: C.3 gives none]
-    success_threshold: float = 25.0      # px; a frame counts as tracked below it (as in simulation)
+    steps: int = 800  # the simulated tracking task's length [sugg: C.3 gives none]
+    success_threshold: float = 25.0  # px; a frame counts as tracked below it (as in simulation)
     start_ecm_q: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
     start_offset: float = 0.0
-    prompt_each_trial: bool = True       # ask the operator to start moving the tool before every run
+    prompt_each_trial: bool = True  # ask the operator to start moving the tool before every run
     step_bound: float = ECM_STEP_BOUND
     image_jacobian: list[float] = field(default_factory=list)
     detector: DetectorOptions = field(default_factory=_blue_label)
@@ -166,10 +181,10 @@ class EcmTrackToolOptions:
 
 @dataclass
 class PolicyOptions:
-    kind: str = "oracle"        # oracle (scripted, observation only) | sf-gpi (pretrained checkpoint)
-    checkpoint: str = ""        # sf-gpi: checkpoint path (relative paths: to the config file's folder)
-    gain: float = 1.0           # oracle: fraction of the observed error corrected per step
-    learn_online: bool = True   # sf-gpi: regress the reward weights online (Algorithm 1)
+    kind: str = "oracle"  # oracle (scripted, observation only) | sf-gpi (pretrained checkpoint)
+    checkpoint: str = ""  # sf-gpi: checkpoint path (relative paths: to the config file's folder)
+    gain: float = 1.0  # oracle: fraction of the observed error corrected per step
+    learn_online: bool = True  # sf-gpi: regress the reward weights online (Algorithm 1)
 
     def validate(self, where: str = "policy"):
         if self.kind not in POLICIES:
@@ -191,9 +206,9 @@ class RealConfig:
     ecm_localize: EcmLocalizeOptions = field(default_factory=EcmLocalizeOptions)
     ecm_track: EcmTrackToolOptions = field(default_factory=EcmTrackToolOptions)
     seed: int = 0
-    realtime_rate: float = 1.0      # Simulator target real-time rate; 1.0 on a real robot
-    run_root: str = "runs/real"     # run folders go here (relative paths: to the working directory)
-    fsync: bool = True              # fsync the log at each episode end
+    realtime_rate: float = 1.0  # Simulator target real-time rate; 1.0 on a real robot
+    run_root: str = "runs/real"  # run folders go here (relative paths: to the working directory)
+    fsync: bool = True  # fsync the log at each episode end
 
     def validate(self) -> "RealConfig":
         self.policy.validate()
@@ -238,15 +253,17 @@ def _check_ecm_common(options, where):
     _in_range(options, where, "start_offset", 0.0, 0.5, "rad")
     _in_range(options, where, "success_threshold", 1.0, 1000.0, "px")
     _in_range(options, where, "step_bound", 1e-4, 0.2, "rad per step")
-    if options.image_jacobian and (len(options.image_jacobian) != 4 or not np.all(np.isfinite(options.image_jacobian))
-                                   or abs(np.linalg.det(np.reshape(options.image_jacobian, (2, 2)))) < 1e-9):
-        raise ValueError(f"{where}.image_jacobian: expected empty or 4 numbers of an invertible 2x2, "
-                         f"got {options.image_jacobian!r}")
+    if options.image_jacobian and (
+        len(options.image_jacobian) != 4
+        or not np.all(np.isfinite(options.image_jacobian))
+        or abs(np.linalg.det(np.reshape(options.image_jacobian, (2, 2)))) < 1e-9
+    ):
+        raise ValueError(
+            f"{where}.image_jacobian: expected empty or 4 numbers of an invertible 2x2, got {options.image_jacobian!r}"
+        )
     options.detector.detector(f"{where}.detector")
 
 
 def load_real_config(path=None, *, data: str | None = None) -> RealConfig:
     """RealConfig from a YAML file (or YAML text); a bad or unknown field raises ValueError naming it."""
     return load_validated(RealConfig, path, data=data)
-
-

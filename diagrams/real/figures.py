@@ -1,9 +1,11 @@
 """The real tasks' figures (Figs. 9-11)."""
+
 from __future__ import annotations
 
 import numpy as np
 
 from diagrams.plots import plt, save_figure
+
 
 def plot_grasp_grid(success, distance, threshold: float, path):
     """Fig. 9: success (green) / failure (red) per gauze position (rows) and attempt (columns), with the
@@ -27,8 +29,10 @@ def plot_grasp_grid(success, distance, threshold: float, path):
     axes.set_xlabel("attempt")
     done = np.isfinite(success)
     rate = np.nanmean(success) if done.any() else float("nan")
-    axes.set_title(f"PSM reach and grasp: success = jaw tip within {1000 * threshold:.0f} mm (mm shown); "
-                   f"rate {rate:.2f}", fontsize=9)
+    axes.set_title(
+        f"PSM reach and grasp: success = jaw tip within {1000 * threshold:.0f} mm (mm shown); rate {rate:.2f}",
+        fontsize=9,
+    )
     return save_figure(figure, path)
 
 

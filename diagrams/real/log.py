@@ -1,6 +1,7 @@
 """The run log of ``dvrk-sf real``: ``log.jsonl``, one JSON object a line, appended with one ``os.write`` each
 (so a crash never leaves a torn line; fsync at episode ends), and a transport wrapper that logs every
 command sent to an arm."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -11,6 +12,7 @@ import pathlib
 import time
 
 import numpy as np
+
 
 def plain(value):
     """JSON-ready copy: arrays and dataclasses to lists/dicts, NaN/Inf to null (strict JSON for any reader)."""
@@ -84,5 +86,3 @@ class LoggedTransport:
 
     def __getattr__(self, name):
         return getattr(self._transport, name)
-
-

@@ -1,14 +1,15 @@
 """The policies a real run can use: scripted oracles on the observation alone, or an SF-GPI agent from a
 pretrained checkpoint."""
+
 from __future__ import annotations
 
 import pathlib
 
 import numpy as np
 
+from diagrams.real.config import PolicyOptions
 from sf_policy.agents import Agent
 
-from diagrams.real.config import PolicyOptions
 
 class ReachOracle(Agent):
     """a = clip(-gain * observation): the observation is tip - goal, so this steps straight at the goal."""
@@ -55,5 +56,3 @@ def resolve_checkpoint(options: PolicyOptions, base_dir=None) -> str | None:
     if not path.is_file():
         raise ValueError(f"policy.checkpoint: no checkpoint file at {path}")
     return str(path)
-
-

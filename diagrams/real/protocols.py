@@ -1,18 +1,17 @@
 """One protocol class per real task (paper C.3): how it builds its task diagram on the rig, runs its trials
 through a `diagrams.real.runner.RealRun`, and summarises and plots them. `PROTOCOLS` maps each real task
 name to its class; adding a real task is one class here and one entry there."""
+
 from __future__ import annotations
 
 import abc
 
 import numpy as np
 
-from dvrk_drake import kinematics
-
 from diagrams.real.config import RealConfig
 from diagrams.real.figures import plot_error_over_time, plot_grasp_grid
 from diagrams.real.tasks import RealEcmTask, RealPsmGraspTask
-
+from dvrk_drake import kinematics
 
 # A jaw motion may take this many times jaw_steps while it keeps closing in by this fraction of the goal
 # tolerance a step (a stalled jaw, e.g. on tissue, ends after jaw_steps).
@@ -66,9 +65,13 @@ class PsmReachGraspProtocol(RealProtocol):
 
     def run(self, real_run, rng, agent):
         o = self.config.psm_grasp
-        planned = np.column_stack([rng.uniform(o.gauze_area[0], o.gauze_area[1], o.gauze_count),
-                                   rng.uniform(o.gauze_area[2], o.gauze_area[3], o.gauze_count),
-                                   np.full(o.gauze_count, o.gauze_z)])
+        planned = np.column_stack(
+            [
+                rng.uniform(o.gauze_area[0], o.gauze_area[1], o.gauze_count),
+                rng.uniform(o.gauze_area[2], o.gauze_area[3], o.gauze_count),
+                np.full(o.gauze_count, o.gauze_z),
+            ]
+        )
         success = np.full((o.gauze_count, o.attempts), np.nan)
         distance = np.full((o.gauze_count, o.attempts), np.nan)
         self.results = {"success": success, "distance": distance, "gauze": []}
@@ -92,8 +95,10 @@ class PsmReachGraspProtocol(RealProtocol):
         n = o.gauze_count
         if o.gauze_source in ("planned", "operator"):
             if o.gauze_source == "planned":
-                message = (f"Place gauze {index + 1}/{n} with its centre at x={planned[0]:.4f}, y={planned[1]:.4f} m "
-                           f"(world). Press Enter when done, or type the measured centre 'x y [z]'")
+                message = (
+                    f"Place gauze {index + 1}/{n} with its centre at x={planned[0]:.4f}, y={planned[1]:.4f} m "
+                    f"(world). Press Enter when done, or type the measured centre 'x y [z]'"
+                )
             else:
                 message = f"Place gauze {index + 1}/{n} on the tray and type its centre 'x y [z]' (world, m)"
             for _ in range(3):
@@ -111,8 +116,11 @@ class PsmReachGraspProtocol(RealProtocol):
     def _attempt(self, real_run, rng, agent, gauze, labels):
         task, o = real_run.task, self.config.psm_grasp
         if gauze is None or o.gauze_source == "camera":
-            task.gauze_position = gauze if gauze is not None else np.array(
-                [np.mean(o.gauze_area[:2]), np.mean(o.gauze_area[2:]), o.gauze_z])
+            task.gauze_position = (
+                gauze
+                if gauze is not None
+                else np.array([np.mean(o.gauze_area[:2]), np.mean(o.gauze_area[2:]), o.gauze_z])
+            )
             observation, info = task.reset(rng)
             for attempt in range(3):
                 try:
@@ -140,8 +148,13 @@ class PsmReachGraspProtocol(RealProtocol):
             observation = next_observation
             if triggered:
                 break
-        outcome = {"steps": steps, "grasp_triggered": triggered, "reach_distance": float(info["distance"]),
-                   "gauze": np.asarray(gauze, float).tolist(), "agent": agent.end_episode()}
+        outcome = {
+            "steps": steps,
+            "grasp_triggered": triggered,
+            "reach_distance": float(info["distance"]),
+            "gauze": np.asarray(gauze, float).tolist(),
+            "agent": agent.end_episode(),
+        }
         if triggered:
             opened = self._move_jaw(real_run, o.jaw_open, "grasp_open", labels)
             closed = self._move_jaw(real_run, o.jaw_closed, "grasp_close", labels)
@@ -178,17 +191,25 @@ class PsmReachGraspProtocol(RealProtocol):
             return {}
         success = self.results["success"]
         done = np.isfinite(success)
-        return {"attempts_done": int(done.sum()),
-                "success_rate": float(np.nanmean(success)) if done.any() else None,
-                "successes_per_gauze": [int(np.nansum(row)) for row in success],
-                "gauze_positions": self.results["gauze"], "final_distance_m": self.results["distance"].tolist()}
+        return {
+            "attempts_done": int(done.sum()),
+            "success_rate": float(np.nanmean(success)) if done.any() else None,
+            "successes_per_gauze": [int(np.nansum(row)) for row in success],
+            "gauze_positions": self.results["gauze"],
+            "final_distance_m": self.results["distance"].tolist(),
+        }
 
     def figures(self, run_dir) -> list[str]:
         if not self.results:
             return []
         r = self.results
-        return [str(plot_grasp_grid(r["success"], r["distance"], self.config.psm_grasp.success_threshold,
-                                    run_dir / "fig9_psm_grasp.png"))]
+        return [
+            str(
+                plot_grasp_grid(
+                    r["success"], r["distance"], self.config.psm_grasp.success_threshold, run_dir / "fig9_psm_grasp.png"
+                )
+            )
+        ]
 
 
 class _EcmProtocol(RealProtocol):
@@ -225,11 +246,21 @@ class _EcmProtocol(RealProtocol):
             labels = {"trial": trial}
             observation, info = task.reset(rng)
             start_error = task.normalised_error(task.signals())
-            real_run.log.write("trial_start", start_ecm_q=task.start_q, distance=info["distance"],
-                               normalised_error=start_error, in_view=info["in_view"], **labels)
+            real_run.log.write(
+                "trial_start",
+                start_ecm_q=task.start_q,
+                distance=info["distance"],
+                normalised_error=start_error,
+                in_view=info["in_view"],
+                **labels,
+            )
             agent.reset(seed=int(rng.integers(2**31)))
             # The series start with the view at reset (time 0 of the trial's plot).
-            distances, normalised, times = [info["distance"]], [float(np.linalg.norm(start_error))], [task.context.get_time()]
+            distances, normalised, times = (
+                [info["distance"]],
+                [float(np.linalg.norm(start_error))],
+                [task.context.get_time()],
+            )
             tracked, reached = 0, False
             for _ in range(steps_max):
                 action = real_run.act(agent, observation, labels)
@@ -247,12 +278,25 @@ class _EcmProtocol(RealProtocol):
             agent_stats = agent.end_episode()
             steps = len(distances) - 1
             score = tracked / steps if moving else float(reached)
-            for key, value in (("distance", distances), ("normalised", normalised), ("time", times),
-                               ("success", reached), ("steps", steps), ("score", score)):
+            for key, value in (
+                ("distance", distances),
+                ("normalised", normalised),
+                ("time", times),
+                ("success", reached),
+                ("steps", steps),
+                ("score", score),
+            ):
                 self.results[key].append(value)
-            real_run.log.write("trial", **labels, success=reached, steps=steps, score=score,
-                               final_distance=distances[-1], agent=agent_stats,
-                               mean_normalised_distance=float(np.nanmean(normalised[1:])) if steps else None)
+            real_run.log.write(
+                "trial",
+                **labels,
+                success=reached,
+                steps=steps,
+                score=score,
+                final_distance=distances[-1],
+                agent=agent_stats,
+                mean_normalised_distance=float(np.nanmean(normalised[1:])) if steps else None,
+            )
             real_run.log.sync()
 
     # The figure: (file name, title, y label, the series plotted, legend label, threshold line or None).
@@ -262,15 +306,30 @@ class _EcmProtocol(RealProtocol):
         if not self.results:
             return []
         name, title, ylabel, series, label, threshold = self.figure
-        return [str(plot_error_over_time(self.results["time"], self.results[series], run_dir / name, title, ylabel,
-                                         label, threshold=threshold))]
+        return [
+            str(
+                plot_error_over_time(
+                    self.results["time"],
+                    self.results[series],
+                    run_dir / name,
+                    title,
+                    ylabel,
+                    label,
+                    threshold=threshold,
+                )
+            )
+        ]
 
     def summary(self) -> dict:
         r = self.results
         if not r:
             return {}
-        return {"trials_done": len(r["success"]), "successes": int(sum(r["success"])), "steps": r["steps"],
-                "score": r["score"]}
+        return {
+            "trials_done": len(r["success"]),
+            "successes": int(sum(r["success"])),
+            "steps": r["steps"],
+            "score": r["score"],
+        }
 
 
 class EcmLocalizeProtocol(_EcmProtocol):
@@ -284,8 +343,14 @@ class EcmLocalizeProtocol(_EcmProtocol):
 
     @property
     def figure(self):
-        return ("fig10_ecm_localize.png", "ECM localise gauze: centroid error per trial",
-                "pixel distance to centre (px)", "distance", "trial", self.options.success_threshold)
+        return (
+            "fig10_ecm_localize.png",
+            "ECM localise gauze: centroid error per trial",
+            "pixel distance to centre (px)",
+            "distance",
+            "trial",
+            self.options.success_threshold,
+        )
 
     def _trials(self):
         return self.options.trials, self.options.max_steps
@@ -300,8 +365,14 @@ class EcmTrackToolProtocol(_EcmProtocol):
 
     name = "ecm-track-tool"
     moving = True
-    figure = ("fig11_ecm_track_tool.png", "ECM track moving tool: normalised pixel distance per frame",
-              "normalised pixel distance", "normalised", "run", None)
+    figure = (
+        "fig11_ecm_track_tool.png",
+        "ECM track moving tool: normalised pixel distance per frame",
+        "normalised pixel distance",
+        "normalised",
+        "run",
+        None,
+    )
 
     @property
     def options(self):
@@ -316,13 +387,15 @@ class EcmTrackToolProtocol(_EcmProtocol):
     def summary(self) -> dict:
         out = super().summary()
         if out:  # per frame of the run (the reset view excluded), as Fig. 11 averages it
-            out["mean_normalised_distance_per_run"] = [float(np.nanmean(n[1:])) if len(n) > 1 else None
-                                                       for n in self.results["normalised"]]
+            out["mean_normalised_distance_per_run"] = [
+                float(np.nanmean(n[1:])) if len(n) > 1 else None for n in self.results["normalised"]
+            ]
         return out
 
 
 PROTOCOLS: dict[str, type[RealProtocol]] = {
-    protocol.name: protocol for protocol in (PsmReachGraspProtocol, EcmLocalizeProtocol, EcmTrackToolProtocol)}
+    protocol.name: protocol for protocol in (PsmReachGraspProtocol, EcmLocalizeProtocol, EcmTrackToolProtocol)
+}
 REAL_TASKS = tuple(PROTOCOLS)
 
 

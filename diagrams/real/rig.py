@@ -1,17 +1,18 @@
 """The hardware switch: a real run's rig is a `DvrkScenario`; `rig_station_factory(rig)` builds any task's own
 scenario `on_rig` (the rig's driver, mounts and camera), so the simulated task classes build unchanged on
 the hardware station, and a rig with a ``SimulatedDriver`` runs a real protocol in simulation."""
+
 from __future__ import annotations
 
 from dataclasses import replace
 
+from diagrams.real.log import LoggedTransport, RunLog
+from diagrams.tasks.base import SimTask
 from dvrk_drake.hardware.crtk import CrtkArm
 from dvrk_drake.hardware_station import connect_arm
 from dvrk_drake.scenario import CrtkDriver, DvrkScenario
 from dvrk_drake.station import StationConfig, make_station
 
-from diagrams.real.log import LoggedTransport, RunLog
-from diagrams.tasks.base import SimTask
 
 def open_arms(rig: DvrkScenario, log: RunLog | None = None) -> dict[str, CrtkArm]:
     """CRTK clients of the rig's enabled arms ({'psm': ..., 'ecm': ...}; none on a simulated rig), their sockets
@@ -23,7 +24,9 @@ def open_arms(rig: DvrkScenario, log: RunLog | None = None) -> dict[str, CrtkArm
     arms = {}
     try:
         for label, connection in rig.driver.enabled_arms().items():
-            wrap = None if log is None else (lambda transport, name=connection.name: LoggedTransport(transport, name, log))
+            wrap = (
+                None if log is None else (lambda transport, name=connection.name: LoggedTransport(transport, name, log))
+            )
             arms[label] = connect_arm(rig.driver, connection, f"scenario.driver.{label}.streamer_address", wrap)
     except Exception:
         for arm in arms.values():
@@ -38,8 +41,13 @@ def on_rig(task_scenario: DvrkScenario, rig: DvrkScenario) -> DvrkScenario:
     if isinstance(task_scenario, StationConfig):
         task_scenario = task_scenario.scenario()
     plant = replace(task_scenario.plant, psm_mount=rig.plant.psm_mount, ecm_mount=rig.plant.ecm_mount)
-    return replace(task_scenario, driver=rig.driver, plant=plant, camera=rig.camera,
-                   visualizer_publish_period=rig.visualizer_publish_period)
+    return replace(
+        task_scenario,
+        driver=rig.driver,
+        plant=plant,
+        camera=rig.camera,
+        visualizer_publish_period=rig.visualizer_publish_period,
+    )
 
 
 def rig_station_factory(rig: DvrkScenario, arms: dict | None = None):
@@ -53,8 +61,9 @@ def rig_station_factory(rig: DvrkScenario, arms: dict | None = None):
     return factory
 
 
-def make_task_on_hardware(name: str, config=None, rig: DvrkScenario | None = None, arms: dict | None = None,
-                          meshcat=None) -> SimTask:
+def make_task_on_hardware(
+    name: str, config=None, rig: DvrkScenario | None = None, arms: dict | None = None, meshcat=None
+) -> SimTask:
     """Task `name` (a registered simulated task), the same classes as in simulation, built on the rig's
     station (default: a CRTK rig with the default ports). Call `start_hardware(task.station)` and
     ``task.simulator.set_target_realtime_rate(1.0)`` before `task.reset`."""
@@ -62,5 +71,3 @@ def make_task_on_hardware(name: str, config=None, rig: DvrkScenario | None = Non
 
     factory = rig_station_factory(rig or DvrkScenario(driver=CrtkDriver()), arms)
     return make_task(name, config, meshcat, station_factory=factory)
-
-

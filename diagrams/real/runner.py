@@ -1,5 +1,6 @@
 """`RealRun`: one ``dvrk-sf real`` run of a real task's protocol (`diagrams.real.protocols`) on the rig,
 with its log, safety monitor, final hold, summary and figures."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -9,16 +10,14 @@ import time
 
 import numpy as np
 
-from dvrk_drake.hardware_station import start_hardware
-from dvrk_drake.safety import SafetyFilter
-
 from diagrams.real.config import RealConfig
 from diagrams.real.log import RunLog, plain
 from diagrams.real.policies import make_policy, resolve_checkpoint
 from diagrams.real.protocols import PROTOCOLS, REAL_TASKS, RunStopped
 from diagrams.real.rig import open_arms
 from diagrams.sweep import write_text_atomic
-
+from dvrk_drake.hardware_station import start_hardware
+from dvrk_drake.safety import SafetyFilter
 
 
 def station_counts(task) -> dict:
@@ -45,8 +44,9 @@ class _Monitor:
             name = safety.get_name()
             for entry in safety.intervention_log(task.context):
                 if entry.time > self._filter_seen[name]:
-                    self.log.write("intervention", source=name, kind=entry.kind, time=entry.time,
-                                   detail=entry.detail, **where)
+                    self.log.write(
+                        "intervention", source=name, kind=entry.kind, time=entry.time, detail=entry.detail, **where
+                    )
                     self.interventions[f"{name}/{entry.kind}"] = self.interventions.get(f"{name}/{entry.kind}", 0) + 1
             entries = safety.intervention_log(task.context)
             if entries:
@@ -62,10 +62,13 @@ class _Monitor:
                     self.interventions[key] = self.interventions.get(key, 0) + new
         for label, arm in getattr(task.station, "arms", {}).items():
             state, stamp = arm.operating_state_info(extra=True)
-            summary = None if state is None else {"state": state.state, "is_homed": state.is_homed,
-                                                  "is_busy": state.is_busy}
+            summary = (
+                None if state is None else {"state": state.state, "is_homed": state.is_homed, "is_busy": state.is_busy}
+            )
             if summary != self._states.get(label):
-                self.log.write("operating_state", arm=arm.name, dvrk_time=stamp, **(summary or {"state": None}), **where)
+                self.log.write(
+                    "operating_state", arm=arm.name, dvrk_time=stamp, **(summary or {"state": None}), **where
+                )
                 self._states[label] = summary
         fault = task.station_output("arm_fault")[0]
         return bool(not fault <= 0.5)
@@ -79,8 +82,18 @@ class RealRun:
     record; ``camera_factory`` replaces the station's camera for the ECM tasks (see RealEcmTask).
     """
 
-    def __init__(self, config: RealConfig, task: str, run_dir, *, prompt=None, on_step=None, camera_factory=None,
-                 meshcat=None, config_dir=None):
+    def __init__(
+        self,
+        config: RealConfig,
+        task: str,
+        run_dir,
+        *,
+        prompt=None,
+        on_step=None,
+        camera_factory=None,
+        meshcat=None,
+        config_dir=None,
+    ):
         if task not in PROTOCOLS:
             raise ValueError(f"task: expected one of {REAL_TASKS}, got {task!r}")
         self.config = config.validate()
@@ -143,9 +156,18 @@ class RealRun:
         signals = task.step(np.asarray(action, dtype=float))
         observation, info = task.observation(signals), task.info_from(signals)
         reward = task.reward(signals)
-        record = {"phase": phase, "step": task.steps, "sim_time": task.context.get_time(), "action": action,
-                  "observation": observation, "reward": reward, "distance": info["distance"],
-                  "success": info["success"], **labels, **self._arm_state()}
+        record = {
+            "phase": phase,
+            "step": task.steps,
+            "sim_time": task.context.get_time(),
+            "action": action,
+            "observation": observation,
+            "reward": reward,
+            "distance": info["distance"],
+            "success": info["success"],
+            **labels,
+            **self._arm_state(),
+        }
         if task.spec.embodiment == "psm":
             record["jaw_tip"] = task.jaw_tip()
         else:
@@ -163,12 +185,19 @@ class RealRun:
         for label, arm in self.arms.items():
             details[arm.name] = arm.operating_state()
         stale = self.task.station.stop_reason(self.task.context) if hasattr(self.task.station, "stop_reason") else ""
-        what = stale or ("an arm reported a fault; the station holds every command (no servo goal is sent while "
-                         "an arm is not ENABLED and homed) and the run stops")
-        self.log.write("stale" if stale else "fault", arms=details, what=what,
-                       station_interventions=station_counts(self.task),
-                       safety=[{f.get_name(): f.intervention_counts(self.task.context)} for f in self.monitor.filters],
-                       **labels, **self._arm_state())
+        what = stale or (
+            "an arm reported a fault; the station holds every command (no servo goal is sent while "
+            "an arm is not ENABLED and homed) and the run stops"
+        )
+        self.log.write(
+            "stale" if stale else "fault",
+            arms=details,
+            what=what,
+            station_interventions=station_counts(self.task),
+            safety=[{f.get_name(): f.intervention_counts(self.task.context)} for f in self.monitor.filters],
+            **labels,
+            **self._arm_state(),
+        )
         if stale:
             raise RunStopped("stale", f"stopped, the measurement stream is stale: {stale}")
         raise RunStopped("fault", f"arm fault: {details}")
@@ -180,8 +209,12 @@ class RealRun:
         return np.asarray(agent.act(observation), dtype=float)
 
     def learn(self, agent, observation, action, reward, next_observation, done):
-        if (self.config.policy.kind == "sf-gpi" and self.config.policy.learn_online
-                and np.all(np.isfinite(observation)) and np.all(np.isfinite(next_observation))):
+        if (
+            self.config.policy.kind == "sf-gpi"
+            and self.config.policy.learn_online
+            and np.all(np.isfinite(observation))
+            and np.all(np.isfinite(next_observation))
+        ):
             agent.observe(observation, action, reward, next_observation, done, False)
 
     # -- building
@@ -209,8 +242,12 @@ class RealRun:
             task.simulator.set_target_realtime_rate(self.config.realtime_rate)
             rng = np.random.default_rng(self.config.seed)
             agent = make_policy(self.config.policy, task, self.config.seed, self.config_dir)
-            self.log.write("policy", kind=self.config.policy.kind, checkpoint=self.checkpoint,
-                           learn_online=self.config.policy.learn_online)
+            self.log.write(
+                "policy",
+                kind=self.config.policy.kind,
+                checkpoint=self.checkpoint,
+                learn_online=self.config.policy.learn_online,
+            )
             self.protocol.run(self, rng, agent)
         except KeyboardInterrupt:
             status, message = "interrupted", "Ctrl-C: every arm told to hold"
@@ -233,8 +270,15 @@ class RealRun:
         if status == "completed":  # let the arm apply the last goal streamed, which a hold would discard
             time.sleep(2 * self.config.scenario.driver.servo_period if self.config.scenario.hardware else 0.0)
         self._hold_all(f"run end: {status}")
-        summary = {"task": self.task_name, "status": status, "message": message, "run_dir": str(self.run_dir),
-                   "seed": self.config.seed, "policy": self.config.policy.kind, "figures": []}
+        summary = {
+            "task": self.task_name,
+            "status": status,
+            "message": message,
+            "run_dir": str(self.run_dir),
+            "seed": self.config.seed,
+            "policy": self.config.policy.kind,
+            "figures": [],
+        }
         try:
             summary.update(self.protocol.summary())
             summary["figures"] = self.protocol.figures(self.run_dir)

@@ -1,14 +1,11 @@
 """The real tasks' diagrams: the simulated PSM reach task with the grasp (`RealPsmGraspTask`) and ECM centring
 of a detected blob (`RealEcmTask`), both built on the rig's station, with a reset that keeps the clock
 running on hardware."""
+
 from __future__ import annotations
 
 import numpy as np
 from pydrake.systems.primitives import ConstantVectorSource
-
-from dvrk_drake import kinematics
-from dvrk_drake.camera_input import GAUZE, BlobDetectorConfig, LabelDetector, detect_gauze
-from dvrk_drake.scenario import DvrkScenario
 
 from diagrams.compose import add_ecm_joint_increment_control
 from diagrams.real.config import PsmGraspOptions
@@ -18,6 +15,10 @@ from diagrams.tasks.base import SimTask
 from diagrams.tasks.psm_reach import PsmReachTask
 from diagrams.tasks.spec import task_spec
 from diagrams.tasks.systems import EcmTrackTaskSystem
+from dvrk_drake import kinematics
+from dvrk_drake.camera_input import GAUZE, BlobDetectorConfig, LabelDetector, detect_gauze
+from dvrk_drake.scenario import DvrkScenario
+
 
 def _constant_source_feeding(diagram, station, input_name: str) -> ConstantVectorSource:
     """The ConstantVectorSource connected to ``station``'s input ``input_name`` in ``diagram``."""
@@ -26,14 +27,17 @@ def _constant_source_feeding(diagram, station, input_name: str) -> ConstantVecto
         if system is station and port == index:
             if isinstance(source, ConstantVectorSource):
                 return source
-            raise ValueError(f"{input_name} is fed by {source.get_name()} ({type(source).__name__}), "
-                             "not a constant source the real task can set")
+            raise ValueError(
+                f"{input_name} is fed by {source.get_name()} ({type(source).__name__}), "
+                "not a constant source the real task can set"
+            )
     raise ValueError(f"nothing is connected to the station's {input_name}")
 
 
 def _set_constant(source: ConstantVectorSource, root_context, value) -> None:
     source.get_mutable_source_value(source.GetMyMutableContextFromRoot(root_context)).SetFromVector(
-        np.asarray(value, dtype=float))
+        np.asarray(value, dtype=float)
+    )
 
 
 class _ContinuingReset:
@@ -54,7 +58,7 @@ class _ContinuingReset:
         self.simulator.ResetStatistics()  # a long reset must not make the simulator race to catch up
         self.steps = 0
         signals = self.signals()
-        return signals[:self._observation_dim].copy(), self.info_from(signals)
+        return signals[: self._observation_dim].copy(), self.info_from(signals)
 
     def _after_initialize(self) -> None:
         pass
@@ -66,15 +70,18 @@ class _ContinuingReset:
         return np.array(self.station.GetOutputPort(name).Eval(self.station.GetMyContextFromRoot(self.context)))
 
 
-def gauze_position_from_image(image, ecm_q, X_W_ecm_rcm, camera_model, plane_z: float,
-                              detector: BlobDetectorConfig = GAUZE) -> np.ndarray:
+def gauze_position_from_image(
+    image, ecm_q, X_W_ecm_rcm, camera_model, plane_z: float, detector: BlobDetectorConfig = GAUZE
+) -> np.ndarray:
     """World position of the gauze centre: `detect_gauze` centroid, back-projected through the camera model
     at ECM joints ``ecm_q`` onto the plane z = plane_z. Raises ValueError when no gauze is found."""
     uv, found = detect_gauze(image, detector)
     if not found:
         raise ValueError("no gauze found in the ECM image (check the detector's HSV window and min_area)")
     X_W_rcm = X_W_ecm_rcm.GetAsMatrix4() if hasattr(X_W_ecm_rcm, "GetAsMatrix4") else np.asarray(X_W_ecm_rcm)
-    X_W_camera = X_W_rcm @ kinematics.ecm_forward(np.asarray(ecm_q, float)) @ camera_model.X_ecmtip_camera.GetAsMatrix4()
+    X_W_camera = (
+        X_W_rcm @ kinematics.ecm_forward(np.asarray(ecm_q, float)) @ camera_model.X_ecmtip_camera.GetAsMatrix4()
+    )
     return camera_model.back_project_to_plane(uv, X_W_camera, float(plane_z))
 
 
@@ -133,10 +140,12 @@ class RealPsmGraspTask(_ContinuingReset, PsmReachTask):
         image = self.station.GetOutputPort("camera_rgb").Eval(self.station.GetMyContextFromRoot(self.context))
         ecm_q = self.station_output("ecm_position_measured")
         if not np.all(np.isfinite(ecm_q)):
-            raise ValueError("psm_grasp.gauze_source 'camera' needs the ECM (scenario.driver.ecm.enabled) for the "
-                             "registration")
-        return gauze_position_from_image(image, ecm_q, self.station.X_W_ecm_rcm, self.station.camera_model,
-                                         self.options.gauze_z, self.gauze_detector)
+            raise ValueError(
+                "psm_grasp.gauze_source 'camera' needs the ECM (scenario.driver.ecm.enabled) for the registration"
+            )
+        return gauze_position_from_image(
+            image, ecm_q, self.station.X_W_ecm_rcm, self.station.camera_model, self.options.gauze_z, self.gauze_detector
+        )
 
 
 class RealEcmTask(_ContinuingReset, SimTask):
@@ -151,18 +160,25 @@ class RealEcmTask(_ContinuingReset, SimTask):
     ``ecm_position_measured``), e.g. a synthetic camera in tests.
     """
 
-    def __init__(self, options, moving: bool, rig: DvrkScenario, arms: dict | None = None, camera_factory=None,
-                 meshcat=None):
+    def __init__(
+        self, options, moving: bool, rig: DvrkScenario, arms: dict | None = None, camera_factory=None, meshcat=None
+    ):
         self.options = options.validate()
         self.moving = bool(moving)
         self.name = "ecm-active" if self.moving else "ecm-static"
         steps = options.steps if self.moving else options.max_steps
         self.timing = rig.timing
-        track = EcmTrackConfig(moving=self.moving, control_period=rig.timing.control_period,
-                               step_bound=options.step_bound, max_episode_steps=steps,
-                               success_threshold=options.success_threshold, terminate_on_success=not self.moving,
-                               camera=rig.camera, start_ecm_q=list(options.start_ecm_q),
-                               measurement_timeout=rig.timing.measurement_timeout)
+        track = EcmTrackConfig(
+            moving=self.moving,
+            control_period=rig.timing.control_period,
+            step_bound=options.step_bound,
+            max_episode_steps=steps,
+            success_threshold=options.success_threshold,
+            terminate_on_success=not self.moving,
+            camera=rig.camera,
+            start_ecm_q=list(options.start_ecm_q),
+            measurement_timeout=rig.timing.measurement_timeout,
+        )
         station_factory = rig_station_factory(rig, arms)
         self._camera_factory = camera_factory
         self.detector_config = options.detector.detector("ecm detector")
@@ -181,7 +197,9 @@ class RealEcmTask(_ContinuingReset, SimTask):
         control = add_ecm_joint_increment_control(builder, station, c.step_bound)
         self.safety = control.safety
         builder.ExportInput(control.increment_input, "action")
-        self._psm_hold = builder.AddNamedSystem("psm_hold", ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float)))
+        self._psm_hold = builder.AddNamedSystem(
+            "psm_hold", ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float))
+        )
         self._jaw_hold = builder.AddNamedSystem("jaw_hold", ConstantVectorSource([0.0]))
         builder.Connect(self._psm_hold.get_output_port(), station.GetInputPort("psm_position_command"))
         builder.Connect(self._jaw_hold.get_output_port(), station.GetInputPort("psm_jaw_command"))
@@ -191,21 +209,28 @@ class RealEcmTask(_ContinuingReset, SimTask):
         if self._camera_factory is not None:
             camera = builder.AddNamedSystem("camera_source", self._camera_factory(station))
             if camera.HasInputPort("ecm_position_measured"):
-                builder.Connect(station.GetOutputPort("ecm_position_measured"), camera.GetInputPort("ecm_position_measured"))
+                builder.Connect(
+                    station.GetOutputPort("ecm_position_measured"), camera.GetInputPort("ecm_position_measured")
+                )
             image_port = camera.GetOutputPort("camera_rgb")
         elif station.HasOutputPort("camera_rgb"):
             image_port = station.GetOutputPort("camera_rgb")
         else:
-            raise ValueError("the ECM tasks need the camera: set scenario.camera.enabled: true (and "
-                             "scenario.driver.video.source)")
+            raise ValueError(
+                "the ECM tasks need the camera: set scenario.camera.enabled: true (and scenario.driver.video.source)"
+            )
         self.detector = builder.AddNamedSystem("blob_detector", LabelDetector(self.detector_config))
         builder.Connect(image_port, self.detector.get_input_port())
         self.camera = station.camera_model
         if (self.camera.width, self.camera.height) != (c.camera.width, c.camera.height):
-            raise ValueError(f"camera model {self.camera.width}x{self.camera.height} differs from the task's "
-                             f"{c.camera.width}x{c.camera.height}")
-        self.task_system = builder.AddNamedSystem("ecm_track_task", EcmTrackTaskSystem(
-            self.camera.image_centre, c.history, c.success_threshold, c.control_period, 0))
+            raise ValueError(
+                f"camera model {self.camera.width}x{self.camera.height} differs from the task's "
+                f"{c.camera.width}x{c.camera.height}"
+            )
+        self.task_system = builder.AddNamedSystem(
+            "ecm_track_task",
+            EcmTrackTaskSystem(self.camera.image_centre, c.history, c.success_threshold, c.control_period, 0),
+        )
         builder.Connect(self.detector.get_output_port(), self.task_system.GetInputPort("centroid"))
         for name in ("observation", "reward", "task_signals"):
             builder.ExportOutput(self.task_system.GetOutputPort(name), name)
@@ -234,8 +259,6 @@ class RealEcmTask(_ContinuingReset, SimTask):
     def normalised_error(self, signals) -> np.ndarray:
         """Current centroid minus the image centre, per axis divided by half the image size ([-1, 1] across
         the image) [sugg: Fig. 11's normalisation is not stated]."""
-        current = signals[self._observation_dim - 2:self._observation_dim]
+        current = signals[self._observation_dim - 2 : self._observation_dim]
         half = 0.5 * np.array([self.camera.width, self.camera.height], float)
         return (current - self.camera.image_centre) / half
-
-

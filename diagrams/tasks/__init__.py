@@ -8,6 +8,7 @@ diagrams.task_registry (name, gymnasium id, config, builder, spec, oracle).
 ``TASK_NAMES``: every registered task, the paper's three (``psm-reach``, ``ecm-static``, ``ecm-active``)
 first.
 """
+
 from __future__ import annotations
 
 from diagrams.task_registry import get_task, task_names
@@ -24,8 +25,20 @@ from diagrams.tasks.spec import image_jacobian, task_spec
 
 TASK_NAMES = task_names()
 
-__all__ = ["TASK_NAMES", "MODES", "VISIONS", "CONTROL_PERIOD", "PSM_STEP_BOUND", "ECM_STEP_BOUND",
-           "PsmReachConfig", "EcmTrackConfig", "default_config", "task_spec", "image_jacobian", "make_task"]
+__all__ = [
+    "TASK_NAMES",
+    "MODES",
+    "VISIONS",
+    "CONTROL_PERIOD",
+    "PSM_STEP_BOUND",
+    "ECM_STEP_BOUND",
+    "PsmReachConfig",
+    "EcmTrackConfig",
+    "default_config",
+    "task_spec",
+    "image_jacobian",
+    "make_task",
+]
 
 
 def default_config(name: str):

@@ -8,14 +8,15 @@ C++ systems (plant, saturation, gains) run.
 Reset restores a snapshot of the freshly built context, sets joint positions and scene poses, and
 re-initialises the simulator (drake-notes.md section 3), so nothing is rebuilt between episodes.
 """
+
 from __future__ import annotations
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from dvrk_drake.station import Station, make_station
 from diagrams.tasks.systems import SIGNAL_FIELDS
+from dvrk_drake.station import Station, make_station
 
 
 class SimTask:
@@ -65,7 +66,7 @@ class SimTask:
         self.simulator.Initialize()
         self.steps = 0
         signals = self.signals()
-        return signals[:self._observation_dim].copy(), self.info_from(signals)
+        return signals[: self._observation_dim].copy(), self.info_from(signals)
 
     def step(self, action: np.ndarray) -> np.ndarray:
         """Apply `action` (already within bounds) for one control period; returns the task signals.
@@ -84,14 +85,16 @@ class SimTask:
 
     def observation(self, signals=None) -> np.ndarray:
         signals = self.signals() if signals is None else signals
-        return signals[:self._observation_dim].copy()
+        return signals[: self._observation_dim].copy()
 
     def reward(self, signals) -> float:
         return float(signals[self._signal_index["reward"]])
 
     def info_from(self, signals) -> dict:
-        info = {"success": bool(signals[self._signal_index["success"]] > 0.5),
-                "distance": float(signals[self._signal_index["distance"]])}
+        info = {
+            "success": bool(signals[self._signal_index["success"]] > 0.5),
+            "distance": float(signals[self._signal_index["distance"]]),
+        }
         info.update(self._extra_info())
         return info
 

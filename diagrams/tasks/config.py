@@ -4,6 +4,7 @@ config: diagrams.task_registry).
 Geometry comes from the station's defaults (dvrk_drake.plant): the PSM reaches over SurRoL's tray pad,
 the ECM looks down at the table in front of it from about 0.15 m.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -23,8 +24,8 @@ VISIONS = ("analytic", "rendered")
 # inside the safety filter's 0.1 m/s tip cap [sugg] (10 mm per tick, one tick per step, see
 # psm_reach.py), so no step is ever clipped or split.
 # ECM: 0.25 rad/s (SurRoL's effective 0.025 rad per 0.1 s step), under the ECM's 30 deg/s = 0.52 rad/s.
-PSM_STEP_BOUND = 0.004      # m per step per axis
-ECM_STEP_BOUND = 0.025      # rad per step, yaw and pitch
+PSM_STEP_BOUND = 0.004  # m per step per axis
+ECM_STEP_BOUND = 0.025  # rad per step, yaw and pitch
 CONTROL_PERIOD = ControlTiming.control_period  # s per environment step
 # [sugg] Multibody plant step (SAP, implicit PD): 5 steps per control period, half the cost of 0.01 s.
 # Measured: a full action step is tracked to 0.5 % (PSM tip, 6.9 mm diagonal) / 1.1 % (ECM, 0.025 rad)
@@ -45,20 +46,20 @@ class PsmReachConfig:
     control_period: float = CONTROL_PERIOD
     step_bound: float = PSM_STEP_BOUND
     max_episode_steps: int = 300
-    success_threshold: float = 0.005          # m (paper C.2; the real protocol uses 0.003)
+    success_threshold: float = 0.005  # m (paper C.2; the real protocol uses 0.003)
     terminate_on_success: bool = True
-    goal_height: float = 0.005                # m above the gauze centre (SurRoL's 5 mm)
-    gauze_margin: float = 0.005               # m kept between the gauze and the pad edge
+    goal_height: float = 0.005  # m above the gauze centre (SurRoL's 5 mm)
+    gauze_margin: float = 0.005  # m kept between the gauze and the pad edge
     # Jaw-tip start (world, m): above the pad centre, 58 mm above the goal height like SurRoL's NeedleReach.
     start_tip_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.745])
-    start_noise: float = 0.005                # m, uniform per axis around the start
-    tool_yaw: float = 0.0                     # rad; jaw frame = Rx(pi) Rz(tool_yaw): pointing straight down
-    state_scale: float = 0.07                 # m; about the mean start distance to the goal
-    time_step: float = MULTIBODY_TIME_STEP    # s, multibody plant step [sugg]
+    start_noise: float = 0.005  # m, uniform per axis around the start
+    tool_yaw: float = 0.0  # rad; jaw frame = Rx(pi) Rz(tool_yaw): pointing straight down
+    state_scale: float = 0.07  # m; about the mean start distance to the goal
+    time_step: float = MULTIBODY_TIME_STEP  # s, multibody plant step [sugg]
     # Once per control period each, in order: the IK (reads the action), then the safety filter (reads the
     # IK's new command), then the kinematic station's sample at P/2. Below time_step, so every multibody
     # plant step of the period but the first (at its start) tracks the filtered command.
-    ik_tick_offset: float = CONTROLLER_TICK_OFFSET       # s
+    ik_tick_offset: float = CONTROLLER_TICK_OFFSET  # s
     filter_tick_offset: float = ControlTiming.filter_tick_offset  # s
     measurement_timeout: float = MEASUREMENT_TIMEOUT  # s, the safety filter's (see above)
     # The ECM camera looks at the tray; enabled only for rgb_array rendering (the task needs no image).
@@ -69,11 +70,15 @@ class PsmReachConfig:
         self.camera.validate()
         for name in ("goal_height", "gauze_margin", "start_noise"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"PsmReachConfig.{name}: expected a non-negative length (m), got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"PsmReachConfig.{name}: expected a non-negative length (m), got {getattr(self, name)!r}"
+                )
         if not 0.0 < self.ik_tick_offset < self.filter_tick_offset < min(self.time_step, 0.5 * self.control_period):
-            raise ValueError(f"PsmReachConfig.ik_tick_offset / filter_tick_offset: expected 0 < ik < filter < "
-                             f"min(time_step, control_period / 2) (the station samples at P/2), got "
-                             f"{self.ik_tick_offset!r} / {self.filter_tick_offset!r}")
+            raise ValueError(
+                f"PsmReachConfig.ik_tick_offset / filter_tick_offset: expected 0 < ik < filter < "
+                f"min(time_step, control_period / 2) (the station samples at P/2), got "
+                f"{self.ik_tick_offset!r} / {self.filter_tick_offset!r}"
+            )
         start = np.asarray(self.start_tip_xyz, dtype=float)
         if start.shape != (3,) or not np.all(np.isfinite(start)):
             raise ValueError(f"PsmReachConfig.start_tip_xyz: expected 3 finite numbers, got {self.start_tip_xyz!r}")
@@ -86,28 +91,30 @@ class EcmTrackConfig:
     """ECM Localizing Static Cube (moving=False) and Tracking Moving Cube (moving=True), paper C.2."""
 
     mode: str = "kinematic"
-    vision: str = "analytic"                  # 'analytic' (camera model) | 'rendered' (VTK + OpenCV)
+    vision: str = "analytic"  # 'analytic' (camera model) | 'rendered' (VTK + OpenCV)
     moving: bool = False
     control_period: float = CONTROL_PERIOD
     step_bound: float = ECM_STEP_BOUND
     max_episode_steps: int = 150
-    success_threshold: float = 10.0           # px, in the image of `camera` (640x480 by default)
+    success_threshold: float = 10.0  # px, in the image of `camera` (640x480 by default)
     terminate_on_success: bool = True
-    history: int = 3                          # frames in the observation (paper C.2; DESIGN.md)
+    history: int = 3  # frames in the observation (paper C.2; DESIGN.md)
     camera: CameraConfig = field(default_factory=CameraConfig)  # rendered when vision is 'rendered' or enabled
     vision_config: VisionConfig = field(default_factory=VisionConfig)
     start_ecm_q: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.12, 0.0])  # yaw, pitch, insertion, roll: home
     park_psm_q: list[float] = field(default_factory=lambda: [0.9, -0.6, 0.02, 0.0, 0.0, 0.0])  # PSM out of view
-    distractor_count: int = 6                 # green, yellow, blue, orange, purple, cyan
-    distractor_min_distance: float = 0.03     # m between cube centres, so the 12 mm cubes do not hide each other in the start view
+    distractor_count: int = 6  # green, yellow, blue, orange, purple, cyan
+    distractor_min_distance: float = (
+        0.03  # m between cube centres, so the 12 mm cubes do not hide each other in the start view
+    )
     # Target placement: uniform on the table in the central `placement_fraction` of the start view.
     placement_fraction: float = 0.7
     # Moving target: closed path (surgical-tasks.md 5.1) inside the central `path_fraction` of the view.
     path_fraction: float = 0.6
     path_points: int = 2000
-    points_per_step: int = 2                  # "the cube advances twice" per environment step
-    state_scale: float = 100.0                # px; about the mean start error at 640x480
-    time_step: float = MULTIBODY_TIME_STEP    # s, multibody plant step [sugg]
+    points_per_step: int = 2  # "the cube advances twice" per environment step
+    state_scale: float = 100.0  # px; about the mean start error at 640x480
+    time_step: float = MULTIBODY_TIME_STEP  # s, multibody plant step [sugg]
     measurement_timeout: float = MEASUREMENT_TIMEOUT  # s, the safety filter's (see above)
     # The safety filter and the task system (frame history, target motion) tick this long after each step
     # starts; the kinematic station samples at P/2 and rendered vision at 0.9 P.
@@ -116,8 +123,10 @@ class EcmTrackConfig:
     def validate(self) -> None:
         _check_common(self, "EcmTrackConfig")
         if not 0.0 < self.tick_offset < min(self.time_step, 0.5 * self.control_period):
-            raise ValueError(f"EcmTrackConfig.tick_offset: expected a value in (0, min(time_step, control_period / 2)) "
-                             f"s, got {self.tick_offset!r}")
+            raise ValueError(
+                f"EcmTrackConfig.tick_offset: expected a value in (0, min(time_step, control_period / 2)) "
+                f"s, got {self.tick_offset!r}"
+            )
         if self.vision not in VISIONS:
             raise ValueError(f"EcmTrackConfig.vision: expected one of {VISIONS}, got {self.vision!r}")
         if not 1 <= int(self.history) <= 3:
@@ -130,13 +139,16 @@ class EcmTrackConfig:
         if int(self.points_per_step) < 0:
             raise ValueError(f"EcmTrackConfig.points_per_step: expected >= 0, got {self.points_per_step!r}")
         if not 0 <= self.distractor_count <= MAX_DISTRACTORS:
-            raise ValueError(f"EcmTrackConfig.distractor_count: expected 0..{MAX_DISTRACTORS}, got "
-                             f"{self.distractor_count!r}")
+            raise ValueError(
+                f"EcmTrackConfig.distractor_count: expected 0..{MAX_DISTRACTORS}, got {self.distractor_count!r}"
+            )
         for name, (lower, upper) in (("start_ecm_q", ECM_LIMITS), ("park_psm_q", PSM_LIMITS)):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != lower.shape or not np.all((value >= lower) & (value <= upper)):
-                raise ValueError(f"EcmTrackConfig.{name}: expected {lower.size} joint values within the limits "
-                                 f"[{lower.tolist()}, {upper.tolist()}], got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"EcmTrackConfig.{name}: expected {lower.size} joint values within the limits "
+                    f"[{lower.tolist()}, {upper.tolist()}], got {getattr(self, name)!r}"
+                )
         self.camera.validate()
         self.vision_config.validate()
 
@@ -144,12 +156,20 @@ class EcmTrackConfig:
 def _check_common(config, what: str) -> None:
     if config.mode not in MODES:
         raise ValueError(f"{what}.mode: expected one of {MODES}, got {config.mode!r}")
-    for name in ("control_period", "step_bound", "success_threshold", "state_scale", "time_step",
-                 "measurement_timeout"):
+    for name in (
+        "control_period",
+        "step_bound",
+        "success_threshold",
+        "state_scale",
+        "time_step",
+        "measurement_timeout",
+    ):
         value = getattr(config, name)
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{what}.{name}: expected a positive number, got {value!r}")
     if int(config.max_episode_steps) < 1:
         raise ValueError(f"{what}.max_episode_steps: expected >= 1, got {config.max_episode_steps!r}")
     if config.time_step > config.control_period:
-        raise ValueError(f"{what}.time_step: {config.time_step} s is longer than control_period {config.control_period} s")
+        raise ValueError(
+            f"{what}.time_step: {config.time_step} s is longer than control_period {config.control_period} s"
+        )

@@ -12,6 +12,7 @@ The target cube rests on the table (the tray is left out of this scene); distrac
 colours lie in view. The moving cube follows a closed path (diagrams.tasks.trajectory) inside the
 central part of the start view and advances ``points_per_step`` path points per step.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -19,17 +20,17 @@ from dataclasses import replace
 import numpy as np
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, ZeroOrderHold
 
-from dvrk_drake.camera import CameraModel
-from dvrk_drake.plant import PlantConfig, SceneConfig
-from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
-from dvrk_drake.timing import ControlTiming
-from dvrk_drake.vision import AnalyticTargetVision, RenderedTargetVision
 from diagrams.compose import add_ecm_joint_increment_control
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.config import EcmTrackConfig
 from diagrams.tasks.spec import ecm_camera_pose, task_spec
 from diagrams.tasks.systems import EcmTrackTaskSystem
 from diagrams.tasks.trajectory import closed_path, view_workspace
+from dvrk_drake.camera import CameraModel
+from dvrk_drake.plant import PlantConfig, SceneConfig
+from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
+from dvrk_drake.timing import ControlTiming
+from dvrk_drake.vision import AnalyticTargetVision, RenderedTargetVision
 
 # Distractors keep this margin (m) from the table edge.
 _TABLE_MARGIN = 0.02
@@ -58,11 +59,20 @@ class EcmTrackTask(SimTask):
         self.plant_config = PlantConfig(time_step=c.time_step, scene=scene)
         # The filter and the task system tick tick_offset into the step (the first controller stage); no
         # IK here, so the scenario's filter offset is unused: any value between that and the sample at P/2.
-        timing = ControlTiming(control_period=c.control_period, ik_tick_offset=c.tick_offset,
-                               filter_tick_offset=0.5 * (c.tick_offset + 0.5 * c.control_period),
-                               measurement_timeout=c.measurement_timeout)
-        scenario = DvrkScenario(driver=SimulatedDriver(mode=c.mode), timing=timing, plant=self.plant_config,
-                                camera=camera_config, psm_initial=list(c.park_psm_q), ecm_initial=list(c.start_ecm_q))
+        timing = ControlTiming(
+            control_period=c.control_period,
+            ik_tick_offset=c.tick_offset,
+            filter_tick_offset=0.5 * (c.tick_offset + 0.5 * c.control_period),
+            measurement_timeout=c.measurement_timeout,
+        )
+        scenario = DvrkScenario(
+            driver=SimulatedDriver(mode=c.mode),
+            timing=timing,
+            plant=self.plant_config,
+            camera=camera_config,
+            psm_initial=list(c.park_psm_q),
+            ecm_initial=list(c.start_ecm_q),
+        )
         station = builder.AddSystem(self.station_factory(scenario, self.meshcat))
         self.station = station
         self.camera = CameraModel(camera_config)
@@ -78,21 +88,30 @@ class EcmTrackTask(SimTask):
         jaw.set_name("jaw_closed")
         builder.Connect(jaw.get_output_port(), station.GetInputPort("psm_jaw_command"))
 
-        task = builder.AddSystem(EcmTrackTaskSystem(self.camera.image_centre, c.history, c.success_threshold,
-                                                    c.control_period, c.points_per_step if c.moving else 0,
-                                                    tick_offset=c.tick_offset))
+        task = builder.AddSystem(
+            EcmTrackTaskSystem(
+                self.camera.image_centre,
+                c.history,
+                c.success_threshold,
+                c.control_period,
+                c.points_per_step if c.moving else 0,
+                tick_offset=c.tick_offset,
+            )
+        )
         task.set_name("ecm_track_task")
         self.task_system = task
         self.cube_size = float(scene.cube_size)
-        analytic = builder.AddSystem(AnalyticTargetVision(station.camera_model, station.X_W_ecm_rcm, self.cube_size,
-                                                          c.vision_config))
+        analytic = builder.AddSystem(
+            AnalyticTargetVision(station.camera_model, station.X_W_ecm_rcm, self.cube_size, c.vision_config)
+        )
         analytic.set_name("analytic_vision")
         self.analytic_vision = analytic
         builder.Connect(station.GetOutputPort("ecm_position_measured"), analytic.GetInputPort("ecm_position_measured"))
         builder.Connect(task.GetOutputPort("target_pose"), analytic.GetInputPort("target_pose"))
         if c.vision == "rendered":
-            rendered = builder.AddSystem(RenderedTargetVision(camera_config.width, camera_config.height,
-                                                              c.vision_config))
+            rendered = builder.AddSystem(
+                RenderedTargetVision(camera_config.width, camera_config.height, c.vision_config)
+            )
             rendered.set_name("rendered_vision")
             builder.Connect(station.GetOutputPort("camera_rgb"), rendered.GetInputPort("color_image"))
             builder.Connect(analytic.GetOutputPort("centroid"), rendered.GetInputPort("fallback_centroid"))
@@ -120,13 +139,18 @@ class EcmTrackTask(SimTask):
         self.X_W_camera_start = ecm_camera_pose(self.start_ecm_q, self.camera, self.plant_config)
         self.plane_z = float(scene.table_top_xyz[2]) + 0.5 * self.cube_size
         self.table_limits = self._table_limits(scene)
-        self.placement_box = view_workspace(self.camera, self.X_W_camera_start, self.plane_z,
-                                            c.path_fraction if c.moving else c.placement_fraction,
-                                            self.table_limits)
+        self.placement_box = view_workspace(
+            self.camera,
+            self.X_W_camera_start,
+            self.plane_z,
+            c.path_fraction if c.moving else c.placement_fraction,
+            self.table_limits,
+        )
 
     @staticmethod
     def _table_limits(scene: SceneConfig):
         from dvrk_drake.urdf_builder import TABLE_SIZE
+
         x, y = float(scene.table_top_xyz[0]), float(scene.table_top_xyz[1])
         half_x, half_y = 0.5 * TABLE_SIZE[0] - _TABLE_MARGIN, 0.5 * TABLE_SIZE[1] - _TABLE_MARGIN
         return (x - half_x, x + half_x, y - half_y, y + half_y)
@@ -150,15 +174,20 @@ class EcmTrackTask(SimTask):
         self.station.set_scene_poses(context, target=yaw, distractors=distractors)
         centroid = self.vision.GetOutputPort("centroid").Eval(self.vision.GetMyContextFromRoot(context))
         if self.centroid_hold is not None:
-            self.centroid_hold.GetMyMutableContextFromRoot(context).get_mutable_discrete_state_vector().SetFromVector(centroid)
+            self.centroid_hold.GetMyMutableContextFromRoot(context).get_mutable_discrete_state_vector().SetFromVector(
+                centroid
+            )
         self.task_system.fill_history(context, centroid[:2])
         self._successes = 0
 
     def _in_start_view(self, xy) -> bool:
         uv = self.camera.project(np.r_[xy, self.plane_z], self.X_W_camera_start)
         margin = _VIEW_MARGIN_PX * self.camera.width / 640.0
-        return bool(np.all(np.isfinite(uv)) and margin <= uv[0] <= self.camera.width - 1 - margin
-                    and margin <= uv[1] <= self.camera.height - 1 - margin)
+        return bool(
+            np.all(np.isfinite(uv))
+            and margin <= uv[0] <= self.camera.width - 1 - margin
+            and margin <= uv[1] <= self.camera.height - 1 - margin
+        )
 
     def _place_distractors(self, rng, target_xy):
         """Distractor poses (x, y, z, yaw) in the start view, apart from the target's positions and each other."""
@@ -200,8 +229,9 @@ class EcmTrackTask(SimTask):
 
     # Privileged state, for oracles and tests (never part of an observation).
     def ecm_position(self) -> np.ndarray:
-        return np.array(self.station.GetOutputPort("ecm_position_measured").Eval(
-            self.station.GetMyContextFromRoot(self.context)))
+        return np.array(
+            self.station.GetOutputPort("ecm_position_measured").Eval(self.station.GetMyContextFromRoot(self.context))
+        )
 
     def target_pose(self) -> np.ndarray:
         return self.task_system.target_pose(self.context)

@@ -13,17 +13,18 @@ Reward: dense -(|tip - gauze| + |gauze - goal|) until held, then -|gauze - goal|
 grasp); sparse -1 until success; both minus `collision_penalty` on a step that touches the pad.
 Success: the gauze held within `success_threshold` (5 mm) of the goal.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from dvrk_drake import kinematics
-from dvrk_drake.plant import TARGETS
 from diagrams.tasks.psm_reach import PAD_SIZE_XY
 from diagrams.tasks.psm_scene import PsmSceneConfig, PsmSceneTask, PsmSceneTaskSystem
 from diagrams.tasks.spec import psm_spec
+from dvrk_drake import kinematics
+from dvrk_drake.plant import TARGETS
 
 CONTEXT_DIM = 5
 JAW_ACTION_BOUNDS = ((-1.0, 1.0),)
@@ -37,28 +38,33 @@ PAD_THICKNESS = 0.0052
 class PsmGauzeRetrieveConfig(PsmSceneConfig):
     """psm-gauze-retrieve; the reach fields as PsmReachConfig (goal_height is not used), then the grasp."""
 
-    jaw_open_angle: float = 0.8               # rad at jaw command 1 (the jaw opens to 1.396 rad)
-    jaw_open_min: float = 0.4                 # rad: open enough to take the gauze between the fingers [sugg]
-    jaw_closed_max: float = 0.1               # rad: closed on the gauze [sugg]
-    jaw_release: float = 0.2                  # rad: a held gauze drops when the jaw opens past this [sugg]
-    grasp_tolerance: float = 0.003            # m, jaw tip to gauze centre at the closing [sugg]
+    jaw_open_angle: float = 0.8  # rad at jaw command 1 (the jaw opens to 1.396 rad)
+    jaw_open_min: float = 0.4  # rad: open enough to take the gauze between the fingers [sugg]
+    jaw_closed_max: float = 0.1  # rad: closed on the gauze [sugg]
+    jaw_release: float = 0.2  # rad: a held gauze drops when the jaw opens past this [sugg]
+    grasp_tolerance: float = 0.003  # m, jaw tip to gauze centre at the closing [sugg]
     lift_height: list[float] = field(default_factory=lambda: [0.03, 0.06])  # m, goal above the pad top, uniform [sugg]
 
     def validate(self) -> None:
         super().validate()
         upper = kinematics.PSM_JAW_LIMITS[1]
         if not 0.0 <= self.jaw_closed_max < self.jaw_release < self.jaw_open_min <= self.jaw_open_angle <= upper:
-            raise ValueError(f"PsmGauzeRetrieveConfig.jaw_closed_max / jaw_release / jaw_open_min / jaw_open_angle: "
-                             f"expected 0 <= closed < release < open_min <= open_angle <= {upper} rad, got "
-                             f"{self.jaw_closed_max!r} / {self.jaw_release!r} / {self.jaw_open_min!r} / "
-                             f"{self.jaw_open_angle!r}")
+            raise ValueError(
+                f"PsmGauzeRetrieveConfig.jaw_closed_max / jaw_release / jaw_open_min / jaw_open_angle: "
+                f"expected 0 <= closed < release < open_min <= open_angle <= {upper} rad, got "
+                f"{self.jaw_closed_max!r} / {self.jaw_release!r} / {self.jaw_open_min!r} / "
+                f"{self.jaw_open_angle!r}"
+            )
         if not (np.isfinite(self.grasp_tolerance) and self.grasp_tolerance > 0):
-            raise ValueError(f"PsmGauzeRetrieveConfig.grasp_tolerance: expected a positive length (m), got "
-                             f"{self.grasp_tolerance!r}")
+            raise ValueError(
+                f"PsmGauzeRetrieveConfig.grasp_tolerance: expected a positive length (m), got {self.grasp_tolerance!r}"
+            )
         lift = np.asarray(self.lift_height, float)
         if lift.shape != (2,) or not np.all(np.isfinite(lift)) or not 0.0 < lift[0] <= lift[1]:
-            raise ValueError(f"PsmGauzeRetrieveConfig.lift_height: expected (low, high) with 0 < low <= high (m), "
-                             f"got {self.lift_height!r}")
+            raise ValueError(
+                f"PsmGauzeRetrieveConfig.lift_height: expected (low, high) with 0 < low <= high (m), "
+                f"got {self.lift_height!r}"
+            )
 
 
 def jaw_aperture(jaw: float) -> float:
@@ -67,9 +73,16 @@ def jaw_aperture(jaw: float) -> float:
 
 
 def gauze_retrieve_spec(name: str, config: PsmGauzeRetrieveConfig):
-    return psm_spec(name, config, context_dim=CONTEXT_DIM, extra_action_bounds=JAW_ACTION_BOUNDS,
-                    extras={"context": "goal - gauze (m, 3), jaw aperture at the fingertips (m), held (0 or 1)",
-                            "extra_action": "jaw command in [-1, 1] (<= 0 closed, 1 open)"})
+    return psm_spec(
+        name,
+        config,
+        context_dim=CONTEXT_DIM,
+        extra_action_bounds=JAW_ACTION_BOUNDS,
+        extras={
+            "context": "goal - gauze (m, 3), jaw aperture at the fingertips (m), held (0 or 1)",
+            "extra_action": "jaw command in [-1, 1] (<= 0 closed, 1 open)",
+        },
+    )
 
 
 class GauzeRetrieveTaskSystem(PsmSceneTaskSystem):
@@ -104,8 +117,9 @@ class PsmGauzeRetrieveTask(PsmSceneTask):
         def rest_height(xy):  # where a released gauze comes to lie
             return rest_on_pad if np.all(np.abs(np.asarray(xy) - tray[:2]) <= half_pad) else rest_on_table
 
-        return self.system_class(self.config, station.X_W_psm_rcm, terminal_boxes=0, other_boxes=1, grasping=True,
-                                 rest_height=rest_height)
+        return self.system_class(
+            self.config, station.X_W_psm_rcm, terminal_boxes=0, other_boxes=1, grasping=True, rest_height=rest_height
+        )
 
     def _reset(self, rng, target_yaw=None):
         c = self.config
@@ -113,8 +127,17 @@ class PsmGauzeRetrieveTask(PsmSceneTask):
         start_tip = np.asarray(c.start_tip_xyz, float) + rng.uniform(-c.start_noise, c.start_noise, 3)
         gauze = np.array([*rng.uniform(self.gauze_low, self.gauze_high), self.gauze_z])
         goal = np.array([*rng.uniform(self.gauze_low, self.gauze_high), scene.pad_top_z + rng.uniform(*c.lift_height)])
-        pad = np.array([scene.tray_xyz[0], scene.tray_xyz[1], scene.pad_top_z - 0.5 * PAD_THICKNESS,
-                        0.5 * PAD_SIZE_XY[0], 0.5 * PAD_SIZE_XY[1], 0.5 * PAD_THICKNESS, 0.0])
+        pad = np.array(
+            [
+                scene.tray_xyz[0],
+                scene.tray_xyz[1],
+                scene.pad_top_z - 0.5 * PAD_THICKNESS,
+                0.5 * PAD_SIZE_XY[0],
+                0.5 * PAD_SIZE_XY[1],
+                0.5 * PAD_THICKNESS,
+                0.0,
+            ]
+        )
         self.start_episode(rng, start_tip, goal, gauze, [pad], target_yaw)
 
     def jaw(self) -> float:

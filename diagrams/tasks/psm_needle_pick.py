@@ -12,6 +12,7 @@ offset from the jaw's axis (m, half length x sin of the heading error), the jaw 
 Action (5): tip increment (3, m), jaw command in [-1, 1], yaw increment (rad). Dense reward: as
 psm-gauze-retrieve plus the misalignment (m) until held. The held needle keeps the yaw it had on the pad.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -19,7 +20,6 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import BasicVector
 
-from dvrk_drake import kinematics, urdf_builder
 from diagrams.tasks.psm_gauze_retrieve import (
     JAW_ACTION_BOUNDS,
     GauzeRetrieveTaskSystem,
@@ -29,6 +29,7 @@ from diagrams.tasks.psm_gauze_retrieve import (
     jaw_aperture,
 )
 from diagrams.tasks.spec import psm_spec
+from dvrk_drake import kinematics, urdf_builder
 
 CONTEXT_DIM = 6
 NEEDLE_HALF_LENGTH = 0.5 * urdf_builder.NEEDLE_SIZE[0]
@@ -38,24 +39,33 @@ NEEDLE_HALF_LENGTH = 0.5 * urdf_builder.NEEDLE_SIZE[0]
 class PsmNeedlePickConfig(PsmGauzeRetrieveConfig):
     """psm-needle-pick: PsmGauzeRetrieveConfig plus the wrist yaw."""
 
-    yaw_step_bound: float = 0.1               # rad per step (1 rad/s, well inside the wrist's speed) [sugg]
-    yaw_tolerance: float = 0.2                # rad, jaw heading to needle heading at the closing [sugg]
+    yaw_step_bound: float = 0.1  # rad per step (1 rad/s, well inside the wrist's speed) [sugg]
+    yaw_tolerance: float = 0.2  # rad, jaw heading to needle heading at the closing [sugg]
 
     def validate(self) -> None:
         super().validate()
         if not (np.isfinite(self.yaw_step_bound) and self.yaw_step_bound > 0):
-            raise ValueError(f"PsmNeedlePickConfig.yaw_step_bound: expected a positive angle (rad), got "
-                             f"{self.yaw_step_bound!r}")
+            raise ValueError(
+                f"PsmNeedlePickConfig.yaw_step_bound: expected a positive angle (rad), got {self.yaw_step_bound!r}"
+            )
         if not 0.0 < self.yaw_tolerance < 0.5 * np.pi:
-            raise ValueError(f"PsmNeedlePickConfig.yaw_tolerance: expected an angle in (0, pi/2) rad, got "
-                             f"{self.yaw_tolerance!r}")
+            raise ValueError(
+                f"PsmNeedlePickConfig.yaw_tolerance: expected an angle in (0, pi/2) rad, got {self.yaw_tolerance!r}"
+            )
 
 
 def needle_pick_spec(name: str, config: PsmNeedlePickConfig):
     bounds = JAW_ACTION_BOUNDS + ((-config.yaw_step_bound, config.yaw_step_bound),)
-    return psm_spec(name, config, context_dim=CONTEXT_DIM, extra_action_bounds=bounds,
-                    extras={"context": "goal - needle (m, 3), misalignment (m), jaw aperture (m), held (0 or 1)",
-                            "extra_action": "jaw command in [-1, 1], then wrist yaw increment (rad)"})
+    return psm_spec(
+        name,
+        config,
+        context_dim=CONTEXT_DIM,
+        extra_action_bounds=bounds,
+        extras={
+            "context": "goal - needle (m, 3), misalignment (m), jaw aperture (m), held (0 or 1)",
+            "extra_action": "jaw command in [-1, 1], then wrist yaw increment (rad)",
+        },
+    )
 
 
 def heading_error(needle_yaw: float, jaw_yaw: float) -> float:

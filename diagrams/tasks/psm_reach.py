@@ -13,20 +13,21 @@ so the observation at the end of the step shows the action's effect. No tick sit
 which float rounding could put on either side. Multibody: every plant step after the filter's tick
 tracks the new command.
 """
+
 from __future__ import annotations
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from dvrk_drake import kinematics, urdf_builder
-from dvrk_drake.plant import PlantConfig, SceneConfig
-from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
-from dvrk_drake.timing import ControlTiming
 from diagrams.compose import add_psm_cartesian_control, hold_other_inputs
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.spec import task_spec
 from diagrams.tasks.systems import PsmReachTaskSystem
+from dvrk_drake import kinematics, urdf_builder
+from dvrk_drake.plant import PlantConfig, SceneConfig
+from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
+from dvrk_drake.timing import ControlTiming
 
 # Pad of SurRoL's tray_pad (surgical-tasks.md section 4): 0.101 x 0.170 m, centred on the tray.
 PAD_SIZE_XY = (0.101, 0.170)
@@ -44,15 +45,25 @@ class PsmReachTask(SimTask):
         c = self.config
         scene = SceneConfig(target="gauze", include_tray=True)
         self.plant_config = PlantConfig(time_step=c.time_step, scene=scene)
-        self.jaw_rotation_W = (RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix()
-                               @ RollPitchYaw(0.0, 0.0, c.tool_yaw).ToRotationMatrix())
+        self.jaw_rotation_W = (
+            RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix() @ RollPitchYaw(0.0, 0.0, c.tool_yaw).ToRotationMatrix()
+        )
         X_W_psm_rcm = self.plant_config.psm_mount.transform("PlantConfig.psm_mount")
         self.X_W_psm_rcm = X_W_psm_rcm
         start_q = self.start_joints(np.asarray(c.start_tip_xyz, float))
-        timing = ControlTiming(control_period=c.control_period, ik_tick_offset=c.ik_tick_offset,
-                               filter_tick_offset=c.filter_tick_offset, measurement_timeout=c.measurement_timeout)
-        scenario = DvrkScenario(driver=SimulatedDriver(mode=c.mode), timing=timing, plant=self.plant_config,
-                                psm_initial=list(start_q), camera=c.camera)
+        timing = ControlTiming(
+            control_period=c.control_period,
+            ik_tick_offset=c.ik_tick_offset,
+            filter_tick_offset=c.filter_tick_offset,
+            measurement_timeout=c.measurement_timeout,
+        )
+        scenario = DvrkScenario(
+            driver=SimulatedDriver(mode=c.mode),
+            timing=timing,
+            plant=self.plant_config,
+            psm_initial=list(start_q),
+            camera=c.camera,
+        )
         station = builder.AddSystem(self.station_factory(scenario, self.meshcat))
         self.station = station
 
@@ -88,8 +99,9 @@ class PsmReachTask(SimTask):
         start_tip = np.asarray(c.start_tip_xyz, float) + rng.uniform(-c.start_noise, c.start_noise, 3)
         gauze = np.array([*rng.uniform(self.gauze_low, self.gauze_high), self.gauze_z])
         goal = gauze + np.array([0.0, 0.0, c.goal_height])
-        self.station.set_arm_positions(self.context, psm_q=self.start_joints(start_tip), jaw=0.0,
-                                       ecm_q=np.asarray(kinematics.ECM_HOME, float))
+        self.station.set_arm_positions(
+            self.context, psm_q=self.start_joints(start_tip), jaw=0.0, ecm_q=np.asarray(kinematics.ECM_HOME, float)
+        )
         self.station.set_scene_poses(self.context, target=float(rng.uniform(-np.pi, np.pi)))
         self.task_system.set_goal(self.context, goal, gauze)
         self._goal = goal

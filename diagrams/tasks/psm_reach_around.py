@@ -11,6 +11,7 @@ wall's half width along its face (m, world xy; the wall's orientation and extent
 Reward: dense -|tip - goal|, sparse -1 until success; both minus `collision_penalty` on a step that
 touches the wall. Success: within `success_threshold` of the goal, never having touched the wall.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -30,11 +31,11 @@ ORACLE_CLEARANCE = 0.004
 class PsmReachAroundConfig(PsmSceneConfig):
     """psm-reach-around; the reach fields as PsmReachConfig (paper C.2), the wall as below (all [sugg])."""
 
-    min_goal_distance: float = 0.035          # m, horizontal start -> gauze
-    wall_fraction: float = 0.6                # of the horizontal start -> gauze line, where the wall stands
-    wall_height: float = 0.045                # m above the pad top (the start is 64 mm above it)
-    wall_width: float = 0.040                 # m across the line
-    wall_thickness: float = 0.006             # m along the line
+    min_goal_distance: float = 0.035  # m, horizontal start -> gauze
+    wall_fraction: float = 0.6  # of the horizontal start -> gauze line, where the wall stands
+    wall_height: float = 0.045  # m above the pad top (the start is 64 mm above it)
+    wall_width: float = 0.040  # m across the line
+    wall_thickness: float = 0.006  # m along the line
 
     def validate(self) -> None:
         super().validate()
@@ -43,18 +44,25 @@ class PsmReachAroundConfig(PsmSceneConfig):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"PsmReachAroundConfig.{name}: expected a positive length (m), got {value!r}")
         if not 0.0 < self.wall_fraction < 1.0:
-            raise ValueError(f"PsmReachAroundConfig.wall_fraction: expected a fraction in (0, 1), got "
-                             f"{self.wall_fraction!r}")
+            raise ValueError(
+                f"PsmReachAroundConfig.wall_fraction: expected a fraction in (0, 1), got {self.wall_fraction!r}"
+            )
         # The goal's column must stay clear of the wall, or the task has no solution.
         gap = (1.0 - self.wall_fraction) * self.min_goal_distance - 0.5 * self.wall_thickness
         if gap <= self.tool_radius:
-            raise ValueError(f"PsmReachAroundConfig.wall_fraction / min_goal_distance: the wall stands {gap:.4f} m "
-                             f"from the gauze's column, expected more than tool_radius {self.tool_radius} m")
+            raise ValueError(
+                f"PsmReachAroundConfig.wall_fraction / min_goal_distance: the wall stands {gap:.4f} m "
+                f"from the gauze's column, expected more than tool_radius {self.tool_radius} m"
+            )
 
 
 def reach_around_spec(name: str, config: PsmReachAroundConfig):
-    return psm_spec(name, config, context_dim=CONTEXT_DIM,
-                    extras={"context": "tip - wall top centre (m, 3), wall half width along its face (m, xy)"})
+    return psm_spec(
+        name,
+        config,
+        context_dim=CONTEXT_DIM,
+        extras={"context": "tip - wall top centre (m, 3), wall half width along its face (m, xy)"},
+    )
 
 
 class ReachAroundTaskSystem(PsmSceneTaskSystem):
@@ -94,13 +102,15 @@ class PsmReachAroundTask(PsmSceneTask):
             if np.linalg.norm(gauze_xy - start_tip[:2]) >= c.min_goal_distance:
                 break
         else:
-            raise ValueError(f"PsmReachAroundConfig.min_goal_distance: {c.min_goal_distance} m leaves no gauze "
-                             f"position on the pad")
+            raise ValueError(
+                f"PsmReachAroundConfig.min_goal_distance: {c.min_goal_distance} m leaves no gauze position on the pad"
+            )
         gauze = np.array([*gauze_xy, self.gauze_z])
         along = gauze_xy - start_tip[:2]
         normal = along / np.linalg.norm(along)
-        centre = np.array([*(start_tip[:2] + c.wall_fraction * along),
-                           self.plant_config.scene.pad_top_z + 0.5 * c.wall_height])
+        centre = np.array(
+            [*(start_tip[:2] + c.wall_fraction * along), self.plant_config.scene.pad_top_z + 0.5 * c.wall_height]
+        )
         wall = np.concatenate((centre, 0.5 * np.array(self.obstacle_sizes()[0]), [np.arctan2(normal[1], normal[0])]))
         self.start_episode(rng, start_tip, gauze + np.array([0.0, 0.0, c.goal_height]), gauze, [wall])
 

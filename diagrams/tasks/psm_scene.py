@@ -21,6 +21,7 @@ released object drops onto the pad (or the table) below it.
 
 Task signals: [observation..., reward, distance, success, in_view, collision, contacts, failed, held].
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -30,13 +31,13 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, MatrixGain, Saturation
 
-from dvrk_drake import kinematics
-from dvrk_drake.plant import TARGETS, PlantConfig, SceneConfig
-from dvrk_drake.station import StationConfig
 from diagrams.compose import add_psm_cartesian_control, hold_other_inputs
 from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask
 from diagrams.tasks.systems import SIGNAL_FIELDS
+from dvrk_drake import kinematics
+from dvrk_drake.plant import TARGETS, PlantConfig, SceneConfig
+from dvrk_drake.station import StationConfig
 
 EXTRA_SIGNALS = ("collision", "contacts", "failed", "held")
 REWARDS = ("dense", "sparse")
@@ -49,8 +50,16 @@ CAPSULE_SAMPLES = 4
 TASK_TICK_FRACTION = 0.9
 _ALONG = np.linspace(0.0, 1.0, SWEEP_SAMPLES)[:, None]
 _UP = np.linspace(0.0, 1.0, CAPSULE_SAMPLES)
-_STATE = {"previous_tip": slice(0, 3), "gauze": slice(3, 6), "held": 6, "failed": 7, "contacts": 8,
-          "collision": 9, "previous_jaw": 10, "offset": slice(11, 14)}
+_STATE = {
+    "previous_tip": slice(0, 3),
+    "gauze": slice(3, 6),
+    "held": 6,
+    "failed": 7,
+    "contacts": 8,
+    "collision": 9,
+    "previous_jaw": 10,
+    "offset": slice(11, 14),
+}
 _STATE_SIZE = 14
 _BOX_SIZE = 7  # centre (3), half sizes (3), yaw
 
@@ -59,10 +68,10 @@ _BOX_SIZE = 7  # centre (3), half sizes (3), yaw
 class PsmSceneConfig(PsmReachConfig):
     """The fields every harder PSM task adds to PsmReachConfig."""
 
-    reward: str = "dense"                     # 'dense' (shaped distance) | 'sparse' (-1 until success)
-    collision_penalty: float = 1.0            # subtracted (physical reward units) on each step with contact
-    tool_radius: float = 0.003                # m; the jaw and wrist as a capsule (the 8 mm tool, closed jaw)
-    tool_length: float = 0.010                # m above the jaw tip (jaw and wrist, [sugg])
+    reward: str = "dense"  # 'dense' (shaped distance) | 'sparse' (-1 until success)
+    collision_penalty: float = 1.0  # subtracted (physical reward units) on each step with contact
+    tool_radius: float = 0.003  # m; the jaw and wrist as a capsule (the 8 mm tool, closed jaw)
+    tool_length: float = 0.010  # m above the jaw tip (jaw and wrist, [sugg])
 
     def validate(self) -> None:
         super().validate()
@@ -114,8 +123,15 @@ class PsmSceneTaskSystem(LeafSystem):
 
     context_dim = 0
 
-    def __init__(self, config: PsmSceneConfig, X_W_psm_rcm: RigidTransform, terminal_boxes: int, other_boxes: int,
-                 grasping: bool = False, rest_height=None):
+    def __init__(
+        self,
+        config: PsmSceneConfig,
+        X_W_psm_rcm: RigidTransform,
+        terminal_boxes: int,
+        other_boxes: int,
+        grasping: bool = False,
+        rest_height=None,
+    ):
         super().__init__()
         self.config = config
         self.grasping = bool(grasping)
@@ -130,15 +146,24 @@ class PsmSceneTaskSystem(LeafSystem):
         self._state = self.DeclareDiscreteState(_STATE_SIZE)
         depends = {self._q.ticket(), self._jaw.ticket(), self.all_parameters_ticket(), self.all_state_ticket()}
         observation_dim = 3 + self.context_dim
-        self.DeclareVectorOutputPort("observation", observation_dim,
-                                     lambda c, o: o.SetFromVector(self._signals(c)[:observation_dim]),
-                                     prerequisites_of_calc=depends)
-        self.DeclareVectorOutputPort("reward", 1, lambda c, o: o.SetAtIndex(0, self._signals(c)[observation_dim]),
-                                     prerequisites_of_calc=depends)
-        self.DeclareVectorOutputPort("task_signals", observation_dim + len(SIGNAL_FIELDS) + len(EXTRA_SIGNALS),
-                                     lambda c, o: o.SetFromVector(self._signals(c)), prerequisites_of_calc=depends)
-        self.DeclareVectorOutputPort("target_position", 3, lambda c, o: o.SetFromVector(self._gauze(c)),
-                                     prerequisites_of_calc=depends)
+        self.DeclareVectorOutputPort(
+            "observation",
+            observation_dim,
+            lambda c, o: o.SetFromVector(self._signals(c)[:observation_dim]),
+            prerequisites_of_calc=depends,
+        )
+        self.DeclareVectorOutputPort(
+            "reward", 1, lambda c, o: o.SetAtIndex(0, self._signals(c)[observation_dim]), prerequisites_of_calc=depends
+        )
+        self.DeclareVectorOutputPort(
+            "task_signals",
+            observation_dim + len(SIGNAL_FIELDS) + len(EXTRA_SIGNALS),
+            lambda c, o: o.SetFromVector(self._signals(c)),
+            prerequisites_of_calc=depends,
+        )
+        self.DeclareVectorOutputPort(
+            "target_position", 3, lambda c, o: o.SetFromVector(self._gauze(c)), prerequisites_of_calc=depends
+        )
         period = float(config.control_period)
         self.DeclarePeriodicDiscreteUpdateEvent(period, TASK_TICK_FRACTION * period, self._on_tick)
 
@@ -203,7 +228,7 @@ class PsmSceneTaskSystem(LeafSystem):
         touched = [float(np.min(box_distance(points, box))) < c.tool_radius for box in self._boxes_of(context)]
         state[_STATE["collision"]] = float(any(touched))
         state[_STATE["contacts"]] += float(any(touched))
-        if any(touched[:self.terminal_boxes]):
+        if any(touched[: self.terminal_boxes]):
             state[_STATE["failed"]] = 1.0
         if self.grasping:
             self._grasp(context, state, tip, jaw)
@@ -215,8 +240,13 @@ class PsmSceneTaskSystem(LeafSystem):
         c = self.config
         held = state[_STATE["held"]] > 0.5
         gauze = state[_STATE["gauze"]]
-        if not held and state[_STATE["previous_jaw"]] >= c.jaw_open_min and jaw <= c.jaw_closed_max \
-                and np.linalg.norm(tip - gauze) <= c.grasp_tolerance and self.can_grasp(context, self._q.Eval(context)):
+        if (
+            not held
+            and state[_STATE["previous_jaw"]] >= c.jaw_open_min
+            and jaw <= c.jaw_closed_max
+            and np.linalg.norm(tip - gauze) <= c.grasp_tolerance
+            and self.can_grasp(context, self._q.Eval(context))
+        ):
             state[_STATE["held"]] = 1.0
             state[_STATE["offset"]] = gauze - tip
         elif held and jaw > c.jaw_release:
@@ -241,13 +271,26 @@ class PsmSceneTaskSystem(LeafSystem):
         else:
             reward = -float(not success) - c.collision_penalty * collision
         context_values = self.context(context, tip, jaw, gauze, goal, state, self._boxes_of(context))
-        return np.concatenate((error, context_values,
-                               (reward, float(np.linalg.norm(error)), float(success), 1.0,
-                                collision, state[_STATE["contacts"]], state[_STATE["failed"]], state[_STATE["held"]])))
+        return np.concatenate(
+            (
+                error,
+                context_values,
+                (
+                    reward,
+                    float(np.linalg.norm(error)),
+                    float(success),
+                    1.0,
+                    collision,
+                    state[_STATE["contacts"]],
+                    state[_STATE["failed"]],
+                    state[_STATE["held"]],
+                ),
+            )
+        )
 
     def _boxes_of(self, own_context) -> np.ndarray:
         values = np.asarray(own_context.get_numeric_parameter(self._boxes).value())
-        return values[:_BOX_SIZE * self.box_count].reshape(-1, _BOX_SIZE)
+        return values[: _BOX_SIZE * self.box_count].reshape(-1, _BOX_SIZE)
 
 
 class PsmSceneTask(PsmReachTask):
@@ -269,15 +312,24 @@ class PsmSceneTask(PsmReachTask):
 
     def _build(self, builder):
         c = self.config
-        scene = SceneConfig(target=self.scene_target, include_tray=True,
-                            obstacle_sizes=[list(map(float, size)) for size in self.obstacle_sizes()])
+        scene = SceneConfig(
+            target=self.scene_target,
+            include_tray=True,
+            obstacle_sizes=[list(map(float, size)) for size in self.obstacle_sizes()],
+        )
         self.plant_config = PlantConfig(time_step=c.time_step, scene=scene)
-        self.jaw_rotation_W = (RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix()
-                               @ RollPitchYaw(0.0, 0.0, c.tool_yaw).ToRotationMatrix())
+        self.jaw_rotation_W = (
+            RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix() @ RollPitchYaw(0.0, 0.0, c.tool_yaw).ToRotationMatrix()
+        )
         self.X_W_psm_rcm = self.plant_config.psm_mount.transform("PlantConfig.psm_mount")
         start_q = self.start_joints(np.asarray(c.start_tip_xyz, float))
-        station_config = StationConfig(mode=c.mode, control_period=c.control_period, plant=self.plant_config,
-                                       psm_initial=list(start_q), camera=c.camera)
+        station_config = StationConfig(
+            mode=c.mode,
+            control_period=c.control_period,
+            plant=self.plant_config,
+            psm_initial=list(start_q),
+            camera=c.camera,
+        )
         station = builder.AddSystem(self.station_factory(station_config, self.meshcat))
         self.station = station
         control = add_psm_cartesian_control(builder, station, step_bound=c.step_bound)
@@ -307,17 +359,19 @@ class PsmSceneTask(PsmReachTask):
             builder.ExportOutput(task.GetOutputPort(name), name)
         hold_other_inputs(builder, station)  # ECM at home (and the jaw closed when the action has no jaw)
         self.gauze_low, self.gauze_high, self.gauze_z = gauze_range(scene, c.gauze_margin, type(c).__name__)
-        self._extra_index = {name: self.spec.observation_dim + len(SIGNAL_FIELDS) + i
-                             for i, name in enumerate(EXTRA_SIGNALS)}
+        self._extra_index = {
+            name: self.spec.observation_dim + len(SIGNAL_FIELDS) + i for i, name in enumerate(EXTRA_SIGNALS)
+        }
 
     def start_episode(self, rng, start_tip, goal, gauze, boxes=(), target_yaw=None) -> None:
         """Put the arm at start_tip (jaw closed), the target (at `target_yaw`, default a random yaw) and the
         boxes in place, and the task state."""
         boxes = np.asarray(boxes, dtype=float).reshape(-1, _BOX_SIZE)
-        self.station.set_arm_positions(self.context, psm_q=self.start_joints(start_tip), jaw=0.0,
-                                       ecm_q=np.asarray(kinematics.ECM_HOME, float))
+        self.station.set_arm_positions(
+            self.context, psm_q=self.start_joints(start_tip), jaw=0.0, ecm_q=np.asarray(kinematics.ECM_HOME, float)
+        )
         # The first boxes are the scene's no-go parts (drawn); the rest are scene models already (the pad).
-        drawn = boxes[:len(self.plant_config.scene.obstacle_sizes)]
+        drawn = boxes[: len(self.plant_config.scene.obstacle_sizes)]
         obstacles = [RigidTransform(RollPitchYaw(0.0, 0.0, box[6]), box[:3]) for box in drawn]
         yaw = float(rng.uniform(-np.pi, np.pi)) if target_yaw is None else float(target_yaw)
         self.station.set_scene_poses(self.context, target=yaw)
@@ -328,10 +382,12 @@ class PsmSceneTask(PsmReachTask):
 
     def info_from(self, signals) -> dict:
         info = super().info_from(signals)
-        info.update(collision=bool(signals[self._extra_index["collision"]] > 0.5),
-                    contacts=int(signals[self._extra_index["contacts"]]),
-                    failed=bool(signals[self._extra_index["failed"]] > 0.5),
-                    held=bool(signals[self._extra_index["held"]] > 0.5))
+        info.update(
+            collision=bool(signals[self._extra_index["collision"]] > 0.5),
+            contacts=int(signals[self._extra_index["contacts"]]),
+            failed=bool(signals[self._extra_index["failed"]] > 0.5),
+            held=bool(signals[self._extra_index["held"]] > 0.5),
+        )
         return info
 
     # Privileged state, for oracles and tests.
@@ -343,13 +399,16 @@ class PsmSceneTask(PsmReachTask):
         return self.task_system.goal(self.context)
 
     def gauze(self) -> np.ndarray:
-        return np.array(self.task_system.GetOutputPort("target_position").Eval(
-            self.task_system.GetMyContextFromRoot(self.context)))
+        return np.array(
+            self.task_system.GetOutputPort("target_position").Eval(self.task_system.GetMyContextFromRoot(self.context))
+        )
 
     def boxes(self) -> np.ndarray:
         return self.task_system.boxes(self.context)
 
     def task_state(self) -> dict:
         state = self.task_system.state(self.context)
-        return {name: (state[index].copy() if isinstance(index, slice) else float(state[index]))
-                for name, index in _STATE.items()}
+        return {
+            name: (state[index].copy() if isinstance(index, slice) else float(state[index]))
+            for name, index in _STATE.items()
+        }

@@ -1,16 +1,16 @@
 """`task_spec(name, config)`: what an agent needs to know about a task (sf_policy.task_spec.TaskSpec).
 
 Each task's spec function (registered in diagrams.task_registry) builds it; `task_spec` looks it up."""
+
 from __future__ import annotations
 
 import numpy as np
 
+from diagrams.tasks.config import EcmTrackConfig, PsmReachConfig
 from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraModel
 from dvrk_drake.plant import PlantConfig
 from sf_policy.task_spec import TaskSpec
-
-from diagrams.tasks.config import EcmTrackConfig, PsmReachConfig
 
 # Finite-difference step for the image Jacobian (rad).
 _JACOBIAN_STEP = 1e-4
@@ -65,14 +65,30 @@ def psm_spec(name: str, config, context_dim: int = 0, extra_action_bounds: tuple
     low = (-bound,) * 3 + tuple(float(lo) for lo, _ in extra_action_bounds)
     high = (bound,) * 3 + tuple(float(hi) for _, hi in extra_action_bounds)
     observation_dim = 3 + int(context_dim)
-    info = {"frame": "world", "observation": "jaw tip - goal (m)", "context_dim": int(context_dim),
-            "extra_action_dim": len(extra_action_bounds)}
+    info = {
+        "frame": "world",
+        "observation": "jaw tip - goal (m)",
+        "context_dim": int(context_dim),
+        "extra_action_dim": len(extra_action_bounds),
+    }
     info.update(extras or {})
-    return TaskSpec(name=name, embodiment="psm", observation_dim=observation_dim, action_dim=len(low), history=1,
-                    action_low=low, action_high=high, observation_offset=(0.0,) * observation_dim,
-                    state_scale=float(config.state_scale), max_episode_steps=int(config.max_episode_steps),
-                    success_threshold=float(config.success_threshold), score="success",
-                    control_period=float(config.control_period), image_jacobian=None, extras=info)
+    return TaskSpec(
+        name=name,
+        embodiment="psm",
+        observation_dim=observation_dim,
+        action_dim=len(low),
+        history=1,
+        action_low=low,
+        action_high=high,
+        observation_offset=(0.0,) * observation_dim,
+        state_scale=float(config.state_scale),
+        max_episode_steps=int(config.max_episode_steps),
+        success_threshold=float(config.success_threshold),
+        score="success",
+        control_period=float(config.control_period),
+        image_jacobian=None,
+        extras=info,
+    )
 
 
 def psm_reach_spec(name: str, config: PsmReachConfig) -> TaskSpec:
@@ -83,13 +99,24 @@ def ecm_track_spec(name: str, config: EcmTrackConfig) -> TaskSpec:
     camera = CameraModel(config.camera)
     bound = float(config.step_bound)
     history = int(config.history)
-    return TaskSpec(name=name, embodiment="ecm", observation_dim=2 * history, action_dim=2, history=history,
-                    action_low=(-bound,) * 2, action_high=(bound,) * 2,
-                    observation_offset=tuple(float(v) for v in np.tile(camera.image_centre, history)),
-                    state_scale=float(config.state_scale), max_episode_steps=int(config.max_episode_steps),
-                    success_threshold=float(config.success_threshold),
-                    score="fraction" if config.moving else "success",
-                    control_period=float(config.control_period),
-                    image_jacobian=tuple(float(v) for v in image_jacobian(config).reshape(-1)),
-                    extras={"image_size": (camera.width, camera.height), "vision": config.vision,
-                            "observation": "target pixel centroid (u right, v down), oldest frame first"})
+    return TaskSpec(
+        name=name,
+        embodiment="ecm",
+        observation_dim=2 * history,
+        action_dim=2,
+        history=history,
+        action_low=(-bound,) * 2,
+        action_high=(bound,) * 2,
+        observation_offset=tuple(float(v) for v in np.tile(camera.image_centre, history)),
+        state_scale=float(config.state_scale),
+        max_episode_steps=int(config.max_episode_steps),
+        success_threshold=float(config.success_threshold),
+        score="fraction" if config.moving else "success",
+        control_period=float(config.control_period),
+        image_jacobian=tuple(float(v) for v in image_jacobian(config).reshape(-1)),
+        extras={
+            "image_size": (camera.width, camera.height),
+            "vision": config.vision,
+            "observation": "target pixel centroid (u right, v down), oldest frame first",
+        },
+    )

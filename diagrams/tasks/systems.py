@@ -5,6 +5,7 @@ gymnasium environments read with one evaluation per step, and ``observation`` / 
 composed inside a diagram. Observations and rewards are direct-feedthrough outputs with declared
 prerequisites, so they run only when read (once per environment step), never per physics step.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,13 +34,18 @@ class PsmReachTaskSystem(LeafSystem):
         self._gauze = self.DeclareNumericParameter(BasicVector(np.zeros(3)))
         depends = {self._q.ticket(), self.all_parameters_ticket()}
         self.DeclareVectorOutputPort("observation", 3, self._calc_observation, prerequisites_of_calc=depends)
-        self.DeclareVectorOutputPort("reward", 1, lambda c, o: o.SetAtIndex(0, -np.linalg.norm(self._error(c))),
-                                     prerequisites_of_calc=depends)
-        self.DeclareVectorOutputPort("task_signals", 3 + len(SIGNAL_FIELDS), self._calc_signals,
-                                     prerequisites_of_calc=depends)
-        self.DeclareVectorOutputPort("target_position", 3,
-                                     lambda c, o: o.SetFromVector(c.get_numeric_parameter(self._gauze).value()),
-                                     prerequisites_of_calc={self.all_parameters_ticket()})
+        self.DeclareVectorOutputPort(
+            "reward", 1, lambda c, o: o.SetAtIndex(0, -np.linalg.norm(self._error(c))), prerequisites_of_calc=depends
+        )
+        self.DeclareVectorOutputPort(
+            "task_signals", 3 + len(SIGNAL_FIELDS), self._calc_signals, prerequisites_of_calc=depends
+        )
+        self.DeclareVectorOutputPort(
+            "target_position",
+            3,
+            lambda c, o: o.SetFromVector(c.get_numeric_parameter(self._gauze).value()),
+            prerequisites_of_calc={self.all_parameters_ticket()},
+        )
 
     def jaw_tip_in_world(self, q) -> np.ndarray:
         X_rcm_tip = kinematics.psm_jaw_tip(np.asarray(q, dtype=float))
@@ -62,7 +68,9 @@ class PsmReachTaskSystem(LeafSystem):
     def _calc_signals(self, context, output):
         error = self._error(context)
         distance = float(np.linalg.norm(error))
-        output.SetFromVector(np.concatenate((error, (-distance, distance, float(distance < self.success_threshold), 1.0))))
+        output.SetFromVector(
+            np.concatenate((error, (-distance, distance, float(distance < self.success_threshold), 1.0)))
+        )
 
 
 class EcmTrackTaskSystem(LeafSystem):
@@ -77,8 +85,15 @@ class EcmTrackTaskSystem(LeafSystem):
     ``task_signals``; ``target_pose`` (4, state output).
     """
 
-    def __init__(self, image_centre, history: int, success_threshold: float, control_period: float,
-                 points_per_step: int = 0, tick_offset: float = 0.0):
+    def __init__(
+        self,
+        image_centre,
+        history: int,
+        success_threshold: float,
+        control_period: float,
+        points_per_step: int = 0,
+        tick_offset: float = 0.0,
+    ):
         super().__init__()
         if int(history) < 1:
             raise ValueError(f"history: expected at least 1 frame, got {history!r}")
@@ -96,15 +111,18 @@ class EcmTrackTaskSystem(LeafSystem):
         self._index = self.DeclareDiscreteState(1)
         self._path = self.DeclareAbstractParameter(AbstractValue.Make(np.zeros((1, 3))))
         depends = {self._centroid.ticket(), self.discrete_state_ticket(self._past)}
-        self.DeclareVectorOutputPort("observation", 2 * self.history, self._calc_observation,
-                                     prerequisites_of_calc=depends)
+        self.DeclareVectorOutputPort(
+            "observation", 2 * self.history, self._calc_observation, prerequisites_of_calc=depends
+        )
         self.DeclareVectorOutputPort("reward", 1, self._calc_reward, prerequisites_of_calc={self._centroid.ticket()})
-        self.DeclareVectorOutputPort("task_signals", 2 * self.history + len(SIGNAL_FIELDS), self._calc_signals,
-                                     prerequisites_of_calc=depends)
+        self.DeclareVectorOutputPort(
+            "task_signals", 2 * self.history + len(SIGNAL_FIELDS), self._calc_signals, prerequisites_of_calc=depends
+        )
         self.DeclareStateOutputPort("target_pose", self._pose)
         if not 0.0 <= tick_offset < control_period:
-            raise ValueError(f"tick_offset: expected a value in [0, control_period = {control_period}) s, "
-                             f"got {tick_offset!r}")
+            raise ValueError(
+                f"tick_offset: expected a value in [0, control_period = {control_period}) s, got {tick_offset!r}"
+            )
         self.DeclarePeriodicDiscreteUpdateEvent(control_period, tick_offset, self._on_tick)
 
     # -- reset helpers (outside a simulation step) --------------------------------------------------
@@ -151,7 +169,8 @@ class EcmTrackTaskSystem(LeafSystem):
                 yaw = context.get_discrete_state(self._pose).get_value()[3]
                 discrete_state.get_mutable_vector(self._index).SetFromVector([index])
                 discrete_state.get_mutable_vector(self._pose).SetFromVector(
-                    (path[index, 0], path[index, 1], path[index, 2], yaw))
+                    (path[index, 0], path[index, 1], path[index, 2], yaw)
+                )
 
     def _frames(self, context):
         current = self._centroid.Eval(context)
@@ -168,5 +187,6 @@ class EcmTrackTaskSystem(LeafSystem):
     def _calc_signals(self, context, output):
         frames, current = self._frames(context)
         distance = float(np.linalg.norm(current[:2] - self.image_centre))
-        output.SetFromVector(np.concatenate((frames, (-distance, distance, float(distance < self.success_threshold),
-                                                      current[2]))))
+        output.SetFromVector(
+            np.concatenate((frames, (-distance, distance, float(distance < self.success_threshold), current[2])))
+        )

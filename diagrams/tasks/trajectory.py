@@ -5,6 +5,7 @@ of four boxes around a random split point, joined into a loop by an interpolatin
 (chord-length parameters), evaluated at evenly spaced parameters. Here it is drawn inside any
 axis-aligned box, so that it can be scaled to the table area in the camera's view.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -55,8 +56,7 @@ def closed_path(rng: np.random.Generator, box, n_points: int = 2000) -> np.ndarr
     return path
 
 
-def view_workspace(camera: CameraModel, X_W_camera, plane_z: float, image_fraction: float = 0.7,
-                   limits=None) -> tuple:
+def view_workspace(camera: CameraModel, X_W_camera, plane_z: float, image_fraction: float = 0.7, limits=None) -> tuple:
     """The largest axis-aligned box (x_min, x_max, y_min, y_max) on the plane z = plane_z whose points all
     project into the central ``image_fraction`` of the image (both axes), optionally intersected with
     ``limits`` (same form, e.g. the table top). Its centre is the footprint centroid."""
@@ -65,12 +65,14 @@ def view_workspace(camera: CameraModel, X_W_camera, plane_z: float, image_fracti
     w, h = camera.width - 1.0, camera.height - 1.0
     margin_u, margin_v = 0.5 * (1.0 - image_fraction) * w, 0.5 * (1.0 - image_fraction) * h
     edge = np.linspace(0.0, 1.0, 9)
-    border = np.vstack([
-        np.column_stack([margin_u + edge * (w - 2 * margin_u), np.full(9, margin_v)]),
-        np.column_stack([np.full(9, w - margin_u), margin_v + edge * (h - 2 * margin_v)]),
-        np.column_stack([w - margin_u - edge * (w - 2 * margin_u), np.full(9, h - margin_v)]),
-        np.column_stack([np.full(9, margin_u), h - margin_v - edge * (h - 2 * margin_v)]),
-    ])
+    border = np.vstack(
+        [
+            np.column_stack([margin_u + edge * (w - 2 * margin_u), np.full(9, margin_v)]),
+            np.column_stack([np.full(9, w - margin_u), margin_v + edge * (h - 2 * margin_v)]),
+            np.column_stack([w - margin_u - edge * (w - 2 * margin_u), np.full(9, h - margin_v)]),
+            np.column_stack([np.full(9, margin_u), h - margin_v - edge * (h - 2 * margin_v)]),
+        ]
+    )
     footprint = camera.back_project_to_plane(border, X_W_camera, plane_z)[:, :2].astype(np.float32)
     polygon = cv2.convexHull(footprint)
     moments = cv2.moments(polygon)
@@ -81,8 +83,13 @@ def view_workspace(camera: CameraModel, X_W_camera, plane_z: float, image_fracti
         corners = centre + half_extent * scale * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
         inside = all(cv2.pointPolygonTest(polygon, (float(c[0]), float(c[1])), False) >= 0 for c in corners)
         if limits is not None:
-            inside = inside and corners[:, 0].min() >= limits[0] and corners[:, 0].max() <= limits[1] \
-                and corners[:, 1].min() >= limits[2] and corners[:, 1].max() <= limits[3]
+            inside = (
+                inside
+                and corners[:, 0].min() >= limits[0]
+                and corners[:, 0].max() <= limits[1]
+                and corners[:, 1].min() >= limits[2]
+                and corners[:, 1].max() <= limits[3]
+            )
         return inside
 
     low, high = 0.0, 1.0

@@ -3,10 +3,27 @@
 Reference: /work/shared/reference/dvrk-interface.md. Nothing here binds beyond loopback unless an
 address is configured.
 """
+
 from dvrk_drake.hardware.crtk import CrtkArm, MoveHandle, arm_kind, read_commands
-from dvrk_drake.hardware.transport import (DEFAULT_BIND_ADDRESS, ReadCommand, RosbridgeTransport, Sample,
-                                           SocketStreamerTransport)
+from dvrk_drake.hardware.transport import (
+    DEFAULT_BIND_ADDRESS,
+    ReadCommand,
+    RosbridgeTransport,
+    Sample,
+    SocketStreamerTransport,
+)
 from dvrk_drake.hardware.wire import MAX_DATAGRAM_BYTES, WireError
 
-__all__ = ["CrtkArm", "MoveHandle", "arm_kind", "read_commands", "DEFAULT_BIND_ADDRESS", "ReadCommand",
-           "RosbridgeTransport", "Sample", "SocketStreamerTransport", "MAX_DATAGRAM_BYTES", "WireError"]
+__all__ = [
+    "CrtkArm",
+    "MoveHandle",
+    "arm_kind",
+    "read_commands",
+    "DEFAULT_BIND_ADDRESS",
+    "ReadCommand",
+    "RosbridgeTransport",
+    "Sample",
+    "SocketStreamerTransport",
+    "MAX_DATAGRAM_BYTES",
+    "WireError",
+]

@@ -8,6 +8,7 @@ value invalid (e.g. Cartesian data before homing). ``operating_state()`` is the 
 crtk_python_client; `operating_state_info` is the whole record (state, homed, busy). Commands go out as
 sawSocketStreamer write/void commands.
 """
+
 from __future__ import annotations
 
 import time
@@ -72,8 +73,10 @@ def read_commands(kind: ArmKind) -> list[ReadCommand]:
         ReadCommand("operating_state", "prmOperatingState", is_event=True),
     ]
     if kind.has_jaw:
-        commands += [ReadCommand("jaw/measured_js", "prmStateJoint", 1, lower=jaw[0], upper=jaw[1]),
-                     ReadCommand("jaw/setpoint_js", "prmStateJoint", 1, lower=jaw[0], upper=jaw[1])]
+        commands += [
+            ReadCommand("jaw/measured_js", "prmStateJoint", 1, lower=jaw[0], upper=jaw[1]),
+            ReadCommand("jaw/setpoint_js", "prmStateJoint", 1, lower=jaw[0], upper=jaw[1]),
+        ]
     return commands
 
 
@@ -106,7 +109,9 @@ class MoveHandle:
         if self._goal is None:
             return False
         sample = self._arm.transport.latest(self._setpoint_name)
-        return sample is not None and bool(np.all(np.abs(sample.value.position - self._goal) <= self._arm.kind.goal_tolerance))
+        return sample is not None and bool(
+            np.all(np.abs(sample.value.position - self._goal) <= self._arm.kind.goal_tolerance)
+        )
 
     def wait(self, is_busy: bool = False, timeout: float = 30.0) -> bool:
         """Wait for the move to finish (``is_busy=True``: only for it to start). True on success."""
@@ -153,8 +158,12 @@ class _Jaw:
         return self._arm._read("jaw/setpoint_js", "position", extra)
 
     def servo_jp(self, goal) -> None:
-        self._arm.transport.send("jaw/servo_jp", wire.joint_set_payload(
-            _check_goal(goal, 1, "jaw goal", *kinematics.PSM_JAW_LIMITS, self._arm.clipped_goals)))
+        self._arm.transport.send(
+            "jaw/servo_jp",
+            wire.joint_set_payload(
+                _check_goal(goal, 1, "jaw goal", *kinematics.PSM_JAW_LIMITS, self._arm.clipped_goals)
+            ),
+        )
 
     def move_jp(self, goal) -> MoveHandle:
         goal = _check_goal(goal, 1, "jaw goal", *kinematics.PSM_JAW_LIMITS, self._arm.clipped_goals)
@@ -187,12 +196,24 @@ class CrtkArm:
         self.clipped_goals = Counter()  # joint goals clipped to the limits before sending, per command
 
     @classmethod
-    def socket_streamer(cls, name: str, *, port: int = 0, bind_address: str = DEFAULT_BIND_ADDRESS,
-                        streamer_address: tuple[str, int] | None = None, **transport_options) -> "CrtkArm":
+    def socket_streamer(
+        cls,
+        name: str,
+        *,
+        port: int = 0,
+        bind_address: str = DEFAULT_BIND_ADDRESS,
+        streamer_address: tuple[str, int] | None = None,
+        **transport_options,
+    ) -> "CrtkArm":
         """Client bound to ``bind_address:port`` (the port the arm's streamer sends to); other keywords go
         to `SocketStreamerTransport`."""
-        transport = SocketStreamerTransport(read_commands(arm_kind(name)), port=port, bind_address=bind_address,
-                                            streamer_address=streamer_address, **transport_options)
+        transport = SocketStreamerTransport(
+            read_commands(arm_kind(name)),
+            port=port,
+            bind_address=bind_address,
+            streamer_address=streamer_address,
+            **transport_options,
+        )
         return cls(transport, name)
 
     # -- reads
@@ -286,8 +307,7 @@ class CrtkArm:
 
     def home(self, timeout: float = 30.0) -> bool:
         """Home and wait until ENABLED, homed and not busy."""
-        return self._command_and_wait(
-            "home", lambda s: s.state == "ENABLED" and s.is_homed and not s.is_busy, timeout)
+        return self._command_and_wait("home", lambda s: s.state == "ENABLED" and s.is_homed and not s.is_busy, timeout)
 
     def unhome(self, timeout: float = 5.0) -> bool:
         return self._command_and_wait("unhome", lambda s: not s.is_homed, timeout)

@@ -17,6 +17,7 @@ fake-only void command ``fake/fault`` (real dVRKs do not know it).
 
 Run: ``python -m dvrk_drake.hardware.fake_dvrk --arm PSM1 --client 127.0.0.1:48051``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -62,20 +63,20 @@ class FakeDvrkConfig:
     client_host: str = "127.0.0.1"
     client_port: int = 48051
     bind_address: str = "127.0.0.1"
-    port: int = 0                          # the port it streams from (the client's streamer_address); 0: a free one
-    rate: float = 100.0                    # publishing and command-processing rate (Hz)
+    port: int = 0  # the port it streams from (the client's streamer_address); 0: a free one
+    rate: float = 100.0  # publishing and command-processing rate (Hz)
     initial_position: tuple | None = None  # joints at start-up (zeros when None)
     initial_jaw: float = 0.0
-    drop: float = 0.0                      # probability an outgoing datagram is dropped
-    delay: float = 0.0                     # seconds an outgoing datagram is held back ...
-    delay_probability: float = 1.0         # ... with this probability
-    duplicate: float = 0.0                 # probability a datagram is sent twice
-    reorder: float = 0.0                   # probability a datagram is sent after the next tick's datagrams
-    malformed: float = 0.0                 # probability a datagram is replaced by a malformed one
-    fault_after: float | None = None       # force FAULT this many seconds after start
+    drop: float = 0.0  # probability an outgoing datagram is dropped
+    delay: float = 0.0  # seconds an outgoing datagram is held back ...
+    delay_probability: float = 1.0  # ... with this probability
+    duplicate: float = 0.0  # probability a datagram is sent twice
+    reorder: float = 0.0  # probability a datagram is sent after the next tick's datagrams
+    malformed: float = 0.0  # probability a datagram is replaced by a malformed one
+    fault_after: float | None = None  # force FAULT this many seconds after start
     seed: int = 0
     operating_state_every_tick: bool = True  # also stream operating_state as a read command
-    accept_fault_command: bool = True      # honour the fake-only `fake/fault` void command
+    accept_fault_command: bool = True  # honour the fake-only `fake/fault` void command
 
     def validate(self) -> "FakeDvrkConfig":
         kinematics_kind(self.arm)
@@ -128,9 +129,11 @@ class TrapezoidalMove:
         t = np.clip(time_now - self.start_time, 0.0, self.duration)
         a, v, d, T = self._acceleration, self._velocity, self._distance, self.duration
         accel_time = np.where(a > 0, v / a, 0.0)
-        s = np.where(t < accel_time, 0.5 * a * t * t,
-                     np.where(t < T - accel_time, 0.5 * a * accel_time ** 2 + v * (t - accel_time),
-                              d - 0.5 * a * (T - t) ** 2))
+        s = np.where(
+            t < accel_time,
+            0.5 * a * t * t,
+            np.where(t < T - accel_time, 0.5 * a * accel_time**2 + v * (t - accel_time), d - 0.5 * a * (T - t) ** 2),
+        )
         s = np.clip(s, 0.0, d)
         return self.start + self._sign * s
 
@@ -304,8 +307,9 @@ class FakeDvrk:
             if self._ready_for_motion(command):
                 goal = float(np.clip(value, self.jaw_lower, self.jaw_upper))
                 self._jaw_servo_goal = None
-                self._jaw_move = TrapezoidalMove([self.jaw], [goal], [self.jaw_velocity_max],
-                                                 [self.jaw_acceleration_max], self.now())
+                self._jaw_move = TrapezoidalMove(
+                    [self.jaw], [goal], [self.jaw_velocity_max], [self.jaw_acceleration_max], self.now()
+                )
         elif command in ("hold", "free"):
             if command == "hold" and self.state == "ENABLED" and not self._move_is_homing:
                 self._move = self._jaw_move = None
@@ -328,8 +332,13 @@ class FakeDvrk:
         elif command == "home":
             if self.state == "ENABLED":
                 self._servo_goal = None
-                self._move = TrapezoidalMove(self.setpoint, np.asarray(self.model.home), self.model.velocity_max,
-                                             self.model.acceleration_max, self.now())
+                self._move = TrapezoidalMove(
+                    self.setpoint,
+                    np.asarray(self.model.home),
+                    self.model.velocity_max,
+                    self.model.acceleration_max,
+                    self.now(),
+                )
                 self._move_is_homing = True
                 self._set_state(is_busy=True)
         elif command == "unhome":
@@ -362,8 +371,9 @@ class FakeDvrk:
         if not self._ready_for_motion("move_jp"):
             return
         self._servo_goal = None
-        self._move = TrapezoidalMove(self.setpoint, self._clip(goal), self.model.velocity_max,
-                                     self.model.acceleration_max, self.now())
+        self._move = TrapezoidalMove(
+            self.setpoint, self._clip(goal), self.model.velocity_max, self.model.acceleration_max, self.now()
+        )
         self._set_state(is_busy=True)
 
     def _cartesian(self, command: str, pose: np.ndarray) -> None:
@@ -389,8 +399,11 @@ class FakeDvrk:
     # -- the tick
 
     def _update_motion(self, now: float) -> None:
-        if self.config.fault_after is not None and now - _CLOCK_START >= self.config.fault_after \
-                and not self.stats["fault_after_done"]:
+        if (
+            self.config.fault_after is not None
+            and now - _CLOCK_START >= self.config.fault_after
+            and not self.stats["fault_after_done"]
+        ):
             self.stats["fault_after_done"] = 1
             self._fault(f"forced after {self.config.fault_after} s")
         if self._force_fault.is_set():
@@ -414,8 +427,9 @@ class FakeDvrk:
                 self.jaw, self._jaw_move = float(self._jaw_move.goal[0]), None
 
     def _emit_operating_state(self) -> None:
-        payload = wire.operating_state_payload(self.state, is_homed=self.is_homed, is_busy=self.is_busy,
-                                               timestamp=self.now())
+        payload = wire.operating_state_payload(
+            self.state, is_homed=self.is_homed, is_busy=self.is_busy, timestamp=self.now()
+        )
         self._send(wire.encode("operating_state", payload))
 
     def _publish(self, now: float) -> None:
@@ -423,23 +437,48 @@ class FakeDvrk:
         velocity = (self.setpoint - self._previous) / self.period
         self._previous = self.setpoint.copy()
         for command in ("measured_js", "setpoint_js"):
-            self._send(wire.encode(command, wire.joint_state_payload(
-                self.setpoint, now, names=names, velocity=velocity if command == "measured_js" else None)))
+            self._send(
+                wire.encode(
+                    command,
+                    wire.joint_state_payload(
+                        self.setpoint, now, names=names, velocity=velocity if command == "measured_js" else None
+                    ),
+                )
+            )
         local = self.forward(self.setpoint)
         # Cartesian data is invalid (ts 0) before homing [sugg mirror of "ts = 0 means invalid"].
         valid = self.is_homed
         stamp = now if valid else 0.0
         arm = self.config.arm
-        self._send(wire.encode("measured_cp", wire.cartesian_get_payload(
-            self.base_frame @ local, stamp, moving_frame=arm, reference_frame=f"{arm}_base", valid=valid)))
-        self._send(wire.encode("local/measured_cp", wire.cartesian_get_payload(
-            local, stamp, moving_frame=arm, reference_frame=f"{arm}_RCM", valid=valid)))
+        self._send(
+            wire.encode(
+                "measured_cp",
+                wire.cartesian_get_payload(
+                    self.base_frame @ local, stamp, moving_frame=arm, reference_frame=f"{arm}_base", valid=valid
+                ),
+            )
+        )
+        self._send(
+            wire.encode(
+                "local/measured_cp",
+                wire.cartesian_get_payload(local, stamp, moving_frame=arm, reference_frame=f"{arm}_RCM", valid=valid),
+            )
+        )
         if self.kind == "psm":
             jaw_velocity = (self.jaw - self._previous_jaw) / self.period
             self._previous_jaw = self.jaw
             for command in ("jaw/measured_js", "jaw/setpoint_js"):
-                self._send(wire.encode(command, wire.joint_state_payload(
-                    [self.jaw], now, names=("jaw",), velocity=[jaw_velocity] if command == "jaw/measured_js" else None)))
+                self._send(
+                    wire.encode(
+                        command,
+                        wire.joint_state_payload(
+                            [self.jaw],
+                            now,
+                            names=("jaw",),
+                            velocity=[jaw_velocity] if command == "jaw/measured_js" else None,
+                        ),
+                    )
+                )
         if self.config.operating_state_every_tick or self._state_changed:
             self._state_changed = False
             self._emit_operating_state()
@@ -450,13 +489,13 @@ class FakeDvrk:
         kind = int(self._rng.integers(0, 6))
         self.stats[f"injected_malformed_{kind}"] += 1
         if kind == 0:
-            return data[: max(1, len(data) // 2)]                          # truncated JSON
+            return data[: max(1, len(data) // 2)]  # truncated JSON
         if kind == 1:
             return data.replace(b"[", b"[NaN,", 1) if b"[" in data else b'{"measured_js":NaN}'
         if kind == 2:
-            return b'{"no_such_command":' + data[data.index(b":") + 1:]     # unknown key
+            return b'{"no_such_command":' + data[data.index(b":") + 1 :]  # unknown key
         if kind == 3:
-            return b'{"measured_js":{"Position":[' + b"0.0," * 300 + b'0.0]}}'  # oversized
+            return b'{"measured_js":{"Position":[' + b"0.0," * 300 + b"0.0]}}"  # oversized
         if kind == 4:
             return b'{"measured_js":{"Position":"wrong type","Timestamp":1.0,"Valid":true}}'
         return bytes(self._rng.integers(0, 256, size=32, dtype=np.uint8))  # not UTF-8/JSON
@@ -570,11 +609,19 @@ class FakeDvrk:
         self._force_fault.set()
 
     def summary(self) -> dict:
-        return {"arm": self.config.arm, "state": self.state, "is_homed": self.is_homed,
-                "setpoint": self.setpoint.tolist(), "jaw": self.jaw, "stats": dict(self.stats),
-                "rejects": dict(self.rejects), "max_servo_jump": self.max_servo_jump.tolist(), "fault_reasons": list(self.fault_reasons),
-                "tracking_faults": sum("tracking error" in r for r in self.fault_reasons),
-                "config": asdict(self.config)}
+        return {
+            "arm": self.config.arm,
+            "state": self.state,
+            "is_homed": self.is_homed,
+            "setpoint": self.setpoint.tolist(),
+            "jaw": self.jaw,
+            "stats": dict(self.stats),
+            "rejects": dict(self.rejects),
+            "max_servo_jump": self.max_servo_jump.tolist(),
+            "fault_reasons": list(self.fault_reasons),
+            "tracking_faults": sum("tracking error" in r for r in self.fault_reasons),
+            "config": asdict(self.config),
+        }
 
 
 # ----------------------------------------------------------------------------------------------
@@ -592,11 +639,22 @@ def _address(text: str) -> tuple[str, int]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     defaults = FakeDvrkConfig()
     parser.add_argument("--arm", default=defaults.arm, help="PSM1, PSM2, PSM3 or ECM (default %(default)s)")
-    parser.add_argument("--client", type=_address, required=True, metavar="HOST:PORT",
-                        help="where the client listens (the streamer's 'ip'/'port'), e.g. 127.0.0.1:48051")
-    parser.add_argument("--bind", default=defaults.bind_address, help="address the fake sends from (default %(default)s)")
-    parser.add_argument("--port", type=int, default=defaults.port,
-                        help="port the fake sends from: the client's streamer_address (default: a free one, printed)")
+    parser.add_argument(
+        "--client",
+        type=_address,
+        required=True,
+        metavar="HOST:PORT",
+        help="where the client listens (the streamer's 'ip'/'port'), e.g. 127.0.0.1:48051",
+    )
+    parser.add_argument(
+        "--bind", default=defaults.bind_address, help="address the fake sends from (default %(default)s)"
+    )
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=defaults.port,
+        help="port the fake sends from: the client's streamer_address (default: a free one, printed)",
+    )
     parser.add_argument("--rate", type=float, default=defaults.rate, help="Hz (default %(default)s)")
     parser.add_argument("--initial", type=float, nargs="+", default=None, help="initial joint positions")
     parser.add_argument("--drop", type=float, default=defaults.drop, help="probability to drop a datagram")
@@ -613,12 +671,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args) -> FakeDvrkConfig:
     host, port = args.client
-    return FakeDvrkConfig(arm=args.arm, client_host=host, client_port=port, bind_address=args.bind, port=args.port,
-                          rate=args.rate,
-                          initial_position=None if args.initial is None else tuple(args.initial),
-                          drop=args.drop, delay=args.delay, delay_probability=args.delay_probability,
-                          duplicate=args.duplicate, reorder=args.reorder, malformed=args.malformed,
-                          fault_after=args.fault_after, seed=args.seed)
+    return FakeDvrkConfig(
+        arm=args.arm,
+        client_host=host,
+        client_port=port,
+        bind_address=args.bind,
+        port=args.port,
+        rate=args.rate,
+        initial_position=None if args.initial is None else tuple(args.initial),
+        drop=args.drop,
+        delay=args.delay,
+        delay_probability=args.delay_probability,
+        duplicate=args.duplicate,
+        reorder=args.reorder,
+        malformed=args.malformed,
+        fault_after=args.fault_after,
+        seed=args.seed,
+    )
 
 
 def run_from_args(args) -> int:
@@ -631,9 +700,12 @@ def run_from_args(args) -> int:
     signal.signal(signal.SIGINT, stop)
     if hasattr(signal, "SIGUSR1"):
         signal.signal(signal.SIGUSR1, lambda signum, frame: fake.force_fault())
-    print(f"fake dVRK {fake.config.arm} streaming from {fake.address[0]}:{fake.address[1]} to "
-          f"{fake.client[0]}:{fake.client[1]} at {fake.config.rate:g} Hz (the arm's streamer_address: "
-          f"{fake.address[0]}:{fake.address[1]})", flush=True)
+    print(
+        f"fake dVRK {fake.config.arm} streaming from {fake.address[0]}:{fake.address[1]} to "
+        f"{fake.client[0]}:{fake.client[1]} at {fake.config.rate:g} Hz (the arm's streamer_address: "
+        f"{fake.address[0]}:{fake.address[1]})",
+        flush=True,
+    )
     fake.run(duration=args.duration)
     summary = fake.summary()
     if args.stats:
@@ -647,13 +719,27 @@ class FakeDvrkProcess:
     """A FakeDvrk in a separate process (``python -m dvrk_drake.hardware.fake_dvrk``), for tests and
     benchmarks. ``stop()`` ends it with SIGTERM and returns its JSON summary."""
 
-    def __init__(self, arm: str, client_port: int, *, extra_args=(), rate: float = 100.0, seed: int = 0,
-                 port: int = 0):
+    def __init__(self, arm: str, client_port: int, *, extra_args=(), rate: float = 100.0, seed: int = 0, port: int = 0):
         handle, self._stats_path = tempfile.mkstemp(prefix="fake_dvrk_", suffix=".json")
         os.close(handle)
-        command = [sys.executable, "-m", "dvrk_drake.hardware.fake_dvrk", "--arm", arm,
-                   "--client", f"127.0.0.1:{client_port}", "--port", str(port), "--rate", str(rate), "--seed", str(seed),
-                   "--stats", self._stats_path, *map(str, extra_args)]
+        command = [
+            sys.executable,
+            "-m",
+            "dvrk_drake.hardware.fake_dvrk",
+            "--arm",
+            arm,
+            "--client",
+            f"127.0.0.1:{client_port}",
+            "--port",
+            str(port),
+            "--rate",
+            str(rate),
+            "--seed",
+            str(seed),
+            "--stats",
+            self._stats_path,
+            *map(str, extra_args),
+        ]
         self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.summary = None
 
@@ -687,7 +773,9 @@ class FakeDvrkProcess:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dvrk_drake.hardware.fake_dvrk", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m dvrk_drake.hardware.fake_dvrk", description=__doc__.splitlines()[0]
+    )
     add_arguments(parser)
     return run_from_args(parser.parse_args(argv))
 

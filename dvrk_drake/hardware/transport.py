@@ -10,6 +10,7 @@ and counts rejects by reason.
 
 `RosbridgeTransport` offers the same interface over rosbridge with roslibpy (the ``ros`` extra).
 """
+
 from __future__ import annotations
 
 import collections
@@ -55,8 +56,11 @@ class ReadCommand:
         outside = ~((position >= np.asarray(self.lower)) & (position <= np.asarray(self.upper)))
         if np.any(outside):
             joint = int(np.argmax(outside))
-            raise wire.WireError("out_of_limits", f"{self.name} joint {joint} = {position[joint]!r} outside "
-                                 f"[{self.lower[joint]:.6g}, {self.upper[joint]:.6g}]")
+            raise wire.WireError(
+                "out_of_limits",
+                f"{self.name} joint {joint} = {position[joint]!r} outside "
+                f"[{self.lower[joint]:.6g}, {self.upper[joint]:.6g}]",
+            )
 
 
 @dataclass(frozen=True)
@@ -118,8 +122,11 @@ class _LatestStore:
                 if self._clock_offset is not None:
                     lead = timestamp - (received_at - self._clock_offset)
                     if lead > self.max_clock_lead:
-                        return self._refuse("future", f"{name} timestamp {timestamp} is {lead:.3g} s ahead of the "
-                                            f"dVRK clock (at most {self.max_clock_lead} s)")
+                        return self._refuse(
+                            "future",
+                            f"{name} timestamp {timestamp} is {lead:.3g} s ahead of the "
+                            f"dVRK clock (at most {self.max_clock_lead} s)",
+                        )
             try:
                 command.check_range(getattr(value, "position", None))
             except wire.WireError as error:
@@ -158,8 +165,13 @@ class _LatestStore:
 
     def counters(self) -> dict:
         with self._condition:
-            return {"accepted": dict(self.accepted), "rejected": dict(self.rejected), "invalid": dict(self.invalid),
-                    "rejected_total": int(sum(self.rejected.values())), "last_reject": self.last_reject}
+            return {
+                "accepted": dict(self.accepted),
+                "rejected": dict(self.rejected),
+                "invalid": dict(self.invalid),
+                "rejected_total": int(sum(self.rejected.values())),
+                "last_reject": self.last_reject,
+            }
 
 
 class _StoreBackedTransport:
@@ -192,9 +204,16 @@ class SocketStreamerTransport(_StoreBackedTransport):
     Simulator pacing to real time holds the GIL while it sleeps and would starve a receive thread.
     """
 
-    def __init__(self, read_commands, *, port: int = 0, bind_address: str = DEFAULT_BIND_ADDRESS,
-                 streamer_address: tuple[str, int] | None = None, background: bool = True,
-                 max_clock_lead: float = DEFAULT_MAX_CLOCK_LEAD):
+    def __init__(
+        self,
+        read_commands,
+        *,
+        port: int = 0,
+        bind_address: str = DEFAULT_BIND_ADDRESS,
+        streamer_address: tuple[str, int] | None = None,
+        background: bool = True,
+        max_clock_lead: float = DEFAULT_MAX_CLOCK_LEAD,
+    ):
         if not isinstance(port, int) or not 0 <= port <= 65535:
             raise ValueError(f"port must be an integer in [0, 65535], got {port!r}")
         if not bind_address:
@@ -275,8 +294,9 @@ class SocketStreamerTransport(_StoreBackedTransport):
         if sender is not None:
             peer = self.peer
             if peer is not None and tuple(sender[:2]) != peer:
-                self._store.reject("foreign_sender", f"datagram from {sender[0]}:{sender[1]}, not the streamer "
-                                   f"{peer[0]}:{peer[1]}")
+                self._store.reject(
+                    "foreign_sender", f"datagram from {sender[0]}:{sender[1]}, not the streamer {peer[0]}:{peer[1]}"
+                )
                 return False
         try:
             command, payload = wire.decode(data)
@@ -339,7 +359,8 @@ class SocketStreamerTransport(_StoreBackedTransport):
         if peer is None:
             raise ConnectionError(
                 f"no datagram received yet on {self.bind_address}:{self.port}, so the dVRK streamer's address "
-                "is unknown; check that the streamer's 'ip'/'port' point at this client")
+                "is unknown; check that the streamer's 'ip'/'port' point at this client"
+            )
         self._socket.sendto(data, peer)
         self.sent += 1
 
@@ -388,9 +409,14 @@ def _ros_joint_state(message, length):
     velocity = np.asarray(message.get("velocity") or [], dtype=float)
     effort = np.asarray(message.get("effort") or [], dtype=float)
     stamp = _ros_stamp(message.get("header"))
-    return wire.JointState(position=position, velocity=velocity if velocity.size == position.size else None,
-                           effort=effort if effort.size == position.size else None, timestamp=stamp,
-                           valid=stamp > 0.0, names=tuple(message.get("name", [])))
+    return wire.JointState(
+        position=position,
+        velocity=velocity if velocity.size == position.size else None,
+        effort=effort if effort.size == position.size else None,
+        timestamp=stamp,
+        valid=stamp > 0.0,
+        names=tuple(message.get("name", [])),
+    )
 
 
 def _ros_pose(message):
@@ -404,16 +430,21 @@ def _ros_pose(message):
     if not np.all(np.isfinite(pose)):
         raise wire.WireError("nan", "PoseStamped is not finite")
     stamp = _ros_stamp(message.get("header"))
-    return wire.CartesianPose(pose=pose, timestamp=stamp, valid=stamp > 0.0,
-                              reference_frame=(message.get("header") or {}).get("frame_id", ""))
+    return wire.CartesianPose(
+        pose=pose, timestamp=stamp, valid=stamp > 0.0, reference_frame=(message.get("header") or {}).get("frame_id", "")
+    )
 
 
 def _ros_operating_state(message):
     state = message.get("state")
     if state not in wire.OPERATING_STATES:
         raise wire.WireError("range", f"OperatingState.state must be one of {wire.OPERATING_STATES}, got {state!r}")
-    return wire.OperatingState(state=state, is_homed=bool(message.get("is_homed")),
-                               is_busy=bool(message.get("is_busy")), timestamp=_ros_stamp(message.get("header")))
+    return wire.OperatingState(
+        state=state,
+        is_homed=bool(message.get("is_homed")),
+        is_busy=bool(message.get("is_busy")),
+        timestamp=_ros_stamp(message.get("header")),
+    )
 
 
 _ROS_READ_TYPES = {
@@ -429,13 +460,21 @@ class RosbridgeTransport(_StoreBackedTransport):
     Needs ``pip install 'dvrk-sf[ros]'`` and ``rosbridge_server`` beside the dVRK ROS node.
     """
 
-    def __init__(self, read_commands, *, arm_name: str, host: str = DEFAULT_BIND_ADDRESS, port: int = 9090,
-                 connect_timeout: float = 5.0):
+    def __init__(
+        self,
+        read_commands,
+        *,
+        arm_name: str,
+        host: str = DEFAULT_BIND_ADDRESS,
+        port: int = 9090,
+        connect_timeout: float = 5.0,
+    ):
         try:
             import roslibpy
         except ImportError:
-            raise ImportError("RosbridgeTransport needs roslibpy: install the 'ros' extra "
-                              "(pip install 'dvrk-sf[ros]')") from None
+            raise ImportError(
+                "RosbridgeTransport needs roslibpy: install the 'ros' extra (pip install 'dvrk-sf[ros]')"
+            ) from None
         self._roslibpy = roslibpy
         self._store = _LatestStore(read_commands)
         self._arm = arm_name.strip("/")
@@ -453,8 +492,9 @@ class RosbridgeTransport(_StoreBackedTransport):
     def _callback(self, command, converter):
         def on_message(message):
             try:
-                value = converter(message, command.length) if command.cisst_type == "prmStateJoint" \
-                    else converter(message)
+                value = (
+                    converter(message, command.length) if command.cisst_type == "prmStateJoint" else converter(message)
+                )
             except wire.WireError as error:
                 self._store.reject(error.reason, str(error))
                 return
@@ -462,6 +502,7 @@ class RosbridgeTransport(_StoreBackedTransport):
                 self._store.reject("malformed", repr(error))
                 return
             self._store.offer(command.name, value, value.timestamp, value.valid)
+
         return on_message
 
     def latest(self, name: str) -> Sample | None:
@@ -491,8 +532,12 @@ class RosbridgeTransport(_StoreBackedTransport):
             pose = wire.parse_cartesian_set(payload)
             x, y, z, w = Rotation.from_matrix(pose[:3, :3]).as_quat()
             message_type = "geometry_msgs/PoseStamped"
-            message = {"pose": {"position": dict(zip("xyz", pose[:3, 3].tolist())),
-                                "orientation": {"x": x, "y": y, "z": z, "w": w}}}
+            message = {
+                "pose": {
+                    "position": dict(zip("xyz", pose[:3, 3].tolist())),
+                    "orientation": {"x": x, "y": y, "z": z, "w": w},
+                }
+            }
         else:
             raise ValueError(f"RosbridgeTransport cannot send command '{command}'")
         self._publisher(command, message_type).publish(self._roslibpy.Message(message))

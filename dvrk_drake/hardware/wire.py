@@ -6,6 +6,7 @@ a 1024-byte buffer. Encoders build the payloads; decoders validate strictly and 
 with a short machine-readable ``reason`` (used as a counter key) plus a human message. Decoders never
 raise anything else on bad input, so a receive loop can count and carry on.
 """
+
 from __future__ import annotations
 
 import json
@@ -106,13 +107,15 @@ def encode(command: str, payload) -> bytes:
         raise ValueError(f"payload of '{command}' is not finite JSON: {error}") from None
     data = text.encode("utf-8")
     if len(data) > MAX_DATAGRAM_BYTES:
-        raise ValueError(f"datagram for '{command}' is {len(data)} bytes, over the {MAX_DATAGRAM_BYTES}-byte "
-                         "streamer buffer")
+        raise ValueError(
+            f"datagram for '{command}' is {len(data)} bytes, over the {MAX_DATAGRAM_BYTES}-byte streamer buffer"
+        )
     return data
 
 
-def joint_state_payload(position, timestamp: float, *, names=(), velocity=None, effort=None,
-                        valid: bool = True) -> dict:
+def joint_state_payload(
+    position, timestamp: float, *, names=(), velocity=None, effort=None, valid: bool = True
+) -> dict:
     position = _finite_list(position, "position")
     return {
         "AutomaticTimestamp": False,
@@ -132,8 +135,9 @@ def _frame_payload(pose) -> dict:
     return {"Rotation": pose[:3, :3].tolist(), "Translation": pose[:3, 3].tolist()}
 
 
-def cartesian_get_payload(pose, timestamp: float, *, moving_frame: str, reference_frame: str,
-                          valid: bool = True) -> dict:
+def cartesian_get_payload(
+    pose, timestamp: float, *, moving_frame: str, reference_frame: str, valid: bool = True
+) -> dict:
     return {
         "AutomaticTimestamp": False,
         "MovingFrame": moving_frame,
@@ -147,8 +151,15 @@ def cartesian_get_payload(pose, timestamp: float, *, moving_frame: str, referenc
 def operating_state_payload(state: str, *, is_homed: bool, is_busy: bool, timestamp: float) -> dict:
     if state not in OPERATING_STATES:
         raise ValueError(f"state must be one of {OPERATING_STATES}, got {state!r}")
-    return {"State": state, "SubState": "", "IsHomed": bool(is_homed), "IsBusy": bool(is_busy),
-            "Timestamp": float(timestamp), "Valid": True, "AutomaticTimestamp": False}
+    return {
+        "State": state,
+        "SubState": "",
+        "IsHomed": bool(is_homed),
+        "IsBusy": bool(is_busy),
+        "Timestamp": float(timestamp),
+        "Valid": True,
+        "AutomaticTimestamp": False,
+    }
 
 
 def joint_set_payload(goal) -> dict:
@@ -252,10 +263,14 @@ def parse_joint_state(payload, length: int | None = None) -> JointState:
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise WireError("type", "prmStateJoint.Name must be an array of strings")
     timestamp, valid = _generic(payload, "prmStateJoint")
-    return JointState(position=position,
-                      velocity=_optional_vector(payload.get("Velocity"), "Velocity", position.size),
-                      effort=_optional_vector(payload.get("Effort"), "Effort", position.size),
-                      timestamp=timestamp, valid=valid, names=tuple(names))
+    return JointState(
+        position=position,
+        velocity=_optional_vector(payload.get("Velocity"), "Velocity", position.size),
+        effort=_optional_vector(payload.get("Effort"), "Effort", position.size),
+        timestamp=timestamp,
+        valid=valid,
+        names=tuple(names),
+    )
 
 
 def _parse_frame(value, field: str) -> np.ndarray:
@@ -288,8 +303,7 @@ def parse_cartesian_get(payload) -> CartesianPose:
         if not isinstance(value, str):
             raise WireError("type", f"prmPositionCartesianGet.{field} must be a string")
         frames.append(value)
-    return CartesianPose(pose=pose, timestamp=timestamp, valid=valid, moving_frame=frames[0],
-                         reference_frame=frames[1])
+    return CartesianPose(pose=pose, timestamp=timestamp, valid=valid, moving_frame=frames[0], reference_frame=frames[1])
 
 
 def parse_operating_state(payload) -> OperatingState:
@@ -305,9 +319,14 @@ def parse_operating_state(payload) -> OperatingState:
         raise WireError("type", "prmOperatingState.SubState must be a string")
     timestamp, _ = _generic(payload, "prmOperatingState")
     valid = _bool(payload.get("Valid", True), "prmOperatingState.Valid")
-    return OperatingState(state=state, is_homed=_bool(payload["IsHomed"], "IsHomed"),
-                          is_busy=_bool(payload["IsBusy"], "IsBusy"), timestamp=timestamp, valid=valid,
-                          sub_state=sub_state)
+    return OperatingState(
+        state=state,
+        is_homed=_bool(payload["IsHomed"], "IsHomed"),
+        is_busy=_bool(payload["IsBusy"], "IsBusy"),
+        timestamp=timestamp,
+        valid=valid,
+        sub_state=sub_state,
+    )
 
 
 def parse_joint_set(payload, length: int) -> np.ndarray:
@@ -335,7 +354,7 @@ def parse_cartesian_set(payload) -> np.ndarray:
 def parse_void(payload) -> None:
     """Void commands carry an empty string (``{"hold": ""}``)."""
     if payload != "":
-        raise WireError("type", f"void command payload must be \"\", got {payload!r}")
+        raise WireError("type", f'void command payload must be "", got {payload!r}')
 
 
 def parse_state_command(payload) -> str:

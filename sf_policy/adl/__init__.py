@@ -6,19 +6,59 @@ recorded data; `nonhuman` (or `nonhuman:SET`) gives the non-human control motion
 trials of an ADL set (default `ours`, see `nonhuman`); `lasa[:PATH]` and `invariants[:PATH]` the real human
 recordings that ship inside packages (see `recorded`).
 """
+
 from __future__ import annotations
 
 from .augment import AugmentConfig, augment, resample, transform_trial
 from .builtin import BUILTIN_ACTIVITIES, BuiltinConfig, builtin_dataset, synthesize_trial
 from .dim import DimSchema, load_dim, read_dim_file, write_dim
 from .egodex import load_egodex, read_egodex_file, write_egodex_file
+from .features import NearestCentroid, held_out_accuracy, kinematic_features
 from .nonhuman import NONHUMAN_ACTIVITIES, nonhuman_dataset
 from .recorded import load_invariants, load_lasa
-from .rewards import ACTIVITY_REWARDS, KNOWN_REWARD, REWARD_FAMILIES
-from .features import NearestCentroid, held_out_accuracy, kinematic_features
 from .representation import Representation, RepresentationConfig, robot_step_bound_z
+from .rewards import ACTIVITY_REWARDS, KNOWN_REWARD, REWARD_FAMILIES
 from .transitions import Transitions, make_transitions
 from .trial import Dataset, Trial
+
+__all__ = [
+    "AugmentConfig",
+    "augment",
+    "resample",
+    "transform_trial",
+    "BUILTIN_ACTIVITIES",
+    "BuiltinConfig",
+    "builtin_dataset",
+    "synthesize_trial",
+    "DimSchema",
+    "load_dim",
+    "read_dim_file",
+    "write_dim",
+    "load_egodex",
+    "read_egodex_file",
+    "write_egodex_file",
+    "NearestCentroid",
+    "held_out_accuracy",
+    "kinematic_features",
+    "NONHUMAN_ACTIVITIES",
+    "nonhuman_dataset",
+    "load_invariants",
+    "load_lasa",
+    "Representation",
+    "RepresentationConfig",
+    "robot_step_bound_z",
+    "ACTIVITY_REWARDS",
+    "KNOWN_REWARD",
+    "REWARD_FAMILIES",
+    "Transitions",
+    "make_transitions",
+    "Dataset",
+    "Trial",
+    "ADL_SETS",
+    "RECORDED_SETS",
+    "load_adl",
+    "adl_set",
+]
 
 ADL_SETS: dict[str, list[str]] = {
     "ours": ["spoon-pick", "fork-spear", "measuring-cup-scoop-pour"],
@@ -29,18 +69,28 @@ ADL_SETS: dict[str, list[str]] = {
 }
 # Sets of the recorded data (sf_policy.adl.recorded): LASA's first three shapes in alphabetical order (chosen
 # by name, before any result), and both tool-pose activities.
-RECORDED_SETS: dict[str, list[str]] = {"lasa-3": ["Angle", "BendedLine", "CShape"],
-                                       "invariants": ["pouring", "scooping"]}
+RECORDED_SETS: dict[str, list[str]] = {
+    "lasa-3": ["Angle", "BendedLine", "CShape"],
+    "invariants": ["pouring", "scooping"],
+}
 
 
-def load_adl(spec: str = "builtin", seed: int = 0, progress=None, dim_schema: DimSchema | None = None,
-             egodex_joint: str = "rightThumbTip", trials_per_activity: int | None = None) -> Dataset:
+def load_adl(
+    spec: str = "builtin",
+    seed: int = 0,
+    progress=None,
+    dim_schema: DimSchema | None = None,
+    egodex_joint: str = "rightThumbTip",
+    trials_per_activity: int | None = None,
+) -> Dataset:
     """'builtin' (synthetic stand-in, seeded; `trials_per_activity` defaults to 50), 'dim:PATH' or
     'egodex:PATH' → Dataset.
 
     `progress`, if given, wraps long iterables (e.g. tqdm); sf_policy itself does not import tqdm."""
     if not isinstance(spec, str):
-        raise ValueError(f"spec: expected 'builtin', 'nonhuman[:SET]', 'lasa[:PATH]', 'invariants[:PATH]', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
+        raise ValueError(
+            f"spec: expected 'builtin', 'nonhuman[:SET]', 'lasa[:PATH]', 'invariants[:PATH]', 'dim:PATH' or 'egodex:PATH', got {spec!r}"
+        )
     if spec == "builtin":
         return builtin_dataset(seed, trials_per_activity=trials_per_activity, progress=progress)
     kind, _, path = spec.partition(":")
@@ -55,7 +105,9 @@ def load_adl(spec: str = "builtin", seed: int = 0, progress=None, dim_schema: Di
         return load_dim(path, dim_schema or DimSchema(), progress=progress)
     if kind == "egodex" and path:
         return load_egodex(path, joint=egodex_joint, progress=progress)
-    raise ValueError(f"spec: expected 'builtin', 'nonhuman[:SET]', 'lasa[:PATH]', 'invariants[:PATH]', 'dim:PATH' or 'egodex:PATH', got {spec!r}")
+    raise ValueError(
+        f"spec: expected 'builtin', 'nonhuman[:SET]', 'lasa[:PATH]', 'invariants[:PATH]', 'dim:PATH' or 'egodex:PATH', got {spec!r}"
+    )
 
 
 def adl_set(name: str) -> list[str]:

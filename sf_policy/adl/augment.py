@@ -1,4 +1,5 @@
 """Augmentation of whole trials by random rotation and translation (paper Appendix C.1), and resampling."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -12,9 +13,10 @@ from .trial import Trial
 @dataclass(frozen=True)
 class AugmentConfig:
     """Defaults of `augment`. The paper gives no ranges; these are own choices ([sugg] in the reference)."""
+
     copies: int = 4
     translation_std_m: float = 0.05
-    max_rotation_rad: float = np.pi       # pi: uniformly random rotations; smaller: bounded about a random axis
+    max_rotation_rad: float = np.pi  # pi: uniformly random rotations; smaller: bounded about a random axis
     include_original: bool = True
 
 
@@ -37,8 +39,9 @@ def transform_trial(trial: Trial, rotation: Rotation, translation, tag: str) -> 
         orientation = xyzw[:, [3, 0, 1, 2]]
     force = None if trial.force is None else rotation.apply(trial.force)
     torque = None if trial.torque is None else rotation.apply(trial.torque)
-    return trial.replace(position=position, orientation=orientation, force=force, torque=torque,
-                         source=f"{trial.source}#{tag}")
+    return trial.replace(
+        position=position, orientation=orientation, force=force, torque=torque, source=f"{trial.source}#{tag}"
+    )
 
 
 def _stacked(trials, name: str, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -47,13 +50,18 @@ def _stacked(trials, name: str, width: int) -> tuple[np.ndarray, np.ndarray]:
     blank = np.zeros((1, width))
     if name == "orientation":
         blank[0, 0] = 1.0
-    stacked = np.concatenate([getattr(t, name) if has else np.repeat(blank, len(t), axis=0)
-                              for t, has in zip(trials, present)])
+    stacked = np.concatenate(
+        [getattr(t, name) if has else np.repeat(blank, len(t), axis=0) for t, has in zip(trials, present)]
+    )
     return stacked, present
 
 
-def augment(trials, rng: np.random.Generator, copies: int | None = None, config: AugmentConfig = AugmentConfig(),
-            ) -> list[Trial]:
+def augment(
+    trials,
+    rng: np.random.Generator,
+    copies: int | None = None,
+    config: AugmentConfig = AugmentConfig(),
+) -> list[Trial]:
     """The originals (if `config.include_original`) followed by `copies` rotated and translated copies of each
     (copy c of trial i is the same as `transform_trial` with the c-th draw; all samples of one copy round are
     transformed in one batched call, which is what makes augmenting thousands of trials fast)."""
@@ -82,10 +90,15 @@ def augment(trials, rng: np.random.Generator, copies: int | None = None, config:
         force = np.split(rotation.apply(forces), splits)
         torque = np.split(rotation.apply(torques), splits)
         for index, trial in enumerate(trials):
-            out.append(trial.replace(
-                position=position[index], orientation=orientation[index] if has_orientation[index] else None,
-                force=force[index] if has_force[index] else None,
-                torque=torque[index] if has_torque[index] else None, source=f"{trial.source}#aug{copy}"))
+            out.append(
+                trial.replace(
+                    position=position[index],
+                    orientation=orientation[index] if has_orientation[index] else None,
+                    force=force[index] if has_force[index] else None,
+                    torque=torque[index] if has_torque[index] else None,
+                    source=f"{trial.source}#aug{copy}",
+                )
+            )
     return out
 
 
@@ -98,12 +111,18 @@ def resample(trial: Trial, period: float) -> Trial:
     if len(trial) < 2:
         return trial
     times = trial.time[0] + np.arange(int(np.floor(trial.duration / period + 1e-9)) + 1) * period
-    interp = lambda values: np.stack([np.interp(times, trial.time, values[:, k]) for k in range(values.shape[1])],
-                                     axis=1)
+
+    def interp(values):
+        return np.stack([np.interp(times, trial.time, values[:, k]) for k in range(values.shape[1])], axis=1)
+
     orientation = None
     if trial.orientation is not None:
         slerp = Slerp(trial.time, Rotation.from_quat(trial.orientation[:, [1, 2, 3, 0]]))
         orientation = slerp(np.clip(times, trial.time[0], trial.time[-1])).as_quat()[:, [3, 0, 1, 2]]
-    return trial.replace(time=times, position=interp(trial.position), orientation=orientation,
-                         force=None if trial.force is None else interp(trial.force),
-                         torque=None if trial.torque is None else interp(trial.torque))
+    return trial.replace(
+        time=times,
+        position=interp(trial.position),
+        orientation=orientation,
+        force=None if trial.force is None else interp(trial.force),
+        torque=None if trial.torque is None else interp(trial.torque),
+    )

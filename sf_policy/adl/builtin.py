@@ -9,6 +9,7 @@ that everything downstream runs without the (unverified) DIM files. Same seed, s
 
 Frame: x forward (away from the person), y left, z up; metres; 60 Hz (a Polhemus-like rate, [unver]).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -23,14 +24,15 @@ from .trial import Dataset, Trial
 @dataclass(frozen=True)
 class BuiltinConfig:
     """Every default of the synthetic generator in one place."""
+
     trials_per_activity: int = 50
     sample_rate_hz: float = 60.0
-    amplitude_log_std: float = 0.10       # trial-to-trial size variability (log-normal)
-    duration_log_std: float = 0.08        # trial-to-trial tempo variability (log-normal)
-    heading_range_rad: float = 0.3        # random yaw of the whole trial about the vertical through its start
-    segment_shape_jitter: float = 0.08    # per-segment relative variability of displacement size and direction
-    segment_tempo_jitter: float = 0.06    # per-segment tempo variability (log-normal)
-    tremor_amplitude_m: float = 2e-4      # physiological tremor, ~0.2 mm (own choice; tremor is sub-millimetre)
+    amplitude_log_std: float = 0.10  # trial-to-trial size variability (log-normal)
+    duration_log_std: float = 0.08  # trial-to-trial tempo variability (log-normal)
+    heading_range_rad: float = 0.3  # random yaw of the whole trial about the vertical through its start
+    segment_shape_jitter: float = 0.08  # per-segment relative variability of displacement size and direction
+    segment_tempo_jitter: float = 0.06  # per-segment tempo variability (log-normal)
+    tremor_amplitude_m: float = 2e-4  # physiological tremor, ~0.2 mm (own choice; tremor is sub-millimetre)
     start_low: tuple = (0.30, -0.20, 0.05)
     start_high: tuple = (0.60, 0.20, 0.30)
 
@@ -68,8 +70,12 @@ def _arc(radius: float, plane: str, sweep: float = np.pi, down: bool = True):
 def _spoon_pick(b, a, d):
     p = b.position
     b.reach(p + a * np.array([0.12, 0.0, -0.08]), 0.8 * d, angles_to=(0.0, 0.3, 0.0))
-    b.via(b.position + a * np.array([0.03, 0.0, -0.015]), b.position + a * np.array([0.05, 0.0, 0.01]), 0.4 * d,
-          angles_to=(0.0, -0.2, 0.0))
+    b.via(
+        b.position + a * np.array([0.03, 0.0, -0.015]),
+        b.position + a * np.array([0.05, 0.0, 0.01]),
+        0.4 * d,
+        angles_to=(0.0, -0.2, 0.0),
+    )
     b.reach(p + a * np.array([-0.05, 0.0, 0.22]), 1.0 * d)
 
 
@@ -169,14 +175,21 @@ def _unlock_key(b, a, d):
 def _file_wood(b, a, d):
     for k in range(5):
         sign = 1.0 if k % 2 == 0 else -1.0
-        b.via(b.position + a * np.array([sign * 0.075, 0.0, -0.012]),
-              b.position + a * np.array([sign * 0.15, 0.0, 0.0]), 0.7 * d)
+        b.via(
+            b.position + a * np.array([sign * 0.075, 0.0, -0.012]),
+            b.position + a * np.array([sign * 0.15, 0.0, 0.0]),
+            0.7 * d,
+        )
 
 
 def _flip_bread(b, a, d):
     b.reach(b.position + a * np.array([0.10, 0.0, -0.01]), 0.5 * d)
-    b.via(b.position + a * np.array([0.02, 0.0, 0.18]), b.position + a * np.array([0.06, 0.0, 0.04]), 0.5 * d,
-          angles_to=(np.pi, 0.0, 0.0))
+    b.via(
+        b.position + a * np.array([0.02, 0.0, 0.18]),
+        b.position + a * np.array([0.06, 0.0, 0.04]),
+        0.5 * d,
+        angles_to=(np.pi, 0.0, 0.0),
+    )
     b.reach(b.position + a * np.array([0.0, 0.0, -0.05]), 0.4 * d)
 
 
@@ -197,8 +210,11 @@ def _cut_knife(b, a, d):
 def _screw_driver(b, a, d):
     b.reach(b.position + a * np.array([0.20, 0.0, -0.05]), 0.9 * d)
     for k in range(4):
-        b.reach(b.position + a * np.array([0.005, 0.0, 0.0]), 0.5 * d,
-                angles_to=(b.angles[0] + (np.pi / 2 if k % 2 == 0 else -np.pi / 2), 0.0, 0.0))
+        b.reach(
+            b.position + a * np.array([0.005, 0.0, 0.0]),
+            0.5 * d,
+            angles_to=(b.angles[0] + (np.pi / 2 if k % 2 == 0 else -np.pi / 2), 0.0, 0.0),
+        )
 
 
 def _whisk_bowl(b, a, d):
@@ -250,8 +266,12 @@ def _spread_butter(b, a, d):
     for _ in range(4):
         start = b.position
         b.reach(start + a * np.array([0.0, 0.10, 0.0]), 0.4 * d, angles_to=(0.3, 0.0, 0.0))
-        b.via(b.position + a * np.array([0.0, -0.05, 0.04]), start + a * np.array([0.02, 0.0, 0.0]), 0.4 * d,
-              angles_to=(0.0, 0.0, 0.0))
+        b.via(
+            b.position + a * np.array([0.0, -0.05, 0.04]),
+            start + a * np.array([0.02, 0.0, 0.0]),
+            0.4 * d,
+            angles_to=(0.0, 0.0, 0.0),
+        )
 
 
 def _peel_vegetable(b, a, d):
@@ -286,8 +306,7 @@ def _drink_cup(b, a, d):
     p = b.position
     b.via(p + a * np.array([-0.05, 0.0, 0.20]), p + a * np.array([-0.25, 0.0, 0.30]), 1.2 * d)
     b.hold(1.0 * d, angles_to=(0.0, -1.0, 0.0))
-    b.via(p + a * np.array([-0.05, 0.0, 0.20]), p + a * np.array([0.0, 0.0, 0.01]), 1.2 * d,
-          angles_to=(0.0, 0.0, 0.0))
+    b.via(p + a * np.array([-0.05, 0.0, 0.20]), p + a * np.array([0.0, 0.0, 0.01]), 1.2 * d, angles_to=(0.0, 0.0, 0.0))
 
 
 def _knock_door(b, a, d):
@@ -342,8 +361,9 @@ def _euler_to_wxyz(angles: np.ndarray, heading: float) -> np.ndarray:
     return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
 
 
-def synthesize_trial(activity: str, rng: np.random.Generator, config: BuiltinConfig = BuiltinConfig(),
-                     index: int = 0, seed: int = 0) -> Trial:
+def synthesize_trial(
+    activity: str, rng: np.random.Generator, config: BuiltinConfig = BuiltinConfig(), index: int = 0, seed: int = 0
+) -> Trial:
     """One synthetic trial of `activity` (see the module docstring: a stand-in, not recorded data)."""
     if activity not in _SCRIPTS:
         raise ValueError(f"activity {activity!r} is not built in; expected one of {', '.join(BUILTIN_ACTIVITIES)}")
@@ -351,20 +371,31 @@ def synthesize_trial(activity: str, rng: np.random.Generator, config: BuiltinCon
     amplitude = float(np.exp(rng.normal(0.0, config.amplitude_log_std)))
     tempo = float(np.exp(rng.normal(0.0, config.duration_log_std)))
     heading = float(rng.uniform(-config.heading_range_rad, config.heading_range_rad))
-    builder = StrokeBuilder(start, config.sample_rate_hz, rng, config.segment_shape_jitter,
-                            config.segment_tempo_jitter)
+    builder = StrokeBuilder(start, config.sample_rate_hz, rng, config.segment_shape_jitter, config.segment_tempo_jitter)
     _SCRIPTS[activity](builder, amplitude, tempo)
     positions, angles = builder.result()
     c, s = np.cos(heading), np.sin(heading)
     positions = start + (positions - start) @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
     positions = positions + tremor(len(positions), config.sample_rate_hz, rng, config.tremor_amplitude_m)
     time = np.arange(len(positions)) / config.sample_rate_hz
-    return Trial(time=time, position=positions, orientation=_euler_to_wxyz(angles, heading), force=None,
-                 torque=None, activity=activity, source=f"builtin(seed={seed})/{activity}/{index}")
+    return Trial(
+        time=time,
+        position=positions,
+        orientation=_euler_to_wxyz(angles, heading),
+        force=None,
+        torque=None,
+        activity=activity,
+        source=f"builtin(seed={seed})/{activity}/{index}",
+    )
 
 
-def builtin_dataset(seed: int = 0, trials_per_activity: int | None = None, activities=None,
-                    config: BuiltinConfig = BuiltinConfig(), progress=None) -> Dataset:
+def builtin_dataset(
+    seed: int = 0,
+    trials_per_activity: int | None = None,
+    activities=None,
+    config: BuiltinConfig = BuiltinConfig(),
+    progress=None,
+) -> Dataset:
     """The synthetic stand-in ADL set: `trials_per_activity` trials of each built-in activity.
 
     Each activity draws from its own generator seeded by (seed, activity index), so a subset gives the

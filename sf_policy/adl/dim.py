@@ -6,6 +6,7 @@ small `DimSchema`; its default is that described layout. Every mismatch names th
 column) that does not fit. The separate pouring subset is loaded by pointing `load_dim` at its own
 folder (or skipped with `DimSchema.exclude_folders` when it sits beside the 32 motion folders).
 """
+
 from __future__ import annotations
 
 import math
@@ -28,22 +29,23 @@ ORIENTATIONS = ("quaternion", "euler", "none")
 class DimSchema:
     """How one DIM trial file is laid out. Columns are 0-based indices or header names (then
     `header_lines` must be >= 1 and the names are read from the last header line)."""
+
     file_glob: str = "*.csv"
-    delimiter: str | None = ","            # None: any whitespace
+    delimiter: str | None = ","  # None: any whitespace
     header_lines: int = 1
     time_column: int | str = 0
     position_columns: tuple = (1, 2, 3)
-    orientation: str = "quaternion"         # 'quaternion' | 'euler' | 'none'
+    orientation: str = "quaternion"  # 'quaternion' | 'euler' | 'none'
     orientation_columns: tuple = (4, 5, 6, 7)
-    quaternion_order: str = "wxyz"          # or 'xyzw'
-    euler_sequence: str = "xyz"             # scipy convention: lower case extrinsic, upper case intrinsic
+    quaternion_order: str = "wxyz"  # or 'xyzw'
+    euler_sequence: str = "xyz"  # scipy convention: lower case extrinsic, upper case intrinsic
     euler_degrees: bool = False
     force_columns: tuple | None = (8, 9, 10)
     torque_columns: tuple | None = (11, 12, 13)
-    length_unit: str = "m"                  # 'm' | 'cm' | 'mm' | 'in'
-    time_unit: str = "s"                    # 's' | 'ms'
-    exclude_folders: tuple = ()             # e.g. the separate pouring subset, if it sits in the same root
-    max_extent_m: float = 3.0               # a trial wider than this is taken as a unit mistake
+    length_unit: str = "m"  # 'm' | 'cm' | 'mm' | 'in'
+    time_unit: str = "s"  # 's' | 'ms'
+    exclude_folders: tuple = ()  # e.g. the separate pouring subset, if it sits in the same root
+    max_extent_m: float = 3.0  # a trial wider than this is taken as a unit mistake
 
     def __post_init__(self):
         if self.length_unit not in LENGTH_UNITS:
@@ -56,8 +58,10 @@ class DimSchema:
             raise ValueError(f"DimSchema.position_columns: expected 3 columns, got {self.position_columns}")
         expected = {"quaternion": 4, "euler": 3, "none": len(self.orientation_columns)}[self.orientation]
         if len(self.orientation_columns) != expected:
-            raise ValueError(f"DimSchema.orientation_columns: expected {expected} columns for "
-                             f"{self.orientation!r}, got {self.orientation_columns}")
+            raise ValueError(
+                f"DimSchema.orientation_columns: expected {expected} columns for "
+                f"{self.orientation!r}, got {self.orientation_columns}"
+            )
         if self.quaternion_order not in ("wxyz", "xyzw"):
             raise ValueError(f"DimSchema.quaternion_order: expected 'wxyz' or 'xyzw', got {self.quaternion_order!r}")
         for name in ("force_columns", "torque_columns"):
@@ -92,11 +96,14 @@ def _resolve_columns(schema: DimSchema, header: list[str] | None, path) -> dict:
         for column in columns:
             if isinstance(column, str):
                 if header is None:
-                    raise ValueError(f"{path}: column {column!r} ({group}) is a name but the schema has no header "
-                                     f"line (header_lines=0)")
+                    raise ValueError(
+                        f"{path}: column {column!r} ({group}) is a name but the schema has no header "
+                        f"line (header_lines=0)"
+                    )
                 if column not in header:
-                    raise ValueError(f"{path}: line {schema.header_lines}: missing column {column!r} ({group}); "
-                                     f"header has {header}")
+                    raise ValueError(
+                        f"{path}: line {schema.header_lines}: missing column {column!r} ({group}); header has {header}"
+                    )
                 indices.append(header.index(column))
             else:
                 indices.append(int(column))
@@ -106,8 +113,10 @@ def _resolve_columns(schema: DimSchema, header: list[str] | None, path) -> dict:
             if index < len(header):
                 match = _UNIT_IN_HEADER.search(header[index].lower())
                 if match and match.group(1) != schema.length_unit:
-                    raise ValueError(f"{path}: line {schema.header_lines}: column {header[index]!r} says "
-                                     f"{match.group(1)!r} but DimSchema.length_unit is {schema.length_unit!r}")
+                    raise ValueError(
+                        f"{path}: line {schema.header_lines}: column {header[index]!r} says "
+                        f"{match.group(1)!r} but DimSchema.length_unit is {schema.length_unit!r}"
+                    )
     return resolved
 
 
@@ -120,7 +129,7 @@ def _read_lines(path: pathlib.Path) -> list[str]:
     try:
         return data.decode("utf-8").splitlines()
     except UnicodeDecodeError as error:
-        line = data[:error.start].count(b"\n") + 1
+        line = data[: error.start].count(b"\n") + 1
         raise ValueError(f"{path}: line {line}: not UTF-8 text (byte {error.start}: {error.reason})") from None
 
 
@@ -128,7 +137,7 @@ def read_dim_file(path, activity: str, schema: DimSchema = DimSchema()) -> Trial
     """One trial file → Trial (SI units, quaternion w, x, y, z)."""
     path = pathlib.Path(path)
     lines = _read_lines(path)
-    if not any(line.strip() for line in lines[schema.header_lines:]):
+    if not any(line.strip() for line in lines[schema.header_lines :]):
         raise ValueError(f"{path}: no data lines after {schema.header_lines} header line(s) (empty or truncated file)")
     header = _split(lines[schema.header_lines - 1], schema.delimiter) if schema.header_lines else None
     columns = _resolve_columns(schema, header, path)
@@ -136,20 +145,23 @@ def read_dim_file(path, activity: str, schema: DimSchema = DimSchema()) -> Trial
     flat = [i for indices in columns.values() for i in indices]
     names = [f"{g}[{k}]" for g, indices in columns.items() for k in range(len(indices))]
     rows = []
-    for number, line in enumerate(lines[schema.header_lines:], start=schema.header_lines + 1):
+    for number, line in enumerate(lines[schema.header_lines :], start=schema.header_lines + 1):
         if not line.strip():
             continue
         fields = _split(line, schema.delimiter)
         if len(fields) < needed:
-            raise ValueError(f"{path}: line {number}: {len(fields)} fields, expected at least {needed} "
-                             f"(truncated file or wrong delimiter {schema.delimiter!r}?)")
+            raise ValueError(
+                f"{path}: line {number}: {len(fields)} fields, expected at least {needed} "
+                f"(truncated file or wrong delimiter {schema.delimiter!r}?)"
+            )
         values = []
         for index, name in zip(flat, names):
             try:
                 value = float(fields[index])
             except ValueError:
-                raise ValueError(f"{path}: line {number}: column {index} ({name}) is {fields[index]!r}, "
-                                 f"expected a number") from None
+                raise ValueError(
+                    f"{path}: line {number}: column {index} ({name}) is {fields[index]!r}, expected a number"
+                ) from None
             if not math.isfinite(value):
                 raise ValueError(f"{path}: line {number}: column {index} ({name}) is {fields[index]!r} (NaN/Inf row)")
             values.append(value)
@@ -159,7 +171,7 @@ def read_dim_file(path, activity: str, schema: DimSchema = DimSchema()) -> Trial
     data = np.array(rows)
     offsets, start = {}, 0
     for group, indices in columns.items():
-        offsets[group] = data[:, start:start + len(indices)]
+        offsets[group] = data[:, start : start + len(indices)]
         start += len(indices)
     time = offsets["time"][:, 0] * TIME_UNITS[schema.time_unit]
     bad = np.flatnonzero(np.diff(time) <= 0)
@@ -169,8 +181,10 @@ def read_dim_file(path, activity: str, schema: DimSchema = DimSchema()) -> Trial
     position = offsets["position"] * LENGTH_UNITS[schema.length_unit]
     extent = float(np.max(np.ptp(position, axis=0)))
     if extent > schema.max_extent_m:
-        raise ValueError(f"{path}: positions span {extent:.3g} m after converting from {schema.length_unit!r}; "
-                         f"more than DimSchema.max_extent_m={schema.max_extent_m} m (wrong or mixed length unit?)")
+        raise ValueError(
+            f"{path}: positions span {extent:.3g} m after converting from {schema.length_unit!r}; "
+            f"more than DimSchema.max_extent_m={schema.max_extent_m} m (wrong or mixed length unit?)"
+        )
     orientation = None
     if schema.orientation == "quaternion":
         q = offsets["orientation"]
@@ -180,11 +194,19 @@ def read_dim_file(path, activity: str, schema: DimSchema = DimSchema()) -> Trial
             line = schema.header_lines + 1 + int(np.argmax(norm < 1e-9))
             raise ValueError(f"{path}: line {line}: zero quaternion")
     elif schema.orientation == "euler":
-        xyzw = Rotation.from_euler(schema.euler_sequence, offsets["orientation"], degrees=schema.euler_degrees
-                                   ).as_quat()
+        xyzw = Rotation.from_euler(
+            schema.euler_sequence, offsets["orientation"], degrees=schema.euler_degrees
+        ).as_quat()
         orientation = xyzw[:, [3, 0, 1, 2]]
-    return Trial(time=time, position=position, orientation=orientation, force=offsets.get("force"),
-                 torque=offsets.get("torque"), activity=activity, source=str(path))
+    return Trial(
+        time=time,
+        position=position,
+        orientation=orientation,
+        force=offsets.get("force"),
+        torque=offsets.get("torque"),
+        activity=activity,
+        source=str(path),
+    )
 
 
 def _check_units_consistent(trials: list[Trial], activity: str, ratio: float = 50.0):
@@ -195,8 +217,10 @@ def _check_units_consistent(trials: list[Trial], activity: str, ratio: float = 5
         return
     for trial, extent in zip(trials, extents):
         if extent > ratio * median or extent * ratio < median:
-            raise ValueError(f"{trial.source}: spans {extent:.3g} m while the median trial of {activity!r} spans "
-                             f"{median:.3g} m (mixed length units?)")
+            raise ValueError(
+                f"{trial.source}: spans {extent:.3g} m while the median trial of {activity!r} spans "
+                f"{median:.3g} m (mixed length units?)"
+            )
 
 
 def load_dim(path, schema: DimSchema = DimSchema(), progress=None) -> Dataset:
@@ -249,7 +273,8 @@ def write_dim(dataset: Dataset, path, schema: DimSchema = DimSchema()) -> list[p
                     q = trial.orientation if schema.quaternion_order == "wxyz" else trial.orientation[:, [1, 2, 3, 0]]
                 else:
                     q = Rotation.from_quat(trial.orientation[:, [1, 2, 3, 0]]).as_euler(
-                        schema.euler_sequence, degrees=schema.euler_degrees)
+                        schema.euler_sequence, degrees=schema.euler_degrees
+                    )
                 table[:, list(groups["orientation"])] = q
             for name in ("force", "torque"):
                 if name in groups:

@@ -5,6 +5,7 @@ in the ARKit world frame, 30 Hz), optional `confidences/<joint>` (N values in [0
 (`llm_description`, `llm_description2`, `which_llm_description`, ...). The paper uses only the
 `rightThumbTip` position.
 """
+
 from __future__ import annotations
 
 import pathlib
@@ -26,13 +27,15 @@ def _description(attributes) -> str:
         value = value.decode() if isinstance(value, bytes) else str(value)
         value.encode("utf-8")  # h5py hands undecodable bytes over as lone surrogates: refuse them here
         return value
+
     if text("which_llm_description") == "2" and text("llm_description2"):
         return text("llm_description2")
     return text("llm_description")
 
 
-def read_egodex_file(path, activity: str, joint: str = "rightThumbTip", low_confidence: str = "drop",
-                     threshold: float = 0.5) -> Trial | None:
+def read_egodex_file(
+    path, activity: str, joint: str = "rightThumbTip", low_confidence: str = "drop", threshold: float = 0.5
+) -> Trial | None:
     """One EgoDex file → Trial of `joint` (None if fewer than two frames are usable). A frame is unusable
     when its confidence (if the file has `confidences/<joint>`) is below `threshold` or its transform is
     not finite; unusable frames are dropped or, with low_confidence='interpolate', filled from neighbours."""
@@ -60,8 +63,10 @@ def read_egodex_file(path, activity: str, joint: str = "rightThumbTip", low_conf
                 where = f"confidences/{joint}"
                 confidence = np.asarray(handle[where], dtype=float).reshape(-1)
                 if confidence.shape[0] != transforms.shape[0]:
-                    raise ValueError(f"{path}: confidences/{joint} has {confidence.shape[0]} values, expected "
-                                     f"{transforms.shape[0]} like {key}")
+                    raise ValueError(
+                        f"{path}: confidences/{joint} has {confidence.shape[0]} values, expected "
+                        f"{transforms.shape[0]} like {key}"
+                    )
             where = "the description attributes"
             description = _description(handle.attrs)
     except ValueError as error:  # numpy's conversions, and UnicodeError (a ValueError) from the attributes
@@ -85,12 +90,21 @@ def read_egodex_file(path, activity: str, joint: str = "rightThumbTip", low_conf
     else:  # interpolate the untrusted frames from their trusted neighbours (ends held)
         position = np.stack([np.interp(time, time[good], position[good, k]) for k in range(3)], axis=1)
         xyzw = Slerp(time[good], rotations)(np.clip(time, time[good[0]], time[good[-1]])).as_quat()
-    return Trial(time=time, position=position, orientation=xyzw[:, [3, 0, 1, 2]], force=None, torque=None,
-                 activity=activity, source=str(path), description=description)
+    return Trial(
+        time=time,
+        position=position,
+        orientation=xyzw[:, [3, 0, 1, 2]],
+        force=None,
+        torque=None,
+        activity=activity,
+        source=str(path),
+        description=description,
+    )
 
 
-def load_egodex(path, joint: str = "rightThumbTip", low_confidence: str = "drop", threshold: float = 0.5,
-                progress=None) -> Dataset:
+def load_egodex(
+    path, joint: str = "rightThumbTip", low_confidence: str = "drop", threshold: float = 0.5, progress=None
+) -> Dataset:
     """A folder of `<task>/<i>.hdf5` files (or of splits holding them) → Dataset, activity = task folder.
 
     Files where fewer than two frames pass `threshold` are skipped with one warning counting them.
@@ -103,22 +117,25 @@ def load_egodex(path, joint: str = "rightThumbTip", low_confidence: str = "drop"
         raise ValueError(f"load_egodex: no <task>/<i>.hdf5 files under {root}")
     trials: dict[str, list[Trial]] = {}
     skipped = 0
-    for file in (progress(files) if progress is not None else files):
+    for file in progress(files) if progress is not None else files:
         trial = read_egodex_file(file, file.parent.name, joint, low_confidence, threshold)
         if trial is None:
             skipped += 1
             continue
         trials.setdefault(file.parent.name, []).append(trial)
     if skipped:
-        warnings.warn(f"load_egodex: skipped {skipped} of {len(files)} files with fewer than two frames of "
-                      f"{joint} at confidence >= {threshold}")
+        warnings.warn(
+            f"load_egodex: skipped {skipped} of {len(files)} files with fewer than two frames of "
+            f"{joint} at confidence >= {threshold}"
+        )
     if not trials:
         raise ValueError(f"load_egodex: no usable trial under {root}")
     return Dataset(trials, source=f"egodex:{root}")
 
 
-def write_egodex_file(path, trial: Trial, joint: str = "rightThumbTip", confidence=None,
-                      description: str | None = None) -> pathlib.Path:
+def write_egodex_file(
+    path, trial: Trial, joint: str = "rightThumbTip", confidence=None, description: str | None = None
+) -> pathlib.Path:
     """Write one trial in the EgoDex layout (samples are taken as consecutive 30 Hz frames)."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

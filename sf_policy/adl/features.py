@@ -1,5 +1,6 @@
 """Simple kinematic features of a trial (path length, curvature, speed profile, extent, rhythm) and a
 nearest-centroid classifier on them, to check that activities are kinematically distinct."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -10,8 +11,17 @@ from .trial import Trial
 
 SPEED_PROFILE_BINS = 8
 FEATURE_NAMES = (
-    ["log_duration", "log_path_length", "straightness", "log_mean_speed", "peak_over_mean_speed",
-     "log_median_curvature", "speed_peaks_per_second", "vertical_fraction", "net_vertical_over_path"]
+    [
+        "log_duration",
+        "log_path_length",
+        "straightness",
+        "log_mean_speed",
+        "peak_over_mean_speed",
+        "log_median_curvature",
+        "speed_peaks_per_second",
+        "vertical_fraction",
+        "net_vertical_over_path",
+    ]
     + [f"log_extent_{k}" for k in range(3)]
     + [f"speed_profile_{k}" for k in range(SPEED_PROFILE_BINS)]
 )
@@ -31,23 +41,29 @@ def kinematic_features(trial: Trial, smoothing_s: float = 0.1) -> np.ndarray:
     step = np.linalg.norm(np.diff(position, axis=0), axis=1)
     path = float(step.sum()) + 1e-9
     moving = speed > 0.2 * speed.max()
-    curvature = np.linalg.norm(np.cross(velocity, acceleration), axis=1) / np.maximum(speed ** 3, 1e-12)
+    curvature = np.linalg.norm(np.cross(velocity, acceleration), axis=1) / np.maximum(speed**3, 1e-12)
     median_curvature = float(np.median(curvature[moving])) if moving.any() else 0.0
     peaks, _ = find_peaks(speed, prominence=0.2 * speed.max())
     centred = position - position.mean(axis=0)
     extents = np.sqrt(np.maximum(np.linalg.svd(centred, compute_uv=False) ** 2 / len(position), 1e-12))
     profile = np.interp(np.linspace(0, 1, SPEED_PROFILE_BINS), np.linspace(0, 1, len(speed)), speed)
-    return np.concatenate([[
-        np.log(trial.duration),
-        np.log(path),
-        np.linalg.norm(position[-1] - position[0]) / path,
-        np.log(path / trial.duration),
-        speed.max() / (speed.mean() + 1e-12),
-        np.log(median_curvature + 1e-3),
-        len(peaks) / trial.duration,
-        np.abs(np.diff(position[:, 2])).sum() / path,
-        (position[-1, 2] - position[0, 2]) / path,
-    ], np.log(extents), profile / (speed.max() + 1e-12)])
+    return np.concatenate(
+        [
+            [
+                np.log(trial.duration),
+                np.log(path),
+                np.linalg.norm(position[-1] - position[0]) / path,
+                np.log(path / trial.duration),
+                speed.max() / (speed.mean() + 1e-12),
+                np.log(median_curvature + 1e-3),
+                len(peaks) / trial.duration,
+                np.abs(np.diff(position[:, 2])).sum() / path,
+                (position[-1, 2] - position[0, 2]) / path,
+            ],
+            np.log(extents),
+            profile / (speed.max() + 1e-12),
+        ]
+    )
 
 
 class NearestCentroid:

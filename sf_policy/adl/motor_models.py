@@ -8,6 +8,7 @@
 
 `StrokeBuilder` chains these primitives into one trajectory sampled at a fixed rate.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,11 +16,12 @@ import numpy as np
 
 def minimum_jerk_profile(tau: np.ndarray) -> np.ndarray:
     """Normalised minimum-jerk position profile, 0 at tau=0 and 1 at tau=1."""
-    return tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2)
+    return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
 
 
-def power_law_timing(path: np.ndarray, duration: float, rate: float, exponent: float = 1.0 / 3.0,
-                     ramp_fraction: float = 0.1) -> np.ndarray:
+def power_law_timing(
+    path: np.ndarray, duration: float, rate: float, exponent: float = 1.0 / 3.0, ramp_fraction: float = 0.1
+) -> np.ndarray:
     """Re-time a densely sampled geometric path (M, 3) so that its speed follows v = k κ^(−exponent)
     (two-thirds power law for exponent 1/3), with smooth start and stop ramps; returns samples at `rate`."""
     segment = np.linalg.norm(np.diff(path, axis=0), axis=1)
@@ -29,7 +31,8 @@ def power_law_timing(path: np.ndarray, duration: float, rate: float, exponent: f
     velocity = np.gradient(path, arc, axis=0)
     acceleration = np.gradient(velocity, arc, axis=0)
     curvature = np.linalg.norm(np.cross(velocity, acceleration), axis=1) / np.maximum(
-        np.linalg.norm(velocity, axis=1) ** 3, 1e-12)
+        np.linalg.norm(velocity, axis=1) ** 3, 1e-12
+    )
     # straight stretches have zero curvature; bound the speed there to a few times the mean
     curvature = np.maximum(curvature, 0.05 * max(float(np.median(curvature)), 1e-6))
     speed = curvature ** (-exponent)
@@ -51,16 +54,23 @@ def tremor(n: int, rate: float, rng: np.random.Generator, amplitude: float) -> n
     frequencies = rng.uniform(8.0, 12.0, size=(2, 3))
     phases = rng.uniform(0.0, 2 * np.pi, size=(2, 3))
     weights = rng.uniform(0.5, 1.0, size=(2, 3))
-    wave = (weights[:, None, :] * np.sin(2 * np.pi * frequencies[:, None, :] * t[None, :, None]
-                                         + phases[:, None, :])).sum(axis=0)
-    return amplitude * wave / np.sqrt((weights ** 2).sum(axis=0) / 2.0)
+    wave = (
+        weights[:, None, :] * np.sin(2 * np.pi * frequencies[:, None, :] * t[None, :, None] + phases[:, None, :])
+    ).sum(axis=0)
+    return amplitude * wave / np.sqrt((weights**2).sum(axis=0) / 2.0)
 
 
 class StrokeBuilder:
     """Chains motion primitives from a start point; positions in metres, angles (roll, pitch, yaw) in rad."""
 
-    def __init__(self, start, rate: float, rng: np.random.Generator | None = None, shape_jitter: float = 0.0,
-                 tempo_jitter: float = 0.0):
+    def __init__(
+        self,
+        start,
+        rate: float,
+        rng: np.random.Generator | None = None,
+        shape_jitter: float = 0.0,
+        tempo_jitter: float = 0.0,
+    ):
         """`rng` with `shape_jitter` / `tempo_jitter` > 0 perturbs every segment (relative size and direction
         of its displacement, log-normal duration): the trial-to-trial variability of a repeated movement."""
         self.rate = float(rate)
@@ -76,8 +86,11 @@ class StrokeBuilder:
         if self._shape_jitter == 0.0:
             return p0 + displacement
         size = np.linalg.norm(displacement)
-        return (p0 + displacement * (1.0 + self._shape_jitter * self._rng.normal(size=3))
-                + 0.3 * self._shape_jitter * size * self._rng.normal(size=3))
+        return (
+            p0
+            + displacement * (1.0 + self._shape_jitter * self._rng.normal(size=3))
+            + 0.3 * self._shape_jitter * size * self._rng.normal(size=3)
+        )
 
     def _vary_offsets(self, offsets) -> np.ndarray:
         offsets = np.asarray(offsets, dtype=float)
@@ -124,7 +137,7 @@ class StrokeBuilder:
         """Curved movement through a via point: a quadratic Bezier path re-timed by the two-thirds power law."""
         p0, p1, p2 = self.position, self._vary_point(via_point), self._vary_point(target)
         u = np.linspace(0.0, 1.0, 400)[:, None]
-        path = (1 - u) ** 2 * p0 + 2 * u * (1 - u) * p1 + u ** 2 * p2
+        path = (1 - u) ** 2 * p0 + 2 * u * (1 - u) * p1 + u**2 * p2
         return self._append(power_law_timing(path, self._vary_duration(duration), self.rate), angles_to)
 
     def curve(self, offsets: np.ndarray, duration: float, angles_to=None):
@@ -140,8 +153,9 @@ class StrokeBuilder:
         return self._append(p0 + s * (p1 - p0), angles_to)
 
     def hold(self, duration: float, angles_to=None):
-        return self._append(np.repeat(self.position[None, :], self._samples(self._vary_duration(duration)), axis=0),
-                            angles_to)
+        return self._append(
+            np.repeat(self.position[None, :], self._samples(self._vary_duration(duration)), axis=0), angles_to
+        )
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
         return np.concatenate(self._positions), np.concatenate(self._angles)

@@ -12,6 +12,7 @@ kinds, one "activity" each, so the control has as many modules as the human set 
 None has the structure of purposeful human movement (bell-shaped speed profiles, the two-thirds power
 law, a pause at contact); that is the point of the control. Same seed, same trajectories.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -58,8 +59,15 @@ def nonhuman_trial(kind: str, human: Trial, rng: np.random.Generator) -> Trial:
     else:
         raise ValueError(f"kind: expected one of {NONHUMAN_ACTIVITIES}, got {kind!r}")
     orientation = None if human.orientation is None else np.repeat(human.orientation[:1], count, axis=0)
-    return Trial(time=times.copy(), position=position, orientation=orientation, force=None, torque=None,
-                 activity=kind, source=f"nonhuman:{kind} (timing of {human.source})")
+    return Trial(
+        time=times.copy(),
+        position=position,
+        orientation=orientation,
+        force=None,
+        torque=None,
+        activity=kind,
+        source=f"nonhuman:{kind} (timing of {human.source})",
+    )
 
 
 def nonhuman_dataset(human: Dataset, seed: int = 0) -> Dataset:

@@ -21,6 +21,7 @@ Human side (fitted by `Representation.fit` on the ADL trials, saved in `to_dict`
          `step_fraction_of_bound` (default 1/2) times the robot's per-step bound in Z (fitted by a few
          fixed-point iterations, since tremor makes the step length not quite proportional to the period).
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -33,8 +34,8 @@ from .trial import Trial
 
 @dataclass(frozen=True)
 class RepresentationConfig:
-    step_fraction_of_bound: float = 0.5   # human median step in Z = this × robot step bound in Z
-    period_iterations: int = 4            # fixed-point iterations of the resampling period fit
+    step_fraction_of_bound: float = 0.5  # human median step in Z = this × robot step bound in Z
+    period_iterations: int = 4  # fixed-point iterations of the resampling period fit
     min_period_s: float = 1e-3
     max_period_s: float = 10.0
 
@@ -50,8 +51,10 @@ def robot_step_bound_z(task_spec: TaskSpec) -> float:
         return float(half.min() / task_spec.state_scale)
     jacobian = task_spec.image_jacobian_matrix()
     if jacobian is None or jacobian.shape != (2, 2):
-        raise ValueError(f"TaskSpec.image_jacobian ({task_spec.name}): an ECM task needs a 2x2 image Jacobian, "
-                         f"got {task_spec.image_jacobian}")
+        raise ValueError(
+            f"TaskSpec.image_jacobian ({task_spec.name}): an ECM task needs a 2x2 image Jacobian, "
+            f"got {task_spec.image_jacobian}"
+        )
     c1, c2 = jacobian[:, 0] * half[0], jacobian[:, 1] * half[1]
     area = abs(c1[0] * c2[1] - c1[1] * c2[0])
     if area <= 1e-12:
@@ -117,8 +120,10 @@ class Representation:
         spec = self._spec()
         observation = np.asarray(observation, dtype=float)
         if observation.shape[-1:] != (spec.observation_dim,):
-            raise ValueError(f"observation: expected last dimension {spec.observation_dim} for {spec.name}, "
-                             f"got shape {observation.shape}")
+            raise ValueError(
+                f"observation: expected last dimension {spec.observation_dim} for {spec.name}, "
+                f"got shape {observation.shape}"
+            )
         z_dims = spec.z_observation_dim
         return (observation[..., :z_dims] - spec.offset[:z_dims]) / spec.state_scale
 
@@ -128,9 +133,10 @@ class Representation:
         spec = self._spec()
         action = np.asarray(action, dtype=float)
         if action.shape[-1:] != (spec.action_dim,):
-            raise ValueError(f"action: expected last dimension {spec.action_dim} for {spec.name}, "
-                             f"got shape {action.shape}")
-        action = action[..., :spec.action_dim - spec.extra_action_dim]
+            raise ValueError(
+                f"action: expected last dimension {spec.action_dim} for {spec.name}, got shape {action.shape}"
+            )
+        action = action[..., : spec.action_dim - spec.extra_action_dim]
         if spec.embodiment == "psm":
             return action / spec.state_scale
         return action @ spec.image_jacobian_matrix().T / spec.state_scale
@@ -141,8 +147,9 @@ class Representation:
         spec = self._spec()
         z_action = np.asarray(z_action, dtype=float)
         if z_action.shape[-1:] != (self.action_dim,):
-            raise ValueError(f"z_action: expected last dimension {self.action_dim} for {spec.name}, "
-                             f"got shape {z_action.shape}")
+            raise ValueError(
+                f"z_action: expected last dimension {self.action_dim} for {spec.name}, got shape {z_action.shape}"
+            )
         if not np.isfinite(z_action).all():
             raise ValueError("z_action: contains NaN or Inf")
         scaled = z_action * spec.state_scale
@@ -157,9 +164,15 @@ class Representation:
         """`count` Z actions of uniformly random robot actions within the bound (GPI candidates)."""
         spec = self._spec()
         z_part = spec.action_dim - spec.extra_action_dim
-        return self.action_to_z(np.concatenate([rng.uniform(spec.low[:z_part], spec.high[:z_part],
-                                                            size=(count, z_part)),
-                                                np.zeros((count, spec.extra_action_dim))], axis=1))
+        return self.action_to_z(
+            np.concatenate(
+                [
+                    rng.uniform(spec.low[:z_part], spec.high[:z_part], size=(count, z_part)),
+                    np.zeros((count, spec.extra_action_dim)),
+                ],
+                axis=1,
+            )
+        )
 
     # ----- human side -------------------------------------------------------------------------------
     def _goal_relative_frames(self, position: np.ndarray) -> np.ndarray:
@@ -192,19 +205,30 @@ class Representation:
         period = native_dt
         median_step = float("nan")
         for _ in range(self.config.period_iterations):
-            steps = np.concatenate([
-                np.linalg.norm(np.diff(self._resample_positions(t.time, f, period), axis=0), axis=1)
-                for t, f in zip(usable, frames)]) / scale
+            steps = (
+                np.concatenate(
+                    [
+                        np.linalg.norm(np.diff(self._resample_positions(t.time, f, period), axis=0), axis=1)
+                        for t, f in zip(usable, frames)
+                    ]
+                )
+                / scale
+            )
             median_step = float(np.median(steps)) if steps.size else float("nan")
             if not median_step > 0:
                 break
-            period = float(np.clip(period * target / median_step, self.config.min_period_s,
-                                   self.config.max_period_s))
+            period = float(np.clip(period * target / median_step, self.config.min_period_s, self.config.max_period_s))
         self.human_scale = scale
         self.human_period_s = period
-        steps = np.concatenate([
-            np.linalg.norm(np.diff(self._resample_positions(t.time, f, period), axis=0), axis=1)
-            for t, f in zip(usable, frames)]) / scale
+        steps = (
+            np.concatenate(
+                [
+                    np.linalg.norm(np.diff(self._resample_positions(t.time, f, period), axis=0), axis=1)
+                    for t, f in zip(usable, frames)
+                ]
+            )
+            / scale
+        )
         self.fit_report = {
             "trials": len(usable),
             "median_start_distance_m": scale,
@@ -251,8 +275,9 @@ class Representation:
     @classmethod
     def from_dict(cls, data: dict) -> "Representation":
         if not isinstance(data, dict) or data.get("kind") != "dvrk-sf/representation":
-            raise ValueError("from_dict: expected a dict written by Representation.to_dict "
-                             "(key 'kind' == 'dvrk-sf/representation')")
+            raise ValueError(
+                "from_dict: expected a dict written by Representation.to_dict (key 'kind' == 'dvrk-sf/representation')"
+            )
         for key in ("config", "task_spec", "human_scale_m", "human_period_s"):
             if key not in data:
                 raise ValueError(f"from_dict: missing key {key!r}")

@@ -15,6 +15,7 @@ surgical reward, and none uses a surgical goal: what the surgical task rewards i
 ``goal-distance`` (−‖s'‖, the distance to the trial's end point) is the reward that equals the surgical
 reward after `SFGPIConfig.reward_scale`; it exists only for the labelled `known-reward` variant.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -50,8 +51,8 @@ def _distance_to_path(points: np.ndarray, frames: np.ndarray) -> np.ndarray:
     """(N,) distance of each point (N, d) to the nearest frame (T, d), in chunks to bound memory."""
     out = np.empty(len(points))
     for start in range(0, len(points), 512):
-        chunk = points[start:start + 512]
-        out[start:start + 512] = np.sqrt(((chunk[:, None, :] - frames[None]) ** 2).sum(-1).min(axis=1))
+        chunk = points[start : start + 512]
+        out[start : start + 512] = np.sqrt(((chunk[:, None, :] - frames[None]) ** 2).sum(-1).min(axis=1))
     return out
 
 
@@ -68,7 +69,7 @@ def trial_rewards(frames: np.ndarray, newest: np.ndarray, actions: np.ndarray, f
         elif family == "path":
             columns.append(-_distance_to_path(newest, frames))
         elif family == "speed":
-            columns.append(-np.abs(np.linalg.norm(actions, axis=1) - demonstrated_speed[:len(actions)]))
+            columns.append(-np.abs(np.linalg.norm(actions, axis=1) - demonstrated_speed[: len(actions)]))
         elif family == "goal-distance":
             columns.append(-np.linalg.norm(newest, axis=1))
         else:

@@ -15,6 +15,7 @@ is therefore also replayed with actions drawn uniformly within the robot's bound
 activity rewards evaluated at the displaced point and the demonstrated next action (the human carries on
 with the plan). Neither the surgical reward nor the surgical goal is used.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -33,6 +34,7 @@ class Transitions:
     """Arrays in Z, float32: state (N, ds), action (N, da), reward (N, R) (one column per reward family;
     a 1-D reward is one family), next_state (N, ds), next_action (N, da), done (N,) with 1.0 on a trial's
     last transition."""
+
     state: np.ndarray
     action: np.ndarray
     reward: np.ndarray
@@ -48,16 +50,23 @@ class Transitions:
         n = self.state.shape[0]
         for f in fields(self):
             if getattr(self, f.name).shape[0] != n:
-                raise ValueError(f"Transitions.{f.name}: expected {n} rows like state, "
-                                 f"got {getattr(self, f.name).shape[0]}")
+                raise ValueError(
+                    f"Transitions.{f.name}: expected {n} rows like state, got {getattr(self, f.name).shape[0]}"
+                )
 
     def __len__(self) -> int:
         return int(self.state.shape[0])
 
     @classmethod
     def empty(cls, state_dim: int, action_dim: int, families: int = 1) -> "Transitions":
-        return cls(np.zeros((0, state_dim)), np.zeros((0, action_dim)), np.zeros((0, families)), np.zeros((0, state_dim)),
-                   np.zeros((0, action_dim)), np.zeros(0))
+        return cls(
+            np.zeros((0, state_dim)),
+            np.zeros((0, action_dim)),
+            np.zeros((0, families)),
+            np.zeros((0, state_dim)),
+            np.zeros((0, action_dim)),
+            np.zeros(0),
+        )
 
     @classmethod
     def concatenate(cls, parts) -> "Transitions":
@@ -73,7 +82,7 @@ class Transitions:
 def _stack_history(frames: np.ndarray, history: int) -> np.ndarray:
     """(T, d) → (T, history·d): row t holds frames t−history+1 … t, the missing first ones repeat frame 0."""
     padded = np.concatenate([np.repeat(frames[:1], history - 1, axis=0), frames])
-    return np.concatenate([padded[k:k + len(frames)] for k in range(history)], axis=1)
+    return np.concatenate([padded[k : k + len(frames)] for k in range(history)], axis=1)
 
 
 def trial_transitions(frames: np.ndarray, history: int, families=ACTIVITY_REWARDS) -> Transitions | None:
@@ -86,26 +95,49 @@ def trial_transitions(frames: np.ndarray, history: int, families=ACTIVITY_REWARD
     next_action = np.concatenate([actions[1:], np.zeros((1, actions.shape[1]))])
     done = np.zeros(count)
     done[-1] = 1.0
-    return Transitions(state=states[:-1], action=actions, reward=trial_rewards(frames, frames[1:], actions, families),
-                       next_state=states[1:], next_action=next_action, done=done)
+    return Transitions(
+        state=states[:-1],
+        action=actions,
+        reward=trial_rewards(frames, frames[1:], actions, families),
+        next_state=states[1:],
+        next_action=next_action,
+        done=done,
+    )
 
 
-def counterfactual_transitions(frames: np.ndarray, demonstrated: Transitions, representation: Representation,
-                               rng: np.random.Generator, families=ACTIVITY_REWARDS) -> Transitions:
+def counterfactual_transitions(
+    frames: np.ndarray,
+    demonstrated: Transitions,
+    representation: Representation,
+    rng: np.random.Generator,
+    families=ACTIVITY_REWARDS,
+) -> Transitions:
     """One trial's `demonstrated` transitions replayed with random actions within the robot's bound in Z, the
     activity rewards evaluated at the displaced point (see the module docstring)."""
     frame_dim = frames.shape[1]
     actions = representation.sample_z_actions(rng, len(demonstrated)).astype(np.float32)
     newest = demonstrated.state[:, -frame_dim:] + actions
     next_state = np.concatenate([demonstrated.state[:, frame_dim:], newest], axis=1)
-    return Transitions(state=demonstrated.state, action=actions,
-                       reward=trial_rewards(frames, newest, actions, families), next_state=next_state,
-                       next_action=demonstrated.next_action, done=demonstrated.done)
+    return Transitions(
+        state=demonstrated.state,
+        action=actions,
+        reward=trial_rewards(frames, newest, actions, families),
+        next_state=next_state,
+        next_action=demonstrated.next_action,
+        done=demonstrated.done,
+    )
 
 
-def make_transitions(trials, task_spec: TaskSpec, representation: Representation, rng: np.random.Generator,
-                     augment_copies: int = 0, augment_config: AugmentConfig = AugmentConfig(),
-                     counterfactual_copies: int = 1, reward_families=ACTIVITY_REWARDS) -> Transitions:
+def make_transitions(
+    trials,
+    task_spec: TaskSpec,
+    representation: Representation,
+    rng: np.random.Generator,
+    augment_copies: int = 0,
+    augment_config: AugmentConfig = AugmentConfig(),
+    counterfactual_copies: int = 1,
+    reward_families=ACTIVITY_REWARDS,
+) -> Transitions:
     """Transitions in Z of `trials` plus `augment_copies` randomly rotated/translated copies of each, plus
     `counterfactual_copies` replays of every transition with random actions (module docstring); one reward
     column per name in `reward_families` (`sf_policy.adl.rewards`).
@@ -116,10 +148,11 @@ def make_transitions(trials, task_spec: TaskSpec, representation: Representation
     counts them."""
     if representation.task_spec is None:
         raise ValueError("representation: not fitted; call Representation().fit(trials, task_spec) first")
-    if representation.task_spec.name != task_spec.name or representation.task_spec.observation_dim != \
-            task_spec.observation_dim:
-        raise ValueError(f"representation: fitted for task {representation.task_spec.name!r}, "
-                         f"not {task_spec.name!r}")
+    if (
+        representation.task_spec.name != task_spec.name
+        or representation.task_spec.observation_dim != task_spec.observation_dim
+    ):
+        raise ValueError(f"representation: fitted for task {representation.task_spec.name!r}, not {task_spec.name!r}")
     trials = list(trials)
     copies = int(augment_copies)
     if task_spec.embodiment == "psm":
@@ -143,8 +176,11 @@ def make_transitions(trials, task_spec: TaskSpec, representation: Representation
         for copy in replay_parts:
             copy.append(counterfactual_transitions(frames, part, representation, rng, families))
     if skipped:
-        warnings.warn(f"make_transitions: skipped {skipped} of {len(jobs)} trials shorter than one transition "
-                      f"at the resampling period {representation.human_period_s:.4g} s", stacklevel=2)
+        warnings.warn(
+            f"make_transitions: skipped {skipped} of {len(jobs)} trials shorter than one transition "
+            f"at the resampling period {representation.human_period_s:.4g} s",
+            stacklevel=2,
+        )
     if not demonstrated_parts:
         return Transitions.empty(task_spec.z_observation_dim, representation.action_dim, len(families))
     return Transitions.concatenate(demonstrated_parts + [part for copy in replay_parts for part in copy])

@@ -1,4 +1,5 @@
 """The trajectory model: one recorded trial of a human daily activity, and a dataset of trials by activity."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -10,8 +11,10 @@ import numpy as np
 def _as_array(name: str, value, shape_tail: tuple, source: str, n: int | None) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail:
-        raise ValueError(f"Trial.{name} ({source}): expected shape (N, {', '.join(map(str, shape_tail))})"
-                         f"{'' if shape_tail else ' i.e. (N,)'}, got {array.shape}")
+        raise ValueError(
+            f"Trial.{name} ({source}): expected shape (N, {', '.join(map(str, shape_tail))})"
+            f"{'' if shape_tail else ' i.e. (N,)'}, got {array.shape}"
+        )
     if n is not None and array.shape[0] != n:
         raise ValueError(f"Trial.{name} ({source}): expected {n} rows like Trial.time, got {array.shape[0]}")
     bad = ~np.isfinite(array.reshape(array.shape[0], -1)).all(axis=1)
@@ -25,6 +28,7 @@ class Trial:
     """One trial: time stamps (s), tool-tip position (m), optional orientation (unit quaternion w, x, y, z),
     optional force (N) and torque (N m), the activity name, where it came from (file or generator) and an
     optional free-text description (EgoDex's task description)."""
+
     time: np.ndarray
     position: np.ndarray
     orientation: np.ndarray | None
@@ -38,8 +42,10 @@ class Trial:
         time = _as_array("time", self.time, (), self.source, None)
         if time.shape[0] >= 2 and not (np.diff(time) > 0).all():
             row = int(np.argmax(~(np.diff(time) > 0))) + 1
-            raise ValueError(f"Trial.time ({self.source}): expected strictly increasing time stamps, "
-                             f"row {row} is {time[row]} after {time[row - 1]}")
+            raise ValueError(
+                f"Trial.time ({self.source}): expected strictly increasing time stamps, "
+                f"row {row} is {time[row]} after {time[row - 1]}"
+            )
         n = time.shape[0]
         object.__setattr__(self, "time", time)
         object.__setattr__(self, "position", _as_array("position", self.position, (3,), self.source, n))
@@ -83,8 +89,10 @@ class Dataset:
 
     def trials(self, activity: str) -> list[Trial]:
         if activity not in self._trials:
-            raise ValueError(f"activity {activity!r} is not in dataset {self.source}; "
-                             f"available: {', '.join(self._trials) or '(none)'}")
+            raise ValueError(
+                f"activity {activity!r} is not in dataset {self.source}; "
+                f"available: {', '.join(self._trials) or '(none)'}"
+            )
         return list(self._trials[activity])
 
     def all_trials(self) -> list[Trial]:

@@ -2,6 +2,7 @@
 (MBPO+ADL, via `MBPOAgent.pretrain_on_transitions`), and offline COMBO on ADL data deployed without
 adaptation. All follow the Agent interface of docs/contracts.md and learn in the space of a TaskSpec,
 or in Z when a representation is given."""
+
 from .base import BaselineAgent
 from .combo import COMBOAgent, ConservativeSAC
 from .config import PROFILES, COMBOConfig, DynamicsConfig, MBPOConfig, SACConfig
@@ -11,9 +12,26 @@ from .replay import ReplayBuffer
 from .sac import SAC, TanhGaussianActor, TwinCritic
 from .spaces import LearningSpace
 
-__all__ = ["BaselineAgent", "COMBOAgent", "ConservativeSAC", "PROFILES", "COMBOConfig", "DynamicsConfig",
-           "MBPOConfig", "SACConfig", "DynamicsModel", "GaussianEnsemble", "MBPOAgent", "rollout_length",
-           "ReplayBuffer", "SAC", "TanhGaussianActor", "TwinCritic", "LearningSpace", "make_baseline"]
+__all__ = [
+    "BaselineAgent",
+    "COMBOAgent",
+    "ConservativeSAC",
+    "PROFILES",
+    "COMBOConfig",
+    "DynamicsConfig",
+    "MBPOConfig",
+    "SACConfig",
+    "DynamicsModel",
+    "GaussianEnsemble",
+    "MBPOAgent",
+    "rollout_length",
+    "ReplayBuffer",
+    "SAC",
+    "TanhGaussianActor",
+    "TwinCritic",
+    "LearningSpace",
+    "make_baseline",
+]
 
 
 def make_baseline(method: str, task, representation=None, profile: str = "paper", seed: int = 0):

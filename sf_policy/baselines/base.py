@@ -3,6 +3,7 @@
 reset / act / observe / end_episode; every input is checked before anything changes, so a NaN/Inf
 observation, action or reward raises ValueError and leaves the agent as it was.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -77,8 +78,12 @@ class BaselineAgent(Agent):
         self._episode_return += float(reward)
 
     def end_episode(self) -> dict:
-        stats = {"episode": self.episodes, "real_steps": self._episode_steps, "return": self._episode_return,
-                 "total_real_steps": self.real_steps}
+        stats = {
+            "episode": self.episodes,
+            "real_steps": self._episode_steps,
+            "return": self._episode_return,
+            "total_real_steps": self.real_steps,
+        }
         stats.update(self._episode_extras())
         self.episodes += 1
         self._new_episode_stats()

@@ -8,6 +8,7 @@ where rho mixes uniform random actions and current-policy actions at s and s' on
 (importance-weighted by their densities, 10 samples each) [src: OfflineRL-Kit combo.py, method.md §9].
 Online: act with the policy mean; `observe` only counts steps (no adaptation, as in the paper).
 """
+
 from __future__ import annotations
 
 import math
@@ -27,8 +28,16 @@ from .spaces import check_transitions
 class ConservativeSAC(SAC):
     """SAC whose critic loss adds COMBO's conservative term; batches carry a boolean `real` mask."""
 
-    def __init__(self, state_dim: int, action_dim: int, config: SACConfig, generator: torch.Generator,
-                 conservative_weight: float, temperature: float, action_samples: int):
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        config: SACConfig,
+        generator: torch.Generator,
+        conservative_weight: float,
+        temperature: float,
+        action_samples: int,
+    ):
         super().__init__(state_dim, action_dim, config, generator)
         self.conservative_weight = conservative_weight
         self.temperature = temperature
@@ -61,8 +70,9 @@ class ConservativeSAC(SAC):
         if self.conservative_weight > 0:
             real = batch["real"]
             rho = ~real if (~real).any() else torch.ones_like(real)  # rho_s = model states when there are some
-            gap = self.conservative_gap(batch["state"][rho], batch["next_state"][rho],
-                                        batch["state"][real], batch["action"][real])
+            gap = self.conservative_gap(
+                batch["state"][rho], batch["next_state"][rho], batch["state"][real], batch["action"][real]
+            )
             loss = loss + self.conservative_weight * gap
             stats["conservative_gap"] = gap.item()
         return loss, stats
@@ -77,8 +87,9 @@ def _with_mask(batch: dict, real: bool) -> dict:
 class COMBOAgent(BaselineAgent):
     name = "combo"
 
-    def __init__(self, task: TaskSpec, representation, config: COMBOConfig | None = None, seed: int = 0,
-                 profile: str = "paper"):
+    def __init__(
+        self, task: TaskSpec, representation, config: COMBOConfig | None = None, seed: int = 0, profile: str = "paper"
+    ):
         if representation is None:
             raise ValueError("representation: COMBO learns on ADL data in Z and needs the representation (f, g)")
         super().__init__(task, representation, seed)
@@ -87,8 +98,9 @@ class COMBOAgent(BaselineAgent):
             raise ValueError(f"config: expected a COMBOConfig, got {type(self.config).__name__}")
         ds, da = self.state_dim, self.action_dim
         c = self.config
-        self.sac = ConservativeSAC(ds, da, c.sac, self._train_generator, c.conservative_weight, c.temperature,
-                                   c.action_samples)
+        self.sac = ConservativeSAC(
+            ds, da, c.sac, self._train_generator, c.conservative_weight, c.temperature, c.action_samples
+        )
         self.model = DynamicsModel(ds, da, c.dynamics, self._train_generator)
         self.model_buffer = ReplayBuffer(ds, da, c.model_buffer_capacity)
         self.model_steps = 0
@@ -100,8 +112,9 @@ class COMBOAgent(BaselineAgent):
         c = self.config
         data = ReplayBuffer(self.state_dim, self.action_dim, arrays["state"].shape[0])
         data.add(arrays["state"], arrays["action"], arrays["reward"], arrays["next_state"], arrays["done"])
-        model_stats = self.model.train(arrays["state"], arrays["action"], arrays["reward"], arrays["next_state"],
-                                       self._rng)
+        model_stats = self.model.train(
+            arrays["state"], arrays["action"], arrays["reward"], arrays["next_state"], self._rng
+        )
         n_real = int(round(c.sac.batch_size * c.real_ratio))
         history = []
         for step in range(c.offline_steps):
@@ -113,10 +126,14 @@ class COMBOAgent(BaselineAgent):
             batch = {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
             history.append(self.sac.update(batch))
         self.pretrained = True
-        last = history[-min(len(history), 50):]
-        return {"transitions": int(arrays["state"].shape[0]), "model": model_stats, "offline_steps": c.offline_steps,
-                "model_steps": self.model_steps,
-                "final": {k: float(np.mean([h[k] for h in last])) for k in last[0]} if last else {}}
+        last = history[-min(len(history), 50) :]
+        return {
+            "transitions": int(arrays["state"].shape[0]),
+            "model": model_stats,
+            "offline_steps": c.offline_steps,
+            "model_steps": self.model_steps,
+            "final": {k: float(np.mean([h[k] for h in last])) for k in last[0]} if last else {},
+        }
 
     def _rollout(self, data: ReplayBuffer) -> None:
         states = data.sample_states(self.config.rollout_batch_size, self._rng)
@@ -124,8 +141,9 @@ class COMBOAgent(BaselineAgent):
             actions = self.sac.act(states, deterministic=False, generator=self._train_generator).astype(np.float32)
             next_states, rewards = self.model.sample_step(states, actions, self._rng)
             keep = np.all(np.isfinite(next_states), axis=1) & np.isfinite(rewards)
-            self.model_buffer.add(states[keep], actions[keep], rewards[keep], next_states[keep],
-                                  np.zeros(int(keep.sum()), np.float32))
+            self.model_buffer.add(
+                states[keep], actions[keep], rewards[keep], next_states[keep], np.zeros(int(keep.sum()), np.float32)
+            )
             self.model_steps += int(keep.sum())
             states = next_states[keep]
             if len(states) == 0:
@@ -142,6 +160,7 @@ class COMBOAgent(BaselineAgent):
     def q_values(self, states, unit_actions) -> np.ndarray:
         """min of the twin critics at (state, unit action) pairs in the learning space (for diagnostics)."""
         with torch.no_grad():
-            q1, q2 = self.sac.critic(torch.as_tensor(np.asarray(states, np.float32)),
-                                     torch.as_tensor(np.asarray(unit_actions, np.float32)))
+            q1, q2 = self.sac.critic(
+                torch.as_tensor(np.asarray(states, np.float32)), torch.as_tensor(np.asarray(unit_actions, np.float32))
+            )
         return torch.min(q1, q2).numpy()

@@ -1,6 +1,7 @@
 """Probabilistic dynamics ensemble (PETS/MBPO style): each member maps normalised (s, a) to a diagonal
 Gaussian over (s' - s, r); trained by Gaussian NLL with soft log-variance bounds, a holdout split,
 early stopping on holdout MSE, per-member best snapshots, and an elite set for rollouts."""
+
 from __future__ import annotations
 
 import math
@@ -30,8 +31,9 @@ class GaussianEnsemble(nn.Module):
     def __init__(self, in_dim: int, out_dim: int, config: DynamicsConfig, generator: torch.Generator):
         super().__init__()
         sizes = [in_dim] + [config.hidden] * config.layers + [2 * out_dim]
-        self.layers = nn.ModuleList(EnsembleLinear(config.ensemble_size, a, b, generator)
-                                    for a, b in zip(sizes[:-1], sizes[1:]))
+        self.layers = nn.ModuleList(
+            EnsembleLinear(config.ensemble_size, a, b, generator) for a, b in zip(sizes[:-1], sizes[1:])
+        )
         self.max_logvar = nn.Parameter(torch.full((out_dim,), 0.5))
         self.min_logvar = nn.Parameter(torch.full((out_dim,), -10.0))
         self.out_dim = out_dim
@@ -70,21 +72,29 @@ class DynamicsModel:
     @staticmethod
     def _targets(states, rewards, next_states) -> torch.Tensor:
         states = torch.as_tensor(states, dtype=torch.float32)
-        return torch.cat([torch.as_tensor(next_states, dtype=torch.float32) - states,
-                          torch.as_tensor(rewards, dtype=torch.float32).reshape(-1, 1)], -1)
+        return torch.cat(
+            [
+                torch.as_tensor(next_states, dtype=torch.float32) - states,
+                torch.as_tensor(rewards, dtype=torch.float32).reshape(-1, 1),
+            ],
+            -1,
+        )
 
     def _loss(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         mean, logvar = self.network(x)
         nll = ((mean - y).pow(2) * torch.exp(-logvar) + logvar).mean(dim=(1, 2)).sum()
         bounds = 0.01 * (self.network.max_logvar.sum() - self.network.min_logvar.sum())
-        decay = sum(wd * 0.5 * layer.weight.pow(2).sum()
-                    for wd, layer in zip(self.config.weight_decays, self.network.layers))
+        decay = sum(
+            wd * 0.5 * layer.weight.pow(2).sum() for wd, layer in zip(self.config.weight_decays, self.network.layers)
+        )
         return nll + bounds + decay
 
     def gaussian_nll(self, states, actions, rewards, next_states) -> float:
         """Mean per-dimension Gaussian negative log-likelihood over members (nats, with the 2π term)."""
         with torch.no_grad():
-            mean, logvar = self.network(self._inputs(states, actions).unsqueeze(0).expand(self.config.ensemble_size, -1, -1))
+            mean, logvar = self.network(
+                self._inputs(states, actions).unsqueeze(0).expand(self.config.ensemble_size, -1, -1)
+            )
             y = self._targets(states, rewards, next_states)
             nll = 0.5 * ((mean - y).pow(2) * torch.exp(-logvar) + logvar + math.log(2 * math.pi))
         return float(nll.mean())
@@ -102,8 +112,12 @@ class DynamicsModel:
         n = states.shape[0]
         if n < 2:
             raise ValueError(f"DynamicsModel.train: expected at least 2 transitions, got {n}")
-        data = [states, np.asarray(actions, np.float32), np.asarray(rewards, np.float32),
-                np.asarray(next_states, np.float32)]
+        data = [
+            states,
+            np.asarray(actions, np.float32),
+            np.asarray(rewards, np.float32),
+            np.asarray(next_states, np.float32),
+        ]
         order = rng.permutation(n)
         if self.config.max_samples is not None and n > self.config.max_samples:
             order, n = order[: self.config.max_samples], self.config.max_samples
@@ -125,7 +139,7 @@ class DynamicsModel:
             permutations = np.argsort(rng.random((members, n_train)), axis=1)
             epoch_loss = []
             for start in range(0, n_train, batch):
-                index = torch.from_numpy(permutations[:, start:start + batch])
+                index = torch.from_numpy(permutations[:, start : start + batch])
                 loss = self._loss(x_train[index], y_train[index])
                 self.optimizer.zero_grad()
                 loss.backward()
@@ -155,8 +169,13 @@ class DynamicsModel:
         final = self.holdout_mse(*hold)
         self.elites = np.argsort(final)[: self.config.elites]
         self.trainings += 1
-        return {"epochs": epoch, "train_loss": losses, "holdout_mse": final.tolist(),
-                "elites": self.elites.tolist(), "samples": n}
+        return {
+            "epochs": epoch,
+            "train_loss": losses,
+            "holdout_mse": final.tolist(),
+            "elites": self.elites.tolist(),
+            "samples": n,
+        }
 
     def sample_step(self, states: np.ndarray, actions: np.ndarray, rng: np.random.Generator):
         """Next states and rewards drawn from one uniformly chosen elite per row."""

@@ -6,6 +6,7 @@ D_env, with a random elite model per row, into D_model; then G SAC updates on ba
 `real_ratio` share from D_env. Model transitions are counted in `model_steps`, never in `real_steps`.
 Model rollouts never terminate (the tasks' success termination is not modelled) [sugg].
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -34,8 +35,14 @@ def rollout_length(schedule: tuple, epoch: int) -> int:
 class MBPOAgent(BaselineAgent):
     name = "mbpo"
 
-    def __init__(self, task: TaskSpec, representation=None, config: MBPOConfig | None = None, seed: int = 0,
-                 profile: str = "paper"):
+    def __init__(
+        self,
+        task: TaskSpec,
+        representation=None,
+        config: MBPOConfig | None = None,
+        seed: int = 0,
+        profile: str = "paper",
+    ):
         super().__init__(task, representation, seed)
         self.config = MBPOConfig.for_profile(profile) if config is None else config
         if not isinstance(self.config, MBPOConfig):
@@ -45,12 +52,12 @@ class MBPOAgent(BaselineAgent):
         self.model = DynamicsModel(ds, da, self.config.dynamics, self._train_generator)
         self.real_buffer = ReplayBuffer(ds, da, self.config.real_buffer_capacity)
         self.model_buffer = ReplayBuffer(ds, da, self.config.model_buffer_capacity)
-        self.model_steps = 0          # model transitions generated (never real interactions)
+        self.model_steps = 0  # model transitions generated (never real interactions)
         self.pretrained = False
         self.last_model_stats: dict | None = None
         self._episode_model_steps = 0
         self._episode_updates = 0
-        self._update_credit = 0.0     # accumulates G per real step; each whole unit is one SAC update
+        self._update_credit = 0.0  # accumulates G per real step; each whole unit is one SAC update
 
     @property
     def sac_updates(self) -> int:
@@ -74,8 +81,10 @@ class MBPOAgent(BaselineAgent):
             return
         if steps % self.config.model_train_freq == 0 and len(self.real_buffer) >= self.config.dynamics.min_samples:
             self.train_model()
-            self.rollout(self.config.rollout_batch_size, rollout_length(
-                self.config.rollout_schedule, steps // self.config.epoch_length))
+            self.rollout(
+                self.config.rollout_batch_size,
+                rollout_length(self.config.rollout_schedule, steps // self.config.epoch_length),
+            )
         if len(self.real_buffer) >= self.config.min_steps_before_updates:
             self._update_credit += self.config.updates_per_step
             while self._update_credit >= 1.0 - 1e-9:
@@ -93,8 +102,9 @@ class MBPOAgent(BaselineAgent):
 
     def train_model(self) -> dict:
         data = self.real_buffer.arrays()
-        self.last_model_stats = self.model.train(data["state"], data["action"], data["reward"],
-                                                 data["next_state"], self._rng)
+        self.last_model_stats = self.model.train(
+            data["state"], data["action"], data["reward"], data["next_state"], self._rng
+        )
         return self.last_model_stats
 
     def rollout(self, batch_size: int, length: int) -> int:
@@ -106,8 +116,9 @@ class MBPOAgent(BaselineAgent):
                 actions = self.sac.act(states, deterministic=False, generator=self._train_generator).astype(np.float32)
                 next_states, rewards = self.model.sample_step(states, actions, self._rng)
                 keep = np.all(np.isfinite(next_states), axis=1) & np.isfinite(rewards)
-                self.model_buffer.add(states[keep], actions[keep], rewards[keep], next_states[keep],
-                                      np.zeros(int(keep.sum()), np.float32))
+                self.model_buffer.add(
+                    states[keep], actions[keep], rewards[keep], next_states[keep], np.zeros(int(keep.sum()), np.float32)
+                )
                 added += int(keep.sum())
                 states = next_states[keep]
                 if len(states) == 0:
@@ -125,18 +136,31 @@ class MBPOAgent(BaselineAgent):
         the agent acts with its (pretrained) policy from the first step, skipping random exploration.
         """
         arrays = check_transitions(transitions, self.space)
-        model_stats = self.model.train(arrays["state"], arrays["action"], arrays["reward"],
-                                       arrays["next_state"], self._rng)
-        bc_losses = self.sac.behaviour_clone(torch.from_numpy(arrays["state"]), torch.from_numpy(arrays["action"]),
-                                             self.config.pretrain_bc_steps, self.config.pretrain_bc_lr, self._rng)
+        model_stats = self.model.train(
+            arrays["state"], arrays["action"], arrays["reward"], arrays["next_state"], self._rng
+        )
+        bc_losses = self.sac.behaviour_clone(
+            torch.from_numpy(arrays["state"]),
+            torch.from_numpy(arrays["action"]),
+            self.config.pretrain_bc_steps,
+            self.config.pretrain_bc_lr,
+            self._rng,
+        )
         self.pretrained = True
-        return {"transitions": int(arrays["state"].shape[0]), "model": model_stats,
-                "bc_loss_first": bc_losses[0] if bc_losses else None,
-                "bc_loss_last": bc_losses[-1] if bc_losses else None}
+        return {
+            "transitions": int(arrays["state"].shape[0]),
+            "model": model_stats,
+            "bc_loss_first": bc_losses[0] if bc_losses else None,
+            "bc_loss_last": bc_losses[-1] if bc_losses else None,
+        }
 
     def _episode_extras(self) -> dict:
-        extras = {"model_steps": self._episode_model_steps, "sac_updates": self._episode_updates,
-                  "total_model_steps": self.model_steps, "alpha": self.sac.alpha}
+        extras = {
+            "model_steps": self._episode_model_steps,
+            "sac_updates": self._episode_updates,
+            "total_model_steps": self.model_steps,
+            "alpha": self.sac.alpha,
+        }
         self._episode_model_steps = 0
         self._episode_updates = 0
         return extras

@@ -1,4 +1,5 @@
 """Fixed-capacity FIFO transition buffer (numpy storage, torch batches)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,14 +29,16 @@ class ReplayBuffer:
     def add(self, state, action, reward, next_state, done) -> None:
         """Add one transition or a batch (leading dimension N)."""
         state = np.asarray(state, np.float32)
-        batch = {"state": state.reshape(-1, state.shape[-1]),
-                 "action": np.asarray(action, np.float32).reshape(-1, self._data["action"].shape[1]),
-                 "reward": np.asarray(reward, np.float32).reshape(-1),
-                 "next_state": np.asarray(next_state, np.float32).reshape(-1, state.shape[-1]),
-                 "done": np.asarray(done, np.float32).reshape(-1)}
+        batch = {
+            "state": state.reshape(-1, state.shape[-1]),
+            "action": np.asarray(action, np.float32).reshape(-1, self._data["action"].shape[1]),
+            "reward": np.asarray(reward, np.float32).reshape(-1),
+            "next_state": np.asarray(next_state, np.float32).reshape(-1, state.shape[-1]),
+            "done": np.asarray(done, np.float32).reshape(-1),
+        }
         n = batch["state"].shape[0]
         if n > self.capacity:  # only the newest fit
-            batch = {k: v[-self.capacity:] for k, v in batch.items()}
+            batch = {k: v[-self.capacity :] for k, v in batch.items()}
             n = self.capacity
         index = (self._next + np.arange(n)) % self.capacity
         for key, values in batch.items():

@@ -6,6 +6,7 @@ and importing any SB3 module imports gymnasium, which sf_policy must not; torchr
 tensordict module stack and a torchrl build matched to this torch release. method.md §9 suggests
 plain PyTorch. All randomness comes from a torch.Generator owned by the caller.
 """
+
 from __future__ import annotations
 
 import copy
@@ -92,7 +93,7 @@ class SAC:
         self.critic = TwinCritic(state_dim, action_dim, config, generator)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = torch.tensor(math.log(config.initial_alpha), requires_grad=config.auto_entropy)
-        self.target_entropy = (-float(action_dim) if config.target_entropy is None else float(config.target_entropy))
+        self.target_entropy = -float(action_dim) if config.target_entropy is None else float(config.target_entropy)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
         self.alpha_optimizer = torch.optim.Adam([self.log_alpha], lr=config.alpha_lr) if config.auto_entropy else None
@@ -153,8 +154,9 @@ class SAC:
         stats.update(actor_loss=actor_loss.item(), alpha=self.alpha, entropy=-log_prob.mean().item())
         return stats
 
-    def behaviour_clone(self, states: torch.Tensor, actions: torch.Tensor, steps: int, lr: float,
-                        rng: np.random.Generator) -> list[float]:
+    def behaviour_clone(
+        self, states: torch.Tensor, actions: torch.Tensor, steps: int, lr: float, rng: np.random.Generator
+    ) -> list[float]:
         """Maximise the actor's log-likelihood of dataset unit actions; returns the loss per step."""
         optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr)
         losses = []
@@ -167,5 +169,9 @@ class SAC:
         return losses
 
     def state_dict(self) -> dict:
-        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-                "critic_target": self.critic_target.state_dict(), "log_alpha": self.log_alpha.detach().clone()}
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+        }

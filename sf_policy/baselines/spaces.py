@@ -8,6 +8,7 @@ robot action is g(u * z_bound). ADL transitions (already in Z) and robot data th
 Rewards are divided by state_scale: both tasks reward a negative distance in observation units, so
 this puts rewards in the units of the learning state [sugg].
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -36,14 +37,19 @@ class LearningSpace:
         missing = [m for m in _REPRESENTATION_METHODS if not callable(getattr(representation, m, None))]
         if missing:
             raise ValueError(f"representation: expected an object with {_REPRESENTATION_METHODS}, missing {missing}")
-        probe = finite_array("representation.state_to_z(goal observation)",
-                             representation.state_to_z(task.offset.copy())).reshape(-1)
+        probe = finite_array(
+            "representation.state_to_z(goal observation)", representation.state_to_z(task.offset.copy())
+        ).reshape(-1)
         self.state_dim = int(probe.size)
         # the box in Z that holds the image of the robot's action box: f at its 2^da corners (exact for
         # linear f, as PSM scaling and the ECM image Jacobian are)
         corners = np.array(np.meshgrid(*zip(task.low, task.high), indexing="ij")).reshape(self.action_dim, -1).T
-        z_corners = [finite_array("representation.action_to_z(action bound corner)",
-                                  representation.action_to_z(corner)).reshape(-1) for corner in corners]
+        z_corners = [
+            finite_array("representation.action_to_z(action bound corner)", representation.action_to_z(corner)).reshape(
+                -1
+            )
+            for corner in corners
+        ]
         if any(z.size != self.action_dim for z in z_corners):
             raise ValueError(f"representation.action_to_z: expected {self.action_dim} values per action")
         self.z_bound = np.abs(np.array(z_corners)).max(axis=0)
@@ -99,12 +105,19 @@ def check_transitions(transitions, space: LearningSpace) -> dict:
             raise ValueError(f"transitions.{name}: missing (expected a sf_policy.adl.Transitions)")
         arrays[name] = finite_array(f"transitions.{name}", getattr(transitions, name))
     n = arrays["state"].shape[0] if arrays["state"].ndim == 2 else -1
-    expected = {"state": (n, space.state_dim), "next_state": (n, space.state_dim),
-                "action": (n, space.action_dim), "reward": (n,), "done": (n,)}
+    expected = {
+        "state": (n, space.state_dim),
+        "next_state": (n, space.state_dim),
+        "action": (n, space.action_dim),
+        "reward": (n,),
+        "done": (n,),
+    }
     for name, shape in expected.items():
         if n < 1 or arrays[name].shape != shape:
-            raise ValueError(f"transitions.{name}: expected shape {shape} (state dim {space.state_dim}, "
-                             f"action dim {space.action_dim}), got {arrays[name].shape}")
+            raise ValueError(
+                f"transitions.{name}: expected shape {shape} (state dim {space.state_dim}, "
+                f"action dim {space.action_dim}), got {arrays[name].shape}"
+            )
     arrays = {k: v.astype(np.float32) for k, v in arrays.items()}
     arrays["action"] = space.z_actions_to_unit(arrays["action"])
     return arrays

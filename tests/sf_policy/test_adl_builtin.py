@@ -1,15 +1,35 @@
 """The built-in (synthetic) activity set, its motor-control primitives, and augmentation/resampling."""
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 import sf_policy.adl.builtin as builtin_module
-from sf_policy.adl import (ADL_SETS, BUILTIN_ACTIVITIES, AugmentConfig, augment, builtin_dataset, held_out_accuracy,
-                           load_adl, resample)
+from sf_policy.adl import (
+    ADL_SETS,
+    BUILTIN_ACTIVITIES,
+    AugmentConfig,
+    augment,
+    builtin_dataset,
+    held_out_accuracy,
+    load_adl,
+    resample,
+)
 from sf_policy.adl.motor_models import StrokeBuilder, minimum_jerk_profile, power_law_timing, tremor
 
-REQUIRED = ["spoon-pick", "fork-spear", "measuring-cup-scoop-pour", "spoon-scoop-pour", "pizza-wheel", "hammer",
-            "hand-wipe", "stir-cup", "place-object", "paint", "sweep"]
+REQUIRED = [
+    "spoon-pick",
+    "fork-spear",
+    "measuring-cup-scoop-pour",
+    "spoon-scoop-pour",
+    "pizza-wheel",
+    "hammer",
+    "hand-wipe",
+    "stir-cup",
+    "place-object",
+    "paint",
+    "sweep",
+]
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +93,7 @@ def test_two_thirds_power_law_on_an_ellipse():
     velocity = np.gradient(samples, axis=0) * 200.0
     acceleration = np.gradient(velocity, axis=0) * 200.0
     speed = np.linalg.norm(velocity, axis=1)
-    curvature = np.linalg.norm(np.cross(velocity, acceleration), axis=1) / speed ** 3
+    curvature = np.linalg.norm(np.cross(velocity, acceleration), axis=1) / speed**3
     slope = np.polyfit(np.log(curvature), np.log(speed), 1)[0]
     assert slope == pytest.approx(-1.0 / 3.0, abs=0.03)
 
@@ -90,8 +110,9 @@ def test_augment_rotates_and_translates_whole_trials(dataset):
         assert not np.allclose(copy.position, original.position)
         # the tool orientation turns with the trajectory: relative rotations are preserved
         r_copy, r_orig = (Rotation.from_quat(t.orientation[:, [1, 2, 3, 0]]) for t in (copy, original))
-        np.testing.assert_allclose(((r_copy[0].inv() * r_copy) * (r_orig[0].inv() * r_orig).inv()).magnitude(), 0,
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            ((r_copy[0].inv() * r_copy) * (r_orig[0].inv() * r_orig).inv()).magnitude(), 0, atol=1e-9
+        )
     same = augment(trials, np.random.default_rng(0), copies=2)
     np.testing.assert_array_equal(same[-1].position, out[-1].position)
     assert len(augment(trials, np.random.default_rng(0), config=AugmentConfig(copies=1, include_original=False))) == 4
@@ -116,8 +137,7 @@ def test_batched_augment_matches_transform_trial(dataset):
     from sf_policy.adl import transform_trial
     from sf_policy.adl.augment import _random_rotations
 
-    trials = [t.replace(force=np.ones((len(t), 3))) if k == 1 else t
-              for k, t in enumerate(dataset.trials("sweep")[:3])]
+    trials = [t.replace(force=np.ones((len(t), 3))) if k == 1 else t for k, t in enumerate(dataset.trials("sweep")[:3])]
     trials[2] = trials[2].replace(orientation=None)
     out = augment(trials, np.random.default_rng(4), copies=2)
     rng = np.random.default_rng(4)
@@ -132,7 +152,6 @@ def test_batched_augment_matches_transform_trial(dataset):
             if getattr(want, name) is None:
                 assert getattr(got, name) is None
             elif name == "orientation":  # q and -q are the same rotation
-                np.testing.assert_allclose(np.abs(np.sum(got.orientation * want.orientation, axis=1)), 1.0,
-                                           atol=1e-12)
+                np.testing.assert_allclose(np.abs(np.sum(got.orientation * want.orientation, axis=1)), 1.0, atol=1e-12)
             else:
                 np.testing.assert_allclose(getattr(got, name), getattr(want, name), atol=1e-12)

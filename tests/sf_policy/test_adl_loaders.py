@@ -1,18 +1,32 @@
 """DIM and EgoDex loaders: files written in each layout load back to the same trajectories; bad input is
 named by file, line or key."""
+
 import numpy as np
 import pytest
 
-from sf_policy.adl import (Dataset, DimSchema, builtin_dataset, load_adl, load_dim, load_egodex, write_dim,
-                           write_egodex_file)
+from sf_policy.adl import (
+    Dataset,
+    DimSchema,
+    builtin_dataset,
+    load_adl,
+    load_dim,
+    load_egodex,
+    write_dim,
+    write_egodex_file,
+)
 
 
 @pytest.fixture(scope="module")
 def small_dataset():
     source = builtin_dataset(seed=5, trials_per_activity=3, activities=["spoon-pick", "hammer"])
     rng = np.random.default_rng(0)
-    with_wrench = {a: [t.replace(force=rng.normal(size=(len(t), 3)), torque=rng.normal(size=(len(t), 3)) * 0.1)
-                       for t in source.trials(a)] for a in source.activities()}
+    with_wrench = {
+        a: [
+            t.replace(force=rng.normal(size=(len(t), 3)), torque=rng.normal(size=(len(t), 3)) * 0.1)
+            for t in source.trials(a)
+        ]
+        for a in source.activities()
+    }
     return Dataset(with_wrench, "test")
 
 
@@ -44,9 +58,21 @@ def test_dim_round_trip_default_layout(tmp_path, small_dataset):
 
 
 def test_dim_round_trip_other_schema(tmp_path, small_dataset):
-    schema = DimSchema(file_glob="*.txt", delimiter=None, header_lines=2, time_column=6, position_columns=(0, 1, 2),
-                       orientation="euler", orientation_columns=(3, 4, 5), euler_sequence="ZYX", euler_degrees=True,
-                       force_columns=None, torque_columns=None, length_unit="mm", time_unit="ms")
+    schema = DimSchema(
+        file_glob="*.txt",
+        delimiter=None,
+        header_lines=2,
+        time_column=6,
+        position_columns=(0, 1, 2),
+        orientation="euler",
+        orientation_columns=(3, 4, 5),
+        euler_sequence="ZYX",
+        euler_degrees=True,
+        force_columns=None,
+        torque_columns=None,
+        length_unit="mm",
+        time_unit="ms",
+    )
     write_dim(small_dataset, tmp_path, schema)
     _assert_same_trials(load_dim(tmp_path, schema), small_dataset, atol=1e-9, wrench=False)
 
@@ -56,9 +82,14 @@ def test_dim_named_columns_and_header_units(tmp_path):
     folder.mkdir()
     rows = "\n".join(f"{0.1 * k},{10 * k},{5},{-3},1,0,0,0" for k in range(5))
     (folder / "a.csv").write_text("t,x[cm],y[cm],z[cm],qw,qx,qy,qz\n" + rows + "\n")
-    schema = DimSchema(time_column="t", position_columns=("x[cm]", "y[cm]", "z[cm]"),
-                       orientation_columns=("qw", "qx", "qy", "qz"), force_columns=None, torque_columns=None,
-                       length_unit="cm")
+    schema = DimSchema(
+        time_column="t",
+        position_columns=("x[cm]", "y[cm]", "z[cm]"),
+        orientation_columns=("qw", "qx", "qy", "qz"),
+        force_columns=None,
+        torque_columns=None,
+        length_unit="cm",
+    )
     trial = load_dim(tmp_path, schema).trials("pour")[0]
     np.testing.assert_allclose(trial.position[2], [0.2, 0.05, -0.03])
     with pytest.raises(ValueError, match=r"a\.csv: line 1: column 'x\[cm\]' says 'cm'.*'mm'"):
@@ -103,8 +134,10 @@ def test_dim_missing_columns_empty_folders_and_mixed_units(tmp_path, small_datas
         load_dim(tmp_path)
     (tmp_path / "empty-motion").rmdir()
     # one trial written in millimetres among metre files
-    mm = [",".join(f if i not in (1, 2, 3) else repr(float(f) * 1000.0) for i, f in enumerate(line.split(",")))
-          for line in file.read_text().splitlines()[1:]]
+    mm = [
+        ",".join(f if i not in (1, 2, 3) else repr(float(f) * 1000.0) for i, f in enumerate(line.split(",")))
+        for line in file.read_text().splitlines()[1:]
+    ]
     file.write_text(file.read_text().splitlines()[0] + "\n" + "\n".join(mm) + "\n")
     with pytest.raises(ValueError, match=r"trial_0001\.csv: positions span .* m after converting from 'm'"):
         load_dim(tmp_path)
@@ -119,13 +152,22 @@ def test_dim_missing_columns_empty_folders_and_mixed_units(tmp_path, small_datas
 def _write_egodex(root, dataset, confidence=None):
     for activity in dataset.activities():
         for index, trial in enumerate(dataset.trials(activity)):
-            write_egodex_file(root / "part1" / activity / f"{index}.hdf5", trial.replace(time=np.arange(len(trial)) / 30),
-                              confidence=confidence, description=f"{activity} number {index}")
+            write_egodex_file(
+                root / "part1" / activity / f"{index}.hdf5",
+                trial.replace(time=np.arange(len(trial)) / 30),
+                confidence=confidence,
+                description=f"{activity} number {index}",
+            )
 
 
 def test_egodex_round_trip(tmp_path, small_dataset):
-    plain = Dataset({a: [t.replace(force=None, torque=None, time=np.arange(len(t)) / 30.0)
-                         for t in small_dataset.trials(a)] for a in small_dataset.activities()}, "test")
+    plain = Dataset(
+        {
+            a: [t.replace(force=None, torque=None, time=np.arange(len(t)) / 30.0) for t in small_dataset.trials(a)]
+            for a in small_dataset.activities()
+        },
+        "test",
+    )
     _write_egodex(tmp_path, plain)
     loaded = load_adl(f"egodex:{tmp_path}")
     _assert_same_trials(loaded, plain, atol=1e-9, wrench=False)
@@ -151,8 +193,11 @@ def test_egodex_low_confidence_drop_or_interpolate(tmp_path, small_dataset):
 def test_egodex_bad_input_names_file_and_key(tmp_path, small_dataset):
     trial = small_dataset.trials("spoon-pick")[0]
     write_egodex_file(tmp_path / "task" / "0.hdf5", trial)
-    with pytest.raises(ValueError, match=r"0\.hdf5: unknown joint 'leftPinkyTip' \(no key 'transforms/leftPinkyTip'\)"
-                                         r".*rightThumbTip"):
+    with pytest.raises(
+        ValueError,
+        match=r"0\.hdf5: unknown joint 'leftPinkyTip' \(no key 'transforms/leftPinkyTip'\)"
+        r".*rightThumbTip",
+    ):
         load_egodex(tmp_path, joint="leftPinkyTip")
     with pytest.raises(ValueError, match="low_confidence"):
         load_egodex(tmp_path, low_confidence="guess")

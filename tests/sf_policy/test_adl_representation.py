@@ -1,24 +1,62 @@
 """f and g (the shared space Z) and the (s, a, r, s', a', done) transitions built from human trials."""
+
 import json
 
 import numpy as np
 import pytest
 
-from sf_policy.adl import (KNOWN_REWARD, Representation, Transitions, Trial, builtin_dataset, make_transitions,
-                           robot_step_bound_z)
+from sf_policy.adl import (
+    KNOWN_REWARD,
+    Representation,
+    Transitions,
+    Trial,
+    builtin_dataset,
+    make_transitions,
+    robot_step_bound_z,
+)
 from sf_policy.task_spec import TaskSpec
 
-PSM = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
-               action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0, 0, 0), state_scale=0.03,
-               max_episode_steps=300, success_threshold=0.005)
-ECM = TaskSpec(name="ecm-static", embodiment="ecm", observation_dim=6, action_dim=2, history=3,
-               action_low=(-0.025,) * 2, action_high=(0.025,) * 2, observation_offset=(127.5, 127.5) * 3,
-               state_scale=60.0, image_jacobian=(-220.0, 0.0, 0.0, 220.0), max_episode_steps=150,
-               success_threshold=10.0)
-ECM_SKEWED = TaskSpec(name="ecm-active", embodiment="ecm", observation_dim=6, action_dim=2, history=3,
-                      action_low=(-0.02, -0.03), action_high=(0.02, 0.03), observation_offset=(320.0, 240.0) * 3,
-                      state_scale=60.0, image_jacobian=(-200.0, 35.0, -20.0, 240.0), max_episode_steps=150,
-                      success_threshold=10.0)
+PSM = TaskSpec(
+    name="psm-reach",
+    embodiment="psm",
+    observation_dim=3,
+    action_dim=3,
+    history=1,
+    action_low=(-0.004,) * 3,
+    action_high=(0.004,) * 3,
+    observation_offset=(0, 0, 0),
+    state_scale=0.03,
+    max_episode_steps=300,
+    success_threshold=0.005,
+)
+ECM = TaskSpec(
+    name="ecm-static",
+    embodiment="ecm",
+    observation_dim=6,
+    action_dim=2,
+    history=3,
+    action_low=(-0.025,) * 2,
+    action_high=(0.025,) * 2,
+    observation_offset=(127.5, 127.5) * 3,
+    state_scale=60.0,
+    image_jacobian=(-220.0, 0.0, 0.0, 220.0),
+    max_episode_steps=150,
+    success_threshold=10.0,
+)
+ECM_SKEWED = TaskSpec(
+    name="ecm-active",
+    embodiment="ecm",
+    observation_dim=6,
+    action_dim=2,
+    history=3,
+    action_low=(-0.02, -0.03),
+    action_high=(0.02, 0.03),
+    observation_offset=(320.0, 240.0) * 3,
+    state_scale=60.0,
+    image_jacobian=(-200.0, 35.0, -20.0, 240.0),
+    max_episode_steps=150,
+    success_threshold=10.0,
+)
 
 
 @pytest.fixture(scope="module")
@@ -130,15 +168,14 @@ def test_psm_transitions(fitted, trials):
     assert tr.state.shape[1] == 3 and tr.action.shape[1] == 3 and len(tr) == tr.reward.shape[0]
     assert int(tr.done.sum()) == len(trials)
     _check_transition_structure(tr, 3)
-    augmented = make_transitions(trials, PSM, rep, np.random.default_rng(0), augment_copies=2,
-                                 counterfactual_copies=0)
+    augmented = make_transitions(trials, PSM, rep, np.random.default_rng(0), augment_copies=2, counterfactual_copies=0)
     assert int(augmented.done.sum()) == 3 * len(trials)
     # rotating a trial keeps distances to the goal, so rewards are the same multiset
-    np.testing.assert_allclose(np.sort(augmented.reward[len(tr):2 * len(tr)], axis=0), np.sort(tr.reward, axis=0),
-                               atol=1e-5)
-    assert not np.allclose(augmented.state[len(tr):2 * len(tr)], tr.state)
-    again = make_transitions(trials, PSM, rep, np.random.default_rng(0), augment_copies=2,
-                             counterfactual_copies=0)
+    np.testing.assert_allclose(
+        np.sort(augmented.reward[len(tr) : 2 * len(tr)], axis=0), np.sort(tr.reward, axis=0), atol=1e-5
+    )
+    assert not np.allclose(augmented.state[len(tr) : 2 * len(tr)], tr.state)
+    again = make_transitions(trials, PSM, rep, np.random.default_rng(0), augment_copies=2, counterfactual_copies=0)
     np.testing.assert_array_equal(again.state, augmented.state)
 
 
@@ -149,7 +186,7 @@ def test_ecm_transitions_stack_three_frames(fitted, trials):
     _check_transition_structure(tr, 2)
     starts = np.concatenate([[0], np.flatnonzero(tr.done)[:-1] + 1])
     np.testing.assert_array_equal(tr.state[starts, 0:2], tr.state[starts, 4:6])  # padding repeats frame 0
-    np.testing.assert_allclose(tr.next_state[:, 0:4], tr.state[:, 2:6])          # frames shift by one
+    np.testing.assert_allclose(tr.next_state[:, 0:4], tr.state[:, 2:6])  # frames shift by one
     # robot observations meet human data in Z: a target one state_scale from the centre is at distance 1
     robot = rep.state_to_z(np.array([187.5, 127.5] * 3))
     assert np.linalg.norm(robot[-2:]) == pytest.approx(1.0)
@@ -157,8 +194,15 @@ def test_ecm_transitions_stack_three_frames(fitted, trials):
 
 def test_trial_shorter_than_one_transition_is_skipped_with_a_count(fitted, trials):
     rep = fitted["psm-reach"]
-    short = Trial(time=[0.0, rep.human_period_s / 3], position=[[0, 0, 0], [0.001, 0, 0]], orientation=None,
-                  force=None, torque=None, activity="blip", source="test")
+    short = Trial(
+        time=[0.0, rep.human_period_s / 3],
+        position=[[0, 0, 0], [0.001, 0, 0]],
+        orientation=None,
+        force=None,
+        torque=None,
+        activity="blip",
+        source="test",
+    )
     with pytest.warns(UserWarning, match=r"skipped 2 of 3 trials"):
         tr = make_transitions([short, trials[0], short], PSM, rep, np.random.default_rng(0), counterfactual_copies=0)
     assert int(tr.done.sum()) == 1
@@ -187,17 +231,19 @@ def test_counterfactual_replays_follow_the_known_z_dynamics(fitted, trials):
         # replayed rewards are the activity's, at the displaced point: off the path, at the replayed speed
         demonstrated_speed = np.linalg.norm(demonstrated.action, axis=1)
         replayed_speed = np.linalg.norm(both.action[n:], axis=1)
-        np.testing.assert_allclose(both.reward[n:, 2], -np.abs(replayed_speed - np.tile(demonstrated_speed, 2)),
-                                   atol=1e-5)
+        np.testing.assert_allclose(
+            both.reward[n:, 2], -np.abs(replayed_speed - np.tile(demonstrated_speed, 2)), atol=1e-5
+        )
         assert np.all(both.reward[n:, 1] <= 1e-6) and np.mean(both.reward[n:, 1] < -1e-4) > 0.5
-        known = make_transitions(trials, spec, rep, np.random.default_rng(3), counterfactual_copies=1,
-                                 reward_families=KNOWN_REWARD)
+        known = make_transitions(
+            trials, spec, rep, np.random.default_rng(3), counterfactual_copies=1, reward_families=KNOWN_REWARD
+        )
         np.testing.assert_allclose(known.reward[:, 0], -np.linalg.norm(known.next_state[:, latest], axis=1), atol=1e-5)
         if spec.history > 1:  # older frames shift by one, as in a real step
             np.testing.assert_array_equal(both.next_state[n:, :-frame_dim], replay[:, frame_dim:])
         robot = rep.z_to_action(both.action[n:])
         assert np.all(robot >= spec.low - 1e-9) and np.all(robot <= spec.high + 1e-9)
         np.testing.assert_allclose(rep.action_to_z(robot), both.action[n:], atol=1e-5)
-        assert not np.allclose(both.action[n:2 * n], demonstrated.action)
+        assert not np.allclose(both.action[n : 2 * n], demonstrated.action)
     with pytest.raises(ValueError, match="counterfactual_copies"):
         make_transitions(trials, PSM, fitted["psm-reach"], np.random.default_rng(0), counterfactual_copies=-1)

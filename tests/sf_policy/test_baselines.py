@@ -1,11 +1,23 @@
 """Baselines (SAC, dynamics ensemble, MBPO, MBPO+ADL, COMBO) on tiny numpy problems; no Drake, no gymnasium."""
+
 import numpy as np
 import pytest
 import torch
 
 from sf_policy.adl import Transitions
-from sf_policy.baselines import (COMBOAgent, COMBOConfig, DynamicsConfig, DynamicsModel, MBPOAgent, MBPOConfig,
-                                 ReplayBuffer, SAC, SACConfig, make_baseline, rollout_length)
+from sf_policy.baselines import (
+    SAC,
+    COMBOAgent,
+    COMBOConfig,
+    DynamicsConfig,
+    DynamicsModel,
+    MBPOAgent,
+    MBPOConfig,
+    ReplayBuffer,
+    SACConfig,
+    make_baseline,
+    rollout_length,
+)
 from sf_policy.task_spec import TaskSpec
 
 STEP = 0.005  # metres per step, the PSM-like action bound
@@ -20,9 +32,19 @@ def _one_thread():
 
 
 def psm_like_task() -> TaskSpec:
-    return TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
-                    action_low=(-STEP,) * 3, action_high=(STEP,) * 3, observation_offset=(0.0,) * 3,
-                    state_scale=0.05, max_episode_steps=40, success_threshold=0.005)
+    return TaskSpec(
+        name="psm-reach",
+        embodiment="psm",
+        observation_dim=3,
+        action_dim=3,
+        history=1,
+        action_low=(-STEP,) * 3,
+        action_high=(STEP,) * 3,
+        observation_offset=(0.0,) * 3,
+        state_scale=0.05,
+        max_episode_steps=40,
+        success_threshold=0.005,
+    )
 
 
 class ScaledRepresentation:
@@ -41,16 +63,24 @@ class ScaledRepresentation:
         return np.clip(np.asarray(z_action, float) * self.scale, self.task.low, self.task.high)
 
 
-
 def reaching_transitions(rng, n=2000, step_z=0.1) -> Transitions:
     """ADL-like goal reaching in Z: move towards the origin by one bounded step."""
     state = rng.uniform(-1, 1, (n, 3))
     direction = -state / np.maximum(np.linalg.norm(state, axis=1, keepdims=True), 1e-9)
     action = direction * step_z * rng.uniform(0.5, 1.0, (n, 1))
     next_state = state + action
-    f32 = lambda x: np.asarray(x, np.float32)
-    return Transitions(f32(state), f32(action), f32(-np.linalg.norm(next_state, axis=1)), f32(next_state),
-                        f32(np.roll(action, -1, 0)), np.zeros(n, np.float32))
+
+    def f32(x):
+        return np.asarray(x, np.float32)
+
+    return Transitions(
+        f32(state),
+        f32(action),
+        f32(-np.linalg.norm(next_state, axis=1)),
+        f32(next_state),
+        f32(np.roll(action, -1, 0)),
+        np.zeros(n, np.float32),
+    )
 
 
 def run_point_mass(agent, episodes: int, steps: int, seed: int = 0) -> list:
@@ -64,14 +94,14 @@ def run_point_mass(agent, episodes: int, steps: int, seed: int = 0) -> list:
             action = agent.act(position)
             assert np.all(action >= agent.task.low) and np.all(action <= agent.task.high)
             next_position = position + action
-            agent.observe(position, action, -float(np.linalg.norm(next_position)), next_position,
-                          False, t == steps - 1)
+            agent.observe(position, action, -float(np.linalg.norm(next_position)), next_position, False, t == steps - 1)
             position = next_position
         stats.append(agent.end_episode())
     return stats
 
 
 # -- SAC ----------------------------------------------------------------------------------------
+
 
 def _goal_return(sac, episodes=20):
     rng, total = np.random.default_rng(123), []
@@ -86,7 +116,10 @@ def _goal_return(sac, episodes=20):
 
 def test_sac_learns_one_dimensional_goal_reaching():
     generator, rng = torch.Generator().manual_seed(0), np.random.default_rng(0)
-    sac, buffer = SAC(1, 1, SACConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)), generator), ReplayBuffer(1, 1, 10_000)
+    sac, buffer = (
+        SAC(1, 1, SACConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)), generator),
+        ReplayBuffer(1, 1, 10_000),
+    )
     before = _goal_return(sac)
     x = rng.uniform(-1, 1)
     for step in range(1, 1101):
@@ -115,6 +148,7 @@ def test_actor_log_std_is_clamped_and_actions_are_in_the_unit_box():
 
 
 # -- dynamics ensemble --------------------------------------------------------------------------
+
 
 def test_dynamics_ensemble_fits_a_linear_system():
     rng = np.random.default_rng(0)
@@ -147,11 +181,19 @@ def test_rollout_length_schedule():
 
 # -- MBPO ---------------------------------------------------------------------------------------
 
+
 def small_mbpo_config(**overrides) -> MBPOConfig:
-    values = dict(updates_per_step=1, model_train_freq=100, rollout_batch_size=50, rollout_schedule=(0, 1, 2, 2),
-                  init_exploration_steps=60, min_steps_before_updates=64,
-                  sac=SACConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)),
-                  dynamics=DynamicsConfig(hidden=32, max_epochs=3, min_samples=100), pretrain_bc_steps=300)
+    values = dict(
+        updates_per_step=1,
+        model_train_freq=100,
+        rollout_batch_size=50,
+        rollout_schedule=(0, 1, 2, 2),
+        init_exploration_steps=60,
+        min_steps_before_updates=64,
+        sac=SACConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)),
+        dynamics=DynamicsConfig(hidden=32, max_epochs=3, min_samples=100),
+        pretrain_bc_steps=300,
+    )
     values.update(overrides)
     return MBPOConfig(**values)
 
@@ -160,21 +202,21 @@ def test_mbpo_counts_model_rollouts_apart_from_real_steps():
     agent = MBPOAgent(psm_like_task(), config=small_mbpo_config(), seed=3)
     stats = run_point_mass(agent, episodes=5, steps=50)
     assert agent.real_steps == 250 == sum(s["real_steps"] for s in stats)
-    assert agent.model.trainings == 2                 # at real steps 100 and 200
-    assert agent.model_steps == 2 * 50 * 2            # 2 fits x 50 branches x k = 2
+    assert agent.model.trainings == 2  # at real steps 100 and 200
+    assert agent.model_steps == 2 * 50 * 2  # 2 fits x 50 branches x k = 2
     assert len(agent.model_buffer) == agent.model_steps
     assert sum(s["model_steps"] for s in stats) == agent.model_steps
-    assert len(agent.real_buffer) == 250              # model data never enters the real buffer
+    assert len(agent.real_buffer) == 250  # model data never enters the real buffer
     assert agent.sac_updates == 250 - 63
 
 
 def test_mbpo_random_warm_up_only_collects_data():
     agent = MBPOAgent(psm_like_task(), config=small_mbpo_config(init_exploration_steps=200), seed=3)
-    run_point_mass(agent, episodes=3, steps=50)        # 150 steps, all within the warm-up
+    run_point_mass(agent, episodes=3, steps=50)  # 150 steps, all within the warm-up
     assert (agent.sac_updates, agent.model.trainings, agent.model_steps) == (0, 0, 0)
-    run_point_mass(agent, episodes=2, steps=50)        # steps 151..250: the warm-up ends at step 200
-    assert agent.model.trainings == 1                  # the fit at step 200 (a multiple of the freq)
-    assert agent.sac_updates == 250 - 199              # one per step from the warm-up's last step on
+    run_point_mass(agent, episodes=2, steps=50)  # steps 151..250: the warm-up ends at step 200
+    assert agent.model.trainings == 1  # the fit at step 200 (a multiple of the freq)
+    assert agent.sac_updates == 250 - 199  # one per step from the warm-up's last step on
 
 
 def test_fractional_updates_per_step():
@@ -193,9 +235,13 @@ def test_same_seed_same_actions():
 
 
 def _agent_state(agent):
-    state = {"real_steps": agent.real_steps, "episode_steps": agent._episode_steps,
-             "rng": agent._rng.bit_generator.state, "act_rng": agent._act_rng.bit_generator.state,
-             "params": [p.detach().clone() for p in agent.sac.actor.parameters()]}
+    state = {
+        "real_steps": agent.real_steps,
+        "episode_steps": agent._episode_steps,
+        "rng": agent._rng.bit_generator.state,
+        "act_rng": agent._act_rng.bit_generator.state,
+        "params": [p.detach().clone() for p in agent.sac.actor.parameters()],
+    }
     if hasattr(agent, "real_buffer"):
         state["buffer"] = len(agent.real_buffer)
     return state
@@ -244,7 +290,7 @@ def test_agents_honour_the_action_bounds():
     combo = COMBOAgent(task, representation, config=small_combo_config(offline_steps=5), seed=1)
     combo.pretrain_on_transitions(reaching_transitions(rng, n=300))
     for agent in (mbpo, adl, combo):
-        for observation in rng.uniform(-1.0, 1.0, (50, 3)):   # far outside the training states
+        for observation in rng.uniform(-1.0, 1.0, (50, 3)):  # far outside the training states
             action = agent.act(observation)
             assert action.shape == (3,)
             assert np.all(action >= task.low) and np.all(action <= task.high)
@@ -262,8 +308,9 @@ def test_mbpo_adl_pretraining_clones_the_adl_policy():
     # from the first step the pretrained policy heads for the goal (a Z action towards the origin)
     observations = rng.uniform(-0.04, 0.04, (40, 3))
     cosine = [np.dot(agent.sac.act(o / 0.05, True, None)[0], -o) / np.linalg.norm(o) for o in observations]
-    random_cosine = [np.dot(random_agent.sac.act(o / 0.05, True, None)[0], -o) / np.linalg.norm(o)
-                     for o in observations]
+    random_cosine = [
+        np.dot(random_agent.sac.act(o / 0.05, True, None)[0], -o) / np.linalg.norm(o) for o in observations
+    ]
     assert np.mean(cosine) > 0.5 > np.mean(random_cosine), (np.mean(cosine), np.mean(random_cosine))
     start = np.array([0.03, -0.02, 0.01])
     for _ in range(20):  # acting with the pretrained actor (sampled) brings the tip nearer the goal
@@ -274,7 +321,9 @@ def test_mbpo_adl_pretraining_clones_the_adl_policy():
 def test_pretraining_refuses_bad_transitions():
     task = psm_like_task()
     with pytest.raises(ValueError, match="representation"):
-        MBPOAgent(task, config=small_mbpo_config()).pretrain_on_transitions(reaching_transitions(np.random.default_rng(0)))
+        MBPOAgent(task, config=small_mbpo_config()).pretrain_on_transitions(
+            reaching_transitions(np.random.default_rng(0))
+        )
     bad = reaching_transitions(np.random.default_rng(0), n=50)
     bad.action = bad.action[:, :2]
     with pytest.raises(ValueError, match="transitions.action"):
@@ -287,10 +336,16 @@ def test_pretraining_refuses_bad_transitions():
 
 # -- COMBO --------------------------------------------------------------------------------------
 
+
 def small_combo_config(**overrides) -> COMBOConfig:
-    values = dict(offline_steps=300, rollout_length=1, rollout_batch_size=200, rollout_freq=100,
-                  sac=SACConfig(actor_lr=1e-5, critic_hidden=(64, 64), actor_hidden=(64, 64), clip_grad_norm=None),
-                  dynamics=DynamicsConfig(hidden=32, max_epochs=3, min_samples=100))
+    values = dict(
+        offline_steps=300,
+        rollout_length=1,
+        rollout_batch_size=200,
+        rollout_freq=100,
+        sac=SACConfig(actor_lr=1e-5, critic_hidden=(64, 64), actor_hidden=(64, 64), clip_grad_norm=None),
+        dynamics=DynamicsConfig(hidden=32, max_epochs=3, min_samples=100),
+    )
     values.update(overrides)
     return COMBOConfig(**values)
 
@@ -302,14 +357,18 @@ def test_combo_conservative_term_lowers_q_on_out_of_distribution_actions():
     data_actions = transitions.action / 0.1  # unit actions of the dataset: a step towards the origin
     gaps = {}
     for weight in (0.0, 5.0):
-        agent = COMBOAgent(task, ScaledRepresentation(task, 0.05),
-                           config=small_combo_config(conservative_weight=weight, offline_steps=200), seed=2)
+        agent = COMBOAgent(
+            task,
+            ScaledRepresentation(task, 0.05),
+            config=small_combo_config(conservative_weight=weight, offline_steps=200),
+            seed=2,
+        )
         stats = agent.pretrain_on_transitions(transitions)
         states = transitions.state[:200]
         q_data = agent.q_values(states, data_actions[:200])
-        q_ood = agent.q_values(states, -data_actions[:200])   # away from the goal: never in the data
+        q_ood = agent.q_values(states, -data_actions[:200])  # away from the goal: never in the data
         gaps[weight] = float(np.mean(q_data - q_ood))
-        assert agent.model_steps == 2 * 200 == stats["model_steps"]   # a rollout round every 100 steps
+        assert agent.model_steps == 2 * 200 == stats["model_steps"]  # a rollout round every 100 steps
     assert gaps[5.0] > gaps[0.0] + 0.5, gaps
 
 
@@ -326,7 +385,7 @@ def test_combo_deploys_without_adaptation():
     after = [p.detach() for net in (agent.sac.actor, agent.sac.critic) for p in net.parameters()]
     assert all(torch.equal(a, b) for a, b in zip(params, after))
     assert agent.real_steps == 60 and [s["real_steps"] for s in stats] == [30, 30]
-    np.testing.assert_array_equal(agent.act(observation), first)   # deterministic, unchanged policy
+    np.testing.assert_array_equal(agent.act(observation), first)  # deterministic, unchanged policy
 
 
 def test_quick_profile_cuts_compute_and_paper_profile_follows_table_3():
@@ -345,11 +404,22 @@ def test_quick_profile_cuts_compute_and_paper_profile_follows_table_3():
 
 # -- with the real representation and the built-in ADL set -----------------------------------------
 
+
 def ecm_like_task() -> TaskSpec:
-    return TaskSpec(name="ecm-static", embodiment="ecm", observation_dim=6, action_dim=2, history=3,
-                    action_low=(-0.01,) * 2, action_high=(0.01,) * 2, observation_offset=(320.0, 240.0) * 3,
-                    state_scale=200.0, max_episode_steps=150, success_threshold=10.0,
-                    image_jacobian=(-600.0, 30.0, 20.0, 550.0))
+    return TaskSpec(
+        name="ecm-static",
+        embodiment="ecm",
+        observation_dim=6,
+        action_dim=2,
+        history=3,
+        action_low=(-0.01,) * 2,
+        action_high=(0.01,) * 2,
+        observation_offset=(320.0, 240.0) * 3,
+        state_scale=200.0,
+        max_episode_steps=150,
+        success_threshold=10.0,
+        image_jacobian=(-600.0, 30.0, 20.0, 550.0),
+    )
 
 
 @pytest.mark.parametrize("make_task", [psm_like_task, ecm_like_task])

@@ -1,19 +1,37 @@
 """The controls' parts without Drake: activity rewards, non-human motion, the greedy-z rule, intervals, and the
 real human recordings shipped inside packages."""
+
 import numpy as np
 import pytest
 
-from sf_policy.adl import (ACTIVITY_REWARDS, ADL_SETS, NONHUMAN_ACTIVITIES, Representation, builtin_dataset,
-                           load_adl, nonhuman_dataset)
+from sf_policy.adl import (
+    ACTIVITY_REWARDS,
+    ADL_SETS,
+    NONHUMAN_ACTIVITIES,
+    Representation,
+    builtin_dataset,
+    load_adl,
+    nonhuman_dataset,
+)
 from sf_policy.adl.rewards import check_families, contact_index, trial_rewards
 from sf_policy.agents import GreedyZAgent
 from sf_policy.gpi import GPIConfig
 from sf_policy.metrics import bootstrap_interval, separates
 from sf_policy.task_spec import TaskSpec
 
-PSM = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
-               action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
-               state_scale=0.03, max_episode_steps=300, success_threshold=0.005)
+PSM = TaskSpec(
+    name="psm-reach",
+    embodiment="psm",
+    observation_dim=3,
+    action_dim=3,
+    history=1,
+    action_low=(-0.004,) * 3,
+    action_high=(0.004,) * 3,
+    observation_offset=(0.0,) * 3,
+    state_scale=0.03,
+    max_episode_steps=300,
+    success_threshold=0.005,
+)
 
 
 def _path_length(trial):
@@ -28,8 +46,10 @@ def test_nonhuman_motion_copies_human_timing_start_and_length_but_not_shape():
     matched = [t for kind in NONHUMAN_ACTIVITIES for t in control.trials(kind)]
     originals = human.all_trials()
     order = [i % 3 for i in range(len(originals))]
-    pairs = [(originals[i], control.trials(NONHUMAN_ACTIVITIES[k])[sum(1 for j in order[:i] if j == k)])
-             for i, k in enumerate(order)]
+    pairs = [
+        (originals[i], control.trials(NONHUMAN_ACTIVITIES[k])[sum(1 for j in order[:i] if j == k)])
+        for i, k in enumerate(order)
+    ]
     for person, other in pairs:
         np.testing.assert_array_equal(other.time, person.time)
         np.testing.assert_allclose(other.position[0], person.position[0])
@@ -42,8 +62,9 @@ def test_nonhuman_motion_copies_human_timing_start_and_length_but_not_shape():
     assert np.linalg.norm(walk.position[-1] - walk.position[0]) < 0.9 * _path_length(walk)  # not straight
     assert len(matched) == len(originals)
     again = nonhuman_dataset(human, seed=0)
-    np.testing.assert_array_equal(again.trials("random-waypoints")[0].position,
-                                  control.trials("random-waypoints")[0].position)
+    np.testing.assert_array_equal(
+        again.trials("random-waypoints")[0].position, control.trials("random-waypoints")[0].position
+    )
 
 
 def test_load_adl_nonhuman_is_matched_to_the_named_set():
@@ -52,8 +73,17 @@ def test_load_adl_nonhuman_is_matched_to_the_named_set():
 
 
 def test_activity_rewards_use_the_trial_not_the_surgical_goal():
-    frames = np.array([[1.0, 0.0, 0.0], [0.8, 0.0, 0.0], [0.6, 0.0, 0.0], [0.595, 0.0, 0.0], [0.59, 0.0, 0.0],
-                       [0.3, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    frames = np.array(
+        [
+            [1.0, 0.0, 0.0],
+            [0.8, 0.0, 0.0],
+            [0.6, 0.0, 0.0],
+            [0.595, 0.0, 0.0],
+            [0.59, 0.0, 0.0],
+            [0.3, 0.0, 0.0],
+            [0.0, 0.0, 0.0],
+        ]
+    )
     assert contact_index(frames) == 3  # the interior frame where the tool is slowest
     actions = np.diff(frames, axis=0)
     rewards = trial_rewards(frames, frames[1:], actions, ACTIVITY_REWARDS)
@@ -120,10 +150,20 @@ def test_tool_pose_recordings_load_as_pouring_and_scooping(tmp_path):
 def test_context_and_extra_action_components_are_left_out_of_z():
     """A harder task's observation carries context after tip − goal and its action a jaw command after the
     tip increment; Z (and so the SF modules and greedy-z) sees only the tip parts."""
-    spec = TaskSpec(name="psm-grasp-like", embodiment="psm", observation_dim=7, action_dim=4, history=1,
-                    action_low=(-0.004,) * 3 + (-1.0,), action_high=(0.004,) * 3 + (1.0,),
-                    observation_offset=(0.0,) * 7, state_scale=0.03, max_episode_steps=100, success_threshold=0.005,
-                    extras={"context_dim": 4, "extra_action_dim": 1})
+    spec = TaskSpec(
+        name="psm-grasp-like",
+        embodiment="psm",
+        observation_dim=7,
+        action_dim=4,
+        history=1,
+        action_low=(-0.004,) * 3 + (-1.0,),
+        action_high=(0.004,) * 3 + (1.0,),
+        observation_offset=(0.0,) * 7,
+        state_scale=0.03,
+        max_episode_steps=100,
+        success_threshold=0.005,
+        extras={"context_dim": 4, "extra_action_dim": 1},
+    )
     representation = Representation.robot_side(spec)
     assert representation.state_dim == 3 and spec.frame_dim == 3
     observation = np.array([0.03, 0.0, -0.03, 9.0, 9.0, 9.0, 1.0])
@@ -134,6 +174,17 @@ def test_context_and_extra_action_components_are_left_out_of_z():
     action = GreedyZAgent(representation, spec, GPIConfig(candidates=64), seed=0).act(observation)
     assert action.shape == (4,) and action[0] < 0 < action[2]
     with pytest.raises(ValueError, match="context_dim"):
-        TaskSpec(name="x", embodiment="psm", observation_dim=3, action_dim=3, history=1, action_low=(-1,) * 3,
-                 action_high=(1,) * 3, observation_offset=(0,) * 3, state_scale=1.0, max_episode_steps=1,
-                 success_threshold=0.1, extras={"context_dim": -1})
+        TaskSpec(
+            name="x",
+            embodiment="psm",
+            observation_dim=3,
+            action_dim=3,
+            history=1,
+            action_low=(-1,) * 3,
+            action_high=(1,) * 3,
+            observation_offset=(0,) * 3,
+            state_scale=1.0,
+            max_episode_steps=1,
+            success_threshold=0.1,
+            extras={"context_dim": -1},
+        )

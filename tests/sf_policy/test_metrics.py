@@ -1,4 +1,5 @@
 """Learning-curve metrics on hand-made curves with known answers."""
+
 import math
 
 import numpy as np
@@ -24,12 +25,12 @@ def test_moving_average_is_the_forward_window():
 
 
 def test_converges_at_the_first_sustained_window():
-    scores = [0] * 5 + [1] * 20          # M_4 = 0.8, M_5 = 0.9 (exactly tau), later windows 1.0
+    scores = [0] * 5 + [1] * 20  # M_4 = 0.8, M_5 = 0.9 (exactly tau), later windows 1.0
     steps = [100] * 25
     summary = metrics.summarize(scores, steps)
     assert (summary.convergence_episode, summary.converged) == (5, True)
     assert summary.data_efficiency == 500
-    assert summary.data_efficiency_sustained == 1500   # episodes 1..15
+    assert summary.data_efficiency_sustained == 1500  # episodes 1..15
     assert summary.jumpstart == 0.0
     assert summary.asymptotic_success == 1.0
     assert summary.area_under_curve == pytest.approx(20 / 25)
@@ -37,7 +38,7 @@ def test_converges_at_the_first_sustained_window():
 
 
 def test_never_converging_run_is_censored_at_the_budget():
-    scores = [0, 1] * 20                 # every window averages 0.5
+    scores = [0, 1] * 20  # every window averages 0.5
     steps = list(range(1, 41))
     summary = metrics.summarize(scores, steps)
     assert summary.converged is False
@@ -68,7 +69,7 @@ def test_fewer_episodes_than_the_window_cannot_converge():
 
 def test_fraction_scores_and_threshold():
     scores = [0.5] * 3 + [0.95] * 12
-    assert metrics.convergence_episode(scores) == (3, True)   # M_2 = 0.86, M_3 = 0.905
+    assert metrics.convergence_episode(scores) == (3, True)  # M_2 = 0.86, M_3 = 0.905
     assert metrics.convergence_episode(scores, threshold=0.96) == (15, False)
 
 
@@ -110,5 +111,10 @@ def test_bad_inputs_are_refused_with_the_argument_named():
 
 def test_every_reported_metric_has_a_definition():
     reported = set(metrics.LearningCurveMetrics.__dataclass_fields__) - {
-        "budget", "converged", "total_real_steps", "window", "threshold"}
+        "budget",
+        "converged",
+        "total_real_steps",
+        "window",
+        "threshold",
+    }
     assert reported <= set(metrics.DEFINITIONS)

@@ -1,4 +1,5 @@
 """Reward regression (eq. 9): ridge and RLS recover w for a reward linear in φ; attention learns."""
+
 import numpy as np
 import pytest
 
@@ -35,7 +36,9 @@ def test_rls_converges_to_the_batch_ridge_answer():
     rls_prefix = RecursiveLeastSquares(features.shape[1], l2=2.0, prior=prior)
     for x, r in zip(features[:20], rewards[:20]):
         rls_prefix.update(x, r)
-    np.testing.assert_allclose(rls_prefix.weights[0], ridge_regression(features[:20], rewards[:20], 2.0, prior), atol=1e-9)
+    np.testing.assert_allclose(
+        rls_prefix.weights[0], ridge_regression(features[:20], rewards[:20], 2.0, prior), atol=1e-9
+    )
 
 
 def test_rls_runs_several_problems_at_once():

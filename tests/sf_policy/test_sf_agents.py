@@ -1,4 +1,5 @@
 """The SF-GPI agent: bounds, NaN refusal without side effects, jumpstart on a point-mass reach."""
+
 import copy
 
 import numpy as np
@@ -13,13 +14,33 @@ from sf_policy.networks import ModuleBank, ModuleShape
 from sf_policy.pretrain import PretrainConfig, pretrain
 from sf_policy.task_spec import TaskSpec
 
-PSM = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
-               action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
-               state_scale=0.03, max_episode_steps=300, success_threshold=0.005)
-ECM = TaskSpec(name="ecm-static", embodiment="ecm", observation_dim=6, action_dim=2, history=3,
-               action_low=(-0.025,) * 2, action_high=(0.025,) * 2, observation_offset=(127.5,) * 6,
-               state_scale=60.0, max_episode_steps=150, success_threshold=10.0,
-               image_jacobian=(-220.0, 0.0, 0.0, 220.0))
+PSM = TaskSpec(
+    name="psm-reach",
+    embodiment="psm",
+    observation_dim=3,
+    action_dim=3,
+    history=1,
+    action_low=(-0.004,) * 3,
+    action_high=(0.004,) * 3,
+    observation_offset=(0.0,) * 3,
+    state_scale=0.03,
+    max_episode_steps=300,
+    success_threshold=0.005,
+)
+ECM = TaskSpec(
+    name="ecm-static",
+    embodiment="ecm",
+    observation_dim=6,
+    action_dim=2,
+    history=3,
+    action_low=(-0.025,) * 2,
+    action_high=(0.025,) * 2,
+    observation_offset=(127.5,) * 6,
+    state_scale=60.0,
+    max_episode_steps=150,
+    success_threshold=10.0,
+    image_jacobian=(-220.0, 0.0, 0.0, 220.0),
+)
 
 
 def _fitted(spec, trials_per_activity=10, seed=0, activities=ADL_SETS["ours"]):
@@ -29,13 +50,21 @@ def _fitted(spec, trials_per_activity=10, seed=0, activities=ADL_SETS["ours"]):
 
 @pytest.fixture(scope="module")
 def pretrained_psm(tmp_path_factory):
-    dataset, representation = _fitted(PSM, trials_per_activity=8, activities=ADL_SETS["ours"][:2])  # two modules keep it short
+    dataset, representation = _fitted(
+        PSM, trials_per_activity=8, activities=ADL_SETS["ours"][:2]
+    )  # two modules keep it short
     rng = np.random.default_rng(0)
-    modules = {a: make_transitions(dataset.trials(a), PSM, representation, rng, augment_copies=1)
-               for a in dataset.activities()}
+    modules = {
+        a: make_transitions(dataset.trials(a), PSM, representation, rng, augment_copies=1) for a in dataset.activities()
+    }
     path = tmp_path_factory.mktemp("ckpt") / "psm.pt"
-    pretrain(modules, PretrainConfig(steps=1500, seed=0), out_path=path,
-             representation=representation.to_dict(), task_spec={k: getattr(PSM, k) for k in PSM.__dataclass_fields__})
+    pretrain(
+        modules,
+        PretrainConfig(steps=1500, seed=0),
+        out_path=path,
+        representation=representation.to_dict(),
+        task_spec={k: getattr(PSM, k) for k in PSM.__dataclass_fields__},
+    )
     return path, representation
 
 
@@ -44,11 +73,18 @@ def known_reward_psm(tmp_path_factory):
     """Modules of the labelled known-reward recipe: φ learns the goal distance (= the surgical reward)."""
     dataset, representation = _fitted(PSM, trials_per_activity=8, activities=ADL_SETS["ours"][:2])
     rng = np.random.default_rng(0)
-    modules = {a: make_transitions(dataset.trials(a), PSM, representation, rng, augment_copies=1,
-                                   reward_families=KNOWN_REWARD) for a in dataset.activities()}
+    modules = {
+        a: make_transitions(dataset.trials(a), PSM, representation, rng, augment_copies=1, reward_families=KNOWN_REWARD)
+        for a in dataset.activities()
+    }
     path = tmp_path_factory.mktemp("ckpt") / "psm-known.pt"
-    pretrain(modules, PretrainConfig(steps=1500, seed=0, reward_families=KNOWN_REWARD), out_path=path,
-             representation=representation.to_dict(), task_spec={k: getattr(PSM, k) for k in PSM.__dataclass_fields__})
+    pretrain(
+        modules,
+        PretrainConfig(steps=1500, seed=0, reward_families=KNOWN_REWARD),
+        out_path=path,
+        representation=representation.to_dict(),
+        task_spec={k: getattr(PSM, k) for k in PSM.__dataclass_fields__},
+    )
     return path, representation
 
 
@@ -99,10 +135,18 @@ def test_known_reward_prior_needs_the_goal_distance_family(pretrained_psm):
 
 
 def _agent_state(agent):
-    return (agent.rls.weights.copy(), agent.rls.covariance.copy(), agent.rls.samples, agent.buffer.size,
-            copy.deepcopy(agent.rng.bit_generator.state), None if agent.previous_action is None else agent.previous_action.copy(),
-            len(agent._episode_rewards), agent.total_steps, agent.attention.logits.copy(),
-            {k: v.clone() for k, v in agent.bank.state_dict().items()})
+    return (
+        agent.rls.weights.copy(),
+        agent.rls.covariance.copy(),
+        agent.rls.samples,
+        agent.buffer.size,
+        copy.deepcopy(agent.rng.bit_generator.state),
+        None if agent.previous_action is None else agent.previous_action.copy(),
+        len(agent._episode_rewards),
+        agent.total_steps,
+        agent.attention.logits.copy(),
+        {k: v.clone() for k, v in agent.bank.state_dict().items()},
+    )
 
 
 def _assert_same_state(a, b):
@@ -120,8 +164,13 @@ def _assert_same_state(a, b):
 def test_actions_are_within_bounds_and_bad_input_leaves_the_agent_unchanged(spec):
     _, representation = _fitted(spec)
     shape = ModuleShape(spec.observation_dim, representation.action_dim, 4, (16, 16), (16, 16, 16))
-    agent = SFGPIAgent(ModuleBank(shape, ["a", "b"], seed=1), representation, spec,
-                       SFGPIConfig(gpi=GPIConfig(candidates=32), finetune_psi=True, finetune_batch=8), seed=3)
+    agent = SFGPIAgent(
+        ModuleBank(shape, ["a", "b"], seed=1),
+        representation,
+        spec,
+        SFGPIConfig(gpi=GPIConfig(candidates=32), finetune_psi=True, finetune_batch=8),
+        seed=3,
+    )
     rng = np.random.default_rng(0)
     obs = spec.offset + rng.normal(size=spec.observation_dim) * spec.state_scale
     for _ in range(5):
@@ -196,8 +245,9 @@ def test_joint_regression_and_attention_composition_run(pretrained_psm):
 def test_psi_finetuning_reduces_the_td_error_on_the_replay_buffer():
     _, representation = _fitted(PSM, trials_per_activity=3)
     shape = ModuleShape(3, 3, 4, (32, 32), (32, 32, 32))
-    config = SFGPIConfig(gpi=GPIConfig(candidates=16), finetune_psi=False, finetune_batch=64,
-                         finetune_learning_rate=1e-3)
+    config = SFGPIConfig(
+        gpi=GPIConfig(candidates=16), finetune_psi=False, finetune_batch=64, finetune_learning_rate=1e-3
+    )
     agent = SFGPIAgent(ModuleBank(shape, ["a", "b"], seed=2), representation, PSM, config, seed=0)
     tip = np.array([0.02, 0.01, -0.01])
     for step in range(40):
@@ -218,6 +268,7 @@ def test_bfloat16_decisions_pick_nearly_the_best_float32_candidate():
     low = copy.deepcopy(bank).to(torch.bfloat16)
     rng = np.random.default_rng(0)
     from sf_policy.gpi import gpi_select
+
     for _ in range(5):
         state, candidates = rng.normal(size=3), rng.uniform(-0.2, 0.2, size=(128, 3))
         weights = bank.reward_weights.detach()[:, 0].numpy()

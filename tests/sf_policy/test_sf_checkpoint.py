@@ -1,4 +1,5 @@
 """Checkpoints: round trip, atomic write, resume after an interruption, refusal on mismatch."""
+
 import os
 
 import numpy as np
@@ -6,13 +7,23 @@ import pytest
 import torch
 
 import sf_policy.pretrain as pretrain_module
-from sf_policy.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from sf_policy.checkpoint import load_checkpoint, save_checkpoint
 from sf_policy.pretrain import PretrainConfig, pretrain
 from sf_policy.task_spec import TaskSpec
 
-SPEC = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
-                action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
-                state_scale=0.03, max_episode_steps=300, success_threshold=0.005)
+SPEC = TaskSpec(
+    name="psm-reach",
+    embodiment="psm",
+    observation_dim=3,
+    action_dim=3,
+    history=1,
+    action_low=(-0.004,) * 3,
+    action_high=(0.004,) * 3,
+    observation_offset=(0.0,) * 3,
+    state_scale=0.03,
+    max_episode_steps=300,
+    success_threshold=0.005,
+)
 SPEC_DICT = {k: getattr(SPEC, k) for k in SPEC.__dataclass_fields__}
 REPRESENTATION = {"kind": "test", "scale": 0.03, "matrix": np.eye(2)}
 
@@ -21,23 +32,44 @@ def _transitions(seed):
     rng = np.random.default_rng(seed)
     s = rng.normal(size=(64, 3)).astype(np.float32)
     a = (-0.1 * s).astype(np.float32)
-    return {"state": s, "action": a, "reward": -np.linalg.norm(s + a, axis=1), "next_state": s + a,
-            "next_action": a * 0.9, "done": np.zeros(64, np.float32)}
+    return {
+        "state": s,
+        "action": a,
+        "reward": -np.linalg.norm(s + a, axis=1),
+        "next_state": s + a,
+        "next_action": a * 0.9,
+        "done": np.zeros(64, np.float32),
+    }
 
 
 MODULES = {"reach": _transitions(0), "slow": _transitions(1)}
 
 
 def _config(**overrides):
-    values = dict(steps=40, batch_size=16, feature_dim=4, phi_hidden=(16, 16), psi_hidden=(16, 16, 16),
-                  checkpoint_every=10, log_every=5, seed=2, reward_families=("reward",))
+    values = dict(
+        steps=40,
+        batch_size=16,
+        feature_dim=4,
+        phi_hidden=(16, 16),
+        psi_hidden=(16, 16, 16),
+        checkpoint_every=10,
+        log_every=5,
+        seed=2,
+        reward_families=("reward",),
+    )
     values.update(overrides)
     return PretrainConfig(**values)
 
 
 def _run(path, **kwargs):
-    return pretrain(MODULES, _config(**kwargs.pop("config", {})), out_path=path, representation=REPRESENTATION,
-                    task_spec=SPEC_DICT, **kwargs)
+    return pretrain(
+        MODULES,
+        _config(**kwargs.pop("config", {})),
+        out_path=path,
+        representation=REPRESENTATION,
+        task_spec=SPEC_DICT,
+        **kwargs,
+    )
 
 
 def test_round_trip_keeps_weights_and_metadata(tmp_path):
@@ -49,6 +81,7 @@ def test_round_trip_keeps_weights_and_metadata(tmp_path):
     assert checkpoint.embodiment == "psm" and checkpoint.make_task_spec() == SPEC
     assert checkpoint.config["batch_size"] == 16 and checkpoint.versions["torch"] == torch.__version__
     from sf_policy.checkpoint import from_plain
+
     restored = from_plain(checkpoint.representation)
     np.testing.assert_array_equal(restored["matrix"], np.eye(2))
     bank = checkpoint.bank()
@@ -154,6 +187,7 @@ def test_a_corrupted_tensor_or_nan_state_is_refused_naming_file_and_tensor(tmp_p
                 if tensor.is_floating_point() and tensor.numel() > 1:
                     tensor.view(-1)[0] = float("nan")
         from sf_policy.checkpoint import tensor_digest
+
         payload["sha256"] = tensor_digest(payload)
 
     _rewrite(path, poison_optimiser)

@@ -1,10 +1,19 @@
 """Module bank (batched = loop over modules) and GPI (eq. 10) on a problem with a known answer."""
+
 import numpy as np
 import pytest
 import torch
 
-from sf_policy.gpi import (GPIConfig, GPISelector, activations_at, gpi_actions, gpi_select, module_values,
-                           resolve_precision, sample_candidates)
+from sf_policy.gpi import (
+    GPIConfig,
+    GPISelector,
+    activations_at,
+    gpi_actions,
+    gpi_select,
+    module_values,
+    resolve_precision,
+    sample_candidates,
+)
 from sf_policy.networks import ModuleBank, ModuleShape, PsiValuePass, _relu_inplace, _round_like
 
 
@@ -133,8 +142,12 @@ def test_integer_view_relu_equals_relu():
 
 def test_numpy_rounding_matches_torch_bfloat16():
     rng = np.random.default_rng(0)
-    values = np.concatenate([rng.normal(scale=10.0 ** rng.integers(-6, 6, 2000), size=2000),
-                             [0.0, -0.0, 1.0 + 2 ** -8, 1.0 + 3 * 2 ** -8, -(1.0 + 2 ** -8), 3e38, -1e-40]])
+    values = np.concatenate(
+        [
+            rng.normal(scale=10.0 ** rng.integers(-6, 6, 2000), size=2000),
+            [0.0, -0.0, 1.0 + 2**-8, 1.0 + 3 * 2**-8, -(1.0 + 2**-8), 3e38, -1e-40],
+        ]
+    )
     values = values.astype(np.float32)  # includes exact ties (round to even) and a subnormal
     expected = torch.from_numpy(values).to(torch.bfloat16).float().numpy()
     np.testing.assert_array_equal(_round_like(torch.bfloat16, values), expected)
@@ -166,8 +179,13 @@ def _selector_decisions(bank, rng, selector, composition, attention, draws=25):
         state = rng.normal(size=3)
         candidates = sample_candidates(rng, low, high, 128, previous=rng.uniform(low, high))
         weights = rng.normal(size=(5, 16))
-        yield (state, candidates, weights, gpi_select(bank, state, candidates, weights, composition, attention),
-               selector.select(state, candidates, weights, composition, attention))
+        yield (
+            state,
+            candidates,
+            weights,
+            gpi_select(bank, state, candidates, weights, composition, attention),
+            selector.select(state, candidates, weights, composition, attention),
+        )
 
 
 @pytest.mark.parametrize("precision", ["float32", "certified"])
@@ -198,14 +216,17 @@ def test_mixed_selector_picks_a_float32_best_within_the_screening_error(composit
     for state, candidates, weights, exact, fast in _selector_decisions(bank, rng, selector, composition, attention):
         assert selector.rescored_last == 8
         exact_scores = exact.values.max(axis=0) if composition == "max" else attention @ exact.values
-        screened = PsiValuePass(bank, torch.bfloat16)(torch.tensor(state, dtype=torch.float32),
-                                                       torch.tensor(candidates, dtype=torch.float32),
-                                                       torch.tensor(weights, dtype=torch.float32)).numpy()
+        screened = PsiValuePass(bank, torch.bfloat16)(
+            torch.tensor(state, dtype=torch.float32),
+            torch.tensor(candidates, dtype=torch.float32),
+            torch.tensor(weights, dtype=torch.float32),
+        ).numpy()
         screening_error = np.abs(screened - exact.values).max() * (1.0 if composition == "max" else attention.sum())
         # Only a candidate whose screened score erred by more than the gap can have been passed over.
         assert exact_scores[fast.index] >= exact_scores.max() - 2.0 * screening_error - 1e-6
-        np.testing.assert_allclose(fast.values[fast.module, fast.index], exact.values[fast.module, fast.index],
-                                   rtol=1e-5, atol=1e-6)  # the chosen module's value is float32
+        np.testing.assert_allclose(
+            fast.values[fast.module, fast.index], exact.values[fast.module, fast.index], rtol=1e-5, atol=1e-6
+        )  # the chosen module's value is float32
         same += fast.index == exact.index
     assert same >= 15  # mostly the float32 argmax itself
 
@@ -260,15 +281,32 @@ def test_certified_precision_agent_acts_like_the_float32_agent():
     from sf_policy.agents import SFGPIAgent, SFGPIConfig
     from sf_policy.task_spec import TaskSpec
 
-    spec = TaskSpec(name="psm-reach", embodiment="psm", observation_dim=3, action_dim=3, history=1,
-                    action_low=(-0.004,) * 3, action_high=(0.004,) * 3, observation_offset=(0.0,) * 3,
-                    state_scale=0.03, max_episode_steps=50, success_threshold=0.005)
+    spec = TaskSpec(
+        name="psm-reach",
+        embodiment="psm",
+        observation_dim=3,
+        action_dim=3,
+        history=1,
+        action_low=(-0.004,) * 3,
+        action_high=(0.004,) * 3,
+        observation_offset=(0.0,) * 3,
+        state_scale=0.03,
+        max_episode_steps=50,
+        success_threshold=0.005,
+    )
     representation = Representation().fit(builtin_dataset(0, trials_per_activity=2).all_trials(), spec)
     bank, _ = _table3_problem(modules=3, seed=5)
     # The pretrained weights as the prior, so that the first decisions are not all-zero ties.
-    agents = [SFGPIAgent(bank, representation, spec, SFGPIConfig(gpi=GPIConfig(candidates=64, precision=p),
-                                                                 reward_prior="pretrained"), seed=1)
-              for p in ("float32", "certified")]
+    agents = [
+        SFGPIAgent(
+            bank,
+            representation,
+            spec,
+            SFGPIConfig(gpi=GPIConfig(candidates=64, precision=p), reward_prior="pretrained"),
+            seed=1,
+        )
+        for p in ("float32", "certified")
+    ]
     tip = np.array([0.02, -0.01, 0.01])
     for step in range(15):
         exact, fast = (agent.act(tip) for agent in agents)

@@ -1,10 +1,11 @@
 """Pretraining: the TD target gives the exact successor features of a small chain MDP."""
+
 import numpy as np
 import pytest
 import torch
 
-from sf_policy.pretrain import PretrainConfig, group_transitions, losses, pretrain
 from sf_policy.networks import ModuleBank, ModuleShape
+from sf_policy.pretrain import PretrainConfig, group_transitions, losses, pretrain
 
 CHAIN_REWARDS = np.array([0.5, -1.0, 2.0, 0.3])
 SMALL = dict(feature_dim=4, phi_hidden=(32, 32), psi_hidden=(64, 64, 64), reward_families=("chain",))
@@ -14,9 +15,14 @@ def chain_transitions():
     """States 0..4 one-hot, one action (a = 1); i → i+1 with reward r_i; 3 → 4 ends the episode."""
     eye = np.eye(5, dtype=np.float32)
     n = 4
-    return {"state": eye[:n], "action": np.ones((n, 1), np.float32), "reward": CHAIN_REWARDS.astype(np.float32),
-            "next_state": eye[1:n + 1], "next_action": np.ones((n, 1), np.float32),
-            "done": np.array([0, 0, 0, 1], np.float32)}
+    return {
+        "state": eye[:n],
+        "action": np.ones((n, 1), np.float32),
+        "reward": CHAIN_REWARDS.astype(np.float32),
+        "next_state": eye[1 : n + 1],
+        "next_action": np.ones((n, 1), np.float32),
+        "done": np.array([0, 0, 0, 1], np.float32),
+    }
 
 
 def test_td_loss_matches_the_written_formula():
