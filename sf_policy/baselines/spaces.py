@@ -104,6 +104,8 @@ def check_transitions(transitions, space: LearningSpace) -> dict:
         if not hasattr(transitions, name):
             raise ValueError(f"transitions.{name}: missing (expected a sf_policy.adl.Transitions)")
         arrays[name] = finite_array(f"transitions.{name}", getattr(transitions, name))
+    if arrays["reward"].ndim == 2:  # one column per ADL reward family: the baselines learn the first one
+        arrays["reward"] = arrays["reward"][:, 0]
     n = arrays["state"].shape[0] if arrays["state"].ndim == 2 else -1
     expected = {
         "state": (n, space.state_dim),
