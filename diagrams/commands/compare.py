@@ -33,11 +33,15 @@ def _epilog() -> str:
 
 
 def register(parser):
-    from diagrams.experiments import METHODS, PROFILES, TASKS
+    from diagrams.experiments import METHODS, PAPER_TASKS, PROFILES, TASKS
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = _epilog()
-    parser.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated subset of {','.join(TASKS)}")
+    parser.add_argument(
+        "--tasks",
+        default=",".join(PAPER_TASKS),
+        help=f"comma-separated tasks (default the paper's three; any of {','.join(TASKS)})",
+    )
     parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
     parser.add_argument(
         "--profile",
