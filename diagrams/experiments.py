@@ -31,7 +31,7 @@ import numpy as np
 
 from diagrams.methods import METHODS as METHOD_REGISTRY
 from diagrams.methods import BuildContext, get_method, method_names
-from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atomic
+from diagrams.sweep import ROOT_MARK, job_id, rebase_paths, run_sweep, write_json_atomic, write_text_atomic
 from diagrams.task_registry import TASKS as TASK_REGISTRY
 from diagrams.task_registry import get_task, task_names
 from sf_policy.adl.rewards import ACTIVITY_REWARDS
@@ -351,7 +351,9 @@ def pretrain_definition(
         "reward_families": list(reward_families),
     }
     label = name or f"pretrain-{task}-{grouping}-{len(activities)}"
-    kwargs["out_dir"] = str(pathlib.Path(cache_dir) / f"{label}-{_digest(kwargs)}")
+    # paths inside the run folder (an EgoDex-layout set written there) are digested relative to it
+    relative = rebase_paths(kwargs, str(pathlib.Path(cache_dir).parent), ROOT_MARK)
+    kwargs["out_dir"] = str(pathlib.Path(cache_dir) / f"{label}-{_digest(relative)}")
     return {"name": label, "function": "diagrams.experiments:pretrain_job", "kwargs": kwargs}
 
 
@@ -539,13 +541,17 @@ def method_definition(
     }
 
 
-def run_pretraining(definitions: list, sweep_dir, workers: int = 1, ray_address: str | None = None, log=None) -> dict:
-    """Run the pretraining jobs; returns {job name: its result value}."""
-    unique = list({job_id(d): d for d in definitions}.values())
+def run_pretraining(
+    definitions: list, sweep_dir, workers: int = 1, ray_address: str | None = None, log=None, root=None
+) -> dict:
+    """Run the pretraining jobs; returns {job name: its result value}. `root`: the run folder their paths
+    live in (default the sweep folder's parent)."""
+    root = pathlib.Path(root or pathlib.Path(sweep_dir).parent)
+    unique = list({job_id(d, root): d for d in definitions}.values())
     results = run_sweep(
-        unique, sweep_dir, workers=workers, ray_address=ray_address, on_result=_logger(log, "pretrained")
+        unique, sweep_dir, workers=workers, ray_address=ray_address, on_result=_logger(log, "pretrained"), root=root
     )
-    by_id = {job_id(d): d for d in unique}
+    by_id = {job_id(d, root): d for d in unique}
     return {by_id[i]["name"]: r["value"] for i, r in results.items()}
 
 
@@ -636,8 +642,10 @@ def compare(
                 f"{record['timings']['wall_seconds']:.1f} s"
             )
 
-    results = run_sweep(jobs, run_dir / "runs", workers=workers, ray_address=ray_address, on_result=on_result)
-    runs = [results[job_id(j)]["value"] for j in jobs]
+    results = run_sweep(
+        jobs, run_dir / "runs", workers=workers, ray_address=ray_address, on_result=on_result, root=run_dir
+    )
+    runs = [results[job_id(j, run_dir)]["value"] for j in jobs]
     summary = aggregate(runs, tasks, methods)
     files = write_table(summary, run_dir, header=profile.describe())
     files.update(write_learning_curves(runs, run_dir, tasks, methods, smooth=profile.smooth))
@@ -1142,6 +1150,7 @@ def run_study(
             folder / "data",
             workers=1,
             on_result=_logger(log, "wrote"),
+            root=folder,
         )
     study_tasks, variants, reference = study_variants(study, profile, egodex_dir)
     tasks = list(study_tasks) if tasks is None else list(tasks)
@@ -1186,8 +1195,10 @@ def run_study(
                     )
                 )
                 labels.append(control)
-    results = run_sweep(jobs, folder / "runs", workers=workers, ray_address=ray_address, on_result=_logger(log, "ran"))
-    runs = [{**results[job_id(j)]["value"], "method": label} for j, label in zip(jobs, labels)]
+    results = run_sweep(
+        jobs, folder / "runs", workers=workers, ray_address=ray_address, on_result=_logger(log, "ran"), root=folder
+    )
+    runs = [{**results[job_id(j, folder)]["value"], "method": label} for j, label in zip(jobs, labels)]
     order = [v.label for v in variants] + list(controls)
     summary = aggregate(runs, tasks, order, ours=reference)
     files = write_study_table(
@@ -1347,7 +1358,9 @@ def _run_activations(profile: ExperimentProfile, folder: pathlib.Path, workers, 
         for v in variants
         for task in PAPER_TASKS
     ]
-    results = run_sweep(jobs, folder / "runs", workers=workers, ray_address=ray_address, on_result=_logger(log, "ran"))
+    results = run_sweep(
+        jobs, folder / "runs", workers=workers, ray_address=ray_address, on_result=_logger(log, "ran"), root=folder
+    )
     runs, files = [], {}
     lines = [
         "# Ablation: activations (Section 7.1, Figures 12 and 17)",
@@ -1362,7 +1375,7 @@ def _run_activations(profile: ExperimentProfile, folder: pathlib.Path, workers, 
     ]
     rows = [["bank", "task", "module", "mean", "first_third", "last_third", "steps", "score"]]
     for job, (variant, task) in zip(jobs, [(v, t) for v in variants for t in PAPER_TASKS]):
-        value = results[job_id(job)]["value"]
+        value = results[job_id(job, folder)]["value"]
         runs.append(value)
         activations = np.asarray(value["activations"], dtype=float)
         names = value["module_names"]

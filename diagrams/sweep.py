@@ -65,11 +65,29 @@ def versions() -> dict:
     return found
 
 
-def job_id(job: dict) -> str:
-    """Readable and unique: the job's `name` (if any) plus a hash of its full definition."""
-    digest = hashlib.sha1(json.dumps(job, sort_keys=True).encode()).hexdigest()[:10]
+def job_id(job: dict, root=None) -> str:
+    """Readable and unique: the job's `name` (if any) plus a hash of its full definition. Paths inside `root`
+    (the run folder) are hashed relative to it, so a moved run folder keeps its job ids."""
+    definition = job if root is None else rebase_paths(job, str(pathlib.Path(root)), ROOT_MARK)
+    digest = hashlib.sha1(json.dumps(definition, sort_keys=True).encode()).hexdigest()[:10]
     name = str(job.get("name", "job")).replace("/", "-").replace(" ", "_")
     return f"{name}-{digest}"
+
+
+ROOT_MARK = "<run folder>"
+
+
+def rebase_paths(value, old: str, new: str):
+    """`value` with every string that is `old` or a path under it moved onto `new` (recursively)."""
+    if isinstance(value, str):
+        if value == old or value.startswith(old + os.sep):
+            return new + value[len(old) :]
+        return value
+    if isinstance(value, dict):
+        return {key: rebase_paths(item, old, new) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [rebase_paths(item, old, new) for item in value]
+    return value
 
 
 def _resolve(target: str):
@@ -79,8 +97,9 @@ def _resolve(target: str):
     return getattr(importlib.import_module(module_name), function_name)
 
 
-def execute_job(job: dict, run_dir: str) -> dict:
-    """Run one job in this process and write its run folder; returns the result record."""
+def execute_job(job: dict, run_dir: str, root: str | None = None) -> dict:
+    """Run one job in this process and write its run folder; returns the result record (which keeps `root`,
+    the run folder its paths were made in, so they can follow the folder when it moves)."""
     folder = pathlib.Path(run_dir)
     write_json_atomic(folder / CONFIG_FILE, {"job": job, "versions": versions(), "host": platform.node()})
     started = time.time()
@@ -90,14 +109,16 @@ def execute_job(job: dict, run_dir: str) -> dict:
         "job": job,
         "value": value,
         "timings": {"started_unix": started, "wall_seconds": time.perf_counter() - clock},
+        "root": root,
     }
     write_json_atomic(folder / RESULT_FILE, record)
     return record
 
 
-def load_result(run_dir) -> dict | None:
+def load_result(run_dir, root=None) -> dict | None:
     """The job's result record, or None when it has none yet. A corrupt record (not JSON, or not a record)
-    is reported on stderr and moved aside to ``result.json.corrupt``, so the job runs again."""
+    is reported on stderr and moved aside to ``result.json.corrupt``, so the job runs again. Paths in a
+    record made under another run folder (it moved) are moved onto `root`."""
     path = pathlib.Path(run_dir) / RESULT_FILE
     if not path.exists():
         return None
@@ -105,6 +126,9 @@ def load_result(run_dir) -> dict | None:
         record = json.loads(path.read_text(encoding="utf-8"))
         if not isinstance(record, dict) or "value" not in record:
             raise ValueError("not a result record (an object with 'value')")
+        made_in = record.get("root")
+        if root is not None and made_in and made_in != str(root):
+            record = rebase_paths(record, made_in, str(root))
         return record
     except (ValueError, UnicodeDecodeError) as error:
         aside = path.with_name(RESULT_FILE + ".corrupt")
@@ -152,8 +176,13 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def run_sweep(jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | None = None, on_result=None) -> dict:
-    """Run `jobs` (skipping finished ones) and return {job id: result record}.
+def run_sweep(
+    jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | None = None, on_result=None, root=None
+) -> dict:
+    """Run `jobs` (skipping finished ones) and return {job_id(job, root): result record}.
+
+    `root` is the run folder the jobs' paths live in (default `sweep_dir`): ids and stored results are
+    relative to it, so the whole folder can be moved and resumed.
 
     `workers` > 1 uses a local process pool; `ray_address` ('auto' or 'host:port', or 'local' for an
     in-process Ray instance) runs the same jobs as Ray tasks instead.
@@ -161,21 +190,23 @@ def run_sweep(jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | 
     sweep_dir = pathlib.Path(sweep_dir)
     sweep_dir.mkdir(parents=True, exist_ok=True)
     with SweepLock(sweep_dir):
-        return _run_sweep(jobs, sweep_dir, workers, ray_address, on_result)
+        return _run_sweep(jobs, sweep_dir, workers, ray_address, on_result, str(root or sweep_dir))
 
 
-def _run_sweep(jobs, sweep_dir, workers, ray_address, on_result) -> dict:
+def _run_sweep(jobs, sweep_dir, workers, ray_address, on_result, root) -> dict:
     results, pending = {}, []
     for job in jobs:
         if "function" not in job:
             raise ValueError(f"job {job!r}: missing 'function' (expected 'module:function')")
-        identifier = job_id(job)
-        existing = load_result(sweep_dir / identifier)
+        identifier = job_id(job, root)
+        existing = load_result(sweep_dir / identifier, root)
         if existing is not None:
             results[identifier] = existing
         else:
             pending.append((identifier, job))
-    write_json_atomic(sweep_dir / "sweep.json", {"jobs": {job_id(j): j for j in jobs}, "versions": versions()})
+    write_json_atomic(
+        sweep_dir / "sweep.json", {"jobs": {job_id(j, root): j for j in jobs}, "versions": versions(), "root": root}
+    )
 
     def _finish(identifier, record):
         results[identifier] = record
@@ -195,7 +226,7 @@ def _run_sweep(jobs, sweep_dir, workers, ray_address, on_result) -> dict:
             else:
                 ray.init(address=ray_address, log_to_driver=False)
         remote = ray.remote(execute_job)
-        futures = {remote.remote(job, str(sweep_dir / identifier)): identifier for identifier, job in pending}
+        futures = {remote.remote(job, str(sweep_dir / identifier), root): identifier for identifier, job in pending}
         while futures:
             done, _ = ray.wait(list(futures), num_returns=1)
             for future in done:
@@ -203,11 +234,12 @@ def _run_sweep(jobs, sweep_dir, workers, ray_address, on_result) -> dict:
     elif workers > 1:
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
             futures = {
-                pool.submit(execute_job, job, str(sweep_dir / identifier)): identifier for identifier, job in pending
+                pool.submit(execute_job, job, str(sweep_dir / identifier), root): identifier
+                for identifier, job in pending
             }
             for future in concurrent.futures.as_completed(futures):
                 _finish(futures[future], future.result())
     else:
         for identifier, job in pending:
-            _finish(identifier, execute_job(job, str(sweep_dir / identifier)))
+            _finish(identifier, execute_job(job, str(sweep_dir / identifier), root))
     return results

@@ -102,3 +102,21 @@ def test_written_files_follow_the_users_umask(tmp_path):
         os.umask(previous)
     for path in (text, figure):
         assert (path.stat().st_mode & 0o777) == 0o644, path
+
+
+def test_paths_inside_the_run_folder_follow_it_when_it_moves(tmp_path):
+    import os
+
+    first = tmp_path / "first"
+    job = {"name": "p", "function": "os.path:abspath", "kwargs": {"path": str(first / "checkpoints" / "m.pt")}}
+    run_sweep([job], first / "runs", root=first)
+    os.rename(first, tmp_path / "moved")
+    moved = tmp_path / "moved"
+    job = {"name": "p", "function": "os.path:abspath", "kwargs": {"path": str(moved / "checkpoints" / "m.pt")}}
+    assert job_id(job, moved) == job_id({**job, "kwargs": {"path": str(first / "checkpoints" / "m.pt")}}, first)
+    ran = []
+    results = run_sweep([job], moved / "runs", root=moved, on_result=lambda identifier, record: ran.append(identifier))
+    assert ran == [], "the moved folder's finished job is not run again"
+    assert results[job_id(job, moved)]["value"] == str(moved / "checkpoints" / "m.pt")
+    outside = {"name": "p", "function": "os.path:abspath", "kwargs": {"path": "/elsewhere/m.pt"}}
+    assert job_id(outside, first) == job_id(outside, moved) != job_id(job, moved)

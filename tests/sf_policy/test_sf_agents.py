@@ -227,19 +227,14 @@ def test_checkpoint_for_another_embodiment_is_refused(pretrained_psm):
         SFGPIAgent(path, task_spec=ECM)
 
 
-def test_joint_regression_and_attention_composition_run(pretrained_psm):
+def test_joint_regression_and_attention_composition_learn_the_reach(pretrained_psm):
+    """Joint RLS and attention composition from w = 0: the first episode may fail, later ones reach the goal."""
     path, _ = pretrained_psm
     config = SFGPIConfig(gpi=GPIConfig(candidates=64, composition="attention"), regression="joint", forgetting=0.99)
     agent = SFGPIAgent(path, seed=1, config=config)
     assert agent.rls.weights.shape == (1, agent.bank.count * agent.bank.shape.feature_dim)
-    tip = np.array([0.02, 0.0, -0.01])
-    start = np.linalg.norm(tip)
-    for step in range(10):
-        action = agent.act(tip)
-        agent.observe(tip, action, -np.linalg.norm(tip + action), tip + action, False, step == 9)
-        tip = tip + action
-    agent.end_episode()
-    assert np.linalg.norm(tip) < start
+    results = _point_mass_episodes(agent, 4)
+    assert all(success for success, _ in results[2:]), results
 
 
 def test_psi_finetuning_reduces_the_td_error_on_the_replay_buffer():
