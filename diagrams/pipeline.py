@@ -1,6 +1,8 @@
 """The method's pipeline as library calls: ADL data → pretrained modules → online adaptation on a task.
 
-`dvrk-sf pretrain`, `adapt`, `demo`, `compare` and `ablate` are thin layers over these functions.
+`dvrk-sf pretrain`, `adapt`, `demo`, `compare` and `ablate` are thin layers over these functions. Pretraining
+has one path (`pretraining_data`, then `pretrain_checkpoint`) and one cache key (`PretrainRequest.key`), for
+the commands and for the experiments' sweep jobs alike.
 """
 
 from __future__ import annotations
@@ -8,10 +10,11 @@ from __future__ import annotations
 import hashlib
 import json
 import pathlib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from diagrams.sweep import ROOT_MARK, rebase_paths
 from diagrams.task_registry import get_task, task_names
 from sf_policy.adl import ACTIVITY_REWARDS, ADL_SETS, Representation, load_adl, make_transitions
 from sf_policy.checkpoint import package_version
@@ -53,43 +56,76 @@ class PretrainRequest:
     feature_dim: int = PretrainConfig.feature_dim
     counterfactual: int = 1  # replays of each transition with random actions (sf_policy.adl.transitions)
     reward_families: tuple = ACTIVITY_REWARDS  # the rewards pretrained on (sf_policy.adl.rewards)
+    # Seed of the ADL data (built-in and non-human synthesis); None: `seed` seeds the data and the transitions,
+    # otherwise the transitions draw from (seed, data_seed), so training seeds vary over one data set.
+    data_seed: int | None = None
+    vision: str | None = None  # the vision option of a task that has one (kept in the checkpoint's TaskSpec)
 
-    def key(self) -> str:
+    def __post_init__(self):
+        # Job dicts come back from JSON with lists.
+        object.__setattr__(self, "skills", tuple(self.skills))
+        object.__setattr__(self, "reward_families", tuple(self.reward_families))
+
+    def as_kwargs(self) -> dict:
+        """The request as JSON-ready keyword arguments: `PretrainRequest(**request.as_kwargs())` gives it back."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {name: list(v) if isinstance(v, tuple) else v for name, v in values.items()}
+
+    def key(self, root=None) -> str:
         """Hash of the request and of the training recipe it runs with (network sizes, losses, package
-        version), so a cache never serves a checkpoint trained by another recipe."""
+        version), so a cache never serves a checkpoint trained by another recipe. Paths inside `root` (a run
+        folder) are hashed relative to it, so a moved run folder keeps its keys."""
         recipe = {
             k: v
             for k, v in PretrainConfig().to_dict().items()
             if k not in ("steps", "seed", "progress", "reward_families")
         }
+        request = self.as_kwargs()
+        if root is not None:
+            request = rebase_paths(request, str(pathlib.Path(root)), ROOT_MARK)
         payload = json.dumps(
-            {
-                "request": {f.name: getattr(self, f.name) for f in fields(self)},
-                "recipe": recipe,
-                "version": package_version(),
-            },
+            {"request": request, "recipe": recipe, "version": package_version()},
             sort_keys=True,
             default=list,
         )
         return hashlib.sha1(payload.encode()).hexdigest()[:12]
 
 
-def task_spec_for(task: str):
+def task_spec_for(task: str, vision: str | None = None):
+    """The task's TaskSpec under its default config, with `vision` applied when the task has that option."""
     if task not in TASKS:
         raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
-    from diagrams.tasks import task_spec
+    from diagrams.tasks import default_config, task_spec
 
-    return task_spec(task)
+    config = None
+    if vision is not None and get_task(task).vision:
+        config = replace(default_config(task), vision=vision)
+    return task_spec(task, config)
 
 
-def module_transitions(request: PretrainRequest, spec=None, dataset=None):
-    """(representation, {module name: Transitions in Z}) for `request`."""
-    spec = spec or task_spec_for(request.task)
-    dataset = dataset or load_adl(request.adl, seed=request.seed, trials_per_activity=request.builtin_trials)
+@dataclass(frozen=True)
+class PretrainingData:
+    """What a request pretrains on: the task's spec, the representation (f, g) fitted on the skills' trials,
+    and per skill its transitions in Z."""
+
+    spec: object
+    representation: Representation
+    by_activity: dict
+
+    def modules(self, grouping: str) -> dict:
+        return group_transitions(self.by_activity, grouping)
+
+
+def pretraining_data(request: PretrainRequest, dataset=None) -> PretrainingData:
+    """Load the request's ADL data (unless `dataset` is given), fit the representation on its skills' trials
+    and build each skill's transitions in Z."""
+    spec = task_spec_for(request.task, request.vision)
+    data_seed = request.seed if request.data_seed is None else request.data_seed
+    dataset = dataset or load_adl(request.adl, seed=data_seed, trials_per_activity=request.builtin_trials)
     skills = resolve_skills(list(request.skills), dataset.activities())
     trials = [t for s in skills for t in dataset.trials(s)]
     representation = Representation().fit(trials, spec)
-    rng = np.random.default_rng(request.seed)
+    rng = np.random.default_rng(request.seed if request.data_seed is None else [request.seed, request.data_seed])
     by_activity = {}
     for skill in skills:
         transitions = make_transitions(
@@ -102,9 +138,9 @@ def module_transitions(request: PretrainRequest, spec=None, dataset=None):
             reward_families=request.reward_families,
         )
         if len(transitions) == 0:
-            raise ValueError(f"skills: activity {skill!r} of {request.adl} gives no transitions")
+            raise ValueError(f"skills: activity {skill!r} of {request.adl} gives no transitions for {request.task!r}")
         by_activity[skill] = transitions
-    return representation, group_transitions(by_activity, request.grouping), dataset
+    return PretrainingData(spec, representation, by_activity)
 
 
 def pretrain_checkpoint(
@@ -114,14 +150,16 @@ def pretrain_checkpoint(
     progress: bool = False,
     dataset=None,
     on_data=None,
+    data: PretrainingData | None = None,
     **training,
 ):
     """Pretrain the modules of `request` into `out_path` (resuming a partial file); returns the PretrainResult.
 
-    `training` overrides PretrainConfig fields that do not change the result's meaning (batch_size,
-    checkpoint_every, threads, log_every); `on_data(modules)` is told the training sets before training."""
-    spec = task_spec_for(request.task)
-    representation, modules, dataset = module_transitions(request, spec, dataset)
+    `data` is the request's pretraining_data when the caller built it already; `training` overrides
+    PretrainConfig fields that do not change the result's meaning (batch_size, checkpoint_every, threads,
+    log_every); `on_data(modules)` is told the training sets before training."""
+    data = data or pretraining_data(request, dataset)
+    modules = data.modules(request.grouping)
     if on_data is not None:
         on_data(modules)
     config = PretrainConfig(
@@ -137,7 +175,7 @@ def pretrain_checkpoint(
     extra = {
         "adl": request.adl,
         "skills": list(request.skills),
-        "task": spec.name,
+        "task": data.spec.name,
         "grouping": request.grouping,
         "augment": request.augment,
         "builtin_trials": request.builtin_trials,
@@ -147,8 +185,8 @@ def pretrain_checkpoint(
         config,
         out_path=out_path,
         resume=resume,
-        representation=representation.to_dict(),
-        task_spec={f.name: getattr(spec, f.name) for f in fields(spec)},
+        representation=data.representation.to_dict(),
+        task_spec={f.name: getattr(data.spec, f.name) for f in fields(data.spec)},
         extra_config=extra,
         progress_bar=progress_bar,
     )

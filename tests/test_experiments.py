@@ -1,7 +1,9 @@
-"""Experiments: the Table 2 writer, a tiny resumable compare run through the real sweep and CLI, and an ablation."""
+"""Experiments: the Table 2 writer, a tiny resumable compare run through the real sweep and CLI, an ablation, and
+the pretraining jobs as pipeline requests."""
 
 import csv
 import json
+import pathlib
 
 import numpy as np
 import pytest
@@ -149,28 +151,6 @@ def test_tiny_compare_writes_table_curves_and_resumes(tmp_path, capsys, monkeypa
     } == finished
 
 
-def test_egodex_style_files_load_back_hand_centred(tmp_path):
-    import h5py
-
-    from sf_policy.adl import builtin_dataset, load_adl
-
-    config = experiments.HandPostureConfig(low_confidence_fraction=0.2)
-    written = experiments.write_egodex_style(tmp_path, ["spoon-pick"], trials_per_activity=2, seed=0, config=config)
-    assert written["files"] == 2
-    with h5py.File(tmp_path / "spoon-pick" / "0.hdf5", "r") as handle:
-        frames = handle["transforms/rightThumbTip"].shape[0]
-        assert set(handle["transforms"]) == {"camera", "rightThumbTip", "rightIndexFingerTip", "rightHand"}
-    hand = load_adl(f"egodex:{tmp_path}")
-    tool = builtin_dataset(seed=0, trials_per_activity=2, activities=["spoon-pick"])
-    thumb, tip = hand.trials("spoon-pick")[0], tool.trials("spoon-pick")[0]
-    assert 1.0 / np.median(np.diff(thumb.time)) == pytest.approx(30.0)
-    tip_at = np.stack([np.interp(thumb.time, tip.time, tip.position[:, k]) for k in range(3)], axis=1)
-    offset = np.linalg.norm(thumb.position - tip_at, axis=1)
-    # the thumb is held a hand-posture offset (about 9 cm) away from the tool tip, not on it
-    assert 0.05 < np.median(offset) < 0.15
-    assert len(thumb) < frames  # the low-confidence frames were dropped by the real loader
-
-
 def test_dataset_source_ablation_writes_summary_and_plot(tmp_path, monkeypatch):
     monkeypatch.setitem(
         experiments.PROFILES, "quick", experiments.get_profile("quick", trials_per_activity=2, gpi_candidates=32)
@@ -211,3 +191,25 @@ def test_every_profile_budgets_every_registered_task():
     for profile in experiments.PROFILES.values():
         for task in experiments.TASKS:
             assert profile.episodes_for(task) >= 1 and profile.episodes_for(task, ablation=True) >= 1
+
+
+def test_pretraining_jobs_are_pipeline_requests_keyed_like_the_cache(tmp_path):
+    from diagrams.pipeline import PretrainRequest
+    from diagrams.sweep import _resolve
+
+    profile = experiments.get_profile("quick")
+    definition = experiments.pretrain_definition(
+        "ecm-static", ["spoon-pick"], tmp_path / "checkpoints", profile, seed=3
+    )
+    assert _resolve(definition["function"]) is experiments.pretrain_job
+    kwargs = dict(definition["kwargs"])
+    out_dir = pathlib.Path(kwargs.pop("out_dir"))
+    request = PretrainRequest(**kwargs)
+    assert (request.seed, request.data_seed, request.builtin_trials) == (
+        3,
+        profile.adl_seed,
+        profile.trials_per_activity,
+    )
+    assert request.vision == profile.vision and request.augment == profile.augment_copies
+    assert out_dir.parent == tmp_path / "checkpoints" and out_dir.name.endswith(request.key(root=tmp_path))
+    assert request.key() != PretrainRequest(**{**kwargs, "seed": 4}).key()

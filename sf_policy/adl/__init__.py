@@ -4,7 +4,8 @@ transferable representation (f, g) and (s, a, r, s') transitions in Z.
 `load_adl('builtin')` gives the synthetic stand-in set (see `builtin`); `dim:PATH` and `egodex:PATH` load
 recorded data; `nonhuman` (or `nonhuman:SET`) gives the non-human control motion matched to the built-in
 trials of an ADL set (default `ours`, see `nonhuman`); `lasa[:PATH]` and `invariants[:PATH]` the real human
-recordings that ship inside packages (see `recorded`).
+recordings that ship inside packages (see `recorded`). `write_egodex_style` writes hand-centred EgoDex-layout
+copies of built-in trials (see `hand_centred`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from .builtin import BUILTIN_ACTIVITIES, BuiltinConfig, builtin_dataset, synthes
 from .dim import DimSchema, load_dim, read_dim_file, write_dim
 from .egodex import load_egodex, read_egodex_file, write_egodex_file
 from .features import NearestCentroid, held_out_accuracy, kinematic_features
+from .hand_centred import HandPostureConfig, write_egodex_style
 from .nonhuman import NONHUMAN_ACTIVITIES, nonhuman_dataset
 from .recorded import load_invariants, load_lasa
 from .representation import Representation, RepresentationConfig, robot_step_bound_z
@@ -40,6 +42,8 @@ __all__ = [
     "NearestCentroid",
     "held_out_accuracy",
     "kinematic_features",
+    "HandPostureConfig",
+    "write_egodex_style",
     "NONHUMAN_ACTIVITIES",
     "nonhuman_dataset",
     "load_invariants",

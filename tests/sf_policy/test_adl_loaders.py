@@ -1,5 +1,6 @@
-"""DIM and EgoDex loaders: files written in each layout load back to the same trajectories; bad input is
-named by file, line or key."""
+"""DIM and EgoDex loaders: files written in each layout load back to the same trajectories, hand-centred
+EgoDex-style copies of built-in trials load back a hand's offset from the tool; bad input is named by file,
+line or key."""
 
 import numpy as np
 import pytest
@@ -7,12 +8,14 @@ import pytest
 from sf_policy.adl import (
     Dataset,
     DimSchema,
+    HandPostureConfig,
     builtin_dataset,
     load_adl,
     load_dim,
     load_egodex,
     write_dim,
     write_egodex_file,
+    write_egodex_style,
 )
 
 
@@ -259,3 +262,23 @@ def test_egodex_undecodable_datasets_and_attributes_name_file_and_key(tmp_path, 
         handle["transforms"] = np.zeros(3)
     with pytest.raises(ValueError, match=r"0\.hdf5: missing group 'transforms'"):
         load_egodex(tmp_path)
+
+
+def test_egodex_style_files_load_back_hand_centred(tmp_path):
+    import h5py
+
+    config = HandPostureConfig(low_confidence_fraction=0.2)
+    written = write_egodex_style(tmp_path, ["spoon-pick"], trials_per_activity=2, seed=0, config=config)
+    assert written["files"] == 2
+    with h5py.File(tmp_path / "spoon-pick" / "0.hdf5", "r") as handle:
+        frames = handle["transforms/rightThumbTip"].shape[0]
+        assert set(handle["transforms"]) == {"camera", "rightThumbTip", "rightIndexFingerTip", "rightHand"}
+    hand = load_adl(f"egodex:{tmp_path}")
+    tool = builtin_dataset(seed=0, trials_per_activity=2, activities=["spoon-pick"])
+    thumb, tip = hand.trials("spoon-pick")[0], tool.trials("spoon-pick")[0]
+    assert 1.0 / np.median(np.diff(thumb.time)) == pytest.approx(30.0)
+    tip_at = np.stack([np.interp(thumb.time, tip.time, tip.position[:, k]) for k in range(3)], axis=1)
+    offset = np.linalg.norm(thumb.position - tip_at, axis=1)
+    # the thumb is held a hand-posture offset (about 9 cm) away from the tool tip, not on it
+    assert 0.05 < np.median(offset) < 0.15
+    assert len(thumb) < frames  # the low-confidence frames were dropped by the real loader

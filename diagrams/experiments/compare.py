@@ -1,0 +1,102 @@
+"""The comparison of Table 2: pretraining per task, data recipe and seed, then methods x tasks x seeds as sweep
+jobs, then the table and the learning curves."""
+
+from __future__ import annotations
+
+import pathlib
+from dataclasses import asdict, dataclass, field
+
+from diagrams.methods import get_method
+from diagrams.sweep import job_id, run_sweep, write_json_atomic
+
+from .jobs import method_definition, method_pretraining, run_pretraining
+from .profiles import METHODS, PAPER_TASKS, PROFILES, TASKS, ExperimentProfile
+from .report import aggregate, write_learning_curves, write_table
+
+
+@dataclass
+class CompareResult:
+    run_dir: pathlib.Path
+    runs: list  # method_job values
+    summary: dict  # aggregate()
+    files: dict = field(default_factory=dict)
+    executed: list = field(default_factory=list)  # job ids run in this call (the others were resumed)
+
+
+def compare(
+    tasks=PAPER_TASKS,
+    methods=METHODS,
+    profile: ExperimentProfile = PROFILES["quick"],
+    run_dir="runs/compare",
+    workers: int = 1,
+    ray_address: str | None = None,
+    log=None,
+) -> CompareResult:
+    """Pretrain per task, data recipe and seed, run methods x tasks x seeds as sweep jobs, write Table 2 (means,
+    95 % bootstrap intervals, separation from every control) and the curves."""
+    tasks = list(tasks)
+    methods = list(methods)
+    for task in tasks:
+        if task not in TASKS:
+            raise ValueError(f"tasks: unknown {task!r}; expected names from {', '.join(TASKS)}")
+    for method in methods:
+        get_method(method)
+    run_dir = pathlib.Path(run_dir).resolve()  # absolute: jobs may run in other processes or on Ray nodes
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(
+        run_dir / "profile.json",
+        {"profile": asdict(profile), "tasks": tasks, "methods": methods, "description": profile.describe()},
+    )
+    needs = {
+        (m, t, s): method_pretraining(m, t, s, run_dir / "checkpoints", profile)
+        for t in tasks
+        for m in methods
+        for s in range(profile.seeds)
+    }
+    definitions = [d for d in needs.values() if d is not None]
+    pretrained = run_pretraining(definitions, run_dir / "pretrain", workers, ray_address, log) if definitions else {}
+    jobs = [
+        method_definition(
+            t,
+            m,
+            s,
+            profile.episodes_for(t),
+            profile,
+            None if needs[(m, t, s)] is None else pretrained[needs[(m, t, s)]["name"]],
+        )
+        for t in tasks
+        for m in methods
+        for s in range(profile.seeds)
+    ]
+    # Longest first, so that parallel workers finish together (the online model-based learners dominate).
+    from diagrams.tasks import task_spec
+
+    steps = {t: task_spec(t).max_episode_steps * profile.episodes_for(t) for t in tasks}
+    jobs.sort(
+        key=lambda job: (
+            steps[job["kwargs"]["task"]] * (10 if get_method(job["kwargs"]["method"]).online_learner else 1)
+        ),
+        reverse=True,
+    )
+    executed = []
+
+    def on_result(identifier, record):
+        executed.append(identifier)
+        if log is not None:
+            value = record["value"]
+            log(
+                f"ran {identifier}: convergence {value['metrics']['convergence_episode']} "
+                f"(converged {value['metrics']['converged']}), jumpstart {value['metrics']['jumpstart']:.2f}, "
+                f"{record['timings']['wall_seconds']:.1f} s"
+            )
+
+    results = run_sweep(
+        jobs, run_dir / "runs", workers=workers, ray_address=ray_address, on_result=on_result, root=run_dir
+    )
+    runs = [results[job_id(j, run_dir)]["value"] for j in jobs]
+    summary = aggregate(runs, tasks, methods)
+    files = write_table(summary, run_dir, header=profile.describe())
+    files.update(write_learning_curves(runs, run_dir, tasks, methods, smooth=profile.smooth))
+    write_json_atomic(run_dir / "summary.json", summary)
+    files["summary"] = run_dir / "summary.json"
+    return CompareResult(run_dir=run_dir, runs=runs, summary=summary, files=files, executed=executed)

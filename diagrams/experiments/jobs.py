@@ -1,0 +1,347 @@
+"""The functions sweep jobs run and the job dicts naming them (`diagrams.sweep`), in two stages:
+
+1. pretraining (`pretrain_job`), one per (task, ADL activities, grouping, pretraining config and seed): the
+   pipeline's pretraining (`diagrams.pipeline.pretrain_checkpoint`) into a cache folder named by the
+   request's key, plus the pooled ADL transitions the baselines pretrain on (MBPO+ADL behaviour cloning and
+   model fit, COMBO offline training, both done per seed inside the method job);
+2. runs (`method_job`), one per (method, task, seed): build the gymnasium env, build the agent,
+   `run_episodes` for the budget, return per-episode scores and steps and `sf_policy.metrics.summarize`.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from diagrams.methods import BuildContext, get_method
+from diagrams.sweep import job_id, run_sweep
+from diagrams.task_registry import get_task
+from sf_policy.adl.rewards import ACTIVITY_REWARDS
+
+from .profiles import ExperimentProfile
+
+CHECKPOINT_FILE = "sf-modules.pt"
+TRANSITIONS_FILE = "adl-transitions.npz"
+
+
+def task_config(task: str, mode: str, vision: str):
+    """The task's default config with the dynamics `mode` and, for a task that has the option, `vision`."""
+    from diagrams.tasks import default_config
+
+    config = default_config(task)
+    config = replace(config, mode=mode)
+    if get_task(task).vision:
+        config = replace(config, vision=vision)
+    return config
+
+
+def make_env(task: str, mode: str, vision: str):
+    """The task's registered gymnasium env (with gymnasium's wrappers), unnormalised."""
+    import gymnasium as gym
+
+    import diagrams
+
+    if task not in diagrams.ENV_IDS:
+        raise ValueError(f"task: expected one of {tuple(diagrams.ENV_IDS)}, got {task!r}")
+    options = {"mode": mode, "vision": vision} if get_task(task).vision else {"mode": mode}
+    return gym.make(diagrams.ENV_IDS[task], normalize=False, **options)
+
+
+def pretrain_job(out_dir: str, **request) -> dict:
+    """Pretrain the `diagrams.pipeline.PretrainRequest` given by its fields into `out_dir/sf-modules.pt` and
+    write the pooled transitions `out_dir/adl-transitions.npz` for the ADL baselines (their scalar ADL reward
+    is the first reward family's)."""
+    import torch
+
+    from diagrams.pipeline import PretrainRequest, pretrain_checkpoint, pretraining_data
+    from sf_policy.pretrain import TRANSITION_FIELDS
+
+    torch.set_num_threads(1)
+    started = time.perf_counter()
+    request = PretrainRequest(**request)
+    data = pretraining_data(request)
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    result = pretrain_checkpoint(
+        request, out / CHECKPOINT_FILE, resume=True, data=data, checkpoint_every=max(int(request.steps), 1)
+    )
+    pooled = {k: np.concatenate([getattr(t, k) for t in data.by_activity.values()]) for k in TRANSITION_FIELDS}
+    pooled["reward"] = pooled["reward"][:, 0]
+    np.savez_compressed(out / TRANSITIONS_FILE, **pooled)
+    return {
+        "checkpoint": str(out / CHECKPOINT_FILE),
+        "transitions": str(out / TRANSITIONS_FILE),
+        "summary": result.summary(),
+        "transitions_count": {a: len(t) for a, t in data.by_activity.items()},
+        "representation_fit": data.representation.fit_report,
+        "seconds": time.perf_counter() - started,
+    }
+
+
+def pretrain_definition(
+    task: str,
+    activities,
+    cache_dir,
+    profile: ExperimentProfile,
+    grouping: str = "modular",
+    adl: str = "builtin",
+    steps: int | None = None,
+    name: str | None = None,
+    seed: int = 0,
+    reward_families=ACTIVITY_REWARDS,
+) -> dict:
+    """The pretraining job dict: `profile`'s data and training recipe for `activities` (an `adl` load_adl
+    spec), `seed` seeding the training and the transitions and the profile's adl_seed the data. Its output
+    folder is named by the request's key, so identical pretraining is shared between runs pointed at the same
+    cache folder."""
+    from diagrams.pipeline import PretrainRequest
+
+    synthesised = adl == "builtin" or adl.startswith("nonhuman")  # the sets that have a trial count
+    request = PretrainRequest(
+        task=task,
+        skills=tuple(activities),
+        adl=adl,
+        steps=int(steps or profile.pretrain_steps),
+        seed=int(seed),
+        grouping=grouping,
+        augment=profile.augment_copies,
+        builtin_trials=profile.trials_per_activity if synthesised else None,
+        feature_dim=profile.feature_dim,
+        reward_families=tuple(reward_families),
+        data_seed=profile.adl_seed,
+        vision=profile.vision if get_task(task).vision else None,
+    )
+    label = name or f"pretrain-{task}-{grouping}-{len(activities)}"
+    # keyed relative to the run folder, which may hold the data (an EgoDex-layout set written there)
+    out_dir = pathlib.Path(cache_dir) / f"{label}-{request.key(root=pathlib.Path(cache_dir).parent)}"
+    return {
+        "name": label,
+        "function": "diagrams.experiments:pretrain_job",
+        "kwargs": {**request.as_kwargs(), "out_dir": str(out_dir)},
+    }
+
+
+def method_pretraining(method: str, task: str, seed: int, cache_dir, profile: ExperimentProfile) -> dict | None:
+    """The pretraining job a method needs on `task` for `seed` (pretraining seeds vary with the run's seed),
+    or None. Methods that share a recipe share the job (same name and key)."""
+    recipe = get_method(method).pretraining
+    if recipe is None:
+        return None
+    from sf_policy.adl import adl_set
+
+    activities = recipe.activities if recipe.activities is not None else tuple(adl_set(profile.adl_set))
+    data = "human" if recipe.adl == "builtin" else recipe.adl.split(":")[0]
+    steps = recipe.steps or profile.pretrain_steps
+    families = "-".join(recipe.reward_families)
+    adl = recipe.adl if recipe.adl != "nonhuman" else f"nonhuman:{profile.adl_set}"
+    return pretrain_definition(
+        task,
+        activities,
+        cache_dir,
+        profile,
+        adl=adl,
+        steps=steps,
+        seed=seed,
+        reward_families=recipe.reward_families,
+        name=f"pretrain-{task}-{data}-{families}-{steps}steps-seed{seed}",
+    )
+
+
+def load_transitions(path):
+    """The pooled ADL transitions a pretraining job wrote (`TRANSITIONS_FILE`)."""
+    from sf_policy.adl import Transitions
+    from sf_policy.pretrain import TRANSITION_FIELDS
+
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f"transitions: no such file {path}")
+    with np.load(path) as data:
+        return Transitions(**{k: data[k] for k in TRANSITION_FIELDS})
+
+
+class ActivationRecorder:
+    """Agent wrapper that keeps the wrapped agent's `last_activations` after every decision."""
+
+    def __init__(self, agent):
+        self.agent = agent
+        self.activations = []
+
+    def reset(self, seed=None):
+        self.agent.reset(seed=seed)
+
+    def act(self, observation):
+        action = self.agent.act(observation)
+        self.activations.append(np.asarray(self.agent.last_activations, dtype=float).copy())
+        return action
+
+    def observe(self, *transition):
+        self.agent.observe(*transition)
+
+    def end_episode(self):
+        return self.agent.end_episode()
+
+
+def build_agent(
+    method: str,
+    spec,
+    seed: int,
+    checkpoint: str | None = None,
+    transitions: str | None = None,
+    baseline_profile: str = "quick",
+    gpi_candidates: int = 256,
+    composition: str = "max",
+):
+    """The agent of `method` (diagrams.methods) for the task `spec`; returns (agent, setup stats)."""
+    entry = get_method(method)
+    if entry.build is None:
+        raise ValueError(f"method {method!r} runs its own training loop (a runner), not an agent")
+    return entry.build(
+        spec, int(seed), BuildContext(checkpoint, transitions, baseline_profile, gpi_candidates, composition)
+    )
+
+
+def method_job(
+    task: str,
+    method: str,
+    seed: int,
+    episodes: int,
+    mode: str = "kinematic",
+    vision: str = "analytic",
+    checkpoint: str | None = None,
+    transitions: str | None = None,
+    baseline_profile: str = "quick",
+    gpi_candidates: int = 256,
+    composition: str = "max",
+    record_activations: bool = False,
+) -> dict:
+    """One online run: `episodes` episodes of `method` on `task` with `seed`; scores, steps, metrics."""
+    import torch
+
+    from diagrams.runner import EpisodeRecord, run_episodes
+    from sf_policy.metrics import summarize
+
+    torch.set_num_threads(1)
+    torch.manual_seed(int(seed))
+    started = time.perf_counter()
+    entry = get_method(method)
+
+    def report(record):  # progress on stderr: a long run shows where it is
+        print(
+            f"  {method} {task} seed {seed}: episode {record.episode + 1}/{episodes} score {record.score:.2f} "
+            f"steps {record.steps} ({record.wall_seconds:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    setup, agent = {}, None
+    if entry.runner is not None:
+        setup_seconds = 0.0
+        records = [
+            EpisodeRecord(**r)
+            for r in entry.runner(task, int(episodes), int(seed), task_config(task, mode, vision), report)
+        ]
+    else:
+        env = make_env(task, mode, vision)
+        spec = env.unwrapped.task_spec
+        agent, setup = build_agent(
+            method, spec, int(seed), checkpoint, transitions, baseline_profile, gpi_candidates, composition
+        )
+        runner_agent = ActivationRecorder(agent) if record_activations else agent
+        setup_seconds = time.perf_counter() - started
+        records = run_episodes(env, runner_agent, spec, int(episodes), seed=int(seed), on_episode=report)
+        env.close()
+    scores = [float(r.score) for r in records]
+    steps = [int(r.steps) for r in records]
+    result = {
+        "task": task,
+        "method": method,
+        "seed": int(seed),
+        "episodes": int(episodes),
+        "scores": scores,
+        "steps": steps,
+        "returns": [float(r.episode_return) for r in records],
+        "metrics": summarize(scores, np.asarray(steps, dtype=int)).to_dict(),
+        "setup_seconds": setup_seconds,
+        "run_seconds": sum(r.wall_seconds for r in records),
+        **setup,
+    }
+    if record_activations and agent is not None:
+        result["activations"] = np.asarray(runner_agent.activations).round(5).tolist()
+        result["module_names"] = list(agent.module_names)
+    return result
+
+
+def method_definition(
+    task: str,
+    method: str,
+    seed: int,
+    episodes: int,
+    profile: ExperimentProfile,
+    pretrained: dict | None = None,
+    name: str | None = None,
+    **extra,
+) -> dict:
+    entry = get_method(method)
+    kwargs = {
+        "task": task,
+        "method": method,
+        "seed": int(seed),
+        "episodes": int(episodes),
+        "mode": profile.mode,
+        "vision": profile.vision,
+        "baseline_profile": profile.baseline_profile,
+        "gpi_candidates": profile.gpi_candidates,
+        **extra,
+    }
+    if entry.pretraining is not None:
+        if pretrained is None:
+            raise ValueError(f"pretrained: method {method!r} needs the pretraining job's result")
+        kwargs["checkpoint"] = pretrained["checkpoint"]
+        if entry.uses_transitions:
+            kwargs["transitions"] = pretrained["transitions"]
+    return {
+        "name": name or f"{method}-{task}-seed{seed}",
+        "function": "diagrams.experiments:method_job",
+        "kwargs": kwargs,
+    }
+
+
+def run_pretraining(
+    definitions: list, sweep_dir, workers: int = 1, ray_address: str | None = None, log=None, root=None
+) -> dict:
+    """Run the pretraining jobs; returns {job name: its result value}. `root`: the run folder their paths
+    live in (default the sweep folder's parent)."""
+    root = pathlib.Path(root or pathlib.Path(sweep_dir).parent)
+    unique = list({job_id(d, root): d for d in definitions}.values())
+    results = run_sweep(
+        unique,
+        sweep_dir,
+        workers=workers,
+        ray_address=ray_address,
+        on_result=result_logger(log, "pretrained"),
+        root=root,
+    )
+    by_id = {job_id(d, root): d for d in unique}
+    return {by_id[i]["name"]: r["value"] for i, r in results.items()}
+
+
+def result_logger(log, verb):
+    """A sweep's on_result that logs '<verb> <job id> in <seconds> s' through `log` (None when `log` is)."""
+    if log is None:
+        return None
+
+    def on_result(identifier, record):
+        log(f"{verb} {identifier} in {record['timings']['wall_seconds']:.1f} s")
+
+    return on_result
+
+
+def egodex_job(out_dir: str, activities: list, trials_per_activity: int, seed: int = 0) -> dict:
+    """EgoDex-layout hand-centred copies of built-in trials (`sf_policy.adl.write_egodex_style`)."""
+    from sf_policy.adl import write_egodex_style
+
+    return write_egodex_style(out_dir, activities, trials_per_activity, seed)
