@@ -78,10 +78,13 @@ ROOT_MARK = "<run folder>"
 
 
 def rebase_paths(value, old: str, new: str):
-    """`value` with every string that is `old` or a path under it moved onto `new` (recursively)."""
+    """`value` with every string that is `old` or a path under it moved onto `new` (recursively), also after
+    a `kind:` prefix: a load_adl spec such as `egodex:PATH` names a path too."""
     if isinstance(value, str):
-        if value == old or value.startswith(old + os.sep):
-            return new + value[len(old) :]
+        kind, colon, rest = value.partition(":")
+        for prefix, path in (("", value), (kind + colon, rest)):
+            if path == old or path.startswith(old + os.sep):
+                return prefix + new + path[len(old) :]
         return value
     if isinstance(value, dict):
         return {key: rebase_paths(item, old, new) for key, item in value.items()}

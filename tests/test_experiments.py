@@ -213,3 +213,17 @@ def test_pretraining_jobs_are_pipeline_requests_keyed_like_the_cache(tmp_path):
     assert request.vision == profile.vision and request.augment == profile.augment_copies
     assert out_dir.parent == tmp_path / "checkpoints" and out_dir.name.endswith(request.key(root=tmp_path))
     assert request.key() != PretrainRequest(**{**kwargs, "seed": 4}).key()
+
+
+def test_a_moved_run_folder_keeps_the_pretraining_of_data_inside_it(tmp_path):
+    from diagrams.sweep import job_id
+
+    profile = experiments.get_profile("quick")
+    ids, folders = [], []
+    for root in (tmp_path / "first", tmp_path / "moved"):
+        definition = experiments.pretrain_definition(
+            "psm-reach", ["spoon-pick"], root / "checkpoints", profile, adl=f"egodex:{root / 'egodex'}"
+        )
+        ids.append(job_id(definition, root))
+        folders.append(pathlib.Path(definition["kwargs"]["out_dir"]).name)
+    assert ids[0] == ids[1] and folders[0] == folders[1]
