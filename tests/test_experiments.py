@@ -187,6 +187,19 @@ def test_dataset_source_ablation_writes_summary_and_plot(tmp_path, monkeypatch):
     assert {r["separates_jumpstart"] for r in rows[1:]} <= {"yes", "no"} and rows[0]["separates_jumpstart"] == ""
 
 
+def test_recorded_data_study_pretrains_on_the_shipped_human_recordings(tmp_path, monkeypatch):
+    monkeypatch.setitem(
+        experiments.PROFILES, "quick", experiments.get_profile("quick", trials_per_activity=2, gpi_candidates=32)
+    )
+    tasks, variants, reference = experiments.study_variants("recorded-data", experiments.get_profile("quick"))
+    assert reference == "builtin" and [v.adl for v in variants] == ["builtin", "lasa", "invariants"]
+    arguments = ["--episodes", "1", "--pretrain-steps", "10", "--workers", "1", "--seeds", "1"]
+    assert main(["ablate", "recorded-data", "--tasks", "psm-reach", *arguments, "--out", str(tmp_path)]) == 0
+    with open(tmp_path / "recorded-data" / "recorded-data.csv") as stream:
+        rows = list(csv.DictReader(stream))
+    assert [r["variant"] for r in rows] == ["builtin", "lasa-3", "invariants", *experiments.ABLATION_CONTROLS]
+
+
 def test_every_profile_budgets_every_registered_task():
     for profile in experiments.PROFILES.values():
         for task in experiments.TASKS:

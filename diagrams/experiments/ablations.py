@@ -21,7 +21,7 @@ from .report import TABLE_METRICS, aggregate, format_value, headline, with_inter
 # The paper's module numbering (Section 7.1): 1 spoon-pick, 2 measuring-cup scoop/pour, 3 fork-spear.
 PAPER_MODULES = {"module-1": "spoon-pick", "module-2": "measuring-cup-scoop-pour", "module-3": "fork-spear"}
 
-STUDIES = ("activations", "module-design", "adl-sets", "module-count", "dataset-source")
+STUDIES = ("activations", "module-design", "adl-sets", "module-count", "dataset-source", "recorded-data")
 MODULE_COUNTS = (10, 15, 20, 25, 32)
 DATASET_SOURCE_ACTIVITIES = 15  # paper 7.5: 15 random activities from each source
 STUDY_NOTES = {
@@ -37,6 +37,10 @@ STUDY_NOTES = {
     "hand-centred (the rightThumbTip of EgoDex-layout files written from the same trials with a "
     "hand-posture offset that rotates with the tool plus tracking noise, read back with the "
     "EgoDex loader). Both sources here are synthetic; no recorded DIM or EgoDex data is used.",
+    "recorded-data": "Real human recordings beside the built-in set: three modules on the built-in set ('builtin'), "
+    "three on LASA Handwriting pen paths lifted to a horizontal sheet ('lasa-3': Angle, BendedLine, CShape) "
+    "and two on recorded tool poses ('invariants': pouring, scooping); same pretraining steps and episode "
+    "budget for every arm (needs the human-data extra).",
 }
 
 
@@ -86,6 +90,13 @@ def study_variants(study: str, profile: ExperimentProfile, egodex_dir=None) -> t
             [Variant("builtin-tool", activities), Variant("egodex-hand", activities, adl=f"egodex:{egodex_dir}")],
             "builtin-tool",
         )
+    if study == "recorded-data":
+        variants = [
+            Variant("builtin", ours),
+            Variant("lasa-3", tuple(adl_set("lasa-3")), adl="lasa"),
+            Variant("invariants", tuple(adl_set("invariants")), adl="invariants"),
+        ]
+        return list(PAPER_TASKS), variants, "builtin"
     raise ValueError(f"study: expected one of {STUDIES} (activations has its own runner), got {study!r}")
 
 
