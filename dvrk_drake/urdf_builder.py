@@ -1,7 +1,7 @@
 """Generate the project's URDFs (models/*.urdf) from the DH data in models/dvrk_kinematics.yaml.
 
 Run ``python -m dvrk_drake.urdf_builder`` to rewrite the files; ``--check`` exits 1 if a committed file
-differs from what this module generates (tests/test_models_plant.py checks the same).
+differs from what this module generates (tests/dvrk_drake/test_models_plant.py checks the same).
 
 Arms (one URDF each, loaded as model instances ``psm`` and ``ecm``):
 

@@ -4,13 +4,13 @@
 
 import numpy as np
 import pytest
-from test_hardware_station import crtk_scenario, start_fake
 
 from diagrams.real import make_task_on_hardware, open_arms
 from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.psm_reach import PsmReachTask
 from dvrk_drake.hardware_station import HardwareStation, start_hardware
 from dvrk_drake.station import Station
+from tests.dvrk_drake.fake_rig import crtk_scenario, start_fake
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 

@@ -12,7 +12,6 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
-from test_hardware_station import crtk_scenario, free_udp_port, start_fake
 
 from diagrams.cli import main as cli_main
 from diagrams.real import (
@@ -26,12 +25,12 @@ from diagrams.real import (
 )
 from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraConfig, CameraModel
-from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
 from dvrk_drake.scenario import CrtkDriver, DvrkScenario, VideoSource
+from tests.dvrk_drake.fake_rig import crtk_scenario, fake_at_home, free_udp_port, start_fake
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 WIDTH, HEIGHT = 320, 240
 
 
@@ -420,7 +419,7 @@ ecm_localize: {{trials: 1, max_steps: 5, start_offset: 0.0, prompt_each_trial: f
 fsync: false
 """)
     out = tmp_path / "run"
-    with FakeDvrkProcess("ECM", port, port=streamer, extra_args=["--initial", *kinematics.ECM_HOME]) as fake:
+    with fake_at_home("ECM", port, streamer) as fake:
         code = cli_main(["real", "--config", str(config), "ecm-localize", "--out", str(out), "--seed", "3"])
     assert code == 0, capsys.readouterr()
     assert fake.summary["tracking_faults"] == 0
@@ -453,7 +452,7 @@ fsync: false
     hardware, simulated = tmp_path / "rig.yaml", tmp_path / "sim.yaml"
     hardware.write_text(text.format(driver=crtk))
     simulated.write_text(text.format(driver="!SimulatedDriver {}"))  # the one field changed
-    with FakeDvrkProcess("PSM1", port, port=streamer, extra_args=["--initial", *kinematics.PSM_HOME]) as fake:
+    with fake_at_home("PSM1", port, streamer) as fake:
         assert cli_main(["real", "--config", str(hardware), "psm-reach-grasp", "--out", str(tmp_path / "hw")]) == 0
     assert fake.summary["tracking_faults"] == 0
     assert cli_main(["real", "--config", str(simulated), "psm-reach-grasp", "--out", str(tmp_path / "sim")]) == 0

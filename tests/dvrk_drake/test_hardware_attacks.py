@@ -15,9 +15,6 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-# The aggressive goal of the closed-loop tests, and the loopback scenario with pinned peers.
-from test_hardware_station import _fix_unused_inputs, _Goal, crtk_scenario, pinned_client, start_fake
-
 from diagrams.commands.real import EXIT_CODES
 from diagrams.real import PsmGraspOptions, RealConfig, RealRun, read_run_log
 from dvrk_drake import kinematics
@@ -27,6 +24,9 @@ from dvrk_drake.hardware_station import start_hardware
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
 from dvrk_drake.scenario import default_max_step
 from dvrk_drake.station import make_station
+
+# The aggressive goal of the closed-loop tests, and the loopback scenario with pinned peers.
+from tests.dvrk_drake.fake_rig import AggressiveGoal, crtk_scenario, fix_unused_inputs, pinned_client, start_fake
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 
@@ -120,14 +120,14 @@ def _closed_loop(attack: str | None, *, extra_args=(), duration=0.6, stale_stop_
         builder = DiagramBuilder()
         builder.AddSystem(station)
         safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="psm", control_period=0.01)))
-        goal = builder.AddSystem(_Goal())
+        goal = builder.AddSystem(AggressiveGoal())
         builder.Connect(goal.get_output_port(), safety.GetInputPort("position_command"))
         for name in ("position_measured", "measurement_time", "arm_fault"):
             builder.Connect(
                 station.GetOutputPort(f"psm_{name}" if name == "position_measured" else name), safety.GetInputPort(name)
             )
         builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("psm_position_command"))
-        _fix_unused_inputs(builder, station, skip=("psm_position_command",))
+        fix_unused_inputs(builder, station, skip=("psm_position_command",))
         simulator = Simulator(builder.Build())
         simulator.set_target_realtime_rate(1.0)
         simulator.Initialize()

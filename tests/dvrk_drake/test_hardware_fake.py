@@ -9,6 +9,7 @@ import pytest
 from dvrk_drake import kinematics
 from dvrk_drake.hardware.crtk import CrtkArm
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess, TrapezoidalMove
+from tests.dvrk_drake.fake_rig import free_udp_port
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 
@@ -284,8 +285,6 @@ def test_commands_are_validated_on_arrival_and_applied_at_the_next_tick():
 
 
 def test_the_fake_streams_from_the_port_it_is_given_and_announces_it():
-    from test_hardware_station import free_udp_port
-
     streamer = free_udp_port()
     arm = CrtkArm.socket_streamer("ECM", port=0, streamer_address=("127.0.0.1", streamer))
     fake = FakeDvrkProcess("ECM", arm.transport.port, port=streamer)

@@ -1,37 +1,27 @@
 """The hardware station: contract ports, configuration, start-up, and a closed loop through the
 safety filter against the fake dVRK in a separate process, under each injected fault."""
 
-import socket
-
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.framework import DiagramBuilder
 
 from dvrk_drake import kinematics
-from dvrk_drake.hardware.crtk import CrtkArm
-from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
 from dvrk_drake.hardware_station import start_hardware
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
-from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, VideoSource, default_max_step, load_scenario
+from dvrk_drake.scenario import VideoSource, default_max_step, load_scenario
 from dvrk_drake.station import make_station
+from tests.dvrk_drake.fake_rig import (
+    CONTRACT_INPUTS,
+    CONTRACT_OUTPUTS,
+    AggressiveGoal,
+    crtk_scenario,
+    fix_unused_inputs,
+    pinned_client,
+    start_fake,
+)
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
-
-CONTRACT_INPUTS = {
-    "psm_position_command": 6,
-    "psm_jaw_command": 1,
-    "ecm_position_command": 4,
-    "scene_target_position": 3,
-}
-CONTRACT_OUTPUTS = {
-    "psm_position_measured": 6,
-    "psm_jaw_measured": 1,
-    "ecm_position_measured": 4,
-    "measurement_time": 1,
-    "arm_fault": 1,
-}
 
 
 def _ports(system):
@@ -42,51 +32,6 @@ def _ports(system):
         system.get_output_port(i).get_name(): system.get_output_port(i).size() for i in range(system.num_output_ports())
     }
     return inputs, outputs
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
-def crtk_scenario(psm: bool = True, ecm: bool = False, timing=None, camera=None, **driver) -> DvrkScenario:
-    """A hardware scenario on loopback: ephemeral client ports (the fakes send to the ports the clients
-    bound) and, per enabled arm, a free port its fake will stream from (the arm's only peer)."""
-    extra = {"timing": timing} if timing is not None else {}
-    if camera is not None:
-        extra["camera"] = camera
-
-    def arm(name, enabled):
-        return ArmConnection(
-            name=name, port=0, enabled=enabled, streamer_address=f"127.0.0.1:{free_udp_port()}" if enabled else ""
-        )
-
-    return DvrkScenario(driver=CrtkDriver(psm=arm("PSM1", psm), ecm=arm("ECM", ecm), **driver), **extra)
-
-
-def streamer_port(scenario: DvrkScenario, label: str) -> int:
-    return int(getattr(scenario.driver, label).streamer_address.rsplit(":", 1)[1])
-
-
-def pinned_client(scenario: DvrkScenario, label: str = "psm") -> CrtkArm:
-    """A CRTK client on an ephemeral port that talks to the scenario's streamer of `label` only."""
-    return CrtkArm.socket_streamer(
-        getattr(scenario.driver, label).name, port=0, streamer_address=("127.0.0.1", streamer_port(scenario, label))
-    )
-
-
-def start_fake(scenario: DvrkScenario, label: str, client_port: int, extra_args=(), **kwargs) -> FakeDvrkProcess:
-    """The fake arm of `label`, at home unless told otherwise, streaming from the scenario's streamer port."""
-    connection = getattr(scenario.driver, label)
-    home = kinematics.PSM_HOME if label == "psm" else kinematics.ECM_HOME
-    return FakeDvrkProcess(
-        connection.name,
-        client_port,
-        port=streamer_port(scenario, label),
-        extra_args=["--initial", *home, *extra_args],
-        **kwargs,
-    )
 
 
 def test_ports_are_exactly_the_contract_and_the_simulated_stations():
@@ -155,34 +100,10 @@ def test_start_up_times_out_with_a_clear_error_when_no_dvrk_streams():
         builder = DiagramBuilder()
         builder.AddSystem(station)
         with pytest.raises(RuntimeError, match="start_hardware"):
-            _fix_unused_inputs(builder, station)
+            fix_unused_inputs(builder, station)
             Simulator(builder.Build()).Initialize()
     finally:
         station.close()
-
-
-class _Goal(LeafSystem):
-    """An aggressive PSM goal: a fast yaw sine plus a far insertion step, so the filter and the
-    station caps must work."""
-
-    def __init__(self):
-        super().__init__()
-        self.DeclareVectorOutputPort("q", 6, self._calc)
-
-    def _calc(self, context, output):
-        t = context.get_time()
-        q = np.array(kinematics.PSM_HOME, dtype=float)
-        q[0] += 0.3 * np.sin(2 * np.pi * 2.0 * t)
-        q[2] = 0.2 if t > 0.2 else q[2]
-        q[3] = 2.0 if t > 0.3 else 0.0
-        output.SetFromVector(q)
-
-
-def _fix_unused_inputs(builder, station, skip=()):
-    for name, size in CONTRACT_INPUTS.items():
-        if name not in skip:
-            source = builder.AddSystem(ConstantVectorSource(np.zeros(size)))
-            builder.Connect(source.get_output_port(), station.GetInputPort(name))
 
 
 def _closed_loop(extra_args, duration=0.6):
@@ -211,13 +132,13 @@ def _closed_loop(extra_args, duration=0.6):
         builder = DiagramBuilder()
         builder.AddSystem(station)
         safety = builder.AddSystem(SafetyFilter(SafetyConfig(arm="psm", control_period=0.01)))
-        goal = builder.AddSystem(_Goal())
+        goal = builder.AddSystem(AggressiveGoal())
         builder.Connect(goal.get_output_port(), safety.GetInputPort("position_command"))
         builder.Connect(station.GetOutputPort("psm_position_measured"), safety.GetInputPort("position_measured"))
         builder.Connect(station.GetOutputPort("measurement_time"), safety.GetInputPort("measurement_time"))
         builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
         builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("psm_position_command"))
-        _fix_unused_inputs(builder, station, skip=("psm_position_command",))
+        fix_unused_inputs(builder, station, skip=("psm_position_command",))
         diagram = builder.Build()
         simulator = Simulator(diagram)
         simulator.set_target_realtime_rate(1.0)
@@ -306,7 +227,7 @@ def test_reset_helpers_move_the_real_arm_and_reload_the_context():
         start_hardware(station)
         builder = DiagramBuilder()
         builder.AddSystem(station)
-        _fix_unused_inputs(builder, station)
+        fix_unused_inputs(builder, station)
         diagram = builder.Build()
         simulator = Simulator(diagram)
         simulator.Initialize()

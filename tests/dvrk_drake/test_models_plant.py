@@ -11,20 +11,7 @@ from dvrk_drake.paths import MODELS_DIR
 from dvrk_drake.plant import PlantConfig, build_plant, mimic_joints
 from dvrk_drake.scenario import load_scenario
 from dvrk_drake.station import StationConfig, make_station
-
-CONTRACT_INPUTS = {
-    "psm_position_command": 6,
-    "psm_jaw_command": 1,
-    "ecm_position_command": 4,
-    "scene_target_position": 3,
-}
-CONTRACT_OUTPUTS = {
-    "psm_position_measured": 6,
-    "psm_jaw_measured": 1,
-    "ecm_position_measured": 4,
-    "measurement_time": 1,
-    "arm_fault": 1,
-}
+from tests.dvrk_drake.fake_rig import CONTRACT_INPUTS, CONTRACT_OUTPUTS
 
 
 @pytest.fixture(scope="module")

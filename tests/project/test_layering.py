@@ -5,7 +5,7 @@ import pathlib
 
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 FORBIDDEN = {
     "dvrk_drake": {"torch", "sf_policy", "diagrams"},
     "sf_policy": {"pydrake", "dvrk_drake", "diagrams", "pinocchio", "cv2", "gymnasium"},

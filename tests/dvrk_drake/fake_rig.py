@@ -1,0 +1,99 @@
+"""The fake-dVRK rig the hardware tests share (a plain module, not a test file): a loopback scenario with
+pinned streamer ports, clients pinned to them, fake arms started at home, and the station's port contract
+with the constant sources that fill the inputs a test leaves unused. Import it as `tests.dvrk_drake.fake_rig`."""
+
+import socket
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource
+
+from dvrk_drake import kinematics
+from dvrk_drake.hardware.crtk import CrtkArm
+from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
+from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario
+
+# The station contract (docs/contracts.md), the same for the simulated and the hardware station.
+CONTRACT_INPUTS = {
+    "psm_position_command": 6,
+    "psm_jaw_command": 1,
+    "ecm_position_command": 4,
+    "scene_target_position": 3,
+}
+CONTRACT_OUTPUTS = {
+    "psm_position_measured": 6,
+    "psm_jaw_measured": 1,
+    "ecm_position_measured": 4,
+    "measurement_time": 1,
+    "arm_fault": 1,
+}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def crtk_scenario(psm: bool = True, ecm: bool = False, timing=None, camera=None, **driver) -> DvrkScenario:
+    """A hardware scenario on loopback: ephemeral client ports (the fakes send to the ports the clients
+    bound) and, per enabled arm, a free port its fake will stream from (the arm's only peer)."""
+    extra = {"timing": timing} if timing is not None else {}
+    if camera is not None:
+        extra["camera"] = camera
+
+    def arm(name, enabled):
+        return ArmConnection(
+            name=name, port=0, enabled=enabled, streamer_address=f"127.0.0.1:{free_udp_port()}" if enabled else ""
+        )
+
+    return DvrkScenario(driver=CrtkDriver(psm=arm("PSM1", psm), ecm=arm("ECM", ecm), **driver), **extra)
+
+
+def streamer_port(scenario: DvrkScenario, label: str) -> int:
+    return int(getattr(scenario.driver, label).streamer_address.rsplit(":", 1)[1])
+
+
+def pinned_client(scenario: DvrkScenario, label: str = "psm") -> CrtkArm:
+    """A CRTK client on an ephemeral port that talks to the scenario's streamer of `label` only."""
+    return CrtkArm.socket_streamer(
+        getattr(scenario.driver, label).name, port=0, streamer_address=("127.0.0.1", streamer_port(scenario, label))
+    )
+
+
+def fake_at_home(name: str, client_port: int, streamer: int, extra_args=(), **kwargs) -> FakeDvrkProcess:
+    """The fake arm `name` (PSMn or ECM) at its home pose, streaming from 127.0.0.1:`streamer` to the client
+    on `client_port`; also a context manager (its `summary` is set on exit)."""
+    home = kinematics.ECM_HOME if name.upper().startswith("ECM") else kinematics.PSM_HOME
+    return FakeDvrkProcess(name, client_port, port=streamer, extra_args=["--initial", *home, *extra_args], **kwargs)
+
+
+def start_fake(scenario: DvrkScenario, label: str, client_port: int, extra_args=(), **kwargs) -> FakeDvrkProcess:
+    """The fake arm of `label`, at home unless told otherwise, streaming from the scenario's streamer port."""
+    name = getattr(scenario.driver, label).name
+    return fake_at_home(name, client_port, streamer_port(scenario, label), extra_args, **kwargs)
+
+
+class AggressiveGoal(LeafSystem):
+    """An aggressive PSM goal: a fast yaw sine plus a far insertion step, so the filter and the
+    station caps must work."""
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareVectorOutputPort("q", 6, self._calc)
+
+    def _calc(self, context, output):
+        t = context.get_time()
+        q = np.array(kinematics.PSM_HOME, dtype=float)
+        q[0] += 0.3 * np.sin(2 * np.pi * 2.0 * t)
+        q[2] = 0.2 if t > 0.2 else q[2]
+        q[3] = 2.0 if t > 0.3 else 0.0
+        output.SetFromVector(q)
+
+
+def fix_unused_inputs(builder, station, skip=()):
+    """Zero sources on every contract input of `station` but those named in `skip`."""
+    for name, size in CONTRACT_INPUTS.items():
+        if name not in skip:
+            source = builder.AddSystem(ConstantVectorSource(np.zeros(size)))
+            builder.Connect(source.get_output_port(), station.GetInputPort(name))
