@@ -40,15 +40,10 @@ def task_config(task: str, mode: str, vision: str):
 
 
 def make_env(task: str, mode: str, vision: str):
-    """The task's registered gymnasium env (with gymnasium's wrappers), unnormalised."""
-    import gymnasium as gym
+    """The task's physical-units env, built as every command builds it (`diagrams.pipeline.make_env`)."""
+    from diagrams.pipeline import make_env as pipeline_env
 
-    import diagrams
-
-    if task not in diagrams.ENV_IDS:
-        raise ValueError(f"task: expected one of {tuple(diagrams.ENV_IDS)}, got {task!r}")
-    options = {"mode": mode, "vision": vision} if get_task(task).vision else {"mode": mode}
-    return gym.make(diagrams.ENV_IDS[task], normalize=False, **options)
+    return pipeline_env(task, mode=mode, vision=vision)
 
 
 def pretrain_job(out_dir: str, **request) -> dict:
