@@ -13,7 +13,9 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
+import multiprocessing
 import pathlib
 import sys
 import time
@@ -53,6 +55,9 @@ def register(parser):
         "--methods",
         default=",".join(DEMO_METHODS),
         help=f"methods to run (default {','.join(DEMO_METHODS)}; any of diagrams.methods)",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=2, help="processes running the (method, seed) runs of a task (default 2)"
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
 
@@ -127,6 +132,8 @@ def run(args) -> int:
             raise ValueError(f"--episodes: expected at least 1, got {args.episodes}")
         if args.seeds < 1:
             raise ValueError(f"--seeds: expected at least 1, got {args.seeds}")
+        if args.workers < 1:
+            raise ValueError(f"--workers: expected at least 1, got {args.workers}")
     except ValueError as error:
         print(f"dvrk-sf demo: {error}", file=sys.stderr)
         return 2
@@ -143,51 +150,64 @@ def run(args) -> int:
         "tasks": {},
     }
     figures = {}
-    for number, task in enumerate(tasks, start=1):
-        episodes = args.episodes or DEFAULT_EPISODES.get(task, 10)
-        row = {"episodes": episodes, "methods": {}}
-        curves = {}
-        for method in methods:
-            entry = get_method(method)
-            print(f"[{number}/{len(tasks)}] {task}: {entry.label}", flush=True)
-            checkpoint = _checkpoint(method, task, args, out)
-            scores = []
-            for seed in seeds:
-                first_psm = get_task(task).embodiment == "psm" and "meshcat_page" not in summary
-                record_to = (
-                    out / f"{task}-episode1.html" if (first_psm and method == "sf-gpi" and seed == seeds[0]) else None
+    # spawn, not fork: torch's thread pools do not survive a fork
+    spawn = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=spawn) as pool:
+        pretrained = {(m, t): pool.submit(_checkpoint, m, t, args, out) for t in tasks for m in methods}
+        for number, task in enumerate(tasks, start=1):
+            episodes = args.episodes or DEFAULT_EPISODES.get(task, 10)
+            row = {"episodes": episodes, "methods": {}}
+            curves = {}
+            checkpoints = {method: pretrained[method, task].result() for method in methods}
+            runs = {}
+            for method in methods:
+                for seed in seeds:
+                    first_psm = get_task(task).embodiment == "psm" and "meshcat_page" not in summary
+                    record_to = (
+                        out / f"{task}-episode1.html"
+                        if (first_psm and method == "sf-gpi" and seed == seeds[0])
+                        else None
+                    )
+                    runs[method, seed] = pool.submit(
+                        _run_method, method, task, seed, episodes, checkpoints[method], record_to
+                    )
+            for method in methods:
+                entry = get_method(method)
+                print(f"[{number}/{len(tasks)}] {task}: {entry.label}", flush=True)
+                checkpoint = checkpoints[method]
+                scores = []
+                for seed in seeds:
+                    records, page = runs[method, seed].result()
+                    if page is not None:
+                        summary["meshcat_page"] = str(page)
+                    scores.append([r.score for r in records])
+                    print(f"    seed {seed}: scores " + " ".join(f"{r.score:.2f}" for r in records), flush=True)
+                scores = np.array(scores)
+                row["methods"][method] = {
+                    "label": entry.label,
+                    "scores": scores.tolist(),
+                    "jumpstart": float(np.mean([jumpstart(s) for s in scores])),
+                    "mean_score": float(scores.mean()),
+                    "checkpoint": None if checkpoint is None else str(checkpoint),
+                }
+                curves[entry.label] = scores
+            if "sf-gpi" in row["methods"] and "sf-gpi-nonhuman" in row["methods"]:
+                difference = np.mean(row["methods"]["sf-gpi"]["scores"], axis=1) - np.mean(
+                    row["methods"]["sf-gpi-nonhuman"]["scores"], axis=1
                 )
-                records, page = _run_method(method, task, seed, episodes, checkpoint, record_to)
-                if page is not None:
-                    summary["meshcat_page"] = str(page)
-                scores.append([r.score for r in records])
-                print(f"    seed {seed}: scores " + " ".join(f"{r.score:.2f}" for r in records), flush=True)
-            scores = np.array(scores)
-            row["methods"][method] = {
-                "label": entry.label,
-                "scores": scores.tolist(),
-                "jumpstart": float(np.mean([jumpstart(s) for s in scores])),
-                "mean_score": float(scores.mean()),
-                "checkpoint": None if checkpoint is None else str(checkpoint),
-            }
-            curves[entry.label] = scores
-        if "sf-gpi" in row["methods"] and "sf-gpi-nonhuman" in row["methods"]:
-            difference = np.mean(row["methods"]["sf-gpi"]["scores"], axis=1) - np.mean(
-                row["methods"]["sf-gpi-nonhuman"]["scores"], axis=1
+                row["human_minus_nonhuman"] = {
+                    "mean": float(difference.mean()),
+                    "interval": list(bootstrap_interval(difference)),
+                    "per_seed": difference.tolist(),
+                }
+            summary["tasks"][task] = row
+            figures[task] = str(
+                plot_learning_curves(
+                    curves,
+                    out / f"learning_curves-{task}.png",
+                    title=f"{task}: episode score, mean and min-max over {len(seeds)} adaptation seeds",
+                )
             )
-            row["human_minus_nonhuman"] = {
-                "mean": float(difference.mean()),
-                "interval": list(bootstrap_interval(difference)),
-                "per_seed": difference.tolist(),
-            }
-        summary["tasks"][task] = row
-        figures[task] = str(
-            plot_learning_curves(
-                curves,
-                out / f"learning_curves-{task}.png",
-                title=f"{task}: episode score, mean and min-max over {len(seeds)} adaptation seeds",
-            )
-        )
     summary["learning_curves"] = figures
     summary["wall_seconds"] = round(time.perf_counter() - started, 1)
     from diagrams.sweep import write_json_atomic
@@ -196,7 +216,8 @@ def run(args) -> int:
     print(
         "\nsummary: jumpstart = mean score of the first 5 episodes (paper: PSM 0.88, ECM static 0.92, ECM "
         "tracking 0.79); human - non-human = mean episode score of SF-GPI on human modules minus on non-human "
-        f"modules, 95 % bootstrap interval over {len(seeds)} adaptation seeds (one pretraining seed)"
+        f"modules, 95 % bootstrap interval over {len(seeds)} adaptation seeds of one pretraining seed (for intervals "
+        "over pretraining seeds too: dvrk-sf compare)"
     )
     for task, row in summary["tasks"].items():
         cells = "   ".join(f"{m} {v['jumpstart']:.2f}" for m, v in row["methods"].items())
@@ -204,7 +225,9 @@ def run(args) -> int:
         if "human_minus_nonhuman" in row:
             gain = row["human_minus_nonhuman"]
             low, high = gain["interval"]
-            verdict = "human data helped" if low > 0 else ("human data hurt" if high < 0 else "no difference shown")
+            verdict = (
+                "human modules ahead" if low > 0 else ("non-human modules ahead" if high < 0 else "no difference shown")
+            )
             print(f"  {'':11s} human - non-human: {gain['mean']:+.2f} [{low:+.2f}, {high:+.2f}]  ({verdict})")
     print(
         f"wrote {', '.join(figures.values())}, {summary.get('meshcat_page', 'no Meshcat page')}, "
