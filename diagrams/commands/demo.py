@@ -57,7 +57,10 @@ def register(parser):
         help=f"methods to run (default {','.join(DEMO_METHODS)}; any of diagrams.methods)",
     )
     parser.add_argument(
-        "--workers", type=int, default=2, help="processes running the (method, seed) runs of a task (default 2)"
+        "--workers",
+        type=int,
+        default=2,
+        help="processes running the pretraining and the (method, seed) runs (default 2)",
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
 

@@ -39,13 +39,6 @@ def task_config(task: str, mode: str, vision: str):
     return config
 
 
-def make_env(task: str, mode: str, vision: str):
-    """The task's physical-units env, built as every command builds it (`diagrams.pipeline.make_env`)."""
-    from diagrams.pipeline import make_env as pipeline_env
-
-    return pipeline_env(task, mode=mode, vision=vision)
-
-
 def pretrain_job(out_dir: str, **request) -> dict:
     """Pretrain the `diagrams.pipeline.PretrainRequest` given by its fields into `out_dir/sf-modules.pt` and
     write the pooled transitions `out_dir/adl-transitions.npz` for the ADL baselines (their scalar ADL reward
@@ -240,7 +233,9 @@ def method_job(
             for r in entry.runner(task, int(episodes), int(seed), task_config(task, mode, vision), report)
         ]
     else:
-        env = make_env(task, mode, vision)
+        from diagrams.pipeline import make_env
+
+        env = make_env(task, mode=mode, vision=vision)
         spec = env.unwrapped.task_spec
         agent, setup = build_agent(
             method, spec, int(seed), checkpoint, transitions, baseline_profile, gpi_candidates, composition
