@@ -16,7 +16,8 @@ import numpy as np
 
 from diagrams.sweep import ROOT_MARK, rebase_paths
 from diagrams.task_registry import get_task, task_names
-from sf_policy.adl import ACTIVITY_REWARDS, ADL_SETS, Representation, load_adl, make_transitions
+from sf_policy.adl import ACTIVITY_REWARDS, ADL_SETS, GRASP_SETS, Representation, load_adl, make_transitions
+from sf_policy.adl.rewards import task_families
 from sf_policy.checkpoint import package_version
 from sf_policy.pretrain import PretrainConfig, group_transitions, pretrain
 
@@ -29,10 +30,11 @@ def resolve_skills(text, available) -> list[str]:
     checked against `available`."""
     skills = [str(s).strip() for s in (text if isinstance(text, (list, tuple)) else str(text).split(","))]
     skills = [s for s in skills if s]
-    if len(skills) == 1 and skills[0] in ADL_SETS:
-        skills = list(ADL_SETS[skills[0]])
+    named_sets = {**ADL_SETS, **GRASP_SETS}
+    if len(skills) == 1 and skills[0] in named_sets:
+        skills = list(named_sets[skills[0]])
     if not skills:
-        raise ValueError(f"skills: expected activity names or a set name ({', '.join(ADL_SETS)}), got {text!r}")
+        raise ValueError(f"skills: expected activity names or a set name ({', '.join(named_sets)}), got {text!r}")
     if len(set(skills)) != len(skills):
         raise ValueError(f"skills: an activity is listed twice in {skills}")
     unknown = [s for s in skills if s not in available]
@@ -111,6 +113,7 @@ class PretrainingData:
     spec: object
     representation: Representation
     by_activity: dict
+    reward_families: tuple = ACTIVITY_REWARDS  # the request's, with the grasp families on a grasp task
 
     def modules(self, grouping: str) -> dict:
         return group_transitions(self.by_activity, grouping)
@@ -126,6 +129,7 @@ def pretraining_data(request: PretrainRequest, dataset=None) -> PretrainingData:
     trials = [t for s in skills for t in dataset.trials(s)]
     representation = Representation().fit(trials, spec)
     rng = np.random.default_rng(request.seed if request.data_seed is None else [request.seed, request.data_seed])
+    families = task_families(request.reward_families, spec.grasp is not None)
     by_activity = {}
     for skill in skills:
         transitions = make_transitions(
@@ -135,12 +139,12 @@ def pretraining_data(request: PretrainRequest, dataset=None) -> PretrainingData:
             rng,
             augment_copies=request.augment,
             counterfactual_copies=request.counterfactual,
-            reward_families=request.reward_families,
+            reward_families=families,
         )
         if len(transitions) == 0:
             raise ValueError(f"skills: activity {skill!r} of {request.adl} gives no transitions for {request.task!r}")
         by_activity[skill] = transitions
-    return PretrainingData(spec, representation, by_activity)
+    return PretrainingData(spec, representation, by_activity, families)
 
 
 def pretrain_checkpoint(
@@ -166,7 +170,7 @@ def pretrain_checkpoint(
         steps=request.steps,
         seed=request.seed,
         feature_dim=request.feature_dim,
-        reward_families=tuple(request.reward_families),
+        reward_families=tuple(data.reward_families),
         **training,
     )
     from diagrams.progress import progress_bar as bar

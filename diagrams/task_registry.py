@@ -34,6 +34,9 @@ class TaskEntry:
     fixed_fields: tuple = ()  # config fields that identify the task: a config must keep their defaults
     vision: bool = False  # has the 'analytic' | 'rendered' vision option
     tier: str = "paper"
+    # The ADL set (sf_policy.adl.adl_set) whose activities the task maps onto; None: the caller's (the
+    # paper's 'ours' by default). The grasp tasks need activities that carry the grasp channel.
+    adl_set: str | None = None
 
     def config_type(self) -> type:
         return _load(self.config_class)
@@ -93,6 +96,11 @@ def get_task(name: str) -> TaskEntry:
     if name not in TASKS:
         raise ValueError(f"task name: expected one of {tuple(TASKS)}, got {name!r}")
     return TASKS[name]
+
+
+def task_adl_set(name: str, default: str = "ours") -> str:
+    """The ADL set the task maps onto (TaskEntry.adl_set), else `default`."""
+    return get_task(name).adl_set or default
 
 
 def task_names(tiers=TIERS) -> tuple:
@@ -182,6 +190,7 @@ register(
         "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveOracle",
         max_episode_steps=300,
         tier="extended",
+        adl_set="pick-place",
     )
 )
 register(
@@ -196,5 +205,6 @@ register(
         "diagrams.tasks.psm_needle_pick:PsmNeedlePickOracle",
         max_episode_steps=300,
         tier="extended",
+        adl_set="pick-place",
     )
 )

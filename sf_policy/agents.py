@@ -368,7 +368,8 @@ class SFGPIAgent(Agent):
 class GreedyZAgent(Agent):
     """Control `greedy-z`: no network and no data. Samples the same candidates as SF-GPI and takes the one
     whose step brings the newest Z frame closest to the origin (argmin ‖s + a‖ in Z, the goal of every paper
-    task). It shows what a one-step rule that already knows the goal achieves without any learning."""
+    task; on a grasp task the position part only, the jaw being whatever the chosen candidate carries). It
+    shows what a one-step rule that already knows the goal achieves without any learning."""
 
     def __init__(self, representation, task_spec, gpi: GPIConfig | None = None, seed: int = 0):
         self.representation = representation
@@ -385,7 +386,8 @@ class GreedyZAgent(Agent):
     def act(self, observation) -> np.ndarray:
         spec = self.task_spec
         observation = finite_array("observation", observation, (spec.observation_dim,))
-        newest = np.asarray(self.representation.state_to_z(observation)).reshape(-1)[-spec.frame_dim :]
+        representation = self.representation
+        newest = np.asarray(representation.newest_goal_offset(representation.state_to_z(observation))).reshape(-1)
         candidates = sample_candidates(
             self.rng,
             spec.low,
@@ -395,7 +397,8 @@ class GreedyZAgent(Agent):
             self.gpi.local_fraction,
             self.gpi.local_std,
         )
-        moved = newest + np.asarray(self.representation.action_to_z(candidates)).reshape(len(candidates), -1)
+        steps = np.asarray(representation.action_to_z(candidates)).reshape(len(candidates), -1)
+        moved = newest + steps[:, : representation.position_dim]
         action = np.clip(candidates[int(np.argmin(np.linalg.norm(moved, axis=1)))], spec.low, spec.high)
         self.previous_action = action
         return action

@@ -12,6 +12,8 @@ import numpy as np
 
 EMBODIMENTS = ("psm", "ecm")
 SCORES = ("success", "fraction")
+# TaskSpec.extras["grasp"]: where a jaw task keeps what the ADL grasp channel maps onto (docs/contracts.md).
+GRASP_FIELDS = ("aperture_index", "held_index", "jaw_action_index", "open_aperture", "jaw_open_angle")
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,8 @@ class TaskSpec:
                 f"{self.extra_action_dim} leave no Z state or Z action ({self.observation_dim}, "
                 f"{self.action_dim})"
             )
+        if self.grasp is not None:
+            self._check_grasp()
         frame_dim = self.z_observation_dim // max(self.history, 1)
         if frame_dim * self.history != self.z_observation_dim:
             raise ValueError(
@@ -64,6 +68,34 @@ class TaskSpec:
             raise ValueError(f"TaskSpec.state_scale: expected a positive number, got {self.state_scale}")
         if self.image_jacobian is not None and len(self.image_jacobian) != self.action_dim * 2:
             raise ValueError("TaskSpec.image_jacobian: expected a row-major 2 x action_dim matrix")
+
+    def _check_grasp(self) -> None:
+        grasp = self.grasp
+        if not isinstance(grasp, dict) or sorted(grasp) != sorted(GRASP_FIELDS):
+            raise ValueError(f"TaskSpec.extras['grasp']: expected a dict with the keys {GRASP_FIELDS}, got {grasp!r}")
+        context = range(self.z_observation_dim, self.observation_dim)
+        for key in ("aperture_index", "held_index"):
+            if grasp[key] not in context:
+                raise ValueError(
+                    f"TaskSpec.extras['grasp'][{key!r}]: expected a context index in [{context.start}, "
+                    f"{context.stop}), got {grasp[key]!r}"
+                )
+        z_actions = range(self.action_dim - self.extra_action_dim, self.action_dim)
+        if grasp["jaw_action_index"] not in z_actions:
+            raise ValueError(
+                f"TaskSpec.extras['grasp']['jaw_action_index']: expected an extra action index in "
+                f"[{z_actions.start}, {z_actions.stop}), got {grasp['jaw_action_index']!r}"
+            )
+        for key in ("open_aperture", "jaw_open_angle"):
+            if not (isinstance(grasp[key], (int, float)) and np.isfinite(grasp[key]) and grasp[key] > 0):
+                raise ValueError(f"TaskSpec.extras['grasp'][{key!r}]: expected a positive number, got {grasp[key]!r}")
+        if self.embodiment != "psm" or self.history != 1:
+            raise ValueError("TaskSpec.extras['grasp']: only a PSM task with history 1 has a grasp channel")
+
+    @property
+    def grasp(self) -> dict | None:
+        """Where the task keeps its jaw's aperture, held flag and jaw command (a jaw task), or None."""
+        return self.extras.get("grasp")
 
     @property
     def context_dim(self) -> int:

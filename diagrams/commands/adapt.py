@@ -27,6 +27,7 @@ from diagrams.pipeline import (
     make_sf_agent,
     resolve_skills,
 )
+from diagrams.task_registry import task_adl_set
 
 DEFAULT_CACHE = "runs/cache"
 DEFAULT_PRETRAIN_STEPS = 3000
@@ -35,7 +36,11 @@ DEFAULT_PRETRAIN_STEPS = 3000
 def register(parser):
     parser.add_argument("--task", required=True, choices=TASKS)
     parser.add_argument("--checkpoint", default=None, help="pretrained modules (default: pretrain and cache)")
-    parser.add_argument("--skills", default="ours", help="ADL set or activities, when pretraining (default ours)")
+    parser.add_argument(
+        "--skills",
+        default=None,
+        help="ADL set or activities, when pretraining (default: the task's set, ours or, on a grasp task, pick-place)",
+    )
     parser.add_argument("--adl", default="builtin", help="builtin | dim:PATH | egodex:PATH, when pretraining")
     parser.add_argument("--pretrain-steps", type=int, default=DEFAULT_PRETRAIN_STEPS)
     parser.add_argument("--cache", default=DEFAULT_CACHE, help=f"checkpoint cache folder (default {DEFAULT_CACHE})")
@@ -61,7 +66,8 @@ def checkpoint_for(args, progress: bool = True) -> str:
     from sf_policy.adl import BUILTIN_ACTIVITIES
 
     # Built-in names are checked now; a dataset's own names are checked once it is loaded.
-    skills = resolve_skills(args.skills, BUILTIN_ACTIVITIES) if args.adl == "builtin" else args.skills.split(",")
+    named = args.skills or task_adl_set(args.task)
+    skills = resolve_skills(named, BUILTIN_ACTIVITIES) if args.adl == "builtin" else named.split(",")
     request = PretrainRequest(
         task=args.task, skills=tuple(skills), adl=args.adl, steps=args.pretrain_steps, seed=args.seed
     )

@@ -14,13 +14,18 @@ import json
 import sys
 
 from diagrams.pipeline import TASKS, PretrainRequest, pretrain_checkpoint
+from diagrams.task_registry import task_adl_set
 from sf_policy.pretrain import GROUPINGS, PretrainConfig
 
 
 def register(parser):
     defaults = PretrainConfig()
     parser.add_argument("--adl", default="builtin", help="builtin | dim:PATH | egodex:PATH (default builtin)")
-    parser.add_argument("--skills", default="ours", help="comma-separated activities or a set name (default ours)")
+    parser.add_argument(
+        "--skills",
+        default=None,
+        help="comma-separated activities or a set name (default: the task's set, ours or, on a grasp task, pick-place)",
+    )
     parser.add_argument("--task", required=True, choices=TASKS)
     parser.add_argument("--out", required=True, help="checkpoint file to write")
     parser.add_argument("--steps", type=int, default=defaults.steps, help=f"gradient steps (default {defaults.steps})")
@@ -44,9 +49,10 @@ def register(parser):
 
 
 def run(args) -> int:
+    skills = args.skills or task_adl_set(args.task)
     request = PretrainRequest(
         task=args.task,
-        skills=tuple(args.skills.split(",")),
+        skills=tuple(skills.split(",")),
         adl=args.adl,
         steps=args.steps,
         seed=args.seed,
@@ -58,7 +64,7 @@ def run(args) -> int:
 
     def describe(modules):
         print(
-            f"task {args.task}; data {args.adl}; {args.grouping} over {args.skills}; transitions "
+            f"task {args.task}; data {args.adl}; {args.grouping} over {skills}; transitions "
             + ", ".join(f"{name}={len(data)}" for name, data in modules.items()),
             flush=True,
         )

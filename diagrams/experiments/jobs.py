@@ -19,7 +19,7 @@ import numpy as np
 
 from diagrams.methods import BuildContext, get_method
 from diagrams.sweep import job_id, run_sweep
-from diagrams.task_registry import get_task
+from diagrams.task_registry import get_task, task_adl_set
 from sf_policy.adl.rewards import ACTIVITY_REWARDS
 
 from .profiles import ExperimentProfile
@@ -121,11 +121,16 @@ def method_pretraining(method: str, task: str, seed: int, cache_dir, profile: Ex
         return None
     from sf_policy.adl import adl_set
 
-    activities = recipe.activities if recipe.activities is not None else tuple(adl_set(profile.adl_set))
+    human_set = task_adl_set(task, profile.adl_set)
+    activities = recipe.activities if recipe.activities is not None else tuple(adl_set(human_set))
     data = "human" if recipe.adl == "builtin" else recipe.adl.split(":")[0]
     steps = recipe.steps or profile.pretrain_steps
-    families = "-".join(recipe.reward_families)
-    adl = recipe.adl if recipe.adl != "nonhuman" else f"nonhuman:{profile.adl_set}"
+    from diagrams.pipeline import task_spec_for
+    from sf_policy.adl.rewards import task_families
+
+    # named by the families trained on (a grasp task adds its grasp families to the activity ones)
+    families = "-".join(task_families(recipe.reward_families, task_spec_for(task).grasp is not None))
+    adl = recipe.adl if recipe.adl != "nonhuman" else f"nonhuman:{human_set}"
     return pretrain_definition(
         task,
         activities,

@@ -72,6 +72,19 @@ def jaw_aperture(jaw: float) -> float:
     return 2.0 * kinematics.PSM_JAW_TIP_OFFSET * np.sin(0.5 * max(jaw, 0.0))
 
 
+def grasp_extras(config: PsmGauzeRetrieveConfig, context_dim: int) -> dict:
+    """TaskSpec.extras['grasp'] of a task whose context ends with (jaw aperture, held) and whose first extra
+    action is the jaw command: what the ADL grasp channel maps onto (sf_policy.adl.representation)."""
+    observation_dim = 3 + context_dim
+    return {
+        "aperture_index": observation_dim - 2,
+        "held_index": observation_dim - 1,
+        "jaw_action_index": 3,
+        "open_aperture": float(jaw_aperture(config.jaw_open_angle)),
+        "jaw_open_angle": float(config.jaw_open_angle),
+    }
+
+
 def gauze_retrieve_spec(name: str, config: PsmGauzeRetrieveConfig):
     return psm_spec(
         name,
@@ -81,6 +94,7 @@ def gauze_retrieve_spec(name: str, config: PsmGauzeRetrieveConfig):
         extras={
             "context": "goal - gauze (m, 3), jaw aperture at the fingertips (m), held (0 or 1)",
             "extra_action": "jaw command in [-1, 1] (<= 0 closed, 1 open)",
+            "grasp": grasp_extras(config, CONTEXT_DIM),
         },
     )
 

@@ -26,6 +26,7 @@ from diagrams.tasks.psm_gauze_retrieve import (
     PsmGauzeRetrieveConfig,
     PsmGauzeRetrieveOracle,
     PsmGauzeRetrieveTask,
+    grasp_extras,
     jaw_aperture,
 )
 from diagrams.tasks.spec import psm_spec
@@ -64,6 +65,7 @@ def needle_pick_spec(name: str, config: PsmNeedlePickConfig):
         extras={
             "context": "goal - needle (m, 3), misalignment (m), jaw aperture (m), held (0 or 1)",
             "extra_action": "jaw command in [-1, 1], then wrist yaw increment (rad)",
+            "grasp": grasp_extras(config, CONTEXT_DIM),
         },
     )
 

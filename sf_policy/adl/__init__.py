@@ -11,7 +11,7 @@ copies of built-in trials (see `hand_centred`).
 from __future__ import annotations
 
 from .augment import AugmentConfig, augment, resample, transform_trial
-from .builtin import BUILTIN_ACTIVITIES, BuiltinConfig, builtin_dataset, synthesize_trial
+from .builtin import BUILTIN_ACTIVITIES, GRASP_ACTIVITIES, BuiltinConfig, builtin_dataset, synthesize_trial
 from .dim import DimSchema, load_dim, read_dim_file, write_dim
 from .egodex import load_egodex, read_egodex_file, write_egodex_file
 from .features import NearestCentroid, held_out_accuracy, kinematic_features
@@ -29,6 +29,7 @@ __all__ = [
     "resample",
     "transform_trial",
     "BUILTIN_ACTIVITIES",
+    "GRASP_ACTIVITIES",
     "BuiltinConfig",
     "builtin_dataset",
     "synthesize_trial",
@@ -59,6 +60,7 @@ __all__ = [
     "Dataset",
     "Trial",
     "ADL_SETS",
+    "GRASP_SETS",
     "RECORDED_SETS",
     "load_adl",
     "adl_set",
@@ -71,6 +73,8 @@ ADL_SETS: dict[str, list[str]] = {
     "set1-fig": ["hand-wipe", "stir-cup", "place-object"],
     "set2-fig": ["hammer", "paint", "sweep"],
 }
+# The built-in activities with a grasp channel (builtin.GRASP_ACTIVITIES): the set the grasp tasks map onto.
+GRASP_SETS: dict[str, list[str]] = {"pick-place": list(GRASP_ACTIVITIES)}
 # Sets of the recorded data (sf_policy.adl.recorded): LASA's first three shapes in alphabetical order (chosen
 # by name, before any result), and both tool-pose activities.
 RECORDED_SETS: dict[str, list[str]] = {
@@ -116,7 +120,7 @@ def load_adl(
 
 def adl_set(name: str) -> list[str]:
     """The activities of a named ADL set (see ADL_SETS and RECORDED_SETS)."""
-    sets = {**ADL_SETS, **RECORDED_SETS}
+    sets = {**ADL_SETS, **GRASP_SETS, **RECORDED_SETS}
     if name not in sets:
         raise ValueError(f"ADL set {name!r} unknown; expected one of {', '.join(sets)}")
     return list(sets[name])

@@ -125,4 +125,7 @@ def resample(trial: Trial, period: float) -> Trial:
         orientation=orientation,
         force=None if trial.force is None else interp(trial.force),
         torque=None if trial.torque is None else interp(trial.torque),
+        grip=None if trial.grip is None else np.interp(times, trial.time, trial.grip),
+        # held is a state, not a quantity: the sample in force at each new time stamp
+        held=None if trial.held is None else trial.held[np.searchsorted(trial.time, times, side="right") - 1],
     )

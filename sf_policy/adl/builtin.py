@@ -8,6 +8,10 @@ the shapes are plausible guesses, not measurements. It is the default when no da
 that everything downstream runs without the (unverified) DIM files. Same seed, same trajectories.
 
 Frame: x forward (away from the person), y left, z up; metres; 60 Hz (a Polhemus-like rate, [unver]).
+
+Grasp channel (Trial.grip, Trial.held): only the activities that pick up or put down an object carry one
+(GRASP_ACTIVITIES: tongs close on the food after a reach-to-grasp and open to drop it; a carried object is
+set down and let go); in every other activity the tool is held throughout and the trial has no channel.
 """
 
 from __future__ import annotations
@@ -136,10 +140,11 @@ def _stir_cup(b, a, d):
 
 def _place_object(b, a, d):
     p = b.position
+    b.holding()
     target = p + a * np.array([0.05, 0.30, -0.02])
     b.via(p + a * np.array([0.03, 0.15, 0.18]), target + np.array([0.0, 0.0, 0.02]), 1.4 * d)
     b.reach(target, 0.7 * d)
-    b.hold(0.3 * d)
+    b.release(0.3 * d)
 
 
 def _paint(b, a, d):
@@ -282,12 +287,12 @@ def _peel_vegetable(b, a, d):
 
 
 def _tong_pick(b, a, d):
-    b.reach(b.position + a * np.array([0.25, 0.0, -0.05]), 1.0 * d)
+    b.reach_to_grasp(b.position + a * np.array([0.25, 0.0, -0.05]), 1.0 * d)
     b.hold(0.5 * d)
     b.reach(b.position + a * np.array([0.0, 0.0, 0.15]), 0.7 * d)
     b.reach(b.position + a * np.array([0.0, -0.20, 0.0]), 0.9 * d)
     b.reach(b.position + a * np.array([0.0, 0.0, -0.10]), 0.6 * d)
-    b.hold(0.3 * d)
+    b.release(0.3 * d)
 
 
 def _mash_potato(b, a, d):
@@ -353,6 +358,7 @@ _SCRIPTS = {
 }
 
 BUILTIN_ACTIVITIES: tuple[str, ...] = tuple(_SCRIPTS)
+GRASP_ACTIVITIES: tuple[str, ...] = ("tong-pick", "place-object")
 
 
 def _euler_to_wxyz(angles: np.ndarray, heading: float) -> np.ndarray:
@@ -374,6 +380,7 @@ def synthesize_trial(
     builder = StrokeBuilder(start, config.sample_rate_hz, rng, config.segment_shape_jitter, config.segment_tempo_jitter)
     _SCRIPTS[activity](builder, amplitude, tempo)
     positions, angles = builder.result()
+    grip, held = builder.grasp_channel()
     c, s = np.cos(heading), np.sin(heading)
     positions = start + (positions - start) @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
     positions = positions + tremor(len(positions), config.sample_rate_hz, rng, config.tremor_amplitude_m)
@@ -386,6 +393,8 @@ def synthesize_trial(
         torque=None,
         activity=activity,
         source=f"builtin(seed={seed})/{activity}/{index}",
+        grip=grip,
+        held=held,
     )
 
 

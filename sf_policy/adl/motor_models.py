@@ -4,7 +4,10 @@
 - the two-thirds power law for curved strokes (Lacquaniti et al. 1983): angular speed ∝ curvature^(2/3),
   i.e. tangential speed v ∝ κ^(−1/3);
 - ballistic strikes: speed grows until impact and stops abruptly (hammering);
-- physiological tremor: small 8–12 Hz oscillation on every axis.
+- physiological tremor: small 8–12 Hz oscillation on every axis;
+- reach-to-grasp grip aperture (Jeannerod 1984; the minimum-jerk grasp model of Smeets & Brenner 1999):
+  the hand opens during the reach to its widest at about two thirds of the movement time, then closes so
+  that the fingers meet the object as the reach ends.
 
 `StrokeBuilder` chains these primitives into one trajectory sampled at a fixed rate.
 """
@@ -12,6 +15,11 @@
 from __future__ import annotations
 
 import numpy as np
+
+# Fraction of a reach-to-grasp's duration at which the grip aperture is widest ("about 60-70 %" of the
+# movement time, Jeannerod 1984).
+PEAK_APERTURE_TIME = 0.65
+REST_GRIP = 0.2  # grip fraction of a relaxed empty hand (own choice: partly open)
 
 
 def minimum_jerk_profile(tau: np.ndarray) -> np.ndarray:
@@ -76,6 +84,10 @@ class StrokeBuilder:
         self.rate = float(rate)
         self._positions = [np.asarray(start, dtype=float)[None, :]]
         self._angles = [np.zeros((1, 3))]
+        # grasp channel: grip fraction (1 widest, 0 closed on the object) and held (0/1), one per sample
+        self._grips = [np.array([REST_GRIP])]
+        self._held = [np.array([0.0])]
+        self._grasped = False  # whether any primitive touched the grasp channel
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._shape_jitter = float(shape_jitter) if rng is not None else 0.0
         self._tempo_jitter = float(tempo_jitter) if rng is not None else 0.0
@@ -114,7 +126,8 @@ class StrokeBuilder:
     def _samples(self, duration: float) -> int:
         return max(int(round(duration * self.rate)), 2)
 
-    def _append(self, positions: np.ndarray, angles_to=None):
+    def _append(self, positions: np.ndarray, angles_to=None, grip=None, held=None):
+        """Append a segment; `grip` / `held` (n,) give the grasp channel over it (default: unchanged)."""
         n = positions.shape[0]
         start_angles = self.angles
         if angles_to is None:
@@ -122,9 +135,13 @@ class StrokeBuilder:
         else:
             s = minimum_jerk_profile(np.linspace(0.0, 1.0, n))[:, None]
             angles = start_angles + s * (np.asarray(angles_to, dtype=float) - start_angles)
+        grip = np.full(n, self._grips[-1][-1]) if grip is None else np.asarray(grip, dtype=float)
+        held = np.full(n, self._held[-1][-1]) if held is None else np.asarray(held, dtype=float)
         # the first sample repeats the current end point
         self._positions.append(positions[1:])
         self._angles.append(angles[1:])
+        self._grips.append(grip[1:])
+        self._held.append(held[1:])
         return self
 
     def reach(self, target, duration: float, angles_to=None):
@@ -157,5 +174,47 @@ class StrokeBuilder:
             np.repeat(self.position[None, :], self._samples(self._vary_duration(duration)), axis=0), angles_to
         )
 
+    # ----- the grasp channel ------------------------------------------------------------------------
+    @property
+    def grip(self) -> float:
+        return float(self._grips[-1][-1])
+
+    def holding(self, held: bool = True):
+        """Start the trial already holding the object (grip closed on it), e.g. carrying a cup."""
+        if len(self._positions) > 1:
+            raise ValueError("holding: call it before the first primitive")
+        self._grips, self._held, self._grasped = [np.array([0.0])], [np.array([float(held)])], True
+        return self
+
+    def reach_to_grasp(self, target, duration: float, angles_to=None):
+        """Minimum-jerk reach whose grip opens to its widest at PEAK_APERTURE_TIME of the movement and closes
+        onto the object (grip 0) as the reach ends; the object is held from the last sample on."""
+        p0, p1 = self.position, self._vary_point(target)
+        tau = np.linspace(0.0, 1.0, self._samples(self._vary_duration(duration)))
+        start = self.grip
+        opening = start + (1.0 - start) * minimum_jerk_profile(np.clip(tau / PEAK_APERTURE_TIME, 0.0, 1.0))
+        closing = 1.0 - minimum_jerk_profile(np.clip((tau - PEAK_APERTURE_TIME) / (1.0 - PEAK_APERTURE_TIME), 0.0, 1.0))
+        grip = np.where(tau <= PEAK_APERTURE_TIME, opening, closing)
+        held = np.zeros_like(tau)
+        held[-1] = 1.0
+        self._grasped = True
+        return self._append(p0 + minimum_jerk_profile(tau)[:, None] * (p1 - p0), angles_to, grip, held)
+
+    def release(self, duration: float, angles_to=None):
+        """Open the grip (minimum-jerk, to its widest) in place; the object is let go as the grip starts to
+        open."""
+        n = self._samples(self._vary_duration(duration))
+        start = self.grip
+        grip = start + (1.0 - start) * minimum_jerk_profile(np.linspace(0.0, 1.0, n))
+        held = np.zeros(n)
+        self._grasped = True
+        return self._append(np.repeat(self.position[None, :], n, axis=0), angles_to, grip, held)
+
     def result(self) -> tuple[np.ndarray, np.ndarray]:
         return np.concatenate(self._positions), np.concatenate(self._angles)
+
+    def grasp_channel(self) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """(grip, held) per sample, or (None, None) when no primitive used the grasp channel."""
+        if not self._grasped:
+            return None, None
+        return np.concatenate(self._grips), np.concatenate(self._held)

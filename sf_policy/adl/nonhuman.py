@@ -10,7 +10,9 @@ kinds, one "activity" each, so the control has as many modules as the human set 
 * ``random-waypoints``: constant speed along straight segments between three uniformly random waypoints.
 
 None has the structure of purposeful human movement (bell-shaped speed profiles, the two-thirds power
-law, a pause at contact); that is the point of the control. Same seed, same trajectories.
+law, a pause at contact); that is the point of the control. A human trial's grasp channel (grip and held,
+`Trial`) is copied unchanged, so the control closes and opens at the human's times but not where the human
+reached for the object. Same seed, same trajectories.
 """
 
 from __future__ import annotations
@@ -67,6 +69,8 @@ def nonhuman_trial(kind: str, human: Trial, rng: np.random.Generator) -> Trial:
         torque=None,
         activity=kind,
         source=f"nonhuman:{kind} (timing of {human.source})",
+        grip=None if human.grip is None else human.grip.copy(),
+        held=None if human.held is None else human.held.copy(),
     )
 
 

@@ -20,6 +20,14 @@ Human side (fitted by `Representation.fit` on the ADL trials, saved in `to_dict`
   human_period_s: trials are resampled in time at this period so that the median human step in Z is
          `step_fraction_of_bound` (default 1/2) times the robot's per-step bound in Z (fitted by a few
          fixed-point iterations, since tremor makes the step length not quite proportional to the period).
+Grasp tasks (TaskSpec.grasp: a PSM task with a jaw) add the ADL grasp channel to Z:
+  state  (tip − sub-goal) / state_scale, then the grip (jaw aperture / its aperture at jaw command 1) and the
+         held flag; the human side uses its own sub-goal, the position at the trial's next grasp or release
+         event (Trial.held changing), the end point after the last one, so both sides are relative to what
+         the hand or jaw goes for next; human_scale is then the median start distance to the first sub-goal.
+  action (Δp / state_scale, grip commanded for the next step): the robot's jaw command c maps to the
+         aperture fraction of the jaw angle c · jaw_open_angle (c <= 0: closed), the human's to the grip of
+         its next sample; g inverts it.
 """
 
 from __future__ import annotations
@@ -76,6 +84,16 @@ def principal_plane(points: np.ndarray) -> np.ndarray:
     return axes
 
 
+def subgoal_positions(position: np.ndarray, held: np.ndarray) -> np.ndarray:
+    """(T, 3): per sample, the position at the trial's next grasp or release event (the first later sample
+    whose held flag differs from the one before it), or the end point after the last event."""
+    events = np.flatnonzero(np.diff(held) != 0) + 1
+    targets = np.append(events, len(position) - 1)
+    # sample t aims at the first event index > t (an event sample already aims at the next one)
+    which = np.searchsorted(events, np.arange(len(position)), side="right")
+    return position[targets[which]]
+
+
 class Representation:
     """f and g. Fit with `fit(trials, task_spec)` (returns self); save with `to_dict`, restore with `from_dict`."""
 
@@ -102,13 +120,37 @@ class Representation:
         return self.task_spec
 
     @property
+    def grasp(self) -> dict | None:
+        return self._spec().grasp
+
+    @property
+    def position_dim(self) -> int:
+        """Components of one frame's goal-relative position (PSM 3, ECM 2 per frame)."""
+        return 3 if self._spec().embodiment == "psm" else 2
+
+    @property
     def state_dim(self) -> int:
-        return self._spec().z_observation_dim
+        return self._spec().z_observation_dim + (2 if self.grasp else 0)
 
     @property
     def action_dim(self) -> int:
-        spec = self._spec()
-        return 3 if spec.embodiment == "psm" else 2
+        return self.position_dim + (1 if self.grasp else 0)
+
+    def newest_goal_offset(self, z_state) -> np.ndarray:
+        """(..., position_dim): the newest frame's position relative to the goal (or sub-goal) in Z."""
+        z_state = np.asarray(z_state, dtype=float)
+        if self.grasp:
+            return z_state[..., : self.position_dim]
+        return z_state[..., -self._spec().frame_dim :]
+
+    def _jaw_to_grip(self, command) -> np.ndarray:
+        grasp = self.grasp
+        half_open = 0.5 * grasp["jaw_open_angle"]
+        return np.sin(half_open * np.clip(command, 0.0, 1.0)) / np.sin(half_open)
+
+    def _grip_to_jaw(self, grip) -> np.ndarray:
+        half_open = 0.5 * self.grasp["jaw_open_angle"]
+        return np.arcsin(np.clip(grip, 0.0, 1.0) * np.sin(half_open)) / half_open
 
     @property
     def step_bound_z(self) -> float:
@@ -125,7 +167,13 @@ class Representation:
                 f"got shape {observation.shape}"
             )
         z_dims = spec.z_observation_dim
-        return (observation[..., :z_dims] - spec.offset[:z_dims]) / spec.state_scale
+        z = (observation[..., :z_dims] - spec.offset[:z_dims]) / spec.state_scale
+        grasp = spec.grasp
+        if not grasp:
+            return z
+        grip = np.clip(observation[..., grasp["aperture_index"]] / grasp["open_aperture"], 0.0, 1.0)
+        held = (observation[..., grasp["held_index"]] > 0.5).astype(float)
+        return np.concatenate([z, grip[..., None], held[..., None]], axis=-1)
 
     def action_to_z(self, action) -> np.ndarray:
         """f on robot actions: (..., action_dim) in robot units → (..., Z action dim); trailing extra action
@@ -136,14 +184,19 @@ class Representation:
             raise ValueError(
                 f"action: expected last dimension {spec.action_dim} for {spec.name}, got shape {action.shape}"
             )
-        action = action[..., : spec.action_dim - spec.extra_action_dim]
+        increment = action[..., : spec.action_dim - spec.extra_action_dim]
         if spec.embodiment == "psm":
-            return action / spec.state_scale
-        return action @ spec.image_jacobian_matrix().T / spec.state_scale
+            z = increment / spec.state_scale
+        else:
+            z = increment @ spec.image_jacobian_matrix().T / spec.state_scale
+        if not spec.grasp:
+            return z
+        grip = self._jaw_to_grip(action[..., spec.grasp["jaw_action_index"]])
+        return np.concatenate([z, grip[..., None]], axis=-1)
 
     def z_to_action(self, z_action) -> np.ndarray:
-        """g: (..., Z action dim) → the Z part of the robot action (its first action_dim − extra_action_dim
-        components), within the task's bounds."""
+        """g: (..., Z action dim) → the Z part of the robot action (the increment, its first action_dim −
+        extra_action_dim components, then on a grasp task the jaw command), within the task's bounds."""
         spec = self._spec()
         z_action = np.asarray(z_action, dtype=float)
         if z_action.shape[-1:] != (self.action_dim,):
@@ -152,26 +205,29 @@ class Representation:
             )
         if not np.isfinite(z_action).all():
             raise ValueError("z_action: contains NaN or Inf")
-        scaled = z_action * spec.state_scale
+        scaled = z_action[..., : self.position_dim] * spec.state_scale
         if spec.embodiment == "psm":
             action = scaled
         else:
             action = scaled @ np.linalg.pinv(spec.image_jacobian_matrix()).T
         z_part = spec.action_dim - spec.extra_action_dim
-        return np.clip(action, spec.low[:z_part], spec.high[:z_part])
+        action = np.clip(action, spec.low[:z_part], spec.high[:z_part])
+        if not spec.grasp:
+            return action
+        jaw = spec.grasp["jaw_action_index"]
+        command = np.clip(self._grip_to_jaw(z_action[..., -1]), spec.low[jaw], spec.high[jaw])
+        return np.concatenate([action, command[..., None]], axis=-1)
 
     def sample_z_actions(self, rng: np.random.Generator, count: int) -> np.ndarray:
         """`count` Z actions of uniformly random robot actions within the bound (GPI candidates)."""
         spec = self._spec()
         z_part = spec.action_dim - spec.extra_action_dim
+        extra = np.zeros((count, spec.extra_action_dim))
+        if spec.grasp:
+            jaw = spec.grasp["jaw_action_index"]
+            extra[:, jaw - z_part] = rng.uniform(spec.low[jaw], spec.high[jaw], size=count)
         return self.action_to_z(
-            np.concatenate(
-                [
-                    rng.uniform(spec.low[:z_part], spec.high[:z_part], size=(count, z_part)),
-                    np.zeros((count, spec.extra_action_dim)),
-                ],
-                axis=1,
-            )
+            np.concatenate([rng.uniform(spec.low[:z_part], spec.high[:z_part], size=(count, z_part)), extra], axis=1)
         )
 
     # ----- human side -------------------------------------------------------------------------------
@@ -195,8 +251,13 @@ class Representation:
             raise ValueError("trials: no trial with at least two samples to fit the representation on")
         self.task_spec = task_spec
         bound = robot_step_bound_z(task_spec)
+        if task_spec.grasp:
+            self._require_grasp_channel(usable)
         frames = [self._goal_relative_frames(t.position) for t in usable]
-        start = np.array([np.linalg.norm(f[0]) for f in frames])
+        if task_spec.grasp:
+            start = np.array([np.linalg.norm(t.position[0] - subgoal_positions(t.position, t.held)[0]) for t in usable])
+        else:
+            start = np.array([np.linalg.norm(f[0]) for f in frames])
         scale = float(np.median(start))
         if not scale > 0:
             raise ValueError("trials: the median start-to-end distance is zero; cannot fit a scale")
@@ -241,10 +302,35 @@ class Representation:
         }
         return self
 
+    def _require_grasp_channel(self, trials) -> None:
+        missing = [t.source for t in trials if not t.has_grasp]
+        if missing:
+            raise ValueError(
+                f"trials: task {self._spec().name!r} maps the ADL grasp channel (Trial.grip, Trial.held) onto its "
+                f"jaw, but {len(missing)} trial(s) carry none, e.g. {missing[0]}; use activities that grasp "
+                f"(the built-in set 'pick-place')"
+            )
+
+    def human_grasp_frames(self, trial: Trial) -> tuple[np.ndarray, np.ndarray]:
+        """A grasp trial in Z, one row per robot step: (frames (T, 5): position − sub-goal (scaled), grip, held;
+        offsets (T, 3): (sub-goal − end point) / human_scale, so frames[:, :3] + offsets is end-relative)."""
+        self._require_grasp_channel([trial])
+        from .augment import resample
+
+        steps = resample(trial, self.human_period_s) if len(trial) >= 2 else trial
+        subgoal = subgoal_positions(steps.position, steps.held)
+        frames = np.concatenate(
+            [(steps.position - subgoal) / self.human_scale, steps.grip[:, None], steps.held[:, None]], axis=1
+        )
+        return frames, (subgoal - steps.position[-1]) / self.human_scale
+
     def human_frames(self, trial: Trial, in_plane_rotation: float = 0.0) -> np.ndarray:
         """A human trial in Z, one row per robot step: resampled at human_period_s, goal-relative to its end
-        point, projected (ECM) and scaled; ECM frames optionally rotated in the image plane."""
+        point (a grasp task: see `human_grasp_frames`), projected (ECM) and scaled; ECM frames optionally
+        rotated in the image plane."""
         spec = self._spec()
+        if spec.grasp:
+            return self.human_grasp_frames(trial)[0]
         if len(trial) < 2:
             return np.zeros((len(trial), spec.frame_dim))
         position = self._resample_positions(trial.time, trial.position, self.human_period_s)

@@ -12,6 +12,15 @@ surgical reward, and none uses a surgical goal: what the surgical task rewards i
 * ``path``: −min_j ‖s' − F_j‖, staying on the demonstrated path.
 * ``speed``: −| ‖a‖ − ‖F_{t+1} − F_t‖ |, following the demonstrated speed profile at this phase.
 
+On a grasp task (TaskSpec.grasp) the frames are relative to the current sub-goal, the position at the
+trial's next grasp or release event (`representation`): those events are the activity's contacts, so
+``contact`` is −‖s'‖ there (closeness to what the hand goes for next), and ``path`` and ``speed`` are as
+above on these frames. Two more families use the trial's grasp channel (Trial.grip, Trial.held):
+
+* ``grip``: −|g' − G_{t+1}|, following the demonstrated grip at this phase;
+* ``held``: 1 while the demonstration holds the object after the step and the step's grip is closed on it
+  (g' <= GRIP_CLOSED), else 0: holding what the activity holds, only with a closed hand.
+
 ``goal-distance`` (−‖s'‖, the distance to the trial's end point) is the reward that equals the surgical
 reward after `SFGPIConfig.reward_scale`; it exists only for the labelled `known-reward` variant.
 """
@@ -21,9 +30,21 @@ from __future__ import annotations
 import numpy as np
 
 ACTIVITY_REWARDS = ("contact", "path", "speed")
+GRASP_REWARDS = ("grip", "held")
 KNOWN_REWARD = ("goal-distance",)
-REWARD_FAMILIES = ACTIVITY_REWARDS + KNOWN_REWARD
+REWARD_FAMILIES = ACTIVITY_REWARDS + GRASP_REWARDS + KNOWN_REWARD
+# A grip at most this fraction of its widest counts as closed on the object (own choice; the robot jaw's
+# "closed on the gauze", 0.1 rad of a 0.8 rad opening, is 0.13 of its aperture).
+GRIP_CLOSED = 0.15
 CONTACT_MARGIN = 0.1  # fraction of the trial excluded at each end when looking for the contact instant
+
+
+def task_families(families, grasp: bool) -> tuple:
+    """The families a task pretrains on: the activity families gain the grasp families on a grasp task."""
+    families = check_families(families)
+    if grasp and families == ACTIVITY_REWARDS:
+        return families + GRASP_REWARDS
+    return families
 
 
 def check_families(families) -> tuple:
@@ -56,20 +77,28 @@ def _distance_to_path(points: np.ndarray, frames: np.ndarray) -> np.ndarray:
     return out
 
 
-def trial_rewards(frames: np.ndarray, newest: np.ndarray, actions: np.ndarray, families) -> np.ndarray:
+def trial_rewards(frames: np.ndarray, newest: np.ndarray, actions: np.ndarray, families, grasp=None) -> np.ndarray:
     """(N, len(families)) rewards of N steps of one trial: `newest` (N, d) the newest frame after each step,
     `actions` (N, d) the steps, row i belonging to the trial's step i (so that its demonstrated speed is
-    ‖F_{i+1} − F_i‖)."""
+    ‖F_{i+1} − F_i‖). `grasp` (the grasp families): {'grip': the steps' grip g' (N,), 'demonstrated_grip':
+    G_{t+1} (N,), 'demonstrated_held': the held flag after each step (N,)}."""
     frames = np.asarray(frames, dtype=float)
+    if grasp is None and any(f in GRASP_REWARDS for f in families):
+        raise ValueError(f"reward families {GRASP_REWARDS}: need the trial's grasp channel (a grasp task)")
     columns = []
     demonstrated_speed = np.linalg.norm(np.diff(frames, axis=0), axis=1)
     for family in families:
         if family == "contact":
-            columns.append(-np.linalg.norm(newest - frames[contact_index(frames)], axis=1))
+            contact = np.zeros(frames.shape[1]) if grasp is not None else frames[contact_index(frames)]
+            columns.append(-np.linalg.norm(newest - contact, axis=1))
         elif family == "path":
             columns.append(-_distance_to_path(newest, frames))
         elif family == "speed":
             columns.append(-np.abs(np.linalg.norm(actions, axis=1) - demonstrated_speed[: len(actions)]))
+        elif family == "grip":
+            columns.append(-np.abs(grasp["grip"] - grasp["demonstrated_grip"]))
+        elif family == "held":
+            columns.append(grasp["demonstrated_held"] * (grasp["grip"] <= GRIP_CLOSED))
         elif family == "goal-distance":
             columns.append(-np.linalg.norm(newest, axis=1))
         else:

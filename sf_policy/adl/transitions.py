@@ -14,6 +14,12 @@ the tracked point, s' is known for any action: the newest frame moves by a. Each
 is therefore also replayed with actions drawn uniformly within the robot's bound in Z, with the same
 activity rewards evaluated at the displaced point and the demonstrated next action (the human carries on
 with the plan). Neither the surgical reward nor the surgical goal is used.
+
+Grasp tasks (`Representation.grasp`): a frame is (position − sub-goal, grip, held) and the sub-goal moves on
+at each grasp or release event, so a step's position action is the displacement of the point (the change
+of the end-relative position), its grip action the grip of the next sample; a replayed step moves the
+point by a, sets the grip to the action's and keeps the demonstrated held flag and sub-goal (the human
+carries on with the plan; the `held` reward only pays if the replayed grip is closed).
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 from ..task_spec import TaskSpec
 from .augment import AugmentConfig, augment
 from .representation import Representation
-from .rewards import ACTIVITY_REWARDS, check_families, trial_rewards
+from .rewards import ACTIVITY_REWARDS, GRASP_REWARDS, check_families, trial_rewards
 
 
 @dataclass
@@ -105,6 +111,45 @@ def trial_transitions(frames: np.ndarray, history: int, families=ACTIVITY_REWARD
     )
 
 
+def grasp_trial_transitions(frames: np.ndarray, offsets: np.ndarray, families) -> Transitions | None:
+    """Demonstrated transitions of one grasp trial (frames (T, 5), offsets (T, 3): `human_grasp_frames`)."""
+    if len(frames) < 2:
+        return None
+    end_relative = frames[:, :3] + offsets
+    actions = np.concatenate([np.diff(end_relative, axis=0), frames[1:, 3:4]], axis=1)
+    count = len(actions)
+    done = np.zeros(count)
+    done[-1] = 1.0
+    grasp = {"grip": frames[1:, 3], "demonstrated_grip": frames[1:, 3], "demonstrated_held": frames[1:, 4]}
+    return Transitions(
+        state=frames[:-1],
+        action=actions,
+        reward=trial_rewards(frames[:, :3], frames[1:, :3], actions[:, :3], families, grasp),
+        next_state=frames[1:],
+        next_action=np.concatenate([actions[1:], np.zeros((1, actions.shape[1]))]),
+        done=done,
+    )
+
+
+def grasp_counterfactual_transitions(
+    frames: np.ndarray, offsets: np.ndarray, demonstrated: Transitions, representation, rng, families
+) -> Transitions:
+    """One grasp trial's transitions replayed with random actions (module docstring)."""
+    actions = representation.sample_z_actions(rng, len(demonstrated)).astype(np.float32)
+    end_relative = frames[:, :3] + offsets
+    moved = end_relative[:-1] + actions[:, :3]  # the point after the step, end-relative
+    next_state = np.concatenate([moved - offsets[1:], actions[:, 3:4], frames[1:, 4:5]], axis=1)
+    grasp = {"grip": actions[:, 3], "demonstrated_grip": frames[1:, 3], "demonstrated_held": frames[1:, 4]}
+    return Transitions(
+        state=demonstrated.state,
+        action=actions,
+        reward=trial_rewards(frames[:, :3], next_state[:, :3], actions[:, :3], families, grasp),
+        next_state=next_state,
+        next_action=demonstrated.next_action,
+        done=demonstrated.done,
+    )
+
+
 def counterfactual_transitions(
     frames: np.ndarray,
     demonstrated: Transitions,
@@ -162,19 +207,28 @@ def make_transitions(
         angles = rng.uniform(-np.pi, np.pi, size=(copies, len(trials)))
         jobs = originals + [(t, angles[c, i]) for c in range(copies) for i, t in enumerate(trials)]
     families = check_families(reward_families)
+    if any(f in GRASP_REWARDS for f in families) and not task_spec.grasp:
+        raise ValueError(f"reward families {GRASP_REWARDS}: task {task_spec.name!r} has no grasp channel")
     if counterfactual_copies < 0:
         raise ValueError(f"counterfactual_copies: expected a count >= 0, got {counterfactual_copies}")
     demonstrated_parts, skipped = [], 0
     replay_parts = [[] for _ in range(int(counterfactual_copies))]  # copy c of every trial, in trial order
     for trial, angle in jobs:
-        frames = representation.human_frames(trial, angle)
-        part = trial_transitions(frames, task_spec.history, families)
+        if task_spec.grasp:
+            frames, offsets = representation.human_grasp_frames(trial)
+            part = grasp_trial_transitions(frames, offsets, families)
+        else:
+            frames = representation.human_frames(trial, angle)
+            part = trial_transitions(frames, task_spec.history, families)
         if part is None:
             skipped += 1
             continue
         demonstrated_parts.append(part)
         for copy in replay_parts:
-            copy.append(counterfactual_transitions(frames, part, representation, rng, families))
+            if task_spec.grasp:
+                copy.append(grasp_counterfactual_transitions(frames, offsets, part, representation, rng, families))
+            else:
+                copy.append(counterfactual_transitions(frames, part, representation, rng, families))
     if skipped:
         warnings.warn(
             f"make_transitions: skipped {skipped} of {len(jobs)} trials shorter than one transition "
@@ -182,5 +236,5 @@ def make_transitions(
             stacklevel=2,
         )
     if not demonstrated_parts:
-        return Transitions.empty(task_spec.z_observation_dim, representation.action_dim, len(families))
+        return Transitions.empty(representation.state_dim, representation.action_dim, len(families))
     return Transitions.concatenate(demonstrated_parts + [part for copy in replay_parts for part in copy])

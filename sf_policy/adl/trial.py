@@ -26,8 +26,11 @@ def _as_array(name: str, value, shape_tail: tuple, source: str, n: int | None) -
 @dataclass(frozen=True, eq=False)
 class Trial:
     """One trial: time stamps (s), tool-tip position (m), optional orientation (unit quaternion w, x, y, z),
-    optional force (N) and torque (N m), the activity name, where it came from (file or generator) and an
-    optional free-text description (EgoDex's task description)."""
+    optional force (N) and torque (N m), the activity name, where it came from (file or generator), an
+    optional free-text description (EgoDex's task description), and an optional grasp channel: `grip`, the
+    grip aperture as a fraction of the trial's widest (1 open, 0 closed on the object), and `held` (1 while
+    the hand or tool holds the object, else 0). The grasp tasks map this channel onto the jaw (docs/contracts.md
+    "ADL grasp channel")."""
 
     time: np.ndarray
     position: np.ndarray
@@ -37,6 +40,8 @@ class Trial:
     activity: str
     source: str
     description: str = ""
+    grip: np.ndarray | None = None
+    held: np.ndarray | None = None
 
     def __post_init__(self):
         time = _as_array("time", self.time, (), self.source, None)
@@ -58,6 +63,19 @@ class Trial:
         for name in ("force", "torque"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, _as_array(name, getattr(self, name), (3,), self.source, n))
+        if (self.grip is None) != (self.held is None):
+            raise ValueError(f"Trial.grip / Trial.held ({self.source}): give both or neither")
+        if self.grip is not None:
+            grip = _as_array("grip", self.grip, (), self.source, n)
+            if ((grip < 0.0) | (grip > 1.0)).any():
+                row = int(np.argmax((grip < 0.0) | (grip > 1.0)))
+                raise ValueError(f"Trial.grip ({self.source}): expected fractions in [0, 1], row {row} is {grip[row]}")
+            held = _as_array("held", self.held, (), self.source, n)
+            if not np.isin(held, (0.0, 1.0)).all():
+                row = int(np.argmax(~np.isin(held, (0.0, 1.0))))
+                raise ValueError(f"Trial.held ({self.source}): expected 0 or 1, row {row} is {held[row]}")
+            object.__setattr__(self, "grip", grip)
+            object.__setattr__(self, "held", held)
         if not isinstance(self.activity, str) or not self.activity:
             raise ValueError(f"Trial.activity ({self.source}): expected a non-empty name, got {self.activity!r}")
 
@@ -72,6 +90,10 @@ class Trial:
     def sample_period(self) -> float:
         """Median time between samples (s)."""
         return float(np.median(np.diff(self.time))) if len(self) >= 2 else float("nan")
+
+    @property
+    def has_grasp(self) -> bool:
+        return self.grip is not None
 
     def replace(self, **changes) -> "Trial":
         return dataclasses.replace(self, **changes)

@@ -240,3 +240,22 @@ def test_a_moved_run_folder_keeps_the_pretraining_of_data_inside_it(tmp_path):
         ids.append(job_id(definition, root))
         folders.append(pathlib.Path(definition["kwargs"]["out_dir"]).name)
     assert ids[0] == ids[1] and folders[0] == folders[1]
+
+
+def test_grasp_tasks_pretrain_on_their_own_set_with_the_grasp_rewards(tmp_path):
+    from diagrams.pipeline import PretrainRequest, pretraining_data
+
+    profile = experiments.get_profile("quick")
+    human = experiments.method_pretraining("sf-gpi", "psm-gauze-retrieve", 0, tmp_path, profile)["kwargs"]
+    control = experiments.method_pretraining("sf-gpi-nonhuman", "psm-gauze-retrieve", 0, tmp_path, profile)["kwargs"]
+    paper = experiments.method_pretraining("sf-gpi", "psm-reach", 0, tmp_path, profile)["kwargs"]
+    assert human["skills"] == ["tong-pick", "place-object"] and human["adl"] == "builtin"
+    assert control["adl"] == "nonhuman:pick-place"
+    assert paper["skills"] == ["spoon-pick", "fork-spear", "measuring-cup-scoop-pour"]
+    request = PretrainRequest(task="psm-gauze-retrieve", skills=("pick-place",), builtin_trials=2, augment=0)
+    data = pretraining_data(request)
+    assert data.reward_families == ("contact", "path", "speed", "grip", "held")
+    transitions = data.by_activity["tong-pick"]
+    assert transitions.state.shape[1] == 5 and transitions.action.shape[1] == 4 and transitions.reward.shape[1] == 5
+    with pytest.raises(ValueError, match="carry none"):
+        pretraining_data(PretrainRequest(task="psm-gauze-retrieve", skills=("spoon-pick",), builtin_trials=2))
