@@ -9,9 +9,16 @@ plant's desired-state input ports) with gravity switched off for the arms: perfe
 compensation, the pattern of manipulation's ``JointStiffnessDriver``. The mimic couplers (visual
 parallelogram, jaw fingers) need the SAP solver, so the plant is always discrete SAP.
 
-The movable scene parts (gauze, target and distractor cubes) are not plant bodies: ``ScenePartsSource``
-registers them with SceneGraph as its own geometry source and poses them from an input port and
-its state, so they move exactly and for free in both station modes.
+The movable scene parts (gauze, needle, target and distractor cubes, no-go boxes) are not plant bodies:
+``ScenePartsSource`` registers them with SceneGraph as its own geometry source and poses them from an
+input port and its state, so they move exactly and for free in both station modes.
+
+Collision geometry (the instrument, table, tray: the URDFs' ``<collision>`` elements; every scene part's
+box) has SceneGraph's proximity role, for contact *measured* by the tasks (``QueryObject``'s per-pair
+``ComputeSignedDistancePairClosestPoints``, which ignores collision filters). The plant applies no
+contact forces: every pair of proximity geometries is filtered out (``exclude_all_collisions``), so the
+dynamics are those of a plant without collision geometry, and the plant never sees a pair with a scene
+part, a geometry it does not own and could not apply a force to.
 """
 
 from dataclasses import dataclass, field
@@ -20,13 +27,17 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     Box,
+    CollisionFilterDeclaration,
     FramePoseVector,
     GeometryFrame,
     GeometryInstance,
+    GeometrySet,
     IllustrationProperties,
     PerceptionProperties,
+    ProximityProperties,
     RenderLabel,
     Rgba,
+    Role,
     SceneGraph,
 )
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -294,6 +305,8 @@ def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | Non
                 plant.world_frame(), plant.GetFrameByName(name, instance), RigidTransform(np.asarray(xyz, float))
             )
     plant.Finalize()
+    if scene_graph is not None:
+        exclude_all_collisions(scene_graph)
     if builder is not None:
         builder.AddSystem(plant)
         plant.set_name("plant")
@@ -303,6 +316,13 @@ def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | Non
             )
             builder.Connect(scene_graph.get_query_output_port(), plant.get_geometry_query_input_port())
     return DvrkPlant(plant, psm, ecm, config, X_W_psm, X_W_ecm)
+
+
+def exclude_all_collisions(scene_graph: SceneGraph) -> None:
+    """Filter out every pair of the proximity geometries registered so far: the plant applies no contact
+    forces (and sees no pair with a scene part); per-pair distance queries still measure them all."""
+    geometries = scene_graph.model_inspector().GetAllGeometryIds(Role.kProximity)
+    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(geometries)))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -354,7 +374,7 @@ class ScenePartsSource(LeafSystem):
         scene.validate()
         self.parts = scene_parts(scene)
         self.source_id = scene_graph.RegisterSource("dvrk_scene_parts")
-        self.frame_ids = []
+        self.frame_ids, self.geometry_ids = [], []  # one of each per part, in `parts` order
         for part in self.parts:
             frame_id = scene_graph.RegisterFrame(self.source_id, GeometryFrame(part.name))
             geometry_id = scene_graph.RegisterGeometry(
@@ -368,7 +388,10 @@ class ScenePartsSource(LeafSystem):
             perception.AddProperty("phong", "diffuse", rgba)
             perception.AddProperty("label", "id", RenderLabel(part.label))
             scene_graph.AssignRole(self.source_id, geometry_id, perception)
+            scene_graph.AssignRole(self.source_id, geometry_id, ProximityProperties())
             self.frame_ids.append(frame_id)
+            self.geometry_ids.append(geometry_id)
+        exclude_all_collisions(scene_graph)
         self.target_input = self.DeclareVectorInputPort("target_position", 3)
         self._distractor_count = int(scene.distractor_count)
         # Until a task places them: distractors in a row at the table's edge, no-go boxes far below the table.
