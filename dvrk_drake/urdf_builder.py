@@ -18,12 +18,16 @@ Arms (one URDF each, loaded as model instances ``psm`` and ``ecm``):
   ``jaw_1``/``jaw_2`` mimicking ``jaw`` x0.5/x-0.5 about the wrist-yaw axis. Mimic followers are
   wide-limit ``revolute`` joints (Pinocchio cannot mimic a bounded joint with a continuous one).
 * Geometry is primitive shapes sized like the Classic arms; every link has a mass and a solid-shape
-  inertia. No collision geometry: the tasks need no contact, and SAP steps faster without it.
+  inertia. Collision geometry only where the tasks touch the scene: the instrument's shaft (roll link),
+  wrist (wrist-pitch and wrist-yaw links) and the two fingers carry their visual shapes also as
+  ``<collision>`` elements (:data:`PSM_COLLIDING_LINKS`); the rest of both arms has none. The plant
+  applies no contact forces (``dvrk_drake.plant`` filters every pair); the tasks measure contact.
 
 Scene parts: ``table.urdf`` (origin at the centre of the table top), ``tray_pad.urdf`` (origin at the
-tray base, SurRoL's tray_pad in real metres), ``gauze.urdf`` and ``cube_<colour>.urdf`` (origin at the
-body centre). The movable parts (gauze, cubes) are described by :data:`MOVABLE_PARTS`, which the
-station also uses to register them with SceneGraph directly.
+tray base, SurRoL's tray_pad in real metres), ``gauze.urdf``, ``needle.urdf`` and ``cube_<colour>.urdf``
+(origin at the body centre). The movable parts (gauze, needle, cubes) are described by
+:data:`MOVABLE_PARTS`; the station registers their boxes with SceneGraph directly (``ScenePartsSource``,
+with the same box as proximity geometry). Every scene part's shapes are also its collision geometry.
 """
 
 from __future__ import annotations
@@ -141,6 +145,7 @@ class Link:
     shapes: list = field(default_factory=list)
     # Inertia comes from this solid shape (defaults to the first visual); None for tiny frame links.
     inertia_shape: Shape | None = None
+    collide: bool = False  # every visual shape is also a <collision> element
 
 
 @dataclass
@@ -240,6 +245,13 @@ def to_urdf(robot: Robot) -> str:
                 f"      <geometry>{_geometry(shape)}</geometry>",
                 f'      <material name="{link.name}_material_{k}"><color rgba="{_fmt(shape.rgba)}"/></material>',
                 "    </visual>",
+            ]
+        for k, shape in enumerate(link.shapes if link.collide else ()):
+            lines += [
+                f'    <collision name="{link.name}_collision_{k}">',
+                f"      {_origin(shape.X)}",
+                f"      <geometry>{_geometry(shape)}</geometry>",
+                "    </collision>",
             ]
         lines.append("  </link>")
     for joint in robot.joints:
@@ -443,6 +455,16 @@ def _arm(arm: kinematics.ArmKinematics, layout: ArmLayout) -> tuple[Robot, dict]
     return robot, X0
 
 
+# The instrument: shaft, wrist and fingers; their visual shapes are also their collision geometry.
+PSM_COLLIDING_LINKS = (
+    "psm_roll_link",
+    "psm_wrist_pitch_link",
+    "psm_wrist_yaw_link",
+    "psm_jaw_1_link",
+    "psm_jaw_2_link",
+)
+
+
 def psm_robot() -> Robot:
     arm = kinematics.PSM_MODEL
     layout = PSM_LAYOUT
@@ -501,6 +523,8 @@ def psm_robot() -> Robot:
     robot.joints.append(
         Joint("jaw_tip", "fixed", "psm_tool_tip_link", "psm_jaw_tip_link", _translation([0, 0, length]))
     )
+    for link in robot.links:
+        link.collide = link.name in PSM_COLLIDING_LINKS
     return robot
 
 
@@ -549,12 +573,16 @@ def needle_spec() -> PartSpec:
     return PartSpec("needle", NEEDLE_SIZE, NEEDLE_STEEL, NEEDLE_MASS)
 
 
-MOVABLE_PARTS = {"gauze": gauze_spec(), **{f"cube_{c}": cube_spec(c) for c in CUBE_COLOURS}}
+MOVABLE_PARTS = {
+    "gauze": gauze_spec(),
+    "needle": needle_spec(),
+    **{f"cube_{c}": cube_spec(c) for c in CUBE_COLOURS},
+}
 
 
 def part_robot(spec: PartSpec) -> Robot:
     shape = Shape("box", spec.size, np.eye(4), spec.rgba)
-    return Robot(spec.name, [Link(spec.name, spec.mass, [shape])])
+    return Robot(spec.name, [Link(spec.name, spec.mass, [shape], collide=True)])
 
 
 def table_robot() -> Robot:
@@ -571,7 +599,7 @@ def table_robot() -> Robot:
         for sx in (-1, 1)
         for sy in (-1, 1)
     ]
-    return Robot("table", [Link("table", 20.0, [top] + legs, inertia_shape=top)])
+    return Robot("table", [Link("table", 20.0, [top] + legs, inertia_shape=top, collide=True)])
 
 
 def tray_pad_robot() -> Robot:
@@ -580,7 +608,7 @@ def tray_pad_robot() -> Robot:
     walls = [Shape("box", (0.120, 0.003, 0.022), _translation([0, s * 0.095, 0.011]), TRAY_STEEL) for s in (-1, 1)]
     walls += [Shape("box", (0.003, 0.196, 0.022), _translation([s * 0.058, 0, 0.011]), TRAY_STEEL) for s in (-1, 1)]
     pad = Shape("box", (0.101, 0.170, 0.0052), _translation([0, 0, 0.0036]), PAD_GREEN)
-    return Robot("tray_pad", [Link("tray_pad", 0.3, [plate, pad] + walls, inertia_shape=plate)])
+    return Robot("tray_pad", [Link("tray_pad", 0.3, [plate, pad] + walls, inertia_shape=plate, collide=True)])
 
 
 TRAY_PAD_TOP = 0.0036 + 0.5 * 0.0052  # pad top above the tray origin (0.0062 m)

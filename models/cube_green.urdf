@@ -12,5 +12,9 @@
       <geometry><box size="0.012 0.012 0.012"/></geometry>
       <material name="cube_green_material_0"><color rgba="0.0 0.6 0.0 1.0"/></material>
     </visual>
+    <collision name="cube_green_collision_0">
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.012 0.012 0.012"/></geometry>
+    </collision>
   </link>
 </robot>

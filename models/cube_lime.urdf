@@ -12,5 +12,9 @@
       <geometry><box size="0.012 0.012 0.012"/></geometry>
       <material name="cube_lime_material_0"><color rgba="0.6 0.95 0.25 1.0"/></material>
     </visual>
+    <collision name="cube_lime_collision_0">
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.012 0.012 0.012"/></geometry>
+    </collision>
   </link>
 </robot>

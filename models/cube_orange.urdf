@@ -12,5 +12,9 @@
       <geometry><box size="0.012 0.012 0.012"/></geometry>
       <material name="cube_orange_material_0"><color rgba="1.0 0.5 0.05 1.0"/></material>
     </visual>
+    <collision name="cube_orange_collision_0">
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.012 0.012 0.012"/></geometry>
+    </collision>
   </link>
 </robot>

@@ -12,5 +12,9 @@
       <geometry><box size="0.012 0.012 0.012"/></geometry>
       <material name="cube_pink_material_0"><color rgba="0.98 0.75 0.8 1.0"/></material>
     </visual>
+    <collision name="cube_pink_collision_0">
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.012 0.012 0.012"/></geometry>
+    </collision>
   </link>
 </robot>

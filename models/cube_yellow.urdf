@@ -12,5 +12,9 @@
       <geometry><box size="0.012 0.012 0.012"/></geometry>
       <material name="cube_yellow_material_0"><color rgba="1.0 0.88 0.1 1.0"/></material>
     </visual>
+    <collision name="cube_yellow_collision_0">
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.012 0.012 0.012"/></geometry>
+    </collision>
   </link>
 </robot>

@@ -12,5 +12,9 @@
       <geometry><box size="0.025 0.025 0.002"/></geometry>
       <material name="gauze_material_0"><color rgba="0.96 0.96 0.93 1.0"/></material>
     </visual>
+    <collision name="gauze_collision_0">
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.025 0.025 0.002"/></geometry>
+    </collision>
   </link>
 </robot>

@@ -70,6 +70,10 @@
       <geometry><cylinder radius="0.0042" length="0.4162"/></geometry>
       <material name="psm_roll_link_material_0"><color rgba="0.12 0.12 0.14 1.0"/></material>
     </visual>
+    <collision name="psm_roll_link_collision_0">
+      <origin xyz="0.0 0.0 -0.2081" rpy="3.14159265359 0.0 0.0"/>
+      <geometry><cylinder radius="0.0042" length="0.4162"/></geometry>
+    </collision>
   </link>
   <link name="psm_wrist_pitch_link">
     <inertial>
@@ -87,6 +91,14 @@
       <geometry><cylinder radius="0.0025" length="0.0091"/></geometry>
       <material name="psm_wrist_pitch_link_material_1"><color rgba="0.78 0.78 0.8 1.0"/></material>
     </visual>
+    <collision name="psm_wrist_pitch_link_collision_0">
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 -1.570796326795"/>
+      <geometry><cylinder radius="0.0035" length="0.007"/></geometry>
+    </collision>
+    <collision name="psm_wrist_pitch_link_collision_1">
+      <origin xyz="0.00455 0.0 0.0" rpy="0.0 1.570796326795 0.0"/>
+      <geometry><cylinder radius="0.0025" length="0.0091"/></geometry>
+    </collision>
   </link>
   <link name="psm_wrist_yaw_link">
     <inertial>
@@ -99,6 +111,10 @@
       <geometry><cylinder radius="0.0028" length="0.006"/></geometry>
       <material name="psm_wrist_yaw_link_material_0"><color rgba="0.78 0.78 0.8 1.0"/></material>
     </visual>
+    <collision name="psm_wrist_yaw_link_collision_0">
+      <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 -1.570796326795"/>
+      <geometry><cylinder radius="0.0028" length="0.006"/></geometry>
+    </collision>
   </link>
   <link name="psm_pitch_back_link">
     <inertial>
@@ -149,6 +165,10 @@
       <geometry><box size="0.0016 0.0102 0.0014"/></geometry>
       <material name="psm_jaw_1_link_material_0"><color rgba="0.78 0.78 0.8 1.0"/></material>
     </visual>
+    <collision name="psm_jaw_1_link_collision_0">
+      <origin xyz="0.0 0.0051 0.0008" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.0016 0.0102 0.0014"/></geometry>
+    </collision>
   </link>
   <link name="psm_jaw_2_link">
     <inertial>
@@ -161,6 +181,10 @@
       <geometry><box size="0.0016 0.0102 0.0014"/></geometry>
       <material name="psm_jaw_2_link_material_0"><color rgba="0.78 0.78 0.8 1.0"/></material>
     </visual>
+    <collision name="psm_jaw_2_link_collision_0">
+      <origin xyz="0.0 0.0051 -0.0008" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.0016 0.0102 0.0014"/></geometry>
+    </collision>
   </link>
   <link name="psm_jaw_tip_link">
     <inertial>

@@ -32,5 +32,25 @@
       <geometry><cylinder radius="0.02" length="0.626"/></geometry>
       <material name="table_material_4"><color rgba="0.3 0.3 0.32 1.0"/></material>
     </visual>
+    <collision name="table_collision_0">
+      <origin xyz="0.0 0.0 -0.025" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.416 0.538 0.05"/></geometry>
+    </collision>
+    <collision name="table_collision_1">
+      <origin xyz="-0.168 -0.229 -0.363" rpy="0.0 0.0 0.0"/>
+      <geometry><cylinder radius="0.02" length="0.626"/></geometry>
+    </collision>
+    <collision name="table_collision_2">
+      <origin xyz="-0.168 0.229 -0.363" rpy="0.0 0.0 0.0"/>
+      <geometry><cylinder radius="0.02" length="0.626"/></geometry>
+    </collision>
+    <collision name="table_collision_3">
+      <origin xyz="0.168 -0.229 -0.363" rpy="0.0 0.0 0.0"/>
+      <geometry><cylinder radius="0.02" length="0.626"/></geometry>
+    </collision>
+    <collision name="table_collision_4">
+      <origin xyz="0.168 0.229 -0.363" rpy="0.0 0.0 0.0"/>
+      <geometry><cylinder radius="0.02" length="0.626"/></geometry>
+    </collision>
   </link>
 </robot>

@@ -37,5 +37,29 @@
       <geometry><box size="0.003 0.196 0.022"/></geometry>
       <material name="tray_pad_material_5"><color rgba="0.62 0.62 0.64 1.0"/></material>
     </visual>
+    <collision name="tray_pad_collision_0">
+      <origin xyz="0.0 0.0 0.000181" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.12 0.196 0.000362"/></geometry>
+    </collision>
+    <collision name="tray_pad_collision_1">
+      <origin xyz="0.0 0.0 0.0036" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.101 0.17 0.0052"/></geometry>
+    </collision>
+    <collision name="tray_pad_collision_2">
+      <origin xyz="0.0 -0.095 0.011" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.12 0.003 0.022"/></geometry>
+    </collision>
+    <collision name="tray_pad_collision_3">
+      <origin xyz="0.0 0.095 0.011" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.12 0.003 0.022"/></geometry>
+    </collision>
+    <collision name="tray_pad_collision_4">
+      <origin xyz="-0.058 0.0 0.011" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.003 0.196 0.022"/></geometry>
+    </collision>
+    <collision name="tray_pad_collision_5">
+      <origin xyz="0.058 0.0 0.011" rpy="0.0 0.0 0.0"/>
+      <geometry><box size="0.003 0.196 0.022"/></geometry>
+    </collision>
   </link>
 </robot>

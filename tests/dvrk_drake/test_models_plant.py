@@ -46,6 +46,21 @@ def test_every_link_has_mass_and_mimic_followers_are_bounded_revolute():
     }
 
 
+def test_collision_geometry_is_the_visual_shapes_of_the_instrument_and_the_scene_parts(dvrk):
+    import xml.etree.ElementTree as ET
+
+    def shapes(link, tag):
+        return [(e.find("origin").attrib, [(g.tag, g.attrib) for g in e.find("geometry")]) for e in link.iter(tag)]
+
+    for name in ("psm", "ecm", "table", "tray_pad", "gauze", "needle", "cube_red"):
+        for link in ET.parse(MODELS_DIR / f"{name}.urdf").getroot().iter("link"):
+            colliding = link.get("name") in urdf_builder.PSM_COLLIDING_LINKS or name not in ("psm", "ecm")
+            assert shapes(link, "collision") == (shapes(link, "visual") if colliding else []), link.get("name")
+    # The plant registers them (6 instrument shapes, the table's top and legs, the tray's plate, pad, walls)
+    # and filters every pair: it applies no contact force.
+    assert dvrk.plant.num_collision_geometries() == 6 + 5 + 6
+
+
 def test_plant_fk_equals_analytic_kinematics(dvrk):
     plant = dvrk.plant
     context = plant.CreateDefaultContext()
