@@ -4,7 +4,10 @@ between the start and the gauze; touching it ends the episode as a failure and i
 The wall is a box standing on the pad, `wall_height` tall, across the horizontal line from the start to
 the gauze at `wall_fraction` of its length (the gauze at least `min_goal_distance` from the start). The
 straight step at the goal (the one-step greedy rule: a = clip(goal - tip) to the bound) descends into it;
-going over the wall and then down reaches the gauze.
+going over the wall and then down reaches the gauze. The instrument's shaft leans towards the RCM, so at
+some placements the shaft (or wrist) of a tool at the goal would stand in the wall: the reset redraws the
+gauze until the instrument at the goal is at least `GOAL_CLEARANCE` off the wall, measured on the
+instrument's collision geometry (dvrk_drake.contact.GeometryProbe), so every episode can be solved.
 
 Observation (8): jaw tip - goal (m, world), then context (5): jaw tip - the wall's top centre (m) and the
 wall's half width along its face (m, world xy; the wall's orientation and extent). Action: the tip increment (3, m).
@@ -17,14 +20,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
 
 from diagrams.tasks.psm_scene import PsmSceneConfig, PsmSceneTask, PsmSceneTaskSystem
 from diagrams.tasks.spec import psm_spec
+from dvrk_drake.contact import GeometryProbe
 
 CONTEXT_DIM = 5
 _PLACEMENT_TRIES = 1000
 # The oracle passes this far (m) over the wall's top, beyond the tool radius.
 ORACLE_CLEARANCE = 0.004
+# The instrument (shaft, wrist, fingers) at the goal keeps at least this far (m) off the wall [sugg].
+GOAL_CLEARANCE = 0.004
 
 
 @dataclass
@@ -91,6 +98,10 @@ class PsmReachAroundTask(PsmSceneTask):
         c = self.config
         return [(c.wall_thickness, c.wall_width, c.wall_height)]
 
+    def _build(self, builder):
+        super()._build(builder)
+        self.probe = GeometryProbe(self.plant_config)  # the goal's clearance at reset
+
     def make_task_system(self, station):
         return ReachAroundTaskSystem(self.config, station.X_W_psm_rcm, terminal_boxes=1, other_boxes=0)
 
@@ -99,20 +110,30 @@ class PsmReachAroundTask(PsmSceneTask):
         start_tip = np.asarray(c.start_tip_xyz, float) + rng.uniform(-c.start_noise, c.start_noise, 3)
         for _ in range(_PLACEMENT_TRIES):
             gauze_xy = rng.uniform(self.gauze_low, self.gauze_high)
-            if np.linalg.norm(gauze_xy - start_tip[:2]) >= c.min_goal_distance:
+            if np.linalg.norm(gauze_xy - start_tip[:2]) < c.min_goal_distance:
+                continue
+            gauze = np.array([*gauze_xy, self.gauze_z])
+            goal = gauze + np.array([0.0, 0.0, c.goal_height])
+            wall = self.wall_between(start_tip, gauze)
+            X_W_wall = RigidTransform(RollPitchYaw(0.0, 0.0, wall[6]), wall[:3])
+            if self.probe.obstacle_distances(self.start_joints(goal), [X_W_wall])[0] >= GOAL_CLEARANCE:
                 break
         else:
             raise ValueError(
-                f"PsmReachAroundConfig.min_goal_distance: {c.min_goal_distance} m leaves no gauze position on the pad"
+                f"PsmReachAroundConfig.min_goal_distance: {c.min_goal_distance} m leaves no gauze position on the "
+                f"pad at least {GOAL_CLEARANCE} m from the wall"
             )
-        gauze = np.array([*gauze_xy, self.gauze_z])
-        along = gauze_xy - start_tip[:2]
+        self.start_episode(rng, start_tip, goal, gauze, [wall])
+
+    def wall_between(self, start_tip, gauze) -> np.ndarray:
+        """The wall [centre 3, half sizes 3, yaw] across the horizontal line start -> gauze."""
+        c = self.config
+        along = gauze[:2] - start_tip[:2]
         normal = along / np.linalg.norm(along)
         centre = np.array(
             [*(start_tip[:2] + c.wall_fraction * along), self.plant_config.scene.pad_top_z + 0.5 * c.wall_height]
         )
-        wall = np.concatenate((centre, 0.5 * np.array(self.obstacle_sizes()[0]), [np.arctan2(normal[1], normal[0])]))
-        self.start_episode(rng, start_tip, gauze + np.array([0.0, 0.0, c.goal_height]), gauze, [wall])
+        return np.concatenate((centre, 0.5 * np.array(self.obstacle_sizes()[0]), [np.arctan2(normal[1], normal[0])]))
 
 
 class PsmReachAroundOracle:

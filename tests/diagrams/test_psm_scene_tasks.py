@@ -7,12 +7,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
 
 from diagrams.envs import DvrkTaskEnv
 from diagrams.oracles import make_oracle
 from diagrams.tasks import default_config, task_spec
 from diagrams.tasks.psm_gauze_retrieve import PsmGauzeRetrieveConfig
-from diagrams.tasks.psm_reach_around import PsmReachAroundConfig
+from diagrams.tasks.psm_reach_around import GOAL_CLEARANCE, PsmReachAroundConfig
 from diagrams.tasks.psm_scene import box_distance
 
 
@@ -59,13 +60,35 @@ def test_box_distance_is_zero_inside_and_euclidean_outside_a_yawed_box():
 
 def test_the_straight_step_touches_the_wall_and_ends_the_episode_as_a_penalised_failure(around):
     task = around.task
-    infos, rewards, observations = run(around, lambda o: np.clip(-o[:3], task.spec.low, task.spec.high), seed=3)
+    infos, rewards, observations = run(around, lambda o: np.clip(-o[:3], task.spec.low, task.spec.high), seed=5)
     assert infos[-1]["failed"] and infos[-1]["collision"] and infos[-1]["contacts"] == 1
     assert not infos[-1]["success"] and len(rewards) < 30
     assert rewards[-1] < -task.config.collision_penalty + 1e-9  # -distance - penalty
     wall = task.boxes()[0]
     np.testing.assert_allclose(observations[-1][3:6], task.jaw_tip() - (wall[:3] + [0, 0, wall[5]]), atol=1e-6)
     assert np.linalg.norm(observations[-1][6:8]) == pytest.approx(0.5 * task.config.wall_width, rel=1e-6)
+
+
+def test_reach_around_goals_keep_the_shaft_off_the_wall_though_some_placements_would_not(around):
+    env, task = around, around.task
+
+    def clearance(goal, wall):
+        X_W_wall = RigidTransform(RollPitchYaw(0.0, 0.0, wall[6]), wall[:3])
+        return task.probe.obstacle_distances(task.start_joints(goal), [X_W_wall])[0]
+
+    goal_height = np.array([0.0, 0.0, task.config.goal_height])
+    for seed in range(5):
+        env.reset(seed=seed)
+        assert clearance(task.goal(), task.boxes()[0]) >= GOAL_CLEARANCE
+    # The shaft leans towards the RCM: with the wall between the start and a gauze on the RCM's side, the
+    # instrument at the goal would stand in the wall.
+    start, low, high = np.array(task.config.start_tip_xyz), task.gauze_low, task.gauze_high
+    gauzes = [
+        np.array([x, y, task.gauze_z]) for x in np.linspace(low[0], high[0], 5) for y in np.linspace(low[1], high[1], 7)
+    ]
+    gauzes = [g for g in gauzes if np.linalg.norm(g[:2] - start[:2]) >= task.config.min_goal_distance]
+    distances = [clearance(g + goal_height, task.wall_between(start, g)) for g in gauzes]
+    assert min(distances) < 0.0 < GOAL_CLEARANCE < max(distances)
 
 
 def test_the_oracle_goes_over_the_wall_without_touching_it(around):
@@ -138,7 +161,7 @@ def test_multibody_mode_measures_the_same_contact_and_the_oracle_still_succeeds(
     infos, _, _ = run(env, make_oracle(task).act, seed=3)
     assert infos[-1]["success"] and infos[-1]["contacts"] == 0
     assert meshcat.HasPath("/drake/visualizer/obstacle_0")  # the wall is scene geometry: drawn and recorded
-    infos, _, _ = run(env, lambda o: np.clip(-o[:3], task.spec.low, task.spec.high), seed=3)
+    infos, _, _ = run(env, lambda o: np.clip(-o[:3], task.spec.low, task.spec.high), seed=5)
     assert infos[-1]["failed"]
 
 

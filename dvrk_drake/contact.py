@@ -1,0 +1,159 @@
+"""Contact measured by SceneGraph: the instrument's collision geometry against the scene's.
+
+The models' collision geometry (``dvrk_drake.urdf_builder``: the instrument's shaft, wrist and fingers, the
+table, the tray) and every scene part's box (``ScenePartsSource``: gauze, needle, cubes, no-go boxes) have
+SceneGraph's proximity role, and every pair of them is filtered out, so the plant applies no contact force
+(``dvrk_drake.plant``). Contact is measured here, pair by pair, with ``QueryObject``'s
+``ComputeSignedDistancePairClosestPoints``, the one distance query that ignores collision filters.
+
+* :class:`ContactStation`: the simulated station with one more output in multibody mode,
+  ``geometry_query`` (SceneGraph's QueryObject), for a task system to measure contact from. Kinematic and
+  hardware stations do not have it (their tasks keep their analytic contact).
+* :class:`MeasuredContact`: the instrument's geometries and, per contact body of a task (a no-go box, the
+  tray), that body's geometries; ``distances(query)`` gives the signed distance (m) to each body.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import Obb, QueryObject, Role
+from pydrake.math import RigidTransform
+
+from dvrk_drake.scenario import DvrkScenario
+from dvrk_drake.station import Station, StationConfig, make_station
+from dvrk_drake.urdf_builder import PSM_COLLIDING_LINKS
+
+GEOMETRY_QUERY = "geometry_query"
+_IDENTITY = RigidTransform()
+
+
+class ContactStation(Station):
+    """`Station` exporting SceneGraph's query output as ``geometry_query`` in multibody mode."""
+
+    def __init__(self, scenario: DvrkScenario, meshcat=None):
+        super().__init__(scenario, meshcat)
+        if self.mode == "multibody" and not self.HasOutputPort(GEOMETRY_QUERY):
+            raise RuntimeError(f"ContactStation: the multibody station did not export {GEOMETRY_QUERY!r}")
+
+    def _wire_multibody(self, builder):
+        super()._wire_multibody(builder)
+        builder.ExportOutput(self.scene_graph.get_query_output_port(), GEOMETRY_QUERY)
+
+
+def make_contact_station(scenario: DvrkScenario | StationConfig | None = None, meshcat=None, arms=None):
+    """`make_station`, with a :class:`ContactStation` for a simulated scenario."""
+    scenario = scenario.scenario() if isinstance(scenario, StationConfig) else scenario or DvrkScenario()
+    return make_station(scenario, meshcat, arms) if scenario.hardware else ContactStation(scenario, meshcat)
+
+
+def body_geometries(station: Station, model: str, bodies) -> list:
+    """Proximity geometries of the named bodies of model instance `model` ('psm', 'tray_pad', ...)."""
+    plant = station.plant
+    instance = plant.GetModelInstanceByName(model)
+    inspector = station.scene_graph.model_inspector()
+    found = []
+    for name in bodies:
+        frame = plant.GetBodyFrameIdOrThrow(plant.GetBodyByName(name, instance).index())
+        found += inspector.GetGeometries(frame, Role.kProximity)
+    if not found:
+        raise ValueError(f"{model} bodies {list(bodies)}: no collision geometry (regenerate models/)")
+    return found
+
+
+def instrument_geometries(station: Station) -> list:
+    """The PSM instrument's collision geometry: shaft, wrist and fingers."""
+    return body_geometries(station, "psm", PSM_COLLIDING_LINKS)
+
+
+def tray_geometries(station: Station) -> list:
+    """The tray's collision geometry (plate, pad, walls)."""
+    return body_geometries(station, "tray_pad", ["tray_pad"])
+
+
+def part_geometry(station: Station, name: str):
+    """The proximity geometry of the scene part `name` ('target', 'obstacle_0', ...)."""
+    parts = station.scene_parts
+    for part, geometry in zip(parts.parts, parts.geometry_ids):
+        if part.name == name:
+            return geometry
+    raise ValueError(f"scene part {name!r}: expected one of {[part.name for part in parts.parts]}")
+
+
+def box_of(station: Station, geometry) -> np.ndarray:
+    """[centre 3, half sizes 3, yaw] (world) of an anchored plant box geometry (the tray pad), the
+    analytic contact check's box layout."""
+    inspector = station.scene_graph.model_inspector()
+    shape = inspector.GetShape(geometry)
+    plant = station.plant
+    body = plant.GetBodyFromFrameId(inspector.GetFrameId(geometry))
+    X_W_body = plant.CalcRelativeTransform(plant.CreateDefaultContext(), plant.world_frame(), body.body_frame())
+    X_W_box = X_W_body @ RigidTransform(inspector.GetPoseInFrame(geometry))
+    R = X_W_box.rotation().matrix()
+    if abs(R[2, 2] - 1.0) > 1e-9:
+        raise ValueError("box_of: the box is not upright")
+    half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
+    return np.concatenate((X_W_box.translation(), half, [np.arctan2(R[1, 0], R[0, 0])]))
+
+
+@dataclass
+class MeasuredContact:
+    """The instrument's geometries and, per contact body, the body's geometries (lists of GeometryId)."""
+
+    instrument: list
+    bodies: list
+
+    def distances(self, query: QueryObject) -> np.ndarray:
+        """Signed distance (m; negative in penetration) from the instrument to each body."""
+        return np.array(
+            [
+                min(
+                    query.ComputeSignedDistancePairClosestPoints(tool, other).distance
+                    for tool in self.instrument
+                    for other in body
+                )
+                for body in self.bodies
+            ]
+        )
+
+    def touched(self, query: QueryObject) -> np.ndarray:
+        """Per body: the instrument touches or penetrates it. The exact distance is computed only for the
+        pairs whose oriented bounding boxes overlap (a pair whose boxes are apart cannot touch)."""
+        tools = [(tool, query.ComputeObbInWorld(tool)) for tool in self.instrument]
+        touched = np.zeros(len(self.bodies), dtype=bool)
+        for k, body in enumerate(self.bodies):
+            for other in body:
+                box = query.ComputeObbInWorld(other)
+                if any(
+                    Obb.HasOverlap(obb, box, _IDENTITY)
+                    and query.ComputeSignedDistancePairClosestPoints(tool, other).distance <= 0.0
+                    for tool, obb in tools
+                ):
+                    touched[k] = True
+                    break
+        return touched
+
+
+class GeometryProbe:
+    """A kinematic station of its own (never the task's, which may drive a real arm) for reset-time
+    questions: how far the instrument at given joints is from no-go boxes placed at given poses."""
+
+    def __init__(self, plant_config):
+        self.station = make_station(StationConfig(mode="kinematic", plant=plant_config))
+        self.context = self.station.CreateDefaultContext()
+        obstacles = [part.name for part in self.station.scene_parts.parts if part.name.startswith("obstacle_")]
+        self.contact = MeasuredContact(
+            instrument_geometries(self.station), [[part_geometry(self.station, name)] for name in obstacles]
+        )
+
+    def obstacle_distances(self, psm_q, obstacles) -> np.ndarray:
+        """Signed distance (m) from the instrument at PSM joints `psm_q` (jaw closed) to each no-go box,
+        the boxes at the world poses `obstacles` (RigidTransforms, SceneConfig.obstacle_sizes order)."""
+        station = self.station
+        station.set_arm_positions(self.context, psm_q=psm_q, jaw=0.0)
+        parts = station.scene_parts
+        parts.set_poses(station.GetMutableSubsystemContext(parts, self.context), obstacles=obstacles)
+        scene_graph = station.scene_graph
+        query = scene_graph.get_query_output_port().Eval(station.GetSubsystemContext(scene_graph, self.context))
+        return self.contact.distances(query)
