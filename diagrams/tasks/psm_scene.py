@@ -3,21 +3,32 @@
     action (3 [+ jaw [+ yaw]]) -> [tip increment, yaw increment] -> PsmCartesianIK -> SafetyFilter
                                     -> station.psm_position_command
                           [jaw command in [-1, 1]] -> clip to [0, 1] x jaw_open_angle -> station.psm_jaw_command
-    station.psm_position_measured, psm_jaw_measured -> PsmSceneTaskSystem -> observation, reward, signals
+    station.psm_position_measured, psm_jaw_measured [, geometry_query] -> PsmSceneTaskSystem
+                                    -> observation, reward, signals
     task.target_position (the gauze, carried when held) -> station.scene_target_position
 
-Contact is analytic in both station modes (the models carry no collision geometry, so the multibody plant
-simulates no contact): the instrument's distal part (jaw and wrist, pointing straight down) is a vertical
-capsule of radius `tool_radius` from the jaw tip (its lowest point) to `tool_length` above it; it touches a box (a no-go volume, the
-tray pad) when the capsule's distance to it is below the radius. Once per control period the task system
-sweeps the capsule from the tip's previous position to its new one (`SWEEP_SAMPLES` positions) against
-each box; the boxes are scene parts (SceneConfig.obstacle_sizes), so the Meshcat page shows them.
+Contact with the task's boxes (a no-go volume, the tray pad), once per control period:
+
+* multibody mode: measured by Drake. The station is a ``dvrk_drake.contact.ContactStation``, whose
+  ``geometry_query`` output (SceneGraph's QueryObject) feeds the task system; at its tick the instrument's
+  collision geometry (shaft, wrist, fingers) touches a box when their signed distance is at most 0, the
+  box being the no-go box's scene-part geometry or, for a box after the drawn ones, the tray's collision
+  geometry (plate, pad, walls). The plant applies no contact forces (dvrk_drake.plant filters every
+  pair), so the arm's motion is the same as without collision geometry.
+* kinematic mode (and any station without ``geometry_query``): analytic. The instrument's distal part
+  (jaw and wrist, pointing straight down) is a vertical capsule of radius `tool_radius` from the jaw tip
+  (its lowest point) to `tool_length` above it; it touches a box when the capsule's distance to it is
+  below the radius. The task system sweeps the capsule from the tip's previous position to its new one
+  (`SWEEP_SAMPLES` positions) against each box.
+
+The boxes are scene parts (SceneConfig.obstacle_sizes), so the Meshcat page shows them.
 
 Grasp rule (SurRoL's attach rule, kinematic in both modes): the object (gauze or needle, the scene's
 target) attaches when the jaw closes (from at least `jaw_open_min` to at most `jaw_closed_max`) with the
 jaw tip within `grasp_tolerance` of its centre (and whatever `can_grasp` adds, e.g. the jaw's alignment),
 keeps its offset to the tip while held, and is released when the jaw opens past `jaw_release`; a
-released object drops onto the pad (or the table) below it.
+released object drops onto the pad (or the table) below it. The target is not a contact body: the
+fingers closing on it are the grasp, not a contact event.
 
 Task signals: [observation..., reward, distance, success, in_view, collision, contacts, failed, held].
 """
@@ -27,6 +38,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import QueryObject
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, MatrixGain, Saturation
@@ -36,6 +49,15 @@ from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask
 from diagrams.tasks.systems import SIGNAL_FIELDS
 from dvrk_drake import kinematics
+from dvrk_drake.contact import (
+    GEOMETRY_QUERY,
+    MeasuredContact,
+    box_of,
+    instrument_geometries,
+    make_contact_station,
+    part_geometry,
+    tray_geometries,
+)
 from dvrk_drake.plant import TARGETS, PlantConfig, SceneConfig
 from dvrk_drake.station import StationConfig
 
@@ -144,6 +166,7 @@ class PsmSceneTaskSystem(LeafSystem):
         self._goal = self.DeclareNumericParameter(BasicVector(np.zeros(3)))
         self._boxes = self.DeclareNumericParameter(BasicVector(np.zeros(max(_BOX_SIZE * self.box_count, 1))))
         self._state = self.DeclareDiscreteState(_STATE_SIZE)
+        self.measured_contact: MeasuredContact | None = None
         depends = {self._q.ticket(), self._jaw.ticket(), self.all_parameters_ticket(), self.all_state_ticket()}
         observation_dim = 3 + self.context_dim
         self.DeclareVectorOutputPort(
@@ -183,6 +206,14 @@ class PsmSceneTaskSystem(LeafSystem):
     def can_grasp(self, context, q) -> bool:
         """Whatever the grasp needs beyond the closing jaw and the tip at the object."""
         return True
+
+    def measure_contact(self, contact: MeasuredContact) -> None:
+        """Take contact from SceneGraph (input ``geometry_query``) instead of the analytic capsule; one
+        contact body of `contact` per box, in the boxes' order. Call before adding the system to a builder."""
+        if len(contact.bodies) != self.box_count:
+            raise ValueError(f"contact.bodies: expected one per box ({self.box_count}), got {len(contact.bodies)}")
+        self.measured_contact = contact
+        self._query = self.DeclareAbstractInputPort(GEOMETRY_QUERY, AbstractValue.Make(QueryObject()))
 
     # -- reset helpers (outside a simulation step) -----------------------------------------------------
     def jaw_tip_in_world(self, q) -> np.ndarray:
@@ -224,8 +255,11 @@ class PsmSceneTaskSystem(LeafSystem):
         state = np.array(context.get_discrete_state(self._state).get_value())
         tip = self.jaw_tip_in_world(self._q.Eval(context))
         jaw = float(self._jaw.Eval(context)[0])
-        points = capsule_sweep(state[_STATE["previous_tip"]], tip, c.tool_radius, c.tool_length)
-        touched = [float(np.min(box_distance(points, box))) < c.tool_radius for box in self._boxes_of(context)]
+        if self.measured_contact is not None:
+            touched = list(self.measured_contact.touched(self._query.Eval(context)))
+        else:
+            points = capsule_sweep(state[_STATE["previous_tip"]], tip, c.tool_radius, c.tool_length)
+            touched = [float(np.min(box_distance(points, box))) < c.tool_radius for box in self._boxes_of(context)]
         state[_STATE["collision"]] = float(any(touched))
         state[_STATE["contacts"]] += float(any(touched))
         if any(touched[: self.terminal_boxes]):
@@ -304,6 +338,10 @@ class PsmSceneTask(PsmReachTask):
     extra_actions: tuple = ()
     scene_target = "gauze"
 
+    def __init__(self, config=None, meshcat=None, station_factory=None):
+        # A simulated station with SceneGraph's query output, for measured contact in multibody mode.
+        super().__init__(config, meshcat, station_factory or make_contact_station)
+
     def obstacle_sizes(self) -> list:
         return []
 
@@ -350,9 +388,21 @@ class PsmSceneTask(PsmReachTask):
             builder.ExportInput(split.get_input_port(), "action")
         else:
             builder.ExportInput(control.increment_input, "action")
-        task = builder.AddNamedSystem(f"{self.name}_task_system", self.make_task_system(station))
+        task = self.make_task_system(station)
+        self.tray_boxes = None  # multibody: the tray's boxes, which a box after the drawn ones must be
+        if station.HasOutputPort(GEOMETRY_QUERY):
+            drawn = len(scene.obstacle_sizes)
+            tray = tray_geometries(station)
+            self.tray_boxes = np.array([box_of(station, geometry) for geometry in tray])
+            bodies = [[part_geometry(station, f"obstacle_{k}")] for k in range(drawn)]
+            task.measure_contact(
+                MeasuredContact(instrument_geometries(station), bodies + [tray] * (task.box_count - drawn))
+            )
+        task = builder.AddNamedSystem(f"{self.name}_task_system", task)
         self.task_system = task
-        for name in ("psm_position_measured", "psm_jaw_measured"):
+        for name in ("psm_position_measured", "psm_jaw_measured") + (
+            (GEOMETRY_QUERY,) if self.tray_boxes is not None else ()
+        ):
             builder.Connect(station.GetOutputPort(name), task.GetInputPort(name))
         builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
         for name in ("observation", "reward", "task_signals"):
@@ -367,11 +417,19 @@ class PsmSceneTask(PsmReachTask):
         """Put the arm at start_tip (jaw closed), the target (at `target_yaw`, default a random yaw) and the
         boxes in place, and the task state."""
         boxes = np.asarray(boxes, dtype=float).reshape(-1, _BOX_SIZE)
+        drawn_count = len(self.plant_config.scene.obstacle_sizes)
+        if self.tray_boxes is not None:  # measured contact takes a box after the drawn ones for the tray
+            for k, box in enumerate(boxes[drawn_count:], start=drawn_count):
+                if not np.any(np.all(np.abs(self.tray_boxes - box) < 1e-9, axis=1)):
+                    raise ValueError(
+                        f"boxes[{k}]: after the drawn no-go boxes, expected one of the tray's boxes "
+                        f"(multibody contact measures the tray there), got {box.tolist()}"
+                    )
         self.station.set_arm_positions(
             self.context, psm_q=self.start_joints(start_tip), jaw=0.0, ecm_q=np.asarray(kinematics.ECM_HOME, float)
         )
         # The first boxes are the scene's no-go parts (drawn); the rest are scene models already (the pad).
-        drawn = boxes[: len(self.plant_config.scene.obstacle_sizes)]
+        drawn = boxes[:drawn_count]
         obstacles = [RigidTransform(RollPitchYaw(0.0, 0.0, box[6]), box[:3]) for box in drawn]
         yaw = float(rng.uniform(-np.pi, np.pi)) if target_yaw is None else float(target_yaw)
         self.station.set_scene_poses(self.context, target=yaw)
