@@ -1,8 +1,5 @@
 """Meshcat on localhost, joint sliders, and a recorded page rendered by headless Chromium."""
 
-import subprocess
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
@@ -10,8 +7,7 @@ from pydrake.systems.analysis import Simulator
 
 from dvrk_drake import kinematics, meshcat_tools
 from dvrk_drake.urdf_builder import PSM_METAL
-
-CHROMIUM = Path("/usr/bin/chromium")
+from tests.chromium import CHROMIUM, run_chromium
 
 
 def test_meshcat_binds_localhost_and_sliders_drive_the_station():
@@ -45,25 +41,7 @@ def test_recorded_page_renders_the_arm_in_headless_chromium(tmp_path):
     if not CHROMIUM.exists():
         pytest.skip("/usr/bin/chromium is absent: cannot render the recorded page")
     shot = tmp_path / "shot.png"
-    command = [
-        str(CHROMIUM),
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        f"--user-data-dir={tmp_path / 'profile'}",
-        "--enable-unsafe-swiftshader",
-        "--use-angle=swiftshader",
-        "--window-size=800,600",
-        "--virtual-time-budget=8000",
-        f"--screenshot={shot}",
-        page.as_uri(),
-    ]
-    subprocess.run(command, check=True, capture_output=True, timeout=120)
+    run_chromium(tmp_path / "profile", page.as_uri(), "--virtual-time-budget=8000", f"--screenshot={shot}")
     image = cv2.imread(str(shot), cv2.IMREAD_COLOR)
     assert image is not None and image.shape[:2] == (600, 800)
     assert image.std() > 10, "screenshot is blank"
