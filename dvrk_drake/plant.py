@@ -14,20 +14,26 @@ The movable scene parts (gauze, needle, target and distractor cubes, no-go boxes
 input port and its state, so they move exactly and for free in both station modes.
 
 Collision geometry (the instrument, table, tray: the URDFs' ``<collision>`` elements; every scene part's
-box) has SceneGraph's proximity role, for contact *measured* by the tasks (``QueryObject``'s per-pair
-``ComputeSignedDistancePairClosestPoints``, which ignores collision filters). The plant applies no
-contact forces: every pair of proximity geometries is filtered out (``exclude_all_collisions``), so the
-dynamics are those of a plant without collision geometry, and the plant never sees a pair with a scene
-part, a geometry it does not own and could not apply a force to.
+box) is SceneGraph geometry with the proximity role only, for contact *measured* by the tasks
+(``dvrk_drake.contact``). The plant registers none of it: ``build_plant`` parses each URDF without its ``<collision>`` elements and
+registers those shapes with SceneGraph on the bodies' frames itself. A plant with collision geometry runs
+a contact query at every step even when every pair is filtered (measured: about a fifth of a multibody
+scene-task step); this one never queries, applies no contact forces, and its dynamics are those of the
+models without collision geometry. Every pair of proximity geometries is also filtered out
+(``exclude_all_collisions``), so none would reach a plant that did query (a pair with a scene part, a
+geometry the plant does not own, makes it throw); ``dvrk_drake.contact.ContactStation`` lets the
+instrument's pairs through again for its own query.
 """
 
 from dataclasses import dataclass, field
+from xml.etree import ElementTree
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     Box,
     CollisionFilterDeclaration,
+    Cylinder,
     FramePoseVector,
     GeometryFrame,
     GeometryInstance,
@@ -261,10 +267,51 @@ class DvrkPlant:
         plant.SetVelocities(context, v)
 
 
+def _add_model(parser: Parser, name: str, collisions: list):
+    """Parse models/<name>.urdf without its ``<collision>`` elements, which go to `collisions` as (model
+    instance, link name, element) for `_register_collisions`."""
+    root = ElementTree.parse(model_path(f"{name}.urdf")).getroot()
+    found = []
+    for link in root.iter("link"):
+        for element in link.findall("collision"):
+            link.remove(element)
+            found.append((link.get("name"), element))
+    (instance,) = parser.AddModelsFromString(ElementTree.tostring(root, encoding="unicode"), "urdf")
+    collisions += [(instance, link, element) for link, element in found]
+    return instance
+
+
+def _register_collisions(plant: MultibodyPlant, scene_graph: SceneGraph, collisions: list) -> None:
+    """Register the URDFs' collision shapes (urdf_builder writes boxes and cylinders) with SceneGraph on their
+    bodies' frames, proximity role only: SceneGraph's geometry, not the plant's collision geometry."""
+    for instance, link, element in collisions:
+        origin = element.find("origin")
+        X_BG = RigidTransform(
+            RollPitchYaw(np.fromstring(origin.get("rpy"), sep=" ")), np.fromstring(origin.get("xyz"), sep=" ")
+        )
+        (geometry,) = list(element.find("geometry"))
+        if geometry.tag == "box":
+            shape = Box(*np.fromstring(geometry.get("size"), sep=" "))
+        elif geometry.tag == "cylinder":
+            shape = Cylinder(float(geometry.get("radius")), float(geometry.get("length")))
+        else:
+            raise ValueError(f"{link}: collision <{geometry.tag}>, expected <box> or <cylinder>")
+        frame = plant.GetBodyFrameIdOrThrow(plant.GetBodyByName(link, instance).index())
+        name = f"{plant.GetModelInstanceName(instance)}::{element.get('name')}"
+        geometry_id = scene_graph.RegisterGeometry(plant.get_source_id(), frame, GeometryInstance(X_BG, shape, name))
+        scene_graph.AssignRole(plant.get_source_id(), geometry_id, ProximityProperties())
+
+
 def _add_arm(
-    parser: Parser, plant: MultibodyPlant, arm: str, X_W_rcm: RigidTransform, gains: GainsConfig, effort_scale: float
+    parser: Parser,
+    plant: MultibodyPlant,
+    arm: str,
+    X_W_rcm: RigidTransform,
+    gains: GainsConfig,
+    effort_scale: float,
+    collisions: list,
 ):
-    (instance,) = parser.AddModels(str(model_path(f"{arm}.urdf")))
+    instance = _add_model(parser, arm, collisions)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(f"{arm}_rcm", instance), X_W_rcm)
     names = PSM_ACTIVE if arm == "psm" else ECM_ACTIVE
     effort = kinematics.PSM_MODEL.effort_max if arm == "psm" else kinematics.ECM_MODEL.effort_max
@@ -292,20 +339,22 @@ def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | Non
     parser = Parser(plant)
     X_W_psm = config.psm_mount.transform("PlantConfig.psm_mount")
     X_W_ecm = config.ecm_mount.transform("PlantConfig.ecm_mount")
-    psm = _add_arm(parser, plant, "psm", X_W_psm, config.psm_gains, config.effort_scale)
-    ecm = _add_arm(parser, plant, "ecm", X_W_ecm, config.ecm_gains, config.effort_scale)
+    collisions = []
+    psm = _add_arm(parser, plant, "psm", X_W_psm, config.psm_gains, config.effort_scale, collisions)
+    ecm = _add_arm(parser, plant, "ecm", X_W_ecm, config.ecm_gains, config.effort_scale, collisions)
     scene = config.scene
     for include, name, xyz in (
         (scene.include_table, "table", scene.table_top_xyz),
         (scene.include_tray, "tray_pad", scene.tray_xyz),
     ):
         if include:
-            (instance,) = parser.AddModels(str(model_path(f"{name}.urdf")))
+            instance = _add_model(parser, name, collisions)
             plant.WeldFrames(
                 plant.world_frame(), plant.GetFrameByName(name, instance), RigidTransform(np.asarray(xyz, float))
             )
     plant.Finalize()
     if scene_graph is not None:
+        _register_collisions(plant, scene_graph, collisions)
         exclude_all_collisions(scene_graph)
     if builder is not None:
         builder.AddSystem(plant)
@@ -319,8 +368,8 @@ def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | Non
 
 
 def exclude_all_collisions(scene_graph: SceneGraph) -> None:
-    """Filter out every pair of the proximity geometries registered so far: the plant applies no contact
-    forces (and sees no pair with a scene part); per-pair distance queries still measure them all."""
+    """Filter out every pair of the proximity geometries registered so far (per-pair distance queries, which
+    ignore filters, still measure them all)."""
     geometries = scene_graph.model_inspector().GetAllGeometryIds(Role.kProximity)
     scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(geometries)))
 

@@ -20,8 +20,9 @@ Arms (one URDF each, loaded as model instances ``psm`` and ``ecm``):
 * Geometry is primitive shapes sized like the Classic arms; every link has a mass and a solid-shape
   inertia. Collision geometry only where the tasks touch the scene: the instrument's shaft (roll link),
   wrist (wrist-pitch and wrist-yaw links) and the two fingers carry their visual shapes also as
-  ``<collision>`` elements (:data:`PSM_COLLIDING_LINKS`); the rest of both arms has none. The plant
-  applies no contact forces (``dvrk_drake.plant`` filters every pair); the tasks measure contact.
+  ``<collision>`` elements (:data:`PSM_COLLIDING_LINKS`); the rest of both arms has none. Drake's plant
+  does not take them as its collision geometry (``dvrk_drake.plant`` gives them to SceneGraph): it applies
+  no contact forces, and the tasks measure contact (``dvrk_drake.contact``).
 
 Scene parts: ``table.urdf`` (origin at the centre of the table top), ``tray_pad.urdf`` (origin at the
 tray base, SurRoL's tray_pad in real metres), ``gauze.urdf``, ``needle.urdf`` and ``cube_<colour>.urdf``

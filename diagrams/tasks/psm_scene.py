@@ -13,8 +13,9 @@ Contact with the task's boxes (a no-go volume, the tray pad), once per control p
   ``geometry_query`` output (SceneGraph's QueryObject) feeds the task system; at its tick the instrument's
   collision geometry (shaft, wrist, fingers) touches a box when their signed distance is at most 0, the
   box being the no-go box's scene-part geometry or, for a box after the drawn ones, the tray's collision
-  geometry (plate, pad, walls). The plant applies no contact forces (dvrk_drake.plant filters every
-  pair), so the arm's motion is the same as without collision geometry.
+  geometry (plate, pad, walls), in one query over the pairs the station lets through its collision
+  filters (the instrument against everything else). The plant applies no contact forces (the collision
+  geometry is SceneGraph's, not the plant's), so the arm moves as it did without collision geometry.
 * kinematic mode (and any station without ``geometry_query``): analytic. The instrument's distal part
   (jaw and wrist, pointing straight down) is a vertical capsule of radius `tool_radius` from the jaw tip
   (its lowest point) to `tool_length` above it; it touches a box when the capsule's distance to it is
@@ -53,7 +54,6 @@ from dvrk_drake.contact import (
     GEOMETRY_QUERY,
     MeasuredContact,
     box_of,
-    instrument_geometries,
     make_contact_station,
     part_geometry,
     tray_geometries,
@@ -395,9 +395,7 @@ class PsmSceneTask(PsmReachTask):
             tray = tray_geometries(station)
             self.tray_boxes = np.array([box_of(station, geometry) for geometry in tray])
             bodies = [[part_geometry(station, f"obstacle_{k}")] for k in range(drawn)]
-            task.measure_contact(
-                MeasuredContact(instrument_geometries(station), bodies + [tray] * (task.box_count - drawn))
-            )
+            task.measure_contact(station.measured_contact(bodies + [tray] * (task.box_count - drawn)))
         task = builder.AddNamedSystem(f"{self.name}_task_system", task)
         self.task_system = task
         for name in ("psm_position_measured", "psm_jaw_measured") + (

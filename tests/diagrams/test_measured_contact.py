@@ -68,12 +68,16 @@ def test_the_tool_driven_down_onto_the_pad_registers_and_the_plant_does_not_stop
     touching = [info["collision"] for info, _ in rows]
     assert touching == [analytic for _, analytic in rows]
     assert any(touching) and rows[-1][0]["contacts"] == sum(touching) and not rows[-1][0]["failed"]
-    # No contact force: the tip went on through the pad, and the plant's (filtered) query sees no pair.
+    # No contact force: the tip went on through the pad (the plant holds no collision geometry, so it runs no
+    # contact query), and the only pairs SceneGraph reports are the instrument's.
     assert task.jaw_tip()[2] < task.plant_config.scene.pad_top_z - 0.005
     station = task.station
+    assert station.plant.num_collision_geometries() == 0
     query = station.GetOutputPort(GEOMETRY_QUERY).Eval(station.GetMyContextFromRoot(task.context))
     assert task.task_system.measured_contact.touched(query).tolist() == [True]
-    assert query.ComputePointPairPenetration() == []
+    instrument = set(task.task_system.measured_contact.instrument)
+    pairs = query.ComputePointPairPenetration()
+    assert pairs and all((pair.id_A in instrument) != (pair.id_B in instrument) for pair in pairs)
 
 
 def test_the_oracles_touch_nothing_in_multibody_mode(around, retrieve):

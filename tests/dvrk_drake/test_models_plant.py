@@ -56,9 +56,35 @@ def test_collision_geometry_is_the_visual_shapes_of_the_instrument_and_the_scene
         for link in ET.parse(MODELS_DIR / f"{name}.urdf").getroot().iter("link"):
             colliding = link.get("name") in urdf_builder.PSM_COLLIDING_LINKS or name not in ("psm", "ecm")
             assert shapes(link, "collision") == (shapes(link, "visual") if colliding else []), link.get("name")
-    # The plant registers them (6 instrument shapes, the table's top and legs, the tray's plate, pad, walls)
-    # and filters every pair: it applies no contact force.
-    assert dvrk.plant.num_collision_geometries() == 6 + 5 + 6
+    # SceneGraph holds them (6 instrument shapes, the table's top and legs, the tray's plate, pad and walls) on
+    # the bodies' frames, as Drake's parser would place them; the plant registers none (no contact query, no
+    # contact force), and every pair is filtered.
+    from pydrake.geometry import Role
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    assert dvrk.plant.num_collision_geometries() == 0
+    scene_graph = SceneGraph()
+    parsed = MultibodyPlant(0.01)
+    parsed.RegisterAsSourceForSceneGraph(scene_graph)
+    for name in ("psm", "ecm", "table", "tray_pad"):
+        Parser(parsed).AddModels(str(MODELS_DIR / f"{name}.urdf"))
+    parsed.Finalize()
+
+    def collision_geometry(inspector):
+        return {
+            inspector.GetName(g): (
+                inspector.GetName(inspector.GetFrameId(g)),
+                repr(inspector.GetShape(g)),
+                inspector.GetPoseInFrame(g).GetAsMatrix4().round(12).tolist(),
+            )
+            for g in inspector.GetAllGeometryIds(Role.kProximity)
+        }
+
+    ours = SceneGraph()
+    build_plant(PlantConfig(), ours)
+    expected = collision_geometry(scene_graph.model_inspector())
+    assert len(expected) == 6 + 5 + 6 and collision_geometry(ours.model_inspector()) == expected
 
 
 def test_plant_fk_equals_analytic_kinematics(dvrk):
