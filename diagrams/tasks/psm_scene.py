@@ -389,18 +389,18 @@ class PsmSceneTask(PsmReachTask):
         else:
             builder.ExportInput(control.increment_input, "action")
         task = self.make_task_system(station)
-        self.tray_boxes = None  # multibody: the tray's boxes, which a box after the drawn ones must be
+        inputs = ["psm_position_measured", "psm_jaw_measured"]
+        self.tray_boxes = None  # measured contact: the tray's boxes, which a box after the drawn ones must be
         if station.HasOutputPort(GEOMETRY_QUERY):
             drawn = len(scene.obstacle_sizes)
             tray = tray_geometries(station)
             self.tray_boxes = np.array([box_of(station, geometry) for geometry in tray])
             bodies = [[part_geometry(station, f"obstacle_{k}")] for k in range(drawn)]
             task.measure_contact(station.measured_contact(bodies + [tray] * (task.box_count - drawn)))
+            inputs.append(GEOMETRY_QUERY)
         task = builder.AddNamedSystem(f"{self.name}_task_system", task)
         self.task_system = task
-        for name in ("psm_position_measured", "psm_jaw_measured") + (
-            (GEOMETRY_QUERY,) if self.tray_boxes is not None else ()
-        ):
+        for name in inputs:
             builder.Connect(station.GetOutputPort(name), task.GetInputPort(name))
         builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
         for name in ("observation", "reward", "task_signals"):
