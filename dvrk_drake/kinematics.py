@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from dvrk_drake import smallvec
+
 MODEL_FILE = Path(__file__).resolve().parents[1] / "models" / "dvrk_kinematics.yaml"
 
 _TWO_PI = 2.0 * np.pi
@@ -172,6 +174,7 @@ _PSM_SHAFT_SHORTFALL = -(PSM_MODEL.offset[2] + PSM_MODEL.d[3])
 # Distance from the RCM to the ECM scope tip (frame 4) is q3 + this (0.0007 m).
 _ECM_TIP_EXTENSION = ECM_MODEL.offset[2] + ECM_MODEL.d[3]
 _PSM_WRIST_YAW_A = float(PSM_MODEL.a[5])
+_PSM_LOWER, _PSM_UPPER = tuple(PSM_MODEL.lower.tolist()), tuple(PSM_MODEL.upper.tolist())
 
 
 # ----------------------------------------------------------------------------------------------
@@ -188,7 +191,7 @@ def _joints(q, arm: ArmKinematics, name: str = "q") -> np.ndarray:
             f"{name} must have shape (..., {arm.dof}) for the {arm.name.upper()} "
             f"({', '.join(arm.joint_names)}), got shape {array.shape}"
         )
-    if not np.isfinite(array).all():
+    if not (smallvec.all_finite(array.tolist()) if array.ndim == 1 else np.isfinite(array).all()):
         raise ValueError(f"{name} must be finite, got NaN/Inf in {arm.name.upper()} joints")
     return array
 
@@ -345,13 +348,16 @@ def _scalar_links(arm: ArmKinematics) -> tuple:
     return tuple(links)
 
 
-def _chain_single(arm: ArmKinematics, q) -> tuple:
+_IDENTITY_FRAME = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+
+
+def _chain_single(arm: ArmKinematics, q, first: int = 0, frame: tuple = _IDENTITY_FRAME) -> tuple:
     """One configuration: _chain on Python floats (numpy's per-call overhead dominates on 3-vectors).
-    q: the first k joints (a sequence of floats); returns DH frame k as 12 floats, its columns x, y,
-    z, p in turn."""
-    x0, x1, x2, y0, y1, y2, z0, z1, z2 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-    p0 = p1 = p2 = 0.0
-    for (revolute, ca, sa, a, theta, d), joint in zip(_SCALAR_LINKS[arm.name], q):
+    q: the joints of links first, first + 1, ... (a sequence of floats), applied to DH frame `first`
+    (12 floats: its columns x, y, z, p in turn; default the RCM frame); returns the last frame reached.
+    Continuing a chain from its frame k gives the same floats as computing it from the RCM frame."""
+    x0, x1, x2, y0, y1, y2, z0, z1, z2, p0, p1, p2 = frame
+    for (revolute, ca, sa, a, theta, d), joint in zip(_SCALAR_LINKS[arm.name][first:], q):
         # F Rx(alpha) Tx(a): the x column is unchanged; y, z rotate about it.
         if a != 0.0:
             p0, p1, p2 = p0 + a * x0, p1 + a * x1, p2 + a * x2
@@ -378,17 +384,67 @@ def _chain_single(arm: ArmKinematics, q) -> tuple:
 
 def _forward_single(arm: ArmKinematics, q) -> np.ndarray:
     """One configuration (n floats) -> its 4x4 pose; ~4x faster than 4x4 products per link."""
-    x0, x1, x2, y0, y1, y2, z0, z1, z2, p0, p1, p2 = _chain_single(arm, q)
-    T = np.array(((x0, y0, z0, p0), (x1, y1, z1, p1), (x2, y2, z2, p2), (0.0, 0.0, 0.0, 1.0)))
-    return T @ arm.tooltip
+    return _frame_matrix(_chain_single(arm, q)) @ arm.tooltip
 
 
 _SCALAR_LINKS = {arm.name: _scalar_links(arm) for arm in (PSM_MODEL, ECM_MODEL)}
 
 
+def _signed_permutation(tooltip: np.ndarray):
+    """Per column j of a tooltip that only permutes and flips axes (no offset): (k, sign) with
+    tooltip[k, j] = sign, the column's one nonzero entry; None for any other tooltip."""
+    columns = []
+    for j in range(4):
+        nonzero = [(k, float(tooltip[k, j])) for k in range(4) if tooltip[k, j] != 0.0]
+        if len(nonzero) != 1 or abs(nonzero[0][1]) != 1.0:
+            return None
+        columns.append(nonzero[0])
+    return tuple(columns) if columns[3] == (3, 1.0) else None
+
+
+_TOOLTIP_PERMUTATIONS = {arm.name: _signed_permutation(arm.tooltip) for arm in (PSM_MODEL, ECM_MODEL)}
+
+
+def _pose_rows_single(arm: ArmKinematics, frame: tuple) -> list:
+    """Rows 0-2 of (frame as 4x4) @ tooltip as 12 floats, equal (==) to _forward_single's entries. With a
+    signed-permutation tooltip each entry is one frame entry times +-1 (exact): only the sign of a zero
+    entry may differ from the 4x4 product's, so use this where that cannot matter (errors, comparisons)."""
+    permutation = _TOOLTIP_PERMUTATIONS[arm.name]
+    if permutation is None:
+        return (_frame_matrix(frame) @ arm.tooltip)[:3].ravel().tolist()
+    rows = []
+    for i in range(3):
+        entries = frame[i], frame[3 + i], frame[6 + i], frame[9 + i]  # row i: x, y, z, p
+        rows.extend(sign * entries[k] for k, sign in permutation)
+    return rows
+
+
+def _frame_matrix(frame: tuple) -> np.ndarray:
+    x0, x1, x2, y0, y1, y2, z0, z1, z2, p0, p1, p2 = frame
+    return np.array(((x0, y0, z0, p0), (x1, y1, z1, p1), (x2, y2, z2, p2), (0.0, 0.0, 0.0, 1.0)))
+
+
+# Poses of the last few single configurations, by (arm, joint bytes): within one env step the safety filter,
+# the task system and the observation evaluate FK at the same joints. Stored read-only; callers get copies.
+_SINGLE_POSES: dict = {}
+_SINGLE_POSES_SIZE = 16
+
+
+def _memoised(key, compute) -> np.ndarray:
+    """A copy of `compute()`, memoised under `key` (a pure function of the key)."""
+    value = _SINGLE_POSES.get(key)
+    if value is None:
+        value = compute()
+        value.setflags(write=False)
+        if len(_SINGLE_POSES) >= _SINGLE_POSES_SIZE:
+            _SINGLE_POSES.clear()
+        _SINGLE_POSES[key] = value
+    return value.copy()
+
+
 def _forward(arm: ArmKinematics, q: np.ndarray) -> np.ndarray:
     if q.ndim == 1:
-        return _forward_single(arm, q.tolist())
+        return _memoised((arm.name, q.tobytes()), lambda: _forward_single(arm, q.tolist()))
     frame = _chain(arm, q, 0, arm.dof)
     return _to_matrices(_times_constant(frame, arm.tooltip), q.shape[:-1])
 
@@ -440,7 +496,14 @@ def psm_jaw_tip(q_or_X) -> np.ndarray:
         raise ValueError("q_or_X must be PSM joints (..., 6) or control-point poses (..., 4, 4)") from None
     if array.ndim >= 2 and array.shape[-2:] == (4, 4):
         return psm_jaw_tip_from_control_point(array)
-    X = psm_forward(array)  # a rigid pose by construction: no need to validate it again
+    if array.ndim == 1:  # the task systems ask twice per step for the same joints
+        joints = _joints(array, PSM_MODEL)
+        return _memoised(("psm_jaw_tip", joints.tobytes()), lambda: _jaw_tip_of_joints(joints))
+    return _jaw_tip_of_joints(array)
+
+
+def _jaw_tip_of_joints(q) -> np.ndarray:
+    X = psm_forward(q)  # a rigid pose by construction: no need to validate it again
     X[..., :3, 3] += PSM_JAW_TIP_OFFSET * X[..., :3, 2]
     return X
 
@@ -570,14 +633,11 @@ def psm_inverse(X, q_current=None, *, apply_insertion_rule: bool = True, return_
     """
     single = _single_pose(X)
     if single is not None:
-        batch = ()
-        current = _current(q_current, PSM_MODEL, batch)
-        q = np.array(_psm_inverse_geometry_single(single))
-    else:
-        X, columns = _poses_and_columns(X)
-        batch = X.shape[:-2]
-        current = _current(q_current, PSM_MODEL, batch)
-        q = _assemble(_psm_inverse_geometry(columns, batch), batch)
+        return _psm_inverse_single(single, q_current, apply_insertion_rule, return_adjusted)
+    X, columns = _poses_and_columns(X)
+    batch = X.shape[:-2]
+    current = _current(q_current, PSM_MODEL, batch)
+    q = _assemble(_psm_inverse_geometry(columns, batch), batch)
     q[..., 3] = _unwrap_roll(
         q[..., 3], None if current is None else current[..., 3], PSM_MODEL.lower[3], PSM_MODEL.upper[3]
     )
@@ -596,15 +656,65 @@ def psm_inverse(X, q_current=None, *, apply_insertion_rule: bool = True, return_
     return (q, adjusted) if return_adjusted else q
 
 
+def psm_inverse_flat(X_rows, q_current=None, *, apply_insertion_rule: bool = True) -> np.ndarray:
+    """psm_inverse of one control-point pose given as its 16 row-major numbers (a sequence of floats):
+    the same result and errors, without building and re-reading a 4x4 array (the IK's per-tick call)."""
+    return _psm_inverse_single(_checked_single_pose(list(X_rows)), q_current, apply_insertion_rule, False)
+
+
+def _psm_inverse_single(m, q_current, apply_insertion_rule: bool, return_adjusted: bool):
+    """psm_inverse of one pose (16 row-major floats) on Python floats: the batch path's rules below, with
+    the same rounding and errors, without numpy's per-call overhead on scalars."""
+    if q_current is None:
+        current = None
+    else:
+        current = _joints(q_current, PSM_MODEL, "q_current")
+        if current.shape != (PSM_MODEL.dof,):
+            _current(q_current, PSM_MODEL, ())  # raises the batch path's error
+        current = current.tolist()
+    q = _psm_inverse_geometry_single(m)
+    lower, upper = _PSM_LOWER, _PSM_UPPER
+    roll = q[3]  # _unwrap_roll
+    if current is not None:
+        roll = roll + smallvec.rint((current[3] - roll) / _TWO_PI) * _TWO_PI
+    if roll > upper[3] + _LIMIT_EPSILON:
+        roll = roll - _TWO_PI
+    if roll < lower[3] - _LIMIT_EPSILON:
+        roll = roll + _TWO_PI
+    q[3] = roll
+    adjusted = np.zeros((), dtype=bool)
+    if apply_insertion_rule:
+        floor = PSM_INSERTION_MIN
+        insertion = q[2]
+        if insertion < floor:
+            if current is None or not current[2] < floor:
+                new_insertion = floor
+            else:  # np.maximum(current, insertion): the second when equal
+                new_insertion = current[2] if current[2] > insertion else insertion
+        else:
+            new_insertion = insertion
+        adjusted = np.bool_(new_insertion != insertion)
+        q[2] = new_insertion
+    # _check_limits: the same test, and np.clip's choice (max(x, lower) then min(., upper), the bound when equal).
+    for value, low, high in zip(q, lower, upper):
+        if value < low - _LIMIT_EPSILON or value > high + _LIMIT_EPSILON:
+            _check_limits(np.array(q), PSM_MODEL, "psm_inverse")  # raises the batch path's error
+    q = np.array([smallvec.clip_float(value, low, high) for value, low, high in zip(q, lower, upper)])
+    return (q, adjusted) if return_adjusted else q
+
+
 def _single_pose(X):
     """A single pose (4, 4) validated as _poses_and_columns does (same errors), as 16 row-major floats;
     None for anything else (batches and bad shapes take the batch path)."""
     if not (isinstance(X, np.ndarray) and X.shape == (4, 4)):
         return None
-    array = np.asarray(X, dtype=float)
-    if not np.isfinite(array).all():
+    return _checked_single_pose(np.asarray(X, dtype=float).ravel().tolist())
+
+
+def _checked_single_pose(m: list) -> list:
+    """16 row-major floats of a pose, validated as _poses_and_columns does (same errors)."""
+    if not smallvec.all_finite(m):
         raise ValueError("X must be finite, got NaN/Inf")
-    m = array.ravel().tolist()
     if max(abs(m[12]), abs(m[13]), abs(m[14]), abs(m[15] - 1.0)) > _POSE_TOLERANCE:
         raise ValueError("X bottom row must be [0, 0, 0, 1]")
     c0, c1, c2 = (m[0], m[4], m[8]), (m[1], m[5], m[9]), (m[2], m[6], m[10])
@@ -647,14 +757,16 @@ def _psm_inverse_geometry_single(m) -> list:
     q1 = math.atan2(x5, -z5)
     q2 = -math.atan2(y5, math.hypot(x5, z5))
     q3 = math.sqrt(x5 * x5 + y5 * y5 + z5 * z5) + _PSM_SHAFT_SHORTFALL
-    a0, a1, a2, b0, b1, b2, c0, c1, c2, _, _, _ = _chain_single(PSM_MODEL, (q1, q2, q3))
+    frame3 = _chain_single(PSM_MODEL, (q1, q2, q3))
+    a0, a1, a2, b0, b1, b2, c0, c1, c2, _, _, _ = frame3
     M00, M10, M20 = a0 * xx + a1 * xy + a2 * xz, b0 * xx + b1 * xy + b2 * xz, c0 * xx + c1 * xy + c2 * xz
     M21, M22 = c0 * m[1] + c1 * m[5] + c2 * m[9], c0 * m[2] + c1 * m[6] + c2 * m[10]
     q4 = math.atan2(-M10, -M00)
     q5 = math.atan2(M20, -(M00 * math.cos(q4) + M10 * math.sin(q4)))
     q6 = math.atan2(-M21, M22)
     rows = [q1, q2, q3, q4, q5, q6]
-    reached = _forward_single(PSM_MODEL, rows)[:3].ravel().tolist()
+    # The tip pose of rows: frame 3 carried on through the wrist (as the batch path does).
+    reached = _pose_rows_single(PSM_MODEL, _chain_single(PSM_MODEL, (q4, q5, q6), 3, frame3))
     if max(abs(r - g) for r, g in zip(reached, m[:12])) > _REACH_TOLERANCE:
         _raise_single("psm_inverse: pose is out of reach of the PSM")
     return rows
@@ -802,6 +914,7 @@ __all__ = [
     "psm_forward",
     "ecm_forward",
     "psm_inverse",
+    "psm_inverse_flat",
     "ecm_inverse",
     "psm_frames",
     "ecm_frames",

@@ -157,6 +157,90 @@ def test_single_configuration_paths_match_the_batch_paths():
             kin.psm_inverse(bad)
 
 
+def _psm_inverse_reference(X, q_current=None, apply_insertion_rule=True):
+    """One pose's psm_inverse as computed before its float path: the single-pose geometry, then the batch
+    path's numpy rules (roll unwrap, insertion rule, limits) on a 0-d batch."""
+    current = kin._current(q_current, kin.PSM_MODEL, ())
+    q = np.array(kin._psm_inverse_geometry_single(kin._single_pose(X)))
+    lower, upper = kin.PSM_LIMITS
+    q[..., 3] = kin._unwrap_roll(q[..., 3], None if current is None else current[..., 3], lower[3], upper[3])
+    adjusted = np.zeros((), dtype=bool)
+    if apply_insertion_rule:
+        floor = kin.PSM_INSERTION_MIN
+        raised = floor if current is None else np.where(current[2] < floor, np.maximum(current[2], q[2]), floor)
+        new_insertion = np.where(q[..., 2] < floor, raised, q[..., 2])
+        adjusted = new_insertion != q[..., 2]
+        q[..., 2] = new_insertion
+    return kin._check_limits(q, kin.PSM_MODEL, "psm_inverse"), adjusted
+
+
+def _outcome(function, *args, **kwargs):
+    try:
+        return function(*args, **kwargs)
+    except ValueError as error:
+        return str(error)
+
+
+def test_single_pose_inverse_is_bit_identical_to_its_numpy_reference():
+    """The float path of psm_inverse (and psm_inverse_flat) against the numpy rules it replaces: the same
+    bits, signed zeros included, and the same errors, over poses and current joints that exercise the roll
+    unwrap (half turns), the insertion rule and the limits."""
+    rng = np.random.default_rng(21)
+    lower, upper = kin.PSM_LIMITS
+    q = rng.uniform(lower, upper, (600, 6))
+    q[::7, 2] = rng.uniform(0.0, kin.PSM_INSERTION_MIN, len(q[::7]))  # shallower than the rule
+    q[::11, 3] = np.where(rng.uniform(size=len(q[::11])) < 0.5, lower[3], upper[3])  # roll on a limit
+    q[::13] = [0.0, 0.0, 0.12, 0.0, 0.0, 0.0]  # exact zeros
+    poses = kin.psm_forward(q)
+    poses[::17, :3, 3] *= 3.0  # out of reach
+    compared = 0
+    for i, (X, joints) in enumerate(zip(poses, q)):
+        current = joints + rng.normal(0.0, 0.3, 6)
+        current[3] = joints[3] + (rng.integers(-1, 2) + 0.5) * 2 * np.pi * (1 - 1e-16 * rng.integers(-1, 2))
+        if i % 5 == 0:
+            current[2] = rng.uniform(0.0, kin.PSM_INSERTION_MIN)
+        for near in (None, current, -0.0 * current):
+            for rule in (True, False):
+                expected = _outcome(_psm_inverse_reference, X, near, rule)
+                got = _outcome(kin.psm_inverse, X, near, apply_insertion_rule=rule, return_adjusted=True)
+                if isinstance(expected, str):
+                    assert got == expected
+                    continue
+                assert got[0].tobytes() == expected[0].tobytes() and got[0].dtype == expected[0].dtype
+                assert bool(got[1]) == bool(expected[1])
+                flat = kin.psm_inverse_flat(X.ravel().tolist(), near, apply_insertion_rule=rule)
+                assert flat.tobytes() == expected[0].tobytes()
+                compared += 1
+    assert compared > 2000
+    for bad in (np.full(16, np.nan), np.zeros(16), np.diag([1.0, 1.0, -1.0, 1.0]).ravel()):
+        assert _outcome(kin.psm_inverse_flat, bad.tolist()) == _outcome(kin.psm_inverse, bad.reshape(4, 4))
+    with pytest.raises(ValueError, match="does not broadcast"):
+        kin.psm_inverse(kin.psm_forward(q[0]), q[:2])
+
+
+def test_float_chain_continues_from_a_frame_and_applies_the_tooltip_exactly():
+    """A chain carried on from its frame k gives the bits of the chain from the RCM frame, and the tooltip
+    rows the reach test compares are (==) those of the 4x4 product."""
+    rng = np.random.default_rng(22)
+    for arm, k in ((kin.PSM_MODEL, 3), (kin.ECM_MODEL, 2)):
+        for joints in rng.uniform(arm.lower, arm.upper, (300, arm.dof)).tolist() + [[0.0] * arm.dof]:
+            full = kin._chain_single(arm, joints)
+            assert kin._chain_single(arm, joints[k:], k, kin._chain_single(arm, joints[:k])) == full
+            assert kin._pose_rows_single(arm, full) == kin._forward_single(arm, joints)[:3].ravel().tolist()
+
+
+def test_single_configuration_results_are_fresh_arrays():
+    """FK and jaw tip of one configuration are memoised; each call still returns its own writable array."""
+    q = np.array([0.1, -0.2, 0.15, 0.3, -0.4, 0.5])
+    for function in (kin.psm_forward, kin.psm_jaw_tip):
+        first = function(q)
+        expected = first.copy()
+        first[:] = 0.0
+        again = function(q.copy())
+        assert again.flags.writeable and again.tobytes() == expected.tobytes()
+        np.testing.assert_allclose(function(q[None])[0], expected, rtol=0, atol=1e-15)
+
+
 def test_roll_unwrapped_toward_current():
     q = np.array([0.1, -0.2, 0.15, 4.0, 0.3, -0.2])  # roll beyond pi, within +-260 deg
     X = kin.psm_forward(q)
