@@ -31,6 +31,7 @@ The RCM holds by construction: the model is the serial DH chain (yaw and pitch a
 insertion along the shaft), so any joint vector keeps the shaft on the RCM.
 """
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,7 +39,7 @@ import pinocchio as pin
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from dvrk_drake import kinematics
+from dvrk_drake import kinematics, smallvec
 from dvrk_drake.paths import model_path
 
 STATUS_REACHED, STATUS_NOT_REACHED, STATUS_STEP_CAPPED, STATUS_BAD_INPUT = 0, 1, 2, 3
@@ -146,9 +147,12 @@ class PsmCartesianIK(LeafSystem):
         self._fixed_R = None if orientation is None else self._orientation_in_rcm(orientation)
         lower, upper = kinematics.PSM_LIMITS
         self._lower, self._upper = np.array(lower, float), np.array(upper, float)
+        self._upper_list = self._upper.tolist()
         if self.config.apply_rcm_rule:
             self._lower[2] = max(self._lower[2], kinematics.PSM_INSERTION_MIN)
         self._max_step = np.asarray(self.config.max_joint_step, float)
+        self._max_step_list = self._max_step.tolist()
+        self._damping_eye = np.eye(6) * self.config.damping  # the DLS term lambda^2 I
         self.increment_input = self.DeclareVectorInputPort("cartesian_increment", 3)
         self.measured_input = self.DeclareVectorInputPort("psm_position_measured", 6)
         self.yaw_input = self.DeclareVectorInputPort("yaw_increment", 1)
@@ -224,18 +228,19 @@ class PsmCartesianIK(LeafSystem):
         """Closed-form joints for the tracked frame at (p_goal, R_goal) (RCM frame), roll nearest
         `seed`; None when there is none within [lower (default the IK's), upper]."""
         lower = self._lower if lower is None else lower
-        X = np.eye(4)
-        X[:3, :3] = R_goal
-        X[:3, 3] = p_goal
-        if self.config.point == "jaw_tip":
-            X[:3, 3] -= kinematics.PSM_JAW_TIP_OFFSET * X[:3, 2]
+        # The pose's 16 row-major numbers, as Python floats (cheaper than a 4x4 array at this size).
+        R = np.asarray(R_goal, dtype=float).reshape(9).tolist()
+        p = np.asarray(p_goal, dtype=float).reshape(3).tolist()
+        if self.config.point == "jaw_tip":  # the control point: PSM_JAW_TIP_OFFSET back along the tool's z
+            offset = kinematics.PSM_JAW_TIP_OFFSET
+            p = [p[0] - offset * R[2], p[1] - offset * R[5], p[2] - offset * R[8]]
+        rows = (*R[0:3], p[0], *R[3:6], p[1], *R[6:9], p[2], 0.0, 0.0, 0.0, 1.0)
         try:
-            q = kinematics.psm_inverse(X, q_current=seed, apply_insertion_rule=False)
+            q = kinematics.psm_inverse_flat(rows, q_current=seed, apply_insertion_rule=False)
         except ValueError:  # unreachable, singular or outside the DH limits
             return None
-        if np.any(q < lower) or np.any(q > self._upper):
-            return None
-        return q
+        outside = any(v < low or v > high for v, low, high in zip(q.tolist(), lower.tolist(), self._upper_list))
+        return None if outside else q
 
     def solve(self, seed, p_goal, R_goal, start=None):
         """DLS from `start` (default `seed`, the previous command: it sets the RCM-rule bound) towards
@@ -246,33 +251,41 @@ class PsmCartesianIK(LeafSystem):
         q = np.array(seed if start is None else start, float)
         lower = self._lower.copy()
         lower[2] = min(lower[2], seed[2])  # already shallower than the RCM rule: never pull out, never jump
-        identity = np.eye(6) * cfg.damping
+        tolerance = cfg.converged_tolerance
         p, R, J = model.pose_and_jacobian(q)
-        error = np.empty(6)
+        errors = None  # (position error, rotation error) at (p, R), once computed
         for _ in range(cfg.max_iterations):
-            error[:3] = p_goal - p
-            error[3:] = w * pin.log3(R_goal @ R.T)
-            if np.abs(error).max() < cfg.converged_tolerance:
+            errors = position, rotation = p_goal - p, pin.log3(R_goal @ R.T)
+            # The error [position; w * rotation] as floats: the convergence test on them is the
+            # test |error|_max < tolerance, and the common first-pass exit needs no array.
+            error = position.tolist() + [w * r for r in rotation.tolist()]
+            if all(abs(e) < tolerance for e in error):
                 break
             J[3:] *= w
-            q_next = np.minimum(np.maximum(q + J.T @ np.linalg.solve(J @ J.T + identity, error), lower), self._upper)
-            stalled = np.abs(q_next - q).max() < cfg.converged_tolerance  # pinned at a limit: no progress
+            q_next = np.minimum(
+                np.maximum(q + J.T @ np.linalg.solve(J @ J.T + self._damping_eye, np.array(error)), lower),
+                self._upper,
+            )
+            stalled = np.abs(q_next - q).max() < tolerance  # pinned at a limit: no progress
             q = q_next
             p, R, J = model.pose_and_jacobian(q)
+            errors = None
             if stalled:
                 break
-        return q, float(np.linalg.norm(p_goal - p)), float(np.linalg.norm(pin.log3(R_goal @ R.T)))
+        position, rotation = errors or (p_goal - p, pin.log3(R_goal @ R.T))
+        return q, smallvec.norm(position), smallvec.norm(rotation)
 
     def _tick(self, context, discrete_state):
-        seed = context.get_discrete_state(self._command).get_value()
-        p_goal = context.get_discrete_state(self._goal_p).get_value().copy()
-        R_goal = context.get_discrete_state(self._goal_R).get_value().reshape(3, 3)
+        state = context.get_discrete_state()
+        seed = state.value(self._command)
+        p_goal = state.value(self._goal_p).copy()
+        R_goal = state.value(self._goal_R).reshape(3, 3)
         increment = self.increment_input.Eval(context) if self.increment_input.HasValue(context) else np.zeros(3)
         yaw = float(self.yaw_input.Eval(context)[0]) if self.yaw_input.HasValue(context) else 0.0
-        if not (np.all(np.isfinite(increment)) and np.isfinite(yaw)):
+        if not (smallvec.all_finite(increment.tolist()) and math.isfinite(yaw)):
             discrete_state.get_mutable_vector(self._status).SetFromVector([STATUS_BAD_INPUT])
             return
-        if not np.any(increment) and yaw == 0.0:
+        if not increment.any() and yaw == 0.0:
             return  # nothing asked: keep command, goal and status
         if self.config.increment_frame == "world":
             increment = self._R_rcm_W @ increment
@@ -288,7 +301,7 @@ class PsmCartesianIK(LeafSystem):
             STATUS_REACHED if max(position_error, angle_error) <= self.config.reach_tolerance else STATUS_NOT_REACHED
         )
         step = q - seed
-        ratio = np.max(np.abs(step) / self._max_step)
+        ratio = max(abs(s) / m for s, m in zip(step.tolist(), self._max_step_list))  # finite: np.max's value
         if ratio > 1.0:
             q = seed + step / ratio
             status = STATUS_STEP_CAPPED
@@ -297,6 +310,6 @@ class PsmCartesianIK(LeafSystem):
             p_goal = reached.translation  # the goal follows what was reached
             if yaw != 0.0:  # and so does a turned orientation (never a goal the wrist cannot meet)
                 discrete_state.get_mutable_vector(self._goal_R).SetFromVector(reached.rotation.reshape(-1))
-        discrete_state.get_mutable_vector(self._command).SetFromVector(q)
-        discrete_state.get_mutable_vector(self._goal_p).SetFromVector(p_goal)
-        discrete_state.get_mutable_vector(self._status).SetFromVector([status])
+        discrete_state.set_value(self._command, q)
+        discrete_state.set_value(self._goal_p, p_goal)
+        discrete_state.set_value(self._status, [status])
