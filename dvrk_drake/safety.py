@@ -32,6 +32,7 @@ so it is right for cloned contexts, SetDefaultContext and Simulator re-initialis
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -40,6 +41,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafContext, LeafSystem
 
 from dvrk_drake import kinematics as kin
+from dvrk_drake import smallvec
 from dvrk_drake.timing import ControlTiming
 
 INTERVENTION_KINDS = (
@@ -203,7 +205,10 @@ class SafetyFilter(LeafSystem):
         self._model = _model(config.arm)
         n = config.dof
         self._n = n
-        self._step_max = config.joint_step_max()
+        # The per-tick rules read these as Python floats.
+        self._lower, self._upper = self._model.lower.tolist(), self._model.upper.tolist()
+        self._step_max = config.joint_step_max().tolist()
+        self._step_min = (-config.joint_step_max()).tolist()
         self._cartesian_step_max = (
             None if config.cartesian_speed_max is None else config.cartesian_speed_max * config.control_period
         )
@@ -214,6 +219,7 @@ class SafetyFilter(LeafSystem):
             if config.workspace_low is None
             else (np.asarray(config.workspace_low, float), np.asarray(config.workspace_high, float))
         )
+        self._box_bounds = None if self._box is None else tuple(tuple(bound.tolist()) for bound in self._box)
 
         self.command_port = self.DeclareVectorInputPort("position_command", n)
         self.measured_port = self.DeclareVectorInputPort("position_measured", n)
@@ -275,7 +281,7 @@ class SafetyFilter(LeafSystem):
         return command, measured, stamp, fault  # a NaN fault flag counts as a fault
 
     def _measurement_problem(self, measured, stamp, now):
-        if not (np.all(np.isfinite(measured)) and np.isfinite(stamp)):
+        if not (smallvec.all_finite(measured.tolist()) and math.isfinite(stamp)):
             return "invalid_measurement", f"measurement {measured} at t={stamp} is not finite"
         age = now - stamp
         if age > self._config.measurement_timeout + TIME_ROUNDING_TOLERANCE:
@@ -295,8 +301,9 @@ class SafetyFilter(LeafSystem):
     def _on_tick(self, context, state):
         now = context.get_time()
         command, measured, stamp, fault = self._read(context)
-        safe = np.array(context.get_discrete_state(self._safe_index).get_value())
-        initialized, fault_active = context.get_discrete_state(self._flags_index).get_value() > 0.5
+        discrete = context.get_discrete_state()
+        safe = np.array(discrete.value(self._safe_index))
+        initialized, fault_active = (flag > 0.5 for flag in discrete.value(self._flags_index).tolist())
         events = []
         problem = self._measurement_problem(measured, stamp, now)
 
@@ -306,7 +313,7 @@ class SafetyFilter(LeafSystem):
                 initialized = True
             else:
                 # Before any valid measurement: output the measurement (the arm stays put).
-                if np.all(np.isfinite(measured)):
+                if smallvec.all_finite(measured.tolist()):
                     safe = measured.copy()
                 events.append(("no_valid_measurement", "fault" if fault and problem is None else problem[1]))
 
@@ -345,34 +352,39 @@ class SafetyFilter(LeafSystem):
 
     def _filter_command(self, command, last, events) -> np.ndarray:
         """Next safe output from the command and the last safe output; appends (kind, detail)."""
-        if command.shape != (self._n,) or not np.all(np.isfinite(command)):
+        commanded = command.tolist()
+        if command.shape != (self._n,) or not smallvec.all_finite(commanded):
             events.append(("invalid_command", f"command {command} is not {self._n} finite values: holding"))
             return last
         names = self._model.joint_names
-        lower, upper = self._model.lower, self._model.upper
-        target = np.clip(command, lower, upper)
-        clipped = np.flatnonzero(target != command)
-        if clipped.size:
+        # The joint rules on Python floats (numpy's per-call overhead dwarfs 6-vector arithmetic), each the
+        # same numbers as the numpy expression beside it.
+        bounds = zip(commanded, self._lower, self._upper)
+        target = [smallvec.clip_float(value, low, high) for value, low, high in bounds]  # np.clip(command, ...)
+        clipped = [i for i in range(self._n) if target[i] != commanded[i]]
+        if clipped:
             events.append(
-                ("joint_limit", "; ".join(f"{names[i]} {command[i]:.6g} -> {target[i]:.6g}" for i in clipped))
+                ("joint_limit", "; ".join(f"{names[i]} {commanded[i]:.6g} -> {target[i]:.6g}" for i in clipped))
             )
 
+        previous = last.tolist()
         if self._config.insertion_floor:
             # dVRK (section 5): raise to the floor; if already shallower, never go shallower than now.
-            floor = self._insertion_min if last[2] >= self._insertion_min else min(last[2], self._insertion_min)
+            floor = self._insertion_min if previous[2] >= self._insertion_min else min(previous[2], self._insertion_min)
             if target[2] < floor:
                 events.append(("insertion_floor", f"insertion {target[2]:.6g} -> {floor:.6g} m"))
                 target[2] = floor
 
         if self._box is not None and self._config.workspace_mode == "project":
-            target = self._project_into_box(target, last, events)
+            target = self._project_into_box(np.array(target), last, events).tolist()
 
-        step = target - last
-        capped = np.clip(step, -self._step_max, self._step_max)
-        over = np.flatnonzero(np.abs(step) > self._step_max)
-        if over.size:
+        step = [goal - was for goal, was in zip(target, previous)]  # target - last
+        bounds = zip(step, self._step_min, self._step_max)
+        capped = [smallvec.clip_float(value, low, high) for value, low, high in bounds]  # np.clip(step, ...)
+        over = [i for i in range(self._n) if abs(step[i]) > self._step_max[i]]
+        if over:
             events.append(("joint_step", "; ".join(f"{names[i]} step {step[i]:.4g} -> {capped[i]:.4g}" for i in over)))
-        candidate = last + capped
+        candidate = np.array([was + move for was, move in zip(previous, capped)])  # last + capped
 
         p_last = self._control_point(last)
         p_candidate = self._control_point(candidate)
@@ -403,6 +415,10 @@ class SafetyFilter(LeafSystem):
 
     def _box_violation(self, p) -> float:
         """Distance (m) of a control-point position from the workspace box (0 inside)."""
+        x, y, z = p.tolist()
+        (x_low, y_low, z_low), (x_high, y_high, z_high) = self._box_bounds
+        if x_low <= x <= x_high and y_low <= y <= y_high and z_low <= z <= z_high:
+            return 0.0  # what the formula below gives inside, without its numpy calls
         low, high = self._box
         return float(np.linalg.norm(np.maximum(low - p, 0.0) + np.maximum(p - high, 0.0)))
 
@@ -433,7 +449,7 @@ class SafetyFilter(LeafSystem):
         Returns the (possibly scaled) candidate and its control-point position.
         """
         cap = self._cartesian_step_max
-        distance = float(np.linalg.norm(p_candidate - p_last))
+        distance = smallvec.norm(p_candidate - p_last)
         if distance <= cap:
             return candidate, p_candidate
         step = candidate - last
