@@ -53,6 +53,7 @@ from gymnasium import spaces
 
 from diagrams.task_registry import get_task
 from diagrams.tasks import TASK_NAMES, default_config, make_task
+from dvrk_drake import smallvec
 
 # PSM observation bound (m): larger than any tip - goal distance in the PSM workspace.
 PSM_OBSERVATION_BOUND = 1.0
@@ -78,14 +79,15 @@ class Normalization:
                     f"{spec.observation_dim} positive numbers, got {per_dimension!r}"
                 )
         self.low, self.high = spec.low, spec.high
+        self._span = self.high - self.low
 
     def observation(self, physical) -> np.ndarray:
         return ((np.asarray(physical, dtype=float) - self.offset) / self.observation_scale).astype(np.float32)
 
     def action(self, unit) -> np.ndarray:
         """Physical action of a unit action in [-1, 1] (clipped to the bound against rounding)."""
-        physical = self.low + (np.asarray(unit, dtype=float) + 1.0) * 0.5 * (self.high - self.low)
-        return np.clip(physical, self.low, self.high)
+        physical = self.low + (np.asarray(unit, dtype=float) + 1.0) * 0.5 * self._span
+        return smallvec.clip(physical, self.low, self.high)
 
     def reward(self, physical: float) -> float:
         return float(physical) / self.scale
@@ -173,11 +175,11 @@ class DvrkTaskEnv(gym.Env):
         if self._episode_over:
             raise RuntimeError("step: the episode is over (or never started); call reset() first")
         action = self._check_action(action)
-        clipped = np.clip(action, self._low, self._high)
+        clipped = smallvec.clip(action, self._low, self._high)
         physical_action = self.normalization.action(clipped) if self.normalize else clipped
         signals = self.task.step(physical_action)
         info = self.task.info_from(signals)
-        info["action_clipped"] = bool(np.any(clipped != action))
+        info["action_clipped"] = bool((clipped != action).any())
         success = info["success"]
         # A failure (info['failed'], e.g. touching a no-go volume) ends the episode like a success does.
         terminated = bool((success and self.task.config.terminate_on_success) or info.get("failed", False))
@@ -211,7 +213,7 @@ class DvrkTaskEnv(gym.Env):
             raise ValueError(
                 f"action: expected shape {self.action_space.shape} for {self.task_name}, got shape {array.shape}"
             )
-        if not np.all(np.isfinite(array)):
+        if not np.isfinite(array).all():
             raise ValueError(f"action: expected finite values, got {array.tolist()}")
         return array
 

@@ -36,7 +36,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, Multiplexer, Saturation
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from dvrk_drake import kinematics
+from dvrk_drake import kinematics, smallvec
 from dvrk_drake.camera import CameraConfig, CameraModel, add_ecm_camera
 from dvrk_drake.plant import ECM_ACTIVE, PSM_ACTIVE, DvrkPlant, PlantConfig, ScenePartsSource, build_plant
 from dvrk_drake.scenario import MODES, DvrkScenario, SimulatedDriver, check_joints
@@ -112,18 +112,18 @@ class KinematicArms(LeafSystem):
         self.write(discrete_state, np.concatenate(parts), context.get_time())
 
     def write(self, discrete_state, held, time) -> np.ndarray:
-        if not np.isfinite(held).all():  # keep the held value of any non-finite command
+        if not smallvec.all_finite(held.tolist()):  # keep the held value of any non-finite command
             held = np.where(
                 np.isfinite(held),
                 held,
                 np.concatenate([discrete_state.get_vector(g).get_value() for g in self._groups[:3]]),
             )
         held = np.minimum(np.maximum(held, self._lower), self._upper)
-        discrete_state.get_mutable_vector(self._groups[0]).SetFromVector(held[0:6])
-        discrete_state.get_mutable_vector(self._groups[1]).SetFromVector(held[6:7])
-        discrete_state.get_mutable_vector(self._groups[2]).SetFromVector(held[7:11])
-        discrete_state.get_mutable_vector(self._groups[3]).SetFromVector([time])
-        discrete_state.get_mutable_vector(self._groups[4]).SetFromVector(self._M @ held)
+        discrete_state.set_value(self._groups[0], held[0:6])
+        discrete_state.set_value(self._groups[1], held[6:7])
+        discrete_state.set_value(self._groups[2], held[7:11])
+        discrete_state.set_value(self._groups[3], [time])
+        discrete_state.set_value(self._groups[4], self._M @ held)
         return held
 
     def held(self, context) -> np.ndarray:

@@ -13,7 +13,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from dvrk_drake import kinematics
+from dvrk_drake import kinematics, smallvec
 
 SIGNAL_FIELDS = ("reward", "distance", "success", "in_view")
 
@@ -67,7 +67,7 @@ class PsmReachTaskSystem(LeafSystem):
 
     def _calc_signals(self, context, output):
         error = self._error(context)
-        distance = float(np.linalg.norm(error))
+        distance = smallvec.norm(error)
         output.SetFromVector(
             np.concatenate((error, (-distance, distance, float(distance < self.success_threshold), 1.0)))
         )
