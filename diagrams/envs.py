@@ -40,11 +40,12 @@ Both:
   reports it terminated only). ``reset(seed=...)`` reproduces an episode exactly.
 
 `make_vector_env(task_id, num_envs)`: a gymnasium vector env of the registered env (one process per
-env by default) for batched rollouts.
+env by default, or `workers` processes each stepping several envs) for batched rollouts.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import gymnasium as gym
@@ -231,6 +232,8 @@ def make_vector_env(
     vectorization_mode: str = "async",
     context: str | None = None,
     autoreset_mode=None,
+    *,
+    workers: int | None = None,
     **env_kwargs,
 ) -> gym.vector.VectorEnv:
     """`num_envs` copies of a registered env (`task_id`: a gymnasium id or a task name of diagrams.ENV_IDS)
@@ -240,6 +243,11 @@ def make_vector_env(
     `context` (None: the platform's default, fork on Linux; 'spawn' and 'forkserver' need the calling
     script's `if __name__ == "__main__":` guard). 'sync' steps them in this process. `autoreset_mode`:
     gymnasium's (default next-step). `reset(seed=s)` seeds env i with s + i.
+
+    `workers` (async only; 1 to num_envs): run the envs in that many processes instead, each stepping its
+    block of envs in turn per step (diagrams.vector.BatchedVectorEnv: the same envs, seeds and results,
+    one pipe round trip per worker and step, infos merged in the workers). The choice for short env steps
+    (kinematic): e.g. 8 envs over 2 workers on 2 cores, where one process per env in lockstep scales poorly.
     """
     import diagrams
 
@@ -255,6 +263,17 @@ def make_vector_env(
     config = env_kwargs.get("config")
     if config is not None:  # keeps gym.make's TimeLimit on the config's episode length
         env_kwargs.setdefault("max_episode_steps", int(config.max_episode_steps))
+    if workers is not None:
+        if vectorization_mode != "async":
+            raise ValueError(f"workers: only with vectorization_mode 'async', got {vectorization_mode!r}")
+        if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or not 1 <= workers <= num_envs:
+            raise ValueError(f"workers: expected an integer from 1 to num_envs = {num_envs}, got {workers!r}")
+        from diagrams.vector import BatchedVectorEnv
+
+        env_fns = [functools.partial(gym.make, env_id, **env_kwargs)] * int(num_envs)
+        return BatchedVectorEnv(
+            env_fns, int(workers), context=context, autoreset_mode=autoreset_mode or gym.vector.AutoresetMode.NEXT_STEP
+        )
     vector_kwargs = {} if autoreset_mode is None else {"autoreset_mode": autoreset_mode}
     if vectorization_mode == "async":
         vector_kwargs["context"] = context
