@@ -7,15 +7,19 @@ bound, resets included when an episode ends, timed after one warm-up episode res
 (after 50 steps) is measured in a fresh subprocess.
 
 Vector env (``--vector-envs N [N ...]``, default 2; 0 skips it): per task and analytic mode (kinematic,
-multibody), the env steps per wall-clock second of `diagrams.envs.make_vector_env` (N processes, same-step
-autoreset so every counted step is a real env.step; as many vector steps as the mode's single-env figure)
-and, measured just before it in the same run, of one env built the same way (gym.make, normalised) in this
-process; the ratio of the two is the vector env's scaling. Process start-up and one warm-up step are not
-timed. The envs step in lockstep and this process merges their results between steps, so the ratio falls
-when the machine has other load or the env step is short: each line ends with the 1-minute load average.
+multibody), the env steps per wall-clock second of `diagrams.envs.make_vector_env` with N envs in W worker
+processes (``--vector-workers``, default min(N, CPU cores); each worker steps its block of envs in turn per
+step, diagrams.vector.BatchedVectorEnv), same-step autoreset so every counted step is a real env.step, as
+many vector steps as the mode's single-env figure; and, measured just before it in the same run, of one env
+built the same way (gym.make, normalised) in this process; the ratio of the two is the vector env's scaling
+(W workers on W free cores: at most W). Process start-up and one warm-up step are not timed. The workers
+step in lockstep with this process, which joins their batches between steps, so the ratio falls when the
+machine has other load or when a worker's share of a step is short (1 env of a ~1 ms kinematic step: the
+pipe round trip then counts; more envs per worker amortise it): each line ends with the 1-minute load average.
 
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
-keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN`` and ``MODE-vectorN-ratio`` (a ratio, not steps/s).
+keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN``, ``MODE-vectorN-ratio`` (a ratio, not steps/s) and
+``MODE-vectorN-workers`` (W, a count).
 """
 
 from __future__ import annotations
@@ -72,7 +76,13 @@ def register(parser):
         type=int,
         nargs="+",
         default=[2],
-        help="processes of the vector-env figures, one figure per number (0: skip them)",
+        help="envs of the vector-env figures, one figure per number (0: skip them)",
+    )
+    parser.add_argument(
+        "--vector-workers",
+        type=int,
+        default=None,
+        help="worker processes of a vector env of N envs (default min(N, CPU cores))",
     )
 
 
@@ -115,8 +125,13 @@ def vector_steps_per_second(vector_env, steps: int, seed: int) -> float:
     return steps * vector_env.num_envs / (time.perf_counter() - started)
 
 
-def vector_figures(task: str, mode_key: str, counts, steps: int, seed: int) -> dict:
-    """{'MODE-gym': one gym.make env, 'MODE-vectorN': N envs, 'MODE-vectorN-ratio'} for N in `counts`."""
+def vector_workers(num_envs: int, workers: int | None) -> int:
+    return min(num_envs, workers or os.cpu_count() or 1)
+
+
+def vector_figures(task: str, mode_key: str, counts, steps: int, seed: int, workers: int | None = None) -> dict:
+    """{'MODE-gym': one gym.make env, 'MODE-vectorN': N envs, 'MODE-vectorN-ratio', 'MODE-vectorN-workers'}
+    for N in `counts`, N envs in vector_workers(N, workers) processes."""
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode
 
@@ -129,13 +144,17 @@ def vector_figures(task: str, mode_key: str, counts, steps: int, seed: int) -> d
     single.close()
     figures = {f"{mode_key}-gym": round(single_rate, 1)}
     for num_envs in counts:
-        vector_env = make_vector_env(task, num_envs, mode=mode, autoreset_mode=AutoresetMode.SAME_STEP)
+        processes = vector_workers(num_envs, workers)
+        vector_env = make_vector_env(
+            task, num_envs, mode=mode, autoreset_mode=AutoresetMode.SAME_STEP, workers=processes
+        )
         try:
             vector_rate = vector_steps_per_second(vector_env, steps, seed)
         finally:
             vector_env.close()
         figures[f"{mode_key}-vector{num_envs}"] = round(vector_rate, 1)
         figures[f"{mode_key}-vector{num_envs}-ratio"] = round(vector_rate / single_rate, 3)
+        figures[f"{mode_key}-vector{num_envs}-workers"] = processes
     return figures
 
 
@@ -153,6 +172,9 @@ def run(args) -> int:
     if any(count < 0 for count in args.vector_envs):
         print(f"bench envs: --vector-envs must be >= 0, got {args.vector_envs}")
         return 2
+    if args.vector_workers is not None and args.vector_workers < 1:
+        print(f"bench envs: --vector-workers must be >= 1, got {args.vector_workers}")
+        return 2
     vector_counts = [count for count in dict.fromkeys(args.vector_envs) if count > 0]
     results: dict[str, dict[str, float]] = {}
     for task in args.tasks:
@@ -169,15 +191,16 @@ def run(args) -> int:
             )
             env.close()
             if vector_counts and not mode_key.endswith("rendered"):
-                figures = vector_figures(task, mode_key, vector_counts, steps, args.seed)
+                figures = vector_figures(task, mode_key, vector_counts, steps, args.seed, args.vector_workers)
                 results[task].update(figures)
                 single = figures[f"{mode_key}-gym"]
                 for count in vector_counts:
                     key = f"{mode_key}-vector{count}"
                     print(
-                        f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  vector env of {count} processes "
-                        f"({steps} steps each); one gym.make env {single:.1f} steps/s; "
-                        f"ratio {figures[key + '-ratio']:.2f}; load average {os.getloadavg()[0]:.1f}",
+                        f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  vector env of {count} envs in "
+                        f"{figures[key + '-workers']} processes ({steps} steps each); one gym.make env "
+                        f"{single:.1f} steps/s; ratio {figures[key + '-ratio']:.2f}; "
+                        f"load average {os.getloadavg()[0]:.1f}",
                         flush=True,
                     )
     if not args.no_rss:

@@ -224,6 +224,8 @@ def test_bench_envs_prints_the_vector_env_figures(capsys):
                 "--no-rss",
                 "--vector-envs",
                 "2",
+                "--vector-workers",
+                "2",
                 "--json",
             ]
         )
@@ -235,5 +237,7 @@ def test_bench_envs_prints_the_vector_env_figures(capsys):
         single, vector = figures[f"{mode}-gym"], figures[f"{mode}-vector2"]
         assert single > 0 and vector > 0
         assert figures[f"{mode}-vector2-ratio"] == pytest.approx(vector / single, rel=0.01)
-    assert sum("vector env of 2 processes" in line for line in printed) == 2
+    assert sum("vector env of 2 envs in 2 processes" in line for line in printed) == 2
+    assert figures["kinematic-vector2-workers"] == 2
     assert main(["bench", "envs", "--vector-envs", "-1"]) == 2
+    assert main(["bench", "envs", "--vector-workers", "0"]) == 2
