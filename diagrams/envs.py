@@ -180,7 +180,7 @@ class DvrkTaskEnv(gym.Env):
         physical_action = self.normalization.action(clipped) if self.normalize else clipped
         signals = self.task.step(physical_action)
         info = self.task.info_from(signals)
-        info["action_clipped"] = bool((clipped != action).any())
+        info["action_clipped"] = clipped.tolist() != action.tolist()  # finite: any(clipped != action)
         success = info["success"]
         # A failure (info['failed'], e.g. touching a no-go volume) ends the episode like a success does.
         terminated = bool((success and self.task.config.terminate_on_success) or info.get("failed", False))
@@ -214,7 +214,7 @@ class DvrkTaskEnv(gym.Env):
             raise ValueError(
                 f"action: expected shape {self.action_space.shape} for {self.task_name}, got shape {array.shape}"
             )
-        if not np.isfinite(array).all():
+        if not smallvec.all_finite(array.tolist()):
             raise ValueError(f"action: expected finite values, got {array.tolist()}")
         return array
 

@@ -32,6 +32,7 @@ insertion along the shaft), so any joint vector keeps the shaft on the RCM.
 """
 
 import math
+import operator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -282,10 +283,11 @@ class PsmCartesianIK(LeafSystem):
         R_goal = state.value(self._goal_R).reshape(3, 3)
         increment = self.increment_input.Eval(context) if self.increment_input.HasValue(context) else np.zeros(3)
         yaw = float(self.yaw_input.Eval(context)[0]) if self.yaw_input.HasValue(context) else 0.0
-        if not (smallvec.all_finite(increment.tolist()) and math.isfinite(yaw)):
+        values = increment.tolist()
+        if not (smallvec.all_finite(values) and math.isfinite(yaw)):
             discrete_state.get_mutable_vector(self._status).SetFromVector([STATUS_BAD_INPUT])
             return
-        if not increment.any() and yaw == 0.0:
+        if not any(values) and yaw == 0.0:
             return  # nothing asked: keep command, goal and status
         if self.config.increment_frame == "world":
             increment = self._R_rcm_W @ increment
@@ -301,7 +303,8 @@ class PsmCartesianIK(LeafSystem):
             STATUS_REACHED if max(position_error, angle_error) <= self.config.reach_tolerance else STATUS_NOT_REACHED
         )
         step = q - seed
-        ratio = max(abs(s) / m for s, m in zip(step.tolist(), self._max_step_list))  # finite: np.max's value
+        # max(|step| / max_step), as np.max gives it (finite values)
+        ratio = max(map(operator.truediv, map(abs, step.tolist()), self._max_step_list))
         if ratio > 1.0:
             q = seed + step / ratio
             status = STATUS_STEP_CAPPED

@@ -18,6 +18,7 @@ expressed in the RCM frame, for the control point (PSM wrist-yaw point, ECM scop
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -390,33 +391,31 @@ def _forward_single(arm: ArmKinematics, q) -> np.ndarray:
 _SCALAR_LINKS = {arm.name: _scalar_links(arm) for arm in (PSM_MODEL, ECM_MODEL)}
 
 
-def _signed_permutation(tooltip: np.ndarray):
-    """Per column j of a tooltip that only permutes and flips axes (no offset): (k, sign) with
-    tooltip[k, j] = sign, the column's one nonzero entry; None for any other tooltip."""
+def _tooltip_entries(tooltip: np.ndarray):
+    """For a tooltip that only permutes and flips axes (no offset), where rows 0-2 of frame @ tooltip come
+    from: per entry (row-major), (index in the 12-float frame, +-1); None for any other tooltip."""
     columns = []
     for j in range(4):
         nonzero = [(k, float(tooltip[k, j])) for k in range(4) if tooltip[k, j] != 0.0]
         if len(nonzero) != 1 or abs(nonzero[0][1]) != 1.0:
             return None
         columns.append(nonzero[0])
-    return tuple(columns) if columns[3] == (3, 1.0) else None
+    if columns[3] != (3, 1.0):
+        return None
+    return tuple((3 * k + i, sign) for i in range(3) for k, sign in columns)  # frame entry (i, k) is frame[3k + i]
 
 
-_TOOLTIP_PERMUTATIONS = {arm.name: _signed_permutation(arm.tooltip) for arm in (PSM_MODEL, ECM_MODEL)}
+_TOOLTIP_ENTRIES = {arm.name: _tooltip_entries(arm.tooltip) for arm in (PSM_MODEL, ECM_MODEL)}
 
 
 def _pose_rows_single(arm: ArmKinematics, frame: tuple) -> list:
     """Rows 0-2 of (frame as 4x4) @ tooltip as 12 floats, equal (==) to _forward_single's entries. With a
     signed-permutation tooltip each entry is one frame entry times +-1 (exact): only the sign of a zero
     entry may differ from the 4x4 product's, so use this where that cannot matter (errors, comparisons)."""
-    permutation = _TOOLTIP_PERMUTATIONS[arm.name]
-    if permutation is None:
+    entries = _TOOLTIP_ENTRIES[arm.name]
+    if entries is None:
         return (_frame_matrix(frame) @ arm.tooltip)[:3].ravel().tolist()
-    rows = []
-    for i in range(3):
-        entries = frame[i], frame[3 + i], frame[6 + i], frame[9 + i]  # row i: x, y, z, p
-        rows.extend(sign * entries[k] for k, sign in permutation)
-    return rows
+    return [sign * frame[index] for index, sign in entries]
 
 
 def _frame_matrix(frame: tuple) -> np.ndarray:
@@ -460,9 +459,20 @@ def ecm_frames(q) -> np.ndarray:
     return _frames(ECM_MODEL, _joints(q, ECM_MODEL))
 
 
+def _memo_hit(tag: str, q, dof: int):
+    """A copy of the memoised result for joints `q` when q is a (dof,) float64 array whose exact values
+    were computed before (so already validated), else None: a hit skips the validation too."""
+    if type(q) is np.ndarray and q.shape == (dof,) and q.dtype == np.float64:
+        value = _SINGLE_POSES.get((tag, q.tobytes()))
+        if value is not None:
+            return value.copy()
+    return None
+
+
 def psm_forward(q) -> np.ndarray:
     """PSM control point pose (wrist-yaw point, with T_tooltip) in the RCM frame = dVRK local/measured_cp."""
-    return _forward(PSM_MODEL, _joints(q, PSM_MODEL))
+    hit = _memo_hit(PSM_MODEL.name, q, PSM_MODEL.dof)
+    return _forward(PSM_MODEL, _joints(q, PSM_MODEL)) if hit is None else hit
 
 
 def ecm_forward(q) -> np.ndarray:
@@ -490,6 +500,9 @@ def psm_control_point_from_jaw_tip(X_jaw) -> np.ndarray:
 
 def psm_jaw_tip(q_or_X) -> np.ndarray:
     """Jaw-tip pose (..., 4, 4) in the RCM frame from PSM joints (..., 6) or a control-point pose (..., 4, 4)."""
+    hit = _memo_hit("psm_jaw_tip", q_or_X, PSM_MODEL.dof)
+    if hit is not None:
+        return hit
     try:
         array = np.asarray(q_or_X, dtype=float)
     except (TypeError, ValueError):
@@ -717,21 +730,17 @@ def _checked_single_pose(m: list) -> list:
         raise ValueError("X must be finite, got NaN/Inf")
     if max(abs(m[12]), abs(m[13]), abs(m[14]), abs(m[15] - 1.0)) > _POSE_TOLERANCE:
         raise ValueError("X bottom row must be [0, 0, 0, 1]")
-    c0, c1, c2 = (m[0], m[4], m[8]), (m[1], m[5], m[9]), (m[2], m[6], m[10])
-    dot = lambda u, v: u[0] * v[0] + u[1] * v[1] + u[2] * v[2]  # noqa: E731
+    # Columns c0, c1, c2 of the rotation: (a0, a1, a2), (b0, b1, b2), (c0, c1, c2).
+    a0, b0, c0, _, a1, b1, c1, _, a2, b2, c2 = m[:11]
     gram_error = max(
-        abs(dot(c0, c0) - 1.0),
-        abs(dot(c1, c1) - 1.0),
-        abs(dot(c2, c2) - 1.0),
-        abs(dot(c0, c1)),
-        abs(dot(c0, c2)),
-        abs(dot(c1, c2)),
+        abs(a0 * a0 + a1 * a1 + a2 * a2 - 1.0),
+        abs(b0 * b0 + b1 * b1 + b2 * b2 - 1.0),
+        abs(c0 * c0 + c1 * c1 + c2 * c2 - 1.0),
+        abs(a0 * b0 + a1 * b1 + a2 * b2),
+        abs(a0 * c0 + a1 * c1 + a2 * c2),
+        abs(b0 * c0 + b1 * c1 + b2 * c2),
     )
-    det = (
-        c2[0] * (c0[1] * c1[2] - c0[2] * c1[1])
-        + c2[1] * (c0[2] * c1[0] - c0[0] * c1[2])
-        + c2[2] * (c0[0] * c1[1] - c0[1] * c1[0])
-    )
+    det = c0 * (a1 * b2 - a2 * b1) + c1 * (a2 * b0 - a0 * b2) + c2 * (a0 * b1 - a1 * b0)
     if gram_error > _POSE_TOLERANCE or det < 0.0:
         raise ValueError(f"X rotation part must be a proper rotation (orthonormal, det +1) to {_POSE_TOLERANCE}")
     return m
@@ -767,7 +776,7 @@ def _psm_inverse_geometry_single(m) -> list:
     rows = [q1, q2, q3, q4, q5, q6]
     # The tip pose of rows: frame 3 carried on through the wrist (as the batch path does).
     reached = _pose_rows_single(PSM_MODEL, _chain_single(PSM_MODEL, (q4, q5, q6), 3, frame3))
-    if max(abs(r - g) for r, g in zip(reached, m[:12])) > _REACH_TOLERANCE:
+    if max(map(abs, map(operator.sub, reached, m))) > _REACH_TOLERANCE:  # over the 12 entries of reached
         _raise_single("psm_inverse: pose is out of reach of the PSM")
     return rows
 

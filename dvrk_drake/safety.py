@@ -33,6 +33,7 @@ so it is right for cloned contexts, SetDefaultContext and Simulator re-initialis
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -359,8 +360,7 @@ class SafetyFilter(LeafSystem):
         names = self._model.joint_names
         # The joint rules on Python floats (numpy's per-call overhead dwarfs 6-vector arithmetic), each the
         # same numbers as the numpy expression beside it.
-        bounds = zip(commanded, self._lower, self._upper)
-        target = [smallvec.clip_float(value, low, high) for value, low, high in bounds]  # np.clip(command, ...)
+        target = list(map(smallvec.clip_float, commanded, self._lower, self._upper))  # np.clip(command, ...)
         clipped = [i for i in range(self._n) if target[i] != commanded[i]]
         if clipped:
             events.append(
@@ -378,13 +378,12 @@ class SafetyFilter(LeafSystem):
         if self._box is not None and self._config.workspace_mode == "project":
             target = self._project_into_box(np.array(target), last, events).tolist()
 
-        step = [goal - was for goal, was in zip(target, previous)]  # target - last
-        bounds = zip(step, self._step_min, self._step_max)
-        capped = [smallvec.clip_float(value, low, high) for value, low, high in bounds]  # np.clip(step, ...)
+        step = list(map(operator.sub, target, previous))  # target - last
+        capped = list(map(smallvec.clip_float, step, self._step_min, self._step_max))  # np.clip(step, ...)
         over = [i for i in range(self._n) if abs(step[i]) > self._step_max[i]]
         if over:
             events.append(("joint_step", "; ".join(f"{names[i]} step {step[i]:.4g} -> {capped[i]:.4g}" for i in over)))
-        candidate = np.array([was + move for was, move in zip(previous, capped)])  # last + capped
+        candidate = np.array(list(map(operator.add, previous, capped)))  # last + capped
 
         p_last = self._control_point(last)
         p_candidate = self._control_point(candidate)
