@@ -244,10 +244,11 @@ def make_vector_env(
     script's `if __name__ == "__main__":` guard). 'sync' steps them in this process. `autoreset_mode`:
     gymnasium's (default next-step). `reset(seed=s)` seeds env i with s + i.
 
-    `workers` (async only; 1 to num_envs): run the envs in that many processes instead, each stepping its
-    block of envs in turn per step (diagrams.vector.BatchedVectorEnv: the same envs, seeds and results,
-    one pipe round trip per worker and step, infos merged in the workers). The choice for short env steps
-    (kinematic): e.g. 8 envs over 2 workers on 2 cores, where one process per env in lockstep scales poorly.
+    `workers` (async only; 1 to num_envs): run the envs in that many processes instead, this one included,
+    each stepping its block of envs in turn per step (diagrams.vector.BatchedVectorEnv: the same envs,
+    seeds and results as gymnasium's sync vector env, one pipe round trip per worker process and step). The
+    choice for short env steps (kinematic), e.g. 4 to 8 envs in 2 processes on 2 cores, where one process
+    per env in lockstep scales poorly.
     """
     import diagrams
 

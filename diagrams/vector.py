@@ -1,17 +1,21 @@
 """`BatchedVectorEnv`: a gymnasium vector env of N envs stepped by W <= N worker processes.
 
 gymnasium's AsyncVectorEnv runs one process per env in lockstep: each step the main process sends every env
-its action, waits for them all and merges their info dicts one env at a time, while the envs wait. With a
-short env step (about 1 ms kinematic) the pipe round trips and the merge take a large share of each step,
-and 2 envs on 2 cores run barely faster than one. Here each worker holds a gymnasium SyncVectorEnv of its
-share of the envs (a contiguous block: env order is kept) and steps them in turn: one message per worker and
-step, the per-env work (autoreset, info merge, observation batching) done in the workers in parallel, and
-the main process only joins W batched results.
+its action, waits for them all and merges their info dicts one env at a time while the envs wait, and each
+info crosses the pipe as a pickle of small numpy arrays (tens of thousands of instructions each). With a
+short env step (about 1 ms kinematic) that overhead is a large share of each step and 2 envs on 2 cores
+run barely faster than one. Here W processes step N envs in contiguous blocks (env order is kept): this
+process steps the first block while W - 1 worker processes step theirs, one message per worker and step;
+results come back as lists of Python numbers, which pickle cheaply and convert back to the same values, an
+info's layout (keys, dtypes, shapes) is sent only when it changes, and each batched array is built once.
+What is left per step (the pipe round trip, joining the batches: a few tenths of a millisecond) is paid
+once per step whatever the block size, so more envs per process amortise it.
 
-Env i is the same env as env i of gymnasium's sync vector env of the same env_fns: `reset(seed=s)` seeds
-it with s + i, the autoreset mode is gymnasium's, and observations, rewards, flags and infos (keys, masks,
-dtypes) are those the sync vector env returns. One assumption: a given info key holds values of one type
-across the envs (as this project's envs do); the batches' dtypes then agree and joining them is exact.
+Env i is the same env, stepped the same way, as env i of gymnasium's SyncVectorEnv of the same env_fns:
+`reset(seed=s)` seeds it with s + i, autoreset follows gymnasium's modes, and observations, rewards, flags
+and infos (keys, order, masks, dtypes) are the sync vector env's. A step whose envs' infos do not all have
+the same keys and value types (an episode end with same-step autoreset, a masked reset) is merged by
+gymnasium's own VectorEnv._add_info, env by env.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from typing import Any, Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import CloudpickleWrapper, batch_space, concatenate, iterate
 
 
@@ -36,53 +40,145 @@ def split(num_envs: int, workers: int) -> list[range]:
     return [range(starts[w], starts[w + 1]) for w in range(workers)]
 
 
-def join_infos(parts: Sequence[dict], sizes: Sequence[int]) -> dict:
-    """The vector info of all envs from those of consecutive blocks of `sizes` envs (gymnasium's layout:
-    key -> batched values, ``_key`` -> bool mask, nested dicts alike), as gymnasium's `_add_info` would
-    have built it env by env. A block without a key contributes zeros (None for objects) and False."""
-    total = sum(sizes)
-    keys = [key for key in dict.fromkeys(key for part in parts for key in part) if not _is_mask(key, parts)]
-    joined: dict[str, Any] = {}
-    for key in keys:
-        present = [part.get(key) for part in parts]
-        first = next(value for value in present if value is not None)
-        if isinstance(first, dict):
-            joined[key] = join_infos([value or {} for value in present], sizes)
-        else:
-            joined[key] = _join_arrays(present, first, sizes, total)
-        joined[f"_{key}"] = np.concatenate(
-            [part.get(f"_{key}", np.zeros(size, dtype=np.bool_)) for part, size in zip(parts, sizes)]
-        )
-    return joined
+# -- values as Python numbers ----------------------------------------------------------------------
 
 
-def _is_mask(key: str, parts: Sequence[dict]) -> bool:
-    return key.startswith("_") and any(key[1:] in part for part in parts)
+def _listable(dtype: np.dtype) -> bool:
+    """Whether tolist() and np.array(..., dtype) give back the same values (bool, integers, floats <= 64 bit)."""
+    return dtype.kind in "biuf" and dtype.itemsize <= 8
 
 
-def _join_arrays(present, first: np.ndarray, sizes, total: int) -> np.ndarray:
-    if all(value is not None and value.dtype == first.dtype for value in present):
-        return np.concatenate(present)
-    # Some block lacks the key (or, against the assumption, has another dtype): fill a fresh array as
-    # _add_info does, the first block's dtype and shape, zeros (None for objects) where no env had the key.
-    if first.dtype == object:
-        joined = np.full(total, None, dtype=object)
-    else:
-        joined = np.zeros((total, *first.shape[1:]), dtype=first.dtype)
-    start = 0
-    for value, size in zip(present, sizes):
-        if value is not None:
-            joined[start : start + size] = value
-        start += size
-    return joined
+def _array(values: list, dtype: np.dtype, shape: tuple) -> np.ndarray:
+    """The (len(values), *shape) array of nested lists (np.array alone drops zero-length trailing axes)."""
+    array = np.array(values, dtype=dtype)
+    return array if 0 not in shape else array.reshape((len(values), *shape))
+
+
+def _info_spec(key: str, value):
+    """How gymnasium's _add_info batches `value` when it starts the key's array: ('s', dtype, numpy scalar?)
+    for a scalar, ('a', dtype, shape) for an array; None for anything else (objects, dicts, final_obs)."""
+    kind = type(value)
+    if key == "final_obs":
+        return None
+    if kind in (bool, int, float):
+        return ("s", np.dtype(kind), False)
+    if issubclass(kind, np.number) and _listable(np.dtype(kind)):
+        return ("s", np.dtype(kind), True)
+    if isinstance(value, np.ndarray) and _listable(value.dtype):
+        return ("a", value.dtype, value.shape)
+    return None
+
+
+def _plain(value, spec):
+    if spec[0] == "a":
+        return value.tolist()
+    return value.item() if spec[2] else value
+
+
+def _restore(value, spec):
+    if spec[0] == "a":
+        return _array([value], spec[1], spec[2])[0]
+    return spec[1].type(value) if spec[2] else value
+
+
+# -- a worker's envs -------------------------------------------------------------------------------
+
+
+class _Block:
+    """The envs of one worker, reset and stepped as gymnasium's SyncVectorEnv does them (autoreset included),
+    each call's results packed for the pipe."""
+
+    def __init__(self, env_fns, autoreset_mode: AutoresetMode):
+        self.envs = [env_fn() for env_fn in env_fns]
+        self.mode = autoreset_mode
+        self.autoreset = [False] * len(self.envs)
+        self.observations = [None] * len(self.envs)
+        self._layout = None  # the last info layout sent
+        first = self.envs[0]
+        for env in self.envs[1:]:
+            if env.observation_space != first.observation_space or env.action_space != first.action_space:
+                raise ValueError("the envs of a BatchedVectorEnv must all have the same observation and action space")
+        self.observation_space = first.observation_space
+        self.batch_action_space = batch_space(first.action_space, len(self.envs))
+        self._box = isinstance(self.observation_space, gym.spaces.Box) and _listable(self.observation_space.dtype)
+
+    def description(self):
+        first = self.envs[0]
+        return first.observation_space, first.action_space, dict(first.metadata), first.render_mode
+
+    def reset(self, seeds, options, mask):
+        stages = [None] * len(self.envs)  # per env: the info dicts _add_info takes in turn, or None
+        for i, env in enumerate(self.envs):
+            if mask is None or mask[i]:
+                self.observations[i], info = env.reset(seed=seeds[i], options=options)
+                self.autoreset[i] = False
+                stages[i] = [info]
+        return self._observations(), self._infos(stages)
+
+    def step(self, actions):
+        rewards, terminated, truncated, stages = [], [], [], []
+        for i, (env, action) in enumerate(zip(self.envs, iterate(self.batch_action_space, actions))):
+            if self.mode == AutoresetMode.NEXT_STEP and self.autoreset[i]:
+                self.observations[i], info = env.reset()
+                reward, ended, cut = 0.0, False, False
+            else:
+                if self.mode == AutoresetMode.DISABLED and self.autoreset[i]:
+                    raise AssertionError(f"env {i} stepped after its episode ended (autoreset mode disabled)")
+                self.observations[i], reward, ended, cut, info = env.step(action)
+            stage = [info]
+            if self.mode == AutoresetMode.SAME_STEP and (ended or cut):
+                final = {"final_obs": self.observations[i], "final_info": info}
+                self.observations[i], info = env.reset()
+                stage = [final, info]
+            # As SyncVectorEnv stores them: into float64 and bool arrays.
+            rewards.append(float(reward))
+            terminated.append(bool(ended))
+            truncated.append(bool(cut))
+            self.autoreset[i] = bool(ended) or bool(cut)
+            stages.append(stage)
+        return self._observations(), rewards, terminated, truncated, self._infos(stages)
+
+    def call(self, name, args, kwargs):
+        results = []
+        for env in self.envs:
+            function = env.get_wrapper_attr(name)
+            results.append(function(*args, **kwargs) if callable(function) else function)
+        return results
+
+    def set_attr(self, name, values):
+        for env, value in zip(self.envs, values):
+            env.set_wrapper_attr(name, value)
+
+    def forget_layout(self) -> None:
+        """Send the layout with the next infos (the last ones may not have reached the main process)."""
+        self._layout = None
+
+    def _observations(self):
+        if self._box:
+            dtype = self.observation_space.dtype
+            return ("L", [np.asarray(observation, dtype=dtype).tolist() for observation in self.observations])
+        return ("A", list(self.observations))
+
+    def _infos(self, stages):
+        """('L', layout or None (unchanged), columns) when every env has one info with the same keys and value
+        types, the columns holding each key's values as Python numbers; else ('A', stages)."""
+        if all(stage is not None and len(stage) == 1 for stage in stages):
+            layouts = [tuple((key, _info_spec(key, value)) for key, value in stage[0].items()) for stage in stages]
+            layout = layouts[0]
+            if all(spec is not None for _, spec in layout) and all(other == layout for other in layouts[1:]):
+                columns = [[_plain(stage[0][key], spec) for stage in stages] for key, spec in layout]
+                sent = None if layout == self._layout else layout
+                self._layout = layout
+                return ("L", sent, columns)
+        return ("A", stages)
 
 
 def _worker(pipe, parent_pipe, env_fns: CloudpickleWrapper, autoreset_mode: AutoresetMode) -> None:
     parent_pipe.close()
-    envs = None
+    block = None
     try:
-        envs = SyncVectorEnv(env_fns.fn, copy=False, autoreset_mode=autoreset_mode)
-        pipe.send((True, (envs.single_observation_space, envs.single_action_space, envs.metadata, envs.render_mode)))
+        block = _Block(env_fns.fn, autoreset_mode)
+        pipe.send((True, block.description()))
         while True:
             command, data = pipe.recv()
             if command == "close":
@@ -90,26 +186,27 @@ def _worker(pipe, parent_pipe, env_fns: CloudpickleWrapper, autoreset_mode: Auto
                 break
             try:
                 if command == "step":
-                    result = envs.step(data)
+                    result = block.step(data if data[0] == "A" else _array(*data[1:]))
                 elif command == "reset":
-                    result = envs.reset(**data)
+                    result = block.reset(**data)
                 elif command == "call":
-                    name, args, kwargs = data
-                    result = envs.call(name, *args, **kwargs)
+                    result = block.call(*data)
                 elif command == "set_attr":
-                    result = envs.set_attr(*data)
+                    result = block.set_attr(*data)
                 else:
                     raise ValueError(f"unknown command {command!r}")
                 pipe.send((True, result))
             except Exception as error:  # handed to the main process, which raises it
+                block.forget_layout()
                 pipe.send((False, _portable(error)))
     except (KeyboardInterrupt, EOFError, BrokenPipeError):
         pass
     except Exception as error:  # e.g. the envs failed to build
         pipe.send((False, _portable(error)))
     finally:
-        if envs is not None:
-            envs.close()
+        if block is not None:
+            for env in block.envs:
+                env.close()
         pipe.close()
 
 
@@ -124,8 +221,13 @@ def _portable(error: Exception) -> Exception:
         return RuntimeError(f"{type(error).__name__}: {error}\n\nin the vector env's worker process:\n{detail}")
 
 
+# -- the vector env --------------------------------------------------------------------------------
+
+
 class BatchedVectorEnv(gym.vector.VectorEnv):
-    """N envs (`env_fns`) in `workers` processes, each stepping its block of envs per step (module docstring).
+    """N envs (`env_fns`) in `workers` processes, each stepping its block of envs per step (module docstring);
+    the first block is this process's: it steps while the worker processes step theirs, so W processes keep
+    W cores busy (no process only waits).
 
     `context`: the multiprocessing start method (None: the platform's default); `autoreset_mode`: gymnasium's
     (default next-step). `reset`, `step`, `call`, `get_attr`, `set_attr`, `render` and `close` behave as
@@ -144,8 +246,9 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         self.closed = True
         ctx = multiprocessing.get_context(context)
-        self._pipes, self._processes = [], []
-        for block in self.blocks:
+        self._local = None
+        self._pipes, self._processes = [None], [None]  # indexed by block; block 0 is stepped here
+        for block in self.blocks[1:]:
             parent, child = ctx.Pipe()
             process = ctx.Process(
                 target=_worker,
@@ -159,10 +262,13 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             self._processes.append(process)
         self.closed = False
         try:
-            spaces = self._receive_all()
-            observation_space, action_space, metadata, render_mode = spaces[0]
-            if any(other[:2] != (observation_space, action_space) for other in spaces[1:]):
-                raise ValueError("the envs of a BatchedVectorEnv must all have the same observation and action space")
+            self._local = _Block([env_fns[i] for i in self.blocks[0]], self.autoreset_mode)
+            observation_space, action_space, metadata, render_mode = self._local.description()
+            for other in self._receive(range(1, len(self.blocks))):
+                if other[:2] != (observation_space, action_space):
+                    raise ValueError(
+                        "the envs of a BatchedVectorEnv must all have the same observation and action space"
+                    )
         except BaseException:
             self.close(terminate=True)
             raise
@@ -171,8 +277,8 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         self.action_space = batch_space(action_space, self.num_envs)
         self.metadata = dict(metadata, autoreset_mode=self.autoreset_mode)
         self.render_mode = render_mode
-        self._sizes = [len(block) for block in self.blocks]
-        self._observations = None  # the last batch of each worker (a masked reset keeps the others')
+        self._observations = None  # each block's last packed observations (a masked reset keeps some)
+        self._layouts = [None] * len(self.blocks)  # each block's last info layout
 
     # -- gymnasium API ------------------------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
@@ -187,46 +293,54 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
                     f"If seeds are passed as a list the length must match num_envs={self.num_envs} "
                     f"but got length={len(seeds)}."
                 )
-        options = dict(options or {})
-        mask = options.pop("reset_mask", None)
-        if mask is not None and not (isinstance(mask, np.ndarray) and mask.shape == (self.num_envs,) and mask.any()):
-            raise ValueError(f"options['reset_mask']: expected a bool array of shape ({self.num_envs},) with a True")
-        asked = []
-        for w, block in enumerate(self.blocks):
-            block_options = dict(options)
-            if mask is not None:
-                if not mask[block.start : block.stop].any():
-                    if self._observations is None:
-                        raise ValueError("options['reset_mask']: the first reset must reset every env")
-                    continue  # no env of this block resets: it keeps its observations
-                block_options["reset_mask"] = mask[block.start : block.stop]
-            self._send(w, "reset", {"seed": seeds[block.start : block.stop], "options": block_options or None})
-            asked.append(w)
-        results = dict(zip(asked, self._receive(asked)))
-        observations = [results[w][0] if w in results else self._observations[w] for w in range(len(self.blocks))]
-        infos = [results[w][1] if w in results else {} for w in range(len(self.blocks))]
+        options = None if options is None else dict(options)  # the envs get the rest, as in SyncVectorEnv
+        mask = None if options is None else options.pop("reset_mask", None)
+        if mask is not None:
+            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_):
+                raise TypeError(f"`options['reset_mask']` must be a numpy bool array, got {mask!r}")
+            if mask.shape != (self.num_envs,) or not mask.any():
+                raise ValueError(f"`options['reset_mask']` must have shape ({self.num_envs},) and a True value")
+            if self._observations is None and not mask.all():
+                raise ValueError("`options['reset_mask']`: the first reset must reset every env")
+        asked = [w for w, block in enumerate(self.blocks) if mask is None or mask[block.start : block.stop].any()]
+        data = {
+            w: {
+                "seeds": seeds[block.start : block.stop],
+                "options": options,
+                "mask": None if mask is None else mask[block.start : block.stop].tolist(),
+            }
+            for w, block in enumerate(self.blocks)
+        }
+        answers = dict(zip(asked, self._ask(asked, "reset", data)))
+        observations = [answers[w][0] if w in answers else self._observations[w] for w in range(len(self.blocks))]
+        infos = [
+            answers[w][1] if w in answers else ("A", [None] * len(self.blocks[w])) for w in range(len(self.blocks))
+        ]
         self._observations = observations
-        return self._join_observations(observations), join_infos(infos, self._sizes)
+        return self._join_observations(observations), self._join_infos(infos)
 
     def step(self, actions):
         if not isinstance(actions, np.ndarray) or actions.shape[:1] != (self.num_envs,):
             actions = concatenate(self.single_action_space, list(iterate(self.action_space, actions)), None)
-        for w, block in enumerate(self.blocks):
-            self._send(w, "step", actions[block.start : block.stop])
-        results = self._receive_all()
-        self._observations = [result[0] for result in results]
+        listable = _listable(actions.dtype)
+        data = {0: actions[: self.blocks[0].stop]}
+        for w, block in enumerate(self.blocks[1:], start=1):
+            part = actions[block.start : block.stop]
+            data[w] = ("L", part.tolist(), part.dtype, part.shape[1:]) if listable else ("A", part)
+        answers = self._ask(range(len(self.blocks)), "step", data)
+        self._observations = [answer[0] for answer in answers]
         return (
             self._join_observations(self._observations),
-            np.concatenate([result[1] for result in results]),
-            np.concatenate([result[2] for result in results]),
-            np.concatenate([result[3] for result in results]),
-            join_infos([result[4] for result in results], self._sizes),
+            np.array([reward for answer in answers for reward in answer[1]], dtype=np.float64),
+            np.array([flag for answer in answers for flag in answer[2]], dtype=np.bool_),
+            np.array([flag for answer in answers for flag in answer[3]], dtype=np.bool_),
+            self._join_infos([answer[4] for answer in answers]),
         )
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
-        for w in range(len(self.blocks)):
-            self._send(w, "call", (name, args, kwargs))
-        return tuple(value for result in self._receive_all() for value in result)
+        everyone = range(len(self.blocks))
+        answers = self._ask(everyone, "call", dict.fromkeys(everyone, (name, args, kwargs)))
+        return tuple(value for answer in answers for value in answer)
 
     def get_attr(self, name: str) -> tuple[Any, ...]:
         return self.call(name)
@@ -239,59 +353,111 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
                 f"Values must be a list or tuple with length equal to the number of environments. "
                 f"Got `{len(values)}` values for {self.num_envs} environments."
             )
-        for w, block in enumerate(self.blocks):
-            self._send(w, "set_attr", (name, list(values[block.start : block.stop])))
-        self._receive_all()
+        data = {w: (name, list(values[block.start : block.stop])) for w, block in enumerate(self.blocks)}
+        self._ask(range(len(self.blocks)), "set_attr", data)
 
     def render(self):
         return self.call("render")
 
     def close_extras(self, timeout: float | None = 10.0, terminate: bool = False) -> None:
+        pipes, processes = self._pipes[1:], self._processes[1:]
         if not terminate:
-            for pipe in self._pipes:
+            for pipe in pipes:
                 try:
                     pipe.send(("close", None))
                     pipe.recv()
                 except (EOFError, BrokenPipeError, OSError):
                     pass
-        for process in self._processes:
+        for process in processes:
             process.join(None if terminate else timeout)
             if process.is_alive():
                 process.terminate()
                 process.join()
-        for pipe in self._pipes:
+        for pipe in pipes:
             pipe.close()
+        if self._local is not None:
+            for env in self._local.envs:
+                env.close()
 
     def __del__(self):
         if not getattr(self, "closed", True):
             self.close(terminate=True)
 
     # -- helpers ------------------------------------------------------------------------------------
-    def _join_observations(self, observations):
-        if isinstance(self.single_observation_space, gym.spaces.Box):
-            return np.concatenate(observations)
-        items = [item for batch, size in zip(observations, self._sizes) for item in self._items(batch, size)]
-        return concatenate(self.single_observation_space, items, None)
-
-    def _items(self, batch, size):
-        return iterate(batch_space(self.single_observation_space, size), batch)
-
-    def _send(self, worker: int, command: str, data) -> None:
+    def _ask(self, blocks, command: str, data: dict) -> list:
+        """`command` with data[w] to each block w in `blocks` (the workers first, so they run while this
+        process does block 0's); the answers in that order. Every answer is read before an error is raised."""
         if self.closed:
             raise gym.error.ClosedEnvironmentError("the BatchedVectorEnv is closed")
-        self._pipes[worker].send((command, data))
-
-    def _receive_all(self) -> list:
-        return self._receive(range(len(self.blocks)))
+        workers = [w for w in blocks if w > 0]
+        for w in workers:
+            self._pipes[w].send((command, data[w]))
+        local, error = None, None
+        if 0 in blocks:
+            try:
+                if command == "step":
+                    local = self._local.step(data[0])
+                elif command == "reset":
+                    local = self._local.reset(**data[0])
+                elif command == "call":
+                    local = self._local.call(*data[0])
+                else:
+                    local = self._local.set_attr(*data[0])
+            except Exception as exception:  # raised once the workers' answers are read
+                self._local.forget_layout()
+                error = exception
+        try:
+            answers = self._receive(workers)
+        finally:
+            if error is not None:
+                raise error
+        return [local] + answers if 0 in blocks else answers
 
     def _receive(self, workers) -> list:
-        results, error = [], None
+        answers, error = [], None
         for w in workers:  # read every answer before raising, so no pipe is left with one pending
             ok, value = self._pipes[w].recv()
             if ok:
-                results.append(value)
+                answers.append(value)
             elif error is None:
                 error = value
         if error is not None:
             raise error
-        return results
+        return answers
+
+    def _join_observations(self, packed):
+        items = [item for kind, batch in packed for item in batch]
+        if all(kind == "L" for kind, _ in packed):
+            return _array(items, self.single_observation_space.dtype, self.single_observation_space.shape)
+        return concatenate(self.single_observation_space, items, None)
+
+    def _join_infos(self, packed) -> dict:
+        """The vector info of all envs from the blocks' packets: built key by key when every packet is a
+        column packet of one layout, else by gymnasium's _add_info over each env's info dicts in turn."""
+        for w, packet in enumerate(packed):
+            if packet[0] == "L" and packet[1] is not None:
+                self._layouts[w] = packet[1]
+        layout = self._layouts[0]
+        if all(packet[0] == "L" for packet in packed) and all(other == layout for other in self._layouts):
+            info = {}
+            every = np.ones(self.num_envs, dtype=np.bool_)
+            for k, (key, spec) in enumerate(layout):
+                values = [value for packet in packed for value in packet[2][k]]
+                info[key] = _array(values, spec[1], spec[2] if spec[0] == "a" else ())
+                info[f"_{key}"] = every.copy()
+            return info
+        info = {}
+        for w, packet in enumerate(packed):
+            for i, stage in zip(self.blocks[w], self._stages(w, packet)):
+                for part in stage or ():
+                    info = self._add_info(info, part, i)
+        return info
+
+    def _stages(self, block: int, packet) -> list:
+        if packet[0] == "A":
+            return packet[1]
+        layout, columns = self._layouts[block], packet[2]
+        return [
+            [{key: _restore(column[j], spec) for (key, spec), column in zip(layout, columns)}]
+            for j in range(len(self.blocks[block]))
+        ]

@@ -7,15 +7,16 @@ bound, resets included when an episode ends, timed after one warm-up episode res
 (after 50 steps) is measured in a fresh subprocess.
 
 Vector env (``--vector-envs N [N ...]``, default 2; 0 skips it): per task and analytic mode (kinematic,
-multibody), the env steps per wall-clock second of `diagrams.envs.make_vector_env` with N envs in W worker
-processes (``--vector-workers``, default min(N, CPU cores); each worker steps its block of envs in turn per
-step, diagrams.vector.BatchedVectorEnv), same-step autoreset so every counted step is a real env.step, as
-many vector steps as the mode's single-env figure; and, measured just before it in the same run, of one env
-built the same way (gym.make, normalised) in this process; the ratio of the two is the vector env's scaling
-(W workers on W free cores: at most W). Process start-up and one warm-up step are not timed. The workers
-step in lockstep with this process, which joins their batches between steps, so the ratio falls when the
-machine has other load or when a worker's share of a step is short (1 env of a ~1 ms kinematic step: the
-pipe round trip then counts; more envs per worker amortise it): each line ends with the 1-minute load average.
+multibody), the env steps per wall-clock second of `diagrams.envs.make_vector_env` with N envs in W
+processes (``--vector-workers``, default min(N, CPU cores): this one and W - 1 workers, each stepping its
+block of envs in turn per step, diagrams.vector.BatchedVectorEnv), same-step autoreset so every counted
+step is a real env.step, as many vector steps as the mode's single-env figure; and of one env built the
+same way (gym.make, normalised) in this process, the mean of a run just before and one just after the
+vector figures (the machine's speed drifts). Their ratio is the vector env's scaling (at most W on W free
+cores). Process start-up and one warm-up step are not timed. The processes step in lockstep and this one
+joins their batches between steps, a few tenths of a millisecond per step whatever the blocks' size: the
+ratio falls when the machine has other load or a block's step is short (1 env of a ~1 ms kinematic step),
+and more envs per process amortise it. Each line ends with the 1-minute load average.
 
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN``, ``MODE-vectorN-ratio`` (a ratio, not steps/s) and
@@ -130,8 +131,8 @@ def vector_workers(num_envs: int, workers: int | None) -> int:
 
 
 def vector_figures(task: str, mode_key: str, counts, steps: int, seed: int, workers: int | None = None) -> dict:
-    """{'MODE-gym': one gym.make env, 'MODE-vectorN': N envs, 'MODE-vectorN-ratio', 'MODE-vectorN-workers'}
-    for N in `counts`, N envs in vector_workers(N, workers) processes."""
+    """{'MODE-gym': one gym.make env (mean of a run before and one after), 'MODE-vectorN': N envs in
+    vector_workers(N, workers) processes, 'MODE-vectorN-workers', 'MODE-vectorN-ratio'} for N in `counts`."""
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode
 
@@ -140,21 +141,24 @@ def vector_figures(task: str, mode_key: str, counts, steps: int, seed: int, work
 
     mode = mode_key.partition("-")[0]
     single = gym.make(diagrams.ENV_IDS[task], mode=mode)
-    single_rate = steps_per_second(single, steps, seed)
-    single.close()
-    figures = {f"{mode_key}-gym": round(single_rate, 1)}
+    before = steps_per_second(single, steps, seed)
+    vector_rates, processes = {}, {}
     for num_envs in counts:
-        processes = vector_workers(num_envs, workers)
+        processes[num_envs] = vector_workers(num_envs, workers)
         vector_env = make_vector_env(
-            task, num_envs, mode=mode, autoreset_mode=AutoresetMode.SAME_STEP, workers=processes
+            task, num_envs, mode=mode, autoreset_mode=AutoresetMode.SAME_STEP, workers=processes[num_envs]
         )
         try:
-            vector_rate = vector_steps_per_second(vector_env, steps, seed)
+            vector_rates[num_envs] = vector_steps_per_second(vector_env, steps, seed)
         finally:
             vector_env.close()
-        figures[f"{mode_key}-vector{num_envs}"] = round(vector_rate, 1)
-        figures[f"{mode_key}-vector{num_envs}-ratio"] = round(vector_rate / single_rate, 3)
-        figures[f"{mode_key}-vector{num_envs}-workers"] = processes
+    single_rate = 0.5 * (before + steps_per_second(single, steps, seed))
+    single.close()
+    figures = {f"{mode_key}-gym": round(single_rate, 1)}
+    for num_envs, rate in vector_rates.items():
+        figures[f"{mode_key}-vector{num_envs}"] = round(rate, 1)
+        figures[f"{mode_key}-vector{num_envs}-ratio"] = round(rate / single_rate, 3)
+        figures[f"{mode_key}-vector{num_envs}-workers"] = processes[num_envs]
     return figures
 
 

@@ -5,12 +5,12 @@ from dataclasses import replace
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import diagrams
 from diagrams.envs import make_vector_env
 from diagrams.tasks import default_config
-from diagrams.vector import BatchedVectorEnv, join_infos, split
+from diagrams.vector import BatchedVectorEnv, split
 
 
 def assert_same(a, b, where="info"):
@@ -30,21 +30,6 @@ def assert_same(a, b, where="info"):
         assert type(a) is type(b) and (a == b or (a != a and b != b)), (where, a, b)
 
 
-class _Vector:
-    """Just enough of a VectorEnv to run gymnasium's own _add_info."""
-
-    _add_info = VectorEnv._add_info
-
-    def __init__(self, num_envs):
-        self.num_envs = num_envs
-
-    def add(self, infos):
-        joined = {}
-        for index, info in enumerate(infos):
-            joined = self._add_info(joined, info, index)
-        return joined
-
-
 def test_split_gives_contiguous_blocks_of_near_equal_size():
     assert split(5, 2) == [range(0, 3), range(3, 5)]
     assert split(8, 2) == [range(0, 4), range(4, 8)]
@@ -54,31 +39,66 @@ def test_split_gives_contiguous_blocks_of_near_equal_size():
             split(3, bad)
 
 
-def test_join_infos_builds_what_gymnasium_builds_env_by_env():
-    rng = np.random.default_rng(0)
-    for trial in range(200):
-        n = int(rng.integers(1, 7))
-        infos = []
-        for _ in range(n):
-            info = {}
-            if rng.uniform() < 0.8:
-                info["success"] = bool(rng.uniform() < 0.5)
-            if rng.uniform() < 0.7:
-                info["distance"] = float(rng.normal())
-            if rng.uniform() < 0.5:
-                info["goal"] = rng.normal(size=3)
-            if rng.uniform() < 0.3:
-                info["episode_score"] = float(rng.uniform())
-            if rng.uniform() < 0.3:
-                info["final_obs"] = rng.normal(size=3).astype(np.float32)
-                info["final_info"] = {"success": bool(rng.uniform() < 0.5), "goal": rng.normal(size=3)}
-            if rng.uniform() < 0.2:
-                info["label"] = "text"
-            infos.append(info)
-        sizes = [len(block) for block in split(n, int(rng.integers(1, n + 1)))]
-        starts = np.cumsum([0] + sizes)
-        parts = [_Vector(size).add(infos[start : start + size]) for start, size in zip(starts, sizes)]
-        assert_same(join_infos(parts, sizes), _Vector(n).add(infos), f"trial {trial}")
+class InfoZoo(gym.Env):
+    """A cheap env whose infos vary in keys and value types (Python and numpy scalars, arrays of several
+    dtypes, numpy bools, nested dicts, objects), with random episode ends."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self._observation(), {"start": True, "seed": -1 if seed is None else seed}
+
+    def step(self, action):
+        rng = self.np_random
+        info = {"distance": float(rng.normal()), "success": bool(rng.uniform() < 0.5)}
+        if rng.uniform() < 0.9:
+            info["goal"] = rng.normal(size=3)
+        if rng.uniform() < 0.9:
+            info["score"] = np.float32(rng.normal())
+        if rng.uniform() < 0.9:
+            info["count"] = int(rng.integers(0, 5))
+        if rng.uniform() < 0.9:
+            info["pixels"] = rng.integers(0, 255, (2, 2)).astype(np.uint8)
+        if rng.uniform() < 0.05:
+            info["flag"] = np.bool_(True)  # not an np.number: gymnasium batches it as an object
+        if rng.uniform() < 0.05:
+            info["nested"] = {"a": float(rng.normal())}
+        ended, cut = bool(rng.uniform() < 0.1), bool(rng.uniform() < 0.05)
+        return self._observation(), float(action[0]) + 0.5, ended, cut, info
+
+    def _observation(self):
+        return self.np_random.uniform(-1.0, 1.0, 2).astype(np.float32)
+
+
+@pytest.mark.parametrize("autoreset_mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("num_envs, workers", [(1, 1), (3, 2), (5, 5), (7, 3)])
+def test_batched_vector_env_matches_sync_on_varied_infos(autoreset_mode, num_envs, workers):
+    """Both ways of joining infos (key by key, and gymnasium's _add_info when the envs' infos differ)
+    against SyncVectorEnv, over a few hundred steps of varied infos and episode ends."""
+    sync = SyncVectorEnv([InfoZoo] * num_envs, autoreset_mode=autoreset_mode)
+    batched = BatchedVectorEnv([InfoZoo] * num_envs, workers, autoreset_mode=autoreset_mode)
+    try:
+        for a, b in zip(batched.reset(seed=3), sync.reset(seed=3)):
+            assert_same(a, b, "reset")
+        rng = np.random.default_rng(0)
+        for step in range(300):
+            actions = rng.uniform(-1.0, 1.0, (num_envs, 1)).astype(np.float32)
+            for name, a, b in zip(
+                ("obs", "reward", "terminated", "truncated", "info"), batched.step(actions), sync.step(actions)
+            ):
+                assert_same(a, b, f"step {step} {name}")
+        mask = np.zeros(num_envs, dtype=bool)
+        mask[-1] = True
+        for a, b in zip(
+            batched.reset(seed=[7] * num_envs, options={"reset_mask": mask}),
+            sync.reset(seed=[7] * num_envs, options={"reset_mask": mask.copy()}),
+        ):
+            assert_same(a, b, "masked reset")
+    finally:
+        sync.close()
+        batched.close()
 
 
 def short_episodes():
