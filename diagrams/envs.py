@@ -40,11 +40,12 @@ Both:
   reports it terminated only). ``reset(seed=...)`` reproduces an episode exactly.
 
 `make_vector_env(task_id, num_envs)`: a gymnasium vector env of the registered env (one process per
-env by default) for batched rollouts.
+env by default, or `workers` processes each stepping several envs) for batched rollouts.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import gymnasium as gym
@@ -53,6 +54,7 @@ from gymnasium import spaces
 
 from diagrams.task_registry import get_task
 from diagrams.tasks import TASK_NAMES, default_config, make_task
+from dvrk_drake import smallvec
 
 # PSM observation bound (m): larger than any tip - goal distance in the PSM workspace.
 PSM_OBSERVATION_BOUND = 1.0
@@ -78,14 +80,15 @@ class Normalization:
                     f"{spec.observation_dim} positive numbers, got {per_dimension!r}"
                 )
         self.low, self.high = spec.low, spec.high
+        self._span = self.high - self.low
 
     def observation(self, physical) -> np.ndarray:
         return ((np.asarray(physical, dtype=float) - self.offset) / self.observation_scale).astype(np.float32)
 
     def action(self, unit) -> np.ndarray:
         """Physical action of a unit action in [-1, 1] (clipped to the bound against rounding)."""
-        physical = self.low + (np.asarray(unit, dtype=float) + 1.0) * 0.5 * (self.high - self.low)
-        return np.clip(physical, self.low, self.high)
+        physical = self.low + (np.asarray(unit, dtype=float) + 1.0) * 0.5 * self._span
+        return smallvec.clip(physical, self.low, self.high)
 
     def reward(self, physical: float) -> float:
         return float(physical) / self.scale
@@ -173,11 +176,11 @@ class DvrkTaskEnv(gym.Env):
         if self._episode_over:
             raise RuntimeError("step: the episode is over (or never started); call reset() first")
         action = self._check_action(action)
-        clipped = np.clip(action, self._low, self._high)
+        clipped = smallvec.clip(action, self._low, self._high)
         physical_action = self.normalization.action(clipped) if self.normalize else clipped
         signals = self.task.step(physical_action)
         info = self.task.info_from(signals)
-        info["action_clipped"] = bool(np.any(clipped != action))
+        info["action_clipped"] = clipped.tolist() != action.tolist()  # finite: any(clipped != action)
         success = info["success"]
         # A failure (info['failed'], e.g. touching a no-go volume) ends the episode like a success does.
         terminated = bool((success and self.task.config.terminate_on_success) or info.get("failed", False))
@@ -211,7 +214,7 @@ class DvrkTaskEnv(gym.Env):
             raise ValueError(
                 f"action: expected shape {self.action_space.shape} for {self.task_name}, got shape {array.shape}"
             )
-        if not np.all(np.isfinite(array)):
+        if not smallvec.all_finite(array.tolist()):
             raise ValueError(f"action: expected finite values, got {array.tolist()}")
         return array
 
@@ -229,6 +232,8 @@ def make_vector_env(
     vectorization_mode: str = "async",
     context: str | None = None,
     autoreset_mode=None,
+    *,
+    workers: int | None = None,
     **env_kwargs,
 ) -> gym.vector.VectorEnv:
     """`num_envs` copies of a registered env (`task_id`: a gymnasium id or a task name of diagrams.ENV_IDS)
@@ -238,6 +243,12 @@ def make_vector_env(
     `context` (None: the platform's default, fork on Linux; 'spawn' and 'forkserver' need the calling
     script's `if __name__ == "__main__":` guard). 'sync' steps them in this process. `autoreset_mode`:
     gymnasium's (default next-step). `reset(seed=s)` seeds env i with s + i.
+
+    `workers` (async only; 1 to num_envs): run the envs in that many processes instead, this one included,
+    each stepping its block of envs in turn per step (diagrams.vector.BatchedVectorEnv: the same envs,
+    seeds and results as gymnasium's sync vector env, one pipe round trip per worker process and step). The
+    choice for short env steps (kinematic), e.g. 4 to 8 envs in 2 processes on 2 cores, where one process
+    per env in lockstep scales poorly.
     """
     import diagrams
 
@@ -253,6 +264,17 @@ def make_vector_env(
     config = env_kwargs.get("config")
     if config is not None:  # keeps gym.make's TimeLimit on the config's episode length
         env_kwargs.setdefault("max_episode_steps", int(config.max_episode_steps))
+    if workers is not None:
+        if vectorization_mode != "async":
+            raise ValueError(f"workers: only with vectorization_mode 'async', got {vectorization_mode!r}")
+        if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or not 1 <= workers <= num_envs:
+            raise ValueError(f"workers: expected an integer from 1 to num_envs = {num_envs}, got {workers!r}")
+        from diagrams.vector import BatchedVectorEnv
+
+        env_fns = [functools.partial(gym.make, env_id, **env_kwargs)] * int(num_envs)
+        return BatchedVectorEnv(
+            env_fns, int(workers), context=context, autoreset_mode=autoreset_mode or gym.vector.AutoresetMode.NEXT_STEP
+        )
     vector_kwargs = {} if autoreset_mode is None else {"autoreset_mode": autoreset_mode}
     if vectorization_mode == "async":
         vector_kwargs["context"] = context

@@ -1,0 +1,174 @@
+"""diagrams.vector.BatchedVectorEnv: N envs over W worker processes, the same envs as gymnasium's sync vector env."""
+
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import diagrams
+from diagrams.envs import make_vector_env
+from diagrams.tasks import default_config
+from diagrams.vector import BatchedVectorEnv, split
+
+
+def assert_same(a, b, where="info"):
+    """Equal structure (key order included), dtypes and values (NaN-safe, bit for bit for floats)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and list(a) == list(b), (where, list(a), list(b))
+        for key in a:
+            assert_same(a[key], b[key], f"{where}[{key!r}]")
+    elif isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape, (where, a, b)
+        if a.dtype == object:
+            for x, y in zip(a, b):
+                assert_same(x, y, where)
+        else:
+            assert a.tobytes() == b.tobytes(), (where, a, b)
+    else:
+        assert type(a) is type(b) and (a == b or (a != a and b != b)), (where, a, b)
+
+
+def test_split_gives_contiguous_blocks_of_near_equal_size():
+    assert split(5, 2) == [range(0, 3), range(3, 5)]
+    assert split(8, 2) == [range(0, 4), range(4, 8)]
+    assert split(3, 3) == [range(0, 1), range(1, 2), range(2, 3)]
+    for bad in (0, 4):
+        with pytest.raises(ValueError, match="workers"):
+            split(3, bad)
+
+
+class InfoZoo(gym.Env):
+    """A cheap env whose infos vary in keys and value types (Python and numpy scalars, arrays of several
+    dtypes, numpy bools, nested dicts, objects), with random episode ends."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self._observation(), {"start": True, "seed": -1 if seed is None else seed}
+
+    def step(self, action):
+        rng = self.np_random
+        info = {"distance": float(rng.normal()), "success": bool(rng.uniform() < 0.5)}
+        if rng.uniform() < 0.9:
+            info["goal"] = rng.normal(size=3)
+        if rng.uniform() < 0.9:
+            info["score"] = np.float32(rng.normal())
+        if rng.uniform() < 0.9:
+            info["count"] = int(rng.integers(0, 5))
+        if rng.uniform() < 0.9:
+            info["pixels"] = rng.integers(0, 255, (2, 2)).astype(np.uint8)
+        if rng.uniform() < 0.05:
+            info["flag"] = np.bool_(True)  # not an np.number: gymnasium batches it as an object
+        if rng.uniform() < 0.05:
+            info["nested"] = {"a": float(rng.normal())}
+        ended, cut = bool(rng.uniform() < 0.1), bool(rng.uniform() < 0.05)
+        return self._observation(), float(action[0]) + 0.5, ended, cut, info
+
+    def _observation(self):
+        return self.np_random.uniform(-1.0, 1.0, 2).astype(np.float32)
+
+
+@pytest.mark.parametrize("autoreset_mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("num_envs, workers", [(1, 1), (3, 2), (5, 5), (7, 3)])
+def test_batched_vector_env_matches_sync_on_varied_infos(autoreset_mode, num_envs, workers):
+    """Both ways of joining infos (key by key, and gymnasium's _add_info when the envs' infos differ)
+    against SyncVectorEnv, over a few hundred steps of varied infos and episode ends."""
+    sync = SyncVectorEnv([InfoZoo] * num_envs, autoreset_mode=autoreset_mode)
+    batched = BatchedVectorEnv([InfoZoo] * num_envs, workers, autoreset_mode=autoreset_mode)
+    try:
+        for a, b in zip(batched.reset(seed=3), sync.reset(seed=3)):
+            assert_same(a, b, "reset")
+        rng = np.random.default_rng(0)
+        for step in range(300):
+            actions = rng.uniform(-1.0, 1.0, (num_envs, 1)).astype(np.float32)
+            for name, a, b in zip(
+                ("obs", "reward", "terminated", "truncated", "info"), batched.step(actions), sync.step(actions)
+            ):
+                assert_same(a, b, f"step {step} {name}")
+        mask = np.zeros(num_envs, dtype=bool)
+        mask[-1] = True
+        for a, b in zip(
+            batched.reset(seed=[7] * num_envs, options={"reset_mask": mask}),
+            sync.reset(seed=[7] * num_envs, options={"reset_mask": mask.copy()}),
+        ):
+            assert_same(a, b, "masked reset")
+    finally:
+        sync.close()
+        batched.close()
+
+
+def short_episodes():
+    return replace(default_config("psm-reach"), max_episode_steps=7)
+
+
+@pytest.mark.parametrize("autoreset_mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_batched_vector_env_steps_exactly_as_the_sync_vector_env(autoreset_mode):
+    """3 envs over 2 workers against gymnasium's SyncVectorEnv of the same envs: the same observations,
+    rewards, flags and infos, through several episode ends (7-step episodes)."""
+    config = short_episodes()
+    kwargs = {"mode": "kinematic", "config": config, "max_episode_steps": config.max_episode_steps}
+    sync = SyncVectorEnv(
+        [lambda: gym.make("dvrk/PsmReach-v0", **kwargs)] * 3, autoreset_mode=autoreset_mode, copy=False
+    )
+    batched = make_vector_env("psm-reach", 3, autoreset_mode=autoreset_mode, workers=2, mode="kinematic", config=config)
+    try:
+        assert isinstance(batched, BatchedVectorEnv) and batched.blocks == [range(0, 2), range(2, 3)]
+        assert batched.metadata["autoreset_mode"] == autoreset_mode
+        assert batched.single_action_space == sync.single_action_space
+        assert batched.observation_space == sync.observation_space and batched.action_space == sync.action_space
+        expected, got = sync.reset(seed=5), batched.reset(seed=5)
+        assert_same(got[0], expected[0], "reset observations")
+        assert_same(got[1], expected[1], "reset info")
+        assert batched.observation_space.contains(got[0])
+        rng = np.random.default_rng(1)
+        ends = 0
+        for step in range(20):
+            actions = rng.uniform(-1.5, 1.5, (3, 3)).astype(np.float32)  # some beyond the bound: clipped
+            expected, got = sync.step(actions), batched.step(actions)
+            for name, a, b in zip(("observations", "rewards", "terminated", "truncated", "info"), got, expected):
+                assert_same(a, b, f"step {step} {name}")
+            ends += int(np.sum(got[2] | got[3]))
+        assert ends >= 6
+    finally:
+        sync.close()
+        batched.close()
+
+
+def test_batched_vector_env_api_masked_reset_attributes_errors_and_close():
+    config = short_episodes()
+    vector = make_vector_env("dvrk/PsmReach-v0", 3, workers=3, config=config)
+    try:
+        observations, _ = vector.reset(seed=[1, 2, 3])
+        for index, seed in enumerate((1, 2, 3)):  # env i is the registered env reset with its seed
+            single, _ = gym.make("dvrk/PsmReach-v0").reset(seed=seed)
+            np.testing.assert_array_equal(observations[index], single)
+        again, info = vector.reset(seed=[None, 9, None], options={"reset_mask": np.array([False, True, False])})
+        np.testing.assert_array_equal(again[[0, 2]], observations[[0, 2]])
+        np.testing.assert_array_equal(again[1], gym.make("dvrk/PsmReach-v0").reset(seed=9)[0])
+        assert info["_success"].tolist() == [False, True, False]
+        assert vector.get_attr("task_name") == ("psm-reach",) * 3
+        vector.set_attr("tag", [1, 2, 3])
+        assert vector.call("get_wrapper_attr", "tag") == (1, 2, 3)
+        with pytest.raises(ValueError, match="action: expected shape"):
+            vector.step(np.zeros((3, 4), dtype=np.float32))
+        stepped = vector.step(vector.action_space.sample())  # the workers still answer after an error
+        assert stepped[0].shape == (3, 3)
+        episodes = gym.wrappers.vector.RecordEpisodeStatistics(vector)  # a gymnasium vector wrapper on top
+        episodes.reset(seed=0)
+        for _ in range(config.max_episode_steps):
+            *_, info = episodes.step(np.zeros((3, 3), dtype=np.float32))
+        assert info["_episode"].all() and info["episode"]["l"].tolist() == [config.max_episode_steps] * 3
+    finally:
+        vector.close()
+    assert vector.closed
+    with pytest.raises(gym.error.ClosedEnvironmentError):
+        vector.step(np.zeros((3, 3), dtype=np.float32))
+    with pytest.raises(ValueError, match="workers: expected an integer from 1 to num_envs"):
+        make_vector_env("psm-reach", 2, workers=3)
+    with pytest.raises(ValueError, match="workers: only with vectorization_mode 'async'"):
+        make_vector_env("psm-reach", 2, "sync", workers=1)
+    assert diagrams.ENV_IDS["psm-reach"] == "dvrk/PsmReach-v0"
