@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..task_spec import TaskSpec
+from .augment import resample
 from .trial import Trial
 
 
@@ -315,8 +316,6 @@ class Representation:
         """A grasp trial in Z, one row per robot step: (frames (T, 5): position − sub-goal (scaled), grip, held;
         offsets (T, 3): (sub-goal − end point) / human_scale, so frames[:, :3] + offsets is end-relative)."""
         self._require_grasp_channel([trial])
-        from .augment import resample
-
         steps = resample(trial, self.human_period_s) if len(trial) >= 2 else trial
         subgoal = subgoal_positions(steps.position, steps.held)
         frames = np.concatenate(
