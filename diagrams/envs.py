@@ -234,6 +234,7 @@ def make_vector_env(
     autoreset_mode=None,
     *,
     workers: int | None = None,
+    spin_s: float | None = None,
     **env_kwargs,
 ) -> gym.vector.VectorEnv:
     """`num_envs` copies of a registered env (`task_id`: a gymnasium id or a task name of diagrams.ENV_IDS)
@@ -248,7 +249,8 @@ def make_vector_env(
     each stepping its block of envs in turn per step (diagrams.vector.BatchedVectorEnv: the same envs,
     seeds and results as gymnasium's sync vector env, one pipe round trip per worker process and step). The
     choice for short env steps (kinematic), e.g. 4 to 8 envs in 2 processes on 2 cores, where one process
-    per env in lockstep scales poorly.
+    per env in lockstep scales poorly. `spin_s` (with `workers`): how long a process polls its pipe before
+    it sleeps on it (None: diagrams.vector.DEFAULT_SPIN_S; 0 when there are more processes than free cores).
     """
     import diagrams
 
@@ -269,12 +271,18 @@ def make_vector_env(
             raise ValueError(f"workers: only with vectorization_mode 'async', got {vectorization_mode!r}")
         if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or not 1 <= workers <= num_envs:
             raise ValueError(f"workers: expected an integer from 1 to num_envs = {num_envs}, got {workers!r}")
-        from diagrams.vector import BatchedVectorEnv
+        from diagrams.vector import DEFAULT_SPIN_S, BatchedVectorEnv
 
         env_fns = [functools.partial(gym.make, env_id, **env_kwargs)] * int(num_envs)
         return BatchedVectorEnv(
-            env_fns, int(workers), context=context, autoreset_mode=autoreset_mode or gym.vector.AutoresetMode.NEXT_STEP
+            env_fns,
+            int(workers),
+            context=context,
+            autoreset_mode=autoreset_mode or gym.vector.AutoresetMode.NEXT_STEP,
+            spin_s=DEFAULT_SPIN_S if spin_s is None else spin_s,
         )
+    if spin_s is not None:
+        raise ValueError("spin_s: only with `workers` (diagrams.vector.BatchedVectorEnv)")
     vector_kwargs = {} if autoreset_mode is None else {"autoreset_mode": autoreset_mode}
     if vectorization_mode == "async":
         vector_kwargs["context"] = context

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import multiprocessing
 import multiprocessing.reduction
+import time
 import traceback
 from typing import Any, Callable, Sequence
 
@@ -29,6 +30,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import CloudpickleWrapper, batch_space, concatenate, iterate
+
+DEFAULT_SPIN_S = 0.002  # covers a kinematic step and the caller's own work between steps
 
 
 def split(num_envs: int, workers: int) -> list[range]:
@@ -41,6 +44,19 @@ def split(num_envs: int, workers: int) -> list[range]:
 
 
 # -- values as Python numbers ----------------------------------------------------------------------
+
+
+def receive_soon(pipe, spin_s: float):
+    """pipe.recv(), first polling the pipe without sleeping for up to `spin_s` seconds.
+
+    A process that blocks on a pipe sleeps, and on a virtual machine waking it costs more than a short env
+    step (its core idles, then runs cold); lockstep stepping pays that on every step, so a process that
+    expects an answer soon polls first."""
+    if spin_s > 0 and not pipe.poll(0):
+        deadline = time.perf_counter() + spin_s
+        while not pipe.poll(0) and time.perf_counter() < deadline:
+            pass
+    return pipe.recv()
 
 
 def _listable(dtype: np.dtype) -> bool:
@@ -173,14 +189,14 @@ class _Block:
         return ("A", stages)
 
 
-def _worker(pipe, parent_pipe, env_fns: CloudpickleWrapper, autoreset_mode: AutoresetMode) -> None:
+def _worker(pipe, parent_pipe, env_fns: CloudpickleWrapper, autoreset_mode: AutoresetMode, spin_s: float = 0.0) -> None:
     parent_pipe.close()
     block = None
     try:
         block = _Block(env_fns.fn, autoreset_mode)
         pipe.send((True, block.description()))
         while True:
-            command, data = pipe.recv()
+            command, data = receive_soon(pipe, spin_s)
             if command == "close":
                 pipe.send((True, None))
                 break
@@ -230,7 +246,9 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
     W cores busy (no process only waits).
 
     `context`: the multiprocessing start method (None: the platform's default); `autoreset_mode`: gymnasium's
-    (default next-step). `reset`, `step`, `call`, `get_attr`, `set_attr`, `render` and `close` behave as
+    (default next-step). `spin_s`: how long each process polls its pipe before it sleeps on it (receive_soon;
+    a worker between steps, this process for the workers' answers); 0 sleeps at once, for more processes
+    than free cores, where polling takes a core from the others. `reset`, `step`, `call`, `get_attr`, `set_attr`, `render` and `close` behave as
     gymnasium's AsyncVectorEnv's.
     """
 
@@ -240,7 +258,11 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         workers: int,
         context: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        spin_s: float = DEFAULT_SPIN_S,
     ):
+        if not spin_s >= 0:
+            raise ValueError(f"spin_s: expected seconds >= 0, got {spin_s!r}")
+        self.spin_s = float(spin_s)
         self.num_envs = len(env_fns)
         self.blocks = split(self.num_envs, int(workers))
         self.autoreset_mode = AutoresetMode(autoreset_mode)
@@ -253,7 +275,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             process = ctx.Process(
                 target=_worker,
                 name=f"{type(self).__name__}-envs{block.start}-{block.stop - 1}",
-                args=(child, parent, CloudpickleWrapper([env_fns[i] for i in block]), self.autoreset_mode),
+                args=(child, parent, CloudpickleWrapper([env_fns[i] for i in block]), self.autoreset_mode, self.spin_s),
                 daemon=True,
             )
             process.start()
@@ -416,7 +438,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
     def _receive(self, workers) -> list:
         answers, error = [], None
         for w in workers:  # read every answer before raising, so no pipe is left with one pending
-            ok, value = self._pipes[w].recv()
+            ok, value = receive_soon(self._pipes[w], self.spin_s)
             if ok:
                 answers.append(value)
             elif error is None:

@@ -11,12 +11,14 @@ multibody), the env steps per wall-clock second of `diagrams.envs.make_vector_en
 processes (``--vector-workers``, default min(N, CPU cores): this one and W - 1 workers, each stepping its
 block of envs in turn per step, diagrams.vector.BatchedVectorEnv), same-step autoreset so every counted
 step is a real env.step, as many vector steps as the mode's single-env figure; and of one env built the
-same way (gym.make, normalised) in this process, the mean of a run just before and one just after the
-vector figures (the machine's speed drifts). Their ratio is the vector env's scaling (at most W on W free
-cores). Process start-up and one warm-up step are not timed. The processes step in lockstep and this one
-joins their batches between steps, a few tenths of a millisecond per step whatever the blocks' size: the
-ratio falls when the machine has other load or a block's step is short (1 env of a ~1 ms kinematic step),
-and more envs per process amortise it. Each line ends with the 1-minute load average.
+same way (gym.make, normalised) in this process. The one env and the vector envs are timed in 5
+interleaved slices each (the machine's speed drifts by tens of per cent within minutes, and so hits them
+alike). Their ratio is the vector env's scaling (at most W on W free cores). Process start-up and one
+warm-up step are not timed. The processes step in lockstep and this one joins their batches between
+steps, a few tenths of a millisecond per step whatever the blocks' size: the ratio falls when the machine
+has other load or a block's step is short (1 env of a ~1 ms kinematic step), and more envs per process
+amortise it. ``--vector-spin-s`` sets how long each process polls its pipe before sleeping on it
+(default diagrams.vector.DEFAULT_SPIN_S). Each line ends with the 1-minute load average.
 
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN``, ``MODE-vectorN-ratio`` (a ratio, not steps/s) and
@@ -39,6 +41,7 @@ from dvrk_drake.camera import CameraConfig
 
 # Image size of the rendered-vision figures (the issue's bench size).
 RENDERED_SIZE = (320, 240)
+VECTOR_ROUNDS = 5  # interleaved slices of the vector figures
 # Modes per registered task: tasks with a vision option are also timed with rendered vision.
 PLAN = {
     name: ("kinematic-analytic", "multibody-analytic", "kinematic-rendered")
@@ -85,6 +88,12 @@ def register(parser):
         default=None,
         help="worker processes of a vector env of N envs (default min(N, CPU cores))",
     )
+    parser.add_argument(
+        "--vector-spin-s",
+        type=float,
+        default=None,
+        help="seconds each vector-env process polls its pipe before sleeping on it (default: the vector env's)",
+    )
 
 
 def make_env(task: str, mode_key: str):
@@ -114,25 +123,60 @@ def steps_per_second(env, steps: int, seed: int, cpu: bool = False):
     return (wall, steps / max(time.process_time() - cpu_started, 1e-9)) if cpu else wall
 
 
-def vector_steps_per_second(vector_env, steps: int, seed: int) -> float:
-    """Env steps (all sub-envs) per wall-clock second over `steps` vector steps, after one warm-up step."""
-    rng = np.random.default_rng(seed)
-    low, high = vector_env.action_space.low, vector_env.action_space.high
-    vector_env.reset(seed=seed)
-    vector_env.step(rng.uniform(low, high))
-    started = time.perf_counter()
-    for _ in range(steps):
-        vector_env.step(rng.uniform(low, high))
-    return steps * vector_env.num_envs / (time.perf_counter() - started)
+class _TimedSingle:
+    """One env stepped with seeded random actions, resets included, timed in slices."""
+
+    def __init__(self, env, seed: int):
+        self.env, self.seed, self.episode = env, seed, 0
+        self.rng = np.random.default_rng(seed)
+        env.reset(seed=seed)
+        self.num_envs = 1
+
+    def seconds(self, steps: int) -> float:
+        low, high = self.env.action_space.low, self.env.action_space.high
+        started = time.perf_counter()
+        for _ in range(steps):
+            _, _, terminated, truncated, _ = self.env.step(self.rng.uniform(low, high))
+            if terminated or truncated:
+                self.episode += 1
+                self.env.reset(seed=self.seed + self.episode)
+        return time.perf_counter() - started
+
+
+class _TimedVector:
+    """A vector env (same-step autoreset) stepped with seeded random actions, timed in slices."""
+
+    def __init__(self, vector_env, seed: int):
+        self.env, self.num_envs = vector_env, vector_env.num_envs
+        self.rng = np.random.default_rng(seed)
+        vector_env.reset(seed=seed)
+        vector_env.step(self.rng.uniform(vector_env.action_space.low, vector_env.action_space.high))
+
+    def seconds(self, steps: int) -> float:
+        low, high = self.env.action_space.low, self.env.action_space.high
+        started = time.perf_counter()
+        for _ in range(steps):
+            self.env.step(self.rng.uniform(low, high))
+        return time.perf_counter() - started
 
 
 def vector_workers(num_envs: int, workers: int | None) -> int:
     return min(num_envs, workers or os.cpu_count() or 1)
 
 
-def vector_figures(task: str, mode_key: str, counts, steps: int, seed: int, workers: int | None = None) -> dict:
-    """{'MODE-gym': one gym.make env (mean of a run before and one after), 'MODE-vectorN': N envs in
-    vector_workers(N, workers) processes, 'MODE-vectorN-workers', 'MODE-vectorN-ratio'} for N in `counts`."""
+def vector_figures(
+    task: str,
+    mode_key: str,
+    counts,
+    steps: int,
+    seed: int,
+    workers: int | None = None,
+    spin_s: float | None = None,
+    rounds: int = VECTOR_ROUNDS,
+) -> dict:
+    """{'MODE-gym': one gym.make env, 'MODE-vectorN': N envs in vector_workers(N, workers) processes,
+    'MODE-vectorN-workers', 'MODE-vectorN-ratio'} for N in `counts`: `steps` steps of each (vector steps for
+    the vector envs), taken in `rounds` interleaved slices so that the machine's drift hits all alike."""
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode
 
@@ -140,24 +184,33 @@ def vector_figures(task: str, mode_key: str, counts, steps: int, seed: int, work
     from diagrams.envs import make_vector_env
 
     mode = mode_key.partition("-")[0]
-    single = gym.make(diagrams.ENV_IDS[task], mode=mode)
-    before = steps_per_second(single, steps, seed)
-    vector_rates, processes = {}, {}
+    timed, processes = {}, {}
+    try:
+        timed[0] = _TimedSingle(gym.make(diagrams.ENV_IDS[task], mode=mode), seed)
+        for num_envs in counts:
+            processes[num_envs] = vector_workers(num_envs, workers)
+            vector_env = make_vector_env(
+                task,
+                num_envs,
+                mode=mode,
+                autoreset_mode=AutoresetMode.SAME_STEP,
+                workers=processes[num_envs],
+                spin_s=spin_s,
+            )
+            timed[num_envs] = _TimedVector(vector_env, seed)
+        seconds = dict.fromkeys(timed, 0.0)
+        slices = [steps // rounds + (1 if r < steps % rounds else 0) for r in range(rounds)]
+        for part in slices:
+            for key, runner in timed.items():
+                seconds[key] += runner.seconds(part) if part else 0.0
+    finally:
+        for runner in timed.values():
+            runner.env.close()
+    rates = {key: steps * timed[key].num_envs / max(seconds[key], 1e-12) for key in timed}
+    figures = {f"{mode_key}-gym": round(rates[0], 1)}
     for num_envs in counts:
-        processes[num_envs] = vector_workers(num_envs, workers)
-        vector_env = make_vector_env(
-            task, num_envs, mode=mode, autoreset_mode=AutoresetMode.SAME_STEP, workers=processes[num_envs]
-        )
-        try:
-            vector_rates[num_envs] = vector_steps_per_second(vector_env, steps, seed)
-        finally:
-            vector_env.close()
-    single_rate = 0.5 * (before + steps_per_second(single, steps, seed))
-    single.close()
-    figures = {f"{mode_key}-gym": round(single_rate, 1)}
-    for num_envs, rate in vector_rates.items():
-        figures[f"{mode_key}-vector{num_envs}"] = round(rate, 1)
-        figures[f"{mode_key}-vector{num_envs}-ratio"] = round(rate / single_rate, 3)
+        figures[f"{mode_key}-vector{num_envs}"] = round(rates[num_envs], 1)
+        figures[f"{mode_key}-vector{num_envs}-ratio"] = round(rates[num_envs] / rates[0], 3)
         figures[f"{mode_key}-vector{num_envs}-workers"] = processes[num_envs]
     return figures
 
@@ -179,6 +232,9 @@ def run(args) -> int:
     if args.vector_workers is not None and args.vector_workers < 1:
         print(f"bench envs: --vector-workers must be >= 1, got {args.vector_workers}")
         return 2
+    if args.vector_spin_s is not None and not args.vector_spin_s >= 0:
+        print(f"bench envs: --vector-spin-s must be >= 0, got {args.vector_spin_s}")
+        return 2
     vector_counts = [count for count in dict.fromkeys(args.vector_envs) if count > 0]
     results: dict[str, dict[str, float]] = {}
     for task in args.tasks:
@@ -195,7 +251,9 @@ def run(args) -> int:
             )
             env.close()
             if vector_counts and not mode_key.endswith("rendered"):
-                figures = vector_figures(task, mode_key, vector_counts, steps, args.seed, args.vector_workers)
+                figures = vector_figures(
+                    task, mode_key, vector_counts, steps, args.seed, args.vector_workers, args.vector_spin_s
+                )
                 results[task].update(figures)
                 single = figures[f"{mode_key}-gym"]
                 for count in vector_counts:

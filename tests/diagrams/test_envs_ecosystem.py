@@ -241,3 +241,4 @@ def test_bench_envs_prints_the_vector_env_figures(capsys):
     assert figures["kinematic-vector2-workers"] == 2
     assert main(["bench", "envs", "--vector-envs", "-1"]) == 2
     assert main(["bench", "envs", "--vector-workers", "0"]) == 2
+    assert main(["bench", "envs", "--vector-spin-s", "-1"]) == 2

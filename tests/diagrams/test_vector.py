@@ -10,7 +10,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 import diagrams
 from diagrams.envs import make_vector_env
 from diagrams.tasks import default_config
-from diagrams.vector import BatchedVectorEnv, split
+from diagrams.vector import BatchedVectorEnv, receive_soon, split
 
 
 def assert_same(a, b, where="info"):
@@ -37,6 +37,21 @@ def test_split_gives_contiguous_blocks_of_near_equal_size():
     for bad in (0, 4):
         with pytest.raises(ValueError, match="workers"):
             split(3, bad)
+
+
+def test_receive_soon_gets_messages_sent_within_and_after_its_polling():
+    import multiprocessing
+    import threading
+
+    ours, theirs = multiprocessing.Pipe()
+    theirs.send("ready")
+    assert receive_soon(ours, 0.01) == "ready"
+    late = threading.Timer(0.05, theirs.send, args=("late",))  # after the polling: the blocking read gets it
+    late.start()
+    assert receive_soon(ours, 0.001) == "late"
+    late.join()
+    ours.close()
+    theirs.close()
 
 
 class InfoZoo(gym.Env):
@@ -73,12 +88,13 @@ class InfoZoo(gym.Env):
 
 
 @pytest.mark.parametrize("autoreset_mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-@pytest.mark.parametrize("num_envs, workers", [(1, 1), (3, 2), (5, 5), (7, 3)])
-def test_batched_vector_env_matches_sync_on_varied_infos(autoreset_mode, num_envs, workers):
+@pytest.mark.parametrize("num_envs, workers, spin_s", [(1, 1, 0.002), (3, 2, 0.002), (5, 5, 0.0), (7, 3, 0.0)])
+def test_batched_vector_env_matches_sync_on_varied_infos(autoreset_mode, num_envs, workers, spin_s):
     """Both ways of joining infos (key by key, and gymnasium's _add_info when the envs' infos differ)
-    against SyncVectorEnv, over a few hundred steps of varied infos and episode ends."""
+    against SyncVectorEnv, over a few hundred steps of varied infos and episode ends, with and without
+    polling the pipes."""
     sync = SyncVectorEnv([InfoZoo] * num_envs, autoreset_mode=autoreset_mode)
-    batched = BatchedVectorEnv([InfoZoo] * num_envs, workers, autoreset_mode=autoreset_mode)
+    batched = BatchedVectorEnv([InfoZoo] * num_envs, workers, autoreset_mode=autoreset_mode, spin_s=spin_s)
     try:
         for a, b in zip(batched.reset(seed=3), sync.reset(seed=3)):
             assert_same(a, b, "reset")
@@ -171,4 +187,8 @@ def test_batched_vector_env_api_masked_reset_attributes_errors_and_close():
         make_vector_env("psm-reach", 2, workers=3)
     with pytest.raises(ValueError, match="workers: only with vectorization_mode 'async'"):
         make_vector_env("psm-reach", 2, "sync", workers=1)
+    with pytest.raises(ValueError, match="spin_s: only with `workers`"):
+        make_vector_env("psm-reach", 2, spin_s=0.001)
+    with pytest.raises(ValueError, match="spin_s: expected seconds >= 0"):
+        BatchedVectorEnv([InfoZoo], 1, spin_s=-1.0)
     assert diagrams.ENV_IDS["psm-reach"] == "dvrk/PsmReach-v0"
