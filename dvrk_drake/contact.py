@@ -29,17 +29,13 @@ from dvrk_drake.scenario import DvrkScenario
 from dvrk_drake.station import Station, StationConfig, make_station
 from dvrk_drake.urdf_builder import PSM_COLLIDING_LINKS
 
-GEOMETRY_QUERY = "geometry_query"
-
 
 class ContactStation(Station):
     """`Station` exporting SceneGraph's query output as ``geometry_query`` in multibody mode, with the pairs
     of the instrument and any other geometry let through SceneGraph's collision filters."""
 
     def __init__(self, scenario: DvrkScenario, meshcat=None):
-        super().__init__(scenario, meshcat)
-        if self.mode == "multibody" and not self.HasOutputPort(GEOMETRY_QUERY):
-            raise RuntimeError(f"ContactStation: the multibody station did not export {GEOMETRY_QUERY!r}")
+        super().__init__(scenario, meshcat, export_geometry_query=True)
         instrument = instrument_geometries(self)
         others = set(self.scene_graph.model_inspector().GetAllGeometryIds(Role.kProximity)) - set(instrument)
         self.scene_graph.collision_filter_manager().Apply(
@@ -49,10 +45,6 @@ class ContactStation(Station):
     def measured_contact(self, bodies) -> MeasuredContact:
         """The instrument against `bodies` (lists of GeometryId), measured on this station's query."""
         return MeasuredContact(instrument_geometries(self), [list(body) for body in bodies])
-
-    def _wire_multibody(self, builder):
-        super()._wire_multibody(builder)
-        builder.ExportOutput(self.scene_graph.get_query_output_port(), GEOMETRY_QUERY)
 
 
 def make_contact_station(scenario: DvrkScenario | StationConfig | None = None, meshcat=None, arms=None):

@@ -147,10 +147,15 @@ class PlantMeasurementTime(NoWitnessLeafSystem):
         output.SetAtIndex(0, t if self._dt is None else np.floor(t / self._dt + 1e-9) * self._dt)
 
 
+GEOMETRY_QUERY = "geometry_query"  # the multibody station's SceneGraph query output, when exported
+
+
 class Station(Diagram):
     """The simulated station Diagram plus reset-time helpers (outside simulation steps)."""
 
-    def __init__(self, scenario: DvrkScenario, meshcat=None):
+    def __init__(self, scenario: DvrkScenario, meshcat=None, export_geometry_query: bool = False):
+        """`export_geometry_query`: in multibody mode, also export SceneGraph's query output as
+        GEOMETRY_QUERY, for measured contact (kinematic mode keeps the tasks' analytic contact)."""
         super().__init__()
         if not isinstance(scenario.driver, SimulatedDriver):
             raise ValueError(
@@ -192,6 +197,8 @@ class Station(Diagram):
             # The configured start joints (mimic followers included) are the plant's default state.
             self.dvrk.plant.SetDefaultPositions(M @ initial + b)
             self._wire_multibody(builder)
+            if export_geometry_query:
+                builder.ExportOutput(scene_graph.get_query_output_port(), GEOMETRY_QUERY)
         plant = self.dvrk.plant
         scene = builder.AddSystem(ScenePartsSource(scene_graph, config.plant.scene))
         scene.set_name("scene_parts")

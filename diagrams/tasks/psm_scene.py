@@ -52,7 +52,6 @@ from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask
 from diagrams.tasks.systems import SIGNAL_FIELDS
 from dvrk_drake import kinematics, smallvec
 from dvrk_drake.contact import (
-    GEOMETRY_QUERY,
     MeasuredContact,
     box_of,
     make_contact_station,
@@ -61,7 +60,7 @@ from dvrk_drake.contact import (
 )
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.plant import TARGETS, PlantConfig, SceneConfig
-from dvrk_drake.station import StationConfig
+from dvrk_drake.station import GEOMETRY_QUERY, StationConfig
 
 EXTRA_SIGNALS = ("collision", "contacts", "failed", "held")
 REWARDS = ("dense", "sparse")

@@ -111,11 +111,17 @@ def trial_transitions(frames: np.ndarray, history: int, families=ACTIVITY_REWARD
     )
 
 
+def hand_steps(frames: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(T - 1, 3) the hand's own displacements of a grasp trial: its frames are sub-goal-relative, so the
+    steps are taken end-relative (frame + offset), free of the sub-goal's jump at a grasp or release."""
+    return np.diff(frames[:, :3] + offsets, axis=0)
+
+
 def grasp_trial_transitions(frames: np.ndarray, offsets: np.ndarray, families) -> Transitions | None:
     """Demonstrated transitions of one grasp trial (frames (T, 5), offsets (T, 3): `human_grasp_frames`)."""
     if len(frames) < 2:
         return None
-    steps = np.diff(frames[:, :3] + offsets, axis=0)
+    steps = hand_steps(frames, offsets)
     actions = np.concatenate([steps, frames[1:, 3:4]], axis=1)
     count = len(actions)
     done = np.zeros(count)
@@ -136,15 +142,14 @@ def grasp_counterfactual_transitions(
 ) -> Transitions:
     """One grasp trial's transitions replayed with random actions (module docstring)."""
     actions = representation.sample_z_actions(rng, len(demonstrated)).astype(np.float32)
-    end_relative = frames[:, :3] + offsets
-    moved = end_relative[:-1] + actions[:, :3]  # the point after the step, end-relative
+    moved = frames[:-1, :3] + offsets[:-1] + actions[:, :3]  # the point after the step, end-relative
     next_state = np.concatenate([moved - offsets[1:], actions[:, 3:4], frames[1:, 4:5]], axis=1)
     grasp = {"grip": actions[:, 3], "demonstrated_grip": frames[1:, 3], "demonstrated_held": frames[1:, 4]}
     return Transitions(
         state=demonstrated.state,
         action=actions,
         reward=trial_rewards(
-            frames[:, :3], next_state[:, :3], actions[:, :3], families, grasp, np.diff(end_relative, axis=0)
+            frames[:, :3], next_state[:, :3], actions[:, :3], families, grasp, hand_steps(frames, offsets)
         ),
         next_state=next_state,
         next_action=demonstrated.next_action,

@@ -10,7 +10,8 @@ import pytest
 from diagrams.envs import DvrkTaskEnv
 from diagrams.oracles import make_oracle
 from diagrams.tasks.psm_scene import box_distance, capsule_sweep
-from dvrk_drake.contact import GEOMETRY_QUERY, ContactStation
+from dvrk_drake.contact import ContactStation
+from dvrk_drake.station import GEOMETRY_QUERY
 
 
 @pytest.fixture(scope="module")
