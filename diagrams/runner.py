@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass
 
@@ -30,7 +31,9 @@ def episode_score(task_spec, infos_success: list[bool], last_info: dict) -> floa
     return float(any(infos_success))
 
 
-def run_episode(env, agent, task_spec, seed: int, learn: bool = True, episode: int = 0) -> EpisodeRecord:
+def run_episode(env, agent, task_spec, seed: int, learn: bool = True, episode: int = 0, on_step=None) -> EpisodeRecord:
+    """One episode; `on_step(step, observation, action, reward, next_observation, terminated, truncated,
+    info)` after each step, once the agent has observed it."""
     start = time.perf_counter()
     observation, _ = env.reset(seed=seed)
     agent.reset(seed=seed)
@@ -50,6 +53,8 @@ def run_episode(env, agent, task_spec, seed: int, learn: bool = True, episode: i
                 bool(terminated),
                 bool(truncated),
             )
+        if on_step is not None:
+            on_step(steps - 1, observation, action, float(reward), next_observation, terminated, truncated, info)
         observation = next_observation
         if terminated or truncated:
             break
@@ -63,6 +68,50 @@ def run_episode(env, agent, task_spec, seed: int, learn: bool = True, episode: i
         episode_return=total,
         wall_seconds=time.perf_counter() - start,
     )
+
+
+def _plain_info(info: dict) -> dict:
+    """The info's scalar entries as JSON numbers and booleans (arrays and nested dicts left out)."""
+    plain = {}
+    for key, value in info.items():
+        if isinstance(value, (bool, np.bool_)):
+            plain[key] = bool(value)
+        elif isinstance(value, (int, float, np.integer, np.floating)):
+            plain[key] = float(value) if np.isfinite(value) else None
+    return plain
+
+
+class StepTrace:
+    """Per-step rows of episodes, for `run_episode(on_step=trace.step_hook(agent, episode))`: episode, step,
+    observation, action, reward, flags, the info's scalars and, for an SF-GPI agent, the module that chose
+    and |w_Surg| per module after the step's regression. `write(path)` writes JSON lines atomically."""
+
+    def __init__(self):
+        self.rows: list[dict] = []
+
+    def step_hook(self, agent, episode: int):
+        def record(step, observation, action, reward, next_observation, terminated, truncated, info):
+            row = {
+                "episode": int(episode),
+                "step": int(step),
+                "observation": np.asarray(observation, dtype=float).reshape(-1).tolist(),
+                "action": np.asarray(action, dtype=float).reshape(-1).tolist(),
+                "reward": float(reward),
+                "terminated": bool(terminated),
+                "truncated": bool(truncated),
+                "info": _plain_info(info),
+            }
+            if hasattr(agent, "weights") and hasattr(agent, "last_module"):
+                row["module"] = int(agent.last_module)
+                row["weight_norms"] = np.linalg.norm(agent.weights, axis=1).tolist()
+            self.rows.append(row)
+
+        return record
+
+    def write(self, path):
+        from dvrk_drake.meshcat_tools import write_text_atomically
+
+        return write_text_atomically(path, "".join(json.dumps(row) + "\n" for row in self.rows))
 
 
 def run_episodes(env, agent, task_spec, episodes: int, seed: int, learn: bool = True, on_episode=None):

@@ -2,13 +2,15 @@
 
     dvrk-sf adapt --task psm-reach|ecm-static|ecm-active [--checkpoint CKPT] [--episodes 5] [--seed S]
                   [--mode kinematic|multibody] [--vision analytic|rendered] [--json] [--meshcat] [--record out.html]
+                  [--trace steps.jsonl]
 
 Only the reward weights w_surg are regressed online (recursive least squares on φ(s, a) and the task's
 reward); generalized policy improvement over the modules picks each action. Without `--checkpoint`,
 modules are pretrained on the built-in ADL set (`--skills`, default `ours`: spoon-pick, fork-spear,
 measuring-cup-scoop-pour) and cached in `--cache`. Prints one line per episode; with `--json` the last
 line is {"task", "seed", "jumpstart", "successes", "scores", "steps"}; jumpstart is the mean score of
-the first five episodes (Table 2).
+the first five episodes (Table 2). `--trace` writes every step as JSON lines (diagrams.runner.StepTrace),
+what a failed adaptation is diagnosed from: e.g. one reward far off the rest, then |w_Surg| jumping.
 """
 
 from __future__ import annotations
@@ -58,6 +60,13 @@ def register(parser):
         help="task options (PsmReachConfig / EcmTrackConfig fields); --mode/--vision still apply",
     )
     parser.add_argument("--json", action="store_true", help="print the result as JSON on the last line")
+    parser.add_argument(
+        "--trace",
+        metavar="OUT.jsonl",
+        default=None,
+        help="write every step (observation, action, reward, info scalars, chosen module, |w_Surg| per module) "
+        "as JSON lines, rewritten after each episode",
+    )
 
 
 def checkpoint_for(args, progress: bool = True) -> str:
@@ -77,7 +86,7 @@ def checkpoint_for(args, progress: bool = True) -> str:
 
 def run(args) -> int:
     from diagrams.recording import finish_recording, start_recording, viewer_for
-    from diagrams.runner import run_episode
+    from diagrams.runner import StepTrace, run_episode
 
     if args.episodes < 1:
         print(f"dvrk-sf adapt: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
@@ -99,13 +108,17 @@ def run(args) -> int:
         print(f"dvrk-sf adapt: {error}", file=sys.stderr)
         return 2
     records = []
+    trace = StepTrace() if args.trace else None
     for index in range(args.episodes):
         recording = args.record and index == 0
         if recording:
             start_recording(env)
-        record = run_episode(env, agent, spec, seed=args.seed * 100_003 + index, episode=index)
+        on_step = trace.step_hook(agent, index) if trace else None
+        record = run_episode(env, agent, spec, seed=args.seed * 100_003 + index, episode=index, on_step=on_step)
         if recording:
             print(f"recorded episode 1 to {finish_recording(env, meshcat, args.record)}")
+        if trace:
+            trace.write(args.trace)
         records.append(record)
         print(f"episode {index + 1}: score {record.score:.3f} success {int(record.success)} steps {record.steps}")
     scores = [r.score for r in records]

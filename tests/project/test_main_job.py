@@ -27,11 +27,24 @@ def test_adapt_prints_per_episode_success_and_a_json_summary(tmp_path, capsys):
             "--cache",
             str(tmp_path),
             "--json",
+            "--trace",
+            str(tmp_path / "steps.jsonl"),
         ]
     )
     assert code == 0
     result = _last_json(capsys)
     assert result["task"] == "psm-reach" and len(result["successes"]) == 2
+    rows = [json.loads(line) for line in (tmp_path / "steps.jsonl").read_text().splitlines()]
+    assert len(rows) == sum(result["steps"])
+    for episode, (steps, success) in enumerate(zip(result["steps"], result["successes"])):
+        mine = [row for row in rows if row["episode"] == episode]
+        assert [row["step"] for row in mine] == list(range(steps))
+        assert mine[-1]["terminated"] or mine[-1]["truncated"]
+        assert not any(row["terminated"] or row["truncated"] for row in mine[:-1])
+        assert any(row["info"]["success"] for row in mine) == bool(success)
+        assert all(len(row["observation"]) == 3 and len(row["action"]) == 3 for row in mine)
+        assert all(len(row["weight_norms"]) == 3 and 0 <= row["module"] < 3 for row in mine)
+    assert rows[-1]["weight_norms"] != [0.0, 0.0, 0.0]  # w_Surg regressed from zero
     assert result["jumpstart"] == pytest.approx(sum(result["scores"][:5]) / len(result["scores"][:5]))
     # w_Surg starts at zero and is regressed within the first episode; the modules make it goal-directed.
     assert result["jumpstart"] >= 0.5
