@@ -49,9 +49,8 @@ def split(num_envs: int, workers: int) -> list[range]:
 def receive_soon(pipe, spin_s: float):
     """pipe.recv(), first polling the pipe without sleeping for up to `spin_s` seconds.
 
-    A process that blocks on a pipe sleeps, and on a virtual machine waking it costs more than a short env
-    step (its core idles, then runs cold); lockstep stepping pays that on every step, so a process that
-    expects an answer soon polls first."""
+    Waking a process that sleeps on a pipe is slow on virtual machines, and lockstep stepping pays it every
+    step; a process that expects its answer within a step polls first (docs/NOTES.md has the measurement)."""
     if spin_s > 0 and not pipe.poll(0):
         deadline = time.perf_counter() + spin_s
         while not pipe.poll(0) and time.perf_counter() < deadline:
