@@ -259,13 +259,13 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         spin_s: float = DEFAULT_SPIN_S,
     ):
+        self.closed = True  # until the workers run: __del__ then has nothing to close
         if not spin_s >= 0:
             raise ValueError(f"spin_s: expected seconds >= 0, got {spin_s!r}")
         self.spin_s = float(spin_s)
         self.num_envs = len(env_fns)
         self.blocks = split(self.num_envs, int(workers))
         self.autoreset_mode = AutoresetMode(autoreset_mode)
-        self.closed = True
         ctx = multiprocessing.get_context(context)
         self._local = None
         self._pipes, self._processes = [None], [None]  # indexed by block; block 0 is stepped here
