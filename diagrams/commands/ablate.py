@@ -46,8 +46,8 @@ def register(parser):
     parser.add_argument(
         "--tasks",
         default=None,
-        help="run the studies on these tasks instead of their own (e.g. the harder tier: "
-        "psm-reach-around,psm-gauze-retrieve,psm-needle-pick)",
+        help="run the studies on these tasks instead of their own (e.g. psm-reach-around; a grasp task only "
+        "where every arm's activities carry the ADL grasp channel, refused before anything runs otherwise)",
     )
     parser.add_argument(
         "--json", action="store_true", help="print {study: {task: {variant: metrics}}} as the last line"
@@ -60,11 +60,13 @@ def run(args) -> int:
     try:
         profile = experiments.profile_from_args(args)
         tasks = None if args.tasks is None else experiments.parse_list(args.tasks, experiments.TASKS, "--tasks")
+        studies = list(experiments.STUDIES) if args.study == "all" else [args.study]
+        for study in studies:
+            experiments.check_study_tasks(study, profile, tasks)
     except ValueError as error:
         print(f"dvrk-sf ablate: {error}", file=sys.stderr)
         return 2
     out = args.out or f"runs/ablate-{profile.name}"
-    studies = list(experiments.STUDIES) if args.study == "all" else [args.study]
     log = lambda message: print(message, file=sys.stderr, flush=True)  # noqa: E731
     headlines = {}
     for study in studies:

@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from diagrams.methods import get_method
+from diagrams.pipeline import task_spec_for
 from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atomic
 
 from .jobs import method_definition, method_pretraining, pretrain_definition, result_logger, run_pretraining
@@ -146,6 +147,33 @@ def _run_arms(jobs, folder, workers, ray_address, log) -> dict:
 ABLATION_CONTROLS = ("greedy-z", "sf-gpi-nonhuman", "sf-gpi-untrained")
 
 
+def check_study_tasks(study: str, profile: ExperimentProfile, tasks) -> None:
+    """Raise ValueError, before anything runs, if `study` cannot run on `tasks` (None: its own): an arm
+    that pretrains a grasp task (one with a jaw in Z) on activities without the ADL grasp channel (only the
+    built-in GRASP_ACTIVITIES carry it)."""
+    if study == "activations":
+        return
+    study_tasks, variants, _ = study_variants(study, profile, egodex_dir="egodex")  # the folder is not read
+    _check_grasp_channel(study, variants, list(study_tasks) if tasks is None else list(tasks))
+
+
+def _check_grasp_channel(study: str, variants, tasks) -> None:
+    from sf_policy.adl import GRASP_ACTIVITIES
+
+    for task in tasks:
+        if "grasp" not in task_spec_for(task).extras:
+            continue
+        for variant in variants:
+            lacking = [a for a in variant.activities if variant.adl != "builtin" or a not in GRASP_ACTIVITIES]
+            if lacking:
+                raise ValueError(
+                    f"tasks: study {study!r} cannot run on {task!r}: its arm {variant.label!r} pretrains on "
+                    f"{', '.join(lacking)} ({variant.adl}), which carry no grasp channel, and {task!r} maps the "
+                    f"human grasp onto its jaw; the grasp tasks pretrain on the built-in set 'pick-place' "
+                    f"({', '.join(GRASP_ACTIVITIES)}), as `dvrk-sf compare --tasks {task}` does"
+                )
+
+
 def run_study(
     study: str,
     profile: ExperimentProfile = PROFILES["quick"],
@@ -200,6 +228,7 @@ def run_study(
         )
     study_tasks, variants, reference = study_variants(study, profile, egodex_dir)
     tasks = list(study_tasks) if tasks is None else list(tasks)
+    _check_grasp_channel(study, variants, tasks)
     seeds = list(range(profile.ablation_seeds))
     pretrained = _variant_pretraining(variants, tasks, seeds, profile, folder, workers, ray_address, log)
     jobs, labels = [], []
