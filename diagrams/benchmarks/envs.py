@@ -109,17 +109,9 @@ def make_env(task: str, mode_key: str):
 
 def steps_per_second(env, steps: int, seed: int, cpu: bool = False):
     """env.step() calls per wall-clock second; with `cpu`, (wall rate, rate per CPU-second of this process)."""
-    rng = np.random.default_rng(seed)
-    low, high = env.action_space.low, env.action_space.high
-    episode = 0
-    env.reset(seed=seed)
-    started, cpu_started = time.perf_counter(), time.process_time()
-    for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(rng.uniform(low, high))
-        if terminated or truncated:
-            episode += 1
-            env.reset(seed=seed + episode)
-    wall = steps / (time.perf_counter() - started)
+    runner = _TimedSingle(env, seed)
+    cpu_started = time.process_time()
+    wall = steps / runner.seconds(steps)
     return (wall, steps / max(time.process_time() - cpu_started, 1e-9)) if cpu else wall
 
 
