@@ -16,7 +16,16 @@ import numpy as np
 
 from diagrams.sweep import ROOT_MARK, rebase_paths
 from diagrams.task_registry import get_task, task_names
-from sf_policy.adl import ACTIVITY_REWARDS, ADL_SETS, GRASP_SETS, Representation, load_adl, make_transitions
+from sf_policy.adl import (
+    ACTIVITY_REWARDS,
+    ADL_SETS,
+    GRASP_SETS,
+    OBSTACLE_SETS,
+    Representation,
+    load_adl,
+    make_transitions,
+)
+from sf_policy.adl.builtin import ALL_ACTIVITIES
 from sf_policy.adl.rewards import task_families
 from sf_policy.checkpoint import package_version
 from sf_policy.pretrain import PretrainConfig, group_transitions, pretrain
@@ -30,7 +39,7 @@ def resolve_skills(text, available) -> list[str]:
     checked against `available`."""
     skills = [str(s).strip() for s in (text if isinstance(text, (list, tuple)) else str(text).split(","))]
     skills = [s for s in skills if s]
-    named_sets = {**ADL_SETS, **GRASP_SETS}
+    named_sets = {**ADL_SETS, **GRASP_SETS, **OBSTACLE_SETS}
     if len(skills) == 1 and skills[0] in named_sets:
         skills = list(named_sets[skills[0]])
     if not skills:
@@ -129,6 +138,9 @@ def pretraining_data(request: PretrainRequest, dataset=None) -> PretrainingData:
     and build each skill's transitions in Z."""
     spec = task_spec_for(request.task, request.vision)
     data_seed = request.seed if request.data_seed is None else request.data_seed
+    if dataset is None and request.adl == "builtin":  # the skills only: same trials, and the obstacle activities
+        skills = resolve_skills(list(request.skills), ALL_ACTIVITIES)
+        dataset = load_adl("builtin", seed=data_seed, trials_per_activity=request.builtin_trials, activities=skills)
     dataset = dataset or load_adl(request.adl, seed=data_seed, trials_per_activity=request.builtin_trials)
     skills = resolve_skills(list(request.skills), dataset.activities())
     trials = [t for s in skills for t in dataset.trials(s)]

@@ -201,6 +201,7 @@ register(
         max_episode_steps=300,
         tier="extended",
         goal=GoalInterface("tip", context=(3, 8)),  # tip - the wall's top centre, the wall's half width
+        adl_set="over-object",  # the activities with the ADL obstacle channel its Z maps the wall onto
     )
 )
 register(

@@ -14,6 +14,10 @@ EMBODIMENTS = ("psm", "ecm")
 SCORES = ("success", "fraction")
 # TaskSpec.extras["grasp"]: where a jaw task keeps what the ADL grasp channel maps onto (docs/contracts.md).
 GRASP_FIELDS = ("aperture_index", "held_index", "jaw_action_index", "open_aperture", "jaw_open_angle")
+# TaskSpec.extras["obstacle"]: where an obstacle task keeps what the ADL obstacle channel maps onto: the first
+# of three observation components holding tip - the obstacle's top centre (m), and the base centre's offset
+# from the top centre (m, world), a constant of the task.
+OBSTACLE_FIELDS = ("top_index", "base_offset")
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,8 @@ class TaskSpec:
             )
         if self.grasp is not None:
             self._check_grasp()
+        if self.obstacle is not None:
+            self._check_obstacle()
         frame_dim = self.z_observation_dim // max(self.history, 1)
         if frame_dim * self.history != self.z_observation_dim:
             raise ValueError(
@@ -91,6 +97,34 @@ class TaskSpec:
                 raise ValueError(f"TaskSpec.extras['grasp'][{key!r}]: expected a positive number, got {grasp[key]!r}")
         if self.embodiment != "psm" or self.history != 1:
             raise ValueError("TaskSpec.extras['grasp']: only a PSM task with history 1 has a grasp channel")
+
+    def _check_obstacle(self) -> None:
+        obstacle = self.obstacle
+        if not isinstance(obstacle, dict) or sorted(obstacle) != sorted(OBSTACLE_FIELDS):
+            raise ValueError(
+                f"TaskSpec.extras['obstacle']: expected a dict with the keys {OBSTACLE_FIELDS}, got {obstacle!r}"
+            )
+        top = obstacle["top_index"]
+        if isinstance(top, bool) or not isinstance(top, (int, np.integer)) or not (
+            self.z_observation_dim <= top and top + 3 <= self.observation_dim
+        ):
+            raise ValueError(
+                f"TaskSpec.extras['obstacle']['top_index']: expected the first of three context components in "
+                f"[{self.z_observation_dim}, {self.observation_dim}), got {top!r}"
+            )
+        offset = np.asarray(obstacle["base_offset"], dtype=float)
+        if offset.shape != (3,) or not np.isfinite(offset).all() or not np.linalg.norm(offset) > 0:
+            raise ValueError(
+                f"TaskSpec.extras['obstacle']['base_offset']: expected a non-zero 3-vector (m), got "
+                f"{obstacle['base_offset']!r}"
+            )
+        if self.embodiment != "psm" or self.history != 1 or self.grasp is not None:
+            raise ValueError("TaskSpec.extras['obstacle']: only a PSM task with history 1 and no jaw has one")
+
+    @property
+    def obstacle(self) -> dict | None:
+        """Where the task keeps its obstacle (tip - top centre) and the base centre's offset, or None."""
+        return self.extras.get("obstacle")
 
     @property
     def grasp(self) -> dict | None:

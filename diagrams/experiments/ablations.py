@@ -149,29 +149,36 @@ ABLATION_CONTROLS = ("greedy-z", "sf-gpi-nonhuman", "sf-gpi-untrained")
 
 def check_study_tasks(study: str, profile: ExperimentProfile, tasks) -> None:
     """Raise ValueError, before anything runs, if `study` cannot run on `tasks` (None: its own): an arm
-    that pretrains a grasp task (one with a jaw in Z) on activities without the ADL grasp channel (only the
-    built-in GRASP_ACTIVITIES carry it)."""
+    that pretrains a grasp task (one with a jaw in Z) or an obstacle task (one with its no-go volume in Z) on
+    activities without the ADL channel it maps (only the built-in GRASP_ACTIVITIES and OBSTACLE_ACTIVITIES
+    carry them)."""
     if study == "activations":
         return
     study_tasks, variants, _ = study_variants(study, profile, egodex_dir="egodex")  # the folder is not read
-    _check_grasp_channel(study, variants, list(study_tasks) if tasks is None else list(tasks))
+    _check_adl_channels(study, variants, list(study_tasks) if tasks is None else list(tasks))
 
 
-def _check_grasp_channel(study: str, variants, tasks) -> None:
-    from sf_policy.adl import GRASP_ACTIVITIES
+def _check_adl_channels(study: str, variants, tasks) -> None:
+    from sf_policy.adl import GRASP_ACTIVITIES, OBSTACLE_ACTIVITIES
 
+    channels = {
+        "grasp": ("grasp channel", "maps the human grasp onto its jaw", "pick-place", GRASP_ACTIVITIES),
+        "obstacle": ("obstacle channel", "maps the human's obstacle onto its wall", "over-object", OBSTACLE_ACTIVITIES),
+    }
     for task in tasks:
-        if "grasp" not in task_spec_for(task).extras:
-            continue
-        for variant in variants:
-            lacking = [a for a in variant.activities if variant.adl != "builtin" or a not in GRASP_ACTIVITIES]
-            if lacking:
-                raise ValueError(
-                    f"tasks: study {study!r} cannot run on {task!r}: its arm {variant.label!r} pretrains on "
-                    f"{', '.join(lacking)} ({variant.adl}), which carry no grasp channel, and {task!r} maps the "
-                    f"human grasp onto its jaw; the grasp tasks pretrain on the built-in set 'pick-place' "
-                    f"({', '.join(GRASP_ACTIVITIES)}), as `dvrk-sf compare --tasks {task}` does"
-                )
+        extras = task_spec_for(task).extras
+        for key, (channel, mapping, set_name, carriers) in channels.items():
+            if key not in extras:
+                continue
+            for variant in variants:
+                lacking = [a for a in variant.activities if variant.adl != "builtin" or a not in carriers]
+                if lacking:
+                    raise ValueError(
+                        f"tasks: study {study!r} cannot run on {task!r}: its arm {variant.label!r} pretrains on "
+                        f"{', '.join(lacking)} ({variant.adl}), which carry no {channel}, and {task!r} {mapping}; "
+                        f"it pretrains on the built-in set {set_name!r} ({', '.join(carriers)}), as `dvrk-sf "
+                        f"compare --tasks {task}` does"
+                    )
 
 
 def run_study(
@@ -228,7 +235,7 @@ def run_study(
         )
     study_tasks, variants, reference = study_variants(study, profile, egodex_dir)
     tasks = list(study_tasks) if tasks is None else list(tasks)
-    _check_grasp_channel(study, variants, tasks)
+    _check_adl_channels(study, variants, tasks)
     seeds = list(range(profile.ablation_seeds))
     pretrained = _variant_pretraining(variants, tasks, seeds, profile, folder, workers, ray_address, log)
     jobs, labels = [], []

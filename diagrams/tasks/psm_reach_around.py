@@ -68,7 +68,11 @@ def reach_around_spec(name: str, config: PsmReachAroundConfig):
         name,
         config,
         context_dim=CONTEXT_DIM,
-        extras={"context": "tip - wall top centre (m, 3), wall half width along its face (m, xy)"},
+        extras={
+            "context": "tip - wall top centre (m, 3), wall half width along its face (m, xy)",
+            # The ADL obstacle channel's robot side: the wall's base centre stands wall_height below its top.
+            "obstacle": {"top_index": 3, "base_offset": (0.0, 0.0, -float(config.wall_height))},
+        },
     )
 
 

@@ -11,7 +11,14 @@ copies of built-in trials (see `hand_centred`).
 from __future__ import annotations
 
 from .augment import AugmentConfig, augment, resample, transform_trial
-from .builtin import BUILTIN_ACTIVITIES, GRASP_ACTIVITIES, BuiltinConfig, builtin_dataset, synthesize_trial
+from .builtin import (
+    BUILTIN_ACTIVITIES,
+    GRASP_ACTIVITIES,
+    OBSTACLE_ACTIVITIES,
+    BuiltinConfig,
+    builtin_dataset,
+    synthesize_trial,
+)
 from .dim import DimSchema, load_dim, read_dim_file, write_dim
 from .egodex import load_egodex, read_egodex_file, write_egodex_file
 from .features import NearestCentroid, held_out_accuracy, kinematic_features
@@ -30,6 +37,7 @@ __all__ = [
     "transform_trial",
     "BUILTIN_ACTIVITIES",
     "GRASP_ACTIVITIES",
+    "OBSTACLE_ACTIVITIES",
     "BuiltinConfig",
     "builtin_dataset",
     "synthesize_trial",
@@ -61,6 +69,7 @@ __all__ = [
     "Trial",
     "ADL_SETS",
     "GRASP_SETS",
+    "OBSTACLE_SETS",
     "RECORDED_SETS",
     "load_adl",
     "adl_set",
@@ -75,6 +84,8 @@ ADL_SETS: dict[str, list[str]] = {
 }
 # The built-in activities with a grasp channel (builtin.GRASP_ACTIVITIES): the set the grasp tasks map onto.
 GRASP_SETS: dict[str, list[str]] = {"pick-place": list(GRASP_ACTIVITIES)}
+# The built-in activities with an obstacle channel: the set the obstacle tasks map onto.
+OBSTACLE_SETS: dict[str, list[str]] = {"over-object": list(OBSTACLE_ACTIVITIES)}
 # Sets of the recorded data (sf_policy.adl.recorded): LASA's first three shapes in alphabetical order (chosen
 # by name, before any result), and both tool-pose activities.
 RECORDED_SETS: dict[str, list[str]] = {
@@ -90,8 +101,10 @@ def load_adl(
     dim_schema: DimSchema | None = None,
     egodex_joint: str = "rightThumbTip",
     trials_per_activity: int | None = None,
+    activities=None,
 ) -> Dataset:
-    """'builtin' (synthetic stand-in, seeded; `trials_per_activity` defaults to 50), 'dim:PATH' or
+    """'builtin' (synthetic stand-in, seeded; `trials_per_activity` defaults to 50; `activities` picks built-in
+    activities, OBSTACLE_ACTIVITIES included, and defaults to BUILTIN_ACTIVITIES), 'dim:PATH' or
     'egodex:PATH' → Dataset.
 
     `progress`, if given, wraps long iterables (e.g. tqdm); sf_policy itself does not import tqdm."""
@@ -100,7 +113,7 @@ def load_adl(
             f"spec: expected 'builtin', 'nonhuman[:SET]', 'lasa[:PATH]', 'invariants[:PATH]', 'dim:PATH' or 'egodex:PATH', got {spec!r}"
         )
     if spec == "builtin":
-        return builtin_dataset(seed, trials_per_activity=trials_per_activity, progress=progress)
+        return builtin_dataset(seed, trials_per_activity=trials_per_activity, activities=activities, progress=progress)
     kind, _, path = spec.partition(":")
     if kind == "lasa":
         return load_lasa(path or None)
@@ -120,7 +133,7 @@ def load_adl(
 
 def adl_set(name: str) -> list[str]:
     """The activities of a named ADL set (see ADL_SETS and RECORDED_SETS)."""
-    sets = {**ADL_SETS, **GRASP_SETS, **RECORDED_SETS}
+    sets = {**ADL_SETS, **GRASP_SETS, **OBSTACLE_SETS, **RECORDED_SETS}
     if name not in sets:
         raise ValueError(f"ADL set {name!r} unknown; expected one of {', '.join(sets)}")
     return list(sets[name])

@@ -30,9 +30,13 @@ def _random_rotations(rng: np.random.Generator, count: int, max_angle: float) ->
 
 
 def transform_trial(trial: Trial, rotation: Rotation, translation, tag: str) -> Trial:
-    """Rotate a whole trial about its first point, then translate it; orientation, force and torque rotate too."""
+    """Rotate a whole trial about its first point, then translate it; orientation, force, torque and the
+    obstacle's points move with it."""
     pivot = trial.position[0]
     position = pivot + rotation.apply(trial.position - pivot) + np.asarray(translation, dtype=float)
+    obstacle = None
+    if trial.obstacle is not None:
+        obstacle = pivot + rotation.apply(trial.obstacle - pivot) + np.asarray(translation, dtype=float)
     orientation = None
     if trial.orientation is not None:
         xyzw = (rotation * Rotation.from_quat(trial.orientation[:, [1, 2, 3, 0]])).as_quat()
@@ -40,7 +44,12 @@ def transform_trial(trial: Trial, rotation: Rotation, translation, tag: str) -> 
     force = None if trial.force is None else rotation.apply(trial.force)
     torque = None if trial.torque is None else rotation.apply(trial.torque)
     return trial.replace(
-        position=position, orientation=orientation, force=force, torque=torque, source=f"{trial.source}#{tag}"
+        position=position,
+        orientation=orientation,
+        force=force,
+        torque=torque,
+        obstacle=obstacle,
+        source=f"{trial.source}#{tag}",
     )
 
 
@@ -90,12 +99,18 @@ def augment(
         force = np.split(rotation.apply(forces), splits)
         torque = np.split(rotation.apply(torques), splits)
         for index, trial in enumerate(trials):
+            obstacle = None
+            if trial.obstacle is not None:
+                draw = rotations[copy * len(trials) + index]
+                obstacle = trial.position[0] + draw.apply(trial.obstacle - trial.position[0])
+                obstacle = obstacle + translations[copy * len(trials) + index]
             out.append(
                 trial.replace(
                     position=position[index],
                     orientation=orientation[index] if has_orientation[index] else None,
                     force=force[index] if has_force[index] else None,
                     torque=torque[index] if has_torque[index] else None,
+                    obstacle=obstacle,
                     source=f"{trial.source}#aug{copy}",
                 )
             )

@@ -12,6 +12,12 @@ Frame: x forward (away from the person), y left, z up; metres; 60 Hz (a Polhemus
 Grasp channel (Trial.grip, Trial.held): only the activities that pick up or put down an object carry one
 (GRASP_ACTIVITIES: tongs close on the food after a reach-to-grasp and open to drop it; a carried object is
 set down and let go); in every other activity the tool is held throughout and the trial has no channel.
+
+Obstacle channel (Trial.obstacle): the activities of OBSTACLE_ACTIVITIES reach over an everyday object to a
+point beyond and below its top (into a box, behind a mug, into a pot) on the minimum-jerk via-point path of
+Flash & Hogan (1985), the via point `OBSTACLE_CLEARANCE_M` above the object's top, and carry the object's
+base and top centre. They are not in BUILTIN_ACTIVITIES (the set 'builtin' loads and the ablations draw
+from), so adding them changed no other trial.
 """
 
 from __future__ import annotations
@@ -295,6 +301,37 @@ def _tong_pick(b, a, d):
     b.release(0.3 * d)
 
 
+# How far above an object's top the hand passes (own choice: a few centimetres, as when reaching over a
+# mug; the motor-control studies of obstacle avoidance report clearances of this order, [sugg]).
+OBSTACLE_CLEARANCE_M = 0.03
+
+
+def _reach_over(b, a, d, rest_height, obstacle_ahead, obstacle_height, target_ahead, target_height):
+    """From rest `rest_height` above the table, over an object standing `obstacle_ahead` in front (its top
+    `obstacle_height` above the table) to a point `target_ahead` in front at `target_height`; the
+    distances scale with the trial's amplitude `a`, the object's size does not. Ends touching the target."""
+    p = b.position
+    table = p[2] - a * rest_height
+    base = np.array([p[0] + a * obstacle_ahead, p[1], table])
+    top = base + np.array([0.0, 0.0, obstacle_height])
+    b.obstacle(base, top)
+    via = top + np.array([0.0, 0.0, OBSTACLE_CLEARANCE_M])
+    b.reach_via(via, np.array([p[0] + a * target_ahead, p[1], table + target_height]), 1.1 * d)
+    b.hold(0.3 * d)
+
+
+def _reach_into_box(b, a, d):  # over a storage box's near side (12 cm) to its floor
+    _reach_over(b, a, d, 0.16, 0.16, 0.12, 0.24, 0.01)
+
+
+def _reach_over_mug(b, a, d):  # over a mug (9.5 cm) to the table behind it
+    _reach_over(b, a, d, 0.14, 0.14, 0.095, 0.26, 0.0)
+
+
+def _reach_into_pot(b, a, d):  # over a cooking pot's rim (15 cm, above the resting hand) to its bottom
+    _reach_over(b, a, d, 0.12, 0.12, 0.15, 0.22, 0.02)
+
+
 def _mash_potato(b, a, d):
     for _ in range(6):
         b.reach(b.position + a * np.array([0.0, 0.0, -0.06]), 0.4 * d)
@@ -356,9 +393,17 @@ _SCRIPTS = {
     "drink-cup": _drink_cup,
     "knock-door": _knock_door,
 }
+_OBSTACLE_SCRIPTS = {
+    "reach-into-box": _reach_into_box,
+    "reach-over-mug": _reach_over_mug,
+    "reach-into-pot": _reach_into_pot,
+}
 
 BUILTIN_ACTIVITIES: tuple[str, ...] = tuple(_SCRIPTS)
 GRASP_ACTIVITIES: tuple[str, ...] = ("tong-pick", "place-object")
+OBSTACLE_ACTIVITIES: tuple[str, ...] = tuple(_OBSTACLE_SCRIPTS)
+_ALL_SCRIPTS = {**_SCRIPTS, **_OBSTACLE_SCRIPTS}
+ALL_ACTIVITIES: tuple[str, ...] = tuple(_ALL_SCRIPTS)  # the index seeds each activity's generator
 
 
 def _euler_to_wxyz(angles: np.ndarray, heading: float) -> np.ndarray:
@@ -371,18 +416,22 @@ def synthesize_trial(
     activity: str, rng: np.random.Generator, config: BuiltinConfig = BuiltinConfig(), index: int = 0, seed: int = 0
 ) -> Trial:
     """One synthetic trial of `activity` (see the module docstring: a stand-in, not recorded data)."""
-    if activity not in _SCRIPTS:
-        raise ValueError(f"activity {activity!r} is not built in; expected one of {', '.join(BUILTIN_ACTIVITIES)}")
+    if activity not in _ALL_SCRIPTS:
+        raise ValueError(f"activity {activity!r} is not built in; expected one of {', '.join(ALL_ACTIVITIES)}")
     start = rng.uniform(config.start_low, config.start_high)
     amplitude = float(np.exp(rng.normal(0.0, config.amplitude_log_std)))
     tempo = float(np.exp(rng.normal(0.0, config.duration_log_std)))
     heading = float(rng.uniform(-config.heading_range_rad, config.heading_range_rad))
     builder = StrokeBuilder(start, config.sample_rate_hz, rng, config.segment_shape_jitter, config.segment_tempo_jitter)
-    _SCRIPTS[activity](builder, amplitude, tempo)
+    _ALL_SCRIPTS[activity](builder, amplitude, tempo)
     positions, angles = builder.result()
     grip, held = builder.grasp_channel()
+    obstacle = builder.obstacle_channel()
     c, s = np.cos(heading), np.sin(heading)
-    positions = start + (positions - start) @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
+    yaw = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    positions = start + (positions - start) @ yaw.T
+    if obstacle is not None:
+        obstacle = start + (obstacle - start) @ yaw.T
     positions = positions + tremor(len(positions), config.sample_rate_hz, rng, config.tremor_amplitude_m)
     time = np.arange(len(positions)) / config.sample_rate_hz
     return Trial(
@@ -395,6 +444,7 @@ def synthesize_trial(
         source=f"builtin(seed={seed})/{activity}/{index}",
         grip=grip,
         held=held,
+        obstacle=obstacle,
     )
 
 
@@ -407,18 +457,18 @@ def builtin_dataset(
 ) -> Dataset:
     """The synthetic stand-in ADL set: `trials_per_activity` trials of each built-in activity.
 
-    Each activity draws from its own generator seeded by (seed, activity index), so a subset gives the
-    same trials as the full set. `progress`, if given, wraps the activity iterable (e.g. tqdm)."""
+    Each activity draws from its own generator seeded by (seed, activity index in ALL_ACTIVITIES), so a
+    subset gives the same trials as the full set; `activities` may name OBSTACLE_ACTIVITIES too. `progress`, if given, wraps the activity iterable (e.g. tqdm)."""
     count = config.trials_per_activity if trials_per_activity is None else int(trials_per_activity)
     if count < 1:
         raise ValueError(f"trials_per_activity: expected >= 1, got {count}")
     names = list(BUILTIN_ACTIVITIES if activities is None else activities)
     for name in names:
-        if name not in _SCRIPTS:
-            raise ValueError(f"activities: {name!r} is not built in; expected names from BUILTIN_ACTIVITIES")
+        if name not in _ALL_SCRIPTS:
+            raise ValueError(f"activities: {name!r} is not built in; expected names from ALL_ACTIVITIES")
     iterable = progress(names) if progress is not None else names
     trials = {}
     for name in iterable:
-        rng = np.random.default_rng([seed, BUILTIN_ACTIVITIES.index(name)])
+        rng = np.random.default_rng([seed, ALL_ACTIVITIES.index(name)])
         trials[name] = [synthesize_trial(name, rng, config, index=i, seed=seed) for i in range(count)]
     return Dataset(trials, source=f"builtin(seed={seed})")

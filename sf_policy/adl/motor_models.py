@@ -4,6 +4,8 @@
 - the two-thirds power law for curved strokes (Lacquaniti et al. 1983): angular speed ∝ curvature^(2/3),
   i.e. tangential speed v ∝ κ^(−1/3);
 - ballistic strikes: speed grows until impact and stops abruptly (hammering);
+- minimum-jerk movements through a via point (Flash & Hogan 1985): two quintics joined at the via point
+  with continuous velocity, acceleration, jerk and snap, the via time the one of least total squared jerk;
 - physiological tremor: small 8–12 Hz oscillation on every axis;
 - reach-to-grasp grip aperture (Jeannerod 1984; the minimum-jerk grasp model of Smeets & Brenner 1999):
   the hand opens during the reach to its widest at about two thirds of the movement time, then closes so
@@ -25,6 +27,62 @@ REST_GRIP = 0.2  # grip fraction of a relaxed empty hand (own choice: partly ope
 def minimum_jerk_profile(tau: np.ndarray) -> np.ndarray:
     """Normalised minimum-jerk position profile, 0 at tau=0 and 1 at tau=1."""
     return tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+
+
+def _quintic_rows(tau: float, order: int) -> np.ndarray:
+    """Row of the `order`-th derivative of (1, t, ..., t^5) at t = tau."""
+    row = np.zeros(6)
+    for k in range(order, 6):
+        row[k] = np.prod(np.arange(k - order + 1, k + 1)) * tau ** (k - order)
+    return row
+
+
+def _via_coefficients(start, via, end, via_time: float) -> tuple[np.ndarray, np.ndarray]:
+    """(6, d) coefficients of the two quintics (before and after the via time) of the via-point model."""
+    matrix = np.zeros((12, 12))
+    rhs = np.zeros((12, np.size(start)))
+    for row, (tau, order, piece, value) in enumerate(
+        [(0.0, 0, 0, start), (0.0, 1, 0, 0.0), (0.0, 2, 0, 0.0), (via_time, 0, 0, via)]
+        + [(1.0, 0, 1, end), (1.0, 1, 1, 0.0), (1.0, 2, 1, 0.0), (via_time, 0, 1, via)]
+    ):
+        matrix[row, 6 * piece : 6 * piece + 6] = _quintic_rows(tau, order)
+        rhs[row] = value
+    for row, order in enumerate(range(1, 5), start=8):  # velocity .. snap continuous at the via point
+        matrix[row, :6] = _quintic_rows(via_time, order)
+        matrix[row, 6:] = -_quintic_rows(via_time, order)
+    coefficients = np.linalg.solve(matrix, rhs)
+    return coefficients[:6], coefficients[6:]
+
+
+def _via_jerk_cost(coefficients: tuple, via_time: float) -> float:
+    """Integral of the squared jerk over [0, 1] (per unit time, summed over axes)."""
+    total = 0.0
+    for piece, (low, high) in zip(coefficients, ((0.0, via_time), (via_time, 1.0))):
+        for axis in range(piece.shape[1]):
+            jerk = np.polynomial.Polynomial(piece[:, axis]).deriv(3)
+            integral = (jerk**2).integ()
+            total += float(integral(high) - integral(low))
+    return total
+
+
+def minimum_jerk_via(start, via, end, samples: int) -> np.ndarray:
+    """(samples, d) positions of the minimum-jerk movement from rest at `start` through `via` to rest at
+    `end` (Flash & Hogan 1985): each axis is two quintics joined at the via time with continuous derivatives
+    up to the fourth, and the via time is the one that minimises the total squared jerk."""
+    from scipy.optimize import minimize_scalar
+
+    start, via, end = (np.asarray(p, dtype=float) for p in (start, via, end))
+    best = minimize_scalar(
+        lambda t: _via_jerk_cost(_via_coefficients(start, via, end, t), t),
+        bounds=(0.05, 0.95),
+        method="bounded",
+        options={"xatol": 1e-4},
+    )
+    via_time = float(best.x)
+    before, after = _via_coefficients(start, via, end, via_time)
+    tau = np.linspace(0.0, 1.0, max(int(samples), 2))
+    powers = tau[:, None] ** np.arange(6)
+    return np.where((tau <= via_time)[:, None], powers @ before, powers @ after)
 
 
 def power_law_timing(
@@ -88,6 +146,7 @@ class StrokeBuilder:
         self._grips = [np.array([REST_GRIP])]
         self._held = [np.array([0.0])]
         self._grasped = False  # whether any primitive touched the grasp channel
+        self._obstacle = None  # (2, 3) base centre, top centre of an object the movement passes over
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._shape_jitter = float(shape_jitter) if rng is not None else 0.0
         self._tempo_jitter = float(tempo_jitter) if rng is not None else 0.0
@@ -157,6 +216,13 @@ class StrokeBuilder:
         path = (1 - u) ** 2 * p0 + 2 * u * (1 - u) * p1 + u**2 * p2
         return self._append(power_law_timing(path, self._vary_duration(duration), self.rate), angles_to)
 
+    def reach_via(self, via_point, target, duration: float, angles_to=None):
+        """Minimum-jerk movement through a via point (`minimum_jerk_via`), e.g. over an obstacle: the via
+        point is passed exactly (it keeps the clearance), the target varies like any reach's."""
+        p0, p1, p2 = self.position, np.asarray(via_point, dtype=float), self._vary_point(target)
+        samples = self._samples(self._vary_duration(duration))
+        return self._append(minimum_jerk_via(p0, p1, p2, samples), angles_to)
+
     def curve(self, offsets: np.ndarray, duration: float, angles_to=None):
         """A curved path given as offsets (M, 3) from the current point (offsets[0] should be 0),
         timed by the two-thirds power law."""
@@ -209,6 +275,15 @@ class StrokeBuilder:
         held = np.zeros(n)
         self._grasped = True
         return self._append(np.repeat(self.position[None, :], n, axis=0), angles_to, grip, held)
+
+    # ----- the obstacle channel ---------------------------------------------------------------------
+    def obstacle(self, base, top):
+        """Record the object the movement passes over: its base centre and top centre (m)."""
+        self._obstacle = np.array([base, top], dtype=float)
+        return self
+
+    def obstacle_channel(self) -> np.ndarray | None:
+        return None if self._obstacle is None else self._obstacle.copy()
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
         return np.concatenate(self._positions), np.concatenate(self._angles)

@@ -12,7 +12,9 @@ kinds, one "activity" each, so the control has as many modules as the human set 
 None has the structure of purposeful human movement (bell-shaped speed profiles, the two-thirds power
 law, a pause at contact); that is the point of the control. A human trial's grasp channel (grip and held,
 `Trial`) is copied unchanged, so the control closes and opens at the human's times but not where the human
-reached for the object. Same seed, same trajectories.
+reached for the object; likewise a human trial's obstacle (Trial.obstacle) is copied, so the control's
+trials start where the human's did beside the same object but do not move over it. Same seed, same
+trajectories.
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ def nonhuman_trial(kind: str, human: Trial, rng: np.random.Generator) -> Trial:
         source=f"nonhuman:{kind} (timing of {human.source})",
         grip=None if human.grip is None else human.grip.copy(),
         held=None if human.held is None else human.held.copy(),
+        obstacle=None if human.obstacle is None else human.obstacle.copy(),
     )
 
 

@@ -28,6 +28,11 @@ Grasp tasks (TaskSpec.grasp: a PSM task with a jaw) add the ADL grasp channel to
   action (Δp / state_scale, grip commanded for the next step): the robot's jaw command c maps to the
          aperture fraction of the jaw angle c · jaw_open_angle (c <= 0: closed), the human's to the grip of
          its next sample; g inverts it.
+Obstacle tasks (TaskSpec.obstacle: a PSM task with a no-go volume) add the ADL obstacle channel to Z:
+  state  (tip − goal, tip − the obstacle's top centre, tip − its base centre) / state_scale; the human side
+         (p − end point, p − top, p − base) / human_scale with the trial's object (Trial.obstacle). The three
+         parts move together (an action is the point's displacement); the goal part alone is what the
+         goal-distance rules (greedy-z) read.
 """
 
 from __future__ import annotations
@@ -125,13 +130,17 @@ class Representation:
         return self._spec().grasp
 
     @property
+    def obstacle(self) -> dict | None:
+        return self._spec().obstacle
+
+    @property
     def position_dim(self) -> int:
         """Components of one frame's goal-relative position (PSM 3, ECM 2 per frame)."""
         return 3 if self._spec().embodiment == "psm" else 2
 
     @property
     def state_dim(self) -> int:
-        return self._spec().z_observation_dim + (2 if self.grasp else 0)
+        return self._spec().z_observation_dim + (2 if self.grasp else 0) + (6 if self.obstacle else 0)
 
     @property
     def action_dim(self) -> int:
@@ -142,7 +151,8 @@ class Representation:
         z_state = np.asarray(z_state, dtype=float)
         if self.grasp:
             return z_state[..., : self.position_dim]
-        return z_state[..., -self._spec().frame_dim :]
+        spec = self._spec()
+        return z_state[..., spec.z_observation_dim - spec.frame_dim : spec.z_observation_dim]
 
     def _jaw_to_grip(self, command) -> np.ndarray:
         grasp = self.grasp
@@ -169,6 +179,10 @@ class Representation:
             )
         z_dims = spec.z_observation_dim
         z = (observation[..., :z_dims] - spec.offset[:z_dims]) / spec.state_scale
+        if spec.obstacle:
+            top = observation[..., spec.obstacle["top_index"] : spec.obstacle["top_index"] + 3]
+            base = top - np.asarray(spec.obstacle["base_offset"], dtype=float)
+            return np.concatenate([z, top / spec.state_scale, base / spec.state_scale], axis=-1)
         grasp = spec.grasp
         if not grasp:
             return z
@@ -254,6 +268,8 @@ class Representation:
         bound = robot_step_bound_z(task_spec)
         if task_spec.grasp:
             self._require_grasp_channel(usable)
+        if task_spec.obstacle:
+            self._require_obstacle_channel(usable)
         frames = [self._goal_relative_frames(t.position) for t in usable]
         if task_spec.grasp:
             start = np.array([np.linalg.norm(t.position[0] - subgoal_positions(t.position, t.held)[0]) for t in usable])
@@ -312,6 +328,15 @@ class Representation:
                 f"(the built-in set 'pick-place')"
             )
 
+    def _require_obstacle_channel(self, trials) -> None:
+        missing = [t.source for t in trials if not t.has_obstacle]
+        if missing:
+            raise ValueError(
+                f"trials: task {self._spec().name!r} maps the ADL obstacle channel (Trial.obstacle) onto its no-go "
+                f"volume, but {len(missing)} trial(s) carry none, e.g. {missing[0]}; use activities that pass over "
+                f"an object (the built-in set 'over-object')"
+            )
+
     def human_grasp_frames(self, trial: Trial) -> tuple[np.ndarray, np.ndarray]:
         """A grasp trial in Z, one row per robot step: (frames (T, 5): position − sub-goal (scaled), grip, held;
         offsets (T, 3): (sub-goal − end point) / human_scale, so frames[:, :3] + offsets is end-relative)."""
@@ -325,15 +350,20 @@ class Representation:
 
     def human_frames(self, trial: Trial, in_plane_rotation: float = 0.0) -> np.ndarray:
         """A human trial in Z, one row per robot step: resampled at human_period_s, goal-relative to its end
-        point (a grasp task: see `human_grasp_frames`), projected (ECM) and scaled; ECM frames optionally
-        rotated in the image plane."""
+        point (a grasp task: see `human_grasp_frames`; an obstacle task: (p − end, p − top, p − base), 9
+        columns), projected (ECM) and scaled; ECM frames optionally rotated in the image plane."""
         spec = self._spec()
         if spec.grasp:
             return self.human_grasp_frames(trial)[0]
+        if spec.obstacle:
+            self._require_obstacle_channel([trial])
         if len(trial) < 2:
-            return np.zeros((len(trial), spec.frame_dim))
+            return np.zeros((len(trial), self.state_dim if spec.obstacle else spec.frame_dim))
         position = self._resample_positions(trial.time, trial.position, self.human_period_s)
         frames = self._goal_relative_frames(position) / self.human_scale
+        if spec.obstacle:  # (p - end, p - top, p - base), all scaled alike
+            base, top = trial.obstacle
+            return np.concatenate([frames, (position - top) / self.human_scale, (position - base) / self.human_scale], 1)
         if in_plane_rotation and spec.embodiment == "ecm":
             c, s = np.cos(in_plane_rotation), np.sin(in_plane_rotation)
             frames = frames @ np.array([[c, -s], [s, c]]).T

@@ -20,6 +20,10 @@ at each grasp or release event, so a step's position action is the displacement 
 of the end-relative position), its grip action the grip of the next sample; a replayed step moves the
 point by a, sets the grip to the action's and keeps the demonstrated held flag and sub-goal (the human
 carries on with the plan; the `held` reward only pays if the replayed grip is closed).
+
+Obstacle tasks (`Representation.obstacle`): a frame is (p − end, p − top, p − base) of the trial's object, all
+three parts displaced by one action (the point's); the activity rewards are those of the end-relative part,
+as on the paper's tasks.
 """
 
 from __future__ import annotations
@@ -108,6 +112,37 @@ def trial_transitions(frames: np.ndarray, history: int, families=ACTIVITY_REWARD
         next_state=states[1:],
         next_action=next_action,
         done=done,
+    )
+
+
+def obstacle_trial_transitions(frames: np.ndarray, families=ACTIVITY_REWARDS) -> Transitions | None:
+    """Demonstrated transitions of one trial on an obstacle task (frames (T, 9): `human_frames`)."""
+    if len(frames) < 2:
+        return None
+    actions = np.diff(frames[:, :3], axis=0)
+    done = np.zeros(len(actions))
+    done[-1] = 1.0
+    return Transitions(
+        state=frames[:-1],
+        action=actions,
+        reward=trial_rewards(frames[:, :3], frames[1:, :3], actions, families),
+        next_state=frames[1:],
+        next_action=np.concatenate([actions[1:], np.zeros((1, 3))]),
+        done=done,
+    )
+
+
+def obstacle_counterfactual_transitions(frames, demonstrated: Transitions, representation, rng, families):
+    """One obstacle-task trial's transitions replayed with random actions (module docstring)."""
+    actions = representation.sample_z_actions(rng, len(demonstrated)).astype(np.float32)
+    next_state = demonstrated.state + np.tile(actions, 3)
+    return Transitions(
+        state=demonstrated.state,
+        action=actions,
+        reward=trial_rewards(frames[:, :3], next_state[:, :3], actions, families),
+        next_state=next_state,
+        next_action=demonstrated.next_action,
+        done=demonstrated.done,
     )
 
 
@@ -224,6 +259,9 @@ def make_transitions(
         if task_spec.grasp:
             frames, offsets = representation.human_grasp_frames(trial)
             part = grasp_trial_transitions(frames, offsets, families)
+        elif task_spec.obstacle:
+            frames = representation.human_frames(trial)
+            part = obstacle_trial_transitions(frames, families)
         else:
             frames = representation.human_frames(trial, angle)
             part = trial_transitions(frames, task_spec.history, families)
@@ -234,6 +272,8 @@ def make_transitions(
         for copy in replay_parts:
             if task_spec.grasp:
                 copy.append(grasp_counterfactual_transitions(frames, offsets, part, representation, rng, families))
+            elif task_spec.obstacle:
+                copy.append(obstacle_counterfactual_transitions(frames, part, representation, rng, families))
             else:
                 copy.append(counterfactual_transitions(frames, part, representation, rng, families))
     if skipped:

@@ -30,7 +30,9 @@ class Trial:
     optional free-text description (EgoDex's task description), and an optional grasp channel: `grip`, the
     grip aperture as a fraction of the trial's widest (1 open, 0 closed on the object), and `held` (1 while
     the hand or tool holds the object, else 0). The grasp tasks map this channel onto the jaw (docs/contracts.md
-    "ADL grasp channel")."""
+    "ADL grasp channel"). An optional obstacle channel, `obstacle` (2, 3), holds the base centre and the top
+    centre (m, the trial's frame) of an object the movement passes over; the obstacle tasks map it onto
+    their no-go volume (docs/contracts.md "ADL obstacle channel")."""
 
     time: np.ndarray
     position: np.ndarray
@@ -42,6 +44,7 @@ class Trial:
     description: str = ""
     grip: np.ndarray | None = None
     held: np.ndarray | None = None
+    obstacle: np.ndarray | None = None
 
     def __post_init__(self):
         time = _as_array("time", self.time, (), self.source, None)
@@ -76,6 +79,16 @@ class Trial:
                 raise ValueError(f"Trial.held ({self.source}): expected 0 or 1, row {row} is {held[row]}")
             object.__setattr__(self, "grip", grip)
             object.__setattr__(self, "held", held)
+        if self.obstacle is not None:
+            obstacle = np.asarray(self.obstacle, dtype=float)
+            if obstacle.shape != (2, 3) or not np.isfinite(obstacle).all():
+                raise ValueError(
+                    f"Trial.obstacle ({self.source}): expected finite (2, 3) rows (base centre, top centre) in m, "
+                    f"got shape {obstacle.shape}"
+                )
+            if not np.linalg.norm(obstacle[1] - obstacle[0]) > 0:
+                raise ValueError(f"Trial.obstacle ({self.source}): the top centre equals the base centre")
+            object.__setattr__(self, "obstacle", obstacle)
         if not isinstance(self.activity, str) or not self.activity:
             raise ValueError(f"Trial.activity ({self.source}): expected a non-empty name, got {self.activity!r}")
 
@@ -94,6 +107,10 @@ class Trial:
     @property
     def has_grasp(self) -> bool:
         return self.grip is not None
+
+    @property
+    def has_obstacle(self) -> bool:
+        return self.obstacle is not None
 
     def replace(self, **changes) -> "Trial":
         return dataclasses.replace(self, **changes)
