@@ -105,8 +105,10 @@ class TaskSpec:
                 f"TaskSpec.extras['obstacle']: expected a dict with the keys {OBSTACLE_FIELDS}, got {obstacle!r}"
             )
         top = obstacle["top_index"]
-        if isinstance(top, bool) or not isinstance(top, (int, np.integer)) or not (
-            self.z_observation_dim <= top and top + 3 <= self.observation_dim
+        if (
+            isinstance(top, bool)
+            or not isinstance(top, (int, np.integer))
+            or not (self.z_observation_dim <= top and top + 3 <= self.observation_dim)
         ):
             raise ValueError(
                 f"TaskSpec.extras['obstacle']['top_index']: expected the first of three context components in "

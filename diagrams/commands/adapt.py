@@ -41,7 +41,7 @@ def register(parser):
     parser.add_argument(
         "--skills",
         default=None,
-        help="ADL set or activities, when pretraining (default: the task's set, ours or, on a grasp task, pick-place)",
+        help="ADL set or activities, when pretraining (default: the task's set: ours, pick-place on a grasp task, over-object on psm-reach-around)",
     )
     parser.add_argument("--adl", default="builtin", help="builtin | dim:PATH | egodex:PATH, when pretraining")
     parser.add_argument("--pretrain-steps", type=int, default=DEFAULT_PRETRAIN_STEPS)

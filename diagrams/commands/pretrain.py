@@ -24,7 +24,7 @@ def register(parser):
     parser.add_argument(
         "--skills",
         default=None,
-        help="comma-separated activities or a set name (default: the task's set, ours or, on a grasp task, pick-place)",
+        help="comma-separated activities or a set name (default: the task's set: ours, pick-place on a grasp task, over-object on psm-reach-around)",
     )
     parser.add_argument("--task", required=True, choices=TASKS)
     parser.add_argument("--out", required=True, help="checkpoint file to write")

@@ -75,8 +75,9 @@ class ExperimentProfile:
         return (
             f"profile '{self.name}': {self.description}; episodes per run: {budgets}; {seeds} seed(s); "
             f"{self.mode} dynamics, {self.vision} vision (ECM); SF pretraining {self.pretrain_steps} steps on "
-            f"ADL set '{self.adl_set}' (a task that declares its own set, the grasp tasks' 'pick-place', "
-            f"takes that; {self.trials_per_activity} built-in trials per activity, "
+            f"ADL set '{self.adl_set}' (a task that declares its own set, the grasp tasks' 'pick-place' or "
+            f"psm-reach-around's 'over-object', takes that; "
+            f"{self.trials_per_activity} built-in trials per activity, "
             f"{self.augment_copies} augmented copies)"
             + (
                 f", {self.module_count_steps} steps for the 10-32-module banks"

@@ -267,9 +267,9 @@ class Representation:
         self.task_spec = task_spec
         bound = robot_step_bound_z(task_spec)
         if task_spec.grasp:
-            self._require_grasp_channel(usable)
+            self._require_channel(usable, "grasp")
         if task_spec.obstacle:
-            self._require_obstacle_channel(usable)
+            self._require_channel(usable, "obstacle")
         frames = [self._goal_relative_frames(t.position) for t in usable]
         if task_spec.grasp:
             start = np.array([np.linalg.norm(t.position[0] - subgoal_positions(t.position, t.held)[0]) for t in usable])
@@ -319,28 +319,32 @@ class Representation:
         }
         return self
 
-    def _require_grasp_channel(self, trials) -> None:
-        missing = [t.source for t in trials if not t.has_grasp]
-        if missing:
-            raise ValueError(
-                f"trials: task {self._spec().name!r} maps the ADL grasp channel (Trial.grip, Trial.held) onto its "
-                f"jaw, but {len(missing)} trial(s) carry none, e.g. {missing[0]}; use activities that grasp "
-                f"(the built-in set 'pick-place')"
-            )
+    # channel: (Trial property that says a trial carries it, what it is, what the task maps it onto, the
+    # activities to use)
+    _CHANNELS = {
+        "grasp": ("has_grasp", "grasp channel (Trial.grip, Trial.held)", "jaw", "that grasp", "pick-place"),
+        "obstacle": (
+            "has_obstacle",
+            "obstacle channel (Trial.obstacle)",
+            "no-go volume",
+            "that pass over an object",
+            "over-object",
+        ),
+    }
 
-    def _require_obstacle_channel(self, trials) -> None:
-        missing = [t.source for t in trials if not t.has_obstacle]
+    def _require_channel(self, trials, channel: str) -> None:
+        carries, what, onto, activities, set_name = self._CHANNELS[channel]
+        missing = [t.source for t in trials if not getattr(t, carries)]
         if missing:
             raise ValueError(
-                f"trials: task {self._spec().name!r} maps the ADL obstacle channel (Trial.obstacle) onto its no-go "
-                f"volume, but {len(missing)} trial(s) carry none, e.g. {missing[0]}; use activities that pass over "
-                f"an object (the built-in set 'over-object')"
+                f"trials: task {self._spec().name!r} maps the ADL {what} onto its {onto}, but {len(missing)} "
+                f"trial(s) carry none, e.g. {missing[0]}; use activities {activities} (the built-in set {set_name!r})"
             )
 
     def human_grasp_frames(self, trial: Trial) -> tuple[np.ndarray, np.ndarray]:
         """A grasp trial in Z, one row per robot step: (frames (T, 5): position − sub-goal (scaled), grip, held;
         offsets (T, 3): (sub-goal − end point) / human_scale, so frames[:, :3] + offsets is end-relative)."""
-        self._require_grasp_channel([trial])
+        self._require_channel([trial], "grasp")
         steps = resample(trial, self.human_period_s) if len(trial) >= 2 else trial
         subgoal = subgoal_positions(steps.position, steps.held)
         frames = np.concatenate(
@@ -356,14 +360,16 @@ class Representation:
         if spec.grasp:
             return self.human_grasp_frames(trial)[0]
         if spec.obstacle:
-            self._require_obstacle_channel([trial])
+            self._require_channel([trial], "obstacle")
         if len(trial) < 2:
             return np.zeros((len(trial), self.state_dim if spec.obstacle else spec.frame_dim))
         position = self._resample_positions(trial.time, trial.position, self.human_period_s)
         frames = self._goal_relative_frames(position) / self.human_scale
         if spec.obstacle:  # (p - end, p - top, p - base), all scaled alike
             base, top = trial.obstacle
-            return np.concatenate([frames, (position - top) / self.human_scale, (position - base) / self.human_scale], 1)
+            return np.concatenate(
+                [frames, (position - top) / self.human_scale, (position - base) / self.human_scale], 1
+            )
         if in_plane_rotation and spec.embodiment == "ecm":
             c, s = np.cos(in_plane_rotation), np.sin(in_plane_rotation)
             frames = frames @ np.array([[c, -s], [s, c]]).T

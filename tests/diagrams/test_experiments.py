@@ -261,9 +261,7 @@ def test_grasp_tasks_pretrain_on_their_own_set_with_the_grasp_rewards(tmp_path):
         pretraining_data(PretrainRequest(task="psm-gauze-retrieve", skills=("spoon-pick",), builtin_trials=2))
 
 
-def test_a_study_whose_arms_lack_an_adl_channel_is_refused_on_a_grasp_or_obstacle_task_before_it_runs(
-    tmp_path, capsys
-):
+def test_a_study_whose_arms_lack_an_adl_channel_is_refused_on_a_grasp_or_obstacle_task_before_it_runs(tmp_path, capsys):
     profile = experiments.PROFILES["quick"]
     experiments.check_study_tasks("module-design", profile, None)  # its own tasks
     with pytest.raises(ValueError, match="'module-1' pretrains on spoon-pick .*no grasp channel.*'pick-place'"):

@@ -102,6 +102,20 @@ def test_failing_charges_the_rest_of_the_episode_so_it_never_pays_to_fail_early(
     assert task.reward(task.signals()) == rewards[-1]  # charged once per step, however often it is read
 
 
+def test_reach_around_maps_its_wall_onto_the_adl_obstacle_channel(around):
+    from sf_policy.adl.representation import Representation
+
+    spec = task_spec("psm-reach-around")
+    observation, _ = around.reset(seed=2)
+    wall = around.task.boxes()[0]  # centre 3, half sizes 3, yaw
+    top, base = wall[:3] + [0.0, 0.0, wall[5]], wall[:3] - [0.0, 0.0, wall[5]]  # the base on the pad
+    z = Representation.robot_side(spec).state_to_z(observation)
+    tip = around.task.jaw_tip()
+    np.testing.assert_allclose(z[:3] * spec.state_scale, tip - around.task.goal(), atol=1e-9)
+    np.testing.assert_allclose(z[3:6] * spec.state_scale, tip - top, atol=1e-9)
+    np.testing.assert_allclose(z[6:] * spec.state_scale, tip - base, atol=1e-9)
+
+
 def test_reach_around_goals_keep_the_shaft_off_the_wall_though_some_placements_would_not(around):
     env, task = around, around.task
 
