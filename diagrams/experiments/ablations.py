@@ -14,6 +14,7 @@ import numpy as np
 from diagrams.methods import get_method
 from diagrams.pipeline import task_spec_for
 from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atomic
+from diagrams.task_registry import task_adl_set
 
 from .jobs import method_definition, method_pretraining, pretrain_definition, result_logger, run_pretraining
 from .profiles import PAPER_TASKS, PROFILES, TASK_LABELS, ExperimentProfile
@@ -30,7 +31,9 @@ STUDY_NOTES = {
     "module-design": "Paper 7.2. Same pretraining steps and episode budget for every arm. Every module has the Table 3 "
     "phi/psi sizes, so a single module or the pooled non-modular model has a third of the composed "
     "model's parameters (the paper says 'same capacity' without saying how). Module numbering as "
-    "paper 7.1: 1 spoon-pick, 2 measuring-cup scoop/pour, 3 fork-spear.",
+    "paper 7.1: 1 spoon-pick, 2 measuring-cup scoop/pour, 3 fork-spear. On tasks that map onto their own ADL set "
+    "(the grasp tasks' 'pick-place', psm-reach-around's 'over-object') the arms are that set's activities alone, "
+    "pooled and composed.",
     "adl-sets": "Paper 7.3 on PSM reach; both readings of the sets (text and Figure 14 caption) are run.",
     "module-count": "Paper 7.4: N modules of N activities drawn at random (seeded) from the built-in set; same "
     "per-module architecture and pretraining steps for every N.",
@@ -65,15 +68,34 @@ def random_activities(count: int, seed: int) -> list:
     return [BUILTIN_ACTIVITIES[i] for i in sorted(rng.choice(len(BUILTIN_ACTIVITIES), size=count, replace=False))]
 
 
-def study_variants(study: str, profile: ExperimentProfile, egodex_dir=None) -> tuple:
-    """(tasks, variants, reference label) of a study (the reference is the arm improvements are measured to)."""
+def shared_task_set(tasks) -> str:
+    """The ADL set that every task of `tasks` maps onto (TaskEntry.adl_set, else 'ours'); ValueError if they
+    differ, since a study's arms are the same on every task."""
+    sets = {task: task_adl_set(task) for task in tasks}
+    if len(set(sets.values())) > 1:
+        listing = ", ".join(f"{task} {name!r}" for task, name in sets.items())
+        raise ValueError(
+            f"tasks: the study's arms are one ADL set's modules, but these tasks map onto different sets: {listing}"
+        )
+    return next(iter(sets.values()), "ours")
+
+
+def study_variants(study: str, profile: ExperimentProfile, egodex_dir=None, tasks=None) -> tuple:
+    """(tasks, variants, reference label) of a study (the reference is the arm improvements are measured to).
+    `tasks` (None: the study's own) decides module-design's arms: the paper's three modules on tasks that map
+    onto 'ours', else each activity of the tasks' own set alone (`module-<activity>`), pooled and composed."""
     from sf_policy.adl import ADL_SETS, adl_set
 
     ours = tuple(adl_set("ours"))
     if study == "module-design":
-        variants = [Variant(label, (activity,)) for label, activity in PAPER_MODULES.items()]
-        variants += [Variant("non-modular", ours, grouping="pooled"), Variant("composed", ours)]
-        return list(PAPER_TASKS), variants, "composed"
+        set_name = "ours" if tasks is None else shared_task_set(tasks)
+        if set_name == "ours":
+            variants = [Variant(label, (activity,)) for label, activity in PAPER_MODULES.items()]
+        else:
+            variants = [Variant(f"module-{activity}", (activity,)) for activity in adl_set(set_name)]
+        members = tuple(adl_set(set_name))
+        variants += [Variant("non-modular", members, grouping="pooled"), Variant("composed", members)]
+        return list(PAPER_TASKS if tasks is None else tasks), variants, "composed"
     if study == "adl-sets":
         return ["psm-reach"], [Variant(name, tuple(acts)) for name, acts in ADL_SETS.items()], "ours"
     if study == "module-count":
@@ -154,7 +176,7 @@ def check_study_tasks(study: str, profile: ExperimentProfile, tasks) -> None:
     carry them)."""
     if study == "activations":
         return
-    study_tasks, variants, _ = study_variants(study, profile, egodex_dir="egodex")  # the folder is not read
+    study_tasks, variants, _ = study_variants(study, profile, "egodex", tasks)  # the folder is not read
     _check_adl_channels(study, variants, list(study_tasks) if tasks is None else list(tasks))
 
 
@@ -233,7 +255,7 @@ def run_study(
             on_result=result_logger(log, "wrote"),
             root=folder,
         )
-    study_tasks, variants, reference = study_variants(study, profile, egodex_dir)
+    study_tasks, variants, reference = study_variants(study, profile, egodex_dir, tasks)
     tasks = list(study_tasks) if tasks is None else list(tasks)
     _check_adl_channels(study, variants, tasks)
     seeds = list(range(profile.ablation_seeds))

@@ -261,13 +261,35 @@ def test_grasp_tasks_pretrain_on_their_own_set_with_the_grasp_rewards(tmp_path):
         pretraining_data(PretrainRequest(task="psm-gauze-retrieve", skills=("spoon-pick",), builtin_trials=2))
 
 
+def test_module_design_takes_the_modules_of_the_tasks_own_set_on_the_harder_tier():
+    profile = experiments.PROFILES["quick"]
+    tasks, variants, reference = experiments.study_variants("module-design", profile, tasks=["psm-gauze-retrieve"])
+    assert tasks == ["psm-gauze-retrieve"] and reference == "composed"
+    assert [(v.label, v.activities, v.grouping) for v in variants] == [
+        ("module-tong-pick", ("tong-pick",), "modular"),
+        ("module-place-object", ("place-object",), "modular"),
+        ("non-modular", ("tong-pick", "place-object"), "pooled"),
+        ("composed", ("tong-pick", "place-object"), "modular"),
+    ]
+    for task in ("psm-gauze-retrieve", "psm-needle-pick", "psm-reach-around"):
+        experiments.check_study_tasks("module-design", profile, [task])  # every arm carries the task's channel
+    _, paper, _ = experiments.study_variants("module-design", profile, tasks=["psm-reach"])
+    assert [v.label for v in paper][:3] == ["module-1", "module-2", "module-3"]
+    with pytest.raises(
+        ValueError, match="different sets: psm-reach-around 'over-object', psm-needle-pick 'pick-place'"
+    ):
+        experiments.check_study_tasks("module-design", profile, ["psm-reach-around", "psm-needle-pick"])
+
+
 def test_a_study_whose_arms_lack_an_adl_channel_is_refused_on_a_grasp_or_obstacle_task_before_it_runs(tmp_path, capsys):
     profile = experiments.PROFILES["quick"]
     experiments.check_study_tasks("module-design", profile, None)  # its own tasks
-    with pytest.raises(ValueError, match="'module-1' pretrains on spoon-pick .*no grasp channel.*'pick-place'"):
-        experiments.check_study_tasks("module-design", profile, ["psm-gauze-retrieve"])
-    with pytest.raises(ValueError, match="'module-1' pretrains on spoon-pick .*no obstacle channel.*'over-object'"):
-        experiments.check_study_tasks("module-design", profile, ["psm-reach-around"])
-    assert main(["ablate", "all", "--tasks", "psm-reach,psm-needle-pick", "--out", str(tmp_path)]) == 2
+    with pytest.raises(ValueError, match="'ours' pretrains on spoon-pick.*no grasp channel.*'pick-place'"):
+        experiments.check_study_tasks("adl-sets", profile, ["psm-gauze-retrieve"])
+    with pytest.raises(ValueError, match="'ours' pretrains on spoon-pick.*no obstacle channel.*'over-object'"):
+        experiments.check_study_tasks("adl-sets", profile, ["psm-reach-around"])
+    assert main(["ablate", "adl-sets", "--tasks", "psm-needle-pick", "--out", str(tmp_path)]) == 2
     assert "cannot run on 'psm-needle-pick'" in capsys.readouterr().err
+    assert main(["ablate", "all", "--tasks", "psm-reach,psm-needle-pick", "--out", str(tmp_path)]) == 2
+    assert "map onto different sets" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing pretrained or written
