@@ -13,7 +13,9 @@ The surgical reward is unknown (the paper's Challenge 2): by default w_Surg star
 Gaussian prior (`reward_prior='none'`), so the first decisions are uninformed and everything the agent
 knows of the task it regresses from the task's own (s, a, r). The labelled `known-reward` variant
 (`reward_prior='pretrained'`) starts instead from the weights of the pretrained `goal-distance` family,
-a reward equal to the surgical one, under a strong prior (joint: w_k / K, so the sum predicts it). Optional extras: softmax attention over modules trained on the
+a reward equal to the surgical one, under a strong prior (joint: w_k / K, so the sum predicts it). A probe
+of what the modules' ψ carries (`regress=False`): w_Surg fixed at one pretrained family's weights
+(`reward_family`), no regression, i.e. GPI zero-shot on an ADL reward. Optional extras: softmax attention over modules trained on the
 episode returns (`composition='attention'` uses it to score actions), and TD fine-tuning of ψ on the
 task's replay buffer (SARSA target with the next executed action, φ frozen).
 """
@@ -58,6 +60,8 @@ class SFGPIConfig:
     # Where w_Surg starts: 'none' = zero (the surgical reward is unknown); 'pretrained' = the pretrained
     # goal-distance weights (the known-reward variant; needs modules trained with that family).
     reward_prior: str = "none"
+    reward_family: str = "goal-distance"  # the pretrained family 'pretrained' starts from
+    regress: bool = True  # False: w_Surg stays at its start (needs reward_prior 'pretrained')
     # RLS prior strength λ around the starting weights (P₀ = I/λ): weak around zero. The known-reward variant
     # uses 10 (a weakly pretrained bank drifted from its weights with 1; see docs/NOTES.md).
     ridge: float = 1.0
@@ -80,6 +84,8 @@ class SFGPIConfig:
             raise ValueError(f"SFGPIConfig.regression: expected one of {REGRESSIONS}, got {self.regression!r}")
         if self.reward_prior not in REWARD_PRIORS:
             raise ValueError(f"SFGPIConfig.reward_prior: expected one of {REWARD_PRIORS}, got {self.reward_prior!r}")
+        if not self.regress and self.reward_prior != "pretrained":
+            raise ValueError("SFGPIConfig.regress: False needs reward_prior 'pretrained' (w_Surg would stay zero)")
         if not self.ridge > 0:
             raise ValueError(f"SFGPIConfig.ridge: expected a positive number, got {self.ridge}")
         if not 0 < self.forgetting <= 1:
@@ -209,12 +215,14 @@ class SFGPIAgent(Agent):
         shape = self.bank.shape
         if self.config.reward_prior == "none":
             return np.zeros((self.bank.count, shape.feature_dim))
-        if "goal-distance" not in shape.rewards:
+        wanted = self.config.reward_family
+        if wanted not in shape.rewards:
+            hint = "; pretrain them with the known-reward recipe" if wanted == "goal-distance" else ""
             raise ValueError(
-                f"SFGPIConfig.reward_prior 'pretrained': the modules were trained on the reward "
-                f"families {shape.rewards}, not 'goal-distance'; pretrain them with the known-reward recipe"
+                f"SFGPIConfig.reward_family: the modules were trained on the reward families {shape.rewards}, "
+                f"not {wanted!r}{hint}"
             )
-        family = shape.rewards.index("goal-distance")
+        family = shape.rewards.index(wanted)
         return self.bank.reward_weights.detach()[:, family].numpy().astype(float)
 
     def _reset_episode(self) -> None:
@@ -280,7 +288,9 @@ class SFGPIAgent(Agent):
         action_z = self._action_z(action)[0]
 
         phi, values = self._module_values(state_z, action_z)
-        if self.config.regression == "per-module":
+        if not self.config.regress:
+            pass
+        elif self.config.regression == "per-module":
             self.rls.update(phi, np.full(self.bank.count, reward))
         else:
             self.rls.update(phi.reshape(1, -1), [reward])

@@ -46,8 +46,9 @@ def register(parser):
     parser.add_argument(
         "--tasks",
         default=None,
-        help="run the studies on these tasks instead of their own (e.g. psm-reach-around; a grasp task only "
-        "where every arm's activities carry the ADL grasp channel, refused before anything runs otherwise)",
+        help="run the studies on these tasks instead of their own (e.g. psm-reach-around); a grasp or obstacle "
+        "task only where every arm's activities carry its ADL channel (module-design takes the task's own set), "
+        "refused before anything runs otherwise",
     )
     parser.add_argument(
         "--json", action="store_true", help="print {study: {task: {variant: metrics}}} as the last line"

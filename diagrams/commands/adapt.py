@@ -61,6 +61,13 @@ def register(parser):
     )
     parser.add_argument("--json", action="store_true", help="print the result as JSON on the last line")
     parser.add_argument(
+        "--fixed-reward",
+        metavar="FAMILY",
+        default=None,
+        help="a probe, not the method: w_Surg fixed at the modules' pretrained weights of this ADL reward family "
+        "(e.g. contact), never regressed, so GPI acts zero-shot on that reward",
+    )
+    parser.add_argument(
         "--trace",
         metavar="OUT.jsonl",
         default=None,
@@ -72,11 +79,11 @@ def register(parser):
 def checkpoint_for(args, progress: bool = True) -> str:
     if args.checkpoint:
         return args.checkpoint
-    from sf_policy.adl import BUILTIN_ACTIVITIES
+    from sf_policy.adl.builtin import ALL_ACTIVITIES
 
     # Built-in names are checked now; a dataset's own names are checked once it is loaded.
     named = args.skills or task_adl_set(args.task)
-    skills = resolve_skills(named, BUILTIN_ACTIVITIES) if args.adl == "builtin" else named.split(",")
+    skills = resolve_skills(named, ALL_ACTIVITIES) if args.adl == "builtin" else named.split(",")
     request = PretrainRequest(
         task=args.task, skills=tuple(skills), adl=args.adl, steps=args.pretrain_steps, seed=args.seed
     )
@@ -102,8 +109,13 @@ def run(args) -> int:
     if args.meshcat:
         env.task.simulator.set_target_realtime_rate(1.0)
     spec = env.task_spec
+    from sf_policy.agents import SFGPIConfig
+
     try:
-        agent = make_sf_agent(checkpoint, spec, seed=args.seed)
+        config = None
+        if args.fixed_reward:
+            config = SFGPIConfig(reward_prior="pretrained", reward_family=args.fixed_reward, regress=False)
+        agent = make_sf_agent(checkpoint, spec, seed=args.seed, config=config)
     except ValueError as error:
         print(f"dvrk-sf adapt: {error}", file=sys.stderr)
         return 2

@@ -128,6 +128,25 @@ def test_default_agent_starts_without_knowing_the_surgical_reward(pretrained_psm
     assert not np.allclose(agents[0].weights, 0.0)  # regressed from the task's rewards alone
 
 
+def test_the_fixed_reward_probe_keeps_w_at_one_pretrained_familys_weights(pretrained_psm):
+    path, _ = pretrained_psm
+    config = SFGPIConfig(reward_prior="pretrained", reward_family="path", regress=False)
+    agent = SFGPIAgent(path, task_spec=PSM, config=config, seed=0)
+    family = list(agent.bank.shape.rewards).index("path")
+    expected = agent.bank.reward_weights.detach()[:, family].numpy()
+    np.testing.assert_allclose(agent.weights, expected, rtol=1e-6)
+    tip = np.array([0.02, -0.01, 0.01])
+    for _ in range(5):
+        action = agent.act(tip)
+        agent.observe(tip, action, -5.0, tip + action, False, False)  # rewards that would move a regression
+        tip = tip + action
+    np.testing.assert_allclose(agent.weights, expected, rtol=1e-6)  # never regressed
+    with pytest.raises(ValueError, match="regress: False needs reward_prior 'pretrained'"):
+        SFGPIConfig(regress=False)
+    with pytest.raises(ValueError, match="reward_family: .*not 'held'"):
+        SFGPIAgent(path, task_spec=PSM, config=SFGPIConfig(reward_prior="pretrained", reward_family="held"))
+
+
 def test_known_reward_prior_needs_the_goal_distance_family(pretrained_psm):
     path, _ = pretrained_psm
     with pytest.raises(ValueError, match="goal-distance"):
