@@ -17,6 +17,11 @@ Controls (what the human data must beat to count as having helped):
 
 ``sf-gpi-known-reward`` is today's earlier behaviour, kept as a labelled variant: φ pretrained on the goal
 distance (which equals the surgical reward) and w_Surg starting from its pretrained weights.
+
+Probes (labelled variants, not the method): ``sf-gpi-goal-probe`` and ``sf-gpi-nonhuman-goal-probe`` fix
+w_Surg at the modules' pretrained goal-distance weights and never regress it, so GPI acts on ψ alone with the
+goal known: they ask whether the human modules' ψ carries more of a task's structure than the non-human
+modules' does, apart from the online regression of w_Surg.
 """
 
 from __future__ import annotations
@@ -57,6 +62,7 @@ class Method:
     runner: object = None  # run(task, episodes, seed, task_config, on_episode) -> episode dicts
     description: str = ""
     embodiments: tuple = ("psm", "ecm")  # the tasks it runs on; tables show "–" elsewhere
+    in_default: bool = True  # in compare's default method list (the probes are run by name)
 
     def runs_on(self, task: str) -> bool:
         return get_task(task).embodiment in self.embodiments
@@ -82,8 +88,10 @@ def get_method(name: str) -> Method:
     return METHODS[name]
 
 
-def method_names(kinds=KINDS) -> tuple:
-    return tuple(name for name, method in METHODS.items() if method.kind in kinds)
+def method_names(kinds=KINDS, default_only: bool = False) -> tuple:
+    return tuple(
+        name for name, method in METHODS.items() if method.kind in kinds and (method.in_default or not default_only)
+    )
 
 
 def label(name: str) -> str:
@@ -178,6 +186,29 @@ register(
         _sf_gpi(reward_prior="pretrained", ridge=10.0),
         Pretraining(reward_families=KNOWN_REWARD),
         description="modules pretrained on the goal distance (= the surgical reward), w_Surg starts there",
+    )
+)
+GOAL_PROBE = _sf_gpi(reward_prior="pretrained", regress=False)
+register(
+    Method(
+        "sf-gpi-goal-probe",
+        "Probe: SF-GPI, goal weights fixed, human (not the method)",
+        "variant",
+        GOAL_PROBE,
+        Pretraining(reward_families=KNOWN_REWARD),
+        description="human modules pretrained on the goal distance, w_Surg fixed at those weights (never regressed)",
+        in_default=False,
+    )
+)
+register(
+    Method(
+        "sf-gpi-nonhuman-goal-probe",
+        "Probe: SF-GPI, goal weights fixed, non-human (not the method)",
+        "variant",
+        GOAL_PROBE,
+        Pretraining(adl="nonhuman", activities=NONHUMAN_ACTIVITIES, reward_families=KNOWN_REWARD),
+        description="non-human modules pretrained on the goal distance, w_Surg fixed at those weights",
+        in_default=False,
     )
 )
 register(

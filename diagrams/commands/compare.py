@@ -33,7 +33,7 @@ def _epilog() -> str:
 
 
 def register(parser):
-    from diagrams.experiments import METHODS, PAPER_TASKS, PROFILES, TASKS
+    from diagrams.experiments import DEFAULT_METHODS, METHODS, PAPER_TASKS, PROFILES, TASKS
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = _epilog()
@@ -42,7 +42,11 @@ def register(parser):
         default=",".join(PAPER_TASKS),
         help=f"comma-separated tasks (default the paper's three; any of {','.join(TASKS)})",
     )
-    parser.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated subset of {','.join(METHODS)}")
+    parser.add_argument(
+        "--methods",
+        default=",".join(DEFAULT_METHODS),
+        help=f"comma-separated subset of {','.join(METHODS)} (default: all but the probes)",
+    )
     parser.add_argument(
         "--profile",
         default="quick",

@@ -53,6 +53,7 @@ from .jobs import (
 from .profiles import (
     BASELINES,
     CONTROLS,
+    DEFAULT_METHODS,
     HARDER_TASKS,
     METHOD_LABELS,
     METHODS,
@@ -102,6 +103,7 @@ __all__ = [
     "CONTROLS",
     "HARDER_TASKS",
     "METHOD_LABELS",
+    "DEFAULT_METHODS",
     "METHODS",
     "PAPER_TASKS",
     "PROFILES",

@@ -10,7 +10,7 @@ from diagrams.methods import get_method
 from diagrams.sweep import job_id, run_sweep, write_json_atomic
 
 from .jobs import method_definition, method_pretraining, run_pretraining
-from .profiles import METHODS, PAPER_TASKS, PROFILES, TASKS, ExperimentProfile
+from .profiles import DEFAULT_METHODS, PAPER_TASKS, PROFILES, TASKS, ExperimentProfile
 from .report import aggregate, write_learning_curves, write_table
 
 
@@ -25,7 +25,7 @@ class CompareResult:
 
 def compare(
     tasks=PAPER_TASKS,
-    methods=METHODS,
+    methods=DEFAULT_METHODS,
     profile: ExperimentProfile = PROFILES["quick"],
     run_dir="runs/compare",
     workers: int = 1,

@@ -16,6 +16,7 @@ PAPER_TASKS = task_names(("paper",))
 HARDER_TASKS = task_names(("extended",))
 # The methods and controls live in diagrams.methods (one registration each); these are views of it.
 METHODS = method_names()
+DEFAULT_METHODS = method_names(default_only=True)  # compare's default list: every method but the probes
 BASELINES = method_names(("baseline",))
 CONTROLS = method_names(("control",))
 METHOD_LABELS = {name: m.label for name, m in METHOD_REGISTRY.items()}

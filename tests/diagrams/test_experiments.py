@@ -293,3 +293,17 @@ def test_a_study_whose_arms_lack_an_adl_channel_is_refused_on_a_grasp_or_obstacl
     assert main(["ablate", "all", "--tasks", "psm-reach,psm-needle-pick", "--out", str(tmp_path)]) == 2
     assert "map onto different sets" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # nothing pretrained or written
+
+
+def test_the_goal_probes_are_labelled_variants_run_by_name_only():
+    from diagrams.methods import get_method
+
+    for name, data in (("sf-gpi-goal-probe", "builtin"), ("sf-gpi-nonhuman-goal-probe", "nonhuman")):
+        method = get_method(name)
+        assert method.kind == "variant" and "not the method" in method.label
+        assert method.pretraining.reward_families == ("goal-distance",) and method.pretraining.adl == data
+        assert name in experiments.METHODS and name not in experiments.DEFAULT_METHODS
+    assert set(experiments.DEFAULT_METHODS) == set(experiments.METHODS) - {
+        "sf-gpi-goal-probe",
+        "sf-gpi-nonhuman-goal-probe",
+    }
