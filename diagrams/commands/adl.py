@@ -7,8 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from sf_policy.adl import ADL_SETS, kinematic_features, load_adl
+from sf_policy.adl import ADL_SETS, GRASP_SETS, OBSTACLE_SETS, kinematic_features, load_adl
+from sf_policy.adl.builtin import ALL_ACTIVITIES
 from sf_policy.adl.features import FEATURE_NAMES
+
+NAMED_SETS = {**ADL_SETS, **GRASP_SETS, **OBSTACLE_SETS}
 
 
 def register(parser):
@@ -72,7 +75,7 @@ def _run_list(dataset) -> int:
             f"{activity:28s} {len(trials):6d} {durations.mean():6.2f}±{durations.std():4.2f} {samples:8d} {rate:8.1f}"
         )
     print("named sets:")
-    for name, activities in ADL_SETS.items():
+    for name, activities in NAMED_SETS.items():
         missing = [a for a in activities if a not in dataset.activities()]
         print(f"  {name:10s} {', '.join(activities)}" + (f"  (missing here: {', '.join(missing)})" if missing else ""))
     return 0
@@ -88,7 +91,9 @@ def _run_show(dataset, activity: str, listed: int) -> int:
             f"max {values.max():8.4f}"
         )
     first = trials[0]
-    parts = ["position"] + [n for n in ("orientation", "force", "torque") if getattr(first, n) is not None]
+    parts = ["position"] + [
+        n for n in ("orientation", "force", "torque", "grip", "held", "obstacle") if getattr(first, n) is not None
+    ]
     print(f"  channels: {', '.join(parts)}")
     for trial in trials[:listed]:
         start, end = trial.position[0], trial.position[-1]
@@ -106,6 +111,7 @@ def run(args) -> int:
             seed=args.seed,
             progress=_progress(f"loading {args.data}"),
             trials_per_activity=args.builtin_trials,
+            activities=ALL_ACTIVITIES if args.data == "builtin" else None,  # the channel activities too
         )
         if args.adl_command == "list":
             return _run_list(dataset)
@@ -113,7 +119,7 @@ def run(args) -> int:
             return _run_show(dataset, args.activity, args.trials)
         from diagrams.plots_adl import plot_activities
 
-        names = [a for name in args.activities for a in (ADL_SETS[name] if name in ADL_SETS else [name])]
+        names = [a for name in args.activities for a in (NAMED_SETS.get(name, [name]))]
         path = plot_activities(dataset, names, args.out, trials_per_activity=args.trials, frame=args.frame)
         print(f"wrote {path}")
         return 0

@@ -24,7 +24,10 @@ def test_sf_policy_adl_pulls_in_no_drake_vision_gym_or_plotting():
 def test_adl_list_and_show(capsys):
     assert main(["adl", "--builtin-trials", "4", "list"]) == 0
     out = capsys.readouterr().out
-    assert "33 activities, 132 trials" in out and "measuring-cup-scoop-pour" in out and "set2-fig" in out
+    assert "36 activities, 144 trials" in out and "measuring-cup-scoop-pour" in out and "set2-fig" in out
+    assert "over-object reach-into-box, reach-over-mug, reach-into-pot" in out  # the channel sets too
+    assert main(["adl", "--builtin-trials", "2", "show", "reach-into-pot"]) == 0
+    assert "channels: position, orientation, obstacle" in capsys.readouterr().out
     assert main(["adl", "--builtin-trials", "4", "--seed", "1", "show", "hammer", "--trials", "2"]) == 0
     out = capsys.readouterr().out
     assert "hammer: 4 trials" in out and "builtin(seed=1)/hammer/1" in out and "speed_peaks_per_s" in out
