@@ -115,8 +115,9 @@ def task_spec_for(task: str, vision: str | None = None):
 
 
 def pretraining_families(spec, reward_families) -> tuple:
-    """The reward families pretraining on `spec` trains: a grasp task adds its grasp families."""
-    return task_families(reward_families, spec.grasp is not None)
+    """The reward families pretraining on `spec` trains: a grasp task adds its grasp families, an obstacle task
+    its obstacle family."""
+    return task_families(reward_families, spec.grasp is not None, spec.obstacle is not None)
 
 
 @dataclass(frozen=True)

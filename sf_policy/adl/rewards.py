@@ -22,6 +22,13 @@ the sub-goal changes). Two more families use the trial's grasp channel (Trial.gr
 * ``held``: 1 while the demonstration holds the object after the step and the step's grip is closed on it
   (g' <= GRIP_CLOSED), else 0: holding what the activity holds, only with a closed hand.
 
+On an obstacle task (TaskSpec.obstacle) one more family uses the trial's object (Trial.obstacle), the
+segment from its base centre to its top centre:
+
+* ``clearance``: −max(0, d_min − dist(s', segment)), where d_min is the smallest distance the demonstration
+  itself kept from the segment: coming closer to the object than the person did is penalised by how much.
+  It has no free parameter; a motion that passes through the object (d_min 0) teaches nothing with it.
+
 ``goal-distance`` (−‖s'‖, the distance to the trial's end point) is the reward that equals the surgical
 reward after `SFGPIConfig.reward_scale`; it exists only for the labelled `known-reward` variant.
 """
@@ -32,19 +39,21 @@ import numpy as np
 
 ACTIVITY_REWARDS = ("contact", "path", "speed")
 GRASP_REWARDS = ("grip", "held")
+OBSTACLE_REWARDS = ("clearance",)
 KNOWN_REWARD = ("goal-distance",)
-REWARD_FAMILIES = ACTIVITY_REWARDS + GRASP_REWARDS + KNOWN_REWARD
+REWARD_FAMILIES = ACTIVITY_REWARDS + GRASP_REWARDS + OBSTACLE_REWARDS + KNOWN_REWARD
 # A grip at most this fraction of its widest counts as closed on the object (own choice; the robot jaw's
 # "closed on the gauze", 0.1 rad of a 0.8 rad opening, is 0.13 of its aperture).
 GRIP_CLOSED = 0.15
 CONTACT_MARGIN = 0.1  # fraction of the trial excluded at each end when looking for the contact instant
 
 
-def task_families(families, grasp: bool) -> tuple:
-    """The families a task pretrains on: the activity families gain the grasp families on a grasp task."""
+def task_families(families, grasp: bool, obstacle: bool = False) -> tuple:
+    """The families a task pretrains on: the activity families gain the grasp families on a grasp task and
+    the obstacle family on an obstacle task."""
     families = check_families(families)
-    if grasp and families == ACTIVITY_REWARDS:
-        return families + GRASP_REWARDS
+    if families == ACTIVITY_REWARDS:
+        return families + (GRASP_REWARDS if grasp else ()) + (OBSTACLE_REWARDS if obstacle else ())
     return families
 
 
@@ -78,18 +87,34 @@ def _distance_to_path(points: np.ndarray, frames: np.ndarray) -> np.ndarray:
     return out
 
 
+def segment_distance(points: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """(N,) distance of each point (N, d) to the segment from `start` to `end` (d,)."""
+    axis = end - start
+    along = np.clip(((points - start) @ axis) / max(float(axis @ axis), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(points - (start + along[:, None] * axis), axis=1)
+
+
 def trial_rewards(
-    frames: np.ndarray, newest: np.ndarray, actions: np.ndarray, families, grasp=None, demonstrated_steps=None
+    frames: np.ndarray,
+    newest: np.ndarray,
+    actions: np.ndarray,
+    families,
+    grasp=None,
+    demonstrated_steps=None,
+    obstacle=None,
 ) -> np.ndarray:
     """(N, len(families)) rewards of N steps of one trial: `newest` (N, d) the newest frame after each step,
     `actions` (N, d) the steps, row i belonging to the trial's step i (so that its demonstrated speed is
     ‖F_{i+1} − F_i‖). `demonstrated_steps` (T − 1, d): the hand's own displacements where they are not the
     frames' differences (on a grasp trial the frames jump with the sub-goal at each grasp or release).
     `grasp` (the grasp families): {'grip': the steps' grip g' (N,), 'demonstrated_grip': G_{t+1} (N,),
-    'demonstrated_held': the held flag after each step (N,)}."""
+    'demonstrated_held': the held flag after each step (N,)}. `obstacle` (the obstacle family): the object's
+    (base, top) in the frames' coordinates, (2, d)."""
     frames = np.asarray(frames, dtype=float)
     if grasp is None and any(f in GRASP_REWARDS for f in families):
         raise ValueError(f"reward families {GRASP_REWARDS}: need the trial's grasp channel (a grasp task)")
+    if obstacle is None and any(f in OBSTACLE_REWARDS for f in families):
+        raise ValueError(f"reward families {OBSTACLE_REWARDS}: need the trial's obstacle channel (an obstacle task)")
     columns = []
     if demonstrated_steps is None:
         demonstrated_steps = np.diff(frames, axis=0)
@@ -106,6 +131,10 @@ def trial_rewards(
             columns.append(-np.abs(grasp["grip"] - grasp["demonstrated_grip"]))
         elif family == "held":
             columns.append(grasp["demonstrated_held"] * (grasp["grip"] <= GRIP_CLOSED))
+        elif family == "clearance":
+            base, top = np.asarray(obstacle, dtype=float)
+            kept = float(segment_distance(frames, base, top).min())
+            columns.append(-np.maximum(0.0, kept - segment_distance(newest, base, top)))
         elif family == "goal-distance":
             columns.append(-np.linalg.norm(newest, axis=1))
         else:

@@ -23,7 +23,7 @@ carries on with the plan; the `held` reward only pays if the replayed grip is cl
 
 Obstacle tasks (`Representation.obstacle`): a frame is (p − end, p − top, p − base) of the trial's object, all
 three parts displaced by one action (the point's); the activity rewards are those of the end-relative part,
-as on the paper's tasks.
+as on the paper's tasks, and `clearance` is measured from the object's base and top in that part's frame.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 from ..task_spec import TaskSpec
 from .augment import AugmentConfig, augment
 from .representation import Representation
-from .rewards import ACTIVITY_REWARDS, GRASP_REWARDS, check_families, trial_rewards
+from .rewards import ACTIVITY_REWARDS, GRASP_REWARDS, OBSTACLE_REWARDS, check_families, trial_rewards
 
 
 @dataclass
@@ -115,6 +115,11 @@ def trial_transitions(frames: np.ndarray, history: int, families=ACTIVITY_REWARD
     )
 
 
+def object_in_goal_frame(frames: np.ndarray) -> np.ndarray:
+    """(2, 3): the object's base and top centre in the end-relative part of obstacle-task frames (T, 9)."""
+    return np.stack([frames[0, :3] - frames[0, 6:9], frames[0, :3] - frames[0, 3:6]])
+
+
 def obstacle_trial_transitions(frames: np.ndarray, families=ACTIVITY_REWARDS) -> Transitions | None:
     """Demonstrated transitions of one trial on an obstacle task (frames (T, 9): `human_frames`)."""
     if len(frames) < 2:
@@ -122,10 +127,11 @@ def obstacle_trial_transitions(frames: np.ndarray, families=ACTIVITY_REWARDS) ->
     actions = np.diff(frames[:, :3], axis=0)
     done = np.zeros(len(actions))
     done[-1] = 1.0
+    obstacle = object_in_goal_frame(frames)
     return Transitions(
         state=frames[:-1],
         action=actions,
-        reward=trial_rewards(frames[:, :3], frames[1:, :3], actions, families),
+        reward=trial_rewards(frames[:, :3], frames[1:, :3], actions, families, obstacle=obstacle),
         next_state=frames[1:],
         next_action=np.concatenate([actions[1:], np.zeros((1, 3))]),
         done=done,
@@ -139,7 +145,9 @@ def obstacle_counterfactual_transitions(frames, demonstrated: Transitions, repre
     return Transitions(
         state=demonstrated.state,
         action=actions,
-        reward=trial_rewards(frames[:, :3], next_state[:, :3], actions, families),
+        reward=trial_rewards(
+            frames[:, :3], next_state[:, :3], actions, families, obstacle=object_in_goal_frame(frames)
+        ),
         next_state=next_state,
         next_action=demonstrated.next_action,
         done=demonstrated.done,
@@ -251,6 +259,8 @@ def make_transitions(
     families = check_families(reward_families)
     if any(f in GRASP_REWARDS for f in families) and not task_spec.grasp:
         raise ValueError(f"reward families {GRASP_REWARDS}: task {task_spec.name!r} has no grasp channel")
+    if any(f in OBSTACLE_REWARDS for f in families) and not task_spec.obstacle:
+        raise ValueError(f"reward families {OBSTACLE_REWARDS}: task {task_spec.name!r} has no obstacle channel")
     if counterfactual_copies < 0:
         raise ValueError(f"counterfactual_copies: expected a count >= 0, got {counterfactual_copies}")
     demonstrated_parts, skipped = [], 0

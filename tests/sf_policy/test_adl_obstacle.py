@@ -19,7 +19,8 @@ from sf_policy.adl import (
     nonhuman_dataset,
 )
 from sf_policy.adl.motor_models import _via_coefficients, _via_jerk_cost, minimum_jerk_profile, minimum_jerk_via
-from sf_policy.adl.rewards import ACTIVITY_REWARDS, trial_rewards
+from sf_policy.adl.rewards import ACTIVITY_REWARDS, OBSTACLE_REWARDS, segment_distance, task_families, trial_rewards
+from sf_policy.adl.transitions import object_in_goal_frame
 from sf_policy.agents import GreedyZAgent
 from sf_policy.task_spec import TaskSpec
 
@@ -172,3 +173,36 @@ def test_greedy_z_steps_at_the_goal_part_only(fitted):
     observation = np.concatenate([[0.03, 0.0, 0.0], [0.0, 0.0, -0.03], [0.02, 0.0]])  # goal straight behind -x
     action = agent.act(observation)
     assert action[0] < -0.003  # towards the goal, whatever the wall
+
+
+def test_clearance_penalises_coming_closer_to_the_object_than_the_demonstration_did(fitted, over_object):
+    points = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 2.0], [1.0, 0.0, -1.0], [0.3, 0.4, 1.0]])
+    np.testing.assert_allclose(
+        segment_distance(points, np.zeros(3), np.array([0.0, 0.0, 1.0])), [0.0, 1.0, np.sqrt(2), 0.5]
+    )
+    assert task_families(ACTIVITY_REWARDS, grasp=False, obstacle=True) == ACTIVITY_REWARDS + OBSTACLE_REWARDS
+    families = ACTIVITY_REWARDS + OBSTACLE_REWARDS
+    trial = over_object.trials("reach-into-box")[0]
+    frames = fitted.human_frames(trial)
+    base, top = object_in_goal_frame(frames)
+    kept = segment_distance(frames[:, :3], base, top).min()
+    assert kept > 0.0
+    rewards = trial_rewards(
+        frames[:, :3], frames[1:, :3], np.diff(frames[:, :3], axis=0), families, obstacle=(base, top)
+    )
+    np.testing.assert_array_equal(rewards[:, 3], 0.0)  # the demonstration never comes closer than it kept
+    on_the_object = np.stack([base + 0.5 * (top - base)])
+    penalty = trial_rewards(frames[:, :3], on_the_object, np.zeros((1, 3)), families, obstacle=(base, top))[0, 3]
+    assert penalty == pytest.approx(-kept)
+    # In metres: the object's points in the end-relative frame are (point - end) / human_scale.
+    end = trial.position[-1]
+    np.testing.assert_allclose(top * fitted.human_scale, trial.obstacle[1] - end, atol=2e-3)
+    with pytest.raises(ValueError, match="clearance.*no obstacle channel"):
+        from sf_policy.adl.representation import Representation
+        from sf_policy.task_spec import TaskSpec
+
+        plain = TaskSpec("p", "psm", 3, 3, 1, (-0.004,) * 3, (0.004,) * 3, (0.0,) * 3, STATE_SCALE, 10, 0.003)
+        spoon = builtin_dataset(seed=0, trials_per_activity=1, activities=["spoon-pick"]).all_trials()
+        make_transitions(
+            spoon, plain, Representation().fit(spoon, plain), np.random.default_rng(0), reward_families=families
+        )
