@@ -15,8 +15,8 @@ knows of the task it regresses from the task's own (s, a, r). The labelled `know
 (`reward_prior='pretrained'`) starts instead from the weights of the pretrained `goal-distance` family,
 a reward equal to the surgical one, under a strong prior (joint: w_k / K, so the sum predicts it). A probe
 of what the modules' ψ carries (`regress=False`): w_Surg fixed at one pretrained family's weights
-(`reward_family`), no regression, i.e. GPI zero-shot on an ADL reward. Optional extras: softmax attention over modules trained on the
-episode returns (`composition='attention'` uses it to score actions), and TD fine-tuning of ψ on the
+(`reward_family`), no regression, i.e. GPI zero-shot on an ADL reward. Optional extras: softmax attention
+over modules trained on the episode returns (`composition='attention'` uses it to score actions), and TD fine-tuning of ψ on the
 task's replay buffer (SARSA target with the next executed action, φ frozen).
 """
 
@@ -288,11 +288,9 @@ class SFGPIAgent(Agent):
         action_z = self._action_z(action)[0]
 
         phi, values = self._module_values(state_z, action_z)
-        if not self.config.regress:
-            pass
-        elif self.config.regression == "per-module":
+        if self.config.regress and self.config.regression == "per-module":
             self.rls.update(phi, np.full(self.bank.count, reward))
-        else:
+        elif self.config.regress:
             self.rls.update(phi.reshape(1, -1), [reward])
         self._episode_values.append(values)
         self._episode_rewards.append(reward)

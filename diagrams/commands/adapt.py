@@ -94,6 +94,7 @@ def checkpoint_for(args, progress: bool = True) -> str:
 def run(args) -> int:
     from diagrams.recording import finish_recording, start_recording, viewer_for
     from diagrams.runner import StepTrace, run_episode
+    from sf_policy.agents import SFGPIConfig
 
     if args.episodes < 1:
         print(f"dvrk-sf adapt: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
@@ -109,8 +110,6 @@ def run(args) -> int:
     if args.meshcat:
         env.task.simulator.set_target_realtime_rate(1.0)
     spec = env.task_spec
-    from sf_policy.agents import SFGPIConfig
-
     try:
         config = None
         if args.fixed_reward:

@@ -102,3 +102,15 @@ def test_demo_runs_the_controls_and_says_what_the_human_data_bought(tmp_path, ca
 def test_demo_rejects_unknown_task(capsys):
     assert main(["demo", "--tasks", "psm-reach,juggling"]) == 2
     assert "--tasks" in capsys.readouterr().err
+
+
+def test_adapt_fixed_reward_probe_keeps_w_at_the_pretrained_weights(tmp_path, capsys):
+    common = ["adapt", "--task", "psm-reach", "--episodes", "1", "--pretrain-steps", "50", "--cache", str(tmp_path)]
+    trace = tmp_path / "steps.jsonl"
+    assert main(common + ["--fixed-reward", "contact", "--trace", str(trace)]) == 0
+    norms = {tuple(json.loads(line)["weight_norms"]) for line in trace.read_text().splitlines()}
+    assert len(norms) == 1 and next(iter(norms)) != (0.0, 0.0, 0.0)  # the contact weights, never regressed
+    capsys.readouterr()
+    assert main(common + ["--fixed-reward", "held"]) == 2  # psm-reach's modules have no grasp family
+    err = capsys.readouterr().err
+    assert "reward_family" in err and "'held'" in err
