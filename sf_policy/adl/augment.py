@@ -29,14 +29,19 @@ def _random_rotations(rng: np.random.Generator, count: int, max_angle: float) ->
     return Rotation.from_rotvec(axes * angles[:, None])
 
 
+def _moved_obstacle(trial: Trial, rotation: Rotation, translation) -> np.ndarray | None:
+    """The trial's obstacle points rotated about its first point, then translated (None if it has none)."""
+    if trial.obstacle is None:
+        return None
+    pivot = trial.position[0]
+    return pivot + rotation.apply(trial.obstacle - pivot) + np.asarray(translation, dtype=float)
+
+
 def transform_trial(trial: Trial, rotation: Rotation, translation, tag: str) -> Trial:
     """Rotate a whole trial about its first point, then translate it; orientation, force, torque and the
     obstacle's points move with it."""
     pivot = trial.position[0]
     position = pivot + rotation.apply(trial.position - pivot) + np.asarray(translation, dtype=float)
-    obstacle = None
-    if trial.obstacle is not None:
-        obstacle = pivot + rotation.apply(trial.obstacle - pivot) + np.asarray(translation, dtype=float)
     orientation = None
     if trial.orientation is not None:
         xyzw = (rotation * Rotation.from_quat(trial.orientation[:, [1, 2, 3, 0]])).as_quat()
@@ -48,7 +53,7 @@ def transform_trial(trial: Trial, rotation: Rotation, translation, tag: str) -> 
         orientation=orientation,
         force=force,
         torque=torque,
-        obstacle=obstacle,
+        obstacle=_moved_obstacle(trial, rotation, translation),
         source=f"{trial.source}#{tag}",
     )
 
@@ -99,18 +104,14 @@ def augment(
         force = np.split(rotation.apply(forces), splits)
         torque = np.split(rotation.apply(torques), splits)
         for index, trial in enumerate(trials):
-            obstacle = None
-            if trial.obstacle is not None:
-                draw = rotations[copy * len(trials) + index]
-                obstacle = trial.position[0] + draw.apply(trial.obstacle - trial.position[0])
-                obstacle = obstacle + translations[copy * len(trials) + index]
+            draw = copy * len(trials) + index
             out.append(
                 trial.replace(
                     position=position[index],
                     orientation=orientation[index] if has_orientation[index] else None,
                     force=force[index] if has_force[index] else None,
                     torque=torque[index] if has_torque[index] else None,
-                    obstacle=obstacle,
+                    obstacle=_moved_obstacle(trial, rotations[draw], translations[draw]),
                     source=f"{trial.source}#aug{copy}",
                 )
             )
