@@ -20,7 +20,7 @@ from .builtin import (
     synthesize_trial,
 )
 from .dim import DimSchema, load_dim, read_dim_file, write_dim
-from .egodex import load_egodex, read_egodex_file, write_egodex_file
+from .egodex import ApertureGraspRule, aperture_grasp_channel, load_egodex, read_egodex_file, write_egodex_file
 from .features import NearestCentroid, held_out_accuracy, kinematic_features
 from .hand_centred import HandPostureConfig, write_egodex_style
 from .nonhuman import NONHUMAN_ACTIVITIES, nonhuman_dataset
@@ -45,6 +45,8 @@ __all__ = [
     "load_dim",
     "read_dim_file",
     "write_dim",
+    "ApertureGraspRule",
+    "aperture_grasp_channel",
     "load_egodex",
     "read_egodex_file",
     "write_egodex_file",
