@@ -168,3 +168,37 @@ class TaskSpec:
         if self.image_jacobian is None:
             return None
         return np.asarray(self.image_jacobian, dtype=float).reshape(2, self.action_dim)
+
+
+# Drake-free stand-ins for a PSM reach and an ECM static task, with round illustrative scales (0.03 m, 60 px
+# about the centre of a 255 px image), not the scenes' own specs (diagrams.tasks): what the benchmarks and
+# the Drake-free tests build on, so their figures do not move with the scene configuration.
+ILLUSTRATIVE_SPECS = {
+    "psm": TaskSpec(
+        name="psm-reach",
+        embodiment="psm",
+        observation_dim=3,
+        action_dim=3,
+        history=1,
+        action_low=(-0.004,) * 3,
+        action_high=(0.004,) * 3,
+        observation_offset=(0.0,) * 3,
+        state_scale=0.03,
+        max_episode_steps=300,
+        success_threshold=0.005,
+    ),
+    "ecm": TaskSpec(
+        name="ecm-static",
+        embodiment="ecm",
+        observation_dim=6,
+        action_dim=2,
+        history=3,
+        action_low=(-0.025,) * 2,
+        action_high=(0.025,) * 2,
+        observation_offset=(127.5, 127.5) * 3,
+        state_scale=60.0,
+        image_jacobian=(-220.0, 0.0, 0.0, 220.0),
+        max_episode_steps=150,
+        success_threshold=10.0,
+    ),
+}

@@ -4,8 +4,9 @@ Stages, each timed once with time.perf_counter (wall) and time.process_time (CPU
 stays meaningful when other jobs share the cores); seeded, so the work is the same on every run:
 load (generate the synthetic set), augment (3-D rotation/translation copies, Appendix C.1), fit (f on
 the PSM and ECM specs) and transitions (`make_transitions` with the same number of copies). The task
-specs are the illustrative PSM reach / ECM static ones of the ADL brief (state_scale 0.03 m / 60 px),
-not read from diagrams.tasks, so the figure does not depend on the scene configuration.
+specs are the illustrative PSM reach / ECM static ones (`sf_policy.task_spec.ILLUSTRATIVE_SPECS`,
+state_scale 0.03 m / 60 px), not read from diagrams.tasks, so the figure does not depend on the scene
+configuration.
 """
 
 from __future__ import annotations
@@ -17,37 +18,9 @@ import time
 import numpy as np
 
 from sf_policy.adl import Representation, augment, builtin_dataset, make_transitions
-from sf_policy.task_spec import TaskSpec
+from sf_policy.task_spec import ILLUSTRATIVE_SPECS
 
-BENCH_SPECS = {
-    "psm": TaskSpec(
-        name="psm-reach",
-        embodiment="psm",
-        observation_dim=3,
-        action_dim=3,
-        history=1,
-        action_low=(-0.004,) * 3,
-        action_high=(0.004,) * 3,
-        observation_offset=(0.0,) * 3,
-        state_scale=0.03,
-        max_episode_steps=300,
-        success_threshold=0.005,
-    ),
-    "ecm": TaskSpec(
-        name="ecm-static",
-        embodiment="ecm",
-        observation_dim=6,
-        action_dim=2,
-        history=3,
-        action_low=(-0.025,) * 2,
-        action_high=(0.025,) * 2,
-        observation_offset=(127.5, 127.5) * 3,
-        state_scale=60.0,
-        image_jacobian=(-220.0, 0.0, 0.0, 220.0),
-        max_episode_steps=150,
-        success_threshold=10.0,
-    ),
-}
+BENCH_SPECS = ILLUSTRATIVE_SPECS
 
 
 def register(parser):

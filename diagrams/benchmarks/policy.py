@@ -33,21 +33,10 @@ from sf_policy.adl import Representation, builtin_dataset
 from sf_policy.agents import SFGPIAgent, SFGPIConfig
 from sf_policy.gpi import GPIConfig, GPISelector, gpi_select, resolve_precision, sample_candidates
 from sf_policy.networks import ModuleBank, ModuleShape
-from sf_policy.task_spec import TaskSpec
+from sf_policy.task_spec import ILLUSTRATIVE_SPECS
 
-SPEC = TaskSpec(
-    name="psm-reach",
-    embodiment="psm",
-    observation_dim=3,
-    action_dim=3,
-    history=1,
-    action_low=(-0.004,) * 3,
-    action_high=(0.004,) * 3,
-    observation_offset=(0.0,) * 3,
-    state_scale=0.03,
-    max_episode_steps=300,
-    success_threshold=0.005,
-)
+SPEC = ILLUSTRATIVE_SPECS["psm"]
+
 GOALS_MS = {(3, 256): 1.0, (32, 256): 5.0}  # median latency goals of the brief
 TIMED_PRECISIONS = ("float32", "mixed", "certified", "bfloat16")
 AGREEMENT_STATES = 50

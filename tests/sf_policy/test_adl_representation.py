@@ -14,35 +14,11 @@ from sf_policy.adl import (
     make_transitions,
     robot_step_bound_z,
 )
-from sf_policy.task_spec import TaskSpec
+from sf_policy.task_spec import ILLUSTRATIVE_SPECS, TaskSpec
 
-PSM = TaskSpec(
-    name="psm-reach",
-    embodiment="psm",
-    observation_dim=3,
-    action_dim=3,
-    history=1,
-    action_low=(-0.004,) * 3,
-    action_high=(0.004,) * 3,
-    observation_offset=(0, 0, 0),
-    state_scale=0.03,
-    max_episode_steps=300,
-    success_threshold=0.005,
-)
-ECM = TaskSpec(
-    name="ecm-static",
-    embodiment="ecm",
-    observation_dim=6,
-    action_dim=2,
-    history=3,
-    action_low=(-0.025,) * 2,
-    action_high=(0.025,) * 2,
-    observation_offset=(127.5, 127.5) * 3,
-    state_scale=60.0,
-    image_jacobian=(-220.0, 0.0, 0.0, 220.0),
-    max_episode_steps=150,
-    success_threshold=10.0,
-)
+PSM = ILLUSTRATIVE_SPECS["psm"]
+ECM = ILLUSTRATIVE_SPECS["ecm"]
+
 ECM_SKEWED = TaskSpec(
     name="ecm-active",
     embodiment="ecm",

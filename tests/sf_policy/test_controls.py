@@ -17,21 +17,9 @@ from sf_policy.adl.rewards import check_families, contact_index, trial_rewards
 from sf_policy.agents import GreedyZAgent
 from sf_policy.gpi import GPIConfig
 from sf_policy.metrics import bootstrap_interval, separates
-from sf_policy.task_spec import TaskSpec
+from sf_policy.task_spec import ILLUSTRATIVE_SPECS, TaskSpec
 
-PSM = TaskSpec(
-    name="psm-reach",
-    embodiment="psm",
-    observation_dim=3,
-    action_dim=3,
-    history=1,
-    action_low=(-0.004,) * 3,
-    action_high=(0.004,) * 3,
-    observation_offset=(0.0,) * 3,
-    state_scale=0.03,
-    max_episode_steps=300,
-    success_threshold=0.005,
-)
+PSM = ILLUSTRATIVE_SPECS["psm"]
 
 
 def _path_length(trial):

@@ -12,35 +12,10 @@ from sf_policy.checkpoint import load_checkpoint
 from sf_policy.gpi import GPIConfig
 from sf_policy.networks import ModuleBank, ModuleShape
 from sf_policy.pretrain import PretrainConfig, pretrain
-from sf_policy.task_spec import TaskSpec
+from sf_policy.task_spec import ILLUSTRATIVE_SPECS
 
-PSM = TaskSpec(
-    name="psm-reach",
-    embodiment="psm",
-    observation_dim=3,
-    action_dim=3,
-    history=1,
-    action_low=(-0.004,) * 3,
-    action_high=(0.004,) * 3,
-    observation_offset=(0.0,) * 3,
-    state_scale=0.03,
-    max_episode_steps=300,
-    success_threshold=0.005,
-)
-ECM = TaskSpec(
-    name="ecm-static",
-    embodiment="ecm",
-    observation_dim=6,
-    action_dim=2,
-    history=3,
-    action_low=(-0.025,) * 2,
-    action_high=(0.025,) * 2,
-    observation_offset=(127.5,) * 6,
-    state_scale=60.0,
-    max_episode_steps=150,
-    success_threshold=10.0,
-    image_jacobian=(-220.0, 0.0, 0.0, 220.0),
-)
+PSM = ILLUSTRATIVE_SPECS["psm"]
+ECM = ILLUSTRATIVE_SPECS["ecm"]
 
 
 def _fitted(spec, trials_per_activity=10, seed=0, activities=ADL_SETS["ours"]):

@@ -9,21 +9,10 @@ import torch
 import sf_policy.pretrain as pretrain_module
 from sf_policy.checkpoint import load_checkpoint, save_checkpoint
 from sf_policy.pretrain import PretrainConfig, pretrain
-from sf_policy.task_spec import TaskSpec
+from sf_policy.task_spec import ILLUSTRATIVE_SPECS
 
-SPEC = TaskSpec(
-    name="psm-reach",
-    embodiment="psm",
-    observation_dim=3,
-    action_dim=3,
-    history=1,
-    action_low=(-0.004,) * 3,
-    action_high=(0.004,) * 3,
-    observation_offset=(0.0,) * 3,
-    state_scale=0.03,
-    max_episode_steps=300,
-    success_threshold=0.005,
-)
+SPEC = ILLUSTRATIVE_SPECS["psm"]
+
 SPEC_DICT = {k: getattr(SPEC, k) for k in SPEC.__dataclass_fields__}
 REPRESENTATION = {"kind": "test", "scale": 0.03, "matrix": np.eye(2)}
 

@@ -1,5 +1,7 @@
 """Module bank (batched = loop over modules) and GPI (eq. 10) on a problem with a known answer."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -279,21 +281,9 @@ def test_value_pass_subsets_and_offsets_do_not_change_the_values():
 def test_certified_precision_agent_acts_like_the_float32_agent():
     from sf_policy.adl import Representation, builtin_dataset
     from sf_policy.agents import SFGPIAgent, SFGPIConfig
-    from sf_policy.task_spec import TaskSpec
+    from sf_policy.task_spec import ILLUSTRATIVE_SPECS
 
-    spec = TaskSpec(
-        name="psm-reach",
-        embodiment="psm",
-        observation_dim=3,
-        action_dim=3,
-        history=1,
-        action_low=(-0.004,) * 3,
-        action_high=(0.004,) * 3,
-        observation_offset=(0.0,) * 3,
-        state_scale=0.03,
-        max_episode_steps=50,
-        success_threshold=0.005,
-    )
+    spec = dataclasses.replace(ILLUSTRATIVE_SPECS["psm"], max_episode_steps=50)
     representation = Representation().fit(builtin_dataset(0, trials_per_activity=2).all_trials(), spec)
     bank, _ = _table3_problem(modules=3, seed=5)
     # The pretrained weights as the prior, so that the first decisions are not all-zero ties.
