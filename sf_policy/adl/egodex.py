@@ -65,34 +65,36 @@ def aperture_grasp_channel(aperture, rule: ApertureGraspRule = ApertureGraspRule
     n, band = len(aperture), rule.hold_band_m
     held = np.zeros(n)
     k = 0
-    while k < n:
-        if not _local_maximum(aperture, k):
-            k += 1
-            continue
+    for peak in _local_maxima(aperture):
+        if peak < k:
+            continue  # inside the grasp found before
         # Follow the closure down until the aperture rises a band above its narrowest (the release).
-        narrowest, end = aperture[k], k + 1
+        narrowest, end = aperture[peak], peak + 1
         while end < n and aperture[end] <= narrowest + band:
             narrowest = min(narrowest, aperture[end])
             end += 1
-        if aperture[k] - narrowest < rule.min_opening_m:
-            k += 1
-            continue
-        start = k + int(np.argmax(aperture[k:end] <= narrowest + band))
-        held[start:end] = 1.0
-        k = end
+        if aperture[peak] - narrowest >= rule.min_opening_m:
+            start = peak + int(np.argmax(aperture[peak:end] <= narrowest + band))
+            held[start:end] = 1.0
+            k = end
     closed = float(np.median(aperture[held > 0])) if held.any() else float(aperture.min())
     span = float(aperture.max()) - closed
     grip = np.clip((aperture - closed) / span, 0.0, 1.0) if span > 0 else np.ones(n)
     return grip, held
 
 
-def _local_maximum(aperture: np.ndarray, k: int) -> bool:
-    """Whether frame k starts a local maximum: higher than the frame before (or the first) and followed,
+def _local_maxima(aperture: np.ndarray) -> np.ndarray:
+    """Frames that start a local maximum: higher than the frame before (or the first frame) and followed,
     after any plateau, by a lower frame."""
-    if k > 0 and not aperture[k] > aperture[k - 1]:
-        return False
-    different = np.flatnonzero(aperture[k + 1 :] != aperture[k])
-    return bool(different.size) and aperture[k + 1 + different[0]] < aperture[k]
+    n = len(aperture)
+    if n < 2:
+        return np.zeros(0, dtype=int)
+    changes = np.flatnonzero(aperture[1:] != aperture[:-1]) + 1  # first frame of each later run
+    run_ends = np.r_[changes, n]
+    next_change = np.repeat(run_ends, np.diff(np.r_[0, run_ends]))
+    following = np.where(next_change < n, aperture[np.minimum(next_change, n - 1)], np.inf)
+    rises_into = np.r_[True, aperture[1:] > aperture[:-1]]
+    return np.flatnonzero(rises_into & (following < aperture))
 
 
 def _description(attributes) -> str:
