@@ -132,8 +132,9 @@ def read_egodex_file(
     not finite; unusable frames are dropped or, with low_confidence='interpolate', filled from neighbours.
 
     `grasp`: fill the grasp channel from the thumb-index aperture of the joint's hand (`grasp_rule`); 'auto'
-    when the file holds both finger tips, True requires them, False never. With the channel on, a frame is
-    usable only if the finger tips are usable too."""
+    when the file holds both finger tips, True requires them, False never. The channel does not change which
+    frames are kept (the joint's): where a finger tip is untrusted the aperture is interpolated from its
+    trusted frames; with fewer than two of those the trial has no channel ('auto') or is unusable (True)."""
     if low_confidence not in LOW_CONFIDENCE_MODES:
         raise ValueError(f"low_confidence: expected one of {LOW_CONFIDENCE_MODES}, got {low_confidence!r}")
     if not (grasp is True or grasp is False or (isinstance(grasp, str) and grasp == "auto")):
@@ -189,30 +190,38 @@ def read_egodex_file(
         raise ValueError(f"{path}: cannot decode {where}: {error}") from None
     except (OSError, TypeError, KeyError) as error:  # a corrupt dataset, a wrong dtype
         raise ValueError(f"{path}: cannot decode {where}: {type(error).__name__}: {error}") from None
+
+    def trusted(names) -> np.ndarray:
+        usable = np.ones(frames, dtype=bool)
+        for name in names:
+            usable &= np.isfinite(transforms[name].reshape(frames, -1)).all(axis=1)
+            if name in confidences:
+                usable &= np.nan_to_num(confidences[name], nan=-1.0) >= threshold
+        return np.flatnonzero(usable)
+
     frames = len(transforms[joint])
-    usable = np.ones(frames, dtype=bool)
-    for name in joints:
-        usable &= np.isfinite(transforms[name].reshape(frames, -1)).all(axis=1)
-        if name in confidences:
-            usable &= np.nan_to_num(confidences[name], nan=-1.0) >= threshold
-    good = np.flatnonzero(usable)
+    good = trusted([joint])
+    tips_good = trusted(tips) if tips is not None else None
+    if tips_good is not None and tips_good.size < 2:
+        if grasp is True:
+            return None
+        tips = None
     if good.size < 2:
         return None
     time = np.arange(frames) / EGODEX_RATE_HZ
     position = transforms[joint][:, :3, 3]
-    aperture = None
-    if tips is not None:
-        aperture = np.linalg.norm(transforms[tips[0]][:, :3, 3] - transforms[tips[1]][:, :3, 3], axis=1)
     rotations = Rotation.from_matrix(transforms[joint][good, :3, :3])
     if low_confidence == "drop":
         time, position = time[good], position[good]
-        aperture = None if aperture is None else aperture[good]
         xyzw = rotations.as_quat()
     else:  # interpolate the untrusted frames from their trusted neighbours (ends held)
         position = np.stack([np.interp(time, time[good], position[good, k]) for k in range(3)], axis=1)
-        aperture = None if aperture is None else np.interp(time, time[good], aperture[good])
         xyzw = Slerp(time[good], rotations)(np.clip(time, time[good[0]], time[good[-1]])).as_quat()
-    grip, held = (None, None) if aperture is None else aperture_grasp_channel(aperture, grasp_rule)
+    grip = held = None
+    if tips is not None:  # on the joint's frames; where a finger tip is untrusted, from its trusted neighbours
+        tip_gap = transforms[tips[0]][tips_good, :3, 3] - transforms[tips[1]][tips_good, :3, 3]
+        aperture = np.interp(time, tips_good / EGODEX_RATE_HZ, np.linalg.norm(tip_gap, axis=1))
+        grip, held = aperture_grasp_channel(aperture, grasp_rule)
     return Trial(
         time=time,
         position=position,
@@ -258,7 +267,7 @@ def load_egodex(
     if skipped:
         warnings.warn(
             f"load_egodex: skipped {skipped} of {len(files)} files with fewer than two frames of "
-            f"{joint} at confidence >= {threshold}"
+            f"{joint}{' and its finger tips' if grasp is True else ''} at confidence >= {threshold}"
         )
     if not trials:
         raise ValueError(f"load_egodex: no usable trial under {root}")

@@ -134,18 +134,28 @@ def test_grasp_mode_auto_true_false(tmp_path, tong_picks):
         write_egodex_file(tmp_path / "x.hdf5", tong_picks[0], joint="rightHand", aperture=np.zeros(len(tong_picks[0])))
 
 
-def test_an_untrusted_finger_tip_frame_is_dropped_or_filled(tmp_path, tong_picks):
+def test_an_untrusted_finger_tip_keeps_the_joints_frames_and_is_filled(tmp_path, tong_picks):
     _write_with_aperture(tmp_path, tong_picks[:1])
     path = tmp_path / "tong-pick" / "0.hdf5"
     frames = len(tong_picks[0])
+    plain = read_egodex_file(path, "tong-pick")
     confidence = np.ones(frames)
     confidence[20] = 0.1
     with h5py.File(path, "a") as handle:
         handle.create_dataset("confidences/rightIndexFingerTip", data=confidence)
-    dropped = read_egodex_file(path, "tong-pick")
-    assert len(dropped) == frames - 1 and len(dropped.grip) == frames - 1
-    filled = read_egodex_file(path, "tong-pick", low_confidence="interpolate")
-    assert len(filled) == frames and np.isfinite(filled.grip).all()
+    patched = read_egodex_file(path, "tong-pick")
+    np.testing.assert_array_equal(patched.position, plain.position)  # the thumb's frames, all of them
+    aperture = OBJECT_M + tong_picks[0].grip * (WIDEST_M - OBJECT_M)
+    filled = 0.5 * (aperture[19] + aperture[21])
+    closed = float(np.median(aperture[plain.held > 0]))
+    np.testing.assert_allclose(patched.grip[20], (filled - closed) / (aperture.max() - closed), atol=1e-9)
+    with h5py.File(path, "a") as handle:
+        handle["confidences/rightIndexFingerTip"][...] = 0.1
+    assert not read_egodex_file(path, "tong-pick").has_grasp  # 'auto': no trusted finger tip, no channel
+    assert read_egodex_file(path, "tong-pick", grasp=True) is None  # required: the file is unusable
+    with pytest.warns(UserWarning, match="skipped 1 of 1 files .* rightThumbTip and its finger tips"):
+        with pytest.raises(ValueError, match="no usable trial"):
+            load_egodex(tmp_path, grasp=True)
     with h5py.File(path, "a") as handle:
         del handle["transforms/rightIndexFingerTip"]
         handle.create_dataset("transforms/rightIndexFingerTip", data=np.repeat(np.eye(4)[None], frames - 1, axis=0))
