@@ -1,5 +1,7 @@
 """AgentPolicySystem: acts once per control period, holds the action between ticks, feeds transitions."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -7,22 +9,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 
 from diagrams.policy_system import AgentPolicySystem
-from sf_policy.task_spec import TaskSpec
+from sf_policy.task_spec import ILLUSTRATIVE_SPECS
 
-SPEC = TaskSpec(
-    name="psm-reach",
-    embodiment="psm",
-    observation_dim=3,
-    action_dim=3,
-    history=1,
-    action_low=(-0.004,) * 3,
-    action_high=(0.004,) * 3,
-    observation_offset=(0.0,) * 3,
-    state_scale=0.07,
-    max_episode_steps=300,
-    success_threshold=0.005,
-    control_period=0.1,
-)
+SPEC = dataclasses.replace(ILLUSTRATIVE_SPECS["psm"], state_scale=0.07, control_period=0.1)
 
 
 class RecordingAgent:
