@@ -64,9 +64,9 @@ def aperture_grasp_channel(aperture, rule: ApertureGraspRule = ApertureGraspRule
         raise ValueError(f"aperture: expected finite values of shape (N,), got shape {aperture.shape}")
     n, band = len(aperture), rule.hold_band_m
     held = np.zeros(n)
-    k = 0
+    grasp_end = 0
     for peak in _local_maxima(aperture):
-        if peak < k:
+        if peak < grasp_end:
             continue  # inside the grasp found before
         # Follow the closure down until the aperture rises a band above its narrowest (the release).
         narrowest, end = aperture[peak], peak + 1
@@ -76,7 +76,7 @@ def aperture_grasp_channel(aperture, rule: ApertureGraspRule = ApertureGraspRule
         if aperture[peak] - narrowest >= rule.min_opening_m:
             start = peak + int(np.argmax(aperture[peak:end] <= narrowest + band))
             held[start:end] = 1.0
-            k = end
+            grasp_end = end
     closed = float(np.median(aperture[held > 0])) if held.any() else float(aperture.min())
     span = float(aperture.max()) - closed
     grip = np.clip((aperture - closed) / span, 0.0, 1.0) if span > 0 else np.ones(n)
@@ -162,7 +162,7 @@ def read_egodex_file(
                 )
             if tips is not None and not set(tips) <= set(available):
                 tips = None
-            joints = [joint, *(tips or ())]
+            joints = list(dict.fromkeys([joint, *(tips or ())]))  # the thumb tip may be the tracked joint
             transforms, confidences = {}, {}
             for name in joints:
                 key = where = f"transforms/{name}"
