@@ -288,10 +288,11 @@ class SFGPIAgent(Agent):
         action_z = self._action_z(action)[0]
 
         phi, values = self._module_values(state_z, action_z)
-        if self.config.regress and self.config.regression == "per-module":
-            self.rls.update(phi, np.full(self.bank.count, reward))
-        elif self.config.regress:
-            self.rls.update(phi.reshape(1, -1), [reward])
+        if self.config.regress:
+            if self.config.regression == "per-module":
+                self.rls.update(phi, np.full(self.bank.count, reward))
+            else:
+                self.rls.update(phi.reshape(1, -1), [reward])
         self._episode_values.append(values)
         self._episode_rewards.append(reward)
         self.total_steps += 1

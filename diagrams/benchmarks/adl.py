@@ -20,8 +20,6 @@ import numpy as np
 from sf_policy.adl import Representation, augment, builtin_dataset, make_transitions
 from sf_policy.task_spec import ILLUSTRATIVE_SPECS
 
-BENCH_SPECS = ILLUSTRATIVE_SPECS
-
 
 def register(parser):
     parser.add_argument("--seed", type=int, default=0, help="seed of the built-in set and the augmentation")
@@ -47,7 +45,7 @@ def run(args) -> int:
     figures["load_and_augment_s"] = figures["load_s"] + figures["augment_s"]
     figures["load_and_augment_cpu_s"] = figures["load_cpu_s"] + figures["augment_cpu_s"]
 
-    for name, spec in BENCH_SPECS.items():
+    for name, spec in ILLUSTRATIVE_SPECS.items():
         start = time.perf_counter()
         representation = Representation().fit(trials, spec)
         figures[f"{name}_fit_s"] = time.perf_counter() - start
@@ -66,7 +64,7 @@ def run(args) -> int:
         )
         figures[f"{name}_human_period_s"] = representation.human_period_s
     figures["total_s"] = figures["load_and_augment_s"] + sum(
-        figures[f"{n}_fit_s"] + figures[f"{n}_transitions_s"] for n in BENCH_SPECS
+        figures[f"{n}_fit_s"] + figures[f"{n}_transitions_s"] for n in ILLUSTRATIVE_SPECS
     )
 
     print(
@@ -83,7 +81,7 @@ def run(args) -> int:
         f"{figures['load_and_augment_cpu_s']:8.3f} s CPU "
         f"({'under' if figures['load_and_augment_s'] < 10.0 else 'OVER'} the 10 s target, wall)"
     )
-    for name in BENCH_SPECS:
+    for name in ILLUSTRATIVE_SPECS:
         print(
             f"  {name}: fit {figures[f'{name}_fit_s']:.3f} s, transitions {figures[f'{name}_transitions_s']:.3f} s "
             f"-> {figures[f'{name}_transitions']} ({figures[f'{name}_transitions_mb']:.1f} MiB), "
