@@ -90,6 +90,11 @@ class Normalization:
         physical = self.low + (np.asarray(unit, dtype=float) + 1.0) * 0.5 * self._span
         return smallvec.clip(physical, self.low, self.high)
 
+    def unit_action(self, physical) -> np.ndarray:
+        """The unit action in [-1, 1] whose physical image is `physical` (the inverse of `action`)."""
+        unit = 2.0 * (np.asarray(physical, dtype=float) - self.low) / self._span - 1.0
+        return np.clip(unit, -1.0, 1.0).astype(np.float32)
+
     def reward(self, physical: float) -> float:
         return float(physical) / self.scale
 

@@ -13,7 +13,9 @@ Controls (what the human data must beat to count as having helped):
   (`sf_policy.adl.nonhuman`), same budget and rewards;
 * ``sac-sb3``: stable-baselines3 SAC from scratch (optional extra ``sb3``);
 * ``sac-her-sb3``: the same SAC with hindsight experience replay on the task's goal-conditioned view
-  (sparse reward; PSM tasks only: `Method.embodiments`).
+  (sparse reward; PSM tasks only: `Method.embodiments`);
+* ``sac-sb3-grasped-starts``, ``sac-her-sb3-grasped-starts``: those two with every second training episode
+  started from the oracle's grasp (`diagrams.grasped_starts`; grasp tasks only, run by name).
 
 ``sf-gpi-known-reward`` is today's earlier behaviour, kept as a labelled variant: φ pretrained on the goal
 distance (which equals the surgical reward) and w_Surg starting from its pretrained weights.
@@ -63,9 +65,16 @@ class Method:
     description: str = ""
     embodiments: tuple = ("psm", "ecm")  # the tasks it runs on; tables show "–" elsewhere
     in_default: bool = True  # in compare's default method list (the probes are run by name)
+    # Beyond the embodiment: task_filter(task name) -> bool, described by task_scope (None: every task).
+    task_filter: object = None
+    task_scope: str = ""
 
     def runs_on(self, task: str) -> bool:
-        return get_task(task).embodiment in self.embodiments
+        return get_task(task).embodiment in self.embodiments and (self.task_filter is None or self.task_filter(task))
+
+    def scope(self) -> str:
+        """Where it runs, for messages."""
+        return self.task_scope or f"{'/'.join(self.embodiments)} tasks"
 
 
 METHODS: dict = {}
@@ -158,13 +167,27 @@ def _baseline(name: str):
     return build
 
 
-def _sac_sb3(her: bool):
+def _sac_sb3(her: bool, grasped_starts: bool = False):
     def run(task, episodes, seed, task_config, on_episode):
         from diagrams.sb3_runner import run_sb3_sac
 
-        return run_sb3_sac(task, episodes, seed, task_config=task_config, on_episode=on_episode, her=her)
+        return run_sb3_sac(
+            task,
+            episodes,
+            seed,
+            task_config=task_config,
+            on_episode=on_episode,
+            her=her,
+            grasped_starts=grasped_starts,
+        )
 
     return run
+
+
+def _grasp_task(task: str) -> bool:
+    from diagrams.grasped_starts import grasp_task
+
+    return grasp_task(task)
 
 
 HUMAN = Pretraining()
@@ -262,6 +285,25 @@ register(
         embodiments=("psm",),
     )
 )
+for her, name, label in (
+    (False, "sac-sb3-grasped-starts", "SAC, grasped starts (stable-baselines3)"),
+    (True, "sac-her-sb3-grasped-starts", "SAC+HER, grasped starts (stable-baselines3)"),
+):
+    register(
+        Method(
+            name,
+            label,
+            "control",
+            None,
+            runner=_sac_sb3(her=her, grasped_starts=True),
+            description=f"{'sac-her-sb3' if her else 'sac-sb3'} with every second training episode started "
+            "from the oracle's grasp (an exploration aid; only the own-start episodes are scored)",
+            embodiments=("psm",),
+            in_default=False,
+            task_filter=_grasp_task,
+            task_scope="grasp tasks (an object to lift)",
+        )
+    )
 register(Method("mbpo", "MBPO", "baseline", _baseline("mbpo"), online_learner=True))
 register(
     Method("mbpo-adl", "MBPO+ADL", "baseline", _baseline("mbpo+adl"), HUMAN, uses_transitions=True, online_learner=True)

@@ -26,6 +26,12 @@ from the goals achieved later in the same episode ('future'); SB3's ``MultiInput
 the random warm-up lasts one full episode (``learning_starts`` = max_episode_steps), because the buffer
 samples only from finished episodes.
 
+With ``grasped_starts=True`` (the controls ``sac-sb3-grasped-starts``, ``sac-her-sb3-grasped-starts``, grasp
+tasks only) every second training episode starts from the oracle's grasp (`diagrams.grasped_starts`). The
+run's `episodes` are the others, from the task's own start (env episodes 0, 2, 4, ...: seeds
+``seed * 100_003 + 2k``); each one's steps and wall time also hold the aided episode before it, oracle steps
+included, so the step counts are every env step the learner cost.
+
 stable-baselines3 is an optional extra (``pip install 'dvrk-sf[sb3]'``), imported only when a run starts.
 """
 
@@ -85,9 +91,12 @@ class EpisodeSeeds(gym.Wrapper):
         return self.env.reset(seed=episode_seed, options=options)
 
 
-def make_env(task_name: str, seed: int, task_config=None, goal_conditioned: bool = False):
+def make_env(
+    task_name: str, seed: int, task_config=None, goal_conditioned: bool = False, grasped_starts: bool = False
+):
     """The registered, normalised env of `task_name` under `task_config`, with the episode seeds above;
-    `goal_conditioned`: its `diagrams.goal_env.GoalConditionedEnv` view."""
+    `goal_conditioned`: its `diagrams.goal_env.GoalConditionedEnv` view; `grasped_starts`: every second
+    episode from the oracle's grasp (`diagrams.grasped_starts.GraspedStarts`)."""
     import diagrams
 
     if task_name not in diagrams.ENV_IDS:
@@ -96,6 +105,10 @@ def make_env(task_name: str, seed: int, task_config=None, goal_conditioned: bool
         {} if task_config is None else {"config": task_config, "max_episode_steps": int(task_config.max_episode_steps)}
     )
     env = EpisodeSeeds(gym.make(diagrams.ENV_IDS[task_name], **options), seed)
+    if grasped_starts:
+        from diagrams.grasped_starts import GraspedStarts
+
+        env = GraspedStarts(env)
     if goal_conditioned:
         from diagrams.goal_env import GoalConditionedEnv
 
@@ -112,11 +125,13 @@ def run_sb3_sac(
     overrides: dict | None = None,
     torch_threads: int | None = 1,
     her: bool = False,
+    grasped_starts: bool = False,
 ) -> list[dict]:
     """Train SB3 SAC online for `episodes` episodes of `task_name` (config `task_config`, default the
     task's); returns one `EpisodeRecord.as_dict()` per episode. `on_episode(record)` is called with each
     EpisodeRecord as it ends (progress); `overrides` updates SAC_HYPERPARAMETERS; `her`: on the
-    goal-conditioned view with hindsight replay (module docstring). torch runs on
+    goal-conditioned view with hindsight replay, `grasped_starts`: every second episode aided (module
+    docstring). torch runs on
     `torch_threads` threads during the run (None: as set), 1 like `method_job`: the batches are too small
     for more to help, and more threads contend with the env and other processes on a small machine."""
     stable_baselines3 = require_sb3()
@@ -130,20 +145,22 @@ def run_sb3_sac(
         raise ValueError(
             f"overrides: unknown SAC hyper-parameters {unknown}; expected keys of {sorted(SAC_HYPERPARAMETERS)}"
         )
-    env = make_env(task_name, seed, task_config, goal_conditioned=her)
+    env = make_env(task_name, seed, task_config, goal_conditioned=her, grasped_starts=grasped_starts)
     spec = env.unwrapped.task_spec
     fraction = spec.score == "fraction"
 
     class EpisodeRecorder(BaseCallback):
-        """Builds the episode records from the single env's step infos; stops training after `episodes`."""
+        """Builds the episode records from the single env's step infos; stops training after `episodes`.
+        An aided episode (grasped starts) is not recorded: its steps go to the next recorded one."""
 
         def __init__(self):
             super().__init__()
             self.records: list[EpisodeRecord] = []
+            self.aid_steps, self.started = 0, time.perf_counter()
             self._new_episode()
 
         def _new_episode(self):
-            self.successes, self.total, self.started = [], 0.0, time.perf_counter()
+            self.successes, self.total = [], 0.0
 
         def _on_step(self) -> bool:
             info, done = self.locals["infos"][0], bool(self.locals["dones"][0])
@@ -151,18 +168,23 @@ def run_sb3_sac(
             self.total += float(info["reward_physical"])
             if not done:
                 return True
+            if info.get("aided", False):
+                self.aid_steps += len(self.successes) + int(info["oracle_steps"])
+                self._new_episode()
+                return True
             score = episode_score(spec, self.successes, info)
             record = EpisodeRecord(
                 episode=len(self.records),
                 score=score,
                 success=score >= (0.9 if fraction else 1.0),
-                steps=len(self.successes),
+                steps=len(self.successes) + self.aid_steps + int(info.get("oracle_steps", 0)),
                 episode_return=self.total,
                 wall_seconds=time.perf_counter() - self.started,
             )
             self.records.append(record)
             if on_episode is not None:
                 on_episode(record)
+            self.aid_steps, self.started = 0, time.perf_counter()
             self._new_episode()
             return len(self.records) < episodes
 
@@ -181,8 +203,9 @@ def run_sb3_sac(
         policy = "MultiInputPolicy" if her else "MlpPolicy"
         model = stable_baselines3.SAC(policy, env, seed=int(seed), device="cpu", verbose=0, **hyperparameters)
         recorder = EpisodeRecorder()
-        # At most `episodes` full-length episodes; the recorder stops SAC at the last episode's end.
-        model.learn(total_timesteps=episodes * spec.max_episode_steps, callback=recorder)
+        # At most `episodes` full-length episodes (and as many aided ones); the recorder stops SAC at the end.
+        per_record = 2 if grasped_starts else 1
+        model.learn(total_timesteps=per_record * episodes * spec.max_episode_steps, callback=recorder)
     finally:
         torch.set_num_threads(threads)
         env.close()
