@@ -75,4 +75,3 @@ class GraspedStarts(gym.Wrapper):
 
     def _tagged(self, info) -> dict:
         return {**info, "aided": self.aided, "oracle_steps": self.oracle_steps}
-

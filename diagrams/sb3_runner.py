@@ -91,9 +91,7 @@ class EpisodeSeeds(gym.Wrapper):
         return self.env.reset(seed=episode_seed, options=options)
 
 
-def make_env(
-    task_name: str, seed: int, task_config=None, goal_conditioned: bool = False, grasped_starts: bool = False
-):
+def make_env(task_name: str, seed: int, task_config=None, goal_conditioned: bool = False, grasped_starts: bool = False):
     """The registered, normalised env of `task_name` under `task_config`, with the episode seeds above;
     `goal_conditioned`: its `diagrams.goal_env.GoalConditionedEnv` view; `grasped_starts`: every second
     episode from the oracle's grasp (`diagrams.grasped_starts.GraspedStarts`)."""

@@ -41,9 +41,7 @@ def compare(
             raise ValueError(f"tasks: unknown {task!r}; expected names from {', '.join(TASKS)}")
     for method in methods:
         if not any(get_method(method).runs_on(t) for t in tasks):
-            raise ValueError(
-                f"methods: {method!r} runs on {get_method(method).scope()} only, none of {tasks}"
-            )
+            raise ValueError(f"methods: {method!r} runs on {get_method(method).scope()} only, none of {tasks}")
     pairs = [(t, m) for t in tasks for m in methods if get_method(m).runs_on(t)]  # the rest show "–"
     run_dir = pathlib.Path(run_dir).resolve()  # absolute: jobs may run in other processes or on Ray nodes
     run_dir.mkdir(parents=True, exist_ok=True)
