@@ -33,8 +33,7 @@ def oracle_episode(env: GoalConditionedEnv, seed: int):
     observations, rewards, infos = [observation], [], []
     physical = info["observation_physical"]
     while True:
-        action = (np.asarray(oracle.act(physical)) - normalization.low) / (normalization.high - normalization.low)
-        observation, reward, terminated, truncated, info = env.step(np.clip(2.0 * action - 1.0, -1.0, 1.0))
+        observation, reward, terminated, truncated, info = env.step(normalization.unit_action(oracle.act(physical)))
         observations.append(observation)
         rewards.append(reward)
         infos.append(info)
