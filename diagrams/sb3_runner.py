@@ -129,9 +129,9 @@ def run_sb3_sac(
     task's); returns one `EpisodeRecord.as_dict()` per episode. `on_episode(record)` is called with each
     EpisodeRecord as it ends (progress); `overrides` updates SAC_HYPERPARAMETERS; `her`: on the
     goal-conditioned view with hindsight replay, `grasped_starts`: every second episode aided (module
-    docstring). torch runs on
-    `torch_threads` threads during the run (None: as set), 1 like `method_job`: the batches are too small
-    for more to help, and more threads contend with the env and other processes on a small machine."""
+    docstring). torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
+    batches are too small for more to help, and more threads contend with the env and other processes on a
+    small machine."""
     stable_baselines3 = require_sb3()
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
