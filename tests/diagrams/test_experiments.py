@@ -306,4 +306,6 @@ def test_the_goal_probes_are_labelled_variants_run_by_name_only():
     assert set(experiments.DEFAULT_METHODS) == set(experiments.METHODS) - {
         "sf-gpi-goal-probe",
         "sf-gpi-nonhuman-goal-probe",
+        "sac-sb3-grasped-starts",  # exploration-aided learners, run by name (tests/diagrams/test_grasped_starts.py)
+        "sac-her-sb3-grasped-starts",
     }
