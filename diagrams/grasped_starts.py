@@ -25,19 +25,13 @@ from diagrams.oracles import make_oracle
 from diagrams.task_registry import get_task
 
 
-def grasp_task(task_name: str) -> bool:
-    """Whether `task_name`'s goal is reached by an object the jaw must grasp (the tasks GraspedStarts aids)."""
-    goal = get_task(task_name).goal
-    return goal is not None and goal.achieved == "target"
-
-
 class GraspedStarts(gym.Wrapper):
     """Every second episode (the 2nd, 4th, ...) starts from the oracle's grasp (module docstring)."""
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
         base = env.unwrapped
-        if not grasp_task(base.task_name):
+        if not get_task(base.task_name).lifts_object:
             raise ValueError(f"GraspedStarts: task {base.task_name!r} has no object to grasp (TaskEntry.goal)")
         if not base.normalize:
             raise ValueError("GraspedStarts: expected the normalised env (normalize=True)")

@@ -184,12 +184,6 @@ def _sac_sb3(her: bool, grasped_starts: bool = False):
     return run
 
 
-def _grasp_task(task: str) -> bool:
-    from diagrams.grasped_starts import grasp_task
-
-    return grasp_task(task)
-
-
 HUMAN = Pretraining()
 register(
     Method(
@@ -300,7 +294,7 @@ for her, name, label in (
             "from the oracle's grasp (an exploration aid; only the own-start episodes are scored)",
             embodiments=("psm",),
             in_default=False,
-            task_filter=_grasp_task,
+            task_filter=lambda task: get_task(task).lifts_object,
             task_scope="grasp tasks (an object to lift)",
         )
     )

@@ -52,6 +52,11 @@ class TaskEntry:
     adl_set: str | None = None
     goal: GoalInterface | None = None  # None: not goal-conditioned (the ECM tasks)
 
+    @property
+    def lifts_object(self) -> bool:
+        """Whether an object the jaw must grasp reaches the goal (the grasp tasks)."""
+        return self.goal is not None and self.goal.achieved == "target"
+
     def config_type(self) -> type:
         return _load(self.config_class)
 

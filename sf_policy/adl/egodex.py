@@ -191,6 +191,8 @@ def read_egodex_file(
     except (OSError, TypeError, KeyError) as error:  # a corrupt dataset, a wrong dtype
         raise ValueError(f"{path}: cannot decode {where}: {type(error).__name__}: {error}") from None
 
+    frames = len(transforms[joint])
+
     def trusted(names) -> np.ndarray:
         usable = np.ones(frames, dtype=bool)
         for name in names:
@@ -199,7 +201,6 @@ def read_egodex_file(
                 usable &= np.nan_to_num(confidences[name], nan=-1.0) >= threshold
         return np.flatnonzero(usable)
 
-    frames = len(transforms[joint])
     good = trusted([joint])
     tips_good = trusted(tips) if tips is not None else None
     if tips_good is not None and tips_good.size < 2:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from diagrams.envs import Normalization
-from diagrams.grasped_starts import GraspedStarts, grasp_task
+from diagrams.grasped_starts import GraspedStarts
 from diagrams.methods import get_method
 from diagrams.runner import EpisodeRecord
 from diagrams.sb3_runner import make_env
@@ -20,7 +20,7 @@ GRASP_TASKS = ("psm-gauze-retrieve", "psm-needle-pick")
 
 
 def test_the_grasp_tasks_are_those_whose_object_reaches_the_goal():
-    assert tuple(t for t in task_names() if grasp_task(t)) == GRASP_TASKS
+    assert tuple(t for t in task_names() if get_task(t).lifts_object) == GRASP_TASKS
     method = get_method("sac-her-sb3-grasped-starts")
     assert [t for t in task_names() if method.runs_on(t)] == list(GRASP_TASKS)
     from diagrams.experiments import PROFILES, compare
