@@ -1,6 +1,8 @@
 """The controls' parts without Drake: activity rewards, non-human motion, the greedy-z rule, intervals, and the
 real human recordings shipped inside packages."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -162,17 +164,4 @@ def test_context_and_extra_action_components_are_left_out_of_z():
     action = GreedyZAgent(representation, spec, GPIConfig(candidates=64), seed=0).act(observation)
     assert action.shape == (4,) and action[0] < 0 < action[2]
     with pytest.raises(ValueError, match="context_dim"):
-        TaskSpec(
-            name="x",
-            embodiment="psm",
-            observation_dim=3,
-            action_dim=3,
-            history=1,
-            action_low=(-1,) * 3,
-            action_high=(1,) * 3,
-            observation_offset=(0,) * 3,
-            state_scale=1.0,
-            max_episode_steps=1,
-            success_threshold=0.1,
-            extras={"context_dim": -1},
-        )
+        replace(PSM, extras={"context_dim": -1})
