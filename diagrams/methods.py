@@ -23,7 +23,11 @@ distance (which equals the surgical reward) and w_Surg starting from its pretrai
 Probes (labelled variants, not the method): ``sf-gpi-goal-probe`` and ``sf-gpi-nonhuman-goal-probe`` fix
 w_Surg at the modules' pretrained goal-distance weights and never regress it, so GPI acts on ψ alone with the
 goal known: they ask whether the human modules' ψ carries more of a task's structure than the non-human
-modules' does, apart from the online regression of w_Surg.
+modules' does, apart from the online regression of w_Surg. On a grasp task the goal distance is measured
+to the current sub-goal, which jumps away at the grasp, so those weights rate the grasp itself as a cost.
+``sf-gpi-fitted-probe`` and ``sf-gpi-nonhuman-fitted-probe`` take the method's and the non-human control's
+modules and fit w_Surg once, by the agent's own regression, on the task's reward along a few oracle episodes
+(privileged data), then fix it: GPI on ψ with the best w that φ and those episodes give.
 """
 
 from __future__ import annotations
@@ -134,6 +138,27 @@ def _sf_gpi(**config_fields):
     return build
 
 
+# The fitted probes' w_Surg: regressed on this many oracle episodes, reset with seeds seed * stride + offset + j,
+# apart from the run's own episodes (seed * stride + i, i < the episode budget).
+FITTED_PROBE_EPISODES = 5
+FITTED_PROBE_SEED_OFFSET = 90_000
+
+
+def _fitted_probe(spec, seed, context: BuildContext):
+    """SF-GPI whose w_Surg is fitted once on the task's oracle episodes (kinematic) and then fixed."""
+    from diagrams.oracles import oracle_transitions
+    from diagrams.runner import EPISODE_SEED_STRIDE
+
+    agent, stats = _sf_gpi()(spec, seed, context)
+    base = int(seed) * EPISODE_SEED_STRIDE + FITTED_PROBE_SEED_OFFSET
+    data = oracle_transitions(spec.name, range(base, base + FITTED_PROBE_EPISODES))
+    fit = agent.fit_reward_weights(data.observations, data.actions, data.rewards)
+    return agent, {
+        **stats,
+        "reward_fit": {**fit, "oracle_episodes": len(data.episode_seeds), "oracle_successes": data.successes},
+    }
+
+
 def _greedy_z(spec, seed, context: BuildContext):
     from sf_policy.adl import Representation
     from sf_policy.agents import GreedyZAgent
@@ -185,6 +210,7 @@ def _sac_sb3(her: bool, grasped_starts: bool = False):
 
 
 HUMAN = Pretraining()
+NONHUMAN = Pretraining(adl="nonhuman", activities=NONHUMAN_ACTIVITIES)
 register(
     Method(
         "sf-gpi",
@@ -230,6 +256,28 @@ register(
 )
 register(
     Method(
+        "sf-gpi-fitted-probe",
+        "Probe: SF-GPI, w fitted on oracle episodes, human (not the method)",
+        "variant",
+        _fitted_probe,
+        HUMAN,
+        description="the method's human modules, w_Surg regressed once on 5 oracle episodes of the task, then fixed",
+        in_default=False,
+    )
+)
+register(
+    Method(
+        "sf-gpi-nonhuman-fitted-probe",
+        "Probe: SF-GPI, w fitted on oracle episodes, non-human (not the method)",
+        "variant",
+        _fitted_probe,
+        NONHUMAN,
+        description="the non-human control's modules, w_Surg regressed once on 5 oracle episodes, then fixed",
+        in_default=False,
+    )
+)
+register(
+    Method(
         "greedy-z",
         "Greedy-Z (no network)",
         "control",
@@ -253,7 +301,7 @@ register(
         "SF-GPI, non-human modules",
         "control",
         _sf_gpi(),
-        Pretraining(adl="nonhuman", activities=NONHUMAN_ACTIVITIES),
+        NONHUMAN,
         description="SF-GPI on modules pretrained on Brownian walks, straight lines and random waypoints "
         "at the human set's timing and speed",
     )

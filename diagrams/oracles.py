@@ -105,3 +105,45 @@ def run_oracle(
             success = reached
         results.append(OracleEpisode(episode_seed, bool(success), score, steps, float(info["distance"])))
     return results
+
+
+@dataclass
+class OracleTransitions:
+    """Every step of some oracle episodes on the physical env: observation before the step, action, reward."""
+
+    observations: np.ndarray  # (N, observation_dim)
+    actions: np.ndarray  # (N, action_dim)
+    rewards: np.ndarray  # (N,)
+    episode_seeds: tuple
+    successes: int  # episodes in which the env reported success at some step
+
+
+def oracle_transitions(task_name: str, seeds, mode: str = "kinematic", vision: str = "analytic") -> OracleTransitions:
+    """The task's registered oracle run once from each reset seed in `seeds`, every step recorded."""
+    from diagrams.envs import DvrkTaskEnv
+
+    seeds = tuple(int(s) for s in seeds)
+    if not seeds:
+        raise ValueError("seeds: expected at least one episode seed")
+    entry = get_task(task_name)
+    env = DvrkTaskEnv(task_name, mode=mode, vision=vision if entry.vision else None, normalize=False)
+    oracle = make_oracle(env.task)
+    observations, actions, rewards, successes = [], [], [], 0
+    try:
+        for episode_seed in seeds:
+            observation, _ = env.reset(seed=episode_seed)
+            reached = False
+            while True:
+                action = np.asarray(oracle.act(observation), dtype=float)
+                next_observation, reward, terminated, truncated, info = env.step(action)
+                observations.append(np.asarray(observation, dtype=float))
+                actions.append(action)
+                rewards.append(float(reward))
+                reached = reached or bool(info["success"])
+                observation = next_observation
+                if terminated or truncated:
+                    break
+            successes += int(reached)
+    finally:
+        env.close()
+    return OracleTransitions(np.array(observations), np.array(actions), np.array(rewards), seeds, successes)

@@ -114,13 +114,18 @@ class StepTrace:
         return write_text_atomically(path, "".join(json.dumps(row) + "\n" for row in self.rows))
 
 
+# Episode i of a run with seed s resets with seed s * EPISODE_SEED_STRIDE + i: runs with different seeds share
+# no episode seed while they are shorter than the stride.
+EPISODE_SEED_STRIDE = 100_003
+
+
 def run_episodes(env, agent, task_spec, episodes: int, seed: int, learn: bool = True, on_episode=None):
-    """`episodes` episodes; episode i resets with seed `seed * 100_003 + i` so runs are reproducible."""
+    """`episodes` episodes; episode i resets with seed `seed * EPISODE_SEED_STRIDE + i` (reproducible runs)."""
     if episodes < 1:
         raise ValueError(f"episodes: expected at least 1, got {episodes}")
     records = []
     for index in range(episodes):
-        record = run_episode(env, agent, task_spec, seed=seed * 100_003 + index, learn=learn, episode=index)
+        record = run_episode(env, agent, task_spec, seed=seed * EPISODE_SEED_STRIDE + index, learn=learn, episode=index)
         records.append(record)
         if on_episode is not None:
             on_episode(record)

@@ -41,7 +41,7 @@ import time
 
 import gymnasium as gym
 
-from diagrams.runner import EpisodeRecord, episode_score
+from diagrams.runner import EPISODE_SEED_STRIDE, EpisodeRecord, episode_score
 
 SAC_HYPERPARAMETERS = {
     "learning_rate": 3e-4,
@@ -57,8 +57,6 @@ SAC_HYPERPARAMETERS = {
     "policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [256, 256]}},
 }
 HER_HYPERPARAMETERS = {"n_sampled_goal": 4, "goal_selection_strategy": "future"}
-# diagrams.runner.run_episodes resets episode i with seed * EPISODE_SEED_STRIDE + i.
-EPISODE_SEED_STRIDE = 100_003
 
 
 def require_sb3():

@@ -194,6 +194,7 @@ class SFGPIAgent(Agent):
         self.buffer = ReplayBuffer(self.bank.shape.state_dim, self.bank.shape.action_dim, self.config.buffer_capacity)
         self._optimizer = None
         self._target_psi = None
+        self.reward_fixed = False  # set by fit_reward_weights: w_Surg no longer regressed online
         self.last_activations = np.full(k, 1.0 / k)
         self.last_module = -1
         self.total_steps = 0
@@ -257,6 +258,46 @@ class SFGPIAgent(Agent):
         phi, psi = phi[:, 0].numpy().astype(float), psi[:, 0].numpy().astype(float)
         return phi, np.einsum("kd,kd->k", psi, self.weights)
 
+    def fit_reward_weights(self, observations, actions, rewards) -> dict:
+        """Regress w_Surg on given task transitions (N observations, N actions, N rewards) with the agent's own
+        regression (its reward scale, layout, ridge and start), then keep it fixed: `observe` stops
+        regressing. For probes that give the agent w fitted on privileged data (an oracle's episodes).
+        Returns the fit's size and R² per regression on those transitions (1: φ·w expresses the reward)."""
+        spec = self.task_spec
+        observations = finite_array("observations", observations)
+        actions = finite_array("actions", actions)
+        rewards = finite_array("rewards", rewards).reshape(-1)
+        count = len(rewards)
+        if (
+            count < 1
+            or observations.shape != (count, spec.observation_dim)
+            or actions.shape != (count, spec.action_dim)
+        ):
+            raise ValueError(
+                f"fit_reward_weights: expected N >= 1 transitions as observations (N, {spec.observation_dim}), "
+                f"actions (N, {spec.action_dim}) and rewards (N,), got {observations.shape}, {actions.shape} "
+                f"and {rewards.shape}"
+            )
+        states_z = np.stack([self._state_z(o) for o in observations])
+        actions_z = self._action_z(actions)
+        with torch.inference_mode():
+            phi = self.bank.phi(torch.from_numpy(states_z), torch.from_numpy(actions_z)).numpy().astype(float)
+        scaled = rewards * self.reward_scale
+        joint = self.config.regression == "joint"
+        for i in range(count):
+            if joint:
+                self.rls.update(phi[:, i].reshape(1, -1), [scaled[i]])
+            else:
+                self.rls.update(phi[:, i], np.full(self.bank.count, scaled[i]))
+        self.reward_fixed = True
+        predictions = np.einsum("knd,kd->kn", phi, self.weights)  # (K, N)
+        if joint:
+            predictions = predictions.sum(axis=0, keepdims=True)
+        total = float(np.sum((scaled - scaled.mean()) ** 2))
+        residual = np.sum((predictions - scaled) ** 2, axis=1)
+        r2 = (1.0 - residual / total) if total > 0 else np.where(residual == 0, 1.0, 0.0)
+        return {"transitions": count, "r2": [float(v) for v in r2]}
+
     # ------------------------------------------------------------------------------ the contract
     def reset(self, seed: int | None = None) -> None:
         if seed is not None:
@@ -288,7 +329,7 @@ class SFGPIAgent(Agent):
         action_z = self._action_z(action)[0]
 
         phi, values = self._module_values(state_z, action_z)
-        if self.config.regress:
+        if self.config.regress and not self.reward_fixed:
             if self.config.regression == "per-module":
                 self.rls.update(phi, np.full(self.bank.count, reward))
             else:

@@ -295,6 +295,31 @@ def test_a_study_whose_arms_lack_an_adl_channel_is_refused_on_a_grasp_or_obstacl
     assert not any(tmp_path.iterdir())  # nothing pretrained or written
 
 
+def test_the_fitted_probe_fits_w_on_oracle_episodes_apart_from_the_runs_own(tmp_path):
+    from diagrams.experiments.jobs import build_agent
+    from diagrams.methods import FITTED_PROBE_EPISODES, FITTED_PROBE_SEED_OFFSET, get_method
+    from diagrams.oracles import oracle_transitions
+    from diagrams.pipeline import PretrainRequest, make_env, pretrain_checkpoint
+    from diagrams.runner import EPISODE_SEED_STRIDE
+
+    for name, data in (("sf-gpi-fitted-probe", "builtin"), ("sf-gpi-nonhuman-fitted-probe", "nonhuman")):
+        method = get_method(name)
+        assert method.kind == "variant" and "not the method" in method.label and method.pretraining.adl == data
+    checkpoint = tmp_path / "modules.pt"
+    pretrain_checkpoint(
+        PretrainRequest(task="psm-reach", skills=("spoon-pick",), steps=20, builtin_trials=4), checkpoint, resume=False
+    )
+    spec = make_env("psm-reach").unwrapped.task_spec
+    agent, setup = build_agent("sf-gpi-fitted-probe", spec, 2, str(checkpoint))
+    fit = setup["reward_fit"]
+    base = 2 * EPISODE_SEED_STRIDE + FITTED_PROBE_SEED_OFFSET
+    assert FITTED_PROBE_SEED_OFFSET > 10_000  # beyond any episode budget the experiments run
+    data = oracle_transitions("psm-reach", range(base, base + FITTED_PROBE_EPISODES))
+    assert fit["oracle_episodes"] == FITTED_PROBE_EPISODES and fit["oracle_successes"] == FITTED_PROBE_EPISODES
+    assert fit["transitions"] == len(data.rewards) and len(fit["r2"]) == agent.bank.count
+    assert agent.reward_fixed and not np.allclose(agent.weights, 0.0)
+
+
 def test_the_goal_probes_are_labelled_variants_run_by_name_only():
     from diagrams.methods import get_method
 
@@ -306,6 +331,8 @@ def test_the_goal_probes_are_labelled_variants_run_by_name_only():
     assert set(experiments.DEFAULT_METHODS) == set(experiments.METHODS) - {
         "sf-gpi-goal-probe",
         "sf-gpi-nonhuman-goal-probe",
+        "sf-gpi-fitted-probe",
+        "sf-gpi-nonhuman-fitted-probe",
         "sac-sb3-grasped-starts",  # exploration-aided learners, run by name (tests/diagrams/test_grasped_starts.py)
         "sac-her-sb3-grasped-starts",
     }

@@ -122,6 +122,42 @@ def test_the_fixed_reward_probe_keeps_w_at_one_pretrained_familys_weights(pretra
         SFGPIAgent(path, task_spec=PSM, config=SFGPIConfig(reward_prior="pretrained", reward_family="held"))
 
 
+def test_fitted_reward_weights_recover_a_reward_in_phis_span_and_then_stay_fixed(pretrained_psm):
+    path, _ = pretrained_psm
+    agent = SFGPIAgent(path, task_spec=PSM, config=SFGPIConfig(ridge=1e-6), seed=0)
+    rng = np.random.default_rng(3)
+    observations = rng.uniform(-0.05, 0.05, size=(400, PSM.observation_dim))
+    actions = rng.uniform(PSM.low, PSM.high, size=(400, PSM.action_dim))
+    states_z = np.stack([agent._state_z(o) for o in observations])
+    with torch.no_grad():
+        phi = agent.bank.phi(torch.from_numpy(states_z), torch.from_numpy(agent._action_z(actions))).numpy()
+    true_w = rng.normal(size=phi.shape[-1])
+    rewards = phi[0] @ true_w / agent.reward_scale  # module 0's features: exactly expressible for it
+    fit = agent.fit_reward_weights(observations, actions, rewards)
+    assert fit["transitions"] == 400 and fit["r2"][0] > 0.999
+    np.testing.assert_allclose(agent.weights[0], true_w, rtol=1e-3, atol=1e-3)
+    fitted = agent.weights.copy()
+    tip = np.array([0.02, -0.01, 0.01])
+    for _ in range(5):
+        action = agent.act(tip)
+        agent.observe(tip, action, -5.0, tip + action, False, False)  # rewards that would move a regression
+        tip = tip + action
+    np.testing.assert_array_equal(agent.weights, fitted)
+
+
+def test_fitting_reward_weights_refuses_mismatched_transitions_and_changes_nothing(pretrained_psm):
+    path, _ = pretrained_psm
+    agent = SFGPIAgent(path, task_spec=PSM, seed=0)
+    before = agent.weights.copy()
+    observations, actions = np.zeros((3, PSM.observation_dim)), np.zeros((3, PSM.action_dim))
+    with pytest.raises(ValueError, match=r"fit_reward_weights: expected N >= 1 transitions"):
+        agent.fit_reward_weights(observations, actions, np.zeros(2))
+    with pytest.raises(ValueError, match="rewards: expected finite values"):
+        agent.fit_reward_weights(observations, actions, [0.0, np.nan, 0.0])
+    np.testing.assert_array_equal(agent.weights, before)
+    assert not agent.reward_fixed
+
+
 def test_known_reward_prior_needs_the_goal_distance_family(pretrained_psm):
     path, _ = pretrained_psm
     with pytest.raises(ValueError, match="goal-distance"):
