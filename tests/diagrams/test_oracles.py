@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from diagrams import cli
-from diagrams.oracles import run_oracle
+from diagrams.oracles import oracle_transitions, run_oracle
 
 
 def test_psm_reach_oracle_succeeds_in_95_percent_of_100_episodes():
@@ -33,6 +34,21 @@ def test_oracle_is_reproducible():
     first = run_oracle("ecm-static", episodes=3, seed=5)
     second = run_oracle("ecm-static", episodes=3, seed=5)
     assert first == second
+
+
+def test_oracle_transitions_record_every_step_of_the_same_episodes_run_oracle_runs():
+    episodes = run_oracle("psm-gauze-retrieve", episodes=2, seed=7)
+    data = oracle_transitions("psm-gauze-retrieve", [7, 8])
+    assert data.episode_seeds == (7, 8) and data.successes == sum(r.success for r in episodes) == 2
+    steps = sum(r.steps for r in episodes)
+    assert data.observations.shape == (steps, 8) and data.actions.shape == (steps, 4) and data.rewards.shape == (steps,)
+    assert np.all(data.rewards <= 0.0) and np.all(np.isfinite(data.observations))  # dense: minus a distance
+    assert data.observations[-1, 7] == 1.0  # the last step starts with the gauze held
+
+
+def test_oracle_transitions_need_a_seed():
+    with pytest.raises(ValueError, match="seeds: expected at least one episode seed"):
+        oracle_transitions("psm-reach", [])
 
 
 def test_oracle_command_prints_a_summary_and_records_html(tmp_path, capsys):
