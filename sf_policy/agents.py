@@ -258,6 +258,13 @@ class SFGPIAgent(Agent):
         phi, psi = phi[:, 0].numpy().astype(float), psi[:, 0].numpy().astype(float)
         return phi, np.einsum("kd,kd->k", psi, self.weights)
 
+    def _regress_reward(self, phi: np.ndarray, scaled_reward: float) -> None:
+        """One RLS step of w_Surg on φ (K, d) of one transition and its scaled reward, in the config's layout."""
+        if self.config.regression == "per-module":
+            self.rls.update(phi, np.full(self.bank.count, scaled_reward))
+        else:
+            self.rls.update(phi.reshape(1, -1), [scaled_reward])
+
     def fit_reward_weights(self, observations, actions, rewards) -> dict:
         """Regress w_Surg on given task transitions (N observations, N actions, N rewards) with the agent's own
         regression (its reward scale, layout, ridge and start), then keep it fixed: `observe` stops
@@ -283,15 +290,11 @@ class SFGPIAgent(Agent):
         with torch.inference_mode():
             phi = self.bank.phi(torch.from_numpy(states_z), torch.from_numpy(actions_z)).numpy().astype(float)
         scaled = rewards * self.reward_scale
-        joint = self.config.regression == "joint"
         for i in range(count):
-            if joint:
-                self.rls.update(phi[:, i].reshape(1, -1), [scaled[i]])
-            else:
-                self.rls.update(phi[:, i], np.full(self.bank.count, scaled[i]))
+            self._regress_reward(phi[:, i], scaled[i])
         self.reward_fixed = True
         predictions = np.einsum("knd,kd->kn", phi, self.weights)  # (K, N)
-        if joint:
+        if self.config.regression != "per-module":
             predictions = predictions.sum(axis=0, keepdims=True)
         total = float(np.sum((scaled - scaled.mean()) ** 2))
         residual = np.sum((predictions - scaled) ** 2, axis=1)
@@ -330,10 +333,7 @@ class SFGPIAgent(Agent):
 
         phi, values = self._module_values(state_z, action_z)
         if self.config.regress and not self.reward_fixed:
-            if self.config.regression == "per-module":
-                self.rls.update(phi, np.full(self.bank.count, reward))
-            else:
-                self.rls.update(phi.reshape(1, -1), [reward])
+            self._regress_reward(phi, reward)
         self._episode_values.append(values)
         self._episode_rewards.append(reward)
         self.total_steps += 1
