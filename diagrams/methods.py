@@ -33,6 +33,7 @@ modules and fit w_Surg once, by the agent's own regression, on the task's reward
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass
 
@@ -65,7 +66,9 @@ class Method:
     pretraining: Pretraining | None = None
     uses_transitions: bool = False  # reads the pooled ADL transitions (the ADL baselines)
     online_learner: bool = False  # trains networks at every real step (slow; scheduled first)
-    runner: object = None  # run(task, episodes, seed, task_config, on_episode) -> episode dicts
+    # run(task, episodes, seed, task_config, on_episode, work_dir=None) -> episode dicts; work_dir: a folder
+    # for its resumable state (None: it keeps none)
+    runner: object = None
     description: str = ""
     embodiments: tuple = ("psm", "ecm")  # the tasks it runs on; tables show "–" elsewhere
     in_default: bool = True  # in compare's default method list (the probes are run by name)
@@ -193,8 +196,8 @@ def _baseline(name: str):
 
 
 def _sac_sb3(her: bool, grasped_starts: bool = False):
-    def run(task, episodes, seed, task_config, on_episode):
-        from diagrams.sb3_runner import run_sb3_sac
+    def run(task, episodes, seed, task_config, on_episode, work_dir=None):
+        from diagrams.sb3_runner import PROGRESS_FILE, run_sb3_sac
 
         return run_sb3_sac(
             task,
@@ -204,6 +207,7 @@ def _sac_sb3(her: bool, grasped_starts: bool = False):
             on_episode=on_episode,
             her=her,
             grasped_starts=grasped_starts,
+            progress_path=None if work_dir is None else os.path.join(work_dir, PROGRESS_FILE),
         )
 
     return run

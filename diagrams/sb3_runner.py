@@ -32,14 +32,29 @@ run's `episodes` are the others, from the task's own start (env episodes 0, 2, 4
 ``seed * 100_003 + 2k``); each one's steps and wall time also hold the aided episode before it, oracle steps
 included, so the step counts are every env step the learner cost.
 
+With `progress_path` a run is resumable: every `progress_every` recorded episodes it writes its whole state
+there atomically (SB3's model with its optimisers and entropy coefficient, the replay buffer, the recorded
+episodes, the torch / numpy / Python / action-space random states and the env's reset counters), between
+two env steps, once the episode's last transition is stored and learnt from. A run given a path that holds
+such a state goes on from it and yields the records an uninterrupted run would (wall times aside); a state
+made by another run (task, seed, episodes, variant, task config or hyper-parameters differ) is refused with a
+message naming the field. The sweep gives method jobs a work folder for it (`diagrams.sweep`), so an
+interrupted `compare` resumes a long learner run from its last saved episode.
+
 stable-baselines3 is an optional extra (``pip install 'dvrk-sf[sb3]'``), imported only when a run starts.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import io
+import json
+import pathlib
+import random
 import time
 
 import gymnasium as gym
+import numpy as np
 
 from diagrams.runner import EPISODE_SEED_STRIDE, EpisodeRecord, episode_score
 
@@ -57,6 +72,8 @@ SAC_HYPERPARAMETERS = {
     "policy_kwargs": {"net_arch": {"pi": [256, 256], "qf": [256, 256]}},
 }
 HER_HYPERPARAMETERS = {"n_sampled_goal": 4, "goal_selection_strategy": "future"}
+PROGRESS_FILE = "sb3-progress.pt"
+PROGRESS_FORMAT = 1
 
 
 def require_sb3():
@@ -81,12 +98,42 @@ class EpisodeSeeds(gym.Wrapper):
     def __init__(self, env, seed: int):
         super().__init__(env)
         self.base = int(seed) * EPISODE_SEED_STRIDE
-        self.episodes = 0
+        self.resets = 0
 
     def reset(self, *, seed=None, options=None):
-        episode_seed = self.base + self.episodes
-        self.episodes += 1
+        episode_seed = self.base + self.resets
+        self.resets += 1
         return self.env.reset(seed=episode_seed, options=options)
+
+
+class ResetCounters(gym.Wrapper):
+    """The outermost wrapper of a learner's env: before each reset it notes the reset counters of the wrappers
+    below it that have one (EpisodeSeeds, GraspedStarts), which a resumed run restores so that its first reset
+    repeats the one that began the episode its saved state stopped before."""
+
+    def __init__(self, env):
+        from diagrams.grasped_starts import GraspedStarts
+
+        super().__init__(env)
+        self.counted, inner = [], env
+        while isinstance(inner, gym.Wrapper):
+            if isinstance(inner, (EpisodeSeeds, GraspedStarts)):
+                self.counted.append(inner)
+            inner = inner.env
+        self.before_last_reset = self.counts()
+
+    def counts(self) -> list[int]:
+        return [wrapper.resets for wrapper in self.counted]
+
+    def reset(self, *, seed=None, options=None):
+        self.before_last_reset = self.counts()
+        return self.env.reset(seed=seed, options=options)
+
+    def restore(self, counts) -> None:
+        if len(counts) != len(self.counted):
+            raise ValueError(f"reset counters: expected {len(self.counted)}, got {len(counts)}")
+        for wrapper, count in zip(self.counted, counts):
+            wrapper.resets = int(count)
 
 
 def make_env(task_name: str, seed: int, task_config=None, goal_conditioned: bool = False, grasped_starts: bool = False):
@@ -109,7 +156,14 @@ def make_env(task_name: str, seed: int, task_config=None, goal_conditioned: bool
         from diagrams.goal_env import GoalConditionedEnv
 
         env = GoalConditionedEnv(env)
-    return env
+    return ResetCounters(env)
+
+
+def _plain(value):
+    """`value` as JSON would give it back (a task config's dataclass as its fields), to compare run keys."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = dataclasses.asdict(value)
+    return json.loads(json.dumps(value, sort_keys=True, default=repr))
 
 
 def run_sb3_sac(
@@ -122,12 +176,14 @@ def run_sb3_sac(
     torch_threads: int | None = 1,
     her: bool = False,
     grasped_starts: bool = False,
+    progress_path=None,
+    progress_every: int = 50,
 ) -> list[dict]:
     """Train SB3 SAC online for `episodes` episodes of `task_name` (config `task_config`, default the
     task's); returns one `EpisodeRecord.as_dict()` per episode. `on_episode(record)` is called with each
     EpisodeRecord as it ends (progress); `overrides` updates SAC_HYPERPARAMETERS; `her`: on the
-    goal-conditioned view with hindsight replay, `grasped_starts`: every second episode aided (module
-    docstring). torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
+    goal-conditioned view with hindsight replay, `grasped_starts`: every second episode aided, `progress_path`:
+    save the run's state there every `progress_every` episodes and resume from it (module docstring). torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
     batches are too small for more to help, and more threads contend with the env and other processes on a
     small machine."""
     stable_baselines3 = require_sb3()
@@ -141,6 +197,21 @@ def run_sb3_sac(
         raise ValueError(
             f"overrides: unknown SAC hyper-parameters {unknown}; expected keys of {sorted(SAC_HYPERPARAMETERS)}"
         )
+    if isinstance(progress_every, bool) or not isinstance(progress_every, int) or progress_every < 1:
+        raise ValueError(f"progress_every: expected a positive integer, got {progress_every!r}")
+    hyperparameters = {**SAC_HYPERPARAMETERS, **(overrides or {})}
+    run_key = _plain(
+        {
+            "task": task_name,
+            "seed": int(seed),
+            "episodes": int(episodes),
+            "her": bool(her),
+            "grasped_starts": bool(grasped_starts),
+            "task_config": task_config,
+            "hyperparameters": hyperparameters,
+        }
+    )
+    saved = None if progress_path is None else load_progress(progress_path, run_key)
     env = make_env(task_name, seed, task_config, goal_conditioned=her, grasped_starts=grasped_starts)
     spec = env.unwrapped.task_spec
     fraction = spec.score == "fraction"
@@ -153,7 +224,14 @@ def run_sb3_sac(
             super().__init__()
             self.records: list[EpisodeRecord] = []
             self.aid_steps, self.started = 0, time.perf_counter()
+            self.save_due = False
             self._new_episode()
+
+        def _on_rollout_start(self) -> None:
+            # Between two env steps: the last episode's final transition is stored and trained on.
+            if self.save_due:
+                save_progress(progress_path, run_key, self.model, self, env)
+                self.save_due = False
 
         def _new_episode(self):
             self.successes, self.total = [], 0.0
@@ -182,9 +260,9 @@ def run_sb3_sac(
                 on_episode(record)
             self.aid_steps, self.started = 0, time.perf_counter()
             self._new_episode()
+            self.save_due = progress_path is not None and len(self.records) % progress_every == 0
             return len(self.records) < episodes
 
-    hyperparameters = {**SAC_HYPERPARAMETERS, **(overrides or {})}
     threads = torch.get_num_threads()
     if torch_threads is not None:
         torch.set_num_threads(int(torch_threads))
@@ -197,14 +275,100 @@ def run_sb3_sac(
 
             hyperparameters.update(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(HER_HYPERPARAMETERS))
         policy = "MultiInputPolicy" if her else "MlpPolicy"
-        model = stable_baselines3.SAC(policy, env, seed=int(seed), device="cpu", verbose=0, **hyperparameters)
         recorder = EpisodeRecorder()
+        if saved is None:
+            model = stable_baselines3.SAC(policy, env, seed=int(seed), device="cpu", verbose=0, **hyperparameters)
+        else:
+            model = restore_progress(saved, env, recorder)
+        if on_episode is not None:
+            for record in recorder.records:
+                on_episode(record)
         # At most `episodes` full-length episodes (and as many aided ones); the recorder stops SAC at the end.
         per_record = 2 if grasped_starts else 1
-        model.learn(total_timesteps=per_record * episodes * spec.max_episode_steps, callback=recorder)
+        remaining = episodes - len(recorder.records)
+        if remaining > 0:
+            model.learn(
+                total_timesteps=per_record * remaining * spec.max_episode_steps,
+                callback=recorder,
+                reset_num_timesteps=saved is None,
+            )
     finally:
         torch.set_num_threads(threads)
         env.close()
     if len(recorder.records) != episodes:
         raise RuntimeError(f"run_sb3_sac: expected {episodes} episodes, SB3 ran {len(recorder.records)}")
     return [record.as_dict() for record in recorder.records]
+
+
+def save_progress(path, run_key: dict, model, recorder, env) -> None:
+    """Write the run's whole state to `path` atomically (module docstring); called between two env steps."""
+    import torch
+
+    from diagrams.sweep import write_bytes_atomic
+
+    model_bytes, buffer_bytes = io.BytesIO(), io.BytesIO()
+    model.save(model_bytes)
+    model.save_replay_buffer(buffer_bytes)
+    state = {
+        "format": PROGRESS_FORMAT,
+        "run": run_key,
+        "model": model_bytes.getvalue(),
+        "replay_buffer": buffer_bytes.getvalue(),
+        "random": {
+            "torch": torch.get_rng_state(),
+            "numpy": np.random.get_state(),
+            "python": random.getstate(),
+            "action_space": model.action_space.np_random.bit_generator.state,
+        },
+        "records": [record.as_dict() for record in recorder.records],
+        "aid_steps": int(recorder.aid_steps),
+        "reset_counters": env.before_last_reset,
+    }
+    payload = io.BytesIO()
+    torch.save(state, payload)
+    write_bytes_atomic(path, payload.getvalue())
+
+
+def load_progress(path, run_key: dict) -> dict | None:
+    """The state saved at `path` for the run `run_key`, or None when there is none yet; ValueError naming the
+    file and the field when it is not such a state or belongs to another run."""
+    import torch
+
+    path = pathlib.Path(path)
+    if not path.exists():
+        return None
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as error:  # noqa: BLE001 - any unreadable file gets the same message
+        raise ValueError(f"{path}: not a saved learner run ({type(error).__name__}: {error})") from None
+    if not isinstance(state, dict) or state.get("format") != PROGRESS_FORMAT:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise ValueError(f"{path}: field 'format': expected {PROGRESS_FORMAT}, got {found!r}")
+    saved_run = state.get("run", {})
+    for field, expected in run_key.items():
+        if saved_run.get(field) != expected:
+            raise ValueError(
+                f"{path}: saved by another run: field 'run.{field}' is {saved_run.get(field)!r}, this run's is "
+                f"{expected!r}; delete the file to start this run afresh"
+            )
+    return state
+
+
+def restore_progress(state: dict, env, recorder):
+    """SB3's SAC on `env` as `state` left it, with `recorder` and the env's counters restored; the model's
+    next reset repeats the one that began the episode the state stopped before."""
+    import torch
+    from stable_baselines3 import SAC
+
+    model = SAC.load(io.BytesIO(state["model"]), env=env, device="cpu")
+    model.load_replay_buffer(io.BytesIO(state["replay_buffer"]))
+    model._last_obs = None  # makes learn() reset the env, through the restored counters
+    env.restore(state["reset_counters"])
+    recorder.records = [EpisodeRecord(**record) for record in state["records"]]
+    recorder.aid_steps = int(state["aid_steps"])
+    rng = state["random"]
+    torch.set_rng_state(rng["torch"])
+    np.random.set_state(rng["numpy"])
+    random.setstate(rng["python"])
+    model.action_space.np_random.bit_generator.state = rng["action_space"]
+    return model

@@ -4,6 +4,11 @@ A job is a JSON-serialisable dict naming a function (`"module:function"`) and it
 Each job owns a run folder `<sweep>/<job id>/` holding `config.json` (the job, seed, versions) and, once
 finished, `result.json` (the function's return value and timings). A sweep skips every job whose
 `result.json` exists, so an interrupted sweep resumes where it stopped. All files are written atomically.
+
+A job function that takes a `work_dir` keyword is given ``<run folder>/work/``, a folder for what it keeps
+while it runs (a long run's resumable state), so a job stopped half-way can go on from there when the sweep
+is run again. It is not part of the job's definition (the id does not change) and is deleted once the job's
+`result.json` is written.
 """
 
 from __future__ import annotations
@@ -11,10 +16,12 @@ from __future__ import annotations
 import concurrent.futures
 import hashlib
 import importlib
+import inspect
 import json
 import os
 import pathlib
 import platform
+import shutil
 import sys
 import tempfile
 import time
@@ -22,6 +29,7 @@ from importlib import metadata
 
 RESULT_FILE = "result.json"
 CONFIG_FILE = "config.json"
+WORK_DIR = "work"
 
 
 def publish(temporary, path) -> None:
@@ -33,15 +41,15 @@ def publish(temporary, path) -> None:
     os.replace(temporary, path)
 
 
-def write_text_atomic(path, text: str) -> pathlib.Path:
-    """Write `text` via a synced temporary file in the same folder and os.replace: readers see the old file
+def write_bytes_atomic(path, data: bytes) -> pathlib.Path:
+    """Write `data` via a synced temporary file in the same folder and os.replace: readers see the old file
     or the new one, never half of one."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write(text)
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(data)
             stream.flush()
             os.fsync(stream.fileno())
         publish(temporary, path)
@@ -49,6 +57,11 @@ def write_text_atomic(path, text: str) -> pathlib.Path:
         if os.path.exists(temporary):
             os.remove(temporary)
     return path
+
+
+def write_text_atomic(path, text: str) -> pathlib.Path:
+    """`write_bytes_atomic` of `text` in UTF-8."""
+    return write_bytes_atomic(path, text.encode("utf-8"))
 
 
 def write_json_atomic(path, payload) -> pathlib.Path:
@@ -107,7 +120,11 @@ def execute_job(job: dict, run_dir: str, root: str | None = None) -> dict:
     write_json_atomic(folder / CONFIG_FILE, {"job": job, "versions": versions(), "host": platform.node()})
     started = time.time()
     clock = time.perf_counter()
-    value = _resolve(job["function"])(**job.get("kwargs", {}))
+    function = _resolve(job["function"])
+    kwargs = dict(job.get("kwargs", {}))
+    if "work_dir" in inspect.signature(function).parameters:
+        kwargs["work_dir"] = str(folder / WORK_DIR)
+    value = function(**kwargs)
     record = {
         "job": job,
         "value": value,
@@ -115,6 +132,7 @@ def execute_job(job: dict, run_dir: str, root: str | None = None) -> dict:
         "root": root,
     }
     write_json_atomic(folder / RESULT_FILE, record)
+    shutil.rmtree(folder / WORK_DIR, ignore_errors=True)
     return record
 
 

@@ -208,8 +208,10 @@ def method_job(
     gpi_candidates: int = 256,
     composition: str = "max",
     record_activations: bool = False,
+    work_dir: str | None = None,
 ) -> dict:
-    """One online run: `episodes` episodes of `method` on `task` with `seed`; scores, steps, metrics."""
+    """One online run: `episodes` episodes of `method` on `task` with `seed`; scores, steps, metrics.
+    `work_dir` (given by the sweep, `diagrams.sweep`): where a runner method keeps its resumable state."""
     import torch
 
     from diagrams.runner import EpisodeRecord, run_episodes
@@ -233,7 +235,9 @@ def method_job(
         setup_seconds = 0.0
         records = [
             EpisodeRecord(**r)
-            for r in entry.runner(task, int(episodes), int(seed), task_config(task, mode, vision), report)
+            for r in entry.runner(
+                task, int(episodes), int(seed), task_config(task, mode, vision), report, work_dir=work_dir
+            )
         ]
     else:
         from diagrams.pipeline import make_env

@@ -1,10 +1,11 @@
 """Sweeps resume without re-running finished jobs, locally and on a local Ray instance."""
 
 import json
+import pathlib
 
 import pytest
 
-from diagrams.sweep import RESULT_FILE, job_id, run_sweep
+from diagrams.sweep import RESULT_FILE, WORK_DIR, job_id, run_sweep
 
 
 def _jobs(*payloads):
@@ -120,3 +121,27 @@ def test_paths_inside_the_run_folder_follow_it_when_it_moves(tmp_path):
     assert results[job_id(job, moved)]["value"] == str(moved / "checkpoints" / "m.pt")
     outside = {"name": "p", "function": "os.path:abspath", "kwargs": {"path": "/elsewhere/m.pt"}}
     assert job_id(outside, first) == job_id(outside, moved) != job_id(job, moved)
+
+
+def count_attempts(needed: int, work_dir: str) -> int:
+    """A job that fails until its `needed`-th attempt, counting attempts in its work folder (a stand-in for
+    a long run that is interrupted and resumes from what it kept there)."""
+    counter = pathlib.Path(work_dir) / "attempts"
+    counter.parent.mkdir(parents=True, exist_ok=True)
+    attempts = int(counter.read_text()) + 1 if counter.exists() else 1
+    counter.write_text(str(attempts))
+    if attempts < needed:
+        raise RuntimeError(f"attempt {attempts} of {needed}: interrupted")
+    return attempts
+
+
+def test_a_job_keeps_its_work_folder_until_it_finishes_and_its_id_ignores_it(tmp_path):
+    job = {"name": "resumable", "function": f"{__name__}:count_attempts", "kwargs": {"needed": 2}}
+    with pytest.raises(RuntimeError, match="attempt 1 of 2"):
+        run_sweep([job], tmp_path)
+    work = tmp_path / job_id(job) / WORK_DIR
+    assert (work / "attempts").read_text() == "1"
+    results = run_sweep([job], tmp_path)
+    assert results[job_id(job)]["value"] == 2  # the second attempt went on from the first one's count
+    assert results[job_id(job)]["job"] == job  # the work folder is given, not part of the definition
+    assert not work.exists()
