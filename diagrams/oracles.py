@@ -62,6 +62,37 @@ class OracleEpisode:
     final_distance: float
 
 
+def physical_env(task_name: str, mode: str = "kinematic", vision: str = "analytic", meshcat=None, config=None):
+    """The task's env in physical units (normalize=False), the oracles' view; `vision` only where the task
+    has a camera."""
+    from diagrams.envs import DvrkTaskEnv
+
+    vision = vision if get_task(task_name).vision else None
+    return DvrkTaskEnv(task_name, mode=mode, vision=vision, meshcat=meshcat, config=config, normalize=False)
+
+
+@dataclass
+class OracleStep:
+    observation: np.ndarray  # before the step
+    action: np.ndarray
+    reward: float
+    info: dict
+    done: bool  # terminated or truncated: the episode's last step
+
+
+def oracle_episode(env, oracle, episode_seed: int):
+    """One oracle episode on the physical `env`, reset with `episode_seed`: an OracleStep per env step."""
+    observation, _ = env.reset(seed=int(episode_seed))
+    while True:
+        action = np.asarray(oracle.act(observation), dtype=float)
+        next_observation, reward, terminated, truncated, info = env.step(action)
+        done = bool(terminated or truncated)
+        yield OracleStep(observation, action, float(reward), info, done)
+        if done:
+            return
+        observation = next_observation
+
+
 def run_oracle(
     task_name: str,
     episodes: int = 10,
@@ -72,31 +103,24 @@ def run_oracle(
     env=None,
     on_step=None,
 ) -> list[OracleEpisode]:
-    """`episodes` oracle episodes, episode i reset with seed `seed + i`. Pass `env` to reuse one."""
-    from diagrams.envs import DvrkTaskEnv
-
-    entry = get_task(task_name)
+    """`episodes` oracle episodes, episode i reset with seed `seed + i`. Pass `env` to reuse one;
+    `on_step(episode index, steps so far, info)` sees every step."""
     if int(episodes) < 1:
         raise ValueError(f"episodes: expected at least 1, got {episodes!r}")
     if env is None:
-        env = DvrkTaskEnv(
-            task_name, mode=mode, vision=vision if entry.vision else None, meshcat=meshcat, normalize=False
-        )
+        env = physical_env(task_name, mode, vision, meshcat)
     task = env.task
     oracle = make_oracle(task)
     results = []
     for index in range(int(episodes)):
         episode_seed = int(seed) + index
-        observation, info = env.reset(seed=episode_seed)
         steps, reached = 0, False
-        while True:
-            observation, _, terminated, truncated, info = env.step(oracle.act(observation))
+        for step in oracle_episode(env, oracle, episode_seed):
             steps += 1
-            reached = reached or info["success"]
+            reached = reached or step.info["success"]
             if on_step is not None:
-                on_step(index, steps, info)
-            if terminated or truncated:
-                break
+                on_step(index, steps, step.info)
+        info = step.info
         if task.spec.score == "fraction":
             score = float(info["episode_score"])
             success = score >= 0.9
@@ -120,30 +144,23 @@ class OracleTransitions:
 
 def oracle_transitions(task_name: str, seeds, mode: str = "kinematic", vision: str = "analytic") -> OracleTransitions:
     """The task's registered oracle run once from each reset seed in `seeds`, every step recorded."""
-    from diagrams.envs import DvrkTaskEnv
-
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ValueError("seeds: expected at least one episode seed")
-    entry = get_task(task_name)
-    env = DvrkTaskEnv(task_name, mode=mode, vision=vision if entry.vision else None, normalize=False)
+    env = physical_env(task_name, mode, vision)
     oracle = make_oracle(env.task)
-    observations, actions, rewards, successes = [], [], [], 0
+    steps, successes = [], 0
     try:
         for episode_seed in seeds:
-            observation, _ = env.reset(seed=episode_seed)
-            reached = False
-            while True:
-                action = np.asarray(oracle.act(observation), dtype=float)
-                next_observation, reward, terminated, truncated, info = env.step(action)
-                observations.append(np.asarray(observation, dtype=float))
-                actions.append(action)
-                rewards.append(float(reward))
-                reached = reached or bool(info["success"])
-                observation = next_observation
-                if terminated or truncated:
-                    break
-            successes += int(reached)
+            episode = list(oracle_episode(env, oracle, episode_seed))
+            steps += episode
+            successes += int(any(bool(step.info["success"]) for step in episode))
     finally:
         env.close()
-    return OracleTransitions(np.array(observations), np.array(actions), np.array(rewards), seeds, successes)
+    return OracleTransitions(
+        np.array([np.asarray(step.observation, dtype=float) for step in steps]),
+        np.array([step.action for step in steps]),
+        np.array([step.reward for step in steps]),
+        seeds,
+        successes,
+    )

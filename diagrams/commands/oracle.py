@@ -36,8 +36,7 @@ def register(parser):
 
 
 def run(args) -> int:
-    from diagrams.envs import DvrkTaskEnv
-    from diagrams.oracles import run_oracle
+    from diagrams.oracles import physical_env, run_oracle
     from diagrams.pipeline import load_task_config
     from diagrams.recording import finish_recording, start_recording, viewer_for
     from diagrams.task_registry import get_task
@@ -52,7 +51,7 @@ def run(args) -> int:
         return 2
     meshcat = viewer_for(args.meshcat, bool(args.record), args.port)
     vision = args.vision if get_task(args.task).vision else None
-    env = DvrkTaskEnv(args.task, mode=args.mode, vision=vision, meshcat=meshcat, config=task_config, normalize=False)
+    env = physical_env(args.task, args.mode, vision, meshcat, task_config)
     started = time.perf_counter()
     results = []
     for index in range(args.episodes):
