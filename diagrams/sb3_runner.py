@@ -34,12 +34,13 @@ included, so the step counts are every env step the learner cost.
 
 With `progress_path` a run is resumable: every `progress_every` recorded episodes it writes its whole state
 there atomically (SB3's model with its optimisers and entropy coefficient, the replay buffer, the recorded
-episodes, the torch / numpy / Python / action-space random states and the env's reset counters), between
-two env steps, once the episode's last transition is stored and learnt from. A run given a path that holds
-such a state goes on from it and yields the records an uninterrupted run would (wall times aside); a state
-made by another run (task, seed, episodes, variant, task config or hyper-parameters differ) is refused with a
-message naming the field. The sweep gives method jobs a work folder for it (`diagrams.sweep`), so an
-interrupted `compare` resumes a long learner run from its last saved episode.
+episodes, the torch / numpy / Python / action-space random states and the env's reset counters), between two
+env steps, once the episode's last transition is stored and learnt from (about 100 MB at the default buffer
+size, which SB3 stores whole). A run given a path that holds such a state goes on from it and yields the
+records an uninterrupted run would (wall times aside); a state made by another run (task, seed, episodes,
+variant, task config or hyper-parameters differ) is refused with a message naming the field. The sweep gives
+method jobs a work folder for it (`diagrams.sweep`), so an interrupted `compare` resumes a long learner run
+from its last saved episode.
 
 stable-baselines3 is an optional extra (``pip install 'dvrk-sf[sb3]'``), imported only when a run starts.
 """
