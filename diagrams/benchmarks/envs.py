@@ -20,9 +20,14 @@ has other load or a block's step is short (1 env of a ~1 ms kinematic step), and
 amortise it. ``--vector-spin-s`` sets how long each process polls its pipe before sleeping on it
 (default diagrams.vector.DEFAULT_SPIN_S). Each line ends with the 1-minute load average.
 
+Envs in turn (``--in-turn K [K ...]``, default none): per task and analytic mode, the env steps per second of
+K gym.make envs stepped one after another in this process, one step each per round, against one such env in
+the same interleaved slices: the cost of one process stepping several diagrams, which bounds what a vector
+env's block of K envs per process can give.
+
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN``, ``MODE-vectorN-ratio`` (a ratio, not steps/s) and
-``MODE-vectorN-workers`` (W, a count).
+``MODE-vectorN-workers`` (W, a count); the in-turn figures ``MODE-inturnK`` and ``MODE-inturnK-ratio``.
 """
 
 from __future__ import annotations
@@ -89,6 +94,13 @@ def register(parser):
         help="worker processes of a vector env of N envs (default min(N, CPU cores))",
     )
     parser.add_argument(
+        "--in-turn",
+        type=int,
+        nargs="+",
+        default=[],
+        help="envs stepped in turn in one process, one figure per number (the cost of several diagrams per process)",
+    )
+    parser.add_argument(
         "--vector-spin-s",
         type=float,
         default=None,
@@ -152,6 +164,54 @@ class _TimedVector:
         return time.perf_counter() - started
 
 
+class _TimedInTurn:
+    """Several envs, each stepped as _TimedSingle steps one, one step each in turn per round."""
+
+    def __init__(self, envs, seed: int):
+        self.parts = [_TimedSingle(env, seed + 1_000 * k) for k, env in enumerate(envs)]
+        self.num_envs = len(self.parts)
+
+    def seconds(self, steps: int) -> float:
+        return sum(part.seconds(1) for _ in range(steps) for part in self.parts)
+
+    def close(self) -> None:
+        for part in self.parts:
+            part.env.close()
+
+
+def timed_in_slices(timed: dict, steps: int, rounds: int) -> dict:
+    """{key: env steps per second} of each runner, `steps` steps each taken in `rounds` interleaved slices."""
+    seconds = dict.fromkeys(timed, 0.0)
+    slices = [steps // rounds + (1 if r < steps % rounds else 0) for r in range(rounds)]
+    for part in slices:
+        for key, runner in timed.items():
+            seconds[key] += runner.seconds(part) if part else 0.0
+    return {key: steps * timed[key].num_envs / max(seconds[key], 1e-12) for key in timed}
+
+
+def in_turn_figures(task: str, mode_key: str, counts, steps: int, seed: int, rounds: int = VECTOR_ROUNDS) -> dict:
+    """{'MODE-inturnK': env steps/s of K gym.make envs stepped in turn here, 'MODE-inturnK-ratio': that over one
+    such env's} for K in `counts`, timed in `rounds` interleaved slices."""
+    import gymnasium as gym
+
+    import diagrams
+
+    mode = mode_key.partition("-")[0]
+    timed = {}
+    try:
+        for count in (1, *counts):
+            timed[count] = _TimedInTurn([gym.make(diagrams.ENV_IDS[task], mode=mode) for _ in range(count)], seed)
+        rates = timed_in_slices(timed, steps, rounds)
+    finally:
+        for runner in timed.values():
+            runner.close()
+    figures = {}
+    for count in counts:
+        figures[f"{mode_key}-inturn{count}"] = round(rates[count], 1)
+        figures[f"{mode_key}-inturn{count}-ratio"] = round(rates[count] / rates[1], 3)
+    return figures
+
+
 def vector_workers(num_envs: int, workers: int | None) -> int:
     return min(num_envs, workers or os.cpu_count() or 1)
 
@@ -190,15 +250,10 @@ def vector_figures(
                 spin_s=spin_s,
             )
             timed[num_envs] = _TimedVector(vector_env, seed)
-        seconds = dict.fromkeys(timed, 0.0)
-        slices = [steps // rounds + (1 if r < steps % rounds else 0) for r in range(rounds)]
-        for part in slices:
-            for key, runner in timed.items():
-                seconds[key] += runner.seconds(part) if part else 0.0
+        rates = timed_in_slices(timed, steps, rounds)
     finally:
         for runner in timed.values():
             runner.env.close()
-    rates = {key: steps * timed[key].num_envs / max(seconds[key], 1e-12) for key in timed}
     figures = {f"{mode_key}-gym": round(rates[0], 1)}
     for num_envs in counts:
         figures[f"{mode_key}-vector{num_envs}"] = round(rates[num_envs], 1)
@@ -227,7 +282,11 @@ def run(args) -> int:
     if args.vector_spin_s is not None and not args.vector_spin_s >= 0:
         print(f"bench envs: --vector-spin-s must be >= 0, got {args.vector_spin_s}")
         return 2
+    if any(count < 1 for count in args.in_turn):
+        print(f"bench envs: --in-turn must be >= 1, got {args.in_turn}")
+        return 2
     vector_counts = [count for count in dict.fromkeys(args.vector_envs) if count > 0]
+    in_turn_counts = list(dict.fromkeys(args.in_turn))
     results: dict[str, dict[str, float]] = {}
     for task in args.tasks:
         results[task] = {}
@@ -254,6 +313,17 @@ def run(args) -> int:
                         f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  vector env of {count} envs in "
                         f"{figures[key + '-workers']} processes ({steps} steps each); one gym.make env "
                         f"{single:.1f} steps/s; ratio {figures[key + '-ratio']:.2f}; "
+                        f"load average {os.getloadavg()[0]:.1f}",
+                        flush=True,
+                    )
+            if in_turn_counts and not mode_key.endswith("rendered"):
+                figures = in_turn_figures(task, mode_key, in_turn_counts, steps, args.seed)
+                results[task].update(figures)
+                for count in in_turn_counts:
+                    key = f"{mode_key}-inturn{count}"
+                    print(
+                        f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  {count} envs stepped in turn in "
+                        f"one process ({steps} steps each); ratio to one env {figures[key + '-ratio']:.2f}; "
                         f"load average {os.getloadavg()[0]:.1f}",
                         flush=True,
                     )

@@ -242,3 +242,18 @@ def test_bench_envs_prints_the_vector_env_figures(capsys):
     assert main(["bench", "envs", "--vector-envs", "-1"]) == 2
     assert main(["bench", "envs", "--vector-workers", "0"]) == 2
     assert main(["bench", "envs", "--vector-spin-s", "-1"]) == 2
+
+
+def test_bench_envs_prints_the_envs_in_turn_figures(capsys):
+    from diagrams.cli import main
+
+    command = ["bench", "envs", "--tasks", "psm-reach", "--steps", "10", "--slow-steps", "2", "--no-rss"]
+    assert main([*command, "--vector-envs", "0", "--in-turn", "2", "3", "--json"]) == 0
+    printed = capsys.readouterr().out.strip().splitlines()
+    figures = json.loads(printed[-1])["psm-reach"]
+    for mode in ("kinematic", "multibody"):
+        for count in (2, 3):
+            assert figures[f"{mode}-inturn{count}"] > 0 and figures[f"{mode}-inturn{count}-ratio"] > 0
+    assert sum("3 envs stepped in turn in one process" in line for line in printed) == 2
+    assert not any("vector" in key for key in figures)
+    assert main([*command, "--in-turn", "0"]) == 2
