@@ -66,8 +66,8 @@ class Method:
     pretraining: Pretraining | None = None
     uses_transitions: bool = False  # reads the pooled ADL transitions (the ADL baselines)
     online_learner: bool = False  # trains networks at every real step (slow; scheduled first)
-    # run(task, episodes, seed, task_config, on_episode, work_dir=None) -> episode dicts; work_dir: a folder
-    # for its resumable state (None: it keeps none)
+    # run(task, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None) -> episode dicts;
+    # work_dir: a folder for its resumable state, output_dir: for its final policy (None: it keeps none)
     runner: object = None
     description: str = ""
     embodiments: tuple = ("psm", "ecm")  # the tasks it runs on; tables show "–" elsewhere
@@ -196,8 +196,8 @@ def _baseline(name: str):
 
 
 def _sac_sb3(her: bool, grasped_starts: bool = False):
-    def run(task, episodes, seed, task_config, on_episode, work_dir=None):
-        from diagrams.sb3_runner import PROGRESS_FILE, run_sb3_sac
+    def run(task, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None):
+        from diagrams.sb3_runner import POLICY_FILE, PROGRESS_FILE, run_sb3_sac
 
         return run_sb3_sac(
             task,
@@ -208,6 +208,7 @@ def _sac_sb3(her: bool, grasped_starts: bool = False):
             her=her,
             grasped_starts=grasped_starts,
             progress_path=None if work_dir is None else os.path.join(work_dir, PROGRESS_FILE),
+            policy_path=None if output_dir is None else os.path.join(output_dir, POLICY_FILE),
         )
 
     return run

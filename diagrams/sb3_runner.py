@@ -42,6 +42,11 @@ variant, task config or hyper-parameters differ) is refused with a message namin
 method jobs a work folder for it (`diagrams.sweep`), so an interrupted `compare` resumes a long learner run
 from its last saved episode.
 
+With `policy_path` the trained policy is saved there at the end (SB3's zip: networks and optimisers, no
+replay buffer; `compare` leaves it in each learner job's run folder), and `evaluate_sb3_policy` runs such a
+policy on episodes from reset seeds apart from every training seed, with its mean action or sampling as in
+training (`dvrk-sf evaluate`).
+
 stable-baselines3 is an optional extra (``pip install 'dvrk-sf[sb3]'``), imported only when a run starts.
 """
 
@@ -75,6 +80,10 @@ SAC_HYPERPARAMETERS = {
 HER_HYPERPARAMETERS = {"n_sampled_goal": 4, "goal_selection_strategy": "future"}
 PROGRESS_FILE = "sb3-progress.pt"
 PROGRESS_FORMAT = 1
+POLICY_FILE = "sb3-policy.zip"
+# Evaluation resets episode i with seed 97 * 100_003 + i: apart from the training episodes of every run
+# whose seed is below 97 (training seeds seed * 100_003 + i, i < 100_003).
+EVALUATION_SEED = 97
 
 
 def require_sb3():
@@ -179,12 +188,14 @@ def run_sb3_sac(
     grasped_starts: bool = False,
     progress_path=None,
     progress_every: int = 50,
+    policy_path=None,
 ) -> list[dict]:
     """Train SB3 SAC online for `episodes` episodes of `task_name` (config `task_config`, default the
     task's); returns one `EpisodeRecord.as_dict()` per episode. `on_episode(record)` is called with each
     EpisodeRecord as it ends (progress); `overrides` updates SAC_HYPERPARAMETERS; `her`: on the
     goal-conditioned view with hindsight replay, `grasped_starts`: every second episode aided, `progress_path`:
-    save the run's state there every `progress_every` episodes and resume from it (module docstring). torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
+    save the run's state there every `progress_every` episodes and resume from it, `policy_path`: save the
+    trained policy there at the end (module docstring). torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
     batches are too small for more to help, and more threads contend with the env and other processes on a
     small machine."""
     stable_baselines3 = require_sb3()
@@ -298,7 +309,75 @@ def run_sb3_sac(
         env.close()
     if len(recorder.records) != episodes:
         raise RuntimeError(f"run_sb3_sac: expected {episodes} episodes, SB3 ran {len(recorder.records)}")
+    if policy_path is not None:
+        save_policy(model, policy_path)
     return [record.as_dict() for record in recorder.records]
+
+
+def save_policy(model, path) -> None:
+    """SB3's zip of `model` (no replay buffer) at `path`, written atomically."""
+    from diagrams.sweep import write_bytes_atomic
+
+    data = io.BytesIO()
+    model.save(data)
+    write_bytes_atomic(path, data.getvalue())
+
+
+def evaluate_sb3_policy(
+    policy_path,
+    task_name: str,
+    episodes: int,
+    seed: int = EVALUATION_SEED,
+    task_config=None,
+    deterministic: bool = True,
+) -> dict:
+    """The saved SAC policy at `policy_path` on `episodes` own-start episodes of `task_name` (no learning),
+    episode i reset with seed ``seed * 100_003 + i``; `deterministic`: its mean action, else sampled as in
+    training. A goal-conditioned policy (Dict observations, the hindsight variants) runs on the goal view.
+    Returns the success rate, each episode's score and steps, and the settings."""
+    sac = require_sb3().SAC
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes: expected a positive integer, got {episodes!r}")
+    path = pathlib.Path(policy_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no saved policy there (expected SB3's zip, {POLICY_FILE})")
+    try:
+        model = sac.load(path, device="cpu")
+    except Exception as error:  # noqa: BLE001 - any unreadable file gets the same message
+        raise ValueError(f"{path}: not a saved SB3 SAC policy ({type(error).__name__}: {error})") from None
+    goal_conditioned = isinstance(model.observation_space, gym.spaces.Dict)
+    env = make_env(task_name, seed, task_config, goal_conditioned=goal_conditioned)
+    try:
+        if model.observation_space != env.observation_space or model.action_space != env.action_space:
+            raise ValueError(
+                f"{path}: the policy's spaces (observation {model.observation_space}, action "
+                f"{model.action_space}) are not task {task_name!r}'s ({env.observation_space}, {env.action_space})"
+            )
+        spec = env.unwrapped.task_spec
+        scores, steps = [], []
+        for _ in range(episodes):
+            observation, info = env.reset()
+            successes, done = [], False
+            while not done:
+                action, _ = model.predict(observation, deterministic=deterministic)
+                observation, _, terminated, truncated, info = env.step(action)
+                successes.append(bool(info.get("success", False)))
+                done = terminated or truncated
+            scores.append(float(episode_score(spec, successes, info)))
+            steps.append(len(successes))
+    finally:
+        env.close()
+    threshold = 0.9 if spec.score == "fraction" else 1.0
+    return {
+        "task": task_name,
+        "policy": str(path),
+        "episodes": episodes,
+        "seed": int(seed),
+        "deterministic": bool(deterministic),
+        "success_rate": float(np.mean([score >= threshold for score in scores])),
+        "scores": scores,
+        "steps": steps,
+    }
 
 
 def save_progress(path, run_key: dict, model, recorder, env) -> None:

@@ -7,8 +7,9 @@ finished, `result.json` (the function's return value and timings). A sweep skips
 
 A job function that takes a `work_dir` keyword is given ``<run folder>/work/``, a folder for what it keeps
 while it runs (a long run's resumable state), so a job stopped half-way can go on from there when the sweep
-is run again. It is not part of the job's definition (the id does not change) and is deleted once the job's
-`result.json` is written.
+is run again; it is deleted once the job's `result.json` is written. One that takes `output_dir` is given the
+run folder itself, for files it leaves beside its result (a learner's final policy). Neither is part of the
+job's definition: the id does not change.
 """
 
 from __future__ import annotations
@@ -122,8 +123,11 @@ def execute_job(job: dict, run_dir: str, root: str | None = None) -> dict:
     clock = time.perf_counter()
     function = _resolve(job["function"])
     kwargs = dict(job.get("kwargs", {}))
-    if "work_dir" in inspect.signature(function).parameters:
+    parameters = inspect.signature(function).parameters
+    if "work_dir" in parameters:
         kwargs["work_dir"] = str(folder / WORK_DIR)
+    if "output_dir" in parameters:
+        kwargs["output_dir"] = str(folder)
     value = function(**kwargs)
     record = {
         "job": job,

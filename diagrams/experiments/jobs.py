@@ -209,9 +209,11 @@ def method_job(
     composition: str = "max",
     record_activations: bool = False,
     work_dir: str | None = None,
+    output_dir: str | None = None,
 ) -> dict:
     """One online run: `episodes` episodes of `method` on `task` with `seed`; scores, steps, metrics.
-    `work_dir` (given by the sweep, `diagrams.sweep`): where a runner method keeps its resumable state."""
+    Given by the sweep (`diagrams.sweep`): `work_dir`, where a runner method keeps its resumable state, and
+    `output_dir`, where it leaves its final policy."""
     import torch
 
     from diagrams.runner import EpisodeRecord, run_episodes
@@ -236,7 +238,13 @@ def method_job(
         records = [
             EpisodeRecord(**r)
             for r in entry.runner(
-                task, int(episodes), int(seed), task_config(task, mode, vision), report, work_dir=work_dir
+                task,
+                int(episodes),
+                int(seed),
+                task_config(task, mode, vision),
+                report,
+                work_dir=work_dir,
+                output_dir=output_dir,
             )
         ]
     else:

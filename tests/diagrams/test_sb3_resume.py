@@ -82,20 +82,23 @@ def test_a_state_saved_by_another_run_or_a_foreign_file_is_refused_by_name(tmp_p
         run_sb3_sac("psm-reach", 3, seed=0, task_config=config, progress_path=progress, progress_every=0)
 
 
-def test_a_compare_job_gives_the_learner_its_work_folder(tmp_path, monkeypatch):
+def test_a_compare_job_gives_the_learner_its_work_folder_and_its_run_folder(tmp_path, monkeypatch):
     import diagrams.sb3_runner as sb3_runner
     from diagrams.experiments.jobs import method_job
 
     given = {}
 
-    def record_progress_path(task, episodes, seed, progress_path=None, **_):
-        given["progress_path"] = progress_path
+    def record_progress_path(task, episodes, seed, progress_path=None, policy_path=None, **_):
+        given["progress_path"], given["policy_path"] = progress_path, policy_path
         return [
             {"episode": i, "score": 0.0, "success": False, "steps": 5, "episode_return": 0.0, "wall_seconds": 0.1}
             for i in range(episodes)
         ]
 
     monkeypatch.setattr(sb3_runner, "run_sb3_sac", record_progress_path)
-    result = method_job("psm-reach", "sac-sb3", seed=0, episodes=2, work_dir=str(tmp_path / "work"))
+    result = method_job(
+        "psm-reach", "sac-sb3", seed=0, episodes=2, work_dir=str(tmp_path / "work"), output_dir=str(tmp_path)
+    )
     assert given["progress_path"] == str(tmp_path / "work" / sb3_runner.PROGRESS_FILE)
+    assert given["policy_path"] == str(tmp_path / sb3_runner.POLICY_FILE)
     assert result["scores"] == [0.0, 0.0]

@@ -123,9 +123,10 @@ def test_paths_inside_the_run_folder_follow_it_when_it_moves(tmp_path):
     assert job_id(outside, first) == job_id(outside, moved) != job_id(job, moved)
 
 
-def count_attempts(needed: int, work_dir: str) -> int:
+def count_attempts(needed: int, work_dir: str, output_dir: str) -> int:
     """A job that fails until its `needed`-th attempt, counting attempts in its work folder (a stand-in for
-    a long run that is interrupted and resumes from what it kept there)."""
+    a long run that is interrupted and resumes from what it kept there); it leaves a file in its run folder."""
+    pathlib.Path(output_dir, "left.txt").write_text("kept")
     counter = pathlib.Path(work_dir) / "attempts"
     counter.parent.mkdir(parents=True, exist_ok=True)
     attempts = int(counter.read_text()) + 1 if counter.exists() else 1
@@ -145,3 +146,4 @@ def test_a_job_keeps_its_work_folder_until_it_finishes_and_its_id_ignores_it(tmp
     assert results[job_id(job)]["value"] == 2  # the second attempt went on from the first one's count
     assert results[job_id(job)]["job"] == job  # the work folder is given, not part of the definition
     assert not work.exists()
+    assert (tmp_path / job_id(job) / "left.txt").read_text() == "kept"  # the run folder's files stay
