@@ -34,12 +34,16 @@ def _outcomes(records):
 
 @pytest.mark.parametrize(
     "task, variant",
-    [("psm-reach", {}), ("psm-gauze-retrieve", {"grasped_starts": True})],
-    ids=["psm-reach", "gauze-grasped-starts"],
+    [
+        ("psm-reach", {}),
+        ("psm-reach", {"her": True, "overrides": {**SMALL, "learning_starts": 40}}),
+        ("psm-gauze-retrieve", {"grasped_starts": True}),
+    ],
+    ids=["psm-reach", "psm-reach-hindsight", "gauze-grasped-starts"],
 )
 def test_an_interrupted_run_resumes_and_yields_the_uninterrupted_runs_episodes(tmp_path, task, variant):
     config = replace(default_config(task), max_episode_steps=40)
-    run = dict(seed=1, task_config=config, overrides=SMALL, **variant)
+    run = dict(seed=1, task_config=config, **{"overrides": SMALL, **variant})
     uninterrupted = run_sb3_sac(task, 4, **run)
     progress = tmp_path / "progress.pt"
     with pytest.raises(Interrupted):  # stopped during episode 3 (index 2): the state after episode 2 is saved
