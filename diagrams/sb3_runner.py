@@ -341,18 +341,23 @@ def evaluate_sb3_policy(
     path = pathlib.Path(policy_path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no saved policy there (expected SB3's zip, {POLICY_FILE})")
+    from stable_baselines3.common.save_util import load_from_zip_file
+
     try:
-        model = sac.load(path, device="cpu")
+        data, _, _ = load_from_zip_file(path, device="cpu")
+        observation_space, action_space = data["observation_space"], data["action_space"]
     except Exception as error:  # noqa: BLE001 - any unreadable file gets the same message
         raise ValueError(f"{path}: not a saved SB3 SAC policy ({type(error).__name__}: {error})") from None
-    goal_conditioned = isinstance(model.observation_space, gym.spaces.Dict)
+    goal_conditioned = isinstance(observation_space, gym.spaces.Dict)
     env = make_env(task_name, seed, task_config, goal_conditioned=goal_conditioned)
     try:
-        if model.observation_space != env.observation_space or model.action_space != env.action_space:
+        if observation_space != env.observation_space or action_space != env.action_space:
             raise ValueError(
-                f"{path}: the policy's spaces (observation {model.observation_space}, action "
-                f"{model.action_space}) are not task {task_name!r}'s ({env.observation_space}, {env.action_space})"
+                f"{path}: the policy's spaces (observation {observation_space}, action {action_space}) are not "
+                f"task {task_name!r}'s ({env.observation_space}, {env.action_space})"
             )
+        # With the env (a hindsight buffer needs it) and a one-transition buffer: nothing is learnt here.
+        model = sac.load(path, env=env, device="cpu", custom_objects={"buffer_size": 1})
         spec = env.unwrapped.task_spec
         scores, steps = [], []
         for _ in range(episodes):

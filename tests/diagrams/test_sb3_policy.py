@@ -62,3 +62,12 @@ def test_dvrk_sf_evaluate_prints_the_success_rate_and_refuses_bad_input(reach_po
     assert main(["evaluate", "--policy", str(path), "--task", "psm-reach", "--episodes", "0"]) == 2
     assert main(["evaluate", "--policy", str(path) + ".missing", "--task", "psm-reach"]) == 2
     assert "no saved policy there" in capsys.readouterr().out
+
+
+def test_a_hindsight_policy_is_evaluated_on_the_goal_conditioned_view(tmp_path):
+    path = tmp_path / "sb3-policy.zip"
+    config = replace(default_config("psm-reach"), max_episode_steps=30)
+    overrides = {**SMALL, "learning_starts": 30}
+    run_sb3_sac("psm-reach", 2, seed=0, task_config=config, overrides=overrides, her=True, policy_path=path)
+    result = evaluate_sb3_policy(path, "psm-reach", 2, task_config=config)
+    assert result["episodes"] == 2 and all(1 <= steps <= 30 for steps in result["steps"])
