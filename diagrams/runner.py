@@ -22,6 +22,11 @@ class EpisodeRecord:
         return asdict(self)
 
 
+def episode_success(task_spec, score: float) -> bool:
+    """Whether an episode's score counts as a success: >= 0.9 for fraction (tracking) tasks, 1 otherwise."""
+    return score >= (0.9 if task_spec.score == "fraction" else 1.0)
+
+
 def episode_score(task_spec, infos_success: list[bool], last_info: dict) -> float:
     """Per-episode score as the paper defines it (Table 2): success for PSM/ECM static, fraction for tracking."""
     if task_spec.score == "fraction":
@@ -63,7 +68,7 @@ def run_episode(env, agent, task_spec, seed: int, learn: bool = True, episode: i
     return EpisodeRecord(
         episode=episode,
         score=score,
-        success=score >= (0.9 if task_spec.score == "fraction" else 1.0),
+        success=episode_success(task_spec, score),
         steps=steps,
         episode_return=total,
         wall_seconds=time.perf_counter() - start,

@@ -62,7 +62,7 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from diagrams.runner import EPISODE_SEED_STRIDE, EpisodeRecord, episode_score
+from diagrams.runner import EPISODE_SEED_STRIDE, EpisodeRecord, episode_score, episode_success
 
 SAC_HYPERPARAMETERS = {
     "learning_rate": 3e-4,
@@ -226,7 +226,6 @@ def run_sb3_sac(
     saved = None if progress_path is None else load_progress(progress_path, run_key)
     env = make_env(task_name, seed, task_config, goal_conditioned=her, grasped_starts=grasped_starts)
     spec = env.unwrapped.task_spec
-    fraction = spec.score == "fraction"
 
     class EpisodeRecorder(BaseCallback):
         """Builds the episode records from the single env's step infos; stops training after `episodes`.
@@ -262,7 +261,7 @@ def run_sb3_sac(
             record = EpisodeRecord(
                 episode=len(self.records),
                 score=score,
-                success=score >= (0.9 if fraction else 1.0),
+                success=episode_success(spec, score),
                 steps=len(self.successes) + self.aid_steps + int(info.get("oracle_steps", 0)),
                 episode_return=self.total,
                 wall_seconds=time.perf_counter() - self.started,
@@ -372,14 +371,13 @@ def evaluate_sb3_policy(
             steps.append(len(successes))
     finally:
         env.close()
-    threshold = 0.9 if spec.score == "fraction" else 1.0
     return {
         "task": task_name,
         "policy": str(path),
         "episodes": episodes,
         "seed": int(seed),
         "deterministic": bool(deterministic),
-        "success_rate": float(np.mean([score >= threshold for score in scores])),
+        "success_rate": float(np.mean([episode_success(spec, score) for score in scores])),
         "scores": scores,
         "steps": steps,
     }
