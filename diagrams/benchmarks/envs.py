@@ -20,6 +20,13 @@ has other load or a block's step is short (1 env of a ~1 ms kinematic step), and
 amortise it. ``--vector-spin-s`` sets how long each process polls its pipe before sleeping on it
 (default diagrams.vector.DEFAULT_SPIN_S). Each line ends with the 1-minute load average.
 
+Controls for the vector env's scaling, timed in the same slices as it and the one env: ``--lockstep K [K ...]``,
+K envs in each of W processes (W = ``--vector-workers`` or the CPU cores) stepped round by round in lockstep
+through shared counters with nothing else exchanged, the most any lockstep vector env can give on this
+machine; ``--free K [K ...]``, the same processes each stepping at its own pace, the machine's throughput
+for W processes. A vector env near the lockstep figure loses to the machine's uneven cores, not to its code.
+Each ratio is printed with its lowest and highest slice; ``--rounds`` sets the slices (default 5).
+
 Envs in turn (``--in-turn K [K ...]``, default none): per task and analytic mode, the env steps per second of
 K gym.make envs stepped one after another in this process, one step each per round, against one such env in
 the same interleaved slices: the cost of one process stepping several diagrams, which bounds what a vector
@@ -27,12 +34,14 @@ env's block of K envs per process can give.
 
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN``, ``MODE-vectorN-ratio`` (a ratio, not steps/s) and
-``MODE-vectorN-workers`` (W, a count); the in-turn figures ``MODE-inturnK`` and ``MODE-inturnK-ratio``.
+``MODE-vectorN-workers`` (W, a count), ``MODE-vectorN-ratio-min`` / ``-ratio-max`` (its slices); the same for
+``MODE-lockstepK`` and ``MODE-freeK``; the in-turn figures ``MODE-inturnK`` and ``MODE-inturnK-ratio``.
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import subprocess
 import sys
@@ -99,6 +108,26 @@ def register(parser):
         nargs="+",
         default=[],
         help="envs stepped in turn in one process, one figure per number (the cost of several diagrams per process)",
+    )
+    parser.add_argument(
+        "--lockstep",
+        type=int,
+        nargs="+",
+        default=[],
+        help="envs per process of a lockstep run with nothing exchanged, one figure per number (the vector env's ceiling)",
+    )
+    parser.add_argument(
+        "--free",
+        type=int,
+        nargs="+",
+        default=[],
+        help="envs per process of processes stepping at their own pace, one figure per number (the machine's throughput)",
+    )
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=VECTOR_ROUNDS,
+        help="interleaved slices of the vector, lockstep and in-turn figures",
     )
     parser.add_argument(
         "--vector-spin-s",
@@ -179,14 +208,154 @@ class _TimedInTurn:
             part.env.close()
 
 
-def timed_in_slices(timed: dict, steps: int, rounds: int) -> dict:
-    """{key: env steps per second} of each runner, `steps` steps each taken in `rounds` interleaved slices."""
+_READY, _FAILED = -1, -2  # a child's `done` counter before its first round / after an error
+
+
+def _paced_child(env_fn, count: int, seed: int, go, done, wake, spin_s: float, free: bool) -> None:
+    """A _TimedPaced process: `count` envs stepped in turn once per round, `done` counting the rounds.
+    In lockstep round r starts when `go` reaches r; it polls `go` for `spin_s` before it sleeps on `wake`.
+    Free, it sleeps on `wake` between slices and runs rounds while `go` is positive. `go` < 0 stops it."""
+    try:
+        runner = _TimedInTurn([env_fn() for _ in range(count)], seed)
+    except BaseException:
+        done.value = _FAILED
+        raise
+    done.value = _READY
+    finished = 0
+    try:
+        while True:
+            if not free:
+                deadline = time.perf_counter() + spin_s
+                while go.value == finished and time.perf_counter() < deadline:
+                    pass
+            wake.acquire()  # released once per round (lockstep) or slice (free); sleeps here when not yet
+            if go.value < 0:
+                return
+            while True:
+                runner.seconds(1)
+                finished += 1
+                done.value = finished
+                if not free or go.value <= 0:
+                    break
+    except BaseException:
+        done.value = _FAILED
+        raise
+    finally:
+        runner.close()
+
+
+class _TimedPaced:
+    """`processes` processes (this one and processes - 1 forked children) each stepping `count` envs in turn
+    per round; nothing passes between them but shared counters.
+
+    Lockstep (`free` False): every process starts round r once this one has set a shared counter, and this
+    one ends it when every child has counted it done: what a lockstep vector env of processes x count envs
+    with free communication gives here, the ceiling of BatchedVectorEnv's scaling, set by how evenly the
+    cores run rather than by the vector env's code. Free: the children run rounds for as long as this one
+    takes its slice, each at its own pace: the machine's throughput for that many processes, with no waiting.
+    `seconds(steps)` returns the time that steps x num_envs env steps take at the slice's measured rate."""
+
+    def __init__(self, env_fn, count: int, processes: int, seed: int, spin_s: float, free: bool = False):
+        context = multiprocessing.get_context("fork")
+        self.go = context.RawValue("q", 0)
+        self.free = bool(free)
+        self.children = []
+        self.round = 0
+        self.processes = processes
+        self.num_envs = count * processes
+        self.local = None
+        try:
+            for child in range(1, processes):
+                done, wake = context.RawValue("q", 0), context.Semaphore(0)
+                process = context.Process(
+                    target=_paced_child,
+                    args=(env_fn, count, seed + 1_000_000 * child, self.go, done, wake, spin_s, self.free),
+                    name=f"{'free' if self.free else 'lockstep'}-child-{child}",
+                    daemon=True,
+                )
+                process.start()
+                self.children.append((process, done, wake))
+            self.local = _TimedInTurn([env_fn() for _ in range(count)], seed)
+            for process, done, _ in self.children:
+                while done.value != _READY:
+                    if done.value == _FAILED or not process.is_alive():
+                        raise RuntimeError(f"{process.name}: its envs failed to build (its traceback is above)")
+                    time.sleep(0.001)
+                done.value = 0
+        except BaseException:
+            self.close()
+            raise
+
+    def seconds(self, steps: int) -> float:
+        return self._free_seconds(steps) if self.free else self._lockstep_seconds(steps)
+
+    def _lockstep_seconds(self, steps: int) -> float:
+        started = time.perf_counter()
+        for _ in range(steps):
+            self.round += 1
+            self.go.value = self.round
+            for _, _, wake in self.children:
+                wake.release()
+            self.local.seconds(1)
+            for process, done, _ in self.children:
+                self._wait(process, done, lambda: done.value == self.round)
+        return time.perf_counter() - started
+
+    def _free_seconds(self, steps: int) -> float:
+        before = [done.value for _, done, _ in self.children]
+        self.go.value = 1
+        started = time.perf_counter()
+        for _, _, wake in self.children:
+            wake.release()
+        self.local.seconds(steps)
+        elapsed = time.perf_counter() - started
+        rounds = steps + sum(done.value - first for (_, done, _), first in zip(self.children, before))
+        self.go.value = 0
+        for (process, done, _), first in zip(self.children, before):
+            if done.value == _FAILED:
+                raise RuntimeError(f"{process.name}: an env step failed (its traceback is above)")
+        return elapsed * steps * self.processes / max(rounds, 1)
+
+    @staticmethod
+    def _wait(process, done, finished) -> None:
+        spins = 0
+        while not finished():
+            spins += 1
+            if done.value == _FAILED or (spins % 65536 == 0 and not process.is_alive()):
+                raise RuntimeError(f"{process.name}: an env step failed (its traceback is above)")
+
+    def close(self) -> None:
+        self.go.value = -1
+        for process, _, wake in self.children:
+            wake.release()
+            process.join(10.0)
+            if process.is_alive():
+                process.terminate()
+                process.join()
+        self.children = []
+        if self.local is not None:
+            self.local.close()
+            self.local = None
+
+
+def timed_in_slices(timed: dict, steps: int, rounds: int, per_slice: dict | None = None) -> dict:
+    """{key: env steps per second} of each runner, `steps` steps each taken in `rounds` interleaved slices;
+    `per_slice`, when given, gets {key: [env steps per second of each non-empty slice]}."""
     seconds = dict.fromkeys(timed, 0.0)
     slices = [steps // rounds + (1 if r < steps % rounds else 0) for r in range(rounds)]
     for part in slices:
         for key, runner in timed.items():
-            seconds[key] += runner.seconds(part) if part else 0.0
+            taken = runner.seconds(part) if part else 0.0
+            seconds[key] += taken
+            if part and per_slice is not None:
+                per_slice.setdefault(key, []).append(part * runner.num_envs / max(taken, 1e-12))
     return {key: steps * timed[key].num_envs / max(seconds[key], 1e-12) for key in timed}
+
+
+def slice_ratio_range(per_slice: dict, key, baseline_key) -> tuple[float, float]:
+    """(lowest, highest) ratio of runner `key`'s rate to the baseline's over the slices they shared."""
+    ratios = [rate / base for rate, base in zip(per_slice[key], per_slice[baseline_key])]
+    return min(ratios), max(ratios)
 
 
 def in_turn_figures(task: str, mode_key: str, counts, steps: int, seed: int, rounds: int = VECTOR_ROUNDS) -> dict:
@@ -199,7 +368,7 @@ def in_turn_figures(task: str, mode_key: str, counts, steps: int, seed: int, rou
     mode = mode_key.partition("-")[0]
     timed = {}
     try:
-        for count in (1, *counts):
+        for count in dict.fromkeys((1, *counts)):  # K = 1 is the baseline itself
             timed[count] = _TimedInTurn([gym.make(diagrams.ENV_IDS[task], mode=mode) for _ in range(count)], seed)
         rates = timed_in_slices(timed, steps, rounds)
     finally:
@@ -225,40 +394,64 @@ def vector_figures(
     workers: int | None = None,
     spin_s: float | None = None,
     rounds: int = VECTOR_ROUNDS,
+    lockstep=(),
+    free=(),
 ) -> dict:
     """{'MODE-gym': one gym.make env, 'MODE-vectorN': N envs in vector_workers(N, workers) processes,
-    'MODE-vectorN-workers', 'MODE-vectorN-ratio'} for N in `counts`: `steps` steps of each (vector steps for
-    the vector envs), taken in `rounds` interleaved slices so that the machine's drift hits all alike."""
+    'MODE-vectorN-workers', 'MODE-vectorN-ratio' and its lowest and highest slice ('-ratio-min', '-ratio-max')}
+    for N in `counts`, and the same figures 'MODE-lockstepK...' and 'MODE-freeK...' of _TimedPaced with K envs
+    in each of vector_workers(cores, workers) processes for K in `lockstep` and `free`: `steps` steps of each
+    (vector steps, rounds), taken in `rounds` interleaved slices so that the machine's drift hits all alike."""
+    import functools
+
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode
 
     import diagrams
     from diagrams.envs import make_vector_env
+    from diagrams.vector import DEFAULT_SPIN_S
 
     mode = mode_key.partition("-")[0]
+    env_fn = functools.partial(gym.make, diagrams.ENV_IDS[task], mode=mode)
     timed, processes = {}, {}
     try:
-        timed[0] = _TimedSingle(gym.make(diagrams.ENV_IDS[task], mode=mode), seed)
+        timed["gym"] = _TimedSingle(env_fn(), seed)
         for num_envs in counts:
-            processes[num_envs] = vector_workers(num_envs, workers)
+            key = f"vector{num_envs}"
+            processes[key] = vector_workers(num_envs, workers)
             vector_env = make_vector_env(
                 task,
                 num_envs,
                 mode=mode,
                 autoreset_mode=AutoresetMode.SAME_STEP,
-                workers=processes[num_envs],
+                workers=processes[key],
                 spin_s=spin_s,
             )
-            timed[num_envs] = _TimedVector(vector_env, seed)
-        rates = timed_in_slices(timed, steps, rounds)
+            timed[key] = _TimedVector(vector_env, seed)
+        for kind, count in [("lockstep", c) for c in lockstep] + [("free", c) for c in free]:
+            key = f"{kind}{count}"
+            processes[key] = vector_workers(count * (os.cpu_count() or 1), workers)
+            timed[key] = _TimedPaced(
+                env_fn,
+                count,
+                processes[key],
+                seed,
+                DEFAULT_SPIN_S if spin_s is None else spin_s,
+                free=kind == "free",
+            )
+        per_slice: dict = {}
+        rates = timed_in_slices(timed, steps, rounds, per_slice)
     finally:
-        for runner in timed.values():
-            runner.env.close()
-    figures = {f"{mode_key}-gym": round(rates[0], 1)}
-    for num_envs in counts:
-        figures[f"{mode_key}-vector{num_envs}"] = round(rates[num_envs], 1)
-        figures[f"{mode_key}-vector{num_envs}-ratio"] = round(rates[num_envs] / rates[0], 3)
-        figures[f"{mode_key}-vector{num_envs}-workers"] = processes[num_envs]
+        for key, runner in timed.items():
+            runner.close() if isinstance(runner, _TimedPaced) else runner.env.close()
+    figures = {f"{mode_key}-gym": round(rates["gym"], 1)}
+    for key, count in processes.items():
+        low, high = slice_ratio_range(per_slice, key, "gym")
+        figures[f"{mode_key}-{key}"] = round(rates[key], 1)
+        figures[f"{mode_key}-{key}-ratio"] = round(rates[key] / rates["gym"], 3)
+        figures[f"{mode_key}-{key}-ratio-min"] = round(low, 3)
+        figures[f"{mode_key}-{key}-ratio-max"] = round(high, 3)
+        figures[f"{mode_key}-{key}-workers"] = count
     return figures
 
 
@@ -285,8 +478,17 @@ def run(args) -> int:
     if any(count < 1 for count in args.in_turn):
         print(f"bench envs: --in-turn must be >= 1, got {args.in_turn}")
         return 2
+    for option, counts in (("--lockstep", args.lockstep), ("--free", args.free)):
+        if any(count < 1 for count in counts):
+            print(f"bench envs: {option} must be >= 1, got {counts}")
+            return 2
+    if args.rounds < 1:
+        print(f"bench envs: --rounds must be >= 1, got {args.rounds}")
+        return 2
     vector_counts = [count for count in dict.fromkeys(args.vector_envs) if count > 0]
     in_turn_counts = list(dict.fromkeys(args.in_turn))
+    lockstep_counts = list(dict.fromkeys(args.lockstep))
+    free_counts = list(dict.fromkeys(args.free))
     results: dict[str, dict[str, float]] = {}
     for task in args.tasks:
         results[task] = {}
@@ -301,23 +503,41 @@ def run(args) -> int:
                 flush=True,
             )
             env.close()
-            if vector_counts and not mode_key.endswith("rendered"):
+            if (vector_counts or lockstep_counts or free_counts) and not mode_key.endswith("rendered"):
                 figures = vector_figures(
-                    task, mode_key, vector_counts, steps, args.seed, args.vector_workers, args.vector_spin_s
+                    task,
+                    mode_key,
+                    vector_counts,
+                    steps,
+                    args.seed,
+                    args.vector_workers,
+                    args.vector_spin_s,
+                    args.rounds,
+                    lockstep_counts,
+                    free_counts,
                 )
                 results[task].update(figures)
                 single = figures[f"{mode_key}-gym"]
-                for count in vector_counts:
-                    key = f"{mode_key}-vector{count}"
+                kinds = [("vector", c) for c in vector_counts] + [("lockstep", c) for c in lockstep_counts]
+                for kind, count in kinds + [("free", c) for c in free_counts]:
+                    key = f"{mode_key}-{kind}{count}"
+                    workers = figures[key + "-workers"]
+                    what = {
+                        "vector": f"vector env of {count} envs in {workers} processes ({steps} steps each)",
+                        "lockstep": f"{count} envs in each of {workers} processes in lockstep, nothing exchanged "
+                        f"({steps} rounds)",
+                        "free": f"{count} envs in each of {workers} processes at their own pace (this one "
+                        f"{steps} rounds)",
+                    }[kind]
                     print(
-                        f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  vector env of {count} envs in "
-                        f"{figures[key + '-workers']} processes ({steps} steps each); one gym.make env "
-                        f"{single:.1f} steps/s; ratio {figures[key + '-ratio']:.2f}; "
+                        f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  {what}; one gym.make env "
+                        f"{single:.1f} steps/s; ratio {figures[key + '-ratio']:.2f} (slices "
+                        f"{figures[key + '-ratio-min']:.2f}-{figures[key + '-ratio-max']:.2f}); "
                         f"load average {os.getloadavg()[0]:.1f}",
                         flush=True,
                     )
             if in_turn_counts and not mode_key.endswith("rendered"):
-                figures = in_turn_figures(task, mode_key, in_turn_counts, steps, args.seed)
+                figures = in_turn_figures(task, mode_key, in_turn_counts, steps, args.seed, args.rounds)
                 results[task].update(figures)
                 for count in in_turn_counts:
                     key = f"{mode_key}-inturn{count}"

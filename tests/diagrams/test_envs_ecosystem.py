@@ -5,6 +5,7 @@ diagrams.sb3_runner's episode records."""
 from __future__ import annotations
 
 import json
+import os
 import sys
 import warnings
 from dataclasses import fields, replace
@@ -257,3 +258,53 @@ def test_bench_envs_prints_the_envs_in_turn_figures(capsys):
     assert sum("3 envs stepped in turn in one process" in line for line in printed) == 2
     assert not any("vector" in key for key in figures)
     assert main([*command, "--in-turn", "0"]) == 2
+
+
+def test_bench_envs_prints_the_lockstep_and_free_figures_with_their_slice_ranges(capsys):
+    from diagrams.cli import main
+
+    command = ["bench", "envs", "--tasks", "psm-reach", "--steps", "12", "--slow-steps", "3", "--no-rss"]
+    assert main([*command, "--vector-envs", "0", "--lockstep", "2", "--free", "1", "--rounds", "3", "--json"]) == 0
+    printed = capsys.readouterr().out.strip().splitlines()
+    figures = json.loads(printed[-1])["psm-reach"]
+    for mode in ("kinematic", "multibody"):
+        for key in ("lockstep2", "free1"):
+            ratio = figures[f"{mode}-{key}-ratio"]
+            assert figures[f"{mode}-{key}"] > 0 and figures[f"{mode}-{key}-workers"] == os.cpu_count()
+            assert ratio == pytest.approx(figures[f"{mode}-{key}"] / figures[f"{mode}-gym"], rel=0.01)
+            assert (
+                figures[f"{mode}-{key}-ratio-min"] <= ratio * 1.01
+                and ratio <= figures[f"{mode}-{key}-ratio-max"] * 1.01
+            )
+    assert sum("2 envs in each of" in line and "in lockstep, nothing exchanged" in line for line in printed) == 2
+    assert sum("at their own pace" in line for line in printed) == 2
+    assert not any(key.startswith("kinematic-vector") for key in figures)
+    assert main([*command, "--lockstep", "0"]) == 2
+    assert main([*command, "--free", "-1"]) == 2
+    assert main([*command, "--rounds", "0"]) == 2
+
+
+def test_bench_envs_in_turn_one_is_the_baseline_itself(capsys):
+    from diagrams.cli import main
+
+    command = ["bench", "envs", "--tasks", "psm-reach", "--steps", "6", "--slow-steps", "2", "--no-rss"]
+    assert main([*command, "--vector-envs", "0", "--in-turn", "1", "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["psm-reach"]
+    assert figures["kinematic-inturn1-ratio"] == 1.0 and figures["multibody-inturn1-ratio"] == 1.0
+
+
+def test_paced_processes_name_a_child_whose_envs_fail_to_build():
+    import gymnasium as gym
+
+    import diagrams
+    from diagrams.benchmarks.envs import _TimedPaced
+
+    parent = os.getpid()
+
+    def env_fn():
+        if os.getpid() != parent:
+            raise ValueError("no env in the child")
+        return gym.make(diagrams.ENV_IDS["psm-reach"])
+
+    with pytest.raises(RuntimeError, match=r"lockstep-child-1: its envs failed to build"):
+        _TimedPaced(env_fn, 1, 2, seed=0, spin_s=0.0)
