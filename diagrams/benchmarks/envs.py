@@ -175,6 +175,9 @@ class _TimedSingle:
                 self.env.reset(seed=self.seed + self.episode)
         return time.perf_counter() - started
 
+    def close(self) -> None:
+        self.env.close()
+
 
 class _TimedVector:
     """A vector env (same-step autoreset) stepped with seeded random actions, timed in slices."""
@@ -192,6 +195,9 @@ class _TimedVector:
             self.env.step(self.rng.uniform(low, high))
         return time.perf_counter() - started
 
+    def close(self) -> None:
+        self.env.close()
+
 
 class _TimedInTurn:
     """Several envs, each stepped as _TimedSingle steps one, one step each in turn per round."""
@@ -205,7 +211,7 @@ class _TimedInTurn:
 
     def close(self) -> None:
         for part in self.parts:
-            part.env.close()
+            part.close()
 
 
 _READY, _FAILED = -1, -2  # a child's `done` counter before its first round / after an error
@@ -442,16 +448,16 @@ def vector_figures(
         per_slice: dict = {}
         rates = timed_in_slices(timed, steps, rounds, per_slice)
     finally:
-        for key, runner in timed.items():
-            runner.close() if isinstance(runner, _TimedPaced) else runner.env.close()
+        for runner in timed.values():
+            runner.close()
     figures = {f"{mode_key}-gym": round(rates["gym"], 1)}
-    for key, count in processes.items():
+    for key, process_count in processes.items():
         low, high = slice_ratio_range(per_slice, key, "gym")
         figures[f"{mode_key}-{key}"] = round(rates[key], 1)
         figures[f"{mode_key}-{key}-ratio"] = round(rates[key] / rates["gym"], 3)
         figures[f"{mode_key}-{key}-ratio-min"] = round(low, 3)
         figures[f"{mode_key}-{key}-ratio-max"] = round(high, 3)
-        figures[f"{mode_key}-{key}-workers"] = count
+        figures[f"{mode_key}-{key}-workers"] = process_count
     return figures
 
 
