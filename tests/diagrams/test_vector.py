@@ -10,7 +10,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 import diagrams
 from diagrams.envs import make_vector_env
 from diagrams.tasks import default_config
-from diagrams.vector import BatchedVectorEnv, receive_soon, split
+from diagrams.vector import IN_MEMORY, BatchedVectorEnv, receive_soon, split
 
 
 def assert_same(a, b, where="info"):
@@ -141,14 +141,16 @@ def test_batched_vector_env_steps_exactly_as_the_sync_vector_env(autoreset_mode)
         assert_same(got[1], expected[1], "reset info")
         assert batched.observation_space.contains(got[0])
         rng = np.random.default_rng(1)
-        ends = 0
+        ends = in_memory = 0
         for step in range(20):
             actions = rng.uniform(-1.5, 1.5, (3, 3)).astype(np.float32)  # some beyond the bound: clipped
             expected, got = sync.step(actions), batched.step(actions)
             for name, a, b in zip(("observations", "rewards", "terminated", "truncated", "info"), got, expected):
                 assert_same(a, b, f"step {step} {name}")
             ends += int(np.sum(got[2] | got[3]))
+            in_memory += int(batched._links[1].counters[3] == IN_MEMORY)
         assert ends >= 6
+        assert in_memory >= 10  # most steps' results came back through shared memory, the rest by pipe
     finally:
         sync.close()
         batched.close()
@@ -192,3 +194,30 @@ def test_batched_vector_env_api_masked_reset_attributes_errors_and_close():
     with pytest.raises(ValueError, match="spin_s: expected seconds >= 0"):
         BatchedVectorEnv([InfoZoo], 1, spin_s=-1.0)
     assert diagrams.ENV_IDS["psm-reach"] == "dvrk/PsmReach-v0"
+
+
+def test_batched_vector_env_raises_when_a_worker_dies_instead_of_waiting():
+    vector = BatchedVectorEnv([InfoZoo] * 2, 2, spin_s=0.0)
+    try:
+        vector.reset(seed=0)
+        vector._processes[1].kill()
+        vector._processes[1].join()
+        with pytest.raises(EOFError, match=r"BatchedVectorEnv-envs1-1 ended \(exit code -9\) without answering"):
+            vector.step(np.zeros((2, 1), dtype=np.float32))
+    finally:
+        vector.close(terminate=True)
+
+
+def test_batched_vector_env_works_with_the_spawn_start_method():
+    sync = SyncVectorEnv([InfoZoo] * 3)
+    batched = BatchedVectorEnv([InfoZoo] * 3, 2, context="spawn")
+    try:
+        for a, b in zip(batched.reset(seed=1), sync.reset(seed=1)):
+            assert_same(a, b, "reset")
+        for step in range(30):
+            actions = np.full((3, 1), 0.1 * (step % 5), dtype=np.float32)
+            for a, b in zip(batched.step(actions), sync.step(actions)):
+                assert_same(a, b, f"step {step}")
+    finally:
+        sync.close()
+        batched.close()
