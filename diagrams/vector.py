@@ -96,88 +96,6 @@ def _restore(value, spec):
     return spec[1].type(value) if spec[2] else value
 
 
-# -- the channel to a worker -------------------------------------------------------------------------
-
-BY_PIPE, IN_MEMORY = 1, 2  # how a command or an answer travels
-LINK_BYTES = 1 << 18  # shared memory per worker for a step's actions and results; larger ones go by pipe
-
-
-class Link:
-    """Commands to one worker process and its answers, in order. Each is announced by a shared counter and
-    a semaphore (the receiver polls the counter for `spin_s`, then sleeps on the semaphore, and always takes
-    the semaphore once per message, which also orders its reads after the sender's writes); a step's actions
-    and a step's results whose info layout the main process already holds travel in shared memory, all else
-    as pickles through the pipe."""
-
-    def __init__(self, ctx, pipe):
-        self.pipe = pipe
-        # commands sent, how the last one travels, answers sent, how the last one travels
-        self.counters = ctx.RawArray("q", 4)
-        self.to_worker, self.to_main = ctx.Semaphore(0), ctx.Semaphore(0)
-        self.memory = ctx.RawArray("B", LINK_BYTES)
-
-    def __getstate__(self):  # the worker's end: everything but the pipe, which it gets on its own
-        return {key: value for key, value in self.__dict__.items() if key != "pipe"}
-
-    def buffer(self) -> np.ndarray:
-        return np.frombuffer(self.memory, dtype=np.uint8)
-
-    # the main process's end
-    def send(self, command, data, memory: bool = False) -> None:
-        if not memory:
-            self.pipe.send((command, data))
-        self.counters[1] = IN_MEMORY if memory else BY_PIPE
-        self.counters[0] += 1
-        self.to_worker.release()
-
-    def receive(self, expected: int, spin_s: float, process):
-        """(True, None) for an answer in memory, else the worker's (ok, value) from the pipe; EOFError if the
-        worker process has ended without answering."""
-        _poll(self.counters, 2, expected, spin_s)
-        while not self.to_main.acquire(timeout=0.1):
-            if process is not None and not process.is_alive() and self.counters[2] < expected:
-                raise EOFError(f"{process.name} ended (exit code {process.exitcode}) without answering")
-        return (True, None) if self.counters[3] == IN_MEMORY else self.pipe.recv()
-
-    # the worker's end
-    def next_command(self, seen: int, spin_s: float, pipe):
-        _poll(self.counters, 0, seen + 1, spin_s)
-        self.to_worker.acquire()
-        return ("step", ("M",)) if self.counters[1] == IN_MEMORY else pipe.recv()
-
-    def answer(self, pipe, value, memory: bool = False) -> None:
-        if not memory:
-            pipe.send(value)
-        self.counters[3] = IN_MEMORY if memory else BY_PIPE
-        self.counters[2] += 1
-        self.to_main.release()
-
-
-def _poll(counters, index: int, expected: int, spin_s: float) -> None:
-    """Poll counters[index] until it reaches `expected`, for at most `spin_s` seconds (receive_soon's reason)."""
-    if spin_s > 0 and counters[index] < expected:
-        deadline = time.perf_counter() + spin_s
-        while counters[index] < expected and time.perf_counter() < deadline:
-            pass
-
-
-def step_memory_layout(size: int, observation_space, layout) -> list | None:
-    """Where a block of `size` envs' step results lie in a Link's memory: (dtype, shape, offset) of the
-    observations, rewards, terminated and truncated flags and each info column of `layout`; None if they do
-    not fit or the observations are not a Box of numbers."""
-    if not (isinstance(observation_space, gym.spaces.Box) and _listable(observation_space.dtype)):
-        return None
-    fields = [(observation_space.dtype, (size, *observation_space.shape)), (np.dtype(np.float64), (size,))]
-    fields += [(np.dtype(np.bool_), (size,))] * 2
-    for _, spec in layout:
-        fields.append((spec[1], (size, *spec[2]) if spec[0] == "a" else (size,)))
-    placed, offset = [], 0
-    for dtype, shape in fields:
-        placed.append((dtype, shape, offset))
-        offset += -(-int(np.prod(shape, dtype=np.int64)) * dtype.itemsize // 8) * 8  # 8-byte aligned
-    return placed if offset <= LINK_BYTES else None
-
-
 # -- a worker's envs -------------------------------------------------------------------------------
 
 
@@ -213,25 +131,6 @@ class _Block:
         return self._observations(), self._infos(stages)
 
     def step(self, actions):
-        rewards, terminated, truncated, stages = self._step(actions)
-        return self._observations(), rewards, terminated, truncated, self._infos(stages)
-
-    def step_into(self, actions, buffer: np.ndarray):
-        """The step's results written into `buffer` (a Link's memory) and None, when every env has one info of
-        the layout last sent (step_memory_layout's places); else the packed results, as step() gives them."""
-        rewards, terminated, truncated, stages = self._step(actions)
-        layout = self._layout
-        if layout is not None and self._uniform_layout(stages) == layout:
-            places = step_memory_layout(len(self.envs), self.observation_space, layout)
-            if places is not None:
-                columns = [self.observations, rewards, terminated, truncated]
-                columns += [[stage[0][key] for stage in stages] for key, _ in layout]
-                for (dtype, shape, offset), values in zip(places, columns):
-                    np.ndarray(shape, dtype, buffer=buffer, offset=offset)[...] = np.array(values, dtype=dtype)
-                return None
-        return self._observations(), rewards, terminated, truncated, self._infos(stages)
-
-    def _step(self, actions):
         rewards, terminated, truncated, stages = [], [], [], []
         for i, (env, action) in enumerate(zip(self.envs, iterate(self.batch_action_space, actions))):
             if self.mode == AutoresetMode.NEXT_STEP and self.autoreset[i]:
@@ -252,7 +151,7 @@ class _Block:
             truncated.append(bool(cut))
             self.autoreset[i] = bool(ended) or bool(cut)
             stages.append(stage)
-        return rewards, terminated, truncated, stages
+        return self._observations(), rewards, terminated, truncated, self._infos(stages)
 
     def call(self, name, args, kwargs):
         results = []
@@ -275,53 +174,34 @@ class _Block:
             return ("L", [np.asarray(observation, dtype=dtype).tolist() for observation in self.observations])
         return ("A", list(self.observations))
 
-    @staticmethod
-    def _uniform_layout(stages):
-        """The layout (key, _info_spec) shared by every env's one info, or None."""
+    def _infos(self, stages):
+        """('L', layout or None (unchanged), columns) when every env has one info with the same keys and value
+        types, the columns holding each key's values as Python numbers; else ('A', stages)."""
         if all(stage is not None and len(stage) == 1 for stage in stages):
             layouts = [tuple((key, _info_spec(key, value)) for key, value in stage[0].items()) for stage in stages]
             layout = layouts[0]
             if all(spec is not None for _, spec in layout) and all(other == layout for other in layouts[1:]):
-                return layout
-        return None
-
-    def _infos(self, stages):
-        """('L', layout or None (unchanged), columns) when every env has one info with the same keys and value
-        types, the columns holding each key's values as Python numbers; else ('A', stages)."""
-        layout = self._uniform_layout(stages)
-        if layout is not None:
-            columns = [[_plain(stage[0][key], spec) for stage in stages] for key, spec in layout]
-            sent = None if layout == self._layout else layout
-            self._layout = layout
-            return ("L", sent, columns)
+                columns = [[_plain(stage[0][key], spec) for stage in stages] for key, spec in layout]
+                sent = None if layout == self._layout else layout
+                self._layout = layout
+                return ("L", sent, columns)
         return ("A", stages)
 
 
-def _worker(pipe, parent_pipe, link: Link, env_fns: CloudpickleWrapper, autoreset_mode: AutoresetMode, spin_s=0.0):
+def _worker(pipe, parent_pipe, env_fns: CloudpickleWrapper, autoreset_mode: AutoresetMode, spin_s: float = 0.0) -> None:
     parent_pipe.close()
-    block, seen = None, 0
+    block = None
     try:
         block = _Block(env_fns.fn, autoreset_mode)
-        link.answer(pipe, (True, block.description()))
-        buffer = link.buffer()
-        action_shape = block.batch_action_space.shape
-        action_dtype = block.batch_action_space.dtype
-        action_bytes = int(np.prod(action_shape, dtype=np.int64)) * action_dtype.itemsize
+        pipe.send((True, block.description()))
         while True:
-            command, data = link.next_command(seen, spin_s, pipe)
-            seen += 1
+            command, data = receive_soon(pipe, spin_s)
             if command == "close":
-                link.answer(pipe, (True, None))
+                pipe.send((True, None))
                 break
             try:
-                if command == "step" and data[0] == "M":
-                    actions = np.frombuffer(buffer[:action_bytes].tobytes(), action_dtype).reshape(action_shape)
-                    result = block.step_into(actions, buffer)
-                    if result is None:
-                        link.answer(pipe, None, memory=True)
-                        continue
-                elif command == "step":
-                    result = block.step(data[1] if data[0] == "A" else _array(*data[1:]))
+                if command == "step":
+                    result = block.step(data if data[0] == "A" else _array(*data[1:]))
                 elif command == "reset":
                     result = block.reset(**data)
                 elif command == "call":
@@ -330,14 +210,14 @@ def _worker(pipe, parent_pipe, link: Link, env_fns: CloudpickleWrapper, autorese
                     result = block.set_attr(*data)
                 else:
                     raise ValueError(f"unknown command {command!r}")
-                link.answer(pipe, (True, result))
+                pipe.send((True, result))
             except Exception as error:  # handed to the main process, which raises it
                 block.forget_layout()
-                link.answer(pipe, (False, _portable(error)))
+                pipe.send((False, _portable(error)))
     except (KeyboardInterrupt, EOFError, BrokenPipeError):
         pass
     except Exception as error:  # e.g. the envs failed to build
-        link.answer(pipe, (False, _portable(error)))
+        pipe.send((False, _portable(error)))
     finally:
         if block is not None:
             for env in block.envs:
@@ -389,29 +269,19 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         ctx = multiprocessing.get_context(context)
         self._local = None
         self._layouts = [None] * len(self.blocks)  # each block's last info layout
-        # indexed by block; block 0 is stepped here. _expected: the answers each worker will have sent.
-        self._links, self._processes, self._expected = [None], [None], [0]
+        self._pipes, self._processes = [None], [None]  # indexed by block; block 0 is stepped here
         for block in self.blocks[1:]:
             parent, child = ctx.Pipe()
-            link = Link(ctx, parent)
             process = ctx.Process(
                 target=_worker,
                 name=f"{type(self).__name__}-envs{block.start}-{block.stop - 1}",
-                args=(
-                    child,
-                    parent,
-                    link,
-                    CloudpickleWrapper([env_fns[i] for i in block]),
-                    self.autoreset_mode,
-                    self.spin_s,
-                ),
+                args=(child, parent, CloudpickleWrapper([env_fns[i] for i in block]), self.autoreset_mode, self.spin_s),
                 daemon=True,
             )
             process.start()
             child.close()
-            self._links.append(link)
+            self._pipes.append(parent)
             self._processes.append(process)
-            self._expected.append(1)  # its description
         self.closed = False
         try:
             self._local = _Block([env_fns[i] for i in self.blocks[0]], self.autoreset_mode)
@@ -474,16 +344,10 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         if not isinstance(actions, np.ndarray) or actions.shape[:1] != (self.num_envs,):
             actions = concatenate(self.single_action_space, list(iterate(self.action_space, actions)), None)
         listable = _listable(actions.dtype)
-        # In shared memory when they are of the action space's own dtype (the worker reads them as that).
-        in_memory = actions.dtype == self.single_action_space.dtype and listable
         data = {0: actions[: self.blocks[0].stop]}
         for w, block in enumerate(self.blocks[1:], start=1):
             part = actions[block.start : block.stop]
-            if in_memory and part.nbytes <= LINK_BYTES:
-                self._links[w].buffer()[: part.nbytes] = np.frombuffer(np.ascontiguousarray(part).tobytes(), np.uint8)
-                data[w] = ("M",)
-            else:
-                data[w] = ("L", part.tolist(), part.dtype, part.shape[1:]) if listable else ("A", part)
+            data[w] = ("L", part.tolist(), part.dtype, part.shape[1:]) if listable else ("A", part)
         answers = self._ask(range(len(self.blocks)), "step", data)
         self._observations = [answer[0] for answer in answers]
         return (
@@ -517,13 +381,12 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         return self.call("render")
 
     def close_extras(self, timeout: float | None = 10.0, terminate: bool = False) -> None:
-        links, processes = self._links[1:], self._processes[1:]
+        pipes, processes = self._pipes[1:], self._processes[1:]
         if not terminate:
-            for w, link in enumerate(links, start=1):
+            for pipe in pipes:
                 try:
-                    link.send("close", None)
-                    self._expected[w] += 1
-                    link.receive(self._expected[w], 0.0, self._processes[w])
+                    pipe.send(("close", None))
+                    pipe.recv()
                 except (EOFError, BrokenPipeError, OSError):
                     pass
         for process in processes:
@@ -531,8 +394,8 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             if process.is_alive():
                 process.terminate()
                 process.join()
-        for link in links:
-            link.pipe.close()
+        for pipe in pipes:
+            pipe.close()
         if self._local is not None:
             for env in self._local.envs:
                 env.close()
@@ -549,8 +412,10 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             raise gym.error.ClosedEnvironmentError("the BatchedVectorEnv is closed")
         workers = [w for w in blocks if w > 0]
         for w in workers:
-            self._links[w].send(command, data[w], memory=command == "step" and data[w][0] == "M")
-            self._expected[w] += 1
+            try:
+                self._pipes[w].send((command, data[w]))
+            except (BrokenPipeError, ConnectionResetError):
+                raise self._ended(w) from None
         local, error = None, None
         if 0 in blocks:
             try:
@@ -574,20 +439,28 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
                 raise error
         return [local] + answers if 0 in blocks else answers
 
+    def _ended(self, w: int) -> RuntimeError:
+        process = self._processes[w]
+        process.join(1.0)
+        return RuntimeError(
+            f"{process.name}, the vector env's worker for envs {self.blocks[w].start}-{self.blocks[w].stop - 1}, "
+            f"has ended (exit code {process.exitcode}); close this vector env and make a new one"
+        )
+
     def _note_layout(self, w: int, infos_packet) -> None:
         """Keep the info layout a block sent as soon as it arrives (even when another block's error then stops
-        the step): the block sends each layout once and its later packets, and memory, rely on it."""
+        the step): the block sends each layout once and its later packets rely on it."""
         if infos_packet[0] == "L" and infos_packet[1] is not None:
             self._layouts[w] = infos_packet[1]
 
     def _receive(self, workers, command: str | None = None) -> list:
         answers, error = [], None
         for w in workers:  # read every answer before raising, so no pipe is left with one pending
-            link = self._links[w]
-            ok, value = link.receive(self._expected[w], self.spin_s, self._processes[w])
-            if ok and value is None and link.counters[3] == IN_MEMORY:
-                value = self._step_from_memory(w)
-            elif ok and command in ("step", "reset"):
+            try:
+                ok, value = receive_soon(self._pipes[w], self.spin_s)
+            except (EOFError, ConnectionResetError):
+                raise self._ended(w) from None
+            if ok and command in ("step", "reset"):
                 self._note_layout(w, value[-1])
             if ok:
                 answers.append(value)
@@ -597,39 +470,22 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             raise error
         return answers
 
-    def _step_from_memory(self, w: int):
-        """Worker w's step results from its Link's memory, packed as ('N', arrays) for the joins."""
-        layout = self._layouts[w]
-        size = len(self.blocks[w])
-        places = step_memory_layout(size, self.single_observation_space, layout)
-        buffer = self._links[w].buffer()
-        arrays = [np.ndarray(shape, dtype, buffer=buffer, offset=offset).copy() for dtype, shape, offset in places]
-        return ("N", arrays[0]), arrays[1], arrays[2], arrays[3], ("N", None, arrays[4:])
-
     def _join_observations(self, packed):
-        space = self.single_observation_space
-        if all(kind in ("L", "N") for kind, _ in packed):
-            if all(kind == "L" for kind, _ in packed):
-                return _array([item for _, batch in packed for item in batch], space.dtype, space.shape)
-            return np.concatenate(
-                [batch if kind == "N" else _array(batch, space.dtype, space.shape) for kind, batch in packed]
-            )
-        return concatenate(space, [item for _, batch in packed for item in batch], None)
+        items = [item for kind, batch in packed for item in batch]
+        if all(kind == "L" for kind, _ in packed):
+            return _array(items, self.single_observation_space.dtype, self.single_observation_space.shape)
+        return concatenate(self.single_observation_space, items, None)
 
     def _join_infos(self, packed) -> dict:
         """The vector info of all envs from the blocks' packets: built key by key when every packet is a
         column packet of one layout, else by gymnasium's _add_info over each env's info dicts in turn."""
         layout = self._layouts[0]
-        if all(packet[0] in ("L", "N") for packet in packed) and all(other == layout for other in self._layouts):
+        if all(packet[0] == "L" for packet in packed) and all(other == layout for other in self._layouts):
             info = {}
             every = np.ones(self.num_envs, dtype=np.bool_)
             for k, (key, spec) in enumerate(layout):
-                shape = spec[2] if spec[0] == "a" else ()
-                if all(packet[0] == "L" for packet in packed):
-                    info[key] = _array([value for packet in packed for value in packet[2][k]], spec[1], shape)
-                else:
-                    parts = [p[2][k] if p[0] == "N" else _array(p[2][k], spec[1], shape) for p in packed]
-                    info[key] = np.concatenate(parts)
+                values = [value for packet in packed for value in packet[2][k]]
+                info[key] = _array(values, spec[1], spec[2] if spec[0] == "a" else ())
                 info[f"_{key}"] = every.copy()
             return info
         info = {}
@@ -642,8 +498,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
     def _stages(self, block: int, packet) -> list:
         if packet[0] == "A":
             return packet[1]
-        layout = self._layouts[block]
-        columns = [column.tolist() for column in packet[2]] if packet[0] == "N" else packet[2]
+        layout, columns = self._layouts[block], packet[2]
         return [
             [{key: _restore(column[j], spec) for (key, spec), column in zip(layout, columns)}]
             for j in range(len(self.blocks[block]))

@@ -10,7 +10,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 import diagrams
 from diagrams.envs import make_vector_env
 from diagrams.tasks import default_config
-from diagrams.vector import IN_MEMORY, BatchedVectorEnv, receive_soon, split
+from diagrams.vector import BatchedVectorEnv, receive_soon, split
 
 
 def assert_same(a, b, where="info"):
@@ -141,16 +141,14 @@ def test_batched_vector_env_steps_exactly_as_the_sync_vector_env(autoreset_mode)
         assert_same(got[1], expected[1], "reset info")
         assert batched.observation_space.contains(got[0])
         rng = np.random.default_rng(1)
-        ends = in_memory = 0
+        ends = 0
         for step in range(20):
             actions = rng.uniform(-1.5, 1.5, (3, 3)).astype(np.float32)  # some beyond the bound: clipped
             expected, got = sync.step(actions), batched.step(actions)
             for name, a, b in zip(("observations", "rewards", "terminated", "truncated", "info"), got, expected):
                 assert_same(a, b, f"step {step} {name}")
             ends += int(np.sum(got[2] | got[3]))
-            in_memory += int(batched._links[1].counters[3] == IN_MEMORY)
         assert ends >= 6
-        assert in_memory >= 10  # most steps' results came back through shared memory, the rest by pipe
     finally:
         sync.close()
         batched.close()
@@ -202,7 +200,7 @@ def test_batched_vector_env_raises_when_a_worker_dies_instead_of_waiting():
         vector.reset(seed=0)
         vector._processes[1].kill()
         vector._processes[1].join()
-        with pytest.raises(EOFError, match=r"BatchedVectorEnv-envs1-1 ended \(exit code -9\) without answering"):
+        with pytest.raises(RuntimeError, match=r"BatchedVectorEnv-envs1-1, .* envs 1-1, has ended \(exit code -9\)"):
             vector.step(np.zeros((2, 1), dtype=np.float32))
     finally:
         vector.close(terminate=True)
@@ -221,3 +219,35 @@ def test_batched_vector_env_works_with_the_spawn_start_method():
     finally:
         sync.close()
         batched.close()
+
+
+class LayoutChange(gym.Env):
+    """Info {'a'} on the first step, {'a', 'b'} after; an action > 0.5 makes the step raise (after counting it)."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.steps = 0
+        return np.zeros(2, dtype=np.float32), {}
+
+    def step(self, action):
+        self.steps += 1
+        if action[0] > 0.5:
+            raise ValueError("asked to fail")
+        info = {"a": 1.0} if self.steps < 2 else {"a": 1.0, "b": 2.0}
+        return np.zeros(2, dtype=np.float32), 0.0, False, False, info
+
+
+def test_a_layout_sent_in_a_step_that_another_block_fails_is_kept():
+    vector = BatchedVectorEnv([LayoutChange] * 2, 2)
+    try:
+        vector.reset(seed=0)
+        assert list(vector.step(np.zeros((2, 1), dtype=np.float32))[4]) == ["a", "_a"]
+        with pytest.raises(ValueError, match="asked to fail"):  # env 0 fails while env 1 sends its new layout
+            vector.step(np.array([[1.0], [0.0]], dtype=np.float32))
+        info = vector.step(np.zeros((2, 1), dtype=np.float32))[4]
+        assert info["b"].tolist() == [2.0, 2.0] and info["_b"].tolist() == [True, True]
+    finally:
+        vector.close()
