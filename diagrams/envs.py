@@ -178,12 +178,25 @@ class DvrkTaskEnv(gym.Env):
         return self._observation(observation, info), info
 
     def step(self, action):
+        pending = self.begin_step(action)
+        self.task.advance()
+        return self.finish_step(pending)
+
+    def begin_step(self, action):
+        """The first half of step(): check and bound `action` and apply it to the task; what finish_step needs.
+        A vector env that steps several envs in one diagram advances them all between the two halves."""
         if self._episode_over:
             raise RuntimeError("step: the episode is over (or never started); call reset() first")
         action = self._check_action(action)
         clipped = smallvec.clip(action, self._low, self._high)
         physical_action = self.normalization.action(clipped) if self.normalize else clipped
-        signals = self.task.step(physical_action)
+        self.task.apply(physical_action)
+        return action, clipped, physical_action
+
+    def finish_step(self, pending):
+        """The second half of step(), once the task has advanced one control period."""
+        action, clipped, physical_action = pending
+        signals = self.task.finish_step()
         info = self.task.info_from(signals)
         info["action_clipped"] = clipped.tolist() != action.tolist()  # finite: any(clipped != action)
         success = info["success"]

@@ -31,6 +31,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import CloudpickleWrapper, batch_space, concatenate, iterate
 
+from diagrams.shared_diagram import SharedDiagram, shareable
+
 DEFAULT_SPIN_S = 0.002  # covers a kinematic step and the caller's own work between steps
 
 
@@ -103,9 +105,10 @@ class _Block:
     """The envs of one worker, reset and stepped as gymnasium's SyncVectorEnv does them (autoreset included),
     each call's results packed for the pipe."""
 
-    def __init__(self, env_fns, autoreset_mode: AutoresetMode):
+    def __init__(self, env_fns, autoreset_mode: AutoresetMode, shared_diagram: bool = True):
         self.envs = [env_fn() for env_fn in env_fns]
         self.mode = autoreset_mode
+        self.shared = SharedDiagram(self.envs) if shared_diagram and shareable(self.envs) else None
         self.autoreset = [False] * len(self.envs)
         self.observations = [None] * len(self.envs)
         self._layout = None  # the last info layout sent
@@ -131,15 +134,24 @@ class _Block:
         return self._observations(), self._infos(stages)
 
     def step(self, actions):
+        actions = list(iterate(self.batch_action_space, actions))
+        resetting = [self.mode == AutoresetMode.NEXT_STEP and ended for ended in self.autoreset]
+        stepped = None
+        if self.shared is not None:  # all of them in one advance; the resets follow it, which they overwrite
+            indices = [i for i in range(len(self.envs)) if not resetting[i]]
+            for i in indices:
+                self._check_steppable(i)
+            stepped = dict(zip(indices, self.shared.step(indices, [actions[i] for i in indices])))
         rewards, terminated, truncated, stages = [], [], [], []
-        for i, (env, action) in enumerate(zip(self.envs, iterate(self.batch_action_space, actions))):
-            if self.mode == AutoresetMode.NEXT_STEP and self.autoreset[i]:
+        for i, env in enumerate(self.envs):
+            if resetting[i]:
                 self.observations[i], info = env.reset()
                 reward, ended, cut = 0.0, False, False
+            elif stepped is not None:
+                self.observations[i], reward, ended, cut, info = stepped[i]
             else:
-                if self.mode == AutoresetMode.DISABLED and self.autoreset[i]:
-                    raise AssertionError(f"env {i} stepped after its episode ended (autoreset mode disabled)")
-                self.observations[i], reward, ended, cut, info = env.step(action)
+                self._check_steppable(i)
+                self.observations[i], reward, ended, cut, info = env.step(actions[i])
             stage = [info]
             if self.mode == AutoresetMode.SAME_STEP and (ended or cut):
                 final = {"final_obs": self.observations[i], "final_info": info}
@@ -152,6 +164,10 @@ class _Block:
             self.autoreset[i] = bool(ended) or bool(cut)
             stages.append(stage)
         return self._observations(), rewards, terminated, truncated, self._infos(stages)
+
+    def _check_steppable(self, i: int) -> None:
+        if self.mode == AutoresetMode.DISABLED and self.autoreset[i]:
+            raise AssertionError(f"env {i} stepped after its episode ended (autoreset mode disabled)")
 
     def call(self, name, args, kwargs):
         results = []

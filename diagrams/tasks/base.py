@@ -19,6 +19,12 @@ from diagrams.tasks.systems import SIGNAL_FIELDS
 from dvrk_drake.station import Station, make_station
 
 
+def advance_one_period(simulator, period: float) -> None:
+    """Advance `simulator` to the next multiple k·P of the control period `period` (SimTask.advance)."""
+    context = simulator.get_context()
+    simulator.AdvanceTo((round(context.get_time() / period) + 1) * period)
+
+
 class SimTask:
     """Base class: subclasses build the diagram in `_build(builder)` and draw a reset in `_reset(rng)`."""
 
@@ -36,6 +42,8 @@ class SimTask:
         self.diagram.set_name(f"{self.name}_task")
         self.simulator = Simulator(self.diagram)
         self.context = self.simulator.get_mutable_context()
+        self._diagram_context = self.context  # this diagram's context: the root, or a subcontext once shared
+        self._shared = False
         self._snapshot = self.context.Clone()
         self._action_port = self.diagram.GetInputPort("action")
         self._signals_port = self.diagram.GetOutputPort("task_signals")
@@ -57,31 +65,63 @@ class SimTask:
 
     # running ------------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
-        """New episode drawn from `rng`; returns (observation, info)."""
+        """New episode drawn from `rng`; returns (observation, info).
+
+        Shared (join_shared), only this task's part of the context is restored and initialised: the clock and
+        the other tasks go on (kinematic: the episode is bit for bit the one a task of its own gives)."""
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng: expected a numpy Generator, got {type(rng).__name__}")
-        self.context.SetTimeStateAndParametersFrom(self._snapshot)
-        self._action_port.FixValue(self.context, np.zeros(self.spec.action_dim))
+        if self._shared:
+            self._diagram_context.SetStateAndParametersFrom(self._snapshot)
+        else:
+            self.context.SetTimeStateAndParametersFrom(self._snapshot)
+        self._action_port.FixValue(self._diagram_context, np.zeros(self.spec.action_dim))
         self._reset(rng)
-        self.simulator.Initialize()
+        if self._shared:
+            self.diagram.ExecuteInitializationEvents(self._diagram_context)
+        else:
+            self.simulator.Initialize()
         self.steps = 0
         signals = self.signals()
         return signals[: self._observation_dim].copy(), self.info_from(signals)
 
     def step(self, action: np.ndarray) -> np.ndarray:
-        """Apply `action` (already within bounds) for one control period; returns the task signals.
+        """Apply `action` (already within bounds) for one control period; returns the task signals."""
+        self.apply(action)
+        self.advance()
+        return self.finish_step()
+
+    def apply(self, action: np.ndarray) -> None:
+        """The action of the next step (already within bounds)."""
+        self._action_port.FixValue(self._diagram_context, action)
+
+    def advance(self) -> None:
+        """One control period of this task's own simulator.
 
         The step ends exactly on the next multiple k·P of the period: a clock summed period by period
         drifts off k·P (15 × 0.1 ≠ 1.5), and the stages' ticks must fall inside the same step every time."""
-        self._action_port.FixValue(self.context, action)
-        period = self.config.control_period
-        self.simulator.AdvanceTo((round(self.context.get_time() / period) + 1) * period)
+        if self._shared:
+            raise RuntimeError(f"{self.name}: this task steps in a shared diagram; its owner advances it")
+        advance_one_period(self.simulator, self.config.control_period)
+
+    def finish_step(self) -> np.ndarray:
+        """Count the step just advanced; the task signals after it."""
         self.steps += 1
         return self.signals()
 
+    def join_shared(self, root_context, diagram_context, simulator) -> None:
+        """Go on inside a larger diagram whose root context is `root_context`, this task's diagram being a
+        subsystem with context `diagram_context`, stepped by `simulator` (diagrams.shared_diagram). The current
+        state and parameters move there; from then on reset() restores only this task's part and step() is
+        the owner's (apply, the owner's advance, finish_step)."""
+        diagram_context.SetStateAndParametersFrom(self._diagram_context)
+        self._action_port.FixValue(diagram_context, np.zeros(self.spec.action_dim))
+        self.context, self._diagram_context, self.simulator = root_context, diagram_context, simulator
+        self._shared = True
+
     def signals(self) -> np.ndarray:
         """[observation..., reward, distance, success, in_view] at the current time."""
-        return np.array(self._signals_port.Eval(self.context), dtype=float)
+        return np.array(self._signals_port.Eval(self._diagram_context), dtype=float)
 
     def observation(self, signals=None) -> np.ndarray:
         signals = self.signals() if signals is None else signals

@@ -213,8 +213,8 @@ class EcmTrackTask(SimTask):
         return poses
 
     # -- stepping helpers ------------------------------------------------------------------------------
-    def step(self, action):
-        signals = super().step(action)
+    def finish_step(self):
+        signals = super().finish_step()
         self._successes += int(signals[self._signal_index["success"]] > 0.5)
         return signals
 

@@ -486,8 +486,8 @@ class PsmSceneTask(PsmReachTask):
         self._failure_step = None
         return super().reset(rng)
 
-    def step(self, action):
-        signals = super().step(action)
+    def finish_step(self):
+        signals = super().finish_step()
         if self._failure_step is None and signals[self._extra_index["failed"]] > 0.5:
             self._failure_step = self.steps
         return signals
