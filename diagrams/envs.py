@@ -253,6 +253,7 @@ def make_vector_env(
     *,
     workers: int | None = None,
     spin_s: float | None = None,
+    shared_diagram: bool | None = None,
     **env_kwargs,
 ) -> gym.vector.VectorEnv:
     """`num_envs` copies of a registered env (`task_id`: a gymnasium id or a task name of diagrams.ENV_IDS)
@@ -269,6 +270,8 @@ def make_vector_env(
     choice for short env steps (kinematic), e.g. 4 to 8 envs in 2 processes on 2 cores, where one process
     per env in lockstep scales poorly. `spin_s` (with `workers`): how long a process polls its pipe before
     it sleeps on it (None: diagrams.vector.DEFAULT_SPIN_S; 0 when there are more processes than free cores).
+    `shared_diagram` (with `workers`; None: True): each process's kinematic envs step as one Drake Diagram
+    (diagrams.shared_diagram), bit for bit the same results; False steps them one by one.
     """
     import diagrams
 
@@ -292,15 +295,20 @@ def make_vector_env(
         from diagrams.vector import DEFAULT_SPIN_S, BatchedVectorEnv
 
         env_fns = [functools.partial(gym.make, env_id, **env_kwargs)] * int(num_envs)
+        if shared_diagram is not None and not isinstance(shared_diagram, (bool, np.bool_)):
+            raise ValueError(f"shared_diagram: expected True or False, got {shared_diagram!r}")
         return BatchedVectorEnv(
             env_fns,
             int(workers),
             context=context,
             autoreset_mode=autoreset_mode or gym.vector.AutoresetMode.NEXT_STEP,
             spin_s=DEFAULT_SPIN_S if spin_s is None else spin_s,
+            shared_diagram=True if shared_diagram is None else bool(shared_diagram),
         )
     if spin_s is not None:
         raise ValueError("spin_s: only with `workers` (diagrams.vector.BatchedVectorEnv)")
+    if shared_diagram is not None:
+        raise ValueError("shared_diagram: only with `workers` (diagrams.vector.BatchedVectorEnv)")
     vector_kwargs = {} if autoreset_mode is None else {"autoreset_mode": autoreset_mode}
     if vectorization_mode == "async":
         vector_kwargs["context"] = context

@@ -11,6 +11,10 @@ info's layout (keys, dtypes, shapes) is sent only when it changes, and each batc
 What is left per step (the pipe round trip, joining the batches: a few tenths of a millisecond) is paid
 once per step whatever the block size, so more envs per process amortise it.
 
+A block of kinematic task envs (gym.make's, two or more) steps as subsystems of one Drake Diagram under one
+Simulator (diagrams.shared_diagram): one advance per step for the block instead of one per env, which also
+spares the cost of one process stepping several diagrams in turn (caches, per-call work).
+
 Env i is the same env, stepped the same way, as env i of gymnasium's SyncVectorEnv of the same env_fns:
 `reset(seed=s)` seeds it with s + i, autoreset follows gymnasium's modes, and observations, rewards, flags
 and infos (keys, order, masks, dtypes) are the sync vector env's. A step whose envs' infos do not all have
@@ -204,11 +208,18 @@ class _Block:
         return ("A", stages)
 
 
-def _worker(pipe, parent_pipe, env_fns: CloudpickleWrapper, autoreset_mode: AutoresetMode, spin_s: float = 0.0) -> None:
+def _worker(
+    pipe,
+    parent_pipe,
+    env_fns: CloudpickleWrapper,
+    autoreset_mode: AutoresetMode,
+    spin_s: float = 0.0,
+    shared_diagram: bool = True,
+) -> None:
     parent_pipe.close()
     block = None
     try:
-        block = _Block(env_fns.fn, autoreset_mode)
+        block = _Block(env_fns.fn, autoreset_mode, shared_diagram)
         pipe.send((True, block.description()))
         while True:
             command, data = receive_soon(pipe, spin_s)
@@ -263,8 +274,10 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
     `context`: the multiprocessing start method (None: the platform's default); `autoreset_mode`: gymnasium's
     (default next-step). `spin_s`: how long each process polls its pipe before it sleeps on it (receive_soon;
     a worker between steps, this process for the workers' answers); 0 sleeps at once, for more processes
-    than free cores, where polling takes a core from the others. `reset`, `step`, `call`, `get_attr`, `set_attr`, `render` and `close` behave as
-    gymnasium's AsyncVectorEnv's.
+    than free cores, where polling takes a core from the others. `shared_diagram` (default True): a block of
+    two or more kinematic task envs made by gym.make steps as one Drake Diagram (diagrams.shared_diagram), one
+    simulator advance per step for the block, with the same results. `reset`, `step`, `call`, `get_attr`,
+    `set_attr`, `render` and `close` behave as gymnasium's AsyncVectorEnv's.
     """
 
     def __init__(
@@ -274,6 +287,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         context: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         spin_s: float = DEFAULT_SPIN_S,
+        shared_diagram: bool = True,
     ):
         self.closed = True  # until the workers run: __del__ then has nothing to close
         if not spin_s >= 0:
@@ -291,7 +305,14 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             process = ctx.Process(
                 target=_worker,
                 name=f"{type(self).__name__}-envs{block.start}-{block.stop - 1}",
-                args=(child, parent, CloudpickleWrapper([env_fns[i] for i in block]), self.autoreset_mode, self.spin_s),
+                args=(
+                    child,
+                    parent,
+                    CloudpickleWrapper([env_fns[i] for i in block]),
+                    self.autoreset_mode,
+                    self.spin_s,
+                    bool(shared_diagram),
+                ),
                 daemon=True,
             )
             process.start()
@@ -300,7 +321,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             self._processes.append(process)
         self.closed = False
         try:
-            self._local = _Block([env_fns[i] for i in self.blocks[0]], self.autoreset_mode)
+            self._local = _Block([env_fns[i] for i in self.blocks[0]], self.autoreset_mode, bool(shared_diagram))
             observation_space, action_space, metadata, render_mode = self._local.description()
             for other in self._receive(range(1, len(self.blocks))):
                 if other[:2] != (observation_space, action_space):

@@ -251,3 +251,86 @@ def test_a_layout_sent_in_a_step_that_another_block_fails_is_kept():
         assert info["b"].tolist() == [2.0, 2.0] and info["_b"].tolist() == [True, True]
     finally:
         vector.close()
+
+
+@pytest.mark.parametrize(
+    "task, autoreset_mode",
+    [
+        ("psm-gauze-retrieve", AutoresetMode.SAME_STEP),
+        ("psm-needle-pick", AutoresetMode.NEXT_STEP),
+        ("psm-reach-around", AutoresetMode.NEXT_STEP),
+        ("ecm-active", AutoresetMode.NEXT_STEP),
+    ],
+)
+def test_shared_diagram_blocks_step_exactly_as_the_sync_vector_env(task, autoreset_mode):
+    """4 kinematic envs over 2 processes, each block of 2 stepped in one shared diagram, against SyncVectorEnv:
+    the same results bit for bit through resets at different times of the shared clock (7-step episodes)."""
+    config = replace(default_config(task), mode="kinematic", max_episode_steps=7)
+    kwargs = {"config": config, "max_episode_steps": 7}
+    env_id = diagrams.ENV_IDS[task]
+    sync = SyncVectorEnv([lambda: gym.make(env_id, **kwargs)] * 4, autoreset_mode=autoreset_mode, copy=False)
+    batched = make_vector_env(task, 4, autoreset_mode=autoreset_mode, workers=2, config=config)
+    try:
+        assert batched._local.shared is not None
+        for a, b in zip(batched.reset(seed=[3, 4, 5, 6]), sync.reset(seed=[3, 4, 5, 6])):
+            assert_same(a, b, "reset")
+        rng = np.random.default_rng(2)
+        for step in range(17):
+            actions = rng.uniform(-1.2, 1.2, batched.action_space.shape).astype(np.float32)
+            for name, a, b in zip(
+                ("obs", "reward", "terminated", "truncated", "info"), batched.step(actions), sync.step(actions)
+            ):
+                assert_same(a, b, f"step {step} {name}")
+            if step == 9:  # one env reset on its own, mid-episode for the others
+                mask = np.array([False, True, False, False])
+                for a, b in zip(
+                    batched.reset(seed=[0, 8, 0, 0], options={"reset_mask": mask}),
+                    sync.reset(seed=[0, 8, 0, 0], options={"reset_mask": mask.copy()}),
+                ):
+                    assert_same(a, b, "masked reset")
+    finally:
+        sync.close()
+        batched.close()
+
+
+def test_shared_diagram_only_for_gym_make_kinematic_envs_and_only_when_asked():
+    from diagrams.shared_diagram import SharedDiagram, shareable
+
+    kinematic = [gym.make("dvrk/PsmReach-v0", mode="kinematic") for _ in range(2)]
+    assert shareable(kinematic) and not shareable(kinematic[:1])
+    assert not shareable([gym.make("dvrk/PsmReach-v0", mode="multibody") for _ in range(2)])
+    assert not shareable([gym.wrappers.RecordEpisodeStatistics(env) for env in kinematic])
+    with pytest.raises(ValueError, match="envs: expected two or more gym.make envs of kinematic dvrk tasks"):
+        SharedDiagram([gym.make("dvrk/PsmReach-v0", mode="multibody") for _ in range(2)])
+    for shared, mode, expected in ((False, "kinematic", False), (True, "multibody", False)):
+        vector = make_vector_env("psm-reach", 2, workers=1, mode=mode, shared_diagram=shared)
+        try:
+            assert (vector._local.shared is not None) is expected
+        finally:
+            vector.close()
+    with pytest.raises(ValueError, match="shared_diagram: expected True or False"):
+        make_vector_env("psm-reach", 2, workers=1, shared_diagram="yes")
+    with pytest.raises(ValueError, match="shared_diagram: only with `workers`"):
+        make_vector_env("psm-reach", 2, shared_diagram=True)
+
+
+def test_a_shared_diagram_checks_every_action_before_any_env_moves():
+    from diagrams.shared_diagram import SharedDiagram
+
+    shared_envs = [gym.make("dvrk/PsmReach-v0", mode="kinematic") for _ in range(2)]
+    alone = [gym.make("dvrk/PsmReach-v0", mode="kinematic") for _ in range(2)]
+    shared = SharedDiagram(shared_envs)
+    with pytest.raises(gym.error.ResetNeeded):
+        shared.step([0], [np.zeros(3, dtype=np.float32)])
+    for i in range(2):
+        assert_same(shared_envs[i].reset(seed=i)[0], alone[i].reset(seed=i)[0], "reset")
+    with pytest.raises(ValueError, match="action: expected finite values"):
+        shared.step([0, 1], [np.full(3, 0.5, dtype=np.float32), np.full(3, np.nan, dtype=np.float32)])
+    with pytest.raises(RuntimeError, match="steps in a shared diagram"):
+        shared_envs[0].step(np.zeros(3, dtype=np.float32))
+    actions = [np.array([0.3, -0.2, 0.1], dtype=np.float32), np.array([-0.5, 0.4, 0.0], dtype=np.float32)]
+    for index, result in enumerate(shared.step([0, 1], actions)):
+        for name, a, b in zip(
+            ("obs", "reward", "terminated", "truncated", "info"), result, alone[index].step(actions[index])
+        ):
+            assert_same(a, b, f"env {index} {name}")
