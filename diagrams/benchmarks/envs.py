@@ -9,7 +9,8 @@ bound, resets included when an episode ends, timed after one warm-up episode res
 Vector env (``--vector-envs N [N ...]``, default 2; 0 skips it): per task and analytic mode (kinematic,
 multibody), the env steps per wall-clock second of `diagrams.envs.make_vector_env` with N envs in W
 processes (``--vector-workers``, default min(N, CPU cores): this one and W - 1 workers, each stepping its
-block of envs in turn per step, diagrams.vector.BatchedVectorEnv), same-step autoreset so every counted
+block of envs per step, kinematic ones in one shared diagram: diagrams.vector.BatchedVectorEnv), same-step
+autoreset so every counted
 step is a real env.step, as many vector steps as the mode's single-env figure; and of one env built the
 same way (gym.make, normalised) in this process. The one env and the vector envs are timed in 5
 interleaved slices each (the machine's speed drifts by tens of per cent within minutes, and so hits them
@@ -29,13 +30,14 @@ Each ratio is printed with its lowest and highest slice; ``--rounds`` sets the s
 
 Envs in turn (``--in-turn K [K ...]``, default none): per task and analytic mode, the env steps per second of
 K gym.make envs stepped one after another in this process, one step each per round, against one such env in
-the same interleaved slices: the cost of one process stepping several diagrams, which bounds what a vector
-env's block of K envs per process can give.
+the same interleaved slices: the cost of one process stepping several diagrams; kinematic, also K such envs
+stepped together in one shared diagram (diagrams.shared_diagram), as a vector env's block of K envs is.
 
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN``, ``MODE-vectorN-ratio`` (a ratio, not steps/s) and
 ``MODE-vectorN-workers`` (W, a count), ``MODE-vectorN-ratio-min`` / ``-ratio-max`` (its slices); the same for
-``MODE-lockstepK`` and ``MODE-freeK``; the in-turn figures ``MODE-inturnK`` and ``MODE-inturnK-ratio``.
+``MODE-lockstepK`` and ``MODE-freeK``; the in-turn figures ``MODE-inturnK``, ``MODE-inturnK-ratio``, ``MODE-sharedK``
+and ``MODE-sharedK-ratio``.
 """
 
 from __future__ import annotations
@@ -214,6 +216,38 @@ class _TimedInTurn:
             part.close()
 
 
+class _TimedShared:
+    """Several gym.make envs stepped together in one diagrams.shared_diagram.SharedDiagram, seeded and reset
+    as _TimedSingle does one."""
+
+    def __init__(self, envs, seed: int):
+        from diagrams.shared_diagram import SharedDiagram
+
+        self.envs, self.num_envs = envs, len(envs)
+        self.shared = SharedDiagram(envs)
+        self.seeds = [seed + 1_000 * k for k in range(len(envs))]
+        self.episodes = [0] * len(envs)
+        self.rng = np.random.default_rng(seed)
+        for env, first in zip(envs, self.seeds):
+            env.reset(seed=first)
+
+    def seconds(self, steps: int) -> float:
+        low, high = self.envs[0].action_space.low, self.envs[0].action_space.high
+        everyone = list(range(self.num_envs))
+        started = time.perf_counter()
+        for _ in range(steps):
+            results = self.shared.step(everyone, [self.rng.uniform(low, high) for _ in everyone])
+            for k, (_, _, terminated, truncated, _) in enumerate(results):
+                if terminated or truncated:
+                    self.episodes[k] += 1
+                    self.envs[k].reset(seed=self.seeds[k] + self.episodes[k])
+        return time.perf_counter() - started
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
 _READY, _FAILED = -1, -2  # a child's `done` counter before its first round / after an error
 
 
@@ -366,24 +400,32 @@ def slice_ratio_range(per_slice: dict, key, baseline_key) -> tuple[float, float]
 
 def in_turn_figures(task: str, mode_key: str, counts, steps: int, seed: int, rounds: int = VECTOR_ROUNDS) -> dict:
     """{'MODE-inturnK': env steps/s of K gym.make envs stepped in turn here, 'MODE-inturnK-ratio': that over one
-    such env's} for K in `counts`, timed in `rounds` interleaved slices."""
+    such env's} for K in `counts`, timed in `rounds` interleaved slices; kinematic, for K >= 2 also
+    'MODE-sharedK' and 'MODE-sharedK-ratio': the same K envs' worth stepped together in one shared diagram."""
     import gymnasium as gym
 
     import diagrams
 
     mode = mode_key.partition("-")[0]
+
+    def envs(count):
+        return [gym.make(diagrams.ENV_IDS[task], mode=mode) for _ in range(count)]
+
     timed = {}
     try:
         for count in dict.fromkeys((1, *counts)):  # K = 1 is the baseline itself
-            timed[count] = _TimedInTurn([gym.make(diagrams.ENV_IDS[task], mode=mode) for _ in range(count)], seed)
+            timed[("inturn", count)] = _TimedInTurn(envs(count), seed)
+            if mode == "kinematic" and count >= 2:
+                timed[("shared", count)] = _TimedShared(envs(count), seed)
         rates = timed_in_slices(timed, steps, rounds)
     finally:
         for runner in timed.values():
             runner.close()
     figures = {}
-    for count in counts:
-        figures[f"{mode_key}-inturn{count}"] = round(rates[count], 1)
-        figures[f"{mode_key}-inturn{count}-ratio"] = round(rates[count] / rates[1], 3)
+    for kind, count in timed:
+        if count in counts:
+            figures[f"{mode_key}-{kind}{count}"] = round(rates[(kind, count)], 1)
+            figures[f"{mode_key}-{kind}{count}-ratio"] = round(rates[(kind, count)] / rates[("inturn", 1)], 3)
     return figures
 
 
@@ -546,13 +588,16 @@ def run(args) -> int:
                 figures = in_turn_figures(task, mode_key, in_turn_counts, steps, args.seed, args.rounds)
                 results[task].update(figures)
                 for count in in_turn_counts:
-                    key = f"{mode_key}-inturn{count}"
-                    print(
-                        f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  {count} envs stepped in turn in "
-                        f"one process ({steps} steps each); ratio to one env {figures[key + '-ratio']:.2f}; "
-                        f"load average {os.getloadavg()[0]:.1f}",
-                        flush=True,
-                    )
+                    for kind, how in (("inturn", "stepped in turn"), ("shared", "stepped in one shared diagram")):
+                        key = f"{mode_key}-{kind}{count}"
+                        if key not in figures:
+                            continue
+                        print(
+                            f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  {count} envs {how} in one "
+                            f"process ({steps} steps each); ratio to one env {figures[key + '-ratio']:.2f}; "
+                            f"load average {os.getloadavg()[0]:.1f}",
+                            flush=True,
+                        )
     if not args.no_rss:
         current, peak = rendered_env_rss_mb()
         print(

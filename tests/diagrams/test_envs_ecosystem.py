@@ -255,7 +255,11 @@ def test_bench_envs_prints_the_envs_in_turn_figures(capsys):
     for mode in ("kinematic", "multibody"):
         for count in (2, 3):
             assert figures[f"{mode}-inturn{count}"] > 0 and figures[f"{mode}-inturn{count}-ratio"] > 0
+    for count in (2, 3):  # kinematic envs also in one shared diagram; multibody ones are never shared
+        assert figures[f"kinematic-shared{count}"] > 0 and figures[f"kinematic-shared{count}-ratio"] > 0
+        assert f"multibody-shared{count}" not in figures
     assert sum("3 envs stepped in turn in one process" in line for line in printed) == 2
+    assert sum("3 envs stepped in one shared diagram in one process" in line for line in printed) == 1
     assert not any("vector" in key for key in figures)
     assert main([*command, "--in-turn", "0"]) == 2
 
@@ -291,6 +295,7 @@ def test_bench_envs_in_turn_one_is_the_baseline_itself(capsys):
     assert main([*command, "--vector-envs", "0", "--in-turn", "1", "--json"]) == 0
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["psm-reach"]
     assert figures["kinematic-inturn1-ratio"] == 1.0 and figures["multibody-inturn1-ratio"] == 1.0
+    assert "kinematic-shared1" not in figures  # one env is not shared
 
 
 def test_paced_processes_name_a_child_whose_envs_fail_to_build():
