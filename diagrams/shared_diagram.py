@@ -38,16 +38,20 @@ def _gym_make_stack(env):
 
 def shareable(envs) -> bool:
     """Whether `envs` (two or more) can step in one SharedDiagram: gym.make's stack around kinematic
-    DvrkTaskEnvs of one control period, none shared yet and none with a Meshcat of its own."""
+    DvrkTaskEnvs of one control period, none shared yet, none with a Meshcat of its own and none rendering
+    camera images (whose render engines sharing has not been checked for)."""
     stacks = [_gym_make_stack(env) for env in envs]
     if len(stacks) < 2 or any(stack is None for stack in stacks):
         return False
     tasks = [stack[3].task for stack in stacks]
     periods = {task.config.control_period for task in tasks}
-    return (
-        all(task.config.mode == "kinematic" and task.meshcat is None and not task._shared for task in tasks)
-        and len(periods) == 1
-    )
+    return len(periods) == 1 and all(_shareable_task(task) for task in tasks)
+
+
+def _shareable_task(task) -> bool:
+    config = task.config
+    renders = getattr(config, "vision", "analytic") == "rendered" or config.camera.enabled
+    return config.mode == "kinematic" and task.meshcat is None and not task._shared and not renders
 
 
 class SharedDiagram:
@@ -57,7 +61,7 @@ class SharedDiagram:
         if not shareable(envs):
             raise ValueError(
                 "envs: expected two or more gym.make envs of kinematic dvrk tasks with one control period, "
-                "without a Meshcat, none shared yet"
+                "without a Meshcat or rendered images, none shared yet"
             )
         self.stacks = [_gym_make_stack(env) for env in envs]
         tasks = [stack[3].task for stack in self.stacks]

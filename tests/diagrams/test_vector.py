@@ -300,6 +300,8 @@ def test_shared_diagram_only_for_gym_make_kinematic_envs_and_only_when_asked():
     assert shareable(kinematic) and not shareable(kinematic[:1])
     assert not shareable([gym.make("dvrk/PsmReach-v0", mode="multibody") for _ in range(2)])
     assert not shareable([gym.wrappers.RecordEpisodeStatistics(env) for env in kinematic])
+    assert not shareable([gym.make("dvrk/EcmStaticTrack-v0", mode="kinematic", vision="rendered") for _ in range(2)])
+    assert shareable([gym.make("dvrk/EcmStaticTrack-v0", mode="kinematic") for _ in range(2)])
     with pytest.raises(ValueError, match="envs: expected two or more gym.make envs of kinematic dvrk tasks"):
         SharedDiagram([gym.make("dvrk/PsmReach-v0", mode="multibody") for _ in range(2)])
     for shared, mode, expected in ((False, "kinematic", False), (True, "multibody", False)):
