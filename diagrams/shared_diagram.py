@@ -6,7 +6,7 @@ and event dispatch are paid once per step rather than once per env. One clock ru
 restores and initialises only its own subcontext (SimTask.join_shared), and since no kinematic task depends
 on the clock's value, only on where the control ticks fall within a period, its episodes are bit for bit
 those of the env alone (tests/diagrams/test_vector.py). Multibody envs are not shared: the plant's steps
-would fall at other instants of a shared clock, which changes results in the fifth digit.
+would fall at other instants of a shared clock, which moves results by about 2e-5 (m).
 
 Only gym.make's own wrapper stack (TimeLimit, OrderEnforcing, PassiveEnvChecker around a DvrkTaskEnv) is
 stepped here, and `step` does what those wrappers do; any other stack is stepped env by env by its owner.
@@ -51,7 +51,7 @@ def shareable(envs) -> bool:
 def _shareable_task(task) -> bool:
     config = task.config
     renders = getattr(config, "vision", "analytic") == "rendered" or config.camera.enabled
-    return config.mode == "kinematic" and task.meshcat is None and not task._shared and not renders
+    return config.mode == "kinematic" and task.meshcat is None and not task.shared and not renders
 
 
 class SharedDiagram:

@@ -119,6 +119,11 @@ class SimTask:
         self.context, self._diagram_context, self.simulator = root_context, diagram_context, simulator
         self._shared = True
 
+    @property
+    def shared(self) -> bool:
+        """Whether this task steps inside a larger diagram (join_shared)."""
+        return self._shared
+
     def signals(self) -> np.ndarray:
         """[observation..., reward, distance, success, in_view] at the current time."""
         return np.array(self._signals_port.Eval(self._diagram_context), dtype=float)
