@@ -22,7 +22,8 @@ amortise it. ``--vector-spin-s`` sets how long each process polls its pipe befor
 (default diagrams.vector.DEFAULT_SPIN_S). Each line ends with the 1-minute load average.
 
 Controls for the vector env's scaling, timed in the same slices as it and the one env: ``--lockstep K [K ...]``,
-K envs in each of W processes (W = ``--vector-workers`` or the CPU cores) stepped round by round in lockstep
+K envs in each of W processes (W = ``--vector-workers`` or the CPU cores; each process's envs stepped as the
+vector env steps a block, kinematic ones in one shared diagram) stepped round by round in lockstep
 through shared counters with nothing else exchanged, the most any lockstep vector env can give on this
 machine; ``--free K [K ...]``, the same processes each stepping at its own pace, the machine's throughput
 for W processes. A vector env near the lockstep figure loses to the machine's uneven cores, not to its code.
@@ -248,15 +249,23 @@ class _TimedShared:
             env.close()
 
 
+def _block_runner(envs, seed: int):
+    """The envs of one process stepped as a vector env's block steps them: in one shared diagram when they
+    can be (kinematic), else in turn."""
+    from diagrams.shared_diagram import shareable
+
+    return _TimedShared(envs, seed) if shareable(envs) else _TimedInTurn(envs, seed)
+
+
 _READY, _FAILED = -1, -2  # a child's `done` counter before its first round / after an error
 
 
 def _paced_child(env_fn, count: int, seed: int, go, done, wake, spin_s: float, free: bool) -> None:
-    """A _TimedPaced process: `count` envs stepped in turn once per round, `done` counting the rounds.
+    """A _TimedPaced process: `count` envs stepped once per round (_block_runner), `done` counting the rounds.
     In lockstep round r starts when `go` reaches r; it polls `go` for `spin_s` before it sleeps on `wake`.
     Free, it sleeps on `wake` between slices and runs rounds while `go` is positive. `go` < 0 stops it."""
     try:
-        runner = _TimedInTurn([env_fn() for _ in range(count)], seed)
+        runner = _block_runner([env_fn() for _ in range(count)], seed)
     except BaseException:
         done.value = _FAILED
         raise
@@ -285,8 +294,9 @@ def _paced_child(env_fn, count: int, seed: int, go, done, wake, spin_s: float, f
 
 
 class _TimedPaced:
-    """`processes` processes (this one and processes - 1 forked children) each stepping `count` envs in turn
-    per round; nothing passes between them but shared counters.
+    """`processes` processes (this one and processes - 1 forked children) each stepping `count` envs per round
+    as a vector env's block does (in one shared diagram when kinematic, else in turn); nothing passes between
+    them but shared counters.
 
     Lockstep (`free` False): every process starts round r once this one has set a shared counter, and this
     one ends it when every child has counted it done: what a lockstep vector env of processes x count envs
@@ -315,7 +325,7 @@ class _TimedPaced:
                 )
                 process.start()
                 self.children.append((process, done, wake))
-            self.local = _TimedInTurn([env_fn() for _ in range(count)], seed)
+            self.local = _block_runner([env_fn() for _ in range(count)], seed)
             for process, done, _ in self.children:
                 while done.value != _READY:
                     if done.value == _FAILED or not process.is_alive():
