@@ -109,8 +109,10 @@ class _Block:
     """The envs of one worker, reset and stepped as gymnasium's SyncVectorEnv does them (autoreset included),
     each call's results packed for the pipe."""
 
-    def __init__(self, env_fns, autoreset_mode: AutoresetMode, shared_diagram: bool = True):
+    def __init__(self, env_fns, autoreset_mode: AutoresetMode, shared_diagram: bool = True, plain: bool = True):
         self.envs = [env_fn() for env_fn in env_fns]
+        self.plain = plain  # values as Python numbers, for a pipe; the main process's own block keeps numpy's
+        self._layout_cache = {}
         self.mode = autoreset_mode
         self.shared = SharedDiagram(self.envs) if shared_diagram and shareable(self.envs) else None
         self.autoreset = [False] * len(self.envs)
@@ -191,21 +193,43 @@ class _Block:
     def _observations(self):
         if self._box:
             dtype = self.observation_space.dtype
+            if not self.plain:
+                return ("L", [np.array(observation, dtype=dtype) for observation in self.observations])
             return ("L", [np.asarray(observation, dtype=dtype).tolist() for observation in self.observations])
         return ("A", list(self.observations))
 
     def _infos(self, stages):
         """('L', layout or None (unchanged), columns) when every env has one info with the same keys and value
-        types, the columns holding each key's values as Python numbers; else ('A', stages)."""
+        types, the columns holding each key's values (as Python numbers when they cross a pipe); else
+        ('A', stages)."""
         if all(stage is not None and len(stage) == 1 for stage in stages):
-            layouts = [tuple((key, _info_spec(key, value)) for key, value in stage[0].items()) for stage in stages]
+            layouts = [self._layout_of(stage[0]) for stage in stages]
             layout = layouts[0]
             if all(spec is not None for _, spec in layout) and all(other == layout for other in layouts[1:]):
-                columns = [[_plain(stage[0][key], spec) for stage in stages] for key, spec in layout]
+                if self.plain:
+                    columns = [[_plain(stage[0][key], spec) for stage in stages] for key, spec in layout]
+                else:
+                    columns = [[stage[0][key] for stage in stages] for key, _ in layout]
                 sent = None if layout == self._layout else layout
                 self._layout = layout
                 return ("L", sent, columns)
         return ("A", stages)
+
+    def _layout_of(self, info: dict):
+        """The (key, _info_spec) pairs of one info, from a cache keyed by its keys and value types; the arrays'
+        dtypes and shapes, which their type does not fix, are compared each time."""
+        signature = (tuple(info), tuple(map(type, info.values())))
+        cached = self._layout_cache.get(signature)
+        if cached is not None:
+            layout, arrays = cached
+            if all(info[key].dtype == dtype and info[key].shape == shape for key, dtype, shape in arrays):
+                return layout
+        layout = tuple((key, _info_spec(key, value)) for key, value in info.items())
+        arrays = tuple((key, spec[1], spec[2]) for key, spec in layout if spec is not None and spec[0] == "a")
+        if len(self._layout_cache) >= 64:  # envs whose keys vary from step to step
+            self._layout_cache.clear()
+        self._layout_cache[signature] = (layout, arrays)
+        return layout
 
 
 def _worker(
@@ -321,7 +345,9 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             self._processes.append(process)
         self.closed = False
         try:
-            self._local = _Block([env_fns[i] for i in self.blocks[0]], self.autoreset_mode, bool(shared_diagram))
+            self._local = _Block(
+                [env_fns[i] for i in self.blocks[0]], self.autoreset_mode, bool(shared_diagram), plain=False
+            )
             observation_space, action_space, metadata, render_mode = self._local.description()
             for other in self._receive(range(1, len(self.blocks))):
                 if other[:2] != (observation_space, action_space):
