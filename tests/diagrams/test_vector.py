@@ -336,3 +336,35 @@ def test_a_shared_diagram_checks_every_action_before_any_env_moves():
             ("obs", "reward", "terminated", "truncated", "info"), result, alone[index].step(actions[index])
         ):
             assert_same(a, b, f"env {index} {name}")
+
+
+class ShapeShift(gym.Env):
+    """The same info keys and value types every step, but the array's dtype and shape alternate."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.steps = 0
+        return np.zeros(2, dtype=np.float32), {"v": np.zeros(2, dtype=np.float32)}
+
+    def step(self, action):
+        self.steps += 1
+        value = np.full(3, self.steps, dtype=np.float64) if self.steps % 2 else np.full(2, self.steps, np.float32)
+        return np.zeros(2, dtype=np.float32), 0.0, False, False, {"v": value}
+
+
+def test_an_info_array_whose_dtype_and_shape_change_is_batched_as_the_sync_vector_env_does():
+    sync = SyncVectorEnv([ShapeShift] * 4)
+    batched = BatchedVectorEnv([ShapeShift] * 4, 2)
+    try:
+        for a, b in zip(batched.reset(seed=0), sync.reset(seed=0)):
+            assert_same(a, b, "reset")
+        for step in range(6):
+            actions = np.zeros((4, 1), dtype=np.float32)
+            for a, b in zip(batched.step(actions), sync.step(actions)):
+                assert_same(a, b, f"step {step}")
+    finally:
+        sync.close()
+        batched.close()
