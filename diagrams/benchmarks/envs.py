@@ -36,7 +36,8 @@ stepped together in one shared diagram (diagrams.shared_diagram), as a vector en
 
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN``, ``MODE-vectorN-ratio`` (a ratio, not steps/s) and
-``MODE-vectorN-workers`` (W, a count), ``MODE-vectorN-ratio-min`` / ``-ratio-max`` (its slices); the same for
+``MODE-vectorN-workers`` (W, a count), ``MODE-vectorN-shared`` (whether this process's block is one shared
+diagram), ``MODE-vectorN-ratio-min`` / ``-ratio-max`` (its slices); the same for
 ``MODE-lockstepK`` and ``MODE-freeK``; the in-turn figures ``MODE-inturnK``, ``MODE-inturnK-ratio``, ``MODE-sharedK``
 and ``MODE-sharedK-ratio``.
 """
@@ -471,7 +472,7 @@ def vector_figures(
 
     mode = mode_key.partition("-")[0]
     env_fn = functools.partial(gym.make, diagrams.ENV_IDS[task], mode=mode)
-    timed, processes = {}, {}
+    timed, processes, shared = {}, {}, {}
     try:
         timed["gym"] = _TimedSingle(env_fn(), seed)
         for num_envs in counts:
@@ -486,6 +487,7 @@ def vector_figures(
                 spin_s=spin_s,
             )
             timed[key] = _TimedVector(vector_env, seed)
+            shared[key] = vector_env._local.shared is not None
         for kind, count in [("lockstep", c) for c in lockstep] + [("free", c) for c in free]:
             key = f"{kind}{count}"
             processes[key] = vector_workers(count * (os.cpu_count() or 1), workers)
@@ -510,6 +512,8 @@ def vector_figures(
         figures[f"{mode_key}-{key}-ratio-min"] = round(low, 3)
         figures[f"{mode_key}-{key}-ratio-max"] = round(high, 3)
         figures[f"{mode_key}-{key}-workers"] = process_count
+        if key in shared:
+            figures[f"{mode_key}-{key}-shared"] = shared[key]
     return figures
 
 
@@ -581,7 +585,8 @@ def run(args) -> int:
                     key = f"{mode_key}-{kind}{count}"
                     workers = figures[key + "-workers"]
                     what = {
-                        "vector": f"vector env of {count} envs in {workers} processes ({steps} steps each)",
+                        "vector": f"vector env of {count} envs in {workers} processes"
+                        f"{', each one shared diagram' if figures.get(key + '-shared') else ''} ({steps} steps each)",
                         "lockstep": f"{count} envs in each of {workers} processes in lockstep, nothing exchanged "
                         f"({steps} rounds)",
                         "free": f"{count} envs in each of {workers} processes at their own pace (this one "

@@ -240,6 +240,7 @@ def test_bench_envs_prints_the_vector_env_figures(capsys):
         assert figures[f"{mode}-vector2-ratio"] == pytest.approx(vector / single, rel=0.01)
     assert sum("vector env of 2 envs in 2 processes" in line for line in printed) == 2
     assert figures["kinematic-vector2-workers"] == 2
+    assert figures["kinematic-vector2-shared"] is False and figures["multibody-vector2-shared"] is False  # 1 per block
     assert main(["bench", "envs", "--vector-envs", "-1"]) == 2
     assert main(["bench", "envs", "--vector-workers", "0"]) == 2
     assert main(["bench", "envs", "--vector-spin-s", "-1"]) == 2
