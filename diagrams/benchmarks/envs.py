@@ -175,9 +175,12 @@ class _TimedSingle:
         for _ in range(steps):
             _, _, terminated, truncated, _ = self.env.step(self.rng.uniform(low, high))
             if terminated or truncated:
-                self.episode += 1
-                self.env.reset(seed=self.seed + self.episode)
+                self.next_episode()
         return time.perf_counter() - started
+
+    def next_episode(self) -> None:
+        self.episode += 1
+        self.env.reset(seed=self.seed + self.episode)
 
     def close(self) -> None:
         self.env.close()
@@ -219,35 +222,30 @@ class _TimedInTurn:
 
 
 class _TimedShared:
-    """Several gym.make envs stepped together in one diagrams.shared_diagram.SharedDiagram, seeded and reset
-    as _TimedSingle does one."""
+    """The envs of _TimedInTurn (the same seeds, actions and resets), stepped together in one
+    diagrams.shared_diagram.SharedDiagram."""
 
     def __init__(self, envs, seed: int):
         from diagrams.shared_diagram import SharedDiagram
 
-        self.envs, self.num_envs = envs, len(envs)
-        self.shared = SharedDiagram(envs)
-        self.seeds = [seed + 1_000 * k for k in range(len(envs))]
-        self.episodes = [0] * len(envs)
-        self.rng = np.random.default_rng(seed)
-        for env, first in zip(envs, self.seeds):
-            env.reset(seed=first)
+        self.shared = SharedDiagram(envs)  # first: the parts' resets are then its own
+        self.parts = _TimedInTurn(envs, seed).parts
+        self.num_envs = len(self.parts)
 
     def seconds(self, steps: int) -> float:
-        low, high = self.envs[0].action_space.low, self.envs[0].action_space.high
+        low, high = self.parts[0].env.action_space.low, self.parts[0].env.action_space.high
         everyone = list(range(self.num_envs))
         started = time.perf_counter()
         for _ in range(steps):
-            results = self.shared.step(everyone, [self.rng.uniform(low, high) for _ in everyone])
-            for k, (_, _, terminated, truncated, _) in enumerate(results):
+            results = self.shared.step(everyone, [part.rng.uniform(low, high) for part in self.parts])
+            for part, (_, _, terminated, truncated, _) in zip(self.parts, results):
                 if terminated or truncated:
-                    self.episodes[k] += 1
-                    self.envs[k].reset(seed=self.seeds[k] + self.episodes[k])
+                    part.next_episode()
         return time.perf_counter() - started
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        for part in self.parts:
+            part.close()
 
 
 def _block_runner(envs, seed: int):
