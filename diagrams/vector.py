@@ -364,6 +364,12 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         self.render_mode = render_mode
         self._observations = None  # each block's last packed observations (a masked reset keeps some)
 
+    @property
+    def shares_diagram(self) -> bool:
+        """Whether this process's block of envs steps as one shared diagram (the workers' blocks are built the
+        same way from the same kind of env_fns)."""
+        return self._local.shared is not None
+
     # -- gymnasium API ------------------------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
         if seed is None:

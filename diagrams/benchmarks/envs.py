@@ -485,7 +485,7 @@ def vector_figures(
                 spin_s=spin_s,
             )
             timed[key] = _TimedVector(vector_env, seed)
-            shared[key] = vector_env._local.shared is not None
+            shared[key] = vector_env.shares_diagram
         for kind, count in [("lockstep", c) for c in lockstep] + [("free", c) for c in free]:
             key = f"{kind}{count}"
             processes[key] = vector_workers(count * (os.cpu_count() or 1), workers)

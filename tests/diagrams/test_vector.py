@@ -271,7 +271,7 @@ def test_shared_diagram_blocks_step_exactly_as_the_sync_vector_env(task, autores
     sync = SyncVectorEnv([lambda: gym.make(env_id, **kwargs)] * 4, autoreset_mode=autoreset_mode, copy=False)
     batched = make_vector_env(task, 4, autoreset_mode=autoreset_mode, workers=2, config=config)
     try:
-        assert batched._local.shared is not None
+        assert batched.shares_diagram
         for a, b in zip(batched.reset(seed=[3, 4, 5, 6]), sync.reset(seed=[3, 4, 5, 6])):
             assert_same(a, b, "reset")
         rng = np.random.default_rng(2)
@@ -307,7 +307,7 @@ def test_shared_diagram_only_for_gym_make_kinematic_envs_and_only_when_asked():
     for shared, mode, expected in ((False, "kinematic", False), (True, "multibody", False)):
         vector = make_vector_env("psm-reach", 2, workers=1, mode=mode, shared_diagram=shared)
         try:
-            assert (vector._local.shared is not None) is expected
+            assert vector.shares_diagram is expected
         finally:
             vector.close()
     with pytest.raises(ValueError, match="shared_diagram: expected True or False"):
