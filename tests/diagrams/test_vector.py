@@ -54,12 +54,35 @@ def test_receive_soon_gets_messages_sent_within_and_after_its_polling():
     theirs.close()
 
 
-class InfoZoo(gym.Env):
-    """A cheap env whose infos vary in keys and value types (Python and numpy scalars, arrays of several
-    dtypes, numpy bools, nested dicts, objects), with random episode ends."""
+class TinyEnv(gym.Env):
+    """The spaces of the cheap test envs below."""
 
     observation_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
     action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+
+class CountingEnv(TinyEnv):
+    """A TinyEnv that counts its steps, observes zeros and never ends; subclasses give the infos."""
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.steps = 0
+        return np.zeros(2, dtype=np.float32), self.reset_info()
+
+    def step(self, action):
+        self.steps += 1
+        return np.zeros(2, dtype=np.float32), 0.0, False, False, self.step_info(action)
+
+    def reset_info(self) -> dict:
+        return {}
+
+    def step_info(self, action) -> dict:
+        raise NotImplementedError
+
+
+class InfoZoo(TinyEnv):
+    """A cheap env whose infos vary in keys and value types (Python and numpy scalars, arrays of several
+    dtypes, numpy bools, nested dicts, objects), with random episode ends."""
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -221,23 +244,13 @@ def test_batched_vector_env_works_with_the_spawn_start_method():
         batched.close()
 
 
-class LayoutChange(gym.Env):
+class LayoutChange(CountingEnv):
     """Info {'a'} on the first step, {'a', 'b'} after; an action > 0.5 makes the step raise (after counting it)."""
 
-    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-    action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.steps = 0
-        return np.zeros(2, dtype=np.float32), {}
-
-    def step(self, action):
-        self.steps += 1
+    def step_info(self, action) -> dict:
         if action[0] > 0.5:
             raise ValueError("asked to fail")
-        info = {"a": 1.0} if self.steps < 2 else {"a": 1.0, "b": 2.0}
-        return np.zeros(2, dtype=np.float32), 0.0, False, False, info
+        return {"a": 1.0} if self.steps < 2 else {"a": 1.0, "b": 2.0}
 
 
 def test_a_layout_sent_in_a_step_that_another_block_fails_is_kept():
@@ -338,21 +351,14 @@ def test_a_shared_diagram_checks_every_action_before_any_env_moves():
             assert_same(a, b, f"env {index} {name}")
 
 
-class ShapeShift(gym.Env):
+class ShapeShift(CountingEnv):
     """The same info keys and value types every step, but the array's dtype and shape alternate."""
 
-    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-    action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+    def reset_info(self) -> dict:
+        return {"v": np.zeros(2, dtype=np.float32)}
 
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.steps = 0
-        return np.zeros(2, dtype=np.float32), {"v": np.zeros(2, dtype=np.float32)}
-
-    def step(self, action):
-        self.steps += 1
-        value = np.full(3, self.steps, dtype=np.float64) if self.steps % 2 else np.full(2, self.steps, np.float32)
-        return np.zeros(2, dtype=np.float32), 0.0, False, False, {"v": value}
+    def step_info(self, action) -> dict:
+        return {"v": np.full(3, self.steps, dtype=np.float64) if self.steps % 2 else np.full(2, self.steps, np.float32)}
 
 
 def test_an_info_array_whose_dtype_and_shape_change_is_batched_as_the_sync_vector_env_does():
