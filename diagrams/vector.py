@@ -322,7 +322,6 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         ctx = multiprocessing.get_context(context)
         self._local = None
-        self._layouts = [None] * len(self.blocks)  # each block's last info layout
         self._pipes, self._processes = [None], [None]  # indexed by block; block 0 is stepped here
         for block in self.blocks[1:]:
             parent, child = ctx.Pipe()
@@ -358,6 +357,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             self.close(terminate=True)
             raise
         self.single_observation_space, self.single_action_space = observation_space, action_space
+        self._joiner = _Joiner(observation_space, [len(block) for block in self.blocks])
         self.observation_space = batch_space(observation_space, self.num_envs)
         self.action_space = batch_space(action_space, self.num_envs)
         self.metadata = dict(metadata, autoreset_mode=self.autoreset_mode)
@@ -407,7 +407,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             answers[w][1] if w in answers else ("A", [None] * len(self.blocks[w])) for w in range(len(self.blocks))
         ]
         self._observations = observations
-        return self._join_observations(observations), self._join_infos(infos)
+        return self._joiner.observations(observations), self._joiner.infos(infos)
 
     def step(self, actions):
         if not isinstance(actions, np.ndarray) or actions.shape[:1] != (self.num_envs,):
@@ -420,11 +420,11 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         answers = self._ask(range(len(self.blocks)), "step", data)
         self._observations = [answer[0] for answer in answers]
         return (
-            self._join_observations(self._observations),
+            self._joiner.observations(self._observations),
             np.array([reward for answer in answers for reward in answer[1]], dtype=np.float64),
             np.array([flag for answer in answers for flag in answer[2]], dtype=np.bool_),
             np.array([flag for answer in answers for flag in answer[3]], dtype=np.bool_),
-            self._join_infos([answer[4] for answer in answers]),
+            self._joiner.infos([answer[4] for answer in answers]),
         )
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
@@ -500,7 +500,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
                 self._local.forget_layout()
                 error = exception
         if local is not None and command in ("step", "reset"):
-            self._note_layout(0, local[-1])
+            self._joiner.note_layout(0, local[-1])
         try:
             answers = self._receive(workers, command)
         finally:
@@ -516,12 +516,6 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             f"has ended (exit code {process.exitcode}); close this vector env and make a new one"
         )
 
-    def _note_layout(self, w: int, infos_packet) -> None:
-        """Keep the info layout a block sent as soon as it arrives (even when another block's error then stops
-        the step): the block sends each layout once and its later packets rely on it."""
-        if infos_packet[0] == "L" and infos_packet[1] is not None:
-            self._layouts[w] = infos_packet[1]
-
     def _receive(self, workers, command: str | None = None) -> list:
         answers, error = [], None
         for w in workers:  # read every answer before raising, so no pipe is left with one pending
@@ -530,7 +524,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             except (EOFError, ConnectionResetError):
                 raise self._ended(w) from None
             if ok and command in ("step", "reset"):
-                self._note_layout(w, value[-1])
+                self._joiner.note_layout(w, value[-1])
             if ok:
                 answers.append(value)
             elif error is None:
@@ -539,17 +533,36 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             raise error
         return answers
 
-    def _join_observations(self, packed):
+
+class _Joiner:
+    """Batched observations and infos from the packets of consecutive blocks of envs (`blocks`: their sizes);
+    it keeps each block's last info layout, which a block sends only when it changes."""
+
+    def __init__(self, observation_space, sizes: Sequence[int]):
+        self.single_observation_space = observation_space
+        self.sizes = list(sizes)
+        self.num_envs = sum(self.sizes)  # for gymnasium's _add_info
+        self.layouts = [None] * len(self.sizes)
+
+    _add_info = gym.vector.VectorEnv._add_info  # it reads only num_envs
+
+    def note_layout(self, block: int, infos_packet) -> None:
+        """Keep the info layout a block sent as soon as it arrives (even when another block's error then stops
+        the step): the block sends each layout once and its later packets rely on it."""
+        if infos_packet[0] == "L" and infos_packet[1] is not None:
+            self.layouts[block] = infos_packet[1]
+
+    def observations(self, packed):
         items = [item for kind, batch in packed for item in batch]
         if all(kind == "L" for kind, _ in packed):
             return _array(items, self.single_observation_space.dtype, self.single_observation_space.shape)
         return concatenate(self.single_observation_space, items, None)
 
-    def _join_infos(self, packed) -> dict:
+    def infos(self, packed) -> dict:
         """The vector info of all envs from the blocks' packets: built key by key when every packet is a
         column packet of one layout, else by gymnasium's _add_info over each env's info dicts in turn."""
-        layout = self._layouts[0]
-        if all(packet[0] == "L" for packet in packed) and all(other == layout for other in self._layouts):
+        layout = self.layouts[0]
+        if all(packet[0] == "L" for packet in packed) and all(other == layout for other in self.layouts):
             info = {}
             every = np.ones(self.num_envs, dtype=np.bool_)
             for k, (key, spec) in enumerate(layout):
@@ -557,18 +570,19 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
                 info[key] = _array(values, spec[1], spec[2] if spec[0] == "a" else ())
                 info[f"_{key}"] = every.copy()
             return info
-        info = {}
-        for w, packet in enumerate(packed):
-            for i, stage in zip(self.blocks[w], self._stages(w, packet)):
+        info, first = {}, 0
+        for block, packet in enumerate(packed):
+            for i, stage in enumerate(self._stages(block, packet), start=first):
                 for part in stage or ():
                     info = self._add_info(info, part, i)
+            first += self.sizes[block]
         return info
 
     def _stages(self, block: int, packet) -> list:
         if packet[0] == "A":
             return packet[1]
-        layout, columns = self._layouts[block], packet[2]
+        layout, columns = self.layouts[block], packet[2]
         return [
             [{key: _restore(column[j], spec) for (key, spec), column in zip(layout, columns)}]
-            for j in range(len(self.blocks[block]))
+            for j in range(self.sizes[block])
         ]
