@@ -240,16 +240,22 @@ def _worker(
     spin_s: float = 0.0,
     shared_diagram: bool = True,
 ) -> None:
+    """A worker process: `env_fns.fn` lists the env_fns of each of its blocks; each command names its block."""
     parent_pipe.close()
-    block = None
+    blocks = []
     try:
-        block = _Block(env_fns.fn, autoreset_mode, shared_diagram)
-        pipe.send((True, block.description()))
+        for block_fns in env_fns.fn:
+            blocks.append(_Block(block_fns, autoreset_mode, shared_diagram))
+        first = blocks[0].description()[:2]
+        if any(block.description()[:2] != first for block in blocks[1:]):
+            raise ValueError("the envs of a vector env must all have the same observation and action space")
+        pipe.send((True, blocks[0].description()))
         while True:
-            command, data = receive_soon(pipe, spin_s)
+            command, index, data = receive_soon(pipe, spin_s)
             if command == "close":
                 pipe.send((True, None))
                 break
+            block = blocks[index]
             try:
                 if command == "step":
                     result = block.step(data if data[0] == "A" else _array(*data[1:]))
@@ -270,7 +276,7 @@ def _worker(
     except Exception as error:  # e.g. the envs failed to build
         pipe.send((False, _portable(error)))
     finally:
-        if block is not None:
+        for block in blocks:
             for env in block.envs:
                 env.close()
         pipe.close()
@@ -285,6 +291,54 @@ def _portable(error: Exception) -> Exception:
         return copy
     except Exception:  # not rebuildable or not picklable
         return RuntimeError(f"{type(error).__name__}: {error}\n\nin the vector env's worker process:\n{detail}")
+
+
+def start_worker(ctx, name: str, blocks_fns: list, autoreset_mode: AutoresetMode, spin_s: float, shared_diagram: bool):
+    """A daemon _worker process holding one _Block per list of env_fns in `blocks_fns`: (our pipe end, process)."""
+    parent, child = ctx.Pipe()
+    process = ctx.Process(
+        target=_worker,
+        name=name,
+        args=(child, parent, CloudpickleWrapper(blocks_fns), autoreset_mode, spin_s, bool(shared_diagram)),
+        daemon=True,
+    )
+    process.start()
+    child.close()
+    return parent, process
+
+
+def stop_workers(pipes, processes, timeout: float | None, terminate: bool) -> None:
+    """Ask each worker to close (it first answers what it was sent, answers dropped here), wait `timeout` for
+    it and end it if it is still running; `terminate` ends them at once."""
+    if not terminate:
+        for pipe in pipes:
+            try:
+                pipe.send(("close", 0, None))
+                while pipe.poll(timeout):  # until the worker's end closes: its last answer is close's
+                    pipe.recv()
+            except (EOFError, BrokenPipeError, ConnectionResetError, OSError):
+                pass
+    for process in processes:
+        process.join(None if terminate else timeout)
+        if process.is_alive():
+            process.terminate()
+            process.join()
+    for pipe in pipes:
+        pipe.close()
+
+
+def env_seeds(seed, num_envs: int) -> list:
+    """One seed per env as gymnasium's vector envs take them: None, seed + i, or a list of num_envs seeds."""
+    if seed is None:
+        return [None] * num_envs
+    if isinstance(seed, (int, np.integer)):
+        return [int(seed) + i for i in range(num_envs)]
+    seeds = list(seed)
+    if len(seeds) != num_envs:
+        raise ValueError(
+            f"If seeds are passed as a list the length must match num_envs={num_envs} but got length={len(seeds)}."
+        )
+    return seeds
 
 
 # -- the vector env --------------------------------------------------------------------------------
@@ -324,23 +378,10 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         self._local = None
         self._pipes, self._processes = [None], [None]  # indexed by block; block 0 is stepped here
         for block in self.blocks[1:]:
-            parent, child = ctx.Pipe()
-            process = ctx.Process(
-                target=_worker,
-                name=f"{type(self).__name__}-envs{block.start}-{block.stop - 1}",
-                args=(
-                    child,
-                    parent,
-                    CloudpickleWrapper([env_fns[i] for i in block]),
-                    self.autoreset_mode,
-                    self.spin_s,
-                    bool(shared_diagram),
-                ),
-                daemon=True,
-            )
-            process.start()
-            child.close()
-            self._pipes.append(parent)
+            name = f"{type(self).__name__}-envs{block.start}-{block.stop - 1}"
+            block_fns = [[env_fns[i] for i in block]]
+            pipe, process = start_worker(ctx, name, block_fns, self.autoreset_mode, self.spin_s, shared_diagram)
+            self._pipes.append(pipe)
             self._processes.append(process)
         self.closed = False
         try:
@@ -372,17 +413,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
 
     # -- gymnasium API ------------------------------------------------------------------------------
     def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
-        if seed is None:
-            seeds = [None] * self.num_envs
-        elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + i for i in range(self.num_envs)]
-        else:
-            seeds = list(seed)
-            if len(seeds) != self.num_envs:
-                raise ValueError(
-                    f"If seeds are passed as a list the length must match num_envs={self.num_envs} "
-                    f"but got length={len(seeds)}."
-                )
+        seeds = env_seeds(seed, self.num_envs)
         options = None if options is None else dict(options)  # the envs get the rest, as in SyncVectorEnv
         mask = None if options is None else options.pop("reset_mask", None)
         if mask is not None:
@@ -450,21 +481,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         return self.call("render")
 
     def close_extras(self, timeout: float | None = 10.0, terminate: bool = False) -> None:
-        pipes, processes = self._pipes[1:], self._processes[1:]
-        if not terminate:
-            for pipe in pipes:
-                try:
-                    pipe.send(("close", None))
-                    pipe.recv()
-                except (EOFError, BrokenPipeError, OSError):
-                    pass
-        for process in processes:
-            process.join(None if terminate else timeout)
-            if process.is_alive():
-                process.terminate()
-                process.join()
-        for pipe in pipes:
-            pipe.close()
+        stop_workers(self._pipes[1:], self._processes[1:], timeout, terminate)
         if self._local is not None:
             for env in self._local.envs:
                 env.close()
@@ -482,7 +499,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         workers = [w for w in blocks if w > 0]
         for w in workers:
             try:
-                self._pipes[w].send((command, data[w]))
+                self._pipes[w].send((command, 0, data[w]))
             except (BrokenPipeError, ConnectionResetError):
                 raise self._ended(w) from None
         local, error = None, None

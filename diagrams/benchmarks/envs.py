@@ -128,6 +128,15 @@ def register(parser):
         help="envs per process of processes stepping at their own pace, one figure per number (the machine's throughput)",
     )
     parser.add_argument(
+        "--pool",
+        type=int,
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("ENVS", "BATCH"),
+        help="an AsyncEnvPool of ENVS envs in batches of BATCH (repeatable): steps/s of envs stepped as each batch returns",
+    )
+    parser.add_argument(
         "--rounds",
         type=int,
         default=VECTOR_ROUNDS,
@@ -204,6 +213,39 @@ class _TimedVector:
 
     def close(self) -> None:
         self.env.close()
+
+
+class _TimedPool:
+    """An AsyncEnvPool stepped with seeded random actions, each batch resent as soon as it comes back; a slice
+    sends `steps` x num_envs env steps' worth of batches and waits for them all, so nothing runs between
+    slices."""
+
+    def __init__(self, pool, seed: int):
+        self.pool, self.num_envs = pool, pool.num_envs
+        self.rng = np.random.default_rng(seed)
+        pool.async_reset(seed=seed)
+        self.returned = [pool.recv()[4]["env_id"] for _ in pool.batches]
+
+    def seconds(self, steps: int) -> float:
+        low, high = self.pool.action_space.low, self.pool.action_space.high
+        target, sent, done = steps * self.num_envs, 0, 0
+        started = time.perf_counter()
+        for env_id in self.returned:
+            self.pool.send(self.rng.uniform(low, high), env_id)
+            sent += self.pool.batch_size
+        self.returned = []
+        while done < sent:
+            env_id = self.pool.recv()[4]["env_id"]
+            done += self.pool.batch_size
+            if sent < target:
+                self.pool.send(self.rng.uniform(low, high), env_id)
+                sent += self.pool.batch_size
+            else:
+                self.returned.append(env_id)
+        return (time.perf_counter() - started) * target / done
+
+    def close(self) -> None:
+        self.pool.close()
 
 
 class _TimedInTurn:
@@ -453,18 +495,22 @@ def vector_figures(
     rounds: int = VECTOR_ROUNDS,
     lockstep=(),
     free=(),
+    pools=(),
 ) -> dict:
     """{'MODE-gym': one gym.make env, 'MODE-vectorN': N envs in vector_workers(N, workers) processes,
     'MODE-vectorN-workers', 'MODE-vectorN-ratio' and its lowest and highest slice ('-ratio-min', '-ratio-max')}
     for N in `counts`, and the same figures 'MODE-lockstepK...' and 'MODE-freeK...' of _TimedPaced with K envs
-    in each of vector_workers(cores, workers) processes for K in `lockstep` and `free`: `steps` steps of each
-    (vector steps, rounds), taken in `rounds` interleaved slices so that the machine's drift hits all alike."""
+    in each of vector_workers(cores, workers) processes for K in `lockstep` and `free`, and 'MODE-poolN-B...'
+    of an AsyncEnvPool of N envs in batches of B in vector_workers(cores, workers) processes for (N, B) in
+    `pools`: `steps` steps of each (vector steps, rounds; a pool's worth of env steps), taken in `rounds`
+    interleaved slices so that the machine's drift hits all alike."""
     import functools
 
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode
 
     import diagrams
+    from diagrams.env_pool import AsyncEnvPool
     from diagrams.envs import make_vector_env
     from diagrams.vector import DEFAULT_SPIN_S
 
@@ -497,6 +543,11 @@ def vector_figures(
                 DEFAULT_SPIN_S if spin_s is None else spin_s,
                 free=kind == "free",
             )
+        for num_envs, batch_size in pools:
+            key = f"pool{num_envs}-{batch_size}"
+            processes[key] = vector_workers(num_envs // batch_size, workers or os.cpu_count())
+            pool = AsyncEnvPool([env_fn] * num_envs, processes[key], batch_size)
+            timed[key] = _TimedPool(pool, seed)
         per_slice: dict = {}
         rates = timed_in_slices(timed, steps, rounds, per_slice)
     finally:
@@ -545,6 +596,13 @@ def run(args) -> int:
     if args.rounds < 1:
         print(f"bench envs: --rounds must be >= 1, got {args.rounds}")
         return 2
+    for num_envs, batch_size in args.pool:
+        if batch_size < 1 or num_envs < 1 or num_envs % batch_size:
+            print(
+                f"bench envs: --pool ENVS BATCH: expected ENVS a positive multiple of BATCH >= 1, got {num_envs} {batch_size}"
+            )
+            return 2
+    pools = [tuple(pool) for pool in dict.fromkeys(map(tuple, args.pool))]
     vector_counts = [count for count in dict.fromkeys(args.vector_envs) if count > 0]
     in_turn_counts = list(dict.fromkeys(args.in_turn))
     lockstep_counts = list(dict.fromkeys(args.lockstep))
@@ -563,7 +621,7 @@ def run(args) -> int:
                 flush=True,
             )
             env.close()
-            if (vector_counts or lockstep_counts or free_counts) and not mode_key.endswith("rendered"):
+            if (vector_counts or lockstep_counts or free_counts or pools) and not mode_key.endswith("rendered"):
                 figures = vector_figures(
                     task,
                     mode_key,
@@ -575,21 +633,29 @@ def run(args) -> int:
                     args.rounds,
                     lockstep_counts,
                     free_counts,
+                    pools,
                 )
                 results[task].update(figures)
                 single = figures[f"{mode_key}-gym"]
                 kinds = [("vector", c) for c in vector_counts] + [("lockstep", c) for c in lockstep_counts]
-                for kind, count in kinds + [("free", c) for c in free_counts]:
-                    key = f"{mode_key}-{kind}{count}"
+                kinds += [("free", c) for c in free_counts] + [("pool", (n, b)) for n, b in pools]
+                for kind, count in kinds:
+                    key = f"{mode_key}-{kind}{count[0]}-{count[1]}" if kind == "pool" else f"{mode_key}-{kind}{count}"
                     workers = figures[key + "-workers"]
-                    what = {
-                        "vector": f"vector env of {count} envs in {workers} processes"
-                        f"{', each one shared diagram' if figures.get(key + '-shared') else ''} ({steps} steps each)",
-                        "lockstep": f"{count} envs in each of {workers} processes in lockstep, nothing exchanged "
-                        f"({steps} rounds)",
-                        "free": f"{count} envs in each of {workers} processes at their own pace (this one "
-                        f"{steps} rounds)",
-                    }[kind]
+                    if kind == "vector":
+                        shared = ", each one shared diagram" if figures.get(key + "-shared") else ""
+                        what = f"vector env of {count} envs in {workers} processes{shared} ({steps} steps each)"
+                    elif kind == "lockstep":
+                        what = f"{count} envs in each of {workers} processes in lockstep, nothing exchanged ({steps} rounds)"
+                    elif kind == "free":
+                        what = (
+                            f"{count} envs in each of {workers} processes at their own pace (this one {steps} rounds)"
+                        )
+                    else:
+                        what = (
+                            f"env pool of {count[0]} envs in batches of {count[1]} in {workers} processes, each "
+                            f"batch resent as it returns ({steps} steps of every env)"
+                        )
                     print(
                         f"{task:11s} {mode_key:20s} {figures[key]:9.1f} steps/s  {what}; one gym.make env "
                         f"{single:.1f} steps/s; ratio {figures[key + '-ratio']:.2f} (slices "

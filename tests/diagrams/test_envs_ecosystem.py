@@ -265,17 +265,22 @@ def test_bench_envs_prints_the_envs_in_turn_figures(capsys):
     assert main([*command, "--in-turn", "0"]) == 2
 
 
-def test_bench_envs_prints_the_lockstep_and_free_figures_with_their_slice_ranges(capsys):
+def test_bench_envs_prints_the_lockstep_free_and_pool_figures_with_their_slice_ranges(capsys):
     from diagrams.cli import main
 
     command = ["bench", "envs", "--tasks", "psm-reach", "--steps", "12", "--slow-steps", "3", "--no-rss"]
-    assert main([*command, "--vector-envs", "0", "--lockstep", "2", "--free", "1", "--rounds", "3", "--json"]) == 0
+    options = ["--lockstep", "2", "--free", "1", "--pool", "4", "2", "--rounds", "3", "--json"]
+    assert main([*command, "--vector-envs", "0", *options]) == 0
     printed = capsys.readouterr().out.strip().splitlines()
     figures = json.loads(printed[-1])["psm-reach"]
     for mode in ("kinematic", "multibody"):
-        for key in ("lockstep2", "free1"):
+        for key, processes in (
+            ("lockstep2", os.cpu_count()),
+            ("free1", os.cpu_count()),
+            ("pool4-2", min(2, os.cpu_count())),
+        ):
             ratio = figures[f"{mode}-{key}-ratio"]
-            assert figures[f"{mode}-{key}"] > 0 and figures[f"{mode}-{key}-workers"] == os.cpu_count()
+            assert figures[f"{mode}-{key}"] > 0 and figures[f"{mode}-{key}-workers"] == processes
             assert ratio == pytest.approx(figures[f"{mode}-{key}"] / figures[f"{mode}-gym"], rel=0.01)
             assert (
                 figures[f"{mode}-{key}-ratio-min"] <= ratio * 1.01
@@ -283,10 +288,12 @@ def test_bench_envs_prints_the_lockstep_and_free_figures_with_their_slice_ranges
             )
     assert sum("2 envs in each of" in line and "in lockstep, nothing exchanged" in line for line in printed) == 2
     assert sum("at their own pace" in line for line in printed) == 2
+    assert sum("env pool of 4 envs in batches of 2" in line for line in printed) == 2
     assert not any(key.startswith("kinematic-vector") for key in figures)
     assert main([*command, "--lockstep", "0"]) == 2
     assert main([*command, "--free", "-1"]) == 2
     assert main([*command, "--rounds", "0"]) == 2
+    assert main([*command, "--pool", "5", "2"]) == 2
 
 
 def test_bench_envs_in_turn_one_is_the_baseline_itself(capsys):

@@ -1,0 +1,169 @@
+"""diagrams.env_pool.AsyncEnvPool: batches returned as they finish, each env stepped as in SyncVectorEnv."""
+
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import diagrams
+from diagrams.env_pool import AsyncEnvPool
+from diagrams.tasks import default_config
+from tests.diagrams.test_vector import CountingEnv, InfoZoo, assert_same
+
+
+def env_rows(info: dict, ids) -> dict:
+    """The part of a vector info that concerns envs `ids`: their rows of every key that one of them has."""
+    rows = {}
+    for key, value in info.items():
+        if key.startswith("_") and key[1:] in info:
+            continue
+        mask = info[f"_{key}"][ids]
+        if mask.any():
+            rows[key] = env_rows(value, ids) if isinstance(value, dict) else value[ids]
+            rows[f"_{key}"] = mask
+    return rows
+
+
+def assert_same_info(got: dict, expected: dict, where: str) -> None:
+    """assert_same, but key order free: a batch's infos list keys in the order its own envs first have them."""
+    assert sorted(got) == sorted(expected), (where, sorted(got), sorted(expected))
+    for key in expected:
+        if isinstance(expected[key], dict):
+            assert_same_info(got[key], expected[key], f"{where}[{key!r}]")
+        else:
+            assert_same(got[key], expected[key], f"{where}[{key!r}]")
+
+
+def drive_and_compare(pool, sync, steps: int, seed: int, actions, held=()) -> None:
+    """Step every env of `pool` `steps` times with actions[k][env] in the order its batches come back (the
+    batches in `held` wait for the others' first half before they go on) and compare each answer with
+    the same env's rows of `sync` stepped in lockstep with the same actions."""
+
+    def copied(answer):  # a copy=False sync env reuses its observation array
+        return (answer[0].copy(), *answer[1:])
+
+    expected = [copied(sync.reset(seed=seed))] + [copied(sync.step(actions[k])) for k in range(steps)]
+    reset_rewards = np.zeros(sync.num_envs), np.zeros(sync.num_envs, bool), np.zeros(sync.num_envs, bool)
+    expected[0] = (expected[0][0], *reset_rewards, expected[0][1])
+    done = [0] * len(pool.batches)
+    parked = []
+    pool.async_reset(seed=seed)
+    in_flight = len(pool.batches)
+    while in_flight:
+        observations, rewards, terminated, truncated, info = pool.recv()
+        in_flight -= 1
+        ids = info.pop("env_id")
+        assert info.pop("_env_id").all()
+        b = int(ids[0]) // pool.batch_size
+        k = done[b]
+        where = f"batch {b} step {k}"
+        for name, got, want in zip(
+            ("obs", "reward", "terminated", "truncated"), (observations, rewards, terminated, truncated), expected[k]
+        ):
+            assert_same(got, want[ids], f"{where} {name}")
+        assert_same_info(info, env_rows(expected[k][4], ids), f"{where} info")
+        if k == steps:
+            continue
+        if b in held and k == steps // 2 and min(done) < steps // 2 + 1:
+            parked.append((b, ids))  # the others run on while this batch's results wait with the caller
+        else:
+            done[b] += 1
+            pool.send(actions[k][ids], ids)
+            in_flight += 1
+        if parked and min(d for i, d in enumerate(done) if i not in held) >= steps:
+            for b, ids in parked:
+                done[b] += 1
+                pool.send(actions[done[b] - 1][ids], ids)
+                in_flight += 1
+            parked = []
+    assert done == [steps] * len(pool.batches)
+
+
+@pytest.mark.parametrize(
+    "num_envs, batch_size, workers, autoreset_mode",
+    [
+        (4, 2, 1, AutoresetMode.NEXT_STEP),
+        (6, 2, 2, AutoresetMode.SAME_STEP),
+        (6, 3, 2, AutoresetMode.NEXT_STEP),
+        (3, 1, 3, AutoresetMode.SAME_STEP),
+    ],
+)
+def test_env_pool_steps_each_env_as_the_sync_vector_env(num_envs, batch_size, workers, autoreset_mode):
+    """Varied infos and episode ends, the batches in whatever order they finish, one of them held back."""
+    sync = SyncVectorEnv([InfoZoo] * num_envs, autoreset_mode=autoreset_mode)
+    pool = AsyncEnvPool([InfoZoo] * num_envs, workers, batch_size, autoreset_mode=autoreset_mode)
+    try:
+        assert pool.metadata["autoreset_mode"] == autoreset_mode
+        assert pool.action_space.shape == (batch_size, 1) and pool.single_action_space == sync.single_action_space
+        actions = np.random.default_rng(0).uniform(-1.0, 1.0, (120, num_envs, 1)).astype(np.float32)
+        drive_and_compare(pool, sync, 120, 3, actions, held={0})
+    finally:
+        sync.close()
+        pool.close()
+
+
+def test_env_pool_of_shared_kinematic_diagrams_matches_the_sync_vector_env():
+    """psm-gauze-retrieve, 8 envs in batches of 2 over 2 processes (each batch one shared diagram, two per
+    process), 7-step episodes: bit for bit the sync vector env's results."""
+    config = replace(default_config("psm-gauze-retrieve"), mode="kinematic", max_episode_steps=7)
+    kwargs = {"config": config, "max_episode_steps": 7}
+    env_id = diagrams.ENV_IDS["psm-gauze-retrieve"]
+    sync = SyncVectorEnv([lambda: gym.make(env_id, **kwargs)] * 8, copy=False)
+    pool = AsyncEnvPool([lambda: gym.make(env_id, **kwargs)] * 8, 2, 2)
+    try:
+        assert all(block.shared is not None for block in pool._local)
+        actions = np.random.default_rng(1).uniform(-1.2, 1.2, (16, 8, 4)).astype(np.float32)
+        drive_and_compare(pool, sync, 16, 5, actions, held={3})
+    finally:
+        sync.close()
+        pool.close()
+
+
+class FailOnLargeAction(CountingEnv):
+    def step_info(self, action) -> dict:
+        if action[0] > 0.5:
+            raise ValueError("asked to fail")
+        return {"steps": self.steps}
+
+
+def test_env_pool_api_errors_and_close():
+    with pytest.raises(ValueError, match="env_fns: expected a positive multiple of batch_size = 2, got 3"):
+        AsyncEnvPool([InfoZoo] * 3, 1, 2)
+    with pytest.raises(ValueError, match="workers: expected an integer from 1 to the 2 batches, got 3"):
+        AsyncEnvPool([InfoZoo] * 4, 3, 2)
+    with pytest.raises(ValueError, match="batch_size: expected a positive integer"):
+        AsyncEnvPool([InfoZoo] * 4, 1, 0)
+    pool = AsyncEnvPool([FailOnLargeAction] * 4, 2, 2)
+    try:
+        with pytest.raises(RuntimeError, match="recv: no batch is stepping"):
+            pool.recv()
+        with pytest.raises(RuntimeError, match=r"send: batch 0 \(envs 0-1\) needs async_reset\(\) first"):
+            pool.send(np.zeros((2, 1), np.float32), [0, 1])
+        pool.async_reset(seed=0)
+        with pytest.raises(RuntimeError, match=r"async_reset: batches \[0, 1\] are still stepping"):
+            pool.async_reset(seed=0)
+        returned = {int(pool.recv()[4]["env_id"][0]) for _ in range(2)}
+        assert returned == {0, 2}
+        with pytest.raises(ValueError, match=r"env_id: expected the env ids of one batch .* got \[1, 2\]"):
+            pool.send(np.zeros((2, 1), np.float32), [1, 2])
+        for first in (0, 2):  # an error in a worker's batch and in this process's comes back from recv
+            pool.send(np.ones((2, 1), np.float32), [first, first + 1])
+            with pytest.raises(ValueError, match="asked to fail"):
+                pool.recv()
+        pool.send(np.zeros((2, 1), np.float32), [2, 3])
+        with pytest.raises(RuntimeError, match=r"send: batch 1 \(envs 2-3\) is stepping"):
+            pool.send(np.zeros((2, 1), np.float32), [2, 3])
+        *_, info = pool.recv()  # the pool goes on after the errors, the envs as the error left them:
+        assert info["env_id"].tolist() == [2, 3] and info["steps"].tolist() == [2, 1]  # env 2 counted its failed step
+        pool._processes[1].kill()
+        pool._processes[1].join()
+        with pytest.raises(RuntimeError, match=r"AsyncEnvPool-batches1-1, a worker of the env pool, has ended"):
+            pool.send(np.zeros((2, 1), np.float32), [2, 3])  # or the recv after it, if the pipe takes the send
+            pool.recv()
+    finally:
+        pool.close()
+    assert pool.closed
+    with pytest.raises(gym.error.ClosedEnvironmentError):
+        pool.recv()
