@@ -46,6 +46,7 @@ env by default, or `workers` processes each stepping several envs) for batched r
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import replace
 
 import gymnasium as gym
@@ -244,6 +245,24 @@ class DvrkTaskEnv(gym.Env):
         return self.normalization.observation(observation)
 
 
+def _registered_id(task_id: str, num_envs, env_kwargs: dict) -> str:
+    """The gymnasium id of `task_id` (an id or a task name), after checking `num_envs`; a `config` in
+    `env_kwargs` sets gym.make's TimeLimit to its episode length unless max_episode_steps is given."""
+    import diagrams
+
+    env_id = diagrams.ENV_IDS.get(task_id, task_id)
+    if env_id not in gym.registry:
+        raise ValueError(
+            f"task_id: expected a registered id or a task name of {tuple(diagrams.ENV_IDS)}, got {task_id!r}"
+        )
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
+    config = env_kwargs.get("config")
+    if config is not None:
+        env_kwargs.setdefault("max_episode_steps", int(config.max_episode_steps))
+    return env_id
+
+
 def make_vector_env(
     task_id: str,
     num_envs: int,
@@ -273,20 +292,9 @@ def make_vector_env(
     `shared_diagram` (with `workers`; None: True): each process's kinematic envs step as one Drake Diagram
     (diagrams.shared_diagram), bit for bit the same results; False steps them one by one.
     """
-    import diagrams
-
-    env_id = diagrams.ENV_IDS.get(task_id, task_id)
-    if env_id not in gym.registry:
-        raise ValueError(
-            f"task_id: expected a registered id or a task name of {tuple(diagrams.ENV_IDS)}, got {task_id!r}"
-        )
-    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-        raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
+    env_id = _registered_id(task_id, num_envs, env_kwargs)
     if vectorization_mode not in VECTORIZATION_MODES:
         raise ValueError(f"vectorization_mode: expected one of {VECTORIZATION_MODES}, got {vectorization_mode!r}")
-    config = env_kwargs.get("config")
-    if config is not None:  # keeps gym.make's TimeLimit on the config's episode length
-        env_kwargs.setdefault("max_episode_steps", int(config.max_episode_steps))
     if workers is not None:
         if vectorization_mode != "async":
             raise ValueError(f"workers: only with vectorization_mode 'async', got {vectorization_mode!r}")
@@ -314,4 +322,40 @@ def make_vector_env(
         vector_kwargs["context"] = context
     return gym.make_vec(
         env_id, num_envs=int(num_envs), vectorization_mode=vectorization_mode, vector_kwargs=vector_kwargs, **env_kwargs
+    )
+
+
+def make_env_pool(
+    task_id: str,
+    num_envs: int,
+    batch_size: int,
+    *,
+    workers: int | None = None,
+    context: str | None = None,
+    autoreset_mode=None,
+    spin_s: float | None = None,
+    shared_diagram: bool = True,
+    **env_kwargs,
+):
+    """`num_envs` copies of a registered env (as make_vector_env takes them) in a diagrams.env_pool.AsyncEnvPool:
+    batches of `batch_size` returned by `recv()` as they finish (`info["env_id"]`), each restarted by
+    `send(actions, env_id)`; `workers` processes, this one included (None: one per CPU core, at most one per
+    batch). Two or more batches per process keep every core busy, e.g. 16 envs in batches of 4 on 2 cores."""
+    from diagrams.env_pool import AsyncEnvPool
+    from diagrams.vector import DEFAULT_SPIN_S
+
+    env_id = _registered_id(task_id, num_envs, env_kwargs)
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
+    if workers is None:
+        workers = max(1, min(num_envs // batch_size, os.cpu_count() or 1))
+    env_fns = [functools.partial(gym.make, env_id, **env_kwargs)] * int(num_envs)
+    return AsyncEnvPool(
+        env_fns,
+        workers,
+        int(batch_size),
+        context=context,
+        autoreset_mode=autoreset_mode or gym.vector.AutoresetMode.NEXT_STEP,
+        spin_s=DEFAULT_SPIN_S if spin_s is None else spin_s,
+        shared_diagram=bool(shared_diagram),
     )

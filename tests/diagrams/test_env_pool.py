@@ -128,6 +128,29 @@ class FailOnLargeAction(CountingEnv):
         return {"steps": self.steps}
 
 
+def test_make_env_pool_builds_a_pool_of_registered_envs():
+    from diagrams.envs import make_env_pool
+
+    config = replace(default_config("psm-reach"), max_episode_steps=5)
+    with make_env_pool("psm-reach", 4, 2, mode="kinematic", config=config) as pool:
+        assert pool.batch_size == 2 and len(pool.batches) == 2
+        assert pool.single_action_space == gym.make("dvrk/PsmReach-v0").action_space
+        pool.async_reset(seed=11)
+        observations, *_, info = pool.recv()
+        single = [gym.make("dvrk/PsmReach-v0").reset(seed=11 + int(i))[0] for i in info["env_id"]]
+        np.testing.assert_array_equal(observations, np.stack(single))
+        ends = 0
+        for _ in range(12):  # 5-step episodes: the config's episode length is the TimeLimit's
+            pool.send(np.zeros((2, 3), np.float32), info["env_id"])
+            *_, truncated, info = pool.recv()
+            ends += int(truncated.sum())
+        assert ends >= 2
+    with pytest.raises(ValueError, match="task_id: expected a registered id"):
+        make_env_pool("psm-nowhere", 4, 2)
+    with pytest.raises(ValueError, match="batch_size: expected a positive integer"):
+        make_env_pool("psm-reach", 4, 0)
+
+
 def test_env_pool_api_errors_and_close():
     with pytest.raises(ValueError, match="env_fns: expected a positive multiple of batch_size = 2, got 3"):
         AsyncEnvPool([InfoZoo] * 3, 1, 2)
