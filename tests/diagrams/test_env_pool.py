@@ -190,3 +190,14 @@ def test_env_pool_api_errors_and_close():
     assert pool.closed
     with pytest.raises(gym.error.ClosedEnvironmentError):
         pool.recv()
+
+
+def test_env_pool_works_with_the_spawn_start_method():
+    sync = SyncVectorEnv([InfoZoo] * 4)
+    pool = AsyncEnvPool([InfoZoo] * 4, 2, 1, context="spawn")
+    try:
+        actions = np.random.default_rng(4).uniform(-1.0, 1.0, (20, 4, 1)).astype(np.float32)
+        drive_and_compare(pool, sync, 20, 1, actions)
+    finally:
+        sync.close()
+        pool.close()
