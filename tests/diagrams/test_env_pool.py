@@ -201,3 +201,16 @@ def test_env_pool_works_with_the_spawn_start_method():
     finally:
         sync.close()
         pool.close()
+
+
+def test_env_pool_closes_with_batches_still_stepping():
+    import time
+
+    pool = AsyncEnvPool([InfoZoo] * 4, 2, 1)
+    pool.async_reset(seed=0)
+    pool.send(np.zeros((1, 1), np.float32), pool.recv()[4]["env_id"])  # three resets and one step in flight
+    started = time.perf_counter()
+    pool.close()
+    assert time.perf_counter() - started < 5.0
+    assert pool.closed and not any(process.is_alive() for process in pool._processes[1:])
+    pool.close()  # a second close does nothing
