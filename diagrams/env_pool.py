@@ -32,14 +32,14 @@ from gymnasium.vector.utils import batch_space, concatenate, iterate
 
 from diagrams.vector import (
     DEFAULT_SPIN_S,
-    _array,
-    _Block,
-    _Joiner,
-    _listable,
+    BatchJoiner,
+    EnvBlock,
     env_seeds,
+    pack_actions,
     split,
     start_worker,
     stop_workers,
+    unpack_actions,
 )
 
 _IDLE, _STEPPING, _RETURNED = "idle", "stepping", "returned"  # a batch: not reset yet / in a worker / with the caller
@@ -104,7 +104,7 @@ class AsyncEnvPool:
                 self._processes.append(process)
             for b in runs[0]:
                 batch_fns = [env_fns[i] for i in self.batches[b]]
-                self._local.append(_Block(batch_fns, self.autoreset_mode, bool(shared_diagram), plain=False))
+                self._local.append(EnvBlock(batch_fns, self.autoreset_mode, bool(shared_diagram), plain=False))
             descriptions = [self._local[0].description()]
             for w in range(1, len(runs)):
                 ok, value = self._answer(w)
@@ -123,7 +123,7 @@ class AsyncEnvPool:
         self.action_space = batch_space(action_space, self.batch_size)
         self.metadata = dict(metadata, autoreset_mode=self.autoreset_mode)
         self.render_mode = render_mode
-        self._joiners = [_Joiner(observation_space, [self.batch_size]) for _ in self.batches]
+        self._joiners = [BatchJoiner(observation_space, [self.batch_size]) for _ in self.batches]
         self._next_worker = 0  # where recv looks first, so that no worker's answers wait behind another's
 
     # -- EnvPool's asynchronous API -------------------------------------------------------------------
@@ -191,11 +191,7 @@ class AsyncEnvPool:
             raise RuntimeError(f"send: batch {b} (envs {ids[0]}-{ids[-1]}) {detail}")
         if not isinstance(actions, np.ndarray) or actions.shape[:1] != (self.batch_size,):
             actions = concatenate(self.single_action_space, list(iterate(self.action_space, actions)), None)
-        if _listable(actions.dtype):
-            data = ("L", actions.tolist(), actions.dtype, actions.shape[1:])
-        else:
-            data = ("A", actions)
-        self._send(b, "step", data)
+        self._send(b, "step", pack_actions(actions))
 
     def close(self, timeout: float | None = 10.0, terminate: bool = False) -> None:
         """End the workers once they have answered the steps they were sent (their answers are dropped);
@@ -248,7 +244,7 @@ class AsyncEnvPool:
         block = self._local[self._owner[b][1]]
         try:
             if command == "step":
-                return b, block.step(data if data[0] == "A" else _array(*data[1:]))
+                return b, block.step(unpack_actions(data))
             return b, block.reset(**data)
         except Exception:
             block.forget_layout()

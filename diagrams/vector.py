@@ -64,15 +64,27 @@ def receive_soon(pipe, spin_s: float):
     return pipe.recv()
 
 
-def _listable(dtype: np.dtype) -> bool:
+def listable(dtype: np.dtype) -> bool:
     """Whether tolist() and np.array(..., dtype) give back the same values (bool, integers, floats <= 64 bit)."""
     return dtype.kind in "biuf" and dtype.itemsize <= 8
 
 
-def _array(values: list, dtype: np.dtype, shape: tuple) -> np.ndarray:
+def nested_array(values: list, dtype: np.dtype, shape: tuple) -> np.ndarray:
     """The (len(values), *shape) array of nested lists (np.array alone drops zero-length trailing axes)."""
     array = np.array(values, dtype=dtype)
     return array if 0 not in shape else array.reshape((len(values), *shape))
+
+
+def pack_actions(actions: np.ndarray):
+    """A block's actions for the pipe: ('L', nested lists, dtype, shape of one) when lists keep their values,
+    else ('A', the array)."""
+    if listable(actions.dtype):
+        return ("L", actions.tolist(), actions.dtype, actions.shape[1:])
+    return ("A", actions)
+
+
+def unpack_actions(packed) -> np.ndarray:
+    return packed[1] if packed[0] == "A" else nested_array(*packed[1:])
 
 
 def _info_spec(key: str, value):
@@ -83,9 +95,9 @@ def _info_spec(key: str, value):
         return None
     if kind in (bool, int, float):
         return ("s", np.dtype(kind), False)
-    if issubclass(kind, np.number) and _listable(np.dtype(kind)):
+    if issubclass(kind, np.number) and listable(np.dtype(kind)):
         return ("s", np.dtype(kind), True)
-    if isinstance(value, np.ndarray) and _listable(value.dtype):
+    if isinstance(value, np.ndarray) and listable(value.dtype):
         return ("a", value.dtype, value.shape)
     return None
 
@@ -98,14 +110,14 @@ def _plain(value, spec):
 
 def _restore(value, spec):
     if spec[0] == "a":
-        return _array([value], spec[1], spec[2])[0]
+        return nested_array([value], spec[1], spec[2])[0]
     return spec[1].type(value) if spec[2] else value
 
 
 # -- a worker's envs -------------------------------------------------------------------------------
 
 
-class _Block:
+class EnvBlock:
     """The envs of one worker, reset and stepped as gymnasium's SyncVectorEnv does them (autoreset included),
     each call's results packed for the pipe."""
 
@@ -124,7 +136,7 @@ class _Block:
                 raise ValueError("the envs of a BatchedVectorEnv must all have the same observation and action space")
         self.observation_space = first.observation_space
         self.batch_action_space = batch_space(first.action_space, len(self.envs))
-        self._box = isinstance(self.observation_space, gym.spaces.Box) and _listable(self.observation_space.dtype)
+        self._box = isinstance(self.observation_space, gym.spaces.Box) and listable(self.observation_space.dtype)
 
     def description(self):
         first = self.envs[0]
@@ -245,7 +257,7 @@ def _worker(
     blocks = []
     try:
         for block_fns in env_fns.fn:
-            blocks.append(_Block(block_fns, autoreset_mode, shared_diagram))
+            blocks.append(EnvBlock(block_fns, autoreset_mode, shared_diagram))
         first = blocks[0].description()[:2]
         if any(block.description()[:2] != first for block in blocks[1:]):
             raise ValueError("the envs of a vector env must all have the same observation and action space")
@@ -258,7 +270,7 @@ def _worker(
             block = blocks[index]
             try:
                 if command == "step":
-                    result = block.step(data if data[0] == "A" else _array(*data[1:]))
+                    result = block.step(unpack_actions(data))
                 elif command == "reset":
                     result = block.reset(**data)
                 elif command == "call":
@@ -294,7 +306,7 @@ def _portable(error: Exception) -> Exception:
 
 
 def start_worker(ctx, name: str, blocks_fns: list, autoreset_mode: AutoresetMode, spin_s: float, shared_diagram: bool):
-    """A daemon _worker process holding one _Block per list of env_fns in `blocks_fns`: (our pipe end, process)."""
+    """A daemon _worker process holding one EnvBlock per list of env_fns in `blocks_fns`: (our pipe end, process)."""
     parent, child = ctx.Pipe()
     process = ctx.Process(
         target=_worker,
@@ -385,7 +397,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             self._processes.append(process)
         self.closed = False
         try:
-            self._local = _Block(
+            self._local = EnvBlock(
                 [env_fns[i] for i in self.blocks[0]], self.autoreset_mode, bool(shared_diagram), plain=False
             )
             observation_space, action_space, metadata, render_mode = self._local.description()
@@ -398,7 +410,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             self.close(terminate=True)
             raise
         self.single_observation_space, self.single_action_space = observation_space, action_space
-        self._joiner = _Joiner(observation_space, [len(block) for block in self.blocks])
+        self._joiner = BatchJoiner(observation_space, [len(block) for block in self.blocks])
         self.observation_space = batch_space(observation_space, self.num_envs)
         self.action_space = batch_space(action_space, self.num_envs)
         self.metadata = dict(metadata, autoreset_mode=self.autoreset_mode)
@@ -443,11 +455,9 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
     def step(self, actions):
         if not isinstance(actions, np.ndarray) or actions.shape[:1] != (self.num_envs,):
             actions = concatenate(self.single_action_space, list(iterate(self.action_space, actions)), None)
-        listable = _listable(actions.dtype)
         data = {0: actions[: self.blocks[0].stop]}
         for w, block in enumerate(self.blocks[1:], start=1):
-            part = actions[block.start : block.stop]
-            data[w] = ("L", part.tolist(), part.dtype, part.shape[1:]) if listable else ("A", part)
+            data[w] = pack_actions(actions[block.start : block.stop])
         answers = self._ask(range(len(self.blocks)), "step", data)
         self._observations = [answer[0] for answer in answers]
         return (
@@ -551,7 +561,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         return answers
 
 
-class _Joiner:
+class BatchJoiner:
     """Batched observations and infos from the packets of consecutive blocks of envs (`blocks`: their sizes);
     it keeps each block's last info layout, which a block sends only when it changes."""
 
@@ -572,7 +582,7 @@ class _Joiner:
     def observations(self, packed):
         items = [item for kind, batch in packed for item in batch]
         if all(kind == "L" for kind, _ in packed):
-            return _array(items, self.single_observation_space.dtype, self.single_observation_space.shape)
+            return nested_array(items, self.single_observation_space.dtype, self.single_observation_space.shape)
         return concatenate(self.single_observation_space, items, None)
 
     def infos(self, packed) -> dict:
@@ -584,7 +594,7 @@ class _Joiner:
             every = np.ones(self.num_envs, dtype=np.bool_)
             for k, (key, spec) in enumerate(layout):
                 values = [value for packet in packed for value in packet[2][k]]
-                info[key] = _array(values, spec[1], spec[2] if spec[0] == "a" else ())
+                info[key] = nested_array(values, spec[1], spec[2] if spec[0] == "a" else ())
                 info[f"_{key}"] = every.copy()
             return info
         info, first = {}, 0
