@@ -1,14 +1,15 @@
-"""`AsyncEnvPool`: N envs in W worker processes, stepped one batch at a time as each batch's answer arrives.
+"""`AsyncEnvPool`: N envs in W processes, stepped one batch at a time as each batch's answer arrives.
 
 A lockstep vector env (gymnasium's, diagrams.vector.BatchedVectorEnv) ends every step when its slowest
 process does, and on a shared virtual machine the processes rarely run evenly: the straggler's lead is
 lost each step. This pool follows EnvPool's asynchronous mode instead: the envs form batches of
-`batch_size`, each worker process holds one or more batches, and `recv()` returns whichever batch has
-finished, with `info["env_id"]` naming its envs; `send(actions, env_id)` starts that batch's next step.
-With two or more batches per worker, a worker always has the next batch's actions in its pipe while the
-caller works on the one it just returned, so no core waits for another. This process holds the first
-worker's batches itself (W processes in all, as BatchedVectorEnv): `recv()` returns a worker's batch when
-one has finished, else steps one of its own batches that has its actions, and sleeps only when it has none.
+`batch_size`, each process holds one or more batches, and `recv()` returns whichever batch has finished,
+with `info["env_id"]` naming its envs; `send(actions, env_id)` starts that batch's next step. With two or
+more batches per process, a worker always has the next batch's actions in its pipe while the caller works
+on the one it just returned, so no core waits for another (at a price: a process touching two batches'
+envs steps each more slowly, docs/NOTES.md). This process holds the first run of batches itself, as
+BatchedVectorEnv does: `recv()` returns a worker's batch when one has finished, else steps one of its own
+batches that has its actions, and only when it has none waits (polling, then sleeping).
 
 Each env is stepped as it would be alone: env i is reset with seed s + i by `async_reset(seed=s)`, its
 observations, rewards, flags and infos are those of env i of gymnasium's SyncVectorEnv given the same
@@ -42,18 +43,22 @@ from diagrams.vector import (
     unpack_actions,
 )
 
-_IDLE, _STEPPING, _RETURNED = "idle", "stepping", "returned"  # a batch: not reset yet / in a worker / with the caller
+_IDLE, _STEPPING, _RETURNED = (
+    "idle",
+    "stepping",
+    "returned",
+)  # a batch: not reset yet / sent, not yet returned / with the caller
 
 
 class AsyncEnvPool:
     """`env_fns` (N, a multiple of `batch_size`) in `workers` processes (1 to N / batch_size), this one
-    included, batches of consecutive envs dealt to them in contiguous runs (this process's first). `async_reset`, `recv`, `send` follow EnvPool's
-    asynchronous API (module docstring); `close` ends the workers. `context`: the multiprocessing start
-    method (None: the platform's default); `autoreset_mode`: gymnasium's (default next-step), applied to
-    each env as SyncVectorEnv applies it; `spin_s`: how long each process polls for its next command or
-    answer before it sleeps (waking a sleeping process is slow on virtual machines; 0 for more processes
-    than free cores); `shared_diagram` (default True): a batch of kinematic gym.make envs
-    steps as one Drake Diagram (diagrams.shared_diagram), with the same results.
+    included, batches of consecutive envs dealt to them in contiguous runs (this process's first).
+    `async_reset`, `recv` and `send` follow EnvPool's asynchronous API (module docstring); `close` ends the
+    workers. `context`: the multiprocessing start method (None: the platform's default); `autoreset_mode`:
+    gymnasium's (default next-step), applied to each env as SyncVectorEnv applies it; `spin_s`: how long
+    each process polls for its next command or answer before it sleeps (waking a sleeping process is slow
+    on virtual machines; 0 for more processes than free cores); `shared_diagram` (default True): a batch of
+    kinematic gym.make envs steps as one Drake Diagram (diagrams.shared_diagram), with the same results.
 
     `observation_space` and `action_space` are a batch's; `single_observation_space` and
     `single_action_space` one env's.
