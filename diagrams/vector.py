@@ -321,7 +321,7 @@ def start_worker(ctx, name: str, blocks_fns: list, autoreset_mode: AutoresetMode
 
 def stop_workers(pipes, processes, timeout: float | None, terminate: bool) -> None:
     """Ask each worker to close (it first answers what it was sent, answers dropped here), wait `timeout` for
-    it and end it if it is still running; `terminate` ends them at once."""
+    it and end it if it is still running; `terminate` ends them at once (SIGTERM)."""
     if not terminate:
         for pipe in pipes:
             try:
@@ -331,6 +331,8 @@ def stop_workers(pipes, processes, timeout: float | None, terminate: bool) -> No
             except (EOFError, BrokenPipeError, ConnectionResetError, OSError):
                 pass
     for process in processes:
+        if terminate:
+            process.terminate()
         process.join(None if terminate else timeout)
         if process.is_alive():
             process.terminate()

@@ -214,3 +214,18 @@ def test_env_pool_closes_with_batches_still_stepping():
     assert time.perf_counter() - started < 5.0
     assert pool.closed and not any(process.is_alive() for process in pool._processes[1:])
     pool.close()  # a second close does nothing
+
+
+def broken_env():
+    raise ValueError("this env cannot be built")
+
+
+@pytest.mark.timeout(60)  # closing after the failure used to wait forever for the live worker
+def test_env_pool_raises_the_error_of_an_env_that_cannot_be_built_and_leaves_no_worker():
+    import multiprocessing
+
+    for env_fns in ([InfoZoo, InfoZoo, broken_env, broken_env], [broken_env, broken_env, InfoZoo, InfoZoo]):
+        before = len(multiprocessing.active_children())
+        with pytest.raises(ValueError, match="this env cannot be built"):
+            AsyncEnvPool(env_fns, 2, 2)
+        assert len(multiprocessing.active_children()) == before

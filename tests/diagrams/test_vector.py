@@ -374,3 +374,18 @@ def test_an_info_array_whose_dtype_and_shape_change_is_batched_as_the_sync_vecto
     finally:
         sync.close()
         batched.close()
+
+
+def broken_env():
+    raise ValueError("this env cannot be built")
+
+
+@pytest.mark.timeout(60)  # closing after the failure used to wait forever for the live worker
+def test_batched_vector_env_raises_the_error_of_an_env_that_cannot_be_built_and_leaves_no_worker():
+    import multiprocessing
+
+    for env_fns in ([InfoZoo, broken_env], [broken_env, InfoZoo]):  # in a worker, then in this process
+        before = len(multiprocessing.active_children())
+        with pytest.raises(ValueError, match="this env cannot be built"):
+            BatchedVectorEnv(env_fns, 2)
+        assert len(multiprocessing.active_children()) == before
