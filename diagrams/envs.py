@@ -41,6 +41,8 @@ Both:
 
 `make_vector_env(task_id, num_envs)`: a gymnasium vector env of the registered env (one process per
 env by default, or `workers` processes each stepping several envs) for batched rollouts.
+`make_env_pool(task_id, num_envs, batch_size)`: the same envs in EnvPool's asynchronous style
+(diagrams.env_pool), each batch returned as it finishes.
 """
 
 from __future__ import annotations

@@ -28,6 +28,8 @@ through shared counters with nothing else exchanged, the most any lockstep vecto
 machine; ``--free K [K ...]``, the same processes each stepping at its own pace, the machine's throughput
 for W processes. A vector env near the lockstep figure loses to the machine's uneven cores, not to its code.
 Each ratio is printed with its lowest and highest slice; ``--rounds`` sets the slices (default 5).
+``--pool ENVS BATCH`` (repeatable) also times an AsyncEnvPool (diagrams.env_pool) of ENVS envs in batches of
+BATCH in min(ENVS / BATCH, W) processes, each batch resent as soon as it comes back, in the same slices.
 
 Envs in turn (``--in-turn K [K ...]``, default none): per task and analytic mode, the env steps per second of
 K gym.make envs stepped one after another in this process, one step each per round, against one such env in
