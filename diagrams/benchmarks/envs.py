@@ -40,7 +40,7 @@ With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; t
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN``, ``MODE-vectorN-ratio`` (a ratio, not steps/s) and
 ``MODE-vectorN-workers`` (W, a count), ``MODE-vectorN-shared`` (whether this process's block is one shared
 diagram), ``MODE-vectorN-ratio-min`` / ``-ratio-max`` (its slices); the same for
-``MODE-lockstepK`` and ``MODE-freeK``; the in-turn figures ``MODE-inturnK``, ``MODE-inturnK-ratio``, ``MODE-sharedK``
+``MODE-lockstepK``, ``MODE-freeK`` and ``MODE-poolN-B``; the in-turn figures ``MODE-inturnK``, ``MODE-inturnK-ratio``, ``MODE-sharedK``
 and ``MODE-sharedK-ratio``.
 """
 
