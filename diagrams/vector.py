@@ -133,7 +133,10 @@ class EnvBlock:
         first = self.envs[0]
         for env in self.envs[1:]:
             if env.observation_space != first.observation_space or env.action_space != first.action_space:
-                raise ValueError("the envs of a BatchedVectorEnv must all have the same observation and action space")
+                raise ValueError(
+                    "env_fns: every env must have the first one's observation and action space "
+                    f"({first.observation_space}, {first.action_space}), got ({env.observation_space}, {env.action_space})"
+                )
         self.observation_space = first.observation_space
         self.batch_action_space = batch_space(first.action_space, len(self.envs))
         self._box = isinstance(self.observation_space, gym.spaces.Box) and listable(self.observation_space.dtype)
@@ -260,7 +263,7 @@ def _worker(
             blocks.append(EnvBlock(block_fns, autoreset_mode, shared_diagram))
         first = blocks[0].description()[:2]
         if any(block.description()[:2] != first for block in blocks[1:]):
-            raise ValueError("the envs of a vector env must all have the same observation and action space")
+            raise ValueError("env_fns: every env must have the first one's observation and action space")
         pipe.send((True, blocks[0].description()))
         while True:
             command, index, data = receive_soon(pipe, spin_s)
