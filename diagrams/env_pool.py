@@ -52,13 +52,17 @@ _IDLE, _STEPPING, _RETURNED = (
 
 class AsyncEnvPool:
     """`env_fns` (N, a multiple of `batch_size`) in `workers` processes (1 to N / batch_size), this one
-    included, batches of consecutive envs dealt to them in contiguous runs (this process's first).
+    included, batches of consecutive envs dealt to them in contiguous runs (this process's first, of
+    `local_batches`).
     `async_reset`, `recv` and `send` follow EnvPool's asynchronous API (module docstring); `close` ends the
     workers. `context`: the multiprocessing start method (None: the platform's default); `autoreset_mode`:
     gymnasium's (default next-step), applied to each env as SyncVectorEnv applies it; `spin_s`: how long
     each process polls for its next command or answer before it sleeps (waking a sleeping process is slow
     on virtual machines; 0 for more processes than free cores); `shared_diagram` (default True): a batch of
-    kinematic gym.make envs steps as one Drake Diagram (diagrams.shared_diagram), with the same results.
+    kinematic gym.make envs steps as one Drake Diagram (diagrams.shared_diagram), with the same results;
+    `local_batches` (None: 1, or all of them with one process): how many batches this process steps itself,
+    the rest dealt to the workers. One leaves it time to coordinate: on 2 cores, 12 envs in batches of 4 ran
+    faster with one batch here and two in the worker than 16 envs two and two (docs/NOTES.md).
 
     `observation_space` and `action_space` are a batch's; `single_observation_space` and
     `single_action_space` one env's.
@@ -73,6 +77,7 @@ class AsyncEnvPool:
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         spin_s: float = DEFAULT_SPIN_S,
         shared_diagram: bool = True,
+        local_batches: int | None = None,
     ):
         self.closed = True  # until the workers run: __del__ then has nothing to close
         if not spin_s >= 0:
@@ -91,7 +96,19 @@ class AsyncEnvPool:
             or not 1 <= workers <= len(self.batches)
         ):
             raise ValueError(f"workers: expected an integer from 1 to the {len(self.batches)} batches, got {workers!r}")
-        runs = split(len(self.batches), int(workers))  # the batches of each worker
+        count, workers = len(self.batches), int(workers)
+        if local_batches is None:
+            local_batches = 1 if workers > 1 else count
+        most = count - (workers - 1)  # each worker needs one
+        if (
+            isinstance(local_batches, bool)
+            or not isinstance(local_batches, (int, np.integer))
+            or not (1 <= local_batches <= most and (workers > 1 or local_batches == count))
+        ):
+            expected = f"from 1 to {most}" if workers > 1 else f"{count} (no workers)"
+            raise ValueError(f"local_batches: expected an integer {expected}, got {local_batches!r}")
+        others = split(count - local_batches, workers - 1) if workers > 1 else []
+        runs = [range(0, local_batches)] + [range(local_batches + r.start, local_batches + r.stop) for r in others]
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         self._owner = [(w, k) for w, run in enumerate(runs) for k in range(len(run))]  # batch -> (worker, index)
         self._states = [_IDLE] * len(self.batches)

@@ -337,12 +337,14 @@ def make_env_pool(
     autoreset_mode=None,
     spin_s: float | None = None,
     shared_diagram: bool = True,
+    local_batches: int | None = None,
     **env_kwargs,
 ):
     """`num_envs` copies of a registered env (as make_vector_env takes them) in a diagrams.env_pool.AsyncEnvPool:
     batches of `batch_size` returned by `recv()` as they finish (`info["env_id"]`), each restarted by
     `send(actions, env_id)`; `workers` processes, this one included (None: one per CPU core, at most one per
-    batch). Two or more batches per process keep every core busy, e.g. 16 envs in batches of 4 on 2 cores."""
+    batch), this one stepping `local_batches` (None: one) and each worker its share of the rest. Two or more
+    batches per worker keep every core busy, e.g. 12 envs in batches of 4 on 2 cores."""
     from diagrams.env_pool import AsyncEnvPool
     from diagrams.vector import DEFAULT_SPIN_S
 
@@ -360,4 +362,5 @@ def make_env_pool(
         autoreset_mode=autoreset_mode or gym.vector.AutoresetMode.NEXT_STEP,
         spin_s=DEFAULT_SPIN_S if spin_s is None else spin_s,
         shared_diagram=bool(shared_diagram),
+        local_batches=local_batches,
     )

@@ -82,19 +82,24 @@ def drive_and_compare(pool, sync, steps: int, seed: int, actions, held=()) -> No
 
 
 @pytest.mark.parametrize(
-    "num_envs, batch_size, workers, autoreset_mode",
+    "num_envs, batch_size, workers, local_batches, autoreset_mode",
     [
-        (4, 2, 1, AutoresetMode.NEXT_STEP),
-        (6, 2, 2, AutoresetMode.SAME_STEP),
-        (6, 3, 2, AutoresetMode.NEXT_STEP),
-        (3, 1, 3, AutoresetMode.SAME_STEP),
+        (4, 2, 1, None, AutoresetMode.NEXT_STEP),
+        (6, 2, 2, None, AutoresetMode.SAME_STEP),
+        (6, 3, 2, None, AutoresetMode.NEXT_STEP),
+        (3, 1, 3, None, AutoresetMode.SAME_STEP),
+        (8, 2, 2, 2, AutoresetMode.NEXT_STEP),
     ],
 )
-def test_env_pool_steps_each_env_as_the_sync_vector_env(num_envs, batch_size, workers, autoreset_mode):
+def test_env_pool_steps_each_env_as_the_sync_vector_env(num_envs, batch_size, workers, local_batches, autoreset_mode):
     """Varied infos and episode ends, the batches in whatever order they finish, one of them held back."""
     sync = SyncVectorEnv([InfoZoo] * num_envs, autoreset_mode=autoreset_mode)
-    pool = AsyncEnvPool([InfoZoo] * num_envs, workers, batch_size, autoreset_mode=autoreset_mode)
+    pool = AsyncEnvPool(
+        [InfoZoo] * num_envs, workers, batch_size, autoreset_mode=autoreset_mode, local_batches=local_batches
+    )
     try:
+        expected_local = (local_batches or 1) if workers > 1 else num_envs // batch_size
+        assert len(pool._local) == expected_local and len(pool._processes) == workers
         assert pool.metadata["autoreset_mode"] == autoreset_mode
         assert pool.action_space.shape == (batch_size, 1) and pool.single_action_space == sync.single_action_space
         actions = np.random.default_rng(0).uniform(-1.0, 1.0, (120, num_envs, 1)).astype(np.float32)
@@ -158,6 +163,10 @@ def test_env_pool_api_errors_and_close():
         AsyncEnvPool([InfoZoo] * 4, 3, 2)
     with pytest.raises(ValueError, match="batch_size: expected a positive integer"):
         AsyncEnvPool([InfoZoo] * 4, 1, 0)
+    with pytest.raises(ValueError, match=r"local_batches: expected an integer from 1 to 3, got 4"):
+        AsyncEnvPool([InfoZoo] * 8, 2, 2, local_batches=4)
+    with pytest.raises(ValueError, match=r"local_batches: expected an integer 2 \(no workers\), got 1"):
+        AsyncEnvPool([InfoZoo] * 4, 1, 2, local_batches=1)
     pool = AsyncEnvPool([FailOnLargeAction] * 4, 2, 2)
     try:
         with pytest.raises(RuntimeError, match="recv: no batch is stepping"):
