@@ -41,6 +41,7 @@ from diagrams.vector import (
     start_worker,
     stop_workers,
     unpack_actions,
+    worker_ended,
 )
 
 _IDLE, _STEPPING, _RETURNED = (
@@ -279,12 +280,7 @@ class AsyncEnvPool:
             raise self._ended(w) from None
 
     def _ended(self, w: int) -> RuntimeError:
-        process = self._processes[w]
-        process.join(1.0)
-        return RuntimeError(
-            f"{process.name}, a worker of the env pool, has ended (exit code {process.exitcode}); "
-            f"close this pool and make a new one"
-        )
+        return worker_ended(self._processes[w], "a worker of the env pool", "pool")
 
     def _check_open(self) -> None:
         if self.closed:

@@ -344,6 +344,14 @@ def stop_workers(pipes, processes, timeout: float | None, terminate: bool) -> No
         pipe.close()
 
 
+def worker_ended(process, who: str, owner: str) -> RuntimeError:
+    """The error for a worker process found ended (`who`: what it was for `owner`), with its exit code."""
+    process.join(1.0)
+    return RuntimeError(
+        f"{process.name}, {who}, has ended (exit code {process.exitcode}); close this {owner} and make a new one"
+    )
+
+
 def env_seeds(seed, num_envs: int) -> list:
     """One seed per env as gymnasium's vector envs take them: None, seed + i, or a list of num_envs seeds."""
     if seed is None:
@@ -541,12 +549,9 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         return [local] + answers if 0 in blocks else answers
 
     def _ended(self, w: int) -> RuntimeError:
-        process = self._processes[w]
-        process.join(1.0)
-        return RuntimeError(
-            f"{process.name}, the vector env's worker for envs {self.blocks[w].start}-{self.blocks[w].stop - 1}, "
-            f"has ended (exit code {process.exitcode}); close this vector env and make a new one"
-        )
+        block = self.blocks[w]
+        who = f"the vector env's worker for envs {block.start}-{block.stop - 1}"
+        return worker_ended(self._processes[w], who, "vector env")
 
     def _receive(self, workers, command: str | None = None) -> list:
         answers, error = [], None
