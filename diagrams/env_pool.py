@@ -36,6 +36,7 @@ from diagrams.vector import (
     BatchJoiner,
     EnvBlock,
     env_seeds,
+    one_description,
     pack_actions,
     split,
     start_worker,
@@ -128,19 +129,16 @@ class AsyncEnvPool:
             for b in runs[0]:
                 batch_fns = [env_fns[i] for i in self.batches[b]]
                 self._local.append(EnvBlock(batch_fns, self.autoreset_mode, bool(shared_diagram), plain=False))
-            descriptions = [self._local[0].description()]
+            descriptions = [block.description() for block in self._local]
             for w in range(1, len(runs)):
                 ok, value = self._answer(w)
                 if not ok:
                     raise value
-                descriptions.append(value)
+                descriptions += value
+            observation_space, action_space, metadata, render_mode = one_description(descriptions, "an AsyncEnvPool")
         except BaseException:
             self.close(terminate=True)
             raise
-        observation_space, action_space, metadata, render_mode = descriptions[0]
-        if any(other[:2] != (observation_space, action_space) for other in descriptions[1:]):
-            self.close(terminate=True)
-            raise ValueError("the envs of an AsyncEnvPool must all have the same observation and action space")
         self.single_observation_space, self.single_action_space = observation_space, action_space
         self.observation_space = batch_space(observation_space, self.batch_size)
         self.action_space = batch_space(action_space, self.batch_size)

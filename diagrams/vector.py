@@ -261,10 +261,7 @@ def _worker(
     try:
         for block_fns in env_fns.fn:
             blocks.append(EnvBlock(block_fns, autoreset_mode, shared_diagram))
-        first = blocks[0].description()[:2]
-        if any(block.description()[:2] != first for block in blocks[1:]):
-            raise ValueError("env_fns: every env must have the first one's observation and action space")
-        pipe.send((True, blocks[0].description()))
+        pipe.send((True, [block.description() for block in blocks]))
         while True:
             command, index, data = receive_soon(pipe, spin_s)
             if command == "close":
@@ -352,6 +349,15 @@ def worker_ended(process, who: str, owner: str) -> RuntimeError:
     )
 
 
+def one_description(descriptions: list, owner: str):
+    """The blocks' common (observation space, action space, metadata, render mode), from each block's
+    EnvBlock.description(); a ValueError naming `owner` ("a BatchedVectorEnv") when their spaces differ."""
+    first = descriptions[0]
+    if any(other[:2] != first[:2] for other in descriptions[1:]):
+        raise ValueError(f"the envs of {owner} must all have the same observation and action space")
+    return first
+
+
 def env_seeds(seed, num_envs: int) -> list:
     """One seed per env as gymnasium's vector envs take them: None, seed + i, or a list of num_envs seeds."""
     if seed is None:
@@ -413,12 +419,10 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             self._local = EnvBlock(
                 [env_fns[i] for i in self.blocks[0]], self.autoreset_mode, bool(shared_diagram), plain=False
             )
-            observation_space, action_space, metadata, render_mode = self._local.description()
-            for other in self._receive(range(1, len(self.blocks))):
-                if other[:2] != (observation_space, action_space):
-                    raise ValueError(
-                        "the envs of a BatchedVectorEnv must all have the same observation and action space"
-                    )
+            descriptions = [self._local.description()]
+            for answer in self._receive(range(1, len(self.blocks))):
+                descriptions += answer
+            observation_space, action_space, metadata, render_mode = one_description(descriptions, "a BatchedVectorEnv")
         except BaseException:
             self.close(terminate=True)
             raise

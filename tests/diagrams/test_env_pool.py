@@ -238,3 +238,13 @@ def test_env_pool_raises_the_error_of_an_env_that_cannot_be_built_and_leaves_no_
         with pytest.raises(ValueError, match="this env cannot be built"):
             AsyncEnvPool(env_fns, 2, 2)
         assert len(multiprocessing.active_children()) == before
+
+
+class WideZoo(InfoZoo):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+
+
+@pytest.mark.parametrize("workers", [1, 2])  # the odd batch in this process, then in a worker
+def test_env_pool_refuses_batches_whose_spaces_differ(workers):
+    with pytest.raises(ValueError, match="the envs of an AsyncEnvPool must all have the same observation and action"):
+        AsyncEnvPool([InfoZoo, InfoZoo, WideZoo, WideZoo], workers, 2)
