@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import collections
 import multiprocessing
+import os
 import time
 from multiprocessing.connection import wait
 from typing import Callable, Sequence
@@ -53,8 +54,8 @@ _IDLE, _STEPPING, _RETURNED = (
 
 
 class AsyncEnvPool:
-    """`env_fns` (N, a multiple of `batch_size`) in `workers` processes (1 to N / batch_size), this one
-    included, batches of consecutive envs dealt to them in contiguous runs (this process's first, of
+    """`env_fns` (N, a multiple of `batch_size`) in `workers` processes (1 to N / batch_size; None: one per
+    CPU core, at most one per batch), this one included, batches of consecutive envs dealt to them in contiguous runs (this process's first, of
     `local_batches`).
     `async_reset`, `recv` and `send` follow EnvPool's asynchronous API (module docstring); `close` ends the
     workers. `context`: the multiprocessing start method (None: the platform's default); `autoreset_mode`:
@@ -73,7 +74,7 @@ class AsyncEnvPool:
     def __init__(
         self,
         env_fns: Sequence[Callable[[], gym.Env]],
-        workers: int,
+        workers: int | None,
         batch_size: int,
         context: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
@@ -92,6 +93,8 @@ class AsyncEnvPool:
             raise ValueError(f"env_fns: expected a positive multiple of batch_size = {batch_size}, got {self.num_envs}")
         self.batch_size = int(batch_size)
         self.batches = [range(start, start + self.batch_size) for start in range(0, self.num_envs, self.batch_size)]
+        if workers is None:
+            workers = min(len(self.batches), os.cpu_count() or 1)
         if (
             isinstance(workers, bool)
             or not isinstance(workers, (int, np.integer))

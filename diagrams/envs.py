@@ -48,7 +48,6 @@ env by default, or `workers` processes each stepping several envs) for batched r
 from __future__ import annotations
 
 import functools
-import os
 from dataclasses import replace
 
 import gymnasium as gym
@@ -349,15 +348,11 @@ def make_env_pool(
     from diagrams.vector import DEFAULT_SPIN_S
 
     env_id = _registered_id(task_id, num_envs, env_kwargs)
-    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
-        raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
-    if workers is None:
-        workers = max(1, min(num_envs // batch_size, os.cpu_count() or 1))
     env_fns = [functools.partial(gym.make, env_id, **env_kwargs)] * int(num_envs)
     return AsyncEnvPool(
         env_fns,
         workers,
-        int(batch_size),
+        batch_size,
         context=context,
         autoreset_mode=autoreset_mode or gym.vector.AutoresetMode.NEXT_STEP,
         spin_s=DEFAULT_SPIN_S if spin_s is None else spin_s,

@@ -547,7 +547,7 @@ def vector_figures(
             )
         for num_envs, batch_size in pools:
             key = f"pool{num_envs}-{batch_size}"
-            processes[key] = vector_workers(num_envs // batch_size, workers or os.cpu_count())
+            processes[key] = vector_workers(num_envs // batch_size, workers)
             pool = AsyncEnvPool([env_fn] * num_envs, processes[key], batch_size)
             timed[key] = _TimedPool(pool, seed)
         per_slice: dict = {}

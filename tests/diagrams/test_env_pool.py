@@ -1,5 +1,6 @@
 """diagrams.env_pool.AsyncEnvPool: batches returned as they finish, each env stepped as in SyncVectorEnv."""
 
+import os
 from dataclasses import replace
 
 import gymnasium as gym
@@ -139,6 +140,7 @@ def test_make_env_pool_builds_a_pool_of_registered_envs():
     config = replace(default_config("psm-reach"), max_episode_steps=5)
     with make_env_pool("psm-reach", 4, 2, mode="kinematic", config=config) as pool:
         assert pool.batch_size == 2 and len(pool.batches) == 2
+        assert len(pool._processes) == min(2, os.cpu_count())  # workers=None: one per core, at most one per batch
         assert pool.single_action_space == gym.make("dvrk/PsmReach-v0").action_space
         pool.async_reset(seed=11)
         observations, *_, info = pool.recv()
