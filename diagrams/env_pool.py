@@ -23,7 +23,6 @@ from __future__ import annotations
 import collections
 import multiprocessing
 import os
-import time
 from multiprocessing.connection import wait
 from typing import Callable, Sequence
 
@@ -39,6 +38,7 @@ from diagrams.vector import (
     env_seeds,
     one_description,
     pack_actions,
+    poll_soon,
     split,
     start_worker,
     stop_workers,
@@ -252,14 +252,10 @@ class AsyncEnvPool:
         self._states[b] = _STEPPING
 
     def _wait(self, waiting) -> list:
-        """The workers among `waiting` with an answer: polled for up to spin_s, then slept on."""
-        deadline = time.perf_counter() + self.spin_s
-        while time.perf_counter() < deadline:
-            ready = [w for w in waiting if self._pipes[w].poll(0)]
-            if ready:
-                return ready
-        pipes = set(wait([self._pipes[w] for w in waiting]))
-        return [w for w in waiting if self._pipes[w] in pipes]
+        """The workers among `waiting` with an answer: polled for up to spin_s (poll_soon), then slept on."""
+        pipes = [self._pipes[w] for w in waiting]
+        ready = set(poll_soon(pipes, self.spin_s) or wait(pipes))
+        return [w for w in waiting if self._pipes[w] in ready]
 
     def _run_local(self):
         """Step (or reset) the first of this process's batches that has a command: (batch, its answer)."""

@@ -52,15 +52,26 @@ def split(num_envs: int, workers: int) -> list[range]:
 # -- values as Python numbers ----------------------------------------------------------------------
 
 
-def receive_soon(pipe, spin_s: float):
-    """pipe.recv(), first polling the pipe without sleeping for up to `spin_s` seconds.
+def poll_soon(pipes, spin_s: float) -> list:
+    """The pipes among `pipes` with something to read, polled without sleeping for up to `spin_s` seconds;
+    [] when none has by then (the caller then sleeps on them).
 
     Waking a process that sleeps on a pipe is slow on virtual machines, and lockstep stepping pays it every
     step; a process that expects its answer within a step polls first (docs/NOTES.md has the measurement)."""
-    if spin_s > 0 and not pipe.poll(0):
-        deadline = time.perf_counter() + spin_s
-        while not pipe.poll(0) and time.perf_counter() < deadline:
-            pass
+    ready = [pipe for pipe in pipes if pipe.poll(0)]
+    if ready or spin_s <= 0:
+        return ready
+    deadline = time.perf_counter() + spin_s
+    while time.perf_counter() < deadline:
+        ready = [pipe for pipe in pipes if pipe.poll(0)]
+        if ready:
+            return ready
+    return []
+
+
+def receive_soon(pipe, spin_s: float):
+    """pipe.recv(), first polling the pipe for up to `spin_s` seconds (poll_soon)."""
+    poll_soon([pipe], spin_s)
     return pipe.recv()
 
 
