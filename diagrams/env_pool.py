@@ -29,12 +29,13 @@ from typing import Callable, Sequence
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
-from gymnasium.vector.utils import batch_space, concatenate, iterate
+from gymnasium.vector.utils import concatenate, iterate
 
 from diagrams.vector import (
     DEFAULT_SPIN_S,
     BatchJoiner,
     EnvBlock,
+    adopt_description,
     env_seeds,
     one_description,
     pack_actions,
@@ -138,16 +139,12 @@ class AsyncEnvPool:
                 if not ok:
                     raise value
                 descriptions += value
-            observation_space, action_space, metadata, render_mode = one_description(descriptions, "an AsyncEnvPool")
+            description = one_description(descriptions, "an AsyncEnvPool")
         except BaseException:
             self.close(terminate=True)
             raise
-        self.single_observation_space, self.single_action_space = observation_space, action_space
-        self.observation_space = batch_space(observation_space, self.batch_size)
-        self.action_space = batch_space(action_space, self.batch_size)
-        self.metadata = dict(metadata, autoreset_mode=self.autoreset_mode)
-        self.render_mode = render_mode
-        self._joiners = [BatchJoiner(observation_space, [self.batch_size]) for _ in self.batches]
+        adopt_description(self, description, self.batch_size, self.autoreset_mode)
+        self._joiners = [BatchJoiner(self.single_observation_space, [self.batch_size]) for _ in self.batches]
         self._next_worker = 0  # where recv looks first, so that no worker's answers wait behind another's
 
     # -- EnvPool's asynchronous API -------------------------------------------------------------------

@@ -369,6 +369,18 @@ def one_description(descriptions: list, owner: str):
     return first
 
 
+def adopt_description(target, description, batch_size: int, autoreset_mode) -> None:
+    """Give `target` (a BatchedVectorEnv or an AsyncEnvPool) one env's spaces as `single_observation_space` and
+    `single_action_space`, a batch of `batch_size` of them as `observation_space` and `action_space`, and the
+    metadata (with `autoreset_mode`) and render mode of `description` (one_description's)."""
+    observation_space, action_space, metadata, render_mode = description
+    target.single_observation_space, target.single_action_space = observation_space, action_space
+    target.observation_space = batch_space(observation_space, batch_size)
+    target.action_space = batch_space(action_space, batch_size)
+    target.metadata = dict(metadata, autoreset_mode=autoreset_mode)
+    target.render_mode = render_mode
+
+
 def env_seeds(seed, num_envs: int) -> list:
     """One seed per env as gymnasium's vector envs take them: None, seed + i, or a list of num_envs seeds."""
     if seed is None:
@@ -433,16 +445,12 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
             descriptions = [self._local.description()]
             for answer in self._receive(range(1, len(self.blocks))):
                 descriptions += answer
-            observation_space, action_space, metadata, render_mode = one_description(descriptions, "a BatchedVectorEnv")
+            description = one_description(descriptions, "a BatchedVectorEnv")
         except BaseException:
             self.close(terminate=True)
             raise
-        self.single_observation_space, self.single_action_space = observation_space, action_space
-        self._joiner = BatchJoiner(observation_space, [len(block) for block in self.blocks])
-        self.observation_space = batch_space(observation_space, self.num_envs)
-        self.action_space = batch_space(action_space, self.num_envs)
-        self.metadata = dict(metadata, autoreset_mode=self.autoreset_mode)
-        self.render_mode = render_mode
+        adopt_description(self, description, self.num_envs, self.autoreset_mode)
+        self._joiner = BatchJoiner(self.single_observation_space, [len(block) for block in self.blocks])
         self._observations = None  # each block's last packed observations (a masked reset keeps some)
 
     @property
