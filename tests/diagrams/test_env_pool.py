@@ -11,7 +11,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 import diagrams
 from diagrams.env_pool import AsyncEnvPool
 from diagrams.tasks import default_config
-from tests.diagrams.test_vector import CountingEnv, InfoZoo, assert_same
+from tests.diagrams.test_vector import FailOnLargeAction, InfoZoo, assert_same
 
 
 def env_rows(info: dict, ids) -> dict:
@@ -125,13 +125,6 @@ def test_env_pool_of_shared_kinematic_diagrams_matches_the_sync_vector_env():
     finally:
         sync.close()
         pool.close()
-
-
-class FailOnLargeAction(CountingEnv):
-    def step_info(self, action) -> dict:
-        if action[0] > 0.5:
-            raise ValueError("asked to fail")
-        return {"steps": self.steps}
 
 
 def test_make_env_pool_builds_a_pool_of_registered_envs():

@@ -244,12 +244,22 @@ def test_batched_vector_env_works_with_the_spawn_start_method():
         batched.close()
 
 
-class LayoutChange(CountingEnv):
-    """Info {'a'} on the first step, {'a', 'b'} after; an action > 0.5 makes the step raise (after counting it)."""
+class FailOnLargeAction(CountingEnv):
+    """An action > 0.5 makes the step raise (after counting it); else the info is `counted_info()`, {'steps': n}."""
 
     def step_info(self, action) -> dict:
         if action[0] > 0.5:
             raise ValueError("asked to fail")
+        return self.counted_info()
+
+    def counted_info(self) -> dict:
+        return {"steps": self.steps}
+
+
+class LayoutChange(FailOnLargeAction):
+    """Info {'a'} on the first step, {'a', 'b'} after; fails as FailOnLargeAction does."""
+
+    def counted_info(self) -> dict:
         return {"a": 1.0} if self.steps < 2 else {"a": 1.0, "b": 2.0}
 
 
