@@ -23,6 +23,7 @@ COMMANDS = {
     "evaluate": "Evaluate a saved stable-baselines3 learner policy on held-out episodes of a task.",
     "real": "Run a task on a real dVRK (or the fake one) through the hardware station.",
     "fake-dvrk": "Run a fake dVRK arm on loopback that speaks the socket-streamer wire format.",
+    "trust": "Sign a policy zip or saved learner run you vouch for, so that dvrk-sf loads it (it can run code).",
 }
 
 
@@ -57,6 +58,9 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    from sf_policy.threads import pin_native_threads
+
+    pin_native_threads(1)  # every command's matrices are small; a command that wants more threads sets them
     return int(loaded[args.command].run(args) or 0)
 
 

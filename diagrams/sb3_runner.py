@@ -63,6 +63,7 @@ import gymnasium as gym
 import numpy as np
 
 from diagrams.runner import EPISODE_SEED_STRIDE, EpisodeRecord, episode_score, episode_success
+from sf_policy.threads import pin_native_threads
 
 SAC_HYPERPARAMETERS = {
     "learning_rate": 3e-4,
@@ -79,8 +80,12 @@ SAC_HYPERPARAMETERS = {
 }
 HER_HYPERPARAMETERS = {"n_sampled_goal": 4, "goal_selection_strategy": "future"}
 PROGRESS_FILE = "sb3-progress.pt"
-PROGRESS_FORMAT = 1
+PROGRESS_FORMAT = 2
 POLICY_FILE = "sb3-policy.zip"
+# Read whole into memory before loading: a 256x256 policy with its optimisers is a few MB, a state with the
+# default 1e6-transition buffer a few hundred.
+POLICY_BYTES = 1 << 28
+PROGRESS_BYTES = 1 << 33
 # Evaluation resets episode i with seed 97 * 100_003 + i: apart from the training episodes of every run
 # whose seed is below 97 (training seeds seed * 100_003 + i, i < 100_003).
 EVALUATION_SEED = 97
@@ -276,7 +281,7 @@ def run_sb3_sac(
 
     threads = torch.get_num_threads()
     if torch_threads is not None:
-        torch.set_num_threads(int(torch_threads))
+        pin_native_threads(int(torch_threads))
     try:
         if her:
             from stable_baselines3 import HerReplayBuffer
@@ -314,12 +319,13 @@ def run_sb3_sac(
 
 
 def save_policy(model, path) -> None:
-    """SB3's zip of `model` (no replay buffer) at `path`, written atomically."""
-    from diagrams.sweep import write_bytes_atomic
+    """SB3's zip of `model` (no replay buffer) at `path`, written atomically, with its signature beside it
+    (`diagrams.signatures`: SB3's zip holds cloudpickles, so only signed ones are loaded)."""
+    from diagrams.signatures import write_signed
 
     data = io.BytesIO()
     model.save(data)
-    write_bytes_atomic(path, data.getvalue())
+    write_signed(path, data.getvalue())
 
 
 def evaluate_sb3_policy(
@@ -338,12 +344,16 @@ def evaluate_sb3_policy(
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes: expected a positive integer, got {episodes!r}")
     path = pathlib.Path(policy_path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"{path}: no saved policy there (expected SB3's zip, {POLICY_FILE})")
     from stable_baselines3.common.save_util import load_from_zip_file
 
+    from diagrams.signatures import read_verified
+
+    # Read once and verified before SB3 sees a byte of it; SB3 then reads these bytes, not the path.
+    checked = read_verified(path, "an SB3 policy zip", POLICY_BYTES)
     try:
-        data, _, _ = load_from_zip_file(path, device="cpu")
+        data, _, _ = load_from_zip_file(io.BytesIO(checked), device="cpu")
         observation_space, action_space = data["observation_space"], data["action_space"]
     except Exception as error:  # noqa: BLE001 - any unreadable file gets the same message
         raise ValueError(f"{path}: not a saved SB3 SAC policy ({type(error).__name__}: {error})") from None
@@ -356,7 +366,7 @@ def evaluate_sb3_policy(
                 f"task {task_name!r}'s ({env.observation_space}, {env.action_space})"
             )
         # With the env (a hindsight buffer needs it) and a one-transition buffer: nothing is learnt here.
-        model = sac.load(path, env=env, device="cpu", custom_objects={"buffer_size": 1})
+        model = sac.load(io.BytesIO(checked), env=env, device="cpu", custom_objects={"buffer_size": 1})
         spec = env.unwrapped.task_spec
         scores, steps = [], []
         for _ in range(episodes):
@@ -384,14 +394,20 @@ def evaluate_sb3_policy(
 
 
 def save_progress(path, run_key: dict, model, recorder, env) -> None:
-    """Write the run's whole state to `path` atomically (module docstring); called between two env steps."""
+    """Write the run's whole state to `path` atomically (module docstring); called between two env steps.
+    Two nested containers of tensors, numbers, strings and bytes only (torch's weights_only format): the
+    state, and around it the state's bytes with their signature (`diagrams.signatures`), because SB3's model
+    and replay buffer inside the state are pickles."""
     import torch
 
+    from diagrams.signatures import sign_bytes
     from diagrams.sweep import write_bytes_atomic
 
     model_bytes, buffer_bytes = io.BytesIO(), io.BytesIO()
     model.save(model_bytes)
     model.save_replay_buffer(buffer_bytes)
+    numpy_state = np.random.get_state(legacy=False)
+    numpy_state["state"]["key"] = numpy_state["state"]["key"].tolist()
     state = {
         "format": PROGRESS_FORMAT,
         "run": run_key,
@@ -399,34 +415,54 @@ def save_progress(path, run_key: dict, model, recorder, env) -> None:
         "replay_buffer": buffer_bytes.getvalue(),
         "random": {
             "torch": torch.get_rng_state(),
-            "numpy": np.random.get_state(),
+            "numpy": numpy_state,
             "python": random.getstate(),
             "action_space": model.action_space.np_random.bit_generator.state,
         },
         "records": [record.as_dict() for record in recorder.records],
         "aid_steps": int(recorder.aid_steps),
-        "reset_counters": env.before_last_reset,
+        "reset_counters": [int(count) for count in env.before_last_reset],
     }
+    signed = io.BytesIO()
+    torch.save(state, signed)
     payload = io.BytesIO()
-    torch.save(state, payload)
+    torch.save(
+        {"format": PROGRESS_FORMAT, "state": signed.getvalue(), "signature": sign_bytes(signed.getvalue())}, payload
+    )
     write_bytes_atomic(path, payload.getvalue())
 
 
 def load_progress(path, run_key: dict) -> dict | None:
     """The state saved at `path` for the run `run_key`, or None when there is none yet; ValueError naming the
-    file and the field when it is not such a state or belongs to another run."""
+    file and the field when it is not such a state or belongs to another run, `UntrustedFile` when it is not
+    signed with this user's key. Nothing in the file runs: both containers are read with torch's weights_only
+    loader, the inner one and SB3's pickles in it only once its signature is checked."""
+    import pickle
+
     import torch
+
+    from diagrams.signatures import verify_bytes
+    from dvrk_drake.validation import read_bounded
 
     path = pathlib.Path(path)
     if not path.exists():
         return None
+    data = read_bounded(path, "saved learner run", PROGRESS_BYTES)
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as error:  # noqa: BLE001 - any unreadable file gets the same message
-        raise ValueError(f"{path}: not a saved learner run ({type(error).__name__}: {error})") from None
-    if not isinstance(state, dict) or state.get("format") != PROGRESS_FORMAT:
-        found = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise ValueError(f"{path}: field 'format': expected {PROGRESS_FORMAT}, got {found!r}")
+        outer = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        if not isinstance(outer, dict) or outer.get("format") != PROGRESS_FORMAT:
+            found = outer.get("format") if isinstance(outer, dict) else type(outer).__name__
+            raise ValueError(f"field 'format': expected {PROGRESS_FORMAT}, got {found!r}")
+        if not isinstance(outer.get("state"), bytes):
+            raise ValueError(f"field 'state': expected bytes, got {type(outer.get('state')).__name__}")
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as error:
+        first = (str(error).strip().splitlines() or [""])[0][:300]
+        raise ValueError(
+            f"{path}: not a saved learner run of this version ({type(error).__name__}: {first}); delete the file to "
+            "start this run afresh"
+        ) from None
+    verify_bytes(outer["state"], outer.get("signature"), str(path), "a saved learner run (SB3 pickles inside)")
+    state = torch.load(io.BytesIO(outer["state"]), map_location="cpu", weights_only=True)
     saved_run = state.get("run", {})
     for field, expected in run_key.items():
         if saved_run.get(field) != expected:
@@ -451,7 +487,9 @@ def restore_progress(state: dict, env, recorder):
     recorder.aid_steps = int(state["aid_steps"])
     rng = state["random"]
     torch.set_rng_state(rng["torch"])
-    np.random.set_state(rng["numpy"])
+    numpy_state = dict(rng["numpy"], state=dict(rng["numpy"]["state"]))
+    numpy_state["state"]["key"] = np.asarray(numpy_state["state"]["key"], dtype=np.uint32)
+    np.random.set_state(numpy_state)
     random.setstate(rng["python"])
     model.action_space.np_random.bit_generator.state = rng["action_space"]
     return model

@@ -31,6 +31,7 @@ import torch
 from sf_policy.adaptation import ModuleAttention, RecursiveLeastSquares
 from sf_policy.gpi import GPIConfig, GPISelector, sample_candidates
 from sf_policy.networks import ModuleBank
+from sf_policy.threads import pin_native_threads
 from sf_policy.validation import finite_array
 
 REGRESSIONS = ("per-module", "joint")
@@ -174,7 +175,7 @@ class SFGPIAgent(Agent):
         )
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
-        torch.set_num_threads(self.config.threads)
+        pin_native_threads(self.config.threads)
 
         k, d = self.bank.count, self.bank.shape.feature_dim
         pretrained = self._starting_weights()

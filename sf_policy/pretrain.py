@@ -26,6 +26,7 @@ import torch
 from sf_policy.adl.rewards import ACTIVITY_REWARDS
 from sf_policy.checkpoint import Checkpoint, check_matches, load_checkpoint, save_checkpoint, to_plain
 from sf_policy.networks import ModuleBank, ModuleShape
+from sf_policy.threads import pin_native_threads
 
 GROUPINGS = ("modular", "pooled")
 TRANSITION_FIELDS = ("state", "action", "reward", "next_state", "next_action", "done")
@@ -193,7 +194,7 @@ def pretrain(
     """
     if not modules:
         raise ValueError("modules: expected at least one module (name → transitions)")
-    torch.set_num_threads(config.threads)
+    pin_native_threads(config.threads)
     names = list(modules)
     data = [transitions_to_tensors(modules[n], f"modules[{n!r}]") for n in names]
     state_dim, action_dim = data[0]["state"].shape[1], data[0]["action"].shape[1]

@@ -34,6 +34,7 @@ from sf_policy.agents import SFGPIAgent, SFGPIConfig
 from sf_policy.gpi import GPIConfig, GPISelector, gpi_select, resolve_precision, sample_candidates
 from sf_policy.networks import ModuleBank, ModuleShape
 from sf_policy.task_spec import ILLUSTRATIVE_SPECS
+from sf_policy.threads import pin_native_threads
 
 SPEC = ILLUSTRATIVE_SPECS["psm"]
 
@@ -118,11 +119,12 @@ def run(args) -> int:
     except ValueError as error:
         print(f"dvrk-sf bench policy: {error}")
         return 2
-    torch.set_num_threads(args.threads)
+    native_threads = pin_native_threads(args.threads)
     rng = np.random.default_rng(args.seed)
     representation = Representation().fit(builtin_dataset(args.seed, trials_per_activity=3).all_trials(), SPEC)
     figures = {
         "threads": args.threads,
+        "native_threads": native_threads,
         "python": platform.python_version(),
         "torch": str(torch.__version__),
         "cpu_count": os.cpu_count(),

@@ -21,6 +21,7 @@ from diagrams.methods import BuildContext, get_method
 from diagrams.sweep import job_id, run_sweep
 from diagrams.task_registry import get_task, task_adl_set
 from sf_policy.adl.rewards import ACTIVITY_REWARDS
+from sf_policy.threads import pin_native_threads
 
 from .profiles import ExperimentProfile
 
@@ -43,12 +44,11 @@ def pretrain_job(out_dir: str, **request) -> dict:
     """Pretrain the `diagrams.pipeline.PretrainRequest` given by its fields into `out_dir/sf-modules.pt` and
     write the pooled transitions `out_dir/adl-transitions.npz` for the ADL baselines (their scalar ADL reward
     is the first reward family's)."""
-    import torch
 
     from diagrams.pipeline import PretrainRequest, pretrain_checkpoint, pretraining_data
     from sf_policy.pretrain import TRANSITION_FIELDS
 
-    torch.set_num_threads(1)
+    pin_native_threads(1)
     started = time.perf_counter()
     request = PretrainRequest(**request)
     data = pretraining_data(request)
@@ -219,7 +219,7 @@ def method_job(
     from diagrams.runner import EpisodeRecord, run_episodes
     from sf_policy.metrics import summarize
 
-    torch.set_num_threads(1)
+    pin_native_threads(1)
     torch.manual_seed(int(seed))
     started = time.perf_counter()
     entry = get_method(method)
