@@ -52,6 +52,7 @@ stable-baselines3 is an optional extra (``pip install 'dvrk-sf[sb3]'``), importe
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import io
 import json
@@ -216,7 +217,8 @@ def run_sb3_sac(
         )
     if isinstance(progress_every, bool) or not isinstance(progress_every, int) or progress_every < 1:
         raise ValueError(f"progress_every: expected a positive integer, got {progress_every!r}")
-    hyperparameters = {**SAC_HYPERPARAMETERS, **(overrides or {})}
+    # A deep copy: SB3 adds keys to the policy_kwargs it is given, which would change later runs' keys.
+    hyperparameters = copy.deepcopy({**SAC_HYPERPARAMETERS, **(overrides or {})})
     run_key = _plain(
         {
             "task": task_name,

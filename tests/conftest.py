@@ -9,3 +9,15 @@ rig (loopback scenario, pinned clients, fakes started at home, the station contr
 Markers (pyproject.toml): `slow` (end-to-end runs), `browser` (needs headless Chromium), `realtime` (real-time
 loops on loopback sockets, sensitive to a loaded machine). Deselect with e.g. `-m "not browser"`.
 """
+
+import os
+
+import pytest
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _signing_key(tmp_path_factory):
+    """Files the tests sign (SB3 zips, learner runs) use a key of the session's own, not the user's."""
+    os.environ["DVRK_SF_KEY_FILE"] = str(tmp_path_factory.mktemp("key") / "file-key")
+    yield
+    os.environ.pop("DVRK_SF_KEY_FILE", None)

@@ -13,6 +13,7 @@ from diagrams.tasks import default_config
 pytest.importorskip("stable_baselines3", reason="the optional extra sb3 (pip install 'dvrk-sf[sb3]')")
 
 from diagrams.sb3_runner import evaluate_sb3_policy, run_sb3_sac  # noqa: E402
+from diagrams.signatures import UntrustedFile, write_signature  # noqa: E402
 
 SMALL = {"batch_size": 16, "learning_starts": 20, "buffer_size": 5000, "policy_kwargs": {"net_arch": [16, 16]}}
 
@@ -41,6 +42,9 @@ def test_a_missing_or_foreign_policy_is_refused_by_name(reach_policy, tmp_path):
     with pytest.raises(FileNotFoundError, match=r"nothing\.zip: no saved policy there"):
         evaluate_sb3_policy(tmp_path / "nothing.zip", "psm-reach", 1)
     (tmp_path / "bad.zip").write_text("not a policy")
+    with pytest.raises(UntrustedFile, match=r"bad\.zip: refused: .* no signature is beside it .*dvrk-sf trust"):
+        evaluate_sb3_policy(tmp_path / "bad.zip", "psm-reach", 1)
+    write_signature(tmp_path / "bad.zip", b"not a policy")
     with pytest.raises(ValueError, match=r"bad\.zip: not a saved SB3 SAC policy"):
         evaluate_sb3_policy(tmp_path / "bad.zip", "psm-reach", 1)
     with pytest.raises(ValueError, match=r"sb3-policy\.zip: the policy's spaces .* are not task 'psm-needle-pick'"):
