@@ -33,16 +33,21 @@ class PsmCartesianControl:
 
 def add_psm_cartesian_control(builder, station, step_bound: float = 0.004) -> PsmCartesianControl:
     """Bound → PsmCartesianIK → SafetyFilter → station, ticking at the station scenario's timing (control
-    period, IK and filter tick offsets, staleness limit): on hardware the arms stream at their own, faster
-    servo rate, while the controllers keep the scenario's period."""
-    timing = station.scenario.timing
+    period, IK and filter tick offsets, staleness limit) with its ``safety`` caps: on hardware the arms
+    stream at their own, faster servo rate, while the controllers keep the scenario's period. The IK and
+    the filter start from the first valid measurement (a hardware station measures NaN before it)."""
+    timing, caps = station.scenario.timing, station.scenario.safety
     period = timing.control_period
     bound = builder.AddSystem(Saturation(np.full(3, -step_bound), np.full(3, step_bound)))
     bound.set_name("action_bound")
     ik = builder.AddSystem(
         PsmCartesianIK(
             IkConfig(
-                control_period=period, tick_offset=timing.ik_tick_offset, increment_frame="world", point="jaw_tip"
+                control_period=period,
+                tick_offset=timing.ik_tick_offset,
+                increment_frame="world",
+                point="jaw_tip",
+                max_joint_step=list(caps.ik_max_joint_step),
             ),
             X_W_rcm=station.X_W_psm_rcm,
         )
@@ -55,6 +60,9 @@ def add_psm_cartesian_control(builder, station, step_bound: float = 0.004) -> Ps
                 control_period=period,
                 tick_offset=timing.filter_tick_offset,
                 measurement_timeout=timing.measurement_timeout,
+                joint_velocity_max=tuple(caps.psm_joint_velocity_max) or None,
+                cartesian_speed_max=caps.cartesian_speed_max,
+                insertion_min=caps.psm_insertion_floor,
             )
         )
     )
@@ -85,7 +93,7 @@ def add_ecm_joint_increment_control(builder, station, step_bound: float) -> EcmJ
     """Bound → (measured joints + [Δyaw, Δpitch, 0, 0]) → SafetyFilter → station, ticking at the station
     scenario's period and IK tick offset (no IK here: the first tick of the period). The sum is direct
     feedthrough, so at the filter's tick the command is this period's."""
-    timing = station.scenario.timing
+    timing, caps = station.scenario.timing, station.scenario.safety
     bound = builder.AddNamedSystem("action_bound", Saturation(np.full(2, -step_bound), np.full(2, step_bound)))
     to_joints = builder.AddNamedSystem("yaw_pitch_increment", MatrixGain(np.vstack([np.eye(2), np.zeros((2, 2))])))
     add = builder.AddNamedSystem("increment_plus_measured", Adder(2, 4))
@@ -97,6 +105,9 @@ def add_ecm_joint_increment_control(builder, station, step_bound: float) -> EcmJ
                 control_period=timing.control_period,
                 tick_offset=timing.ik_tick_offset,
                 measurement_timeout=timing.measurement_timeout,
+                joint_velocity_max=tuple(caps.ecm_joint_velocity_max) or None,
+                cartesian_speed_max=caps.cartesian_speed_max,
+                insertion_min=caps.ecm_insertion_floor,
             )
         ),
     )

@@ -25,8 +25,8 @@ import numpy as np
 from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, QueryObject, Role
 from pydrake.math import RigidTransform
 
-from dvrk_drake.scenario import DvrkScenario
-from dvrk_drake.station import Station, StationConfig, make_station
+from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
+from dvrk_drake.station import Station, make_station
 from dvrk_drake.urdf_builder import PSM_COLLIDING_LINKS
 
 
@@ -47,9 +47,9 @@ class ContactStation(Station):
         return MeasuredContact(instrument_geometries(self), [list(body) for body in bodies])
 
 
-def make_contact_station(scenario: DvrkScenario | StationConfig | None = None, meshcat=None, arms=None):
+def make_contact_station(scenario: DvrkScenario | None = None, meshcat=None, arms=None):
     """`make_station`, with a :class:`ContactStation` for a simulated scenario."""
-    scenario = scenario.scenario() if isinstance(scenario, StationConfig) else scenario or DvrkScenario()
+    scenario = scenario or DvrkScenario()
     return make_station(scenario, meshcat, arms) if scenario.hardware else ContactStation(scenario, meshcat)
 
 
@@ -147,7 +147,7 @@ class GeometryProbe:
     questions: how far the instrument at given joints is from no-go boxes placed at given poses."""
 
     def __init__(self, plant_config):
-        self.station = make_station(StationConfig(mode="kinematic", plant=plant_config))
+        self.station = make_station(DvrkScenario(driver=SimulatedDriver(mode="kinematic"), plant=plant_config))
         self.context = self.station.CreateDefaultContext()
         obstacles = [part.name for part in self.station.scene_parts.parts if part.name.startswith("obstacle_")]
         self.contact = MeasuredContact(

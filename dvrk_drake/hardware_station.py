@@ -15,6 +15,10 @@ A diagram built on the simulated station runs on this one unchanged. Differences
   hold, disable, `HardwareStation.stop_reason`).
 * ``scene_target_position`` is accepted and ignored (the real target is physical).
 * Start-up (enable, home, wait) is `start_hardware`, a plain function called before simulating.
+* Until an arm's first valid measurement the station holds it (sends nothing; its measured outputs are
+  NaN, so the IK and the safety filter downstream wait too); when none has arrived ``connect_timeout``
+  s after the first control tick, the update event fails and the Simulator stops with an error naming
+  the arm, its client port and its peer.
 * The station refuses to forward a command that is non-finite, while the arm is not ENABLED and
   homed, or while its measurements are stale; it clips goals to the joint limits and caps the step
   from the latest verified measurement (a backstop below the PID tolerances; the safety filter
@@ -33,10 +37,12 @@ from dvrk_drake.hardware.crtk import CrtkArm, arm_kind, read_commands
 from dvrk_drake.hardware.transport import RosbridgeTransport, SocketStreamerTransport, resolve_address
 from dvrk_drake.plant import PlantConfig, build_plant
 from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, default_max_step, parse_address
+from dvrk_drake.station import StationQueries, add_psm_measured_cp
 
 #: What `ArmHardwareInterface` counts (in its Context): every refusal, correction and send.
 COUNTS = (
     "sent",
+    "held_awaiting_measurement",
     "held_not_ready",
     "held_stale",
     "held_nonfinite",
@@ -53,9 +59,9 @@ COUNTS = (
 )
 # Bookkeeping slots before the counts: the dVRK clock offset, the sequence and host arrival time of the
 # measurements in the state, the current stale streak (ticks) and whether the arm was stopped (1) for
-# sustained staleness.
-_OFFSET, _SEQUENCE, _RECEIVED, _JAW_SEQUENCE, _JAW_RECEIVED, _STREAK, _STOPPED = range(7)
-_FIRST_COUNT = 7
+# sustained staleness, and the host time of the first control tick (NaN before it).
+_OFFSET, _SEQUENCE, _RECEIVED, _JAW_SEQUENCE, _JAW_RECEIVED, _STREAK, _STOPPED, _FIRST_TICK = range(8)
+_FIRST_COUNT = 8
 
 
 def _host_time(book, sample) -> float:
@@ -91,9 +97,11 @@ class ArmHardwareInterface(LeafSystem):
         max_step=None,
         stale_stop_after: float = float("inf"),
         stale_stop_fraction: float = 1.0,
+        first_measurement_timeout: float = float("inf"),
     ):
         super().__init__()
         self._arm = arm
+        self._first_measurement_timeout = first_measurement_timeout
         self._dof = 6 if kind_name == "PSM" else 4
         self._has_jaw = kind_name == "PSM"
         self._period = control_period
@@ -107,7 +115,14 @@ class ArmHardwareInterface(LeafSystem):
         n_state = self._dof + (1 if self._has_jaw else 0) + 2
         self._state_index = self.DeclareDiscreteState(np.full(n_state, np.nan))
         book = np.zeros(_FIRST_COUNT + len(COUNTS))
-        book[[_OFFSET, _SEQUENCE, _RECEIVED, _JAW_SEQUENCE, _JAW_RECEIVED]] = np.nan, -1, -np.inf, -1, -np.inf
+        book[[_OFFSET, _SEQUENCE, _RECEIVED, _JAW_SEQUENCE, _JAW_RECEIVED, _FIRST_TICK]] = (
+            np.nan,
+            -1,
+            -np.inf,
+            -1,
+            -np.inf,
+            np.nan,
+        )
         self._book_index = self.DeclareDiscreteState(book)
         self._command = self.DeclareVectorInputPort("position_command", self._dof)
         self._jaw_command = self.DeclareVectorInputPort("jaw_command", 1) if self._has_jaw else None
@@ -132,6 +147,16 @@ class ArmHardwareInterface(LeafSystem):
     @property
     def arm(self) -> CrtkArm | None:
         return self._arm
+
+    @property
+    def measurement_timeout(self) -> float:
+        """s: an older measurement is stale (the scenario's timing.measurement_timeout)."""
+        return self._stale_after
+
+    @property
+    def first_measurement_timeout(self) -> float:
+        """s after the first control tick without any valid measurement that stop the run (connect_timeout)."""
+        return self._first_measurement_timeout
 
     def _output_slice(self, start, size):
         def calc(context, output):
@@ -165,18 +190,14 @@ class ArmHardwareInterface(LeafSystem):
 
     # -- measurements
 
-    def _read(self, context, values, book, *, initial: bool) -> None:
+    def _read(self, context, values, book) -> None:
         if self._arm is None:
             values[:] = np.nan
             values[self._time_index] = context.get_time()  # nothing to be stale
             values[self._fault_index] = 0.0
             return
         sample = self._arm.transport.latest("measured_js")
-        if sample is None or (initial and sample.timestamp <= 0.0):
-            if initial:
-                raise RuntimeError(
-                    f"no valid measurement from {self._arm.name} yet; call start_hardware(station) before simulating"
-                )
+        if sample is None:
             return
         # One read per tick: the command below is capped from exactly this measurement.
         if sample.timestamp > 0.0 and sample.sequence != book[_SEQUENCE]:
@@ -192,31 +213,49 @@ class ArmHardwareInterface(LeafSystem):
         # A FAULT, or an arm no longer enabled and homed after start-up, is a fault for the diagram.
         values[self._fault_index] = 0.0 if self._ready() and not book[_STOPPED] else 1.0
 
+    def where(self) -> str:
+        """The arm, its client port and its peer, for error messages."""
+        transport = self._arm.transport
+        peer = getattr(transport, "peer", None)
+        return (
+            f"{self._arm.name} (client port {getattr(transport, 'bind_address', '?')}:{getattr(transport, 'port', '?')}, "
+            f"peer {'any first sender' if peer is None else f'{peer[0]}:{peer[1]}'})"
+        )
+
     def _ready(self) -> bool:
         state = self._arm.operating_state_info()
         return state is not None and state.valid and state.state == "ENABLED" and state.is_homed
 
     def _initialize(self, context, discrete_state):
         book = discrete_state.get_mutable_vector(self._book_index).get_mutable_value()
-        self._read(
-            context, discrete_state.get_mutable_vector(self._state_index).get_mutable_value(), book, initial=True
-        )
+        self._read(context, discrete_state.get_mutable_vector(self._state_index).get_mutable_value(), book)
         return EventStatus.Succeeded()
 
     def refresh(self, context) -> None:
         """Re-read the latest measurement into this system's state in ``context`` (reset time)."""
         book = context.get_mutable_discrete_state(self._book_index).get_mutable_value()
         book[[_SEQUENCE, _JAW_SEQUENCE]] = -1
-        self._read(
-            context, context.get_mutable_discrete_state(self._state_index).get_mutable_value(), book, initial=True
-        )
+        self._read(context, context.get_mutable_discrete_state(self._state_index).get_mutable_value(), book)
 
     def _update(self, context, discrete_state):
         values = discrete_state.get_mutable_vector(self._state_index).get_mutable_value()
         book = discrete_state.get_mutable_vector(self._book_index).get_mutable_value()
         values[:] = context.get_discrete_state(self._state_index).value()
         book[:] = context.get_discrete_state(self._book_index).value()
-        self._read(context, values, book, initial=False)
+        self._read(context, values, book)
+        if self._arm is not None and book[_SEQUENCE] < 0:  # nothing measured yet: hold, and wait so long
+            self._count(book, "held_awaiting_measurement")
+            now = time.monotonic()
+            if np.isnan(book[_FIRST_TICK]):
+                book[_FIRST_TICK] = now
+            if now - book[_FIRST_TICK] > self._first_measurement_timeout:
+                return EventStatus.Failed(  # no system pointer: pydrake 1.51 crashes on Failed(self, ...)
+                    None,
+                    f"{self.get_name()}: {self.where()}: no valid measurement within {self._first_measurement_timeout} s of the "
+                    "first control tick (driver.connect_timeout); is the streamer (or `dvrk-sf fake-dvrk`) "
+                    "running and sending to this port, and was start_hardware(station) called?",
+                )
+            return EventStatus.Succeeded()
         if self._arm is not None:
             self._send(context, values, book)
             values[self._fault_index] = 0.0 if self._ready() and not book[_STOPPED] else 1.0
@@ -398,7 +437,7 @@ def connect_arm(
     return CrtkArm(transport, arm.name)
 
 
-class HardwareStation(Diagram):
+class HardwareStation(StationQueries, Diagram):
     """The station Diagram over real arms, for a `DvrkScenario` with a ``CrtkDriver``; build it with
     ``make_station(scenario, meshcat, arms)``. ``arms`` may supply ready CrtkArm clients by label ('psm',
     'ecm'), e.g. ones bound to ephemeral ports in tests. With ``meshcat`` the measured joints are drawn
@@ -436,6 +475,7 @@ class HardwareStation(Diagram):
                     connection.max_step,
                     driver.stale_stop_after,
                     driver.stale_stop_fraction,
+                    driver.connect_timeout,
                 ),
             )
             interfaces[label] = interface
@@ -448,6 +488,9 @@ class HardwareStation(Diagram):
         builder.ExportOutput(psm.GetOutputPort("position_measured"), "psm_position_measured")
         builder.ExportOutput(psm.GetOutputPort("jaw_measured"), "psm_jaw_measured")
         builder.ExportOutput(ecm.GetOutputPort("position_measured"), "ecm_position_measured")
+        self.X_W_psm_rcm = scenario.plant.psm_mount.transform("plant.psm_mount")
+        self.X_W_ecm_rcm = scenario.plant.ecm_mount.transform("plant.ecm_mount")
+        add_psm_measured_cp(builder, self.X_W_psm_rcm, psm.GetOutputPort("position_measured"))
         live = [interfaces[label] for label in driver.enabled_arms()]
         combine = builder.AddNamedSystem("measurement_combine", _Combine(len(live)))
         for i, interface in enumerate(live):
@@ -473,8 +516,6 @@ class HardwareStation(Diagram):
         self.visualizer = None
         if meshcat is not None:
             self.visualizer = self._add_visualizer(builder, interfaces, meshcat)
-        self.X_W_psm_rcm = scenario.plant.psm_mount.transform("plant.psm_mount")
-        self.X_W_ecm_rcm = scenario.plant.ecm_mount.transform("plant.ecm_mount")
         self.camera_model = CameraModel(scenario.camera)
         builder.BuildInto(self)
 

@@ -6,9 +6,11 @@ are state, so reading them runs no Python):
 * input ``cartesian_increment`` (3, m): displacement of the tracked point (default the **jaw tip**)
   per control tick, expressed in ``IkConfig.increment_frame``: ``'world'`` (default; the RCM pose in
   world, ``X_W_rcm``, is given at construction) or ``'rcm'`` (the PSM RCM frame = DH frame 0);
-* input ``psm_position_measured`` (6): read only at initialisation (``Simulator.Initialize``) and by
-  ``reset``: the IK latches the measured joints, their point position (the goal) and tool
-  orientation (held from then on unless ``IkConfig``/``reset`` gives one);
+* input ``psm_position_measured`` (6): read at initialisation (``Simulator.Initialize``), by ``reset``, and
+  until it is first finite: the IK latches the first valid (finite) measured joints, their point position
+  (the goal) and tool orientation (held from then on unless ``IkConfig``/``reset`` gives one). A hardware
+  station measures NaN until its first datagram; until then the command is NaN (the safety filter
+  downstream holds) and ``ik_status`` is 4;
 * input ``yaw_increment`` (1, rad, optional): rotation of the held tool orientation about the world
   (or RCM) z axis per control tick, e.g. turning a downward-pointing jaw about its own axis;
 * output ``psm_position_command`` (6), contract joint order; output ``ik_status`` (1), see below.
@@ -25,7 +27,8 @@ When the goal cannot be met the command is the closest reachable solution found 
 command, never a jump: the joint change per tick is capped (scaled as a whole, so the direction is
 kept), and the goal is pulled back to the point actually reached, so later increments start from where
 the tool is. ``ik_status``: 0 reached, 1 not reached
-(limit, RCM rule or out of reach), 2 step capped, 3 increment not finite (ignored, command held).
+(limit, RCM rule or out of reach), 2 step capped, 3 increment not finite (ignored, command held), 4 awaiting
+the first valid measurement (command NaN).
 
 The RCM holds by construction: the model is the serial DH chain (yaw and pitch axes through the RCM,
 insertion along the shaft), so any joint vector keeps the shaft on the RCM.
@@ -43,7 +46,7 @@ from dvrk_drake import kinematics, smallvec
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.paths import model_path
 
-STATUS_REACHED, STATUS_NOT_REACHED, STATUS_STEP_CAPPED, STATUS_BAD_INPUT = 0, 1, 2, 3
+STATUS_REACHED, STATUS_NOT_REACHED, STATUS_STEP_CAPPED, STATUS_BAD_INPUT, STATUS_AWAITING_MEASUREMENT = 0, 1, 2, 3, 4
 POINT_FRAMES = {"jaw_tip": "psm_jaw_tip_link", "control_point": "psm_tool_tip_link"}
 
 
@@ -212,10 +215,15 @@ class PsmCartesianIK(NoWitnessLeafSystem):
         discrete_state.get_mutable_vector(self._status).SetFromVector([STATUS_REACHED])
 
     def _latch_measured(self, context, discrete_state):
-        if self.measured_input.HasValue(context):
-            self._latch(discrete_state, self.measured_input.Eval(context))
-        else:
+        if not self.measured_input.HasValue(context):
             self._latch(discrete_state, context.get_discrete_state(self._command).get_value())
+            return
+        measured = self.measured_input.Eval(context)
+        if smallvec.all_finite(measured.tolist()):
+            self._latch(discrete_state, measured)
+        else:  # nothing measured yet: no goal to hold, so no command until the first valid measurement
+            discrete_state.get_mutable_vector(self._command).SetFromVector(np.full(6, np.nan))
+            discrete_state.get_mutable_vector(self._status).SetFromVector([STATUS_AWAITING_MEASUREMENT])
 
     def _own(self, context):
         """This system's context from its own context or from a root context containing it."""
@@ -300,6 +308,9 @@ class PsmCartesianIK(NoWitnessLeafSystem):
 
     def _tick(self, context, discrete_state):
         state = context.get_discrete_state()
+        if state.value(self._status)[0] == STATUS_AWAITING_MEASUREMENT:
+            self._latch_measured(context, discrete_state)
+            return  # this period's increment was chosen before there was a measurement
         seed = state.value(self._command)
         p_goal = state.value(self._goal_p).copy()
         R_goal = state.value(self._goal_R).reshape(3, 3)

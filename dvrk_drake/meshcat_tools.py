@@ -17,7 +17,8 @@ from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.analysis import Simulator
 
 from dvrk_drake import kinematics
-from dvrk_drake.station import StationConfig, make_station
+from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
+from dvrk_drake.station import make_station
 
 # Slider name -> (arm, index in that arm's command); jaw is its own command.
 SLIDERS = tuple(
@@ -36,9 +37,15 @@ def start_meshcat(port: int | None = None) -> Meshcat:
     return Meshcat(MeshcatParams(host="localhost", port=None if port is None else int(port)))
 
 
-def viewing_station(meshcat: Meshcat, control_period: float = 1.0 / 32.0, config: StationConfig | None = None):
-    """A kinematic station drawing into `meshcat`, sampling commands every `control_period`."""
-    config = dataclasses.replace(config or StationConfig(), mode="kinematic", control_period=control_period)
+def viewing_station(meshcat: Meshcat, control_period: float = 1.0 / 32.0, config: DvrkScenario | None = None):
+    """A kinematic station drawing into `meshcat`, sampling commands every `control_period` (the rest of
+    `config`, a simulated scenario, kept)."""
+    config = config or DvrkScenario()
+    config = dataclasses.replace(
+        config,
+        driver=SimulatedDriver(mode="kinematic"),
+        timing=dataclasses.replace(config.timing, control_period=control_period),
+    )
     station = make_station(config, meshcat)
     meshcat.SetCameraPose(*DEFAULT_CAMERA)
     return station
@@ -111,7 +118,7 @@ def write_text_atomically(path, text: str) -> Path:
 
 
 def record_html(
-    path, duration: float = 4.0, port: int | None = None, seed: int = 0, config: StationConfig | None = None
+    path, duration: float = 4.0, port: int | None = None, seed: int = 0, config: DvrkScenario | None = None
 ) -> Path:
     """Simulate the scripted motion for `duration` s in a kinematic station and write a self-contained
     Meshcat page (StaticHtml: meshcat.js inlined, no server needed) to `path`. `seed` is accepted for

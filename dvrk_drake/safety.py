@@ -78,7 +78,8 @@ class SafetyConfig:
     joint_velocity_max: per-joint cap (rad/s, m/s for insertion); None uses dVRK's move_jp limits
     from models/dvrk_kinematics.yaml. cartesian_speed_max (m/s) caps the control-point translation
     per step; None disables it. workspace_low/high (m, RCM frame) bound the control point; None
-    disables the box. tick_offset (s, in [0, control_period)) delays the periodic tick within the
+    disables the box. insertion_min (m) is the insertion floor (None: the dVRK's RCM rule, PSM 0.0606 m,
+    ECM 0.040 m; never shallower than it). tick_offset (s, in [0, control_period)) delays the periodic tick within the
     period: a filter fed by another state-output controller ticking at 0 (the PSM IK) must tick after
     it, or it reads that controller's previous command (one period of delay).
     """
@@ -93,6 +94,7 @@ class SafetyConfig:
     workspace_high: tuple | None = DEFAULT_WORKSPACE_HIGH
     workspace_mode: str = "hold"
     insertion_floor: bool = True
+    insertion_min: float | None = None
     resync_after_fault: bool = True
     log_capacity: int = 10_000
 
@@ -131,6 +133,14 @@ class SafetyConfig:
                     f"SafetyConfig.workspace_low/high must be 3-vectors with low < high, "
                     f"got {self.workspace_low} / {self.workspace_high}"
                 )
+        rule = kin.PSM_INSERTION_MIN if self.arm == "psm" else kin.ECM_INSERTION_MIN
+        if self.insertion_min is not None and not (
+            np.isfinite(self.insertion_min) and rule <= self.insertion_min <= _model(self.arm).upper[2]
+        ):
+            raise ValueError(
+                f"SafetyConfig.insertion_min must be None or in [{rule}, {_model(self.arm).upper[2]}] m (the "
+                f"{self.arm.upper()}'s RCM rule to its insertion limit), got {self.insertion_min}"
+            )
         if self.workspace_mode not in ("hold", "project"):
             raise ValueError(f"SafetyConfig.workspace_mode must be 'hold' or 'project', got {self.workspace_mode!r}")
         if not (isinstance(self.log_capacity, int) and self.log_capacity >= 1):
@@ -215,7 +225,11 @@ class SafetyFilter(NoWitnessLeafSystem):
             None if config.cartesian_speed_max is None else config.cartesian_speed_max * config.control_period
         )
         self._forward = kin.psm_forward if config.arm == "psm" else kin.ecm_forward
-        self._insertion_min = kin.PSM_INSERTION_MIN if config.arm == "psm" else kin.ECM_INSERTION_MIN
+        self._insertion_min = (
+            (kin.PSM_INSERTION_MIN if config.arm == "psm" else kin.ECM_INSERTION_MIN)
+            if config.insertion_min is None
+            else float(config.insertion_min)
+        )
         self._box = (
             None
             if config.workspace_low is None

@@ -7,7 +7,9 @@ station style): the mounts (``plant``), the camera, the control timing, the init
   streamer's address), over one transport (`dvrk_drake.hardware_station.HardwareStation`).
 
 The same YAML file drives both; changing the ``driver`` field switches. ``make_station(scenario, meshcat)``
-(dvrk_drake.station) builds either. Load with `load_scenario` (pydrake's `yaml_load_typed`).
+(dvrk_drake.station) builds either. Load with `load_scenario` (pydrake's `yaml_load_typed`); docs/rig.example.yaml
+is one, and the ``scenario:`` block of a `dvrk-sf real` config is the same. ``safety`` holds the caps of the
+IK and the safety filters that `diagrams.compose` builds on the station.
 """
 
 from __future__ import annotations
@@ -145,6 +147,46 @@ class CrtkDriver:
 
 
 @dataclass
+class SafetyCaps:
+    """The caps of the control the station gets (`diagrams.compose`: Pinocchio IK, then the safety filter).
+    Empty lists and None mean the dVRK's own values (models/dvrk_kinematics.yaml); the hardware station's
+    per-servo-tick backstop (the jaw's included) is ``driver.<arm>.max_step``."""
+
+    # Safety filter: per-joint speed caps (rad/s, m/s insertion); empty = dVRK's move_jp velocity limits.
+    psm_joint_velocity_max: list[float] = field(default_factory=list)
+    ecm_joint_velocity_max: list[float] = field(default_factory=list)
+    cartesian_speed_max: float = 0.1  # m/s of the PSM control point
+    # The RCM rule: the shallowest insertion the filter lets through (m); at least the dVRK's.
+    psm_insertion_floor: float = kinematics.PSM_INSERTION_MIN
+    ecm_insertion_floor: float = kinematics.ECM_INSERTION_MIN
+    # The IK's cap on its joint change per control tick (rad, rad, m, rad, rad, rad).
+    ik_max_joint_step: list[float] = field(default_factory=lambda: [0.2, 0.2, 0.02, 0.6, 0.6, 0.6])
+
+    def validate(self, where: str = "safety") -> "SafetyCaps":
+        for name, model in (("psm", kinematics.PSM_MODEL), ("ecm", kinematics.ECM_MODEL)):
+            values = getattr(self, f"{name}_joint_velocity_max")
+            v = np.asarray(values, dtype=float) if values else None
+            if v is not None and (v.shape != (len(model.joint_names),) or not np.all(np.isfinite(v)) or np.any(v <= 0)):
+                raise ValueError(
+                    f"{where}.{name}_joint_velocity_max: expected empty (dVRK's move_jp limits) or "
+                    f"{len(model.joint_names)} positive numbers (rad/s, m/s), got {values!r}"
+                )
+        check_range(f"{where}.cartesian_speed_max", self.cartesian_speed_max, 1e-4, 1.0, "m/s")
+        for name, rule, upper in (
+            ("psm", kinematics.PSM_INSERTION_MIN, kinematics.PSM_LIMITS[1][2]),
+            ("ecm", kinematics.ECM_INSERTION_MIN, kinematics.ECM_LIMITS[1][2]),
+        ):
+            check_range(f"{where}.{name}_insertion_floor", getattr(self, f"{name}_insertion_floor"), rule, upper, "m")
+        step = np.asarray(self.ik_max_joint_step, dtype=float)
+        if step.shape != (6,) or not np.all(np.isfinite(step)) or np.any(step <= 0):
+            raise ValueError(
+                f"{where}.ik_max_joint_step: expected 6 positive numbers (rad, rad, m, rad, rad, rad), "
+                f"got {self.ik_max_joint_step!r}"
+            )
+        return self
+
+
+@dataclass
 class DvrkScenario:
     """One station: its driver, timing, mounts and scene (``plant``), camera and initial joints.
     Every default lives here or in the nested configs; `validate` names the field and the value."""
@@ -160,6 +202,7 @@ class DvrkScenario:
     jaw_initial: float = 0.0
     ecm_initial: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
     visualizer_publish_period: float = 1.0 / 32.0  # s, only with a Meshcat
+    safety: SafetyCaps = field(default_factory=SafetyCaps)
 
     @property
     def hardware(self) -> bool:
@@ -167,6 +210,7 @@ class DvrkScenario:
 
     def validate(self) -> "DvrkScenario":
         self.timing.validate("timing")
+        self.safety.validate("safety")
         check_joints("psm_initial", self.psm_initial, kinematics.PSM_LIMITS)
         check_joints("ecm_initial", self.ecm_initial, kinematics.ECM_LIMITS)
         check_joints(

@@ -3,7 +3,8 @@
 ``make_station(scenario, meshcat=None)`` builds the station of a `DvrkScenario` (dvrk_drake.scenario): with a
 ``SimulatedDriver`` a :class:`Station` (a Drake ``Diagram``) exporting exactly the contract ports
 (``camera_rgb`` only when ``scenario.camera.enabled``), with a ``CrtkDriver`` the hardware station
-(dvrk_drake.hardware_station). `StationConfig` is a flat shorthand for a simulated scenario.
+(dvrk_drake.hardware_station). Both also output the PSM's tool pose as CRTK reports it (`PsmMeasuredCp`) and
+share the query methods of `StationQueries`.
 
 Modes:
 
@@ -26,9 +27,8 @@ Set ``control_period`` to the controller's period upstream (TaskSpec.control_per
 ``python -m dvrk_drake.station`` prints env-steps per CPU-second per mode, with and without the IK.
 """
 
-from dataclasses import dataclass, field
-
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
@@ -37,39 +37,11 @@ from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, Multipl
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from dvrk_drake import kinematics, smallvec
-from dvrk_drake.camera import CameraConfig, CameraModel, add_ecm_camera
+from dvrk_drake.camera import CameraModel, add_ecm_camera
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.plant import ECM_ACTIVE, PSM_ACTIVE, DvrkPlant, PlantConfig, ScenePartsSource, build_plant
 from dvrk_drake.scenario import MODES, DvrkScenario, SimulatedDriver, check_joints
 from dvrk_drake.timing import ControlTiming
-
-
-@dataclass
-class StationConfig:
-    """Shorthand for a simulated `DvrkScenario` (``make_station`` converts it with `scenario`); the
-    defaults are the scenario's."""
-
-    mode: str = SimulatedDriver.mode  # 'kinematic' | 'multibody'
-    control_period: float = ControlTiming.control_period  # s; match TaskSpec.control_period
-    sample_offset: float = ControlTiming.sample_offset  # kinematic: sample at this fraction of the period
-    plant: PlantConfig = field(default_factory=PlantConfig)
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    visualizer_publish_period: float = DvrkScenario.visualizer_publish_period
-    psm_initial: list[float] = field(default_factory=lambda: list(kinematics.PSM_HOME))
-    jaw_initial: float = 0.0
-    ecm_initial: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
-
-    def scenario(self) -> DvrkScenario:
-        return DvrkScenario(
-            driver=SimulatedDriver(mode=self.mode),
-            timing=ControlTiming(control_period=self.control_period, sample_offset=self.sample_offset),
-            plant=self.plant,
-            camera=self.camera,
-            psm_initial=list(self.psm_initial),
-            jaw_initial=self.jaw_initial,
-            ecm_initial=list(self.ecm_initial),
-            visualizer_publish_period=self.visualizer_publish_period,
-        )
 
 
 def _command_limits():
@@ -147,10 +119,91 @@ class PlantMeasurementTime(NoWitnessLeafSystem):
         output.SetAtIndex(0, t if self._dt is None else np.floor(t / self._dt + 1e-9) * self._dt)
 
 
+class PsmMeasuredCp(NoWitnessLeafSystem):
+    """The PSM's tool pose as CRTK's ``measured_cp`` and ``local/measured_cp`` give it: the control point
+    (`kinematics.psm_forward`, the tool tip without the jaw) at the measured joints, as a RigidTransform in the
+    world (output ``psm_measured_cp``, through the RCM's world pose ``X_W_rcm``) and in the arm's base, its RCM
+    frame (``psm_local_measured_cp``). Before the first measurement (NaN joints) both translations are NaN."""
+
+    def __init__(self, X_W_rcm: RigidTransform):
+        super().__init__()
+        self._X_W_rcm = RigidTransform(X_W_rcm)
+        self._measured = self.DeclareVectorInputPort("psm_position_measured", 6)
+        model = AbstractValue.Make(RigidTransform())
+        self.DeclareAbstractOutputPort("psm_measured_cp", lambda: model.Clone(), self._world)
+        self.DeclareAbstractOutputPort("psm_local_measured_cp", lambda: model.Clone(), self._local)
+
+    def _pose_rcm(self, context) -> RigidTransform:
+        q = np.asarray(self._measured.Eval(context), dtype=float)
+        if not np.all(np.isfinite(q)):
+            return RigidTransform(np.full(3, np.nan))
+        return RigidTransform(kinematics.psm_forward(q))
+
+    def _local(self, context, output):
+        output.set_value(self._pose_rcm(context))
+
+    def _world(self, context, output):
+        local = self._pose_rcm(context)
+        if not np.all(np.isfinite(local.translation())):
+            output.set_value(local)
+        else:
+            output.set_value(self._X_W_rcm @ local)
+
+
+def add_psm_measured_cp(builder, X_W_rcm, measured_port) -> PsmMeasuredCp:
+    """A `PsmMeasuredCp` fed by ``measured_port``, its two poses exported under their own names."""
+    cp = builder.AddNamedSystem("psm_measured_cp", PsmMeasuredCp(X_W_rcm))
+    builder.Connect(measured_port, cp.get_input_port())
+    for name in ("psm_measured_cp", "psm_local_measured_cp"):
+        builder.ExportOutput(cp.GetOutputPort(name), name)
+    return cp
+
+
+class StationQueries:
+    """What both stations answer from a context (the station's own, or a root context containing it)."""
+
+    def _own_context(self, context):
+        try:
+            self.ValidateContext(context)
+        except (RuntimeError, ValueError, TypeError):
+            return self.GetMyContextFromRoot(context)
+        return context
+
+    def measured_joints(self, context) -> tuple[np.ndarray, float, np.ndarray]:
+        """(psm 6, jaw, ecm 4) as measured now (NaN for an arm not measured yet, or not configured)."""
+        own = self._own_context(context)
+        psm = self.GetOutputPort("psm_position_measured").Eval(own)
+        jaw = self.GetOutputPort("psm_jaw_measured").Eval(own)[0]
+        ecm = self.GetOutputPort("ecm_position_measured").Eval(own)
+        return np.array(psm), float(jaw), np.array(ecm)
+
+    def X_W_psm_jaw_tip(self, context) -> RigidTransform:
+        """World pose of the PSM jaw tip at the measured joints (analytic FK, no plant query)."""
+        psm, _, _ = self.measured_joints(context)
+        return self.X_W_psm_rcm @ RigidTransform(kinematics.psm_jaw_tip(psm))
+
+    def X_W_ecm_tip(self, context) -> RigidTransform:
+        """World pose of the ECM tool tip (camera mount) at the measured joints; with `camera_model`,
+        ``camera_model.X_W_camera(station.X_W_ecm_tip(context))`` is the camera pose."""
+        _, _, ecm = self.measured_joints(context)
+        return self.X_W_ecm_rcm @ RigidTransform(kinematics.ecm_forward(ecm))
+
+    def interventions_in(self, context) -> dict:
+        """What the station refused or corrected, per arm (a simulated station refuses nothing: {})."""
+        return {}
+
+    def stop_reason(self, context) -> str:
+        """Why the station stopped an arm ('' when none was stopped; a simulated one never stops)."""
+        return ""
+
+    def close(self) -> None:
+        """Release what the station holds (sockets, camera); nothing in simulation."""
+
+
 GEOMETRY_QUERY = "geometry_query"  # the multibody station's SceneGraph query output, when exported
 
 
-class Station(Diagram):
+class Station(StationQueries, Diagram):
     """The simulated station Diagram plus reset-time helpers (outside simulation steps)."""
 
     def __init__(self, scenario: DvrkScenario, meshcat=None, export_geometry_query: bool = False):
@@ -191,15 +244,17 @@ class Station(Diagram):
             clock.set_name("measurement_clock")
             builder.ExportOutput(clock.get_output_port(), "measurement_time")
             self.kinematic_arms = arms
+            psm_measured = arms.GetOutputPort("psm_position_measured")
         else:
             self.dvrk = build_plant(config.plant, scene_graph, builder)
             M, b = self.dvrk.command_to_positions()
             # The configured start joints (mimic followers included) are the plant's default state.
             self.dvrk.plant.SetDefaultPositions(M @ initial + b)
-            self._wire_multibody(builder)
+            psm_measured = self._wire_multibody(builder)
             if export_geometry_query:
                 builder.ExportOutput(scene_graph.get_query_output_port(), GEOMETRY_QUERY)
         plant = self.dvrk.plant
+        add_psm_measured_cp(builder, self.dvrk.X_W_psm_rcm, psm_measured)
         scene = builder.AddSystem(ScenePartsSource(scene_graph, config.plant.scene))
         scene.set_name("scene_parts")
         builder.Connect(scene.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(scene.source_id))
@@ -226,6 +281,7 @@ class Station(Diagram):
         self.set_name("dvrk_station")
 
     def _wire_multibody(self, builder):
+        """The plant's command and measurement blocks; returns the PSM's measured-joints output."""
         dvrk = self.dvrk
         plant = dvrk.plant
         lower, upper = _command_limits()
@@ -248,6 +304,7 @@ class Station(Diagram):
             if tuple(order) != tuple(actuators):
                 raise RuntimeError(f"actuator order {order} differs from the contract order {actuators}")
         nx = plant.num_multibody_states()
+        measured = {}
         for name, arm, joints in (
             ("psm_position_measured", "psm", kinematics.PSM_JOINTS),
             ("psm_jaw_measured", "psm", ("jaw",)),
@@ -259,9 +316,11 @@ class Station(Diagram):
             gain.set_name(name)
             builder.Connect(plant.get_state_output_port(), gain.get_input_port())
             builder.ExportOutput(gain.get_output_port(), name)
+            measured[name] = gain.get_output_port()
         clock = builder.AddSystem(PlantMeasurementTime(plant.time_step()))
         clock.set_name("measurement_clock")
         builder.ExportOutput(clock.get_output_port(), "measurement_time")
+        return measured["psm_position_measured"]
 
     # ------------------------------------------------------------------------------------------
     # helpers
@@ -334,36 +393,20 @@ class Station(Diagram):
             self._subcontext(self.scene_parts, context), target_yaw=target_yaw, distractors=distractors
         )
 
-    def measured_joints(self, context) -> tuple[np.ndarray, float, np.ndarray]:
-        """(psm 6, jaw, ecm 4) as measured now."""
-        own = self._subcontext(self, context) if context is not None else None
-        psm = self.GetOutputPort("psm_position_measured").Eval(own)
-        jaw = self.GetOutputPort("psm_jaw_measured").Eval(own)[0]
-        ecm = self.GetOutputPort("ecm_position_measured").Eval(own)
-        return np.array(psm), float(jaw), np.array(ecm)
-
-    def X_W_psm_jaw_tip(self, context) -> RigidTransform:
-        """World pose of the PSM jaw tip at the measured joints (analytic FK, no plant query)."""
-        psm, _, _ = self.measured_joints(context)
-        return self.X_W_psm_rcm @ RigidTransform(kinematics.psm_jaw_tip(psm))
-
-    def X_W_ecm_tip(self, context) -> RigidTransform:
-        """World pose of the ECM tool tip (camera mount) at the measured joints; with `camera_model`,
-        ``camera_model.X_W_camera(station.X_W_ecm_tip(context))`` is the camera pose."""
-        _, _, ecm = self.measured_joints(context)
-        return self.X_W_ecm_rcm @ RigidTransform(kinematics.ecm_forward(ecm))
-
     def scene_labels(self) -> dict:
         """RenderLabel value of each movable scene part (target first), for the camera's label image."""
         return {part.name: part.label for part in self.scene_parts.parts}
 
 
-def make_station(scenario: DvrkScenario | StationConfig | None = None, meshcat=None, arms: dict | None = None):
+def make_station(scenario: DvrkScenario | None = None, meshcat=None, arms: dict | None = None):
     """The station of `scenario`: simulated for a SimulatedDriver, the hardware station for a CrtkDriver
     (``arms``: ready CrtkArm clients by label, e.g. bound to ephemeral ports in tests)."""
     scenario = scenario or DvrkScenario()
-    if isinstance(scenario, StationConfig):
-        scenario = scenario.scenario()
+    if not isinstance(scenario, DvrkScenario):
+        raise ValueError(
+            f"scenario: expected a dvrk_drake.scenario.DvrkScenario (e.g. load_scenario('docs/rig.example.yaml') "
+            f"or DvrkScenario(driver=SimulatedDriver(mode='multibody'))), got {type(scenario).__name__}"
+        )
     if scenario.hardware:
         from dvrk_drake.hardware_station import HardwareStation
 
@@ -381,13 +424,12 @@ def benchmark(mode: str, with_ik: bool, steps: int, seed: int = 0) -> float:
     from dvrk_drake.ik import IkConfig, PsmCartesianIK
 
     rng = np.random.default_rng(seed)
-    config = StationConfig(mode=mode)
+    config = DvrkScenario(driver=SimulatedDriver(mode=mode))
+    period = config.timing.control_period
     builder = DiagramBuilder()
     station = builder.AddSystem(make_station(config))
     if with_ik:
-        ik = builder.AddSystem(
-            PsmCartesianIK(IkConfig(control_period=config.control_period), X_W_rcm=station.X_W_psm_rcm)
-        )
+        ik = builder.AddSystem(PsmCartesianIK(IkConfig(control_period=period), X_W_rcm=station.X_W_psm_rcm))
         builder.Connect(ik.GetOutputPort("psm_position_command"), station.GetInputPort("psm_position_command"))
         builder.Connect(station.GetOutputPort("psm_position_measured"), ik.GetInputPort("psm_position_measured"))
         builder.ExportInput(ik.GetInputPort("cartesian_increment"), "action")
@@ -416,7 +458,7 @@ def benchmark(mode: str, with_ik: bool, steps: int, seed: int = 0) -> float:
         else:
             q[0] = 0.1 + 0.2 * np.sin(k / 10 + phase)
             action.FixValue(context, q)
-        simulator.AdvanceTo(context.get_time() + config.control_period)
+        simulator.AdvanceTo(context.get_time() + period)
         station.GetOutputPort("psm_position_measured").Eval(station_context)
     return steps / (time.process_time() - start)
 

@@ -11,7 +11,7 @@ from diagrams.tasks.base import SimTask
 from dvrk_drake.hardware.crtk import CrtkArm
 from dvrk_drake.hardware_station import connect_arm
 from dvrk_drake.scenario import CrtkDriver, DvrkScenario
-from dvrk_drake.station import StationConfig, make_station
+from dvrk_drake.station import make_station
 
 
 def open_arms(rig: DvrkScenario, log: RunLog | None = None) -> dict[str, CrtkArm]:
@@ -37,9 +37,7 @@ def open_arms(rig: DvrkScenario, log: RunLog | None = None) -> dict[str, CrtkArm
 
 def on_rig(task_scenario: DvrkScenario, rig: DvrkScenario) -> DvrkScenario:
     """The task's scenario (scene, initial joints, timing) on the rig: the rig's driver, mounts (the lab's
-    registration), camera and visualiser rate. A task may still hand over the `StationConfig` shorthand."""
-    if isinstance(task_scenario, StationConfig):
-        task_scenario = task_scenario.scenario()
+    registration), camera, visualiser rate and safety caps."""
     plant = replace(task_scenario.plant, psm_mount=rig.plant.psm_mount, ecm_mount=rig.plant.ecm_mount)
     return replace(
         task_scenario,
@@ -47,6 +45,7 @@ def on_rig(task_scenario: DvrkScenario, rig: DvrkScenario) -> DvrkScenario:
         plant=plant,
         camera=rig.camera,
         visualizer_publish_period=rig.visualizer_publish_period,
+        safety=rig.safety,
     )
 
 

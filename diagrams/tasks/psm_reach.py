@@ -33,6 +33,23 @@ from dvrk_drake.timing import ControlTiming
 PAD_SIZE_XY = (0.101, 0.170)
 
 
+def psm_task_scenario(config: PsmReachConfig, plant_config: PlantConfig, start_q) -> DvrkScenario:
+    """The simulated scenario of a PSM task: its mode, every timing field, its scene and camera, the start joints."""
+    timing = ControlTiming(
+        control_period=config.control_period,
+        ik_tick_offset=config.ik_tick_offset,
+        filter_tick_offset=config.filter_tick_offset,
+        measurement_timeout=config.measurement_timeout,
+    )
+    return DvrkScenario(
+        driver=SimulatedDriver(mode=config.mode),
+        timing=timing,
+        plant=plant_config,
+        psm_initial=list(start_q),
+        camera=config.camera,
+    )
+
+
 class PsmReachTask(SimTask):
     name = "psm-reach"
 
@@ -51,19 +68,7 @@ class PsmReachTask(SimTask):
         X_W_psm_rcm = self.plant_config.psm_mount.transform("PlantConfig.psm_mount")
         self.X_W_psm_rcm = X_W_psm_rcm
         start_q = self.start_joints(np.asarray(c.start_tip_xyz, float))
-        timing = ControlTiming(
-            control_period=c.control_period,
-            ik_tick_offset=c.ik_tick_offset,
-            filter_tick_offset=c.filter_tick_offset,
-            measurement_timeout=c.measurement_timeout,
-        )
-        scenario = DvrkScenario(
-            driver=SimulatedDriver(mode=c.mode),
-            timing=timing,
-            plant=self.plant_config,
-            psm_initial=list(start_q),
-            camera=c.camera,
-        )
+        scenario = psm_task_scenario(c, self.plant_config, start_q)
         station = builder.AddSystem(self.station_factory(scenario, self.meshcat))
         self.station = station
 

@@ -48,7 +48,7 @@ from pydrake.systems.primitives import Demultiplexer, MatrixGain, Saturation
 
 from diagrams.compose import add_psm_cartesian_control, hold_other_inputs
 from diagrams.tasks.config import PsmReachConfig
-from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask
+from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask, psm_task_scenario
 from diagrams.tasks.systems import SIGNAL_FIELDS
 from dvrk_drake import kinematics, smallvec
 from dvrk_drake.contact import (
@@ -60,7 +60,7 @@ from dvrk_drake.contact import (
 )
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.plant import TARGETS, PlantConfig, SceneConfig
-from dvrk_drake.station import GEOMETRY_QUERY, StationConfig
+from dvrk_drake.station import GEOMETRY_QUERY
 
 EXTRA_SIGNALS = ("collision", "contacts", "failed", "held")
 REWARDS = ("dense", "sparse")
@@ -407,14 +407,9 @@ class PsmSceneTask(PsmReachTask):
         )
         self.X_W_psm_rcm = self.plant_config.psm_mount.transform("PlantConfig.psm_mount")
         start_q = self.start_joints(np.asarray(c.start_tip_xyz, float))
-        station_config = StationConfig(
-            mode=c.mode,
-            control_period=c.control_period,
-            plant=self.plant_config,
-            psm_initial=list(start_q),
-            camera=c.camera,
+        station = builder.AddSystem(
+            self.station_factory(psm_task_scenario(c, self.plant_config, start_q), self.meshcat)
         )
-        station = builder.AddSystem(self.station_factory(station_config, self.meshcat))
         self.station = station
         control = add_psm_cartesian_control(builder, station, step_bound=c.step_bound)
         self.ik, self.safety = control.ik, control.safety

@@ -5,7 +5,7 @@ with the constant sources that fill the inputs a test leaves unused. Import it a
 import socket
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, PortDataType
 from pydrake.systems.primitives import ConstantVectorSource
 
 from dvrk_drake import kinematics
@@ -26,7 +26,27 @@ CONTRACT_OUTPUTS = {
     "ecm_position_measured": 4,
     "measurement_time": 1,
     "arm_fault": 1,
+    # The tool pose, CRTK's measured_cp (world) and local/measured_cp (RCM frame): abstract RigidTransforms.
+    "psm_measured_cp": "RigidTransform",
+    "psm_local_measured_cp": "RigidTransform",
 }
+
+
+def station_ports(system) -> tuple[dict, dict]:
+    """(inputs, outputs) of a station by name: a vector port's size, or the type an abstract port holds."""
+
+    def size(port):
+        if port.get_data_type() == PortDataType.kVectorValued:
+            return port.size()
+        return type(port.Allocate().get_value()).__name__
+
+    inputs = {
+        system.get_input_port(i).get_name(): size(system.get_input_port(i)) for i in range(system.num_input_ports())
+    }
+    outputs = {
+        system.get_output_port(i).get_name(): size(system.get_output_port(i)) for i in range(system.num_output_ports())
+    }
+    return inputs, outputs
 
 
 def free_udp_port() -> int:

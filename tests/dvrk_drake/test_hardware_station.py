@@ -19,32 +19,21 @@ from tests.dvrk_drake.fake_rig import (
     fix_unused_inputs,
     pinned_client,
     start_fake,
+    station_ports,
 )
 
 pytestmark = pytest.mark.realtime  # against a fake dVRK on the wall clock
 
 
-def _ports(system):
-    inputs = {
-        system.get_input_port(i).get_name(): system.get_input_port(i).size() for i in range(system.num_input_ports())
-    }
-    outputs = {
-        system.get_output_port(i).get_name(): system.get_output_port(i).size() for i in range(system.num_output_ports())
-    }
-    return inputs, outputs
-
-
 def test_ports_are_exactly_the_contract_and_the_simulated_stations():
     station = make_station(crtk_scenario(ecm=True))
     try:
-        assert _ports(station) == (CONTRACT_INPUTS, CONTRACT_OUTPUTS)
+        assert station_ports(station) == (CONTRACT_INPUTS, CONTRACT_OUTPUTS)
         for arm in station.arms.values():
             assert arm.transport.bind_address == "127.0.0.1"
     finally:
         station.close()
-    from dvrk_drake.station import StationConfig
-
-    assert _ports(make_station(StationConfig())) == (CONTRACT_INPUTS, CONTRACT_OUTPUTS)
+    assert station_ports(make_station()) == (CONTRACT_INPUTS, CONTRACT_OUTPUTS)
 
 
 def test_a_configured_camera_adds_camera_rgb(tmp_path):
@@ -60,7 +49,7 @@ def test_a_configured_camera_adds_camera_rgb(tmp_path):
     scenario = crtk_scenario(camera=CameraConfig(enabled=True, width=64, height=48), video=VideoSource(source=video))
     station = make_station(scenario)
     try:
-        inputs, outputs = _ports(station)
+        inputs, outputs = station_ports(station)
         assert inputs == CONTRACT_INPUTS and set(outputs) == set(CONTRACT_OUTPUTS) | {"camera_rgb"}
         context = station.CreateDefaultContext()
         image = station.GetOutputPort("camera_rgb").Eval(context)
@@ -99,9 +88,18 @@ def test_start_up_times_out_with_a_clear_error_when_no_dvrk_streams():
             start_hardware(station)
         builder = DiagramBuilder()
         builder.AddSystem(station)
-        with pytest.raises(RuntimeError, match="start_hardware"):
-            fix_unused_inputs(builder, station)
-            Simulator(builder.Build()).Initialize()
+        fix_unused_inputs(builder, station)
+        simulator = Simulator(builder.Build())
+        simulator.set_target_realtime_rate(1.0)
+        simulator.Initialize()  # nothing measured yet: the station holds, and waits connect_timeout
+        peer = station.driver.psm.streamer_address
+        with pytest.raises(
+            RuntimeError, match=rf"PSM1 \(client port 127\.0\.0\.1:\d+, peer {peer}\): no valid measurement"
+        ):
+            simulator.AdvanceTo(1.0)
+        assert 0.2 <= simulator.get_context().get_time() < 1.0
+        counts = station.interventions_in(simulator.get_context())["psm"]
+        assert counts["held_awaiting_measurement"] > 0 and "sent" not in counts
     finally:
         station.close()
 
@@ -257,7 +255,7 @@ def test_reset_helpers_move_the_real_arm_and_reload_the_context():
 def test_timing_and_the_tool_coupling_have_one_source():
     from diagrams.tasks import EcmTrackConfig, PsmReachConfig
     from dvrk_drake.hardware import fake_dvrk
-    from dvrk_drake.station import StationConfig
+    from dvrk_drake.scenario import DvrkScenario
     from dvrk_drake.timing import ControlTiming
 
     timing = ControlTiming()
@@ -274,7 +272,7 @@ def test_timing_and_the_tool_coupling_have_one_source():
         timing.ik_tick_offset,
         timing.filter_tick_offset,
     )
-    assert StationConfig().scenario().timing == timing
+    assert DvrkScenario().timing == timing
     coupling = np.asarray(kinematics.PSM_TOOL_COUPLING)
     assert coupling.shape == (4, 4) and np.max(np.abs(coupling)) == pytest.approx(1.5632)
     np.testing.assert_allclose(fake_dvrk._PSM_JOINT_TO_ACTUATOR @ coupling, np.eye(4), atol=1e-12)

@@ -2,11 +2,13 @@
 
 import numpy as np
 import pytest
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from dvrk_drake import kinematics
 from dvrk_drake.ik import (
+    STATUS_AWAITING_MEASUREMENT,
     STATUS_BAD_INPUT,
     STATUS_NOT_REACHED,
     STATUS_REACHED,
@@ -15,7 +17,8 @@ from dvrk_drake.ik import (
     PsmCartesianIK,
     PsmPinocchioModel,
 )
-from dvrk_drake.station import StationConfig, make_station
+from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
+from dvrk_drake.station import make_station
 
 START = np.array([0.1, -0.2, 0.12, 0.3, -0.4, 0.5])
 
@@ -54,7 +57,7 @@ class Loop:
 
     def __init__(self, mode="kinematic", q0=START, ik_config=None):
         builder = DiagramBuilder()
-        self.station = builder.AddSystem(make_station(StationConfig(mode=mode)))
+        self.station = builder.AddSystem(make_station(DvrkScenario(driver=SimulatedDriver(mode=mode))))
         self.ik = builder.AddSystem(PsmCartesianIK(ik_config or IkConfig(), X_W_rcm=self.station.X_W_psm_rcm))
         builder.Connect(
             self.ik.GetOutputPort("psm_position_command"), self.station.GetInputPort("psm_position_command")
@@ -213,3 +216,24 @@ def test_closed_form_start_is_confirmed_in_one_pinocchio_pass_and_matches_the_dl
         assert position_error < 1e-9 and np.linalg.norm(ik.goal_position(loop.context) - goal_before) > 0
     # Out of reach of the closed form within limits (the RCM rule): no start, the DLS handles it.
     assert ik.closed_form(seed, np.array([0.0, 0.0, -0.01]), np.eye(3)) is None
+
+
+def test_the_ik_starts_from_the_first_valid_measurement_and_commands_nothing_before_it():
+    """A hardware station measures NaN until its first datagram: the IK must not latch that, and must not
+    hold a goal from the home pose either."""
+    ik = PsmCartesianIK(IkConfig(control_period=0.1, tick_offset=0.001), X_W_rcm=RigidTransform())
+    simulator = Simulator(ik)
+    context = simulator.get_mutable_context()
+    ik.GetInputPort("cartesian_increment").FixValue(context, [0.0, 0.0, -0.002])
+    measured = ik.GetInputPort("psm_position_measured")
+    measured.FixValue(context, np.full(6, np.nan))
+    simulator.AdvanceTo(0.25)  # two ticks with nothing measured
+    assert np.all(np.isnan(ik.GetOutputPort("psm_position_command").Eval(context)))
+    assert ik.GetOutputPort("ik_status").Eval(context)[0] == STATUS_AWAITING_MEASUREMENT
+    measured.FixValue(context, START)
+    simulator.AdvanceTo(0.35)  # the latching tick: the command is the measurement, no jump
+    np.testing.assert_allclose(ik.GetOutputPort("psm_position_command").Eval(context), START, atol=1e-12)
+    start_goal = ik.goal_position(context).copy()
+    simulator.AdvanceTo(0.45)  # from now on the increments act, from the measured pose
+    np.testing.assert_allclose(ik.goal_position(context), start_goal + [0.0, 0.0, -0.002], atol=1e-9)
+    assert ik.GetOutputPort("ik_status").Eval(context)[0] == STATUS_REACHED

@@ -9,9 +9,9 @@ from pydrake.systems.analysis import Simulator
 from dvrk_drake import kinematics, urdf_builder
 from dvrk_drake.paths import MODELS_DIR
 from dvrk_drake.plant import PlantConfig, build_plant, mimic_joints
-from dvrk_drake.scenario import load_scenario
-from dvrk_drake.station import StationConfig, make_station
-from tests.dvrk_drake.fake_rig import CONTRACT_INPUTS, CONTRACT_OUTPUTS
+from dvrk_drake.scenario import DvrkScenario, SimulatedDriver, load_scenario
+from dvrk_drake.station import make_station
+from tests.dvrk_drake.fake_rig import CONTRACT_INPUTS, CONTRACT_OUTPUTS, station_ports
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +170,7 @@ psm_initial: [0, 0, 0.1, 0, 0, 0]
     assert scenario.driver.mode == "multibody" and scenario.plant.scene.target == "cube"
     assert make_station(scenario).mode == "multibody"
     with pytest.raises(ValueError, match=r"driver\.mode: expected one of"):
-        make_station(StationConfig(mode="dynamic"))
+        make_station(DvrkScenario(driver=SimulatedDriver(mode="dynamic")))
 
 
 def _fix_commands(station, context, psm, jaw, ecm, target):
@@ -182,14 +182,8 @@ def _fix_commands(station, context, psm, jaw, ecm, target):
 
 @pytest.mark.parametrize("mode", ["kinematic", "multibody"])
 def test_station_ports_and_tracking(mode):
-    station = make_station(StationConfig(mode=mode))
-    inputs = {
-        station.get_input_port(i).get_name(): station.get_input_port(i).size() for i in range(station.num_input_ports())
-    }
-    outputs = {
-        station.get_output_port(i).get_name(): station.get_output_port(i).size()
-        for i in range(station.num_output_ports())
-    }
+    station = make_station(DvrkScenario(driver=SimulatedDriver(mode=mode)))
+    inputs, outputs = station_ports(station)
     assert inputs == CONTRACT_INPUTS and outputs == CONTRACT_OUTPUTS
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
@@ -214,7 +208,7 @@ def test_station_ports_and_tracking(mode):
 
 
 def test_kinematic_measurement_is_held_until_the_next_sample():
-    station = make_station(StationConfig(mode="kinematic", control_period=0.1))
+    station = make_station(DvrkScenario(driver=SimulatedDriver(mode="kinematic")))
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
     _fix_commands(station, context, kinematics.PSM_HOME, 0.0, kinematics.ECM_HOME, [0.55, 0, 0.69])
@@ -229,7 +223,7 @@ def test_kinematic_measurement_is_held_until_the_next_sample():
 
 
 def test_rcm_holds_in_multibody_simulation():
-    station = make_station(StationConfig(mode="multibody"))
+    station = make_station(DvrkScenario(driver=SimulatedDriver(mode="multibody")))
     plant = station.plant
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
@@ -259,7 +253,7 @@ def test_rcm_holds_in_multibody_simulation():
 
 
 def test_scene_target_moves_and_reset_helpers():
-    station = make_station(StationConfig(mode="kinematic"))
+    station = make_station(DvrkScenario(driver=SimulatedDriver(mode="kinematic")))
     simulator = Simulator(station)
     context = simulator.get_mutable_context()
     _fix_commands(station, context, kinematics.PSM_HOME, 0.0, kinematics.ECM_HOME, [0.53, 0.02, 0.69])
@@ -308,14 +302,7 @@ def test_one_scenario_field_switches_between_the_simulated_and_the_hardware_stat
     station = make_station(scenario)
     try:
         assert type(station).__name__ == station_type and station.scenario is scenario
-        inputs = {
-            station.get_input_port(i).get_name(): station.get_input_port(i).size()
-            for i in range(station.num_input_ports())
-        }
-        outputs = {
-            station.get_output_port(i).get_name(): station.get_output_port(i).size()
-            for i in range(station.num_output_ports())
-        }
+        inputs, outputs = station_ports(station)
         assert inputs == CONTRACT_INPUTS and outputs == CONTRACT_OUTPUTS
         np.testing.assert_allclose(station.X_W_psm_rcm.translation(), [0.5, 0.07, 0.85])
     finally:

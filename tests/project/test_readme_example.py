@@ -1,17 +1,25 @@
 """The README's "Composing a diagram by hand" block runs as written and does what it says."""
 
+import json
 import pathlib
 import re
+import shlex
+import signal
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 
-README = pathlib.Path(__file__).resolve().parents[2] / "README.md"
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+README = ROOT / "README.md"
+HARDWARE_SECTION = "### The same diagram on a (fake) dVRK"
 
 
-def _example_block() -> str:
+def _example_block(section_title: str = "## Composing a diagram by hand", language: str = "python") -> str:
     text = README.read_text()
-    section = text[text.index("## Composing a diagram by hand") :]
-    return re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    section = text[text.index(section_title) :]
+    return re.search(rf"```{language}\n(.*?)```", section, re.S).group(1)
 
 
 def test_readme_composition_example_descends_the_tip_through_ik_and_safety_filter():
@@ -29,3 +37,65 @@ def test_readme_composition_example_descends_the_tip_through_ik_and_safety_filte
     np.testing.assert_allclose(tip[:2], X_W_rcm.translation()[:2], atol=1e-4)
     counts = control.safety.intervention_counts(control.safety.GetMyContextFromRoot(context))
     assert sum(counts.values()) == 0, counts
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.mark.realtime
+def test_readme_hardware_block_moves_the_fake_psm_through_the_same_diagram(tmp_path):
+    """The README's fake-dvrk commands and its hardware block, as written but on free ports (the shipped
+    ones may be taken on a shared machine): the fake PSM must follow the descent, without a fault."""
+    commands = [line.rstrip(" &") for line in _example_block(HARDWARE_SECTION, "bash").splitlines() if line.strip()]
+    code = _example_block(HARDWARE_SECTION)
+    shipped = ("48051", "48061", "48053", "48063")
+    ports = {port: str(_free_udp_port()) for port in shipped}
+
+    def on_free_ports(text):
+        return re.sub("|".join(shipped), lambda match: ports[match.group(0)], text)
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(on_free_ports((ROOT / "docs/rig.example.yaml").read_text()))
+    assert code.count('"docs/rig.example.yaml"') == 1 and len(commands) == 2
+    dvrk_sf = pathlib.Path(sys.executable).with_name("dvrk-sf")
+    fakes = []
+    try:
+        for k, command in enumerate(commands):
+            words = shlex.split(on_free_ports(command))
+            assert words[:2] == ["dvrk-sf", "fake-dvrk"]
+            stats = tmp_path / f"fake{k}.json"
+            fake = subprocess.Popen(
+                [str(dvrk_sf), *words[1:], "--stats", str(stats)],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            fakes.append((fake, stats))
+            assert "streaming from" in fake.stdout.readline()  # up before the station looks for it
+        namespace = {}
+        exec(compile(code.replace('"docs/rig.example.yaml"', repr(str(rig))), str(README), "exec"), namespace)
+    finally:
+        for fake, _ in fakes:
+            fake.send_signal(signal.SIGTERM)
+        for fake, _ in fakes:
+            fake.communicate(timeout=10)
+    psm, ecm = (json.loads(stats.read_text()) for _, stats in fakes)
+    assert (psm["arm"], ecm["arm"]) == ("PSM1", "ECM")
+    for summary in (psm, ecm):
+        assert summary["state"] == "ENABLED" and summary["tracking_faults"] == 0, summary["fault_reasons"]
+    # 2 s of 2 mm per 0.1 s tick straight down, from the home pose (straight down the shaft: insertion).
+    assert psm["setpoint"][2] > 0.12 + 0.02, psm["setpoint"]
+    np.testing.assert_allclose(ecm["setpoint"], [0, 0, 0.12, 0], atol=1e-9)  # held where it was
+    simulator, station, control = namespace["simulator"], namespace["station"], namespace["control"]
+    context = simulator.get_context()
+    measured, _, _ = station.measured_joints(context)
+    np.testing.assert_allclose(measured, psm["setpoint"], atol=0.005)
+    tip = station.GetOutputPort("psm_measured_cp").Eval(station.GetMyContextFromRoot(context)).translation()
+    assert tip[2] < station.X_W_psm_rcm.translation()[2] - 0.12 - 0.02
+    counts = control.safety.intervention_counts(context)
+    assert counts["fault"] == counts["stale_measurement"] == counts["invalid_command"] == 0, counts
