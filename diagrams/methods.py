@@ -75,6 +75,17 @@ class Method:
     # Beyond the embodiment: task_filter(task name) -> bool, described by task_scope (None: every task).
     task_filter: object = None
     task_scope: str = ""
+    # The ADL trials it executes (diagrams.adl_replay.ReplayData: replay or a learner's prior buffer), or None.
+    # One whose data are left open takes the run's `--adl` / `--skills`.
+    replay_data: object = None
+    prior_kind: str | None = None  # a learner's prior buffer: diagrams.adl_replay.PRIOR_KINDS
+
+    @property
+    def follows_run_data(self) -> bool:
+        """Whether `compare --adl / --skills` choose this method's data (its pretraining's or its replay's)."""
+        if self.replay_data is not None:
+            return self.replay_data.follows_run
+        return self.pretraining is not None and self.pretraining.adl == "builtin"
 
     def runs_on(self, task: str) -> bool:
         return get_task(task).embodiment in self.embodiments and (self.task_filter is None or self.task_filter(task))
@@ -123,6 +134,8 @@ class BuildContext:
     baseline_profile: str = "quick"
     gpi_candidates: int = 256
     composition: str = "max"
+    adl: str | None = None  # the run's human data (compare --adl), for the methods that follow it
+    skills: tuple | None = None
 
 
 # ------------------------------------------------------------------------------------------- builders
@@ -356,3 +369,142 @@ register(
     Method("mbpo-adl", "MBPO+ADL", "baseline", _baseline("mbpo+adl"), HUMAN, uses_transitions=True, online_learner=True)
 )
 register(Method("combo-adl", "COMBO (ADL)", "baseline", _baseline("combo"), HUMAN, uses_transitions=True))
+
+
+# ------------------------------------------------------------------------ human motion executed on the robot
+def _replay(data):
+    def build(spec, seed, context: BuildContext):
+        from diagrams.adl_replay import replay_agent
+
+        return replay_agent(spec, seed, data, context.adl, context.skills)
+
+    return build
+
+
+def _scripted(spec, seed, context: BuildContext):
+    from diagrams.adl_replay import scripted_agent
+
+    return scripted_agent(spec, seed), {}
+
+
+def _no_object(task: str) -> bool:
+    return not get_task(task).lifts_object
+
+
+OURS_SET = ("spoon-pick", "fork-spear", "measuring-cup-scoop-pour")
+LASA_SET = ("Angle", "BendedLine", "CShape")
+# (name suffix, label part, data, human data not designed for the task, runs on grasp tasks)
+REPLAY_ARMS = (
+    ("", "task's own set", None, False, True),
+    ("-ours", "'ours' (no object)", ("builtin", OURS_SET), True, False),
+    ("-invariants", "recorded tool poses", ("invariants", None), True, False),
+    ("-lasa", "recorded pen paths (flat)", ("lasa", LASA_SET), False, False),
+)
+
+
+def _register_replay_arms():
+    from diagrams.adl_replay import ReplayData
+
+    for suffix, words, fixed, _, on_grasp_tasks in REPLAY_ARMS:
+        for nonhuman in (False, True):
+            data = ReplayData(nonhuman=nonhuman) if fixed is None else ReplayData(*fixed, nonhuman=nonhuman)
+            kind = "non-human motion matched to the " if nonhuman else "human "
+            register(
+                Method(
+                    f"adl-replay{'-nonhuman' if nonhuman else ''}{suffix}",
+                    f"ADL replay, {'non-human matched to ' if nonhuman else ''}{words}",
+                    "control",
+                    _replay(data),
+                    description=f"{kind}{words} trials retargeted onto each episode's start and goal and executed "
+                    "open-loop (no learning)",
+                    embodiments=("psm",),
+                    in_default=False,
+                    task_filter=None if on_grasp_tasks else _no_object,
+                    task_scope="" if on_grasp_tasks else "PSM tasks without an object to lift (no grasp channel)",
+                    replay_data=data,
+                )
+            )
+    register(
+        Method(
+            "adl-replay-blend",
+            "ADL replay, task's own set, blended ends (sensitivity)",
+            "variant",
+            _replay(ReplayData(end_rule="blend")),
+            description="adl-replay with the retargeting's end rule 'blend' instead of 'step'",
+            embodiments=("psm",),
+            in_default=False,
+            replay_data=ReplayData(end_rule="blend"),
+        )
+    )
+    register(
+        Method(
+            "scripted-high-descend",
+            "Scripted: stay high, then descend (no data)",
+            "control",
+            _scripted,
+            description="a hand-written path: level at the start's height to above the goal (or object), then "
+            "down; on grasp tasks close, then straight to the goal",
+            embodiments=("psm",),
+            in_default=False,
+        )
+    )
+
+
+def _sac_her_prior(kind: str, data=None):
+    def run(
+        task, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None, adl=None, skills=None, stats=None
+    ):
+        from diagrams.sb3_runner import POLICY_FILE, PROGRESS_FILE, run_sb3_sac
+
+        return run_sb3_sac(
+            task,
+            episodes,
+            seed,
+            task_config=task_config,
+            on_episode=on_episode,
+            her=True,
+            progress_path=None if work_dir is None else os.path.join(work_dir, PROGRESS_FILE),
+            policy_path=None if output_dir is None else os.path.join(output_dir, POLICY_FILE),
+            prior={"kind": kind, "data": data, "adl": adl, "skills": skills},
+            stats=stats,
+        )
+
+    return run
+
+
+def _register_prior_learners():
+    from diagrams.adl_replay import ReplayData
+
+    arms = [
+        ("", "ours", "human, task's own set", "replay", ReplayData()),
+        ("-ours", "ours", "human 'ours' (no object)", "replay", ReplayData("builtin", OURS_SET)),
+        ("-invariants", "ours", "recorded tool poses", "replay", ReplayData("invariants")),
+        ("-lasa", "variant", "recorded pen paths (flat)", "replay", ReplayData("lasa", LASA_SET)),
+        ("-nonhuman", "control", "non-human matched to the task's own set", "replay", ReplayData(nonhuman=True)),
+        ("-random", "control", "random actions", "random", None),
+        ("-scripted", "control", "scripted stay-high-then-descend (no data)", "scripted", None),
+        ("-oracle", "control", "the task's oracle (privileged)", "oracle", None),
+    ]
+    for suffix, kind, words, prior_kind, data in arms:
+        no_grasp_channel = suffix in ("-ours", "-invariants", "-lasa")
+        register(
+            Method(
+                f"sac-her-sb3-adl-prior{suffix}" if prior_kind == "replay" else f"sac-her-sb3-prior{suffix}",
+                f"SAC+HER, prior: {words}",
+                kind,
+                None,
+                runner=_sac_her_prior(prior_kind, data),
+                description=f"sac-her-sb3 unchanged, plus half of every batch from a frozen buffer of {words} "
+                "episodes executed in the env (RLPD-style)",
+                embodiments=("psm",),
+                in_default=False,
+                task_filter=_no_object if no_grasp_channel else None,
+                task_scope="PSM tasks without an object to lift (no grasp channel)" if no_grasp_channel else "",
+                replay_data=data,
+                prior_kind=prior_kind,
+            )
+        )
+
+
+_register_replay_arms()
+_register_prior_learners()

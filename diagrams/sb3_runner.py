@@ -152,8 +152,11 @@ class ResetCounters(gym.Wrapper):
             wrapper.resets = int(count)
 
 
-def make_env(task_name: str, seed: int, task_config=None, goal_conditioned: bool = False, grasped_starts: bool = False):
-    """The registered, normalised env of `task_name` under `task_config`, with the episode seeds above;
+def make_env(
+    task_name: str, seed: int | None, task_config=None, goal_conditioned: bool = False, grasped_starts: bool = False
+):
+    """The registered, normalised env of `task_name` under `task_config`, with the episode seeds above (None:
+    reset with the seeds given, for episodes apart from a run's own);
     `goal_conditioned`: its `diagrams.goal_env.GoalConditionedEnv` view; `grasped_starts`: every second
     episode from the oracle's grasp (`diagrams.grasped_starts.GraspedStarts`)."""
     import diagrams
@@ -163,7 +166,9 @@ def make_env(task_name: str, seed: int, task_config=None, goal_conditioned: bool
     options = (
         {} if task_config is None else {"config": task_config, "max_episode_steps": int(task_config.max_episode_steps)}
     )
-    env = EpisodeSeeds(gym.make(diagrams.ENV_IDS[task_name], **options), seed)
+    env = gym.make(diagrams.ENV_IDS[task_name], **options)
+    if seed is not None:
+        env = EpisodeSeeds(env, seed)
     if grasped_starts:
         from diagrams.grasped_starts import GraspedStarts
 
@@ -195,13 +200,18 @@ def run_sb3_sac(
     progress_path=None,
     progress_every: int = 50,
     policy_path=None,
+    prior: dict | None = None,
+    stats: dict | None = None,
 ) -> list[dict]:
     """Train SB3 SAC online for `episodes` episodes of `task_name` (config `task_config`, default the
     task's); returns one `EpisodeRecord.as_dict()` per episode. `on_episode(record)` is called with each
     EpisodeRecord as it ends (progress); `overrides` updates SAC_HYPERPARAMETERS; `her`: on the
     goal-conditioned view with hindsight replay, `grasped_starts`: every second episode aided, `progress_path`:
     save the run's state there every `progress_every` episodes and resume from it, `policy_path`: save the
-    trained policy there at the end (module docstring). torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
+    trained policy there at the end (module docstring); `prior` (with `her`): {'kind': one of
+    diagrams.adl_replay.PRIOR_KINDS, 'data': its ReplayData, 'adl', 'skills': the run's data choice}, a frozen
+    prior buffer that gives half of every batch (`diagrams.prior_buffer`), whose summary (episodes, successes,
+    env steps it cost) goes into `stats`. torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
     batches are too small for more to help, and more threads contend with the env and other processes on a
     small machine."""
     stable_baselines3 = require_sb3()
@@ -228,6 +238,7 @@ def run_sb3_sac(
             "grasped_starts": bool(grasped_starts),
             "task_config": task_config,
             "hyperparameters": hyperparameters,
+            "prior": _prior_key(task_name, prior),
         }
     )
     saved = None if progress_path is None else load_progress(progress_path, run_key)
@@ -291,13 +302,24 @@ def run_sb3_sac(
             if "learning_starts" not in (overrides or {}):
                 hyperparameters["learning_starts"] = max(hyperparameters["learning_starts"], spec.max_episode_steps)
 
-            hyperparameters.update(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(HER_HYPERPARAMETERS))
+            buffer_class = HerReplayBuffer
+            if prior is not None:
+                from diagrams.prior_buffer import PriorMixedHerBuffer as buffer_class
+            hyperparameters.update(replay_buffer_class=buffer_class, replay_buffer_kwargs=dict(HER_HYPERPARAMETERS))
+        elif prior is not None:
+            raise ValueError("prior: a prior buffer needs the goal-conditioned learner (her=True)")
         policy = "MultiInputPolicy" if her else "MlpPolicy"
         recorder = EpisodeRecorder()
         if saved is None:
+            collected = None if prior is None else _collect_prior(task_name, seed, task_config, prior)
             model = stable_baselines3.SAC(policy, env, seed=int(seed), device="cpu", verbose=0, **hyperparameters)
+            if collected is not None:
+                model.replay_buffer.attach_prior(collected)
+                model.replay_buffer.prior_summary = collected.summary()
         else:
             model = restore_progress(saved, env, recorder)
+        if prior is not None and stats is not None:
+            stats.update(model.replay_buffer.prior_summary)
         if on_episode is not None:
             for record in recorder.records:
                 on_episode(record)
@@ -318,6 +340,28 @@ def run_sb3_sac(
     if policy_path is not None:
         save_policy(model, policy_path)
     return [record.as_dict() for record in recorder.records]
+
+
+def _prior_key(task_name: str, prior: dict | None):
+    """What identifies a run's prior in its run key: the kind and the data it resolves to."""
+    if prior is None:
+        return None
+    data = prior.get("data")
+    resolved = None if data is None else data.resolve(task_name, prior.get("adl"), prior.get("skills"))
+    return {"kind": prior["kind"], "data": None if resolved is None else list(resolved)}
+
+
+def _collect_prior(task_name: str, seed: int, task_config, prior: dict):
+    """The prior's episodes, executed in an env stack like the learner's, on seeds apart from its own."""
+    from diagrams.adl_replay import prior_episodes
+
+    prior_env = make_env(task_name, None, task_config, goal_conditioned=True)
+    try:
+        return prior_episodes(
+            prior_env, prior["kind"], seed, prior.get("data"), run_adl=prior.get("adl"), run_skills=prior.get("skills")
+        )
+    finally:
+        prior_env.close()
 
 
 def save_policy(model, path) -> None:

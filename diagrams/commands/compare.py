@@ -8,6 +8,7 @@ independent, resumable sweep job (re-running skips finished jobs).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -60,6 +61,19 @@ def register(parser):
     parser.add_argument(
         "--pretrain-steps", type=int, default=None, help="SF pretraining steps (default: the profile's)"
     )
+    parser.add_argument(
+        "--mode", default=None, choices=("kinematic", "multibody"), help="task dynamics (default: the profile's)"
+    )
+    parser.add_argument(
+        "--adl",
+        default=None,
+        metavar="SOURCE",
+        help="human data of every method that uses it (SF-GPI's human modules, adl-replay, the ADL-prior learners): "
+        "builtin | lasa | invariants | dim:PATH | egodex:PATH (default: the built-in set, each task's own activities)",
+    )
+    parser.add_argument(
+        "--skills", default=None, help="comma-separated activities of --adl (default: the task's own set, or all)"
+    )
     parser.add_argument("--out", default=None, help="run folder (default: runs/compare-<profile>); re-running resumes")
     parser.add_argument(
         "--workers", type=int, default=None, help="local worker processes (default: the profile's, quick 2, paper 1)"
@@ -77,6 +91,14 @@ def register(parser):
     )
 
 
+def _adl_source(text: str) -> str:
+    """A --adl value checked for its form (the data themselves are read when a job loads them)."""
+    kind, _, path = text.partition(":")
+    if text in ("builtin", "lasa", "invariants") or (kind in ("dim", "egodex", "lasa", "invariants") and path):
+        return text
+    raise ValueError(f"--adl: expected builtin, lasa, invariants, dim:PATH or egodex:PATH, got {text!r}")
+
+
 def run(args) -> int:
     from diagrams import experiments
 
@@ -84,6 +106,12 @@ def run(args) -> int:
         tasks = experiments.parse_list(args.tasks, experiments.TASKS, "--tasks")
         methods = experiments.parse_list(args.methods, experiments.METHODS, "--methods")
         profile = experiments.profile_from_args(args)
+        if args.mode is not None:
+            profile = dataclasses.replace(profile, mode=args.mode)
+        skills = None if args.skills is None else [s.strip() for s in args.skills.split(",") if s.strip()]
+        if args.skills is not None and not skills:
+            raise ValueError(f"--skills: expected comma-separated activity names, got {args.skills!r}")
+        adl = None if args.adl is None else _adl_source(args.adl)
     except ValueError as error:
         print(f"dvrk-sf compare: {error}", file=sys.stderr)
         return 2
@@ -91,9 +119,23 @@ def run(args) -> int:
     log = lambda message: print(message, file=sys.stderr, flush=True)  # noqa: E731
     log(f"compare: {profile.describe()}; run folder {out}")
     started = time.perf_counter()
-    result = experiments.compare(
-        tasks, methods, profile, out, workers=args.workers or profile.workers, ray_address=args.ray, log=log
-    )
+    try:
+        result = experiments.compare(
+            tasks,
+            methods,
+            profile,
+            out,
+            workers=args.workers or profile.workers,
+            ray_address=args.ray,
+            log=log,
+            adl=adl,
+            skills=skills,
+        )
+    except ValueError as error:
+        if not str(error).startswith("--adl"):
+            raise
+        print(f"dvrk-sf compare: {error}", file=sys.stderr)
+        return 2
     print(result.files["markdown"].read_text())
     for name, path in sorted(result.files.items()):
         print(f"{name}: {path}")

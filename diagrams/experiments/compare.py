@@ -31,11 +31,23 @@ def compare(
     workers: int = 1,
     ray_address: str | None = None,
     log=None,
+    adl: str | None = None,
+    skills=None,
 ) -> CompareResult:
     """Pretrain per task, data recipe and seed, run methods x tasks x seeds as sweep jobs, write Table 2 (means,
-    95 % bootstrap intervals, separation from every control) and the curves."""
+    95 % bootstrap intervals, separation from every control) and the curves. `adl` (a load_adl source) and
+    `skills` (its activities) choose the data of every method whose human data follow the run
+    (`Method.follows_run_data`); ValueError when no chosen method has such data."""
     tasks = list(tasks)
     methods = list(methods)
+    skills = None if not skills else tuple(skills)
+    data_choice = {} if adl is None and skills is None else {"adl": adl, "skills": skills}
+    if data_choice and not any(get_method(m).follows_run_data for m in methods):
+        raise ValueError(
+            "--adl/--skills: none of the methods run uses human data that the run chooses "
+            f"({', '.join(methods)}); they apply to the SF-GPI methods on human modules and the adl-replay / "
+            "ADL-prior methods"
+        )
     for task in tasks:
         if task not in TASKS:
             raise ValueError(f"tasks: unknown {task!r}; expected names from {', '.join(TASKS)}")
@@ -47,10 +59,16 @@ def compare(
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(
         run_dir / "profile.json",
-        {"profile": asdict(profile), "tasks": tasks, "methods": methods, "description": profile.describe()},
+        {
+            "profile": asdict(profile),
+            "tasks": tasks,
+            "methods": methods,
+            "description": profile.describe(),
+            "human_data": {"adl": adl, "skills": list(skills) if skills else None},
+        },
     )
     needs = {
-        (m, t, s): method_pretraining(m, t, s, run_dir / "checkpoints", profile)
+        (m, t, s): method_pretraining(m, t, s, run_dir / "checkpoints", profile, **data_choice)
         for t, m in pairs
         for s in range(profile.seeds)
     }
@@ -64,6 +82,7 @@ def compare(
             profile.episodes_for(t),
             profile,
             None if needs[(m, t, s)] is None else pretrained[needs[(m, t, s)]["name"]],
+            **(data_choice if get_method(m).replay_data is not None and get_method(m).follows_run_data else {}),
         )
         for t, m in pairs
         for s in range(profile.seeds)

@@ -113,16 +113,34 @@ def pretrain_definition(
     }
 
 
-def method_pretraining(method: str, task: str, seed: int, cache_dir, profile: ExperimentProfile) -> dict | None:
+def method_pretraining(
+    method: str, task: str, seed: int, cache_dir, profile: ExperimentProfile, adl: str | None = None, skills=None
+) -> dict | None:
     """The pretraining job a method needs on `task` for `seed` (pretraining seeds vary with the run's seed),
-    or None. Methods that share a recipe share the job (same name and key)."""
-    recipe = get_method(method).pretraining
+    or None. Methods that share a recipe share the job (same name and key). `adl` / `skills`: the run's human
+    data, which replace the built-in human set of the methods that follow it (`Method.follows_run_data`); the
+    non-human control is matched to the built-in sets only, so it refuses another source."""
+    entry = get_method(method)
+    recipe = entry.pretraining
     if recipe is None:
         return None
     from sf_policy.adl import adl_set
 
     human_set = task_adl_set(task, profile.adl_set)
     activities = recipe.activities if recipe.activities is not None else tuple(adl_set(human_set))
+    if recipe.adl == "nonhuman" and adl not in (None, "builtin"):
+        raise ValueError(
+            f"--adl {adl}: {method!r} pretrains on non-human motion matched to a built-in set; it has no match "
+            "for another source (leave it out of --methods)"
+        )
+    if entry.follows_run_data and (adl is not None or skills):
+        from sf_policy.adl import load_adl
+
+        recipe = replace(recipe, adl=adl or "builtin")
+        if skills:
+            activities = tuple(skills)
+        elif recipe.adl != "builtin":
+            activities = tuple(load_adl(recipe.adl).activities())
     data = "human" if recipe.adl == "builtin" else recipe.adl.split(":")[0]
     steps = recipe.steps or profile.pretrain_steps
     from diagrams.pipeline import pretraining_families, task_spec_for
@@ -185,14 +203,24 @@ def build_agent(
     baseline_profile: str = "quick",
     gpi_candidates: int = 256,
     composition: str = "max",
+    adl: str | None = None,
+    skills=None,
 ):
-    """The agent of `method` (diagrams.methods) for the task `spec`; returns (agent, setup stats)."""
+    """The agent of `method` (diagrams.methods) for the task `spec`; returns (agent, setup stats). `adl` and
+    `skills`: the run's human data, for the methods whose data follow it."""
     entry = get_method(method)
     if entry.build is None:
         raise ValueError(f"method {method!r} runs its own training loop (a runner), not an agent")
-    return entry.build(
-        spec, int(seed), BuildContext(checkpoint, transitions, baseline_profile, gpi_candidates, composition)
+    context = BuildContext(
+        checkpoint,
+        transitions,
+        baseline_profile,
+        gpi_candidates,
+        composition,
+        adl,
+        None if not skills else tuple(skills),
     )
+    return entry.build(spec, int(seed), context)
 
 
 def method_job(
@@ -210,6 +238,8 @@ def method_job(
     record_activations: bool = False,
     work_dir: str | None = None,
     output_dir: str | None = None,
+    adl: str | None = None,
+    skills=None,
 ) -> dict:
     """One online run: `episodes` episodes of `method` on `task` with `seed`; scores, steps, metrics.
     Given by the sweep (`diagrams.sweep`): `work_dir`, where a runner method keeps its resumable state, and
@@ -235,6 +265,7 @@ def method_job(
     setup, agent = {}, None
     if entry.runner is not None:
         setup_seconds = 0.0
+        data_options = {} if entry.replay_data is None else {"adl": adl, "skills": skills, "stats": setup}
         records = [
             EpisodeRecord(**r)
             for r in entry.runner(
@@ -245,6 +276,7 @@ def method_job(
                 report,
                 work_dir=work_dir,
                 output_dir=output_dir,
+                **data_options,
             )
         ]
     else:
@@ -253,7 +285,7 @@ def method_job(
         env = make_env(task, mode=mode, vision=vision)
         spec = env.unwrapped.task_spec
         agent, setup = build_agent(
-            method, spec, int(seed), checkpoint, transitions, baseline_profile, gpi_candidates, composition
+            method, spec, int(seed), checkpoint, transitions, baseline_profile, gpi_candidates, composition, adl, skills
         )
         runner_agent = ActivationRecorder(agent) if record_activations else agent
         setup_seconds = time.perf_counter() - started
