@@ -60,6 +60,25 @@ def measurement_bounds(lower, upper) -> tuple[tuple, tuple]:
     return tuple((lower - margin).tolist()), tuple((upper + margin).tolist())
 
 
+#: Largest distance (m) of a servo_cp goal from the measured pose: streamed goals are small steps (the arm
+#: jumps to each at its next tick).
+CARTESIAN_SERVO_STEP = 0.05
+
+
+def _workspace_diameter(lower, upper, forward) -> float:
+    """Twice the farthest tip distance from the RCM over a grid of the joint ranges (m): no reachable goal is
+    farther than this from any reachable pose."""
+    grid = np.stack(np.meshgrid(*np.linspace(lower, upper, 3).T, indexing="ij"), -1).reshape(-1, len(lower))
+    return float(2.0 * np.linalg.norm(forward(grid)[..., :3, 3], axis=-1).max())
+
+
+#: Largest distance (m) of a move_cp goal from the measured pose, per arm kind (about 0.51 m PSM, 0.56 m ECM).
+CARTESIAN_MOVE_RANGE = {
+    "PSM": 1.1 * _workspace_diameter(*kinematics.PSM_LIMITS, kinematics.psm_forward),
+    "ECM": 1.1 * _workspace_diameter(*kinematics.ECM_LIMITS, kinematics.ecm_forward),
+}
+
+
 def read_commands(kind: ArmKind) -> list[ReadCommand]:
     """The read commands and events a streamer config for this arm lists (streamerPSM1.json style);
     joint states outside `measurement_bounds` are rejected by the transport."""
@@ -339,10 +358,27 @@ class CrtkArm:
         goal = _check_goal(goal, self.kind.dof, "move_jp goal", self.kind.lower, self.kind.upper, self.clipped_goals)
         return self._move("move_jp", wire.joint_set_payload(goal), goal, "setpoint_js")
 
+    def _check_pose_goal(self, pose, name: str, max_distance: float) -> np.ndarray:
+        """The goal if it is a rigid transform (`wire.check_pose`) within `max_distance` of the latest valid
+        measured_cp (the same frame, whatever base frame the arm has); ValueError naming it otherwise."""
+        pose = wire.check_pose(pose, f"{name} goal")
+        measured = self.measured_cp()
+        if measured is None:
+            raise ValueError(f"{name} goal: no valid measured_cp yet to check it against; refused")
+        distance = float(np.linalg.norm(pose[:3, 3] - measured[:3, 3]))
+        if distance > max_distance:
+            raise ValueError(f"{name} goal: {distance:.4g} m from the measured pose; at most {max_distance} m accepted")
+        return pose
+
     def servo_cp(self, pose) -> None:
+        """Stream a Cartesian goal (base frame), at most CARTESIAN_SERVO_STEP from the measured pose."""
+        pose = self._check_pose_goal(pose, "servo_cp", CARTESIAN_SERVO_STEP)
         self.transport.send("servo_cp", wire.cartesian_set_payload(pose))
 
     def move_cp(self, pose) -> MoveHandle:
+        """Cartesian goal reached through the arm's trajectory, within the arm's workspace (CARTESIAN_MOVE_RANGE
+        of the measured pose)."""
+        pose = self._check_pose_goal(pose, "move_cp", CARTESIAN_MOVE_RANGE[self.kind.name])
         return self._move("move_cp", wire.cartesian_set_payload(pose), None, "setpoint_js")
 
     def hold(self) -> None:

@@ -7,7 +7,10 @@ applied at the next tick, the RCM insertion rule on Cartesian commands, and a FA
 jumps past the PID tracking-error tolerance. measured = setpoint (no dynamics).
 
 Wire format: exactly the streamer's (see `dvrk_drake.hardware.wire`); one datagram per read command
-per period, events on change, a 1024-byte receive buffer, replies to the last sender. Between ticks
+per period, events on change, a 1024-byte receive buffer. It streams to the configured client only and
+takes commands only from it (the client's bound address): a datagram from anyone else is dropped and counted
+(``foreign_sender``), so no other process on the machine can steer it, fault it or redirect its stream (the
+real streamer replies to the last sender; the fake is stricter). Between ticks
 the fake waits on its socket (select until the next deadline) and validates commands as they arrive;
 it applies them at the next tick, as the streamer processes received commands once per period.
 
@@ -40,6 +43,7 @@ import yaml
 
 from dvrk_drake import kinematics
 from dvrk_drake.hardware import wire
+from dvrk_drake.validation import check_output_path, real_number
 
 # The PSM PID tolerances are in actuator space: joint errors go through the tool's inverse coupling.
 _PSM_JOINT_TO_ACTUATOR = np.linalg.inv(kinematics.PSM_TOOL_COUPLING)
@@ -90,11 +94,22 @@ class FakeDvrkConfig:
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be a probability in [0, 1], got {value}")
-        if self.delay < 0.0:
-            raise ValueError(f"delay must be >= 0 s, got {self.delay}")
-        if self.fault_after is not None and self.fault_after < 0.0:
-            raise ValueError(f"fault_after must be >= 0 s, got {self.fault_after}")
+        real_number("delay", self.delay, 0.0, 60.0, "s")
+        if self.fault_after is not None:
+            real_number("fault_after", self.fault_after, 0.0, 1e6, "s")
+        if self.initial_position is not None:
+            for i, value in enumerate(self.initial_position):
+                real_number(f"initial_position[{i}]", value)
+        real_number("initial_jaw", self.initial_jaw)
         return self
+
+
+def _resolved(what: str, host: str, port: int) -> tuple[str, int]:
+    """(dotted address, port), comparable with the senders recvfrom reports; ValueError naming `what`."""
+    try:
+        return socket.gethostbyname(host), port
+    except (OSError, UnicodeError) as error:
+        raise ValueError(f"{what} {host!r}: not an address of this network ({error})") from None
 
 
 def kinematics_kind(arm: str) -> str:
@@ -156,11 +171,18 @@ class FakeDvrk:
         self.forward = kinematics.psm_forward if self.kind == "psm" else kinematics.ecm_forward
         self.period = 1.0 / config.rate
         self._rng = np.random.default_rng(config.seed)
+        self.client = _resolved("client", config.client_host, int(config.client_port))
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._socket.bind((config.bind_address, int(config.port)))
+        try:
+            self._socket.bind((config.bind_address, int(config.port)))
+        except (OSError, OverflowError) as error:
+            self._socket.close()
+            raise ValueError(
+                f"bind {config.bind_address}:{config.port}: cannot bind there ({getattr(error, 'strerror', None) or error}); "
+                "expected an address of this machine, e.g. 127.0.0.1"
+            ) from None
         self._socket.setblocking(False)
         self.address = self._socket.getsockname()[:2]
-        self.client = (config.client_host, int(config.client_port))
 
         initial = np.zeros(self.dof) if config.initial_position is None else np.asarray(config.initial_position, float)
         if initial.shape != (self.dof,):
@@ -252,6 +274,9 @@ class FakeDvrk:
     def _receive_datagram(self, data: bytes, sender) -> None:
         """Validate a datagram on arrival and queue it; the streamer processes commands once per period,
         so `_apply_received` runs them at the next tick (parsing early only takes work off the tick)."""
+        if sender is not None and tuple(sender[:2]) != self.client:
+            self.rejects["foreign_sender"] += 1
+            return
         if len(data) > _RECEIVE_BUFFER:
             self.rejects["oversized"] += 1
             return
@@ -267,7 +292,6 @@ class FakeDvrk:
         received, self._received = self._received, []
         for command, value, sender in received:
             self._dispatch(command, value)
-            self.client = sender  # the streamer replies to whoever sent the last valid command
             self.stats[f"command_{command}"] += 1
 
     def _parse_command(self, command: str, payload):
@@ -631,9 +655,12 @@ class FakeDvrk:
 def _address(text: str) -> tuple[str, int]:
     host, _, port = text.rpartition(":")
     try:
-        return host or "127.0.0.1", int(port)
+        number = int(port)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected HOST:PORT (e.g. 127.0.0.1:48051), got {text!r}") from None
+    if not 1 <= number <= 65535:
+        raise argparse.ArgumentTypeError(f"port: expected an integer in [1, 65535], got {number}")
+    return host or "127.0.0.1", number
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -691,6 +718,8 @@ def config_from_args(args) -> FakeDvrkConfig:
 
 
 def run_from_args(args) -> int:
+    if args.stats:
+        check_output_path(args.stats, "--stats")
     fake = FakeDvrk(config_from_args(args))
 
     def stop(signum, frame):
@@ -777,7 +806,11 @@ def main(argv=None) -> int:
         prog="python -m dvrk_drake.hardware.fake_dvrk", description=__doc__.splitlines()[0]
     )
     add_arguments(parser)
-    return run_from_args(parser.parse_args(argv))
+    try:
+        return run_from_args(parser.parse_args(argv))
+    except ValueError as error:
+        print(f"fake_dvrk: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -35,6 +35,16 @@ _POLL_SECONDS = 0.05
 #: How far (s) a timestamp may run ahead of the dVRK clock as predicted from this host's clock; a sample
 #: further ahead is rejected, so one far-future timestamp cannot make every later one look out of order.
 DEFAULT_MAX_CLOCK_LEAD = 5.0
+#: The clock mapping (host time minus dVRK time) is adopted from CLOCK_SAMPLES consecutive timestamped samples
+#: whose offsets agree within CLOCK_AGREEMENT s and whose timestamps increase; until then no sample is a
+#: measurement. Once adopted, CLOCK_SAMPLES consecutive samples of one read command that it refuses (out of
+#: order or too far ahead) but that agree among themselves in the same way replace it: the stream, not one
+#: datagram, sets the clock, and a stream whose clock restarted is followed after CLOCK_SAMPLES samples.
+CLOCK_SAMPLES = 3
+#: Largest deviation of a ROS orientation's norm from 1: rounding of a serialised unit quaternion; a
+#: quaternion further off is not normalised but refused.
+QUATERNION_TOLERANCE = 1e-3
+CLOCK_AGREEMENT = 0.1
 
 
 @dataclass(frozen=True)
@@ -72,6 +82,8 @@ class Sample:
     timestamp: float
     received_at: float
     sequence: int
+    #: ``timestamp`` on this host's monotonic clock through the transport's clock mapping (0 when invalid)
+    host_time: float = 0.0
 
 
 class _LatestStore:
@@ -83,6 +95,8 @@ class _LatestStore:
         self.read_commands = {c.name: c for c in read_commands}
         self.max_clock_lead = float(max_clock_lead)
         self._clock_offset = None  # min(received_at - timestamp): host time minus dVRK time, least delay
+        self._clock_candidates = collections.deque(maxlen=CLOCK_SAMPLES)  # (offset, timestamp) before adoption
+        self._contradicting: dict[str, collections.deque] = {}  # per command: refused (offset, timestamp)
         self._latest: dict[str, Sample] = {}
         self._last_timestamp: dict[str, float] = {}
         self._condition = threading.Condition()
@@ -90,6 +104,7 @@ class _LatestStore:
         self.accepted = collections.Counter()
         self.rejected = collections.Counter()
         self.invalid = collections.Counter()  # accepted samples that are no measurement (Valid false / ts 0)
+        self.clock = collections.Counter()  # samples before the mapping ('waiting'), mappings replaced ('remapped')
         self.last_reject = ""
         self.listeners = []  # callables (name, Sample) run on the receiving thread for every accepted sample
 
@@ -103,9 +118,16 @@ class _LatestStore:
         self.last_reject = f"{reason}: {message}"
         return False
 
+    @property
+    def clock_offset(self) -> float | None:
+        """Host time minus dVRK time as adopted (module constants), or None before adoption."""
+        with self._condition:
+            return self._clock_offset
+
     def offer(self, name: str, value, timestamp: float, valid: bool) -> bool:
-        """Store a parsed value unless it is older than the latest (out of order), a repeat, ahead of the
-        dVRK clock mapping by more than ``max_clock_lead``, or (joint states) outside the command's bounds.
+        """Store a parsed value unless the clock mapping is not yet adopted, it is older than the latest (out
+        of order), a repeat, ahead of the mapping by more than ``max_clock_lead``, or (joint states) outside
+        the command's bounds. A consistent run of refused samples replaces the mapping (CLOCK_SAMPLES).
 
         A sample with ``Valid: false`` or timestamp 0 is stored with timestamp 0, the CRTK "invalid" read:
         it is no measurement (the hardware station never uses its value) but still passes the ordering
@@ -114,29 +136,36 @@ class _LatestStore:
         received_at = time.monotonic()
         with self._condition:
             if timestamp > 0.0:
-                last = self._last_timestamp.get(name, 0.0)
-                if timestamp < last:
-                    return self._refuse("out_of_order", f"{name} timestamp {timestamp} < {last}")
-                if timestamp == last and not command.is_event:
-                    return self._refuse("duplicate", f"{name} timestamp {timestamp} repeated")
-                if self._clock_offset is not None:
-                    lead = timestamp - (received_at - self._clock_offset)
-                    if lead > self.max_clock_lead:
-                        return self._refuse(
-                            "future",
-                            f"{name} timestamp {timestamp} is {lead:.3g} s ahead of the "
-                            f"dVRK clock (at most {self.max_clock_lead} s)",
-                        )
+                offset = received_at - timestamp
+                if self._clock_offset is None:
+                    if not self._agreeing(self._clock_candidates, offset, timestamp):
+                        self.clock["waiting"] += 1  # not bad data: no measurement before the clock is known
+                        return False
+                    self._adopt(name)
+                else:
+                    refusal = self._order_refusal(name, command, timestamp, received_at)
+                    if refusal is not None:
+                        if refusal[0] == "duplicate" or not self._agreeing(
+                            self._contradicting.setdefault(name, collections.deque(maxlen=CLOCK_SAMPLES)),
+                            offset,
+                            timestamp,
+                        ):
+                            return self._refuse(*refusal)
+                        self._adopt(name)  # a consistent stream contradicts the mapping: follow it
+                        self.clock["remapped"] += 1
+                    else:
+                        self._contradicting.pop(name, None)
             try:
                 command.check_range(getattr(value, "position", None))
             except wire.WireError as error:
                 return self._refuse(error.reason, str(error))
             if timestamp > 0.0:
-                offset = received_at - timestamp
-                self._clock_offset = offset if self._clock_offset is None else min(self._clock_offset, offset)
+                self._clock_offset = min(self._clock_offset, received_at - timestamp)
                 self._last_timestamp[name] = timestamp
             self._sequence += 1
-            sample = Sample(value, timestamp if valid else 0.0, received_at, self._sequence)
+            stored = timestamp if valid else 0.0
+            host_time = stored + self._clock_offset if stored > 0.0 else 0.0
+            sample = Sample(value, stored, received_at, self._sequence, host_time)
             self._latest[name] = sample
             self.accepted[name] += 1
             if not valid or timestamp <= 0.0:
@@ -145,6 +174,37 @@ class _LatestStore:
         for listener in list(self.listeners):
             listener(name, sample)
         return True
+
+    def _order_refusal(self, name, command, timestamp, received_at):
+        """(reason, message) if the sample breaks the order or the mapped clock, else None."""
+        last = self._last_timestamp.get(name, 0.0)
+        if timestamp < last:
+            return "out_of_order", f"{name} timestamp {timestamp} < {last}"
+        if timestamp == last and not command.is_event:
+            return "duplicate", f"{name} timestamp {timestamp} repeated"
+        lead = timestamp - (received_at - self._clock_offset)
+        if lead > self.max_clock_lead:
+            return (
+                "future",
+                f"{name} timestamp {timestamp} is {lead:.3g} s ahead of the dVRK clock (at most {self.max_clock_lead} s)",
+            )
+        return None
+
+    @staticmethod
+    def _agreeing(run: collections.deque, offset: float, timestamp: float) -> bool:
+        """Add the sample to `run` (restarted where it breaks the run) and say whether the run is complete:
+        CLOCK_SAMPLES samples, timestamps increasing, offsets within CLOCK_AGREEMENT of each other."""
+        if run and (timestamp <= run[-1][1] or any(abs(offset - o) > CLOCK_AGREEMENT for o, _ in run)):
+            run.clear()
+        run.append((offset, timestamp))
+        return len(run) == CLOCK_SAMPLES
+
+    def _adopt(self, name: str) -> None:
+        """Take the mapping from the completed run that led here (least delay), forgetting `name`'s order."""
+        run = self._contradicting.pop(name, None) if self._clock_offset is not None else self._clock_candidates
+        self._clock_offset = min(o for o, _ in run)
+        run.clear()
+        self._last_timestamp.pop(name, None)
 
     def latest(self, name: str) -> Sample | None:
         if name not in self.read_commands:
@@ -169,6 +229,11 @@ class _LatestStore:
                 "accepted": dict(self.accepted),
                 "rejected": dict(self.rejected),
                 "invalid": dict(self.invalid),
+                "clock": {
+                    "waiting": self.clock["waiting"],
+                    "remapped": self.clock["remapped"],
+                    "offset": self._clock_offset,
+                },
                 "rejected_total": int(sum(self.rejected.values())),
                 "last_reject": self.last_reject,
             }
@@ -393,46 +458,56 @@ def resolve_address(address) -> tuple[str, int]:
 # rosbridge
 
 
-def _ros_stamp(header) -> float:
-    stamp = (header or {}).get("stamp", {}) or {}
-    seconds = stamp.get("secs", stamp.get("sec", 0))
-    nanoseconds = stamp.get("nsecs", stamp.get("nanosec", 0))
-    return float(seconds) + 1e-9 * float(nanoseconds)
+def _ros_fields(value, field: str) -> dict:
+    if not isinstance(value, dict):
+        raise wire.WireError("type", f"{field} must be an object, got {type(value).__name__}")
+    return value
+
+
+def _ros_stamp(message) -> float:
+    """The header stamp (s) of a ROS 1 (secs/nsecs) or ROS 2 (sec/nanosec) message; 0 when absent."""
+    header = _ros_fields(message.get("header") or {}, "header")
+    stamp = _ros_fields(header.get("stamp") or {}, "header.stamp")
+    seconds = wire._number(stamp.get("secs", stamp.get("sec", 0)), "header.stamp.sec")
+    nanoseconds = wire._number(stamp.get("nsecs", stamp.get("nanosec", 0)), "header.stamp.nanosec")
+    if seconds < 0.0 or not 0.0 <= nanoseconds < 1e9:
+        raise wire.WireError("range", f"header.stamp {seconds} s {nanoseconds} ns is not a time")
+    return seconds + 1e-9 * nanoseconds
 
 
 def _ros_joint_state(message, length):
-    position = np.asarray(message.get("position", []), dtype=float)
-    if length is not None and position.size != length:
-        raise wire.WireError("length", f"JointState.position must have {length} entries, got {position.size}")
-    if not np.all(np.isfinite(position)):
-        raise wire.WireError("nan", "JointState.position is not finite")
-    velocity = np.asarray(message.get("velocity") or [], dtype=float)
-    effort = np.asarray(message.get("effort") or [], dtype=float)
-    stamp = _ros_stamp(message.get("header"))
+    position = wire._vector(message.get("position", []), "JointState.position", length)
+    velocity = wire._optional_vector(message.get("velocity") or None, "JointState.velocity", position.size)
+    effort = wire._optional_vector(message.get("effort") or None, "JointState.effort", position.size)
+    names = message.get("name", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise wire.WireError("type", "JointState.name must be an array of strings")
+    stamp = _ros_stamp(message)
     return wire.JointState(
-        position=position,
-        velocity=velocity if velocity.size == position.size else None,
-        effort=effort if effort.size == position.size else None,
-        timestamp=stamp,
-        valid=stamp > 0.0,
-        names=tuple(message.get("name", [])),
+        position=position, velocity=velocity, effort=effort, timestamp=stamp, valid=stamp > 0.0, names=tuple(names)
     )
 
 
 def _ros_pose(message):
     from scipy.spatial.transform import Rotation
 
-    pose_message = message["pose"]
-    p, o = pose_message["position"], pose_message["orientation"]
+    pose_message = _ros_fields(message.get("pose"), "PoseStamped.pose")
+    p = _ros_fields(pose_message.get("position"), "PoseStamped.pose.position")
+    o = _ros_fields(pose_message.get("orientation"), "PoseStamped.pose.orientation")
+    quaternion = np.array([wire._number(o.get(k), f"PoseStamped.pose.orientation.{k}") for k in "xyzw"])
+    if abs(np.linalg.norm(quaternion) - 1.0) > QUATERNION_TOLERANCE:
+        raise wire.WireError(
+            "range", f"PoseStamped orientation {quaternion.tolist()} is not a unit quaternion (±{QUATERNION_TOLERANCE})"
+        )
     pose = np.eye(4)
-    pose[:3, :3] = Rotation.from_quat([o["x"], o["y"], o["z"], o["w"]]).as_matrix()
-    pose[:3, 3] = [p["x"], p["y"], p["z"]]
-    if not np.all(np.isfinite(pose)):
-        raise wire.WireError("nan", "PoseStamped is not finite")
-    stamp = _ros_stamp(message.get("header"))
-    return wire.CartesianPose(
-        pose=pose, timestamp=stamp, valid=stamp > 0.0, reference_frame=(message.get("header") or {}).get("frame_id", "")
-    )
+    pose[:3, :3] = Rotation.from_quat(quaternion).as_matrix()
+    pose[:3, 3] = [wire._number(p.get(k), f"PoseStamped.pose.position.{k}") for k in "xyz"]
+    pose = wire.check_pose(pose, "PoseStamped.pose")
+    frame = _ros_fields(message.get("header") or {}, "header").get("frame_id", "")
+    if not isinstance(frame, str):
+        raise wire.WireError("type", "header.frame_id must be a string")
+    stamp = _ros_stamp(message)
+    return wire.CartesianPose(pose=pose, timestamp=stamp, valid=stamp > 0.0, reference_frame=frame)
 
 
 def _ros_operating_state(message):
@@ -441,9 +516,10 @@ def _ros_operating_state(message):
         raise wire.WireError("range", f"OperatingState.state must be one of {wire.OPERATING_STATES}, got {state!r}")
     return wire.OperatingState(
         state=state,
-        is_homed=bool(message.get("is_homed")),
-        is_busy=bool(message.get("is_busy")),
-        timestamp=_ros_stamp(message.get("header")),
+        # Strict booleans: bool("false") is True, and "is_homed" gates motion.
+        is_homed=wire._bool(message.get("is_homed"), "OperatingState.is_homed"),
+        is_busy=wire._bool(message.get("is_busy"), "OperatingState.is_busy"),
+        timestamp=_ros_stamp(message),
     )
 
 
@@ -491,6 +567,9 @@ class RosbridgeTransport(_StoreBackedTransport):
 
     def _callback(self, command, converter):
         def on_message(message):
+            if not isinstance(message, dict):
+                self._store.reject("type", f"{command.name} message must be an object, got {type(message).__name__}")
+                return
             try:
                 value = (
                     converter(message, command.length) if command.cisst_type == "prmStateJoint" else converter(message)
@@ -498,7 +577,7 @@ class RosbridgeTransport(_StoreBackedTransport):
             except wire.WireError as error:
                 self._store.reject(error.reason, str(error))
                 return
-            except (KeyError, TypeError, ValueError) as error:
+            except Exception as error:  # noqa: BLE001 - a converter bug must not kill roslibpy's thread
                 self._store.reject("malformed", repr(error))
                 return
             self._store.offer(command.name, value, value.timestamp, value.valid)

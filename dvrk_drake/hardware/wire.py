@@ -22,6 +22,8 @@ MAX_DATAGRAM_BYTES = 1024
 MAX_CONTAINERS = 32
 #: Largest Cartesian translation accepted (m): far beyond any dVRK workspace, so only garbage fails it.
 MAX_TRANSLATION = 10.0
+#: Largest |R Rᵀ − I| entry of an accepted rotation: float rounding of a serialised rotation, not drift.
+ROTATION_TOLERANCE = 1e-4
 
 #: Operating states of the dVRK arm state machine (reference section 1.2).
 OPERATING_STATES = ("DISABLED", "ENABLED", "PAUSED", "FAULT")
@@ -129,9 +131,7 @@ def joint_state_payload(
 
 
 def _frame_payload(pose) -> dict:
-    pose = np.asarray(pose, dtype=float)
-    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-        raise ValueError(f"pose must be a finite 4x4 matrix, got shape {pose.shape}")
+    pose = check_pose(pose, "pose")  # nothing leaves the process that the receiving side would refuse
     return {"Rotation": pose[:3, :3].tolist(), "Translation": pose[:3, 3].tolist()}
 
 
@@ -283,11 +283,31 @@ def _parse_frame(value, field: str) -> np.ndarray:
     for i, row in enumerate(rotation):
         pose[i, :3] = _vector(row, f"{field}.Rotation[{i}]", 3)
     pose[:3, 3] = _vector(value["Translation"], f"{field}.Translation", 3)
+    return check_pose(pose, field)
+
+
+def check_pose(pose, field: str) -> np.ndarray:
+    """`pose` as a 4x4 float array if it is a rigid transform a dVRK can report or reach: finite, a proper
+    rotation (orthonormal within ROTATION_TOLERANCE, determinant +1: a reflection passes orthonormality),
+    bottom row [0 0 0 1], translation within MAX_TRANSLATION of the frame's origin; else WireError."""
+    try:
+        pose = np.array(pose, dtype=float)
+    except (TypeError, ValueError):
+        raise WireError("type", f"{field} must be a 4x4 matrix of numbers") from None
+    if pose.shape != (4, 4):
+        raise WireError("length", f"{field} must be a 4x4 matrix, got shape {pose.shape}")
+    if not np.all(np.isfinite(pose)):
+        raise WireError("nan", f"{field} is not finite")
+    if np.max(np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0])) > 0.0:
+        raise WireError("range", f"{field} bottom row must be [0, 0, 0, 1], got {pose[3].tolist()}")
     if np.max(np.abs(pose[:3, 3])) > MAX_TRANSLATION:
         raise WireError("range", f"{field}.Translation {pose[:3, 3].tolist()} is beyond {MAX_TRANSLATION} m")
-    # A rotation that is not orthonormal would corrupt IK and FK comparisons downstream.
-    if np.max(np.abs(pose[:3, :3] @ pose[:3, :3].T - np.eye(3))) > 1e-4:
-        raise WireError("range", f"{field}.Rotation is not orthonormal")
+    # A rotation that is not orthonormal, or a reflection, would corrupt IK and FK comparisons downstream.
+    rotation = pose[:3, :3]
+    if np.max(np.abs(rotation @ rotation.T - np.eye(3))) > ROTATION_TOLERANCE:
+        raise WireError("range", f"{field}.Rotation is not orthonormal (tolerance {ROTATION_TOLERANCE})")
+    if np.linalg.det(rotation) < 0.0:
+        raise WireError("range", f"{field}.Rotation has determinant -1: a reflection, not a rotation")
     return pose
 
 

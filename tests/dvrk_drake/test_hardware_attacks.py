@@ -19,7 +19,7 @@ from diagrams.commands.real import EXIT_CODES
 from diagrams.real import PsmGraspOptions, RealConfig, RealRun, read_run_log
 from dvrk_drake import kinematics
 from dvrk_drake.hardware.crtk import PSM_KIND, CrtkArm, read_commands
-from dvrk_drake.hardware.transport import SocketStreamerTransport
+from dvrk_drake.hardware.transport import CLOCK_SAMPLES, SocketStreamerTransport
 from dvrk_drake.hardware_station import start_hardware
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
 from dvrk_drake.scenario import default_max_step
@@ -225,7 +225,8 @@ def test_every_measurement_from_the_streamer_itself_is_checked_before_use(name, 
         streamer.bind(("127.0.0.1", 0))
         target = ("127.0.0.1", transport.port)
         home = kinematics.PSM_HOME.tolist()
-        streamer.sendto(_joint(home, 1.0), target)
+        for k in range(CLOCK_SAMPLES):  # the samples that map the dVRK clock; the last is the good one
+            streamer.sendto(_joint(home, 1.0 + 0.001 * k), target)
         started = time.monotonic()
         assert transport.wait_until(lambda: transport.latest("measured_js") is not None, 2.0)
         streamer.sendto(data, target)
@@ -236,6 +237,7 @@ def test_every_measurement_from_the_streamer_itself_is_checked_before_use(name, 
             assert CrtkArm(transport, "PSM1").last_receive_age() == float("inf")
         else:
             assert transport.counters()["rejected"] == {reason: 1}, transport.counters()
+            assert transport.counters()["clock"]["waiting"] == CLOCK_SAMPLES - 1
             np.testing.assert_array_equal(sample.value.position, home)
         # The real stream goes on: a fresh sample on the dVRK clock is accepted after it.
         streamer.sendto(_joint(home, 1.0 + time.monotonic() - started + 0.01), target)

@@ -230,24 +230,42 @@ def test_the_fake_dvrk_command_streams_the_wire_format_and_rejects_bad_options()
 def test_the_fake_rejects_and_counts_bad_commands_and_keeps_serving():
     import socket
 
+    from dvrk_drake.hardware import wire
+
+    bad = (
+        b'{"servo_jp": {"Goal": [0.1',
+        b'{"servo_jp":{"Goal":[' + b"0.0," * 300 + b"0.0]}}",
+        b'{"explode": ""}',
+        b'{"servo_jp":{"Goal":[0.1,0.0]}}',
+        b'{"servo_jp":{"Goal":[NaN,0,0.12,0]}}',
+        b'{"state_command":"selfdestruct"}',
+    )
+    # Valid commands a stranger might send to steer, fault or redirect the fake.
+    hostile = (
+        wire.encode("fake/fault", ""),
+        wire.encode("hold", ""),
+        wire.encode("state_command", "disable"),
+        wire.encode("set_base_frame", wire.cartesian_set_payload(np.eye(4))),
+        wire.encode("servo_jp", wire.joint_set_payload([0.3, 0.0, 0.12, 0.0])),
+    )
     with fake_arm("ECM", "--initial", 0, 0, 0.12, 0) as (arm, fake):
         _ready(arm, timeout=2.0)
-        attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        attacker.bind(("127.0.0.1", 0))
-        for data in (
-            b'{"servo_jp": {"Goal": [0.1',
-            b'{"servo_jp":{"Goal":[' + b"0.0," * 300 + b"0.0]}}",
-            b'{"explode": ""}',
-            b'{"servo_jp":{"Goal":[0.1,0.0]}}',
-            b'{"servo_jp":{"Goal":[NaN,0,0.12,0]}}',
-            b'{"state_command":"selfdestruct"}',
-        ):
-            attacker.sendto(data, arm.transport.peer)
-        attacker.close()
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        stranger.bind(("127.0.0.1", 0))
+        stranger.settimeout(0.2)
+        for data in bad + hostile:
+            stranger.sendto(data, arm.transport.peer)
+        for data in bad:  # the client's own socket: each is refused by its reason
+            arm.transport._socket.sendto(data, arm.transport.peer)
         time.sleep(0.05)
+        with pytest.raises(socket.timeout):  # the stream never turned to the stranger
+            stranger.recvfrom(2048)
+        stranger.close()
         arm.servo_jp([0.01, 0.0, 0.12, 0.0])  # the client is still the one served
         assert arm.transport.wait_until(lambda: arm.measured_jp()[0] == 0.01, 1.0)
+        assert arm.operating_state() == "ENABLED"
     assert fake.summary["rejects"] == {
+        "foreign_sender": len(bad) + len(hostile),
         "malformed": 1,
         "oversized": 1,
         "unknown_command": 1,
@@ -255,6 +273,7 @@ def test_the_fake_rejects_and_counts_bad_commands_and_keeps_serving():
         "nan": 1,
         "range": 1,
     }
+    assert fake.summary["tracking_faults"] == 0 and not fake.summary["fault_reasons"]
     assert fake.summary["state"] == "ENABLED"
 
 

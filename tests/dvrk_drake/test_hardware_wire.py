@@ -9,11 +9,20 @@ import pytest
 
 from dvrk_drake.hardware import wire
 from dvrk_drake.hardware.crtk import PSM_KIND, CrtkArm, read_commands
-from dvrk_drake.hardware.transport import SocketStreamerTransport
+from dvrk_drake.hardware.transport import CLOCK_SAMPLES, SocketStreamerTransport
 
 
 def _joint(position, ts, **kw):
     return wire.encode("measured_js", wire.joint_state_payload(position, ts, **kw))
+
+
+def _warm_up(sender, target, position, start: float = 1.0) -> float:
+    """The CLOCK_SAMPLES samples 1 ms apart that map the dVRK clock (the last is the first measurement); returns
+    the last timestamp."""
+    stamps = [start + 0.001 * k for k in range(CLOCK_SAMPLES)]
+    for stamp in stamps:
+        sender.sendto(_joint(position, stamp), target)
+    return stamps[-1]
 
 
 def test_datagrams_are_compact_one_key_objects_and_round_trip():
@@ -98,20 +107,21 @@ def test_client_counts_bad_udp_datagrams_and_keeps_the_latest_good_value():
         sender.bind(("127.0.0.1", 0))
         target = ("127.0.0.1", transport.port)
         good = [0.1, 0.2, 0.12, 0.0, 0.0, 0.0]
+        last = _warm_up(sender, target, good)  # the first CLOCK_SAMPLES - 1 are refused: no clock yet
         datagrams = [
-            _joint(good, 5.0),  # accepted
             b'{"measured_js": {"Position": [0.1',  # malformed
             b'{"measured_js":' + b"[" + b"0.0," * 400 + b"0.0]}",  # oversized (> 1024)
             b'{"no_such_command": ""}',  # unknown command
-            _joint([9.0] * 5, 6.0),  # wrong length
-            b'{"measured_js":{"Position":[NaN,0,0,0,0,0],"Timestamp":7.0,"Valid":true}}',
-            _joint([0.3] * 6, 4.0),  # out of order (older than 5.0)
-            _joint(good, 5.0),  # duplicate timestamp
-            b'{"measured_js":{"Position":[0,0,0,0,0,0],"Timestamp":8.0,"Valid":true,"Extra":1}}',
+            _joint([9.0] * 5, 1.1),  # wrong length
+            b'{"measured_js":{"Position":[NaN,0,0,0,0,0],"Timestamp":1.2,"Valid":true}}',
+            _joint([0.3] * 6, 0.5),  # out of order (older than the last)
+            _joint(good, last),  # duplicate timestamp
+            b'{"measured_js":{"Position":[0,0,0,0,0,0],"Timestamp":1.3,"Valid":true,"Extra":1}}',
         ]
         for data in datagrams:
             sender.sendto(data, target)
         assert transport.wait_until(lambda: transport.counters()["rejected_total"] >= 8, 2.0), transport.counters()
+        assert transport.counters()["clock"]["waiting"] == CLOCK_SAMPLES - 1
         counters = transport.counters()["rejected"]
         assert counters == {
             "malformed": 1,
@@ -125,10 +135,10 @@ def test_client_counts_bad_udp_datagrams_and_keeps_the_latest_good_value():
         }
         sample = transport.latest("measured_js")
         np.testing.assert_allclose(sample.value.position, good)
-        assert sample.timestamp == 5.0
+        assert sample.timestamp == last
         # The thread is alive: a newer sample still gets through, and replies go to the sender.
-        sender.sendto(_joint([0.2] * 6, 9.0), target)
-        assert transport.wait_until(lambda: transport.latest("measured_js").timestamp == 9.0, 2.0)
+        sender.sendto(_joint([0.2] * 6, 1.5), target)
+        assert transport.wait_until(lambda: transport.latest("measured_js").timestamp == 1.5, 2.0)
         assert transport.peer == sender.getsockname()
         transport.send("hold", "")
         sender.settimeout(1.0)
@@ -240,14 +250,15 @@ def test_rosbridge_transport_converts_crtk_topics(monkeypatch):
     arm = CrtkArm(transport, "PSM1")
     topics = _FakeRoslibpy.topics
     assert topics["/PSM1/measured_js"].message_type == "sensor_msgs/JointState"
-    topics["/PSM1/measured_js"].callback(
-        {
-            "header": {"stamp": {"secs": 12, "nsecs": 500000000}},
-            "position": [0.1, 0.2, 0.12, 0.0, 0.0, 0.0],
-            "velocity": [],
-            "effort": [],
-        }
-    )
+    for nanoseconds in range(500000000 - CLOCK_SAMPLES + 1, 500000001):  # the last maps the clock
+        topics["/PSM1/measured_js"].callback(
+            {
+                "header": {"stamp": {"secs": 12, "nsecs": nanoseconds}},
+                "position": [0.1, 0.2, 0.12, 0.0, 0.0, 0.0],
+                "velocity": [],
+                "effort": [],
+            }
+        )
     q, ts = arm.measured_jp(extra=True)
     assert ts == 12.5 and q.tolist() == [0.1, 0.2, 0.12, 0.0, 0.0, 0.0]
     # crtk_python_client's shapes: the array alone, the timestamp only with extra=True.
@@ -256,6 +267,7 @@ def test_rosbridge_transport_converts_crtk_topics(monkeypatch):
     assert position.tolist() == q.tolist() and stamp == 12.5 and len(arm.measured_js()) == 3
     topics["/PSM1/measured_js"].callback({"header": {"stamp": {"sec": 13, "nanosec": 0}}, "position": [0.0] * 5})
     assert transport.counters()["rejected"] == {"length": 1}
+    assert transport.counters()["clock"]["waiting"] == CLOCK_SAMPLES - 1
     half = np.sqrt(0.5)
     topics["/PSM1/measured_cp"].callback(
         {
@@ -285,9 +297,11 @@ def test_polling_wait_returns_at_the_datagram_that_satisfies_it_and_leaves_the_r
     with SocketStreamerTransport(read_commands(PSM_KIND), port=0, background=False) as transport:
         sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sender.bind(("127.0.0.1", 0))
+        target = ("127.0.0.1", transport.port)
+        first = _warm_up(sender, target, [0.0] * 6)
         for k in range(1, 4):
-            sender.sendto(_joint([0.01 * k] * 6, float(k)), ("127.0.0.1", transport.port))
-        time.sleep(0.05)  # all three are queued before the wait starts
+            sender.sendto(_joint([0.01 * k] * 6, first + 0.001 * k), target)
+        time.sleep(0.05)  # all are queued before the wait starts
 
         def first_arrived():
             sample = transport.latest("measured_js")
@@ -295,6 +309,6 @@ def test_polling_wait_returns_at_the_datagram_that_satisfies_it_and_leaves_the_r
 
         assert transport.wait_until(first_arrived, 2.0)
         assert transport.counters()["accepted"] == {"measured_js": 1}
-        assert transport.latest("measured_js").timestamp == 3.0  # draining read
-        assert transport.counters()["accepted"] == {"measured_js": 3}
+        assert transport.latest("measured_js").timestamp == pytest.approx(first + 0.003)  # draining read
+        assert transport.counters()["accepted"] == {"measured_js": 4}
         sender.close()
