@@ -481,12 +481,13 @@ def _register_prior_learners():
         ("-invariants", "ours", "recorded tool poses", "replay", ReplayData("invariants")),
         ("-lasa", "variant", "recorded pen paths (flat)", "replay", ReplayData("lasa", LASA_SET)),
         ("-nonhuman", "control", "non-human matched to the task's own set", "replay", ReplayData(nonhuman=True)),
+        ("-nonhuman-ours", "control", "non-human matched to 'ours'", "replay", ReplayData("builtin", OURS_SET, True)),
         ("-random", "control", "random actions", "random", None),
         ("-scripted", "control", "scripted stay-high-then-descend (no data)", "scripted", None),
         ("-oracle", "control", "the task's oracle (privileged)", "oracle", None),
     ]
     for suffix, kind, words, prior_kind, data in arms:
-        no_grasp_channel = suffix in ("-ours", "-invariants", "-lasa")
+        no_grasp_channel = suffix in ("-ours", "-invariants", "-lasa", "-nonhuman-ours")
         register(
             Method(
                 f"sac-her-sb3-adl-prior{suffix}" if prior_kind == "replay" else f"sac-her-sb3-prior{suffix}",
