@@ -1,9 +1,12 @@
 """A Drake LeafSystem that holds any `sf_policy` agent and acts at a fixed control period.
 
 The action is discrete state, updated by a periodic event and exposed as a state output port, so the
-plant's steps between ticks read it without running Python (zero-order hold). When a `reward` input
-is connected, every tick also hands the agent the transition that ended there, so the agent can adapt
-online inside a diagram just as it does in the gymnasium loop.
+plant's steps between ticks read it without running Python (zero-order hold). With ``learn_online`` the
+system has a `reward` input, and every tick hands the agent the transition that ended there (the reward
+read then is that transition's), so the agent adapts online inside a diagram just as it does in the
+gymnasium loop; an SF-GPI agent regresses its reward weights from these, which start at zero: without
+``learn_online`` it keeps them and barely moves. The optional `episode_end` input (1 at the end of a
+terminal step) makes that tick's transition terminal and holds instead of acting.
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ from dvrk_drake.leaf_system import NoWitnessLeafSystem
 class AgentPolicySystem(NoWitnessLeafSystem):
     """Wraps `agent` (reset / act / observe, see docs/contracts.md).
 
-    Ports: input `observation` (task_spec.observation_dim); optional input `reward` (1); output
+    Ports: input `observation` (task_spec.observation_dim); input `reward` (1, with ``learn_online``);
+    optional input `episode_end` (1, unconnected: never); output
     `action` (task_spec.action_dim) in robot units: Cartesian increment of the PSM tip (m) or ECM
     joint increments (rad); with an agent that reports ``last_activations`` (SF-GPI: one weight per
     module), output `activations`, the latest decision's (record it with a VectorLogSink). Everything the
@@ -25,10 +29,12 @@ class AgentPolicySystem(NoWitnessLeafSystem):
 
     A non-finite observation or action (or an action of the wrong shape) gives a zero increment (hold)
     and an action outside [task_spec.low, task_spec.high] is clipped; `counts(context)` says how often.
+    `set_acting(context, False)` pauses the policy (zero increments, the agent neither acts nor learns) until
+    `set_acting(context, True)`, e.g. while a protocol moves the jaw.
     """
 
     #: What `counts` reports, in the order of the counts state.
-    COUNTS = ("held_nonfinite_observation", "held_bad_action", "clipped_action")
+    COUNTS = ("held_nonfinite_observation", "held_bad_action", "clipped_action", "held_paused", "episode_ends")
 
     def __init__(self, agent, task_spec, control_period=None, learn_online=False):
         super().__init__()
@@ -40,6 +46,8 @@ class AgentPolicySystem(NoWitnessLeafSystem):
             raise ValueError(f"control_period: expected a positive number of seconds, got {period}")
         self.observation_port = self.DeclareVectorInputPort("observation", task_spec.observation_dim)
         self.reward_port = self.DeclareVectorInputPort("reward", 1) if self._learn else None
+        self.episode_end_port = self.DeclareVectorInputPort("episode_end", 1)
+        self._acting_index = self.DeclareDiscreteState(np.ones(1))
         self._action_index = self.DeclareDiscreteState(task_spec.action_dim)
         # Previous observation/action, NaN until the first tick, for the online transitions.
         self._previous_index = self.DeclareDiscreteState(
@@ -61,22 +69,33 @@ class AgentPolicySystem(NoWitnessLeafSystem):
     def agent(self):
         return self._agent
 
+    def _hold(self, discrete_state, counts, reason: int):
+        """Zero increment, and the next transition starts afresh."""
+        counts.SetAtIndex(reason, counts.GetAtIndex(reason) + 1)
+        discrete_state.get_mutable_vector(self._action_index).SetFromVector(np.zeros(self._spec.action_dim))
+        discrete_state.get_mutable_vector(self._previous_index).SetFromVector(
+            np.full(self._spec.observation_dim + self._spec.action_dim, np.nan)
+        )
+        return EventStatus.Succeeded()
+
     def _tick(self, context, discrete_state):
+        counts = discrete_state.get_mutable_vector(self._counts_index)
+        if context.get_discrete_state(self._acting_index).get_value()[0] < 0.5:
+            return self._hold(discrete_state, counts, 3)
         observation = np.array(self.observation_port.Eval(context), dtype=float)
         # A copy: the state's buffer is reused by Drake, and the agent keeps what it is given.
         previous = np.array(context.get_discrete_state(self._previous_index).get_value(), dtype=float)
         n_obs = self._spec.observation_dim
-        counts = discrete_state.get_mutable_vector(self._counts_index)
         hold = np.zeros(self._spec.action_dim)
         if not np.all(np.isfinite(observation)):
             # Nothing to act on (and no transition to learn from): hold, and start the next one afresh.
-            counts.SetAtIndex(0, counts.GetAtIndex(0) + 1)
-            discrete_state.get_mutable_vector(self._action_index).SetFromVector(hold)
-            discrete_state.get_mutable_vector(self._previous_index).SetFromVector(np.full(previous.size, np.nan))
-            return EventStatus.Succeeded()
+            return self._hold(discrete_state, counts, 0)
+        ended = self.episode_end_port.HasValue(context) and not self.episode_end_port.Eval(context)[0] <= 0.5
         if self._learn and np.all(np.isfinite(previous)):
             reward = float(self.reward_port.Eval(context)[0])
-            self._agent.observe(previous[:n_obs], previous[n_obs:], reward, observation, False, False)
+            self._agent.observe(previous[:n_obs], previous[n_obs:], reward, observation, bool(ended), False)
+        if ended:
+            return self._hold(discrete_state, counts, 4)
         action = np.asarray(self._agent.act(observation), dtype=float)
         if action.shape != (self._spec.action_dim,) or not np.all(np.isfinite(action)):
             # A policy fault must never move the arm: emit a zero increment (hold).
@@ -98,6 +117,15 @@ class AgentPolicySystem(NoWitnessLeafSystem):
         """How often this system held or clipped (`COUNTS`), from ``context`` (this system's context)."""
         values = context.get_discrete_state(self._counts_index).get_value()
         return {name: int(value) for name, value in zip(self.COUNTS, values)}
+
+    def set_acting(self, context, acting: bool) -> None:
+        """Resume (True) or pause (False: zero increments from now on, the agent idle) the policy; either way
+        the next transition starts afresh. ``context``: this system's context (between simulator advances)."""
+        context.get_mutable_discrete_state(self._acting_index).SetFromVector([1.0 if acting else 0.0])
+        context.get_mutable_discrete_state(self._action_index).SetFromVector(np.zeros(self._spec.action_dim))
+        context.get_mutable_discrete_state(self._previous_index).SetFromVector(
+            np.full(self._spec.observation_dim + self._spec.action_dim, np.nan)
+        )
 
     def reset_state(self, context):
         """Zero action, forget the previous transition (call at episode start)."""

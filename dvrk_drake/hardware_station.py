@@ -190,7 +190,8 @@ class ArmHardwareInterface(LeafSystem):
 
     # -- measurements
 
-    def _read(self, context, values, book) -> None:
+    def _read(self, context, values, book, ready: bool | None = None) -> None:
+        """The latest measurement into ``values``; ``ready``: the arm's state this tick (read now if None)."""
         if self._arm is None:
             values[:] = np.nan
             values[self._time_index] = context.get_time()  # nothing to be stale
@@ -211,7 +212,8 @@ class ArmHardwareInterface(LeafSystem):
                 book[_JAW_SEQUENCE], book[_JAW_RECEIVED] = jaw.sequence, jaw.received_at
                 values[self._dof] = jaw.value.position[0]
         # A FAULT, or an arm no longer enabled and homed after start-up, is a fault for the diagram.
-        values[self._fault_index] = 0.0 if self._ready() and not book[_STOPPED] else 1.0
+        ready = self._ready() if ready is None else ready
+        values[self._fault_index] = 0.0 if ready and not book[_STOPPED] else 1.0
 
     def where(self) -> str:
         """The arm, its client port and its peer, for error messages."""
@@ -242,7 +244,9 @@ class ArmHardwareInterface(LeafSystem):
         book = discrete_state.get_mutable_vector(self._book_index).get_mutable_value()
         values[:] = context.get_discrete_state(self._state_index).value()
         book[:] = context.get_discrete_state(self._book_index).value()
-        self._read(context, values, book)
+        # One read of the operating state per tick: the fault flag and the send decision agree.
+        ready = self._arm is not None and self._ready()
+        self._read(context, values, book, ready)
         if self._arm is not None and book[_SEQUENCE] < 0:  # nothing measured yet: hold, and wait so long
             self._count(book, "held_awaiting_measurement")
             now = time.monotonic()
@@ -257,8 +261,8 @@ class ArmHardwareInterface(LeafSystem):
                 )
             return EventStatus.Succeeded()
         if self._arm is not None:
-            self._send(context, values, book)
-            values[self._fault_index] = 0.0 if self._ready() and not book[_STOPPED] else 1.0
+            self._send(context, values, book, ready)
+            values[self._fault_index] = 0.0 if ready and not book[_STOPPED] else 1.0
         return EventStatus.Succeeded()
 
     # -- commands
@@ -297,12 +301,12 @@ class ArmHardwareInterface(LeafSystem):
             except (OSError, ConnectionError):
                 self._count(book, "send_failed")
 
-    def _send(self, context, values, book) -> None:
+    def _send(self, context, values, book, ready: bool) -> None:
         arm = self._arm
         if book[_STOPPED]:
             self._count(book, "held_stopped")
             return
-        if not self._ready():
+        if not ready:
             self._count(book, "held_not_ready")
             return
         self._count(book, "ticks_ready")

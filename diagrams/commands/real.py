@@ -1,12 +1,13 @@
 """`dvrk-sf real`: run a real-world task (paper C.3) on a dVRK, or on the fake one, through the hardware station.
 
     dvrk-sf real --config lab.yaml psm-reach-grasp|ecm-localize|ecm-track-tool [--out DIR] [--seed S]
-                 [--policy oracle|sf-gpi] [--checkpoint PATH] [--meshcat]
+                 [--policy oracle|sf-gpi] [--checkpoint PATH] [--meshcat] [--yes]
 
 The YAML file is a `diagrams.real.RealConfig` (see docs/lab.example.yaml): the rig as a `DvrkScenario`
 (driver: CRTK arms with their ports and streamer addresses, or ``!SimulatedDriver {}`` to run the same
 protocol in simulation; timing, registration, camera), the policy and the task options. The run enables and homes the arms, runs the task at
-real time, prompts the operator on the terminal (type q to stop at a prompt), and writes ``log.jsonl``,
+real time, prompts the operator on the terminal (type q to stop at a prompt; ``--yes``, and any run on a
+``!SimulatedDriver``, answers every prompt with Enter), and writes ``log.jsonl``,
 ``summary.json`` and the figures into a run folder. Ctrl-C tells every arm to hold and ends the run.
 Exit status: 0 completed, 1 arm fault, 2 bad configuration, 3 stopped by the operator, 4 error, 5 measurement
 stream stale (the arms were held and disabled), 130 Ctrl-C. Every run, whatever its status, ends with a hold.
@@ -31,12 +32,20 @@ def register(parser):
     )
     parser.add_argument("--seed", type=int, default=None, help="overrides the config's seed")
     parser.add_argument("--policy", choices=POLICIES, default=None, help="overrides policy.kind")
-    parser.add_argument("--checkpoint", default=None, help="overrides policy.checkpoint (sf-gpi)")
+    parser.add_argument(
+        "--checkpoint", default=None, help="overrides policy.checkpoint (sf-gpi; relative to the current folder)"
+    )
     parser.add_argument("--meshcat", action="store_true", help="draw the measured arms live in Meshcat (localhost)")
+    parser.add_argument(
+        "--yes",
+        action="store_true",
+        help="answer every operator prompt with Enter (planned gauze positions accepted); always so in simulation",
+    )
 
 
 def run(args) -> int:
     from diagrams.real import RealRun, default_run_dir, load_real_config
+    from diagrams.real.runner import accept_every_prompt
 
     try:
         config = load_real_config(args.config)
@@ -46,7 +55,10 @@ def run(args) -> int:
             config.policy = dataclasses.replace(
                 config.policy,
                 kind=args.policy or config.policy.kind,
-                checkpoint=args.checkpoint or config.policy.checkpoint,
+                # a path typed on the command line is the current folder's (the config's are its folder's)
+                checkpoint=str(pathlib.Path(args.checkpoint).resolve())
+                if args.checkpoint
+                else config.policy.checkpoint,
             )
         config.validate()
     except ValueError as error:
@@ -66,7 +78,11 @@ def run(args) -> int:
             run_dir,
             meshcat=meshcat,
             config_dir=pathlib.Path(args.config).resolve().parent,
-            prompt=lambda message: input(f"{message}: "),
+            prompt=(
+                accept_every_prompt
+                if args.yes or not config.scenario.hardware
+                else (lambda message: input(f"{message}: "))
+            ),
         )
     except ValueError as error:
         print(f"dvrk-sf real: config {args.config}: {error}", file=sys.stderr)

@@ -1,6 +1,7 @@
-"""One protocol class per real task (paper C.3): how it builds its task diagram on the rig, runs its trials
-through a `diagrams.real.runner.RealRun`, and summarises and plots them. `PROTOCOLS` maps each real task
-name to its class; adding a real task is one class here and one entry there."""
+"""One protocol class per real task (paper C.3): how it builds its task diagram on the rig, when an episode
+ends, runs its trials through a `diagrams.real.runner.RealRun` (each trial one advance of the deployed diagram,
+the policy LeafSystem inside it), and summarises and plots them. `PROTOCOLS` maps each real task name to its
+class; adding a real task is one class here and one entry there."""
 
 from __future__ import annotations
 
@@ -42,8 +43,13 @@ class RealProtocol(abc.ABC):
         """The task diagram on the rig (``config.scenario``), with the opened ``arms``."""
 
     @abc.abstractmethod
+    def episode_end(self, task):
+        """``ended(task_signals) -> bool``: when a trial's policy phase ends (its last transition terminal), or
+        None when only its step budget ends it."""
+
+    @abc.abstractmethod
     def run(self, real_run, rng: np.random.Generator, agent) -> None:
-        """Every trial, through ``real_run`` (its task, ask, step, act, learn and log)."""
+        """Every trial, through ``real_run`` (its task, ask, run_policy, hold and log)."""
 
     @abc.abstractmethod
     def summary(self) -> dict:
@@ -62,6 +68,10 @@ class PsmReachGraspProtocol(RealProtocol):
 
     def build(self, arms, camera_factory=None, meshcat=None):
         return RealPsmGraspTask(self.config.psm_grasp, self.config.scenario, arms, meshcat)
+
+    def episode_end(self, task):
+        grasp_distance = self.config.psm_grasp.grasp_distance
+        return lambda signals: task.info_from(signals)["distance"] < grasp_distance
 
     def run(self, real_run, rng, agent):
         o = self.config.psm_grasp
@@ -121,7 +131,7 @@ class PsmReachGraspProtocol(RealProtocol):
                 if gauze is not None
                 else np.array([np.mean(o.gauze_area[:2]), np.mean(o.gauze_area[2:]), o.gauze_z])
             )
-            observation, info = task.reset(rng)
+            task.reset(rng)
             for attempt in range(3):
                 try:
                     gauze = task.gauze_from_camera()
@@ -132,26 +142,18 @@ class PsmReachGraspProtocol(RealProtocol):
                         raise RunStopped("stopped", f"the gauze could not be measured: {error}") from None
                     real_run.ask("No gauze found in the ECM image; adjust it and press Enter")
             task.set_gauze(gauze)
-            observation = task.observation()
         else:
             task.gauze_position = np.asarray(gauze, float)
-            observation, info = task.reset(rng)
+            task.reset(rng)
         real_run.log.write("attempt_start", gauze=gauze, goal=task.goal(), jaw_tip=task.jaw_tip(), **labels)
         agent.reset(seed=int(rng.integers(2**31)))
-        triggered, steps = False, 0
-        for _ in range(o.max_steps):
-            action = real_run.act(agent, observation, labels)
-            next_observation, reward, info, _ = real_run.step(action, labels)
-            steps += 1
-            triggered = info["distance"] < o.grasp_distance
-            real_run.learn(agent, observation, action, reward, next_observation, triggered)
-            observation = next_observation
-            if triggered:
-                break
+        records = real_run.run_policy(labels, o.max_steps)
+        distance = records[-1]["distance"] if records else task.info_from(task.signals())["distance"]
+        triggered = bool(distance < o.grasp_distance)
         outcome = {
-            "steps": steps,
+            "steps": len(records),
             "grasp_triggered": triggered,
-            "reach_distance": float(info["distance"]),
+            "reach_distance": float(distance),
             "gauze": np.asarray(gauze, float).tolist(),
             "agent": agent.end_episode(),
         }
@@ -173,16 +175,20 @@ class PsmReachGraspProtocol(RealProtocol):
         steps in a row without progress, or `JAW_PATIENCE` x jaw_steps in all, and it has not."""
         task, tolerance = real_run.task, kinematics.PSM_MODEL.goal_tolerance
         task.set_jaw(angle)
-        best, stalled = abs(task.jaw() - angle), 0
-        for _ in range(JAW_PATIENCE * self.config.psm_grasp.jaw_steps):
-            real_run.step(np.zeros(task.spec.action_dim), labels, phase=phase)
-            error = abs(task.jaw() - angle)
+        progress = {"best": abs(task.jaw() - angle), "stalled": 0, "reached": False}
+
+        def reached_or_stalled(_record) -> bool:
+            error = abs(task.jaw() - angle)  # the state at the end of the step the record is of
             if error < tolerance:
+                progress["reached"] = True
                 return True
-            stalled = 0 if error < best - JAW_PROGRESS * tolerance else stalled + 1
-            best = min(best, error)
-            if stalled >= self.config.psm_grasp.jaw_steps:
-                break
+            progress["stalled"] = 0 if error < progress["best"] - JAW_PROGRESS * tolerance else progress["stalled"] + 1
+            progress["best"] = min(progress["best"], error)
+            return progress["stalled"] >= self.config.psm_grasp.jaw_steps
+
+        real_run.hold(labels, phase, JAW_PATIENCE * self.config.psm_grasp.jaw_steps, reached_or_stalled)
+        if progress["reached"]:
+            return True
         real_run.log.write("jaw_not_reached", phase=phase, goal=angle, jaw=task.jaw(), **labels)
         return False
 
@@ -233,6 +239,16 @@ class _EcmProtocol(RealProtocol):
     def build(self, arms, camera_factory=None, meshcat=None):
         return RealEcmTask(self.options, self.moving, self.config.scenario, arms, camera_factory, meshcat)
 
+    def episode_end(self, task):
+        if self.moving:  # tracking runs its steps whatever happens
+            return None
+
+        def centred(signals) -> bool:
+            info = task.info_from(signals)
+            return bool(info["success"] and info.get("in_view", True))
+
+        return centred
+
     def run(self, real_run, rng, agent):
         task, options, moving = real_run.task, self.options, self.moving
         count, steps_max = self._trials()
@@ -244,7 +260,7 @@ class _EcmProtocol(RealProtocol):
             offset = rng.uniform(-options.start_offset, options.start_offset, 2)
             task.start_q = np.clip(np.asarray(options.start_ecm_q, float) + np.r_[offset, 0.0, 0.0], lower, upper)
             labels = {"trial": trial}
-            observation, info = task.reset(rng)
+            _, info = task.reset(rng)
             start_error = task.normalised_error(task.signals())
             real_run.log.write(
                 "trial_start",
@@ -262,19 +278,13 @@ class _EcmProtocol(RealProtocol):
                 [task.context.get_time()],
             )
             tracked, reached = 0, False
-            for _ in range(steps_max):
-                action = real_run.act(agent, observation, labels)
-                next_observation, reward, info, record = real_run.step(action, labels)
-                distances.append(info["distance"])
+            for record in real_run.run_policy(labels, steps_max):
+                distances.append(record["distance"])
                 normalised.append(float(np.linalg.norm(record["normalised_error"])))
                 times.append(record["sim_time"])
-                success = bool(info["success"] and info.get("in_view", True))
+                success = bool(record["success"] and record["in_view"])
                 tracked += int(success)
                 reached = reached or success
-                real_run.learn(agent, observation, action, reward, next_observation, success and not moving)
-                observation = next_observation
-                if success and not moving:
-                    break
             agent_stats = agent.end_episode()
             steps = len(distances) - 1
             score = tracked / steps if moving else float(reached)

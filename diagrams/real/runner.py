@@ -1,5 +1,10 @@
 """`RealRun`: one ``dvrk-sf real`` run of a real task's protocol (`diagrams.real.protocols`) on the rig,
-with its log, safety monitor, final hold, summary and figures."""
+with its log, safety monitor, final hold, summary and figures.
+
+The run is one Diagram (`diagrams.deployment.PolicyDeployment`): the task's diagram on the rig's station
+and the policy LeafSystem, advanced by its Simulator. Each step's record is written by the publish at the end
+of the step; an arm fault or a stopped stream stops the simulator through its monitor, and the run ends
+with a hold."""
 
 from __future__ import annotations
 
@@ -10,6 +15,7 @@ import time
 
 import numpy as np
 
+from diagrams.deployment import DeploymentStopped, PolicyDeployment
 from diagrams.real.config import RealConfig
 from diagrams.real.log import RunLog, plain
 from diagrams.real.policies import make_policy, resolve_checkpoint
@@ -38,7 +44,7 @@ class _Monitor:
         self._states = {}
         self.interventions = {}
 
-    def check(self, **where) -> bool:
+    def check(self, **where) -> None:
         task = self.task
         for safety in self.filters:
             name = safety.get_name()
@@ -70,16 +76,27 @@ class _Monitor:
                     "operating_state", arm=arm.name, dvrk_time=stamp, **(summary or {"state": None}), **where
                 )
                 self._states[label] = summary
-        fault = task.station_output("arm_fault")[0]
-        return bool(not fault <= 0.5)
+
+
+def accept_every_prompt(message: str) -> str:
+    """Enter at every prompt (planned gauze positions accepted), printing what was asked."""
+    print(f"{message}: [accepted]", flush=True)
+    return ""
+
+
+def arm_faulted(task) -> bool:
+    """The station's ``arm_fault`` is set (a NaN counts as a fault)."""
+    return bool(not task.station_output("arm_fault")[0] <= 0.5)
 
 
 class RealRun:
     """One ``dvrk-sf real`` run: opens the arms (binding their client ports), builds the task on the hardware
     station, starts the hardware, runs the protocol in real time, writes the log, the figures and a summary.
 
-    ``prompt(message) -> str`` asks the operator (default `input`); ``on_step(record)`` sees every step
-    record; ``camera_factory`` replaces the station's camera for the ECM tasks (see RealEcmTask).
+    ``prompt(message) -> str`` asks the operator (default: `input` on hardware; a simulated rig has no one to
+    ask, so `accept_every_prompt`); ``on_step(record)`` sees every step
+    record (from the diagram's end-of-step publish); ``camera_factory`` replaces the station's camera for the
+    ECM tasks (see RealEcmTask).
     """
 
     def __init__(
@@ -102,7 +119,7 @@ class RealRun:
         self.task_name = task
         self.run_dir = pathlib.Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.prompt = prompt or input
+        self.prompt = prompt or (input if config.scenario.hardware else accept_every_prompt)
         self.on_step = on_step
         self.camera_factory = camera_factory
         self.meshcat = meshcat
@@ -117,6 +134,8 @@ class RealRun:
             raise
         self.ports = {label: getattr(arm.transport, "port", None) for label, arm in self.arms.items()}
         self.task = None
+        self.deployment = None
+        self._labels, self._phase = {}, "policy"
 
     # -- helpers
 
@@ -150,19 +169,36 @@ class RealRun:
             state["ecm_q"] = task.station_output("ecm_position_measured")
         return state
 
-    def step(self, action, labels: dict, phase: str = "policy"):
-        """One control step; logs it and what changed; raises RunStopped on an arm fault."""
-        task = self.task
-        signals = task.step(np.asarray(action, dtype=float))
+    def run_policy(self, labels: dict, max_steps: int) -> list[dict]:
+        """The policy drives the task for up to `max_steps` steps (one advance of the diagram; the protocol's
+        `episode_end` ends it early); returns the steps' records. Raises RunStopped on an arm fault."""
+        return self._advance(labels, "policy", max_steps, acting=True)
+
+    def hold(self, labels: dict, phase: str, max_steps: int, stop=None) -> list[dict]:
+        """Zero increments (the policy paused) for up to `max_steps` steps, or until ``stop(record)``."""
+        return self._advance(labels, phase, max_steps, acting=False, stop=stop)
+
+    def _advance(self, labels, phase, max_steps, *, acting, stop=None):
+        self._labels, self._phase = dict(labels), phase
+        try:
+            return self.deployment.run(max_steps, acting=acting, stop=stop)
+        except DeploymentStopped:
+            self._fault(labels)
+
+    def _step_record(self, step: int, time: float) -> dict:
+        """The record of the step that ends now (called by the diagram's end-of-step publish): logged, shown
+        to ``on_step``, and what changed since the last step logged."""
+        task, labels = self.task, self._labels
+        task.steps += 1
+        signals = task.signals()
         observation, info = task.observation(signals), task.info_from(signals)
-        reward = task.reward(signals)
         record = {
-            "phase": phase,
+            "phase": self._phase,
             "step": task.steps,
-            "sim_time": task.context.get_time(),
-            "action": action,
+            "sim_time": time,
+            "action": self.deployment.action(),
             "observation": observation,
-            "reward": reward,
+            "reward": task.reward(signals),
             "distance": info["distance"],
             "success": info["success"],
             **labels,
@@ -174,13 +210,19 @@ class RealRun:
             record["in_view"] = info.get("in_view", True)
             record["normalised_error"] = task.normalised_error(signals)
         self.log.write("step", **record)
+        if self._phase == "policy" and not np.all(np.isfinite(observation)):
+            self.log.write("target_not_found", what="observation not finite: the policy holds (zero action)", **labels)
         if self.on_step is not None:
             self.on_step(record)
-        if self.monitor.check(step=task.steps, **labels):
-            self._fault(labels)
-        return observation, reward, info, record
+        self.monitor.check(step=task.steps, **labels)
+        return record
+
+    def _stop_check(self, context) -> str:
+        """The simulator monitor's check: an arm fault (or a stream the station stopped) stops the run now."""
+        return "arm fault" if arm_faulted(self.task) else ""
 
     def _fault(self, labels: dict):
+        self.monitor.check(**labels)  # what changed up to the fault (the operating state among it)
         details = {}
         for label, arm in self.arms.items():
             details[arm.name] = arm.operating_state()
@@ -201,21 +243,6 @@ class RealRun:
         if stale:
             raise RunStopped("stale", f"stopped, the measurement stream is stale: {stale}")
         raise RunStopped("fault", f"arm fault: {details}")
-
-    def act(self, agent, observation, labels):
-        if not np.all(np.isfinite(observation)):
-            self.log.write("target_not_found", what="observation not finite: zero action (hold)", **labels)
-            return np.zeros(self.task.spec.action_dim)
-        return np.asarray(agent.act(observation), dtype=float)
-
-    def learn(self, agent, observation, action, reward, next_observation, done):
-        if (
-            self.config.policy.kind == "sf-gpi"
-            and self.config.policy.learn_online
-            and np.all(np.isfinite(observation))
-            and np.all(np.isfinite(next_observation))
-        ):
-            agent.observe(observation, action, reward, next_observation, done, False)
 
     # -- building
 
@@ -239,9 +266,18 @@ class RealRun:
                 start_hardware(task.station)
             self.monitor.check(phase="start")
             self.log.write("hardware_ready")
-            task.simulator.set_target_realtime_rate(self.config.realtime_rate)
             rng = np.random.default_rng(self.config.seed)
             agent = make_policy(self.config.policy, task, self.config.seed, self.config_dir)
+            policy = self.config.policy
+            self.deployment = PolicyDeployment(
+                task,
+                agent,
+                learn_online=policy.kind == "sf-gpi" and policy.learn_online,
+                episode_end=self.protocol.episode_end(task),
+                on_step=self._step_record,
+                stop_check=self._stop_check,
+            )
+            self.deployment.simulator.set_target_realtime_rate(self.config.realtime_rate)
             self.log.write(
                 "policy",
                 kind=self.config.policy.kind,

@@ -49,9 +49,13 @@ class _ContinuingReset:
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng: expected a numpy Generator, got {type(rng).__name__}")
         now = self._tick_time(round(self.context.get_time() / self.config.control_period))
-        self.context.SetTimeStateAndParametersFrom(self._snapshot)
+        if self.shared:  # deployed: only this task's part of the diagram is restored
+            self._diagram_context.SetStateAndParametersFrom(self._snapshot)
+        else:
+            self.context.SetTimeStateAndParametersFrom(self._snapshot)
         self.context.SetTime(now)
-        self._action_port.FixValue(self.context, np.zeros(self.spec.action_dim))
+        if not self._action_fed:
+            self._action_port.FixValue(self.context, np.zeros(self.spec.action_dim))
         self._reset(rng)
         self.simulator.Initialize()
         self._after_initialize()

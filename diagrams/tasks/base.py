@@ -44,6 +44,7 @@ class SimTask:
         self.context = self.simulator.get_mutable_context()
         self._diagram_context = self.context  # this diagram's context: the root, or a subcontext once shared
         self._shared = False
+        self._action_fed = False  # True once a system inside a larger diagram feeds the action (deploy_into)
         self._snapshot = self.context.Clone()
         self._action_port = self.diagram.GetInputPort("action")
         self._signals_port = self.diagram.GetOutputPort("task_signals")
@@ -75,7 +76,8 @@ class SimTask:
             self._diagram_context.SetStateAndParametersFrom(self._snapshot)
         else:
             self.context.SetTimeStateAndParametersFrom(self._snapshot)
-        self._action_port.FixValue(self._diagram_context, np.zeros(self.spec.action_dim))
+        if not self._action_fed:
+            self._action_port.FixValue(self._diagram_context, np.zeros(self.spec.action_dim))
         self._reset(rng)
         if self._shared:
             self.diagram.ExecuteInitializationEvents(self._diagram_context)
@@ -118,6 +120,13 @@ class SimTask:
         self._action_port.FixValue(diagram_context, np.zeros(self.spec.action_dim))
         self.context, self._diagram_context, self.simulator = root_context, diagram_context, simulator
         self._shared = True
+
+    def deploy_into(self, root_context, diagram_context, simulator) -> None:
+        """Go on inside a larger diagram in which a system (a policy) feeds this task's ``action`` input, as
+        `join_shared` without fixing the action: the owner advances the simulator, `step` is not used."""
+        diagram_context.SetStateAndParametersFrom(self._diagram_context)
+        self.context, self._diagram_context, self.simulator = root_context, diagram_context, simulator
+        self._shared = self._action_fed = True
 
     @property
     def shared(self) -> bool:

@@ -115,3 +115,57 @@ def test_activations_live_in_each_context_and_leave_through_a_port():
         np.testing.assert_allclose(log.FindLog(simulator.get_context()).data()[:, -1], expected)
     assert not hasattr(policy, "activations"), "no Python-attribute history"
     assert AgentPolicySystem(RecordingAgent(), SPEC).activations_port is None
+
+
+def _closed_loop(agent, end_at_time=None):
+    """The policy fed a constant observation and reward, with an episode_end that turns 1 at `end_at_time`."""
+    from pydrake.systems.framework import LeafSystem
+
+    class EndAfter(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.DeclareVectorOutputPort(
+                "episode_end",
+                1,
+                lambda context, out: out.SetAtIndex(
+                    0, float(end_at_time is not None and context.get_time() >= end_at_time)
+                ),
+            )
+
+    builder = DiagramBuilder()
+    observation = builder.AddSystem(ConstantVectorSource([0.002, -0.01, 0.0]))
+    reward = builder.AddSystem(ConstantVectorSource([-0.5]))
+    policy = builder.AddSystem(AgentPolicySystem(agent, SPEC, learn_online=True))
+    end = builder.AddSystem(EndAfter())
+    builder.Connect(observation.get_output_port(), policy.observation_port)
+    builder.Connect(reward.get_output_port(), policy.reward_port)
+    builder.Connect(end.get_output_port(), policy.episode_end_port)
+    simulator = Simulator(builder.Build())
+    return policy, simulator
+
+
+def test_an_episode_end_makes_the_last_transition_terminal_and_holds():
+    agent = RecordingAgent()
+    policy, simulator = _closed_loop(agent, end_at_time=0.2)
+    simulator.AdvanceTo(0.25)  # ticks at 0 and 0.1 act; the tick at 0.2 ends the episode
+    context = policy.GetMyContextFromRoot(simulator.get_context())
+    assert len(agent.acts) == 2
+    assert [transition[4] for transition in agent.observed] == [False, True]  # terminated only at the end
+    np.testing.assert_array_equal(policy.action_port.Eval(context), np.zeros(3))
+    assert policy.counts(context)["episode_ends"] == 1
+
+
+def test_a_paused_policy_holds_and_leaves_the_agent_alone_until_resumed():
+    agent = RecordingAgent()
+    policy, simulator = _closed_loop(agent)
+    simulator.AdvanceTo(0.15)
+    assert len(agent.acts) == 2 and len(agent.observed) == 1
+    context = policy.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    policy.set_acting(context, False)
+    simulator.AdvanceTo(0.45)
+    assert len(agent.acts) == 2 and len(agent.observed) == 1, "paused: neither acts nor learns"
+    np.testing.assert_array_equal(policy.action_port.Eval(context), np.zeros(3))
+    assert policy.counts(context)["held_paused"] == 3
+    policy.set_acting(context, True)
+    simulator.AdvanceTo(0.65)  # the first tick after resuming acts, and has no transition to learn from yet
+    assert len(agent.acts) == 4 and len(agent.observed) == 2

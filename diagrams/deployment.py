@@ -1,0 +1,170 @@
+"""`PolicyDeployment`: a task diagram and the policy LeafSystem that drives it, one Diagram under one Simulator.
+
+    task diagram (station, control, task system) --observation, reward--> AgentPolicySystem --action--> task
+                 task_signals --> EpisodeEnd --episode_end--> AgentPolicySystem
+                 StepLog: a periodic publish at the end of every control step (the step's record)
+
+An episode is one ``Simulator.AdvanceTo`` (`run`): the simulator's monitor ends it at the end of the step
+whose ``episode_end`` is 1 or after ``max_steps`` steps, and stops it with a failure status the moment
+``stop_check(context)`` names a reason (an arm fault); `run` then raises `DeploymentStopped`. The agent is
+called only by the policy system, at its ticks, never by a Python loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+
+from diagrams.policy_system import AgentPolicySystem
+
+# Event times are sums of float periods: a time this close to k * period is the step boundary.
+BOUNDARY_TOLERANCE = 1e-6
+
+
+class DeploymentStopped(Exception):
+    """The simulator's monitor stopped the run (e.g. an arm fault); the message says why."""
+
+
+class EpisodeEnd(LeafSystem):
+    """``episode_end`` = 1 while ``ended(task_signals)`` (a function of the task's signals) is true."""
+
+    def __init__(self, size: int, ended):
+        super().__init__()
+        self._ended = ended
+        signals = self.DeclareVectorInputPort("task_signals", size)
+        self.DeclareVectorOutputPort(
+            "episode_end", 1, lambda context, output: output.SetAtIndex(0, float(bool(ended(signals.Eval(context)))))
+        )
+
+
+class StepLog(LeafSystem):
+    """A publish at every control-step boundary: ``on_boundary(time)`` sees the state at the end of the step,
+    before the next step's updates."""
+
+    def __init__(self, period: float, on_boundary):
+        super().__init__()
+        self._on_boundary = on_boundary
+        self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
+
+    def _publish(self, context):
+        self._on_boundary(context.get_time())
+        return EventStatus.Succeeded()
+
+
+class PolicyDeployment:
+    """`task` (a built SimTask) driven by `agent` inside one Diagram; see the module docstring.
+
+    ``episode_end(signals) -> bool``: when an episode ends (its last transition is terminal); ``on_step(step,
+    time) -> record``: the step's record, called by the publish at the end of every step; ``stop_check(context)
+    -> str``: a reason to stop now ('' to go on), checked by the simulator's monitor after every simulator step.
+    """
+
+    def __init__(self, task, agent, *, learn_online: bool, episode_end=None, on_step=None, stop_check=None):
+        self.task = task
+        self.period = float(task.config.control_period)
+        self._on_step = on_step or (lambda step, time: {"step": step, "sim_time": time})
+        self._stop_check = stop_check
+        builder = DiagramBuilder()
+        builder.AddSystem(task.diagram)
+        policy = builder.AddNamedSystem(
+            "policy", AgentPolicySystem(agent, task.spec, self.period, learn_online=learn_online)
+        )
+        self.policy = policy
+        builder.Connect(task.diagram.GetOutputPort("observation"), policy.observation_port)
+        builder.Connect(policy.action_port, task.diagram.GetInputPort("action"))
+        if learn_online:
+            builder.Connect(task.diagram.GetOutputPort("reward"), policy.reward_port)
+        signals = task.diagram.GetOutputPort("task_signals")
+        self.episode_end = None
+        if episode_end is not None:
+            self.episode_end = builder.AddNamedSystem("episode_end", EpisodeEnd(signals.size(), episode_end))
+            builder.Connect(signals, self.episode_end.get_input_port())
+            builder.Connect(self.episode_end.get_output_port(), policy.episode_end_port)
+        builder.AddNamedSystem("step_log", StepLog(self.period, self._boundary))
+        self.diagram = builder.Build()
+        self.diagram.set_name(f"{task.name}_deployed")
+        self.simulator = Simulator(self.diagram)
+        self.context = self.simulator.get_mutable_context()
+        task.deploy_into(self.context, task.diagram.GetMyMutableContextFromRoot(self.context), self.simulator)
+        self.simulator.set_monitor(self._monitor)
+        self._base = None  # the step index the running phase started at (None: no phase running)
+        self._max_steps = 0
+        self._stop = None
+        self._records: list = []
+        self.stop_reason = ""
+
+    # -- the policy
+
+    @property
+    def policy_context(self):
+        return self.policy.GetMyMutableContextFromRoot(self.context)
+
+    def action(self) -> np.ndarray:
+        """The increment being applied now (the policy's zero-order hold)."""
+        return np.array(self.policy.action_port.Eval(self.policy_context))
+
+    # -- running
+
+    def run(self, max_steps: int, *, acting: bool = True, stop=None) -> list:
+        """Up to `max_steps` control steps in one AdvanceTo, the policy acting (or paused: zero increments).
+        Ends after the step whose ``episode_end`` is 1 (acting) or whose record ``stop(record)`` accepts.
+        Returns the steps' records (``on_step``'s). Raises `DeploymentStopped` when ``stop_check`` stopped it."""
+        if max_steps < 1:
+            raise ValueError(f"max_steps: expected at least 1, got {max_steps}")
+        self.policy.set_acting(self.policy_context, acting)
+        start = self.context.get_time()
+        self._base = round(start / self.period)
+        self._max_steps, self._stop, self._records = int(max_steps), stop, []
+        self._acting = acting
+        try:
+            self.simulator.AdvanceTo((self._base + max_steps) * self.period + 0.5 * BOUNDARY_TOLERANCE)
+            if acting:
+                # The policy's tick at the boundary hands the agent the last transition (terminal or not);
+                # it comes before every controller's tick of the next period, so nothing downstream moves.
+                self.simulator.AdvanceTo(self.context.get_time() + 0.5 * self._first_controller_offset())
+        except RuntimeError as error:
+            if self.stop_reason:
+                raise DeploymentStopped(self.stop_reason) from None
+            raise RuntimeError(f"{self.task.name}: {error}") from None
+        finally:
+            self._base = None
+        return self._records
+
+    def _first_controller_offset(self) -> float:
+        timing = self.task.station.scenario.timing
+        return min(timing.ik_tick_offset, timing.filter_tick_offset)
+
+    def _step_at(self, time: float):
+        """The phase's step whose end is `time`, or None between boundaries (or when no phase runs)."""
+        if self._base is None:
+            return None
+        ticks = time / self.period
+        k = round(ticks) - self._base
+        if abs(ticks - round(ticks)) > BOUNDARY_TOLERANCE or not 1 <= k <= self._max_steps:
+            return None
+        return k
+
+    def _boundary(self, time: float) -> None:
+        k = self._step_at(time)
+        if k is None or k <= len(self._records):
+            return  # a repeated publish at the same boundary (Initialize) is not a new step
+        self._records.append(self._on_step(k, time))
+
+    def _monitor(self, context):
+        reason = self._stop_check(context) if self._stop_check is not None else ""
+        if reason:
+            self.stop_reason = reason
+            return EventStatus.Failed(None, reason)  # no system pointer: pydrake 1.51 crashes on one
+        k = self._step_at(context.get_time())
+        if k is None or k != len(self._records):
+            return EventStatus.Succeeded()
+        if k >= self._max_steps:
+            return EventStatus.ReachedTermination(None, "the phase's last step")
+        if self._acting and self.episode_end is not None:
+            ended = self.episode_end.get_output_port().Eval(self.episode_end.GetMyContextFromRoot(context))[0]
+            if ended > 0.5:
+                return EventStatus.ReachedTermination(None, "the episode ended")
+        if self._stop is not None and self._records and self._stop(self._records[-1]):
+            return EventStatus.ReachedTermination(None, "the phase's stop rule")
+        return EventStatus.Succeeded()

@@ -1,0 +1,94 @@
+"""A deployed run is one Diagram advanced by its Simulator: the agent is called only by the policy LeafSystem's
+ticks and every step record comes from the diagram's end-of-step publish (here `dvrk-sf real` on a simulated
+rig, which asks no one anything, and takes a --checkpoint relative to the current folder)."""
+
+import inspect
+import json
+
+import pytest
+
+from diagrams.cli import main as cli_main
+from diagrams.real import PsmGraspOptions, RealConfig, RealRun, read_run_log
+from diagrams.real.policies import ReachOracle
+from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
+
+SIMULATED_RIG = """
+scenario:
+  driver: !SimulatedDriver {}
+psm_grasp: {gauze_count: 1, attempts: 2, max_steps: 40}
+seed: 3
+fsync: false
+"""
+
+
+def _callers():
+    return {frame.function for frame in inspect.stack()[2:]}
+
+
+def test_the_agent_acts_only_inside_the_diagram_and_records_come_from_its_publish(tmp_path, monkeypatch):
+    acting_callers, step_callers = [], []
+    act = ReachOracle.act
+
+    def act_and_note_the_caller(self, observation):
+        acting_callers.append(_callers())
+        return act(self, observation)
+
+    monkeypatch.setattr(ReachOracle, "act", act_and_note_the_caller)
+    monkeypatch.setattr("builtins.input", lambda *args: pytest.fail("a simulated rig has no operator to ask"))
+    config = RealConfig(
+        scenario=DvrkScenario(driver=SimulatedDriver()),
+        psm_grasp=PsmGraspOptions(gauze_count=1, attempts=2, max_steps=40),
+        fsync=False,
+    )
+    run = RealRun(config, "psm-reach-grasp", tmp_path, on_step=lambda record: step_callers.append(_callers()))
+    summary = run.run()
+    assert summary["status"] == "completed" and summary["success_rate"] == 1.0, summary
+    assert acting_callers and all("_tick" in callers for callers in acting_callers)
+    assert all("_publish" in callers and "AdvanceTo" not in callers for callers in step_callers)
+    records = read_run_log(tmp_path / "log.jsonl")
+    steps = [r for r in records if r["event"] == "step"]
+    assert len(steps) == len(step_callers) and {r["phase"] for r in steps} >= {"policy", "grasp_close"}
+    # Each attempt's policy phase ends at the step that came within the grasp distance.
+    for attempt in (r for r in records if r["event"] == "attempt"):
+        last = [s for s in steps if s["attempt"] == attempt["attempt"] and s["phase"] == "policy"][-1]
+        assert last["distance"] < config.psm_grasp.grasp_distance and last["step"] == attempt["steps"]
+    prompts = [r for r in records if r["event"] == "prompt_answer"]
+    assert prompts and all(r["answer"] == "" for r in prompts)  # the planned position, accepted
+
+
+def test_real_on_a_simulated_rig_needs_no_terminal_and_reads_checkpoints_from_the_current_folder(
+    tmp_path, monkeypatch, capsys
+):
+    from diagrams.pipeline import PretrainRequest, pretrain_checkpoint
+
+    work, configs = tmp_path / "work", tmp_path / "configs"
+    (work / "ck").mkdir(parents=True)
+    configs.mkdir()
+    pretrain_checkpoint(
+        PretrainRequest(task="psm-reach", skills=("spoon-pick",), steps=20, builtin_trials=4),
+        work / "ck" / "psm.pt",
+        resume=False,
+    )
+    (configs / "sim.yaml").write_text(SIMULATED_RIG.replace("max_steps: 40", "max_steps: 6"))
+    monkeypatch.chdir(work)
+    monkeypatch.setattr("builtins.input", lambda *args: (_ for _ in ()).throw(EOFError))  # no terminal
+    code = cli_main(
+        [
+            "real",
+            "--config",
+            str(configs / "sim.yaml"),
+            "psm-reach-grasp",
+            "--policy",
+            "sf-gpi",
+            "--checkpoint",
+            "ck/psm.pt",
+            "--out",
+            str(tmp_path / "run"),
+        ]
+    )
+    assert code == 0, capsys.readouterr()
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["policy"] == "sf-gpi"
+    (policy,) = [r for r in read_run_log(tmp_path / "run" / "log.jsonl") if r["event"] == "policy"]
+    assert policy["checkpoint"] == str(work / "ck" / "psm.pt")
+    assert "[accepted]" in capsys.readouterr().out
