@@ -28,6 +28,8 @@ import tempfile
 import time
 from importlib import metadata
 
+from dvrk_drake.validation import parse_json, read_text_bounded
+
 RESULT_FILE = "result.json"
 CONFIG_FILE = "config.json"
 WORK_DIR = "work"
@@ -140,6 +142,10 @@ def execute_job(job: dict, run_dir: str, root: str | None = None) -> dict:
     return record
 
 
+RESULT_BYTES = 1 << 28  # a job's record: per-episode curves of a long run are a few MB
+RESULT_DEPTH = 200
+
+
 def load_result(run_dir, root=None) -> dict | None:
     """The job's result record, or None when it has none yet. A corrupt record (not JSON, or not a record)
     is reported on stderr and moved aside to ``result.json.corrupt``, so the job runs again. Paths in a
@@ -148,7 +154,9 @@ def load_result(run_dir, root=None) -> dict | None:
     if not path.exists():
         return None
     try:
-        record = json.loads(path.read_text(encoding="utf-8"))
+        # Bounded, one key once, no nesting past what json's recursion survives (NaN as json.dumps writes it).
+        text = read_text_bounded(path, "result", RESULT_BYTES)
+        record = parse_json(text, str(path), max_depth=RESULT_DEPTH, allow_nan=True)
         if not isinstance(record, dict) or "value" not in record:
             raise ValueError("not a result record (an object with 'value')")
         made_in = record.get("root")
@@ -174,7 +182,12 @@ class SweepLock:
             try:
                 handle = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
             except FileExistsError:
-                owner = self.path.read_text().strip()
+                if not self.path.is_file():
+                    raise RuntimeError(
+                        f"sweep lock {self.path}: expected a file holding a pid, got a folder or special file; "
+                        "remove it if no sweep is running"
+                    ) from None
+                owner = read_text_bounded(self.path, "sweep lock", 64).strip()
                 if owner.isdigit() and _alive(int(owner)):
                     raise RuntimeError(
                         f"sweep folder {self.path.parent} is in use by another sweep (pid {owner}, "

@@ -32,6 +32,8 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
+from dvrk_drake.validation import Range, check_fields
+
 
 @dataclass
 class CameraConfig:
@@ -49,18 +51,25 @@ class CameraConfig:
     tip_camera_xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
     def validate(self) -> None:
-        for name in ("width", "height"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or value < 2:
-                raise ValueError(f"CameraConfig.{name}: expected an integer >= 2, got {value!r}")
-        if not 0.0 < self.fov_y < np.pi:
-            raise ValueError(f"CameraConfig.fov_y: expected a value in (0, pi) rad, got {self.fov_y!r}")
-        if not 0.0 < self.near < self.far:
+        check_fields(self, "CameraConfig", CAMERA_RANGES)
+        if not self.near < self.far:
             raise ValueError(f"CameraConfig.near/far: expected 0 < near < far, got near={self.near}, far={self.far}")
         for name in ("tip_camera_rpy", "tip_camera_xyz"):
-            value = np.asarray(getattr(self, name), dtype=float)
-            if value.shape != (3,) or not np.all(np.isfinite(value)):
+            if len(getattr(self, name)) != 3:
                 raise ValueError(f"CameraConfig.{name}: expected 3 finite numbers, got {getattr(self, name)!r}")
+
+
+# What a camera of the ECM can be: an image a renderer draws in reasonable memory (8K at most), a lens,
+# clipping planes around a surgical scene, a mount on the scope tip.
+CAMERA_RANGES = {
+    "width": Range(2, 8192, "px", integer=True),
+    "height": Range(2, 8192, "px", integer=True),
+    "fov_y": Range(0.01, 3.1, "rad"),
+    "near": Range(1e-4, 1.0, "m"),
+    "far": Range(1e-3, 100.0, "m"),
+    "tip_camera_rpy": Range(-2 * np.pi, 2 * np.pi, "rad"),
+    "tip_camera_xyz": Range(-0.5, 0.5, "m"),
+}
 
 
 class CameraModel:

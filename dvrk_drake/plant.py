@@ -54,6 +54,7 @@ from pydrake.multibody.tree import PdControllerGains
 from dvrk_drake import kinematics, urdf_builder
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.paths import model_path
+from dvrk_drake.validation import Range, check_fields
 
 PSM_ACTIVE = tuple(kinematics.PSM_JOINTS) + ("jaw",)
 ECM_ACTIVE = tuple(kinematics.ECM_JOINTS)
@@ -71,12 +72,18 @@ class MountConfig:
     rpy_deg: list[float]
 
     def transform(self, name: str = "mount") -> RigidTransform:
-        xyz, rpy = np.asarray(self.xyz, float), np.asarray(self.rpy_deg, float)
-        if xyz.shape != (3,) or rpy.shape != (3,) or not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(rpy))):
+        if len(self.xyz) != 3 or len(self.rpy_deg) != 3:
             raise ValueError(
                 f"{name}: expected xyz and rpy_deg as 3 finite numbers each, got {self.xyz}, {self.rpy_deg}"
             )
-        return RigidTransform(RollPitchYaw(np.radians(rpy)), xyz)
+        check_fields(self, name, MOUNT_RANGES)
+        return RigidTransform(RollPitchYaw(np.radians(np.asarray(self.rpy_deg, float))), np.asarray(self.xyz, float))
+
+
+# Where a dVRK arm's RCM can be in a lab cell (m, about the world origin) and its orientation (degrees,
+# one turn either way: angles are the user's, not wrapped for them).
+WORKSPACE = Range(-3.0, 3.0, "m")
+MOUNT_RANGES = {"xyz": WORKSPACE, "rpy_deg": Range(-360.0, 360.0, "deg")}
 
 
 def _psm_mount() -> MountConfig:
@@ -134,20 +141,15 @@ class SceneConfig:
     def validate(self) -> None:
         if self.target not in TARGETS:
             raise ValueError(f"SceneConfig.target: expected one of {tuple(TARGETS)}, got {self.target!r}")
-        if not self.cube_size > 0:
-            raise ValueError(f"SceneConfig.cube_size: expected a positive length (m), got {self.cube_size!r}")
-        if not isinstance(self.distractor_count, int) or self.distractor_count < 0:
-            raise ValueError(f"SceneConfig.distractor_count: expected an integer >= 0, got {self.distractor_count!r}")
+        check_fields(self, "SceneConfig", SCENE_RANGES)
         for k, size in enumerate(self.obstacle_sizes):
-            size = np.asarray(size, float)
-            if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
-                raise ValueError(
-                    f"SceneConfig.obstacle_sizes[{k}]: expected 3 positive lengths (m), got {size.tolist()}"
-                )
+            if len(size) != 3:
+                raise ValueError(f"SceneConfig.obstacle_sizes[{k}]: expected 3 positive lengths (m), got {size!r}")
+            Range(1e-4, 1.0, "m").check(f"SceneConfig.obstacle_sizes[{k}]", size)
         for name in ("table_top_xyz", "tray_xyz") + (("target_xyz",) if self.target_xyz is not None else ()):
-            value = np.asarray(getattr(self, name), float)
-            if value.shape != (3,) or not np.all(np.isfinite(value)):
+            if len(getattr(self, name)) != 3:
                 raise ValueError(f"SceneConfig.{name}: expected 3 finite numbers, got {getattr(self, name)!r}")
+            WORKSPACE.check(f"SceneConfig.{name}", getattr(self, name))
 
     @property
     def pad_top_z(self) -> float:
@@ -159,6 +161,12 @@ class SceneConfig:
         if self.target != "cube":  # lying on the pad
             return np.array([self.tray_xyz[0], self.tray_xyz[1], self.pad_top_z + 0.5 * TARGETS[self.target]().size[2]])
         return np.array([self.tray_xyz[0], self.tray_xyz[1], self.table_top_xyz[2] + 0.5 * self.cube_size])
+
+
+# A cube the instruments can see and grasp (1 mm to 10 cm); as many distractors as a table holds.
+SCENE_RANGES = {"cube_size": Range(1e-3, 0.1, "m"), "distractor_count": Range(0, 64, integer=True)}
+PLANT_RANGES = {"effort_scale": Range(1e-3, 100.0), "time_step": Range(1e-5, 0.1, "s")}
+GAIN_RANGES = {"kp": Range(0.0, 1e7), "kd": Range(0.0, 1e5)}
 
 
 @dataclass
@@ -176,15 +184,12 @@ class PlantConfig:
     effort_scale: float = 10.0
 
     def validate(self) -> None:
-        if not self.effort_scale > 0:
-            raise ValueError(f"PlantConfig.effort_scale: expected a positive factor, got {self.effort_scale!r}")
-        if not self.time_step > 0:
-            raise ValueError(f"PlantConfig.time_step: expected a positive step (s), got {self.time_step!r}")
+        check_fields(self, "PlantConfig", PLANT_RANGES)
         for name, count in (("psm_gains", len(PSM_ACTIVE)), ("ecm_gains", len(ECM_ACTIVE))):
             gains = getattr(self, name)
-            kp, kd = np.asarray(gains.kp, float), np.asarray(gains.kd, float)
-            if kp.shape != (count,) or kd.shape != (count,) or np.any(kp < 0) or np.any(kd < 0):
+            if len(gains.kp) != count or len(gains.kd) != count:
                 raise ValueError(f"PlantConfig.{name}: expected {count} non-negative kp and kd, got {gains}")
+            check_fields(gains, f"PlantConfig.{name}", GAIN_RANGES)
         self.psm_mount.transform("PlantConfig.psm_mount")
         self.ecm_mount.transform("PlantConfig.ecm_mount")
         self.scene.validate()

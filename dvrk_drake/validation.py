@@ -13,6 +13,7 @@ import math
 import os
 import pathlib
 import stat
+from dataclasses import dataclass
 
 import numpy as np
 import yaml
@@ -32,10 +33,11 @@ def read_bounded(path, what: str, limit: int = CONFIG_BYTES) -> bytes:
         raise FileNotFoundError(f"{what} {path}: no such file") from None
     except OSError as error:
         raise ValueError(f"{what} {path}: cannot read it: {error.strerror or error}") from None
+    mode = os.fstat(handle).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(handle)
+        raise ValueError(f"{what} {path}: expected a regular file, got {_file_kind(mode)}")
     with os.fdopen(handle, "rb") as stream:
-        mode = os.fstat(stream.fileno()).st_mode
-        if not stat.S_ISREG(mode):
-            raise ValueError(f"{what} {path}: expected a regular file, got {_file_kind(mode)}")
         data = stream.read(limit + 1)
     if len(data) > limit:
         raise ValueError(f"{what} {path}: larger than the {limit:,} bytes accepted")
@@ -157,9 +159,9 @@ def _no_constant(name):
     raise ValueError(f"{name} is not a JSON number")
 
 
-def parse_json(text: str, where: str, max_depth: int = 64):
-    """The JSON `text`, refusing duplicate keys, NaN / Infinity and nesting deeper than `max_depth`
-    (ValueError naming `where`)."""
+def parse_json(text: str, where: str, max_depth: int = 64, allow_nan: bool = False):
+    """The JSON `text`, refusing duplicate keys, nesting deeper than `max_depth` and, unless `allow_nan`
+    (records Python's json wrote itself), NaN / Infinity (ValueError naming `where`)."""
     depth = deepest = 0
     in_string = escaped = False
     for char in text:  # json's recursion would raise RecursionError on deep nesting; count it first
@@ -175,7 +177,8 @@ def parse_json(text: str, where: str, max_depth: int = 64):
     if deepest > max_depth:
         raise ValueError(f"{where}: nested {deepest} deep; at most {max_depth} accepted")
     try:
-        return json.loads(text, object_pairs_hook=_unique_object, parse_constant=_no_constant)
+        constants = {"parse_constant": _no_constant} if not allow_nan else {}
+        return json.loads(text, object_pairs_hook=_unique_object, **constants)
     except ValueError as error:
         raise ValueError(f"{where}: not valid JSON: {error}") from None
 
@@ -200,12 +203,12 @@ def positive_number(name: str, value, high: float = math.inf, unit: str = "", sm
     return real_number(name, value, smallest, high, unit)
 
 
-def integer(name: str, value, low: int | None = None, high: int | None = None) -> int:
+def integer(name: str, value, low: int | None = None, high: int | None = None, unit: str = "") -> int:
     """`value` if it is an int (not a bool) in [low, high]; else ValueError naming `name`."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{name}: expected an integer{_range(low, high)}, got {value!r}")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name}: expected an integer{_range(low, high, unit)}, got {value!r}")
     if (low is not None and value < low) or (high is not None and value > high):
-        raise ValueError(f"{name}: expected an integer{_range(low, high)}, got {value!r}")
+        raise ValueError(f"{name}: expected an integer{_range(low, high, unit)}, got {value!r}")
     return int(value)
 
 
@@ -220,6 +223,31 @@ def _range(low, high, unit: str = "") -> str:
     if high_set:
         return f" <= {high:g}{suffix}"
     return suffix
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a field may take: a real number (or an integer) in [low, high], in `unit`. A list-valued
+    field is checked entry by entry."""
+
+    low: float
+    high: float
+    unit: str = ""
+    integer: bool = False
+
+    def check(self, name: str, value):
+        if isinstance(value, (list, tuple, np.ndarray)):
+            return [self.check(f"{name}[{i}]", item) for i, item in enumerate(value)]
+        if self.integer:
+            return integer(name, value, int(self.low), int(self.high), self.unit)
+        return real_number(name, value, self.low, self.high, self.unit)
+
+
+def check_fields(config, what: str, ranges: dict) -> None:
+    """Every field named in `ranges` of the dataclass `config` within its Range (ValueError naming
+    ``what.field``, the value and the range): one table per config class instead of a check per field."""
+    for name, accepted in ranges.items():
+        accepted.check(f"{what}.{name}", getattr(config, name))
 
 
 def port(name: str, value) -> int:

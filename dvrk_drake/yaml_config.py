@@ -16,6 +16,8 @@ import typing
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
+from dvrk_drake.validation import CONFIG_BYTES, duplicate_yaml_key, read_text_bounded
+
 
 def load_typed(schema, path=None, *, data: str | None = None, defaults=None):
     """An instance of the dataclass `schema` from a YAML file (or YAML text), over `defaults` when given.
@@ -23,15 +25,17 @@ def load_typed(schema, path=None, *, data: str | None = None, defaults=None):
     error names the line and column."""
     where = "<text>" if data is not None else str(path)
     try:
-        text = data if data is not None else pathlib.Path(path).read_text(encoding="utf-8")
-    except OSError as error:
-        raise ValueError(f"config {where}: cannot read it: {error.strerror or error}") from None
-    except UnicodeDecodeError as error:
-        raise ValueError(f"config {where}: not UTF-8 text (byte {error.start}: {error.reason})") from None
+        # Bounded, and a FIFO or a device is refused rather than read (or waited on) without end.
+        text = data if data is not None else read_text_bounded(pathlib.Path(path), "config", CONFIG_BYTES)
+    except FileNotFoundError:
+        raise ValueError(f"config {where}: cannot read it: No such file or directory") from None
+    if len(text) > CONFIG_BYTES:
+        raise ValueError(f"config {where}: larger than the {CONFIG_BYTES:,} bytes accepted")
+    duplicate = duplicate_yaml_key(text)
+    if duplicate:  # PyYAML and Drake keep the last value silently
+        raise ValueError(f"config {where}: {duplicate}; each key may appear once")
     _resolve_annotations(schema)
     try:
-        if data is None:  # the file name goes into the YAML error marks
-            return yaml_load_typed(schema=schema, filename=str(path), defaults=defaults)
         return yaml_load_typed(schema=schema, data=text, defaults=defaults)
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)

@@ -13,7 +13,9 @@ import numpy as np
 
 from dvrk_drake.camera import CameraConfig
 from dvrk_drake.kinematics import ECM_LIMITS, PSM_LIMITS
+from dvrk_drake.plant import PlantConfig
 from dvrk_drake.timing import ControlTiming
+from dvrk_drake.validation import Range, check_fields
 from dvrk_drake.vision import VisionConfig
 
 MODES = ("kinematic", "multibody")
@@ -68,20 +70,22 @@ class PsmReachConfig:
     def validate(self) -> None:
         _check_common(self, "PsmReachConfig")
         self.camera.validate()
-        for name in ("goal_height", "gauze_margin", "start_noise"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(
-                    f"PsmReachConfig.{name}: expected a non-negative length (m), got {getattr(self, name)!r}"
-                )
+        check_fields(self, "PsmReachConfig", PSM_RANGES)
         if not 0.0 < self.ik_tick_offset < self.filter_tick_offset < min(self.time_step, 0.5 * self.control_period):
             raise ValueError(
                 f"PsmReachConfig.ik_tick_offset / filter_tick_offset: expected 0 < ik < filter < "
                 f"min(time_step, control_period / 2) (the station samples at P/2), got "
                 f"{self.ik_tick_offset!r} / {self.filter_tick_offset!r}"
             )
-        start = np.asarray(self.start_tip_xyz, dtype=float)
-        if start.shape != (3,) or not np.all(np.isfinite(start)):
+        if len(self.start_tip_xyz) != 3:
             raise ValueError(f"PsmReachConfig.start_tip_xyz: expected 3 finite numbers, got {self.start_tip_xyz!r}")
+        start = np.asarray(Range(-3.0, 3.0, "m").check("PsmReachConfig.start_tip_xyz", self.start_tip_xyz))
+        distance = float(np.linalg.norm(start - PSM_RCM))
+        if distance > PSM_REACH:
+            raise ValueError(
+                f"PsmReachConfig.start_tip_xyz: {self.start_tip_xyz!r} is {distance:.3f} m from the PSM's remote "
+                f"centre of motion {PSM_RCM.tolist()}; the instrument reaches {PSM_REACH:.3f} m at most"
+            )
         if not -np.pi <= self.tool_yaw <= np.pi:
             raise ValueError(f"PsmReachConfig.tool_yaw: expected an angle in [-pi, pi] rad, got {self.tool_yaw!r}")
 
@@ -129,19 +133,15 @@ class EcmTrackConfig:
             )
         if self.vision not in VISIONS:
             raise ValueError(f"EcmTrackConfig.vision: expected one of {VISIONS}, got {self.vision!r}")
-        if not 1 <= int(self.history) <= 3:
-            raise ValueError(f"EcmTrackConfig.history: expected 1..3 frames, got {self.history!r}")
+        check_fields(self, "EcmTrackConfig", ECM_RANGES)
         for name in ("placement_fraction", "path_fraction"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 raise ValueError(f"EcmTrackConfig.{name}: expected a fraction in (0, 1], got {getattr(self, name)!r}")
-        if int(self.path_points) < 16:
-            raise ValueError(f"EcmTrackConfig.path_points: expected >= 16, got {self.path_points!r}")
-        if int(self.points_per_step) < 0:
-            raise ValueError(f"EcmTrackConfig.points_per_step: expected >= 0, got {self.points_per_step!r}")
-        if not 0 <= self.distractor_count <= MAX_DISTRACTORS:
-            raise ValueError(
-                f"EcmTrackConfig.distractor_count: expected 0..{MAX_DISTRACTORS}, got {self.distractor_count!r}"
-            )
+        self.camera.validate()
+        # In pixels of the configured image: a threshold past a quarter of it is met from the start.
+        short_side, long_side = min(self.camera.width, self.camera.height), max(self.camera.width, self.camera.height)
+        Range(0.5, 0.25 * short_side, "px").check("EcmTrackConfig.success_threshold", self.success_threshold)
+        Range(1.0, float(long_side), "px").check("EcmTrackConfig.state_scale", self.state_scale)
         for name, (lower, upper) in (("start_ecm_q", ECM_LIMITS), ("park_psm_q", PSM_LIMITS)):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != lower.shape or not np.all((value >= lower) & (value <= upper)):
@@ -153,22 +153,45 @@ class EcmTrackConfig:
         self.vision_config.validate()
 
 
+# The physical ranges of the task fields (the safety filter's and the dVRK's limits, the pad's size); one table
+# per embodiment, checked by dvrk_drake.validation.check_fields.
+COMMON_RANGES = {
+    "control_period": Range(1e-3, 1.0, "s"),
+    "time_step": Range(1e-4, 0.1, "s"),
+    "measurement_timeout": Range(1e-3, 10.0, "s"),
+    "max_episode_steps": Range(1, 100_000, integer=True),
+}
+PSM_RANGES = {
+    # Per axis per step; a step of 10 mm is the safety filter's tip cap (0.1 m/s over a 0.1 s tick).
+    "step_bound": Range(1e-5, 0.01, "m"),
+    # 0.1 mm (below the dVRK's repeatability nothing is met) to 30 mm (past that a reach is met at the start).
+    "success_threshold": Range(1e-4, 0.03, "m"),
+    "state_scale": Range(1e-3, 1.0, "m"),
+    "goal_height": Range(0.0, 0.05, "m"),
+    "gauze_margin": Range(0.0, 0.05, "m"),
+    "start_noise": Range(0.0, 0.05, "m"),
+    "ik_tick_offset": Range(0.0, 1.0, "s"),
+    "filter_tick_offset": Range(0.0, 1.0, "s"),
+}
+ECM_RANGES = {
+    "step_bound": Range(1e-5, 0.052, "rad"),  # the ECM's 30 deg/s over a 0.1 s step
+    "history": Range(1, 3, integer=True),
+    "path_points": Range(16, 100_000, integer=True),
+    "points_per_step": Range(0, 1000, integer=True),
+    "distractor_count": Range(0, MAX_DISTRACTORS, integer=True),
+    "distractor_min_distance": Range(0.0, 0.1, "m"),
+    "tick_offset": Range(0.0, 1.0, "s"),
+}
+# The PSM's remote centre of motion in the default station (dvrk_drake.plant) and the farthest its jaw tip
+# gets from it over the joint limits (m).
+PSM_RCM = np.asarray(PlantConfig().psm_mount.xyz, dtype=float)
+PSM_REACH = 0.245  # 0.244 m sampled over the limits (kinematics.psm_jaw_tip)
+
+
 def _check_common(config, what: str) -> None:
     if config.mode not in MODES:
         raise ValueError(f"{what}.mode: expected one of {MODES}, got {config.mode!r}")
-    for name in (
-        "control_period",
-        "step_bound",
-        "success_threshold",
-        "state_scale",
-        "time_step",
-        "measurement_timeout",
-    ):
-        value = getattr(config, name)
-        if not (np.isfinite(value) and value > 0):
-            raise ValueError(f"{what}.{name}: expected a positive number, got {value!r}")
-    if int(config.max_episode_steps) < 1:
-        raise ValueError(f"{what}.max_episode_steps: expected >= 1, got {config.max_episode_steps!r}")
+    check_fields(config, what, COMMON_RANGES)
     if config.time_step > config.control_period:
         raise ValueError(
             f"{what}.time_step: {config.time_step} s is longer than control_period {config.control_period} s"
