@@ -209,7 +209,8 @@ def run_sb3_sac(
     goal-conditioned view with hindsight replay, `grasped_starts`: every second episode aided, `progress_path`:
     save the run's state there every `progress_every` episodes and resume from it, `policy_path`: save the
     trained policy there at the end (module docstring); `prior` (with `her`): {'kind': one of
-    diagrams.adl_replay.PRIOR_KINDS, 'data': its ReplayData, 'adl', 'skills': the run's data choice}, a frozen
+    diagrams.adl_replay.PRIOR_KINDS, 'data': its ReplayData, 'adl', 'skills': the run's data choice,
+    optionally 'transitions': its size (default diagrams.adl_replay.PRIOR_TRANSITIONS)}, a frozen
     prior buffer that gives half of every batch (`diagrams.prior_buffer`), whose summary (episodes, successes,
     env steps it cost) goes into `stats`. torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
     batches are too small for more to help, and more threads contend with the env and other processes on a
@@ -348,17 +349,27 @@ def _prior_key(task_name: str, prior: dict | None):
         return None
     data = prior.get("data")
     resolved = None if data is None else data.resolve(task_name, prior.get("adl"), prior.get("skills"))
-    return {"kind": prior["kind"], "data": None if resolved is None else list(resolved)}
+    return {
+        "kind": prior["kind"],
+        "data": None if resolved is None else list(resolved),
+        "transitions": prior.get("transitions"),
+    }
 
 
 def _collect_prior(task_name: str, seed: int, task_config, prior: dict):
     """The prior's episodes, executed in an env stack like the learner's, on seeds apart from its own."""
-    from diagrams.adl_replay import prior_episodes
+    from diagrams.adl_replay import PRIOR_TRANSITIONS, prior_episodes
 
     prior_env = make_env(task_name, None, task_config, goal_conditioned=True)
     try:
         return prior_episodes(
-            prior_env, prior["kind"], seed, prior.get("data"), run_adl=prior.get("adl"), run_skills=prior.get("skills")
+            prior_env,
+            prior["kind"],
+            seed,
+            prior.get("data"),
+            run_adl=prior.get("adl"),
+            run_skills=prior.get("skills"),
+            transitions=prior.get("transitions") or PRIOR_TRANSITIONS,
         )
     finally:
         prior_env.close()
