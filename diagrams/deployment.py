@@ -12,6 +12,8 @@ called only by the policy system, at its ticks, never by a Python loop.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
@@ -168,3 +170,85 @@ class PolicyDeployment:
         if self._stop is not None and self._records and self._stop(self._records[-1]):
             return EventStatus.ReachedTermination(None, "the phase's stop rule")
         return EventStatus.Succeeded()
+
+
+def task_episode_end(task):
+    """A simulated task's end of episode, as its env's ``terminated``: success where the task ends on
+    success, or a failure (the harder PSM tasks' tool touched a no-go volume)."""
+
+    def ended(signals) -> bool:
+        info = task.info_from(signals)
+        return bool((info["success"] and task.config.terminate_on_success) or info.get("failed", False))
+
+    return ended
+
+
+@dataclass
+class DeployedEpisode:
+    seed: int
+    success: bool  # PSM / ECM static: reached; ECM active: score >= 0.9
+    score: float  # 1/0, or the fraction of successful steps (ECM active)
+    steps: int
+    final_distance: float
+    episode_return: float
+
+
+class SimulatedEpisodes:
+    """Episodes of a simulated task with `agent` inside its diagram (`PolicyDeployment`): each episode one
+    AdvanceTo, ended by the task's own rule (`task_episode_end`) or its ``max_episode_steps``. ``on_step(record)``
+    sees each step's record (episode, step, reward, success, distance) from the end-of-step publish."""
+
+    def __init__(self, task, agent, *, learn_online: bool = False, on_step=None):
+        self.task, self.agent = task, agent
+        self._on_step = on_step
+        self._episode = 0
+        self.deployment = PolicyDeployment(
+            task, agent, learn_online=learn_online, episode_end=task_episode_end(task), on_step=self._record
+        )
+        self.simulator = self.deployment.simulator
+
+    def _record(self, step: int, time: float) -> dict:
+        task = self.task
+        signals = task.finish_step()  # the task's own per-step bookkeeping (steps, successes, failure)
+        info = task.info_from(signals)
+        record = {
+            "episode": self._episode,
+            "step": step,
+            "sim_time": time,
+            "action": self.deployment.action().tolist(),
+            "reward": task.reward(signals),
+            "success": bool(info["success"]),
+            "distance": float(info["distance"]),
+        }
+        if self._on_step is not None:
+            self._on_step(record)
+        return record
+
+    def run(self, seed: int, episode: int = 0) -> DeployedEpisode:
+        """One episode reset with `seed` (the env's reset(seed=seed) draws the same)."""
+        from gymnasium.utils import seeding
+
+        task = self.task
+        self._episode = episode
+        rng, _ = seeding.np_random(int(seed))
+        task.reset(rng)
+        # The last episode ended just past a step boundary (the policy's last tick): back to it, so that
+        # this episode's first tick acts.
+        context = self.deployment.context
+        context.SetTime(round(context.get_time() / self.deployment.period) * self.deployment.period)
+        self.simulator.Initialize()
+        if hasattr(self.agent, "reset"):  # an oracle keeps no episode state
+            self.agent.reset(seed=int(seed))
+        self.simulator.ResetStatistics()  # real-time pacing starts at the episode, not at the clock's start
+        records = self.deployment.run(int(task.config.max_episode_steps))
+        if hasattr(self.agent, "end_episode"):
+            self.agent.end_episode()
+        reached = any(r["success"] for r in records)
+        if task.spec.score == "fraction":
+            score = float(task.episode_score())
+            success = score >= 0.9
+        else:
+            score, success = float(reached), reached
+        final = records[-1]["distance"] if records else float("nan")
+        total = float(sum(r["reward"] for r in records))
+        return DeployedEpisode(int(seed), bool(success), score, len(records), float(final), total)

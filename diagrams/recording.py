@@ -17,15 +17,20 @@ def viewer_for(live: bool, record: bool, port: int | None = None):
     return meshcat
 
 
-def start_recording(env) -> None:
-    env.task.station.visualizer.StartRecording(set_transforms_while_recording=False)
+def _visualizer(env_or_task):
+    """The station's MeshcatVisualizer of a task, or of an env's task."""
+    return getattr(env_or_task, "task", env_or_task).station.visualizer
 
 
-def finish_recording(env, meshcat, path):
+def start_recording(env_or_task) -> None:
+    _visualizer(env_or_task).StartRecording(set_transforms_while_recording=False)
+
+
+def finish_recording(env_or_task, meshcat, path):
     """Stop the recording started with `start_recording`, publish it, and write the page atomically."""
     from dvrk_drake.meshcat_tools import write_text_atomically
 
-    visualizer = env.task.station.visualizer
+    visualizer = _visualizer(env_or_task)
     visualizer.StopRecording()
     visualizer.PublishRecording()
     return write_text_atomically(path, meshcat.StaticHtml())

@@ -3,8 +3,10 @@
     dvrk-sf oracle --task TASK (diagrams.task_registry) [--episodes N] [--seed S]
                    [--mode kinematic|multibody] [--vision analytic|rendered] [--meshcat] [--record out.html]
 
-Prints one line per episode and a summary (success rate, mean score). ``--record`` writes the first
-episode as a self-contained Meshcat HTML page; ``--meshcat`` serves the scene live on localhost.
+The oracle runs inside the task's diagram as the policy LeafSystem (`diagrams.deployment`). Prints one line
+per episode and a summary (success rate, mean score). ``--record`` writes the first episode as a
+self-contained Meshcat HTML page; ``--meshcat`` serves the scene live on localhost, at real time, and keeps
+the page up after the last episode until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ def register(parser):
 
 
 def run(args) -> int:
-    from diagrams.oracles import physical_env, run_oracle
+    from diagrams.deployment import SimulatedEpisodes
+    from diagrams.oracles import make_oracle, physical_env
     from diagrams.pipeline import load_task_config
     from diagrams.recording import finish_recording, start_recording, viewer_for
     from diagrams.task_registry import get_task
@@ -51,22 +54,26 @@ def run(args) -> int:
         return 2
     meshcat = viewer_for(args.meshcat, bool(args.record), args.port)
     vision = args.vision if get_task(args.task).vision else None
-    env = physical_env(args.task, args.mode, vision, meshcat, task_config)
+    task = physical_env(args.task, args.mode, vision, meshcat, task_config).task
+    # The oracle inside the task's diagram, as the policy LeafSystem: each episode one AdvanceTo.
+    episodes = SimulatedEpisodes(task, make_oracle(task))
+    if args.meshcat:
+        episodes.simulator.set_target_realtime_rate(1.0)  # watch it at the robot's pace
     started = time.perf_counter()
     results = []
     for index in range(args.episodes):
         record = bool(args.record) and index == 0
         if record:
-            start_recording(env)
-        # One episode at a time through run_oracle (reusing the env), so the first can be recorded.
-        (episode,) = run_oracle(args.task, episodes=1, seed=args.seed + index, env=env)
+            start_recording(task)
+        episode = episodes.run(args.seed + index, index)
         if record:
-            path = finish_recording(env, meshcat, args.record)
+            path = finish_recording(task, meshcat, args.record)
             print(f"recorded episode 0 to {path}")
         results.append(episode)
         print(
             f"episode {index} seed {episode.seed}: success={episode.success} score={episode.score:.3f} "
-            f"steps={episode.steps} final_distance={episode.final_distance:.4g}"
+            f"steps={episode.steps} final_distance={episode.final_distance:.4g}",
+            flush=True,
         )
     elapsed = time.perf_counter() - started
     success = np.mean([e.success for e in results])
@@ -75,6 +82,19 @@ def run(args) -> int:
     print(
         f"{args.task} ({args.mode}, {vision or 'no vision'}): "
         f"success rate {success:.3f}, mean score {score:.3f} over {len(results)} episodes "
-        f"({steps} steps, {steps / elapsed:.0f} steps/s)"
+        f"({steps} steps, {steps / elapsed:.0f} steps/s)",
+        flush=True,
     )
+    if args.meshcat:
+        keep_page_up(meshcat)
     return 0
+
+
+def keep_page_up(meshcat) -> None:
+    """Serve the Meshcat page (the last pose stays drawn) until Ctrl-C."""
+    print(f"Meshcat stays up at {meshcat.web_url()}; Ctrl-C to exit", flush=True)
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print("dvrk-sf oracle: done", flush=True)

@@ -189,8 +189,7 @@ class RealRun:
         """The record of the step that ends now (called by the diagram's end-of-step publish): logged, shown
         to ``on_step``, and what changed since the last step logged."""
         task, labels = self.task, self._labels
-        task.steps += 1
-        signals = task.signals()
+        signals = task.finish_step()  # the task's per-step bookkeeping
         observation, info = task.observation(signals), task.info_from(signals)
         record = {
             "phase": self._phase,

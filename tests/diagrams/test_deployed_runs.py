@@ -92,3 +92,53 @@ def test_real_on_a_simulated_rig_needs_no_terminal_and_reads_checkpoints_from_th
     (policy,) = [r for r in read_run_log(tmp_path / "run" / "log.jsonl") if r["event"] == "policy"]
     assert policy["checkpoint"] == str(work / "ck" / "psm.pt")
     assert "[accepted]" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("task_name", ["psm-reach", "psm-reach-around"])
+def test_the_oracle_inside_the_diagram_runs_the_episodes_the_env_loop_runs(task_name, monkeypatch):
+    """The same seeds give the same episodes as the gymnasium loop, the oracle called only by the policy's tick."""
+    from diagrams.deployment import SimulatedEpisodes
+    from diagrams.oracles import make_oracle, physical_env, run_oracle
+
+    expected = run_oracle(task_name, episodes=3, seed=5)
+    task = physical_env(task_name).task
+    oracle = make_oracle(task)
+    callers = []
+    act = oracle.act
+    monkeypatch.setattr(oracle, "act", lambda observation: callers.append(_callers()) or act(observation))
+    episodes = SimulatedEpisodes(task, oracle)
+    got = [episodes.run(5 + i, i) for i in range(3)]
+    assert [(e.success, e.steps, e.final_distance) for e in got] == [
+        (e.success, e.steps, e.final_distance) for e in expected
+    ]
+    assert len(callers) >= sum(e.steps for e in got) and all("_tick" in c for c in callers)
+
+
+@pytest.mark.realtime
+def test_oracle_meshcat_runs_at_real_time_and_keeps_the_page_up_until_ctrl_c():
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    command = [sys.executable, "-m", "diagrams.cli", "oracle", "--task", "psm-reach", "--episodes", "1", "--meshcat"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines, started = [], None
+        for line in process.stdout:
+            lines.append(line)
+            if line.startswith("Meshcat:"):
+                started = time.monotonic()
+            if line.startswith("episode 0"):
+                elapsed = time.monotonic() - started
+            if "Ctrl-C to exit" in line:
+                break
+        steps = int(next(line for line in lines if line.startswith("episode 0")).split("steps=")[1].split()[0])
+        assert elapsed >= 0.9 * steps * 0.1, (elapsed, steps, lines)  # paced to the 0.1 s control period
+        time.sleep(1.0)
+        assert process.poll() is None, "the page stays up after the last episode"
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=20) == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
