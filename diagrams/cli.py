@@ -20,6 +20,7 @@ COMMANDS = {
     "demo": "The main job: pretrain, adapt on the three tasks, write plots and a Meshcat page.",
     "compare": "Run methods x tasks x seeds and write Table 2 and learning curves.",
     "ablate": "Run the paper's Section 7 ablations.",
+    "transfer-report": "Print the transfer tables (replay, ADL priors) of a compare run folder.",
     "evaluate": "Evaluate a saved stable-baselines3 learner policy on held-out episodes of a task.",
     "real": "Run a task on a real dVRK (or the fake one) through the hardware station.",
     "fake-dvrk": "Run a fake dVRK arm on loopback that speaks the socket-streamer wire format.",
