@@ -12,6 +12,7 @@ called only by the policy system, at its ticks, never by a Python loop.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,8 +123,11 @@ class PolicyDeployment:
         try:
             self.simulator.AdvanceTo((self._base + max_steps) * self.period + 0.5 * BOUNDARY_TOLERANCE)
             if acting:
-                # The policy's tick at the boundary hands the agent the last transition (terminal or not);
-                # it comes before every controller's tick of the next period, so nothing downstream moves.
+                # The policy's tick at the boundary hands the agent the last transition (terminal, or truncated
+                # when the step budget is spent) and holds; it comes before every controller's tick of the next
+                # period, so nothing downstream moves.
+                if len(self._records) >= max_steps:
+                    self.policy.truncate_episode(self.policy_context)
                 self.simulator.AdvanceTo(self.context.get_time() + 0.5 * self._first_controller_offset())
         except RuntimeError as error:
             if self.stop_reason:
@@ -191,17 +195,27 @@ class DeployedEpisode:
     steps: int
     final_distance: float
     episode_return: float
+    wall_seconds: float = 0.0
+
+    def episode_record(self, episode: int):
+        """As the env loop's `diagrams.runner.EpisodeRecord` (episode index `episode`)."""
+        from diagrams.runner import EpisodeRecord
+
+        return EpisodeRecord(episode, self.score, self.success, self.steps, self.episode_return, self.wall_seconds)
 
 
 class SimulatedEpisodes:
     """Episodes of a simulated task with `agent` inside its diagram (`PolicyDeployment`): each episode one
     AdvanceTo, ended by the task's own rule (`task_episode_end`) or its ``max_episode_steps``. ``on_step(record)``
-    sees each step's record (episode, step, reward, success, distance) from the end-of-step publish."""
+    sees each step's record from the end-of-step publish: episode, step (from 1), the observation before and
+    after it, action, reward, terminated, truncated and the task's info, as the env's step gives them."""
 
     def __init__(self, task, agent, *, learn_online: bool = False, on_step=None):
         self.task, self.agent = task, agent
         self._on_step = on_step
         self._episode = 0
+        self._ended = task_episode_end(task)
+        self._observation = None  # before the step being run
         self.deployment = PolicyDeployment(
             task, agent, learn_online=learn_online, episode_end=task_episode_end(task), on_step=self._record
         )
@@ -211,15 +225,26 @@ class SimulatedEpisodes:
         task = self.task
         signals = task.finish_step()  # the task's own per-step bookkeeping (steps, successes, failure)
         info = task.info_from(signals)
+        terminated = self._ended(signals)
+        truncated = not terminated and task.steps >= task.config.max_episode_steps
+        if (terminated or truncated) and task.spec.score == "fraction":
+            info["episode_score"] = task.episode_score()
+        observation = task.observation(signals)
         record = {
             "episode": self._episode,
             "step": step,
             "sim_time": time,
-            "action": self.deployment.action().tolist(),
+            "observation_before": self._observation,
+            "observation": observation,
+            "action": self.deployment.action(),
             "reward": task.reward(signals),
+            "terminated": terminated,
+            "truncated": truncated,
             "success": bool(info["success"]),
             "distance": float(info["distance"]),
+            "info": info,
         }
+        self._observation = observation
         if self._on_step is not None:
             self._on_step(record)
         return record
@@ -230,8 +255,9 @@ class SimulatedEpisodes:
 
         task = self.task
         self._episode = episode
+        started = time.perf_counter()
         rng, _ = seeding.np_random(int(seed))
-        task.reset(rng)
+        self._observation, _ = task.reset(rng)
         # The last episode ended just past a step boundary (the policy's last tick): back to it, so that
         # this episode's first tick acts.
         context = self.deployment.context
@@ -251,4 +277,5 @@ class SimulatedEpisodes:
             score, success = float(reached), reached
         final = records[-1]["distance"] if records else float("nan")
         total = float(sum(r["reward"] for r in records))
-        return DeployedEpisode(int(seed), bool(success), score, len(records), float(final), total)
+        wall = time.perf_counter() - started
+        return DeployedEpisode(int(seed), bool(success), score, len(records), float(final), total, wall)

@@ -6,7 +6,8 @@ system has a `reward` input, and every tick hands the agent the transition that 
 read then is that transition's), so the agent adapts online inside a diagram just as it does in the
 gymnasium loop; an SF-GPI agent regresses its reward weights from these, which start at zero: without
 ``learn_online`` it keeps them and barely moves. The optional `episode_end` input (1 at the end of a
-terminal step) makes that tick's transition terminal and holds instead of acting.
+terminal step) makes that tick's transition terminal and holds instead of acting; `truncate_episode(context)`
+makes the next tick's transition truncated (the episode's step budget is spent) and holds too.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ class AgentPolicySystem(NoWitnessLeafSystem):
         self.reward_port = self.DeclareVectorInputPort("reward", 1) if self._learn else None
         self.episode_end_port = self.DeclareVectorInputPort("episode_end", 1)
         self._acting_index = self.DeclareDiscreteState(np.ones(1))
+        self._truncate_index = self.DeclareDiscreteState(np.zeros(1))
         self._action_index = self.DeclareDiscreteState(task_spec.action_dim)
         # Previous observation/action, NaN until the first tick, for the online transitions.
         self._previous_index = self.DeclareDiscreteState(
@@ -91,10 +93,12 @@ class AgentPolicySystem(NoWitnessLeafSystem):
             # Nothing to act on (and no transition to learn from): hold, and start the next one afresh.
             return self._hold(discrete_state, counts, 0)
         ended = self.episode_end_port.HasValue(context) and not self.episode_end_port.Eval(context)[0] <= 0.5
+        truncated = not ended and context.get_discrete_state(self._truncate_index).get_value()[0] > 0.5
         if self._learn and np.all(np.isfinite(previous)):
             reward = float(self.reward_port.Eval(context)[0])
-            self._agent.observe(previous[:n_obs], previous[n_obs:], reward, observation, bool(ended), False)
-        if ended:
+            self._agent.observe(previous[:n_obs], previous[n_obs:], reward, observation, bool(ended), truncated)
+        if ended or truncated:
+            discrete_state.get_mutable_vector(self._truncate_index).SetFromVector([0.0])
             return self._hold(discrete_state, counts, 4)
         action = np.asarray(self._agent.act(observation), dtype=float)
         if action.shape != (self._spec.action_dim,) or not np.all(np.isfinite(action)):
@@ -122,10 +126,16 @@ class AgentPolicySystem(NoWitnessLeafSystem):
         """Resume (True) or pause (False: zero increments from now on, the agent idle) the policy; either way
         the next transition starts afresh. ``context``: this system's context (between simulator advances)."""
         context.get_mutable_discrete_state(self._acting_index).SetFromVector([1.0 if acting else 0.0])
+        context.get_mutable_discrete_state(self._truncate_index).SetFromVector([0.0])
         context.get_mutable_discrete_state(self._action_index).SetFromVector(np.zeros(self._spec.action_dim))
         context.get_mutable_discrete_state(self._previous_index).SetFromVector(
             np.full(self._spec.observation_dim + self._spec.action_dim, np.nan)
         )
+
+    def truncate_episode(self, context) -> None:
+        """The next tick ends the episode: its transition is handed over truncated (unless the episode ended
+        there anyway), and it holds instead of acting. ``context``: this system's context."""
+        context.get_mutable_discrete_state(self._truncate_index).SetFromVector([1.0])
 
     def reset_state(self, context):
         """Zero action, forget the previous transition (call at episode start)."""

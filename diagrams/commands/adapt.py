@@ -11,6 +11,9 @@ measuring-cup-scoop-pour) and cached in `--cache`. Prints one line per episode; 
 line is {"task", "seed", "jumpstart", "successes", "scores", "steps"}; jumpstart is the mean score of
 the first five episodes (Table 2). `--trace` writes every step as JSON lines (diagrams.runner.StepTrace),
 what a failed adaptation is diagnosed from: e.g. one reward far off the rest, then |w_Surg| jumping.
+With `--meshcat` the agent runs inside the task's diagram as the policy LeafSystem, learning through its
+reward port (`diagrams.deployment.SimulatedEpisodes`), at real time; the trace's |w_Surg| is then read at the
+end of each step, before that step's regression (the policy's next tick).
 """
 
 from __future__ import annotations
@@ -107,8 +110,6 @@ def run(args) -> int:
         return 2
     meshcat = viewer_for(args.meshcat, bool(args.record), args.port)
     env = make_env(args.task, mode=args.mode, vision=args.vision, meshcat=meshcat, config=task_config)
-    if args.meshcat:
-        env.task.simulator.set_target_realtime_rate(1.0)
     spec = env.task_spec
     try:
         config = None
@@ -120,12 +121,22 @@ def run(args) -> int:
         return 2
     records = []
     trace = StepTrace() if args.trace else None
+    deployed = None
+    if args.meshcat:  # watched: the agent inside the task's diagram, at real time
+        from diagrams.deployment import SimulatedEpisodes
+
+        deployed = SimulatedEpisodes(env.task, agent, learn_online=True, on_step=trace_rows(trace, agent))
+        deployed.simulator.set_target_realtime_rate(1.0)
     for index in range(args.episodes):
         recording = args.record and index == 0
         if recording:
             start_recording(env)
-        on_step = trace.step_hook(agent, index) if trace else None
-        record = run_episode(env, agent, spec, seed=args.seed * 100_003 + index, episode=index, on_step=on_step)
+        seed = args.seed * 100_003 + index
+        if deployed is not None:
+            record = deployed.run(seed, index).episode_record(index)
+        else:
+            on_step = trace.step_hook(agent, index) if trace else None
+            record = run_episode(env, agent, spec, seed=seed, episode=index, on_step=on_step)
         if recording:
             print(f"recorded episode 1 to {finish_recording(env, meshcat, args.record)}")
         if trace:
@@ -146,3 +157,24 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(result))
     return 0
+
+
+def trace_rows(trace, agent):
+    """A deployed run's step records as the trace's rows (None without a trace)."""
+    if trace is None:
+        return None
+
+    def on_step(record):
+        hook = trace.step_hook(agent, record["episode"])
+        hook(
+            record["step"] - 1,
+            record["observation_before"],
+            record["action"],
+            record["reward"],
+            record["observation"],
+            record["terminated"],
+            record["truncated"],
+            record["info"],
+        )
+
+    return on_step

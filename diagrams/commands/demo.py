@@ -95,7 +95,9 @@ def _checkpoint(method: str, task: str, args, out: pathlib.Path):
 
 def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, record_to=None):
     """Episode records of `method` on `task` with adaptation seed `seed` (episode i reset with seed*100_003+i,
-    the same goals for every method); `record_to` records the first episode as a Meshcat page."""
+    the same goals for every method); `record_to` records the first episode as a Meshcat page, and then the
+    whole run steps the agent inside the task's diagram (the observations it sees are float64, not the env's
+    float32)."""
     from diagrams.methods import BuildContext, get_method
     from diagrams.recording import finish_recording, start_recording, viewer_for
     from diagrams.runner import EpisodeRecord, run_episode
@@ -110,10 +112,19 @@ def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, re
         env.task_spec, seed, BuildContext(checkpoint=None if checkpoint is None else str(checkpoint))
     )
     records, page = [], None
+    deployed = None
+    if meshcat is not None:  # the recorded run: the agent inside the task's diagram, learning through its reward port
+        from diagrams.deployment import SimulatedEpisodes
+
+        deployed = SimulatedEpisodes(env.task, agent, learn_online=True)
     for index in range(episodes):
         if meshcat is not None and index == 0:
             start_recording(env)
-        records.append(run_episode(env, agent, env.task_spec, seed=seed * 100_003 + index, episode=index))
+        episode_seed = seed * 100_003 + index
+        if deployed is not None:
+            records.append(deployed.run(episode_seed, index).episode_record(index))
+        else:
+            records.append(run_episode(env, agent, env.task_spec, seed=episode_seed, episode=index))
         if meshcat is not None and index == 0:
             page = finish_recording(env, meshcat, record_to)
     env.close()

@@ -5,6 +5,7 @@ rig, which asks no one anything, and takes a --checkpoint relative to the curren
 import inspect
 import json
 
+import numpy as np
 import pytest
 
 from diagrams.cli import main as cli_main
@@ -142,3 +143,40 @@ def test_oracle_meshcat_runs_at_real_time_and_keeps_the_page_up_until_ctrl_c():
     finally:
         if process.poll() is None:
             process.kill()
+
+
+@pytest.mark.realtime
+def test_adapt_meshcat_learns_inside_the_diagram_through_the_reward_port(tmp_path, monkeypatch, capsys):
+    from diagrams.pipeline import PretrainRequest, pretrain_checkpoint
+    from sf_policy.agents import SFGPIAgent
+
+    checkpoint = tmp_path / "psm.pt"
+    pretrain_checkpoint(
+        PretrainRequest(task="psm-reach", skills=("spoon-pick",), steps=20, builtin_trials=4), checkpoint, resume=False
+    )
+    (tmp_path / "short.yaml").write_text("max_episode_steps: 8\n")
+    callers, agents = [], []
+    act, observe = SFGPIAgent.act, SFGPIAgent.observe
+
+    def noted_act(self, observation):
+        callers.append(_callers())
+        agents.append(self)
+        return act(self, observation)
+
+    def noted_observe(self, *transition):
+        callers.append(_callers())
+        return observe(self, *transition)
+
+    monkeypatch.setattr(SFGPIAgent, "act", noted_act)
+    monkeypatch.setattr(SFGPIAgent, "observe", noted_observe)
+    trace = tmp_path / "steps.jsonl"
+    arguments = ["adapt", "--task", "psm-reach", "--checkpoint", str(checkpoint), "--episodes", "2", "--meshcat"]
+    arguments += ["--task-config", str(tmp_path / "short.yaml"), "--trace", str(trace), "--json"]
+    assert cli_main(arguments) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["steps"] == [8, 8]
+    assert callers and all("_tick" in c for c in callers), "the agent acts and learns only at the policy's ticks"
+    assert agents[-1].total_steps == 16, "every transition handed over through the reward port"
+    assert np.any(agents[-1].weights != 0), "w_Surg regressed from the rewards"
+    rows = [json.loads(line) for line in trace.read_text().splitlines()]
+    assert len(rows) == 16 and rows[7]["truncated"] and not rows[6]["truncated"]
