@@ -368,6 +368,19 @@ register(Method("mbpo", "MBPO", "baseline", _baseline("mbpo"), online_learner=Tr
 register(
     Method("mbpo-adl", "MBPO+ADL", "baseline", _baseline("mbpo+adl"), HUMAN, uses_transitions=True, online_learner=True)
 )
+register(
+    Method(
+        "mbpo-adl-nonhuman",
+        "MBPO+ADL, non-human data",
+        "control",
+        _baseline("mbpo+adl"),
+        NONHUMAN,
+        uses_transitions=True,
+        online_learner=True,
+        description="MBPO+ADL pretrained on the non-human motion matched to the human set: what MBPO+ADL's gain "
+        "over MBPO owes to human motion",
+    )
+)
 register(Method("combo-adl", "COMBO (ADL)", "baseline", _baseline("combo"), HUMAN, uses_transitions=True))
 
 

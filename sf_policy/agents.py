@@ -29,13 +29,19 @@ import numpy as np
 import torch
 
 from sf_policy.adaptation import ModuleAttention, RecursiveLeastSquares
-from sf_policy.gpi import GPIConfig, GPISelector, sample_candidates
+from sf_policy.gpi import GPIConfig, GPISelector, gpi_select, sample_candidates
 from sf_policy.networks import ModuleBank
 from sf_policy.threads import pin_native_threads
 from sf_policy.validation import finite_array
 
 REGRESSIONS = ("per-module", "joint")
 REWARD_PRIORS = ("none", "pretrained")
+
+
+# fit_reward_weights' held-out check: every HELD_OUT_EVERY-th transition left out of a second fit, and the
+# candidates its own action is ranked among.
+HELD_OUT_EVERY = 5
+RANKING_CANDIDATES = 256
 
 
 class Agent:
@@ -270,7 +276,13 @@ class SFGPIAgent(Agent):
         """Regress w_Surg on given task transitions (N observations, N actions, N rewards) with the agent's own
         regression (its reward scale, layout, ridge and start), then keep it fixed: `observe` stops
         regressing. For probes that give the agent w fitted on privileged data (an oracle's episodes).
-        Returns the fit's size and R² per regression on those transitions (1: φ·w expresses the reward)."""
+
+        Returns the fit's size, `r2`: R² per regression on the transitions it was fitted on (1: φ·w expresses
+        the reward there), and, from a second fit that leaves every `HELD_OUT_EVERY`-th transition out,
+        `r2_held_out` on those left out and `ranking`: how ψ·w (GPI's score) ranks each left-out transition's
+        own action (the oracle's, for the probes) among `RANKING_CANDIDATES` sampled candidates (`percentile`:
+        the mean fraction of candidates scored below it; `top`: how often none scores above it). The weights
+        kept are the fit on all transitions."""
         spec = self.task_spec
         observations = finite_array("observations", observations)
         actions = finite_array("actions", actions)
@@ -291,16 +303,42 @@ class SFGPIAgent(Agent):
         with torch.inference_mode():
             phi = self.bank.phi(torch.from_numpy(states_z), torch.from_numpy(actions_z)).numpy().astype(float)
         scaled = rewards * self.reward_scale
+        report = {"transitions": count}
+        held = np.arange(count) % HELD_OUT_EVERY == HELD_OUT_EVERY - 1
+        if held.any() and (~held).any():
+            before = copy.deepcopy(self.rls)
+            for i in np.flatnonzero(~held):
+                self._regress_reward(phi[:, i], scaled[i])
+            report["held_out_transitions"] = int(held.sum())
+            report["r2_held_out"] = self._r2(phi[:, held], scaled[held])
+            report["ranking"] = self._rank_own_actions(states_z[held], actions_z[held])
+            self.rls = before
         for i in range(count):
             self._regress_reward(phi[:, i], scaled[i])
         self.reward_fixed = True
+        return {**report, "r2": self._r2(phi, scaled)}
+
+    def _r2(self, phi: np.ndarray, scaled: np.ndarray) -> list:
+        """R² per regression of φ·w (K, N, d) against the scaled rewards (N,)."""
         predictions = np.einsum("knd,kd->kn", phi, self.weights)  # (K, N)
         if self.config.regression != "per-module":
             predictions = predictions.sum(axis=0, keepdims=True)
         total = float(np.sum((scaled - scaled.mean()) ** 2))
         residual = np.sum((predictions - scaled) ** 2, axis=1)
         r2 = (1.0 - residual / total) if total > 0 else np.where(residual == 0, 1.0, 0.0)
-        return {"transitions": count, "r2": [float(v) for v in r2]}
+        return [float(v) for v in r2]
+
+    def _rank_own_actions(self, states_z: np.ndarray, actions_z: np.ndarray) -> dict:
+        """Where GPI's score puts each state's own action among sampled candidates (see fit_reward_weights)."""
+        spec, rng = self.task_spec, np.random.default_rng(0)
+        percentiles, tops = [], []
+        for state_z, own in zip(states_z, actions_z):
+            candidates = sample_candidates(rng, spec.low, spec.high, RANKING_CANDIDATES)
+            batch = np.concatenate([own[None], self._action_z(candidates)]).astype(np.float32)
+            scores = gpi_select(self.bank, state_z, batch, self.weights).values.max(axis=0)
+            percentiles.append(float(np.mean(scores[1:] < scores[0])))
+            tops.append(bool(scores[0] >= scores[1:].max()))
+        return {"percentile": float(np.mean(percentiles)), "top": float(np.mean(tops)), "states": len(tops)}
 
     # ------------------------------------------------------------------------------ the contract
     def reset(self, seed: int | None = None) -> None:

@@ -328,7 +328,14 @@ def test_the_goal_probes_are_labelled_variants_run_by_name_only():
         assert method.kind == "variant" and "not the method" in method.label
         assert method.pretraining.reward_families == ("goal-distance",) and method.pretraining.adl == data
         assert name in experiments.METHODS and name not in experiments.DEFAULT_METHODS
-    assert set(experiments.DEFAULT_METHODS) == set(experiments.METHODS) - {
+    executed_motion = {
+        name
+        for name in experiments.METHODS
+        if name.startswith(("adl-replay", "sac-her-sb3-prior-", "sac-her-sb3-adl-prior"))
+        or name == "scripted-high-descend"
+    }
+    assert len(executed_motion) == 19  # replay arms, the scripted reference, the prior learners: run by name
+    assert set(experiments.DEFAULT_METHODS) == set(experiments.METHODS) - executed_motion - {
         "sf-gpi-goal-probe",
         "sf-gpi-nonhuman-goal-probe",
         "sf-gpi-fitted-probe",

@@ -135,6 +135,10 @@ def test_fitted_reward_weights_recover_a_reward_in_phis_span_and_then_stay_fixed
     rewards = phi[0] @ true_w / agent.reward_scale  # module 0's features: exactly expressible for it
     fit = agent.fit_reward_weights(observations, actions, rewards)
     assert fit["transitions"] == 400 and fit["r2"][0] > 0.999
+    # Left-out transitions: module 0 still predicts them; the others, fitted to a reward outside their span, less.
+    assert fit["held_out_transitions"] == 80 and fit["r2_held_out"][0] > 0.999
+    assert min(fit["r2_held_out"][1:]) < fit["r2_held_out"][0]
+    assert 0.0 <= fit["ranking"]["percentile"] <= 1.0 and fit["ranking"]["states"] == 80
     np.testing.assert_allclose(agent.weights[0], true_w, rtol=1e-3, atol=1e-3)
     fitted = agent.weights.copy()
     tip = np.array([0.02, -0.01, 0.01])
