@@ -57,6 +57,7 @@ from gymnasium import spaces
 from diagrams.task_registry import get_task
 from diagrams.tasks import TASK_NAMES, default_config, make_task
 from dvrk_drake import smallvec
+from sf_policy.validation import finite_array
 
 # PSM observation bound (m): larger than any tip - goal distance in the PSM workspace.
 PSM_OBSERVATION_BOUND = 1.0
@@ -170,9 +171,12 @@ class DvrkTaskEnv(gym.Env):
             (-np.ones(spec.action_dim), np.ones(spec.action_dim)) if self.normalize else (spec.low, spec.high)
         )
         self._episode_over = True
+        self._closed = False
 
     # -- gymnasium API ------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if self._closed:
+            raise RuntimeError("reset: the env is closed; make a new one")
         super().reset(seed=seed)
         observation, info = self.task.reset(self.np_random)
         self._episode_over = False
@@ -187,6 +191,8 @@ class DvrkTaskEnv(gym.Env):
     def begin_step(self, action):
         """The first half of step(): check and bound `action` and apply it to the task; what finish_step needs.
         A vector env that steps several envs in one diagram advances them all between the two halves."""
+        if self._closed:
+            raise RuntimeError("step: the env is closed; make a new one")
         if self._episode_over:
             raise RuntimeError("step: the episode is over (or never started); call reset() first")
         action = self._check_action(action)
@@ -217,6 +223,11 @@ class DvrkTaskEnv(gym.Env):
             reward = self.normalization.reward(reward)
         return observation, reward, terminated, truncated, info
 
+    def close(self):
+        # A closed env refuses to step: its simulator may be released, and a stale step would look valid.
+        self._closed = True
+        super().close()
+
     def render(self):
         if self.render_mode != "rgb_array":
             return None
@@ -226,17 +237,10 @@ class DvrkTaskEnv(gym.Env):
 
     # -- helpers ------------------------------------------------------------------------------------
     def _check_action(self, action) -> np.ndarray:
-        try:
-            array = np.asarray(action, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"action: expected {self.action_space.shape[0]} numbers, got {action!r}") from None
-        if array.shape != self.action_space.shape:
-            raise ValueError(
-                f"action: expected shape {self.action_space.shape} for {self.task_name}, got shape {array.shape}"
-            )
-        if not smallvec.all_finite(array.tolist()):
-            raise ValueError(f"action: expected finite values, got {array.tolist()}")
-        return array
+        try:  # strings, booleans and complex numbers are refused, not converted
+            return finite_array("action", action, self.action_space.shape)
+        except ValueError as error:
+            raise ValueError(f"{error} ({self.task_name}: {self.action_space.shape[0]} real numbers)") from None
 
     def _observation(self, observation, info: dict) -> np.ndarray:
         physical = np.asarray(observation, dtype=np.float32)

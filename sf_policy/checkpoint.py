@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import os
 import platform
 import tempfile
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 
 from sf_policy.networks import ModuleBank, ModuleShape
+from sf_policy.validation import read_data_file
 
 FORMAT = "dvrk-sf/sf-modules"
 FORMAT_VERSION = 1
@@ -226,10 +228,11 @@ def save_checkpoint(checkpoint: Checkpoint, path) -> Path:
 
 def load_checkpoint(path, expected: dict | None = None) -> Checkpoint:
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise ValueError(f"checkpoint: no such file {path}")
+    data = read_data_file(path, "checkpoint")  # a regular file, bounded: never a FIFO or a device
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as error:
         raise ValueError(f"checkpoint {path}: not a readable checkpoint ({error})") from error
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
@@ -271,6 +274,14 @@ def load_checkpoint(path, expected: dict | None = None) -> Checkpoint:
         versions=payload.get("versions") or {},
         path=str(path),
     )
+    try:  # the tensors fit the declared shape: wrong sizes or missing keys are named here, not deep in adapt
+        checkpoint.bank()
+    except (RuntimeError, KeyError, TypeError, ValueError) as error:
+        first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        detail = "; ".join(line.strip() for line in str(error).strip().splitlines()[1:3])
+        raise ValueError(
+            f"checkpoint {path}: field 'bank_state' does not fit its 'shape' ({first}{': ' + detail if detail else ''})"
+        ) from None
     if not checkpoint.complete:
         warnings.warn(
             f"checkpoint {path}: marked incomplete (training stopped at step {checkpoint.step}); "

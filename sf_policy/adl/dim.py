@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..validation import read_data_file
 from .trial import Dataset, Trial
 
 LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
@@ -122,10 +123,7 @@ def _resolve_columns(schema: DimSchema, header: list[str] | None, path) -> dict:
 
 def _read_lines(path: pathlib.Path) -> list[str]:
     """The file's lines; ValueError naming the file (and the line of the first byte that is not UTF-8)."""
-    try:
-        data = path.read_bytes()
-    except OSError as error:
-        raise ValueError(f"{path}: cannot read it ({error.strerror or error})") from None
+    data = read_data_file(path, "DIM trial file")
     try:
         return data.decode("utf-8").splitlines()
     except UnicodeDecodeError as error:

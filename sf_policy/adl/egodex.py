@@ -21,6 +21,7 @@ import h5py
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from ..validation import data_file
 from .trial import Dataset, Trial
 
 EGODEX_RATE_HZ = 30.0
@@ -139,7 +140,7 @@ def read_egodex_file(
         raise ValueError(f"low_confidence: expected one of {LOW_CONFIDENCE_MODES}, got {low_confidence!r}")
     if not (grasp is True or grasp is False or (isinstance(grasp, str) and grasp == "auto")):
         raise ValueError(f"grasp: expected one of {GRASP_MODES}, got {grasp!r}")
-    path = pathlib.Path(path)
+    path = data_file(path, "EgoDex file")  # h5py would block on a FIFO
     try:
         handle = h5py.File(path, "r")
     except OSError as error:

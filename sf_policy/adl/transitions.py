@@ -34,6 +34,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ..task_spec import TaskSpec
+from ..validation import finite_array, read_data_file
 from .augment import AugmentConfig, augment
 from .representation import Representation
 from .rewards import ACTIVITY_REWARDS, GRASP_REWARDS, OBSTACLE_REWARDS, check_families, trial_rewards
@@ -53,16 +54,55 @@ class Transitions:
     done: np.ndarray
 
     def __post_init__(self):
-        for f in fields(self):
-            setattr(self, f.name, np.asarray(getattr(self, f.name), dtype=np.float32))
+        for f in fields(self):  # real, finite numbers only: a NaN reward would poison every TD target
+            setattr(self, f.name, finite_array(f"Transitions.{f.name}", getattr(self, f.name)).astype(np.float32))
         if self.reward.ndim == 1:
             self.reward = self.reward[:, None]
+        dims = {"state": 2, "action": 2, "reward": 2, "next_state": 2, "next_action": 2, "done": 1}
+        for name, ndim in dims.items():
+            if getattr(self, name).ndim != ndim:
+                raise ValueError(f"Transitions.{name}: expected {ndim}-D rows, got shape {getattr(self, name).shape}")
         n = self.state.shape[0]
         for f in fields(self):
             if getattr(self, f.name).shape[0] != n:
                 raise ValueError(
                     f"Transitions.{f.name}: expected {n} rows like state, got {getattr(self, f.name).shape[0]}"
                 )
+        for name, like in (("next_state", "state"), ("next_action", "action")):
+            if getattr(self, name).shape[1] != getattr(self, like).shape[1]:
+                raise ValueError(
+                    f"Transitions.{name}: expected width {getattr(self, like).shape[1]} like {like}, got "
+                    f"{getattr(self, name).shape[1]}"
+                )
+        if not np.isin(self.done, (0.0, 1.0)).all():
+            row = int(np.argmax(~np.isin(self.done, (0.0, 1.0))))
+            raise ValueError(f"Transitions.done: expected 0 or 1, row {row} is {self.done[row]}")
+
+    @classmethod
+    def load(cls, path, state_dim: int | None = None, action_dim: int | None = None) -> "Transitions":
+        """The transitions in the .npz at `path` (as `np.savez` writes the fields), read without pickles and
+        bounded; a truncated file, a missing field, bad values or (given) another task's widths are refused
+        with a ValueError naming the file."""
+        import io
+        import zipfile
+
+        data = read_data_file(path, "transitions")
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as archive:
+                missing = [f.name for f in fields(cls) if f.name not in archive.files]
+                if missing:
+                    raise ValueError(f"missing field(s) {missing}; has {sorted(archive.files)}")
+                arrays = {f.name: archive[f.name] for f in fields(cls)}
+            transitions = cls(**arrays)
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
+            raise ValueError(f"transitions {path}: {error}") from None
+        for name, width, expected in (("state", state_dim, "state_dim"), ("action", action_dim, "action_dim")):
+            if width is not None and getattr(transitions, name).shape[1] != width:
+                raise ValueError(
+                    f"transitions {path}: field {name!r} has width {getattr(transitions, name).shape[1]}, the "
+                    f"task's {expected} is {width}"
+                )
+        return transitions
 
     def __len__(self) -> int:
         return int(self.state.shape[0])

@@ -7,9 +7,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# What a recording of a person's daily activity can hold: positions within a kilometre of the recording's
+# origin (a motion-capture or site frame; the loaders check the span of one trial against their units), time
+# stamps up to epoch seconds, a trial of at most a day, a hand's forces and torques.
+LIMITS = {"position": (1e3, "m"), "time": (1e10, "s"), "force": (1e4, "N"), "torque": (1e3, "N m")}
+MAX_DURATION = 86_400.0  # s
+
 
 def _as_array(name: str, value, shape_tail: tuple, source: str, n: int | None) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"Trial.{name} ({source}): expected real numbers, got dtype {raw.dtype}")
+    array = raw.astype(float)
     if array.ndim != 1 + len(shape_tail) or array.shape[1:] != shape_tail:
         raise ValueError(
             f"Trial.{name} ({source}): expected shape (N, {', '.join(map(str, shape_tail))})"
@@ -20,6 +29,15 @@ def _as_array(name: str, value, shape_tail: tuple, source: str, n: int | None) -
     bad = ~np.isfinite(array.reshape(array.shape[0], -1)).all(axis=1)
     if bad.any():
         raise ValueError(f"Trial.{name} ({source}): non-finite value in row {int(np.argmax(bad))}")
+    if name in LIMITS:
+        limit, unit = LIMITS[name]
+        far = (np.abs(array.reshape(array.shape[0], -1)) > limit).any(axis=1)
+        if far.any():
+            row = int(np.argmax(far))
+            raise ValueError(
+                f"Trial.{name} ({source}): row {row} is {array[row].tolist()}; expected values within ±{limit:g} "
+                f"{unit} (a recording in other units?)"
+            )
     return array
 
 
@@ -53,6 +71,11 @@ class Trial:
             raise ValueError(
                 f"Trial.time ({self.source}): expected strictly increasing time stamps, "
                 f"row {row} is {time[row]} after {time[row - 1]}"
+            )
+        if time.shape[0] >= 2 and time[-1] - time[0] > MAX_DURATION:
+            raise ValueError(
+                f"Trial.time ({self.source}): the trial lasts {time[-1] - time[0]:.6g} s; at most {MAX_DURATION:g} s "
+                "(time stamps in ms or µs?)"
             )
         n = time.shape[0]
         object.__setattr__(self, "time", time)
