@@ -36,6 +36,10 @@ K gym.make envs stepped one after another in this process, one step each per rou
 the same interleaved slices: the cost of one process stepping several diagrams; kinematic, also K such envs
 stepped together in one shared diagram (diagrams.shared_diagram), as a vector env's block of K envs is.
 
+``--profile`` also splits one step's time by part of the project (IK, safety filter, kinematics, task
+systems, station and plant, the env, the simulator's own loop; `diagrams.benchmarks.step_profile`), as
+shares of the profiled time, under the key ``MODE-profile``.
+
 With ``--json`` the last line printed is ``{task: {mode: steps_per_second}}``; the vector figures add the
 keys ``MODE-gym`` (the one gym.make env), ``MODE-vectorN``, ``MODE-vectorN-ratio`` (a ratio, not steps/s) and
 ``MODE-vectorN-workers`` (W, a count), ``MODE-vectorN-shared`` (whether this process's block is one shared
@@ -95,6 +99,11 @@ def register(parser):
     parser.add_argument("--tasks", nargs="+", default=list(PLAN), choices=list(PLAN))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-rss", action="store_true", help="skip the rendered-env memory figure")
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="also print where one step's time goes, by part of the project (diagrams.benchmarks.step_profile)",
+    )
     parser.add_argument(
         "--vector-envs",
         type=int,
@@ -622,6 +631,12 @@ def run(args) -> int:
                 f"{task:11s} {mode_key:20s} {rate:9.1f} steps/s  ({steps} steps; {cpu_rate:.1f} per CPU-second)",
                 flush=True,
             )
+            if args.profile:
+                from diagrams.benchmarks.step_profile import format_profile, step_profile
+
+                profile = step_profile(env, steps, args.seed)
+                results[task][f"{mode_key}-profile"] = profile["shares"]
+                print("\n".join(format_profile(task, mode_key, profile)), flush=True)
             env.close()
             if (vector_counts or lockstep_counts or free_counts or pools) and not mode_key.endswith("rendered"):
                 figures = vector_figures(
