@@ -99,3 +99,33 @@ def test_readme_hardware_block_moves_the_fake_psm_through_the_same_diagram(tmp_p
     assert tip[2] < station.X_W_psm_rcm.translation()[2] - 0.12 - 0.02
     counts = control.safety.intervention_counts(context)
     assert counts["fault"] == counts["stale_measurement"] == counts["invalid_command"] == 0, counts
+
+
+def test_readme_learned_policy_block_adapts_inside_the_diagram(tmp_path, monkeypatch):
+    """The README's SF-GPI block as written, in a scratch folder and kept short (fewer built-in trials, 20-step
+    episodes): the agent acts and learns only at the policy system's ticks, and its reward weights leave zero."""
+    import inspect
+
+    from sf_policy.agents import SFGPIAgent
+
+    code = _example_block("### A learned policy inside the diagram")
+    assert code.count("steps=300)") == 1
+    code = code.replace("steps=300)", "steps=300, builtin_trials=4)")
+    assert code.count('make_task("psm-reach")') == 1
+    code = code.replace('make_task("psm-reach")', 'make_task("psm-reach", PsmReachConfig(max_episode_steps=20))')
+    code = "from diagrams.tasks import PsmReachConfig\n" + code
+    callers = []
+    observe = SFGPIAgent.observe
+
+    def noted_observe(self, *transition):
+        callers.append({frame.function for frame in inspect.stack()[1:]})
+        return observe(self, *transition)
+
+    monkeypatch.setattr(SFGPIAgent, "observe", noted_observe)
+    monkeypatch.chdir(tmp_path)
+    namespace = {}
+    exec(compile(code, str(README), "exec"), namespace)
+    agent, results = namespace["agent"], namespace["results"]
+    assert len(results) == 3 and agent.total_steps == sum(e.steps for e in results)
+    assert callers and all("_tick" in c for c in callers)
+    assert np.abs(agent.weights).max() > 0
