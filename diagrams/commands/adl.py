@@ -1,9 +1,12 @@
 """`dvrk-sf adl list | show ACTIVITY | plot ACTIVITY... --out fig.png`: inspect human ADL trajectories.
 
-`--data` picks the dataset: `builtin` (the synthetic stand-in, default), `dim:PATH` or `egodex:PATH`.
+`--adl` (or `--data`) picks the dataset, before or after the action: `builtin` (the synthetic stand-in,
+default), `lasa`, `invariants`, `dim:PATH` or `egodex:PATH`.
 """
 
 from __future__ import annotations
+
+import argparse
 
 import numpy as np
 
@@ -14,20 +17,34 @@ from sf_policy.adl.features import FEATURE_NAMES
 NAMED_SETS = {**ADL_SETS, **GRASP_SETS, **OBSTACLE_SETS}
 
 
-def register(parser):
+def _dataset_options(parser, defaults: bool) -> None:
+    """The dataset options; an action's own copies (``defaults`` False) leave a value given before it alone."""
+
+    def default(value):
+        return value if defaults else argparse.SUPPRESS
+
     parser.add_argument(
-        "--adl", "--data", dest="data", default="builtin", help="builtin | dim:PATH | egodex:PATH (default builtin)"
+        "--adl",
+        "--data",
+        dest="data",
+        default=default("builtin"),
+        help="builtin | dim:PATH | egodex:PATH (default builtin)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the built-in set (default 0)")
+    parser.add_argument("--seed", type=int, default=default(0), help="seed of the built-in set (default 0)")
     parser.add_argument(
         "--builtin-trials",
         type=int,
-        default=None,
+        default=default(None),
         metavar="N",
         help="trials per activity of the built-in set (default 50)",
     )
+
+
+def register(parser):
+    # Before the action (`adl --adl lasa list`) or after it (`adl list --adl lasa`).
+    _dataset_options(parser, defaults=True)
     sub = parser.add_subparsers(dest="adl_command", metavar="ACTION", required=True)
-    sub.add_parser("list", help="activities with trial counts and durations, and the named ADL sets")
+    listing = sub.add_parser("list", help="activities with trial counts and durations, and the named ADL sets")
     show = sub.add_parser("show", help="per-trial statistics of one activity")
     show.add_argument("activity")
     show.add_argument("--trials", type=int, default=5, help="trials listed one by one (default 5)")
@@ -43,6 +60,8 @@ def register(parser):
         default="tool",
         help="align to the initial tool frame (default) or keep world axes",
     )
+    for action in (listing, show, plot):
+        _dataset_options(action, defaults=False)
 
 
 def _progress(description):

@@ -65,3 +65,15 @@ def test_bench_adl_prints_figures_and_json(capsys):
     assert figures["trials"] == 66 and figures["augmented_trials"] == 132
     assert figures["psm_transitions"] > 0 and figures["load_and_augment_s"] > 0
     assert any("load + augment" in line for line in lines)
+
+
+def test_the_dataset_options_go_before_or_after_the_action(capsys):
+    assert main(["adl", "--builtin-trials", "2", "--seed", "1", "show", "hammer", "--trials", "1"]) == 0
+    before = capsys.readouterr().out
+    assert (
+        main(["adl", "show", "hammer", "--adl", "builtin", "--builtin-trials", "2", "--seed", "1", "--trials", "1"])
+        == 0
+    )
+    assert capsys.readouterr().out == before and "hammer: 2 trials from builtin(seed=1)" in before
+    assert main(["adl", "--builtin-trials", "2", "list", "--seed", "1"]) == 0  # one before, one after
+    assert "builtin(seed=1): 36 activities, 72 trials" in capsys.readouterr().out
