@@ -331,6 +331,7 @@ register(
         "control",
         None,
         runner=_sac_sb3(her=False),
+        online_learner=True,
         description="stable-baselines3 SAC from scratch on the normalised gymnasium env",
     )
 )
@@ -341,6 +342,7 @@ register(
         "control",
         None,
         runner=_sac_sb3(her=True),
+        online_learner=True,
         description="stable-baselines3 SAC with hindsight replay on the goal-conditioned view (sparse reward)",
         embodiments=("psm",),
     )
@@ -356,6 +358,7 @@ for her, name, label in (
             "control",
             None,
             runner=_sac_sb3(her=her, grasped_starts=True),
+            online_learner=True,
             description=f"{'sac-her-sb3' if her else 'sac-sb3'} with every second training episode started "
             "from the oracle's grasp (an exploration aid; only the own-start episodes are scored)",
             embodiments=("psm",),
@@ -508,6 +511,7 @@ def _register_prior_learners():
                 kind,
                 None,
                 runner=_sac_her_prior(prior_kind, data),
+                online_learner=True,
                 description=f"sac-her-sb3 unchanged, plus half of every batch from a frozen buffer of {words} "
                 "episodes executed in the env (RLPD-style)",
                 embodiments=("psm",),

@@ -23,6 +23,33 @@ class CompareResult:
     executed: list = field(default_factory=list)  # job ids run in this call (the others were resumed)
 
 
+class RemainingTime:
+    """An estimate of a sweep's remaining wall time from the jobs finished in this call: each job left costs
+    the mean wall time of the finished jobs of its method and task (else of its method, else of all), shared
+    among the workers."""
+
+    def __init__(self, jobs: list, workers: int):
+        self.left = [(job["kwargs"]["method"], job["kwargs"]["task"]) for job in jobs]
+        self.workers = max(int(workers), 1)
+        self.walls: dict = {}
+
+    def finished(self, method: str, task: str, wall_seconds: float) -> str:
+        if (method, task) in self.left:
+            self.left.remove((method, task))
+        self.walls.setdefault((method, task), []).append(float(wall_seconds))
+        if not self.left:
+            return "none left"
+        every = [w for walls in self.walls.values() for w in walls]
+        by_method: dict = {}
+        for (m, _), walls in self.walls.items():
+            by_method.setdefault(m, []).extend(walls)
+        total = 0.0
+        for key in self.left:
+            walls = self.walls.get(key) or by_method.get(key[0]) or every
+            total += sum(walls) / len(walls)
+        return f"{len(self.left)} jobs left, about {total / self.workers / 60:.0f} min (estimated from finished jobs)"
+
+
 def compare(
     tasks=PAPER_TASKS,
     methods=DEFAULT_METHODS,
@@ -98,15 +125,17 @@ def compare(
         reverse=True,
     )
     executed = []
+    estimate = RemainingTime(jobs, workers)
 
     def on_result(identifier, record):
         executed.append(identifier)
         if log is not None:
             value = record["value"]
+            left = estimate.finished(value["method"], value["task"], record["timings"]["wall_seconds"])
             log(
                 f"ran {identifier}: convergence {value['metrics']['convergence_episode']} "
                 f"(converged {value['metrics']['converged']}), jumpstart {value['metrics']['jumpstart']:.2f}, "
-                f"{record['timings']['wall_seconds']:.1f} s"
+                f"{record['timings']['wall_seconds']:.1f} s; {left}"
             )
 
     results = run_sweep(
