@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
 
 from dvrk_drake import kinematics
 from dvrk_drake.hardware_station import start_hardware
@@ -278,3 +279,69 @@ def test_timing_and_the_tool_coupling_have_one_source():
     np.testing.assert_allclose(fake_dvrk._PSM_JOINT_TO_ACTUATOR @ coupling, np.eye(4), atol=1e-12)
     wrist = default_max_step("PSM")[3]
     assert wrist == pytest.approx(0.2 * min(kinematics.PSM_MODEL.pid_tracking_error_tolerance[3:]) / 1.5632)
+
+
+STATION_METHODS = (
+    "measured_joints",
+    "X_W_psm_jaw_tip",
+    "X_W_ecm_tip",
+    "set_arm_positions",
+    "set_scene_poses",
+    "interventions_in",
+    "stop_reason",
+    "close",
+)
+STATION_ATTRIBUTES = ("scenario", "X_W_psm_rcm", "X_W_ecm_rcm", "camera_model", "meshcat", "visualizer")
+
+
+def test_both_stations_answer_the_same_methods_and_the_same_tool_pose():
+    """At the same joints (home) the simulated and the hardware station give the same jaw tip and measured_cp."""
+    scenario = crtk_scenario()
+    arm = pinned_client(scenario)
+    fake = start_fake(scenario, "psm", arm.transport.port)
+    hardware = make_station(scenario, arms={"psm": arm})
+    simulated = make_station()
+    try:
+        for station in (hardware, simulated):
+            missing = [name for name in STATION_METHODS if not callable(getattr(station, name, None))]
+            missing += [name for name in STATION_ATTRIBUTES if not hasattr(station, name)]
+            assert not missing, (type(station).__name__, missing)
+        start_hardware(hardware)
+        poses = {}
+        for name, station in (("hardware", hardware), ("simulated", simulated)):
+            builder = DiagramBuilder()
+            builder.AddSystem(station)
+            fix_unused_inputs(builder, station, skip=("psm_position_command",))
+            hold = builder.AddSystem(ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float)))
+            builder.Connect(hold.get_output_port(), station.GetInputPort("psm_position_command"))
+            simulator = Simulator(builder.Build())
+            simulator.set_target_realtime_rate(1.0)
+            simulator.AdvanceTo(0.1)
+            context = simulator.get_context()
+            own = station.GetMyContextFromRoot(context)
+            psm, _, _ = station.measured_joints(context)
+            np.testing.assert_allclose(psm, kinematics.PSM_HOME, atol=1e-9)
+            world = station.GetOutputPort("psm_measured_cp").Eval(own)
+            local = station.GetOutputPort("psm_local_measured_cp").Eval(own)
+            np.testing.assert_allclose(local.GetAsMatrix4(), kinematics.psm_forward(psm), atol=1e-12)
+            np.testing.assert_allclose(world.GetAsMatrix4(), (station.X_W_psm_rcm @ local).GetAsMatrix4(), atol=1e-12)
+            poses[name] = (world.GetAsMatrix4(), station.X_W_psm_jaw_tip(context).GetAsMatrix4())
+            assert station.stop_reason(context) == ""
+        for a, b in zip(poses["hardware"], poses["simulated"]):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+        assert simulated.interventions_in(None) == {}
+    finally:
+        hardware.close()
+        simulated.close()
+        fake.stop()
+
+
+def test_the_tool_pose_is_nan_before_the_first_measurement():
+    station = make_station(crtk_scenario(connect_timeout=0.5))
+    try:
+        context = station.CreateDefaultContext()
+        for name in ("psm_measured_cp", "psm_local_measured_cp"):
+            assert np.all(np.isnan(station.GetOutputPort(name).Eval(context).translation()))
+        assert np.all(np.isnan(station.measured_joints(context)[0]))
+    finally:
+        station.close()
