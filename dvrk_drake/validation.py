@@ -214,6 +214,8 @@ def integer(name: str, value, low: int | None = None, high: int | None = None, u
 
 def _range(low, high, unit: str = "") -> str:
     suffix = f" {unit}" if unit else ""
+    if isinstance(low, int) and isinstance(high, int):  # integers in full: 2147483647, not 2.14748e+09
+        return f" in [{low}, {high}]{suffix}"
     low_set = low is not None and low != -math.inf
     high_set = high is not None and high != math.inf
     if low_set and high_set:
