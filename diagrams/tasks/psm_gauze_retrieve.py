@@ -25,6 +25,7 @@ from diagrams.tasks.psm_scene import PsmSceneConfig, PsmSceneTask, PsmSceneTaskS
 from diagrams.tasks.spec import psm_spec
 from dvrk_drake import kinematics, smallvec
 from dvrk_drake.plant import TARGETS
+from dvrk_drake.validation import Range
 
 CONTEXT_DIM = 5
 JAW_ACTION_BOUNDS = ((-1.0, 1.0),)
@@ -55,12 +56,10 @@ class PsmGauzeRetrieveConfig(PsmSceneConfig):
                 f"{self.jaw_closed_max!r} / {self.jaw_release!r} / {self.jaw_open_min!r} / "
                 f"{self.jaw_open_angle!r}"
             )
-        if not (np.isfinite(self.grasp_tolerance) and self.grasp_tolerance > 0):
-            raise ValueError(
-                f"PsmGauzeRetrieveConfig.grasp_tolerance: expected a positive length (m), got {self.grasp_tolerance!r}"
-            )
-        lift = np.asarray(self.lift_height, float)
-        if lift.shape != (2,) or not np.all(np.isfinite(lift)) or not 0.0 < lift[0] <= lift[1]:
+        # Jaw tip to the object at the closing: past a centimetre the fingers close beside it.
+        Range(1e-4, 0.01, "m").check("PsmGauzeRetrieveConfig.grasp_tolerance", self.grasp_tolerance)
+        lift = np.asarray(Range(1e-3, 0.1, "m").check("PsmGauzeRetrieveConfig.lift_height", list(self.lift_height)))
+        if lift.shape != (2,) or not 0.0 < lift[0] <= lift[1]:
             raise ValueError(
                 f"PsmGauzeRetrieveConfig.lift_height: expected (low, high) with 0 < low <= high (m), "
                 f"got {self.lift_height!r}"

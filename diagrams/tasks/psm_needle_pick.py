@@ -30,6 +30,7 @@ from diagrams.tasks.psm_gauze_retrieve import (
 )
 from diagrams.tasks.spec import psm_spec
 from dvrk_drake import kinematics, urdf_builder
+from dvrk_drake.validation import Range
 
 CONTEXT_DIM = 6
 NEEDLE_HALF_LENGTH = 0.5 * urdf_builder.NEEDLE_SIZE[0]
@@ -44,10 +45,8 @@ class PsmNeedlePickConfig(PsmGauzeRetrieveConfig):
 
     def validate(self) -> None:
         super().validate()
-        if not (np.isfinite(self.yaw_step_bound) and self.yaw_step_bound > 0):
-            raise ValueError(
-                f"PsmNeedlePickConfig.yaw_step_bound: expected a positive angle (rad), got {self.yaw_step_bound!r}"
-            )
+        # [sugg] at most 0.5 rad per step, five times the default (1 rad/s, well inside the wrist's speed).
+        Range(1e-4, 0.5, "rad").check("PsmNeedlePickConfig.yaw_step_bound", self.yaw_step_bound)
         if not 0.0 < self.yaw_tolerance < 0.5 * np.pi:
             raise ValueError(
                 f"PsmNeedlePickConfig.yaw_tolerance: expected an angle in (0, pi/2) rad, got {self.yaw_tolerance!r}"

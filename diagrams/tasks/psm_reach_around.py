@@ -25,6 +25,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from diagrams.tasks.psm_scene import PsmSceneConfig, PsmSceneTask, PsmSceneTaskSystem
 from diagrams.tasks.spec import psm_spec
 from dvrk_drake.contact import GeometryProbe
+from dvrk_drake.validation import Range, check_fields
 
 CONTEXT_DIM = 5
 _PLACEMENT_TRIES = 1000
@@ -32,6 +33,15 @@ _PLACEMENT_TRIES = 1000
 ORACLE_CLEARANCE = 0.004
 # The instrument (shaft, wrist, fingers) at the goal keeps at least this far (m) off the wall [sugg].
 GOAL_CLEARANCE = 0.004
+
+
+# The wall and the gauze on the tray pad (about 10 cm across): a millimetre to the pad's size.
+WALL_RANGES = {
+    "min_goal_distance": Range(1e-3, 0.1, "m"),
+    "wall_height": Range(1e-3, 0.1, "m"),
+    "wall_width": Range(1e-3, 0.1, "m"),
+    "wall_thickness": Range(1e-3, 0.05, "m"),
+}
 
 
 @dataclass
@@ -46,10 +56,7 @@ class PsmReachAroundConfig(PsmSceneConfig):
 
     def validate(self) -> None:
         super().validate()
-        for name in ("min_goal_distance", "wall_height", "wall_width", "wall_thickness"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"PsmReachAroundConfig.{name}: expected a positive length (m), got {value!r}")
+        check_fields(self, "PsmReachAroundConfig", WALL_RANGES)
         if not 0.0 < self.wall_fraction < 1.0:
             raise ValueError(
                 f"PsmReachAroundConfig.wall_fraction: expected a fraction in (0, 1), got {self.wall_fraction!r}"

@@ -78,7 +78,7 @@ def load_lasa(path=None, shapes=None) -> Dataset:
     for shape in chosen:
         file = folder / f"{shape}.mat"
         try:
-            demos = loadmat(file)["demos"][0]
+            demos = loadmat(io.BytesIO(read_data_file(file, "lasa file")))["demos"][0]
         except (OSError, ValueError, KeyError, IndexError) as error:
             raise ValueError(f"lasa file {file}: cannot read its 'demos' ({error})") from None
         trials = []

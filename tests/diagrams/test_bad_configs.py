@@ -38,6 +38,11 @@ TASK_FIELDS = [  # (task, YAML, what the message names)
     ("ecm-static", "distractor_min_distance: .nan", r"distractor_min_distance: .* got nan"),
     ("ecm-static", "points_per_step: 100000", r"points_per_step: expected an integer in \[0, 1000\]"),
     ("ecm-static", "camera: {height: 1}", r"CameraConfig\.height: expected an integer in \[2, 8192\]"),
+    ("psm-reach-around", "wall_height: 1.0e9", r"PsmReachAroundConfig\.wall_height: .* in \[0\.001, 0\.1\] m"),
+    ("psm-reach-around", "wall_thickness: -0.006", r"PsmReachAroundConfig\.wall_thickness"),
+    ("psm-gauze-retrieve", "grasp_tolerance: .nan", r"PsmGauzeRetrieveConfig\.grasp_tolerance: .* got nan"),
+    ("psm-gauze-retrieve", "lift_height: [0.03, 1.0e300]", r"PsmGauzeRetrieveConfig\.lift_height\[1\]"),
+    ("psm-needle-pick", "yaw_step_bound: 1.0e6", r"PsmNeedlePickConfig\.yaw_step_bound: .* in \[0\.0001, 0\.5\] rad"),
     ("psm-reach", "success_threshold: 0.003\nsuccess_threshold: 0.5", r"duplicate key 'success_threshold' \(line 2"),
     ("psm-reach", "camera: {width: 320, width: 64}", r"duplicate key 'width'"),
 ]
