@@ -279,3 +279,43 @@ class SimulatedEpisodes:
         total = float(sum(r["reward"] for r in records))
         wall = time.perf_counter() - started
         return DeployedEpisode(int(seed), bool(success), score, len(records), float(final), total, wall)
+
+
+class NormalizedEnvPolicy:
+    """An agent for a policy trained on a registered, normalised env (gym.make's stack, or its goal-conditioned
+    view, `diagrams.goal_env`): ``act(physical observation)`` hands ``predict`` what that env's step would
+    observe and maps its action back to physical units as the env does (clipped to [-1, 1] first)."""
+
+    def __init__(self, predict, env, deterministic: bool = True):
+        import gymnasium as gym
+
+        from diagrams.goal_env import GoalConditionedEnv
+
+        self._predict, self._deterministic = predict, bool(deterministic)
+        self._base = env.unwrapped
+        self._goal_view = None
+        layer = env
+        while isinstance(layer, gym.Wrapper):
+            if isinstance(layer, GoalConditionedEnv):
+                self._goal_view = layer
+            layer = layer.env
+        if not self._base.normalize:
+            raise ValueError("env: expected the registered normalised env (normalize=True) the policy was trained on")
+
+    def act(self, observation) -> np.ndarray:
+        normalised = self._base.normalization.observation(observation)
+        if self._goal_view is not None:
+            normalised = self._goal_view._goal_observation(normalised)
+        action, _ = self._predict(normalised, deterministic=self._deterministic)
+        unit = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        return self._base.normalization.action(unit)
+
+
+def deployed_policy_scores(predict, env, episodes: int, seed: int, deterministic: bool = True):
+    """(scores, steps) of `episodes` episodes of ``env``'s task with a policy trained on that normalised env
+    acting inside the task's diagram; episode i resets with seed ``seed * 100_003 + i`` as the env would."""
+    from diagrams.runner import EPISODE_SEED_STRIDE
+
+    runner = SimulatedEpisodes(env.unwrapped.task, NormalizedEnvPolicy(predict, env, deterministic))
+    results = [runner.run(int(seed) * EPISODE_SEED_STRIDE + i, i) for i in range(int(episodes))]
+    return [float(r.score) for r in results], [int(r.steps) for r in results]

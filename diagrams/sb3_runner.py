@@ -425,17 +425,10 @@ def evaluate_sb3_policy(
         # With the env (a hindsight buffer needs it) and a one-transition buffer: nothing is learnt here.
         model = sac.load(io.BytesIO(checked), env=env, device="cpu", custom_objects={"buffer_size": 1})
         spec = env.unwrapped.task_spec
-        scores, steps = [], []
-        for _ in range(episodes):
-            observation, info = env.reset()
-            successes, done = [], False
-            while not done:
-                action, _ = model.predict(observation, deterministic=deterministic)
-                observation, _, terminated, truncated, info = env.step(action)
-                successes.append(bool(info.get("success", False)))
-                done = terminated or truncated
-            scores.append(float(episode_score(spec, successes, info)))
-            steps.append(len(successes))
+        # The policy inside the task's diagram (the env only gave SB3 its spaces): the env's episodes.
+        from diagrams.deployment import deployed_policy_scores
+
+        scores, steps = deployed_policy_scores(model.predict, env, episodes, seed, deterministic)
     finally:
         env.close()
     return {

@@ -5,8 +5,9 @@
 
 `compare` leaves the policy of each SB3 learner run (`sac-sb3` and its variants) beside the job's result.
 Episode i resets with seed S * 100_003 + i (default S = 97, apart from every training run's seeds); the
-policy acts with its mean action, or with ``--sampled`` as it acted in training. Prints the success rate and
-the mean steps; ``--json`` prints the whole evaluation last.
+policy acts with its mean action, or with ``--sampled`` as it acted in training, inside the task's diagram as
+the policy LeafSystem (`diagrams.deployment`). Prints the success rate and the mean steps; ``--json`` prints
+the whole evaluation last.
 """
 
 from __future__ import annotations

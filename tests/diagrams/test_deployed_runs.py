@@ -180,3 +180,41 @@ def test_adapt_meshcat_learns_inside_the_diagram_through_the_reward_port(tmp_pat
     assert np.any(agents[-1].weights != 0), "w_Surg regressed from the rewards"
     rows = [json.loads(line) for line in trace.read_text().splitlines()]
     assert len(rows) == 16 and rows[7]["truncated"] and not rows[6]["truncated"]
+
+
+def test_a_saved_sb3_policy_runs_inside_the_diagram_the_episodes_the_env_gives(tmp_path):
+    """`evaluate_sb3_policy` deploys the policy in the task's diagram; its episodes are the normalised env's."""
+    pytest.importorskip("stable_baselines3")
+    from dataclasses import replace
+
+    from stable_baselines3 import SAC
+
+    from diagrams.deployment import NormalizedEnvPolicy, SimulatedEpisodes
+    from diagrams.runner import EPISODE_SEED_STRIDE
+    from diagrams.sb3_runner import make_env, run_sb3_sac
+    from diagrams.tasks import default_config
+
+    path = tmp_path / "sb3-policy.zip"
+    config = replace(default_config("psm-reach"), max_episode_steps=12)
+    small = {"batch_size": 16, "learning_starts": 20, "buffer_size": 5000, "policy_kwargs": {"net_arch": [16, 16]}}
+    run_sb3_sac("psm-reach", 2, seed=0, task_config=config, overrides=small, policy_path=path)
+    env = make_env("psm-reach", None, config)
+    model = SAC.load(path, env=env, device="cpu", custom_objects={"buffer_size": 1})
+    looped = []
+    for i in range(2):
+        observation, _ = env.reset(seed=97 * EPISODE_SEED_STRIDE + i)
+        done = False
+        while not done:
+            action, _ = model.predict(observation, deterministic=True)
+            observation, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        looped.append(info["distance"])
+    deployed_env = make_env("psm-reach", None, config)
+    policy = NormalizedEnvPolicy(model.predict, deployed_env)
+    callers = []
+    act = policy.act
+    policy.act = lambda observation: callers.append(_callers()) or act(observation)
+    runner = SimulatedEpisodes(deployed_env.unwrapped.task, policy)
+    deployed = [runner.run(97 * EPISODE_SEED_STRIDE + i, i).final_distance for i in range(2)]
+    assert deployed == looped
+    assert callers and all("_tick" in c for c in callers)
