@@ -215,9 +215,18 @@ def _alive(pid: int) -> bool:
 
 
 def run_sweep(
-    jobs: list[dict], sweep_dir, workers: int = 1, ray_address: str | None = None, on_result=None, root=None
+    jobs: list[dict],
+    sweep_dir,
+    workers: int = 1,
+    ray_address: str | None = None,
+    on_result=None,
+    root=None,
+    after: dict | None = None,
 ) -> dict:
     """Run `jobs` (skipping finished ones) and return {job_id(job, root): result record}.
+
+    `after` maps a job's index in `jobs` to the indices of the jobs it needs finished first; jobs start in
+    list order as soon as what they need is done and a worker is free, so put the longest first.
 
     `root` is the run folder the jobs' paths live in (default `sweep_dir`): ids and stored results are
     relative to it, so the whole folder can be moved and resumed.
@@ -227,21 +236,37 @@ def run_sweep(
     """
     sweep_dir = pathlib.Path(sweep_dir)
     sweep_dir.mkdir(parents=True, exist_ok=True)
+    after = {int(k): [int(i) for i in v] for k, v in (after or {}).items()}
+    for index, needs in after.items():
+        if not 0 <= index < len(jobs) or any(not 0 <= i < len(jobs) or i == index for i in needs):
+            raise ValueError(f"after: job {index} needs {needs}; expected indices of other jobs in 0..{len(jobs) - 1}")
     with SweepLock(sweep_dir):
-        return _run_sweep(jobs, sweep_dir, workers, ray_address, on_result, str(root or sweep_dir))
+        return _run_sweep(jobs, sweep_dir, workers, ray_address, on_result, str(root or sweep_dir), after)
 
 
-def _run_sweep(jobs, sweep_dir, workers, ray_address, on_result, root) -> dict:
+def _run_sweep(jobs, sweep_dir, workers, ray_address, on_result, root, after) -> dict:
     results, pending = {}, []
+    identifiers = []
     for job in jobs:
         if "function" not in job:
             raise ValueError(f"job {job!r}: missing 'function' (expected 'module:function')")
         identifier = job_id(job, root)
+        identifiers.append(identifier)
         existing = load_result(sweep_dir / identifier, root)
         if existing is not None:
             results[identifier] = existing
         else:
             pending.append((identifier, job))
+    needs = {identifiers[k]: {identifiers[i] for i in v} for k, v in after.items()}
+
+    def ready(started: set) -> list:
+        """The pending jobs, in list order, that have not started and whose needs are finished."""
+        return [
+            (identifier, job)
+            for identifier, job in pending
+            if identifier not in started and needs.get(identifier, set()) <= results.keys()
+        ]
+
     write_json_atomic(
         sweep_dir / "sweep.json", {"jobs": {job_id(j, root): j for j in jobs}, "versions": versions(), "root": root}
     )
@@ -264,20 +289,35 @@ def _run_sweep(jobs, sweep_dir, workers, ray_address, on_result, root) -> dict:
             else:
                 ray.init(address=ray_address, log_to_driver=False)
         remote = ray.remote(execute_job)
-        futures = {remote.remote(job, str(sweep_dir / identifier), root): identifier for identifier, job in pending}
-        while futures:
+        started, futures = set(), {}
+        while len(started) < len(pending) or futures:
+            for identifier, job in ready(started):  # Ray schedules what is submitted on its own resources
+                started.add(identifier)
+                futures[remote.remote(job, str(sweep_dir / identifier), root)] = identifier
+            if not futures:
+                raise RuntimeError("sweep: jobs wait on each other in a circle (after)")
             done, _ = ray.wait(list(futures), num_returns=1)
             for future in done:
                 _finish(futures.pop(future), ray.get(future))
     elif workers > 1:
         with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {
-                pool.submit(execute_job, job, str(sweep_dir / identifier), root): identifier
-                for identifier, job in pending
-            }
-            for future in concurrent.futures.as_completed(futures):
-                _finish(futures[future], future.result())
+            started, futures = set(), {}
+            while len(started) < len(pending) or futures:
+                for identifier, job in ready(started)[: workers - len(futures)]:
+                    started.add(identifier)
+                    futures[pool.submit(execute_job, job, str(sweep_dir / identifier), root)] = identifier
+                if not futures:
+                    raise RuntimeError("sweep: jobs wait on each other in a circle (after)")
+                done, _ = concurrent.futures.wait(futures, return_when=concurrent.futures.FIRST_COMPLETED)
+                for future in done:
+                    _finish(futures.pop(future), future.result())
     else:
-        for identifier, job in pending:
+        started = set()
+        while len(started) < len(pending):
+            waiting = ready(started)
+            if not waiting:
+                raise RuntimeError("sweep: jobs wait on each other in a circle (after)")
+            identifier, job = waiting[0]
+            started.add(identifier)
             _finish(identifier, execute_job(job, str(sweep_dir / identifier), root))
     return results

@@ -7,9 +7,9 @@ import pathlib
 from dataclasses import asdict, dataclass, field
 
 from diagrams.methods import get_method
-from diagrams.sweep import job_id, run_sweep, write_json_atomic
+from diagrams.sweep import job_id, load_result, run_sweep, write_json_atomic
 
-from .jobs import method_definition, method_pretraining, run_pretraining
+from .jobs import method_definition, method_pretraining, pretraining_outputs
 from .profiles import DEFAULT_METHODS, PAPER_TASKS, PROFILES, TASKS, ExperimentProfile
 from .report import aggregate, write_learning_curves, write_table
 
@@ -29,7 +29,7 @@ class RemainingTime:
     among the workers."""
 
     def __init__(self, jobs: list, workers: int):
-        self.left = [(job["kwargs"]["method"], job["kwargs"]["task"]) for job in jobs]
+        self.left = [(job["kwargs"].get("method", "pretrain"), job["kwargs"].get("task")) for job in jobs]
         self.workers = max(int(workers), 1)
         self.walls: dict = {}
 
@@ -99,8 +99,6 @@ def compare(
         for t, m in pairs
         for s in range(profile.seeds)
     }
-    definitions = [d for d in needs.values() if d is not None]
-    pretrained = run_pretraining(definitions, run_dir / "pretrain", workers, ray_address, log) if definitions else {}
     jobs = [
         method_definition(
             t,
@@ -108,38 +106,70 @@ def compare(
             s,
             profile.episodes_for(t),
             profile,
-            None if needs[(m, t, s)] is None else pretrained[needs[(m, t, s)]["name"]],
+            None if needs[(m, t, s)] is None else pretraining_outputs(needs[(m, t, s)]),
             **(data_choice if get_method(m).replay_data is not None and get_method(m).follows_run_data else {}),
         )
         for t, m in pairs
         for s in range(profile.seeds)
     ]
-    # Longest first, so that parallel workers finish together (the online model-based learners dominate).
+    # Longest first, so that parallel workers finish together (the online learners dominate); a pretraining
+    # job ranks with its longest dependent, and a job starts as soon as its pretraining is done, so the jobs
+    # that need none start at once.
     from diagrams.tasks import task_spec
 
     steps = {t: task_spec(t).max_episode_steps * profile.episodes_for(t) for t in tasks}
-    jobs.sort(
-        key=lambda job: (
-            steps[job["kwargs"]["task"]] * (10 if get_method(job["kwargs"]["method"]).online_learner else 1)
-        ),
-        reverse=True,
-    )
+
+    def cost(job) -> int:
+        kwargs = job["kwargs"]
+        return steps[kwargs["task"]] * (10 if get_method(kwargs["method"]).online_learner else 1)
+
+    pretraining = {}  # job id -> (definition, cost of its longest dependent)
+    dependents = []
+    for (m, t, s), job in zip(((m, t, s) for t, m in pairs for s in range(profile.seeds)), jobs):
+        definition = needs[(m, t, s)]
+        if definition is None:
+            dependents.append(None)
+            continue
+        identifier = job_id(definition, run_dir)
+        previous = pretraining.get(identifier, (definition, 0))[1]
+        pretraining[identifier] = (definition, max(previous, cost(job)))
+        dependents.append(identifier)
+    ranked = [(cost(job), 0, job, needed) for job, needed in zip(jobs, dependents)]
+    ranked += [(rank, 1, definition, None) for definition, rank in pretraining.values()]
+    ranked.sort(key=lambda item: (item[0], item[1]), reverse=True)  # a pretraining job before its equals
+    everything = [item[2] for item in ranked]
+    position = {job_id(job, run_dir): index for index, job in enumerate(everything)}
+    after = {position[job_id(job, run_dir)]: [position[needed]] for _, _, job, needed in ranked if needed is not None}
     executed = []
-    estimate = RemainingTime(jobs, workers)
+    by_id = {job_id(job, run_dir): job for job in everything}
+    unfinished = [job for i, job in by_id.items() if load_result(run_dir / "runs" / i, str(run_dir)) is None]
+    estimate = RemainingTime(unfinished, workers)
 
     def on_result(identifier, record):
+        value = record["value"]
+        wall = record["timings"]["wall_seconds"]
+        if "metrics" not in value:  # a pretraining job
+            if log is not None:
+                left = estimate.finished("pretrain", by_id[identifier]["kwargs"]["task"], wall)
+                log(f"pretrained {identifier} in {wall:.1f} s; {left}")
+            return
         executed.append(identifier)
         if log is not None:
-            value = record["value"]
-            left = estimate.finished(value["method"], value["task"], record["timings"]["wall_seconds"])
+            left = estimate.finished(value["method"], value["task"], wall)
             log(
                 f"ran {identifier}: convergence {value['metrics']['convergence_episode']} "
                 f"(converged {value['metrics']['converged']}), jumpstart {value['metrics']['jumpstart']:.2f}, "
-                f"{record['timings']['wall_seconds']:.1f} s; {left}"
+                f"{wall:.1f} s; {left}"
             )
 
     results = run_sweep(
-        jobs, run_dir / "runs", workers=workers, ray_address=ray_address, on_result=on_result, root=run_dir
+        everything,
+        run_dir / "runs",
+        workers=workers,
+        ray_address=ray_address,
+        on_result=on_result,
+        root=run_dir,
+        after=after,
     )
     runs = [results[job_id(j, run_dir)]["value"] for j in jobs]
     summary = aggregate(runs, tasks, methods)

@@ -113,6 +113,13 @@ def pretrain_definition(
     }
 
 
+def pretraining_outputs(definition: dict) -> dict:
+    """The files a pretraining job writes (what `pretrain_job` returns as 'checkpoint' and 'transitions'),
+    known from its definition before it runs, so the jobs that need them can be defined at once."""
+    out = pathlib.Path(definition["kwargs"]["out_dir"])
+    return {"checkpoint": str(out / CHECKPOINT_FILE), "transitions": str(out / TRANSITIONS_FILE)}
+
+
 def method_pretraining(
     method: str, task: str, seed: int, cache_dir, profile: ExperimentProfile, adl: str | None = None, skills=None
 ) -> dict | None:

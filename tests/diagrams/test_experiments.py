@@ -135,8 +135,13 @@ def test_tiny_compare_writes_table_curves_and_resumes(tmp_path, capsys, monkeypa
     for name in ("table2.md", "table2.csv", "curves-ecm-static.png", "summary.json", "profile.json"):
         assert (out / name).stat().st_size > 0, name
     assert "profile 'quick'" in (out / "table2.md").read_text()
-    run_folders = sorted(p for p in (out / "runs").iterdir() if p.is_dir())
-    assert len(run_folders) == 2
+    folders = sorted(p for p in (out / "runs").iterdir() if p.is_dir())
+    run_folders = [p for p in folders if not p.name.startswith("pretrain-")]
+    assert len(run_folders) == 2 and len(folders) == 3  # and the one pretraining job, in the same sweep
+    started = {
+        p.name.split("-")[0]: json.loads((p / RESULT_FILE).read_text())["timings"]["started_unix"] for p in folders
+    }
+    assert started["mbpo"] < started["pretrain"] < started["sf"]  # the long job needing no pretraining first
     config = json.loads((run_folders[0] / "config.json").read_text())
     assert config["versions"]["python"] and "seed" in config["job"]["kwargs"]
     finished = {p.name: json.loads((p / RESULT_FILE).read_text())["timings"]["started_unix"] for p in run_folders}
