@@ -15,7 +15,9 @@ IK and the safety filters that `diagrams.compose` builds on the station.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -239,7 +241,24 @@ class DvrkScenario:
 
 def load_scenario(path=None, *, data: str | None = None) -> DvrkScenario:
     """DvrkScenario from a YAML file (or text), validated; errors name the file, the field and the value."""
-    return load_validated(DvrkScenario, path, data=data)
+    try:
+        return load_validated(DvrkScenario, path, data=data)
+    except ValueError as error:
+        text = data if data is not None else _text_or_empty(path)
+        if re.search(r"^scenario\s*:", text, re.M):  # the block a `dvrk-sf real` config embeds, not a scenario
+            raise ValueError(
+                f"{error}; {path or 'this text'} looks like a `dvrk-sf real` config, whose `scenario:` block is the "
+                "DvrkScenario (diagrams.real.load_real_config(path).scenario); a scenario file has that block's "
+                "fields at the top, as docs/rig.example.yaml"
+            ) from None
+        raise
+
+
+def _text_or_empty(path) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except (OSError, TypeError, UnicodeDecodeError):
+        return ""
 
 
 def check_range(field_name: str, value, low: float, high: float, unit: str = "") -> None:

@@ -135,3 +135,8 @@ def test_the_shipped_rig_is_the_block_dvrk_sf_real_embeds():
 def test_a_bad_safety_cap_is_refused_naming_the_field(text, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         load_scenario(data=text)
+
+
+def test_a_real_config_given_as_a_scenario_says_where_its_scenario_is():
+    with pytest.raises(ValueError, match=r"unknown field 'scenario'.*load_real_config\(path\)\.scenario.*rig\.example"):
+        load_scenario(ROOT / "docs/lab.example.yaml")
