@@ -32,7 +32,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, Multiplexer, Saturation
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
@@ -396,6 +396,21 @@ class Station(StationQueries, Diagram):
     def scene_labels(self) -> dict:
         """RenderLabel value of each movable scene part (target first), for the camera's label image."""
         return {part.name: part.label for part in self.scene_parts.parts}
+
+
+def fault_monitor(station):
+    """A Simulator monitor (``simulator.set_monitor(fault_monitor(station))``) that stops the simulation with a
+    failure status once the station's ``arm_fault`` is set (an arm in FAULT, not ENABLED and homed, or stopped
+    for a stale stream), naming why; the station has already held the arm by then."""
+
+    def monitor(root_context):
+        fault = station.GetOutputPort("arm_fault").Eval(station.GetMyContextFromRoot(root_context))[0]
+        if fault <= 0.5:  # a NaN flag counts as a fault
+            return EventStatus.Succeeded()
+        reason = station.stop_reason(root_context) or "an arm is not ENABLED and homed; its commands are held"
+        return EventStatus.Failed(None, f"arm fault: {reason}")  # no system pointer: pydrake 1.51 crashes on one
+
+    return monitor
 
 
 def make_station(scenario: DvrkScenario | None = None, meshcat=None, arms: dict | None = None):

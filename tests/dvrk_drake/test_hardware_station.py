@@ -345,3 +345,30 @@ def test_the_tool_pose_is_nan_before_the_first_measurement():
         assert np.all(np.isnan(station.measured_joints(context)[0]))
     finally:
         station.close()
+
+
+def test_the_fault_monitor_stops_the_simulator_when_the_arm_faults():
+    from dvrk_drake.station import fault_monitor
+
+    scenario = crtk_scenario()
+    arm = pinned_client(scenario)
+    fake = start_fake(scenario, "psm", arm.transport.port, ["--fault-after", 0.3])
+    station = make_station(scenario, arms={"psm": arm})
+    try:
+        start_hardware(station)
+        builder = DiagramBuilder()
+        builder.AddSystem(station)
+        fix_unused_inputs(builder, station, skip=("psm_position_command",))
+        hold = builder.AddSystem(ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float)))
+        builder.Connect(hold.get_output_port(), station.GetInputPort("psm_position_command"))
+        simulator = Simulator(builder.Build())
+        simulator.set_target_realtime_rate(1.0)
+        simulator.set_monitor(fault_monitor(station))
+        with pytest.raises(RuntimeError, match="arm fault: an arm is not ENABLED and homed"):
+            simulator.AdvanceTo(3.0)
+        assert simulator.get_context().get_time() < 2.0
+        assert station.interventions_in(simulator.get_context())["psm"]["held_not_ready"] >= 1
+    finally:
+        station.close()
+        summary = fake.stop()
+    assert summary["state"] == "FAULT" and summary["tracking_faults"] == 0
