@@ -111,11 +111,12 @@ class _LatestStore:
     def reject(self, reason: str, message: str = "") -> None:
         with self._condition:
             self.rejected[reason] += 1
+            message = message.removeprefix(f"{reason}: ")  # a WireError's text already starts with its reason
             self.last_reject = f"{reason}: {message}" if message else reason
 
     def _refuse(self, reason: str, message: str) -> bool:
         self.rejected[reason] += 1
-        self.last_reject = f"{reason}: {message}"
+        self.last_reject = f"{reason}: {message.removeprefix(f'{reason}: ')}"
         return False
 
     @property
