@@ -8,6 +8,10 @@ An episode is one ``Simulator.AdvanceTo`` (`run`): the simulator's monitor ends 
 whose ``episode_end`` is 1 or after ``max_steps`` steps, and stops it with a failure status the moment
 ``stop_check(context)`` names a reason (an arm fault); `run` then raises `DeploymentStopped`. The agent is
 called only by the policy system, at its ticks, never by a Python loop.
+
+`SimulatedEpisodes` runs a simulated task's episodes this way (the env's resets and end of episode, the same
+episodes as the env loop); `NormalizedEnvPolicy` is the agent for a policy trained on a normalised env (SB3).
+`dvrk-sf real` builds its `PolicyDeployment` in `diagrams.real.runner`.
 """
 
 from __future__ import annotations
@@ -93,6 +97,7 @@ class PolicyDeployment:
         self.simulator.set_monitor(self._monitor)
         self._base = None  # the step index the running phase started at (None: no phase running)
         self._max_steps = 0
+        self._acting = True
         self._stop = None
         self._records: list = []
         self.stop_reason = ""
