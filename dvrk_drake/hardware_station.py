@@ -217,12 +217,7 @@ class ArmHardwareInterface(LeafSystem):
 
     def where(self) -> str:
         """The arm, its client port and its peer, for error messages."""
-        transport = self._arm.transport
-        peer = getattr(transport, "peer", None)
-        return (
-            f"{self._arm.name} (client port {getattr(transport, 'bind_address', '?')}:{getattr(transport, 'port', '?')}, "
-            f"peer {'any first sender' if peer is None else f'{peer[0]}:{peer[1]}'})"
-        )
+        return arm_where(self._arm)
 
     def _ready(self) -> bool:
         state = self._arm.operating_state_info()
@@ -366,6 +361,16 @@ def _check_peer(arm: CrtkArm, connection: ArmConnection, field_name: str) -> Non
             f"{field_name}: {connection.streamer_address!r}, but the {arm.name} client handed to the "
             "station accepts the first sender as its peer; build it with that streamer_address"
         )
+
+
+def arm_where(arm: CrtkArm) -> str:
+    """'PSM1 (client port HOST:PORT, peer HOST:PORT)': an arm as error messages name it."""
+    transport = arm.transport
+    peer = getattr(transport, "peer", None)
+    return (
+        f"{arm.name} (client port {getattr(transport, 'bind_address', '?')}:{getattr(transport, 'port', '?')}, "
+        f"peer {'any first sender' if peer is None else f'{peer[0]}:{peer[1]}'})"
+    )
 
 
 def _near(setpoint, goal: float) -> bool:
@@ -625,13 +630,11 @@ class HardwareStation(StationQueries, Diagram):
 def start_hardware(station: HardwareStation, *, home: bool = True) -> None:
     """Wait for each arm's stream, enable it and home it (outside any simulation step).
 
-    Raises TimeoutError naming the arm, the port and the step that did not finish in time.
+    Raises TimeoutError naming the arm, its client port, its peer and the step that did not finish in time.
     """
     config = station.driver
     for label, arm in station.arms.items():
-        where = (
-            f"{arm.name} (client {getattr(arm.transport, 'bind_address', '?')}:{getattr(arm.transport, 'port', '?')})"
-        )
+        where = arm_where(arm)
 
         def streaming():
             sample = arm.transport.latest("measured_js")

@@ -85,7 +85,8 @@ def test_config_loads_from_yaml_and_rejects_bad_fields(tmp_path):
 def test_start_up_times_out_with_a_clear_error_when_no_dvrk_streams():
     station = make_station(crtk_scenario(connect_timeout=0.2))
     try:
-        with pytest.raises(TimeoutError, match=r"PSM1 \(client 127\.0\.0\.1:\d+\): no data"):
+        peer = station.driver.psm.streamer_address
+        with pytest.raises(TimeoutError, match=rf"PSM1 \(client port 127\.0\.0\.1:\d+, peer {peer}\): no data"):
             start_hardware(station)
         builder = DiagramBuilder()
         builder.AddSystem(station)
@@ -93,7 +94,6 @@ def test_start_up_times_out_with_a_clear_error_when_no_dvrk_streams():
         simulator = Simulator(builder.Build())
         simulator.set_target_realtime_rate(1.0)
         simulator.Initialize()  # nothing measured yet: the station holds, and waits connect_timeout
-        peer = station.driver.psm.streamer_address
         with pytest.raises(
             RuntimeError, match=rf"PSM1 \(client port 127\.0\.0\.1:\d+, peer {peer}\): no valid measurement"
         ):
