@@ -281,6 +281,18 @@ def test_timing_and_the_tool_coupling_have_one_source():
     assert wrist == pytest.approx(0.2 * min(kinematics.PSM_MODEL.pid_tracking_error_tolerance[3:]) / 1.5632)
 
 
+def _holding_home(station) -> Simulator:
+    """A real-time Simulator of `station` alone, the PSM commanded to stay at home, every other input fixed."""
+    builder = DiagramBuilder()
+    builder.AddSystem(station)
+    fix_unused_inputs(builder, station, skip=("psm_position_command",))
+    hold = builder.AddSystem(ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float)))
+    builder.Connect(hold.get_output_port(), station.GetInputPort("psm_position_command"))
+    simulator = Simulator(builder.Build())
+    simulator.set_target_realtime_rate(1.0)
+    return simulator
+
+
 STATION_METHODS = (
     "measured_joints",
     "X_W_psm_jaw_tip",
@@ -309,13 +321,7 @@ def test_both_stations_answer_the_same_methods_and_the_same_tool_pose():
         start_hardware(hardware)
         poses = {}
         for name, station in (("hardware", hardware), ("simulated", simulated)):
-            builder = DiagramBuilder()
-            builder.AddSystem(station)
-            fix_unused_inputs(builder, station, skip=("psm_position_command",))
-            hold = builder.AddSystem(ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float)))
-            builder.Connect(hold.get_output_port(), station.GetInputPort("psm_position_command"))
-            simulator = Simulator(builder.Build())
-            simulator.set_target_realtime_rate(1.0)
+            simulator = _holding_home(station)
             simulator.AdvanceTo(0.1)
             context = simulator.get_context()
             own = station.GetMyContextFromRoot(context)
@@ -356,13 +362,7 @@ def test_the_fault_monitor_stops_the_simulator_when_the_arm_faults():
     station = make_station(scenario, arms={"psm": arm})
     try:
         start_hardware(station)
-        builder = DiagramBuilder()
-        builder.AddSystem(station)
-        fix_unused_inputs(builder, station, skip=("psm_position_command",))
-        hold = builder.AddSystem(ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float)))
-        builder.Connect(hold.get_output_port(), station.GetInputPort("psm_position_command"))
-        simulator = Simulator(builder.Build())
-        simulator.set_target_realtime_rate(1.0)
+        simulator = _holding_home(station)
         simulator.set_monitor(fault_monitor(station))
         with pytest.raises(RuntimeError, match="arm fault: an arm is not ENABLED and homed"):
             simulator.AdvanceTo(3.0)
