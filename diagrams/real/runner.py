@@ -94,9 +94,8 @@ class RealRun:
     station, starts the hardware, runs the protocol in real time, writes the log, the figures and a summary.
 
     ``prompt(message) -> str`` asks the operator (default: `input` on hardware; a simulated rig has no one to
-    ask, so `accept_every_prompt`); ``on_step(record)`` sees every step
-    record (from the diagram's end-of-step publish); ``camera_factory`` replaces the station's camera for the
-    ECM tasks (see RealEcmTask).
+    ask, so `accept_every_prompt`); ``on_step(record)`` sees every step record (from the diagram's end-of-step
+    publish); ``camera_factory`` replaces the station's camera for the ECM tasks (see RealEcmTask).
     """
 
     def __init__(
