@@ -59,6 +59,9 @@ from diagrams.tasks import TASK_NAMES, default_config, make_task
 from dvrk_drake import smallvec
 from sf_policy.validation import finite_array
 
+# What Drake's contact solver says when it cannot take a step (SAP, multibody mode): the env ends the
+# episode there instead of raising.
+SOLVER_FAILURE = "failed to converge"
 # PSM observation bound (m): larger than any tip - goal distance in the PSM workspace.
 PSM_OBSERVATION_BOUND = 1.0
 VECTORIZATION_MODES = ("async", "sync")
@@ -181,12 +184,42 @@ class DvrkTaskEnv(gym.Env):
         observation, info = self.task.reset(self.np_random)
         self._episode_over = False
         info["action_clipped"] = False
-        return self._observation(observation, info), info
+        observation = self._observation(observation, info)
+        self._last_step = (observation, None, info)
+        return observation, info
 
     def step(self, action):
         pending = self.begin_step(action)
-        self.task.advance()
+        try:
+            self.task.advance()
+        except RuntimeError as error:
+            if SOLVER_FAILURE not in str(error):
+                raise
+            return self._unsimulated_step(pending, error)
         return self.finish_step(pending)
+
+    def _unsimulated_step(self, pending, error):
+        """A step the plant's solver could not take (multibody contact): the episode ends there, truncated and
+        unsuccessful, with the caller's last observation and reward and the solver's reason in
+        info['solver_failure']; the next reset restores a clean state."""
+        action, clipped, physical_action = pending
+        observation, reward, last_info = self._last_step
+        self._episode_over = True
+        info = {
+            "success": False,
+            "failed": False,
+            "solver_failure": str(error).strip().splitlines()[0][:300],
+            "action_clipped": clipped.tolist() != action.tolist(),
+        }
+        if self.task_spec.score == "fraction":
+            info["episode_score"] = self.task.episode_score()
+        physical_reward = 0.0 if reward is None else float(reward)
+        if self.normalize:
+            info["observation_physical"] = last_info.get("observation_physical")
+            info["action_physical"] = physical_action
+            info["reward_physical"] = physical_reward
+            return observation, self.normalization.reward(physical_reward), False, True, info
+        return observation, physical_reward, False, True, info
 
     def begin_step(self, action):
         """The first half of step(): check and bound `action` and apply it to the task; what finish_step needs.
@@ -217,6 +250,7 @@ class DvrkTaskEnv(gym.Env):
                 info["episode_score"] = self.task.episode_score()
         observation = self._observation(self.task.observation(signals), info)
         reward = self.task.reward(signals)
+        self._last_step = (observation, reward, info)
         if self.normalize:
             info["action_physical"] = physical_action
             info["reward_physical"] = reward

@@ -4,6 +4,7 @@ half of every batch from that prior (diagrams.prior_buffer), resumable like the 
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -147,3 +148,57 @@ def test_compare_refuses_a_data_choice_no_method_uses(capsys):
     assert "none of the methods" in capsys.readouterr().err
     assert main(["compare", "--tasks", "psm-reach-around", "--methods", "adl-replay", "--adl", "nowhere"]) == 2
     assert "--adl" in capsys.readouterr().err
+
+
+def test_compare_gives_the_runs_data_to_the_arms_that_follow_it_and_runs_multibody(tmp_path):
+    from diagrams.cli import main
+
+    out = tmp_path / "run"
+    arguments = [
+        "compare",
+        "--tasks",
+        "psm-reach-around",
+        "--methods",
+        "adl-replay,adl-replay-ours",
+        "--episodes",
+        "1",
+        "--seeds",
+        "1",
+        "--workers",
+        "1",
+        "--mode",
+        "multibody",
+        "--skills",
+        "hammer",
+        "--out",
+        str(out),
+    ]
+    assert main(arguments) == 0
+    results = {
+        p.parent.name.split("-psm")[0]: json.loads(p.read_text())["value"] for p in out.glob("runs/*/result.json")
+    }
+    assert results["adl-replay"]["replay_data"]["activities"] == ["hammer"]  # follows --skills
+    assert results["adl-replay-ours"]["replay_data"]["activities"] == list(OURS.activities)  # named data: fixed
+    configs = [json.loads(p.read_text())["job"]["kwargs"] for p in out.glob("runs/*/config.json")]
+    assert {c["mode"] for c in configs} == {"multibody"}
+
+
+def test_a_multibody_step_the_contact_solver_cannot_take_ends_the_episode_with_its_reason():
+    # This trial, replayed in bound, presses the instrument into a joint limit until SAP gives up (found by the
+    # multibody gate); the env must end the episode there and reset cleanly, not raise from step().
+    env = make_env("psm-reach-around", mode="multibody")
+    spec = env.unwrapped.task_spec
+    agent, _ = replay_agent(spec, 0, ReplayData("builtin", ("hammer",)))
+    observation, _ = env.reset(seed=0)
+    agent.reset(seed=0)
+    for _ in range(spec.max_episode_steps):
+        observation, reward, terminated, truncated, info = env.step(agent.act(observation))
+        if terminated or truncated:
+            break
+    assert truncated and not terminated and not info["success"]
+    assert "failed to converge" in info["solver_failure"] and np.isfinite(reward)
+    with pytest.raises(RuntimeError, match="episode is over"):
+        env.step(np.zeros(spec.action_dim))
+    observation, _ = env.reset(seed=1)
+    env.step(np.zeros(spec.action_dim))  # a clean episode after the failed one
+    env.close()
