@@ -1,7 +1,5 @@
 """compare's scheduling: every online learner sorts as long, and the remaining-time estimate."""
 
-import pytest
-
 from diagrams.experiments.compare import RemainingTime
 from diagrams.methods import METHODS
 
@@ -21,5 +19,5 @@ def test_the_estimate_charges_each_job_left_the_mean_of_its_kind_shared_among_th
     for method in ("a", "a", "b"):
         last = estimate.finished(method, "t", 60.0)
     assert last == "none left"
-    with pytest.raises(KeyError):
-        RemainingTime([{"kwargs": {}}], workers=1)
+    pretraining = RemainingTime([{"kwargs": {"task": "t"}}], workers=1)  # a pretraining job has no method
+    assert pretraining.finished("pretrain", "t", 30.0) == "none left"
