@@ -17,6 +17,7 @@ class EpisodeRecord:
     steps: int  # real environment interactions in this episode
     episode_return: float
     wall_seconds: float
+    solver_failure: bool = False  # ended because the contact solver could not take a step (multibody)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -72,6 +73,7 @@ def run_episode(env, agent, task_spec, seed: int, learn: bool = True, episode: i
         steps=steps,
         episode_return=total,
         wall_seconds=time.perf_counter() - start,
+        solver_failure="solver_failure" in info,
     )
 
 

@@ -284,6 +284,7 @@ def run_sb3_sac(
                 steps=len(self.successes) + self.aid_steps + int(info.get("oracle_steps", 0)),
                 episode_return=self.total,
                 wall_seconds=time.perf_counter() - self.started,
+                solver_failure="solver_failure" in info,
             )
             self.records.append(record)
             if on_episode is not None:

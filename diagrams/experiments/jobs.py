@@ -308,6 +308,7 @@ def method_job(
         "scores": scores,
         "steps": steps,
         "returns": [float(r.episode_return) for r in records],
+        "solver_failures": sum(bool(r.solver_failure) for r in records),
         "metrics": summarize(scores, np.asarray(steps, dtype=int)).to_dict(),
         "setup_seconds": setup_seconds,
         "run_seconds": sum(r.wall_seconds for r in records),

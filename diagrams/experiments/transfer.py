@@ -46,6 +46,7 @@ FIGURES = (
     ("steps_with_prior", "env steps to converge + prior steps", False),
     ("heldout_kinematic", "held-out success, kinematic", True),
     ("heldout_multibody", "held-out success, multibody", True),
+    ("solver_failures", "episodes ended by the contact solver", False),
 )
 
 
@@ -76,6 +77,8 @@ def run_figures(value: dict) -> dict:
         "steps_with_prior": float(metrics["data_efficiency"] + prior_steps),
         "converged": bool(metrics["converged"]),
     }
+    if "solver_failures" in value:
+        figures["solver_failures"] = float(value["solver_failures"])
     for mode in ("kinematic", "multibody"):
         path = pathlib.Path(value["_folder"]) / HELDOUT_FILE.format(mode=mode)
         if path.is_file():

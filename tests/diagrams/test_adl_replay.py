@@ -201,4 +201,8 @@ def test_a_multibody_step_the_contact_solver_cannot_take_ends_the_episode_with_i
         env.step(np.zeros(spec.action_dim))
     observation, _ = env.reset(seed=1)
     env.step(np.zeros(spec.action_dim))  # a clean episode after the failed one
+    from diagrams.runner import run_episode
+
+    record = run_episode(env, agent, spec, seed=0, learn=False)  # the experiments' record says why it ended
+    assert record.solver_failure and not record.success
     env.close()
