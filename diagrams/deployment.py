@@ -201,12 +201,15 @@ class DeployedEpisode:
     final_distance: float
     episode_return: float
     wall_seconds: float = 0.0
+    solver_failure: bool = False  # ended because the contact solver could not take a step (multibody)
 
     def episode_record(self, episode: int):
         """As the env loop's `diagrams.runner.EpisodeRecord` (episode index `episode`)."""
         from diagrams.runner import EpisodeRecord
 
-        return EpisodeRecord(episode, self.score, self.success, self.steps, self.episode_return, self.wall_seconds)
+        return EpisodeRecord(
+            episode, self.score, self.success, self.steps, self.episode_return, self.wall_seconds, self.solver_failure
+        )
 
 
 class SimulatedEpisodes:
@@ -271,7 +274,16 @@ class SimulatedEpisodes:
         if hasattr(self.agent, "reset"):  # an oracle keeps no episode state
             self.agent.reset(seed=int(seed))
         self.simulator.ResetStatistics()  # real-time pacing starts at the episode, not at the clock's start
-        records = self.deployment.run(int(task.config.max_episode_steps))
+        from diagrams.envs import SOLVER_FAILURE
+
+        solver_failure = False
+        try:
+            records = self.deployment.run(int(task.config.max_episode_steps))
+        except RuntimeError as error:
+            # As in the env: a step the contact solver cannot take ends the episode, unsuccessful.
+            if SOLVER_FAILURE not in str(error):
+                raise
+            records, solver_failure = list(self.deployment._records or []), True
         if hasattr(self.agent, "end_episode"):
             self.agent.end_episode()
         reached = any(r["success"] for r in records)
@@ -280,10 +292,12 @@ class SimulatedEpisodes:
             success = score >= 0.9
         else:
             score, success = float(reached), reached
+        if solver_failure:
+            score, success = (score if task.spec.score == "fraction" else 0.0), False
         final = records[-1]["distance"] if records else float("nan")
         total = float(sum(r["reward"] for r in records))
         wall = time.perf_counter() - started
-        return DeployedEpisode(int(seed), bool(success), score, len(records), float(final), total, wall)
+        return DeployedEpisode(int(seed), bool(success), score, len(records), float(final), total, wall, solver_failure)
 
 
 class NormalizedEnvPolicy:

@@ -206,3 +206,17 @@ def test_a_multibody_step_the_contact_solver_cannot_take_ends_the_episode_with_i
     record = run_episode(env, agent, spec, seed=0, learn=False)  # the experiments' record says why it ended
     assert record.solver_failure and not record.success
     env.close()
+
+
+def test_the_deployed_diagram_ends_such_an_episode_the_same_way():
+    from diagrams.deployment import SimulatedEpisodes
+
+    env = make_env("psm-reach-around", mode="multibody")
+    spec = env.unwrapped.task_spec
+    agent, _ = replay_agent(spec, 0, ReplayData("builtin", ("hammer",)))
+    episodes = SimulatedEpisodes(env.unwrapped.task, agent)
+    failed = episodes.run(seed=0)
+    assert failed.solver_failure and not failed.success and failed.steps > 0
+    assert failed.episode_record(0).solver_failure
+    assert not episodes.run(seed=1, episode=1).solver_failure  # the next episode starts clean
+    env.close()
