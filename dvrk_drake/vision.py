@@ -29,9 +29,20 @@ from pydrake.systems.sensors import ImageRgba8U
 from dvrk_drake import kinematics
 from dvrk_drake.camera import CameraModel
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
+from dvrk_drake.validation import Range, check_fields
 
 # Corners of the unit cube [-1/2, 1/2]^3, scaled by the target's size.
 _UNIT_CUBE_CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+
+
+# Colours and OpenCV's hue units (0..179, a window of 1 to 89 either side), and an area an 8K image can hold.
+VISION_RANGES = {
+    "target_rgb": Range(0, 255, integer=True),
+    "hue_tolerance": Range(1, 89, integer=True),
+    "min_saturation": Range(0, 255, integer=True),
+    "min_value": Range(0, 255, integer=True),
+    "min_visible_pixels": Range(1.0, 8192.0 * 8192.0, "px"),
+}
 
 
 @dataclass
@@ -45,16 +56,9 @@ class VisionConfig:
     min_visible_pixels: float = 20.0  # area (px) below which the target counts as out of view
 
     def validate(self) -> None:
-        rgb = np.asarray(self.target_rgb)
-        if rgb.shape != (3,) or np.any(rgb < 0) or np.any(rgb > 255):
+        if len(self.target_rgb) != 3:
             raise ValueError(f"VisionConfig.target_rgb: expected 3 values in 0..255, got {self.target_rgb!r}")
-        if not 0 < self.hue_tolerance < 90:
-            raise ValueError(f"VisionConfig.hue_tolerance: expected 1..89, got {self.hue_tolerance!r}")
-        for name in ("min_saturation", "min_value"):
-            if not 0 <= getattr(self, name) <= 255:
-                raise ValueError(f"VisionConfig.{name}: expected 0..255, got {getattr(self, name)!r}")
-        if not self.min_visible_pixels > 0:
-            raise ValueError(f"VisionConfig.min_visible_pixels: expected > 0, got {self.min_visible_pixels!r}")
+        check_fields(self, "VisionConfig", VISION_RANGES)
 
     def target_hue(self) -> int:
         pixel = np.array([[self.target_rgb]], dtype=np.uint8)

@@ -38,6 +38,8 @@ TASK_FIELDS = [  # (task, YAML, what the message names)
     ("ecm-static", "distractor_min_distance: .nan", r"distractor_min_distance: .* got nan"),
     ("ecm-static", "points_per_step: 100000", r"points_per_step: expected an integer in \[0, 1000\]"),
     ("ecm-static", "camera: {height: 1}", r"CameraConfig\.height: expected an integer in \[2, 8192\]"),
+    ("ecm-static", "vision_config: {min_visible_pixels: 1.0e12}", r"VisionConfig\.min_visible_pixels: .* px"),
+    ("ecm-static", "vision_config: {target_rgb: [300, 0, 0]}", r"VisionConfig\.target_rgb\[0\]: .* \[0, 255\]"),
     ("psm-reach-around", "wall_height: 1.0e9", r"PsmReachAroundConfig\.wall_height: .* in \[0\.001, 0\.1\] m"),
     ("psm-reach-around", "wall_thickness: -0.006", r"PsmReachAroundConfig\.wall_thickness"),
     ("psm-gauze-retrieve", "grasp_tolerance: .nan", r"PsmGauzeRetrieveConfig\.grasp_tolerance: .* got nan"),
