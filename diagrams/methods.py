@@ -479,6 +479,8 @@ def _sac_her_prior(kind: str, data=None):
             task_config=task_config,
             on_episode=on_episode,
             her=True,
+            # On a grasp task with the exploration aid its plain control has (sac-her-sb3-grasped-starts).
+            grasped_starts=get_task(task).lifts_object,
             progress_path=None if work_dir is None else os.path.join(work_dir, PROGRESS_FILE),
             policy_path=None if output_dir is None else os.path.join(output_dir, POLICY_FILE),
             prior={"kind": kind, "data": data, "adl": adl, "skills": skills},
@@ -513,7 +515,8 @@ def _register_prior_learners():
                 runner=_sac_her_prior(prior_kind, data),
                 online_learner=True,
                 description=f"sac-her-sb3 unchanged, plus half of every batch from a frozen buffer of {words} "
-                "episodes executed in the env (RLPD-style)",
+                "episodes executed in the env (RLPD-style); on grasp tasks with every second episode from the "
+                "oracle's grasp, as sac-her-sb3-grasped-starts",
                 embodiments=("psm",),
                 in_default=False,
                 task_filter=_no_object if no_grasp_channel else None,
