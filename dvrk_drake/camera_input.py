@@ -21,6 +21,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
+from dvrk_drake.validation import Range, check_fields
 from dvrk_drake.vision import mask_centroid
 
 
@@ -34,12 +35,16 @@ class CameraInputConfig:
     def validate(self) -> "CameraInputConfig":
         if not isinstance(self.source, str) or not self.source:
             raise ValueError(f"CameraInputConfig.source must be a device index, file or URL, got {self.source!r}")
-        for name in ("width", "height"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 2:
-                raise ValueError(f"CameraInputConfig.{name} must be an integer >= 2, got {getattr(self, name)!r}")
-        if not self.period > 0:
-            raise ValueError(f"CameraInputConfig.period must be > 0, got {self.period}")
+        check_fields(self, "CameraInputConfig", CAMERA_INPUT_RANGES)
         return self
+
+
+# Frames an 8K camera gives, read at most once a millisecond and at least once a minute.
+CAMERA_INPUT_RANGES = {
+    "width": Range(2, 8192, "px", integer=True),
+    "height": Range(2, 8192, "px", integer=True),
+    "period": Range(1e-3, 60.0, "s"),
+}
 
 
 def _open_capture(source: str) -> tuple[cv2.VideoCapture, bool]:
@@ -142,8 +147,8 @@ class BlobDetectorConfig:
             value = getattr(self, name)
             if len(value) != 3 or not (0 <= value[0] <= 179 and 0 <= value[1] <= 255 and 0 <= value[2] <= 255):
                 raise ValueError(f"BlobDetectorConfig.{name} must be (H 0-179, S 0-255, V 0-255), got {value!r}")
-        if self.min_area < 0 or self.open_kernel < 0:
-            raise ValueError("BlobDetectorConfig.min_area and open_kernel must be >= 0")
+        Range(0.0, 8192.0 * 8192.0, "px").check("BlobDetectorConfig.min_area", self.min_area)
+        Range(0, 255, "px", integer=True).check("BlobDetectorConfig.open_kernel", self.open_kernel)
         return self
 
 

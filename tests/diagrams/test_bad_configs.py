@@ -12,6 +12,7 @@ import pytest
 from diagrams.pipeline import load_task_config
 from diagrams.sweep import RESULT_FILE, SweepLock, load_result
 from dvrk_drake.camera import CameraConfig
+from dvrk_drake.camera_input import BlobDetectorConfig, CameraInputConfig
 from dvrk_drake.plant import PlantConfig
 from dvrk_drake.yaml_config import load_validated
 
@@ -155,3 +156,18 @@ def test_a_sweep_lock_that_is_a_folder_is_refused_by_name(tmp_path):
     with pytest.raises(RuntimeError, match=r"sweep\.lock: expected a file holding a pid, got a folder"):
         with SweepLock(tmp_path):
             pass
+
+
+HARDWARE_CAMERA = {  # name: (config, message)
+    "width 1e9": (lambda: CameraInputConfig(width=1_000_000_000), r"CameraInputConfig\.width: .* \[2, 8192\] px"),
+    "period inf": (lambda: CameraInputConfig(period=float("inf")), r"CameraInputConfig\.period: .* got inf"),
+    "min_area NaN": (lambda: BlobDetectorConfig(min_area=float("nan")), r"BlobDetectorConfig\.min_area: .* got nan"),
+    "open_kernel 1e6": (lambda: BlobDetectorConfig(open_kernel=10**6), r"BlobDetectorConfig\.open_kernel: .* 255\]"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HARDWARE_CAMERA))
+def test_a_hardware_camera_setting_outside_what_a_camera_gives_is_refused(name):
+    make, message = HARDWARE_CAMERA[name]
+    with pytest.raises(ValueError, match=message):
+        make().validate()
