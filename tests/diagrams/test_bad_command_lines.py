@@ -58,6 +58,7 @@ OUTPUTS = [  # (argv given the folder of an existing file, what stderr names)
     (lambda f: ["adapt", "--task", "psm-reach", "--trace", f"{f}/t.jsonl"], "--trace"),
     (lambda f: ["view", "--record", f"{f}/v.html"], "--record"),
     (lambda f: ["fake-dvrk", "--client", "127.0.0.1:1", "--stats", f"{f}/s.json"], "--stats"),
+    (lambda f: ["real", "psm-reach-grasp", "--config", "lab.yaml", "--out", str(f)], "is a file; expected a folder"),
 ]
 
 
