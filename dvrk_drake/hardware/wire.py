@@ -178,6 +178,17 @@ def _reject_constant(name):
     raise WireError("nan", f"non-finite number {name} in JSON")
 
 
+def _unique_keys(pairs):
+    """A JSON object's dict, refusing a key given twice (json keeps the last silently, so a datagram could
+    carry two positions and a reader see either)."""
+    result = {}
+    for key, value in pairs:
+        if key in result:
+            raise WireError("duplicate_key", f"key {key!r} appears twice")
+        result[key] = value
+    return result
+
+
 def decode(data: bytes) -> tuple[str, object]:
     """Split a datagram into (command, payload); WireError for anything not a one-key JSON object."""
     if not isinstance(data, (bytes, bytearray)):
@@ -189,7 +200,7 @@ def decode(data: bytes) -> tuple[str, object]:
         raise WireError("nested", f"{containers} arrays/objects > {MAX_CONTAINERS}")
     try:
         text = bytes(data).decode("utf-8")
-        message = json.loads(text, parse_constant=_reject_constant)
+        message = json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_unique_keys)
     except WireError:
         raise
     except (UnicodeDecodeError, ValueError, RecursionError) as error:

@@ -150,6 +150,14 @@ POISONED = {  # name: (datagram on the mapped clock, the reject reason)
         "type",
     ),
     "negative timestamp": (lambda t: _joint(-t), "range"),
+    "Position twice": (
+        lambda t: (
+            b'{"measured_js":{"Position":%s,"Position":[0,0,0.1,0,0,0],"Timestamp":%r,"Valid":true}}'
+            % (str(HOME).encode(), t)
+        ),
+        "duplicate_key",
+    ),
+    "command twice": (lambda t: _joint(t)[:-1] + b',"measured_js":{}}', "duplicate_key"),
 }
 
 
