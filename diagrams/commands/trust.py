@@ -9,6 +9,7 @@ it carries this user's signature (`diagrams.signatures`); files it wrote itself 
 
 from __future__ import annotations
 
+import hashlib
 import io
 import pathlib
 
@@ -24,14 +25,16 @@ def run(args) -> int:
     for name in args.files:
         path = pathlib.Path(name)
         try:
+            data = read_bounded(path, "file to sign", 1 << 33)
             if path.suffix == ".pt":
                 _sign_progress(path)
             else:
-                write_signature(path, read_bounded(path, "file to sign", 1 << 30))
+                write_signature(path, data)
         except (OSError, ValueError) as error:
             print(f"dvrk-sf trust: {error}")
             return 2
-        print(f"{path}: signed with this user's key; dvrk-sf will load it")
+        # The digest to compare with the one its source gives: signing vouches for exactly these bytes.
+        print(f"{path}: sha256 {hashlib.sha256(data).hexdigest()}, signed with this user's key; dvrk-sf will load it")
     return 0
 
 
