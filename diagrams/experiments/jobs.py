@@ -125,8 +125,8 @@ def method_pretraining(
 ) -> dict | None:
     """The pretraining job a method needs on `task` for `seed` (pretraining seeds vary with the run's seed),
     or None. Methods that share a recipe share the job (same name and key). `adl` / `skills`: the run's human
-    data, which replace the built-in human set of the methods that follow it (`Method.follows_run_data`); the
-    non-human control is matched to the built-in sets only, so it refuses another source."""
+    data, which replace the built-in human set of the methods that follow it (`Method.follows_run_data`), and
+    to which the non-human controls' motion is then matched."""
     entry = get_method(method)
     recipe = entry.pretraining
     if recipe is None:
@@ -135,11 +135,10 @@ def method_pretraining(
 
     human_set = task_adl_set(task, profile.adl_set)
     activities = recipe.activities if recipe.activities is not None else tuple(adl_set(human_set))
-    if recipe.adl == "nonhuman" and adl not in (None, "builtin"):
-        raise ValueError(
-            f"--adl {adl}: {method!r} pretrains on non-human motion matched to a built-in set; it has no match "
-            "for another source (leave it out of --methods)"
-        )
+    nonhuman_match = None
+    if recipe.adl == "nonhuman" and (adl not in (None, "builtin") or skills):
+        # matched to the run's human data instead of the built-in set
+        nonhuman_match = f"nonhuman:{adl or 'builtin'}" + (f"#{','.join(skills)}" if skills else "")
     if entry.follows_run_data and (adl is not None or skills):
         from sf_policy.adl import load_adl
 
@@ -153,7 +152,7 @@ def method_pretraining(
     from diagrams.pipeline import pretraining_families, task_spec_for
 
     families = "-".join(pretraining_families(task_spec_for(task), recipe.reward_families))
-    adl = recipe.adl if recipe.adl != "nonhuman" else f"nonhuman:{human_set}"
+    adl = recipe.adl if recipe.adl != "nonhuman" else (nonhuman_match or f"nonhuman:{human_set}")
     return pretrain_definition(
         task,
         activities,

@@ -3,7 +3,8 @@ transferable representation (f, g) and (s, a, r, s') transitions in Z.
 
 `load_adl('builtin')` gives the synthetic stand-in set (see `builtin`); `dim:PATH` and `egodex:PATH` load
 recorded data; `nonhuman` (or `nonhuman:SET`) gives the non-human control motion matched to the built-in
-trials of an ADL set (default `ours`, see `nonhuman`); `lasa[:PATH]` and `invariants[:PATH]` the real human
+trials of an ADL set (default `ours`, see `nonhuman`), `nonhuman:SOURCE[#SKILL,...]` the same matched to any
+other source's trials (its named activities); `lasa[:PATH]` and `invariants[:PATH]` the real human
 recordings that ship inside packages (see `recorded`). `write_egodex_style` writes hand-centred EgoDex-layout
 copies of built-in trials (see `hand_centred`).
 """
@@ -122,7 +123,16 @@ def load_adl(
     if kind == "invariants":
         return load_invariants(path or None)
     if kind == "nonhuman":
-        human = builtin_dataset(seed, trials_per_activity=trials_per_activity, activities=adl_set(path or "ours"))
+        if not path or path in {**ADL_SETS, **GRASP_SETS, **OBSTACLE_SETS, **RECORDED_SETS}:
+            human = builtin_dataset(seed, trials_per_activity=trials_per_activity, activities=adl_set(path or "ours"))
+            return nonhuman_dataset(human, seed)
+        # nonhuman:SOURCE[#SKILL,...]: matched to any source's trials (the run's --adl / --skills)
+        source, _, skills = path.partition("#")
+        if source.startswith("nonhuman"):
+            raise ValueError(f"spec: non-human motion is matched to human data, got {spec!r}")
+        human = load_adl(source, seed=seed, progress=progress, trials_per_activity=trials_per_activity)
+        if skills:
+            human = human.subset([name for name in skills.split(",") if name])
         return nonhuman_dataset(human, seed)
     if kind == "dim" and path:
         return load_dim(path, dim_schema or DimSchema(), progress=progress)

@@ -220,3 +220,20 @@ def test_the_deployed_diagram_ends_such_an_episode_the_same_way():
     assert failed.episode_record(0).solver_failure
     assert not episodes.run(seed=1, episode=1).solver_failure  # the next episode starts clean
     env.close()
+
+
+def test_the_runs_data_replace_the_human_pretraining_and_the_non_human_control_is_matched_to_them(tmp_path):
+    from diagrams.experiments import get_profile
+    from diagrams.experiments.jobs import method_pretraining
+    from sf_policy.adl import load_adl
+
+    profile = get_profile("quick")
+    human = method_pretraining("sf-gpi", "psm-reach", 0, tmp_path, profile, adl="lasa", skills=("Angle",))
+    control = method_pretraining("sf-gpi-nonhuman", "psm-reach", 0, tmp_path, profile, adl="lasa", skills=("Angle",))
+    default = method_pretraining("sf-gpi-nonhuman", "psm-reach", 0, tmp_path, profile)
+    assert (human["kwargs"]["adl"], list(human["kwargs"]["skills"])) == ("lasa", ["Angle"])
+    assert control["kwargs"]["adl"] == "nonhuman:lasa#Angle" and default["kwargs"]["adl"] == "nonhuman:ours"
+    matched = load_adl(control["kwargs"]["adl"])
+    assert len(matched.all_trials()) == len(load_adl("lasa").subset(["Angle"]).all_trials())
+    with pytest.raises(ValueError, match="matched to human data"):
+        load_adl("nonhuman:nonhuman:ours")
