@@ -407,21 +407,28 @@ def _no_object(task: str) -> bool:
     return not get_task(task).lifts_object
 
 
+def _data_scope(grasp_channel: bool) -> dict:
+    """Where a method that executes ADL trials runs: data without a grasp channel skip the grasp tasks."""
+    if grasp_channel:
+        return {}
+    return {"task_filter": _no_object, "task_scope": "PSM tasks without an object to lift (no grasp channel)"}
+
+
 OURS_SET = ("spoon-pick", "fork-spear", "measuring-cup-scoop-pour")
 LASA_SET = ("Angle", "BendedLine", "CShape")
-# (name suffix, label part, data, human data not designed for the task, runs on grasp tasks)
+# (name suffix, label part, data (None: the task's own set, or the run's), whether the data have a grasp channel)
 REPLAY_ARMS = (
-    ("", "task's own set", None, False, True),
-    ("-ours", "'ours' (no object)", ("builtin", OURS_SET), True, False),
-    ("-invariants", "recorded tool poses", ("invariants", None), True, False),
-    ("-lasa", "recorded pen paths (flat)", ("lasa", LASA_SET), False, False),
+    ("", "task's own set", None, True),
+    ("-ours", "'ours' (no object)", ("builtin", OURS_SET), False),
+    ("-invariants", "recorded tool poses", ("invariants", None), False),
+    ("-lasa", "recorded pen paths (flat)", ("lasa", LASA_SET), False),
 )
 
 
 def _register_replay_arms():
     from diagrams.adl_replay import ReplayData
 
-    for suffix, words, fixed, _, on_grasp_tasks in REPLAY_ARMS:
+    for suffix, words, fixed, grasp_channel in REPLAY_ARMS:
         for nonhuman in (False, True):
             data = ReplayData(nonhuman=nonhuman) if fixed is None else ReplayData(*fixed, nonhuman=nonhuman)
             kind = "non-human motion matched to the " if nonhuman else "human "
@@ -435,9 +442,8 @@ def _register_replay_arms():
                     "open-loop (no learning)",
                     embodiments=("psm",),
                     in_default=False,
-                    task_filter=None if on_grasp_tasks else _no_object,
-                    task_scope="" if on_grasp_tasks else "PSM tasks without an object to lift (no grasp channel)",
                     replay_data=data,
+                    **_data_scope(grasp_channel),
                 )
             )
     register(
@@ -505,7 +511,7 @@ def _register_prior_learners():
         ("-oracle", "control", "the task's oracle (privileged)", "oracle", None),
     ]
     for suffix, kind, words, prior_kind, data in arms:
-        no_grasp_channel = suffix in ("-ours", "-invariants", "-lasa", "-nonhuman-ours")
+        grasp_channel = suffix not in ("-ours", "-invariants", "-lasa", "-nonhuman-ours")
         register(
             Method(
                 f"sac-her-sb3-adl-prior{suffix}" if prior_kind == "replay" else f"sac-her-sb3-prior{suffix}",
@@ -519,10 +525,9 @@ def _register_prior_learners():
                 "oracle's grasp, as sac-her-sb3-grasped-starts",
                 embodiments=("psm",),
                 in_default=False,
-                task_filter=_no_object if no_grasp_channel else None,
-                task_scope="PSM tasks without an object to lift (no grasp channel)" if no_grasp_channel else "",
                 replay_data=data,
                 prior_kind=prior_kind,
+                **_data_scope(grasp_channel),
             )
         )
 
