@@ -22,7 +22,9 @@ Each tick: goal += increment; solve from the previous command (DLS on the LOCAL_
 frame Jacobian, position + weighted orientation error, joints clipped to the DH limits and to the
 45 mm RCM rule q3 >= 0.0606 m, as dVRK's PSM IK does). When the goal has a closed-form solution
 (``kinematics.psm_inverse``, roll nearest the previous command) inside those limits, the DLS starts
-from it and only confirms it on Pinocchio's model (one kinematics pass instead of ~4 iterations).
+from it and only confirms it on Pinocchio's model (one kinematics pass instead of ~4 iterations); when
+the closed form's own check puts its pose within TRUSTED_REACH_ERROR of the goal, that pass is skipped:
+the two models agree to ~1e-11 (the URDF's rounding), so it would accept the start unchanged.
 When the goal cannot be met the command is the closest reachable solution found from the previous
 command, never a jump: the joint change per tick is capped (scaled as a whole, so the direction is
 kept), and the goal is pulled back to the point actually reached, so later increments start from where
@@ -48,6 +50,9 @@ from dvrk_drake.paths import model_path
 
 STATUS_REACHED, STATUS_NOT_REACHED, STATUS_STEP_CAPPED, STATUS_BAD_INPUT, STATUS_AWAITING_MEASUREMENT = 0, 1, 2, 3, 4
 POINT_FRAMES = {"jaw_tip": "psm_jaw_tip_link", "control_point": "psm_tool_tip_link"}
+# A closed-form solution whose pose entries are this close to the goal's passes Pinocchio's check at its
+# first pass (converged_tolerance 1e-10 against a model difference below 1e-11), so that pass is skipped.
+TRUSTED_REACH_ERROR = 1e-12
 
 
 @dataclass
@@ -258,6 +263,11 @@ class PsmCartesianIK(NoWitnessLeafSystem):
     def closed_form(self, seed, p_goal, R_goal, lower=None):
         """Closed-form joints for the tracked frame at (p_goal, R_goal) (RCM frame), roll nearest
         `seed`; None when there is none within [lower (default the IK's), upper]."""
+        return self.closed_form_with_error(seed, p_goal, R_goal, lower)[0]
+
+    def closed_form_with_error(self, seed, p_goal, R_goal, lower=None):
+        """(closed_form's joints or None, the largest deviation of their pose entries from the goal's on
+        this package's kinematics; inf when unknown)."""
         lower = self._lower if lower is None else lower
         # The pose's 16 row-major numbers, as Python floats (cheaper than a 4x4 array at this size).
         R = np.asarray(R_goal, dtype=float).reshape(9).tolist()
@@ -267,11 +277,11 @@ class PsmCartesianIK(NoWitnessLeafSystem):
             p = [p[0] - offset * R[2], p[1] - offset * R[5], p[2] - offset * R[8]]
         rows = (*R[0:3], p[0], *R[3:6], p[1], *R[6:9], p[2], 0.0, 0.0, 0.0, 1.0)
         try:
-            q = kinematics.psm_inverse_flat(rows, q_current=seed, apply_insertion_rule=False)
+            q, error = kinematics.psm_inverse_flat_with_error(rows, q_current=seed, apply_insertion_rule=False)
         except ValueError:  # unreachable, singular or outside the DH limits
-            return None
+            return None, math.inf
         outside = any(v < low or v > high for v, low, high in zip(q.tolist(), lower.tolist(), self._upper_list))
-        return None if outside else q
+        return (None, math.inf) if outside else (q, error)
 
     def solve(self, seed, p_goal, R_goal, start=None):
         """DLS from `start` (default `seed`, the previous command: it sets the RCM-rule bound) towards
@@ -330,8 +340,11 @@ class PsmCartesianIK(NoWitnessLeafSystem):
             discrete_state.get_mutable_vector(self._goal_R).SetFromVector(R_goal.reshape(-1))
         lower = self._lower.copy()
         lower[2] = min(lower[2], seed[2])
-        start = self.closed_form(seed, p_goal, R_goal, lower)
-        q, position_error, angle_error = self.solve(seed, p_goal, R_goal, start)
+        start, start_error = self.closed_form_with_error(seed, p_goal, R_goal, lower)
+        if start_error <= TRUSTED_REACH_ERROR:  # what solve() returns from it, but for errors below 1e-10
+            q, position_error, angle_error = start, 0.0, 0.0
+        else:
+            q, position_error, angle_error = self.solve(seed, p_goal, R_goal, start)
         status = (
             STATUS_REACHED if max(position_error, angle_error) <= self.config.reach_tolerance else STATUS_NOT_REACHED
         )

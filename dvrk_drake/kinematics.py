@@ -675,7 +675,14 @@ def psm_inverse_flat(X_rows, q_current=None, *, apply_insertion_rule: bool = Tru
     return _psm_inverse_single(_checked_single_pose(list(X_rows)), q_current, apply_insertion_rule, False)
 
 
-def _psm_inverse_single(m, q_current, apply_insertion_rule: bool, return_adjusted: bool):
+def psm_inverse_flat_with_error(X_rows, q_current=None, *, apply_insertion_rule: bool = True):
+    """(psm_inverse_flat's joints, reach error): the largest deviation of the returned joints' pose (rows 0-2,
+    this module's FK) from the goal's, which the solution's check computes anyway; inf where the rules moved
+    a joint off the geometric solution (roll unwrapped, insertion raised, clipped to a limit)."""
+    return _psm_inverse_single(_checked_single_pose(list(X_rows)), q_current, apply_insertion_rule, False, True)
+
+
+def _psm_inverse_single(m, q_current, apply_insertion_rule: bool, return_adjusted: bool, with_error: bool = False):
     """psm_inverse of one pose (16 row-major floats) on Python floats: the batch path's rules below, with
     the same rounding and errors, without numpy's per-call overhead on scalars."""
     if q_current is None:
@@ -685,7 +692,8 @@ def _psm_inverse_single(m, q_current, apply_insertion_rule: bool, return_adjuste
         if current.shape != (PSM_MODEL.dof,):
             _current(q_current, PSM_MODEL, ())  # raises the batch path's error
         current = current.tolist()
-    q = _psm_inverse_geometry_single(m)
+    q, reach_error = _psm_inverse_geometry_single(m)
+    geometric = list(q)
     lower, upper = _PSM_LOWER, _PSM_UPPER
     roll = q[3]  # _unwrap_roll
     if current is not None:
@@ -712,7 +720,10 @@ def _psm_inverse_single(m, q_current, apply_insertion_rule: bool, return_adjuste
     for value, low, high in zip(q, lower, upper):
         if value < low - _LIMIT_EPSILON or value > high + _LIMIT_EPSILON:
             _check_limits(np.array(q), PSM_MODEL, "psm_inverse")  # raises the batch path's error
-    q = np.array([smallvec.clip_float(value, low, high) for value, low, high in zip(q, lower, upper)])
+    q = [smallvec.clip_float(value, low, high) for value, low, high in zip(q, lower, upper)]
+    if with_error:
+        return np.array(q), (reach_error if q == geometric else math.inf)
+    q = np.array(q)
     return (q, adjusted) if return_adjusted else q
 
 
@@ -750,8 +761,9 @@ def _raise_single(message: str) -> None:
     _raise_where(np.array(True), message)  # the batch path's message for one pose
 
 
-def _psm_inverse_geometry_single(m) -> list:
-    """_psm_inverse_geometry for one pose given as 16 row-major floats (same steps, Python floats)."""
+def _psm_inverse_geometry_single(m) -> tuple[list, float]:
+    """_psm_inverse_geometry for one pose given as 16 row-major floats (same steps, Python floats); also the
+    largest deviation of the solution's pose entries (rows 0-2) from the goal's."""
     px, py, pz = m[3], m[7], m[11]
     xx, xy, xz = m[0], m[4], m[8]
     if math.sqrt(px * px + py * py + pz * pz) < PSM_MODEL.min_goal_distance_from_rcm:
@@ -776,9 +788,10 @@ def _psm_inverse_geometry_single(m) -> list:
     rows = [q1, q2, q3, q4, q5, q6]
     # The tip pose of rows: frame 3 carried on through the wrist (as the batch path does).
     reached = _pose_rows_single(PSM_MODEL, _chain_single(PSM_MODEL, (q4, q5, q6), 3, frame3))
-    if max(map(abs, map(operator.sub, reached, m))) > _REACH_TOLERANCE:  # over the 12 entries of reached
+    reach_error = max(map(abs, map(operator.sub, reached, m)))  # over the 12 entries of reached
+    if reach_error > _REACH_TOLERANCE:
         _raise_single("psm_inverse: pose is out of reach of the PSM")
-    return rows
+    return rows, reach_error
 
 
 def _psm_inverse_geometry(columns, batch) -> list:
@@ -924,6 +937,7 @@ __all__ = [
     "ecm_forward",
     "psm_inverse",
     "psm_inverse_flat",
+    "psm_inverse_flat_with_error",
     "ecm_inverse",
     "psm_frames",
     "ecm_frames",

@@ -13,6 +13,7 @@ from dvrk_drake.ik import (
     STATUS_NOT_REACHED,
     STATUS_REACHED,
     STATUS_STEP_CAPPED,
+    TRUSTED_REACH_ERROR,
     IkConfig,
     PsmCartesianIK,
     PsmPinocchioModel,
@@ -189,7 +190,9 @@ def test_config_errors_name_the_field():
     assert ik.GetOutputPort("psm_position_command").size() == 6
 
 
-def test_closed_form_start_is_confirmed_in_one_pinocchio_pass_and_matches_the_dls():
+def test_closed_form_start_is_taken_without_a_pinocchio_pass_and_matches_the_dls():
+    """A closed-form solution within TRUSTED_REACH_ERROR of the goal is taken as Pinocchio's check would take
+    it (unchanged, at its first pass), without that pass."""
     loop = Loop("kinematic")
     ik = loop.ik
     calls = []
@@ -206,11 +209,16 @@ def test_closed_form_start_is_confirmed_in_one_pinocchio_pass_and_matches_the_dl
         goal_before = ik.goal_position(loop.context)
         calls.clear()
         loop.step(rng.uniform(-0.004, 0.004, 3))
-        assert loop.status() == STATUS_REACHED and len(calls) == 1  # the closed form needed no iteration
+        assert loop.status() == STATUS_REACHED and not calls  # the closed form needed no Pinocchio pass
         command = np.array(loop.measured())
-        # Plain DLS from the previous command (no closed-form start) lands on the same joints.
         p_goal = loop.station.X_W_psm_rcm.inverse() @ ik.goal_position(loop.context)
         R_goal = original(command)[1]
+        held_R = ik.GetMyContextFromRoot(loop.context).get_discrete_state(ik._goal_R).get_value().reshape(3, 3)
+        start, error = ik.closed_form_with_error(seed, p_goal, held_R)
+        assert error <= TRUSTED_REACH_ERROR
+        confirmed, position_error, angle_error = ik.solve(seed, p_goal, held_R, start)
+        assert confirmed.tobytes() == start.tobytes() and max(position_error, angle_error) < 1e-10
+        # Plain DLS from the previous command (no closed-form start) lands on the same joints.
         dls, position_error, _ = ik.solve(seed, p_goal, R_goal)
         np.testing.assert_allclose(dls, command, atol=1e-8)
         assert position_error < 1e-9 and np.linalg.norm(ik.goal_position(loop.context) - goal_before) > 0

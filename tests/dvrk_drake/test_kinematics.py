@@ -161,7 +161,7 @@ def _psm_inverse_reference(X, q_current=None, apply_insertion_rule=True):
     """One pose's psm_inverse as computed before its float path: the single-pose geometry, then the batch
     path's numpy rules (roll unwrap, insertion rule, limits) on a 0-d batch."""
     current = kin._current(q_current, kin.PSM_MODEL, ())
-    q = np.array(kin._psm_inverse_geometry_single(kin._single_pose(X)))
+    q = np.array(kin._psm_inverse_geometry_single(kin._single_pose(X))[0])
     lower, upper = kin.PSM_LIMITS
     q[..., 3] = kin._unwrap_roll(q[..., 3], None if current is None else current[..., 3], lower[3], upper[3])
     adjusted = np.zeros((), dtype=bool)
@@ -210,6 +210,11 @@ def test_single_pose_inverse_is_bit_identical_to_its_numpy_reference():
                 assert bool(got[1]) == bool(expected[1])
                 flat = kin.psm_inverse_flat(X.ravel().tolist(), near, apply_insertion_rule=rule)
                 assert flat.tobytes() == expected[0].tobytes()
+                # The reach error the IK trusts: the true deviation of the returned joints' pose, or inf.
+                with_error, error = kin.psm_inverse_flat_with_error(X.ravel().tolist(), near, apply_insertion_rule=rule)
+                assert with_error.tobytes() == flat.tobytes()
+                if np.isfinite(error):
+                    assert error == pytest.approx(np.abs(kin.psm_forward(flat)[:3] - X[:3]).max(), abs=1e-15)
                 compared += 1
     assert compared > 2000
     for bad in (np.full(16, np.nan), np.zeros(16), np.diag([1.0, 1.0, -1.0, 1.0]).ravel()):
