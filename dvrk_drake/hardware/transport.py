@@ -36,7 +36,8 @@ _POLL_SECONDS = 0.05
 #: further ahead is rejected, so one far-future timestamp cannot make every later one look out of order.
 DEFAULT_MAX_CLOCK_LEAD = 5.0
 #: The clock mapping (host time minus dVRK time) is adopted from CLOCK_SAMPLES consecutive timestamped samples
-#: whose offsets agree within CLOCK_AGREEMENT s and whose timestamps increase; until then no sample is a
+#: of one read command whose offsets agree within CLOCK_AGREEMENT s and whose timestamps increase (commands of
+#: one period may share a stamp, so each command keeps its own run); until then no sample is a
 #: measurement. Once adopted, CLOCK_SAMPLES consecutive samples of one read command that it refuses (out of
 #: order or too far ahead) but that agree among themselves in the same way replace it: the stream, not one
 #: datagram, sets the clock, and a stream whose clock restarted is followed after CLOCK_SAMPLES samples.
@@ -95,7 +96,9 @@ class _LatestStore:
         self.read_commands = {c.name: c for c in read_commands}
         self.max_clock_lead = float(max_clock_lead)
         self._clock_offset = None  # min(received_at - timestamp): host time minus dVRK time, least delay
-        self._clock_candidates = collections.deque(maxlen=CLOCK_SAMPLES)  # (offset, timestamp) before adoption
+        # Per command, before adoption: (offset, timestamp) of its latest samples. Per command because the
+        # streamer may stamp several commands of one period alike, which would break one shared run.
+        self._clock_candidates: dict[str, collections.deque] = {}
         self._contradicting: dict[str, collections.deque] = {}  # per command: refused (offset, timestamp)
         self._latest: dict[str, Sample] = {}
         self._last_timestamp: dict[str, float] = {}
@@ -139,7 +142,8 @@ class _LatestStore:
             if timestamp > 0.0:
                 offset = received_at - timestamp
                 if self._clock_offset is None:
-                    if not self._agreeing(self._clock_candidates, offset, timestamp):
+                    run = self._clock_candidates.setdefault(name, collections.deque(maxlen=CLOCK_SAMPLES))
+                    if not self._agreeing(run, offset, timestamp):
                         self.clock["waiting"] += 1  # not bad data: no measurement before the clock is known
                         return False
                     self._adopt(name)
@@ -202,9 +206,12 @@ class _LatestStore:
 
     def _adopt(self, name: str) -> None:
         """Take the mapping from the completed run that led here (least delay), forgetting `name`'s order."""
-        run = self._contradicting.pop(name, None) if self._clock_offset is not None else self._clock_candidates
+        if self._clock_offset is None:
+            run = self._clock_candidates[name]
+            self._clock_candidates.clear()
+        else:
+            run = self._contradicting.pop(name)
         self._clock_offset = min(o for o, _ in run)
-        run.clear()
         self._last_timestamp.pop(name, None)
 
     def latest(self, name: str) -> Sample | None:

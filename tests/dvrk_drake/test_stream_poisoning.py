@@ -85,6 +85,24 @@ def test_one_far_future_first_datagram_is_not_adopted_as_the_clock(stream):
     assert stream.transport.counters()["rejected_total"] == 0  # nothing was a measurement before the clock
 
 
+def test_commands_stamped_alike_within_a_period_map_the_clock(stream):
+    # The streamer may give every command of one period the same stamp: no shared run would ever complete.
+    pose = wire.cartesian_get_payload
+    for _ in range(CLOCK_SAMPLES):
+        stamp = stream.now()
+        for data in (
+            _joint(stamp),
+            wire.encode("setpoint_js", wire.joint_state_payload(HOME, stamp)),
+            wire.encode("measured_cp", pose(POSE, stamp, moving_frame="PSM1", reference_frame="PSM1_base")),
+        ):
+            stream.socket.sendto(data, stream.target)
+        time.sleep(0.002)
+    time.sleep(0.02)
+    stream.transport.poll(0.1)
+    assert stream.transport.counters()["clock"]["offset"] is not None
+    assert stream.transport.latest("measured_js") is not None, stream.transport.counters()
+
+
 def test_a_far_future_outlier_in_the_stream_is_refused_and_the_next_honest_sample_taken(stream):
     _mapped(stream)
     assert not stream.send(_joint(stream.now() + 1e6))
