@@ -54,6 +54,7 @@ OUTPUTS = [  # (argv given the folder of an existing file, what stderr names)
     (lambda f: ["demo", "--out", str(f)], "is a file; expected a folder"),
     (lambda f: ["adl", "plot", "spoon-pick", "--out", f"{f}/a.png"], "is a file, so no folder can be made"),
     (lambda f: ["adl", "plot", "spoon-pick", "--out", str(f.parent)], "is a folder; expected a file path"),
+    (lambda f: ["adl", "plot", "spoon-pick", "--out", "/dev/null"], "cannot be overwritten"),
     (lambda f: ["oracle", "--task", "psm-reach", "--record", f"{f}/o.html"], "--record"),
     (lambda f: ["adapt", "--task", "psm-reach", "--trace", f"{f}/t.jsonl"], "--trace"),
     (lambda f: ["view", "--record", f"{f}/v.html"], "--record"),
