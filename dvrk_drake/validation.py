@@ -87,7 +87,7 @@ def check_output_path(path, what: str) -> pathlib.Path:
     path = pathlib.Path(path)
     if path.is_dir():
         raise ValueError(f"{what} {path}: is a folder; expected a file path")
-    # Outputs are written by atomic replace, which would swap a device or FIFO (even /dev/null) for a file.
+    # Most outputs are written by atomic replace, which would swap a device or FIFO (even /dev/null) for a file.
     if path.exists() and not (path.is_file() and os.access(path, os.W_OK)):
         raise ValueError(f"{what} {path}: exists and cannot be overwritten (not a writable regular file)")
     parent = path.parent
