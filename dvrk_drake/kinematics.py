@@ -521,6 +521,53 @@ def _jaw_tip_of_joints(q) -> np.ndarray:
     return X
 
 
+# The per-tick positions on floats: the safety filter's control point and the task systems' jaw tip at the
+# same joints share one chain. Where psm_forward's pose rows come from in the chain's 12 floats (its
+# tooltip only permutes and flips axes), for its translation and z column.
+_PSM_ENTRIES = _TOOLTIP_ENTRIES[PSM_MODEL.name]
+_PSM_P_ENTRIES = None if _PSM_ENTRIES is None else tuple(_PSM_ENTRIES[4 * row + 3] for row in range(3))
+_PSM_Z_ENTRIES = None if _PSM_ENTRIES is None else tuple(_PSM_ENTRIES[4 * row + 2] for row in range(3))
+_PSM_CHAINS: dict = {}
+
+
+def _psm_chain_of(q):
+    """The PSM chain (12 floats) of joints `q` when q is a finite (6,) float64 array, memoised by its
+    bytes; None for anything else (the caller takes the validating path)."""
+    if _PSM_ENTRIES is None or type(q) is not np.ndarray or q.shape != (6,) or q.dtype != np.float64:
+        return None
+    key = q.tobytes()
+    frame = _PSM_CHAINS.get(key)
+    if frame is None:
+        values = q.tolist()
+        if not smallvec.all_finite(values):
+            return None
+        frame = _chain_single(PSM_MODEL, values)
+        if len(_PSM_CHAINS) >= _SINGLE_POSES_SIZE:
+            _PSM_CHAINS.clear()
+        _PSM_CHAINS[key] = frame
+    return frame
+
+
+def psm_control_point_position(q) -> list:
+    """psm_forward(q)[:3, 3] as 3 floats (equal, zero signs aside: the 4x4 product adds exact zeros)."""
+    frame = _psm_chain_of(q)
+    if frame is None:
+        return psm_forward(q)[:3, 3].tolist()
+    return [sign * frame[index] for index, sign in _PSM_P_ENTRIES]
+
+
+def psm_jaw_tip_position(q) -> list:
+    """psm_jaw_tip(q)[:3, 3] as 3 floats (equal, zero signs aside): p + PSM_JAW_TIP_OFFSET * z per entry,
+    the two roundings numpy's in-place update makes."""
+    frame = _psm_chain_of(q)
+    if frame is None:
+        return psm_jaw_tip(q)[:3, 3].tolist()
+    return [
+        sign_p * frame[p] + PSM_JAW_TIP_OFFSET * (sign_z * frame[z])
+        for (p, sign_p), (z, sign_z) in zip(_PSM_P_ENTRIES, _PSM_Z_ENTRIES)
+    ]
+
+
 # ----------------------------------------------------------------------------------------------
 # Jacobians
 
@@ -938,6 +985,8 @@ __all__ = [
     "psm_inverse",
     "psm_inverse_flat",
     "psm_inverse_flat_with_error",
+    "psm_control_point_position",
+    "psm_jaw_tip_position",
     "ecm_inverse",
     "psm_frames",
     "ecm_frames",

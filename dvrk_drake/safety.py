@@ -424,7 +424,8 @@ class SafetyFilter(NoWitnessLeafSystem):
         key = q.tobytes()
         p = self._control_point_memo.get(key)
         if p is None:
-            p = self._forward(q)[:3, 3].copy()
+            # the PSM's on kinematics' float path (the same numbers), shared with the task's jaw tip
+            p = np.array(kin.psm_control_point_position(q)) if self._n == 6 else self._forward(q)[:3, 3].copy()
             p.setflags(write=False)
             if len(self._control_point_memo) >= 8:
                 self._control_point_memo.clear()

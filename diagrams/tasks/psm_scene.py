@@ -49,7 +49,7 @@ from pydrake.systems.primitives import Demultiplexer, MatrixGain, Saturation
 from diagrams.compose import add_psm_cartesian_control, hold_other_inputs
 from diagrams.tasks.config import PsmReachConfig
 from diagrams.tasks.psm_reach import PAD_SIZE_XY, PsmReachTask, psm_task_scenario
-from diagrams.tasks.systems import SIGNAL_FIELDS
+from diagrams.tasks.systems import SIGNAL_FIELDS, jaw_tip_in_world
 from dvrk_drake import kinematics, smallvec
 from dvrk_drake.contact import (
     MeasuredContact,
@@ -190,6 +190,7 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
         # (xy -> z of a gauze centre resting there), for a released gauze.
         self.rest_height = rest_height
         self._X_W_rcm = X_W_psm_rcm.GetAsMatrix4()
+        self._tip_scratch = np.eye(4)
         self._q = self.DeclareVectorInputPort("psm_position_measured", 6)
         self._jaw = self.DeclareVectorInputPort("psm_jaw_measured", 1)
         self._goal = self.DeclareNumericParameter(BasicVector(np.zeros(3)))
@@ -244,8 +245,7 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
 
     # -- reset helpers (outside a simulation step) -----------------------------------------------------
     def jaw_tip_in_world(self, q) -> np.ndarray:
-        X_rcm_tip = kinematics.psm_jaw_tip(np.asarray(q, dtype=float))
-        return self._X_W_rcm[:3, :3] @ X_rcm_tip[:3, 3] + self._X_W_rcm[:3, 3]
+        return jaw_tip_in_world(self._X_W_rcm, self._tip_scratch, q)
 
     def set_episode(self, context, goal_W, gauze_W, boxes, start_tip_W, jaw: float) -> None:
         own = self.GetMyMutableContextFromRoot(context)

@@ -19,6 +19,14 @@ from dvrk_drake.leaf_system import NoWitnessLeafSystem
 SIGNAL_FIELDS = ("reward", "distance", "success", "in_view")
 
 
+def jaw_tip_in_world(X_W_rcm: np.ndarray, scratch: np.ndarray, q) -> np.ndarray:
+    """World position of the PSM jaw tip at joints `q`, RCM pose `X_W_rcm` (4x4). The RCM-frame tip comes from
+    kinematics' float path; it is placed in column 3 of the 4x4 `scratch` so that the world transform reads
+    it with the strides, and so the BLAS rounding, of psm_jaw_tip(q)[:3, 3]."""
+    scratch[:3, 3] = kinematics.psm_jaw_tip_position(np.asarray(q, dtype=float))
+    return X_W_rcm[:3, :3] @ scratch[:3, 3] + X_W_rcm[:3, 3]
+
+
 class PsmReachTaskSystem(NoWitnessLeafSystem):
     """PSM Reaching Gauze. Input ``psm_position_measured`` (6). Parameters: ``goal`` (3, world) and
     ``gauze_position`` (3, world), set at reset. Outputs: ``observation`` (3) = jaw tip - goal (world, m),
@@ -30,6 +38,7 @@ class PsmReachTaskSystem(NoWitnessLeafSystem):
             raise ValueError(f"success_threshold: expected a positive distance in m, got {success_threshold!r}")
         self.success_threshold = float(success_threshold)
         self._X_W_rcm = X_W_psm_rcm.GetAsMatrix4()
+        self._tip_scratch = np.eye(4)
         self._q = self.DeclareVectorInputPort("psm_position_measured", 6)
         self._goal = self.DeclareNumericParameter(BasicVector(np.zeros(3)))
         self._gauze = self.DeclareNumericParameter(BasicVector(np.zeros(3)))
@@ -49,8 +58,7 @@ class PsmReachTaskSystem(NoWitnessLeafSystem):
         )
 
     def jaw_tip_in_world(self, q) -> np.ndarray:
-        X_rcm_tip = kinematics.psm_jaw_tip(np.asarray(q, dtype=float))
-        return self._X_W_rcm[:3, :3] @ X_rcm_tip[:3, 3] + self._X_W_rcm[:3, 3]
+        return jaw_tip_in_world(self._X_W_rcm, self._tip_scratch, q)
 
     def set_goal(self, context, goal_W, gauze_W) -> None:
         own = self.GetMyMutableContextFromRoot(context)

@@ -445,3 +445,21 @@ def test_benchmark_prints_json_last(capsys):
     assert set(result["ecm"]) == {"round_trip_max_error", "forward", "inverse", "jacobian"}
     with pytest.raises(ValueError, match="--batch"):
         bench.run(parser.parse_args(["--batch", "0"]))
+
+
+def test_float_path_positions_equal_the_pose_entries():
+    """psm_control_point_position and psm_jaw_tip_position (the safety filter's and the task systems' per-tick
+    FK) give the bits of psm_forward(q)[:3, 3] and psm_jaw_tip(q)[:3, 3]; anything but finite (6,) float64
+    joints takes the validating path, errors included."""
+    rng = np.random.default_rng(23)
+    lower, upper = kin.PSM_LIMITS
+    for q in rng.uniform(lower, upper, (500, 6)):
+        assert np.array(kin.psm_control_point_position(q)).tobytes() == kin.psm_forward(q)[:3, 3].tobytes()
+        assert np.array(kin.psm_jaw_tip_position(q)).tobytes() == kin.psm_jaw_tip(q)[:3, 3].tobytes()
+    assert kin.psm_jaw_tip_position([0.0, 0.0, 0.12, 0.0, 0.0, 0.0]) == kin.psm_jaw_tip_position(
+        np.array([0.0, 0.0, 0.12, 0.0, 0.0, 0.0])
+    )
+    with pytest.raises(ValueError, match="finite"):
+        kin.psm_jaw_tip_position(np.full(6, np.nan))
+    with pytest.raises(ValueError, match="finite"):
+        kin.psm_control_point_position(np.full(6, np.nan))
