@@ -110,30 +110,8 @@ def replayable_trials(task_spec, trials, source: str) -> tuple:
     return usable
 
 
-def needle_wrist(task_spec):
-    """psm-needle-pick's wrist rule for every path follower: turn the jaw onto the needle's heading, read from
-    the observed misalignment (half length x sin of the heading error), until the needle is held."""
-    from diagrams.tasks.psm_needle_pick import NEEDLE_HALF_LENGTH
-
-    misalignment_index, held_index, yaw_index = 6, task_spec.grasp["held_index"], 4
-    bound = float(task_spec.high[yaw_index])
-
-    def rule(observation):
-        if observation[held_index] > 0.5:
-            return {yaw_index: 0.0}
-        error = np.arcsin(np.clip(observation[misalignment_index] / NEEDLE_HALF_LENGTH, -1.0, 1.0))
-        return {yaw_index: float(np.clip(error, -bound, bound))}
-
-    return rule
-
-
-# Tasks with extra actions beyond the tip and the jaw: their rule for every path follower.
-WRIST_RULES = {"psm-needle-pick": needle_wrist}
-
-
 def _wrist(task_spec):
-    rule = WRIST_RULES.get(task_spec.name)
-    return None if rule is None else rule(task_spec)
+    return get_task(task_spec.name).make_wrist_rule(task_spec)
 
 
 def replay_agent(task_spec, seed: int, data: ReplayData, run_adl=None, run_skills=None):

@@ -51,6 +51,9 @@ class TaskEntry:
     # paper's 'ours' by default). The grasp tasks need activities that carry the grasp channel.
     adl_set: str | None = None
     goal: GoalInterface | None = None  # None: not goal-conditioned (the ECM tasks)
+    # "module:function", function(task_spec) -> rule(observation) -> {action index: value}: how a path follower
+    # (adl-replay, the scripted reference) sets the extra actions beyond the tip and the jaw; None: they stay 0.
+    wrist_rule: str | None = None
 
     @property
     def lifts_object(self) -> bool:
@@ -59,6 +62,10 @@ class TaskEntry:
 
     def config_type(self) -> type:
         return _load(self.config_class)
+
+    def make_wrist_rule(self, task_spec):
+        """The task's rule for a path follower's extra actions (`wrist_rule`), or None."""
+        return None if self.wrist_rule is None else _load(self.wrist_rule)(task_spec)
 
     def default_config(self):
         return self.config_type()(**self.config_defaults)
@@ -239,5 +246,6 @@ register(
         tier="extended",
         adl_set="pick-place",
         goal=GoalInterface("target", context=(6, 9)),  # the needle's misalignment, the jaw's aperture, held
+        wrist_rule="diagrams.tasks.psm_needle_pick:follower_wrist_rule",
     )
 )

@@ -167,15 +167,14 @@ def method_pretraining(
 
 
 def load_transitions(path):
-    """The pooled ADL transitions a pretraining job wrote (`TRANSITIONS_FILE`)."""
+    """The pooled ADL transitions a pretraining job wrote (`TRANSITIONS_FILE`), read without pickles; a missing,
+    truncated or malformed file is refused naming it (`Transitions.load`)."""
     from sf_policy.adl import Transitions
-    from sf_policy.pretrain import TRANSITION_FIELDS
 
     path = pathlib.Path(path)
     if not path.is_file():
         raise ValueError(f"transitions: no such file {path}")
-    with np.load(path) as data:
-        return Transitions(**{k: data[k] for k in TRANSITION_FIELDS})
+    return Transitions.load(path)
 
 
 class ActivationRecorder:

@@ -131,3 +131,18 @@ class PsmNeedlePickOracle(PsmGauzeRetrieveOracle):
         if self.task.task_state()["held"] > 0.5:
             return [0.0]
         return [self.task.heading_error()]  # clipped to the yaw bound with the rest
+
+
+def follower_wrist_rule(task_spec):
+    """The wrist rule of every path follower on this task (TaskEntry.wrist_rule): turn the jaw onto the needle's
+    heading, read from the observed misalignment (half length x sin of the heading error), until it is held."""
+    misalignment_index, held_index, yaw_index = 6, task_spec.grasp["held_index"], 4
+    bound = float(task_spec.high[yaw_index])
+
+    def rule(observation):
+        if observation[held_index] > 0.5:
+            return {yaw_index: 0.0}
+        error = np.arcsin(np.clip(observation[misalignment_index] / NEEDLE_HALF_LENGTH, -1.0, 1.0))
+        return {yaw_index: float(np.clip(error, -bound, bound))}
+
+    return rule

@@ -348,3 +348,15 @@ def test_the_goal_probes_are_labelled_variants_run_by_name_only():
         "sac-sb3-grasped-starts",  # exploration-aided learners, run by name (tests/diagrams/test_grasped_starts.py)
         "sac-her-sb3-grasped-starts",
     }
+
+
+def test_a_truncated_transitions_file_is_refused_by_name(tmp_path):
+    from diagrams.experiments.jobs import load_transitions
+
+    path = tmp_path / "adl-transitions.npz"
+    np.savez(path, state=np.zeros((4, 3)))
+    path.write_bytes(path.read_bytes()[:40])
+    with pytest.raises(ValueError, match="adl-transitions.npz"):
+        load_transitions(path)
+    with pytest.raises(ValueError, match="no such file"):
+        load_transitions(tmp_path / "missing.npz")
