@@ -113,6 +113,18 @@ class CrtkDriver:
                     )
         if not self.enabled_arms():
             raise ValueError(f"{where}: at least one of psm.enabled / ecm.enabled must be true")
+        if self.psm.enabled and self.ecm.enabled:
+            # Two arms on one client port, or one streamer claimed by both, would read each other's samples.
+            if self.psm.port == self.ecm.port and self.psm.port != 0:
+                raise ValueError(
+                    f"{where}.psm.port and {where}.ecm.port: each arm needs its own client port, both are {self.psm.port}"
+                )
+            psm_peer, ecm_peer = parse_address(self.psm.streamer_address), parse_address(self.ecm.streamer_address)
+            if psm_peer is not None and psm_peer == ecm_peer:
+                raise ValueError(
+                    f"{where}.psm.streamer_address and {where}.ecm.streamer_address: each arm has its own streamer, "
+                    f"both are {self.psm.streamer_address!r}"
+                )
         if self.transport not in TRANSPORTS:
             raise ValueError(f"{where}.transport must be one of {TRANSPORTS}, got {self.transport!r}")
         if not self.bind_address:

@@ -312,3 +312,30 @@ def test_polling_wait_returns_at_the_datagram_that_satisfies_it_and_leaves_the_r
         assert transport.latest("measured_js").timestamp == pytest.approx(first + 0.003)  # draining read
         assert transport.counters()["accepted"] == {"measured_js": 4}
         sender.close()
+
+
+@pytest.mark.parametrize(
+    "psm, ecm, field",
+    [
+        (dict(port=48051), dict(port=48051), "port"),
+        (dict(streamer_address="127.0.0.1:48061"), dict(streamer_address="127.0.0.1:48061"), "streamer_address"),
+    ],
+    ids=["same-client-port", "same-streamer"],
+)
+def test_two_arms_on_one_port_or_one_streamer_are_refused_by_name(psm, ecm, field):
+    from dvrk_drake.scenario import ArmConnection, CrtkDriver
+    from dvrk_drake.timing import ControlTiming
+
+    ports = {
+        "psm": dict(port=48051, streamer_address="127.0.0.1:48061"),
+        "ecm": dict(port=48053, streamer_address="127.0.0.1:48063"),
+    }
+    driver = CrtkDriver(
+        psm=ArmConnection(name="PSM1", **{**ports["psm"], **psm}),
+        ecm=ArmConnection(name="ECM", **{**ports["ecm"], **ecm}),
+    )
+    with pytest.raises(ValueError, match=f"driver.psm.{field} and driver.ecm.{field}"):
+        driver.validate(ControlTiming())
+    CrtkDriver(psm=ArmConnection(name="PSM1", **ports["psm"]), ecm=ArmConnection(name="ECM", **ports["ecm"])).validate(
+        ControlTiming()
+    )  # distinct ports and streamers pass
