@@ -64,10 +64,28 @@ class RunLog:
             self._fd = None
 
 
+# A run log holds a record per control tick: hours of a run fit well below this.
+RUN_LOG_BYTES = 1 << 30
+
+
 def read_run_log(path) -> list[dict]:
-    """The records of a run log, in order."""
-    with open(path, encoding="utf-8") as stream:
-        return [json.loads(line) for line in stream if line.strip()]
+    """The records of a run log, in order; a file that is not a bounded regular file of JSON lines is refused
+    naming the file (and the line)."""
+    from dvrk_drake.validation import read_bounded
+
+    records = []
+    text = read_bounded(path, "run log", RUN_LOG_BYTES).decode("utf-8", "replace")
+    lines = text.splitlines()
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError as error:
+            if number == len(lines) and not text.endswith("\n"):
+                break  # the last write of a run that was killed, torn: everything before it is kept
+            raise ValueError(f"run log {path}: line {number} is not a JSON record ({error.msg})") from None
+    return records
 
 
 class LoggedTransport:

@@ -469,3 +469,14 @@ fsync: false
     assert sum(r["event"] == "command" and r["command"] == "servo_jp" for r in hw_records) > 50
     assert not any(r["event"] == "command" for r in sim_records)
     assert [r["phase"] for r in sim_records if r["event"] == "step"][-1] == "release"
+
+
+def test_a_run_log_is_read_bounded_keeping_the_records_before_a_torn_last_write(tmp_path):
+    path = tmp_path / "log.jsonl"
+    path.write_text('{"event": "start"}\n{"event": "tick", "st')  # killed mid-write
+    assert read_run_log(path) == [{"event": "start"}]
+    path.write_text('{"event": "start"}\nnot json\n{"event": "end"}\n')
+    with pytest.raises(ValueError, match="line 2 is not a JSON record"):
+        read_run_log(path)
+    with pytest.raises(ValueError, match="regular file"):
+        read_run_log("/dev/zero")
