@@ -485,6 +485,10 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if not 1 <= args.steps <= 1_000_000:
+        parser.error(f"--steps: expected an integer in [1, 1000000], got {args.steps}")  # exits 2
+    if not 0 <= args.seed < 2**32:
+        parser.error(f"--seed: expected an integer in [0, 2**32), got {args.seed}")
     for mode in MODES:
         for with_ik in (False, True):
             rate = benchmark(mode, with_ik, args.steps if mode == "kinematic" else max(args.steps // 3, 1), args.seed)
