@@ -739,7 +739,7 @@ def _psm_inverse_single(m, q_current, apply_insertion_rule: bool, return_adjuste
         if current.shape != (PSM_MODEL.dof,):
             _current(q_current, PSM_MODEL, ())  # raises the batch path's error
         current = current.tolist()
-    q, reach_error = _psm_inverse_geometry_single(m)
+    q, reach_error, frame = _psm_inverse_geometry_single(m)
     geometric = list(q)
     lower, upper = _PSM_LOWER, _PSM_UPPER
     roll = q[3]  # _unwrap_roll
@@ -769,7 +769,14 @@ def _psm_inverse_single(m, q_current, apply_insertion_rule: bool, return_adjuste
             _check_limits(np.array(q), PSM_MODEL, "psm_inverse")  # raises the batch path's error
     q = [smallvec.clip_float(value, low, high) for value, low, high in zip(q, lower, upper)]
     if with_error:
-        return np.array(q), (reach_error if q == geometric else math.inf)
+        q = np.array(q)
+        if q.tobytes() != np.array(geometric).tobytes():
+            return q, math.inf
+        # The joints' chain is the solution's: the safety filter's FK and the task's tip at them reuse it.
+        if len(_PSM_CHAINS) >= _SINGLE_POSES_SIZE:
+            _PSM_CHAINS.clear()
+        _PSM_CHAINS[q.tobytes()] = frame
+        return q, reach_error
     q = np.array(q)
     return (q, adjusted) if return_adjusted else q
 
@@ -808,9 +815,10 @@ def _raise_single(message: str) -> None:
     _raise_where(np.array(True), message)  # the batch path's message for one pose
 
 
-def _psm_inverse_geometry_single(m) -> tuple[list, float]:
+def _psm_inverse_geometry_single(m) -> tuple[list, float, tuple]:
     """_psm_inverse_geometry for one pose given as 16 row-major floats (same steps, Python floats); also the
-    largest deviation of the solution's pose entries (rows 0-2) from the goal's."""
+    largest deviation of the solution's pose entries (rows 0-2) from the goal's, and its chain (12 floats:
+    the chain of the six rows from the RCM frame, bit for bit)."""
     px, py, pz = m[3], m[7], m[11]
     xx, xy, xz = m[0], m[4], m[8]
     if math.sqrt(px * px + py * py + pz * pz) < PSM_MODEL.min_goal_distance_from_rcm:
@@ -834,11 +842,12 @@ def _psm_inverse_geometry_single(m) -> tuple[list, float]:
     q6 = math.atan2(-M21, M22)
     rows = [q1, q2, q3, q4, q5, q6]
     # The tip pose of rows: frame 3 carried on through the wrist (as the batch path does).
-    reached = _pose_rows_single(PSM_MODEL, _chain_single(PSM_MODEL, (q4, q5, q6), 3, frame3))
+    frame = _chain_single(PSM_MODEL, (q4, q5, q6), 3, frame3)
+    reached = _pose_rows_single(PSM_MODEL, frame)
     reach_error = max(map(abs, map(operator.sub, reached, m)))  # over the 12 entries of reached
     if reach_error > _REACH_TOLERANCE:
         _raise_single("psm_inverse: pose is out of reach of the PSM")
-    return rows, reach_error
+    return rows, reach_error, frame
 
 
 def _psm_inverse_geometry(columns, batch) -> list:

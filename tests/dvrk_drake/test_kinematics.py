@@ -215,6 +215,9 @@ def test_single_pose_inverse_is_bit_identical_to_its_numpy_reference():
                 assert with_error.tobytes() == flat.tobytes()
                 if np.isfinite(error):
                     assert error == pytest.approx(np.abs(kin.psm_forward(flat)[:3] - X[:3]).max(), abs=1e-15)
+                    # and the chain it leaves for the per-tick FK is the joints' own, bit for bit
+                    chain = np.array(kin._PSM_CHAINS[flat.tobytes()])
+                    assert chain.tobytes() == np.array(kin._chain_single(kin.PSM_MODEL, flat.tolist())).tobytes()
                 compared += 1
     assert compared > 2000
     for bad in (np.full(16, np.nan), np.zeros(16), np.diag([1.0, 1.0, -1.0, 1.0]).ravel()):
