@@ -65,8 +65,11 @@ _FIRST_COUNT = 8
 
 
 def _host_time(book, sample) -> float:
-    """The sample's time on this host's monotonic clock: dVRK timestamp + offset, with the offset the
-    usual minimum-delay estimate min(received_at - timestamp) kept in ``book``."""
+    """The sample's time on this host's monotonic clock. The transport's clock mapping (adopted from several
+    consistent samples, so one stamped far off cannot shift it) when it has one; otherwise dVRK timestamp +
+    offset, with the offset the usual minimum-delay estimate min(received_at - timestamp) kept in ``book``."""
+    if sample.host_time > 0.0:
+        return sample.host_time
     offset = sample.received_at - sample.timestamp
     if np.isnan(book[_OFFSET]) or offset < book[_OFFSET]:
         book[_OFFSET] = offset

@@ -372,3 +372,16 @@ def test_the_fault_monitor_stops_the_simulator_when_the_arm_faults():
         station.close()
         summary = fake.stop()
     assert summary["state"] == "FAULT" and summary["tracking_faults"] == 0
+
+
+def test_measurement_ages_use_the_transports_clock_mapping_so_one_far_stamp_cannot_shift_them():
+    import numpy as np
+
+    from dvrk_drake.hardware.transport import Sample
+    from dvrk_drake.hardware_station import _host_time
+
+    book = np.full(8, np.nan)
+    honest = Sample(value=None, timestamp=100.0, received_at=5.0, sequence=1, host_time=4.99)
+    far = Sample(value=None, timestamp=1e6, received_at=5.1, sequence=2, host_time=0.0)  # not mapped
+    assert _host_time(book, honest) == 4.99 and np.isnan(book[0])  # the mapping, the fallback untouched
+    assert _host_time(book, far) == pytest.approx(5.1)  # unmapped: the local minimum-delay estimate
