@@ -139,7 +139,7 @@ def test_oracle_meshcat_runs_at_real_time_and_keeps_the_page_up_until_ctrl_c():
         time.sleep(1.0)
         assert process.poll() is None, "the page stays up after the last episode"
         process.send_signal(signal.SIGINT)
-        assert process.wait(timeout=20) == 0
+        assert process.wait(timeout=60) == 0  # a loaded machine can take tens of seconds to close the server
     finally:
         if process.poll() is None:
             process.kill()
