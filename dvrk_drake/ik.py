@@ -318,7 +318,8 @@ class PsmCartesianIK(NoWitnessLeafSystem):
 
     def _tick(self, context, discrete_state):
         state = context.get_discrete_state()
-        if state.value(self._status)[0] == STATUS_AWAITING_MEASUREMENT:
+        previous_status = state.value(self._status)[0]
+        if previous_status == STATUS_AWAITING_MEASUREMENT:
             self._latch_measured(context, discrete_state)
             return  # this period's increment was chosen before there was a measurement
         seed = state.value(self._command)
@@ -361,4 +362,5 @@ class PsmCartesianIK(NoWitnessLeafSystem):
                 discrete_state.get_mutable_vector(self._goal_R).SetFromVector(reached.rotation.reshape(-1))
         discrete_state.set_value(self._command, q)
         discrete_state.set_value(self._goal_p, p_goal)
-        discrete_state.set_value(self._status, [status])
+        if status != previous_status:  # discrete_state starts as a copy of the context's
+            discrete_state.set_value(self._status, [status])

@@ -69,6 +69,7 @@ DEFAULT_WORKSPACE_HIGH = (0.2, 0.2, 0.0)
 DEFAULT_MEASUREMENT_TIMEOUT = ControlTiming.measurement_timeout
 # Event times are sums of float periods: an age this much over the timeout is rounding, not staleness.
 TIME_ROUNDING_TOLERANCE = 1e-9
+_SUCCEEDED = EventStatus.Succeeded()  # returned by value: one instance serves every tick
 
 
 @dataclass(frozen=True)
@@ -323,7 +324,8 @@ class SafetyFilter(NoWitnessLeafSystem):
         command, measured, stamp, fault = self._read(context)
         discrete = context.get_discrete_state()
         safe = np.array(discrete.value(self._safe_index))
-        initialized, fault_active = (flag > 0.5 for flag in discrete.value(self._flags_index).tolist())
+        flags = discrete.value(self._flags_index).tolist()
+        initialized, fault_active = (flag > 0.5 for flag in flags)
         events = []
         problem = self._measurement_problem(measured, stamp, now)
 
@@ -355,7 +357,9 @@ class SafetyFilter(NoWitnessLeafSystem):
                     safe = self._filter_command(command, safe, events)
 
         state.get_mutable_discrete_state(self._safe_index).SetFromVector(safe)
-        state.get_mutable_discrete_state(self._flags_index).SetFromVector([float(initialized), float(fault_active)])
+        flags_now = [float(initialized), float(fault_active)]
+        if flags_now != flags:  # `state` starts as a copy of the context's: unchanged groups need no write
+            state.get_mutable_discrete_state(self._flags_index).SetFromVector(flags_now)
         if events:
             counts = np.array(context.get_discrete_state(self._counts_index).get_value())
             for kind, _ in events:
@@ -365,7 +369,7 @@ class SafetyFilter(NoWitnessLeafSystem):
             state.get_mutable_abstract_state(self._log_index).set_value(
                 log.appended((Intervention(now, kind, detail) for kind, detail in events), self._config.log_capacity)
             )
-        return EventStatus.Succeeded()
+        return _SUCCEEDED
 
     # ------------------------------------------------------------------------------------------
     # the command rules
