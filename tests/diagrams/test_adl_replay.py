@@ -184,7 +184,7 @@ def test_compare_gives_the_runs_data_to_the_arms_that_follow_it_and_runs_multibo
 
 
 def test_a_multibody_step_the_contact_solver_cannot_take_ends_the_episode_with_its_reason():
-    # This trial, replayed in bound, presses the instrument into a joint limit until SAP gives up (found by the
+    # Replayed in bound, this trial reaches a step SAP cannot take at t = 7.66 s (found while writing the
     # multibody gate); the env must end the episode there and reset cleanly, not raise from step().
     env = make_env("psm-reach-around", mode="multibody")
     spec = env.unwrapped.task_spec
