@@ -92,6 +92,10 @@ def run(args) -> int:
 
 def keep_page_up(meshcat) -> None:
     """Serve the Meshcat page (the last pose stays drawn) until Ctrl-C."""
+    import signal
+
+    # A process started with SIGINT ignored (a background job, some test runners) would otherwise never stop.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     print(f"Meshcat stays up at {meshcat.web_url()}; Ctrl-C to exit", flush=True)
     try:
         while True:

@@ -123,7 +123,12 @@ def test_oracle_meshcat_runs_at_real_time_and_keeps_the_page_up_until_ctrl_c():
     import time
 
     command = [sys.executable, "-m", "diagrams.cli", "oracle", "--task", "psm-reach", "--episodes", "1", "--meshcat"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # Started with SIGINT ignored, as a background job is (and as it inherits from some runners): Ctrl-C must
+    # still end the page.
+    ignore_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)  # noqa: E731
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=ignore_sigint
+    )
     try:
         lines, started = [], None
         for line in process.stdout:
