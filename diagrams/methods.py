@@ -208,10 +208,16 @@ def _baseline(name: str):
     return build
 
 
-def _sac_sb3(her: bool, grasped_starts: bool = False):
-    def run(task, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None):
+def _sac_sb3(her: bool, grasped_starts: bool = False, prior_kind: str | None = None, data=None):
+    """The runner of an SB3 learner; with `prior_kind`, SAC+HER with a prior buffer of that kind (and `data`),
+    on a grasp task with the exploration aid its plain control has (sac-her-sb3-grasped-starts)."""
+
+    def run(
+        task, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None, adl=None, skills=None, stats=None
+    ):
         from diagrams.sb3_runner import POLICY_FILE, PROGRESS_FILE, run_sb3_sac
 
+        prior = None if prior_kind is None else {"kind": prior_kind, "data": data, "adl": adl, "skills": skills}
         return run_sb3_sac(
             task,
             episodes,
@@ -219,9 +225,11 @@ def _sac_sb3(her: bool, grasped_starts: bool = False):
             task_config=task_config,
             on_episode=on_episode,
             her=her,
-            grasped_starts=grasped_starts,
+            grasped_starts=grasped_starts if prior is None else get_task(task).lifts_object,
             progress_path=None if work_dir is None else os.path.join(work_dir, PROGRESS_FILE),
             policy_path=None if output_dir is None else os.path.join(output_dir, POLICY_FILE),
+            prior=prior,
+            stats=stats,
         )
 
     return run
@@ -472,30 +480,6 @@ def _register_replay_arms():
     )
 
 
-def _sac_her_prior(kind: str, data=None):
-    def run(
-        task, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None, adl=None, skills=None, stats=None
-    ):
-        from diagrams.sb3_runner import POLICY_FILE, PROGRESS_FILE, run_sb3_sac
-
-        return run_sb3_sac(
-            task,
-            episodes,
-            seed,
-            task_config=task_config,
-            on_episode=on_episode,
-            her=True,
-            # On a grasp task with the exploration aid its plain control has (sac-her-sb3-grasped-starts).
-            grasped_starts=get_task(task).lifts_object,
-            progress_path=None if work_dir is None else os.path.join(work_dir, PROGRESS_FILE),
-            policy_path=None if output_dir is None else os.path.join(output_dir, POLICY_FILE),
-            prior={"kind": kind, "data": data, "adl": adl, "skills": skills},
-            stats=stats,
-        )
-
-    return run
-
-
 def _register_prior_learners():
     from diagrams.adl_replay import ReplayData
 
@@ -518,7 +502,7 @@ def _register_prior_learners():
                 f"SAC+HER, prior: {words}",
                 kind,
                 None,
-                runner=_sac_her_prior(prior_kind, data),
+                runner=_sac_sb3(her=True, prior_kind=prior_kind, data=data),
                 online_learner=True,
                 description=f"sac-her-sb3 unchanged, plus half of every batch from a frozen buffer of {words} "
                 "episodes executed in the env (RLPD-style); on grasp tasks with every second episode from the "

@@ -270,7 +270,9 @@ def method_job(
     setup, agent = {}, None
     if entry.runner is not None:
         setup_seconds = 0.0
-        data_options = {} if entry.replay_data is None else {"adl": adl, "skills": skills, "stats": setup}
+        # A learner with a prior takes the run's data choice and reports the prior's cost into `setup`.
+        with_prior = entry.replay_data is not None or entry.prior_kind is not None
+        data_options = {"adl": adl, "skills": skills, "stats": setup} if with_prior else {}
         records = [
             EpisodeRecord(**r)
             for r in entry.runner(

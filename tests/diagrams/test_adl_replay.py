@@ -237,3 +237,13 @@ def test_the_runs_data_replace_the_human_pretraining_and_the_non_human_control_i
     assert len(matched.all_trials()) == len(load_adl("lasa").subset(["Angle"]).all_trials())
     with pytest.raises(ValueError, match="matched to human data"):
         load_adl("nonhuman:nonhuman:ours")
+
+
+@pytest.mark.parametrize("method", ["sac-her-sb3-prior-random", "sac-her-sb3-adl-prior-ours"])
+def test_a_prior_learners_job_reports_what_its_prior_cost(method, monkeypatch):
+    import diagrams.adl_replay
+    from diagrams.experiments.jobs import method_job
+
+    monkeypatch.setattr(diagrams.adl_replay, "PRIOR_TRANSITIONS", 60)
+    result = method_job("psm-reach-around", method, seed=0, episodes=1)
+    assert result["prior_steps"] == 60 and result["prior_episodes"] >= 1 and len(result["scores"]) == 1
