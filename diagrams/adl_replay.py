@@ -88,11 +88,6 @@ def replay_floor(task_spec) -> float:
     return -float(getattr(config, "goal_height", 0.0))
 
 
-def _reaches_then_carries(trial) -> bool:
-    held = np.flatnonzero(trial.held > 0.5)
-    return held.size >= 2 and held[0] > 0
-
-
 def replayable_trials(task_spec, trials, source: str) -> tuple:
     """The trials a task can replay: all of them on a reach task; on a grasp task those whose grasp channel
     shows a reach before the object is held and a carry while it is held (a trial that starts holding the
@@ -104,7 +99,9 @@ def replayable_trials(task_spec, trials, source: str) -> tuple:
             f"ADL data {source}: task {task_spec.name!r} grasps an object and these trials carry no grasp "
             "channel (grip, held); use a set that has one, e.g. the built-in 'pick-place'"
         )
-    usable = tuple(trial for trial in trials if _reaches_then_carries(trial))
+    from sf_policy.adl.retarget import grasp_split
+
+    usable = tuple(trial for trial in trials if grasp_split(trial.held) is not None)
     if not usable:
         raise ValueError(f"ADL data {source}: no trial reaches for the object before holding it")
     return usable
@@ -126,10 +123,9 @@ def replay_agent(task_spec, seed: int, data: ReplayData, run_adl=None, run_skill
 
 
 def scripted_agent(task_spec, seed: int):
-    from sf_policy.replay import PathFollower, scripted_plan
+    from sf_policy.replay import PathFollower, scripted_plan, step_bound
 
-    bound = float(np.min(task_spec.high[:3]))
-    return PathFollower(task_spec, scripted_plan(bound), seed=seed, wrist=_wrist(task_spec))
+    return PathFollower(task_spec, scripted_plan(step_bound(task_spec)), seed=seed, wrist=_wrist(task_spec))
 
 
 class RandomAgent:

@@ -22,7 +22,7 @@ class PriorMixedHerBuffer(HerReplayBuffer):
         if not 0.0 < prior_fraction < 1.0:
             raise ValueError(f"prior_fraction: expected a fraction in (0, 1), got {prior_fraction!r}")
         self.prior_fraction = float(prior_fraction)
-        self.prior = None
+        self.prior, self.prior_summary = None, None
 
     def attach_prior(self, prior) -> None:
         """Store `prior` (a `PriorEpisodes`) in the frozen buffer; every episode is kept."""
@@ -48,6 +48,7 @@ class PriorMixedHerBuffer(HerReplayBuffer):
                     [info],
                 )
         self.prior = buffer
+        self.prior_summary = prior.summary()
 
     def set_env(self, env) -> None:
         super().set_env(env)

@@ -317,7 +317,6 @@ def run_sb3_sac(
             model = stable_baselines3.SAC(policy, env, seed=int(seed), device="cpu", verbose=0, **hyperparameters)
             if collected is not None:
                 model.replay_buffer.attach_prior(collected)
-                model.replay_buffer.prior_summary = collected.summary()
         else:
             model = restore_progress(saved, env, recorder)
         if prior is not None and stats is not None:

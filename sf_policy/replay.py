@@ -33,6 +33,11 @@ REACHED_FRACTION = 0.25
 SCRIPTED_CLOSE_STEPS = 2
 
 
+def step_bound(task_spec) -> float:
+    """The largest tip step the task allows along every axis (m)."""
+    return float(np.min(np.abs(np.concatenate([task_spec.low[:3], task_spec.high[:3]]))))
+
+
 class PathFollower(Agent):
     """Plans one path per episode with `plan(start, goal, grasp_point, rng)` -> (positions (N, 3), jaw (N,) or
     None, the index of the grasp waypoint or None) and follows it (module docstring)."""
@@ -43,7 +48,7 @@ class PathFollower(Agent):
         self.task_spec = task_spec
         self.plan = plan
         self.wrist = wrist
-        self.bound = float(np.min(np.abs(np.concatenate([task_spec.low[:3], task_spec.high[:3]]))))
+        self.bound = step_bound(task_spec)
         self.grasp = task_spec.grasp
         self.seed = int(seed)
         self.reset(seed)

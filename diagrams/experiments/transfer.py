@@ -65,12 +65,16 @@ def read_results(run_dir) -> list[dict]:
 
 def run_figures(value: dict) -> dict:
     """One job's figures (FIGURES keys); held-out ones only where their files exist."""
-    scores = np.asarray(value["scores"], dtype=float)
+    from diagrams.runner import episode_success
+    from diagrams.tasks import task_spec
+
+    spec = task_spec(value["task"])
+    successes = np.asarray([episode_success(spec, score) for score in value["scores"]], dtype=float)
     metrics = value["metrics"]
     prior_episodes, prior_steps = int(value.get("prior_episodes", 0)), int(value.get("prior_steps", 0))
     figures = {
-        "success": float(np.mean(scores >= 1.0)),
-        "early_success": float(np.mean(scores[:EARLY_EPISODES] >= 1.0)),
+        "success": float(np.mean(successes)),
+        "early_success": float(np.mean(successes[:EARLY_EPISODES])),
         "episodes": float(metrics["convergence_episode"]),
         "episodes_with_prior": float(metrics["convergence_episode"] + prior_episodes),
         "steps": float(metrics["data_efficiency"]),

@@ -67,6 +67,15 @@ def _end_anchor(points: np.ndarray) -> int:
     return largest
 
 
+def grasp_split(held) -> tuple[int, int] | None:
+    """(first held sample, last held sample) of a grasp channel that reaches before it holds and holds for more
+    than one sample (a reach and a carry to map), else None."""
+    samples = np.flatnonzero(np.asarray(held) > 0.5)
+    if samples.size == 0 or samples[0] == 0 or samples[-1] <= samples[0]:
+        return None
+    return int(samples[0]), int(samples[-1])
+
+
 def _jaw_along(jaw: np.ndarray, count: int) -> np.ndarray:
     """The segment's jaw channel for its `count` waypoints: an appended end waypoint keeps the last value."""
     return np.concatenate([jaw, np.repeat(jaw[-1:], count - len(jaw))])
@@ -127,12 +136,12 @@ def retarget_trial(
     else:
         if sampled.held is None:
             raise ValueError(f"trial ({trial.source}): a grasp task needs a trial with a grasp channel (grip, held)")
-        held = np.flatnonzero(sampled.held > 0.5)
-        if held.size == 0 or held[0] == 0:
-            raise ValueError(f"trial ({trial.source}): expected a reach before its first held sample")
-        grasp_index, release = int(held[0]), int(held[-1])
-        if release <= grasp_index:
-            raise ValueError(f"trial ({trial.source}): it holds the object for a single sample; nothing to carry")
+        split = grasp_split(sampled.held)
+        if split is None:
+            raise ValueError(
+                f"trial ({trial.source}): expected a reach before its first held sample and a carry after it"
+            )
+        grasp_index, release = split
         grasp_point = np.asarray(grasp_point, dtype=float).reshape(3)
         reach, reach_scale, reach_yaw = map_segment(points[: grasp_index + 1], start, grasp_point, end_rule)
         carry, carry_scale, carry_yaw = map_segment(points[grasp_index : release + 1], grasp_point, goal, end_rule)
