@@ -55,9 +55,12 @@ def read_results(run_dir) -> list[dict]:
     runs = pathlib.Path(run_dir) / "runs"
     if not runs.is_dir():
         raise ValueError(f"run_dir: {run_dir} holds no runs/ folder (a compare run folder was expected)")
+    from diagrams.sweep import load_result
+
     values = []
     for path in sorted(runs.glob("*/result.json")):
-        value = json.loads(path.read_text())["value"]
+        record = load_result(path.parent, str(pathlib.Path(run_dir).resolve()))  # bounded, checked, paths moved
+        value = None if record is None else record.get("value")
         if isinstance(value, dict) and "scores" in value:
             values.append({**value, "_folder": str(path.parent)})
     return values
