@@ -1,19 +1,17 @@
 """`dvrk-sf oracle --task psm-gauze-retrieve --record PAGE` shows the grasp and the lift, read back from the
-three.js scene in headless Chromium: the page is loaded with a probe script that seeks the recorded
+three.js scene in headless Chromium under WebDriver: the page is loaded with a probe script that seeks the recorded
 animation and reports the world positions of the gauze and of the jaw's wrist-yaw frame."""
 
 from __future__ import annotations
 
-import html
 import json
-import re
 
 import numpy as np
 import pytest
 
 from diagrams import cli
 from dvrk_drake.kinematics import PSM_JAW_TIP_OFFSET
-from tests.chromium import CHROMIUM, run_chromium
+from tests.chromium import headless_chromium, require_chromium, wait_for
 
 SAMPLES = 30
 # Appended to the recorded page: once Meshcat has loaded the animation, seek it to SAMPLES + 1 evenly
@@ -52,16 +50,20 @@ def test_the_recorded_gauze_retrieve_page_shows_the_gauze_rising_with_the_jaw(tm
     page = tmp_path / "psm-gauze-retrieve.html"
     assert cli.main(["oracle", "--task", "psm-gauze-retrieve", "--episodes", "1", "--record", str(page)]) == 0
     assert "success rate 1.000" in capsys.readouterr().out
-    if not CHROMIUM.exists():
-        pytest.skip("/usr/bin/chromium is absent: cannot load the recorded page")
+    require_chromium()
     probed = tmp_path / "probed.html"
     text = page.read_text()
     assert text.count("</body>") == 1
     probed.write_text(text.replace("</body>", PROBE + "</body>"))
-    dom = run_chromium(tmp_path / "profile", probed.as_uri(), "--dump-dom", "--virtual-time-budget=8000")
-    found = re.search(r'<pre id="probe">(.*?)</pre>', dom, re.S)
-    assert found, "the probe did not run: Meshcat never loaded the recorded animation"
-    probe = json.loads(html.unescape(found.group(1)))
+    with headless_chromium(tmp_path / "profile") as browser:
+        browser.get(probed.as_uri())
+        read_probe = 'const p = document.getElementById("probe"); return p ? p.textContent : null;'
+        found = wait_for(
+            lambda: browser.execute_script(read_probe),
+            90.0,
+            "the probe did not run: Meshcat never loaded the animation",
+        )
+    probe = json.loads(found)
     assert probe["duration"] > 1.0
     gauze = np.array([s["gauze"] for s in probe["samples"]])
     wrist = np.array([s["wrist"] for s in probe["samples"]])

@@ -7,7 +7,7 @@ from pydrake.systems.analysis import Simulator
 
 from dvrk_drake import kinematics, meshcat_tools
 from dvrk_drake.urdf_builder import PSM_METAL
-from tests.chromium import CHROMIUM, run_chromium
+from tests.chromium import headless_chromium, require_chromium, wait_for
 
 
 def test_meshcat_binds_localhost_and_sliders_drive_the_station():
@@ -32,25 +32,33 @@ def test_meshcat_binds_localhost_and_sliders_drive_the_station():
     assert meshcat.HasPath("/drake/visualizer/psm")
 
 
+def arm_pixels(image: np.ndarray) -> int:
+    """Pixels of the PSM's metal colour, clearly bluer than anything else in the default scene (neutral
+    background, table, ECM)."""
+    b, g, r = (image[..., k].astype(int) for k in range(3))
+    metal = np.array(PSM_METAL[:3]) * 255
+    arm = (b - r > 0.4 * (metal[2] - metal[0])) & (b - g > 0.3 * (metal[2] - metal[1])) & (b > 80)
+    return int(arm.sum())
+
+
 @pytest.mark.browser
 def test_recorded_page_renders_the_arm_in_headless_chromium(tmp_path):
     page = meshcat_tools.record_html(tmp_path / "view.html", duration=1.0)
     text = page.read_text()
     assert len(text) > 1_000_000 and "<html" in text.lower()
     assert not list(tmp_path.glob("*.tmp")), "atomic write left a temporary file"
-    if not CHROMIUM.exists():
-        pytest.skip("/usr/bin/chromium is absent: cannot render the recorded page")
-    shot = tmp_path / "shot.png"
-    run_chromium(tmp_path / "profile", page.as_uri(), "--virtual-time-budget=8000", f"--screenshot={shot}")
-    image = cv2.imread(str(shot), cv2.IMREAD_COLOR)
-    assert image is not None and image.shape[:2] == (600, 800)
+    require_chromium()
+    with headless_chromium(tmp_path / "profile") as browser:
+        browser.get(page.as_uri())
+
+        def screenshot():
+            image = cv2.imdecode(np.frombuffer(browser.get_screenshot_as_png(), np.uint8), cv2.IMREAD_COLOR)
+            return image if arm_pixels(image) > 500 else None
+
+        # Meshcat decodes the embedded scene and its meshes asynchronously: wait until the arm is drawn.
+        image = wait_for(screenshot, 90.0, "the recorded page never drew 500 arm-coloured pixels")
     assert image.std() > 10, "screenshot is blank"
-    b, g, r = (image[..., k].astype(int) for k in range(3))
-    # PSM_METAL is clearly bluer than anything else in the default scene (neutral background, table, ECM).
-    metal = np.array(PSM_METAL[:3]) * 255
-    blue_over_red = metal[2] - metal[0]
-    arm = (b - r > 0.4 * blue_over_red) & (b - g > 0.3 * (metal[2] - metal[1])) & (b > 80)
-    assert arm.sum() > 500, f"only {arm.sum()} arm-coloured pixels"
+    assert image.shape[0] > 400 and image.shape[1] > 600
 
 
 def test_write_text_atomically_replaces_whole_file(tmp_path):
