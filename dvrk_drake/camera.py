@@ -11,7 +11,7 @@ Conventions (one everywhere in the project):
   so the sensor gets ``CameraInfo(w, h, fx, fy, w / 2, h / 2)`` and both describe the same image.
 * The camera sits on the ECM tool-tip frame (DH frame 4 times the straight-scope tooltip) at
   ``X_ecmtip_camera = Rz(pi)``: the dVRK/ISI camera convention (x left, y up) rotated into Drake's.
-  [sugg, unverified on hardware: dvrk-kinematics.md section 6.2; confirm by camera registration.]
+  Unverified on hardware (docs/sources.md, dVRK kinematics); confirm by camera registration.
 """
 
 from __future__ import annotations
@@ -37,16 +37,16 @@ from dvrk_drake.validation import Range, check_fields
 
 @dataclass
 class CameraConfig:
-    """The simulated ECM camera. Defaults: 640x480, vertical field of view 60 deg (DESIGN.md)."""
+    """The simulated ECM camera. Defaults: 640x480, vertical field of view 60 deg (SurRoL's)."""
 
     enabled: bool = False  # the station adds the RgbdSensor only when True (rendering costs)
     width: int = 640
     height: int = 480
-    fov_y: float = np.pi / 3.0  # rad; SurRoL's 60 deg (surgical-tasks.md section 5)
+    fov_y: float = np.pi / 3.0  # rad; SurRoL's 60 deg (docs/sources.md)
     near: float = 0.01  # m, clipping
     far: float = 10.0  # m, clipping
     renderer_name: str = "ecm_camera_vtk"
-    # Camera pose in the ECM tool-tip frame, roll-pitch-yaw (rad) and translation (m): Rz(pi) [sugg, unverified].
+    # Camera pose in the ECM tool-tip frame, roll-pitch-yaw (rad) and translation (m): Rz(pi), unverified.
     tip_camera_rpy: list[float] = field(default_factory=lambda: [0.0, 0.0, np.pi])
     tip_camera_xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
@@ -179,7 +179,7 @@ def add_ecm_camera(builder, plant, scene_graph, ecm_tip_body, config: CameraConf
     """
     model = CameraModel(config)
     if not scene_graph.HasRenderer(model.config.renderer_name):
-        # Empty backend = EGL on Linux: renders headless with Mesa (drake-notes.md section 6). A point light at
+        # Empty backend = EGL on Linux: renders headless with Mesa (docs/sources.md, Drake). A point light at
         # the lens lights every face the camera sees (the default directional headlight leaves faces near the
         # image border black, which colour segmentation cannot see); a dim overhead light adds shading.
         lights = [

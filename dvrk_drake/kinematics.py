@@ -4,7 +4,7 @@ All poses are 4x4 homogeneous transforms expressed in the RCM frame of the arm (
 Every function is vectorised over leading batch dimensions: joints ``(..., n)``, poses ``(..., 4, 4)``.
 
 The DH tables, limits and dVRK rules are data in ``models/dvrk_kinematics.yaml`` (loaded once at
-import). Sources: /work/shared/reference/dvrk-kinematics.md (sections cited in comments).
+import). Public sources of each table and rule: docs/sources.md, "dVRK kinematics".
 
 Kinematics never clamps silently: out-of-limit or unreachable requests raise ``ValueError``. The two
 dVRK insertion rules (PSM 45 mm ``SafeDistanceFromRCM``, ECM 40 mm floor) are part of dVRK's IK and
@@ -101,7 +101,7 @@ def _parse_arm(name: str, data: dict) -> tuple[ArmKinematics, dict]:
         if len(insertion) != 1 or insertion[0] != 2 or n < 4:
             raise ValueError(f"{MODEL_FILE}: {name} must have exactly one prismatic joint, the third")
         if name == "psm":
-            # Frame-4 (wrist-pitch point) distance from the RCM is q3 + offset3 + d4 (section 3, 5).
+            # Frame-4 (wrist-pitch point) distance from the RCM is q3 + offset3 + d4 (dVRK PSM frames and IK rules).
             insertion_min = rules["safe_distance_from_rcm"] - (offset[2] + d[3])
         else:
             insertion_min = float(rules["insertion_min"])
@@ -481,7 +481,7 @@ def ecm_forward(q) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------
-# jaw tip <-> control point (section 2.2)
+# jaw tip <-> control point (10.2 mm, the dVRK's instrument convention)
 
 
 def psm_jaw_tip_from_control_point(X_cp) -> np.ndarray:
@@ -680,11 +680,11 @@ def _assemble(rows, batch_shape) -> np.ndarray:
 
 
 def psm_inverse(X, q_current=None, *, apply_insertion_rule: bool = True, return_adjusted: bool = False):
-    """Closed-form PSM IK (section 4) for control-point poses X (..., 4, 4) in the RCM frame.
+    """Closed-form PSM IK for control-point poses X (..., 4, 4) in the RCM frame.
 
     Roll is unwrapped to the turn nearest q_current[..., 3] (or taken in (-pi, pi] without it).
     With ``apply_insertion_rule`` the 45 mm SafeDistanceFromRCM rule is applied as dVRK does
-    (section 5): a solution shallower than PSM_INSERTION_MIN is commanded at that floor, or, when
+    (docs/sources.md): a solution shallower than PSM_INSERTION_MIN is commanded at that floor, or, when
     q_current is already shallower, at max(current insertion, IK insertion). The returned q then no
     longer reaches X; ``return_adjusted=True`` also returns a (...,) bool mask of where that happened.
 
@@ -895,7 +895,7 @@ _ECM_TOOLTIP_INVERSE = np.linalg.inv(ECM_MODEL.tooltip)
 def ecm_inverse(
     X, q_current=None, *, realign: bool = False, apply_insertion_rule: bool = True, return_adjusted: bool = False
 ):
-    """Closed-form ECM IK (section 6.3) for scope-tip poses X (..., 4, 4) in the RCM frame.
+    """Closed-form ECM IK (as robManipulatorECM) for scope-tip poses X (..., 4, 4) in the RCM frame.
 
     The 4-DOF ECM can only look along its scope (goal z axis = p/|p|). A goal whose z axis is off
     the scope by more than 1e-6 rad raises ValueError unless ``realign=True``, which pre-rotates it

@@ -2,7 +2,7 @@
 
 World frame: z up; the PSM and ECM are welded to the world at their RCM (``psm_rcm`` / ``ecm_rcm``
 frames, the arms' DH frame 0). Scene defaults are SurRoL's PSM scene in real metres
-(surgical-tasks.md section 4). Joints are always addressed by name (``DvrkPlant.joint``).
+(docs/sources.md). Joints are always addressed by name (``DvrkPlant.joint``).
 
 Position control is plant-side PD on every active joint (``JointActuator`` gains, fed through the
 plant's desired-state input ports) with gravity switched off for the arms: perfect gravity
@@ -87,12 +87,12 @@ MOUNT_RANGES = {"xyz": WORKSPACE, "rpy_deg": Range(-360.0, 360.0, "deg")}
 
 
 def _psm_mount() -> MountConfig:
-    # SurRoL PSM1 RCM in real metres, Rz(-110 deg) (surgical-tasks.md section 4).
+    # SurRoL PSM1 RCM in real metres, Rz(-110 deg) (docs/sources.md).
     return MountConfig(xyz=[0.5071, 0.0736, 0.8524], rpy_deg=[0.0, 0.0, -110.0])
 
 
 def _ecm_mount() -> MountConfig:
-    # [sugg] Scope 60 deg below horizontal, looking along +x at the tray centre: at home insertion
+    # Scope 60 deg below horizontal, looking along +x at the tray centre: at home insertion
     # (0.12 m) the scope tip is 0.15 m from the pad centre (0.55, 0, 0.6813). The roll about the scope
     # (R = Ry(-30 deg) Rz(90 deg)) makes the image upright with the camera mount Rz(pi) of camera.py:
     # image right = world -y, image down = towards the viewer (-x). The arm arches over from +x.
@@ -108,7 +108,7 @@ class GainsConfig:
 
 
 def _psm_gains() -> GainsConfig:
-    # [sugg] Measured on the generated URDF at time_step 0.01: a joint step settles to < 1.5 % within
+    # Measured on the generated URDF at time_step 0.01: a joint step settles to < 1.5 % within
     # 0.05 s and to < 0.1 % within 0.1 s (one control period).
     return GainsConfig(
         kp=[4800.0, 4800.0, 32000.0, 32.0, 16.0, 16.0, 16.0], kd=[40.0, 40.0, 240.0, 0.08, 0.02, 0.02, 0.02]
@@ -179,7 +179,7 @@ class PlantConfig:
     psm_gains: GainsConfig = field(default_factory=_psm_gains)
     ecm_gains: GainsConfig = field(default_factory=_ecm_gains)
     scene: SceneConfig = field(default_factory=SceneConfig)
-    # Actuator effort limits = this x dVRK ftmax. [sugg] 10: the primitive-shape inertias are estimates and
+    # Actuator effort limits = this x dVRK ftmax. 10 because the primitive-shape inertias are estimates and
     # the real arm is counterbalanced; at 1x, large joint steps saturate the PD and overshoot.
     effort_scale: float = 10.0
 

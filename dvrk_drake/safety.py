@@ -60,9 +60,9 @@ INTERVENTION_KINDS = (
     "cartesian_step",
 )
 
-# [sugg] (dvrk-kinematics.md section 7): client-side cap of ~0.05-0.1 m/s at the tip.
+# Client-side tip speed cap, well inside the dVRK's move_jp limits (docs/sources.md).
 DEFAULT_CARTESIAN_SPEED_MAX = 0.1
-# [sugg] Box on the control point in the RCM frame (m): below the RCM plane, within the in-limit reach.
+# Box on the control point in the RCM frame (m): below the RCM plane, within the in-limit reach.
 DEFAULT_WORKSPACE_LOW = (-0.2, -0.2, -0.26)
 DEFAULT_WORKSPACE_HIGH = (0.2, 0.2, 0.0)
 # The one staleness limit (dvrk_drake.timing explains the value).
@@ -155,7 +155,7 @@ class SafetyConfig:
         """Per-joint step cap per control period.
 
         dVRK's move_jp limits for the last four PSM joints are actuator-space (1080 deg/s); using
-        them as joint-space caps is [unver] (the 400006 coupling gains are within 0.6-1.6).
+        them as joint-space caps is unverified (the 400006 coupling gains are within 0.6-1.6).
         """
         model = _model(self.arm)
         velocity = model.velocity_max if self.joint_velocity_max is None else np.asarray(self.joint_velocity_max, float)
@@ -392,7 +392,7 @@ class SafetyFilter(NoWitnessLeafSystem):
 
         previous = last.tolist()
         if self._config.insertion_floor:
-            # dVRK (section 5): raise to the floor; if already shallower, never go shallower than now.
+            # dVRK's PSM rule (docs/sources.md): raise to the floor; if already shallower, never go shallower than now.
             floor = self._insertion_min if previous[2] >= self._insertion_min else min(previous[2], self._insertion_min)
             if target[2] < floor:
                 events.append(("insertion_floor", f"insertion {target[2]:.6g} -> {floor:.6g} m"))

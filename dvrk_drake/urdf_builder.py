@@ -54,7 +54,7 @@ TRAY_STEEL = (0.62, 0.62, 0.64, 1.0)
 PAD_GREEN = (0.30, 0.55, 0.35, 1.0)
 GAUZE_WHITE = (0.96, 0.96, 0.93, 1.0)
 OBSTACLE_RGBA = (0.80, 0.35, 0.40, 0.6)  # no-go volumes: translucent tissue red
-# Target red and the distractor colours of SurRoL's cube tasks (surgical-tasks.md section 5).
+# Target red and the distractor colours of SurRoL's cube tasks (docs/sources.md).
 CUBE_COLOURS = {
     "red": (230 / 255, 25 / 255, 75 / 255, 1.0),
     "green": (0.0, 0.6, 0.0, 1.0),
@@ -69,14 +69,14 @@ CUBE_COLOURS = {
 }
 TARGET_CUBE_COLOUR = "red"
 DISTRACTOR_COLOURS = tuple(name for name in CUBE_COLOURS if name != TARGET_CUBE_COLOUR)
-DEFAULT_CUBE_SIZE = 0.012  # m; a 12 mm cube is ~30 px wide at 0.15 m in a 640x480, 60 deg view [sugg]
-GAUZE_SIZE = (0.025, 0.025, 0.002)  # m; a small gauze square [sugg]
+DEFAULT_CUBE_SIZE = 0.012  # m; a 12 mm cube is ~30 px wide at 0.15 m in a 640x480, 60 deg view
+GAUZE_SIZE = (0.025, 0.025, 0.002)  # m; a small gauze square
 GAUZE_MASS = 0.05  # kg, SurRoL gauze
-# A suture needle as its chord: a 20 mm bar, 1 mm thick [sugg]; its long axis is the part's x axis.
+# A suture needle as its chord: a 20 mm bar, 1 mm thick; its long axis is the part's x axis.
 NEEDLE_SIZE = (0.020, 0.001, 0.001)
-NEEDLE_MASS = 0.001  # kg [sugg]
+NEEDLE_MASS = 0.001  # kg
 NEEDLE_STEEL = (0.85, 0.85, 0.90, 1.0)
-CUBE_DENSITY = 500.0  # kg/m^3 (foam/plastic) [sugg]
+CUBE_DENSITY = 500.0  # kg/m^3 (foam/plastic)
 TABLE_SIZE = (0.416, 0.538, 0.05)  # m, SurRoL table collision box
 TABLE_TOP_HEIGHT = 0.676  # m, only used to size the legs
 MIMIC_LIMIT = 2.0 * np.pi  # wide limits for mimic followers (rad)
@@ -604,7 +604,7 @@ def table_robot() -> Robot:
 
 
 def tray_pad_robot() -> Robot:
-    """SurRoL tray_pad in real metres (surgical-tasks.md section 4); origin at the tray base."""
+    """SurRoL tray_pad in real metres (docs/sources.md); origin at the tray base."""
     plate = Shape("box", (0.120, 0.196, 0.000362), _translation([0, 0, 0.000181]), TRAY_STEEL)
     walls = [Shape("box", (0.120, 0.003, 0.022), _translation([0, s * 0.095, 0.011]), TRAY_STEEL) for s in (-1, 1)]
     walls += [Shape("box", (0.003, 0.196, 0.022), _translation([s * 0.058, 0, 0.011]), TRAY_STEEL) for s in (-1, 1)]

@@ -1,9 +1,9 @@
-# dVRK Classic kinematics as data (source: /work/shared/reference/dvrk-kinematics.md).
+# dVRK Classic kinematics as data (public sources of every table and rule: docs/sources.md).
 # Convention: modified (Craig) DH, T(i-1 -> i) = Rx(alpha) Tx(a) Rz(theta) Tz(d);
 # revolute: theta = theta_dh + offset + q, prismatic: d = d_dh + offset + q.
 # DH frame 0 is the RCM (no base offset). pi/2 is written exactly; cisst keeps offsets as 1.5708
-# (differs from dVRK by <= 3.7e-6 rad, reference section 1).
-# Joint limits are the DH JSON limits (sections 2 and 6.1), not the URDF ones.
+# (differs from dVRK by <= 3.7e-6 rad).
+# Joint limits are those of the dVRK's PSM.json / ECM.json, not the URDF ones.
 
 psm:
   description: PSM Classic + Large Needle Driver 400006 (PSM.json rows 1-3, LARGE_NEEDLE_DRIVER_400006.json rows 4-6)
@@ -36,7 +36,7 @@ psm:
   pid_tracking_error_tolerance: [0.5, 0.5, 0.05, 0.6, 0.6, 0.6, 0.6]
   effort_max: [3.316, 3.316, 9.878, 0.33, 0.25, 0.20, 0.16]  # 6 joints + jaw
   # Last-4-actuator -> joint coupling of tools 400006/420006, rows/columns (roll, wrist pitch, wrist yaw, jaw)
-  # (reference section 2); the PID tolerances above are in actuator space.
+  # (the tool JSON); the PID tolerances above are in actuator space.
   tool_coupling:
     - [-1.5632,  0.0,     0.0,    0.0]
     - [ 0.0,     1.0186,  0.0,    0.0]

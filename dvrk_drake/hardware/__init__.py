@@ -1,6 +1,6 @@
 """dVRK hardware interface: sawSocketStreamer wire format, transports, CRTK client, fake dVRK.
 
-Reference: /work/shared/reference/dvrk-interface.md. Nothing here binds beyond loopback unless an
+Public sources: docs/sources.md, "dVRK interface". Nothing here binds beyond loopback unless an
 address is configured.
 """
 

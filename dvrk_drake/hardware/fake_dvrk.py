@@ -1,7 +1,7 @@
 """A fake dVRK arm behind a fake sawSocketStreamer, on loopback, for tests and benchmarks.
 
-It mimics the dVRK's kinematic simulation (``*_KIN_SIMULATED`` arm files; reference
-dvrk-interface.md section 6): the operating-state machine, homing as a move to the home position,
+It mimics the dVRK's kinematic simulation (``*_KIN_SIMULATED`` arm files; docs/sources.md,
+"dVRK interface"): the operating-state machine, homing as a move to the home position,
 joint-limit clipping, trapezoidal ``move_jp`` with the dVRK's velocity/acceleration limits, ``servo_jp``
 applied at the next tick, the RCM insertion rule on Cartesian commands, and a FAULT when a servo goal
 jumps past the PID tracking-error tolerance. measured = setpoint (no dynamics).
@@ -405,7 +405,7 @@ class FakeDvrk:
             return
         local = np.linalg.inv(self.base_frame) @ pose
         if self.kind == "psm":
-            # Cartesian control is refused below the 43 mm frame-4 distance (reference section 5).
+            # Cartesian control is refused below the 43 mm frame-4 distance (the dVRK's PSM rule).
             if self.setpoint[2] < kinematics.PSM_CARTESIAN_INSERTION_MIN:
                 self.rejects["cartesian_too_shallow"] += 1
                 return
@@ -470,7 +470,7 @@ class FakeDvrk:
                 )
             )
         local = self.forward(self.setpoint)
-        # Cartesian data is invalid (ts 0) before homing [sugg mirror of "ts = 0 means invalid"].
+        # Cartesian data is invalid (ts 0) before homing, as "ts = 0 means invalid" suggests.
         valid = self.is_homed
         stamp = now if valid else 0.0
         arm = self.config.arm

@@ -25,7 +25,7 @@ import numpy as np
 
 from dvrk_drake.hardware import wire
 
-#: Loopback only unless the user names an address (DESIGN.md conventions).
+#: Loopback only unless the user names an address: nothing is exposed by default.
 DEFAULT_BIND_ADDRESS = "127.0.0.1"
 # recvfrom buffer larger than the streamer limit, so oversized datagrams are seen and rejected
 # instead of silently truncated.

@@ -1,6 +1,6 @@
 """sawSocketStreamer wire format: one-key compact JSON objects carrying cisst JSON payloads.
 
-Source: /work/shared/reference/dvrk-interface.md sections 3.3-3.4. Every datagram is a UTF-8 JSON object
+Sources: sawSocketStreamer and cisst (docs/sources.md, "dVRK interface"). Every datagram is a UTF-8 JSON object
 with exactly one key, the command name (``{"measured_js": {...}}``); the streamer reads datagrams into
 a 1024-byte buffer. Encoders build the payloads; decoders validate strictly and raise `WireError`
 with a short machine-readable ``reason`` (used as a counter key) plus a human message. Decoders never
@@ -25,15 +25,15 @@ MAX_TRANSLATION = 10.0
 #: Largest |R Rᵀ − I| entry of an accepted rotation: float rounding of a serialised rotation, not drift.
 ROTATION_TOLERANCE = 1e-4
 
-#: Operating states of the dVRK arm state machine (reference section 1.2).
+#: Operating states of the dVRK arm state machine (CRTK operating states).
 OPERATING_STATES = ("DISABLED", "ENABLED", "PAUSED", "FAULT")
-#: `state_command` strings (reference section 1.1).
+#: `state_command` strings (CRTK).
 STATE_COMMANDS = ("enable", "disable", "home", "unhome", "pause", "resume")
 
-# mtsGenericObject base fields, optional on input (reference section 3.4).
+# mtsGenericObject base fields, optional on input.
 _GENERIC_FIELDS = {"Timestamp", "AutomaticTimestamp", "Valid"}
-# Accepted payload fields per cisst type. The field lists are those of reference section 3.4;
-# [unver] whether real cisst adds further members (e.g. to prmOperatingState) -- extend here if so.
+# Accepted payload fields per cisst type. The field lists are cisst's (docs/sources.md);
+# unverified whether real cisst adds further members (e.g. to prmOperatingState) -- extend here if so.
 _FIELDS = {
     "prmStateJoint": {"Name", "Position", "Velocity", "Effort"} | _GENERIC_FIELDS,
     "prmPositionCartesianGet": {"MovingFrame", "ReferenceFrame", "Position"} | _GENERIC_FIELDS,
@@ -389,7 +389,7 @@ def parse_void(payload) -> None:
 
 
 def parse_state_command(payload) -> str:
-    """`state_command` as mtsStdString; [unver] serialised as a bare JSON string (cisst proxy of
+    """`state_command` as mtsStdString; assumed (unverified) serialised as a bare JSON string (cisst proxy of
     std::string), so ``{"state_command": "enable"}``."""
     if not isinstance(payload, str):
         raise WireError("type", f"state_command payload must be a string, got {type(payload).__name__}")

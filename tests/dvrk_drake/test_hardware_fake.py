@@ -57,7 +57,7 @@ def test_enable_and_home_from_the_default_start():
         np.testing.assert_allclose(q, [0.0, 0.0, 0.12, 0.0, 0.0, 0.0], atol=1e-12)
         pose, ts = arm.local_measured_cp(extra=True)
         assert ts > 0
-        np.testing.assert_allclose(pose[:3, 3], [0.0, 0.0, -0.1135], atol=1e-6)  # reference section 9
+        np.testing.assert_allclose(pose[:3, 3], [0.0, 0.0, -0.1135], atol=1e-6)  # the PSM home tip pose
         np.testing.assert_allclose(arm.measured_cp(), pose, atol=1e-12)  # base frame = identity
         assert arm.disable(2.0) and arm.operating_state() == "DISABLED"
     assert fake.summary["tracking_faults"] == 0

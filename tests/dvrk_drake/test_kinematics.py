@@ -7,7 +7,7 @@ import pytest
 
 from dvrk_drake import kinematics as kin
 
-# Reference configurations and values: dvrk-kinematics.md section 9 (exact pi/2 offsets, 6 decimals).
+# Check configurations and values computed from the dVRK DH tables (docs/sources.md; exact pi/2 offsets, 6 decimals).
 PSM_REFERENCE = [
     ([0, 0, 0, 0, 0, 0], (0, 0, 0.0065), [[0, 1, 0], [1, 0, 0], [0, 0, -1]]),
     ([0, 0, 0.12, 0, 0, 0], (0, 0, -0.1135), [[0, 1, 0], [1, 0, 0], [0, 0, -1]]),

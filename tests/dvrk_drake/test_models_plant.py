@@ -109,7 +109,7 @@ def test_plant_fk_equals_analytic_kinematics(dvrk):
         np.testing.assert_allclose(X_ecm, kinematics.ecm_forward(q_ecm), atol=1e-9)
         X_jaw = plant.CalcRelativeTransform(context, frames["psm"][0], jaw_tip).GetAsMatrix4()
         np.testing.assert_allclose(X_jaw, kinematics.psm_jaw_tip(q_psm), atol=1e-9)
-    # Reference check values (dvrk-kinematics.md section 9), through the plant.
+    # Check values computed from the dVRK DH tables (docs/sources.md), through the plant.
     dvrk.set_positions(context, psm_q=[0.1, -0.2, 0.15, 0.3, -0.4, 0.5], ecm_q=[0.2, -0.3, 0.15, 0.5])
     np.testing.assert_allclose(
         plant.CalcRelativeTransform(context, *frames["psm"]).translation(), [0.014945, 0.031684, -0.138463], atol=1e-5
