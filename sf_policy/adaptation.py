@@ -11,7 +11,7 @@
   loss L = Σ_k α_k e_k with e_k = mean_t (Q_k − G_t)² / scale², whose gradient is
   ∂L/∂ℓ_k = α_k (e_k − Σ_j α_j e_j). Modules whose value predicts the task's returns best gain
   weight (each module is judged on its own, so two wrong modules cannot cancel). This is the
-  project's simple reading of the paper's "learned attention mechanism" (its form is not given) [sugg].
+  project's simple reading of the paper's "learned attention mechanism" (its form is not given).
 """
 
 from __future__ import annotations

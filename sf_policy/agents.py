@@ -70,7 +70,7 @@ class SFGPIConfig:
     reward_family: str = "goal-distance"  # the pretrained family 'pretrained' starts from
     regress: bool = True  # False: w_Surg stays at its start (needs reward_prior 'pretrained')
     # RLS prior strength λ around the starting weights (P₀ = I/λ): weak around zero. The known-reward variant
-    # uses 10 (a weakly pretrained bank drifted from its weights with 1; see docs/NOTES.md).
+    # uses 10 (a weakly pretrained bank drifted from its weights with 1; docs/decisions.md).
     ridge: float = 1.0
     forgetting: float = 1.0  # RLS forgetting factor (1 = none)
     attention_learning_rate: float = 0.05

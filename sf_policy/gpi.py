@@ -13,7 +13,7 @@ value pass of `networks.PsiValuePass` (preallocated, no autograd) screens all ca
 on CPUs with AMX/AVX512-BF16, and the best-screened candidates are then scored again in float32 (equal
 to the reference up to rounding order): a fixed few ('mixed', the default there), or as many as it takes
 to make the float32 decision itself ('certified').
-Activations (Section 7.1): a_k = |Q_k(s, a*)| / Σ_j |Q_j(s, a*)| at the chosen action a* [sugg].
+Activations (Section 7.1): a_k = |Q_k(s, a*)| / Σ_j |Q_j(s, a*)| at the chosen action a* (own reading; the paper gives no formula).
 
 Composition rules: 'max' is eq. 10 (max over modules); 'attention' scores each candidate by
 Σ_k α_k Q_k(s, a) with the learned attention weights α (see `adaptation.ModuleAttention`).

@@ -1,4 +1,4 @@
-"""Learning-curve metrics of the comparison (paper §6.2.1, Table 2; working definitions of method.md §10).
+"""Learning-curve metrics of the comparison (paper §6.2.1, Table 2; the working definitions are this module's).
 
 Episodes are numbered from 1. A run is a sequence of per-episode scores s_1..s_n (n = the episode
 budget) and the real environment steps taken in each episode, n_1..n_n. With window W (default 10)

@@ -4,7 +4,7 @@ Every module k has
   φ_k(s, a) ∈ R^d  an encoder–decoder MLP with two hidden layers of 256 (Table 3),
   ψ_k(s, a) ∈ R^d  an MLP with three hidden layers of 256 (Table 3),
   w_k ∈ R^d        its ADL reward weights (r ≈ φ_kᵀ w_k),
-on inputs (s, a) in the shared space Z. The project uses vector SFs (DESIGN.md), so module k's
+on inputs (s, a) in the shared space Z. The project uses vector SFs, so module k's
 value is Q_k(s, a) = ψ_k(s, a)ᵀ w.
 
 `ModuleBank` stores the K modules' weights stacked along a leading module axis, so one batched
@@ -29,7 +29,7 @@ class ModuleShape:
 
     state_dim: int
     action_dim: int
-    feature_dim: int = 16  # d; not given by the paper [sugg]
+    feature_dim: int = 16  # d; not given by the paper, own choice
     phi_hidden: tuple = (256, 256)  # Table 3
     psi_hidden: tuple = (256, 256, 256)  # Table 3
     # Names of the reward families φ is trained to predict (one weight vector w_k,j per family j);

@@ -6,7 +6,7 @@ per family j (the activity's own rewards, `sf_policy.adl.rewards`):
   L_ψ = ‖sg[φ_k(s, a)] + γ (1 − done) ψ̄_k(s', a') − ψ_k(s, a)‖²  (trains ψ_k only)
 with a′ the demonstrated next action (policy evaluation of the human policy), ψ̄ a Polyak-averaged
 target network (τ = 0.005), γ = 0.99, Adam 3e-4, batch 128 (Table 3); sg = stop-gradient, so φ is
-trained only by the reward loss (as MSFA does, method.md §12).
+trained only by the reward loss (as MSFA does, Carvalho et al. 2023).
 
 All K modules train together in one stacked pass (`ModuleBank`); each draws its batch from its own
 data. The grouping of activities into modules decides the model: one module per activity
@@ -41,7 +41,7 @@ class PretrainConfig:
     learning_rate: float = 3e-4  # Table 3
     gamma: float = 0.99  # Table 3
     tau: float = 0.005  # Table 3
-    feature_dim: int = 16  # d [sugg]
+    feature_dim: int = 16  # d; own choice, the paper gives none
     phi_hidden: tuple = (256, 256)
     psi_hidden: tuple = (256, 256, 256)
     reward_loss_weight: float = 1.0

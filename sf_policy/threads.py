@@ -3,7 +3,7 @@
 The agents' matrices are small (a GPI decision is a few 256 x 64 products; an RLS update a 64 x 64 one), so a
 BLAS or OpenMP pool of as many threads as cores only adds synchronisation and contends with the env and the
 other sweep workers: measured on a 2-core machine, one GPI decision took 6-14 ms with numpy's OpenBLAS at its
-default and 1.2-1.8 ms with one thread, with the same answers (docs/NOTES.md, "Speed").
+default and 1.2-1.8 ms with one thread, with the same answers (docs/history.md, "Speed").
 
 `pin_native_threads(n)` sets torch's intra-op pool and every BLAS / OpenMP pool loaded in the process
 (threadpoolctl) to `n`, and the environment variables those libraries read at start-up, so that a torch

@@ -12,7 +12,7 @@ from .trial import Trial
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    """Defaults of `augment`. The paper gives no ranges; these are own choices ([sugg] in the reference)."""
+    """Defaults of `augment`. The paper gives no ranges; these are own choices."""
 
     copies: int = 4
     translation_std_m: float = 0.05

@@ -7,7 +7,7 @@ names follow the activities the paper mentions (spoon-pick, fork-spear, measurin
 the shapes are plausible guesses, not measurements. It is the default when no dataset path is given, so
 that everything downstream runs without the (unverified) DIM files. Same seed, same trajectories.
 
-Frame: x forward (away from the person), y left, z up; metres; 60 Hz (a Polhemus-like rate, [unver]).
+Frame: x forward (away from the person), y left, z up; metres; 60 Hz (a Polhemus-like rate, unverified).
 
 Grasp channel (Trial.grip, Trial.held): only the activities that pick up or put down an object carry one
 (GRASP_ACTIVITIES: tongs close on the food after a reach-to-grasp and open to drop it; a carried object is
@@ -302,7 +302,7 @@ def _tong_pick(b, a, d):
 
 
 # How far above an object's top the hand passes (own choice: a few centimetres, as when reaching over a
-# mug; the motor-control studies of obstacle avoidance report clearances of this order, [sugg]).
+# mug; the motor-control studies of obstacle avoidance report clearances of this order).
 OBSTACLE_CLEARANCE_M = 0.03
 
 

@@ -1,6 +1,6 @@
 """Loader (and writer) for the Daily Interactive Manipulation (DIM) dataset (Huang & Sun, IJRR 2019).
 
-DIM's file layout could not be verified ([unver] in the reference: one folder per motion type, one
+DIM's file layout could not be verified (as described publicly: one folder per motion type, one
 text/CSV-like file per trial with time, x, y, z, orientation and Fx..Tz). So the loader is driven by a
 small `DimSchema`; its default is that described layout. Every mismatch names the file and line (or
 column) that does not fit. The separate pouring subset is loaded by pointing `load_dim` at its own

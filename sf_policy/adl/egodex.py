@@ -1,6 +1,6 @@
 """Loader (and writer) for EgoDex (Hoque et al. 2025) hand-pose HDF5 files.
 
-Layout (reference §8, from public adapters): `<task>/<i>.hdf5` holding `transforms/<joint>` (N×4×4 SE(3)
+Layout (from public EgoDex adapters, docs/sources.md): `<task>/<i>.hdf5` holding `transforms/<joint>` (N×4×4 SE(3)
 in the ARKit world frame, 30 Hz), optional `confidences/<joint>` (N values in [0, 1]) and file attributes
 (`llm_description`, `llm_description2`, `which_llm_description`, ...). The paper uses only the
 `rightThumbTip` position.
@@ -37,7 +37,7 @@ class ApertureGraspRule:
     at least `min_opening_m` wider than the closure that follows it (the pre-shaping of prehension, whose
     widest aperture exceeds the object by centimetres: Jeannerod 1984); the object is held from the first
     frame of that closure within `hold_band_m` of its narrowest until the aperture leaves the band again
-    (the release opening). The band absorbs hand-tracking jitter of a few millimetres. [sugg] values."""
+    (the release opening). The band absorbs hand-tracking jitter of a few millimetres. Own values."""
 
     min_opening_m: float = 0.015
     hold_band_m: float = 0.01

@@ -16,8 +16,8 @@ from .builtin import builtin_dataset
 
 @dataclass(frozen=True)
 class HandPostureConfig:
-    """How the EgoDex-style hand-centred copy of a built-in tool trajectory is made (7.5) [sugg: the paper
-    gives no hand model]. Offsets are in the tool frame (the trial's orientation), metres: the hand holds
+    """How the EgoDex-style hand-centred copy of a built-in tool trajectory is made (7.5; own model: the paper
+    gives none). Offsets are in the tool frame (the trial's orientation), metres: the hand holds
     the tool, so each joint sits at a fixed offset from the tool tip that rotates with the tool, with a
     per-trial grip change and per-frame tracking noise on top (ARKit hand tracking is noisier than a
     tool-mounted tracker)."""

@@ -5,7 +5,7 @@ policy rollouts in the model from dataset states into D_model; SAC updates on ba
 `real_ratio` share of ADL data with model data, the critic loss adding the conservative term
   beta * ( T * logsumexp_{a ~ rho}( Q(s, a) / T ) - E_{(s, a) ~ D}[ Q(s, a) ] )
 where rho mixes uniform random actions and current-policy actions at s and s' on model states
-(importance-weighted by their densities, 10 samples each) [src: OfflineRL-Kit combo.py, method.md §9].
+(importance-weighted by their densities, 10 samples each), as OfflineRL-Kit's combo.py.
 Online: act with the policy mean; `observe` only counts steps (no adaptation, as in the paper).
 """
 

@@ -1,7 +1,7 @@
 """Typed configuration of the baselines (MBPO, MBPO+ADL, COMBO); every default lives here.
 
 Two profiles: ``paper`` follows Table 3 of the paper and, where Table 3 is silent, the cited public
-implementations (method.md §9); ``quick`` keeps the same networks and algorithms but cuts the compute
+implementations (docs/sources.md); ``quick`` keeps the same networks and algorithms but cuts the compute
 (fewer SAC updates per step, smaller and shorter model rollouts, fewer model-training epochs) so that
 the ``compare --profile quick`` run of 3 tasks x 4 methods fits a few minutes on a 2-core CPU.
 """
@@ -27,7 +27,7 @@ class SACConfig:
     actor_lr: float = 3e-4  # Table 3 lists 1e-5 for COMBO only; 3e-4 is the SAC default
     critic_lr: float = 3e-4  # Table 3 (Q-net lr)
     alpha_lr: float = 3e-4
-    initial_alpha: float = 0.2  # mbrl-lib's SAC alpha [src]
+    initial_alpha: float = 0.2  # mbrl-lib's SAC alpha
     target_entropy: float | None = None  # None: -action_dim (the SAC default)
     auto_entropy: bool = True  # Table 3: entropy "auto"
     gamma: float = 0.99  # Table 3
@@ -54,15 +54,15 @@ class DynamicsConfig:
     """Probabilistic ensemble predicting (next_state - state, reward) as diagonal Gaussians."""
 
     ensemble_size: int = 7  # Table 3
-    elites: int = 5  # jannerm/mbpo, mbrl-lib [src]
+    elites: int = 5  # jannerm/mbpo, mbrl-lib
     hidden: int = 200  # Table 3
-    layers: int = 4  # jannerm/mbpo constructor.py, Table 3 COMBO backbone [200]*4 [src]
+    layers: int = 4  # jannerm/mbpo constructor.py, Table 3 COMBO backbone [200]*4
     lr: float = 1e-2  # Table 3; held stable by clip_grad_norm (see the report / tests)
-    weight_decays: tuple = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)  # jannerm/mbpo, one per linear layer [src]
+    weight_decays: tuple = (2.5e-5, 5e-5, 7.5e-5, 7.5e-5, 1e-4)  # jannerm/mbpo, one per linear layer
     batch_size: int = 128  # Table 3 batch size
-    holdout_ratio: float = 0.2  # jannerm/mbpo [src]
+    holdout_ratio: float = 0.2  # jannerm/mbpo
     max_holdout: int = 5000
-    patience: int = 5  # mbrl-lib [src]: epochs without >1% holdout improvement
+    patience: int = 5  # mbrl-lib: epochs without >1% holdout improvement
     max_epochs: int = 200  # cap on one training call
     clip_grad_norm: float | None = 10.0  # Table 3 (MBPO column)
     min_samples: int = 200  # no model is fitted on fewer real transitions
@@ -93,7 +93,7 @@ QUICK_DYNAMICS = DynamicsConfig(**QUICK_DYNAMICS_CHANGES)
 
 @dataclass(frozen=True)
 class MBPOConfig:
-    """MBPO (Janner et al. 2019); defaults of the paper profile from jannerm/mbpo hopper [src] + Table 3."""
+    """MBPO (Janner et al. 2019); defaults of the paper profile from jannerm/mbpo hopper + Table 3."""
 
     sac: SACConfig = field(default_factory=SACConfig)
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
@@ -104,10 +104,10 @@ class MBPOConfig:
     epoch_length: int = 1000  # real steps per MBPO "epoch" (drives the schedule)
     model_retain_epochs: int = 1
     real_ratio: float = 0.05
-    init_exploration_steps: int = 5000  # mbrl-lib [src]; uniform random actions from scratch (skipped once pretrained)
+    init_exploration_steps: int = 5000  # mbrl-lib; uniform random actions from scratch (skipped once pretrained)
     min_steps_before_updates: int = 128  # SAC updates start once the real buffer holds a batch
     real_buffer_capacity: int = 1_000_000
-    pretrain_bc_steps: int = 5000  # MBPO+ADL: behaviour-cloning steps for the actor [sugg]
+    pretrain_bc_steps: int = 5000  # MBPO+ADL: behaviour-cloning steps for the actor (own choice)
     pretrain_bc_lr: float = 3e-4
 
     def __post_init__(self):
@@ -141,7 +141,7 @@ class MBPOConfig:
 
     @property
     def model_buffer_capacity(self) -> int:
-        # method.md §9: retain_epochs * k * rollout_batch * epoch_length / model_train_freq
+        # As MBPO sizes it: retain_epochs * k * rollout_batch * epoch_length / model_train_freq
         per_epoch = self.epoch_length // self.model_train_freq
         return max(1, self.model_retain_epochs * self.max_rollout_length * self.rollout_batch_size * max(per_epoch, 1))
 
@@ -166,19 +166,19 @@ class MBPOConfig:
 
 @dataclass(frozen=True)
 class COMBOConfig:
-    """COMBO (Yu et al. 2021) trained offline on ADL data in Z; defaults from Table 3 + OfflineRL-Kit [src]."""
+    """COMBO (Yu et al. 2021) trained offline on ADL data in Z; defaults from Table 3 + OfflineRL-Kit."""
 
     sac: SACConfig = field(default_factory=lambda: SACConfig(actor_lr=1e-5, alpha_lr=1e-4, clip_grad_norm=None))
     dynamics: DynamicsConfig = field(default_factory=lambda: DynamicsConfig(clip_grad_norm=10.0))
-    conservative_weight: float = 5.0  # beta, OfflineRL-Kit cql_weight [src]
-    temperature: float = 1.0  # OfflineRL-Kit [src]
-    action_samples: int = 10  # repeated actions in the conservative term [src]
-    real_ratio: float = 0.5  # [src]
-    rollout_length: int = 5  # [src]
-    rollout_batch_size: int = 50_000  # [src]
-    rollout_freq: int = 1000  # gradient steps between model rollouts [src]
-    model_retain_rollouts: int = 5  # the model buffer keeps this many rollout rounds [src]
-    offline_steps: int = 100_000  # [sugg] a tenth of OfflineRL-Kit's 1000 x 1000, CPU-sized
+    conservative_weight: float = 5.0  # beta, OfflineRL-Kit cql_weight
+    temperature: float = 1.0  # OfflineRL-Kit
+    action_samples: int = 10  # repeated actions in the conservative term (OfflineRL-Kit, as the rest)
+    real_ratio: float = 0.5
+    rollout_length: int = 5
+    rollout_batch_size: int = 50_000
+    rollout_freq: int = 1000  # gradient steps between model rollouts
+    model_retain_rollouts: int = 5  # the model buffer keeps this many rollout rounds
+    offline_steps: int = 100_000  # own choice: a tenth of OfflineRL-Kit's 1000 x 1000, CPU-sized
 
     def __post_init__(self):
         if self.conservative_weight < 0:

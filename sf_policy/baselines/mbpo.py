@@ -4,7 +4,7 @@ Per real step: store the transition in D_env; every `model_train_freq` real step
 ensemble on D_env and branch k-step rollouts of the current policy from states drawn uniformly from
 D_env, with a random elite model per row, into D_model; then G SAC updates on batches with a
 `real_ratio` share from D_env. Model transitions are counted in `model_steps`, never in `real_steps`.
-Model rollouts never terminate (the tasks' success termination is not modelled) [sugg].
+Model rollouts never terminate (the tasks' success termination is not modelled; own choice).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ ROLLOUT_CHUNK = 10_000  # rows per ensemble pass, bounds rollout memory
 
 
 def rollout_length(schedule: tuple, epoch: int) -> int:
-    """method.md §9: k = k_min until e_min, then linear to k_max at e_max."""
+    """MBPO's schedule (Janner et al. 2019): k = k_min until e_min, then linear to k_max at e_max."""
     e_min, e_max, k_min, k_max = schedule
     if epoch <= e_min:
         return int(k_min)

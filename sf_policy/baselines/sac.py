@@ -3,8 +3,7 @@ critics with Polyak targets, automatic entropy temperature. Actions live in [-1,
 
 Plain PyTorch rather than stable-baselines3 or torchrl: SB3's SAC parts are built on gymnasium spaces
 and importing any SB3 module imports gymnasium, which sf_policy must not; torchrl's SAC loss needs its
-tensordict module stack and a torchrl build matched to this torch release. method.md §9 suggests
-plain PyTorch. All randomness comes from a torch.Generator owned by the caller.
+tensordict module stack and a torchrl build matched to this torch release. All randomness comes from a torch.Generator owned by the caller.
 """
 
 from __future__ import annotations

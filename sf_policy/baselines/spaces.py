@@ -6,7 +6,7 @@ image of the task's action box. With a representation (f, g of sf_policy.adl), s
 Z and a Z action is u * z_bound, where z_bound is the task's action bound carried into Z by f; the
 robot action is g(u * z_bound). ADL transitions (already in Z) and robot data thus meet in one space.
 Rewards are divided by state_scale: both tasks reward a negative distance in observation units, so
-this puts rewards in the units of the learning state [sugg].
+this puts rewards in the units of the learning state (own choice).
 """
 
 from __future__ import annotations
