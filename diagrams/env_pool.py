@@ -7,7 +7,7 @@ lost each step. This pool follows EnvPool's asynchronous mode instead: the envs 
 with `info["env_id"]` naming its envs; `send(actions, env_id)` starts that batch's next step. With two or
 more batches per process, a worker always has the next batch's actions in its pipe while the caller works
 on the one it just returned, so no core waits for another (at a price: a process touching two batches'
-envs steps each more slowly, docs/NOTES.md). This process holds the first run of batches itself, as
+envs steps each more slowly, docs/history.md "Harder tasks"). This process holds the first run of batches itself, as
 BatchedVectorEnv does: `recv()` returns a worker's batch when one has finished, else steps one of its own
 batches that has its actions, and only when it has none waits (polling, then sleeping).
 
@@ -66,7 +66,7 @@ class AsyncEnvPool:
     kinematic gym.make envs steps as one Drake Diagram (diagrams.shared_diagram), with the same results;
     `local_batches` (None: 1, or all of them with one process): how many batches this process steps itself,
     the rest dealt to the workers. One leaves it time to coordinate: on 2 cores, 12 envs in batches of 4 ran
-    faster with one batch here and two in the worker than 16 envs two and two (docs/NOTES.md).
+    faster with one batch here and two in the worker than 16 envs two and two (docs/history.md "Harder tasks").
 
     `observation_space` and `action_space` are a batch's; `single_observation_space` and
     `single_action_space` one env's.

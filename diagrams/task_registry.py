@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from importlib import import_module
 
 EMBODIMENTS = ("psm", "ecm")
-TIERS = ("paper", "extended")  # the paper's three tasks (C.2) | the harder tier (issue 12)
+TIERS = ("paper", "extended")  # the paper's three tasks (C.2) | the harder tier
 
 
 GOAL_ACHIEVERS = ("tip", "target")

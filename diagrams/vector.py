@@ -57,7 +57,7 @@ def poll_soon(pipes, spin_s: float) -> list:
     [] when none has by then (the caller then sleeps on them).
 
     Waking a process that sleeps on a pipe is slow on virtual machines, and lockstep stepping pays it every
-    step; a process that expects its answer within a step polls first (docs/NOTES.md has the measurement)."""
+    step; a process that expects its answer within a step polls first (docs/history.md, "Envs and the ecosystem", has the measurement)."""
     ready = [pipe for pipe in pipes if pipe.poll(0)]
     if ready or spin_s <= 0:
         return ready

@@ -3,8 +3,7 @@
 A CrtkArm client sends servo_jp goals at a command rate (100 and 500 Hz by default) to a FakeDvrk
 running in a subprocess; each goal differs from the last, and the latency is the time from sending it
 to the caller seeing the first measured_js that shows it. The fake's streamer runs at its own period
-(1 ms by default; reference dvrk-interface.md section 3.3 suggests Period 0.001-0.002 s for > 100 Hz
-[sugg]) and, like sawSocketStreamer, applies received commands at its next tick, so every figure
+(1 ms by default; sawSocketStreamer's Period of 1-2 ms gives > 100 Hz, docs/sources.md) and, like sawSocketStreamer, applies received commands at its next tick, so every figure
 includes a wait of up to one streamer period. Send times get a seeded random offset within one
 streamer period so they are not phase-locked to the fake's ticks.
 """

@@ -21,7 +21,7 @@ def _epilog() -> str:
     lines = ["profiles:"]
     for profile in PROFILES.values():
         lines.append(f"  {profile.describe()}")
-    lines += ["", "metrics (sf_policy.metrics; paper section 6.2.1, method.md section 10):"]
+    lines += ["", "metrics (sf_policy.metrics; paper section 6.2.1):"]
     for key in ("episode_score", "convergence_episode", "data_efficiency", "jumpstart", "improvement_factor"):
         lines.append(f"  {key}: {DEFINITIONS[key]}")
     lines += [

@@ -6,7 +6,7 @@ bootstrap interval of: mean success over all episodes, success over episodes 1-5
 existing rule; a censored run counts as its budget), real env steps to converge, the same with the prior's
 collection added (episodes and steps), and the held-out success of the final policy where `dvrk-sf evaluate`
 results were written beside the job (`heldout-<mode>.json`). `gate_checks` and `prior_checks` apply the rules
-declared in docs/NOTES.md ("Human motion a learner can use") to those figures.
+declared in docs/results.md ("Declared criteria" and "Prior buffer study (stage 1)") to those figures.
 """
 
 from __future__ import annotations

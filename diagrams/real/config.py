@@ -35,7 +35,7 @@ def _sim_gauze_area() -> list[float]:
 
 @dataclass
 class DetectorOptions:
-    """HSV window of a blob detector (OpenCV ranges: H 0-179, S and V 0-255) [sugg: tune on the real scene]."""
+    """HSV window of a blob detector (OpenCV ranges: H 0-179, S and V 0-255); to be tuned on the real scene."""
 
     hsv_lower: list[int] = field(default_factory=lambda: list(GAUZE.hsv_lower))
     hsv_upper: list[int] = field(default_factory=lambda: list(GAUZE.hsv_upper))
@@ -64,7 +64,7 @@ class PsmGraspOptions:
     attempts: int = 6  # attempts per position (C.3)
     max_steps: int = 200  # steps per attempt (C.3)
     success_threshold: float = 0.003  # m, jaw tip to gauze centre after the close (Fig. 9 caption)
-    grasp_distance: float = 0.003  # m, the "target area suitable for grasping" [sugg: C.3 gives no size]
+    grasp_distance: float = 0.003  # m, the "target area suitable for grasping"; C.3 gives no size
     goal_height: float = 0.0  # m above the gauze centre the policy reaches for
     jaw_open: float = math.radians(60.0)  # rad, dvrk_python jaw.open() default
     jaw_closed: float = math.radians(-20.0)  # rad, dvrk_python jaw.close()
@@ -143,13 +143,13 @@ class EcmLocalizeOptions:
     """ECM localise gauze (C.3, Fig. 10)."""
 
     trials: int = 10
-    max_steps: int = 150  # the simulated task's episode length [sugg: C.3 gives none]
+    max_steps: int = 150  # the simulated task's episode length; C.3 gives none
     success_threshold: float = 25.0  # px (C.3: <= 25)
     start_ecm_q: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
-    start_offset: float = 0.1  # rad: yaw and pitch drawn uniformly +- this around start_ecm_q [sugg]
+    start_offset: float = 0.1  # rad: yaw and pitch drawn uniformly +- this around start_ecm_q
     prompt_each_trial: bool = True  # ask the operator to move the gauze before every trial
     step_bound: float = ECM_STEP_BOUND
-    # d(pixel)/d(yaw, pitch), 4 numbers row-major; empty = from the camera model at start_ecm_q [sugg: calibrate].
+    # d(pixel)/d(yaw, pitch), 4 numbers row-major; empty = from the camera model at start_ecm_q; calibrate on the rig.
     image_jacobian: list[float] = field(default_factory=list)
     detector: DetectorOptions = field(default_factory=DetectorOptions)
 
@@ -164,7 +164,7 @@ class EcmTrackToolOptions:
     """ECM track a moving tool with a coloured label (C.3, Fig. 11)."""
 
     runs: int = 3
-    steps: int = 800  # the simulated tracking task's length [sugg: C.3 gives none]
+    steps: int = 800  # the simulated tracking task's length; C.3 gives none
     success_threshold: float = 25.0  # px; a frame counts as tracked below it (as in simulation)
     start_ecm_q: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
     start_offset: float = 0.0

@@ -262,7 +262,7 @@ class RealEcmTask(_ContinuingReset, SimTask):
 
     def normalised_error(self, signals) -> np.ndarray:
         """Current centroid minus the image centre, per axis divided by half the image size ([-1, 1] across
-        the image) [sugg: Fig. 11's normalisation is not stated]."""
+        the image); Fig. 11 does not state its normalisation."""
         current = signals[self._observation_dim - 2 : self._observation_dim]
         half = 0.5 * np.array([self.camera.width, self.camera.height], float)
         return (current - self.camera.image_centre) / half

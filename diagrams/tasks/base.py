@@ -6,7 +6,7 @@ joint increments, safety filter, task system) acts at ticks of the control perio
 C++ systems (plant, saturation, gains) run.
 
 Reset restores a snapshot of the freshly built context, sets joint positions and scene poses, and
-re-initialises the simulator (drake-notes.md section 3), so nothing is rebuilt between episodes.
+re-initialises the simulator (docs/sources.md, Drake), so nothing is rebuilt between episodes.
 """
 
 from __future__ import annotations

@@ -21,15 +21,15 @@ from dvrk_drake.vision import VisionConfig
 MODES = ("kinematic", "multibody")
 VISIONS = ("analytic", "rendered")
 
-# Per-step bounds from the dVRK speed limits (dvrk-kinematics.md section 7):
+# Per-step bounds from the dVRK's move_jp speed limits (docs/sources.md):
 # PSM: 4 mm per axis per 0.1 s step, 40 mm/s per axis and 69 mm/s for a full diagonal step (6.9 mm),
-# inside the safety filter's 0.1 m/s tip cap [sugg] (10 mm per tick, one tick per step, see
+# inside the safety filter's 0.1 m/s tip cap (10 mm per tick, one tick per step, see
 # psm_reach.py), so no step is ever clipped or split.
 # ECM: 0.25 rad/s (SurRoL's effective 0.025 rad per 0.1 s step), under the ECM's 30 deg/s = 0.52 rad/s.
 PSM_STEP_BOUND = 0.004  # m per step per axis
 ECM_STEP_BOUND = 0.025  # rad per step, yaw and pitch
 CONTROL_PERIOD = ControlTiming.control_period  # s per environment step
-# [sugg] Multibody plant step (SAP, implicit PD): 5 steps per control period, half the cost of 0.01 s.
+# Multibody plant step (SAP, implicit PD): 5 steps per control period, half the cost of 0.01 s.
 # Measured: a full action step is tracked to 0.5 % (PSM tip, 6.9 mm diagonal) / 1.1 % (ECM, 0.025 rad)
 # by the end of the step that commanded it (0.01 s: 0.02 % / 0.03 %).
 MULTIBODY_TIME_STEP = 0.02
@@ -57,7 +57,7 @@ class PsmReachConfig:
     start_noise: float = 0.005  # m, uniform per axis around the start
     tool_yaw: float = 0.0  # rad; jaw frame = Rx(pi) Rz(tool_yaw): pointing straight down
     state_scale: float = 0.07  # m; about the mean start distance to the goal
-    time_step: float = MULTIBODY_TIME_STEP  # s, multibody plant step [sugg]
+    time_step: float = MULTIBODY_TIME_STEP  # s, multibody plant step
     # Once per control period each, in order: the IK (reads the action), then the safety filter (reads the
     # IK's new command), then the kinematic station's sample at P/2. Below time_step, so every multibody
     # plant step of the period but the first (at its start) tracks the filtered command.
@@ -102,7 +102,7 @@ class EcmTrackConfig:
     max_episode_steps: int = 150
     success_threshold: float = 10.0  # px, in the image of `camera` (640x480 by default)
     terminate_on_success: bool = True
-    history: int = 3  # frames in the observation (paper C.2; DESIGN.md)
+    history: int = 3  # frames in the observation (paper C.2)
     camera: CameraConfig = field(default_factory=CameraConfig)  # rendered when vision is 'rendered' or enabled
     vision_config: VisionConfig = field(default_factory=VisionConfig)
     start_ecm_q: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.12, 0.0])  # yaw, pitch, insertion, roll: home
@@ -113,12 +113,12 @@ class EcmTrackConfig:
     )
     # Target placement: uniform on the table in the central `placement_fraction` of the start view.
     placement_fraction: float = 0.7
-    # Moving target: closed path (surgical-tasks.md 5.1) inside the central `path_fraction` of the view.
+    # Moving target: closed path (SurRoL's ActiveTrack recipe, `trajectory.py`) inside the central `path_fraction` of the view.
     path_fraction: float = 0.6
     path_points: int = 2000
     points_per_step: int = 2  # "the cube advances twice" per environment step
     state_scale: float = 100.0  # px; about the mean start error at 640x480
-    time_step: float = MULTIBODY_TIME_STEP  # s, multibody plant step [sugg]
+    time_step: float = MULTIBODY_TIME_STEP  # s, multibody plant step
     measurement_timeout: float = MEASUREMENT_TIMEOUT  # s, the safety filter's (see above)
     # The safety filter and the task system (frame history, target motion) tick this long after each step
     # starts; the kinematic station samples at P/2 and rendered vision at 0.9 P.

@@ -1,4 +1,4 @@
-"""PSM gauze retrieve (SurRoL GauzeRetrieve, issue 12): reach the gauze on the pad with the jaw open, close
+"""PSM gauze retrieve (SurRoL GauzeRetrieve): reach the gauze on the pad with the jaw open, close
 the jaw on it, lift it to a goal above the pad and hold it there.
 
 Grasp: psm_scene's attach rule (the jaw closing with the tip within `grasp_tolerance` of the gauze centre
@@ -40,11 +40,11 @@ class PsmGauzeRetrieveConfig(PsmSceneConfig):
     """psm-gauze-retrieve; the reach fields as PsmReachConfig (goal_height is not used), then the grasp."""
 
     jaw_open_angle: float = 0.8  # rad at jaw command 1 (the jaw opens to 1.396 rad)
-    jaw_open_min: float = 0.4  # rad: open enough to take the gauze between the fingers [sugg]
-    jaw_closed_max: float = 0.1  # rad: closed on the gauze [sugg]
-    jaw_release: float = 0.2  # rad: a held gauze drops when the jaw opens past this [sugg]
-    grasp_tolerance: float = 0.003  # m, jaw tip to gauze centre at the closing [sugg]
-    lift_height: list[float] = field(default_factory=lambda: [0.03, 0.06])  # m, goal above the pad top, uniform [sugg]
+    jaw_open_min: float = 0.4  # rad: open enough to take the gauze between the fingers
+    jaw_closed_max: float = 0.1  # rad: closed on the gauze
+    jaw_release: float = 0.2  # rad: a held gauze drops when the jaw opens past this
+    grasp_tolerance: float = 0.003  # m, jaw tip to gauze centre at the closing
+    lift_height: list[float] = field(default_factory=lambda: [0.03, 0.06])  # m, goal above the pad top, uniform
 
     def validate(self) -> None:
         super().validate()

@@ -1,4 +1,4 @@
-"""PSM needle pick (SurRoL NeedlePick, issue 12): a suture needle lies on the pad at a random position and
+"""PSM needle pick (SurRoL NeedlePick): a suture needle lies on the pad at a random position and
 yaw; grasp it at its midpoint with the jaw aligned to it, lift it to a goal and hold it there.
 
 As psm-gauze-retrieve, plus a wrist-yaw action: the IK turns the downward-pointing jaw about the world
@@ -40,12 +40,12 @@ NEEDLE_HALF_LENGTH = 0.5 * urdf_builder.NEEDLE_SIZE[0]
 class PsmNeedlePickConfig(PsmGauzeRetrieveConfig):
     """psm-needle-pick: PsmGauzeRetrieveConfig plus the wrist yaw."""
 
-    yaw_step_bound: float = 0.1  # rad per step (1 rad/s, well inside the wrist's speed) [sugg]
-    yaw_tolerance: float = 0.2  # rad, jaw heading to needle heading at the closing [sugg]
+    yaw_step_bound: float = 0.1  # rad per step (1 rad/s, well inside the wrist's speed)
+    yaw_tolerance: float = 0.2  # rad, jaw heading to needle heading at the closing
 
     def validate(self) -> None:
         super().validate()
-        # [sugg] at most 0.5 rad per step, five times the default (1 rad/s, well inside the wrist's speed).
+        # At most 0.5 rad per step, five times the default (1 rad/s, well inside the wrist's speed).
         Range(1e-4, 0.5, "rad").check("PsmNeedlePickConfig.yaw_step_bound", self.yaw_step_bound)
         if not 0.0 < self.yaw_tolerance < 0.5 * np.pi:
             raise ValueError(

@@ -29,7 +29,7 @@ from dvrk_drake.plant import PlantConfig, SceneConfig
 from dvrk_drake.scenario import DvrkScenario, SimulatedDriver
 from dvrk_drake.timing import ControlTiming
 
-# Pad of SurRoL's tray_pad (surgical-tasks.md section 4): 0.101 x 0.170 m, centred on the tray.
+# Pad of SurRoL's tray_pad (docs/sources.md): 0.101 x 0.170 m, centred on the tray.
 PAD_SIZE_XY = (0.101, 0.170)
 
 

@@ -1,4 +1,4 @@
-"""PSM reach around a no-go volume (issue 12): reach 5 mm above the gauze while a wall of tissue stands
+"""PSM reach around a no-go volume: reach 5 mm above the gauze while a wall of tissue stands
 between the start and the gauze; touching it ends the episode as a failure and is penalised.
 
 The wall is a box standing on the pad, `wall_height` tall, across the horizontal line from the start to
@@ -31,7 +31,7 @@ CONTEXT_DIM = 5
 _PLACEMENT_TRIES = 1000
 # The oracle passes this far (m) over the wall's top, beyond the tool radius.
 ORACLE_CLEARANCE = 0.004
-# The instrument (shaft, wrist, fingers) at the goal keeps at least this far (m) off the wall [sugg].
+# The instrument (shaft, wrist, fingers) at the goal keeps at least this far (m) off the wall.
 GOAL_CLEARANCE = 0.004
 
 
@@ -46,7 +46,7 @@ WALL_RANGES = {
 
 @dataclass
 class PsmReachAroundConfig(PsmSceneConfig):
-    """psm-reach-around; the reach fields as PsmReachConfig (paper C.2), the wall as below (all [sugg])."""
+    """psm-reach-around; the reach fields as PsmReachConfig (paper C.2), the wall as below (own values)."""
 
     min_goal_distance: float = 0.035  # m, horizontal start -> gauze
     wall_fraction: float = 0.6  # of the horizontal start -> gauze line, where the wall stands

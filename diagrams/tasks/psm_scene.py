@@ -1,4 +1,4 @@
-"""What the harder PSM tasks share (issue 12): no-go volumes, the jaw, a grasp rule and measured contact.
+"""What the harder PSM tasks share: no-go volumes, the jaw, a grasp rule and measured contact.
 
     action (3 [+ jaw [+ yaw]]) -> [tip increment, yaw increment] -> PsmCartesianIK -> SafetyFilter
                                     -> station.psm_position_command
@@ -100,7 +100,7 @@ class PsmSceneConfig(PsmReachConfig):
     reward: str = "dense"  # 'dense' (shaped distance) | 'sparse' (-1 until success)
     collision_penalty: float = 1.0  # subtracted (physical reward units) on each step with contact
     tool_radius: float = 0.003  # m; the jaw and wrist as a capsule (the 8 mm tool, closed jaw)
-    tool_length: float = 0.010  # m above the jaw tip (jaw and wrist, [sugg])
+    tool_length: float = 0.010  # m above the jaw tip (jaw and wrist)
 
     def validate(self) -> None:
         super().validate()

@@ -1,6 +1,6 @@
 """Random smooth closed paths for the moving cube, and the part of the table the ECM sees.
 
-The path recipe is SurRoL's ActiveTrack trajectory (surgical-tasks.md section 5.1): 3 random points in each
+The path recipe is SurRoL's ActiveTrack trajectory (docs/sources.md): 3 random points in each
 of four boxes around a random split point, joined into a loop by an interpolating periodic cubic B-spline
 (chord-length parameters), evaluated at evenly spaced parameters. Here it is drawn inside any
 axis-aligned box, so that it can be scaled to the table area in the camera's view.
