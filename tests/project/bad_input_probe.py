@@ -1,4 +1,4 @@
-"""The issue-30 probe of bad input (not a test module: pytest does not collect it). Runs each input against the
+"""The probe of bad input (docs/history.md "Bad input"; not a test module: pytest does not collect it). Runs each input against the
 checkout in the current directory, one fresh interpreter each, and classifies the outcome: refused (ValueError,
 RuntimeError, exit 2, a wire reject: an error naming the input), accepted (no error: silently taken), traceback
 (any other exception), hang (over the timeout), code (the file's code ran: a marker file appeared).
