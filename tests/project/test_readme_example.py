@@ -129,3 +129,20 @@ def test_readme_learned_policy_block_adapts_inside_the_diagram(tmp_path, monkeyp
     assert len(results) == 3 and agent.total_steps == sum(e.steps for e in results)
     assert callers and all("_tick" in c for c in callers)
     assert np.abs(agent.weights).max() > 0
+
+
+SB3_SECTION = "### Learning on the envs with stable-baselines3"
+
+
+def test_readme_hindsight_replay_block_learns_past_the_first_episode():
+    """The README's SB3 hindsight-replay block as written, with 2 episodes' steps instead of its budget: SB3's
+    HerReplayBuffer refuses to sample before an episode has ended, so the block must wait for one."""
+    pytest.importorskip("stable_baselines3")
+    code = _example_block(SB3_SECTION)
+    budget = re.search(r"total_timesteps=([\d_]+)", code)
+    assert budget and int(budget.group(1)) >= 10_000
+    namespace = {}
+    exec(compile(code.replace(budget.group(0), "total_timesteps=302"), str(README), "exec"), namespace)
+    model, env = namespace["model"], namespace["env"]
+    assert model.num_timesteps >= 302 and env.spec.max_episode_steps == 300
+    assert model._n_updates > 0, "SAC never trained: the block's learning_starts is past its steps"

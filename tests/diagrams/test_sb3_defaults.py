@@ -1,0 +1,24 @@
+"""`python -m diagrams.experiments.sb3_defaults`: SB3's SAC with its defaults on gym.make(id) alone."""
+
+import json
+
+import pytest
+
+from diagrams.experiments import sb3_defaults
+
+
+def test_a_short_first_experiment_trains_and_evaluates_on_the_registered_env(capsys):
+    pytest.importorskip("stable_baselines3")
+    code = sb3_defaults.main(["dvrk/PsmReach-v0", "--steps", "120", "--episodes", "2", "--max-episode-steps", "20"])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["env"] == "dvrk/PsmReach-v0" and result["steps"] == 120
+    assert result["make_options"] == {"max_episode_steps": 20}
+    assert 0.0 <= result["success"] <= 1.0 and 1 <= result["mean_length"] <= 20
+    assert result["median_final_distance"] > 0.0
+
+
+def test_it_refuses_a_budget_that_is_not_positive(capsys):
+    with pytest.raises(SystemExit) as stop:
+        sb3_defaults.main(["dvrk/PsmReach-v0", "--steps", "0"])
+    assert stop.value.code == 2 and "--steps" in capsys.readouterr().err
