@@ -20,6 +20,11 @@ Controls (what the human data must beat to count as having helped):
 ``sf-gpi-known-reward`` is today's earlier behaviour, kept as a labelled variant: φ pretrained on the goal
 distance (which equals the surgical reward) and w_Surg starting from its pretrained weights.
 
+``sf-gpi-fast`` (a labelled variant, run by name) is the method with the fast decision setting of
+docs/speed-gpi.md: GPI precision 'student', a distilled ψ (`sf_policy.distill`, default one hidden layer of 128)
+scoring all candidates instead of the full ψ. The student is distilled from the method's own pretrained modules
+on their ADL transitions and kept beside the checkpoint (`<checkpoint>.student.pt`), made once and reused.
+
 Probes (labelled variants, not the method): ``sf-gpi-goal-probe`` and ``sf-gpi-nonhuman-goal-probe`` fix
 w_Surg at the modules' pretrained goal-distance weights and never regress it, so GPI acts on ψ alone with the
 goal known: they ask whether the human modules' ψ carries more of a task's structure than the non-human
@@ -154,6 +159,23 @@ def _sf_gpi(**config_fields):
     return build
 
 
+def _sf_gpi_fast(spec, seed, context: BuildContext):
+    """SF-GPI deciding with the distilled ψ alone (GPI precision 'student'); the student beside the checkpoint."""
+    from sf_policy.agents import SFGPIAgent, SFGPIConfig
+    from sf_policy.distill import distill_for_checkpoint
+    from sf_policy.gpi import GPIConfig
+
+    if context.checkpoint is None or context.transitions is None:
+        raise ValueError("checkpoint/transitions: sf-gpi-fast distils ψ from its modules' ADL data; needs both")
+    started = time.perf_counter()
+    student, path, created = distill_for_checkpoint(context.checkpoint, context.transitions, spec)
+    seconds = time.perf_counter() - started
+    gpi = GPIConfig(candidates=int(context.gpi_candidates), composition=context.composition, precision="student")
+    agent = SFGPIAgent(context.checkpoint, task_spec=spec, config=SFGPIConfig(gpi=gpi), seed=seed, student=student)
+    report = json.loads(json.dumps(getattr(student, "report", {}), default=float))
+    return agent, {"student": {"path": str(path), "created": created, "seconds": seconds, "report": report}}
+
+
 # The fitted probes' w_Surg: regressed on this many oracle episodes, reset with seeds seed * stride + offset + j,
 # apart from the run's own episodes (seed * stride + i, i < the episode budget).
 FITTED_PROBE_EPISODES = 5
@@ -255,6 +277,19 @@ register(
         _sf_gpi(reward_prior="pretrained", ridge=10.0),
         Pretraining(reward_families=KNOWN_REWARD),
         description="modules pretrained on the goal distance (= the surgical reward), w_Surg starts there",
+    )
+)
+register(
+    Method(
+        "sf-gpi-fast",
+        "SF-GPI, fast decision (distilled ψ)",
+        "variant",
+        _sf_gpi_fast,
+        HUMAN,
+        uses_transitions=True,
+        description="the method deciding with a distilled ψ (one hidden layer of 128) instead of the full ψ "
+        "(docs/speed-gpi.md)",
+        in_default=False,
     )
 )
 GOAL_PROBE = _sf_gpi(reward_prior="pretrained", regress=False)

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from sf_policy.adaptation import ModuleAttention, RecursiveLeastSquares
-from sf_policy.gpi import GPIConfig, GPISelector, gpi_select, sample_candidates
+from sf_policy.gpi import STUDENT_PRECISIONS, GPIConfig, GPISelector, gpi_select, sample_candidates
 from sf_policy.networks import ModuleBank
 from sf_policy.threads import pin_native_threads
 from sf_policy.validation import finite_array
@@ -100,6 +100,11 @@ class SFGPIConfig:
         for name in ("finetune_batch", "finetune_every", "buffer_capacity", "threads"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SFGPIConfig.{name}: expected a positive integer, got {getattr(self, name)}")
+        if self.finetune_psi and self.gpi.precision in STUDENT_PRECISIONS:
+            raise ValueError(
+                f"SFGPIConfig.finetune_psi: ψ fine-tuning would leave the distilled ψ of precision "
+                f"{self.gpi.precision!r} stale; use another precision or no fine-tuning"
+            )
 
 
 class ReplayBuffer:
@@ -134,9 +139,20 @@ class SFGPIAgent(Agent):
 
     source: a `ModuleBank`, a `sf_policy.checkpoint.Checkpoint`, or a checkpoint path.
     representation: f and g (`state_to_z`, `action_to_z`); taken from the checkpoint when None.
+    student: the distilled ψ that precisions 'student' and 'distilled' need (`sf_policy.distill`): a `PsiStudent`
+    or the path of a student file; when None, the file beside the checkpoint (`student_path`) is loaded. A student
+    of other modules is refused (`load_student`).
     """
 
-    def __init__(self, source, representation=None, task_spec=None, config: SFGPIConfig | None = None, seed: int = 0):
+    def __init__(
+        self,
+        source,
+        representation=None,
+        task_spec=None,
+        config: SFGPIConfig | None = None,
+        seed: int = 0,
+        student=None,
+    ):
         from sf_policy.checkpoint import Checkpoint, load_checkpoint
 
         self.config = config or SFGPIConfig()
@@ -172,8 +188,24 @@ class SFGPIAgent(Agent):
                     f"gives {want} for task {task_spec.name!r}"
                 )
         self.bank = copy.deepcopy(bank).eval()
-        # The fast decision pass (GPIConfig.precision: 'mixed' screens in bfloat16, re-scores in float32).
-        self.selector = GPISelector(self.bank, self.config.gpi.precision, self.config.gpi.rescore)
+        self.student = None
+        if self.config.gpi.precision in STUDENT_PRECISIONS:
+            from sf_policy.distill import load_student, student_path
+
+            if student is None or isinstance(student, (str, bytes)) or hasattr(student, "__fspath__"):
+                where = student
+                if where is None:
+                    if not isinstance(checkpoint, Checkpoint) or checkpoint.path is None:
+                        raise ValueError(
+                            f"SFGPIAgent: precision {self.config.gpi.precision!r} needs a distilled ψ: give `student` "
+                            "(a PsiStudent or a file) when the modules are not loaded from a checkpoint file"
+                        )
+                    where = student_path(checkpoint.path)
+                student = load_student(where, self.bank)
+            self.student = student
+        # The fast decision pass (GPIConfig.precision: 'mixed' screens in bfloat16, re-scores in float32; 'student'
+        # and 'distilled' use the distilled ψ).
+        self.selector = GPISelector(self.bank, self.config.gpi.precision, self.config.gpi.rescore, self.student)
         self.representation = representation
         self.task_spec = task_spec
         self.reward_scale = (

@@ -207,6 +207,14 @@ def save_checkpoint(checkpoint: Checkpoint, path) -> Path:
     }
     _check_finite(payload, f"save_checkpoint {path}")
     payload["sha256"] = tensor_digest(payload)
+    return write_torch_atomic(payload, path)
+
+
+def write_torch_atomic(payload: dict, path) -> Path:
+    """`torch.save(payload)` to `path` atomically: a synced temporary file in the same folder, then `os.replace`
+    (temporary files an interrupted write left behind are removed first)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     for stale in path.parent.glob(f"{path.name}.*.tmp"):  # left by an interrupted write
         stale.unlink(missing_ok=True)
     handle, tmp_name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)

@@ -32,7 +32,11 @@ COMPOSITIONS = ("max", "attention")
 # the `rescore` best-screened candidates (the float32 best of those: its value is within the screening
 # error, ≈0.4 % of |Q|, of the float32 best); 'bfloat16': screening values alone (no re-scoring);
 # 'auto': 'mixed' where the CPU has bfloat16 matrix units, else 'float32'.
-PRECISIONS = ("auto", "float32", "certified", "mixed", "bfloat16")
+# With a distilled ψ (`sf_policy.distill`, a small student MLP per module): 'student' = the student's values
+# alone (the fast setting of docs/speed-gpi.md); 'distilled' = the student screens all candidates and the full
+# ψ re-scores the `rescore` best-screened in float32 (as 'mixed', with the student as the screen).
+PRECISIONS = ("auto", "float32", "certified", "mixed", "bfloat16", "distilled", "student")
+STUDENT_PRECISIONS = ("distilled", "student")  # these need a student (`GPISelector(..., student=)`)
 
 
 @dataclass(frozen=True)
@@ -202,10 +206,14 @@ class GPISelector:
     modules are screened, ≈0.4 %).
     The screening pass is given the last decision's values as offsets, so that it rounds Q − offset.
     'bfloat16': screened values alone (no float32 re-scoring; ≈0.4 % relative value error).
+    'student' and 'distilled' need `student`, a `sf_policy.distill.PsiStudent` of this bank: 'student' takes the
+    student's values Q̂ alone (no full-ψ evaluation at all: the fast setting); 'distilled' screens with them and
+    re-scores the `rescore` best in float32 with the full ψ (as 'mixed'); `values` then holds float32 values where
+    re-scored and the student's elsewhere. The student is not refreshed: ψ fine-tuning leaves it stale.
     Call `refresh()` after the bank's ψ weights change (e.g. fine-tuning). Not thread-safe (buffers).
     """
 
-    def __init__(self, bank, precision: str = "auto", rescore: int = 8):
+    def __init__(self, bank, precision: str = "auto", rescore: int = 8, student=None):
         if not (isinstance(rescore, int) and rescore >= 1):
             raise ValueError(f"rescore: expected a positive integer, got {rescore!r}")
         from sf_policy.networks import PsiValuePass
@@ -214,7 +222,31 @@ class GPISelector:
         self.precision = resolve_precision(precision)
         self.rescore = rescore
         self.exact_pass = PsiValuePass(bank, torch.float32)
-        self.value_pass = self.exact_pass if self.precision == "float32" else PsiValuePass(bank, torch.bfloat16)
+        self.student_pass = None
+        if self.precision in STUDENT_PRECISIONS:
+            from sf_policy.distill import StudentValuePass, psi_fingerprint
+
+            if student is None:
+                raise ValueError(f"precision {self.precision!r}: needs a distilled ψ (student), none given")
+            if (
+                list(student.names) != list(bank.names)
+                or student.shape.state_dim != bank.shape.state_dim
+                or student.shape.action_dim != bank.shape.action_dim
+            ):
+                raise ValueError(
+                    f"student: modules {list(student.names)} of dims ({student.shape.state_dim}, "
+                    f"{student.shape.action_dim}) do not match the bank's {list(bank.names)} "
+                    f"({bank.shape.state_dim}, {bank.shape.action_dim})"
+                )
+            if getattr(student, "teacher_psi_sha256", None) != psi_fingerprint(bank):
+                raise ValueError(
+                    "student: field 'teacher_psi_sha256' does not match this bank's ψ weights (distilled from other "
+                    "or since changed modules; distil it again)"
+                )
+            self.student_pass = StudentValuePass(student)
+            self.value_pass = self.exact_pass
+        else:
+            self.value_pass = self.exact_pass if self.precision == "float32" else PsiValuePass(bank, torch.bfloat16)
         self.rescored_last = 0  # candidates scored in float32 by the latest decision
         self.modules_last = 0  # modules scored in float32 by the latest decision (largest set)
         self._score_error = float("inf")  # largest screening errors measured in the previous decision
@@ -241,6 +273,8 @@ class GPISelector:
             raise ValueError(f"composition: expected one of {COMPOSITIONS}, got {composition!r}")
         if composition == "attention" and attention is None:
             raise ValueError("compose: composition 'attention' needs attention weights")
+        if self.student_pass is not None:
+            return self._select_with_student(state, candidates, w, composition, attention)
         # Shared by both passes: W_s s + b (float32) and the last layer folded into w.
         inputs = (
             self.exact_pass.state_part(torch.from_numpy(state)),
@@ -259,6 +293,23 @@ class GPISelector:
         at_choice = values[:, index].astype(float)
         if np.isfinite(at_choice).all():
             self._offsets = values[:, index].copy()
+        return GPIDecision(
+            index=index, module=int(np.argmax(at_choice)), values=values, activations=activations_at(at_choice)
+        )
+
+    def _select_with_student(self, state, candidates, w, composition, attention) -> GPIDecision:
+        """'student' / 'distilled' (see the class docstring)."""
+        candidate_tensor = torch.from_numpy(candidates)
+        values = self.student_pass.values(state, candidate_tensor, w)  # (K, N), a fresh array
+        alpha = None if composition == "max" else np.asarray(attention, dtype=np.float32).reshape(-1, 1)
+        scores = _compose_numpy(values, alpha)
+        if self.precision == "distilled":
+            inputs = (self.exact_pass.state_part(torch.from_numpy(state)), candidate_tensor) + self.exact_pass.fold(w)
+            index = self._rescore_best(inputs, values, scores, alpha)
+        else:
+            self.rescored_last = self.modules_last = 0
+            index = int(np.argmax(scores))
+        at_choice = values[:, index].astype(float)
         return GPIDecision(
             index=index, module=int(np.argmax(at_choice)), values=values, activations=activations_at(at_choice)
         )

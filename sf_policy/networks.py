@@ -228,6 +228,12 @@ def _relu_inplace(x: torch.Tensor) -> torch.Tensor:
     return x
 
 
+def _torch_matmul(x: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """np.matmul(x, weight) for float32 arrays, through torch's BLAS (zero-copy views; no autograd)."""
+    with torch.inference_mode():
+        return torch.matmul(torch.from_numpy(x), torch.from_numpy(weight)).numpy()
+
+
 class PsiValuePass:
     """Module values Q_k(s, a_n) = ψ_k(s, a_n)ᵀ w_k for ONE state and N candidate actions, built for speed.
 
@@ -247,7 +253,8 @@ class PsiValuePass:
     # Padding of the GEMM inner dimension (the constant-1 column plus zeros): 32 keeps bfloat16 AMX tiles
     # aligned, measured faster than baddbmm's separate bias pass; 16 floats are one AVX-512 register.
     PAD = {torch.bfloat16: 32, torch.float32: 16}
-    SMALL = 32  # float32 passes on at most this many candidates run in numpy (`_run_small`)
+    SMALL = 32  # float32 passes on at most this many candidates skip the buffers (`_run_small`)
+    NUMPY_ROWS = 10  # ... and their hidden-layer products run in numpy up to this many candidates, else in torch
 
     def __init__(self, bank: "ModuleBank", dtype: torch.dtype = torch.float32):
         if dtype not in self.PAD:
@@ -429,15 +436,18 @@ class PsiValuePass:
         return np.concatenate(rows, axis=0) if rows else np.empty((0, candidates.shape[0]), np.float32)
 
     def _run_small(self, modules, state_part, candidates, folded, constant) -> np.ndarray:
-        """float32 in numpy for few candidates (re-scoring): its per-operation cost is a fraction of
-        torch's, which dominates at these sizes (GEMMs of a few rows)."""
+        """float32 for few candidates (re-scoring), without the buffers' bookkeeping: the elementwise steps in
+        numpy (its per-operation cost is a fraction of torch's at these sizes), the products of more than
+        `NUMPY_ROWS` rows through torch's BLAS (MKL): numpy's OpenBLAS ran (3, 16..32, 256) x (3, 256, 256)
+        products 3x slower than MKL on an AVX2 AMD EPYC (docs/speed-gpi.md), and as fast at <= 10 rows."""
         rows = slice(None) if modules is None else np.asarray(modules, dtype=np.intp)
         (first, _), *hidden = self._small_layers
-        x = np.matmul(candidates.numpy(), first[rows])  # (K', n, H1)
+        matmul = np.matmul if candidates.shape[0] <= self.NUMPY_ROWS else _torch_matmul
+        x = np.matmul(candidates.numpy(), first[rows])  # (K', n, H1): an inner dimension of da, cheap
         x += state_part.numpy()[rows]
         np.maximum(x, 0.0, out=x)
         for weight, bias in hidden:
-            x = np.matmul(x, weight[rows])
+            x = matmul(x, weight if modules is None else weight[rows])
             x += bias[rows]
             np.maximum(x, 0.0, out=x)
         return np.matmul(x, folded[rows][:, :, None])[:, :, 0] + constant[rows][:, None]
@@ -475,5 +485,9 @@ class PsiValuePass:
         else:
             stage[:, -1] = 0.0
         folded_rows.copy_(stage_tensor)  # rounds to the pass's dtype
+        if self.dtype == torch.float32:
+            # numpy's batched matrix-vector product: torch.bmm with one output column took ≈0.15 ms for
+            # (3, 256, 128) x (3, 128, 1) on an AVX2 AMD EPYC, numpy ≈15 µs (docs/speed-gpi.md).
+            return np.matmul(x.numpy(), folded_buffer.numpy())[:, :, 0] + constant[:, None]
         torch.bmm(x, folded_buffer, out=values)
         return flat_values.float().numpy() + constant[:, None]

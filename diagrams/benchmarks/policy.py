@@ -55,6 +55,23 @@ def register(parser):
         default=",".join(TIMED_PRECISIONS),
         help=f"decision precisions timed for act (default {','.join(TIMED_PRECISIONS)})",
     )
+    parser.add_argument(
+        "--fast",
+        action="store_true",
+        help="also print the decision's arithmetic bound and the fast settings (fewer candidates, distilled ψ) "
+        "with their agreement and regret against float32 (docs/speed-gpi.md)",
+    )
+    parser.add_argument(
+        "--checkpoint",
+        default=None,
+        help="with --fast: trained modules (sf-modules.pt) to measure on; their student is loaded from beside the "
+        "checkpoint, or distilled and saved there",
+    )
+    parser.add_argument(
+        "--transitions",
+        default=None,
+        help="with --fast --checkpoint: the ADL transitions to distil on (default adl-transitions.npz beside it)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object with all figures as the last line")
 
 
@@ -118,6 +135,12 @@ def run(args) -> int:
                 raise ValueError(f"--precisions: expected names from {TIMED_PRECISIONS}, got {precision!r}")
     except ValueError as error:
         print(f"dvrk-sf bench policy: {error}")
+        return 2
+    if (args.checkpoint or args.transitions) and not args.fast:
+        print("dvrk-sf bench policy: --checkpoint and --transitions go with --fast")
+        return 2
+    if args.transitions and not args.checkpoint:
+        print("dvrk-sf bench policy: --transitions needs --checkpoint")
         return 2
     native_threads = pin_native_threads(args.threads)
     rng = np.random.default_rng(args.seed)
@@ -199,6 +222,19 @@ def run(args) -> int:
             regret = f"{quality['regret_mean']:.4f}/{quality['regret_max']:.4f}"
             print(f"{k:4d} {n:6d} {cells} {row['agreement_default']:6.2f} {regret:>16s}  {verdict}")
             figures["results"].append(row)
+    if args.fast:
+        from diagrams.benchmarks.policy_fast import run_fast
+
+        bank = ModuleBank(
+            ModuleShape(SPEC.observation_dim, SPEC.action_dim), [f"m{i}" for i in range(3)], seed=args.seed
+        ).eval()
+        try:
+            figures["fast"] = run_fast(
+                args, bank, representation, SPEC, lambda call: _time(call, args.repeats, args.budget_s)
+            )
+        except ValueError as error:  # a missing or mismatched checkpoint, transitions or student file
+            print(f"dvrk-sf bench policy: {error}")
+            return 2
     if args.json:
         print(json.dumps(figures))
     return 0

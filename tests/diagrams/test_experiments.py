@@ -347,6 +347,7 @@ def test_the_goal_probes_are_labelled_variants_run_by_name_only():
         "sf-gpi-nonhuman-fitted-probe",
         "sac-sb3-grasped-starts",  # exploration-aided learners, run by name (tests/diagrams/test_grasped_starts.py)
         "sac-her-sb3-grasped-starts",
+        "sf-gpi-fast",  # the method with the fast decision setting (docs/speed-gpi.md), run by name
     }
 
 
