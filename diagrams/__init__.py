@@ -2,7 +2,7 @@
 
 from diagrams.task_registry import TASKS
 
-# Gymnasium ids of the simulated tasks (diagrams.envs.DvrkTaskEnv), from diagrams.task_registry;
+# Gymnasium ids of the simulated tasks (diagrams.envs.task_env.DvrkTaskEnv), from diagrams.task_registry;
 # registered on `import diagrams` with their default configs' episode lengths.
 ENV_IDS = {name: entry.env_id for name, entry in TASKS.items()}
 MAX_EPISODE_STEPS = {name: entry.max_episode_steps for name, entry in TASKS.items()}
@@ -19,7 +19,7 @@ def register_envs() -> None:
         if env_id not in gymnasium.registry:
             gymnasium.register(
                 id=env_id,
-                entry_point="diagrams.envs:DvrkTaskEnv",
+                entry_point="diagrams.envs.task_env:DvrkTaskEnv",
                 kwargs={"task": task},
                 max_episode_steps=MAX_EPISODE_STEPS[task],
             )

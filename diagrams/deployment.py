@@ -302,13 +302,13 @@ class SimulatedEpisodes:
 
 class NormalizedEnvPolicy:
     """An agent for a policy trained on a registered, normalised env (gym.make's stack, or its goal-conditioned
-    view, `diagrams.goal_env`): ``act(physical observation)`` hands ``predict`` what that env's step would
+    view, `diagrams.envs.goal`): ``act(physical observation)`` hands ``predict`` what that env's step would
     observe and maps its action back to physical units as the env does (clipped to [-1, 1] first)."""
 
     def __init__(self, predict, env, deterministic: bool = True):
         import gymnasium as gym
 
-        from diagrams.goal_env import GoalConditionedEnv
+        from diagrams.envs.goal import GoalConditionedEnv
 
         self._predict, self._deterministic = predict, bool(deterministic)
         self._base = env.unwrapped

@@ -215,7 +215,7 @@ def _baseline(name: str):
             return make_baseline("mbpo", spec, None, profile=context.baseline_profile, seed=seed), {}
         if context.checkpoint is None or context.transitions is None:
             raise ValueError(f"checkpoint/transitions: baseline {name!r} pretrains on ADL data and needs both")
-        from diagrams.experiments.jobs import load_transitions
+        from diagrams.pipeline import load_transitions
         from sf_policy.checkpoint import load_checkpoint
 
         representation = load_checkpoint(context.checkpoint).make_representation()

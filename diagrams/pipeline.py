@@ -22,6 +22,7 @@ from sf_policy.adl import (
     GRASP_SETS,
     OBSTACLE_SETS,
     Representation,
+    Transitions,
     load_adl,
     make_transitions,
 )
@@ -258,3 +259,12 @@ def make_sf_agent(checkpoint_path, task_spec, seed: int = 0, config=None):
     from sf_policy.agents import SFGPIAgent
 
     return SFGPIAgent(str(checkpoint_path), task_spec=task_spec, config=config, seed=seed)
+
+
+def load_transitions(path):
+    """The pooled ADL transitions a pretraining job wrote (diagrams.experiments.jobs.TRANSITIONS_FILE), read
+    without pickles; a missing, truncated or malformed file is refused naming it (`Transitions.load`)."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f"transitions: no such file {path}")
+    return Transitions.load(path)

@@ -20,7 +20,7 @@ gradient step per env step, entropy coefficient learnt (initial 1.0) towards SB3
 comparison, not tuned. `overrides` replaces any of them (tests: a short run).
 
 With ``her=True`` (the control ``sac-her-sb3``, PSM tasks only) the same SAC learns on the task's
-goal-conditioned view (`diagrams.goal_env`: sparse reward, goals relabelled) with SB3's ``HerReplayBuffer``
+goal-conditioned view (`diagrams.envs.goal`: sparse reward, goals relabelled) with SB3's ``HerReplayBuffer``
 at the HER paper's and SB3's defaults, ``HER_HYPERPARAMETERS``: 4 relabelled goals per transition, drawn
 from the goals achieved later in the same episode ('future'); SB3's ``MultiInputPolicy``, the same sizes;
 the random warm-up lasts one full episode (``learning_starts`` = max_episode_steps), because the buffer
@@ -157,7 +157,7 @@ def make_env(
 ):
     """The registered, normalised env of `task_name` under `task_config`, with the episode seeds above (None:
     reset with the seeds given, for episodes apart from a run's own);
-    `goal_conditioned`: its `diagrams.goal_env.GoalConditionedEnv` view; `grasped_starts`: every second
+    `goal_conditioned`: its `diagrams.envs.goal.GoalConditionedEnv` view; `grasped_starts`: every second
     episode from the oracle's grasp (`diagrams.grasped_starts.GraspedStarts`)."""
     import diagrams
 
@@ -174,7 +174,7 @@ def make_env(
 
         env = GraspedStarts(env)
     if goal_conditioned:
-        from diagrams.goal_env import GoalConditionedEnv
+        from diagrams.envs.goal import GoalConditionedEnv
 
         env = GoalConditionedEnv(env)
     return ResetCounters(env)

@@ -24,7 +24,7 @@ GOAL_ACHIEVERS = ("tip", "target")
 
 @dataclass(frozen=True)
 class GoalInterface:
-    """How a PSM task reads as a goal-conditioned problem (diagrams.goal_env, for hindsight replay): what
+    """How a PSM task reads as a goal-conditioned problem (diagrams.envs.goal, for hindsight replay): what
     reaches its goal ('tip': the jaw tip, 'target': the scene's object, the gauze or the needle) and which of
     its observation components [start, stop) are goal-free context (not relative to the goal)."""
 

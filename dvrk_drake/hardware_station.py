@@ -37,7 +37,7 @@ from dvrk_drake.hardware.crtk import CrtkArm, arm_kind, read_commands
 from dvrk_drake.hardware.transport import RosbridgeTransport, SocketStreamerTransport, resolve_address
 from dvrk_drake.plant import PlantConfig, build_plant
 from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, default_max_step, parse_address
-from dvrk_drake.station import StationQueries, add_psm_measured_cp
+from dvrk_drake.station_interface import StationQueries, add_psm_measured_cp
 
 #: What `ArmHardwareInterface` counts (in its Context): every refusal, correction and send.
 COUNTS = (

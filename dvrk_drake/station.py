@@ -28,7 +28,6 @@ Set ``control_period`` to the controller's period upstream (TaskSpec.control_per
 """
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
@@ -38,9 +37,11 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from dvrk_drake import kinematics, smallvec
 from dvrk_drake.camera import CameraModel, add_ecm_camera
+from dvrk_drake.hardware_station import HardwareStation
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.plant import ECM_ACTIVE, PSM_ACTIVE, DvrkPlant, PlantConfig, ScenePartsSource, build_plant
 from dvrk_drake.scenario import MODES, DvrkScenario, SimulatedDriver, check_joints
+from dvrk_drake.station_interface import StationQueries, add_psm_measured_cp
 from dvrk_drake.timing import ControlTiming
 
 
@@ -117,87 +118,6 @@ class PlantMeasurementTime(NoWitnessLeafSystem):
     def _calc(self, context, output):
         t = context.get_time()
         output.SetAtIndex(0, t if self._dt is None else np.floor(t / self._dt + 1e-9) * self._dt)
-
-
-class PsmMeasuredCp(NoWitnessLeafSystem):
-    """The PSM's tool pose as CRTK's ``measured_cp`` and ``local/measured_cp`` give it: the control point
-    (`kinematics.psm_forward`, the tool tip without the jaw) at the measured joints, as a RigidTransform in the
-    world (output ``psm_measured_cp``, through the RCM's world pose ``X_W_rcm``) and in the arm's base, its RCM
-    frame (``psm_local_measured_cp``). Before the first measurement (NaN joints) both translations are NaN."""
-
-    def __init__(self, X_W_rcm: RigidTransform):
-        super().__init__()
-        self._X_W_rcm = RigidTransform(X_W_rcm)
-        self._measured = self.DeclareVectorInputPort("psm_position_measured", 6)
-        model = AbstractValue.Make(RigidTransform())
-        self.DeclareAbstractOutputPort("psm_measured_cp", lambda: model.Clone(), self._world)
-        self.DeclareAbstractOutputPort("psm_local_measured_cp", lambda: model.Clone(), self._local)
-
-    def _pose_rcm(self, context) -> RigidTransform:
-        q = np.asarray(self._measured.Eval(context), dtype=float)
-        if not np.all(np.isfinite(q)):
-            return RigidTransform(np.full(3, np.nan))
-        return RigidTransform(kinematics.psm_forward(q))
-
-    def _local(self, context, output):
-        output.set_value(self._pose_rcm(context))
-
-    def _world(self, context, output):
-        local = self._pose_rcm(context)
-        if not np.all(np.isfinite(local.translation())):
-            output.set_value(local)
-        else:
-            output.set_value(self._X_W_rcm @ local)
-
-
-def add_psm_measured_cp(builder, X_W_rcm, measured_port) -> PsmMeasuredCp:
-    """A `PsmMeasuredCp` fed by ``measured_port``, its two poses exported under their own names."""
-    cp = builder.AddNamedSystem("psm_measured_cp", PsmMeasuredCp(X_W_rcm))
-    builder.Connect(measured_port, cp.get_input_port())
-    for name in ("psm_measured_cp", "psm_local_measured_cp"):
-        builder.ExportOutput(cp.GetOutputPort(name), name)
-    return cp
-
-
-class StationQueries:
-    """What both stations answer from a context (the station's own, or a root context containing it)."""
-
-    def _own_context(self, context):
-        try:
-            self.ValidateContext(context)
-        except (RuntimeError, ValueError, TypeError):
-            return self.GetMyContextFromRoot(context)
-        return context
-
-    def measured_joints(self, context) -> tuple[np.ndarray, float, np.ndarray]:
-        """(psm 6, jaw, ecm 4) as measured now (NaN for an arm not measured yet, or not configured)."""
-        own = self._own_context(context)
-        psm = self.GetOutputPort("psm_position_measured").Eval(own)
-        jaw = self.GetOutputPort("psm_jaw_measured").Eval(own)[0]
-        ecm = self.GetOutputPort("ecm_position_measured").Eval(own)
-        return np.array(psm), float(jaw), np.array(ecm)
-
-    def X_W_psm_jaw_tip(self, context) -> RigidTransform:
-        """World pose of the PSM jaw tip at the measured joints (analytic FK, no plant query)."""
-        psm, _, _ = self.measured_joints(context)
-        return self.X_W_psm_rcm @ RigidTransform(kinematics.psm_jaw_tip(psm))
-
-    def X_W_ecm_tip(self, context) -> RigidTransform:
-        """World pose of the ECM tool tip (camera mount) at the measured joints; with `camera_model`,
-        ``camera_model.X_W_camera(station.X_W_ecm_tip(context))`` is the camera pose."""
-        _, _, ecm = self.measured_joints(context)
-        return self.X_W_ecm_rcm @ RigidTransform(kinematics.ecm_forward(ecm))
-
-    def interventions_in(self, context) -> dict:
-        """What the station refused or corrected, per arm (a simulated station refuses nothing: {})."""
-        return {}
-
-    def stop_reason(self, context) -> str:
-        """Why the station stopped an arm ('' when none was stopped; a simulated one never stops)."""
-        return ""
-
-    def close(self) -> None:
-        """Release what the station holds (sockets, camera); nothing in simulation."""
 
 
 GEOMETRY_QUERY = "geometry_query"  # the multibody station's SceneGraph query output, when exported
@@ -423,8 +343,6 @@ def make_station(scenario: DvrkScenario | None = None, meshcat=None, arms: dict 
             f"or DvrkScenario(driver=SimulatedDriver(mode='multibody'))), got {type(scenario).__name__}"
         )
     if scenario.hardware:
-        from dvrk_drake.hardware_station import HardwareStation
-
         return HardwareStation(scenario, meshcat, arms)
     return Station(scenario, meshcat)
 

@@ -9,7 +9,7 @@ bound, resets included when an episode ends, timed after one warm-up episode res
 Vector env (``--vector-envs N [N ...]``, default 2; 0 skips it): per task and analytic mode (kinematic,
 multibody), the env steps per wall-clock second of `diagrams.envs.make_vector_env` with N envs in W
 processes (``--vector-workers``, default min(N, CPU cores): this one and W - 1 workers, each stepping its
-block of envs per step, kinematic ones in one shared diagram: diagrams.vector.BatchedVectorEnv), same-step
+block of envs per step, kinematic ones in one shared diagram: diagrams.envs.vector.BatchedVectorEnv), same-step
 autoreset so every counted
 step is a real env.step, as many vector steps as the mode's single-env figure; and of one env built the
 same way (gym.make, normalised) in this process. The one env and the vector envs are timed in 5
@@ -19,7 +19,7 @@ warm-up step are not timed. The processes step in lockstep and this one joins th
 steps, a few tenths of a millisecond per step whatever the blocks' size: the ratio falls when the machine
 has other load or a block's step is short (1 env of a ~1 ms kinematic step), and more envs per process
 amortise it. ``--vector-spin-s`` sets how long each process polls its pipe before sleeping on it
-(default diagrams.vector.DEFAULT_SPIN_S). Each line ends with the 1-minute load average.
+(default diagrams.envs.vector.DEFAULT_SPIN_S). Each line ends with the 1-minute load average.
 
 Controls for the vector env's scaling, timed in the same slices as it and the one env: ``--lockstep K [K ...]``,
 K envs in each of W processes (W = ``--vector-workers`` or the CPU cores; each process's envs stepped as the
@@ -28,13 +28,13 @@ through shared counters with nothing else exchanged, the most any lockstep vecto
 machine; ``--free K [K ...]``, the same processes each stepping at its own pace, the machine's throughput
 for W processes. A vector env near the lockstep figure loses to the machine's uneven cores, not to its code.
 Each ratio is printed with its lowest and highest slice; ``--rounds`` sets the slices (default 5).
-``--pool ENVS BATCH`` (repeatable) also times an AsyncEnvPool (diagrams.env_pool) of ENVS envs in batches of
+``--pool ENVS BATCH`` (repeatable) also times an AsyncEnvPool (diagrams.envs.pool) of ENVS envs in batches of
 BATCH in min(ENVS / BATCH, W) processes, each batch resent as soon as it comes back, in the same slices.
 
 Envs in turn (``--in-turn K [K ...]``, default none): per task and analytic mode, the env steps per second of
 K gym.make envs stepped one after another in this process, one step each per round, against one such env in
 the same interleaved slices: the cost of one process stepping several diagrams; kinematic, also K such envs
-stepped together in one shared diagram (diagrams.shared_diagram), as a vector env's block of K envs is.
+stepped together in one shared diagram (diagrams.envs.shared_diagram), as a vector env's block of K envs is.
 
 ``--profile`` also splits one step's time by part of the project (IK, safety filter, kinematics, task
 systems, station and plant, the env, the simulator's own loop; `diagrams.benchmarks.step_profile`), as
@@ -276,10 +276,10 @@ class _TimedInTurn:
 
 class _TimedShared:
     """The envs of _TimedInTurn (the same seeds, actions and resets), stepped together in one
-    diagrams.shared_diagram.SharedDiagram."""
+    diagrams.envs.shared_diagram.SharedDiagram."""
 
     def __init__(self, envs, seed: int):
-        from diagrams.shared_diagram import SharedDiagram
+        from diagrams.envs.shared_diagram import SharedDiagram
 
         self.shared = SharedDiagram(envs)  # first: the parts' resets are then its own
         self.parts = _TimedInTurn(envs, seed).parts
@@ -304,7 +304,7 @@ class _TimedShared:
 def _block_runner(envs, seed: int):
     """The envs of one process stepped as a vector env's block steps them: in one shared diagram when they
     can be (kinematic), else in turn."""
-    from diagrams.shared_diagram import shareable
+    from diagrams.envs.shared_diagram import shareable
 
     return _TimedShared(envs, seed) if shareable(envs) else _TimedInTurn(envs, seed)
 
@@ -521,9 +521,9 @@ def vector_figures(
     from gymnasium.vector import AutoresetMode
 
     import diagrams
-    from diagrams.env_pool import AsyncEnvPool
     from diagrams.envs import make_vector_env
-    from diagrams.vector import DEFAULT_SPIN_S
+    from diagrams.envs.pool import AsyncEnvPool
+    from diagrams.envs.vector import DEFAULT_SPIN_S
 
     mode = mode_key.partition("-")[0]
     env_fn = functools.partial(gym.make, diagrams.ENV_IDS[task], mode=mode)

@@ -21,7 +21,7 @@ PARTS = (
     ("contact checks (dvrk_drake.contact)", ("dvrk_drake/contact.py",)),
     ("station and plant (dvrk_drake.station, plant)", ("dvrk_drake/station.py", "dvrk_drake/plant.py")),
     ("task systems (diagrams.tasks)", ("diagrams/tasks/",)),
-    ("gymnasium env (diagrams.envs)", ("diagrams/envs.py",)),
+    ("gymnasium env (diagrams.envs)", ("diagrams/envs/task_env.py",)),
     ("pydrake's Python side", ("pydrake/",)),
     ("numpy", ("numpy/",)),
 )

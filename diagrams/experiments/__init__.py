@@ -15,6 +15,7 @@ Job dicts name their functions as `diagrams.experiments:<name>`, so the names be
 run folders: a resumed run finds its jobs by them.
 """
 
+from diagrams.pipeline import load_transitions
 from sf_policy.adl import HandPostureConfig, write_egodex_style
 
 from .ablations import (
@@ -41,7 +42,6 @@ from .jobs import (
     ActivationRecorder,
     build_agent,
     egodex_job,
-    load_transitions,
     method_definition,
     method_job,
     method_pretraining,

@@ -166,17 +166,6 @@ def method_pretraining(
     )
 
 
-def load_transitions(path):
-    """The pooled ADL transitions a pretraining job wrote (`TRANSITIONS_FILE`), read without pickles; a missing,
-    truncated or malformed file is refused naming it (`Transitions.load`)."""
-    from sf_policy.adl import Transitions
-
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise ValueError(f"transitions: no such file {path}")
-    return Transitions.load(path)
-
-
 class ActivationRecorder:
     """Agent wrapper that keeps the wrapped agent's `last_activations` after every decision."""
 

@@ -113,7 +113,7 @@ class SimTask:
 
     def join_shared(self, root_context, diagram_context, simulator) -> None:
         """Go on inside a larger diagram whose root context is `root_context`, this task's diagram being a
-        subsystem with context `diagram_context`, stepped by `simulator` (diagrams.shared_diagram). The current
+        subsystem with context `diagram_context`, stepped by `simulator` (diagrams.envs.shared_diagram). The current
         state and parameters move there; from then on reset() restores only this task's part and step() is
         the owner's (apply, the owner's advance, finish_step)."""
         diagram_context.SetStateAndParametersFrom(self._diagram_context)

@@ -1,4 +1,4 @@
-"""diagrams.env_pool.AsyncEnvPool: batches returned as they finish, each env stepped as in SyncVectorEnv."""
+"""diagrams.envs.pool.AsyncEnvPool: batches returned as they finish, each env stepped as in SyncVectorEnv."""
 
 import os
 from dataclasses import replace
@@ -9,7 +9,7 @@ import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import diagrams
-from diagrams.env_pool import AsyncEnvPool
+from diagrams.envs.pool import AsyncEnvPool
 from diagrams.tasks import default_config
 from tests.diagrams.test_vector import FailOnLargeAction, InfoZoo, assert_same
 

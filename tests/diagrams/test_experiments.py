@@ -352,7 +352,7 @@ def test_the_goal_probes_are_labelled_variants_run_by_name_only():
 
 
 def test_a_truncated_transitions_file_is_refused_by_name(tmp_path):
-    from diagrams.experiments.jobs import load_transitions
+    from diagrams.pipeline import load_transitions
 
     path = tmp_path / "adl-transitions.npz"
     np.savez(path, state=np.zeros((4, 3)))

@@ -1,4 +1,4 @@
-"""The goal-conditioned view of the PSM tasks (diagrams.goal_env) and SAC with hindsight replay on it:
+"""The goal-conditioned view of the PSM tasks (diagrams.envs.goal) and SAC with hindsight replay on it:
 stable-baselines3's checker, the sparse reward against the env's own success on oracle episodes, relabelled
 batches, goal-free observations, and the `sac-her-sb3` control's place in the method registry."""
 
@@ -10,7 +10,7 @@ from dataclasses import fields, replace
 import numpy as np
 import pytest
 
-from diagrams.goal_env import GoalConditionedEnv, make_goal_env
+from diagrams.envs.goal import GoalConditionedEnv, make_goal_env
 from diagrams.methods import get_method
 from diagrams.runner import EpisodeRecord
 from diagrams.task_registry import get_task, task_names

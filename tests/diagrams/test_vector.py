@@ -1,4 +1,4 @@
-"""diagrams.vector.BatchedVectorEnv: N envs over W worker processes, the same envs as gymnasium's sync vector env."""
+"""diagrams.envs.vector.BatchedVectorEnv: N envs over W worker processes, the same envs as gymnasium's sync vector env."""
 
 from dataclasses import replace
 
@@ -9,8 +9,8 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import diagrams
 from diagrams.envs import make_vector_env
+from diagrams.envs.vector import BatchedVectorEnv, receive_soon, split
 from diagrams.tasks import default_config
-from diagrams.vector import BatchedVectorEnv, receive_soon, split
 
 
 def assert_same(a, b, where="info"):
@@ -317,7 +317,7 @@ def test_shared_diagram_blocks_step_exactly_as_the_sync_vector_env(task, autores
 
 
 def test_shared_diagram_only_for_gym_make_kinematic_envs_and_only_when_asked():
-    from diagrams.shared_diagram import SharedDiagram, shareable
+    from diagrams.envs.shared_diagram import SharedDiagram, shareable
 
     kinematic = [gym.make("dvrk/PsmReach-v0", mode="kinematic") for _ in range(2)]
     assert shareable(kinematic) and not shareable(kinematic[:1])
@@ -340,7 +340,7 @@ def test_shared_diagram_only_for_gym_make_kinematic_envs_and_only_when_asked():
 
 
 def test_a_shared_diagram_checks_every_action_before_any_env_moves():
-    from diagrams.shared_diagram import SharedDiagram
+    from diagrams.envs.shared_diagram import SharedDiagram
 
     shared_envs = [gym.make("dvrk/PsmReach-v0", mode="kinematic") for _ in range(2)]
     alone = [gym.make("dvrk/PsmReach-v0", mode="kinematic") for _ in range(2)]

@@ -200,7 +200,7 @@ for name, change in NPZ.items():
         TRUNCATE = "TRUNCATE" in "{change}"
         b = io.BytesIO(); np.savez(b, **f); data = b.getvalue()
         p = os.path.join(TMP, "t.npz"); open(p, "wb").write(data[:300] if TRUNCATE else data)
-        from diagrams.experiments.jobs import load_transitions
+        from diagrams.pipeline import load_transitions
         load_transitions(p)
         """,
     )

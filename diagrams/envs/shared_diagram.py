@@ -19,7 +19,7 @@ from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from diagrams.envs import DvrkTaskEnv
+from diagrams.envs.task_env import DvrkTaskEnv
 from diagrams.tasks.base import advance_one_period
 
 

@@ -1,6 +1,6 @@
 """`AsyncEnvPool`: N envs in W processes, stepped one batch at a time as each batch's answer arrives.
 
-A lockstep vector env (gymnasium's, diagrams.vector.BatchedVectorEnv) ends every step when its slowest
+A lockstep vector env (gymnasium's, diagrams.envs.vector.BatchedVectorEnv) ends every step when its slowest
 process does, and on a shared virtual machine the processes rarely run evenly: the straggler's lead is
 lost each step. This pool follows EnvPool's asynchronous mode instead: the envs form batches of
 `batch_size`, each process holds one or more batches, and `recv()` returns whichever batch has finished,
@@ -31,7 +31,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import concatenate, iterate
 
-from diagrams.vector import (
+from diagrams.envs.vector import (
     DEFAULT_SPIN_S,
     BatchJoiner,
     EnvBlock,
@@ -63,7 +63,7 @@ class AsyncEnvPool:
     gymnasium's (default next-step), applied to each env as SyncVectorEnv applies it; `spin_s`: how long
     each process polls for its next command or answer before it sleeps (waking a sleeping process is slow
     on virtual machines; 0 for more processes than free cores); `shared_diagram` (default True): a batch of
-    kinematic gym.make envs steps as one Drake Diagram (diagrams.shared_diagram), with the same results;
+    kinematic gym.make envs steps as one Drake Diagram (diagrams.envs.shared_diagram), with the same results;
     `local_batches` (None: 1, or all of them with one process): how many batches this process steps itself,
     the rest dealt to the workers. One leaves it time to coordinate: on 2 cores, 12 envs in batches of 4 ran
     faster with one batch here and two in the worker than 16 envs two and two (docs/history.md "Harder tasks").

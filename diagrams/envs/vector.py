@@ -12,7 +12,7 @@ What is left per step (the pipe round trip, joining the batches: a few tenths of
 once per step whatever the block size, so more envs per process amortise it.
 
 A block of kinematic task envs (gym.make's, two or more) steps as subsystems of one Drake Diagram under one
-Simulator (diagrams.shared_diagram): one advance per step for the block instead of one per env, which also
+Simulator (diagrams.envs.shared_diagram): one advance per step for the block instead of one per env, which also
 spares the cost of one process stepping several diagrams in turn (caches, per-call work).
 
 Env i is the same env, stepped the same way, as env i of gymnasium's SyncVectorEnv of the same env_fns:
@@ -35,7 +35,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import CloudpickleWrapper, batch_space, concatenate, iterate
 
-from diagrams.shared_diagram import SharedDiagram, shareable
+from diagrams.envs.shared_diagram import SharedDiagram, shareable
 
 DEFAULT_SPIN_S = 0.002  # covers a kinematic step and the caller's own work between steps
 
@@ -407,7 +407,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
     (default next-step). `spin_s`: how long each process polls its pipe before it sleeps on it (receive_soon;
     a worker between steps, this process for the workers' answers); 0 sleeps at once, for more processes
     than free cores, where polling takes a core from the others. `shared_diagram` (default True): a block of
-    two or more kinematic task envs made by gym.make steps as one Drake Diagram (diagrams.shared_diagram), one
+    two or more kinematic task envs made by gym.make steps as one Drake Diagram (diagrams.envs.shared_diagram), one
     simulator advance per step for the block, with the same results. `reset`, `step`, `call`, `get_attr`,
     `set_attr`, `render` and `close` behave as gymnasium's AsyncVectorEnv's.
     """
