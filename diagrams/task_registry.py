@@ -2,7 +2,7 @@
 
 A `TaskEntry` names the task, its gymnasium id, label and embodiment, whether it has a vision option, and
 where its config class, builder (a `diagrams.tasks.base.SimTask` subclass), TaskSpec function and oracle
-live. `diagrams.tasks` (TASK_NAMES, default_config, make_task, task_spec), `diagrams.ENV_IDS` and the
+live. `diagrams.tasks` (task_names, default_config, make_task, task_spec), `diagrams.ENV_IDS` and the
 gymnasium registrations, `diagrams.oracles` and `diagrams.envs` read this table; adding a task is one
 module in `diagrams/tasks/` plus one `register(TaskEntry(...))` line below.
 

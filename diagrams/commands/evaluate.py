@@ -16,12 +16,12 @@ import json
 
 import numpy as np
 
-from diagrams.tasks import TASK_NAMES
+from diagrams.tasks import task_names
 
 
 def register(parser):
     parser.add_argument("--policy", required=True, metavar="ZIP", help="a saved SB3 SAC policy (sb3-policy.zip)")
-    parser.add_argument("--task", required=True, choices=TASK_NAMES)
+    parser.add_argument("--task", required=True, choices=task_names())
     parser.add_argument("--episodes", type=int, default=50, help="episodes to run (default 50)")
     parser.add_argument(
         "--seed", type=int, default=None, help="episode i resets with seed S * 100_003 + i (default 97)"

@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
-from diagrams.tasks import MODES, TASK_NAMES, VISIONS
+from diagrams.tasks import MODES, VISIONS, task_names
 
 
 def register(parser):
-    parser.add_argument("--task", required=True, choices=TASK_NAMES)
+    parser.add_argument("--task", required=True, choices=task_names())
     parser.add_argument("--episodes", type=int, default=10, help="episodes to run (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="episode i resets with seed S + i (default 0)")
     parser.add_argument("--mode", choices=MODES, default="kinematic")

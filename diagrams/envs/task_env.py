@@ -49,7 +49,7 @@ import numpy as np
 from gymnasium import spaces
 
 from diagrams.task_registry import get_task
-from diagrams.tasks import TASK_NAMES, default_config, make_task
+from diagrams.tasks import default_config, make_task, task_names
 from dvrk_drake import smallvec
 from sf_policy.validation import finite_array
 
@@ -113,8 +113,8 @@ class DvrkTaskEnv(gym.Env):
         render_mode: str | None = None,
         normalize: bool = True,
     ):
-        if task not in TASK_NAMES:
-            raise ValueError(f"task: expected one of {TASK_NAMES}, got {task!r}")
+        if task not in task_names():
+            raise ValueError(f"task: expected one of {task_names()}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: expected None or one of {self.metadata['render_modes']}, got {render_mode!r}"

@@ -5,8 +5,8 @@ diagrams.task_registry (name, gymnasium id, config, builder, spec, oracle).
 * ``make_task(name, config=None, meshcat=None) -> SimTask``: the built Diagram with reset/step.
 * ``default_config(name)``: the registered default configuration (the paper's C.2 for its three tasks).
 
-``TASK_NAMES``: every registered task, the paper's three (``psm-reach``, ``ecm-static``, ``ecm-active``)
-first.
+``task_names()``: every task registered now, the paper's three (``psm-reach``, ``ecm-static``,
+``ecm-active``) first; read live, so a task registered later is known everywhere at once.
 """
 
 from __future__ import annotations
@@ -23,10 +23,8 @@ from diagrams.tasks.config import (
 )
 from diagrams.tasks.spec import image_jacobian, task_spec
 
-TASK_NAMES = task_names()
-
 __all__ = [
-    "TASK_NAMES",
+    "task_names",
     "MODES",
     "VISIONS",
     "CONTROL_PERIOD",

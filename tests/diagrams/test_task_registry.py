@@ -46,9 +46,9 @@ def test_no_name_dispatch_on_task_strings_outside_the_registry():
 
 
 def test_every_registered_task_has_its_gym_id_and_the_views_follow_the_table():
-    from diagrams.tasks import TASK_NAMES
+    from diagrams.tasks import task_names
 
-    assert TASK_NAMES == tuple(TASKS) and TASK_NAMES[:3] == ("psm-reach", "ecm-static", "ecm-active")
+    assert task_names() == tuple(TASKS) and task_names()[:3] == ("psm-reach", "ecm-static", "ecm-active")
     assert task_registry.task_names(("paper",)) == ("psm-reach", "ecm-static", "ecm-active")
     for name, entry in TASKS.items():
         assert diagrams.ENV_IDS[name] == entry.env_id and entry.env_id in gym.registry
@@ -70,3 +70,23 @@ def test_registration_and_lookup_errors_name_the_field():
         with pytest.raises(ValueError, match=message):
             register(TaskEntry(**fields))
     assert "x" not in TASKS
+
+
+def test_a_task_registered_later_is_known_to_the_env_and_the_commands():
+    from dataclasses import replace
+
+    from diagrams.envs.task_env import DvrkTaskEnv
+    from diagrams.tasks import task_names
+
+    late = replace(get_task("psm-reach"), name="psm-reach-late", env_id="dvrk/PsmReachLate-v0")
+    task_registry.register(late)
+    try:
+        assert "psm-reach-late" in task_names()
+        env = DvrkTaskEnv(task="psm-reach-late")
+        observation, _ = env.reset(seed=0)
+        assert observation.shape == (3,)
+        env.close()
+    finally:
+        del TASKS["psm-reach-late"]
+    with pytest.raises(ValueError, match="task: expected one of"):
+        DvrkTaskEnv(task="psm-reach-late")
