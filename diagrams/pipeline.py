@@ -31,7 +31,6 @@ from sf_policy.adl.rewards import task_families
 from sf_policy.checkpoint import package_version
 from sf_policy.pretrain import PretrainConfig, group_transitions, pretrain
 
-TASKS = task_names()
 PAPER_TASKS = task_names(("paper",))
 
 
@@ -105,8 +104,8 @@ class PretrainRequest:
 
 def task_spec_for(task: str, vision: str | None = None):
     """The task's TaskSpec under its default config, with `vision` applied when the task has that option."""
-    if task not in TASKS:
-        raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
+    if task not in task_names():
+        raise ValueError(f"task: expected one of {task_names()}, got {task!r}")
     from diagrams.tasks import default_config, task_spec
 
     config = None

@@ -54,6 +54,13 @@ class TaskEntry:
     # "module:function", function(task_spec) -> rule(observation) -> {action index: value}: how a path follower
     # (adl-replay, the scripted reference) sets the extra actions beyond the tip and the jaw; None: they stay 0.
     wrist_rule: str | None = None
+    # Episodes per run under each experiment profile (diagrams.experiments.profiles, by name): the comparison's,
+    # the ablations'; and the demo's. 'paper' is Table 2's; the harder tier's are the project's own (the paper
+    # has no such tasks). 'quick' leaves MBPO room to converge after its 5000-step random warm-up (about 17 PSM,
+    # 34 ECM static and 7 ECM tracking episodes) plus the metrics' 10-episode window.
+    episodes: dict = field(default_factory=lambda: {"paper": 200, "quick": 45})
+    ablation_episodes: dict = field(default_factory=lambda: {"paper": 200, "quick": 15})
+    demo_episodes: int = 10
 
     @property
     def lifts_object(self) -> bool:
@@ -120,11 +127,25 @@ def register(entry: TaskEntry) -> TaskEntry:
             f"TaskEntry.goal ({entry.name}): expected achieved in {GOAL_ACHIEVERS} and context (start, stop) "
             f"with 0 <= start <= stop, got {entry.goal!r}"
         )
+    for field_name in ("episodes", "ablation_episodes"):
+        budgets = getattr(entry, field_name)
+        if not isinstance(budgets, dict) or not all(_positive_int(n) for n in budgets.values()):
+            raise ValueError(
+                f"TaskEntry.{field_name} ({entry.name}): expected {{profile name: positive episodes}}, got {budgets!r}"
+            )
+    if not _positive_int(entry.demo_episodes):
+        raise ValueError(
+            f"TaskEntry.demo_episodes ({entry.name}): expected a positive integer, got {entry.demo_episodes!r}"
+        )
     missing = [name for name in entry.fixed_fields if name not in entry.config_defaults]
     if missing:
         raise ValueError(f"TaskEntry.fixed_fields ({entry.name}): {missing} need a value in config_defaults")
     TASKS[entry.name] = entry
     return entry
+
+
+def _positive_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
 
 
 def get_task(name: str) -> TaskEntry:
@@ -177,6 +198,7 @@ register(
         config_defaults={"moving": False},
         fixed_fields=("moving",),
         vision=True,
+        episodes={"paper": 200, "quick": 60},
     )
 )
 register(
@@ -198,6 +220,11 @@ register(
         },
         fixed_fields=("moving",),
         vision=True,
+        # The paper's Table 2: 100 episodes; quick: the ablations' 10 is the metrics' 10-episode window, below
+        # which no run can count as converged.
+        episodes={"paper": 100, "quick": 20},
+        ablation_episodes={"paper": 100, "quick": 10},
+        demo_episodes=5,
     )
 )
 register(

@@ -60,7 +60,7 @@ def run(args) -> int:
 
     try:
         profile = experiments.profile_from_args(args)
-        tasks = None if args.tasks is None else experiments.parse_list(args.tasks, experiments.TASKS, "--tasks")
+        tasks = None if args.tasks is None else experiments.parse_list(args.tasks, experiments.task_names(), "--tasks")
         studies = list(experiments.STUDIES) if args.study == "all" else [args.study]
         for study in studies:
             experiments.check_study_tasks(study, profile, tasks)

@@ -24,7 +24,6 @@ import sys
 import numpy as np
 
 from diagrams.pipeline import (
-    TASKS,
     PretrainRequest,
     cached_checkpoint,
     load_task_config,
@@ -32,14 +31,14 @@ from diagrams.pipeline import (
     make_sf_agent,
     resolve_skills,
 )
-from diagrams.task_registry import task_adl_set
+from diagrams.task_registry import task_adl_set, task_names
 
 DEFAULT_CACHE = "runs/cache"
 DEFAULT_PRETRAIN_STEPS = 3000
 
 
 def register(parser):
-    parser.add_argument("--task", required=True, choices=TASKS)
+    parser.add_argument("--task", required=True, choices=task_names())
     parser.add_argument("--checkpoint", default=None, help="pretrained modules (default: pretrain and cache)")
     parser.add_argument(
         "--skills",

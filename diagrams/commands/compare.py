@@ -34,14 +34,14 @@ def _epilog() -> str:
 
 
 def register(parser):
-    from diagrams.experiments import DEFAULT_METHODS, METHODS, PAPER_TASKS, PROFILES, TASKS
+    from diagrams.experiments import DEFAULT_METHODS, METHODS, PAPER_TASKS, PROFILES, task_names
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = _epilog()
     parser.add_argument(
         "--tasks",
         default=",".join(PAPER_TASKS),
-        help=f"comma-separated tasks (default the paper's three; any of {','.join(TASKS)})",
+        help=f"comma-separated tasks (default the paper's three; any of {','.join(task_names())})",
     )
     parser.add_argument(
         "--methods",
@@ -103,7 +103,7 @@ def run(args) -> int:
     from diagrams import experiments
 
     try:
-        tasks = experiments.parse_list(args.tasks, experiments.TASKS, "--tasks")
+        tasks = experiments.parse_list(args.tasks, experiments.task_names(), "--tasks")
         methods = experiments.parse_list(args.methods, experiments.METHODS, "--methods")
         profile = experiments.profile_from_args(args)
         if args.mode is not None:

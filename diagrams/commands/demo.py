@@ -22,9 +22,9 @@ import time
 
 import numpy as np
 
-from diagrams.pipeline import PAPER_TASKS, TASKS, PretrainRequest, cached_checkpoint, make_env
+from diagrams.pipeline import PAPER_TASKS, PretrainRequest, cached_checkpoint, make_env
+from diagrams.task_registry import get_task, task_names
 
-DEFAULT_EPISODES = {"psm-reach": 10, "ecm-static": 10, "ecm-active": 5}
 DEFAULT_PRETRAIN_STEPS = 3000
 DEFAULT_SEEDS = 3
 DEMO_METHODS = ("sf-gpi", "sf-gpi-nonhuman", "greedy-z", "sac-sb3")
@@ -35,13 +35,15 @@ def register(parser):
     parser.add_argument(
         "--tasks",
         default=",".join(PAPER_TASKS),
-        help=f"comma-separated tasks (default the paper's three; any of {', '.join(TASKS)})",
+        help=f"comma-separated tasks (default the paper's three; any of {', '.join(task_names())})",
     )
     parser.add_argument(
         "--episodes",
         type=int,
         default=None,
-        help="episodes per task (default " + ", ".join(f"{t} {n}" for t, n in DEFAULT_EPISODES.items()) + ")",
+        help="episodes per task (default each task's TaskEntry.demo_episodes: "
+        + ", ".join(f"{t} {get_task(t).demo_episodes}" for t in PAPER_TASKS)
+        + ")",
     )
     parser.add_argument("--pretrain-steps", type=int, default=DEFAULT_PRETRAIN_STEPS)
     parser.add_argument(
@@ -67,9 +69,9 @@ def register(parser):
 
 def _tasks(text: str) -> list[str]:
     tasks = [t.strip() for t in text.split(",") if t.strip()]
-    unknown = [t for t in tasks if t not in TASKS]
+    unknown = [t for t in tasks if t not in task_names()]
     if not tasks or unknown:
-        raise ValueError(f"--tasks: expected a comma-separated subset of {TASKS}, got {text!r}")
+        raise ValueError(f"--tasks: expected a comma-separated subset of {task_names()}, got {text!r}")
     return tasks
 
 
@@ -169,7 +171,7 @@ def run(args) -> int:
     with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=spawn) as pool:
         pretrained = {(m, t): pool.submit(_checkpoint, m, t, args, out) for t in tasks for m in methods}
         for number, task in enumerate(tasks, start=1):
-            episodes = args.episodes or DEFAULT_EPISODES.get(task, 10)
+            episodes = args.episodes or get_task(task).demo_episodes
             row = {"episodes": episodes, "methods": {}}
             curves = {}
             checkpoints = {method: pretrained[method, task].result() for method in methods}

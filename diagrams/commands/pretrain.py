@@ -13,8 +13,8 @@ from __future__ import annotations
 import json
 import sys
 
-from diagrams.pipeline import TASKS, PretrainRequest, pretrain_checkpoint
-from diagrams.task_registry import task_adl_set
+from diagrams.pipeline import PretrainRequest, pretrain_checkpoint
+from diagrams.task_registry import task_adl_set, task_names
 from sf_policy.pretrain import GROUPINGS, PretrainConfig
 
 
@@ -26,7 +26,7 @@ def register(parser):
         default=None,
         help="comma-separated activities or a set name (default: the task's set: ours, pick-place on a grasp task, over-object on psm-reach-around)",
     )
-    parser.add_argument("--task", required=True, choices=TASKS)
+    parser.add_argument("--task", required=True, choices=task_names())
     parser.add_argument("--out", required=True, help="checkpoint file to write")
     parser.add_argument("--steps", type=int, default=defaults.steps, help=f"gradient steps (default {defaults.steps})")
     parser.add_argument("--seed", type=int, default=defaults.seed)

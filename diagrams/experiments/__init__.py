@@ -60,11 +60,11 @@ from .profiles import (
     PAPER_TASKS,
     PROFILES,
     TASK_LABELS,
-    TASKS,
     ExperimentProfile,
     get_profile,
     parse_list,
     profile_from_args,
+    task_names,
 )
 from .report import TABLE_METRICS, aggregate, curves_by, headline, table_rows, write_learning_curves, write_table
 
@@ -108,7 +108,7 @@ __all__ = [
     "PAPER_TASKS",
     "PROFILES",
     "TASK_LABELS",
-    "TASKS",
+    "task_names",
     "ExperimentProfile",
     "get_profile",
     "parse_list",

@@ -10,7 +10,7 @@ from diagrams.methods import get_method
 from diagrams.sweep import job_id, load_result, run_sweep, write_json_atomic
 
 from .jobs import method_definition, method_pretraining, pretraining_outputs
-from .profiles import DEFAULT_METHODS, PAPER_TASKS, PROFILES, TASKS, ExperimentProfile
+from .profiles import DEFAULT_METHODS, PAPER_TASKS, PROFILES, ExperimentProfile, task_names
 from .report import aggregate, write_learning_curves, write_table
 
 
@@ -76,8 +76,8 @@ def compare(
             "ADL-prior methods"
         )
     for task in tasks:
-        if task not in TASKS:
-            raise ValueError(f"tasks: unknown {task!r}; expected names from {', '.join(TASKS)}")
+        if task not in task_names():
+            raise ValueError(f"tasks: unknown {task!r}; expected names from {', '.join(task_names())}")
     for method in methods:
         if not any(get_method(method).runs_on(t) for t in tasks):
             raise ValueError(f"methods: {method!r} runs on {get_method(method).scope()} only, none of {tasks}")

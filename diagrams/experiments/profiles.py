@@ -8,10 +8,10 @@ from dataclasses import dataclass, replace
 from diagrams.methods import METHODS as METHOD_REGISTRY
 from diagrams.methods import method_names
 from diagrams.task_registry import TASKS as TASK_REGISTRY
-from diagrams.task_registry import task_names
+from diagrams.task_registry import get_task, task_names
 
-# Every registered task may be run; compare defaults to the paper's three, the harder tier is named explicitly.
-TASKS = task_names()
+# Every registered task may be run (task_names(), read live); compare defaults to the paper's three, the
+# harder tier is named explicitly.
 PAPER_TASKS = task_names(("paper",))
 HARDER_TASKS = task_names(("extended",))
 # The methods and controls live in diagrams.methods (one registration each); these are views of it.
@@ -29,15 +29,9 @@ class ExperimentProfile:
 
     name: str
     description: str
-    # per-task episode budgets (the harder tier's are the project's: the paper has no such tasks)
-    episodes: tuple = (
-        ("psm-reach", 200),
-        ("ecm-static", 200),
-        ("ecm-active", 100),
-        ("psm-reach-around", 200),
-        ("psm-gauze-retrieve", 200),
-        ("psm-needle-pick", 200),
-    )
+    # Episodes per run: None, each task's own budget for this profile (TaskEntry.episodes[name]); a number, that
+    # many for every task (the command line's --episodes).
+    episodes: int | None = None
     seeds: int = 5
     mode: str = "multibody"  # task dynamics: 'kinematic' | 'multibody'
     vision: str = "rendered"  # ECM observations: 'analytic' (camera model) | 'rendered' (VTK + OpenCV)
@@ -50,28 +44,27 @@ class ExperimentProfile:
     gpi_candidates: int = 256
     baseline_profile: str = "paper"  # sf_policy.baselines profile
     smooth: int = 5  # learning-curve moving average (episodes) for the plots only
-    ablation_episodes: tuple = (
-        ("psm-reach", 200),
-        ("ecm-static", 200),
-        ("ecm-active", 100),
-        ("psm-reach-around", 200),
-        ("psm-gauze-retrieve", 200),
-        ("psm-needle-pick", 200),
-    )
+    ablation_episodes: int | None = None  # the same for the ablations (TaskEntry.ablation_episodes)
     ablation_seeds: int = 5
     module_count_steps: int = 20000  # pretraining steps of the 10..32-module banks
     module_count_tasks: tuple = PAPER_TASKS
     workers: int = 1  # default local worker processes (the CLI's --workers overrides)
 
     def episodes_for(self, task: str, ablation: bool = False) -> int:
-        table = dict(self.ablation_episodes if ablation else self.episodes)
-        if task not in table:
-            raise ValueError(f"task: expected one of {tuple(table)}, got {task!r}")
-        return int(table[task])
+        count = self.ablation_episodes if ablation else self.episodes
+        if count is not None:
+            return int(count)
+        field_name = "ablation_episodes" if ablation else "episodes"
+        budgets = getattr(get_task(task), field_name)
+        if self.name not in budgets:
+            raise ValueError(
+                f"TaskEntry.{field_name} of {task!r}: no budget for profile {self.name!r} (it has {sorted(budgets)})"
+            )
+        return int(budgets[self.name])
 
     def describe(self, ablation: bool = False) -> str:
         """One line saying what the profile runs (the ablation budgets when `ablation`)."""
-        budgets = ", ".join(f"{TASK_LABELS[t]} {n}" for t, n in (self.ablation_episodes if ablation else self.episodes))
+        budgets = ", ".join(f"{get_task(t).label} {self.episodes_for(t, ablation)}" for t in task_names())
         seeds = self.ablation_seeds if ablation else self.seeds
         return (
             f"profile '{self.name}': {self.description}; episodes per run: {budgets}; {seeds} seed(s); "
@@ -98,31 +91,12 @@ PROFILES = {
         name="quick",
         description="a CPU smoke-scale run, NOT the paper's budgets: few episodes and seeds, kinematic dynamics, "
         "analytic vision, short pretraining, baselines with reduced compute",
-        # Budgets that leave MBPO room to converge after its 5000-step random warm-up (about 17 PSM, 34 ECM
-        # static and 7 ECM tracking episodes) plus the metrics' 10-episode window.
-        episodes=(
-            ("psm-reach", 45),
-            ("ecm-static", 60),
-            ("ecm-active", 20),
-            ("psm-reach-around", 45),
-            ("psm-gauze-retrieve", 45),
-            ("psm-needle-pick", 45),
-        ),
         seeds=3,
         mode="kinematic",
         vision="analytic",
         pretrain_steps=2000,
         baseline_profile="quick",
         smooth=3,
-        # ECM active at 10: fewer episodes than the metrics' 10-episode window can never count as converged
-        ablation_episodes=(
-            ("psm-reach", 15),
-            ("ecm-static", 15),
-            ("ecm-active", 10),
-            ("psm-reach-around", 15),
-            ("psm-gauze-retrieve", 15),
-            ("psm-needle-pick", 15),
-        ),
         ablation_seeds=3,
         module_count_steps=600,
         module_count_tasks=("psm-reach",),
@@ -148,8 +122,7 @@ def get_profile(name: str, **overrides) -> ExperimentProfile:
         count = changes["episodes"]
         if count < 1:
             raise ValueError(f"episodes: expected a positive integer, got {count}")
-        changes["episodes"] = tuple((t, count) for t, _ in profile.episodes)
-        changes.setdefault("ablation_episodes", tuple((t, count) for t, _ in profile.ablation_episodes))
+        changes.setdefault("ablation_episodes", count)
     for key in ("seeds", "pretrain_steps"):
         if key in changes and (not isinstance(changes[key], int) or changes[key] < 1):
             raise ValueError(f"{key}: expected a positive integer, got {changes[key]!r}")

@@ -94,7 +94,7 @@ def test_table_writer_markdown_csv_and_improvement_direction(tmp_path):
 
 def test_bad_names_are_refused():
     with pytest.raises(ValueError, match="--tasks: unknown 'psm'"):
-        experiments.parse_list("psm", experiments.TASKS, "--tasks")
+        experiments.parse_list("psm", experiments.task_names(), "--tasks")
     with pytest.raises(ValueError, match="profile"):
         experiments.get_profile("fast")
     with pytest.raises(ValueError, match="runs"):
@@ -207,7 +207,7 @@ def test_recorded_data_study_pretrains_on_the_shipped_human_recordings(tmp_path,
 
 def test_every_profile_budgets_every_registered_task():
     for profile in experiments.PROFILES.values():
-        for task in experiments.TASKS:
+        for task in experiments.task_names():
             assert profile.episodes_for(task) >= 1 and profile.episodes_for(task, ablation=True) >= 1
 
 
