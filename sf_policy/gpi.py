@@ -78,7 +78,7 @@ def sample_candidates(
     """(count, da) robot actions within [low, high]: zero, the previous action, local and uniform samples."""
     low = np.asarray(low, dtype=float)
     high = np.asarray(high, dtype=float)
-    if low.shape != high.shape or np.any(high < low):
+    if low.shape != high.shape or (high < low).any():
         raise ValueError(f"low/high: expected equal shapes with high >= low, got {low} and {high}")
     out = np.empty((count, low.size))
     fixed = min(count, 1 if previous is None else 2)
@@ -99,7 +99,12 @@ def sample_candidates(
         part += previous
         np.minimum(np.maximum(part, low, out=part), high, out=part)
     if uniform > 0:
-        out[fixed + local :] = rng.uniform(low, high, size=(uniform, low.size))
+        # = rng.uniform(low, high, size=(uniform, da)) bit for bit (numpy computes low + (high - low) * u from the
+        # same doubles, in the same order), without its broadcasting path: 8 µs instead of 58 µs here.
+        part = out[fixed + local :]
+        rng.random(out=part)
+        part *= high - low
+        part += low
     return out
 
 

@@ -1,5 +1,5 @@
 """The distilled ψ (sf_policy.distill) and its GPI precisions 'student' and 'distilled'; the small-batch value
-pass through torch's BLAS."""
+pass through torch's BLAS; candidate sampling bit for bit."""
 
 from __future__ import annotations
 
@@ -154,3 +154,39 @@ def test_agent_loads_the_student_beside_its_checkpoint_and_refuses_finetuning(di
     with pytest.raises(ValueError, match="teacher_psi_sha256"):
         SFGPIAgent(other, representation, spec, config, seed=0, student=student)
     assert psi_fingerprint(agent.bank) == student.teacher_psi_sha256
+
+
+def _reference_candidates(rng, low, high, count, previous, local_fraction, local_std):
+    """sample_candidates as it was written before its uniform part avoided rng.uniform's broadcasting path."""
+    out = np.empty((count, low.size))
+    fixed = min(count, 1 if previous is None else 2)
+    out[0] = np.minimum(np.maximum(0.0, low), high)
+    local = 0
+    if previous is not None:
+        previous = np.minimum(np.maximum(previous, low), high)
+        if fixed > 1:
+            out[1] = previous
+        local = int(round(local_fraction * count))
+    uniform = max(count - fixed - local, 0)
+    local = count - fixed - uniform
+    if local > 0:
+        part = out[fixed : fixed + local]
+        part[:] = rng.normal(size=(local, low.size))
+        part *= local_std * 0.5 * (high - low)
+        part += previous
+        np.minimum(np.maximum(part, low, out=part), high, out=part)
+    if uniform > 0:
+        out[fixed + local :] = rng.uniform(low, high, size=(uniform, low.size))
+    return out
+
+
+def test_candidate_sampling_draws_the_same_bits_as_rng_uniform():
+    for seed in range(300):
+        r = np.random.default_rng(seed)
+        count, da = int(r.integers(1, 400)), int(r.integers(1, 6))
+        low = r.uniform(-2, 0, size=da)
+        high = low if seed % 7 == 0 else low + r.uniform(0, 3, size=da)
+        previous = None if seed % 3 == 0 else r.uniform(-3, 3, size=da)
+        fast = sample_candidates(np.random.default_rng(seed), low, high, count, previous, 0.25, 0.2)
+        reference = _reference_candidates(np.random.default_rng(seed), low, high, count, previous, 0.25, 0.2)
+        assert np.array_equal(fast.view(np.uint64), reference.view(np.uint64)), seed
