@@ -42,6 +42,7 @@ import os
 import time
 from dataclasses import dataclass
 
+from diagrams.registry import Registry
 from diagrams.task_registry import get_task
 from sf_policy.adl import ACTIVITY_REWARDS, KNOWN_REWARD, NONHUMAN_ACTIVITIES
 
@@ -100,30 +101,24 @@ class Method:
         return self.task_scope or f"{'/'.join(self.embodiments)} tasks"
 
 
-METHODS: dict = {}
+METHODS: Registry = Registry("method")  # name -> Method
 
 
 def register(method: Method) -> Method:
+    METHODS.check_free(method.name)
     if method.kind not in KINDS:
         raise ValueError(f"Method.kind ({method.name}): expected one of {KINDS}, got {method.kind!r}")
-    if method.name in METHODS:
-        raise ValueError(f"method {method.name!r} is registered twice")
     if (method.build is None) == (method.runner is None):
         raise ValueError(f"method {method.name!r}: give exactly one of build and runner")
-    METHODS[method.name] = method
-    return method
+    return METHODS.add(method.name, method)
 
 
 def get_method(name: str) -> Method:
-    if name not in METHODS:
-        raise ValueError(f"method: unknown {name!r}; expected names from {', '.join(METHODS)}")
-    return METHODS[name]
+    return METHODS.lookup(name)
 
 
 def method_names(kinds=KINDS, default_only: bool = False) -> tuple:
-    return tuple(
-        name for name, method in METHODS.items() if method.kind in kinds and (method.in_default or not default_only)
-    )
+    return METHODS.names(lambda method: method.kind in kinds and (method.in_default or not default_only))
 
 
 def label(name: str) -> str:

@@ -15,6 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from importlib import import_module
 
+from diagrams.registry import Registry
+
 EMBODIMENTS = ("psm", "ecm")
 TIERS = ("paper", "extended")  # the paper's three tasks (C.2) | the harder tier
 
@@ -104,12 +106,11 @@ class TaskEntry:
         return _load(self.oracle)(task, gain)
 
 
-TASKS: dict[str, TaskEntry] = {}
+TASKS: Registry = Registry("task name")  # name -> TaskEntry
 
 
 def register(entry: TaskEntry) -> TaskEntry:
-    if entry.name in TASKS:
-        raise ValueError(f"task {entry.name!r} is registered twice")
+    TASKS.check_free(entry.name)
     if entry.embodiment not in EMBODIMENTS:
         raise ValueError(
             f"TaskEntry.embodiment ({entry.name}): expected one of {EMBODIMENTS}, got {entry.embodiment!r}"
@@ -140,8 +141,7 @@ def register(entry: TaskEntry) -> TaskEntry:
     missing = [name for name in entry.fixed_fields if name not in entry.config_defaults]
     if missing:
         raise ValueError(f"TaskEntry.fixed_fields ({entry.name}): {missing} need a value in config_defaults")
-    TASKS[entry.name] = entry
-    return entry
+    return TASKS.add(entry.name, entry)
 
 
 def _positive_int(value) -> bool:
@@ -149,9 +149,7 @@ def _positive_int(value) -> bool:
 
 
 def get_task(name: str) -> TaskEntry:
-    if name not in TASKS:
-        raise ValueError(f"task name: expected one of {tuple(TASKS)}, got {name!r}")
-    return TASKS[name]
+    return TASKS.lookup(name)
 
 
 def task_adl_set(name: str, default: str = "ours") -> str:
@@ -160,7 +158,7 @@ def task_adl_set(name: str, default: str = "ours") -> str:
 
 
 def task_names(tiers=TIERS) -> tuple:
-    return tuple(name for name, entry in TASKS.items() if entry.tier in tiers)
+    return TASKS.names(lambda entry: entry.tier in tiers)
 
 
 def _load(reference: str):

@@ -12,6 +12,7 @@ import numpy as np
 from diagrams.real.config import RealConfig
 from diagrams.real.figures import plot_error_over_time, plot_grasp_grid
 from diagrams.real.tasks import RealEcmTask, RealPsmGraspTask
+from diagrams.registry import Registry
 from dvrk_drake import kinematics
 
 # A jaw motion may take this many times jaw_steps while it keeps closing in by this fraction of the goal
@@ -403,9 +404,9 @@ class EcmTrackToolProtocol(_EcmProtocol):
         return out
 
 
-PROTOCOLS: dict[str, type[RealProtocol]] = {
-    protocol.name: protocol for protocol in (PsmReachGraspProtocol, EcmLocalizeProtocol, EcmTrackToolProtocol)
-}
+PROTOCOLS: Registry = Registry("real task")  # name -> RealProtocol subclass
+for _protocol in (PsmReachGraspProtocol, EcmLocalizeProtocol, EcmTrackToolProtocol):
+    PROTOCOLS.add(_protocol.name, _protocol)
 REAL_TASKS = tuple(PROTOCOLS)
 
 
