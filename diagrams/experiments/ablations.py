@@ -17,7 +17,7 @@ from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atom
 from diagrams.task_registry import task_adl_set
 
 from .jobs import method_definition, method_pretraining, pretrain_definition, result_logger, run_pretraining
-from .profiles import PAPER_TASKS, PROFILES, TASK_LABELS, ExperimentProfile
+from .profiles import PAPER_TASKS, PROFILES, ExperimentProfile, task_label
 from .report import TABLE_METRICS, aggregate, format_value, headline, with_interval, write_learning_curves
 
 # The paper's module numbering (Section 7.1): 1 spoon-pick, 2 measuring-cup scoop/pour, 3 fork-spear.
@@ -396,7 +396,7 @@ def write_study_table(summary: dict, folder, study: str, reference: str, header:
             ]
             c, d, j = stats["convergence_episodes"], stats["data_interactions"], stats["jumpstart"]
             lines.append(
-                f"| {TASK_LABELS.get(task, task)} | {label} | {modules} | {with_interval(c, 1)} | "
+                f"| {task_label(task)} | {label} | {modules} | {with_interval(c, 1)} | "
                 f"{with_interval(d, 0)} | {with_interval(j, 2)} | "
                 f"{stats['asymptotic_success']:.2f} | {stats['converged']}/{stats['seeds']} | "
                 f"{'–' if label == reference else format_value(gain, 1)} | "
@@ -482,12 +482,12 @@ def _run_activations(profile: ExperimentProfile, folder: pathlib.Path, workers, 
             activations,
             names,
             path,
-            f"{TASK_LABELS[task]}: module activations ({len(names)} modules, one episode)",
+            f"{task_label(task)}: module activations ({len(names)} modules, one episode)",
         )
         files[f"activations-{variant.label}-{task}"] = path
         third = max(1, len(activations) // 3)
         lines.append(
-            f"**{variant.label}, {TASK_LABELS[task]}** ({len(activations)} steps, score {value['scores'][0]:.2f}):"
+            f"**{variant.label}, {task_label(task)}** ({len(activations)} steps, score {value['scores'][0]:.2f}):"
         )
         lines.append("")
         lines.append("| module | mean | first third | last third |")

@@ -19,8 +19,16 @@ METHODS = method_names()
 DEFAULT_METHODS = method_names(default_only=True)  # compare's default list: every method but the probes
 BASELINES = method_names(("baseline",))
 CONTROLS = method_names(("control",))
-METHOD_LABELS = {name: m.label for name, m in METHOD_REGISTRY.items()}
-TASK_LABELS = {name: entry.label for name, entry in TASK_REGISTRY.items()}
+
+
+def method_label(name: str) -> str:
+    """The method's label for tables and plots, read live from its registration (the name if none)."""
+    return METHOD_REGISTRY[name].label if name in METHOD_REGISTRY else name
+
+
+def task_label(name: str) -> str:
+    """The task's label for tables and plots, read live from its registration (the name if none)."""
+    return TASK_REGISTRY[name].label if name in TASK_REGISTRY else name
 
 
 @dataclass(frozen=True)

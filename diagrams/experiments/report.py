@@ -13,7 +13,7 @@ import numpy as np
 from diagrams.methods import METHODS as METHOD_REGISTRY
 from diagrams.sweep import write_text_atomic
 
-from .profiles import METHOD_LABELS, TASK_LABELS
+from .profiles import method_label, task_label
 
 # (key in the JSON/CSV, field of LearningCurveMetrics, lower is better, table label)
 TABLE_METRICS = (
@@ -193,7 +193,7 @@ def write_table(summary: dict, run_dir, header: str = "", stem: str = "table2") 
     ]
     lines.append(
         "| Task | Metric | "
-        + " | ".join(METHOD_LABELS.get(m, m) for m in methods)
+        + " | ".join(method_label(m) for m in methods)
         + " | Imp.(x) | vs | Imp. vs MBPO (x) | Separates |"
     )
     lines.append("|---|---|" + "---|" * len(methods) + "---|---|---|---|")
@@ -209,10 +209,10 @@ def write_table(summary: dict, run_dir, header: str = "", stem: str = "table2") 
                 text += f" (c {cell['censored']}/{cell['seeds']})"
             cells.append(text)
         factor = "–" if row["improvement"] is None else format_value(row["improvement"], 2)
-        versus = "–" if row["versus"] is None else METHOD_LABELS.get(row["versus"], row["versus"])
+        versus = "–" if row["versus"] is None else method_label(row["versus"])
         mbpo = "–" if row["improvement_vs_mbpo"] is None else format_value(row["improvement_vs_mbpo"], 2)
         lines.append(
-            f"| {TASK_LABELS.get(row['task'], row['task'])} | {row['label']} | "
+            f"| {task_label(row['task'])} | {row['label']} | "
             + " | ".join(cells)
             + f" | {factor} | {versus} | {mbpo} | {row['separation']} |"
         )
@@ -285,11 +285,11 @@ def write_learning_curves(runs: list, run_dir, tasks, methods, smooth: int = 1, 
         curves = curves_by(runs, task, "method", list(methods))
         if not curves:
             continue
-        named = {METHOD_LABELS.get(m, m): v for m, v in curves.items()}
+        named = {method_label(m): v for m, v in curves.items()}
         smoothing = max(1, min(int(smooth), min(v.shape[1] for v in named.values())))
         path = pathlib.Path(run_dir) / f"{prefix}-{task}.png"
         plot_learning_curves(
-            named, path, f"{TASK_LABELS[task]}: episode score (mean, min-max band over seeds)", smooth=smoothing
+            named, path, f"{task_label(task)}: episode score (mean, min-max band over seeds)", smooth=smoothing
         )
         files[f"curves-{task}"] = path
     return files
