@@ -234,27 +234,32 @@ def write_torch_atomic(payload: dict, path) -> Path:
     return path
 
 
+def read_torch_payload(path: Path, kind: str, file_format: str, version: int, fields) -> dict:
+    """The tensors-only torch file at `path` (a regular, bounded file: never a FIFO or a device), checked for
+    its 'format', 'format_version' and `fields`; ValueError names the file (as a `kind`) and the field."""
+    data = read_data_file(path, kind)
+    try:
+        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as error:
+        raise ValueError(f"{kind} {path}: not a readable {kind} file ({error})") from error
+    if not isinstance(payload, dict) or payload.get("format") != file_format:
+        got = payload.get("format") if isinstance(payload, dict) else None
+        raise ValueError(f"{kind} {path}: field 'format' is {got!r}, expected {file_format!r}")
+    if payload.get("format_version") != version:
+        raise ValueError(
+            f"{kind} {path}: field 'format_version' is {payload.get('format_version')!r}, this build reads {version}"
+        )
+    missing = [key for key in fields if key not in payload]
+    if missing:
+        raise ValueError(f"{kind} {path}: missing field {missing[0]!r} (a {kind} file has {list(fields)})")
+    return payload
+
+
 def load_checkpoint(path, expected: dict | None = None) -> Checkpoint:
     path = Path(path)
     if not path.exists():
         raise ValueError(f"checkpoint: no such file {path}")
-    data = read_data_file(path, "checkpoint")  # a regular file, bounded: never a FIFO or a device
-    try:
-        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as error:
-        raise ValueError(f"checkpoint {path}: not a readable checkpoint ({error})") from error
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise ValueError(
-            f"checkpoint {path}: field 'format' is {payload.get('format') if isinstance(payload, dict) else None!r}, expected {FORMAT!r}"
-        )
-    if payload.get("format_version") != FORMAT_VERSION:
-        raise ValueError(
-            f"checkpoint {path}: field 'format_version' is {payload.get('format_version')!r}, "
-            f"this build reads {FORMAT_VERSION}"
-        )
-    missing = [key for key in REQUIRED_FIELDS if key not in payload]
-    if missing:
-        raise ValueError(f"checkpoint {path}: missing field {missing[0]!r} (a checkpoint has {list(REQUIRED_FIELDS)})")
+    payload = read_torch_payload(path, "checkpoint", FORMAT, FORMAT_VERSION, REQUIRED_FIELDS)
     if "sha256" not in payload:
         warnings.warn(
             f"checkpoint {path}: written without a tensor checksum; its integrity cannot be checked", stacklevel=2

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,9 +35,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from sf_policy.checkpoint import write_torch_atomic
+from sf_policy.checkpoint import read_torch_payload, write_torch_atomic
 from sf_policy.networks import ModuleShape, StackedMLP
-from sf_policy.validation import read_data_file
 
 STUDENT_FORMAT = "dvrk-sf/psi-student"
 STUDENT_FORMAT_VERSION = 1
@@ -376,22 +374,7 @@ def load_student(path, bank=None) -> PsiStudent:
     path = Path(path)
     if not path.exists():
         raise ValueError(f"student: no such file {path}")
-    data = read_data_file(path, "student")
-    try:
-        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as error:
-        raise ValueError(f"student {path}: not a readable student file ({error})") from error
-    if not isinstance(payload, dict) or payload.get("format") != STUDENT_FORMAT:
-        got = payload.get("format") if isinstance(payload, dict) else None
-        raise ValueError(f"student {path}: field 'format' is {got!r}, expected {STUDENT_FORMAT!r}")
-    if payload.get("format_version") != STUDENT_FORMAT_VERSION:
-        raise ValueError(
-            f"student {path}: field 'format_version' is {payload.get('format_version')!r}, "
-            f"this build reads {STUDENT_FORMAT_VERSION}"
-        )
-    missing = [key for key in STUDENT_FIELDS if key not in payload]
-    if missing:
-        raise ValueError(f"student {path}: missing field {missing[0]!r} (a student file has {list(STUDENT_FIELDS)})")
+    payload = read_torch_payload(path, "student", STUDENT_FORMAT, STUDENT_FORMAT_VERSION, STUDENT_FIELDS)
     state = payload["student_state"]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise ValueError(f"student {path}: field 'student_state' is not a dict of tensors")
