@@ -67,6 +67,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.steps < 1 or args.episodes < 1:
         parser.error(f"--steps and --episodes: expected positive integers, got {args.steps}, {args.episodes}")
+    if args.max_episode_steps is not None and args.max_episode_steps < 1:
+        parser.error(f"--max-episode-steps: expected a positive integer, got {args.max_episode_steps}")
     options = {} if args.max_episode_steps is None else {"max_episode_steps": args.max_episode_steps}
     print(json.dumps(first_experiment(args.env_id, args.steps, args.seed, args.episodes, options)))
     return 0

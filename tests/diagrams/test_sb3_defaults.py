@@ -22,3 +22,9 @@ def test_it_refuses_a_budget_that_is_not_positive(capsys):
     with pytest.raises(SystemExit) as stop:
         sb3_defaults.main(["dvrk/PsmReach-v0", "--steps", "0"])
     assert stop.value.code == 2 and "--steps" in capsys.readouterr().err
+
+
+def test_it_refuses_an_episode_length_that_is_not_positive(capsys):
+    with pytest.raises(SystemExit) as stop:
+        sb3_defaults.main(["dvrk/PsmReach-v0", "--max-episode-steps", "0"])
+    assert stop.value.code == 2 and "--max-episode-steps" in capsys.readouterr().err
