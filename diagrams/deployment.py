@@ -204,8 +204,8 @@ class DeployedEpisode:
     solver_failure: bool = False  # ended because the contact solver could not take a step (multibody)
 
     def episode_record(self, episode: int):
-        """As the env loop's `diagrams.runner.EpisodeRecord` (episode index `episode`)."""
-        from diagrams.runner import EpisodeRecord
+        """As the env loop's `diagrams.learners.runner.EpisodeRecord` (episode index `episode`)."""
+        from diagrams.learners.runner import EpisodeRecord
 
         return EpisodeRecord(
             episode, self.score, self.success, self.steps, self.episode_return, self.wall_seconds, self.solver_failure
@@ -333,7 +333,7 @@ class NormalizedEnvPolicy:
 def deployed_policy_scores(predict, env, episodes: int, seed: int, deterministic: bool = True):
     """(scores, steps) of `episodes` episodes of ``env``'s task with a policy trained on that normalised env
     acting inside the task's diagram; episode i resets with seed ``seed * 100_003 + i`` as the env would."""
-    from diagrams.runner import EPISODE_SEED_STRIDE
+    from diagrams.learners.runner import EPISODE_SEED_STRIDE
 
     runner = SimulatedEpisodes(env.unwrapped.task, NormalizedEnvPolicy(predict, env, deterministic))
     results = [runner.run(int(seed) * EPISODE_SEED_STRIDE + i, i) for i in range(int(episodes))]

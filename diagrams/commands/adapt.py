@@ -9,7 +9,7 @@ reward); generalized policy improvement over the modules picks each action. With
 modules are pretrained on the built-in ADL set (`--skills`, default `ours`: spoon-pick, fork-spear,
 measuring-cup-scoop-pour) and cached in `--cache`. Prints one line per episode; with `--json` the last
 line is {"task", "seed", "jumpstart", "successes", "scores", "steps"}; jumpstart is the mean score of
-the first five episodes (Table 2). `--trace` writes every step as JSON lines (diagrams.runner.StepTrace),
+the first five episodes (Table 2). `--trace` writes every step as JSON lines (diagrams.learners.runner.StepTrace),
 what a failed adaptation is diagnosed from: e.g. one reward far off the rest, then |w_Surg| jumping.
 With `--meshcat` the agent runs inside the task's diagram as the policy LeafSystem, learning through its
 reward port (`diagrams.deployment.SimulatedEpisodes`), at real time; the trace's |w_Surg| is then read at the
@@ -94,8 +94,8 @@ def checkpoint_for(args, progress: bool = True) -> str:
 
 
 def run(args) -> int:
+    from diagrams.learners.runner import StepTrace, run_episode
     from diagrams.recording import finish_recording, start_recording, viewer_for
-    from diagrams.runner import StepTrace, run_episode
     from sf_policy.agents import SFGPIConfig
 
     if args.episodes < 1:

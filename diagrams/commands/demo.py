@@ -56,7 +56,7 @@ def register(parser):
     parser.add_argument(
         "--methods",
         default=",".join(DEMO_METHODS),
-        help=f"methods to run (default {','.join(DEMO_METHODS)}; any of diagrams.methods)",
+        help=f"methods to run (default {','.join(DEMO_METHODS)}; any of diagrams.learners.methods)",
     )
     parser.add_argument(
         "--workers",
@@ -77,7 +77,7 @@ def _tasks(text: str) -> list[str]:
 
 def _checkpoint(method: str, task: str, args, out: pathlib.Path):
     """The cached modules `method` needs on `task` (None when it needs none)."""
-    from diagrams.methods import get_method
+    from diagrams.learners.methods import get_method
     from sf_policy.adl import adl_set
 
     recipe = get_method(method).pretraining
@@ -100,9 +100,9 @@ def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, re
     the same goals for every method); `record_to` records the first episode as a Meshcat page, and then the
     whole run steps the agent inside the task's diagram (the observations it sees are float64, not the env's
     float32)."""
-    from diagrams.methods import BuildContext, get_method
+    from diagrams.learners.methods import BuildContext, get_method
+    from diagrams.learners.runner import EpisodeRecord, run_episode
     from diagrams.recording import finish_recording, start_recording, viewer_for
-    from diagrams.runner import EpisodeRecord, run_episode
     from diagrams.tasks import default_config
 
     entry = get_method(method)
@@ -134,7 +134,7 @@ def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, re
 
 
 def run(args) -> int:
-    from diagrams.methods import get_method
+    from diagrams.learners.methods import get_method
     from diagrams.plots import plot_learning_curves
     from diagrams.task_registry import get_task
     from sf_policy.metrics import bootstrap_interval, jumpstart

@@ -31,7 +31,7 @@ def register(parser):
 
 
 def run(args) -> int:
-    from diagrams.sb3_runner import EVALUATION_SEED, evaluate_sb3_policy
+    from diagrams.learners.sb3_runner import EVALUATION_SEED, evaluate_sb3_policy
 
     if args.episodes < 1:
         print(f"dvrk-sf evaluate: --episodes must be >= 1, got {args.episodes}")

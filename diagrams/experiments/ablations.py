@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from diagrams.methods import get_method
+from diagrams.learners.methods import get_method
 from diagrams.pipeline import task_spec_for
 from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atomic
 from diagrams.task_registry import task_adl_set
@@ -213,7 +213,7 @@ def run_study(
     controls=ABLATION_CONTROLS,
     tasks=None,
 ) -> StudyResult:
-    """Run one Section 7 study end to end, with the `controls` (diagrams.methods) as extra arms on every task;
+    """Run one Section 7 study end to end, with the `controls` (diagrams.learners.methods) as extra arms on every task;
     `tasks` replaces the study's own tasks (e.g. the harder tier); writes `<study>.md/.csv` and its PNG plots
     into `run_dir/<study>`."""
     if study not in STUDIES:
@@ -340,7 +340,7 @@ def write_study_table(summary: dict, folder, study: str, reference: str, header:
         f"Mean [95 % bootstrap interval] over seeds (pretraining and adaptation seeds vary together). "
         f"'gain of {reference}' = percent fewer real steps to converge for '{reference}' than for that row "
         f"(positive: {reference} is more sample-efficient); 'separates' = whether {reference}'s intervals and "
-        "that row's do not overlap, per metric (conv. / data / jump.). Controls (diagrams.methods) are extra rows.",
+        "that row's do not overlap, per metric (conv. / data / jump.). Controls (diagrams.learners.methods) are extra rows.",
         "",
         f"| Task | Arm | Modules | Conv. (episodes) | Data (env steps) | Jump. | Asymptotic | converged | "
         f"gain of {reference} (%) | separates (conv./data/jump.) |",

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pathlib
 from dataclasses import asdict, dataclass, field
 
-from diagrams.methods import get_method
+from diagrams.learners.methods import get_method
 from diagrams.sweep import job_id, load_result, run_sweep, write_json_atomic
 
 from .jobs import method_definition, method_pretraining, pretraining_outputs

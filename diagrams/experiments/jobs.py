@@ -17,7 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from diagrams.methods import BuildContext, get_method
+from diagrams.learners.methods import BuildContext, get_method
 from diagrams.sweep import job_id, run_sweep
 from diagrams.task_registry import get_task, task_adl_set
 from sf_policy.adl.rewards import ACTIVITY_REWARDS
@@ -200,7 +200,7 @@ def build_agent(
     adl: str | None = None,
     skills=None,
 ):
-    """The agent of `method` (diagrams.methods) for the task `spec`; returns (agent, setup stats). `adl` and
+    """The agent of `method` (diagrams.learners.methods) for the task `spec`; returns (agent, setup stats). `adl` and
     `skills`: the run's human data, for the methods whose data follow it."""
     entry = get_method(method)
     if entry.build is None:
@@ -240,7 +240,7 @@ def method_job(
     `output_dir`, where it leaves its final policy."""
     import torch
 
-    from diagrams.runner import EpisodeRecord, run_episodes
+    from diagrams.learners.runner import EpisodeRecord, run_episodes
     from sf_policy.metrics import summarize
 
     pin_native_threads(1)

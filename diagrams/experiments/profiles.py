@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from diagrams.methods import METHODS as METHOD_REGISTRY
-from diagrams.methods import method_names
+from diagrams.learners.methods import METHODS as METHOD_REGISTRY
+from diagrams.learners.methods import method_names
 from diagrams.task_registry import TASKS as TASK_REGISTRY
 from diagrams.task_registry import get_task, task_names
 
@@ -14,7 +14,7 @@ from diagrams.task_registry import get_task, task_names
 # harder tier is named explicitly.
 PAPER_TASKS = task_names(("paper",))
 HARDER_TASKS = task_names(("extended",))
-# The methods and controls live in diagrams.methods (one registration each); these are views of it.
+# The methods and controls live in diagrams.learners.methods (one registration each); these are views of it.
 METHODS = method_names()
 DEFAULT_METHODS = method_names(default_only=True)  # compare's default list: every method but the probes
 BASELINES = method_names(("baseline",))

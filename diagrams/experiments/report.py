@@ -10,7 +10,7 @@ import pathlib
 
 import numpy as np
 
-from diagrams.methods import METHODS as METHOD_REGISTRY
+from diagrams.learners.methods import METHODS as METHOD_REGISTRY
 from diagrams.sweep import write_text_atomic
 
 from .profiles import method_label, task_label
@@ -219,7 +219,7 @@ def write_table(summary: dict, run_dir, header: str = "", stem: str = "table2") 
     lines += ["", "Definitions (sf_policy.metrics):", ""]
     for key in ("convergence_episode", "data_efficiency", "jumpstart", "improvement_factor", "interval", "separates"):
         lines.append(f"- **{key}**: {DEFINITIONS[key]}")
-    lines += ["", "Methods (diagrams.methods):", ""]
+    lines += ["", "Methods (diagrams.learners.methods):", ""]
     for method in methods:
         if method in METHOD_REGISTRY:
             entry = METHOD_REGISTRY[method]

@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from diagrams.runner import EPISODE_SEED_STRIDE
-from diagrams.sb3_runner import EVALUATION_SEED, require_sb3
+from diagrams.learners.runner import EPISODE_SEED_STRIDE
+from diagrams.learners.sb3_runner import EVALUATION_SEED, require_sb3
 from sf_policy.threads import pin_native_threads
 
 

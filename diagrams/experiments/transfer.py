@@ -68,7 +68,7 @@ def read_results(run_dir) -> list[dict]:
 
 def run_figures(value: dict) -> dict:
     """One job's figures (FIGURES keys); held-out ones only where their files exist."""
-    from diagrams.runner import episode_success
+    from diagrams.learners.runner import episode_success
     from diagrams.tasks import task_spec
 
     spec = task_spec(value["task"])
@@ -223,9 +223,9 @@ def transfer_report(run_dir) -> tuple[dict, str]:
 
 def evaluate_finished_learners(run_dir, episodes: int = 50, modes=("kinematic", "multibody"), log=None) -> list:
     """Held-out success of every finished SB3 learner job of the run folder that has none yet: its saved policy
-    (`sb3-policy.zip`) on `episodes` evaluation episodes per mode (`diagrams.sb3_runner.evaluate_sb3_policy`,
+    (`sb3-policy.zip`) on `episodes` evaluation episodes per mode (`diagrams.learners.sb3_runner.evaluate_sb3_policy`,
     the episodes `dvrk-sf evaluate` runs), written atomically beside the job as heldout-<mode>.json."""
-    from diagrams.sb3_runner import POLICY_FILE, evaluate_sb3_policy
+    from diagrams.learners.sb3_runner import POLICY_FILE, evaluate_sb3_policy
     from diagrams.sweep import write_json_atomic
 
     from .jobs import task_config

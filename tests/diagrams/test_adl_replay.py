@@ -1,6 +1,6 @@
-"""Human motion executed on the robot (diagrams.adl_replay): replay and the scripted reference on the real
+"""Human motion executed on the robot (diagrams.learners.adl_replay): replay and the scripted reference on the real
 task envs, data refused by name, the prior collected in the learner's own env, and SB3 SAC+HER learning with
-half of every batch from that prior (diagrams.prior_buffer), resumable like the plain learner."""
+half of every batch from that prior (diagrams.learners.prior_buffer), resumable like the plain learner."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from diagrams.adl_replay import ReplayData, prior_episodes, replay_agent, scripted_agent
+from diagrams.learners.adl_replay import ReplayData, prior_episodes, replay_agent, scripted_agent
+from diagrams.learners.runner import run_episodes
 from diagrams.pipeline import make_env
-from diagrams.runner import run_episodes
 from diagrams.tasks import default_config
 
 OURS = ReplayData("builtin", ("spoon-pick", "fork-spear", "measuring-cup-scoop-pour"))
@@ -55,7 +55,7 @@ def test_a_grasp_task_refuses_trials_without_a_grasp_channel_and_replays_those_w
 
 
 def test_the_prior_is_collected_in_the_learners_env_on_seeds_of_its_own():
-    from diagrams.sb3_runner import make_env as learner_env
+    from diagrams.learners.sb3_runner import make_env as learner_env
 
     env = learner_env("psm-reach-around", None, goal_conditioned=True)
     prior = prior_episodes(env, "replay", seed=0, data=OURS, transitions=120)
@@ -82,9 +82,9 @@ SMALL = {"batch_size": 16, "learning_starts": 40, "buffer_size": 5000, "policy_k
 def test_half_of_every_batch_comes_from_the_prior():
     from stable_baselines3 import SAC
 
-    from diagrams.prior_buffer import PriorMixedHerBuffer
-    from diagrams.sb3_runner import HER_HYPERPARAMETERS
-    from diagrams.sb3_runner import make_env as learner_env
+    from diagrams.learners.prior_buffer import PriorMixedHerBuffer
+    from diagrams.learners.sb3_runner import HER_HYPERPARAMETERS
+    from diagrams.learners.sb3_runner import make_env as learner_env
 
     config = replace(default_config("psm-reach-around"), max_episode_steps=30)
     env = learner_env("psm-reach-around", 0, config, goal_conditioned=True)
@@ -113,7 +113,7 @@ def test_half_of_every_batch_comes_from_the_prior():
 
 
 def test_a_learner_with_a_prior_records_its_cost_and_resumes_to_the_same_episodes(tmp_path):
-    from diagrams.sb3_runner import run_sb3_sac
+    from diagrams.learners.sb3_runner import run_sb3_sac
 
     config = replace(default_config("psm-reach-around"), max_episode_steps=40)
     prior = {"kind": "replay", "data": OURS, "transitions": 80}
@@ -201,7 +201,7 @@ def test_a_multibody_step_the_contact_solver_cannot_take_ends_the_episode_with_i
         env.step(np.zeros(spec.action_dim))
     observation, _ = env.reset(seed=1)
     env.step(np.zeros(spec.action_dim))  # a clean episode after the failed one
-    from diagrams.runner import run_episode
+    from diagrams.learners.runner import run_episode
 
     record = run_episode(env, agent, spec, seed=0, learn=False)  # the experiments' record says why it ended
     assert record.solver_failure and not record.success
@@ -241,9 +241,9 @@ def test_the_runs_data_replace_the_human_pretraining_and_the_non_human_control_i
 
 @pytest.mark.parametrize("method", ["sac-her-sb3-prior-random", "sac-her-sb3-adl-prior-ours"])
 def test_a_prior_learners_job_reports_what_its_prior_cost(method, monkeypatch):
-    import diagrams.adl_replay
+    import diagrams.learners.adl_replay
     from diagrams.experiments.jobs import method_job
 
-    monkeypatch.setattr(diagrams.adl_replay, "PRIOR_TRANSITIONS", 60)
+    monkeypatch.setattr(diagrams.learners.adl_replay, "PRIOR_TRANSITIONS", 60)
     result = method_job("psm-reach-around", method, seed=0, episodes=1)
     assert result["prior_steps"] == 60 and result["prior_episodes"] >= 1 and len(result["scores"]) == 1

@@ -1,7 +1,7 @@
 """compare's scheduling: every online learner sorts as long, and the remaining-time estimate."""
 
 from diagrams.experiments.compare import RemainingTime
-from diagrams.methods import METHODS
+from diagrams.learners.methods import METHODS
 
 
 def test_every_learner_that_trains_at_each_step_is_marked_long():

@@ -195,8 +195,8 @@ def test_a_saved_sb3_policy_runs_inside_the_diagram_the_episodes_the_env_gives(t
     from stable_baselines3 import SAC
 
     from diagrams.deployment import NormalizedEnvPolicy, SimulatedEpisodes
-    from diagrams.runner import EPISODE_SEED_STRIDE
-    from diagrams.sb3_runner import make_env, run_sb3_sac
+    from diagrams.learners.runner import EPISODE_SEED_STRIDE
+    from diagrams.learners.sb3_runner import make_env, run_sb3_sac
     from diagrams.tasks import default_config
 
     path = tmp_path / "sb3-policy.zip"

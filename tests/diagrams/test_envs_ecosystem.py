@@ -1,6 +1,6 @@
 """The registered envs with the ecosystem as it comes: normalised by default, both env checkers silent,
 gym.make's spec and TimeLimit, the vector env, stable-baselines3 SAC through gym.make alone, and
-diagrams.sb3_runner's episode records."""
+diagrams.learners.sb3_runner's episode records."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 
 import diagrams
 from diagrams.envs import DvrkTaskEnv, make_vector_env
-from diagrams.runner import EpisodeRecord
+from diagrams.learners.runner import EpisodeRecord
 from diagrams.tasks import default_config
 
 TASKS = list(diagrams.ENV_IDS)
@@ -173,7 +173,7 @@ def test_sb3_sac_trains_on_each_env_through_gym_make_alone(task, sb3):
 
 @pytest.mark.parametrize("task", ["psm-reach", "ecm-active"])
 def test_sb3_runner_returns_the_experiments_episode_records(task, sb3):
-    from diagrams.sb3_runner import run_sb3_sac
+    from diagrams.learners.sb3_runner import run_sb3_sac
 
     config = replace(default_config(task), max_episode_steps=25)
     seen = []
@@ -191,7 +191,7 @@ def test_sb3_runner_returns_the_experiments_episode_records(task, sb3):
 
 
 def test_sb3_runner_resets_episode_i_with_the_runner_seed():
-    from diagrams.sb3_runner import make_env
+    from diagrams.learners.sb3_runner import make_env
 
     env = make_env("psm-reach", seed=4)
     reference = DvrkTaskEnv("psm-reach")
@@ -201,7 +201,7 @@ def test_sb3_runner_resets_episode_i_with_the_runner_seed():
 
 
 def test_sb3_runner_names_the_extra_when_sb3_is_missing(monkeypatch):
-    from diagrams import sb3_runner
+    from diagrams.learners import sb3_runner
 
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)
     with pytest.raises(ImportError, match=r"pip install 'dvrk-sf\[sb3\]'"):

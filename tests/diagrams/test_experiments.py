@@ -302,10 +302,10 @@ def test_a_study_whose_arms_lack_an_adl_channel_is_refused_on_a_grasp_or_obstacl
 
 def test_the_fitted_probe_fits_w_on_oracle_episodes_apart_from_the_runs_own(tmp_path):
     from diagrams.experiments.jobs import build_agent
-    from diagrams.methods import FITTED_PROBE_EPISODES, FITTED_PROBE_SEED_OFFSET, get_method
+    from diagrams.learners.methods import FITTED_PROBE_EPISODES, FITTED_PROBE_SEED_OFFSET, get_method
+    from diagrams.learners.runner import EPISODE_SEED_STRIDE
     from diagrams.oracles import oracle_transitions
     from diagrams.pipeline import PretrainRequest, make_env, pretrain_checkpoint
-    from diagrams.runner import EPISODE_SEED_STRIDE
 
     for name, data in (("sf-gpi-fitted-probe", "builtin"), ("sf-gpi-nonhuman-fitted-probe", "nonhuman")):
         method = get_method(name)
@@ -326,7 +326,7 @@ def test_the_fitted_probe_fits_w_on_oracle_episodes_apart_from_the_runs_own(tmp_
 
 
 def test_the_goal_probes_are_labelled_variants_run_by_name_only():
-    from diagrams.methods import get_method
+    from diagrams.learners.methods import get_method
 
     for name, data in (("sf-gpi-goal-probe", "builtin"), ("sf-gpi-nonhuman-goal-probe", "nonhuman")):
         method = get_method(name)

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from diagrams.envs.goal import GoalConditionedEnv, make_goal_env
-from diagrams.methods import get_method
-from diagrams.runner import EpisodeRecord
+from diagrams.learners.methods import get_method
+from diagrams.learners.runner import EpisodeRecord
 from diagrams.task_registry import get_task, task_names
 from diagrams.tasks import default_config
 
@@ -111,7 +111,7 @@ def test_only_the_psm_tasks_are_goal_conditioned():
 
 
 def test_sac_with_hindsight_replay_returns_the_experiments_episode_records(sb3):
-    from diagrams.sb3_runner import run_sb3_sac
+    from diagrams.learners.sb3_runner import run_sb3_sac
 
     # Episodes longer than SAC's 100 warm-up steps: HER samples only finished episodes, so the runner warms
     # up for one full episode.

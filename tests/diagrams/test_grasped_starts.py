@@ -1,4 +1,4 @@
-"""Grasped starts (diagrams.grasped_starts): every second episode begins from the oracle's grasp, the learner
+"""Grasped starts (diagrams.learners.grasped_starts): every second episode begins from the oracle's grasp, the learner
 never sees the oracle's steps, the runner scores only the own-start episodes and counts every env step."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from diagrams.envs import Normalization
-from diagrams.grasped_starts import GraspedStarts
-from diagrams.methods import get_method
-from diagrams.runner import EpisodeRecord
-from diagrams.sb3_runner import make_env
+from diagrams.learners.grasped_starts import GraspedStarts
+from diagrams.learners.methods import get_method
+from diagrams.learners.runner import EpisodeRecord
+from diagrams.learners.sb3_runner import make_env
 from diagrams.task_registry import get_task, task_names
 from diagrams.tasks import default_config
 
@@ -90,7 +90,7 @@ def test_only_grasp_tasks_on_the_normalised_env_take_grasped_starts():
 
 def test_the_runner_scores_own_start_episodes_and_counts_the_aided_steps():
     pytest.importorskip("stable_baselines3", reason="the optional extra sb3 (pip install 'dvrk-sf[sb3]')")
-    from diagrams.sb3_runner import run_sb3_sac
+    from diagrams.learners.sb3_runner import run_sb3_sac
 
     config = replace(default_config("psm-gauze-retrieve"), max_episode_steps=60)
     records = run_sb3_sac(

@@ -21,7 +21,7 @@ pytest.importorskip("stable_baselines3", reason="the optional extra sb3 (pip ins
 
 import torch  # noqa: E402
 
-from diagrams.sb3_runner import PROGRESS_FORMAT, evaluate_sb3_policy, run_sb3_sac  # noqa: E402
+from diagrams.learners.sb3_runner import PROGRESS_FORMAT, evaluate_sb3_policy, run_sb3_sac  # noqa: E402
 from diagrams.signatures import UntrustedFile, signature_path, write_signature  # noqa: E402
 
 SMALL = {"batch_size": 16, "learning_starts": 20, "buffer_size": 5000, "policy_kwargs": {"net_arch": [16, 16]}}

@@ -2,7 +2,7 @@
 
 import pytest
 
-from diagrams.methods import METHODS
+from diagrams.learners.methods import METHODS
 from diagrams.real.protocols import PROTOCOLS
 from diagrams.registry import Registry
 from diagrams.task_registry import TASKS

@@ -12,7 +12,7 @@ from diagrams.tasks import default_config
 
 pytest.importorskip("stable_baselines3", reason="the optional extra sb3 (pip install 'dvrk-sf[sb3]')")
 
-from diagrams.sb3_runner import evaluate_sb3_policy, run_sb3_sac  # noqa: E402
+from diagrams.learners.sb3_runner import evaluate_sb3_policy, run_sb3_sac  # noqa: E402
 from diagrams.signatures import UntrustedFile, write_signature  # noqa: E402
 
 SMALL = {"batch_size": 16, "learning_starts": 20, "buffer_size": 5000, "policy_kwargs": {"net_arch": [16, 16]}}

@@ -11,7 +11,7 @@ from diagrams.tasks import default_config
 
 pytest.importorskip("stable_baselines3", reason="the optional extra sb3 (pip install 'dvrk-sf[sb3]')")
 
-from diagrams.sb3_runner import run_sb3_sac  # noqa: E402
+from diagrams.learners.sb3_runner import run_sb3_sac  # noqa: E402
 
 SMALL = {"batch_size": 16, "learning_starts": 20, "buffer_size": 5000, "policy_kwargs": {"net_arch": [16, 16]}}
 
@@ -87,7 +87,7 @@ def test_a_state_saved_by_another_run_or_a_foreign_file_is_refused_by_name(tmp_p
 
 
 def test_a_compare_job_gives_the_learner_its_work_folder_and_its_run_folder(tmp_path, monkeypatch):
-    import diagrams.sb3_runner as sb3_runner
+    import diagrams.learners.sb3_runner as sb3_runner
     from diagrams.experiments.jobs import method_job
 
     given = {}
@@ -106,3 +106,19 @@ def test_a_compare_job_gives_the_learner_its_work_folder_and_its_run_folder(tmp_
     assert given["progress_path"] == str(tmp_path / "work" / sb3_runner.PROGRESS_FILE)
     assert given["policy_path"] == str(tmp_path / sb3_runner.POLICY_FILE)
     assert result["scores"] == [0.0, 0.0]
+
+
+def test_a_class_pickled_under_a_moved_module_name_loads_under_its_new_one():
+    import pickle
+
+    from diagrams.learners.prior_buffer import PriorMixedHerBuffer
+    from diagrams.learners.sb3_runner import MOVED_MODULES, earlier_module_names
+
+    ((old, new),) = [(old, new) for old, new in MOVED_MODULES.items() if new == PriorMixedHerBuffer.__module__]
+    saved_before_the_move = pickle.dumps(PriorMixedHerBuffer, protocol=0).replace(new.encode(), old.encode())
+    with pytest.raises(ModuleNotFoundError):
+        pickle.loads(saved_before_the_move)
+    with earlier_module_names():
+        assert pickle.loads(saved_before_the_move) is PriorMixedHerBuffer
+    with pytest.raises(ModuleNotFoundError):
+        pickle.loads(saved_before_the_move)

@@ -42,7 +42,7 @@ case(
     "code/progress-pickle",
     """
     import torch
-    from diagrams.sb3_runner import load_progress
+    from diagrams.learners.sb3_runner import load_progress
     p = os.path.join(TMP, "p.pt"); torch.save({"format": 1, "run": {}, "model": Code()}, p)
     load_progress(p, {})
     """,
@@ -50,7 +50,7 @@ case(
 case(
     "code/policy-cloudpickle",
     """
-    from diagrams.sb3_runner import evaluate_sb3_policy
+    from diagrams.learners.sb3_runner import evaluate_sb3_policy
     s = {":type:": "x", ":serialized:": base64.b64encode(pickle.dumps(Code())).decode()}
     p = os.path.join(TMP, "p.zip")
     with zipfile.ZipFile(p, "w") as z: z.writestr("data", json.dumps({"observation_space": s, "action_space": s}))

@@ -5,7 +5,7 @@ the run's `--adl` / `--skills` when left open, and whether the arm is the non-hu
 human set (`sf_policy.adl.nonhuman_dataset`: same timing, start and path length). `replay_trials` loads them
 (once per process). `replay_agent` builds the `adl-replay` agent, `scripted_agent` the no-data reference;
 `prior_episodes` executes a prior (retargeted trials, scripted, oracle or random actions) in a learner's own
-env and returns its transitions for `diagrams.prior_buffer.PriorMixedHerBuffer`, which gives half of every
+env and returns its transitions for `diagrams.learners.prior_buffer.PriorMixedHerBuffer`, which gives half of every
 batch from them (RLPD-style). The rules are in docs/contracts.md, "Retargeting".
 """
 
@@ -200,7 +200,7 @@ def prior_episodes(
     `transitions` transitions are stored; the last episode is cut there (marked as a time limit, so it is not
     taken for an ending). The agent sees the physical observation (`info['observation_physical']`)."""
     from diagrams.envs import Normalization
-    from diagrams.runner import EPISODE_SEED_STRIDE
+    from diagrams.learners.runner import EPISODE_SEED_STRIDE
 
     base = env.unwrapped
     normalization = Normalization(base.task_spec)

@@ -2,12 +2,12 @@
 experiments' from-scratch learner `sac-sb3`, and a check that the envs work with the ecosystem as they are.
 
 `run_sb3_sac(task_name, episodes, seed, task_config=None)` returns one record per episode, the fields of
-`diagrams.runner.EpisodeRecord` (episode, score, success, steps, episode_return, wall_seconds) that
+`diagrams.learners.runner.EpisodeRecord` (episode, score, success, steps, episode_return, wall_seconds) that
 `run_episodes` records for the other methods, with the same episode protocol:
 
 * episode i is reset with seed ``seed * 100_003 + i`` (as `run_episodes` does), so method k and SAC see the
   same goals; SB3 seeds its networks, its random warm-up actions and its sampling with `seed`;
-* score by `diagrams.runner.episode_score` (success for PSM / ECM static, fraction of successful steps
+* score by `diagrams.learners.runner.episode_score` (success for PSM / ECM static, fraction of successful steps
   for ECM active), success = score >= 0.9 for fraction tasks and score == 1 otherwise;
 * steps are real env steps; episode_return is the sum of the *physical* rewards (info['reward_physical']),
   in the units the other methods' returns are in; wall_seconds includes SAC's gradient steps.
@@ -27,7 +27,7 @@ the random warm-up lasts one full episode (``learning_starts`` = max_episode_ste
 samples only from finished episodes.
 
 With ``grasped_starts=True`` (the controls ``sac-sb3-grasped-starts``, ``sac-her-sb3-grasped-starts``, grasp
-tasks only) every second training episode starts from the oracle's grasp (`diagrams.grasped_starts`). The
+tasks only) every second training episode starts from the oracle's grasp (`diagrams.learners.grasped_starts`). The
 run's `episodes` are the others, from the task's own start (env episodes 0, 2, 4, ...: seeds
 ``seed * 100_003 + 2k``); each one's steps and wall time also hold the aided episode before it, oracle steps
 included, so the step counts are every env step the learner cost.
@@ -52,19 +52,39 @@ stable-baselines3 is an optional extra (``pip install 'dvrk-sf[sb3]'``), importe
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import io
 import json
 import pathlib
 import random
+import sys
 import time
+from importlib import import_module
 
 import gymnasium as gym
 import numpy as np
 
-from diagrams.runner import EPISODE_SEED_STRIDE, EpisodeRecord, episode_score, episode_success
+from diagrams.learners.runner import EPISODE_SEED_STRIDE, EpisodeRecord, episode_score, episode_success
 from sf_policy.threads import pin_native_threads
+
+# Modules that moved since a saved run or policy was written: SB3's pickles inside name the class by module.
+MOVED_MODULES = {"diagrams.prior_buffer": "diagrams.learners.prior_buffer"}
+
+
+@contextlib.contextmanager
+def earlier_module_names():
+    """Unpickle under the module names of MOVED_MODULES as well, so a file saved before a move still loads."""
+    added = [old for old in MOVED_MODULES if old not in sys.modules]
+    for old in added:
+        sys.modules[old] = import_module(MOVED_MODULES[old])
+    try:
+        yield
+    finally:
+        for old in added:
+            sys.modules.pop(old, None)
+
 
 SAC_HYPERPARAMETERS = {
     "learning_rate": 3e-4,
@@ -109,7 +129,7 @@ def require_sb3():
 
 class EpisodeSeeds(gym.Wrapper):
     """Resets episode i (counted from the first reset) with seed `seed * 100_003 + i` whatever reset is given,
-    the seeds `diagrams.runner.run_episodes` gives every other method."""
+    the seeds `diagrams.learners.runner.run_episodes` gives every other method."""
 
     def __init__(self, env, seed: int):
         super().__init__(env)
@@ -128,7 +148,7 @@ class ResetCounters(gym.Wrapper):
     repeats the one that began the episode its saved state stopped before."""
 
     def __init__(self, env):
-        from diagrams.grasped_starts import GraspedStarts
+        from diagrams.learners.grasped_starts import GraspedStarts
 
         super().__init__(env)
         self.counted, inner = [], env
@@ -158,7 +178,7 @@ def make_env(
     """The registered, normalised env of `task_name` under `task_config`, with the episode seeds above (None:
     reset with the seeds given, for episodes apart from a run's own);
     `goal_conditioned`: its `diagrams.envs.goal.GoalConditionedEnv` view; `grasped_starts`: every second
-    episode from the oracle's grasp (`diagrams.grasped_starts.GraspedStarts`)."""
+    episode from the oracle's grasp (`diagrams.learners.grasped_starts.GraspedStarts`)."""
     import diagrams
 
     if task_name not in diagrams.ENV_IDS:
@@ -170,7 +190,7 @@ def make_env(
     if seed is not None:
         env = EpisodeSeeds(env, seed)
     if grasped_starts:
-        from diagrams.grasped_starts import GraspedStarts
+        from diagrams.learners.grasped_starts import GraspedStarts
 
         env = GraspedStarts(env)
     if goal_conditioned:
@@ -209,9 +229,9 @@ def run_sb3_sac(
     goal-conditioned view with hindsight replay, `grasped_starts`: every second episode aided, `progress_path`:
     save the run's state there every `progress_every` episodes and resume from it, `policy_path`: save the
     trained policy there at the end (module docstring); `prior` (with `her`): {'kind': one of
-    diagrams.adl_replay.PRIOR_KINDS, 'data': its ReplayData, 'adl', 'skills': the run's data choice,
-    optionally 'transitions': its size (default diagrams.adl_replay.PRIOR_TRANSITIONS)}, a frozen
-    prior buffer that gives half of every batch (`diagrams.prior_buffer`), whose summary (episodes, successes,
+    diagrams.learners.adl_replay.PRIOR_KINDS, 'data': its ReplayData, 'adl', 'skills': the run's data choice,
+    optionally 'transitions': its size (default diagrams.learners.adl_replay.PRIOR_TRANSITIONS)}, a frozen
+    prior buffer that gives half of every batch (`diagrams.learners.prior_buffer`), whose summary (episodes, successes,
     env steps it cost) goes into `stats`. torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
     batches are too small for more to help, and more threads contend with the env and other processes on a
     small machine."""
@@ -306,7 +326,7 @@ def run_sb3_sac(
 
             buffer_class = HerReplayBuffer
             if prior is not None:
-                from diagrams.prior_buffer import PriorMixedHerBuffer as buffer_class
+                from diagrams.learners.prior_buffer import PriorMixedHerBuffer as buffer_class
             hyperparameters.update(replay_buffer_class=buffer_class, replay_buffer_kwargs=dict(HER_HYPERPARAMETERS))
         elif prior is not None:
             raise ValueError("prior: a prior buffer needs the goal-conditioned learner (her=True)")
@@ -358,7 +378,7 @@ def _prior_key(task_name: str, prior: dict | None):
 
 def _collect_prior(task_name: str, seed: int, task_config, prior: dict):
     """The prior's episodes, executed in an env stack like the learner's, on seeds apart from its own."""
-    from diagrams.adl_replay import PRIOR_TRANSITIONS, prior_episodes
+    from diagrams.learners.adl_replay import PRIOR_TRANSITIONS, prior_episodes
 
     prior_env = make_env(task_name, None, task_config, goal_conditioned=True)
     try:
@@ -410,7 +430,8 @@ def evaluate_sb3_policy(
     # Read once and verified before SB3 sees a byte of it; SB3 then reads these bytes, not the path.
     checked = read_verified(path, "an SB3 policy zip", POLICY_BYTES)
     try:
-        data, _, _ = load_from_zip_file(io.BytesIO(checked), device="cpu")
+        with earlier_module_names():
+            data, _, _ = load_from_zip_file(io.BytesIO(checked), device="cpu")
         observation_space, action_space = data["observation_space"], data["action_space"]
     except Exception as error:  # noqa: BLE001 - any unreadable file gets the same message
         raise ValueError(f"{path}: not a saved SB3 SAC policy ({type(error).__name__}: {error})") from None
@@ -423,7 +444,8 @@ def evaluate_sb3_policy(
                 f"task {task_name!r}'s ({env.observation_space}, {env.action_space})"
             )
         # With the env (a hindsight buffer needs it) and a one-transition buffer: nothing is learnt here.
-        model = sac.load(io.BytesIO(checked), env=env, device="cpu", custom_objects={"buffer_size": 1})
+        with earlier_module_names():
+            model = sac.load(io.BytesIO(checked), env=env, device="cpu", custom_objects={"buffer_size": 1})
         spec = env.unwrapped.task_spec
         # The policy inside the task's diagram (the env only gave SB3 its spaces): the env's episodes.
         from diagrams.deployment import deployed_policy_scores
@@ -529,8 +551,9 @@ def restore_progress(state: dict, env, recorder):
     import torch
     from stable_baselines3 import SAC
 
-    model = SAC.load(io.BytesIO(state["model"]), env=env, device="cpu")
-    model.load_replay_buffer(io.BytesIO(state["replay_buffer"]))
+    with earlier_module_names():
+        model = SAC.load(io.BytesIO(state["model"]), env=env, device="cpu")
+        model.load_replay_buffer(io.BytesIO(state["replay_buffer"]))
     model._last_obs = None  # makes learn() reset the env, through the restored counters
     env.restore(state["reset_counters"])
     recorder.records = [EpisodeRecord(**record) for record in state["records"]]

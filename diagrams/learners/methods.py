@@ -15,7 +15,7 @@ Controls (what the human data must beat to count as having helped):
 * ``sac-her-sb3``: the same SAC with hindsight experience replay on the task's goal-conditioned view
   (sparse reward; PSM tasks only: `Method.embodiments`);
 * ``sac-sb3-grasped-starts``, ``sac-her-sb3-grasped-starts``: those two with every second training episode
-  started from the oracle's grasp (`diagrams.grasped_starts`; grasp tasks only, run by name).
+  started from the oracle's grasp (`diagrams.learners.grasped_starts`; grasp tasks only, run by name).
 
 ``sf-gpi-known-reward`` is today's earlier behaviour, kept as a labelled variant: φ pretrained on the goal
 distance (which equals the surgical reward) and w_Surg starting from its pretrained weights.
@@ -81,10 +81,10 @@ class Method:
     # Beyond the embodiment: task_filter(task name) -> bool, described by task_scope (None: every task).
     task_filter: object = None
     task_scope: str = ""
-    # The ADL trials it executes (diagrams.adl_replay.ReplayData: replay or a learner's prior buffer), or None.
+    # The ADL trials it executes (diagrams.learners.adl_replay.ReplayData: replay or a learner's prior buffer), or None.
     # One whose data are left open takes the run's `--adl` / `--skills`.
     replay_data: object = None
-    prior_kind: str | None = None  # a learner's prior buffer: diagrams.adl_replay.PRIOR_KINDS
+    prior_kind: str | None = None  # a learner's prior buffer: diagrams.learners.adl_replay.PRIOR_KINDS
 
     @property
     def follows_run_data(self) -> bool:
@@ -179,8 +179,8 @@ FITTED_PROBE_SEED_OFFSET = 90_000
 
 def _fitted_probe(spec, seed, context: BuildContext):
     """SF-GPI whose w_Surg is fitted once on the task's oracle episodes (kinematic) and then fixed."""
+    from diagrams.learners.runner import EPISODE_SEED_STRIDE
     from diagrams.oracles import oracle_transitions
-    from diagrams.runner import EPISODE_SEED_STRIDE
 
     agent, stats = _sf_gpi()(spec, seed, context)
     base = int(seed) * EPISODE_SEED_STRIDE + FITTED_PROBE_SEED_OFFSET
@@ -232,7 +232,7 @@ def _sac_sb3(her: bool, grasped_starts: bool = False, prior_kind: str | None = N
     def run(
         task, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None, adl=None, skills=None, stats=None
     ):
-        from diagrams.sb3_runner import POLICY_FILE, PROGRESS_FILE, run_sb3_sac
+        from diagrams.learners.sb3_runner import POLICY_FILE, PROGRESS_FILE, run_sb3_sac
 
         prior = None if prior_kind is None else {"kind": prior_kind, "data": data, "adl": adl, "skills": skills}
         return run_sb3_sac(
@@ -428,7 +428,7 @@ register(Method("combo-adl", "COMBO (ADL)", "baseline", _baseline("combo"), HUMA
 # ------------------------------------------------------------------------ human motion executed on the robot
 def _replay(data):
     def build(spec, seed, context: BuildContext):
-        from diagrams.adl_replay import replay_agent
+        from diagrams.learners.adl_replay import replay_agent
 
         return replay_agent(spec, seed, data, context.adl, context.skills)
 
@@ -436,7 +436,7 @@ def _replay(data):
 
 
 def _scripted(spec, seed, context: BuildContext):
-    from diagrams.adl_replay import scripted_agent
+    from diagrams.learners.adl_replay import scripted_agent
 
     return scripted_agent(spec, seed), {}
 
@@ -464,7 +464,7 @@ REPLAY_ARMS = (
 
 
 def _register_replay_arms():
-    from diagrams.adl_replay import ReplayData
+    from diagrams.learners.adl_replay import ReplayData
 
     for suffix, words, fixed, grasp_channel in REPLAY_ARMS:
         for nonhuman in (False, True):
@@ -511,7 +511,7 @@ def _register_replay_arms():
 
 
 def _register_prior_learners():
-    from diagrams.adl_replay import ReplayData
+    from diagrams.learners.adl_replay import ReplayData
 
     arms = [
         ("", "ours", "human, task's own set", "replay", ReplayData()),

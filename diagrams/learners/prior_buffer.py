@@ -1,6 +1,6 @@
 """A hindsight replay buffer with a frozen prior (RLPD-style, Ball et al. 2023): `PriorMixedHerBuffer` is
 stable-baselines3's HerReplayBuffer whose every batch takes `prior_fraction` of its samples from a second
-HerReplayBuffer holding a prior's episodes (`diagrams.adl_replay.prior_episodes`), relabelled by hindsight the
+HerReplayBuffer holding a prior's episodes (`diagrams.learners.adl_replay.prior_episodes`), relabelled by hindsight the
 same way, and the rest from the learner's own experience. Imports stable-baselines3 (the optional extra)."""
 
 from __future__ import annotations
