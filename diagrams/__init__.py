@@ -1,28 +1,13 @@
-"""Composition and running: task Diagrams, gymnasium environments, experiments and the `dvrk-sf` CLI."""
+"""Composition and running: task Diagrams, gymnasium environments, experiments and the `dvrk-sf` CLI.
 
-from diagrams.task_registry import TASKS
+Importing it registers every task's gymnasium id (diagrams.task_registry registers each id with its task);
+``diagrams.ENV_IDS`` is task name -> gymnasium id of every task registered at the moment it is read."""
 
-# Gymnasium ids of the simulated tasks (diagrams.envs.task_env.DvrkTaskEnv), from diagrams.task_registry;
-# registered on `import diagrams` with their default configs' episode lengths.
-ENV_IDS = {name: entry.env_id for name, entry in TASKS.items()}
-MAX_EPISODE_STEPS = {name: entry.max_episode_steps for name, entry in TASKS.items()}
+from diagrams.task_registry import env_ids
 
 
-def register_envs() -> None:
-    """Register the environment ids with gymnasium (idempotent). Only entry points are recorded, so
-    nothing Drake-related is imported until gymnasium.make; without gymnasium this does nothing."""
-    try:
-        import gymnasium
-    except ModuleNotFoundError:
-        return
-    for task, env_id in ENV_IDS.items():
-        if env_id not in gymnasium.registry:
-            gymnasium.register(
-                id=env_id,
-                entry_point="diagrams.envs.task_env:DvrkTaskEnv",
-                kwargs={"task": task},
-                max_episode_steps=MAX_EPISODE_STEPS[task],
-            )
-
-
-register_envs()
+def __getattr__(name: str):
+    # Read live (PEP 562), so a task registered after import is listed too.
+    if name == "ENV_IDS":
+        return env_ids()
+    raise AttributeError(f"module 'diagrams' has no attribute {name!r}")

@@ -141,7 +141,31 @@ def register(entry: TaskEntry) -> TaskEntry:
     missing = [name for name in entry.fixed_fields if name not in entry.config_defaults]
     if missing:
         raise ValueError(f"TaskEntry.fixed_fields ({entry.name}): {missing} need a value in config_defaults")
-    return TASKS.add(entry.name, entry)
+    TASKS.add(entry.name, entry)
+    register_gym_id(entry)
+    return entry
+
+
+def register_gym_id(entry: TaskEntry) -> None:
+    """Register the task's gymnasium id (idempotent) with its default config's episode length. Only the entry
+    point is recorded, so nothing Drake-related is imported until gymnasium.make; without gymnasium it does
+    nothing."""
+    try:
+        import gymnasium
+    except ModuleNotFoundError:
+        return
+    if entry.env_id not in gymnasium.registry:
+        gymnasium.register(
+            id=entry.env_id,
+            entry_point="diagrams.envs.task_env:DvrkTaskEnv",
+            kwargs={"task": entry.name},
+            max_episode_steps=entry.max_episode_steps,
+        )
+
+
+def env_ids() -> dict:
+    """Task name -> gymnasium id of every task registered now."""
+    return {name: entry.env_id for name, entry in TASKS.items()}
 
 
 def _positive_int(value) -> bool:

@@ -31,8 +31,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from diagrams.task_registry import get_task
-
 GOAL_BOUND = 20.0  # normalised position bound: 1.4 m at the PSM tasks' 0.07 m scale, beyond the workspace
 
 
@@ -42,7 +40,7 @@ class GoalConditionedEnv(gym.Wrapper):
     def __init__(self, env: gym.Env):
         super().__init__(env)
         base = env.unwrapped
-        entry = get_task(base.task_name)
+        entry = base.task_entry
         if entry.goal is None:
             raise ValueError(f"task {base.task_name!r} declares no goal interface (TaskEntry.goal); PSM tasks do")
         if not base.normalize:

@@ -49,7 +49,7 @@ import numpy as np
 from gymnasium import spaces
 
 from diagrams.task_registry import get_task
-from diagrams.tasks import default_config, make_task, task_names
+from diagrams.tasks import task_names
 from dvrk_drake import smallvec
 from sf_policy.validation import finite_array
 
@@ -121,18 +121,20 @@ class DvrkTaskEnv(gym.Env):
             )
         if not isinstance(normalize, (bool, np.bool_)):
             raise ValueError(f"normalize: expected True or False, got {normalize!r}")
-        config = default_config(task) if config is None else config
+        # The one lookup of the task's name: everything below (and the wrappers) reads this entry.
+        self.task_entry = get_task(task)
+        config = self.task_entry.default_config() if config is None else config
         if mode is not None:
             config = replace(config, mode=mode)
         if vision is not None:
-            if not get_task(task).vision:
+            if not self.task_entry.vision:
                 raise ValueError(f"vision: task {task!r} has no vision option (only the ECM tasks have one)")
             config = replace(config, vision=vision)
         if render_mode == "rgb_array":  # the ECM camera's view (it also sees the PSM task's tray)
             config = replace(config, camera=replace(config.camera, enabled=True))
         self.task_name = task
         self.render_mode = render_mode
-        self.task = make_task(task, config, meshcat=meshcat)
+        self.task = self.task_entry.build(config, meshcat)
         self.task_spec = self.task.spec
         spec = self.task.spec
         # Physical spaces; the normalised ones are their images under Normalization.

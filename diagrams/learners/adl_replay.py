@@ -150,7 +150,7 @@ class OracleAgent:
 
     def reset(self, seed=None):
         task = self.env.unwrapped.task
-        self.oracle = get_task(self.env.unwrapped.task_name).make_oracle(task)
+        self.oracle = self.env.unwrapped.task_entry.make_oracle(task)
 
     def act(self, observation):
         return self.oracle.act(observation)

@@ -22,7 +22,6 @@ from __future__ import annotations
 import gymnasium as gym
 
 from diagrams.oracles import make_oracle
-from diagrams.task_registry import get_task
 
 
 class GraspedStarts(gym.Wrapper):
@@ -31,7 +30,7 @@ class GraspedStarts(gym.Wrapper):
     def __init__(self, env: gym.Env):
         super().__init__(env)
         base = env.unwrapped
-        if not get_task(base.task_name).lifts_object:
+        if not base.task_entry.lifts_object:
             raise ValueError(f"GraspedStarts: task {base.task_name!r} has no object to grasp (TaskEntry.goal)")
         if not base.normalize:
             raise ValueError("GraspedStarts: expected the normalised env (normalize=True)")

@@ -82,11 +82,17 @@ def test_a_task_registered_later_is_known_to_the_env_and_the_commands():
     task_registry.register(late)
     try:
         assert "psm-reach-late" in task_names()
+        assert diagrams.ENV_IDS["psm-reach-late"] == "dvrk/PsmReachLate-v0"
         env = DvrkTaskEnv(task="psm-reach-late")
         observation, _ = env.reset(seed=0)
         assert observation.shape == (3,)
         env.close()
+        env = gym.make("dvrk/PsmReachLate-v0")
+        assert env.spec.max_episode_steps == late.max_episode_steps and env.unwrapped.task_name == "psm-reach-late"
+        env.close()
     finally:
         del TASKS["psm-reach-late"]
+        gym.registry.pop("dvrk/PsmReachLate-v0", None)
+    assert "psm-reach-late" not in diagrams.ENV_IDS
     with pytest.raises(ValueError, match="task: expected one of"):
         DvrkTaskEnv(task="psm-reach-late")
