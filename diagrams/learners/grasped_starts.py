@@ -9,7 +9,8 @@ starting half of the training episodes with the object already grasped (Andrycho
 episode is an *aided* one. After its reset the task's registered oracle (privileged, physical actions) steps
 the env until it reports ``held`` (at most half the episode); these steps happen inside ``reset``, so a
 learner never sees or stores them, and it takes over from the grasp. Every step's ``info`` says whether its
-episode is aided (``info['aided']``) and how many oracle steps its reset took (``info['oracle_steps']``), so
+episode is aided (``info['aided']``) and how many oracle steps its reset took (``info['oracle_steps']``, also
+as ``info['aid_steps']``, the key every aid shares), so
 a caller can keep the aided episodes out of its results and still count their env steps. An oracle reset
 that ends its episode before the grasp (a failure, the time limit) is replaced by a plain reset.
 
@@ -67,4 +68,4 @@ class GraspedStarts(gym.Wrapper):
         return observation, info
 
     def _tagged(self, info) -> dict:
-        return {**info, "aided": self.aided, "oracle_steps": self.oracle_steps}
+        return {**info, "aided": self.aided, "oracle_steps": self.oracle_steps, "aid_steps": self.oracle_steps}

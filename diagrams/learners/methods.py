@@ -225,9 +225,12 @@ def _baseline(name: str):
     return build
 
 
-def _sac_sb3(her: bool, grasped_starts: bool = False, prior_kind: str | None = None, data=None):
+def _sac_sb3(
+    her: bool, grasped_starts: bool = False, prior_kind: str | None = None, data=None, guide_kind: str | None = None
+):
     """The runner of an SB3 learner; with `prior_kind`, SAC+HER with a prior buffer of that kind (and `data`),
-    on a grasp task with the exploration aid its plain control has (sac-her-sb3-grasped-starts)."""
+    on a grasp task with the exploration aid its plain control has (sac-her-sb3-grasped-starts); with
+    `guide_kind`, SAC+HER jump-started by that guide (and `data`)."""
 
     def run(
         task, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None, adl=None, skills=None, stats=None
@@ -235,6 +238,7 @@ def _sac_sb3(her: bool, grasped_starts: bool = False, prior_kind: str | None = N
         from diagrams.learners.sb3_runner import POLICY_FILE, PROGRESS_FILE, run_sb3_sac
 
         prior = None if prior_kind is None else {"kind": prior_kind, "data": data, "adl": adl, "skills": skills}
+        jump_start = None if guide_kind is None else {"kind": guide_kind, "data": data, "adl": adl, "skills": skills}
         return run_sb3_sac(
             task,
             episodes,
@@ -247,6 +251,7 @@ def _sac_sb3(her: bool, grasped_starts: bool = False, prior_kind: str | None = N
             policy_path=None if output_dir is None else os.path.join(output_dir, POLICY_FILE),
             prior=prior,
             stats=stats,
+            jump_start=jump_start,
         )
 
     return run
@@ -546,5 +551,35 @@ def _register_prior_learners():
         )
 
 
+def _register_jump_start_learners():
+    from diagrams.learners.adl_replay import ReplayData
+
+    arms = [
+        ("-ours", "ours", "human 'ours' (no object)", "replay", ReplayData("builtin", OURS_SET)),
+        ("-invariants", "ours", "recorded tool poses", "replay", ReplayData("invariants")),
+        ("-nonhuman-ours", "control", "non-human matched to 'ours'", "replay", ReplayData("builtin", OURS_SET, True)),
+        ("-scripted", "control", "scripted stay-high-then-descend (no data)", "scripted", None),
+    ]
+    for suffix, kind, words, guide_kind, data in arms:
+        register(
+            Method(
+                f"sac-her-sb3-jump-start{suffix}",
+                f"SAC+HER, jump start: {words}",
+                kind,
+                None,
+                runner=_sac_sb3(her=True, guide_kind=guide_kind, data=data),
+                online_learner=True,
+                description=f"sac-her-sb3 unchanged; every second episode a path of {words} rolls it in over a "
+                "shrinking part of the path (JSRL-style curriculum) and is not recorded, the others are the "
+                "learner alone from the task's start",
+                embodiments=("psm",),
+                in_default=False,
+                replay_data=data,
+                **_data_scope(False),
+            )
+        )
+
+
 _register_replay_arms()
 _register_prior_learners()
+_register_jump_start_learners()

@@ -30,7 +30,9 @@ With ``grasped_starts=True`` (the controls ``sac-sb3-grasped-starts``, ``sac-her
 tasks only) every second training episode starts from the oracle's grasp (`diagrams.learners.grasped_starts`). The
 run's `episodes` are the others, from the task's own start (env episodes 0, 2, 4, ...: seeds
 ``seed * 100_003 + 2k``); each one's steps and wall time also hold the aided episode before it, oracle steps
-included, so the step counts are every env step the learner cost.
+included, so the step counts are every env step the learner cost. With ``jump_start`` (the controls
+``sac-her-sb3-jump-start-*``, reach tasks) every second episode is rolled in by a guide's path instead
+(`diagrams.learners.jump_start`), recorded and counted the same way.
 
 With `progress_path` a run is resumable: every `progress_every` recorded episodes it writes its whole state
 there atomically (SB3's model with its optimisers and entropy coefficient, the replay buffer, the recorded
@@ -144,22 +146,25 @@ class EpisodeSeeds(gym.Wrapper):
 
 class ResetCounters(gym.Wrapper):
     """The outermost wrapper of a learner's env: before each reset it notes the reset counters of the wrappers
-    below it that have one (EpisodeSeeds, GraspedStarts), which a resumed run restores so that its first reset
-    repeats the one that began the episode its saved state stopped before."""
+    below it that have one (EpisodeSeeds, GraspedStarts; a JumpStart's whole curriculum state), which a resumed
+    run restores so that its first reset repeats the one that began the episode its saved state stopped before."""
 
     def __init__(self, env):
         from diagrams.learners.grasped_starts import GraspedStarts
+        from diagrams.learners.jump_start import JumpStart
 
         super().__init__(env)
         self.counted, inner = [], env
         while isinstance(inner, gym.Wrapper):
-            if isinstance(inner, (EpisodeSeeds, GraspedStarts)):
+            if isinstance(inner, (EpisodeSeeds, GraspedStarts, JumpStart)):
                 self.counted.append(inner)
             inner = inner.env
         self.before_last_reset = self.counts()
 
-    def counts(self) -> list[int]:
-        return [wrapper.resets for wrapper in self.counted]
+    def counts(self) -> list:
+        return [
+            wrapper.resume_state() if hasattr(wrapper, "resume_state") else wrapper.resets for wrapper in self.counted
+        ]
 
     def reset(self, *, seed=None, options=None):
         self.before_last_reset = self.counts()
@@ -169,16 +174,28 @@ class ResetCounters(gym.Wrapper):
         if len(counts) != len(self.counted):
             raise ValueError(f"reset counters: expected {len(self.counted)}, got {len(counts)}")
         for wrapper, count in zip(self.counted, counts):
-            wrapper.resets = int(count)
+            if hasattr(wrapper, "restore_state"):
+                wrapper.restore_state(count)
+            else:
+                wrapper.resets = int(count)
 
 
 def make_env(
-    task_name: str, seed: int | None, task_config=None, goal_conditioned: bool = False, grasped_starts: bool = False
+    task_name: str,
+    seed: int | None,
+    task_config=None,
+    goal_conditioned: bool = False,
+    grasped_starts: bool = False,
+    jump_start: dict | None = None,
 ):
     """The registered, normalised env of `task_name` under `task_config`, with the episode seeds above (None:
     reset with the seeds given, for episodes apart from a run's own);
     `goal_conditioned`: its `diagrams.envs.goal.GoalConditionedEnv` view; `grasped_starts`: every second
-    episode from the oracle's grasp (`diagrams.learners.grasped_starts.GraspedStarts`)."""
+    episode from the oracle's grasp (`diagrams.learners.grasped_starts.GraspedStarts`); `jump_start` ({'kind':
+    one of diagrams.learners.jump_start.GUIDE_KINDS, 'data', 'adl', 'skills'}): every second episode rolled in
+    by that guide (`diagrams.learners.jump_start.JumpStart`)."""
+    if grasped_starts and jump_start is not None:
+        raise ValueError("jump_start: one aid at a time (grasped_starts is set too)")
     import diagrams
 
     if task_name not in diagrams.ENV_IDS:
@@ -193,6 +210,18 @@ def make_env(
         from diagrams.learners.grasped_starts import GraspedStarts
 
         env = GraspedStarts(env)
+    if jump_start is not None:
+        from diagrams.learners.jump_start import JumpStart, make_guide
+
+        guide = make_guide(
+            jump_start["kind"],
+            env.unwrapped.task_spec,
+            0 if seed is None else seed,
+            jump_start.get("data"),
+            jump_start.get("adl"),
+            jump_start.get("skills"),
+        )
+        env = JumpStart(env, guide, 0 if seed is None else seed)
     if goal_conditioned:
         from diagrams.envs.goal import GoalConditionedEnv
 
@@ -222,6 +251,7 @@ def run_sb3_sac(
     policy_path=None,
     prior: dict | None = None,
     stats: dict | None = None,
+    jump_start: dict | None = None,
 ) -> list[dict]:
     """Train SB3 SAC online for `episodes` episodes of `task_name` (config `task_config`, default the
     task's); returns one `EpisodeRecord.as_dict()` per episode. `on_episode(record)` is called with each
@@ -232,7 +262,9 @@ def run_sb3_sac(
     diagrams.learners.adl_replay.PRIOR_KINDS, 'data': its ReplayData, 'adl', 'skills': the run's data choice,
     optionally 'transitions': its size (default diagrams.learners.adl_replay.PRIOR_TRANSITIONS)}, a frozen
     prior buffer that gives half of every batch (`diagrams.learners.prior_buffer`), whose summary (episodes, successes,
-    env steps it cost) goes into `stats`. torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
+    env steps it cost) goes into `stats`; `jump_start` ({'kind': 'replay' | 'scripted', 'data', 'adl', 'skills'}):
+    every second episode rolled in by that guide on a shrinking curriculum and not recorded
+    (`diagrams.learners.jump_start`), its final stage in `stats`. torch runs on `torch_threads` threads during the run (None: as set), 1 like `method_job`: the
     batches are too small for more to help, and more threads contend with the env and other processes on a
     small machine."""
     stable_baselines3 = require_sb3()
@@ -262,8 +294,12 @@ def run_sb3_sac(
             "prior": _prior_key(task_name, prior),
         }
     )
+    if jump_start is not None:
+        run_key["jump_start"] = _prior_key(task_name, jump_start)
     saved = None if progress_path is None else load_progress(progress_path, run_key)
-    env = make_env(task_name, seed, task_config, goal_conditioned=her, grasped_starts=grasped_starts)
+    env = make_env(
+        task_name, seed, task_config, goal_conditioned=her, grasped_starts=grasped_starts, jump_start=jump_start
+    )
     spec = env.unwrapped.task_spec
 
     class EpisodeRecorder(BaseCallback):
@@ -293,7 +329,7 @@ def run_sb3_sac(
             if not done:
                 return True
             if info.get("aided", False):
-                self.aid_steps += len(self.successes) + int(info["oracle_steps"])
+                self.aid_steps += len(self.successes) + int(info["aid_steps"])
                 self._new_episode()
                 return True
             score = episode_score(spec, self.successes, info)
@@ -301,7 +337,7 @@ def run_sb3_sac(
                 episode=len(self.records),
                 score=score,
                 success=episode_success(spec, score),
-                steps=len(self.successes) + self.aid_steps + int(info.get("oracle_steps", 0)),
+                steps=len(self.successes) + self.aid_steps + int(info.get("aid_steps", 0)),
                 episode_return=self.total,
                 wall_seconds=time.perf_counter() - self.started,
                 solver_failure="solver_failure" in info,
@@ -345,7 +381,7 @@ def run_sb3_sac(
             for record in recorder.records:
                 on_episode(record)
         # At most `episodes` full-length episodes (and as many aided ones); the recorder stops SAC at the end.
-        per_record = 2 if grasped_starts else 1
+        per_record = 2 if grasped_starts or jump_start is not None else 1
         remaining = episodes - len(recorder.records)
         if remaining > 0:
             model.learn(
@@ -353,6 +389,11 @@ def run_sb3_sac(
                 callback=recorder,
                 reset_num_timesteps=saved is None,
             )
+        if jump_start is not None and stats is not None:
+            from diagrams.learners.jump_start import JUMP_START_FRACTIONS, JumpStart
+
+            aid = next(wrapper for wrapper in env.counted if isinstance(wrapper, JumpStart))
+            stats.update({"jump_start_stage": int(aid.stage), "jump_start_stages": len(JUMP_START_FRACTIONS)})
     finally:
         torch.set_num_threads(threads)
         env.close()
@@ -493,7 +534,10 @@ def save_progress(path, run_key: dict, model, recorder, env) -> None:
         },
         "records": [record.as_dict() for record in recorder.records],
         "aid_steps": int(recorder.aid_steps),
-        "reset_counters": [int(count) for count in env.before_last_reset],
+        "reset_counters": [
+            [int(value) for value in count] if isinstance(count, list) else int(count)
+            for count in env.before_last_reset
+        ],
     }
     signed = io.BytesIO()
     torch.save(state, signed)

@@ -38,11 +38,21 @@ def _outcomes(records):
         ("psm-reach", {}),
         ("psm-reach", {"her": True, "overrides": {**SMALL, "learning_starts": 40}}),
         ("psm-gauze-retrieve", {"grasped_starts": True}),
+        (
+            "psm-reach-around",
+            {
+                "her": True,
+                "overrides": {**SMALL, "learning_starts": 100},
+                "jump_start": {"kind": "scripted"},
+                "max_episode_steps": 100,
+            },
+        ),
     ],
-    ids=["psm-reach", "psm-reach-hindsight", "gauze-grasped-starts"],
+    ids=["psm-reach", "psm-reach-hindsight", "gauze-grasped-starts", "reach-around-jump-start"],
 )
 def test_an_interrupted_run_resumes_and_yields_the_uninterrupted_runs_episodes(tmp_path, task, variant):
-    config = replace(default_config(task), max_episode_steps=40)
+    variant = dict(variant)
+    config = replace(default_config(task), max_episode_steps=variant.pop("max_episode_steps", 40))
     run = dict(seed=1, task_config=config, **{"overrides": SMALL, **variant})
     uninterrupted = run_sb3_sac(task, 4, **run)
     progress = tmp_path / "progress.pt"
