@@ -2,9 +2,11 @@
 
 `add_psm_cartesian_control` puts the Pinocchio IK and the safety filter between a Cartesian-increment
 input and the station's PSM command, ticking in order within each control period so an increment
-acts in the same period; `add_ecm_joint_increment_control` does the same for increments of the ECM's
-yaw and pitch (measured joints + increment → safety filter → station); `hold_other_inputs` feeds every station input left unconnected with a
-holding value (jaw closed, ECM at home, scene target at rest).
+acts in the same period; `add_ecm_joint_increment_control` does the same for increments of some of the
+ECM's joints (yaw and pitch by default; measured joints + increment → safety filter → station), and
+`add_ecm_cartesian_control` for increments of the ECM's scope tip (closed-form ECM IK → safety filter →
+station); `hold_other_inputs` feeds every station input left unconnected with a holding value (jaw
+closed, ECM at home, scene target at rest).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain, 
 
 from dvrk_drake import kinematics
 from dvrk_drake.ik import IkConfig, PsmCartesianIK
+from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
 
 
@@ -85,18 +88,103 @@ class EcmJointIncrementControl:
 
     @property
     def increment_input(self):
-        """Input port: (yaw, pitch) increment per control period (rad), clipped to the step bound."""
+        """Input port: increments of the controlled joints per control period (rad, m for insertion), clipped
+        to the step bound."""
         return self.bound.get_input_port()
 
 
-def add_ecm_joint_increment_control(builder, station, step_bound: float) -> EcmJointIncrementControl:
-    """Bound → (measured joints + [Δyaw, Δpitch, 0, 0]) → SafetyFilter → station, ticking at the station
-    scenario's period and IK tick offset (no IK here: the first tick of the period). The sum is direct
-    feedthrough, so at the filter's tick the command is this period's."""
+def add_ecm_joint_increment_control(builder, station, step_bound: float, joints=(0, 1)) -> EcmJointIncrementControl:
+    """Bound → (measured joints + the increments of `joints`, indices in the ECM's joint order (yaw, pitch,
+    insertion, roll), the others 0) → SafetyFilter → station, ticking at the station scenario's period and
+    IK tick offset (no IK here: the first tick of the period). The sum is direct feedthrough, so at the
+    filter's tick the command is this period's."""
+    joints = tuple(joints)
+    dof = len(kinematics.ECM_JOINTS)
+    if not joints or len(set(joints)) != len(joints) or not all(j in range(dof) for j in joints):
+        raise ValueError(f"joints: expected distinct ECM joint indices in [0, {dof}), got {joints!r}")
+    count = len(joints)
+    name = "_".join(kinematics.ECM_JOINTS[j] for j in joints)
+    bound = builder.AddNamedSystem("action_bound", Saturation(np.full(count, -step_bound), np.full(count, step_bound)))
+    to_joints = builder.AddNamedSystem(f"{name}_increment", MatrixGain(np.eye(dof)[:, list(joints)]))
+    add = builder.AddNamedSystem("increment_plus_measured", Adder(2, dof))
+    safety = _add_ecm_safety(builder, station)
+    builder.Connect(bound.get_output_port(), to_joints.get_input_port())
+    builder.Connect(to_joints.get_output_port(), add.get_input_port(0))
+    builder.Connect(station.GetOutputPort("ecm_position_measured"), add.get_input_port(1))
+    builder.Connect(add.get_output_port(), safety.GetInputPort("position_command"))
+    return EcmJointIncrementControl(bound, safety)
+
+
+def ecm_joints_for_tip(tip, q_reference) -> np.ndarray:
+    """ECM joints putting the scope tip at `tip` (m, RCM frame), roll that of `q_reference` (the roll does
+    not move a straight scope's tip): kinematics.ecm_inverse of q_reference's pose moved to `tip` and
+    realigned along the scope. Raises ValueError where the ECM cannot reach it within its joint limits."""
+    q_reference = np.asarray(q_reference, dtype=float)
+    X = kinematics.ecm_forward(q_reference)
+    X[:3, 3] = np.asarray(tip, dtype=float)
+    q = kinematics.ecm_inverse(X, q_current=q_reference, realign=True)
+    q[3] = q_reference[3]
+    return q
+
+
+class EcmTipIncrementIK(NoWitnessLeafSystem):
+    """Inputs ``tip_increment`` (3, m, ECM RCM frame) and ``ecm_position_measured`` (4); output
+    ``ecm_position_command`` (4) = `ecm_joints_for_tip`(measured tip + increment, measured roll). Direct
+    feedthrough, so the safety filter downstream reads this period's command at its tick. Where the ECM
+    cannot reach the new tip (past a joint limit, above the RCM) or an input is not finite, the command is
+    the measured joints: the arm holds."""
+
+    def __init__(self):
+        super().__init__()
+        self._increment = self.DeclareVectorInputPort("tip_increment", 3)
+        self._measured = self.DeclareVectorInputPort("ecm_position_measured", len(kinematics.ECM_JOINTS))
+        self.DeclareVectorOutputPort(
+            "ecm_position_command",
+            len(kinematics.ECM_JOINTS),
+            self._calc_command,
+            prerequisites_of_calc={self._increment.ticket(), self._measured.ticket()},
+        )
+
+    def _calc_command(self, context, output):
+        q = np.asarray(self._measured.Eval(context), dtype=float)
+        increment = np.asarray(self._increment.Eval(context), dtype=float)
+        command = q
+        if np.all(np.isfinite(q)) and np.all(np.isfinite(increment)):
+            try:
+                command = ecm_joints_for_tip(kinematics.ecm_forward(q)[:3, 3] + increment, q)
+            except ValueError:  # out of the ECM's reach: hold
+                command = q
+        output.SetFromVector(command)
+
+
+@dataclass
+class EcmCartesianControl:
+    bound: Saturation
+    ik: EcmTipIncrementIK
+    safety: SafetyFilter
+
+    @property
+    def increment_input(self):
+        """Input port: scope-tip increment per control period (m, ECM RCM frame), clipped to the step bound."""
+        return self.bound.get_input_port()
+
+
+def add_ecm_cartesian_control(builder, station, step_bound: float) -> EcmCartesianControl:
+    """Bound → EcmTipIncrementIK (measured joints) → SafetyFilter → station, the filter ticking at the station
+    scenario's period and IK tick offset (the IK is direct feedthrough, so at that tick the command is this
+    period's)."""
+    bound = builder.AddNamedSystem("action_bound", Saturation(np.full(3, -step_bound), np.full(3, step_bound)))
+    ik = builder.AddNamedSystem("ecm_tip_ik", EcmTipIncrementIK())
+    safety = _add_ecm_safety(builder, station)
+    builder.Connect(bound.get_output_port(), ik.GetInputPort("tip_increment"))
+    builder.Connect(station.GetOutputPort("ecm_position_measured"), ik.GetInputPort("ecm_position_measured"))
+    builder.Connect(ik.GetOutputPort("ecm_position_command"), safety.GetInputPort("position_command"))
+    return EcmCartesianControl(bound, ik, safety)
+
+
+def _add_ecm_safety(builder, station) -> SafetyFilter:
+    """The ECM's safety filter on `station` (its scenario's timing and caps), its command input left open."""
     timing, caps = station.scenario.timing, station.scenario.safety
-    bound = builder.AddNamedSystem("action_bound", Saturation(np.full(2, -step_bound), np.full(2, step_bound)))
-    to_joints = builder.AddNamedSystem("yaw_pitch_increment", MatrixGain(np.vstack([np.eye(2), np.zeros((2, 2))])))
-    add = builder.AddNamedSystem("increment_plus_measured", Adder(2, 4))
     safety = builder.AddNamedSystem(
         "ecm_safety",
         SafetyFilter(
@@ -111,16 +199,11 @@ def add_ecm_joint_increment_control(builder, station, step_bound: float) -> EcmJ
             )
         ),
     )
-    measured = station.GetOutputPort("ecm_position_measured")
-    builder.Connect(bound.get_output_port(), to_joints.get_input_port())
-    builder.Connect(to_joints.get_output_port(), add.get_input_port(0))
-    builder.Connect(measured, add.get_input_port(1))
-    builder.Connect(add.get_output_port(), safety.GetInputPort("position_command"))
-    builder.Connect(measured, safety.GetInputPort("position_measured"))
+    builder.Connect(station.GetOutputPort("ecm_position_measured"), safety.GetInputPort("position_measured"))
     builder.Connect(station.GetOutputPort("measurement_time"), safety.GetInputPort("measurement_time"))
     builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
     builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("ecm_position_command"))
-    return EcmJointIncrementControl(bound, safety)
+    return safety
 
 
 def hold_other_inputs(builder, station, target_position=None) -> dict:

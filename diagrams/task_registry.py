@@ -53,6 +53,9 @@ class TaskEntry:
     # paper's 'ours' by default). The grasp tasks need activities that carry the grasp channel.
     adl_set: str | None = None
     goal: GoalInterface | None = None  # None: not goal-conditioned (the ECM tasks)
+    # Whether the ADL representation Z (sf_policy.adl.representation: tip - goal, or the image Jacobian's pixel
+    # space) covers the task; the methods that act in Z (SF-GPI, greedy-z, the ADL baselines) skip one it does not.
+    z_space: bool = True
     # "module:function", function(task_spec) -> rule(observation) -> {action index: value}: how a path follower
     # (adl-replay, the scripted reference) sets the extra actions beyond the tip and the jaw; None: they stay 0.
     wrist_rule: str | None = None
@@ -296,5 +299,61 @@ register(
         adl_set="pick-place",
         goal=GoalInterface("target", context=(6, 9)),  # the needle's misalignment, the jaw's aperture, held
         wrist_rule="diagrams.tasks.psm_needle_pick:follower_wrist_rule",
+    )
+)
+register(
+    TaskEntry(
+        "psm-peg-transfer",
+        "dvrk/PsmPegTransfer-v0",
+        "PSM peg transfer",
+        "psm",
+        "diagrams.tasks.psm_peg_transfer:PsmPegTransferConfig",
+        "diagrams.tasks.psm_peg_transfer:PsmPegTransferTask",
+        "diagrams.tasks.psm_peg_transfer:peg_transfer_spec",
+        "diagrams.tasks.psm_peg_transfer:PsmPegTransferOracle",
+        max_episode_steps=150,
+        tier="extended",
+        adl_set="pick-place",
+        goal=GoalInterface("target", context=(6, 8)),  # the jaw's aperture, held
+        # 150 steps: MBPO's 5000-step warm-up is 34 episodes, so 'quick' is ecm-static's 60; ablations (no MBPO) 15.
+        episodes={"paper": 200, "quick": 60},
+        ablation_episodes={"paper": 200, "quick": 15},
+    )
+)
+# The ECM tasks of SurRoL's with 50-step episodes: MBPO's 5000-step random warm-up is 100 of them, so 'quick'
+# gives 30 more to learn in and 'paper' twice Table 2's 200 (a sixth of psm-reach's steps per episode).
+_SHORT_ECM_EPISODES = {"paper": 400, "quick": 130}
+register(
+    TaskEntry(
+        "ecm-reach",
+        "dvrk/EcmReach-v0",
+        "ECM reach",
+        "ecm",
+        "diagrams.tasks.ecm_reach:EcmReachConfig",
+        "diagrams.tasks.ecm_reach:EcmReachTask",
+        "diagrams.tasks.ecm_reach:ecm_reach_spec",
+        "diagrams.tasks.ecm_reach:EcmReachOracle",
+        max_episode_steps=50,
+        z_space=False,  # neither pixel centroids nor tip - goal of a PSM: Z has no map for it
+        tier="extended",
+        episodes=dict(_SHORT_ECM_EPISODES),
+        ablation_episodes={"paper": 400, "quick": 30},
+    )
+)
+register(
+    TaskEntry(
+        "ecm-misorient",
+        "dvrk/EcmMisorient-v0",
+        "ECM misorient",
+        "ecm",
+        "diagrams.tasks.ecm_misorient:EcmMisorientConfig",
+        "diagrams.tasks.ecm_misorient:EcmMisorientTask",
+        "diagrams.tasks.ecm_misorient:ecm_misorient_spec",
+        "diagrams.tasks.ecm_misorient:EcmMisorientOracle",
+        max_episode_steps=50,
+        z_space=False,  # neither pixel centroids nor tip - goal of a PSM: Z has no map for it
+        tier="extended",
+        episodes=dict(_SHORT_ECM_EPISODES),
+        ablation_episodes={"paper": 400, "quick": 30},
     )
 )

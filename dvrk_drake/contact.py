@@ -1,9 +1,9 @@
 """Contact measured by SceneGraph: the instrument's collision geometry against the scene's.
 
 The models' collision geometry (``dvrk_drake.urdf_builder``: the instrument's shaft, wrist and fingers, the
-table, the tray) and every scene part's box (``ScenePartsSource``: gauze, needle, cubes, no-go boxes) are
-SceneGraph geometry with the proximity role; the plant registers none of it and applies no contact force,
-and ``dvrk_drake.plant`` filters every pair (``exclude_all_collisions``).
+table, the tray, the peg board) and every scene part's boxes (``ScenePartsSource``: gauze, needle, block,
+cubes, no-go boxes) are SceneGraph geometry with the proximity role; the plant registers none of it and
+applies no contact force, and ``dvrk_drake.plant`` filters every pair (``exclude_all_collisions``).
 
 One query per control period: measured contact costs about 4 % of a multibody scene-task step (measured
 against the analytic check in the same process).
@@ -77,6 +77,11 @@ def tray_geometries(station: Station) -> list:
     return body_geometries(station, "tray_pad", ["tray_pad"])
 
 
+def peg_board_geometries(station: Station) -> list:
+    """The peg board's collision geometry (the board and its pegs)."""
+    return body_geometries(station, "peg_board", ["peg_board"])
+
+
 def part_geometry(station: Station, name: str):
     """The proximity geometry of the scene part `name` ('target', 'obstacle_0', ...)."""
     parts = station.scene_parts
@@ -87,7 +92,7 @@ def part_geometry(station: Station, name: str):
 
 
 def box_of(station: Station, geometry) -> np.ndarray:
-    """[centre 3, half sizes 3, yaw] (world) of an anchored plant box geometry (the tray pad), the
+    """[centre 3, half sizes 3, yaw] (world) of an anchored plant box geometry (the tray pad, a peg), the
     analytic contact check's box layout."""
     inspector = station.scene_graph.model_inspector()
     shape = inspector.GetShape(geometry)

@@ -9,12 +9,12 @@ plant's desired-state input ports) with gravity switched off for the arms: perfe
 compensation, the pattern of manipulation's ``JointStiffnessDriver``. The mimic couplers (visual
 parallelogram, jaw fingers) need the SAP solver, so the plant is always discrete SAP.
 
-The movable scene parts (gauze, needle, target and distractor cubes, no-go boxes) are not plant bodies:
+The movable scene parts (gauze, needle, block, target and distractor cubes, no-go boxes) are not plant bodies:
 ``ScenePartsSource`` registers them with SceneGraph as its own geometry source and poses them from an
 input port and its state, so they move exactly and for free in both station modes.
 
-Collision geometry (the instrument, table, tray: the URDFs' ``<collision>`` elements; every scene part's
-box) is SceneGraph geometry with the proximity role only, for contact *measured* by the tasks
+Collision geometry (the instrument, table, tray, peg board: the URDFs' ``<collision>`` elements; every
+scene part's box) is SceneGraph geometry with the proximity role only, for contact *measured* by the tasks
 (``dvrk_drake.contact``). The plant registers none of it: ``build_plant`` parses each URDF without its ``<collision>`` elements and
 registers those shapes with SceneGraph on the bodies' frames itself. A plant with collision geometry runs
 a contact query at every step even when every pair is filtered (measured: about a fifth of a multibody
@@ -120,7 +120,12 @@ def _ecm_gains() -> GainsConfig:
 
 
 # The movable target kinds and their part specs (the cube's size is SceneConfig.cube_size).
-TARGETS = {"gauze": urdf_builder.gauze_spec, "needle": urdf_builder.needle_spec, "cube": urdf_builder.cube_spec}
+TARGETS = {
+    "gauze": urdf_builder.gauze_spec,
+    "needle": urdf_builder.needle_spec,
+    "block": urdf_builder.block_spec,
+    "cube": urdf_builder.cube_spec,
+}
 
 
 @dataclass
@@ -131,7 +136,11 @@ class SceneConfig:
     tray_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.6751])  # tray base (pad top 0.6813)
     include_table: bool = True
     include_tray: bool = True
-    target: str = "gauze"  # 'gauze' (PSM tasks) | 'needle' (psm-needle-pick) | 'cube' (ECM tasks)
+    # SurRoL's peg board, standing on the table where the tray does (its centre 0.6861, 11 mm above the base).
+    include_peg_board: bool = False
+    peg_board_xyz: list[float] = field(default_factory=lambda: [0.55, 0.0, 0.6751])  # board base
+    # 'gauze' (PSM tasks) | 'needle' (psm-needle-pick) | 'block' (psm-peg-transfer) | 'cube' (ECM tasks)
+    target: str = "gauze"
     target_xyz: list[float] | None = None  # default: on the pad centre (gauze) or on the table (cube)
     cube_size: float = urdf_builder.DEFAULT_CUBE_SIZE
     distractor_count: int = 0  # extra cubes, colours cycling through urdf_builder.DISTRACTOR_COLOURS
@@ -146,7 +155,8 @@ class SceneConfig:
             if len(size) != 3:
                 raise ValueError(f"SceneConfig.obstacle_sizes[{k}]: expected 3 positive lengths (m), got {size!r}")
             Range(1e-4, 1.0, "m").check(f"SceneConfig.obstacle_sizes[{k}]", size)
-        for name in ("table_top_xyz", "tray_xyz") + (("target_xyz",) if self.target_xyz is not None else ()):
+        optional = ("target_xyz",) if self.target_xyz is not None else ()
+        for name in ("table_top_xyz", "tray_xyz", "peg_board_xyz") + optional:
             if len(getattr(self, name)) != 3:
                 raise ValueError(f"SceneConfig.{name}: expected 3 finite numbers, got {getattr(self, name)!r}")
             WORKSPACE.check(f"SceneConfig.{name}", getattr(self, name))
@@ -154,6 +164,10 @@ class SceneConfig:
     @property
     def pad_top_z(self) -> float:
         return float(self.tray_xyz[2]) + urdf_builder.TRAY_PAD_TOP
+
+    @property
+    def peg_board_top_z(self) -> float:
+        return float(self.peg_board_xyz[2]) + urdf_builder.PEG_BOARD_SIZE[2]
 
     def default_target_xyz(self) -> np.ndarray:
         if self.target_xyz is not None:
@@ -351,6 +365,7 @@ def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | Non
     for include, name, xyz in (
         (scene.include_table, "table", scene.table_top_xyz),
         (scene.include_tray, "tray_pad", scene.tray_xyz),
+        (scene.include_peg_board, "peg_board", scene.peg_board_xyz),
     ):
         if include:
             instance = _add_model(parser, name, collisions)
@@ -428,23 +443,27 @@ class ScenePartsSource(NoWitnessLeafSystem):
         scene.validate()
         self.parts = scene_parts(scene)
         self.source_id = scene_graph.RegisterSource("dvrk_scene_parts")
-        self.frame_ids, self.geometry_ids = [], []  # one of each per part, in `parts` order
+        # One of each per part, in `parts` order: its frame and its (first) box.
+        self.frame_ids, self.geometry_ids = [], []
         for part in self.parts:
             frame_id = scene_graph.RegisterFrame(self.source_id, GeometryFrame(part.name))
-            geometry_id = scene_graph.RegisterGeometry(
-                self.source_id, frame_id, GeometryInstance(RigidTransform(), Box(*part.spec.size), part.spec.name)
-            )
             rgba = Rgba(*part.spec.rgba)
-            illustration = IllustrationProperties()
-            illustration.AddProperty("phong", "diffuse", rgba)
-            scene_graph.AssignRole(self.source_id, geometry_id, illustration)
-            perception = PerceptionProperties()
-            perception.AddProperty("phong", "diffuse", rgba)
-            perception.AddProperty("label", "id", RenderLabel(part.label))
-            scene_graph.AssignRole(self.source_id, geometry_id, perception)
-            scene_graph.AssignRole(self.source_id, geometry_id, ProximityProperties())
+            boxes = part.spec.boxes()
+            for k, (size, centre) in enumerate(boxes):
+                name = part.spec.name if len(boxes) == 1 else f"{part.spec.name}_{k}"
+                box = GeometryInstance(RigidTransform(np.asarray(centre, float)), Box(*size), name)
+                geometry_id = scene_graph.RegisterGeometry(self.source_id, frame_id, box)
+                illustration = IllustrationProperties()
+                illustration.AddProperty("phong", "diffuse", rgba)
+                scene_graph.AssignRole(self.source_id, geometry_id, illustration)
+                perception = PerceptionProperties()
+                perception.AddProperty("phong", "diffuse", rgba)
+                perception.AddProperty("label", "id", RenderLabel(part.label))
+                scene_graph.AssignRole(self.source_id, geometry_id, perception)
+                scene_graph.AssignRole(self.source_id, geometry_id, ProximityProperties())
+                if k == 0:
+                    self.geometry_ids.append(geometry_id)
             self.frame_ids.append(frame_id)
-            self.geometry_ids.append(geometry_id)
         exclude_all_collisions(scene_graph)
         self.target_input = self.DeclareVectorInputPort("target_position", 3)
         self._distractor_count = int(scene.distractor_count)

@@ -25,10 +25,11 @@ Arms (one URDF each, loaded as model instances ``psm`` and ``ecm``):
   no contact forces, and the tasks measure contact (``dvrk_drake.contact``).
 
 Scene parts: ``table.urdf`` (origin at the centre of the table top), ``tray_pad.urdf`` (origin at the
-tray base, SurRoL's tray_pad in real metres), ``gauze.urdf``, ``needle.urdf`` and ``cube_<colour>.urdf``
-(origin at the body centre). The movable parts (gauze, needle, cubes) are described by
-:data:`MOVABLE_PARTS`; the station registers their boxes with SceneGraph directly (``ScenePartsSource``,
-with the same box as proximity geometry). Every scene part's shapes are also its collision geometry.
+tray base, SurRoL's tray_pad in real metres), ``peg_board.urdf`` (origin at the board's base: the board and
+its twelve pegs), ``gauze.urdf``, ``needle.urdf``, ``block.urdf`` and ``cube_<colour>.urdf`` (origin at the
+body centre). The movable parts (gauze, needle, block, cubes) are described by :data:`MOVABLE_PARTS`; the
+station registers their boxes with SceneGraph directly (``ScenePartsSource``, with the same boxes as
+proximity geometry). Every scene part's shapes are also its collision geometry.
 """
 
 from __future__ import annotations
@@ -77,6 +78,34 @@ NEEDLE_SIZE = (0.020, 0.001, 0.001)
 NEEDLE_MASS = 0.001  # kg
 NEEDLE_STEEL = (0.85, 0.85, 0.90, 1.0)
 CUBE_DENSITY = 500.0  # kg/m^3 (foam/plastic)
+# SurRoL's peg board (peg_board.urdf): the board's collision box (m) and its twelve pegs' places (m, from the
+# board's centre); the first six (y > 0) form one side, the last six (y < 0) the other.
+PEG_BOARD_SIZE = (0.103, 0.154, 0.022)
+PEG_XY = (
+    (-0.030, 0.043),
+    (-0.010, 0.043),
+    (0.010, 0.043),
+    (-0.030, 0.013),
+    (-0.010, 0.013),
+    (0.010, 0.013),
+    (-0.033, -0.027),
+    (0.013, -0.027),
+    (-0.0215, -0.007081),
+    (0.0015, -0.007081),
+    (-0.0215, -0.046919),
+    (0.0015, -0.046919),
+)
+PEGS_PER_SIDE = 6
+# Square pegs as thick as SurRoL's (3 mm), standing as far above the board as its pegs do (26 mm).
+PEG_SIZE = (0.003, 0.003, 0.026)
+PEG_BOARD_ROSE = (0.98, 0.84, 0.74, 1.0)  # SurRoL's board and peg colours
+PEG_BLACK = (0.12, 0.12, 0.12, 1.0)
+# The block: a square ring over a peg, as tall as SurRoL's triangular one (14.5 mm, 0.01 kg); outer side and
+# hole side (m). Its walls are 4 mm thick, the hole leaves 2.5 mm around a peg.
+BLOCK_SIZE = (0.016, 0.016, 0.0145)
+BLOCK_HOLE = 0.008
+BLOCK_MASS = 0.01
+BLOCK_RED = (1.0, 69 / 255, 58 / 255, 1.0)  # SurRoL's target block
 TABLE_SIZE = (0.416, 0.538, 0.05)  # m, SurRoL table collision box
 TABLE_TOP_HEIGHT = 0.676  # m, only used to size the legs
 MIMIC_LIMIT = 2.0 * np.pi  # wide limits for mimic followers (rad)
@@ -550,12 +579,18 @@ def ecm_robot() -> Robot:
 
 @dataclass(frozen=True)
 class PartSpec:
-    """A movable scene body: one box, its colour and mass."""
+    """A movable scene body: its bounding box `size`, colour and mass, and the boxes it is made of:
+    `pieces`, ((size, centre in the part frame), ...), or () for the one box `size` at the origin."""
 
     name: str
     size: tuple
     rgba: tuple
     mass: float
+    pieces: tuple = ()
+
+    def boxes(self) -> tuple:
+        """((size, centre), ...) of the part's boxes."""
+        return self.pieces or ((self.size, (0.0, 0.0, 0.0)),)
 
 
 def cube_spec(colour: str, size: float = DEFAULT_CUBE_SIZE) -> PartSpec:
@@ -574,16 +609,28 @@ def needle_spec() -> PartSpec:
     return PartSpec("needle", NEEDLE_SIZE, NEEDLE_STEEL, NEEDLE_MASS)
 
 
+def block_spec() -> PartSpec:
+    """The block (BLOCK_SIZE, BLOCK_HOLE): four walls around the hole, the part frame at its centre."""
+    x, _, z = BLOCK_SIZE
+    wall = 0.5 * (x - BLOCK_HOLE)
+    along = 0.5 * (BLOCK_HOLE + wall)  # a wall's centre from the block's axis
+    pieces = tuple(((x, wall, z), (0.0, s * along, 0.0)) for s in (-1.0, 1.0))
+    pieces += tuple(((wall, BLOCK_HOLE, z), (s * along, 0.0, 0.0)) for s in (-1.0, 1.0))
+    return PartSpec("block", BLOCK_SIZE, BLOCK_RED, BLOCK_MASS, pieces)
+
+
 MOVABLE_PARTS = {
     "gauze": gauze_spec(),
     "needle": needle_spec(),
+    "block": block_spec(),
     **{f"cube_{c}": cube_spec(c) for c in CUBE_COLOURS},
 }
 
 
 def part_robot(spec: PartSpec) -> Robot:
-    shape = Shape("box", spec.size, np.eye(4), spec.rgba)
-    return Robot(spec.name, [Link(spec.name, spec.mass, [shape], collide=True)])
+    shapes = [Shape("box", size, _translation(centre), spec.rgba) for size, centre in spec.boxes()]
+    solid = Shape("box", spec.size, np.eye(4), spec.rgba)  # inertia of the bounding box
+    return Robot(spec.name, [Link(spec.name, spec.mass, shapes, inertia_shape=solid, collide=True)])
 
 
 def table_robot() -> Robot:
@@ -615,6 +662,14 @@ def tray_pad_robot() -> Robot:
 TRAY_PAD_TOP = 0.0036 + 0.5 * 0.0052  # pad top above the tray origin (0.0062 m)
 
 
+def peg_board_robot() -> Robot:
+    """SurRoL's peg board in real metres, square pegs (PEG_SIZE) standing on it; origin at the board's base."""
+    height = PEG_BOARD_SIZE[2]
+    board = Shape("box", PEG_BOARD_SIZE, _translation([0, 0, 0.5 * height]), PEG_BOARD_ROSE)
+    pegs = [Shape("box", PEG_SIZE, _translation([x, y, height + 0.5 * PEG_SIZE[2]]), PEG_BLACK) for x, y in PEG_XY]
+    return Robot("peg_board", [Link("peg_board", 0.3, [board] + pegs, inertia_shape=board, collide=True)])
+
+
 def generated_files() -> dict[str, str]:
     """File name in models/ -> URDF text."""
     files = {
@@ -622,6 +677,7 @@ def generated_files() -> dict[str, str]:
         "ecm.urdf": to_urdf(ecm_robot()),
         "table.urdf": to_urdf(table_robot()),
         "tray_pad.urdf": to_urdf(tray_pad_robot()),
+        "peg_board.urdf": to_urdf(peg_board_robot()),
     }
     for spec in MOVABLE_PARTS.values():
         files[f"{spec.name}.urdf"] = to_urdf(part_robot(spec))

@@ -7,7 +7,7 @@ vectorised ``compute_reward(achieved_goal, desired_goal, info)`` that stable-bas
 ``HerReplayBuffer`` calls to relabel stored transitions with goals reached later.
 
 What reaches the goal is the task's `GoalInterface` (diagrams.task_registry): the jaw tip on the reaches,
-the scene's object (gauze, needle) on the grasp tasks. Positions are world positions relative to the
+the scene's object (gauze, needle, block) on the grasp tasks. Positions are world positions relative to the
 config's start tip, divided by the task's state_scale (about [-1, 1] over the workspace, as the env's own
 observations). The observation must not hold the goal itself (a relabelled goal would contradict it), so
 it is built from goal-free parts: the jaw tip, the object and the tip's offset to it on grasp tasks, then
@@ -17,10 +17,12 @@ aperture, the held flag, the needle's misalignment).
 Reward (sparse, the task's ``reward='sparse'`` variant): -1 on a step that does not succeed, 0 on one that
 does, minus the task's ``collision_penalty`` on a step that touches a no-go volume or the pad, and -1 for
 each step left on the step that fails (``info['failure_steps_left']``, the task's absorbing failure). A step
-succeeds when the achieved goal is within the task's ``success_threshold`` of the desired one and the
-episode has not failed; with the task's own goal this is the env's ``info['success']`` (the grasp tasks'
-goals lie at least 25 mm above the pad, so an object there is held). Termination, truncation and ``info``
-are the wrapped env's (``info['reward_physical']`` still the task's dense reward, for comparable returns).
+succeeds when the achieved goal is within the task's ``success_threshold`` of the desired one (on a task
+whose config has a ``height_tolerance``: horizontally, and within that vertically) and the episode has not
+failed; with the task's own goal this is the env's ``info['success']`` (the lifting tasks' goals lie at
+least 25 mm above the pad, so an object there is held; psm-peg-transfer's block may have been let go).
+Termination, truncation and ``info`` are the wrapped env's (``info['reward_physical']`` still the task's
+dense reward, for comparable returns).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ class GoalConditionedEnv(gym.Wrapper):
         self.origin = np.asarray(config.start_tip_xyz, dtype=float)
         self.success_threshold = float(config.success_threshold)
         self.collision_penalty = float(getattr(config, "collision_penalty", 0.0))
+        self.height_tolerance = getattr(config, "height_tolerance", None)
         start, stop = entry.goal.context
         self._context = slice(start, stop)
         positions = 3 if entry.goal.achieved == "tip" else 9  # tip (, object, tip - object)
@@ -83,14 +86,20 @@ class GoalConditionedEnv(gym.Wrapper):
         """Sparse reward of (batches of) achieved and desired goals; `info` one step's dict or a sequence of
         them, one per row (module docstring)."""
         achieved, desired = np.asarray(achieved_goal, dtype=float), np.asarray(desired_goal, dtype=float)
-        distance = np.linalg.norm(achieved - desired, axis=-1) * self.scale
+        if self.height_tolerance is None:
+            close = np.linalg.norm(achieved - desired, axis=-1) * self.scale < self.success_threshold
+        else:
+            offset = (achieved - desired) * self.scale
+            close = (np.linalg.norm(offset[..., :2], axis=-1) < self.success_threshold) & (
+                np.abs(offset[..., 2]) < float(self.height_tolerance)
+            )
         infos = [info] if isinstance(info, Mapping) else list(info)
         failed = np.array([bool(i.get("failed", False)) for i in infos])
         collision = np.array([float(i.get("collision", False)) for i in infos])
         steps_left = np.array([float(i.get("failure_steps_left", 0)) for i in infos])
-        if distance.ndim == 0:
+        if np.ndim(close) == 0:
             failed, collision, steps_left = failed[0], collision[0], steps_left[0]
-        success = (distance < self.success_threshold) & ~failed
+        success = close & ~failed
         return success.astype(float) - 1.0 - self.collision_penalty * collision - steps_left
 
     def _goal_observation(self, observation) -> dict:

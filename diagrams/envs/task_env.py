@@ -1,9 +1,9 @@
 """Gymnasium environments over the task Diagrams: `dvrk/PsmReach-v0`, `dvrk/EcmStaticTrack-v0`,
 `dvrk/EcmActiveTrack-v0` and the harder tier (`dvrk/PsmReachAround-v0`, `dvrk/PsmGauzeRetrieve-v0`,
-`dvrk/PsmNeedlePick-v0`): every id of diagrams.task_registry, registered by `import diagrams`, each with
-its ``max_episode_steps``.
+`dvrk/PsmNeedlePick-v0`, `dvrk/EcmReach-v0`, `dvrk/EcmMisorient-v0`, ...): every id of
+diagrams.task_registry, registered by `import diagrams`, each with its ``max_episode_steps``.
 
-Options: ``mode`` ('kinematic' | 'multibody'), ``vision`` ('analytic' | 'rendered', ECM only),
+Options: ``mode`` ('kinematic' | 'multibody'), ``vision`` ('analytic' | 'rendered', ECM tracking only),
 ``config`` (a full task config; mode/vision override its fields when given), ``meshcat``, ``normalize``.
 
 Units. By default (``normalize=True``) the env is normalised from the task's TaskSpec, the scaling the
@@ -15,14 +15,16 @@ project's baselines learn in (sf_policy.baselines.spaces):
 * action in [-1, 1]^da, mapped affinely onto the per-step bound box [action_low, action_high];
 * reward = physical reward / state_scale (a distance in units of the typical start error).
 
-The observation space is the physical one's image (PSM +-1 m -> +-14.3; ECM the image -> about +-3.2 x +-2.4).
+The observation space is the physical one's image (PSM +-1 m -> +-14.3; ECM the image -> about +-3.2 x +-2.4; a
+task's own `observation_bounds()` where it has them).
 
 ``info`` then also carries ``observation_physical`` (reset and step), ``action_physical`` (the bounded
 physical action applied) and ``reward_physical``. ``normalize=False`` is the physical-unit env, exactly
 as before normalisation existed (the project's agents, oracles and benchmarks use it):
 
 * Observations are float32: PSM jaw tip - goal (m, world); ECM pixel centroids of the last frames,
-  oldest first. Rewards: -distance (m or px). Actions: robot units per step (m or rad).
+  oldest first (ECM reach: scope tip - goal, m, RCM frame; ECM misorient: the misorientation, rad).
+  Rewards: -distance (m, px or rad). Actions: robot units per step (m or rad).
 
 Both:
 
@@ -128,7 +130,7 @@ class DvrkTaskEnv(gym.Env):
             config = replace(config, mode=mode)
         if vision is not None:
             if not self.task_entry.vision:
-                raise ValueError(f"vision: task {task!r} has no vision option (only the ECM tasks have one)")
+                raise ValueError(f"vision: task {task!r} has no vision option (only the ECM tracking tasks have one)")
             config = replace(config, vision=vision)
         if render_mode == "rgb_array":  # the ECM camera's view (it also sees the PSM task's tray)
             config = replace(config, camera=replace(config.camera, enabled=True))
@@ -141,7 +143,11 @@ class DvrkTaskEnv(gym.Env):
         self.physical_action_space = spaces.Box(
             spec.low.astype(np.float32), spec.high.astype(np.float32), dtype=np.float32
         )
-        if spec.embodiment == "psm":
+        bounds = self.task.observation_bounds()
+        if bounds is not None:
+            low, high = (np.asarray(b, dtype=np.float32) for b in bounds)
+            self.physical_observation_space = spaces.Box(low, high, dtype=np.float32)
+        elif spec.embodiment == "psm":
             bound = np.full(spec.observation_dim, PSM_OBSERVATION_BOUND, dtype=np.float32)
             self.physical_observation_space = spaces.Box(-bound, bound, dtype=np.float32)
         else:

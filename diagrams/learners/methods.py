@@ -85,6 +85,12 @@ class Method:
     # One whose data are left open takes the run's `--adl` / `--skills`.
     replay_data: object = None
     prior_kind: str | None = None  # a learner's prior buffer: diagrams.learners.adl_replay.PRIOR_KINDS
+    acts_in_z: bool = False  # decides in the ADL space Z with no pretraining of its own (greedy-z)
+
+    @property
+    def needs_z(self) -> bool:
+        """Whether it needs the task in the ADL space Z (TaskEntry.z_space)."""
+        return self.acts_in_z or self.pretraining is not None or self.uses_transitions
 
     @property
     def follows_run_data(self) -> bool:
@@ -94,11 +100,17 @@ class Method:
         return self.pretraining is not None and self.pretraining.adl == "builtin"
 
     def runs_on(self, task: str) -> bool:
-        return get_task(task).embodiment in self.embodiments and (self.task_filter is None or self.task_filter(task))
+        entry = get_task(task)
+        return (
+            entry.embodiment in self.embodiments
+            and (entry.z_space or not self.needs_z)
+            and (self.task_filter is None or self.task_filter(task))
+        )
 
     def scope(self) -> str:
         """Where it runs, for messages."""
-        return self.task_scope or f"{'/'.join(self.embodiments)} tasks"
+        where = self.task_scope or f"{'/'.join(self.embodiments)} tasks"
+        return f"{where} that the ADL space Z covers" if self.needs_z else where
 
 
 METHODS: Registry = Registry("method")  # name -> Method
@@ -344,6 +356,7 @@ register(
         "control",
         _greedy_z,
         description="argmin over the same candidates of ||s + a|| in Z; no data, no network",
+        acts_in_z=True,
     )
 )
 register(

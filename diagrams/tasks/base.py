@@ -64,6 +64,11 @@ class SimTask:
     def _extra_info(self) -> dict:
         return {}
 
+    def observation_bounds(self):
+        """(low, high) of the physical observation, for the env's observation space; None: the embodiment's
+        (PSM: +-1 m per component, ECM tracking: the image)."""
+        return None
+
     # running ------------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
         """New episode drawn from `rng`; returns (observation, info).

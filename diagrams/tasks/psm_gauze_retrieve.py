@@ -36,28 +36,38 @@ PAD_THICKNESS = 0.0052
 
 
 @dataclass
-class PsmGauzeRetrieveConfig(PsmSceneConfig):
-    """psm-gauze-retrieve; the reach fields as PsmReachConfig (goal_height is not used), then the grasp."""
+class PsmGraspConfig(PsmSceneConfig):
+    """The grasp tasks' jaw and grasp rule (psm_scene's attach rule), after the PsmSceneConfig fields."""
 
     jaw_open_angle: float = 0.8  # rad at jaw command 1 (the jaw opens to 1.396 rad)
-    jaw_open_min: float = 0.4  # rad: open enough to take the gauze between the fingers
-    jaw_closed_max: float = 0.1  # rad: closed on the gauze
-    jaw_release: float = 0.2  # rad: a held gauze drops when the jaw opens past this
-    grasp_tolerance: float = 0.003  # m, jaw tip to gauze centre at the closing
-    lift_height: list[float] = field(default_factory=lambda: [0.03, 0.06])  # m, goal above the pad top, uniform
+    jaw_open_min: float = 0.4  # rad: open enough to take the object between the fingers
+    jaw_closed_max: float = 0.1  # rad: closed on the object
+    jaw_release: float = 0.2  # rad: a held object drops when the jaw opens past this
+    grasp_tolerance: float = 0.003  # m, jaw tip to the object's grasp point at the closing
 
     def validate(self) -> None:
         super().validate()
+        name = type(self).__name__
         upper = kinematics.PSM_JAW_LIMITS[1]
         if not 0.0 <= self.jaw_closed_max < self.jaw_release < self.jaw_open_min <= self.jaw_open_angle <= upper:
             raise ValueError(
-                f"PsmGauzeRetrieveConfig.jaw_closed_max / jaw_release / jaw_open_min / jaw_open_angle: "
+                f"{name}.jaw_closed_max / jaw_release / jaw_open_min / jaw_open_angle: "
                 f"expected 0 <= closed < release < open_min <= open_angle <= {upper} rad, got "
                 f"{self.jaw_closed_max!r} / {self.jaw_release!r} / {self.jaw_open_min!r} / "
                 f"{self.jaw_open_angle!r}"
             )
         # Jaw tip to the object at the closing: past a centimetre the fingers close beside it.
-        Range(1e-4, 0.01, "m").check("PsmGauzeRetrieveConfig.grasp_tolerance", self.grasp_tolerance)
+        Range(1e-4, 0.01, "m").check(f"{name}.grasp_tolerance", self.grasp_tolerance)
+
+
+@dataclass
+class PsmGauzeRetrieveConfig(PsmGraspConfig):
+    """psm-gauze-retrieve; the reach fields as PsmReachConfig (goal_height is not used), then the grasp."""
+
+    lift_height: list[float] = field(default_factory=lambda: [0.03, 0.06])  # m, goal above the pad top, uniform
+
+    def validate(self) -> None:
+        super().validate()
         lift = np.asarray(Range(1e-3, 0.1, "m").check("PsmGauzeRetrieveConfig.lift_height", list(self.lift_height)))
         if lift.shape != (2,) or not 0.0 < lift[0] <= lift[1]:
             raise ValueError(
@@ -101,7 +111,7 @@ def gauze_retrieve_spec(name: str, config: PsmGauzeRetrieveConfig):
 class GauzeRetrieveTaskSystem(PsmSceneTaskSystem):
     context_dim = CONTEXT_DIM
 
-    def subgoal(self, tip, gauze, goal, held):
+    def subgoal(self, own_context, tip, gauze, goal, held):
         return [g - (z - t) for g, z, t in zip(goal, gauze, tip)] if held else gauze
 
     def terms(self, own_context, tip, jaw, gauze, goal, held, distance):

@@ -86,7 +86,7 @@ def reach_around_spec(name: str, config: PsmReachAroundConfig):
 class ReachAroundTaskSystem(PsmSceneTaskSystem):
     context_dim = CONTEXT_DIM
 
-    def subgoal(self, tip, gauze, goal, held):
+    def subgoal(self, own_context, tip, gauze, goal, held):
         return goal
 
     def terms(self, own_context, tip, jaw, gauze, goal, held, distance):

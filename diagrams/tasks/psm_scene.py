@@ -7,13 +7,14 @@
                                     -> observation, reward, signals
     task.target_position (the gauze, carried when held) -> station.scene_target_position
 
-Contact with the task's boxes (a no-go volume, the tray pad), once per control period:
+Contact with the task's boxes (a no-go volume, the tray pad, a peg), once per control period:
 
 * multibody mode: measured by Drake. The station is a ``dvrk_drake.contact.ContactStation``, whose
   ``geometry_query`` output (SceneGraph's QueryObject) feeds the task system; at its tick the instrument's
   collision geometry (shaft, wrist, fingers) touches a box when their signed distance is at most 0, the
-  box being the no-go box's scene-part geometry or, for a box after the drawn ones, the tray's collision
-  geometry (plate, pad, walls), in one query over the pairs the station lets through its collision
+  box being the no-go box's scene-part geometry or, for a box after the drawn ones, the fixed scene's
+  collision geometry (`PsmSceneTask.fixed_geometries`: the tray's plate, pad and walls, or the peg board
+  and its pegs), in one query over the pairs the station lets through its collision
   filters (the instrument against everything else). The plant applies no contact forces (the collision
   geometry is SceneGraph's, not the plant's), so the arm moves as it did without collision geometry.
 * kinematic mode (and any station without ``geometry_query``): analytic. The instrument's distal part
@@ -24,12 +25,15 @@ Contact with the task's boxes (a no-go volume, the tray pad), once per control p
 
 The boxes are scene parts (SceneConfig.obstacle_sizes), so the Meshcat page shows them.
 
-Grasp rule (SurRoL's attach rule, kinematic in both modes): the object (gauze or needle, the scene's
-target) attaches when the jaw closes (from at least `jaw_open_min` to at most `jaw_closed_max`) with the
-jaw tip within `grasp_tolerance` of its centre (and whatever `can_grasp` adds, e.g. the jaw's alignment),
-keeps its offset to the tip while held, and is released when the jaw opens past `jaw_release`; a
-released object drops onto the pad (or the table) below it. The target is not a contact body: the
-fingers closing on it are the grasp, not a contact event.
+Grasp rule (SurRoL's attach rule, kinematic in both modes): the object (gauze, needle or block, the
+scene's target) attaches when the jaw closes (from at least `jaw_open_min` to at most `jaw_closed_max`)
+with the jaw tip within `grasp_tolerance` of its grasp point (`grasp_point`: its centre, or a block's
+wall) and whatever `can_grasp` adds (e.g. the jaw's alignment), keeps its offset to the tip while held,
+and is released when the jaw opens past `jaw_release`; a released object drops onto what is below it
+(`drop_height`: the pad or the table, a peg). The target is not a contact body for the tool: the fingers
+closing on it are the grasp, not a contact event. A held object that would pass into the scene
+(`target_contact`, analytic in both modes: a block against a peg) touches it: the step is a contact and
+the episode ends as a failure.
 
 Task signals: [observation..., reward, distance, success, in_view, collision, contacts, failed, held].
 """
@@ -224,7 +228,7 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
 
     # -- subclasses ---------------------------------------------------------------------------------
     # tip, gauze, goal: lists of 3 floats (world); held: whether the gauze is held.
-    def subgoal(self, tip, gauze, goal, held: bool) -> list:
+    def subgoal(self, own_context, tip, gauze, goal, held: bool) -> list:
         raise NotImplementedError
 
     def terms(self, own_context, tip, jaw: float, gauze, goal, held: bool, distance: float) -> tuple:
@@ -234,6 +238,18 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
     def can_grasp(self, context, q) -> bool:
         """Whatever the grasp needs beyond the closing jaw and the tip at the object."""
         return True
+
+    def grasp_point(self, own_context, gauze) -> list:
+        """Where the jaw tip must be to grasp the object whose centre is at `gauze`: the centre itself."""
+        return gauze
+
+    def drop_height(self, own_context, position) -> float:
+        """Height (world z) at which an object released at `position` comes to rest."""
+        return self.rest_height(position[:2])
+
+    def target_contact(self, own_context, previous, current) -> bool:
+        """Whether the held object, carried from `previous` to `current` this step, touches the scene."""
+        return False
 
     def measure_contact(self, contact: MeasuredContact) -> None:
         """Take contact from SceneGraph (input ``geometry_query``) instead of the analytic capsule; one
@@ -302,9 +318,15 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
                 capsule_touches_box(previous_tip, tip, c.tool_radius, c.tool_length, box)
                 for box in self._box_rows(context)
             ]
-        state[_COLLISION] = float(any(touched))
-        state[_CONTACTS] += float(any(touched))
-        if any(touched[: self.terminal_boxes]):
+        held_contact = (
+            self.grasping
+            and state[_HELD] > 0.5
+            and self.target_contact(context, state[_STATE["gauze"]], self._gauze_of(tip, state))
+        )
+        contact = any(touched) or held_contact
+        state[_COLLISION] = float(contact)
+        state[_CONTACTS] += float(contact)
+        if any(touched[: self.terminal_boxes]) or held_contact:
             state[_FAILED] = 1.0
         if self.grasping:
             self._grasp(context, state, tip, jaw)
@@ -320,7 +342,7 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
             not held
             and state[_PREVIOUS_JAW] >= c.jaw_open_min
             and jaw <= c.jaw_closed_max
-            and smallvec.norm(np.subtract(tip, gauze)) <= c.grasp_tolerance
+            and smallvec.norm(np.subtract(tip, self.grasp_point(context, gauze))) <= c.grasp_tolerance
             and self.can_grasp(context, self._q.Eval(context))
         ):
             state[_HELD] = 1.0
@@ -328,7 +350,7 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
         elif held and jaw > c.jaw_release:
             dropped = self._gauze_of(tip, state)
             state[_HELD] = 0.0
-            state[_STATE["gauze"]] = (dropped[0], dropped[1], self.rest_height(dropped[:2]))
+            state[_STATE["gauze"]] = (dropped[0], dropped[1], self.drop_height(context, dropped))
         if state[_HELD] > 0.5:
             state[_STATE["gauze"]] = self._gauze_of(tip, state)
 
@@ -340,7 +362,7 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
         held = state[_HELD] > 0.5
         gauze = self._gauze_of(tip, state)
         goal = context.get_numeric_parameter(self._goal).value().tolist()
-        error = [t - s for t, s in zip(tip, self.subgoal(tip, gauze, goal, held))]
+        error = [t - s for t, s in zip(tip, self.subgoal(context, tip, gauze, goal, held))]
         distance = smallvec.norm(np.array(error))
         context_values, success, progress = self.terms(context, tip, jaw, gauze, goal, held, distance)
         success = bool(success) and state[_FAILED] < 0.5
@@ -378,7 +400,8 @@ class PsmSceneTask(PsmReachTask):
     Subclasses give `obstacle_sizes()` (full sizes (m) of the no-go boxes the scene draws),
     `make_task_system(station)`, `extra_actions` (the action components after the tip increment: 'jaw',
     then 'yaw', the IK's yaw increment), `scene_target` (SceneConfig.target) and `_reset(rng)`, which calls
-    `start_episode` with every contact box: the drawn ones first, in order."""
+    `start_episode` with every contact box: the drawn ones first, in order; a scene other than the tray's
+    overrides `scene_config()` and `fixed_geometries(station)`."""
 
     extra_actions: tuple = ()
     scene_target = "gauze"
@@ -394,13 +417,21 @@ class PsmSceneTask(PsmReachTask):
     def make_task_system(self, station) -> PsmSceneTaskSystem:
         raise NotImplementedError
 
-    def _build(self, builder):
-        c = self.config
-        scene = SceneConfig(
+    def scene_config(self) -> SceneConfig:
+        """The scene: the tray, the target and the drawn no-go boxes."""
+        return SceneConfig(
             target=self.scene_target,
             include_tray=True,
             obstacle_sizes=[list(map(float, size)) for size in self.obstacle_sizes()],
         )
+
+    def fixed_geometries(self, station) -> list:
+        """The collision geometry that a box after the drawn ones stands for in multibody mode: the tray's."""
+        return tray_geometries(station)
+
+    def _build(self, builder):
+        c = self.config
+        scene = self.scene_config()
         self.plant_config = PlantConfig(time_step=c.time_step, scene=scene)
         self.jaw_rotation_W = (
             RollPitchYaw(np.pi, 0.0, 0.0).ToRotationMatrix() @ RollPitchYaw(0.0, 0.0, c.tool_yaw).ToRotationMatrix()
@@ -431,13 +462,14 @@ class PsmSceneTask(PsmReachTask):
             builder.ExportInput(control.increment_input, "action")
         task = self.make_task_system(station)
         inputs = ["psm_position_measured", "psm_jaw_measured"]
-        self.tray_boxes = None  # measured contact: the tray's boxes, which a box after the drawn ones must be
+        # Measured contact: the fixed scene's boxes, which a box after the drawn ones must be.
+        self.fixed_boxes = None
         if station.HasOutputPort(GEOMETRY_QUERY):
             drawn = len(scene.obstacle_sizes)
-            tray = tray_geometries(station)
-            self.tray_boxes = np.array([box_of(station, geometry) for geometry in tray])
+            fixed = self.fixed_geometries(station)
+            self.fixed_boxes = np.array([box_of(station, geometry) for geometry in fixed])
             bodies = [[part_geometry(station, f"obstacle_{k}")] for k in range(drawn)]
-            task.measure_contact(station.measured_contact(bodies + [tray] * (task.box_count - drawn)))
+            task.measure_contact(station.measured_contact(bodies + [fixed] * (task.box_count - drawn)))
             inputs.append(GEOMETRY_QUERY)
         task = builder.AddNamedSystem(f"{self.name}_task_system", task)
         self.task_system = task
@@ -457,17 +489,17 @@ class PsmSceneTask(PsmReachTask):
         boxes in place, and the task state."""
         boxes = np.asarray(boxes, dtype=float).reshape(-1, _BOX_SIZE)
         drawn_count = len(self.plant_config.scene.obstacle_sizes)
-        if self.tray_boxes is not None:  # measured contact takes a box after the drawn ones for the tray
+        if self.fixed_boxes is not None:  # measured contact takes a box after the drawn ones for the fixed scene
             for k, box in enumerate(boxes[drawn_count:], start=drawn_count):
-                if not np.any(np.all(np.abs(self.tray_boxes - box) < 1e-9, axis=1)):
+                if not np.any(np.all(np.abs(self.fixed_boxes - box) < 1e-9, axis=1)):
                     raise ValueError(
-                        f"boxes[{k}]: after the drawn no-go boxes, expected one of the tray's boxes "
-                        f"(multibody contact measures the tray there), got {box.tolist()}"
+                        f"boxes[{k}]: after the drawn no-go boxes, expected one of the fixed scene's boxes (the "
+                        f"tray's, the peg board's: multibody contact measures that scene there), got {box.tolist()}"
                     )
         self.station.set_arm_positions(
             self.context, psm_q=self.start_joints(start_tip), jaw=0.0, ecm_q=np.asarray(kinematics.ECM_HOME, float)
         )
-        # The first boxes are the scene's no-go parts (drawn); the rest are scene models already (the pad).
+        # The first boxes are the scene's no-go parts (drawn); the rest are scene models already (the pad, the pegs).
         drawn = boxes[:drawn_count]
         obstacles = [RigidTransform(RollPitchYaw(0.0, 0.0, box[6]), box[:3]) for box in drawn]
         yaw = float(rng.uniform(-np.pi, np.pi)) if target_yaw is None else float(target_yaw)

@@ -16,7 +16,7 @@ from diagrams.learners.sb3_runner import make_env
 from diagrams.task_registry import get_task, task_names
 from diagrams.tasks import default_config
 
-GRASP_TASKS = ("psm-gauze-retrieve", "psm-needle-pick")
+GRASP_TASKS = ("psm-gauze-retrieve", "psm-needle-pick", "psm-peg-transfer")
 
 
 def test_the_grasp_tasks_are_those_whose_object_reaches_the_goal():
