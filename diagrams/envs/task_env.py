@@ -4,7 +4,8 @@
 diagrams.task_registry, registered by `import diagrams`, each with its ``max_episode_steps``.
 
 Options: ``mode`` ('kinematic' | 'multibody'), ``vision`` ('analytic' | 'rendered', ECM tracking only),
-``config`` (a full task config; mode/vision override its fields when given), ``meshcat``, ``normalize``.
+``config`` (a full task config; mode/vision override its fields when given), ``meshcat``, ``normalize``,
+``reward_scale``.
 
 Units. By default (``normalize=True``) the env is normalised from the task's TaskSpec, the scaling the
 project's baselines learn in (sf_policy.baselines.spaces):
@@ -13,7 +14,8 @@ project's baselines learn in (sf_policy.baselines.spaces):
   episode's start (state_scale is the typical start error) and 0 at the goal; a task whose observation
   mixes units gives per-dimension scales in ``TaskSpec.extras['observation_scale']``;
 * action in [-1, 1]^da, mapped affinely onto the per-step bound box [action_low, action_high];
-* reward = physical reward / state_scale (a distance in units of the typical start error).
+* reward = reward_scale x physical reward / state_scale (a distance in units of the typical start error;
+  ``reward_scale``, default 1, is an option of the normalised env only).
 
 The observation space is the physical one's image (PSM +-1 m -> +-14.3; ECM the image -> about +-3.2 x +-2.4; a
 task's own `observation_bounds()` where it has them).
@@ -65,11 +67,18 @@ PSM_OBSERVATION_BOUND = 1.0
 class Normalization:
     """The affine maps between a TaskSpec's physical units and the normalised env's. Observations divide by
     state_scale, or per dimension by ``spec.extras['observation_scale']`` where a task's observation mixes
-    units (a flag or an aperture beside distances); rewards by state_scale."""
+    units (a flag or an aperture beside distances); rewards by state_scale, times `reward_scale`."""
 
-    def __init__(self, spec):
+    def __init__(self, spec, reward_scale: float = 1.0):
         self.offset = spec.offset
         self.scale = float(spec.state_scale)
+        if (
+            isinstance(reward_scale, bool)
+            or not isinstance(reward_scale, (int, float))
+            or not (np.isfinite(reward_scale) and 1e-3 <= reward_scale <= 1e3)
+        ):
+            raise ValueError(f"reward_scale: expected a number in [0.001, 1000], got {reward_scale!r}")
+        self.reward_scale = float(reward_scale)
         per_dimension = spec.extras.get("observation_scale")
         if per_dimension is None:
             self.observation_scale = np.full(spec.observation_dim, self.scale)
@@ -97,7 +106,7 @@ class Normalization:
         return np.clip(unit, -1.0, 1.0).astype(np.float32)
 
     def reward(self, physical: float) -> float:
-        return float(physical) / self.scale
+        return self.reward_scale * float(physical) / self.scale
 
 
 class DvrkTaskEnv(gym.Env):
@@ -114,6 +123,7 @@ class DvrkTaskEnv(gym.Env):
         meshcat=None,
         render_mode: str | None = None,
         normalize: bool = True,
+        reward_scale: float = 1.0,
     ):
         if task not in task_names():
             raise ValueError(f"task: expected one of {task_names()}, got {task!r}")
@@ -158,7 +168,9 @@ class DvrkTaskEnv(gym.Env):
                 np.full_like(high, -0.5), high + np.float32(0.5), dtype=np.float32
             )
         self.normalize = bool(normalize)
-        self.normalization = Normalization(spec) if self.normalize else None
+        if not self.normalize and reward_scale != 1.0:
+            raise ValueError(f"reward_scale: the physical env (normalize=False) has none, got {reward_scale!r}")
+        self.normalization = Normalization(spec, reward_scale) if self.normalize else None
         if self.normalize:
             physical = self.physical_observation_space
             self.observation_space = spaces.Box(

@@ -64,12 +64,19 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--max-episode-steps", type=int, default=None)
+    parser.add_argument(
+        "--reward-scale", type=float, default=None, help="the normalised env's reward_scale (default: the env's)"
+    )
     args = parser.parse_args(argv)
     if args.steps < 1 or args.episodes < 1:
         parser.error(f"--steps and --episodes: expected positive integers, got {args.steps}, {args.episodes}")
     if args.max_episode_steps is not None and args.max_episode_steps < 1:
         parser.error(f"--max-episode-steps: expected a positive integer, got {args.max_episode_steps}")
+    if args.reward_scale is not None and not (np.isfinite(args.reward_scale) and 1e-3 <= args.reward_scale <= 1e3):
+        parser.error(f"--reward-scale: expected a number in [0.001, 1000], got {args.reward_scale}")
     options = {} if args.max_episode_steps is None else {"max_episode_steps": args.max_episode_steps}
+    if args.reward_scale is not None:
+        options["reward_scale"] = args.reward_scale
     print(json.dumps(first_experiment(args.env_id, args.steps, args.seed, args.episodes, options)))
     return 0
 

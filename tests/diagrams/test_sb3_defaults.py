@@ -28,3 +28,33 @@ def test_it_refuses_an_episode_length_that_is_not_positive(capsys):
     with pytest.raises(SystemExit) as stop:
         sb3_defaults.main(["dvrk/PsmReach-v0", "--max-episode-steps", "0"])
     assert stop.value.code == 2 and "--max-episode-steps" in capsys.readouterr().err
+
+
+def test_it_refuses_a_reward_scale_out_of_range(capsys):
+    with pytest.raises(SystemExit) as stop:
+        sb3_defaults.main(["dvrk/PsmReach-v0", "--reward-scale", "nan"])
+    assert stop.value.code == 2 and "--reward-scale" in capsys.readouterr().err
+
+
+def test_the_normalised_env_scales_its_reward_and_nothing_else():
+    import gymnasium as gym
+    import numpy as np
+
+    import diagrams
+
+    plain, scaled = (gym.make(diagrams.ENV_IDS["psm-reach"], reward_scale=k) for k in (1.0, 10.0))
+    try:
+        for env in (plain, scaled):
+            env.reset(seed=4)
+        action = np.full(plain.action_space.shape, 0.3, dtype=np.float32)
+        first, second = plain.step(action), scaled.step(action)
+        np.testing.assert_array_equal(first[0], second[0])
+        assert second[1] == pytest.approx(10.0 * first[1]) and first[1] < 0.0
+        assert second[4]["reward_physical"] == first[4]["reward_physical"]
+    finally:
+        plain.close()
+        scaled.close()
+    with pytest.raises(ValueError, match="reward_scale: expected a number"):
+        gym.make(diagrams.ENV_IDS["psm-reach"], reward_scale=0.0)
+    with pytest.raises(ValueError, match="reward_scale: the physical env"):
+        gym.make(diagrams.ENV_IDS["psm-reach"], normalize=False, reward_scale=2.0)
