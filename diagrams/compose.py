@@ -1,12 +1,13 @@
 """Building blocks for composing dVRK diagrams by hand (the README's example uses them, so do the tasks).
 
 `add_psm_cartesian_control` puts the Pinocchio IK and the safety filter between a Cartesian-increment
-input and the station's PSM command, ticking in order within each control period so an increment
-acts in the same period; `add_ecm_joint_increment_control` does the same for increments of some of the
-ECM's joints (yaw and pitch by default; measured joints + increment → safety filter → station), and
+input and the station's PSM command (``arm='psm2'``: the second PSM's, with its own IK and filter), ticking
+in order within each control period so an increment acts in the same period (`add_psm_safety_filter`: the
+filter alone, for joint goals); `add_ecm_joint_increment_control` does the same for increments of some of
+the ECM's joints (yaw and pitch by default; measured joints + increment → safety filter → station), and
 `add_ecm_cartesian_control` for increments of the ECM's scope tip (closed-form ECM IK → safety filter →
 station); `hold_other_inputs` feeds every station input left unconnected with a holding value (jaw
-closed, ECM at home, scene target at rest).
+closed, ECM at home, PSM2 at its start joints through its own safety filter, scene target at rest).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain, 
 from dvrk_drake import kinematics
 from dvrk_drake.ik import IkConfig, PsmCartesianIK
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
+from dvrk_drake.plant import PSM_LABELS
 from dvrk_drake.safety import SafetyConfig, SafetyFilter
 
 
@@ -34,15 +36,19 @@ class PsmCartesianControl:
         return self.bound.get_input_port()
 
 
-def add_psm_cartesian_control(builder, station, step_bound: float = 0.004) -> PsmCartesianControl:
+def add_psm_cartesian_control(builder, station, step_bound: float = 0.004, arm: str = "psm") -> PsmCartesianControl:
     """Bound → PsmCartesianIK → SafetyFilter → station, ticking at the station scenario's timing (control
     period, IK and filter tick offsets, staleness limit) with its ``safety`` caps: on hardware the arms
     stream at their own, faster servo rate, while the controllers keep the scenario's period. The IK and
-    the filter start from the first valid measurement (a hardware station measures NaN before it)."""
+    the filter start from the first valid measurement (a hardware station measures NaN before it).
+
+    ``arm``: 'psm' (systems action_bound, psm_ik, psm_safety) or 'psm2' (the station's second PSM:
+    psm2_action_bound, psm2_ik, psm2_safety, on the psm2_* ports), each PSM with its own IK and safety filter."""
+    _check_psm(station, arm, "arm")
     timing, caps = station.scenario.timing, station.scenario.safety
     period = timing.control_period
     bound = builder.AddSystem(Saturation(np.full(3, -step_bound), np.full(3, step_bound)))
-    bound.set_name("action_bound")
+    bound.set_name("action_bound" if arm == "psm" else f"{arm}_action_bound")
     ik = builder.AddSystem(
         PsmCartesianIK(
             IkConfig(
@@ -52,33 +58,49 @@ def add_psm_cartesian_control(builder, station, step_bound: float = 0.004) -> Ps
                 point="jaw_tip",
                 max_joint_step=list(caps.ik_max_joint_step),
             ),
-            X_W_rcm=station.X_W_psm_rcm,
+            X_W_rcm=station.X_W_psm_rcm if arm == "psm" else station.X_W_psm2_rcm,
         )
     )
-    ik.set_name("psm_ik")  # latches the start joints (and so the jaw orientation) at Initialize
-    safety = builder.AddSystem(
+    ik.set_name(f"{arm}_ik")  # latches the start joints (and so the jaw orientation) at Initialize
+    safety = add_psm_safety_filter(builder, station, arm)
+    builder.Connect(bound.get_output_port(), ik.GetInputPort("cartesian_increment"))
+    builder.Connect(station.GetOutputPort(f"{arm}_position_measured"), ik.GetInputPort("psm_position_measured"))
+    builder.Connect(ik.GetOutputPort("psm_position_command"), safety.GetInputPort("position_command"))
+    return PsmCartesianControl(bound, ik, safety)
+
+
+def _check_psm(station, arm: str, field_name: str) -> None:
+    if arm not in PSM_LABELS:
+        raise ValueError(f"{field_name}: expected one of {PSM_LABELS}, got {arm!r}")
+    if arm == "psm2" and not station.has_psm2:
+        raise ValueError(f"{field_name}: 'psm2', but the station has no PSM2 (its scenario's plant.psm2_mount is None)")
+
+
+def add_psm_safety_filter(builder, station, arm: str = "psm") -> SafetyFilter:
+    """PSM `arm`'s own safety filter ('<arm>_safety') on `station` (its scenario's timing and PSM caps, ticking
+    after the IK), fed the arm's measurement and feeding its command: connect a joint goal (6) to its
+    ``position_command``."""
+    _check_psm(station, arm, "arm")
+    timing, caps = station.scenario.timing, station.scenario.safety
+    safety = builder.AddNamedSystem(
+        f"{arm}_safety",
         SafetyFilter(
             SafetyConfig(
-                arm="psm",
-                control_period=period,
+                arm="psm",  # the kinematic model: PSM2 is the same arm
+                control_period=timing.control_period,
                 tick_offset=timing.filter_tick_offset,
                 measurement_timeout=timing.measurement_timeout,
                 joint_velocity_max=tuple(caps.psm_joint_velocity_max) or None,
                 cartesian_speed_max=caps.cartesian_speed_max,
                 insertion_min=caps.psm_insertion_floor,
             )
-        )
+        ),
     )
-    safety.set_name("psm_safety")
-    measured = station.GetOutputPort("psm_position_measured")
-    builder.Connect(bound.get_output_port(), ik.GetInputPort("cartesian_increment"))
-    builder.Connect(measured, ik.GetInputPort("psm_position_measured"))
-    builder.Connect(ik.GetOutputPort("psm_position_command"), safety.GetInputPort("position_command"))
-    builder.Connect(measured, safety.GetInputPort("position_measured"))
+    builder.Connect(station.GetOutputPort(f"{arm}_position_measured"), safety.GetInputPort("position_measured"))
     builder.Connect(station.GetOutputPort("measurement_time"), safety.GetInputPort("measurement_time"))
     builder.Connect(station.GetOutputPort("arm_fault"), safety.GetInputPort("arm_fault"))
-    builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort("psm_position_command"))
-    return PsmCartesianControl(bound, ik, safety)
+    builder.Connect(safety.GetOutputPort("position_safe"), station.GetInputPort(f"{arm}_position_command"))
+    return safety
 
 
 @dataclass
@@ -207,7 +229,9 @@ def _add_ecm_safety(builder, station) -> SafetyFilter:
 
 
 def hold_other_inputs(builder, station, target_position=None) -> dict:
-    """Constant sources for the station inputs nothing feeds yet: jaw closed, ECM at home, target still."""
+    """Constant sources for the station inputs nothing feeds yet: jaw closed, ECM at home, target still; with a
+    PSM2, its jaw closed and its joints held at the scenario's psm2_initial through its own safety filter
+    (``hold_psm2_position_command`` → ``psm2_safety``), so that it moves only at the filter's pace."""
     if target_position is None:  # a hardware station ignores it (the target is physical)
         target_position = station.scenario.plant.scene.default_target_xyz()
     holds = {
@@ -215,6 +239,9 @@ def hold_other_inputs(builder, station, target_position=None) -> dict:
         "ecm_position_command": np.asarray(kinematics.ECM_HOME, float),
         "scene_target_position": np.asarray(target_position, float),
     }
+    if station.has_psm2:
+        holds["psm2_jaw_command"] = np.zeros(1)
+        holds["psm2_position_command"] = np.asarray(station.scenario.psm2_initial, float)
     sources = {}
     for name, value in holds.items():
         port = station.GetInputPort(name)
@@ -222,6 +249,8 @@ def hold_other_inputs(builder, station, target_position=None) -> dict:
             continue
         source = builder.AddSystem(ConstantVectorSource(value))
         source.set_name(f"hold_{name}")
+        if name == "psm2_position_command":
+            port = add_psm_safety_filter(builder, station, "psm2").GetInputPort("position_command")
         builder.Connect(source.get_output_port(), port)
         sources[name] = source
     return sources

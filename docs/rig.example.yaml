@@ -17,6 +17,9 @@ driver: !CrtkDriver
   # port: the client port the streamer sends to; streamer_address: where it sends from, the arm's only peer
   psm: {name: PSM1, port: 48051, streamer_address: "127.0.0.1:48061"}
   ecm: {name: ECM, port: 48053, streamer_address: "127.0.0.1:48063"}
+  # A second PSM: uncomment this line and plant.psm2_mount below (a PSM2 needs both), and start its fake:
+  #   dvrk-sf fake-dvrk --arm PSM2 --client 127.0.0.1:48052 --port 48062 --initial 0 0 0.12 0 0 0
+  # psm2: {name: PSM2, port: 48052, streamer_address: "127.0.0.1:48062"}
   bind_address: 127.0.0.1             # loopback only unless you name an interface
   transport: socket-streamer          # or rosbridge (needs the 'ros' extra)
   servo_period: 0.01                  # s, servo_jp rate (100 Hz)
@@ -33,6 +36,7 @@ plant:
   # World poses of the RCMs (the lab's registration); these are the simulated scene's.
   psm_mount: {xyz: [0.5071, 0.0736, 0.8524], rpy_deg: [0.0, 0.0, -110.0]}
   ecm_mount: {xyz: [0.415, 0.0, 0.916], rpy_deg: [-30.0, 0.0, 90.0]}
+  # psm2_mount: {xyz: [0.5071, -0.0736, 0.8524], rpy_deg: [0.0, 0.0, -70.0]}   # SurRoL's bimanual PSM2
 safety:                               # the IK's and the safety filter's caps; these are the defaults
   cartesian_speed_max: 0.1            # m/s of the PSM control point
   psm_insertion_floor: 0.0606         # m, the RCM rule (45 mm past the cannula); deeper only

@@ -1,7 +1,9 @@
 """The hardware station: the contract ports of docs/contracts.md, backed by CRTK clients of a real
 (or fake) dVRK instead of a MultibodyPlant.
 
-A diagram built on the simulated station runs on this one unchanged. Differences a user must know:
+A diagram built on the simulated station runs on this one unchanged (PSM2's ports too, when the scenario
+has a PSM2: ``plant.psm2_mount`` and ``driver.psm2``; every arm is held and stopped on its own). Differences
+a user must know:
 
 * Run the simulator in real time (``Simulator.set_target_realtime_rate(1.0)``): commands go out
   and measurements come in on the wall clock. ``measurement_time`` maps each measurement's age
@@ -37,7 +39,7 @@ from dvrk_drake.hardware.crtk import CrtkArm, arm_kind, read_commands
 from dvrk_drake.hardware.transport import RosbridgeTransport, SocketStreamerTransport, resolve_address
 from dvrk_drake.plant import PlantConfig, build_plant
 from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, default_max_step, parse_address
-from dvrk_drake.station_interface import StationQueries, add_psm_measured_cp
+from dvrk_drake.station_interface import StationQueries, add_psm_measured_cp, command_parts
 
 #: What `ArmHardwareInterface` counts (in its Context): every refusal, correction and send.
 COUNTS = (
@@ -404,16 +406,18 @@ class _Combine(LeafSystem):
 
 class _MeasuredToPlantPositions(LeafSystem):
     """Measured joints -> positions of the visual-only plant (mimic joints included); an arm without
-    data (NaN) is drawn at home."""
+    data (NaN) is drawn at home. ``arms``: the arm labels, in command order (the columns of `M`)."""
 
-    def __init__(self, M: np.ndarray, b: np.ndarray):
+    def __init__(self, M: np.ndarray, b: np.ndarray, arms=("psm", "ecm")):
         super().__init__()
         self._M, self._b = M, b
-        self._fallback = np.concatenate([kinematics.PSM_HOME, [0.0], kinematics.ECM_HOME])
-        self._inputs = [
-            self.DeclareVectorInputPort(name, size)
-            for name, size in (("psm_position_measured", 6), ("psm_jaw_measured", 1), ("ecm_position_measured", 4))
-        ]
+        homes = {
+            "psm": [kinematics.PSM_HOME, [0.0]],
+            "psm2": [kinematics.PSM_HOME, [0.0]],
+            "ecm": [kinematics.ECM_HOME],
+        }
+        self._fallback = np.concatenate([part for arm in arms for part in homes[arm]])
+        self._inputs = [self.DeclareVectorInputPort(f"{stem}_measured", size) for stem, size in command_parts(arms)]
         self.DeclareVectorOutputPort("plant_positions", M.shape[0], self._calc)
 
     def _calc(self, context, output):
@@ -452,7 +456,7 @@ def connect_arm(
 class HardwareStation(StationQueries, Diagram):
     """The station Diagram over real arms, for a `DvrkScenario` with a ``CrtkDriver``; build it with
     ``make_station(scenario, meshcat, arms)``. ``arms`` may supply ready CrtkArm clients by label ('psm',
-    'ecm'), e.g. ones bound to ephemeral ports in tests. With ``meshcat`` the measured joints are drawn
+    'ecm', 'psm2'), e.g. ones bound to ephemeral ports in tests. With ``meshcat`` the measured joints are drawn
     live on a visual-only copy of the simulated arms."""
 
     def __init__(self, scenario: DvrkScenario, meshcat=None, arms: dict | None = None):
@@ -468,8 +472,7 @@ class HardwareStation(StationQueries, Diagram):
         builder = DiagramBuilder()
         self.arms: dict[str, CrtkArm] = {}
         interfaces = {}
-        for label in ("psm", "ecm"):
-            connection = getattr(driver, label)
+        for label, connection in driver.connections().items():
             arm = None
             if connection.enabled:
                 arm = (arms or {}).get(label) or connect_arm(driver, connection, f"driver.{label}.streamer_address")
@@ -481,7 +484,7 @@ class HardwareStation(StationQueries, Diagram):
                 f"{label}_hardware",
                 ArmHardwareInterface(
                     arm,
-                    label.upper(),
+                    "ECM" if label == "ecm" else "PSM",
                     driver.servo_period,
                     stale_after,
                     connection.max_step,
@@ -491,18 +494,23 @@ class HardwareStation(StationQueries, Diagram):
                 ),
             )
             interfaces[label] = interface
-        psm, ecm = interfaces["psm"], interfaces["ecm"]
-        builder.ExportInput(psm.GetInputPort("position_command"), "psm_position_command")
-        builder.ExportInput(psm.GetInputPort("jaw_command"), "psm_jaw_command")
-        builder.ExportInput(ecm.GetInputPort("position_command"), "ecm_position_command")
+        for label, interface in interfaces.items():  # the simulated station's port names
+            builder.ExportInput(interface.GetInputPort("position_command"), f"{label}_position_command")
+            if label != "ecm":
+                builder.ExportInput(interface.GetInputPort("jaw_command"), f"{label}_jaw_command")
         target = builder.AddNamedSystem("scene_target_ignored", _IgnoredInput("scene_target_position", 3))
         builder.ExportInput(target.get_input_port(), "scene_target_position")
-        builder.ExportOutput(psm.GetOutputPort("position_measured"), "psm_position_measured")
-        builder.ExportOutput(psm.GetOutputPort("jaw_measured"), "psm_jaw_measured")
-        builder.ExportOutput(ecm.GetOutputPort("position_measured"), "ecm_position_measured")
+        for label, interface in interfaces.items():
+            builder.ExportOutput(interface.GetOutputPort("position_measured"), f"{label}_position_measured")
+            if label != "ecm":
+                builder.ExportOutput(interface.GetOutputPort("jaw_measured"), f"{label}_jaw_measured")
         self.X_W_psm_rcm = scenario.plant.psm_mount.transform("plant.psm_mount")
         self.X_W_ecm_rcm = scenario.plant.ecm_mount.transform("plant.ecm_mount")
-        add_psm_measured_cp(builder, self.X_W_psm_rcm, psm.GetOutputPort("position_measured"))
+        self.X_W_psm2_rcm = None if driver.psm2 is None else scenario.plant.psm2_mount.transform("plant.psm2_mount")
+        for label in ("psm", "psm2"):
+            if label in interfaces:
+                X_W_rcm = getattr(self, f"X_W_{label}_rcm")
+                add_psm_measured_cp(builder, X_W_rcm, interfaces[label].GetOutputPort("position_measured"), label)
         live = [interfaces[label] for label in driver.enabled_arms()]
         combine = builder.AddNamedSystem("measurement_combine", _Combine(len(live)))
         for i, interface in enumerate(live):
@@ -537,14 +545,20 @@ class HardwareStation(StationQueries, Diagram):
         from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
         scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+        mounts = self.scenario.plant
         dvrk = build_plant(
-            PlantConfig(psm_mount=self.scenario.plant.psm_mount, ecm_mount=self.scenario.plant.ecm_mount), scene_graph
+            PlantConfig(psm_mount=mounts.psm_mount, ecm_mount=mounts.ecm_mount, psm2_mount=mounts.psm2_mount),
+            scene_graph,
         )
         M, b = dvrk.command_to_positions()
-        mapper = builder.AddNamedSystem("measured_to_plant_positions", _MeasuredToPlantPositions(M, b))
-        builder.Connect(interfaces["psm"].GetOutputPort("position_measured"), mapper.get_input_port(0))
-        builder.Connect(interfaces["psm"].GetOutputPort("jaw_measured"), mapper.get_input_port(1))
-        builder.Connect(interfaces["ecm"].GetOutputPort("position_measured"), mapper.get_input_port(2))
+        mapper = builder.AddNamedSystem("measured_to_plant_positions", _MeasuredToPlantPositions(M, b, dvrk.arms))
+        for label in dvrk.arms:
+            interface = interfaces[label]
+            builder.Connect(
+                interface.GetOutputPort("position_measured"), mapper.GetInputPort(f"{label}_position_measured")
+            )
+            if label != "ecm":
+                builder.Connect(interface.GetOutputPort("jaw_measured"), mapper.GetInputPort(f"{label}_jaw_measured"))
         to_pose = builder.AddNamedSystem("joints_to_geometry", MultibodyPositionToGeometryPose(dvrk.plant))
         builder.Connect(mapper.get_output_port(), to_pose.get_input_port())
         builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(dvrk.plant.get_source_id()))
@@ -563,13 +577,19 @@ class HardwareStation(StationQueries, Diagram):
         except RuntimeError:
             return self.GetMutableSubsystemContext(system, context)
 
-    def set_arm_positions(self, context, psm_q=None, ecm_q=None, jaw=None, timeout: float | None = None) -> None:
+    def set_arm_positions(
+        self, context, psm_q=None, ecm_q=None, jaw=None, psm2_q=None, psm2_jaw=None, timeout: float | None = None
+    ) -> None:
         """Move the real arms there with move_jp and wait (reset time, outside simulation steps), then
         load the new measurements into ``context`` (the station's or a root context containing it).
         None keeps a part; an arm that is not configured raises ValueError."""
         timeout = self.driver.home_timeout if timeout is None else timeout
-        goals = (("psm", psm_q, kinematics.PSM_LIMITS), ("ecm", ecm_q, kinematics.ECM_LIMITS))
-        handles = []
+        goals = (
+            ("psm", psm_q, kinematics.PSM_LIMITS),
+            ("ecm", ecm_q, kinematics.ECM_LIMITS),
+            ("psm2", psm2_q, kinematics.PSM_LIMITS),
+        )
+        moves = []  # every goal is checked before any arm moves
         for label, q, (lower, upper) in goals:
             if q is None:
                 continue
@@ -578,22 +598,28 @@ class HardwareStation(StationQueries, Diagram):
                 raise ValueError(f"{label}_q: expected {lower.size} finite joints within the limits, got {q.tolist()}")
             if label not in self.arms:
                 raise ValueError(f"{label}_q given but the {label.upper()} is not enabled in the scenario's driver")
-            handles.append((label, self.arms[label].move_jp(q)))
-        if jaw is not None:
+            moves.append((label, q))
+        jaws = [(label, name, value) for label, name, value in (("psm", "jaw", jaw), ("psm2", "psm2_jaw", psm2_jaw))]
+        jaws = [entry for entry in jaws if entry[2] is not None]
+        for label, name, value in jaws:
             low, high = kinematics.PSM_JAW_LIMITS
-            if not (np.isfinite(jaw) and low <= jaw <= high) or "psm" not in self.arms:
-                raise ValueError(f"jaw: expected an angle in [{low}, {high}] with the PSM enabled, got {jaw!r}")
-            self.arms["psm"].jaw.move_jp([float(jaw)])
+            if not (np.isfinite(value) and low <= value <= high) or label not in self.arms:
+                raise ValueError(
+                    f"{name}: expected an angle in [{low}, {high}] with the {label.upper()} enabled, got {value!r}"
+                )
+        handles = [(label, self.arms[label].move_jp(q)) for label, q in moves]
+        for label, _, value in jaws:
+            self.arms[label].jaw.move_jp([float(value)])
         for label, handle in handles:
             if not handle.wait(timeout=timeout):
                 raise TimeoutError(
                     f"{self.arms[label].name}: move_jp did not finish within {timeout} s "
                     f"(state {self.arms[label].operating_state()})"
                 )
-        if jaw is not None:
-            arm = self.arms["psm"]
-            if not arm.transport.wait_until(lambda: _near(arm.jaw.setpoint_jp(), jaw), timeout):
-                raise TimeoutError(f"{arm.name}: the jaw did not reach {jaw} rad within {timeout} s")
+        for label, _, value in jaws:
+            arm = self.arms[label]
+            if not arm.transport.wait_until(lambda: _near(arm.jaw.setpoint_jp(), value), timeout):
+                raise TimeoutError(f"{arm.name}: the jaw did not reach {value} rad within {timeout} s")
         for label, interface in self.interfaces.items():
             if label in self.arms:
                 arm = self.arms[label]

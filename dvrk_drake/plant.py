@@ -1,8 +1,10 @@
-"""The dVRK MultibodyPlant: PSM + ECM + scene, configured by typed dataclasses.
+"""The dVRK MultibodyPlant: PSM + ECM (+ an optional second PSM, PSM2) + scene, configured by typed
+dataclasses.
 
 World frame: z up; the PSM and ECM are welded to the world at their RCM (``psm_rcm`` / ``ecm_rcm``
-frames, the arms' DH frame 0). Scene defaults are SurRoL's PSM scene in real metres
-(docs/sources.md). Joints are always addressed by name (``DvrkPlant.joint``).
+frames, the arms' DH frame 0). PSM2, when ``PlantConfig.psm2_mount`` places it, is a second copy of the PSM
+model (model instance ``psm2``, the same link and frame names) welded at its own RCM. Scene defaults are
+SurRoL's PSM scene in real metres (docs/sources.md). Joints are always addressed by name (``DvrkPlant.joint``).
 
 Position control is plant-side PD on every active joint (``JointActuator`` gains, fed through the
 plant's desired-state input ports) with gravity switched off for the arms: perfect gravity
@@ -58,6 +60,16 @@ from dvrk_drake.validation import Range, check_fields
 
 PSM_ACTIVE = tuple(kinematics.PSM_JOINTS) + ("jaw",)
 ECM_ACTIVE = tuple(kinematics.ECM_JOINTS)
+# The arm labels of a plant, in command order; the PSM labels share the PSM model.
+PSM_LABELS = ("psm", "psm2")
+ARM_LABELS = ("psm", "ecm", "psm2")
+
+
+def active_joints(arm: str) -> tuple[str, ...]:
+    """The commanded joints of arm label `arm` ('psm', 'ecm', 'psm2'), contract order (a PSM's jaw last)."""
+    if arm not in ARM_LABELS:
+        raise ValueError(f"arm: expected one of {ARM_LABELS}, got {arm!r}")
+    return PSM_ACTIVE if arm in PSM_LABELS else ECM_ACTIVE
 
 
 # ----------------------------------------------------------------------------------------------
@@ -89,6 +101,15 @@ MOUNT_RANGES = {"xyz": WORKSPACE, "rpy_deg": Range(-360.0, 360.0, "deg")}
 def _psm_mount() -> MountConfig:
     # SurRoL PSM1 RCM in real metres, Rz(-110 deg) (docs/sources.md).
     return MountConfig(xyz=[0.5071, 0.0736, 0.8524], rpy_deg=[0.0, 0.0, -110.0])
+
+
+@dataclass
+class Psm2MountConfig(MountConfig):
+    """The second PSM's RCM. Defaults: SurRoL's bimanual PSM2 in real metres, Rz(-70 deg), the default PSM1
+    mirrored in the xz plane (docs/sources.md); a field left out of the YAML keeps its default."""
+
+    xyz: list[float] = field(default_factory=lambda: [0.5071, -0.0736, 0.8524])
+    rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, -70.0])
 
 
 def _ecm_mount() -> MountConfig:
@@ -190,6 +211,8 @@ class PlantConfig:
     time_step: float = 0.01
     psm_mount: MountConfig = field(default_factory=_psm_mount)
     ecm_mount: MountConfig = field(default_factory=_ecm_mount)
+    # A second PSM's RCM (Psm2MountConfig() is SurRoL's place); None: no PSM2. It has psm_gains (the same arm).
+    psm2_mount: Psm2MountConfig | None = None
     psm_gains: GainsConfig = field(default_factory=_psm_gains)
     ecm_gains: GainsConfig = field(default_factory=_ecm_gains)
     scene: SceneConfig = field(default_factory=SceneConfig)
@@ -206,7 +229,14 @@ class PlantConfig:
             check_fields(gains, f"PlantConfig.{name}", GAIN_RANGES)
         self.psm_mount.transform("PlantConfig.psm_mount")
         self.ecm_mount.transform("PlantConfig.ecm_mount")
+        if self.psm2_mount is not None:
+            self.psm2_mount.transform("PlantConfig.psm2_mount")
         self.scene.validate()
+
+    @property
+    def arms(self) -> tuple[str, ...]:
+        """The arm labels this plant has, in command order."""
+        return ("psm", "ecm") + (() if self.psm2_mount is None else ("psm2",))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -222,7 +252,7 @@ class Mimic:
 
 def mimic_joints(arm: str) -> tuple[Mimic, ...]:
     """The mimic followers of an arm's URDF, read from the generator's description."""
-    robot = urdf_builder.psm_robot() if arm == "psm" else urdf_builder.ecm_robot()
+    robot = urdf_builder.psm_robot() if arm in PSM_LABELS else urdf_builder.ecm_robot()
     return tuple(Mimic(j.name, j.mimic[0], float(j.mimic[1])) for j in robot.joints if j.mimic is not None)
 
 
@@ -236,28 +266,45 @@ class DvrkPlant:
     config: PlantConfig
     X_W_psm_rcm: RigidTransform
     X_W_ecm_rcm: RigidTransform
+    psm2: object = None  # ModelInstanceIndex, None without a PSM2
+    X_W_psm2_rcm: RigidTransform | None = None
+
+    @property
+    def arms(self) -> tuple[str, ...]:
+        """The arm labels of this plant, in command order ('psm', 'ecm', then 'psm2' when it has one)."""
+        return ("psm", "ecm") + (() if self.psm2 is None else ("psm2",))
+
+    def instance(self, arm: str):
+        """The model instance of arm label `arm`; ValueError for an arm this plant does not have."""
+        if arm not in self.arms:
+            raise ValueError(
+                f"arm {arm!r}: this plant has {self.arms}"
+                + (" (PlantConfig.psm2_mount places a PSM2)" if arm == "psm2" else "")
+            )
+        return getattr(self, arm)
 
     def joint(self, arm: str, name: str):
-        return self.plant.GetJointByName(name, self.psm if arm == "psm" else self.ecm)
+        return self.plant.GetJointByName(name, self.instance(arm))
 
     def position_indices(self, arm: str, names) -> np.ndarray:
         """Indices in the full plant position vector of the named joints."""
         return np.array([self.joint(arm, n).position_start() for n in names], dtype=int)
 
     def command_to_positions(self) -> tuple[np.ndarray, np.ndarray]:
-        """Matrix M (nq x 11) and offset b with q_plant = M @ [psm 6, jaw, ecm 4] + b, mimic joints included."""
+        """Matrix M and offset b with q_plant = M @ command + b, mimic joints included; the command is
+        [psm 6, jaw, ecm 4] (11), and [psm 6, jaw, ecm 4, psm2 6, psm2 jaw] (18) with a PSM2."""
         plant = self.plant
-        M = np.zeros((plant.num_positions(), len(PSM_ACTIVE) + len(ECM_ACTIVE)))
-        columns = {("psm", n): i for i, n in enumerate(PSM_ACTIVE)}
-        columns.update({("ecm", n): len(PSM_ACTIVE) + i for i, n in enumerate(ECM_ACTIVE)})
+        order = [(arm, name) for arm in self.arms for name in active_joints(arm)]
+        columns = {key: column for column, key in enumerate(order)}
+        M = np.zeros((plant.num_positions(), len(order)))
         for (arm, name), column in columns.items():
             M[self.joint(arm, name).position_start(), column] = 1.0
-        for arm in ("psm", "ecm"):
+        for arm in self.arms:
             for mimic in mimic_joints(arm):
                 M[self.joint(arm, mimic.follower).position_start(), columns[(arm, mimic.leader)]] = mimic.multiplier
         return M, np.zeros(plant.num_positions())
 
-    def set_positions(self, context, psm_q=None, jaw=None, ecm_q=None) -> None:
+    def set_positions(self, context, psm_q=None, jaw=None, ecm_q=None, psm2_q=None, psm2_jaw=None) -> None:
         """Set arm joints (and their mimic followers) in a plant context; zero their velocities."""
         plant = self.plant
         values = {}
@@ -265,14 +312,17 @@ class DvrkPlant:
             ("psm", kinematics.PSM_JOINTS, psm_q),
             ("psm", ("jaw",), None if jaw is None else [jaw]),
             ("ecm", kinematics.ECM_JOINTS, ecm_q),
+            ("psm2", kinematics.PSM_JOINTS, psm2_q),
+            ("psm2", ("jaw",), None if psm2_jaw is None else [psm2_jaw]),
         ):
             if q is None:
                 continue
+            self.instance(arm)  # a PSM2 value on a plant without one is an error, not ignored
             q = np.asarray(q, float).reshape(-1)
             if q.shape != (len(names),) or not np.all(np.isfinite(q)):
                 raise ValueError(f"{arm} joints {names}: expected {len(names)} finite values, got {q}")
             values.update({(arm, n): float(v) for n, v in zip(names, q)})
-        for arm in ("psm", "ecm"):
+        for arm in self.arms:
             for mimic in mimic_joints(arm):
                 if (arm, mimic.leader) in values:
                     values[(arm, mimic.follower)] = mimic.multiplier * values[(arm, mimic.leader)]
@@ -286,10 +336,13 @@ class DvrkPlant:
         plant.SetVelocities(context, v)
 
 
-def _add_model(parser: Parser, name: str, collisions: list):
+def _add_model(parser: Parser, name: str, collisions: list, instance_name: str | None = None):
     """Parse models/<name>.urdf without its ``<collision>`` elements, which go to `collisions` as (model
-    instance, link name, element) for `_register_collisions`."""
+    instance, link name, element) for `_register_collisions`; `instance_name` renames the model (a second
+    copy of one URDF needs its own name)."""
     root = ElementTree.parse(model_path(f"{name}.urdf")).getroot()
+    if instance_name is not None:
+        root.set("name", instance_name)
     found = []
     for link in root.iter("link"):
         for element in link.findall("collision"):
@@ -330,10 +383,12 @@ def _add_arm(
     effort_scale: float,
     collisions: list,
 ):
-    instance = _add_model(parser, arm, collisions)
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(f"{arm}_rcm", instance), X_W_rcm)
-    names = PSM_ACTIVE if arm == "psm" else ECM_ACTIVE
-    effort = kinematics.PSM_MODEL.effort_max if arm == "psm" else kinematics.ECM_MODEL.effort_max
+    """Arm label `arm` ('psm', 'ecm', 'psm2': a second copy of the PSM model) welded at its RCM, actuated."""
+    model = "psm" if arm in PSM_LABELS else "ecm"
+    instance = _add_model(parser, model, collisions, instance_name=arm)
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(f"{model}_rcm", instance), X_W_rcm)
+    names = active_joints(arm)
+    effort = kinematics.PSM_MODEL.effort_max if model == "psm" else kinematics.ECM_MODEL.effort_max
     for i, name in enumerate(names):
         joint = plant.GetJointByName(name, instance)
         actuator = plant.AddJointActuator(f"{arm}_{name}", joint, float(effort_scale * effort[i]))
@@ -344,7 +399,8 @@ def _add_arm(
 
 
 def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | None = None, builder=None) -> DvrkPlant:
-    """PSM + ECM + static scene (table, tray) in a discrete SAP plant, finalised.
+    """PSM + ECM (+ PSM2 when ``config.psm2_mount`` places it) + static scene (table, tray) in a discrete SAP
+    plant, finalised.
 
     With `builder`, the plant is added to it (and wired to `scene_graph`, which must be in the builder);
     without, it stays outside any diagram (the kinematic station poses its geometry from joint values).
@@ -361,6 +417,10 @@ def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | Non
     collisions = []
     psm = _add_arm(parser, plant, "psm", X_W_psm, config.psm_gains, config.effort_scale, collisions)
     ecm = _add_arm(parser, plant, "ecm", X_W_ecm, config.ecm_gains, config.effort_scale, collisions)
+    psm2, X_W_psm2 = None, None
+    if config.psm2_mount is not None:  # after the ECM: a single-arm plant's indices are unchanged
+        X_W_psm2 = config.psm2_mount.transform("PlantConfig.psm2_mount")
+        psm2 = _add_arm(parser, plant, "psm2", X_W_psm2, config.psm_gains, config.effort_scale, collisions)
     scene = config.scene
     for include, name, xyz in (
         (scene.include_table, "table", scene.table_top_xyz),
@@ -384,7 +444,7 @@ def build_plant(config: PlantConfig | None = None, scene_graph: SceneGraph | Non
                 plant.get_geometry_pose_output_port(), scene_graph.get_source_pose_port(plant.get_source_id())
             )
             builder.Connect(scene_graph.get_query_output_port(), plant.get_geometry_query_input_port())
-    return DvrkPlant(plant, psm, ecm, config, X_W_psm, X_W_ecm)
+    return DvrkPlant(plant, psm, ecm, config, X_W_psm, X_W_ecm, psm2, X_W_psm2)
 
 
 def exclude_all_collisions(scene_graph: SceneGraph) -> None:

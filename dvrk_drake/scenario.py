@@ -6,6 +6,9 @@ station style): the mounts (``plant``), the camera, the control timing, the init
 * ``!CrtkDriver {...}``: CRTK clients of a real (or fake) dVRK, per arm its client port and its peer (the
   streamer's address), over one transport (`dvrk_drake.hardware_station.HardwareStation`).
 
+A second PSM (PSM2) is in the station when ``plant.psm2_mount`` places it; a ``CrtkDriver`` then needs its
+connection, ``driver.psm2``.
+
 The same YAML file drives both; changing the ``driver`` field switches. ``make_station(scenario, meshcat)``
 (dvrk_drake.station) builds either. Load with `load_scenario` (pydrake's `yaml_load_typed`); docs/rig.example.yaml
 is one, and the ``scenario:`` block of a `dvrk-sf real` config is the same. ``safety`` holds the caps of the
@@ -56,6 +59,14 @@ class ArmConnection:
 
 
 @dataclass
+class Psm2Connection(ArmConnection):
+    """The second PSM's connection: an ArmConnection with PSM2's name and client port as defaults."""
+
+    name: str = "PSM2"
+    port: int = 48052
+
+
+@dataclass
 class VideoSource:
     """Where the hardware station reads the ECM video (OpenCV VideoCapture); the image size and the
     pinhole model are the scenario's ``camera``."""
@@ -66,10 +77,12 @@ class VideoSource:
 
 @dataclass
 class CrtkDriver:
-    """Both arms through CRTK clients; every hardware default lives here."""
+    """The arms through CRTK clients; every hardware default lives here."""
 
     psm: ArmConnection = field(default_factory=lambda: ArmConnection(name="PSM1", port=48051))
     ecm: ArmConnection = field(default_factory=lambda: ArmConnection(name="ECM", port=48053))
+    # The second PSM, required exactly when plant.psm2_mount places one; None: no PSM2.
+    psm2: Psm2Connection | None = None
     transport: str = "socket-streamer"  # or "rosbridge" (needs the 'ros' extra)
     bind_address: str = DEFAULT_BIND_ADDRESS  # never beyond loopback unless configured
     rosbridge_host: str = "127.0.0.1"
@@ -85,12 +98,20 @@ class CrtkDriver:
     max_clock_lead: float = 0.5  # s a dVRK timestamp may run ahead of the clock mapping
     video: VideoSource = field(default_factory=VideoSource)  # read when the scenario's camera is enabled
 
+    def connections(self) -> dict:
+        """The configured arms' connections by label ('psm', 'ecm', then 'psm2' when set), enabled or not."""
+        arms = {"psm": self.psm, "ecm": self.ecm}
+        if self.psm2 is not None:
+            arms["psm2"] = self.psm2
+        return arms
+
     def enabled_arms(self) -> dict:
-        return {label: arm for label, arm in (("psm", self.psm), ("ecm", self.ecm)) if arm.enabled}
+        return {label: arm for label, arm in self.connections().items() if arm.enabled}
 
     def validate(self, timing: ControlTiming, where: str = "driver") -> "CrtkDriver":
         """Every field checked (finite, in range, in its units); ValueError naming the field and value."""
-        for label, arm, expected in (("psm", self.psm, "PSM"), ("ecm", self.ecm, "ECM")):
+        for label, arm in self.connections().items():
+            expected = "ECM" if label == "ecm" else "PSM"
             if arm_kind(arm.name).name != expected:
                 raise ValueError(f"{where}.{label}.name must be a {expected} arm name, got {arm.name!r}")
             if isinstance(arm.port, bool) or not (isinstance(arm.port, int) and 0 <= arm.port <= 65535):
@@ -112,19 +133,29 @@ class CrtkDriver:
                         f"most the PID tolerance {np.round(ceiling, 6).tolist()}, got {arm.max_step}"
                     )
         if not self.enabled_arms():
-            raise ValueError(f"{where}: at least one of psm.enabled / ecm.enabled must be true")
-        if self.psm.enabled and self.ecm.enabled:
-            # Two arms on one client port, or one streamer claimed by both, would read each other's samples.
-            if self.psm.port == self.ecm.port and self.psm.port != 0:
-                raise ValueError(
-                    f"{where}.psm.port and {where}.ecm.port: each arm needs its own client port, both are {self.psm.port}"
-                )
-            psm_peer, ecm_peer = parse_address(self.psm.streamer_address), parse_address(self.ecm.streamer_address)
-            if psm_peer is not None and psm_peer == ecm_peer:
-                raise ValueError(
-                    f"{where}.psm.streamer_address and {where}.ecm.streamer_address: each arm has its own streamer, "
-                    f"both are {self.psm.streamer_address!r}"
-                )
+            names = " / ".join(f"{label}.enabled" for label in self.connections())
+            raise ValueError(f"{where}: at least one of {names} must be true")
+        if self.psm2 is not None and self.psm2.name.upper() == self.psm.name.upper():
+            # The dVRK (and rosbridge's topics) tell arms apart by name.
+            raise ValueError(
+                f"{where}.psm.name and {where}.psm2.name: each PSM needs its own dVRK name, got {self.psm.name!r} "
+                f"and {self.psm2.name!r}"
+            )
+        enabled = list(self.enabled_arms().items())
+        for i, (first, one) in enumerate(enabled):
+            for second, other in enabled[i + 1 :]:
+                # Two arms on one client port, or one streamer claimed by both, would read each other's samples.
+                if one.port == other.port and one.port != 0:
+                    raise ValueError(
+                        f"{where}.{first}.port and {where}.{second}.port: each arm needs its own client port, "
+                        f"both are {one.port}"
+                    )
+                peer = parse_address(one.streamer_address)
+                if peer is not None and peer == parse_address(other.streamer_address):
+                    raise ValueError(
+                        f"{where}.{first}.streamer_address and {where}.{second}.streamer_address: each arm has its "
+                        f"own streamer, both are {one.streamer_address!r}"
+                    )
         if self.transport not in TRANSPORTS:
             raise ValueError(f"{where}.transport must be one of {TRANSPORTS}, got {self.transport!r}")
         if not self.bind_address:
@@ -215,6 +246,9 @@ class DvrkScenario:
     psm_initial: list[float] = field(default_factory=lambda: list(kinematics.PSM_HOME))
     jaw_initial: float = 0.0
     ecm_initial: list[float] = field(default_factory=lambda: list(kinematics.ECM_HOME))
+    # PSM2's start, read only when plant.psm2_mount places a PSM2.
+    psm2_initial: list[float] = field(default_factory=lambda: list(kinematics.PSM_HOME))
+    psm2_jaw_initial: float = 0.0
     visualizer_publish_period: float = 1.0 / 32.0  # s, only with a Meshcat
     safety: SafetyCaps = field(default_factory=SafetyCaps)
 
@@ -222,14 +256,19 @@ class DvrkScenario:
     def hardware(self) -> bool:
         return isinstance(self.driver, CrtkDriver)
 
+    @property
+    def has_psm2(self) -> bool:
+        return self.plant.psm2_mount is not None
+
     def validate(self) -> "DvrkScenario":
         self.timing.validate("timing")
         self.safety.validate("safety")
         check_joints("psm_initial", self.psm_initial, kinematics.PSM_LIMITS)
         check_joints("ecm_initial", self.ecm_initial, kinematics.ECM_LIMITS)
-        check_joints(
-            "jaw_initial", [self.jaw_initial], ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]])
-        )
+        jaw_limits = ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]])
+        check_joints("jaw_initial", [self.jaw_initial], jaw_limits)
+        check_joints("psm2_initial", self.psm2_initial, kinematics.PSM_LIMITS)
+        check_joints("psm2_jaw_initial", [self.psm2_jaw_initial], jaw_limits)
         check_range("visualizer_publish_period", self.visualizer_publish_period, 1e-3, 10.0, "s")
         try:
             self.plant.validate()
@@ -246,6 +285,13 @@ class DvrkScenario:
                 )
         elif isinstance(self.driver, CrtkDriver):
             self.driver.validate(self.timing)
+            if (self.plant.psm2_mount is None) != (self.driver.psm2 is None):
+                raise ValueError(
+                    "plant.psm2_mount and driver.psm2: a PSM2 needs both, its RCM's world pose and its CRTK "
+                    f"connection ({{name: PSM2, port, streamer_address}}); got plant.psm2_mount "
+                    f"{'set' if self.plant.psm2_mount is not None else 'None'} and driver.psm2 "
+                    f"{'set' if self.driver.psm2 is not None else 'None'}"
+                )
         else:
             raise ValueError(f"driver: expected a SimulatedDriver or a CrtkDriver, got {type(self.driver).__name__}")
         return self

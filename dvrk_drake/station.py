@@ -1,5 +1,8 @@
 """The simulated dVRK station: PSM + ECM + scene behind the port contract of docs/contracts.md.
 
+With ``plant.psm2_mount`` set the station has a second PSM, its ports named as PSM1's with ``psm2`` for
+``psm`` (``psm2_position_command``, ``psm2_jaw_measured``, ``psm2_measured_cp``, ...); without, none of them.
+
 ``make_station(scenario, meshcat=None)`` builds the station of a `DvrkScenario` (dvrk_drake.scenario): with a
 ``SimulatedDriver`` a :class:`Station` (a Drake ``Diagram``) exporting exactly the contract ports
 (``camera_rgb`` only when ``scenario.camera.enabled``), with a ``CrtkDriver`` the hardware station
@@ -39,50 +42,54 @@ from dvrk_drake import kinematics, smallvec
 from dvrk_drake.camera import CameraModel, add_ecm_camera
 from dvrk_drake.hardware_station import HardwareStation
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
-from dvrk_drake.plant import ECM_ACTIVE, PSM_ACTIVE, DvrkPlant, PlantConfig, ScenePartsSource, build_plant
+from dvrk_drake.plant import DvrkPlant, PlantConfig, ScenePartsSource, active_joints, build_plant
 from dvrk_drake.scenario import MODES, DvrkScenario, SimulatedDriver, check_joints
-from dvrk_drake.station_interface import StationQueries, add_psm_measured_cp
+from dvrk_drake.station_interface import StationQueries, add_psm_measured_cp, command_parts
 from dvrk_drake.timing import ControlTiming
 
 
-def _command_limits():
-    lower = np.concatenate([kinematics.PSM_LIMITS[0], [kinematics.PSM_JAW_LIMITS[0]], kinematics.ECM_LIMITS[0]])
-    upper = np.concatenate([kinematics.PSM_LIMITS[1], [kinematics.PSM_JAW_LIMITS[1]], kinematics.ECM_LIMITS[1]])
-    return lower, upper
+def _command_limits(arms=("psm", "ecm")):
+    limits = {
+        "psm": (kinematics.PSM_LIMITS, kinematics.PSM_JAW_LIMITS),
+        "psm2": (kinematics.PSM_LIMITS, kinematics.PSM_JAW_LIMITS),
+        "ecm": (kinematics.ECM_LIMITS, None),
+    }
+    lower, upper = [], []
+    for arm in arms:
+        joints, jaw = limits[arm]
+        lower += [joints[0]] + ([[jaw[0]]] if jaw else [])
+        upper += [joints[1]] + ([[jaw[1]]] if jaw else [])
+    return np.concatenate(lower), np.concatenate(upper)
 
 
 class KinematicArms(NoWitnessLeafSystem):
-    """Sample-and-hold of the joint commands; outputs the held joints, their time and the plant positions."""
+    """Sample-and-hold of the joint commands; outputs the held joints, their time and the plant positions.
+    ``arms``: the arm labels, in command order (the columns of `M`)."""
 
-    def __init__(self, M: np.ndarray, initial: np.ndarray, period: float, offset: float):
+    def __init__(self, M: np.ndarray, initial: np.ndarray, period: float, offset: float, arms=("psm", "ecm")):
         super().__init__()
         self._M = np.asarray(M, float)
-        self._lower, self._upper = _command_limits()
-        self._inputs = [
-            self.DeclareVectorInputPort("psm_position_command", 6),
-            self.DeclareVectorInputPort("psm_jaw_command", 1),
-            self.DeclareVectorInputPort("ecm_position_command", 4),
-        ]
+        self._lower, self._upper = _command_limits(arms)
+        parts = command_parts(arms)
+        self._inputs = [self.DeclareVectorInputPort(f"{stem}_command", size) for stem, size in parts]
         initial = np.asarray(initial, float)
-        self._groups = [
-            self.DeclareDiscreteState(initial[0:6]),
-            self.DeclareDiscreteState(initial[6:7]),
-            self.DeclareDiscreteState(initial[7:11]),
-            self.DeclareDiscreteState(1),
-            self.DeclareDiscreteState(self._M @ initial),
-        ]
-        for name, group in zip(
-            ("psm_position_measured", "psm_jaw_measured", "ecm_position_measured", "sample_time", "plant_positions"),
-            self._groups,
-        ):
+        self._slices, start = [], 0
+        for _, size in parts:
+            self._slices.append(slice(start, start + size))
+            start += size
+        groups = [self.DeclareDiscreteState(initial[part]) for part in self._slices]
+        groups += [self.DeclareDiscreteState(1), self.DeclareDiscreteState(self._M @ initial)]
+        names = [f"{stem}_measured" for stem, _ in parts] + ["sample_time", "plant_positions"]
+        for name, group in zip(names, groups):
             self.DeclareStateOutputPort(name, group)
-        self._groups = [int(group) for group in self._groups]  # an index object costs a conversion per call
+        groups = [int(group) for group in groups]  # an index object costs a conversion per call
+        self._held_groups, (self._time_group, self._positions_group) = groups[:-2], groups[-2:]
         self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._sample)
 
     def _sample(self, context, discrete_state):
         parts = [
             port.Eval(context) if port.HasValue(context) else discrete_state.get_vector(group).get_value()
-            for port, group in zip(self._inputs, self._groups)
+            for port, group in zip(self._inputs, self._held_groups)
         ]
         self.write(discrete_state, np.concatenate(parts), context.get_time())
 
@@ -91,18 +98,17 @@ class KinematicArms(NoWitnessLeafSystem):
             held = np.where(
                 np.isfinite(held),
                 held,
-                np.concatenate([discrete_state.get_vector(g).get_value() for g in self._groups[:3]]),
+                np.concatenate([discrete_state.get_vector(g).get_value() for g in self._held_groups]),
             )
         held = np.minimum(np.maximum(held, self._lower), self._upper)
-        discrete_state.set_value(self._groups[0], held[0:6])
-        discrete_state.set_value(self._groups[1], held[6:7])
-        discrete_state.set_value(self._groups[2], held[7:11])
-        discrete_state.set_value(self._groups[3], [time])
-        discrete_state.set_value(self._groups[4], self._M @ held)
+        for group, part in zip(self._held_groups, self._slices):
+            discrete_state.set_value(group, held[part])
+        discrete_state.set_value(self._time_group, [time])
+        discrete_state.set_value(self._positions_group, self._M @ held)
         return held
 
     def held(self, context) -> np.ndarray:
-        return np.concatenate([context.get_discrete_state(g).get_value() for g in self._groups[:3]])
+        return np.concatenate([context.get_discrete_state(g).get_value() for g in self._held_groups])
 
 
 class PlantMeasurementTime(NoWitnessLeafSystem):
@@ -144,37 +150,46 @@ class Station(StationQueries, Diagram):
         scene_graph = builder.AddSystem(SceneGraph())
         scene_graph.set_name("scene_graph")
         self.scene_graph = scene_graph
-        initial = np.concatenate([config.psm_initial, [config.jaw_initial], config.ecm_initial])
+        initial = [config.psm_initial, [config.jaw_initial], config.ecm_initial]
+        if config.has_psm2:
+            initial += [config.psm2_initial, [config.psm2_jaw_initial]]
+        initial = np.concatenate(initial)
+        arm_labels = config.plant.arms
         self.kinematic_arms = None
         if self.mode == "kinematic":
             self.dvrk: DvrkPlant = build_plant(config.plant, scene_graph)
             plant = self.dvrk.plant
             M, _ = self.dvrk.command_to_positions()
-            arms = builder.AddSystem(KinematicArms(M, initial, period, scenario.timing.sample_offset * period))
+            arms = builder.AddSystem(
+                KinematicArms(M, initial, period, scenario.timing.sample_offset * period, arm_labels)
+            )
             arms.set_name("kinematic_arms")
             to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
             to_pose.set_name("joints_to_geometry")
             builder.Connect(arms.GetOutputPort("plant_positions"), to_pose.get_input_port())
             builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
-            for name in ("psm_position_command", "psm_jaw_command", "ecm_position_command"):
+            stems = [stem for stem, _ in command_parts(arm_labels)]
+            for name in (f"{stem}_command" for stem in stems):
                 builder.ExportInput(arms.GetInputPort(name), name)
-            for name in ("psm_position_measured", "psm_jaw_measured", "ecm_position_measured"):
-                builder.ExportOutput(arms.GetOutputPort(name), name)
+            measured = {f"{stem}_measured": arms.GetOutputPort(f"{stem}_measured") for stem in stems}
+            for name, port in measured.items():
+                builder.ExportOutput(port, name)
             clock = builder.AddSystem(PlantMeasurementTime(None))
             clock.set_name("measurement_clock")
             builder.ExportOutput(clock.get_output_port(), "measurement_time")
             self.kinematic_arms = arms
-            psm_measured = arms.GetOutputPort("psm_position_measured")
         else:
             self.dvrk = build_plant(config.plant, scene_graph, builder)
             M, b = self.dvrk.command_to_positions()
             # The configured start joints (mimic followers included) are the plant's default state.
             self.dvrk.plant.SetDefaultPositions(M @ initial + b)
-            psm_measured = self._wire_multibody(builder)
+            measured = self._wire_multibody(builder)
             if export_geometry_query:
                 builder.ExportOutput(scene_graph.get_query_output_port(), GEOMETRY_QUERY)
         plant = self.dvrk.plant
-        add_psm_measured_cp(builder, self.dvrk.X_W_psm_rcm, psm_measured)
+        add_psm_measured_cp(builder, self.dvrk.X_W_psm_rcm, measured["psm_position_measured"])
+        if config.has_psm2:
+            add_psm_measured_cp(builder, self.dvrk.X_W_psm2_rcm, measured["psm2_position_measured"], "psm2")
         scene = builder.AddSystem(ScenePartsSource(scene_graph, config.plant.scene))
         scene.set_name("scene_parts")
         builder.Connect(scene.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(scene.source_id))
@@ -200,36 +215,50 @@ class Station(StationQueries, Diagram):
         builder.BuildInto(self)
         self.set_name("dvrk_station")
 
-    def _wire_multibody(self, builder):
-        """The plant's command and measurement blocks; returns the PSM's measured-joints output."""
+    def _wire_psm_commands(self, builder, arm: str) -> None:
+        """PSM `arm` ('psm', 'psm2'): [6 joints, jaw] -> clip -> desired state [q_d (actuator order =
+        PSM_ACTIVE), v_d = 0], its two command inputs exported."""
+        lower, upper = _command_limits(("psm",))
+        mux = builder.AddSystem(Multiplexer([6, 1]))
+        clip = builder.AddSystem(Saturation(lower, upper))
+        desired = builder.AddSystem(MatrixGain(np.vstack([np.eye(7), np.zeros((7, 7))])))
+        builder.Connect(mux.get_output_port(), clip.get_input_port())
+        builder.Connect(clip.get_output_port(), desired.get_input_port())
+        builder.Connect(desired.get_output_port(), self.plant.get_desired_state_input_port(self.dvrk.instance(arm)))
+        builder.ExportInput(mux.get_input_port(0), f"{arm}_position_command")
+        builder.ExportInput(mux.get_input_port(1), f"{arm}_jaw_command")
+
+    def _wire_multibody(self, builder) -> dict:
+        """The plant's command and measurement blocks; returns the measured-joints outputs by port name."""
         dvrk = self.dvrk
         plant = dvrk.plant
-        lower, upper = _command_limits()
-        # PSM: [6 joints, jaw] -> clip -> desired state [q_d (actuator order = PSM_ACTIVE), v_d = 0].
-        psm_mux = builder.AddSystem(Multiplexer([6, 1]))
-        psm_clip = builder.AddSystem(Saturation(lower[:7], upper[:7]))
-        psm_desired = builder.AddSystem(MatrixGain(np.vstack([np.eye(7), np.zeros((7, 7))])))
-        builder.Connect(psm_mux.get_output_port(), psm_clip.get_input_port())
-        builder.Connect(psm_clip.get_output_port(), psm_desired.get_input_port())
-        builder.Connect(psm_desired.get_output_port(), plant.get_desired_state_input_port(dvrk.psm))
-        builder.ExportInput(psm_mux.get_input_port(0), "psm_position_command")
-        builder.ExportInput(psm_mux.get_input_port(1), "psm_jaw_command")
-        ecm_clip = builder.AddSystem(Saturation(lower[7:], upper[7:]))
+        lower, upper = _command_limits(("ecm",))
+        self._wire_psm_commands(builder, "psm")
+        ecm_clip = builder.AddSystem(Saturation(lower, upper))
         ecm_desired = builder.AddSystem(MatrixGain(np.vstack([np.eye(4), np.zeros((4, 4))])))
         builder.Connect(ecm_clip.get_output_port(), ecm_desired.get_input_port())
         builder.Connect(ecm_desired.get_output_port(), plant.get_desired_state_input_port(dvrk.ecm))
         builder.ExportInput(ecm_clip.get_input_port(), "ecm_position_command")
-        for actuators, instance in ((PSM_ACTIVE, dvrk.psm), (ECM_ACTIVE, dvrk.ecm)):
+        if "psm2" in dvrk.arms:
+            self._wire_psm_commands(builder, "psm2")
+        for arm in dvrk.arms:
+            actuators, instance = active_joints(arm), dvrk.instance(arm)
             order = [plant.get_joint_actuator(i).joint().name() for i in plant.GetJointActuatorIndices(instance)]
             if tuple(order) != tuple(actuators):
                 raise RuntimeError(f"actuator order {order} differs from the contract order {actuators}")
         nx = plant.num_multibody_states()
         measured = {}
-        for name, arm, joints in (
+        selections = [
             ("psm_position_measured", "psm", kinematics.PSM_JOINTS),
             ("psm_jaw_measured", "psm", ("jaw",)),
             ("ecm_position_measured", "ecm", kinematics.ECM_JOINTS),
-        ):
+        ]
+        if "psm2" in dvrk.arms:
+            selections += [
+                ("psm2_position_measured", "psm2", kinematics.PSM_JOINTS),
+                ("psm2_jaw_measured", "psm2", ("jaw",)),
+            ]
+        for name, arm, joints in selections:
             select = np.zeros((len(joints), nx))
             select[np.arange(len(joints)), dvrk.position_indices(arm, joints)] = 1.0
             gain = builder.AddSystem(MatrixGain(select))
@@ -240,7 +269,7 @@ class Station(StationQueries, Diagram):
         clock = builder.AddSystem(PlantMeasurementTime(plant.time_step()))
         clock.set_name("measurement_clock")
         builder.ExportOutput(clock.get_output_port(), "measurement_time")
-        return measured["psm_position_measured"]
+        return measured
 
     # ------------------------------------------------------------------------------------------
     # helpers
@@ -257,6 +286,11 @@ class Station(StationQueries, Diagram):
     def X_W_ecm_rcm(self) -> RigidTransform:
         return self.dvrk.X_W_ecm_rcm
 
+    @property
+    def X_W_psm2_rcm(self) -> RigidTransform | None:
+        """PSM2's RCM in the world; None without a PSM2."""
+        return self.dvrk.X_W_psm2_rcm
+
     def _subcontext(self, system, context):
         """`system`'s mutable context from the station's context or from a root context containing it."""
         try:
@@ -272,32 +306,48 @@ class Station(StationQueries, Diagram):
         plant_context = self.plant.CreateDefaultContext()
         if context is not None:
             held = self.kinematic_arms.held(self._subcontext(self.kinematic_arms, context))
-            self.dvrk.set_positions(plant_context, held[0:6], held[6], held[7:11])
+            psm2 = {"psm2_q": held[11:17], "psm2_jaw": held[17]} if self.has_psm2 else {}
+            self.dvrk.set_positions(plant_context, held[0:6], held[6], held[7:11], **psm2)
         return plant_context
 
-    def set_arm_positions(self, context, psm_q=None, ecm_q=None, jaw=None) -> None:
+    def set_arm_positions(self, context, psm_q=None, ecm_q=None, jaw=None, psm2_q=None, psm2_jaw=None) -> None:
         """Set the measured joints (multibody mode: the plant state, velocities zeroed); None keeps a part.
 
         `context` is the station's context or the root context of a diagram containing it. Upstream
         commands are not touched: reset the controller too (PsmCartesianIK latches the measured joints
-        when the simulator initialises).
+        when the simulator initialises). `psm2_q` / `psm2_jaw` need a PSM2 (ValueError without).
         """
+        jaw_limits = ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]])
+        if (psm2_q is not None or psm2_jaw is not None) and not self.has_psm2:
+            raise ValueError("psm2_q / psm2_jaw given but this station has no PSM2 (the scenario's plant.psm2_mount)")
         if psm_q is not None:
             psm_q = check_joints("psm_q", psm_q, kinematics.PSM_LIMITS)
         if ecm_q is not None:
             ecm_q = check_joints("ecm_q", ecm_q, kinematics.ECM_LIMITS)
         if jaw is not None:
-            jaw = float(check_joints("jaw", [jaw], ([kinematics.PSM_JAW_LIMITS[0]], [kinematics.PSM_JAW_LIMITS[1]]))[0])
+            jaw = float(check_joints("jaw", [jaw], jaw_limits)[0])
+        if psm2_q is not None:
+            psm2_q = check_joints("psm2_q", psm2_q, kinematics.PSM_LIMITS)
+        if psm2_jaw is not None:
+            psm2_jaw = float(check_joints("psm2_jaw", [psm2_jaw], jaw_limits)[0])
         if self.mode == "kinematic":
             arms = self.kinematic_arms
             arms_context = self._subcontext(arms, context)
             held = arms.held(arms_context)
-            for value, part in ((psm_q, slice(0, 6)), (jaw, slice(6, 7)), (ecm_q, slice(7, 11))):
+            for value, part in (
+                (psm_q, slice(0, 6)),
+                (jaw, slice(6, 7)),
+                (ecm_q, slice(7, 11)),
+                (psm2_q, slice(11, 17)),
+                (psm2_jaw, slice(17, 18)),
+            ):
                 if value is not None:
                     held[part] = value
             arms.write(arms_context.get_mutable_discrete_state(), held, arms_context.get_time())
         else:
-            self.dvrk.set_positions(self._subcontext(self.plant, context), psm_q=psm_q, jaw=jaw, ecm_q=ecm_q)
+            self.dvrk.set_positions(
+                self._subcontext(self.plant, context), psm_q, jaw, ecm_q, psm2_q=psm2_q, psm2_jaw=psm2_jaw
+            )
 
     def set_scene_poses(self, context, target=None, distractors=None) -> None:
         """Target yaw (rad, or (x, y, z, yaw) whose yaw is used: the position comes from the

@@ -1,6 +1,6 @@
-"""What the simulated and the hardware station share: the PSM's tool pose as CRTK reports it
-(`PsmMeasuredCp`, added to a station's builder by `add_psm_measured_cp`) and the queries both answer from a
-context (`StationQueries`)."""
+"""What the simulated and the hardware station share: each PSM's tool pose as CRTK reports it
+(`PsmMeasuredCp`, added to a station's builder by `add_psm_measured_cp`), the names of the arms' command and
+measurement ports (`command_parts`) and the queries both answer from a context (`StationQueries`)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,18 @@ from pydrake.math import RigidTransform
 
 from dvrk_drake import kinematics
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
+
+
+def command_parts(arms) -> tuple[tuple[str, int], ...]:
+    """(port stem, size) of each commanded part of arm labels `arms`, in command order: ``<stem>_command`` in,
+    ``<stem>_measured`` out (psm_position 6, psm_jaw 1, ecm_position 4, then psm2_position 6, psm2_jaw 1)."""
+    parts = []
+    for arm in arms:
+        if arm == "ecm":
+            parts.append(("ecm_position", len(kinematics.ECM_JOINTS)))
+        else:
+            parts += [(f"{arm}_position", len(kinematics.PSM_JOINTS)), (f"{arm}_jaw", 1)]
+    return tuple(parts)
 
 
 class PsmMeasuredCp(NoWitnessLeafSystem):
@@ -43,12 +55,13 @@ class PsmMeasuredCp(NoWitnessLeafSystem):
             output.set_value(self._X_W_rcm @ local)
 
 
-def add_psm_measured_cp(builder, X_W_rcm, measured_port) -> PsmMeasuredCp:
-    """A `PsmMeasuredCp` fed by ``measured_port``, its two poses exported under their own names."""
-    cp = builder.AddNamedSystem("psm_measured_cp", PsmMeasuredCp(X_W_rcm))
+def add_psm_measured_cp(builder, X_W_rcm, measured_port, arm: str = "psm") -> PsmMeasuredCp:
+    """A `PsmMeasuredCp` fed by ``measured_port``, its two poses exported as ``<arm>_measured_cp`` and
+    ``<arm>_local_measured_cp`` (arm 'psm' or 'psm2')."""
+    cp = builder.AddNamedSystem(f"{arm}_measured_cp", PsmMeasuredCp(X_W_rcm))
     builder.Connect(measured_port, cp.get_input_port())
-    for name in ("psm_measured_cp", "psm_local_measured_cp"):
-        builder.ExportOutput(cp.GetOutputPort(name), name)
+    for name in ("measured_cp", "local_measured_cp"):
+        builder.ExportOutput(cp.GetOutputPort(f"psm_{name}"), f"{arm}_{name}")
     return cp
 
 
@@ -74,6 +87,25 @@ class StationQueries:
         """World pose of the PSM jaw tip at the measured joints (analytic FK, no plant query)."""
         psm, _, _ = self.measured_joints(context)
         return self.X_W_psm_rcm @ RigidTransform(kinematics.psm_jaw_tip(psm))
+
+    @property
+    def has_psm2(self) -> bool:
+        """Whether the station has a second PSM (the scenario's plant.psm2_mount places one)."""
+        return self.scenario.has_psm2
+
+    def psm2_measured_joints(self, context) -> tuple[np.ndarray, float]:
+        """(psm2 6, psm2 jaw) as measured now (NaN before PSM2's first measurement); ValueError without a PSM2."""
+        if not self.has_psm2:
+            raise ValueError("psm2_measured_joints: this station has no PSM2 (the scenario's plant.psm2_mount is None)")
+        own = self._own_context(context)
+        q = self.GetOutputPort("psm2_position_measured").Eval(own)
+        jaw = self.GetOutputPort("psm2_jaw_measured").Eval(own)[0]
+        return np.array(q), float(jaw)
+
+    def X_W_psm2_jaw_tip(self, context) -> RigidTransform:
+        """World pose of PSM2's jaw tip at its measured joints (analytic FK, no plant query)."""
+        q, _ = self.psm2_measured_joints(context)
+        return self.X_W_psm2_rcm @ RigidTransform(kinematics.psm_jaw_tip(q))
 
     def X_W_ecm_tip(self, context) -> RigidTransform:
         """World pose of the ECM tool tip (camera mount) at the measured joints; with `camera_model`,

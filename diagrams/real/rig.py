@@ -37,8 +37,14 @@ def open_arms(rig: DvrkScenario, log: RunLog | None = None) -> dict[str, CrtkArm
 
 def on_rig(task_scenario: DvrkScenario, rig: DvrkScenario) -> DvrkScenario:
     """The task's scenario (scene, initial joints, timing) on the rig: the rig's driver, mounts (the lab's
-    registration), camera, visualiser rate and safety caps."""
-    plant = replace(task_scenario.plant, psm_mount=rig.plant.psm_mount, ecm_mount=rig.plant.ecm_mount)
+    registration; a rig's PSM2 mount too, so a single-arm task runs on a two-PSM rig with its PSM2 held, and
+    a rig without one keeps the task's), camera, visualiser rate and safety caps."""
+    plant = replace(
+        task_scenario.plant,
+        psm_mount=rig.plant.psm_mount,
+        ecm_mount=rig.plant.ecm_mount,
+        psm2_mount=rig.plant.psm2_mount if rig.plant.psm2_mount is not None else task_scenario.plant.psm2_mount,
+    )
     return replace(
         task_scenario,
         driver=rig.driver,

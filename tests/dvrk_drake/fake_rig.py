@@ -11,7 +11,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 from dvrk_drake import kinematics
 from dvrk_drake.hardware.crtk import CrtkArm
 from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
-from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario
+from dvrk_drake.plant import PlantConfig, Psm2MountConfig
+from dvrk_drake.scenario import ArmConnection, CrtkDriver, DvrkScenario, Psm2Connection
 
 # The station contract (docs/contracts.md), the same for the simulated and the hardware station.
 CONTRACT_INPUTS = {
@@ -29,6 +30,14 @@ CONTRACT_OUTPUTS = {
     # The tool pose, CRTK's measured_cp (world) and local/measured_cp (RCM frame): abstract RigidTransforms.
     "psm_measured_cp": "RigidTransform",
     "psm_local_measured_cp": "RigidTransform",
+}
+# What a station with a PSM2 adds to the contract: PSM1's ports with psm2 for psm.
+PSM2_INPUTS = {"psm2_position_command": 6, "psm2_jaw_command": 1}
+PSM2_OUTPUTS = {
+    "psm2_position_measured": 6,
+    "psm2_jaw_measured": 1,
+    "psm2_measured_cp": "RigidTransform",
+    "psm2_local_measured_cp": "RigidTransform",
 }
 
 
@@ -55,18 +64,24 @@ def free_udp_port() -> int:
         return probe.getsockname()[1]
 
 
-def crtk_scenario(psm: bool = True, ecm: bool = False, timing=None, camera=None, **driver) -> DvrkScenario:
+def crtk_scenario(
+    psm: bool = True, ecm: bool = False, timing=None, camera=None, psm2: bool = False, **driver
+) -> DvrkScenario:
     """A hardware scenario on loopback: ephemeral client ports (the fakes send to the ports the clients
-    bound) and, per enabled arm, a free port its fake will stream from (the arm's only peer)."""
+    bound) and, per enabled arm, a free port its fake will stream from (the arm's only peer); with `psm2`
+    also a PSM2 at SurRoL's bimanual mount."""
     extra = {"timing": timing} if timing is not None else {}
     if camera is not None:
         extra["camera"] = camera
 
-    def arm(name, enabled):
-        return ArmConnection(
+    def arm(name, enabled, kind=ArmConnection):
+        return kind(
             name=name, port=0, enabled=enabled, streamer_address=f"127.0.0.1:{free_udp_port()}" if enabled else ""
         )
 
+    if psm2:
+        driver["psm2"] = arm("PSM2", True, Psm2Connection)
+        extra["plant"] = PlantConfig(psm2_mount=Psm2MountConfig())
     return DvrkScenario(driver=CrtkDriver(psm=arm("PSM1", psm), ecm=arm("ECM", ecm), **driver), **extra)
 
 
@@ -112,8 +127,8 @@ class AggressiveGoal(LeafSystem):
 
 
 def fix_unused_inputs(builder, station, skip=()):
-    """Zero sources on every contract input of `station` but those named in `skip`."""
-    for name, size in CONTRACT_INPUTS.items():
+    """Zero sources on every contract input of `station` (PSM2's too, when it has one) but those named in `skip`."""
+    for name, size in (CONTRACT_INPUTS | (PSM2_INPUTS if station.has_psm2 else {})).items():
         if name not in skip:
             source = builder.AddSystem(ConstantVectorSource(np.zeros(size)))
             builder.Connect(source.get_output_port(), station.GetInputPort(name))
