@@ -357,3 +357,22 @@ register(
         ablation_episodes={"paper": 400, "quick": 30},
     )
 )
+register(
+    TaskEntry(
+        "psm-bi-peg-transfer",
+        "dvrk/PsmBiPegTransfer-v0",
+        "PSM bimanual peg transfer",
+        "psm",
+        "diagrams.tasks.psm_bi_peg_transfer:PsmBiPegTransferConfig",
+        "diagrams.tasks.psm_bi_peg_transfer:PsmBiPegTransferTask",
+        "diagrams.tasks.psm_bi_peg_transfer:bi_peg_transfer_spec",
+        "diagrams.tasks.psm_bi_peg_transfer:PsmBiPegTransferOracle",
+        max_episode_steps=150,
+        tier="extended",
+        # Two arms: Z (one tip - goal) and the goal-conditioned view (one tip, one object) have no map for it.
+        z_space=False,
+        # 150 steps as psm-peg-transfer, so its budgets: 'quick' leaves MBPO's 34-episode warm-up room to learn.
+        episodes={"paper": 200, "quick": 60},
+        ablation_episodes={"paper": 200, "quick": 15},
+    )
+)

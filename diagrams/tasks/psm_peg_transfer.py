@@ -123,6 +123,53 @@ def grasp_offset(block_yaw: float, opening_axis, towards) -> np.ndarray:
     return np.array([WALL_CENTRE * math.cos(normal), WALL_CENTRE * math.sin(normal), GRASP_HEIGHT])
 
 
+class PegBoard:
+    """The peg board of `scene` against a block of yaw `yaw` (rad): where its pegs stand in the block's frame,
+    whether a carried block touches it, where a released one comes to rest."""
+
+    def __init__(self, scene: SceneConfig):
+        base = np.asarray(scene.peg_board_xyz, float)
+        self.xy, self.half = base[:2], 0.5 * np.asarray(PEG_BOARD_SIZE[:2])
+        self.top = scene.peg_board_top_z
+        self.peg_top = self.top + PEG_SIZE[2]
+        self.table_top = float(scene.table_top_xyz[2])
+        self.pegs = base[:2] + np.asarray(PEG_XY)  # (12, 2), world
+
+    def pegs_in_block_frame(self, yaw: float, xy) -> np.ndarray:
+        """The pegs' axes (..., 12, 2) in the frame of the block centred at `xy` (..., 2)."""
+        c, s = math.cos(yaw), math.sin(yaw)
+        d = self.pegs - np.asarray(xy, float)[..., None, :]
+        return np.stack((c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]), axis=-1)
+
+    def block_touches(self, yaw: float, previous, current) -> bool:
+        """Whether the block carried from `previous` to `current` (centres, world) touches a peg or passes
+        more than BOARD_TOLERANCE into the board."""
+        points = np.asarray(previous) + _ALONG * (np.subtract(current, previous))
+        pegs = self.pegs_in_block_frame(yaw, points[:, :2])
+        bottom = points[:, 2] - BLOCK_HALF_HEIGHT
+        beside_peg = np.any(under_wall(pegs), axis=1) & (bottom < self.peg_top)
+        over_board = np.all(np.abs(points[:, :2] - self.xy) <= self.half, axis=1)
+        into_board = over_board & (bottom < self.top - BOARD_TOLERANCE)
+        return bool(np.any(beside_peg | into_board))
+
+    def drop_height(self, yaw: float, position) -> float:
+        """Where (world z of its centre) the block released at `position` comes to rest."""
+        pegs = self.pegs_in_block_frame(yaw, position[:2])
+        if np.any(in_hole(pegs)):
+            return self.top + BLOCK_HALF_HEIGHT  # slides down its peg
+        if np.any(under_wall(pegs)):
+            return self.peg_top + BLOCK_HALF_HEIGHT
+        if np.all(np.abs(np.asarray(position[:2]) - self.xy) <= self.half):
+            return self.top + BLOCK_HALF_HEIGHT
+        return self.table_top + BLOCK_HALF_HEIGHT
+
+
+def block_seated(config, to_goal) -> bool:
+    """Success's test of goal - block (m, world): within `success_threshold` of the goal peg's axis and
+    `height_tolerance` of its seated height."""
+    return math.hypot(to_goal[0], to_goal[1]) < config.success_threshold and abs(to_goal[2]) < config.height_tolerance
+
+
 class PegTransferTaskSystem(GauzeRetrieveTaskSystem):
     """The gauze task's system with the block's grasp point, its drop and its contact with the pegs."""
 
@@ -131,12 +178,7 @@ class PegTransferTaskSystem(GauzeRetrieveTaskSystem):
     def __init__(self, config, X_W_psm_rcm, scene: SceneConfig, **kwargs):
         super().__init__(config, X_W_psm_rcm, **kwargs)
         self._block = self.DeclareNumericParameter(BasicVector(np.zeros(4)))  # yaw, grasp offset (3, world)
-        base = np.asarray(scene.peg_board_xyz, float)
-        self._board_xy, self._board_half = base[:2], 0.5 * np.asarray(PEG_BOARD_SIZE[:2])
-        self._board_top = scene.peg_board_top_z
-        self._peg_top = self._board_top + PEG_SIZE[2]
-        self._table_top = float(scene.table_top_xyz[2])
-        self._pegs = base[:2] + np.asarray(PEG_XY)  # (12, 2), world
+        self.board = PegBoard(scene)
 
     def set_block(self, context, yaw: float, offset) -> None:
         own = self.GetMyMutableContextFromRoot(context)
@@ -154,35 +196,20 @@ class PegTransferTaskSystem(GauzeRetrieveTaskSystem):
         place = smallvec.norm(np.array(to_goal))
         # Until the grasp the sub-goal is the grasp point, so `distance` is |tip - grasp point|.
         progress = place if held else place + distance
-        c = self.config
-        seated = math.hypot(to_goal[0], to_goal[1]) < c.success_threshold and abs(to_goal[2]) < c.height_tolerance
-        return [*to_goal, jaw_aperture(jaw), float(held)], seated, progress
+        return [*to_goal, jaw_aperture(jaw), float(held)], block_seated(self.config, to_goal), progress
+
+    def _yaw(self, own_context) -> float:
+        return own_context.get_numeric_parameter(self._block).value()[0]
 
     def pegs_in_block_frame(self, own_context, xy) -> np.ndarray:
         """The pegs' axes (..., 12, 2) in the frame of the block centred at `xy` (..., 2)."""
-        yaw = own_context.get_numeric_parameter(self._block).value()[0]
-        c, s = math.cos(yaw), math.sin(yaw)
-        d = self._pegs - np.asarray(xy, float)[..., None, :]
-        return np.stack((c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]), axis=-1)
+        return self.board.pegs_in_block_frame(self._yaw(own_context), xy)
 
     def target_contact(self, own_context, previous, current):
-        points = np.asarray(previous) + _ALONG * (np.subtract(current, previous))
-        pegs = self.pegs_in_block_frame(own_context, points[:, :2])
-        bottom = points[:, 2] - BLOCK_HALF_HEIGHT
-        beside_peg = np.any(under_wall(pegs), axis=1) & (bottom < self._peg_top)
-        over_board = np.all(np.abs(points[:, :2] - self._board_xy) <= self._board_half, axis=1)
-        into_board = over_board & (bottom < self._board_top - BOARD_TOLERANCE)
-        return bool(np.any(beside_peg | into_board))
+        return self.board.block_touches(self._yaw(own_context), previous, current)
 
     def drop_height(self, own_context, position):
-        pegs = self.pegs_in_block_frame(own_context, position[:2])
-        if np.any(in_hole(pegs)):
-            return self._board_top + BLOCK_HALF_HEIGHT  # slides down its peg
-        if np.any(under_wall(pegs)):
-            return self._peg_top + BLOCK_HALF_HEIGHT
-        if np.all(np.abs(np.asarray(position[:2]) - self._board_xy) <= self._board_half):
-            return self._board_top + BLOCK_HALF_HEIGHT
-        return self._table_top + BLOCK_HALF_HEIGHT
+        return self.board.drop_height(self._yaw(own_context), position)
 
 
 def in_hole(pegs) -> np.ndarray:

@@ -153,6 +153,32 @@ def capsule_touches_box(start_tip, end_tip, radius: float, length: float, box) -
     return float(np.min(box_distance(points, np.array(box)))) < radius
 
 
+def jaw_closes_on(config, previous_jaw: float, jaw: float, tip, grasp_point) -> bool:
+    """The attach rule's jaw and place (any arm): the jaw closed this step from at least `jaw_open_min` to at
+    most `jaw_closed_max`, its tip within `grasp_tolerance` of the object's grasp point."""
+    return (
+        previous_jaw >= config.jaw_open_min
+        and jaw <= config.jaw_closed_max
+        and smallvec.norm(np.subtract(tip, grasp_point)) <= config.grasp_tolerance
+    )
+
+
+def jaw_releases(config, jaw: float) -> bool:
+    """The attach rule's release: a jaw holding the object opened past `jaw_release`."""
+    return jaw > config.jaw_release
+
+
+def add_jaw_command(builder, station, jaw_open_angle: float, arm: str = "psm"):
+    """Jaw command in [-1, 1] -> clip to [0, 1] -> x `jaw_open_angle` -> station.<arm>_jaw_command: at most 0
+    closes the jaw, 1 opens it to `jaw_open_angle`. Returns the command's input port."""
+    prefix = "" if arm == "psm" else f"{arm}_"
+    jaw_clip = builder.AddNamedSystem(f"{prefix}jaw_command_clip", Saturation([0.0], [1.0]))
+    jaw_gain = builder.AddNamedSystem(f"{prefix}jaw_command_angle", MatrixGain(np.array([[jaw_open_angle]])))
+    builder.Connect(jaw_clip.get_output_port(), jaw_gain.get_input_port())
+    builder.Connect(jaw_gain.get_output_port(), station.GetInputPort(f"{arm}_jaw_command"))
+    return jaw_clip.get_input_port()
+
+
 def gauze_range(scene: SceneConfig, margin: float, what: str) -> tuple[np.ndarray, np.ndarray, float]:
     """(low xy, high xy, z) of the target's centre lying on the pad at any yaw, its half extent and
     `margin` from the pad edge."""
@@ -340,14 +366,12 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
         gauze = state[_STATE["gauze"]]
         if (
             not held
-            and state[_PREVIOUS_JAW] >= c.jaw_open_min
-            and jaw <= c.jaw_closed_max
-            and smallvec.norm(np.subtract(tip, self.grasp_point(context, gauze))) <= c.grasp_tolerance
+            and jaw_closes_on(c, state[_PREVIOUS_JAW], jaw, tip, self.grasp_point(context, gauze))
             and self.can_grasp(context, self._q.Eval(context))
         ):
             state[_HELD] = 1.0
             state[_STATE["offset"]] = [g - t for g, t in zip(gauze, tip)]
-        elif held and jaw > c.jaw_release:
+        elif held and jaw_releases(c, jaw):
             dropped = self._gauze_of(tip, state)
             state[_HELD] = 0.0
             state[_STATE["gauze"]] = (dropped[0], dropped[1], self.drop_height(context, dropped))
@@ -451,12 +475,8 @@ class PsmSceneTask(PsmReachTask):
                 yaw_bound = builder.AddNamedSystem("yaw_bound", Saturation([-c.yaw_step_bound], [c.yaw_step_bound]))
                 builder.Connect(split.get_output_port(1 + self.extra_actions.index("yaw")), yaw_bound.get_input_port())
                 builder.Connect(yaw_bound.get_output_port(), control.ik.GetInputPort("yaw_increment"))
-            # Jaw command in [-1, 1]: at most 0 closes the jaw, 1 opens it fully (jaw_open_angle).
-            jaw_clip = builder.AddNamedSystem("jaw_command_clip", Saturation([0.0], [1.0]))
-            jaw_gain = builder.AddNamedSystem("jaw_command_angle", MatrixGain(np.array([[c.jaw_open_angle]])))
-            builder.Connect(split.get_output_port(1 + self.extra_actions.index("jaw")), jaw_clip.get_input_port())
-            builder.Connect(jaw_clip.get_output_port(), jaw_gain.get_input_port())
-            builder.Connect(jaw_gain.get_output_port(), station.GetInputPort("psm_jaw_command"))
+            jaw_command = add_jaw_command(builder, station, c.jaw_open_angle)
+            builder.Connect(split.get_output_port(1 + self.extra_actions.index("jaw")), jaw_command)
             builder.ExportInput(split.get_input_port(), "action")
         else:
             builder.ExportInput(control.increment_input, "action")

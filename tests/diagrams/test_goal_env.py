@@ -16,7 +16,7 @@ from diagrams.learners.runner import EpisodeRecord
 from diagrams.task_registry import get_task, task_names
 from diagrams.tasks import default_config
 
-PSM_TASKS = [t for t in task_names() if get_task(t).embodiment == "psm"]
+PSM_TASKS = [t for t in task_names() if get_task(t).goal is not None]  # the tasks with a goal-conditioned view
 
 
 @pytest.fixture(scope="module")
