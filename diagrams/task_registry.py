@@ -376,3 +376,22 @@ register(
         ablation_episodes={"paper": 200, "quick": 15},
     )
 )
+register(
+    TaskEntry(
+        "psm-needle-regrasp",
+        "dvrk/PsmNeedleRegrasp-v0",
+        "PSM bimanual needle regrasp",
+        "psm",
+        "diagrams.tasks.psm_needle_regrasp:PsmNeedleRegraspConfig",
+        "diagrams.tasks.psm_needle_regrasp:PsmNeedleRegraspTask",
+        "diagrams.tasks.psm_needle_regrasp:needle_regrasp_spec",
+        "diagrams.tasks.psm_needle_regrasp:PsmNeedleRegraspOracle",
+        max_episode_steps=125,
+        tier="extended",
+        # Two arms: Z (one tip - goal) and the goal-conditioned view (one tip, one object) have no map for it.
+        z_space=False,
+        # 125 steps: MBPO's 5000-step warm-up is 40 episodes, so psm-bi-peg-transfer's 'quick' 60 leaves it 20.
+        episodes={"paper": 200, "quick": 60},
+        ablation_episodes={"paper": 200, "quick": 15},
+    )
+)

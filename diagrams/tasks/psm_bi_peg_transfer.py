@@ -90,6 +90,19 @@ _PREVIOUS_JAW = (17, 18)
 _CARRIER, _FAILED, _CONTACTS, _COLLISION = 19, 20, 21, 22  # carrier: the arm whose tip the block follows, -1
 _STATE_SIZE = 23
 _BOX_SIZE = 7
+# The two-arm task state by name, for another two-arm task (psm-needle-regrasp) to share with `two_arm_grasp`.
+TWO_ARM_STATE = {
+    "tips": _TIPS,
+    "offsets": _OFFSETS,
+    "target": _BLOCK,
+    "held": _HELD,
+    "previous_jaw": _PREVIOUS_JAW,
+    "carrier": _CARRIER,
+    "failed": _FAILED,
+    "contacts": _CONTACTS,
+    "collision": _COLLISION,
+}
+TWO_ARM_STATE_SIZE = _STATE_SIZE
 
 
 @dataclass
@@ -117,6 +130,44 @@ class PsmBiPegTransferConfig(PsmPegTransferConfig):
                 f"PsmBiPegTransferConfig.psm2_start_tip_xyz: {self.psm2_start_tip_xyz!r} is {reach:.3f} m from "
                 f"PSM2's remote centre of motion {rcm.tolist()}; the instrument reaches 0.245 m at most"
             )
+
+
+def carried_target(tips, state) -> list:
+    """The target's centre (world): following the carrying arm's tip, or where it lies when no arm carries it."""
+    carrier = int(state[_CARRIER])
+    if carrier < 0:
+        return state[_BLOCK]
+    return [t + o for t, o in zip(tips[carrier], state[_OFFSETS[carrier]])]
+
+
+def two_arm_grasp(config, state, tips, jaws, target, points, drop_height, can_grasp=None) -> None:
+    """psm_scene's attach rule for each arm, on a two-arm task state (`TWO_ARM_STATE`): a grasp (and whatever
+    `can_grasp(arm)` adds) starts carrying a target no arm carries; a release by the carrier hands the target,
+    where it is, to the other arm if it holds it, else drops it to `drop_height(target)`. `target` is where
+    the target is this tick, `points` each arm's grasp point on it."""
+    for arm in range(2):
+        held = state[_HELD[arm]] > 0.5
+        if (
+            not held
+            and jaw_closes_on(config, state[_PREVIOUS_JAW[arm]], jaws[arm], tips[arm], points[arm])
+            and (can_grasp is None or can_grasp(arm))
+        ):
+            state[_HELD[arm]] = 1.0
+            state[_OFFSETS[arm]] = [b - t for b, t in zip(target, tips[arm])]
+            if state[_CARRIER] < 0:
+                state[_CARRIER] = float(arm)
+        elif held and jaw_releases(config, jaws[arm]):
+            state[_HELD[arm]] = 0.0
+            if int(state[_CARRIER]) == arm:
+                other = 1 - arm
+                if state[_HELD[other]] > 0.5:
+                    state[_CARRIER] = float(other)
+                    state[_OFFSETS[other]] = [b - t for b, t in zip(target, tips[other])]
+                else:
+                    state[_CARRIER] = -1.0
+                    state[_BLOCK] = (target[0], target[1], drop_height(target))
+    if state[_CARRIER] >= 0:
+        state[_BLOCK] = carried_target(tips, state)
 
 
 def bi_peg_transfer_spec(name: str, config: PsmBiPegTransferConfig) -> TaskSpec:
@@ -231,10 +282,7 @@ class BiPegTransferTaskSystem(NoWitnessLeafSystem):
 
     @staticmethod
     def _block_at(tips, state) -> list:
-        carrier = int(state[_CARRIER])
-        if carrier < 0:
-            return state[_BLOCK]
-        return [t + o for t, o in zip(tips[carrier], state[_OFFSETS[carrier]])]
+        return carried_target(tips, state)
 
     def _block_of(self, context) -> list:
         return self._block_at(self._tips(context), context.get_discrete_state_vector().get_value().tolist())
@@ -268,29 +316,10 @@ class BiPegTransferTaskSystem(NoWitnessLeafSystem):
         discrete_state.set_value(self._state, np.array(state))
 
     def _grasp(self, context, state, tips, jaws, block) -> None:
-        """psm_scene's attach rule for each arm: a grasp starts carrying a block no arm carries; a release by
-        the carrier hands the block, where it is, to the other arm if it holds it, else drops it."""
-        c = self.config
+        """`two_arm_grasp` on the block: dropped, it falls as psm-peg-transfer's does."""
+        yaw = self._yaw(context)
         points = self.grasp_points(context, block)
-        for arm in range(2):
-            held = state[_HELD[arm]] > 0.5
-            if not held and jaw_closes_on(c, state[_PREVIOUS_JAW[arm]], jaws[arm], tips[arm], points[arm]):
-                state[_HELD[arm]] = 1.0
-                state[_OFFSETS[arm]] = [b - t for b, t in zip(block, tips[arm])]
-                if state[_CARRIER] < 0:
-                    state[_CARRIER] = float(arm)
-            elif held and jaw_releases(c, jaws[arm]):
-                state[_HELD[arm]] = 0.0
-                if int(state[_CARRIER]) == arm:
-                    other = 1 - arm
-                    if state[_HELD[other]] > 0.5:
-                        state[_CARRIER] = float(other)
-                        state[_OFFSETS[other]] = [b - t for b, t in zip(block, tips[other])]
-                    else:
-                        state[_CARRIER] = -1.0
-                        state[_BLOCK] = (block[0], block[1], self.board.drop_height(self._yaw(context), block))
-        if state[_CARRIER] >= 0:
-            state[_BLOCK] = self._block_at(tips, state)
+        two_arm_grasp(self.config, state, tips, jaws, block, points, lambda b: self.board.drop_height(yaw, b))
 
     def _signals(self, context) -> list:
         c = self.config

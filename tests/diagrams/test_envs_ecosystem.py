@@ -68,7 +68,8 @@ def test_normalised_env_is_the_physical_env_rescaled(task):
     observation, info = normalised.reset(seed=5)
     physical_observation, _ = physical.reset(seed=5)
     np.testing.assert_array_equal(info["observation_physical"], physical_observation)
-    np.testing.assert_allclose(observation, (physical_observation - offset) / scale, rtol=1e-6, atol=1e-6)
+    observation_scale = np.asarray(spec.extras.get("observation_scale", scale), float)  # per dimension, if any
+    np.testing.assert_allclose(observation, (physical_observation - offset) / observation_scale, rtol=1e-6, atol=1e-6)
     rng = np.random.default_rng(0)
     for unit in [*rng.uniform(-1, 1, (4, spec.action_dim)).astype(np.float32), np.full(spec.action_dim, 3.0)]:
         observation, reward, _, _, info = normalised.step(unit)
