@@ -336,10 +336,11 @@ def test_the_goal_probes_are_labelled_variants_run_by_name_only():
     executed_motion = {
         name
         for name in experiments.METHODS
-        if name.startswith(("adl-replay", "sac-her-sb3-prior-", "sac-her-sb3-adl-prior"))
+        if name.startswith(("adl-replay", "sac-her-sb3-prior-", "sac-her-sb3-adl-prior", "sac-her-sb3-jump-start"))
         or name == "scripted-high-descend"
     }
-    assert len(executed_motion) == 19  # replay arms, the scripted reference, the prior learners: run by name
+    # replay arms, the scripted reference, the prior and jump-start learners: run by name
+    assert len(executed_motion) == 23
     assert set(experiments.DEFAULT_METHODS) == set(experiments.METHODS) - executed_motion - {
         "sf-gpi-goal-probe",
         "sf-gpi-nonhuman-goal-probe",
