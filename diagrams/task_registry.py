@@ -56,6 +56,7 @@ class TaskEntry:
     # Whether the ADL representation Z (sf_policy.adl.representation: tip - goal, or the image Jacobian's pixel
     # space) covers the task; the methods that act in Z (SF-GPI, greedy-z, the ADL baselines) skip one it does not.
     z_space: bool = True
+    surrol_id: str | None = None  # SurRoL's gym id of the matching task (dvrk-sf bench surrol); None: it has none
     # "module:function", function(task_spec) -> rule(observation) -> {action index: value}: how a path follower
     # (adl-replay, the scripted reference) sets the extra actions beyond the tip and the jaw; None: they stay 0.
     wrist_rule: str | None = None
@@ -206,6 +207,7 @@ register(
         f"{_SPEC}:psm_reach_spec",
         "diagrams.oracles:PsmReachOracle",
         max_episode_steps=300,
+        surrol_id="NeedleReach-v0",
         goal=GoalInterface("tip"),
     )
 )
@@ -220,6 +222,7 @@ register(
         f"{_SPEC}:ecm_track_spec",
         "diagrams.oracles:EcmTrackOracle",
         max_episode_steps=150,
+        surrol_id="StaticTrack-v0",
         config_defaults={"moving": False},
         fixed_fields=("moving",),
         vision=True,
@@ -237,6 +240,7 @@ register(
         f"{_SPEC}:ecm_track_spec",
         "diagrams.oracles:EcmTrackOracle",
         max_episode_steps=800,
+        surrol_id="ActiveTrack-v0",
         config_defaults={
             "moving": True,
             "max_episode_steps": 800,
@@ -279,6 +283,7 @@ register(
         "diagrams.tasks.psm_gauze_retrieve:gauze_retrieve_spec",
         "diagrams.tasks.psm_gauze_retrieve:PsmGauzeRetrieveOracle",
         max_episode_steps=300,
+        surrol_id="GauzeRetrieve-v0",
         tier="extended",
         adl_set="pick-place",
         goal=GoalInterface("target", context=(6, 8)),  # the jaw's aperture, held
@@ -295,6 +300,7 @@ register(
         "diagrams.tasks.psm_needle_pick:needle_pick_spec",
         "diagrams.tasks.psm_needle_pick:PsmNeedlePickOracle",
         max_episode_steps=300,
+        surrol_id="NeedlePick-v0",
         tier="extended",
         adl_set="pick-place",
         goal=GoalInterface("target", context=(6, 9)),  # the needle's misalignment, the jaw's aperture, held
@@ -312,6 +318,7 @@ register(
         "diagrams.tasks.psm_peg_transfer:peg_transfer_spec",
         "diagrams.tasks.psm_peg_transfer:PsmPegTransferOracle",
         max_episode_steps=150,
+        surrol_id="PegTransfer-v0",
         tier="extended",
         adl_set="pick-place",
         goal=GoalInterface("target", context=(6, 8)),  # the jaw's aperture, held
@@ -334,6 +341,7 @@ register(
         "diagrams.tasks.ecm_reach:ecm_reach_spec",
         "diagrams.tasks.ecm_reach:EcmReachOracle",
         max_episode_steps=50,
+        surrol_id="ECMReach-v0",
         z_space=False,  # neither pixel centroids nor tip - goal of a PSM: Z has no map for it
         tier="extended",
         episodes=dict(_SHORT_ECM_EPISODES),
@@ -351,6 +359,7 @@ register(
         "diagrams.tasks.ecm_misorient:ecm_misorient_spec",
         "diagrams.tasks.ecm_misorient:EcmMisorientOracle",
         max_episode_steps=50,
+        surrol_id="MisOrient-v0",
         z_space=False,  # neither pixel centroids nor tip - goal of a PSM: Z has no map for it
         tier="extended",
         episodes=dict(_SHORT_ECM_EPISODES),
@@ -368,6 +377,7 @@ register(
         "diagrams.tasks.psm_bi_peg_transfer:bi_peg_transfer_spec",
         "diagrams.tasks.psm_bi_peg_transfer:PsmBiPegTransferOracle",
         max_episode_steps=150,
+        surrol_id="BiPegTransfer-v0",
         tier="extended",
         # Two arms: Z (one tip - goal) and the goal-conditioned view (one tip, one object) have no map for it.
         z_space=False,
@@ -387,6 +397,7 @@ register(
         "diagrams.tasks.psm_needle_regrasp:needle_regrasp_spec",
         "diagrams.tasks.psm_needle_regrasp:PsmNeedleRegraspOracle",
         max_episode_steps=125,
+        surrol_id="NeedleRegrasp-v0",
         tier="extended",
         # Two arms: Z (one tip - goal) and the goal-conditioned view (one tip, one object) have no map for it.
         z_space=False,

@@ -13,6 +13,7 @@ BENCHMARKS = {
     "adl": "Time to load and augment the built-in ADL set.",
     "policy": "GPI decision latency and memory for K modules and N candidates.",
     "hardware": "Command-to-measurement round trip against the fake dVRK on loopback.",
+    "surrol": "Steps per second of each task and mode beside SurRoL's matching task (--python SURROL_PYTHON).",
 }
 
 
