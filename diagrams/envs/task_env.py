@@ -14,8 +14,10 @@ project's baselines learn in (sf_policy.baselines.spaces):
   episode's start (state_scale is the typical start error) and 0 at the goal; a task whose observation
   mixes units gives per-dimension scales in ``TaskSpec.extras['observation_scale']``;
 * action in [-1, 1]^da, mapped affinely onto the per-step bound box [action_low, action_high];
-* reward = reward_scale x physical reward / state_scale (a distance in units of the typical start error;
-  ``reward_scale``, default 1, is an option of the normalised env only).
+* reward = reward_scale x physical reward / state_scale (a distance in units of the typical start error,
+  times ``REWARD_SCALE`` = 10 by default: SAC's entropy coefficient starts at 1, and a reward of at most
+  about 1 per step, 0.07 at the PSM's success threshold, lets the entropy bonus outweigh it for thousands of
+  steps; ``reward_scale=1`` is the earlier definition; an option of the normalised env only).
 
 The observation space is the physical one's image (PSM +-1 m -> +-14.3; ECM the image -> about +-3.2 x +-2.4; a
 task's own `observation_bounds()` where it has them).
@@ -60,6 +62,8 @@ from sf_policy.validation import finite_array
 # What Drake's contact solver says when it cannot take a step (SAP, multibody mode): the env ends the
 # episode there instead of raising.
 SOLVER_FAILURE = "failed to converge"
+# The normalised env's reward gain (module docstring; measured in docs/results.md, "SB3 with its defaults").
+REWARD_SCALE = 10.0
 # PSM observation bound (m): larger than any tip - goal distance in the PSM workspace.
 PSM_OBSERVATION_BOUND = 1.0
 
@@ -123,7 +127,7 @@ class DvrkTaskEnv(gym.Env):
         meshcat=None,
         render_mode: str | None = None,
         normalize: bool = True,
-        reward_scale: float = 1.0,
+        reward_scale: float | None = None,
     ):
         if task not in task_names():
             raise ValueError(f"task: expected one of {task_names()}, got {task!r}")
@@ -168,8 +172,9 @@ class DvrkTaskEnv(gym.Env):
                 np.full_like(high, -0.5), high + np.float32(0.5), dtype=np.float32
             )
         self.normalize = bool(normalize)
-        if not self.normalize and reward_scale != 1.0:
+        if not self.normalize and reward_scale is not None:
             raise ValueError(f"reward_scale: the physical env (normalize=False) has none, got {reward_scale!r}")
+        reward_scale = REWARD_SCALE if reward_scale is None else reward_scale
         self.normalization = Normalization(spec, reward_scale) if self.normalize else None
         if self.normalize:
             physical = self.physical_observation_space

@@ -296,6 +296,10 @@ def run_sb3_sac(
     )
     if jump_start is not None:
         run_key["jump_start"] = _prior_key(task_name, jump_start)
+    if not her:  # the dense reward's gain (the goal view's sparse reward has none)
+        from diagrams.envs.task_env import REWARD_SCALE
+
+        run_key["reward_scale"] = REWARD_SCALE
     saved = None if progress_path is None else load_progress(progress_path, run_key)
     env = make_env(
         task_name, seed, task_config, goal_conditioned=her, grasped_starts=grasped_starts, jump_start=jump_start

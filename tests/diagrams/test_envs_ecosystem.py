@@ -17,6 +17,7 @@ from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 
 import diagrams
 from diagrams.envs import DvrkTaskEnv, make_vector_env
+from diagrams.envs.task_env import REWARD_SCALE
 from diagrams.learners.runner import EpisodeRecord
 from diagrams.tasks import default_config
 
@@ -79,13 +80,13 @@ def test_normalised_env_is_the_physical_env_rescaled(task):
         assert info["action_clipped"] == bool(np.any(np.abs(unit) > 1.0))
         np.testing.assert_array_equal(info["observation_physical"], physical_observation)
         assert info["reward_physical"] == pytest.approx(physical_reward, rel=1e-5, abs=1e-9)
-        assert reward == pytest.approx(physical_reward / scale, rel=1e-5, abs=1e-9)
+        assert reward == pytest.approx(REWARD_SCALE * physical_reward / scale, rel=1e-5, abs=1e-9)
         assert normalised.observation_space.contains(observation)
     np.testing.assert_allclose(info["action_physical"], high)  # the clipped action is the bound
 
 
 @pytest.mark.parametrize("task", TASKS)
-def test_normalised_start_observations_and_rewards_are_of_order_one(task):
+def test_normalised_start_observations_are_of_order_one_and_rewards_of_the_reward_scale(task):
     env = gym.make(diagrams.ENV_IDS[task])
     magnitudes, rewards = [], []
     for seed in range(6):
@@ -93,7 +94,7 @@ def test_normalised_start_observations_and_rewards_are_of_order_one(task):
         _, reward, *_ = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
         magnitudes.append(np.abs(observation).max())
         rewards.append(abs(reward))
-    assert 0.2 < np.mean(magnitudes) < 3.0 and 0.1 < np.mean(rewards) < 5.0, (magnitudes, rewards)
+    assert 0.2 < np.mean(magnitudes) < 3.0 and 0.1 < np.mean(rewards) / REWARD_SCALE < 5.0, (magnitudes, rewards)
 
 
 def test_normalization_takes_per_dimension_observation_scales_from_the_task_spec():
