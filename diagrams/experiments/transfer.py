@@ -37,6 +37,8 @@ PRIOR_CONTROLS = (
     "sac-her-sb3-prior-random",
 )
 NONE_ARM, ORACLE_ARM = "sac-her-sb3", "sac-her-sb3-prior-oracle"
+JUMP_START_CANDIDATES = ("sac-her-sb3-jump-start-ours", "sac-her-sb3-jump-start-invariants")
+JUMP_START_CONTROLS = ("sac-her-sb3-jump-start-nonhuman-ours", "sac-her-sb3")
 FIGURES = (
     ("success", "mean success, all episodes", True),
     ("early_success", f"success, episodes 1-{EARLY_EPISODES}", True),
@@ -175,6 +177,34 @@ def prior_checks(summary_task: dict) -> dict:
     return out
 
 
+def jump_start_checks(summary_task: dict) -> dict:
+    """The declared pass rule of the jump-start study for each candidate arm (docs/results.md, stage 2): its
+    intervals of episodes to converge below and of early success above every control's, its env steps to
+    converge (the guide's included) at most none's over 1.5, its held-out success not below none's by 0.05."""
+    out = {}
+    none = summary_task.get(NONE_ARM, {})
+    for arm in JUMP_START_CANDIDATES:
+        entry = summary_task.get(arm)
+        if entry is None:
+            continue
+        controls = [c for c in JUMP_START_CONTROLS if c in summary_task]
+        checks = {
+            "episodes_disjoint_below": {c: _above(summary_task, arm, c, "episodes", False) for c in controls},
+            "early_success_disjoint_above": {c: _above(summary_task, arm, c, "early_success", True) for c in controls},
+        }
+        if "steps" in none:
+            checks["steps_at_most_none_over_1.5"] = entry["steps"]["mean"] <= none["steps"]["mean"] / 1.5
+        if "heldout_kinematic" in none and "heldout_kinematic" in entry:
+            checks["heldout_not_below_none_by_0.05"] = (
+                entry["heldout_kinematic"]["mean"] >= none["heldout_kinematic"]["mean"] - 0.05
+            )
+        missing = [c for c in JUMP_START_CONTROLS if c not in summary_task]
+        flat = [v for group in checks.values() for v in (group.values() if isinstance(group, dict) else [group])]
+        passed = None if missing or None in flat or "heldout_not_below_none_by_0.05" not in checks else all(flat)
+        out[arm] = {"checks": checks, "missing_controls": missing, "passes": passed}
+    return out
+
+
 def _cell(entry: dict, key: str) -> str:
     figure = entry.get(key)
     if figure is None:
@@ -202,7 +232,11 @@ def transfer_report(run_dir) -> tuple[dict, str]:
             lines.append(f"| {method} | {len(figures['seeds'])} | {figures['converged']} | " + " | ".join(cells) + " |")
         lines.append("")
     gate = gate_checks(summary)
-    checks = {"gate": gate, "prior": {task: prior_checks(entry) for task, entry in summary.items()}}
+    checks = {
+        "gate": gate,
+        "prior": {task: prior_checks(entry) for task, entry in summary.items()},
+        "jump_start": {task: jump_start_checks(entry) for task, entry in summary.items()},
+    }
     lines += ["Mean over seeds [95 % bootstrap interval]; a single seed has a zero-width interval.", ""]
     for task, verdict in gate.items():
         if verdict["pairs"]:
@@ -216,6 +250,12 @@ def transfer_report(run_dir) -> tuple[dict, str]:
         for arm, result in verdict["candidates"].items():
             lines.append(
                 f"- prior on {task}: {arm} passes: {result['passes']} (void: {verdict['void']}; missing controls: "
+                f"{', '.join(result['missing_controls']) or 'none'})"
+            )
+    for task, candidates in checks["jump_start"].items():
+        for arm, result in candidates.items():
+            lines.append(
+                f"- jump start on {task}: {arm} passes: {result['passes']} (missing controls: "
                 f"{', '.join(result['missing_controls']) or 'none'})"
             )
     return {"summary": summary, "checks": checks}, "\n".join(lines) + "\n"

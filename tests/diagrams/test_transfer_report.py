@@ -6,7 +6,13 @@ import json
 import pytest
 
 from diagrams.cli import main
-from diagrams.experiments.transfer import gate_checks, prior_checks, summarize_runs, transfer_report
+from diagrams.experiments.transfer import (
+    gate_checks,
+    jump_start_checks,
+    prior_checks,
+    summarize_runs,
+    transfer_report,
+)
 
 
 def _job(run_dir, method, seed, scores, convergence, steps, prior=None, task="psm-reach-around"):
@@ -68,6 +74,19 @@ def test_the_prior_rule_counts_the_collection_and_is_void_without_an_oracle_gain
     assert candidate["checks"]["with_prior_at_most_none_over_1.5"] is True  # 141 <= 221 / 1.5
     assert candidate["passes"] is None  # the non-human and random controls have not run: no verdict yet
     assert "sac-her-sb3-prior-random" in candidate["missing_controls"]
+
+
+def test_the_jump_start_rule_reads_env_steps_with_the_guides_and_waits_for_its_controls(tmp_path):
+    for seed in range(3):
+        _job(tmp_path, "sac-her-sb3", seed, [0.0] * 50 + [1.0] * 250, 220 + seed, 30_000)
+        _job(tmp_path, "sac-her-sb3-jump-start-ours", seed, [0.0] * 10 + [1.0] * 290, 90 + seed, 18_000)
+    summary = summarize_runs([*map(_read, (tmp_path / "runs").glob("*/result.json"))])["psm-reach-around"]
+    candidate = jump_start_checks(summary)["sac-her-sb3-jump-start-ours"]
+    assert candidate["checks"]["episodes_disjoint_below"]["sac-her-sb3"] is True
+    assert candidate["checks"]["steps_at_most_none_over_1.5"] is True  # 18,001 <= 30,001 / 1.5
+    assert candidate["passes"] is None and candidate["missing_controls"] == ["sac-her-sb3-jump-start-nonhuman-ours"]
+    _, markdown = transfer_report(tmp_path)
+    assert "- jump start on psm-reach-around: sac-her-sb3-jump-start-ours passes: None" in markdown
 
 
 def test_the_command_prints_the_table_and_refuses_a_folder_that_is_not_a_run(tmp_path, capsys):
