@@ -170,6 +170,30 @@ def two_arm_grasp(config, state, tips, jaws, target, points, drop_height, can_gr
         state[_BLOCK] = carried_target(tips, state)
 
 
+def two_arm_signals(errors, to_goal, jaws, held, reward, distance, success, state) -> list:
+    """One control step's row of a two-arm task: the observation (each tip's error to its grasp point, the
+    target's to the goal, the jaw apertures, the held flags), then the signals of BI_SIGNALS."""
+    return [
+        *errors[0],
+        *errors[1],
+        *to_goal,
+        jaw_aperture(jaws[0]),
+        jaw_aperture(jaws[1]),
+        float(held[0]),
+        float(held[1]),
+        reward,
+        distance,
+        float(success),
+        1.0,
+        state[_COLLISION],
+        state[_CONTACTS],
+        state[_FAILED],
+        float(any(held)),
+        float(held[0]),
+        float(held[1]),
+    ]
+
+
 def bi_peg_transfer_spec(name: str, config: PsmBiPegTransferConfig) -> TaskSpec:
     bound = float(config.step_bound)
     arm_low, arm_high = (-bound,) * 3 + (-1.0,), (bound,) * 3 + (1.0,)
@@ -345,25 +369,7 @@ class BiPegTransferTaskSystem(NoWitnessLeafSystem):
             reward = -progress - c.collision_penalty * collision
         else:
             reward = -float(not success) - c.collision_penalty * collision
-        return [
-            *errors[0],
-            *errors[1],
-            *to_goal,
-            jaw_aperture(jaws[0]),
-            jaw_aperture(jaws[1]),
-            float(held[0]),
-            float(held[1]),
-            reward,
-            progress,
-            float(success),
-            1.0,
-            collision,
-            state[_CONTACTS],
-            state[_FAILED],
-            float(any(held)),
-            float(held[0]),
-            float(held[1]),
-        ]
+        return two_arm_signals(errors, to_goal, jaws, held, reward, progress, success, state)
 
 
 class PsmBiPegTransferTask(SimTask):

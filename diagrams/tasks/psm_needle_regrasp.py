@@ -47,6 +47,7 @@ from diagrams.tasks.psm_bi_peg_transfer import (
     bi_peg_transfer_spec,
     carried_target,
     two_arm_grasp,
+    two_arm_signals,
 )
 from diagrams.tasks.psm_gauze_retrieve import PAD_THICKNESS, PsmGraspConfig, jaw_aperture
 from diagrams.tasks.psm_needle_pick import heading_error
@@ -275,25 +276,7 @@ class NeedleRegraspTaskSystem(NoWitnessLeafSystem):
             reward = -progress - c.collision_penalty * collision
         else:
             reward = -float(not success) - c.collision_penalty * collision
-        return [
-            *errors[0],
-            *errors[1],
-            *to_goal,
-            jaw_aperture(jaws[0]),
-            jaw_aperture(jaws[1]),
-            float(held[0]),
-            float(held[1]),
-            reward,
-            distance,
-            float(success),
-            1.0,
-            collision,
-            state[_CONTACTS],
-            state[_FAILED],
-            float(any(held)),
-            float(held[0]),
-            float(held[1]),
-        ]
+        return two_arm_signals(errors, to_goal, jaws, held, reward, distance, success, state)
 
 
 class PsmNeedleRegraspTask(SimTask):
