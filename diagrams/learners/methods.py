@@ -528,10 +528,12 @@ def _register_replay_arms():
     )
 
 
-def _register_prior_learners():
+def _learner_data_arms() -> list:
+    """(name suffix, kind, words, what executes it, its ReplayData) of the arms a learner is given motion from,
+    as a prior buffer or as a jump start's guide."""
     from diagrams.learners.adl_replay import ReplayData
 
-    arms = [
+    return [
         ("", "ours", "human, task's own set", "replay", ReplayData()),
         ("-ours", "ours", "human 'ours' (no object)", "replay", ReplayData("builtin", OURS_SET)),
         ("-invariants", "ours", "recorded tool poses", "replay", ReplayData("invariants")),
@@ -542,6 +544,10 @@ def _register_prior_learners():
         ("-scripted", "control", "scripted stay-high-then-descend (no data)", "scripted", None),
         ("-oracle", "control", "the task's oracle (privileged)", "oracle", None),
     ]
+
+
+def _register_prior_learners():
+    arms = _learner_data_arms()
     for suffix, kind, words, prior_kind, data in arms:
         grasp_channel = suffix not in ("-ours", "-invariants", "-lasa", "-nonhuman-ours")
         register(
@@ -565,14 +571,8 @@ def _register_prior_learners():
 
 
 def _register_jump_start_learners():
-    from diagrams.learners.adl_replay import ReplayData
-
-    arms = [
-        ("-ours", "ours", "human 'ours' (no object)", "replay", ReplayData("builtin", OURS_SET)),
-        ("-invariants", "ours", "recorded tool poses", "replay", ReplayData("invariants")),
-        ("-nonhuman-ours", "control", "non-human matched to 'ours'", "replay", ReplayData("builtin", OURS_SET, True)),
-        ("-scripted", "control", "scripted stay-high-then-descend (no data)", "scripted", None),
-    ]
+    guided = ("-ours", "-invariants", "-nonhuman-ours", "-scripted")  # reach tasks: paths without a grasp
+    arms = [arm for arm in _learner_data_arms() if arm[0] in guided]
     for suffix, kind, words, guide_kind, data in arms:
         register(
             Method(
