@@ -68,6 +68,17 @@ REWARD_SCALE = 10.0
 PSM_OBSERVATION_BOUND = 1.0
 
 
+def checked_reward_scale(value) -> float:
+    """`value` as a reward gain, or ValueError naming `reward_scale` and the range expected."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not (np.isfinite(value) and 1e-3 <= value <= 1e3)
+    ):
+        raise ValueError(f"reward_scale: expected a number in [0.001, 1000], got {value!r}")
+    return float(value)
+
+
 class Normalization:
     """The affine maps between a TaskSpec's physical units and the normalised env's. Observations divide by
     state_scale, or per dimension by ``spec.extras['observation_scale']`` where a task's observation mixes
@@ -76,13 +87,7 @@ class Normalization:
     def __init__(self, spec, reward_scale: float = 1.0):
         self.offset = spec.offset
         self.scale = float(spec.state_scale)
-        if (
-            isinstance(reward_scale, bool)
-            or not isinstance(reward_scale, (int, float))
-            or not (np.isfinite(reward_scale) and 1e-3 <= reward_scale <= 1e3)
-        ):
-            raise ValueError(f"reward_scale: expected a number in [0.001, 1000], got {reward_scale!r}")
-        self.reward_scale = float(reward_scale)
+        self.reward_scale = checked_reward_scale(reward_scale)
         per_dimension = spec.extras.get("observation_scale")
         if per_dimension is None:
             self.observation_scale = np.full(spec.observation_dim, self.scale)

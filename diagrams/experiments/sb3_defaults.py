@@ -72,8 +72,13 @@ def main(argv=None) -> int:
         parser.error(f"--steps and --episodes: expected positive integers, got {args.steps}, {args.episodes}")
     if args.max_episode_steps is not None and args.max_episode_steps < 1:
         parser.error(f"--max-episode-steps: expected a positive integer, got {args.max_episode_steps}")
-    if args.reward_scale is not None and not (np.isfinite(args.reward_scale) and 1e-3 <= args.reward_scale <= 1e3):
-        parser.error(f"--reward-scale: expected a number in [0.001, 1000], got {args.reward_scale}")
+    if args.reward_scale is not None:
+        from diagrams.envs.task_env import checked_reward_scale
+
+        try:
+            checked_reward_scale(args.reward_scale)
+        except ValueError as error:
+            parser.error(f"--reward-scale: {error}")
     options = {} if args.max_episode_steps is None else {"max_episode_steps": args.max_episode_steps}
     if args.reward_scale is not None:
         options["reward_scale"] = args.reward_scale
