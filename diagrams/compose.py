@@ -6,8 +6,10 @@ in order within each control period so an increment acts in the same period (`ad
 filter alone, for joint goals); `add_ecm_joint_increment_control` does the same for increments of some of
 the ECM's joints (yaw and pitch by default; measured joints + increment → safety filter → station), and
 `add_ecm_cartesian_control` for increments of the ECM's scope tip (closed-form ECM IK → safety filter →
-station); `hold_other_inputs` feeds every station input left unconnected with a holding value (jaw
-closed, ECM at home, PSM2 at its start joints through its own safety filter, scene target at rest).
+station); `hold_other_inputs` feeds every station input left unconnected with a holding value: each arm
+and jaw where it was first validly measured (`MeasuredPositionHold`), each arm through its own safety
+filter, the scene target at rest. A hold never drives an arm towards a preset pose: on a dVRK it
+keeps the arm where the run found it.
 """
 
 from __future__ import annotations
@@ -15,9 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.systems.framework import BasicVector
 from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain, Saturation
 
-from dvrk_drake import kinematics
+from dvrk_drake import kinematics, smallvec
 from dvrk_drake.ik import IkConfig, PsmCartesianIK
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.plant import PSM_LABELS
@@ -204,8 +207,9 @@ def add_ecm_cartesian_control(builder, station, step_bound: float) -> EcmCartesi
     return EcmCartesianControl(bound, ik, safety)
 
 
-def _add_ecm_safety(builder, station) -> SafetyFilter:
-    """The ECM's safety filter on `station` (its scenario's timing and caps), its command input left open."""
+def _add_ecm_safety(builder, station, tick_offset=None) -> SafetyFilter:
+    """The ECM's safety filter on `station` (its scenario's timing and caps), its command input left open;
+    it ticks at `tick_offset` (default the IK's tick: the ECM controls here have no IK state)."""
     timing, caps = station.scenario.timing, station.scenario.safety
     safety = builder.AddNamedSystem(
         "ecm_safety",
@@ -213,7 +217,7 @@ def _add_ecm_safety(builder, station) -> SafetyFilter:
             SafetyConfig(
                 arm="ecm",
                 control_period=timing.control_period,
-                tick_offset=timing.ik_tick_offset,
+                tick_offset=timing.ik_tick_offset if tick_offset is None else tick_offset,
                 measurement_timeout=timing.measurement_timeout,
                 joint_velocity_max=tuple(caps.ecm_joint_velocity_max) or None,
                 cartesian_speed_max=caps.cartesian_speed_max,
@@ -228,29 +232,72 @@ def _add_ecm_safety(builder, station) -> SafetyFilter:
     return safety
 
 
+class MeasuredPositionHold(NoWitnessLeafSystem):
+    """Input ``measured`` (n); output ``hold`` (n): the first finite measurement, latched at initialisation
+    and, with ``latch_until_measured``, at the first periodic tick that sees one; NaN before (a hardware
+    station measures NaN until its first datagram, and a NaN goal makes the filter and the station hold).
+    Restoring the context's default state (a task's reset) unlatches it, so each episode holds where it
+    starts. A simulated station always measures at initialisation, so it needs no periodic tick."""
+
+    def __init__(self, size: int, control_period: float, tick_offset: float, latch_until_measured: bool = True):
+        super().__init__()
+        self._size = int(size)
+        self._measured = self.DeclareVectorInputPort("measured", self._size)
+        held = self.DeclareDiscreteState(BasicVector(np.full(self._size, np.nan)))
+        self.DeclareStateOutputPort("hold", held)
+        self._held = int(held)
+        self.DeclareInitializationDiscreteUpdateEvent(self._latch)
+        if latch_until_measured:
+            self.DeclarePeriodicDiscreteUpdateEvent(control_period, tick_offset, self._latch)
+
+    def _latch(self, context, discrete_state):
+        if smallvec.all_finite(context.get_discrete_state(self._held).value().tolist()):
+            return  # latched: the state is left as it is
+        measured = self._measured.Eval(context).tolist()
+        if smallvec.all_finite(measured):
+            discrete_state.get_mutable_vector(self._held).SetFromVector(measured)
+
+
 def hold_other_inputs(builder, station, target_position=None) -> dict:
-    """Constant sources for the station inputs nothing feeds yet: jaw closed, ECM at home, target still; with a
-    PSM2, its jaw closed and its joints held at the scenario's psm2_initial through its own safety filter
-    (``hold_psm2_position_command`` → ``psm2_safety``), so that it moves only at the filter's pace."""
-    if target_position is None:  # a hardware station ignores it (the target is physical)
+    """Holds for the station inputs nothing feeds yet, by input name: each arm's joints and each jaw where
+    they were first validly measured (a `MeasuredPositionHold` of the matching ``*_measured`` port), each
+    arm's joints through its own safety filter (``psm_safety``, ``ecm_safety``, ``psm2_safety``, ticking after
+    the hold latches), the jaws straight to the station (its jaw clip and, on hardware, its jaw step cap);
+    the scene target at rest (a constant source; a hardware station ignores it, the target is physical)."""
+    if target_position is None:
         target_position = station.scenario.plant.scene.default_target_xyz()
-    holds = {
-        "psm_jaw_command": np.zeros(1),
-        "ecm_position_command": np.asarray(kinematics.ECM_HOME, float),
-        "scene_target_position": np.asarray(target_position, float),
-    }
-    if station.has_psm2:
-        holds["psm2_jaw_command"] = np.zeros(1)
-        holds["psm2_position_command"] = np.asarray(station.scenario.psm2_initial, float)
-    sources = {}
-    for name, value in holds.items():
-        port = station.GetInputPort(name)
-        if builder.IsConnectedOrExported(port):
+    timing = station.scenario.timing
+    held = ["psm_position", "psm_jaw", "ecm_position"] + (["psm2_position", "psm2_jaw"] if station.has_psm2 else [])
+    systems = {}
+    for stem in held:
+        name = f"{stem}_command"
+        if builder.IsConnectedOrExported(station.GetInputPort(name)):
             continue
-        source = builder.AddSystem(ConstantVectorSource(value))
-        source.set_name(f"hold_{name}")
-        if name == "psm2_position_command":
-            port = add_psm_safety_filter(builder, station, "psm2").GetInputPort("position_command")
-        builder.Connect(source.get_output_port(), port)
-        sources[name] = source
-    return sources
+        measured = station.GetOutputPort(f"{stem}_measured")
+        hold = builder.AddNamedSystem(
+            f"hold_{name}",
+            MeasuredPositionHold(
+                measured.size(),
+                timing.control_period,
+                timing.ik_tick_offset,
+                latch_until_measured=station.scenario.hardware,
+            ),
+        )
+        builder.Connect(measured, hold.get_input_port())
+        if stem == "ecm_position":
+            port = _add_ecm_safety(builder, station, timing.filter_tick_offset).GetInputPort("position_command")
+        elif stem in ("psm_position", "psm2_position"):
+            arm = stem.removesuffix("_position")
+            port = add_psm_safety_filter(builder, station, arm).GetInputPort("position_command")
+        else:
+            port = station.GetInputPort(name)
+        builder.Connect(hold.get_output_port(), port)
+        systems[name] = hold
+    target = station.GetInputPort("scene_target_position")
+    if not builder.IsConnectedOrExported(target):
+        source = builder.AddNamedSystem(
+            "hold_scene_target_position", ConstantVectorSource(np.asarray(target_position, float))
+        )
+        builder.Connect(source.get_output_port(), target)
+        systems["scene_target_position"] = source
+    return systems

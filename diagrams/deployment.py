@@ -1,6 +1,7 @@
 """`PolicyDeployment`: a task diagram and the policy LeafSystem that drives it, one Diagram under one Simulator.
 
-    task diagram (station, control, task system) --observation, reward--> AgentPolicySystem --action--> task
+    task diagram (station, control, task system) --observation--> AgentPolicySystem --action--> task
+                 task_signals --> StepReward --reward--> AgentPolicySystem (learning online)
                  task_signals --> EpisodeEnd --episode_end--> AgentPolicySystem
                  StepLog: a periodic publish at the end of every control step (the step's record)
 
@@ -45,6 +46,23 @@ class EpisodeEnd(LeafSystem):
         )
 
 
+class StepReward(LeafSystem):
+    """``reward`` = ``reward_of(task_signals)``: the task's own reward of the step just ended (`SimTask.reward`,
+    which the harder PSM tasks' absorbing failure charges on the failing step), as the env's step gives it.
+    Recomputed at every time, not only when the signals change: the charge reads the task's step count,
+    which the end-of-step publish keeps."""
+
+    def __init__(self, size: int, reward_of):
+        super().__init__()
+        signals = self.DeclareVectorInputPort("task_signals", size)
+        self.DeclareVectorOutputPort(
+            "reward",
+            1,
+            lambda context, output: output.SetAtIndex(0, float(reward_of(signals.Eval(context)))),
+            prerequisites_of_calc={self.time_ticket(), signals.ticket()},
+        )
+
+
 class StepLog(LeafSystem):
     """A publish at every control-step boundary: ``on_boundary(time)`` sees the state at the end of the step,
     before the next step's updates."""
@@ -80,9 +98,11 @@ class PolicyDeployment:
         self.policy = policy
         builder.Connect(task.diagram.GetOutputPort("observation"), policy.observation_port)
         builder.Connect(policy.action_port, task.diagram.GetInputPort("action"))
-        if learn_online:
-            builder.Connect(task.diagram.GetOutputPort("reward"), policy.reward_port)
         signals = task.diagram.GetOutputPort("task_signals")
+        if learn_online:
+            reward = builder.AddNamedSystem("step_reward", StepReward(signals.size(), task.reward))
+            builder.Connect(signals, reward.get_input_port())
+            builder.Connect(reward.get_output_port(), policy.reward_port)
         self.episode_end = None
         if episode_end is not None:
             self.episode_end = builder.AddNamedSystem("episode_end", EpisodeEnd(signals.size(), episode_end))

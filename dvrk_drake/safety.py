@@ -380,6 +380,10 @@ class SafetyFilter(NoWitnessLeafSystem):
         if command.shape != (self._n,) or not smallvec.all_finite(commanded):
             events.append(("invalid_command", f"command {command} is not {self._n} finite values: holding"))
             return last
+        previous = last.tolist()
+        if commanded == previous and self._is_held_safely(last, previous):
+            # A hold (the command is the last safe output): every rule below leaves it as it is.
+            return np.array([value + 0.0 for value in previous])  # as last + a zero step gives it
         names = self._model.joint_names
         # The joint rules on Python floats (numpy's per-call overhead dwarfs 6-vector arithmetic), each the
         # same numbers as the numpy expression beside it.
@@ -390,7 +394,6 @@ class SafetyFilter(NoWitnessLeafSystem):
                 ("joint_limit", "; ".join(f"{names[i]} {commanded[i]:.6g} -> {target[i]:.6g}" for i in clipped))
             )
 
-        previous = last.tolist()
         if self._config.insertion_floor:
             # dVRK's PSM rule (docs/sources.md): raise to the floor; if already shallower, never go shallower than now.
             floor = self._insertion_min if previous[2] >= self._insertion_min else min(previous[2], self._insertion_min)
@@ -422,6 +425,13 @@ class SafetyFilter(NoWitnessLeafSystem):
                 )
                 return last
         return candidate
+
+    def _is_held_safely(self, last, previous) -> bool:
+        """Whether the last safe output is within the joint limits and the workspace box, so that commanding
+        it again passes every rule unchanged (the insertion floor never raises a held insertion)."""
+        if not all(map(operator.le, self._lower, previous)) or not all(map(operator.le, previous, self._upper)):
+            return False
+        return self._box is None or self._box_violation(self._control_point(last)) == 0.0
 
     def _control_point(self, q) -> np.ndarray:
         """Control-point position (RCM frame) of joints q; a pure function of q, memoised (read-only)."""

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.primitives import ConstantVectorSource
 
-from diagrams.compose import add_ecm_joint_increment_control
+from diagrams.compose import add_ecm_joint_increment_control, hold_other_inputs
 from diagrams.real.config import PsmGraspOptions
 from diagrams.real.rig import rig_station_factory
 from diagrams.tasks import EcmTrackConfig
@@ -18,20 +18,6 @@ from diagrams.tasks.systems import EcmTrackTaskSystem
 from dvrk_drake import kinematics
 from dvrk_drake.camera_input import GAUZE, BlobDetectorConfig, LabelDetector, detect_gauze
 from dvrk_drake.scenario import DvrkScenario
-
-
-def _constant_source_feeding(diagram, station, input_name: str) -> ConstantVectorSource:
-    """The ConstantVectorSource connected to ``station``'s input ``input_name`` in ``diagram``."""
-    index = station.GetInputPort(input_name).get_index()
-    for (system, port), (source, _) in diagram.connection_map().items():
-        if system is station and port == index:
-            if isinstance(source, ConstantVectorSource):
-                return source
-            raise ValueError(
-                f"{input_name} is fed by {source.get_name()} ({type(source).__name__}), "
-                "not a constant source the real task can set"
-            )
-    raise ValueError(f"nothing is connected to the station's {input_name}")
 
 
 def _set_constant(source: ConstantVectorSource, root_context, value) -> None:
@@ -98,9 +84,11 @@ class RealPsmGraspTask(_ContinuingReset, PsmReachTask):
         self.gauze_position = None
         super().__init__(options.reach_config(rig), meshcat, station_factory=rig_station_factory(rig, arms))
         self.X_W_psm_rcm = self.station.X_W_psm_rcm  # start poses in the lab's registration
-        self._jaw_source = _constant_source_feeding(self.diagram, self.station, "psm_jaw_command")
-        self._ecm_source = _constant_source_feeding(self.diagram, self.station, "ecm_position_command")
         self.gauze_detector = options.detector.detector("psm_grasp.detector")
+
+    def _feed_jaw(self, builder, station) -> None:
+        self._jaw_source = builder.AddNamedSystem("jaw_command", ConstantVectorSource([self.options.jaw_rest]))
+        builder.Connect(self._jaw_source.get_output_port(), station.GetInputPort("psm_jaw_command"))
 
     def _reset(self, rng):
         o = self.options
@@ -111,11 +99,6 @@ class RealPsmGraspTask(_ContinuingReset, PsmReachTask):
         # Lift first, then close: a jaw closing on the way up could pick the gauze up again.
         self.station.set_arm_positions(self.context, psm_q=self.start_joints(start_tip))
         self.station.set_arm_positions(self.context, jaw=o.jaw_rest)
-        arms = getattr(self.station, "arms", {})
-        if "ecm" in arms:  # hold the ECM where it is, never drive it to a pose it is not at
-            ecm_q = arms["ecm"].measured_jp()
-            if ecm_q is not None:
-                _set_constant(self._ecm_source, self.context, ecm_q)
         self.set_gauze(self.gauze_position)
 
     def set_gauze(self, gauze_W) -> None:
@@ -157,7 +140,7 @@ class RealEcmTask(_ContinuingReset, SimTask):
 
         action (2) -> Saturation -> [yaw, pitch, 0, 0] -> + ecm_position_measured -> SafetyFilter(ecm) -> station
         camera_rgb (station, or ``camera_factory(station)``) -> LabelDetector -> EcmTrackTaskSystem
-        PSM and jaw: held at their measured values (set at reset).
+        PSM and jaw: held where each reset finds them, the PSM through its own safety filter.
 
     The observation, reward and action are the simulated ECM tasks' (the same TaskSystem and TaskSpec).
     ``camera_factory(station)`` returns a System with output ``camera_rgb`` (and optionally input
@@ -201,14 +184,7 @@ class RealEcmTask(_ContinuingReset, SimTask):
         control = add_ecm_joint_increment_control(builder, station, c.step_bound)
         self.safety = control.safety
         builder.ExportInput(control.increment_input, "action")
-        self._psm_hold = builder.AddNamedSystem(
-            "psm_hold", ConstantVectorSource(np.asarray(kinematics.PSM_HOME, float))
-        )
-        self._jaw_hold = builder.AddNamedSystem("jaw_hold", ConstantVectorSource([0.0]))
-        builder.Connect(self._psm_hold.get_output_port(), station.GetInputPort("psm_position_command"))
-        builder.Connect(self._jaw_hold.get_output_port(), station.GetInputPort("psm_jaw_command"))
-        target = builder.AddNamedSystem("target_unused", ConstantVectorSource(np.zeros(3)))
-        builder.Connect(target.get_output_port(), station.GetInputPort("scene_target_position"))
+        hold_other_inputs(builder, station)  # the PSM and its jaw held where each reset finds them
 
         if self._camera_factory is not None:
             camera = builder.AddNamedSystem("camera_source", self._camera_factory(station))
@@ -241,14 +217,6 @@ class RealEcmTask(_ContinuingReset, SimTask):
 
     def _reset(self, rng):
         self.station.set_arm_positions(self.context, ecm_q=self.start_q)
-        arms = getattr(self.station, "arms", {})
-        if "psm" in arms:  # hold the PSM (if configured) where it is
-            psm_q = arms["psm"].measured_jp()
-            jaw = arms["psm"].jaw.measured_jp()
-            if psm_q is not None:
-                _set_constant(self._psm_hold, self.context, psm_q)
-            if jaw is not None:
-                _set_constant(self._jaw_hold, self.context, jaw)
         self.task_system.set_target(self.context, np.zeros((1, 3)), 0.0)
 
     def _after_initialize(self) -> None:

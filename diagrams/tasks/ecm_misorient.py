@@ -3,7 +3,8 @@
     action (1, rad) -> Saturation -> [0, 0, 0, roll] + ecm_position_measured -> SafetyFilter(ecm)
       -> station.ecm_position_command
     station.ecm_position_measured -> EcmMisorientTaskSystem -> observation (misorientation), reward, signals
-    task.target_position (the cube the camera looks at) -> station.scene_target_position;  PSM parked out of view.
+    task.target_position (the cube the camera looks at) -> station.scene_target_position;  PSM parked out of view
+    (reset), held there through its own safety filter (diagrams.compose.hold_other_inputs).
 
 Misorientation: the in-image rotation between the current view and a level view of the same point, the
 point where the optical axis meets the table (the target cube lies there). The level view is a camera
@@ -31,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.systems.framework import BasicVector
 
-from diagrams.compose import add_ecm_joint_increment_control
+from diagrams.compose import add_ecm_joint_increment_control, hold_other_inputs
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.config import (
     CONTROL_PERIOD,
@@ -41,7 +42,7 @@ from diagrams.tasks.config import (
     MULTIBODY_TIME_STEP,
     _check_common,
 )
-from diagrams.tasks.ecm_reach import PARK_PSM_Q, check_joints, check_tick_offset, ecm_task_scenario, park_psm
+from diagrams.tasks.ecm_reach import PARK_PSM_Q, check_joints, check_tick_offset, ecm_task_scenario
 from diagrams.tasks.spec import ecm_camera_pose, task_spec
 from diagrams.tasks.systems import SIGNAL_FIELDS
 from dvrk_drake import kinematics
@@ -241,7 +242,7 @@ class EcmMisorientTask(SimTask):
         builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
         for name in ("observation", "reward", "task_signals"):
             builder.ExportOutput(task.GetOutputPort(name), name)
-        park_psm(builder, station, c.park_psm_q)
+        hold_other_inputs(builder, station)  # the PSM and its jaw held where each reset parks them
 
     def viewed_point(self, q):
         """(point, depth): where the optical axis at ECM joints q meets the target's plane, and how far along

@@ -3,7 +3,8 @@
     action (3, m, ECM RCM frame) -> Saturation -> EcmTipIncrementIK (closed-form ECM IK, roll held)
       -> SafetyFilter(ecm) -> station.ecm_position_command
     station.ecm_position_measured -> EcmReachTaskSystem -> observation (tip - goal), reward, signals
-    task.target_position (the goal marker, a cube) -> station.scene_target_position;  PSM parked out of view.
+    task.target_position (the goal marker, a cube) -> station.scene_target_position;  PSM parked out of view
+    (reset), held there through its own safety filter (diagrams.compose.hold_other_inputs).
 
 The goal box is SurRoL's, kept where SurRoL has it relative to the ECM's remote centre of motion (this
 project's ECM mount is SurRoL's turned half a turn about the vertical, so the box stays axis-aligned in the
@@ -25,7 +26,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.framework import BasicVector
-from pydrake.systems.primitives import ConstantVectorSource
 
 from diagrams.compose import add_ecm_cartesian_control, ecm_joints_for_tip, hold_other_inputs
 from diagrams.tasks.base import SimTask
@@ -196,13 +196,6 @@ def ecm_task_scenario(config, plant_config: PlantConfig, start_q) -> DvrkScenari
     )
 
 
-def park_psm(builder, station, park_q) -> None:
-    """The PSM held at `park_q` with its jaw closed."""
-    park = builder.AddNamedSystem("psm_parked", ConstantVectorSource(np.asarray(park_q, dtype=float)))
-    builder.Connect(park.get_output_port(), station.GetInputPort("psm_position_command"))
-    hold_other_inputs(builder, station)
-
-
 class EcmReachTaskSystem(NoWitnessLeafSystem):
     """Input ``ecm_position_measured`` (4). Parameter: ``goal`` (3, RCM frame), set at reset. Outputs:
     ``observation`` (3) = scope tip - goal (m, RCM frame), ``reward`` (1) = -|tip - goal|, ``task_signals``
@@ -309,7 +302,7 @@ class EcmReachTask(SimTask):
         builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
         for name in ("observation", "reward", "task_signals"):
             builder.ExportOutput(task.GetOutputPort(name), name)
-        park_psm(builder, station, c.park_psm_q)
+        hold_other_inputs(builder, station)  # the PSM and its jaw held where each reset parks them
 
     def _reset(self, rng):
         c = self.config

@@ -6,7 +6,8 @@ Diagram (all controllers tick at the control period):
       -> station.ecm_position_command
     station.ecm_position_measured, task.target_pose -> AnalyticTargetVision --(analytic)--> task.centroid
     station.camera_rgb -> RenderedTargetVision (fallback: analytic) --(rendered)--> task.centroid
-    task.target_pose -> [x, y, z] -> station.scene_target_position;  PSM parked out of view.
+    task.target_pose -> [x, y, z] -> station.scene_target_position;  PSM parked out of view (reset), held there
+      through its own safety filter (diagrams.compose.hold_other_inputs).
 
 The target cube rests on the table (the tray is left out of this scene); distractor cubes of other
 colours lie in view. The moving cube follows a closed path (diagrams.tasks.trajectory) inside the
@@ -18,9 +19,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from pydrake.systems.primitives import ConstantVectorSource, MatrixGain, ZeroOrderHold
+from pydrake.systems.primitives import MatrixGain, ZeroOrderHold
 
-from diagrams.compose import add_ecm_joint_increment_control
+from diagrams.compose import add_ecm_joint_increment_control, hold_other_inputs
 from diagrams.tasks.base import SimTask
 from diagrams.tasks.config import EcmTrackConfig
 from diagrams.tasks.spec import ecm_camera_pose, task_spec
@@ -81,12 +82,6 @@ class EcmTrackTask(SimTask):
         control = add_ecm_joint_increment_control(builder, station, c.step_bound)
         self.safety = control.safety
         builder.ExportInput(control.increment_input, "action")
-        park = builder.AddSystem(ConstantVectorSource(np.asarray(c.park_psm_q, dtype=float)))
-        park.set_name("psm_parked")
-        builder.Connect(park.get_output_port(), station.GetInputPort("psm_position_command"))
-        jaw = builder.AddSystem(ConstantVectorSource([0.0]))
-        jaw.set_name("jaw_closed")
-        builder.Connect(jaw.get_output_port(), station.GetInputPort("psm_jaw_command"))
 
         task = builder.AddSystem(
             EcmTrackTaskSystem(
@@ -133,6 +128,7 @@ class EcmTrackTask(SimTask):
         builder.Connect(position.get_output_port(), station.GetInputPort("scene_target_position"))
         for name in ("observation", "reward", "task_signals"):
             builder.ExportOutput(task.GetOutputPort(name), name)
+        hold_other_inputs(builder, station)  # the PSM and its jaw held where each reset parks them
 
         # Reset geometry, fixed for the task: the start view and the table area it covers.
         self.start_ecm_q = np.asarray(c.start_ecm_q, dtype=float)

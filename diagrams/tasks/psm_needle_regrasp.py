@@ -330,7 +330,7 @@ class PsmNeedleRegraspTask(SimTask):
         builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
         for name in ("observation", "reward", "task_signals"):
             builder.ExportOutput(task.GetOutputPort(name), name)
-        hold_other_inputs(builder, station)  # the ECM at home
+        hold_other_inputs(builder, station)  # the ECM held where each episode starts
         self._extra_index = {
             name: self.spec.observation_dim + len(SIGNAL_FIELDS) + i for i, name in enumerate(BI_SIGNALS)
         }

@@ -82,7 +82,8 @@ class PsmReachTask(SimTask):
         builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
         for name in ("observation", "reward", "task_signals"):
             builder.ExportOutput(task.GetOutputPort(name), name)
-        hold_other_inputs(builder, station)  # jaw closed, ECM at home
+        self._feed_jaw(builder, station)
+        hold_other_inputs(builder, station)  # the jaw (unless fed) and the ECM held where each episode starts
 
         # Where the gauze centre may be: the pad, shrunk by the gauze's half size and the margin.
         half_gauze = 0.5 * np.asarray(urdf_builder.GAUZE_SIZE[:2])
@@ -92,6 +93,10 @@ class PsmReachTask(SimTask):
         tray = np.asarray(scene.tray_xyz, float)
         self.gauze_low, self.gauze_high = tray[:2] - half_range, tray[:2] + half_range
         self.gauze_z = scene.pad_top_z + 0.5 * urdf_builder.GAUZE_SIZE[2]
+
+    def _feed_jaw(self, builder, station) -> None:
+        """Connect the station's ``psm_jaw_command`` for a task that works the jaw; here nothing does, so
+        `hold_other_inputs` holds it."""
 
     def start_joints(self, tip_W: np.ndarray) -> np.ndarray:
         """PSM joints putting the jaw tip at tip_W (world) with the task's fixed jaw orientation."""

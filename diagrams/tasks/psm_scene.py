@@ -498,7 +498,9 @@ class PsmSceneTask(PsmReachTask):
         builder.Connect(task.GetOutputPort("target_position"), station.GetInputPort("scene_target_position"))
         for name in ("observation", "reward", "task_signals"):
             builder.ExportOutput(task.GetOutputPort(name), name)
-        hold_other_inputs(builder, station)  # ECM at home (and the jaw closed when the action has no jaw)
+        hold_other_inputs(
+            builder, station
+        )  # the ECM (and the jaw when the action has none) held where each episode starts
         self.gauze_low, self.gauze_high, self.gauze_z = gauze_range(scene, c.gauze_margin, type(c).__name__)
         self._extra_index = {
             name: self.spec.observation_dim + len(SIGNAL_FIELDS) + i for i, name in enumerate(EXTRA_SIGNALS)

@@ -223,3 +223,36 @@ def test_a_saved_sb3_policy_runs_inside_the_diagram_the_episodes_the_env_gives(t
     deployed = [runner.run(97 * EPISODE_SEED_STRIDE + i, i).final_distance for i in range(2)]
     assert deployed == looped
     assert callers and all("_tick" in c for c in callers)
+
+
+class StraightAtTheGoal:
+    """Steps straight at the goal (into psm-reach-around's wall) and keeps the rewards it is handed."""
+
+    def __init__(self, bound):
+        self.bound, self.rewards = bound, []
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, observation):
+        return np.clip(-np.asarray(observation[:3]), -self.bound, self.bound)
+
+    def observe(self, observation, action, reward, next_observation, terminated, truncated):
+        self.rewards.append(reward)
+
+
+def test_an_agent_learning_inside_the_diagram_is_handed_the_env_reward_with_the_absorbing_failure_charge():
+    from diagrams.deployment import SimulatedEpisodes
+    from diagrams.tasks import make_task
+
+    task = make_task("psm-reach-around")
+    agent = StraightAtTheGoal(task.config.step_bound)
+    records = []
+    episodes = SimulatedEpisodes(task, agent, learn_online=True, on_step=records.append)
+    results = [episodes.run(seed) for seed in range(3)]
+    assert not any(result.success for result in results), "the straight path was meant to touch the wall"
+    failing = [record for record in records if record["info"]["failure_steps_left"] > 0]
+    assert failing, "no episode ended on the wall"
+    # The failing step charges the rest of the episode: far below one step's reward.
+    assert all(record["reward"] < -5.0 for record in failing)
+    assert agent.rewards == [record["reward"] for record in records]

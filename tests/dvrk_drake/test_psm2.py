@@ -205,6 +205,7 @@ def test_a_single_arm_station_has_no_psm2_and_says_so():
     with pytest.raises(ValueError, match=r"arm: expected one of \('psm', 'psm2'\), got 'ecm'"):
         add_psm_safety_filter(builder, station, arm="ecm")
     assert set(hold_other_inputs(builder, station)) == {
+        "psm_position_command",
         "psm_jaw_command",
         "ecm_position_command",
         "scene_target_position",

@@ -340,3 +340,28 @@ def test_tick_offset_delays_the_filter_within_the_period():
     for bad in (-0.001, config.control_period, np.nan):
         with pytest.raises(ValueError, match="SafetyConfig.tick_offset"):
             dataclasses.replace(config, tick_offset=bad)
+
+
+@pytest.mark.parametrize("arm", ["psm", "ecm"])
+@pytest.mark.parametrize("box", [None, "hold", "project"])
+def test_a_held_command_gives_what_every_rule_gives_it(arm, box, monkeypatch):
+    """The shortcut for a command equal to the last safe output (a hold) returns the full rules' output and
+    events, bit for bit, inside and outside the joint limits and the workspace box."""
+    extra = {}
+    if box is not None:
+        extra = dict(workspace_low=(-0.02, -0.02, -0.2), workspace_high=(0.02, 0.02, -0.05), workspace_mode=box)
+    safety = SafetyFilter(SafetyConfig(arm=arm, **extra))
+    model = kin.PSM_LIMITS if arm == "psm" else kin.ECM_LIMITS
+    lower, upper = (np.asarray(bound, float) for bound in model)
+    rng = np.random.default_rng(4)
+    home = np.asarray(kin.PSM_HOME if arm == "psm" else kin.ECM_HOME, float)
+    cases = [home, np.where(home == 0.0, -0.0, home), lower, upper, upper + 0.01, lower - 0.01]
+    cases += [lower + rng.uniform(0, 1, lower.shape) * (upper - lower) for _ in range(20)]
+    full = SafetyFilter(safety.config)
+    monkeypatch.setattr(full, "_is_held_safely", lambda last, previous: False)
+    for last in cases:
+        shortcut_events, full_events = [], []
+        held = safety._filter_command(last.copy(), last.copy(), shortcut_events)
+        expected = full._filter_command(last.copy(), last.copy(), full_events)
+        assert held.tobytes() == np.asarray(expected, float).tobytes(), (last, held, expected)
+        assert shortcut_events == full_events
