@@ -65,6 +65,7 @@ from dvrk_drake.contact import (
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.plant import TARGETS, PlantConfig, SceneConfig
 from dvrk_drake.station import GEOMETRY_QUERY
+from dvrk_drake.validation import Range, check_fields
 
 EXTRA_SIGNALS = ("collision", "contacts", "failed", "held")
 REWARDS = ("dense", "sparse")
@@ -97,6 +98,15 @@ _BOX_SIZE = 7  # centre (3), half sizes (3), yaw
 _ROUNDING_MARGIN = 1e-9
 
 
+# What a dVRK tool and a task's reward can be: the 8 mm instruments' jaw and wrist (radius 4 mm, about 10 mm
+# long) with room to spare; a contact penalty up to 100 per-step rewards.
+SCENE_RANGES = {
+    "collision_penalty": Range(0.0, 100.0, "reward units"),
+    "tool_radius": Range(0.0, 0.01, "m"),
+    "tool_length": Range(0.0, 0.05, "m"),
+}
+
+
 @dataclass
 class PsmSceneConfig(PsmReachConfig):
     """The fields every harder PSM task adds to PsmReachConfig."""
@@ -110,10 +120,7 @@ class PsmSceneConfig(PsmReachConfig):
         super().validate()
         if self.reward not in REWARDS:
             raise ValueError(f"{type(self).__name__}.reward: expected one of {REWARDS}, got {self.reward!r}")
-        for name in ("collision_penalty", "tool_radius", "tool_length"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{type(self).__name__}.{name}: expected a non-negative number, got {value!r}")
+        check_fields(self, type(self).__name__, SCENE_RANGES)
 
 
 def box_distance(points: np.ndarray, box: np.ndarray) -> np.ndarray:

@@ -46,6 +46,10 @@ TASK_FIELDS = [  # (task, YAML, what the message names)
     ("psm-gauze-retrieve", "grasp_tolerance: .nan", r"PsmGauzeRetrieveConfig\.grasp_tolerance: .* got nan"),
     ("psm-gauze-retrieve", "lift_height: [0.03, 1.0e300]", r"PsmGauzeRetrieveConfig\.lift_height\[1\]"),
     ("psm-needle-pick", "yaw_step_bound: 1.0e6", r"PsmNeedlePickConfig\.yaw_step_bound: .* in \[0\.0001, 0\.5\] rad"),
+    ("psm-reach-around", "collision_penalty: 1.0e9", r"collision_penalty: .* in \[0, 100\] reward units"),
+    ("psm-peg-transfer", "tool_radius: 1.0e9", r"PsmPegTransferConfig\.tool_radius: .* in \[0, 0\.01\] m"),
+    ("psm-bi-peg-transfer", "tool_length: .nan", r"PsmBiPegTransferConfig\.tool_length: .* got nan"),
+    ("psm-needle-regrasp", "collision_penalty: -1", r"PsmNeedleRegraspConfig\.collision_penalty"),
     ("psm-reach", "success_threshold: 0.003\nsuccess_threshold: 0.5", r"duplicate key 'success_threshold' \(line 2"),
     ("psm-reach", "camera: {width: 320, width: 64}", r"duplicate key 'width'"),
 ]
