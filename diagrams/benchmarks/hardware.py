@@ -6,6 +6,11 @@ to the caller seeing the first measured_js that shows it. The fake's streamer ru
 (1 ms by default; sawSocketStreamer's Period of 1-2 ms gives > 100 Hz, docs/sources.md) and, like sawSocketStreamer, applies received commands at its next tick, so every figure
 includes a wait of up to one streamer period. Send times get a seeded random offset within one
 streamer period so they are not phase-locked to the fake's ticks.
+
+``--receive-cost`` times the client's side alone, in this process and without sockets: each arm's
+datagrams of one fake streamer tick (what `FakeDvrk` streams: joint states, poses, jaw, operating state),
+handed to `SocketStreamerTransport.handle_datagram` with every check, and the CPU share that the
+station's receive path needs for all the arms at each rate.
 """
 
 from __future__ import annotations
@@ -15,8 +20,9 @@ import time
 
 import numpy as np
 
+from dvrk_drake import kinematics
 from dvrk_drake.hardware.crtk import CrtkArm
-from dvrk_drake.hardware.fake_dvrk import FakeDvrkProcess
+from dvrk_drake.hardware.fake_dvrk import FakeDvrk, FakeDvrkConfig, FakeDvrkProcess
 
 # A pose away from the joint limits; goals alternate around it by tiny steps (far below PID tolerances).
 _START = np.array([0.0, 0.0, 0.12, 0.0, 0.0, 0.0])
@@ -44,6 +50,13 @@ def register(parser) -> None:
         help="client receive mode: polling in the caller (the station's) or a background thread",
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--receive-cost",
+        nargs="+",
+        metavar="ARM",
+        help="instead of round trips: the client's CPU time per datagram and per streamer tick of these arms "
+        "(e.g. PSM1 ECM PSM2), and the core share at each of --rates",
+    )
     parser.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
 
 
@@ -125,7 +138,69 @@ def measure(
             raise RuntimeError(f"the fake reported tracking faults: {summary['fault_reasons']}")
 
 
+def streamed_ticks(arm: str, ticks: int, period: float = 0.01) -> list[list[bytes]]:
+    """The datagrams `FakeDvrk` streams for `arm` (homed and enabled, moving slowly) in each of `ticks` ticks
+    `period` apart, captured instead of sent."""
+    fake = FakeDvrk(FakeDvrkConfig(arm=arm, client_port=9, rate=1.0 / period))
+    fake._socket.close()
+    sent = []
+    fake._sendto = sent.append
+    fake.state, fake.is_homed = "ENABLED", True
+    home = np.asarray(kinematics.PSM_HOME if fake.kind == "psm" else kinematics.ECM_HOME, float)
+    captured = []
+    for tick in range(ticks):
+        fake.setpoint = home + 1e-4 * np.sin(0.1 * tick)
+        fake._publish(1000.0 + tick * period)
+        captured.append(list(sent))
+        sent.clear()
+    return captured
+
+
+def receive_cost(arms, rates, ticks: int = 400, rounds: int = 5) -> dict:
+    """CPU µs per datagram and per tick for each arm's stream through a fresh client's `handle_datagram`
+    (the median of `rounds`), and the core share of the receive path for all of them at each rate (Hz)."""
+    if ticks < 10 or rounds < 1:
+        raise ValueError(f"ticks must be >= 10 and rounds >= 1, got {ticks} and {rounds}")
+    per_arm = {}
+    for arm in arms:
+        stream = streamed_ticks(arm, ticks)
+        datagrams = [datagram for tick in stream for datagram in tick]
+        timings = []
+        for _ in range(rounds):
+            client = CrtkArm.socket_streamer(arm, port=0)
+            try:
+                start = time.process_time()
+                accepted = sum(client.transport.handle_datagram(datagram, None) for datagram in datagrams)
+                timings.append(time.process_time() - start)
+            finally:
+                client.close()
+        seconds = float(np.median(timings))
+        per_arm[arm] = {
+            "datagrams_per_tick": len(datagrams) / ticks,
+            "us_per_datagram": 1e6 * seconds / len(datagrams),
+            "us_per_tick": 1e6 * seconds / ticks,
+            "accepted_fraction": accepted / len(datagrams),
+        }
+    tick_seconds = sum(figures["us_per_tick"] for figures in per_arm.values()) * 1e-6
+    return {"arms": per_arm, "core_share": {str(rate): tick_seconds * rate for rate in rates}}
+
+
 def run(args) -> int:
+    if args.receive_cost:
+        result = receive_cost(args.receive_cost, args.rates)
+        for arm, figures in result["arms"].items():
+            print(
+                f"{arm:>5}: {figures['datagrams_per_tick']:.0f} datagrams per tick, {figures['us_per_datagram']:.1f} "
+                f"µs CPU per datagram, {figures['us_per_tick']:.0f} µs per tick "
+                f"({figures['accepted_fraction']:.0%} accepted)"
+            )
+        for rate, share in result["core_share"].items():
+            print(
+                f"all {len(result['arms'])} arms streaming at {float(rate):.0f} Hz: {share:.1%} of one core to receive"
+            )
+        if args.json:
+            print(json.dumps({"benchmark": "hardware-receive", **result}))
+        return 0
     results = []
     for receive in args.receive:
         for rate in args.rates:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import math
+import operator
 import select
 import socket
 import threading
@@ -64,6 +65,10 @@ class ReadCommand:
     def check_range(self, position) -> None:
         if self.lower is None:
             return
+        values = position.tolist()
+        if len(values) == len(self.lower) and all(map(operator.le, self.lower, values)):
+            if all(map(operator.le, values, self.upper)):
+                return
         outside = ~((position >= np.asarray(self.lower)) & (position <= np.asarray(self.upper)))
         if np.any(outside):
             joint = int(np.argmax(outside))

@@ -181,12 +181,19 @@ def _reject_constant(name):
 def _unique_keys(pairs):
     """A JSON object's dict, refusing a key given twice (json keeps the last silently, so a datagram could
     carry two positions and a reader see either)."""
-    result = {}
-    for key, value in pairs:
-        if key in result:
-            raise WireError("duplicate_key", f"key {key!r} appears twice")
-        result[key] = value
+    result = dict(pairs)
+    if len(result) != len(pairs):
+        seen = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise WireError("duplicate_key", f"key {key!r} appears twice")
+            seen.add(key)
     return result
+
+
+# One decoder for every datagram: json.loads with options builds a new one per call.
+_DECODER = json.JSONDecoder(parse_constant=_reject_constant, object_pairs_hook=_unique_keys)
+_FLOATS = {float}
 
 
 def decode(data: bytes) -> tuple[str, object]:
@@ -200,7 +207,7 @@ def decode(data: bytes) -> tuple[str, object]:
         raise WireError("nested", f"{containers} arrays/objects > {MAX_CONTAINERS}")
     try:
         text = bytes(data).decode("utf-8")
-        message = json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_unique_keys)
+        message = _DECODER.decode(text)
     except WireError:
         raise
     except (UnicodeDecodeError, ValueError, RecursionError) as error:
@@ -243,6 +250,8 @@ def _vector(value, field: str, length: int | None) -> np.ndarray:
         raise WireError("type", f"{field} must be an array, got {type(value).__name__}")
     if length is not None and len(value) != length:
         raise WireError("length", f"{field} must have {length} entries, got {len(value)}")
+    if set(map(type, value)) <= _FLOATS and all(map(math.isfinite, value)):
+        return np.array(value)  # the common case, the same array: JSON numbers with a point, all finite
     return np.array([_number(v, f"{field}[{i}]") for i, v in enumerate(value)])
 
 
@@ -307,17 +316,29 @@ def check_pose(pose, field: str) -> np.ndarray:
         raise WireError("type", f"{field} must be a 4x4 matrix of numbers") from None
     if pose.shape != (4, 4):
         raise WireError("length", f"{field} must be a 4x4 matrix, got shape {pose.shape}")
-    if not np.all(np.isfinite(pose)):
+    # The checks on Python floats: numpy's per-call cost dwarfs 4x4 arithmetic (a receive path checks
+    # two poses per arm and streamer tick).
+    rows = pose.tolist()
+    if not all(map(math.isfinite, rows[0] + rows[1] + rows[2] + rows[3])):
         raise WireError("nan", f"{field} is not finite")
-    if np.max(np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0])) > 0.0:
-        raise WireError("range", f"{field} bottom row must be [0, 0, 0, 1], got {pose[3].tolist()}")
-    if np.max(np.abs(pose[:3, 3])) > MAX_TRANSLATION:
-        raise WireError("range", f"{field}.Translation {pose[:3, 3].tolist()} is beyond {MAX_TRANSLATION} m")
+    if rows[3] != [0.0, 0.0, 0.0, 1.0]:
+        raise WireError("range", f"{field} bottom row must be [0, 0, 0, 1], got {rows[3]}")
+    translation = [rows[0][3], rows[1][3], rows[2][3]]
+    if max(map(abs, translation)) > MAX_TRANSLATION:
+        raise WireError("range", f"{field}.Translation {translation} is beyond {MAX_TRANSLATION} m")
     # A rotation that is not orthonormal, or a reflection, would corrupt IK and FK comparisons downstream.
-    rotation = pose[:3, :3]
-    if np.max(np.abs(rotation @ rotation.T - np.eye(3))) > ROTATION_TOLERANCE:
+    (a, b, c), (d, e, f), (g, h, i) = (row[:3] for row in rows[:3])
+    gram = (  # R Rᵀ − I, the upper triangle (it is symmetric)
+        a * a + b * b + c * c - 1.0,
+        d * d + e * e + f * f - 1.0,
+        g * g + h * h + i * i - 1.0,
+        a * d + b * e + c * f,
+        a * g + b * h + c * i,
+        d * g + e * h + f * i,
+    )
+    if max(map(abs, gram)) > ROTATION_TOLERANCE:
         raise WireError("range", f"{field}.Rotation is not orthonormal (tolerance {ROTATION_TOLERANCE})")
-    if np.linalg.det(rotation) < 0.0:
+    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0.0:
         raise WireError("range", f"{field}.Rotation has determinant -1: a reflection, not a rotation")
     return pose
 

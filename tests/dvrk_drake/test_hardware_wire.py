@@ -339,3 +339,53 @@ def test_two_arms_on_one_port_or_one_streamer_are_refused_by_name(psm, ecm, fiel
     CrtkDriver(psm=ArmConnection(name="PSM1", **ports["psm"]), ecm=ArmConnection(name="ECM", **ports["ecm"])).validate(
         ControlTiming()
     )  # distinct ports and streamers pass
+
+
+def _rotation_z(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+
+
+POSES = [  # (4x4 as nested lists, the reason it is refused or None)
+    (np.eye(4).tolist(), None),
+    ([*(row + [t] for row, t in zip(_rotation_z(0.7), [0.1, -0.2, 0.3])), [0.0, 0.0, 0.0, 1.0]], None),
+    ([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], None),  # integers, the rules' own path
+    ([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, -1.0, 0], [0, 0, 0, 1.0]], "determinant -1"),
+    ([[1.0, 0, 0, 0], [0, 1.00011, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]], "not orthonormal"),
+    ([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 1e-9, 1.0]], "bottom row"),
+    ([[1.0, 0, 0, 0], [0, 1.0, 0, -10.5], [0, 0, 1.0, 0], [0, 0, 0, 1.0]], "beyond"),
+    ([[1.0, 0, 0, 0], [0, 1.0, 0, float("nan")], [0, 0, 1.0, 0], [0, 0, 0, 1.0]], "not finite"),
+    ([[1.0, 0, 0, 0], [0, 1.0, 0, float("inf")], [0, 0, 1.0, 0], [0, 0, 0, 1.0]], "not finite"),
+]
+
+
+@pytest.mark.parametrize("rows, refused", POSES)
+def test_a_pose_is_checked_as_a_proper_rigid_transform_within_reach(rows, refused):
+    if refused is None:
+        np.testing.assert_array_equal(wire.check_pose(rows, "pose"), np.asarray(rows, float))
+    else:
+        with pytest.raises(wire.WireError, match=refused):
+            wire.check_pose(rows, "pose")
+
+
+VECTORS = [  # (a joint-state Position as JSON text, the reason it is refused or None)
+    ("[0.0, -0.5, 0.12, 1.0, 2.0, -3.0]", None),
+    ("[0, -1, 0.12, 1, 2, 3]", None),  # integers
+    ("[0.0, 1e400, 0.12, 0.0, 0.0, 0.0]", "nan"),  # a literal beyond a double reads as inf
+    ("[0.0, true, 0.12, 0.0, 0.0, 0.0]", "type"),
+    ('[0.0, "0.1", 0.12, 0.0, 0.0, 0.0]', "type"),
+    ("[0.0, 1" + "0" * 400 + ", 0.12, 0.0, 0.0, 0.0]", "nan"),  # an integer too large for a double
+]
+
+
+@pytest.mark.parametrize("text, refused", VECTORS)
+def test_joint_positions_are_real_finite_numbers(text, refused):
+    payload = {"Position": json.loads(text), "Timestamp": 1.0, "Valid": True}
+    if refused is None:
+        state = wire.parse_joint_state(payload, 6)
+        np.testing.assert_array_equal(state.position, np.asarray(json.loads(text), float))
+        assert state.position.dtype == np.float64
+    else:
+        with pytest.raises(wire.WireError) as error:
+            wire.parse_joint_state(payload, 6)
+        assert error.value.reason == refused and "Position[1]" in str(error.value)
