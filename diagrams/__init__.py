@@ -1,9 +1,9 @@
 """Composition and running: task Diagrams, gymnasium environments, experiments and the `dvrk-sf` CLI.
 
-Importing it registers every task's gymnasium id (diagrams.task_registry registers each id with its task);
+Importing it registers every task's gymnasium id (diagrams.tasks.registry registers each id with its task);
 ``diagrams.ENV_IDS`` is task name -> gymnasium id of every task registered at the moment it is read."""
 
-from diagrams.task_registry import env_ids
+from diagrams.tasks.registry import env_ids
 
 
 def __getattr__(name: str):

@@ -14,8 +14,8 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from diagrams.sweep import ROOT_MARK, rebase_paths
-from diagrams.task_registry import get_task, task_names
+from diagrams.files import ROOT_MARK, rebase_paths
+from diagrams.tasks.registry import get_task, task_names
 from sf_policy.adl import (
     ACTIVITY_REWARDS,
     ADL_SETS,

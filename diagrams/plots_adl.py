@@ -7,7 +7,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from diagrams.plots import plt, save_figure
+from diagrams.figures import plt, save_figure
 
 FRAMES = ("tool", "world")
 

@@ -1,5 +1,5 @@
 """The one registry shape of the project: names mapped to entries in registration order, read live (tasks in
-diagrams.task_registry, methods in diagrams.learners.methods, real-world protocols in diagrams.real.protocols)."""
+diagrams.tasks.registry, methods in diagrams.learners.methods, real-world protocols in diagrams.real.protocols)."""
 
 from __future__ import annotations
 

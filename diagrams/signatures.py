@@ -23,6 +23,7 @@ import pathlib
 import secrets
 import stat
 
+from diagrams.files import write_bytes_atomic, write_text_atomic
 from dvrk_drake.validation import CONFIG_BYTES, parse_json, read_bounded
 
 SIGNATURE_SUFFIX = ".sig"
@@ -89,8 +90,6 @@ def signature_path(path) -> pathlib.Path:
 
 def write_signature(path, data: bytes) -> pathlib.Path:
     """Record `data`'s signature beside `path` (the bytes written there), atomically."""
-    from diagrams.sweep import write_text_atomic
-
     record = {
         "format": SIGNATURE_FORMAT,
         "hmac_sha256": sign_bytes(data),
@@ -102,8 +101,6 @@ def write_signature(path, data: bytes) -> pathlib.Path:
 
 def write_signed(path, data: bytes) -> pathlib.Path:
     """Write `data` at `path` atomically, then its signature beside it."""
-    from diagrams.sweep import write_bytes_atomic
-
     write_bytes_atomic(path, data)
     write_signature(path, data)
     return pathlib.Path(path)

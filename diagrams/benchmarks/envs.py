@@ -60,7 +60,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from diagrams.task_registry import TASKS
+from diagrams.tasks.registry import TASKS
 from dvrk_drake.camera import CameraConfig
 
 # Image size of the rendered-vision figures (the bench size).

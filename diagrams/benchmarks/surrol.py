@@ -44,7 +44,7 @@ import numpy as np
 
 def surrol_matches() -> dict:
     """This project's task -> SurRoL's gym id of the matching task (TaskEntry.surrol_id), read live."""
-    from diagrams.task_registry import TASKS
+    from diagrams.tasks.registry import TASKS
 
     return {name: entry.surrol_id for name, entry in TASKS.items() if entry.surrol_id is not None}
 
@@ -330,7 +330,7 @@ def table(results: dict) -> list[str]:
 
 def compare_task(task: str, modes, python: str, seconds: float, rounds: int, seed: int) -> dict:
     """The figures of `task` in each of `modes` that applies to it and of its SurRoL match, timed interleaved."""
-    from diagrams.task_registry import get_task
+    from diagrams.tasks.registry import get_task
 
     applicable = [mode for mode in modes if not mode.endswith("-rendered") or get_task(task).vision]
     sides = {}

@@ -31,7 +31,7 @@ from diagrams.pipeline import (
     make_sf_agent,
     resolve_skills,
 )
-from diagrams.task_registry import task_adl_set, task_names
+from diagrams.tasks.registry import task_adl_set, task_names
 
 DEFAULT_CACHE = "runs/cache"
 DEFAULT_PRETRAIN_STEPS = 3000
@@ -94,8 +94,8 @@ def checkpoint_for(args, progress: bool = True) -> str:
 
 
 def run(args) -> int:
+    from diagrams.commands.recording import finish_recording, start_recording, viewer_for
     from diagrams.learners.runner import StepTrace, run_episode
-    from diagrams.recording import finish_recording, start_recording, viewer_for
     from sf_policy.agents import SFGPIConfig
 
     if args.episodes < 1:

@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from diagrams.pipeline import PAPER_TASKS, PretrainRequest, cached_checkpoint, make_env
-from diagrams.task_registry import get_task, task_names
+from diagrams.tasks.registry import get_task, task_names
 
 DEFAULT_PRETRAIN_STEPS = 3000
 DEFAULT_SEEDS = 3
@@ -100,9 +100,9 @@ def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, re
     the same goals for every method); `record_to` records the first episode as a Meshcat page, and then the
     whole run steps the agent inside the task's diagram (the observations it sees are float64, not the env's
     float32)."""
+    from diagrams.commands.recording import finish_recording, start_recording, viewer_for
     from diagrams.learners.methods import BuildContext, get_method
     from diagrams.learners.runner import EpisodeRecord, run_episode
-    from diagrams.recording import finish_recording, start_recording, viewer_for
     from diagrams.tasks import default_config
 
     entry = get_method(method)
@@ -134,9 +134,9 @@ def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, re
 
 
 def run(args) -> int:
+    from diagrams.experiments.plots import plot_learning_curves
     from diagrams.learners.methods import get_method
-    from diagrams.plots import plot_learning_curves
-    from diagrams.task_registry import get_task
+    from diagrams.tasks.registry import get_task
     from sf_policy.metrics import bootstrap_interval, jumpstart
 
     try:
@@ -226,7 +226,7 @@ def run(args) -> int:
             )
     summary["learning_curves"] = figures
     summary["wall_seconds"] = round(time.perf_counter() - started, 1)
-    from diagrams.sweep import write_json_atomic
+    from diagrams.files import write_json_atomic
 
     write_json_atomic(out / "summary.json", summary)
     print(

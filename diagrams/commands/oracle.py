@@ -1,6 +1,6 @@
 """`dvrk-sf oracle`: run the scripted controller of a simulated task, optionally in Meshcat or recorded.
 
-    dvrk-sf oracle --task TASK (diagrams.task_registry) [--episodes N] [--seed S]
+    dvrk-sf oracle --task TASK (diagrams.tasks.registry) [--episodes N] [--seed S]
                    [--mode kinematic|multibody] [--vision analytic|rendered] [--meshcat] [--record out.html]
 
 The oracle runs inside the task's diagram as the policy LeafSystem (`diagrams.deployment`). Prints one line
@@ -38,11 +38,11 @@ def register(parser):
 
 
 def run(args) -> int:
+    from diagrams.commands.recording import finish_recording, start_recording, viewer_for
     from diagrams.deployment import SimulatedEpisodes
-    from diagrams.oracles import make_oracle, physical_env
+    from diagrams.learners.oracles import make_oracle, physical_env
     from diagrams.pipeline import load_task_config
-    from diagrams.recording import finish_recording, start_recording, viewer_for
-    from diagrams.task_registry import get_task
+    from diagrams.tasks.registry import get_task
 
     if args.episodes < 1:
         print(f"dvrk-sf oracle: --episodes must be >= 1, got {args.episodes}")

@@ -14,7 +14,7 @@ import json
 import sys
 
 from diagrams.pipeline import PretrainRequest, pretrain_checkpoint
-from diagrams.task_registry import task_adl_set, task_names
+from diagrams.tasks.registry import task_adl_set, task_names
 from sf_policy.pretrain import GROUPINGS, PretrainConfig
 
 

@@ -24,7 +24,7 @@ def register(parser):
 
 def run(args) -> int:
     from diagrams.experiments.transfer import evaluate_finished_learners, transfer_report
-    from diagrams.sweep import write_json_atomic
+    from diagrams.files import write_json_atomic
 
     run_dir = pathlib.Path(args.run_dir)
     if not (run_dir / "runs").is_dir():

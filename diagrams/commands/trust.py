@@ -42,9 +42,9 @@ def _sign_progress(path: pathlib.Path) -> None:
     """Re-sign a saved learner run in place (its signature sits inside: diagrams.learners.sb3_runner.save_progress)."""
     import torch
 
+    from diagrams.files import write_bytes_atomic
     from diagrams.learners.sb3_runner import PROGRESS_BYTES, PROGRESS_FORMAT
     from diagrams.signatures import sign_bytes
-    from diagrams.sweep import write_bytes_atomic
     from dvrk_drake.validation import read_bounded
 
     try:

@@ -6,7 +6,7 @@ goal-conditioned form: a Dict observation ``{"observation", "achieved_goal", "de
 vectorised ``compute_reward(achieved_goal, desired_goal, info)`` that stable-baselines3's
 ``HerReplayBuffer`` calls to relabel stored transitions with goals reached later.
 
-What reaches the goal is the task's `GoalInterface` (diagrams.task_registry): the jaw tip on the reaches,
+What reaches the goal is the task's `GoalInterface` (diagrams.tasks.registry): the jaw tip on the reaches,
 the scene's object (gauze, needle, block) on the grasp tasks. Positions are world positions relative to the
 config's start tip, divided by the task's state_scale (about [-1, 1] over the workspace, as the env's own
 observations). The observation must not hold the goal itself (a relabelled goal would contradict it), so

@@ -1,7 +1,7 @@
 """Gymnasium environments over the task Diagrams: `dvrk/PsmReach-v0`, `dvrk/EcmStaticTrack-v0`,
 `dvrk/EcmActiveTrack-v0` and the harder tier (`dvrk/PsmReachAround-v0`, `dvrk/PsmGauzeRetrieve-v0`,
 `dvrk/PsmNeedlePick-v0`, `dvrk/EcmReach-v0`, `dvrk/EcmMisorient-v0`, ...): every id of
-diagrams.task_registry, registered by `import diagrams`, each with its ``max_episode_steps``.
+diagrams.tasks.registry, registered by `import diagrams`, each with its ``max_episode_steps``.
 
 Options: ``mode`` ('kinematic' | 'multibody'), ``vision`` ('analytic' | 'rendered', ECM tracking only),
 ``config`` (a full task config; mode/vision override its fields when given), ``meshcat``, ``normalize``,
@@ -54,8 +54,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from diagrams.task_registry import get_task
 from diagrams.tasks import task_names
+from diagrams.tasks.registry import get_task
 from dvrk_drake import smallvec
 from sf_policy.validation import finite_array
 

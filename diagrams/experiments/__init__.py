@@ -1,15 +1,16 @@
 """The paper's experiments on the simulated tasks: the comparison of Table 2 and the ablations of Section 7.
 
-Everything runs as sweep jobs (`diagrams.sweep`): JSON job dicts naming a function of this package, each
+Everything runs as sweep jobs (`sweep`): JSON job dicts naming a function of this package, each
 with its own run folder (config, seed, versions, timings), skipped when already finished, so a re-run
 resumes. The modules:
 
+- `sweep`: the sweep itself (`run_sweep`): run folders, resuming, local processes or Ray;
 - `profiles`: the budgets of a run (`ExperimentProfile`, `PROFILES`) and the task and method names;
 - `jobs`: the sweep jobs, pretraining (`pretrain_job`, through `diagrams.pipeline`'s one pretraining path)
   and the method runs (`method_job`), and the job dicts naming them;
 - `compare`: Table 2 end to end; `ablations`: the Section 7 studies;
 - `report`: aggregation over seeds, Table 2 as Markdown and CSV, the learning curves (mean with a min-max
-  band over seeds, like Figure 6).
+  band over seeds, like Figure 6), drawn by `plots` (learning curves, module activation heatmaps).
 
 Job dicts name their functions as `diagrams.experiments:<name>`, so the names below are part of the stored
 run folders: a resumed run finds its jobs by them.

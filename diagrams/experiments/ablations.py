@@ -11,10 +11,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from diagrams.experiments.sweep import job_id, run_sweep
+from diagrams.files import write_json_atomic, write_text_atomic
 from diagrams.learners.methods import get_method
 from diagrams.pipeline import task_spec_for
-from diagrams.sweep import job_id, run_sweep, write_json_atomic, write_text_atomic
-from diagrams.task_registry import task_adl_set
+from diagrams.tasks.registry import task_adl_set
 
 from .jobs import method_definition, method_pretraining, pretrain_definition, result_logger, run_pretraining
 from .profiles import PAPER_TASKS, PROFILES, ExperimentProfile, task_label
@@ -434,7 +435,7 @@ def write_study_table(summary: dict, folder, study: str, reference: str, header:
 def _run_activations(profile: ExperimentProfile, folder: pathlib.Path, workers, ray_address, log) -> StudyResult:
     """7.1 (Figure 12) with the 3 modules of the ADL set, and Figure 17 with 32 random built-in modules: one
     adapting episode per task, the per-step module activations as heatmaps."""
-    from diagrams.plots import plot_activations
+    from diagrams.experiments.plots import plot_activations
     from sf_policy.adl import adl_set
 
     variants = [

@@ -6,8 +6,9 @@ from __future__ import annotations
 import pathlib
 from dataclasses import asdict, dataclass, field
 
+from diagrams.experiments.sweep import job_id, load_result, run_sweep
+from diagrams.files import write_json_atomic
 from diagrams.learners.methods import get_method
-from diagrams.sweep import job_id, load_result, run_sweep, write_json_atomic
 
 from .jobs import method_definition, method_pretraining, pretraining_outputs
 from .profiles import DEFAULT_METHODS, PAPER_TASKS, PROFILES, ExperimentProfile, task_names

@@ -1,4 +1,4 @@
-"""The functions sweep jobs run and the job dicts naming them (`diagrams.sweep`), in two stages:
+"""The functions sweep jobs run and the job dicts naming them (`diagrams.experiments.sweep`), in two stages:
 
 1. pretraining (`pretrain_job`), one per (task, ADL activities, grouping, pretraining config and seed): the
    pipeline's pretraining (`diagrams.pipeline.pretrain_checkpoint`) into a cache folder named by the
@@ -17,9 +17,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from diagrams.experiments.sweep import job_id, run_sweep
 from diagrams.learners.methods import BuildContext, get_method
-from diagrams.sweep import job_id, run_sweep
-from diagrams.task_registry import get_task, task_adl_set
+from diagrams.tasks.registry import get_task, task_adl_set
 from sf_policy.adl.rewards import ACTIVITY_REWARDS
 from sf_policy.threads import pin_native_threads
 
@@ -236,7 +236,7 @@ def method_job(
     skills=None,
 ) -> dict:
     """One online run: `episodes` episodes of `method` on `task` with `seed`; scores, steps, metrics.
-    Given by the sweep (`diagrams.sweep`): `work_dir`, where a runner method keeps its resumable state, and
+    Given by the sweep (`diagrams.experiments.sweep`): `work_dir`, where a runner method keeps its resumable state, and
     `output_dir`, where it leaves its final policy."""
     import torch
 

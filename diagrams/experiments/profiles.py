@@ -7,8 +7,8 @@ from dataclasses import dataclass, replace
 
 from diagrams.learners.methods import METHODS as METHOD_REGISTRY
 from diagrams.learners.methods import method_names
-from diagrams.task_registry import TASKS as TASK_REGISTRY
-from diagrams.task_registry import get_task, task_names
+from diagrams.tasks.registry import TASKS as TASK_REGISTRY
+from diagrams.tasks.registry import get_task, task_names
 
 # Every registered task may be run (task_names(), read live); compare defaults to the paper's three, the
 # harder tier is named explicitly.

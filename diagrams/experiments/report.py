@@ -10,8 +10,8 @@ import pathlib
 
 import numpy as np
 
+from diagrams.files import write_text_atomic
 from diagrams.learners.methods import METHODS as METHOD_REGISTRY
-from diagrams.sweep import write_text_atomic
 
 from .profiles import method_label, task_label
 
@@ -278,7 +278,7 @@ def curves_by(runs: list, task: str, key: str = "method", labels=None) -> dict:
 
 
 def write_learning_curves(runs: list, run_dir, tasks, methods, smooth: int = 1, prefix: str = "curves") -> dict:
-    from diagrams.plots import plot_learning_curves
+    from diagrams.experiments.plots import plot_learning_curves
 
     files = {}
     for task in tasks:

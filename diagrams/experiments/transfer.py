@@ -57,7 +57,7 @@ def read_results(run_dir) -> list[dict]:
     runs = pathlib.Path(run_dir) / "runs"
     if not runs.is_dir():
         raise ValueError(f"run_dir: {run_dir} holds no runs/ folder (a compare run folder was expected)")
-    from diagrams.sweep import load_result
+    from diagrams.experiments.sweep import load_result
 
     values = []
     for path in sorted(runs.glob("*/result.json")):
@@ -265,8 +265,8 @@ def evaluate_finished_learners(run_dir, episodes: int = 50, modes=("kinematic", 
     """Held-out success of every finished SB3 learner job of the run folder that has none yet: its saved policy
     (`sb3-policy.zip`) on `episodes` evaluation episodes per mode (`diagrams.learners.sb3_runner.evaluate_sb3_policy`,
     the episodes `dvrk-sf evaluate` runs), written atomically beside the job as heldout-<mode>.json."""
+    from diagrams.files import write_json_atomic
     from diagrams.learners.sb3_runner import POLICY_FILE, evaluate_sb3_policy
-    from diagrams.sweep import write_json_atomic
 
     from .jobs import task_config
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diagrams.task_registry import get_task, task_adl_set
+from diagrams.tasks.registry import get_task, task_adl_set
 
 # A run that leaves the data open uses the built-in set.
 DEFAULT_ADL = "builtin"

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from diagrams.oracles import make_oracle
+from diagrams.learners.oracles import make_oracle
 
 
 class GraspedStarts(gym.Wrapper):

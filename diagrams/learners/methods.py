@@ -43,7 +43,7 @@ import time
 from dataclasses import dataclass
 
 from diagrams.registry import Registry
-from diagrams.task_registry import get_task
+from diagrams.tasks.registry import get_task
 from sf_policy.adl import ACTIVITY_REWARDS, KNOWN_REWARD, NONHUMAN_ACTIVITIES
 
 KINDS = ("ours", "variant", "control", "baseline")
@@ -191,8 +191,8 @@ FITTED_PROBE_SEED_OFFSET = 90_000
 
 def _fitted_probe(spec, seed, context: BuildContext):
     """SF-GPI whose w_Surg is fitted once on the task's oracle episodes (kinematic) and then fixed."""
+    from diagrams.learners.oracles import oracle_transitions
     from diagrams.learners.runner import EPISODE_SEED_STRIDE
-    from diagrams.oracles import oracle_transitions
 
     agent, stats = _sf_gpi()(spec, seed, context)
     base = int(seed) * EPISODE_SEED_STRIDE + FITTED_PROBE_SEED_OFFSET

@@ -41,7 +41,7 @@ env steps, once the episode's last transition is stored and learnt from (about 1
 size, which SB3 stores whole). A run given a path that holds such a state goes on from it and yields the
 records an uninterrupted run would (wall times aside); a state made by another run (task, seed, episodes,
 variant, task config or hyper-parameters differ) is refused with a message naming the field. The sweep gives
-method jobs a work folder for it (`diagrams.sweep`), so an interrupted `compare` resumes a long learner run
+method jobs a work folder for it (`diagrams.experiments.sweep`), so an interrupted `compare` resumes a long learner run
 from its last saved episode.
 
 With `policy_path` the trained policy is saved there at the end (SB3's zip: networks and optimisers, no
@@ -517,8 +517,8 @@ def save_progress(path, run_key: dict, model, recorder, env) -> None:
     and replay buffer inside the state are pickles."""
     import torch
 
+    from diagrams.files import write_bytes_atomic
     from diagrams.signatures import sign_bytes
-    from diagrams.sweep import write_bytes_atomic
 
     model_bytes, buffer_bytes = io.BytesIO(), io.BytesIO()
     model.save(model_bytes)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from diagrams.plots import plt, save_figure
+from diagrams.figures import plt, save_figure
 
 
 def plot_grasp_grid(success, distance, threshold: float, path):

@@ -16,12 +16,12 @@ import time
 import numpy as np
 
 from diagrams.deployment import DeploymentStopped, PolicyDeployment
+from diagrams.files import write_text_atomic
 from diagrams.real.config import RealConfig
 from diagrams.real.log import RunLog, plain
 from diagrams.real.policies import make_policy, resolve_checkpoint
 from diagrams.real.protocols import PROTOCOLS, REAL_TASKS, RunStopped
 from diagrams.real.rig import open_arms
-from diagrams.sweep import write_text_atomic
 from dvrk_drake.hardware_station import start_hardware
 from dvrk_drake.safety import SafetyFilter
 

@@ -1,5 +1,5 @@
 """Typed configuration of the paper's three simulated tasks; every default lives here (a task's default
-config: diagrams.task_registry).
+config: diagrams.tasks.registry).
 
 Geometry comes from the station's defaults (dvrk_drake.plant): the PSM reaches over SurRoL's tray pad,
 the ECM looks down at the table in front of it from about 0.15 m.

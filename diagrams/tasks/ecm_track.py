@@ -242,3 +242,23 @@ class EcmTrackTask(SimTask):
     def centroid_for(self, ecm_q, target_pose4) -> np.ndarray:
         """Analytic (u, v, in_view) of a target pose seen from ECM joints ecm_q."""
         return self.analytic_vision.centroid_for(ecm_q, target_pose4)
+
+
+class EcmTrackOracle:
+    """Centres the known target: a step on the image error of its analytic centroid s (for the moving cube:
+    where it will be during the next step) seen from the measured ECM joints, through the TaskSpec's image
+    Jacobian J (nominal pose): a = clip(-gain * J^-1 (s - c)). Privileged: the true target pose."""
+
+    def __init__(self, task, gain: float = 1.0):
+        if not gain > 0:
+            raise ValueError(f"gain: expected a positive number, got {gain!r}")
+        self.task, self.gain = task, float(gain)
+        self._inverse_jacobian = np.linalg.inv(task.spec.image_jacobian_matrix())
+
+    def act(self, observation) -> np.ndarray:
+        task = self.task
+        pose = task.target_pose().copy()
+        pose[:3] = task.upcoming_target_position()
+        uv = task.centroid_for(task.ecm_position(), pose)[:2]
+        step = -self.gain * (self._inverse_jacobian @ (uv - task.camera.image_centre))
+        return np.clip(step, task.spec.low, task.spec.high)

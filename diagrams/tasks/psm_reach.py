@@ -126,3 +126,16 @@ class PsmReachTask(SimTask):
 
     def goal(self) -> np.ndarray:
         return self.task_system.goal(self.context)
+
+
+class PsmReachOracle:
+    """a = clip(-gain * (tip - goal)): with gain 1 the tip covers the whole error when it is in bound."""
+
+    def __init__(self, task, gain: float = 1.0):
+        if not gain > 0:
+            raise ValueError(f"gain: expected a positive number, got {gain!r}")
+        self.task, self.gain = task, float(gain)
+
+    def act(self, observation) -> np.ndarray:
+        goal_error = self.task.jaw_tip() - self.task.goal()  # privileged: the true tip and goal
+        return np.clip(-self.gain * goal_error, self.task.spec.low, self.task.spec.high)

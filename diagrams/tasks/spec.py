@@ -1,6 +1,6 @@
 """`task_spec(name, config)`: what an agent needs to know about a task (sf_policy.task_spec.TaskSpec).
 
-Each task's spec function (registered in diagrams.task_registry) builds it; `task_spec` looks it up."""
+Each task's spec function (registered in diagrams.tasks.registry) builds it; `task_spec` looks it up."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def image_jacobian(config: EcmTrackConfig, plant_config: PlantConfig | None = No
 
 def task_spec(name: str, config=None) -> TaskSpec:
     """TaskSpec of registered task `name` under `config` (default: its registered default config)."""
-    from diagrams.task_registry import get_task
+    from diagrams.tasks.registry import get_task
 
     return get_task(name).task_spec(config)
 

@@ -9,8 +9,8 @@ import os
 
 import pytest
 
+from diagrams.experiments.sweep import RESULT_FILE, SweepLock, load_result
 from diagrams.pipeline import load_task_config
-from diagrams.sweep import RESULT_FILE, SweepLock, load_result
 from dvrk_drake.camera import CameraConfig
 from dvrk_drake.camera_input import BlobDetectorConfig, CameraInputConfig
 from dvrk_drake.plant import PlantConfig

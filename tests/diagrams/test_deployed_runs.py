@@ -99,7 +99,7 @@ def test_real_on_a_simulated_rig_needs_no_terminal_and_reads_checkpoints_from_th
 def test_the_oracle_inside_the_diagram_runs_the_episodes_the_env_loop_runs(task_name, monkeypatch):
     """The same seeds give the same episodes as the gymnasium loop, the oracle called only by the policy's tick."""
     from diagrams.deployment import SimulatedEpisodes
-    from diagrams.oracles import make_oracle, physical_env, run_oracle
+    from diagrams.learners.oracles import make_oracle, physical_env, run_oracle
 
     expected = run_oracle(task_name, episodes=3, seed=5)
     task = physical_env(task_name).task

@@ -11,7 +11,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import DiagramBuilder
 
 from diagrams.compose import EcmTipIncrementIK, add_ecm_joint_increment_control, ecm_joints_for_tip
-from diagrams.oracles import run_oracle
+from diagrams.learners.oracles import run_oracle
 from diagrams.tasks import default_config, make_task
 from diagrams.tasks.ecm_misorient import EcmMisorientConfig, misorientation
 from diagrams.tasks.ecm_reach import EcmReachConfig

@@ -47,7 +47,7 @@ def test_spec_carries_the_episode_length_and_the_time_limit_ends_with_the_env(ta
     env = gym.make(diagrams.ENV_IDS[task])
     length = default_config(task).max_episode_steps
     assert env.spec.max_episode_steps == length, (
-        f"set {task}'s TaskEntry.max_episode_steps in diagrams/task_registry.py"
+        f"set {task}'s TaskEntry.max_episode_steps in diagrams/tasks/registry.py"
     )
     env.reset(seed=0)
     zero = np.zeros(env.action_space.shape, dtype=np.float32)  # stays off the goal: no early termination

@@ -10,7 +10,7 @@ import pytest
 
 from diagrams import experiments
 from diagrams.cli import main
-from diagrams.sweep import RESULT_FILE
+from diagrams.experiments.sweep import RESULT_FILE
 from sf_policy.metrics import summarize
 
 
@@ -212,8 +212,8 @@ def test_every_profile_budgets_every_registered_task():
 
 
 def test_pretraining_jobs_are_pipeline_requests_keyed_like_the_cache(tmp_path):
+    from diagrams.experiments.sweep import _resolve
     from diagrams.pipeline import PretrainRequest
-    from diagrams.sweep import _resolve
 
     profile = experiments.get_profile("quick")
     definition = experiments.pretrain_definition(
@@ -234,7 +234,7 @@ def test_pretraining_jobs_are_pipeline_requests_keyed_like_the_cache(tmp_path):
 
 
 def test_a_moved_run_folder_keeps_the_pretraining_of_data_inside_it(tmp_path):
-    from diagrams.sweep import job_id
+    from diagrams.experiments.sweep import job_id
 
     profile = experiments.get_profile("quick")
     ids, folders = [], []
@@ -303,8 +303,8 @@ def test_a_study_whose_arms_lack_an_adl_channel_is_refused_on_a_grasp_or_obstacl
 def test_the_fitted_probe_fits_w_on_oracle_episodes_apart_from_the_runs_own(tmp_path):
     from diagrams.experiments.jobs import build_agent
     from diagrams.learners.methods import FITTED_PROBE_EPISODES, FITTED_PROBE_SEED_OFFSET, get_method
+    from diagrams.learners.oracles import oracle_transitions
     from diagrams.learners.runner import EPISODE_SEED_STRIDE
-    from diagrams.oracles import oracle_transitions
     from diagrams.pipeline import PretrainRequest, make_env, pretrain_checkpoint
 
     for name, data in (("sf-gpi-fitted-probe", "builtin"), ("sf-gpi-nonhuman-fitted-probe", "nonhuman")):

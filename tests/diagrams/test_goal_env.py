@@ -13,8 +13,8 @@ import pytest
 from diagrams.envs.goal import GoalConditionedEnv, make_goal_env
 from diagrams.learners.methods import get_method
 from diagrams.learners.runner import EpisodeRecord
-from diagrams.task_registry import get_task, task_names
 from diagrams.tasks import default_config
+from diagrams.tasks.registry import get_task, task_names
 
 PSM_TASKS = [t for t in task_names() if get_task(t).goal is not None]  # the tasks with a goal-conditioned view
 

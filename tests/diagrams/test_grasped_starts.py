@@ -13,8 +13,8 @@ from diagrams.learners.grasped_starts import GraspedStarts
 from diagrams.learners.methods import get_method
 from diagrams.learners.runner import EpisodeRecord
 from diagrams.learners.sb3_runner import make_env
-from diagrams.task_registry import get_task, task_names
 from diagrams.tasks import default_config
+from diagrams.tasks.registry import get_task, task_names
 
 GRASP_TASKS = ("psm-gauze-retrieve", "psm-needle-pick", "psm-peg-transfer")
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from diagrams.envs import DvrkTaskEnv
-from diagrams.oracles import make_oracle
+from diagrams.learners.oracles import make_oracle
 from diagrams.tasks.psm_scene import box_distance, capsule_sweep
 from dvrk_drake.contact import ContactStation
 from dvrk_drake.station import GEOMETRY_QUERY

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from diagrams import cli
-from diagrams.oracles import oracle_transitions, run_oracle
+from diagrams.learners.oracles import oracle_transitions, run_oracle
 
 
 def test_psm_reach_oracle_succeeds_in_95_percent_of_100_episodes():

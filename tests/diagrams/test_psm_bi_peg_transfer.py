@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from diagrams.oracles import make_oracle
-from diagrams.task_registry import get_task
+from diagrams.learners.oracles import make_oracle
 from diagrams.tasks import default_config, make_task, task_spec
 from diagrams.tasks.psm_bi_peg_transfer import HANDOVER_HEIGHT, PsmBiPegTransferConfig
+from diagrams.tasks.registry import get_task
 from dvrk_drake.urdf_builder import PEG_XY, PEGS_PER_SIDE
 
 TASK = "psm-bi-peg-transfer"

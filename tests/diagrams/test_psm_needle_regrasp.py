@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from diagrams.oracles import make_oracle
-from diagrams.task_registry import get_task
+from diagrams.learners.oracles import make_oracle
 from diagrams.tasks import default_config, make_task, task_spec
 from diagrams.tasks.psm_bi_peg_transfer import TWO_ARM_STATE, TWO_ARM_STATE_SIZE, two_arm_grasp
 from diagrams.tasks.psm_needle_regrasp import GRASP_SPACING, NeedleRegraspTaskSystem, PsmNeedleRegraspConfig
+from diagrams.tasks.registry import get_task
 
 TASK = "psm-needle-regrasp"
 

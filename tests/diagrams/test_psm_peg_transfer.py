@@ -9,8 +9,7 @@ import pytest
 
 from diagrams.envs import DvrkTaskEnv
 from diagrams.envs.goal import make_goal_env
-from diagrams.oracles import make_oracle
-from diagrams.task_registry import get_task
+from diagrams.learners.oracles import make_oracle
 from diagrams.tasks import default_config, task_spec
 from diagrams.tasks.psm_peg_transfer import (
     BLOCK_HALF_HEIGHT,
@@ -19,6 +18,7 @@ from diagrams.tasks.psm_peg_transfer import (
     WALL_CENTRE,
     PsmPegTransferConfig,
 )
+from diagrams.tasks.registry import get_task
 from dvrk_drake.urdf_builder import PEG_SIZE, PEG_XY, PEGS_PER_SIDE, block_spec
 
 TASK = "psm-peg-transfer"

@@ -10,7 +10,7 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from diagrams.envs import DvrkTaskEnv
-from diagrams.oracles import make_oracle
+from diagrams.learners.oracles import make_oracle
 from diagrams.tasks import default_config, task_spec
 from diagrams.tasks.psm_gauze_retrieve import PsmGauzeRetrieveConfig
 from diagrams.tasks.psm_reach_around import GOAL_CLEARANCE, PsmReachAroundConfig

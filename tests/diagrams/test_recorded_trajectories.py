@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diagrams.oracles import make_oracle
+from diagrams.learners.oracles import make_oracle
 from diagrams.pipeline import make_env
 
 FIXTURE = Path(__file__).parent / "data" / "recorded_trajectories.npz"

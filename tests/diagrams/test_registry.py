@@ -5,7 +5,7 @@ import pytest
 from diagrams.learners.methods import METHODS
 from diagrams.real.protocols import PROTOCOLS
 from diagrams.registry import Registry
-from diagrams.task_registry import TASKS
+from diagrams.tasks.registry import TASKS
 
 
 def test_a_registry_keeps_order_refuses_a_second_name_and_names_the_known_ones():

@@ -5,7 +5,7 @@ import pathlib
 
 import pytest
 
-from diagrams.sweep import RESULT_FILE, WORK_DIR, job_id, run_sweep
+from diagrams.experiments.sweep import RESULT_FILE, WORK_DIR, job_id, run_sweep
 
 
 def _jobs(*payloads):
@@ -92,8 +92,8 @@ def test_a_moved_sweep_folder_resumes_and_a_second_sweep_is_locked_out(tmp_path)
 def test_written_files_follow_the_users_umask(tmp_path):
     import os
 
-    from diagrams.plots import plot_learning_curves
-    from diagrams.sweep import write_text_atomic
+    from diagrams.experiments.plots import plot_learning_curves
+    from diagrams.files import write_text_atomic
 
     previous = os.umask(0o022)
     try:

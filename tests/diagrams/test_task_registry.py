@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import pathlib
 import re
+import subprocess
+import sys
 
 import gymnasium as gym
 import pytest
 
 import diagrams
-from diagrams import task_registry
-from diagrams.task_registry import TASKS, TaskEntry, get_task, register
+from diagrams.tasks import registry as task_registry
+from diagrams.tasks.registry import TASKS, TaskEntry, get_task, register
 
 DIAGRAMS = pathlib.Path(diagrams.__file__).parent
 # The registry itself, and a file being switched to it (DEFAULT_EPISODES; remove it once it reads the registry).
-NOT_YET_SWITCHED = {"task_registry.py", "commands/demo.py"}
+NOT_YET_SWITCHED = {"tasks/registry.py", "commands/demo.py"}
 
 
 def name_dispatch(text: str) -> list[str]:
@@ -42,7 +44,7 @@ def test_no_name_dispatch_on_task_strings_outside_the_registry():
         relative = path.relative_to(DIAGRAMS).as_posix()
         if relative not in NOT_YET_SWITCHED and name_dispatch(path.read_text()):
             found[relative] = name_dispatch(path.read_text())
-    assert found == {}, f"dispatch on task names outside diagrams/task_registry.py: {found}"
+    assert found == {}, f"dispatch on task names outside diagrams/tasks/registry.py: {found}"
 
 
 def test_every_registered_task_has_its_gym_id_and_the_views_follow_the_table():
@@ -53,6 +55,14 @@ def test_every_registered_task_has_its_gym_id_and_the_views_follow_the_table():
     for name, entry in TASKS.items():
         assert diagrams.ENV_IDS[name] == entry.env_id and entry.env_id in gym.registry
         assert gym.spec(entry.env_id).max_episode_steps == entry.max_episode_steps
+
+
+def test_reading_the_registry_imports_no_drake():
+    """`import diagrams` registers the gym ids from the table without importing Drake or torch (the task
+    package's configs and specs load when first named), so `dvrk-sf --help` and the light commands stay fast."""
+    code = "import sys, diagrams; print([m for m in ('pydrake', 'dvrk_drake', 'torch') if m in sys.modules])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 def test_registration_and_lookup_errors_name_the_field():

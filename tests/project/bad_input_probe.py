@@ -124,7 +124,7 @@ case(
 case(
     "file/sweep-lock-folder",
     """
-    from diagrams.sweep import SweepLock
+    from diagrams.experiments.sweep import SweepLock
     os.mkdir(os.path.join(TMP, "sweep.lock"))
     with SweepLock(TMP): pass
     """,
@@ -132,7 +132,7 @@ case(
 case(
     "file/result-nested",
     """
-    from diagrams.sweep import load_result
+    from diagrams.experiments.sweep import load_result
     open(os.path.join(TMP, "result.json"), "w").write("[" * 100000 + "]" * 100000)
     r = load_result(TMP)
     assert r is None and os.path.exists(os.path.join(TMP, "result.json.corrupt")), "not moved aside"
@@ -142,7 +142,7 @@ case(
 case(
     "file/result-duplicate-key",
     """
-    from diagrams.sweep import load_result
+    from diagrams.experiments.sweep import load_result
     open(os.path.join(TMP, "result.json"), "w").write('{"value": 1, "value": 2}')
     r = load_result(TMP)
     if r is None: raise ValueError("refused: moved aside")

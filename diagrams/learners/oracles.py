@@ -1,11 +1,10 @@
-"""Scripted controllers that know the target: they show that each task is well posed.
+"""Scripted controllers that know the target, run on a task's env: they show that each task is well posed.
 
-* PSM reach: a proportional step toward the goal (a = -gain * observation, clipped to the bound).
-* ECM static / active: a step on the image error of the *known* target: its analytic centroid s (for
-  the moving cube: where it will be during the next step) seen from the measured ECM joints, through the
-  TaskSpec's image Jacobian J (nominal pose), a = -gain * J^-1 (s - c).
-
-``run_oracle`` runs seeded episodes through the gymnasium environment and returns per-episode results.
+Each task's oracle class is registered with it (`TaskEntry.oracle`) and lives in its task module, e.g. the
+PSM reach's `diagrams.tasks.psm_reach.PsmReachOracle` (a = -gain * observation, clipped to the bound) and
+the ECM tracking tasks' `diagrams.tasks.ecm_track.EcmTrackOracle` (a Newton step on the known target's image
+error). ``make_oracle`` builds a task's, ``run_oracle`` runs seeded episodes through the gymnasium environment
+and returns per-episode results, ``oracle_transitions`` records every step of some episodes.
 """
 
 from __future__ import annotations
@@ -14,38 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diagrams.task_registry import get_task
-
-
-class PsmReachOracle:
-    """a = clip(-gain * (tip - goal)): with gain 1 the tip covers the whole error when it is in bound."""
-
-    def __init__(self, task, gain: float = 1.0):
-        if not gain > 0:
-            raise ValueError(f"gain: expected a positive number, got {gain!r}")
-        self.task, self.gain = task, float(gain)
-
-    def act(self, observation) -> np.ndarray:
-        goal_error = self.task.jaw_tip() - self.task.goal()  # privileged: the true tip and goal
-        return np.clip(-self.gain * goal_error, self.task.spec.low, self.task.spec.high)
-
-
-class EcmTrackOracle:
-    """Centres the known target: a Newton step on its analytic centroid (see the module docstring)."""
-
-    def __init__(self, task, gain: float = 1.0):
-        if not gain > 0:
-            raise ValueError(f"gain: expected a positive number, got {gain!r}")
-        self.task, self.gain = task, float(gain)
-        self._inverse_jacobian = np.linalg.inv(task.spec.image_jacobian_matrix())
-
-    def act(self, observation) -> np.ndarray:
-        task = self.task
-        pose = task.target_pose().copy()
-        pose[:3] = task.upcoming_target_position()
-        uv = task.centroid_for(task.ecm_position(), pose)[:2]
-        step = -self.gain * (self._inverse_jacobian @ (uv - task.camera.image_centre))
-        return np.clip(step, task.spec.low, task.spec.high)
+from diagrams.tasks.registry import get_task
 
 
 def make_oracle(task, gain: float = 1.0):

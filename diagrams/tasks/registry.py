@@ -3,7 +3,7 @@
 A `TaskEntry` names the task, its gymnasium id, label and embodiment, whether it has a vision option, and
 where its config class, builder (a `diagrams.tasks.base.SimTask` subclass), TaskSpec function and oracle
 live. `diagrams.tasks` (task_names, default_config, make_task, task_spec), `diagrams.ENV_IDS` and the
-gymnasium registrations, `diagrams.oracles` and `diagrams.envs` read this table; adding a task is one
+gymnasium registrations, `diagrams.learners.oracles` and `diagrams.envs` read this table; adding a task is one
 module in `diagrams/tasks/` plus one `register(TaskEntry(...))` line below.
 
 References are "module:attribute" strings imported on first use, so reading the table (``import
@@ -205,7 +205,7 @@ register(
         f"{_CONFIG}:PsmReachConfig",
         "diagrams.tasks.psm_reach:PsmReachTask",
         f"{_SPEC}:psm_reach_spec",
-        "diagrams.oracles:PsmReachOracle",
+        "diagrams.tasks.psm_reach:PsmReachOracle",
         max_episode_steps=300,
         surrol_id="NeedleReach-v0",
         goal=GoalInterface("tip"),
@@ -220,7 +220,7 @@ register(
         f"{_CONFIG}:EcmTrackConfig",
         "diagrams.tasks.ecm_track:EcmTrackTask",
         f"{_SPEC}:ecm_track_spec",
-        "diagrams.oracles:EcmTrackOracle",
+        "diagrams.tasks.ecm_track:EcmTrackOracle",
         max_episode_steps=150,
         surrol_id="StaticTrack-v0",
         config_defaults={"moving": False},
@@ -238,7 +238,7 @@ register(
         f"{_CONFIG}:EcmTrackConfig",
         "diagrams.tasks.ecm_track:EcmTrackTask",
         f"{_SPEC}:ecm_track_spec",
-        "diagrams.oracles:EcmTrackOracle",
+        "diagrams.tasks.ecm_track:EcmTrackOracle",
         max_episode_steps=800,
         surrol_id="ActiveTrack-v0",
         config_defaults={

@@ -1,33 +1,11 @@
-"""Learning curves and activation heatmaps (matplotlib, headless), written atomically."""
+"""Learning curves and module activation heatmaps of the experiments' runs (headless, written atomically:
+`diagrams.figures`)."""
 
 from __future__ import annotations
 
-import os
-import pathlib
-import tempfile
+import numpy as np
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from diagrams.sweep import publish  # noqa: E402
-
-
-def save_figure(figure, path) -> pathlib.Path:
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp" + path.suffix)
-    os.close(handle)
-    try:
-        figure.savefig(temporary, dpi=120, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
-        publish(temporary, path)
-    finally:
-        plt.close(figure)
-        if os.path.exists(temporary):
-            os.remove(temporary)
-    return path
+from diagrams.figures import plt, save_figure
 
 
 def plot_learning_curves(curves: dict, path, title: str, ylabel: str = "episode score", smooth: int = 1):

@@ -3,7 +3,8 @@
 A job is a JSON-serialisable dict naming a function (`"module:function"`) and its keyword arguments.
 Each job owns a run folder `<sweep>/<job id>/` holding `config.json` (the job, seed, versions) and, once
 finished, `result.json` (the function's return value and timings). A sweep skips every job whose
-`result.json` exists, so an interrupted sweep resumes where it stopped. All files are written atomically.
+`result.json` exists, so an interrupted sweep resumes where it stopped. All files are written atomically
+(`diagrams.files`).
 
 A job function that takes a `work_dir` keyword is given ``<run folder>/work/``, a folder for what it keeps
 while it runs (a long run's resumable state), so a job stopped half-way can go on from there when the sweep
@@ -24,51 +25,15 @@ import pathlib
 import platform
 import shutil
 import sys
-import tempfile
 import time
 from importlib import metadata
 
+from diagrams.files import ROOT_MARK, rebase_paths, write_json_atomic
 from dvrk_drake.validation import parse_json, read_text_bounded
 
 RESULT_FILE = "result.json"
 CONFIG_FILE = "config.json"
 WORK_DIR = "work"
-
-
-def publish(temporary, path) -> None:
-    """Give a finished temporary file the permissions the user's umask asks for (mkstemp makes 0600, which a
-    colleague on a shared lab machine cannot read) and move it into place atomically."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(temporary, 0o666 & ~umask)
-    os.replace(temporary, path)
-
-
-def write_bytes_atomic(path, data: bytes) -> pathlib.Path:
-    """Write `data` via a synced temporary file in the same folder and os.replace: readers see the old file
-    or the new one, never half of one."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        publish(temporary, path)
-    finally:
-        if os.path.exists(temporary):
-            os.remove(temporary)
-    return path
-
-
-def write_text_atomic(path, text: str) -> pathlib.Path:
-    """`write_bytes_atomic` of `text` in UTF-8."""
-    return write_bytes_atomic(path, text.encode("utf-8"))
-
-
-def write_json_atomic(path, payload) -> pathlib.Path:
-    return write_text_atomic(path, json.dumps(payload, indent=2, sort_keys=True, default=float))
 
 
 def versions() -> dict:
@@ -88,25 +53,6 @@ def job_id(job: dict, root=None) -> str:
     digest = hashlib.sha1(json.dumps(definition, sort_keys=True).encode()).hexdigest()[:10]
     name = str(job.get("name", "job")).replace("/", "-").replace(" ", "_")
     return f"{name}-{digest}"
-
-
-ROOT_MARK = "<run folder>"
-
-
-def rebase_paths(value, old: str, new: str):
-    """`value` with every string that is `old` or a path under it moved onto `new` (recursively), also after
-    a `kind:` prefix: a load_adl spec such as `egodex:PATH` names a path too."""
-    if isinstance(value, str):
-        kind, colon, rest = value.partition(":")
-        for prefix, path in (("", value), (kind + colon, rest)):
-            if path == old or path.startswith(old + os.sep):
-                return prefix + new + path[len(old) :]
-        return value
-    if isinstance(value, dict):
-        return {key: rebase_paths(item, old, new) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [rebase_paths(item, old, new) for item in value]
-    return value
 
 
 def _resolve(target: str):
