@@ -11,6 +11,13 @@ plant's desired-state input ports) with gravity switched off for the arms: perfe
 compensation, the pattern of manipulation's ``JointStiffnessDriver``. The mimic couplers (visual
 parallelogram, jaw fingers) need the SAP solver, so the plant is always discrete SAP.
 
+SAP (Drake 1.51) can fail to converge on a step from a state at rest to within rounding (every joint at its PD
+target, velocities about 1e-7 or exactly zero, no limit or contact active): measured on psm-gauze-retrieve,
+where most of greedy-z's episodes ended so. The same step converges from velocities 1e-12 higher.
+`advance_past_sap_stalls` advances a simulator and, where a step fails so, restores the state the call
+started from, adds `SAP_NUDGE` to every velocity of the plant and advances again (at most `SAP_RETRIES`
+times in one call): a change no measurement can see, taken only where the step could not be taken at all.
+
 The movable scene parts (gauze, needle, block, target and distractor cubes, no-go boxes) are not plant bodies:
 ``ScenePartsSource`` registers them with SceneGraph as its own geometry source and poses them from an
 input port and its state, so they move exactly and for free in both station modes.
@@ -598,3 +605,36 @@ def _pose_from(value) -> RigidTransform:
     raise ValueError(
         f"distractor pose: expected a RigidTransform, 4x4 matrix, (x, y, z) or (x, y, z, yaw), got {value!r}"
     )
+
+
+#: What marks Drake's error for a discrete step SAP could not take.
+SAP_FAILURE = "failed to converge"
+#: Velocity (rad/s or m/s) added to every plant velocity before a failed step is tried again.
+SAP_NUDGE = 1e-12
+#: Each further try's nudge is this many times the last (1e-12, 1e-9, 1e-6: still below any measurement).
+SAP_NUDGE_GROWTH = 1000.0
+#: Tries again per `advance_past_sap_stalls` call, before the error goes to the caller.
+SAP_RETRIES = 3
+
+
+def advance_past_sap_stalls(simulator, plant, time: float, saved) -> int:
+    """``simulator.AdvanceTo(time)``; where a step of `plant` (a subsystem of the simulator's diagram) fails
+    to converge, restore the state the call started from, add SAP_NUDGE to the plant's velocities and
+    advance again. `saved` is a context of the simulator's diagram (a Clone the caller keeps, reused so no
+    step allocates one). Returns the number of nudges; raises the solver's RuntimeError after SAP_RETRIES of
+    them, or at once for any other error."""
+    context = simulator.get_mutable_context()
+    saved.SetTimeStateAndParametersFrom(context)
+    nudges = 0
+    while True:
+        try:
+            simulator.AdvanceTo(time)
+            return nudges
+        except RuntimeError as error:
+            if SAP_FAILURE not in str(error) or nudges >= SAP_RETRIES:
+                raise
+        context.SetTimeStateAndParametersFrom(saved)  # the time the simulator last reached, so it goes on
+        nudges += 1
+        plant_context = plant.GetMyMutableContextFromRoot(context)
+        nudge = SAP_NUDGE * SAP_NUDGE_GROWTH ** (nudges - 1)
+        plant.SetVelocities(plant_context, plant.GetVelocities(plant_context) + nudge)

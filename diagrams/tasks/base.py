@@ -16,13 +16,20 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from diagrams.tasks.systems import SIGNAL_FIELDS
+from dvrk_drake.plant import advance_past_sap_stalls
 from dvrk_drake.station import Station, make_station
 
 
-def advance_one_period(simulator, period: float) -> None:
-    """Advance `simulator` to the next multiple k·P of the control period `period` (SimTask.advance)."""
+def advance_one_period(simulator, period: float, plant=None, saved=None) -> int:
+    """Advance `simulator` to the next multiple k·P of the control period `period` (SimTask.advance); with the
+    multibody `plant` and a context `saved` to restore from, past SAP's stalls at rest
+    (dvrk_drake.plant.advance_past_sap_stalls). Returns the nudges that took."""
     context = simulator.get_context()
-    simulator.AdvanceTo((round(context.get_time() / period) + 1) * period)
+    time = (round(context.get_time() / period) + 1) * period
+    if plant is None:
+        simulator.AdvanceTo(time)
+        return 0
+    return advance_past_sap_stalls(simulator, plant, time, saved)
 
 
 class SimTask:
@@ -51,6 +58,8 @@ class SimTask:
         self._observation_dim = spec.observation_dim
         self._signal_index = {field: spec.observation_dim + i for i, field in enumerate(SIGNAL_FIELDS)}
         self.steps = 0
+        self.solver_nudges = 0  # this episode's SAP nudges (dvrk_drake.plant.advance_past_sap_stalls)
+        self._step_start = None  # the context a multibody step restores when SAP stalls (made on first use)
 
     # subclasses ---------------------------------------------------------------------------------
     station: Station
@@ -89,6 +98,7 @@ class SimTask:
         else:
             self.simulator.Initialize()
         self.steps = 0
+        self.solver_nudges = 0
         signals = self.signals()
         return signals[: self._observation_dim].copy(), self.info_from(signals)
 
@@ -109,7 +119,15 @@ class SimTask:
         drifts off k·P (15 × 0.1 ≠ 1.5), and the stages' ticks must fall inside the same step every time."""
         if self._shared:
             raise RuntimeError(f"{self.name}: this task steps in a shared diagram; its owner advances it")
-        advance_one_period(self.simulator, self.config.control_period)
+        plant = self.stepped_plant
+        if plant is not None and self._step_start is None:
+            self._step_start = self.context.Clone()
+        self.solver_nudges += advance_one_period(self.simulator, self.config.control_period, plant, self._step_start)
+
+    @property
+    def stepped_plant(self):
+        """The plant the simulator steps with SAP (multibody), else None (kinematic: no dynamics; hardware)."""
+        return self.station.plant if getattr(self.station, "mode", None) == "multibody" else None
 
     def finish_step(self) -> np.ndarray:
         """Count the step just advanced; the task signals after it."""
