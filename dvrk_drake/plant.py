@@ -15,8 +15,9 @@ SAP (Drake 1.51) can fail to converge on a step from a state at rest to within r
 target, velocities about 1e-7 or exactly zero, no limit or contact active): measured on psm-gauze-retrieve,
 where most of greedy-z's episodes ended so. The same step converges from velocities 1e-12 higher.
 `advance_past_sap_stalls` advances a simulator and, from a start at rest, where a step fails so, restores the
-state the call started from, adds `SAP_NUDGE` to every velocity of the plant and advances again (at most `SAP_RETRIES`
-times in one call): a change no measurement can see, taken only where the step could not be taken at all.
+state the call started from, adds `SAP_NUDGE` to every velocity of the plant and advances again (at most
+`SAP_RETRIES` times in one call): a change no measurement can see, taken only where the step could not be
+taken at all.
 
 The movable scene parts (gauze, needle, block, target and distractor cubes, no-go boxes) are not plant bodies:
 ``ScenePartsSource`` registers them with SceneGraph as its own geometry source and poses them from an
@@ -622,9 +623,9 @@ SAP_RETRIES = 3
 def advance_past_sap_stalls(simulator, plant, time: float, saved) -> int:
     """``simulator.AdvanceTo(time)``; from a start at rest (no plant velocity above SAP_REST_SPEED), where a
     step of `plant` (a subsystem of the simulator's diagram) fails to converge, restore the state the call
-    started from, add SAP_NUDGE to the plant's velocities and advance again. `saved` is a context of the simulator's diagram (a Clone the caller keeps, reused so no
-    step allocates one). Returns the number of nudges; raises the solver's RuntimeError after SAP_RETRIES of
-    them, or at once for any other error."""
+    started from, add SAP_NUDGE to the plant's velocities and advance again. `saved` is a context of the
+    simulator's diagram (a Clone the caller keeps, reused so no step allocates one). Returns the number of
+    nudges; raises the solver's RuntimeError after SAP_RETRIES of them, or at once for any other error."""
     context = simulator.get_mutable_context()
     if max(map(abs, plant.GetVelocities(plant.GetMyContextFromRoot(context)).tolist())) > SAP_REST_SPEED:
         simulator.AdvanceTo(time)  # moving: the stalls come at rest, and saving a start state costs a step's third

@@ -57,11 +57,12 @@ from gymnasium import spaces
 from diagrams.tasks import task_names
 from diagrams.tasks.registry import get_task
 from dvrk_drake import smallvec
+from dvrk_drake.plant import SAP_FAILURE
 from sf_policy.validation import finite_array
 
 # What Drake's contact solver says when it cannot take a step (SAP, multibody mode): the env ends the
 # episode there instead of raising.
-SOLVER_FAILURE = "failed to converge"
+SOLVER_FAILURE = SAP_FAILURE
 # The normalised env's reward gain (module docstring; measured in docs/results.md, "SB3 with its defaults").
 REWARD_SCALE = 10.0
 # PSM observation bound (m): larger than any tip - goal distance in the PSM workspace.

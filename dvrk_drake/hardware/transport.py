@@ -66,9 +66,9 @@ class ReadCommand:
         if self.lower is None:
             return
         values = position.tolist()
-        if len(values) == len(self.lower) and all(map(operator.le, self.lower, values)):
-            if all(map(operator.le, values, self.upper)):
-                return
+        inside = all(map(operator.le, self.lower, values)) and all(map(operator.le, values, self.upper))
+        if len(values) == len(self.lower) and inside:
+            return
         outside = ~((position >= np.asarray(self.lower)) & (position <= np.asarray(self.upper)))
         if np.any(outside):
             joint = int(np.argmax(outside))
