@@ -22,7 +22,7 @@ import numpy as np
 
 from dvrk_drake import kinematics
 from dvrk_drake.hardware.crtk import CrtkArm
-from dvrk_drake.hardware.fake_dvrk import FakeDvrk, FakeDvrkConfig, FakeDvrkProcess
+from dvrk_drake.hardware.fake_dvrk import FakeDvrk, FakeDvrkConfig, FakeDvrkProcess, kinematics_kind
 
 # A pose away from the joint limits; goals alternate around it by tiny steps (far below PID tolerances).
 _START = np.array([0.0, 0.0, 0.12, 0.0, 0.0, 0.0])
@@ -161,6 +161,11 @@ def receive_cost(arms, rates, ticks: int = 400, rounds: int = 5) -> dict:
     (the median of `rounds`), and the core share of the receive path for all of them at each rate (Hz)."""
     if ticks < 10 or rounds < 1:
         raise ValueError(f"ticks must be >= 10 and rounds >= 1, got {ticks} and {rounds}")
+    for rate in rates:
+        if not 0.0 < rate <= 10_000.0:
+            raise ValueError(f"--rates: expected rates in (0, 10000] Hz, got {rate}")
+    for arm in arms:
+        kinematics_kind(arm)  # before any work: PSMn or ECM
     per_arm = {}
     for arm in arms:
         stream = streamed_ticks(arm, ticks)

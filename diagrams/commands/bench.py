@@ -6,6 +6,7 @@ Each benchmark is `diagrams/benchmarks/<name>.py` with `register(parser)` and `r
 from __future__ import annotations
 
 import importlib
+import sys
 
 BENCHMARKS = {
     "kinematics": "FK/IK cost per call and per batch of 10,000.",
@@ -36,4 +37,8 @@ def run(args) -> int:
     if module is None:
         print(f"benchmark '{args.benchmark}' is not available in this build")
         return 2
-    return int(module.run(args) or 0)
+    try:
+        return int(module.run(args) or 0)
+    except ValueError as error:  # a benchmark's own check of its options: named, exit 2 as elsewhere
+        print(f"dvrk-sf bench {args.benchmark}: {error}", file=sys.stderr)
+        return 2

@@ -33,6 +33,9 @@ NUMBERS = [  # (argv, what stderr names)
     (["evaluate", "--policy", "p.zip", "--task", "psm-reach", "--episodes", "-3"], "argument --episodes"),
     (["real", "psm-reach-grasp", "--config", "lab.yaml", "--seed", "-1"], "argument --seed"),
     (["demo", "--seed", "99999999999"], "argument --seed: expected an integer in [0, 2147483647], got 99999999999"),
+    (["bench", "hardware", "--receive-cost", "PSM1", "--rates", "-5"], "--rates: expected rates in (0, 10000] Hz"),
+    (["bench", "hardware", "--receive-cost", "FOO"], "arm must start with PSM or ECM (e.g. PSM1, ECM), got 'FOO'"),
+    (["bench", "hardware", "--rates", "-5"], "rate must be > 0 Hz, got -5.0"),
 ]
 
 
