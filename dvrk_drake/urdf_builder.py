@@ -485,6 +485,8 @@ def _arm(arm: kinematics.ArmKinematics, layout: ArmLayout) -> tuple[Robot, dict]
     return robot, X0
 
 
+# A finger's box across its length (m): along x6, along the wrist-yaw axis z6, and its centre's offset on z6.
+PSM_FINGER_WIDTH, PSM_FINGER_THICKNESS, PSM_FINGER_OFFSET = 0.0016, 0.0014, 0.0008
 # The instrument: shaft, wrist and fingers; their visual shapes are also their collision geometry.
 PSM_COLLIDING_LINKS = (
     "psm_roll_link",
@@ -532,7 +534,14 @@ def psm_robot() -> Robot:
         finger = Link(
             f"psm_{name}_link",
             m["finger"],
-            [Shape("box", (0.0016, length, 0.0014), _translation([0, 0.5 * length, side * 0.0008]), PSM_SILVER)],
+            [
+                Shape(
+                    "box",
+                    (PSM_FINGER_WIDTH, length, PSM_FINGER_THICKNESS),
+                    _translation([0, 0.5 * length, side * PSM_FINGER_OFFSET]),
+                    PSM_SILVER,
+                )
+            ],
         )
         robot.links.append(finger)
         robot.joints.append(

@@ -98,6 +98,12 @@ def register(parser):
     parser.add_argument("--slow-steps", type=int, default=200, help="timed steps per multibody/rendered figure")
     parser.add_argument("--tasks", nargs="+", default=list(PLAN), choices=list(PLAN))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--task-config",
+        metavar="YAML",
+        default=None,
+        help="task config fields for every task benchmarked (e.g. instrument_contact: distal)",
+    )
     parser.add_argument("--no-rss", action="store_true", help="skip the rendered-env memory figure")
     parser.add_argument(
         "--profile",
@@ -161,12 +167,14 @@ def register(parser):
     )
 
 
-def make_env(task: str, mode_key: str):
+def make_env(task: str, mode_key: str, task_config: str | None = None):
+    """The benchmark's env of `task` in `mode_key`; `task_config`: a YAML of the task's config fields."""
     from diagrams.envs import DvrkTaskEnv
+    from diagrams.pipeline import load_task_config
     from diagrams.tasks import default_config
 
     mode, _, vision = mode_key.partition("-")
-    config = default_config(task)
+    config = load_task_config(task, task_config) if task_config else default_config(task)
     if vision == "rendered":
         config = replace(config, camera=CameraConfig(width=RENDERED_SIZE[0], height=RENDERED_SIZE[1]))
     return DvrkTaskEnv(task, mode=mode, vision=vision or None, config=config, normalize=False)
@@ -622,7 +630,7 @@ def run(args) -> int:
     for task in args.tasks:
         results[task] = {}
         for mode_key in PLAN[task]:
-            env = make_env(task, mode_key)
+            env = make_env(task, mode_key, args.task_config)
             steps = args.steps if mode_key in ("kinematic", "kinematic-analytic") else args.slow_steps
             rate, cpu_rate = steps_per_second(env, steps, args.seed, cpu=True)
             results[task][mode_key] = round(rate, 1)

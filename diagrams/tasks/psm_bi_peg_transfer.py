@@ -56,8 +56,8 @@ from diagrams.tasks.psm_reach import psm_task_scenario
 from diagrams.tasks.psm_scene import (
     EXTRA_SIGNALS,
     TASK_TICK_FRACTION,
+    InstrumentSweep,
     add_jaw_command,
-    capsule_touches_box,
     jaw_closes_on,
     jaw_releases,
 )
@@ -88,7 +88,8 @@ _BLOCK = slice(12, 15)
 _HELD = (15, 16)
 _PREVIOUS_JAW = (17, 18)
 _CARRIER, _FAILED, _CONTACTS, _COLLISION = 19, 20, 21, 22  # carrier: the arm whose tip the block follows, -1
-_STATE_SIZE = 23
+_INSTRUMENTS = (slice(23, 38), slice(38, 53))  # each arm's InstrumentSweep state
+_STATE_SIZE = 53
 _BOX_SIZE = 7
 # The two-arm task state by name, for another two-arm task (psm-needle-regrasp) to share with `two_arm_grasp`.
 TWO_ARM_STATE = {
@@ -101,8 +102,20 @@ TWO_ARM_STATE = {
     "failed": _FAILED,
     "contacts": _CONTACTS,
     "collision": _COLLISION,
+    "instruments": _INSTRUMENTS,
 }
 TWO_ARM_STATE_SIZE = _STATE_SIZE
+
+
+def touched_by(instruments, joint_ports, context, state: list, tips, jaws, arm: int, boxes: list) -> list:
+    """Per box, whether `arm`'s instrument touched it this step (its InstrumentSweep); keeps the arm's
+    instrument in `state` (a two-arm task state, as a list) for the next step."""
+    touched, kept = instruments[arm].touched(
+        state[_INSTRUMENTS[arm]], state[_TIPS[arm]], joint_ports[arm].Eval(context), jaws[arm], tips[arm], boxes
+    )
+    if kept is not None:
+        state[_INSTRUMENTS[arm]] = kept
+    return touched
 
 
 @dataclass
@@ -240,6 +253,7 @@ class BiPegTransferTaskSystem(NoWitnessLeafSystem):
         self.board = PegBoard(scene)
         self.box_count = int(boxes)
         self._X_W_rcm = [X.GetAsMatrix4() for X in X_W_rcms]
+        self.instruments = [InstrumentSweep(config, X) for X in self._X_W_rcm]
         self._scratch = [np.eye(4), np.eye(4)]
         self._q = [self.DeclareVectorInputPort(f"{arm}_position_measured", 6) for arm in ARMS]
         self._jaw = [self.DeclareVectorInputPort(f"{arm}_jaw_measured", 1) for arm in ARMS]
@@ -274,7 +288,9 @@ class BiPegTransferTaskSystem(NoWitnessLeafSystem):
     def jaw_tip_in_world(self, arm: int, q) -> np.ndarray:
         return jaw_tip_in_world(self._X_W_rcm[arm], self._scratch[arm], q)
 
-    def set_episode(self, context, goal_W, block_W, yaw: float, grasp_offsets, boxes, start_tips_W) -> None:
+    def set_episode(
+        self, context, goal_W, block_W, yaw: float, grasp_offsets, boxes, start_tips_W, start_qs=(None, None)
+    ) -> None:
         own = self.GetMyMutableContextFromRoot(context)
         boxes = np.asarray(boxes, float).reshape(-1)
         if boxes.size != _BOX_SIZE * self.box_count:
@@ -285,6 +301,7 @@ class BiPegTransferTaskSystem(NoWitnessLeafSystem):
         state = np.zeros(_STATE_SIZE)
         for arm in range(2):
             state[_TIPS[arm]] = start_tips_W[arm]
+            state[_INSTRUMENTS[arm]] = self.instruments[arm].start(start_qs[arm], 0.0)
         state[_BLOCK] = block_W
         state[_CARRIER] = -1.0
         own.get_mutable_discrete_state(self._state).SetFromVector(state)
@@ -315,16 +332,14 @@ class BiPegTransferTaskSystem(NoWitnessLeafSystem):
         return own_context.get_numeric_parameter(self._block).value()[0]
 
     def _on_tick(self, context, discrete_state):
-        c = self.config
         state = context.get_discrete_state_vector().get_value().tolist()
         tips = self._tips(context)
         jaws = [float(port.Eval(context)[0]) for port in self._jaw]
         values = context.get_numeric_parameter(self._boxes).value().tolist()
         boxes = [values[k : k + _BOX_SIZE] for k in range(0, _BOX_SIZE * self.box_count, _BOX_SIZE)]
+        # Both arms every step: each keeps where its instrument ended.
         touched = any(
-            capsule_touches_box(state[_TIPS[arm]], tips[arm], c.tool_radius, c.tool_length, box)
-            for arm in range(2)
-            for box in boxes
+            [any(touched_by(self.instruments, self._q, context, state, tips, jaws, arm, boxes)) for arm in range(2)]
         )
         previous_block, block = state[_BLOCK], self._block_at(tips, state)
         held_contact = state[_CARRIER] >= 0 and self.board.block_touches(self._yaw(context), previous_block, block)
@@ -453,7 +468,16 @@ class PsmBiPegTransferTask(SimTask):
             psm2_jaw=0.0,
         )
         self.station.set_scene_poses(self.context, target=yaw)
-        self.task_system.set_episode(self.context, goal, block, yaw, offsets, self.board_boxes, tips)
+        self.task_system.set_episode(
+            self.context,
+            goal,
+            block,
+            yaw,
+            offsets,
+            self.board_boxes,
+            tips,
+            [self.start_joints(arm, tips[arm]) for arm in range(2)],
+        )
         self._goal = goal
         self._failure_step = None
 

@@ -46,6 +46,7 @@ from diagrams.tasks.psm_bi_peg_transfer import (
     TWO_ARM_STATE_SIZE,
     bi_peg_transfer_spec,
     carried_target,
+    touched_by,
     two_arm_grasp,
     two_arm_signals,
 )
@@ -53,7 +54,7 @@ from diagrams.tasks.psm_gauze_retrieve import PAD_THICKNESS, PsmGraspConfig, jaw
 from diagrams.tasks.psm_needle_pick import heading_error
 from diagrams.tasks.psm_peg_transfer import ORACLE_ALIGNED, ORACLE_JAW_OPEN
 from diagrams.tasks.psm_reach import PAD_SIZE_XY, psm_task_scenario
-from diagrams.tasks.psm_scene import TASK_TICK_FRACTION, add_jaw_command, capsule_touches_box
+from diagrams.tasks.psm_scene import TASK_TICK_FRACTION, InstrumentSweep, add_jaw_command
 from diagrams.tasks.spec import task_spec
 from diagrams.tasks.systems import SIGNAL_FIELDS, jaw_tip_in_world
 from dvrk_drake import kinematics, smallvec, urdf_builder
@@ -74,6 +75,7 @@ ORACLE_CLEARANCE = 0.01
 _TIPS, _OFFSETS, _HELD, _PREVIOUS_JAW = (TWO_ARM_STATE[k] for k in ("tips", "offsets", "held", "previous_jaw"))
 _NEEDLE, _CARRIER = TWO_ARM_STATE["target"], TWO_ARM_STATE["carrier"]
 _FAILED, _CONTACTS, _COLLISION = (TWO_ARM_STATE[k] for k in ("failed", "contacts", "collision"))
+_INSTRUMENTS = TWO_ARM_STATE["instruments"]
 _BOX_SIZE = 7
 
 
@@ -152,6 +154,7 @@ class NeedleRegraspTaskSystem(NoWitnessLeafSystem):
         self.config = config
         self.rest_height = rest_height  # xy -> the height a dropped needle's centre comes to rest at
         self._X_W_rcm = [X.GetAsMatrix4() for X in X_W_rcms]
+        self.instruments = [InstrumentSweep(config, X) for X in self._X_W_rcm]
         self._scratch = [np.eye(4), np.eye(4)]
         self._q = [self.DeclareVectorInputPort(f"{arm}_position_measured", 6) for arm in ARMS]
         self._jaw = [self.DeclareVectorInputPort(f"{arm}_jaw_measured", 1) for arm in ARMS]
@@ -190,7 +193,7 @@ class NeedleRegraspTaskSystem(NoWitnessLeafSystem):
         x_axis = self._X_W_rcm[arm][:3, :3] @ kinematics.psm_jaw_tip(np.asarray(q, dtype=float))[:3, 0]
         return float(np.arctan2(x_axis[1], x_axis[0]))
 
-    def set_episode(self, context, goal_W, needle_W, pad, start_tips_W, held_by: int) -> None:
+    def set_episode(self, context, goal_W, needle_W, pad, start_tips_W, held_by: int, start_qs=(None, None)) -> None:
         """The episode's goal, pad and start; the needle held by arm `held_by` (its jaw closed on it)."""
         own = self.GetMyMutableContextFromRoot(context)
         own.get_mutable_numeric_parameter(self._goal).SetFromVector(np.asarray(goal_W, float))
@@ -198,6 +201,7 @@ class NeedleRegraspTaskSystem(NoWitnessLeafSystem):
         state = np.zeros(TWO_ARM_STATE_SIZE)
         for arm in range(2):
             state[_TIPS[arm]] = start_tips_W[arm]
+            state[_INSTRUMENTS[arm]] = self.instruments[arm].start(start_qs[arm], 0.0)
         state[_NEEDLE] = needle_W
         state[_HELD[held_by]] = 1.0
         state[_OFFSETS[held_by]] = np.asarray(needle_W, float) - np.asarray(start_tips_W[held_by], float)
@@ -232,8 +236,9 @@ class NeedleRegraspTaskSystem(NoWitnessLeafSystem):
         tips = self._tips(context)
         jaws = [float(port.Eval(context)[0]) for port in self._jaw]
         pad = context.get_numeric_parameter(self._pad).value().tolist()
+        # Both arms every step: each keeps where its instrument ended.
         contact = any(
-            capsule_touches_box(state[_TIPS[arm]], tips[arm], c.tool_radius, c.tool_length, pad) for arm in range(2)
+            [any(touched_by(self.instruments, self._q, context, state, tips, jaws, arm, [pad])) for arm in range(2)]
         )
         state[_COLLISION] = float(contact)
         state[_CONTACTS] += float(contact)
@@ -363,7 +368,15 @@ class PsmNeedleRegraspTask(SimTask):
             psm2_jaw=0.0,
         )
         self.station.set_scene_poses(self.context, target=NEEDLE_YAW)
-        self.task_system.set_episode(self.context, goal, needle, self.pad, tips, held_by=GIVER)
+        self.task_system.set_episode(
+            self.context,
+            goal,
+            needle,
+            self.pad,
+            tips,
+            held_by=GIVER,
+            start_qs=[self.start_joints(arm, tips[arm]) for arm in range(2)],
+        )
         self._goal = goal
 
     def info_from(self, signals) -> dict:

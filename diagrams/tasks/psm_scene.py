@@ -17,11 +17,13 @@ Contact with the task's boxes (a no-go volume, the tray pad, a peg), once per co
   and its pegs), in one query over the pairs the station lets through its collision
   filters (the instrument against everything else). The plant applies no contact forces (the collision
   geometry is SceneGraph's, not the plant's), so the arm moves as it did without collision geometry.
-* kinematic mode (and any station without ``geometry_query``): analytic. The instrument's distal part
-  (jaw and wrist, pointing straight down) is a vertical capsule of radius `tool_radius` from the jaw tip
-  (its lowest point) to `tool_length` above it; it touches a box when the capsule's distance to it is
-  below the radius. The task system sweeps the capsule from the tip's previous position to its new one
-  (`SWEEP_SAMPLES` positions) against each box.
+* kinematic mode (and any station without ``geometry_query``): analytic, the same parts
+  (``dvrk_drake.instrument_contact``): the shaft (radius `shaft_radius`), the wrist and both fingers
+  (`tool_radius`) as segments from the measured joints and jaw, each touching a box when its exact distance
+  to it is below its radius. The task system sweeps the parts' ends on straight lines from where the last
+  step left them to where this one does (`SWEEP_SAMPLES` positions) against each box. With
+  ``instrument_contact='distal'`` the analytic check is the earlier one: a vertical capsule of radius
+  `tool_radius` from the jaw tip to `tool_length` above it, swept the same way.
 
 The boxes are scene parts (SceneConfig.obstacle_sizes), so the Meshcat page shows them.
 
@@ -62,6 +64,7 @@ from dvrk_drake.contact import (
     part_geometry,
     tray_geometries,
 )
+from dvrk_drake.instrument_contact import FINGER_RADIUS, psm_instrument_points, swept_parts_touch_boxes
 from dvrk_drake.leaf_system import NoWitnessLeafSystem
 from dvrk_drake.plant import TARGETS, PlantConfig, SceneConfig
 from dvrk_drake.station import GEOMETRY_QUERY
@@ -87,8 +90,10 @@ _STATE = {
     "collision": 9,
     "previous_jaw": 10,
     "offset": slice(11, 14),
+    # The instrument's points (psm_instrument_points, world) where the last step ended: 5 x 3.
+    "previous_instrument": slice(14, 29),
 }
-_STATE_SIZE = 14
+_STATE_SIZE = 29
 _HELD, _FAILED, _CONTACTS, _COLLISION, _PREVIOUS_JAW = (
     _STATE[name] for name in ("held", "failed", "contacts", "collision", "previous_jaw")
 )
@@ -104,7 +109,10 @@ SCENE_RANGES = {
     "collision_penalty": Range(0.0, 100.0, "reward units"),
     "tool_radius": Range(0.0, 0.01, "m"),
     "tool_length": Range(0.0, 0.05, "m"),
+    "shaft_radius": Range(0.0, 0.01, "m"),
 }
+# How the analytic check sees the instrument: all of it (shaft, wrist, fingers) or its distal capsule alone.
+INSTRUMENT_CONTACTS = ("whole", "distal")
 
 
 @dataclass
@@ -113,13 +121,22 @@ class PsmSceneConfig(PsmReachConfig):
 
     reward: str = "dense"  # 'dense' (shaped distance) | 'sparse' (-1 until success)
     collision_penalty: float = 1.0  # subtracted (physical reward units) on each step with contact
-    tool_radius: float = 0.003  # m; the jaw and wrist as a capsule (the 8 mm tool, closed jaw)
-    tool_length: float = 0.010  # m above the jaw tip (jaw and wrist)
+    tool_radius: float = 0.003  # m; the wrist as a capsule ('whole'), the distal capsule ('distal')
+    tool_length: float = 0.010  # m above the jaw tip: the distal capsule's length ('distal' check only)
+    shaft_radius: float = 0.0042  # m; the instrument's shaft (the models' 8.4 mm shaft)
+    # 'whole': the shaft, wrist and both fingers from the measured joints and jaw; 'distal': a vertical capsule
+    # of tool_radius from the jaw tip to tool_length above it (the check before 'whole'; kept to rerun old results)
+    instrument_contact: str = "whole"
 
     def validate(self) -> None:
         super().validate()
         if self.reward not in REWARDS:
             raise ValueError(f"{type(self).__name__}.reward: expected one of {REWARDS}, got {self.reward!r}")
+        if self.instrument_contact not in INSTRUMENT_CONTACTS:
+            raise ValueError(
+                f"{type(self).__name__}.instrument_contact: expected one of {INSTRUMENT_CONTACTS}, "
+                f"got {self.instrument_contact!r}"
+            )
         check_fields(self, type(self).__name__, SCENE_RANGES)
 
 
@@ -158,6 +175,41 @@ def capsule_touches_box(start_tip, end_tip, radius: float, length: float, box) -
         return False
     points = capsule_sweep(np.array(start_tip), np.array(end_tip), radius, length)
     return float(np.min(box_distance(points, np.array(box)))) < radius
+
+
+class InstrumentSweep:
+    """One arm's analytic contact check, as its task config says (`instrument_contact`): the whole instrument's
+    parts or the distal capsule, swept over a step. The whole instrument's ends where a step left them are 15
+    floats of the task state (NaN before the first step when the start joints are not given)."""
+
+    def __init__(self, config, X_W_rcm: np.ndarray):
+        self.config = config
+        self._rows = np.asarray(X_W_rcm, dtype=float)[:3].tolist()
+        self._radii = (config.shaft_radius, config.tool_radius, FINGER_RADIUS, FINGER_RADIUS)
+
+    def points(self, q, jaw: float) -> list:
+        """psm_instrument_points(q, jaw) in the world, the fingers' capsules ending at their tips, as 5 lists of 3
+        floats."""
+        (r00, r01, r02, t0), (r10, r11, r12, t1), (r20, r21, r22, t2) = self._rows
+        return [
+            [r00 * x + r01 * y + r02 * z + t0, r10 * x + r11 * y + r12 * z + t1, r20 * x + r21 * y + r22 * z + t2]
+            for x, y, z in psm_instrument_points(q, jaw, finger_inset=FINGER_RADIUS)
+        ]
+
+    def start(self, q, jaw: float) -> np.ndarray:
+        """The 15 state floats for an arm at joints `q` (None: not known) and jaw angle `jaw`."""
+        return np.full(15, np.nan) if q is None else np.reshape(self.points(np.asarray(q, float), float(jaw)), -1)
+
+    def touched(self, previous: list, previous_tip, q, jaw: float, tip, boxes: list) -> tuple[list, list | None]:
+        """Per box (rows of 7 floats), whether the arm touched it over the step that ended at joints `q`, jaw
+        `jaw` and jaw tip `tip`; and the 15 state floats to keep (None for the distal check)."""
+        c = self.config
+        if c.instrument_contact == "distal":
+            return [capsule_touches_box(previous_tip, tip, c.tool_radius, c.tool_length, box) for box in boxes], None
+        now = self.points(q, jaw)
+        before = now if previous[0] != previous[0] else [previous[k : k + 3] for k in range(0, 15, 3)]
+        touched = swept_parts_touch_boxes(before, now, self._radii, boxes, SWEEP_SAMPLES)
+        return touched, [value for point in now for value in point]
 
 
 def jaw_closes_on(config, previous_jaw: float, jaw: float, tip, grasp_point) -> bool:
@@ -227,6 +279,7 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
         # (xy -> z of a gauze centre resting there), for a released gauze.
         self.rest_height = rest_height
         self._X_W_rcm = X_W_psm_rcm.GetAsMatrix4()
+        self.instrument = InstrumentSweep(config, self._X_W_rcm)
         self._tip_scratch = np.eye(4)
         self._q = self.DeclareVectorInputPort("psm_position_measured", 6)
         self._jaw = self.DeclareVectorInputPort("psm_jaw_measured", 1)
@@ -296,7 +349,9 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
     def jaw_tip_in_world(self, q) -> np.ndarray:
         return jaw_tip_in_world(self._X_W_rcm, self._tip_scratch, q)
 
-    def set_episode(self, context, goal_W, gauze_W, boxes, start_tip_W, jaw: float) -> None:
+    def set_episode(self, context, goal_W, gauze_W, boxes, start_tip_W, jaw: float, start_q=None) -> None:
+        """The episode's goal, target and boxes, and where the arm starts: its tip, jaw and (for the whole
+        instrument's first sweep) joints; without `start_q` the first step's sweep starts where it ends."""
         own = self.GetMyMutableContextFromRoot(context)
         boxes = np.asarray(boxes, dtype=float).reshape(-1)
         if boxes.size != _BOX_SIZE * self.box_count:
@@ -308,6 +363,7 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
         state[_STATE["previous_tip"]] = start_tip_W
         state[_STATE["gauze"]] = gauze_W
         state[_STATE["previous_jaw"]] = jaw
+        state[_STATE["previous_instrument"]] = self.instrument.start(start_q, jaw)
         own.get_mutable_discrete_state(self._state).SetFromVector(state)
 
     def goal(self, context) -> np.ndarray:
@@ -339,18 +395,21 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
         )
 
     def _on_tick(self, context, discrete_state):
-        c = self.config
         state = context.get_discrete_state_vector().get_value().tolist()
         tip = self._tip(self._q.Eval(context))
         jaw = float(self._jaw.Eval(context)[0])
+        instrument = None
         if self.measured_contact is not None:
             touched = list(self.measured_contact.touched(self._query.Eval(context)))
         else:
-            previous_tip = state[_STATE["previous_tip"]]
-            touched = [
-                capsule_touches_box(previous_tip, tip, c.tool_radius, c.tool_length, box)
-                for box in self._box_rows(context)
-            ]
+            touched, instrument = self.instrument.touched(
+                state[_STATE["previous_instrument"]],
+                state[_STATE["previous_tip"]],
+                self._q.Eval(context),
+                jaw,
+                tip,
+                self._box_rows(context),
+            )
         held_contact = (
             self.grasping
             and state[_HELD] > 0.5
@@ -364,6 +423,8 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
         if self.grasping:
             self._grasp(context, state, tip, jaw)
         state[_STATE["previous_tip"]] = tip
+        if instrument is not None:
+            state[_STATE["previous_instrument"]] = instrument
         state[_PREVIOUS_JAW] = jaw
         discrete_state.set_value(self._state, np.array(state))
 
@@ -525,8 +586,9 @@ class PsmSceneTask(PsmReachTask):
                         f"boxes[{k}]: after the drawn no-go boxes, expected one of the fixed scene's boxes (the "
                         f"tray's, the peg board's: multibody contact measures that scene there), got {box.tolist()}"
                     )
+        start_q = self.start_joints(start_tip)
         self.station.set_arm_positions(
-            self.context, psm_q=self.start_joints(start_tip), jaw=0.0, ecm_q=np.asarray(kinematics.ECM_HOME, float)
+            self.context, psm_q=start_q, jaw=0.0, ecm_q=np.asarray(kinematics.ECM_HOME, float)
         )
         # The first boxes are the scene's no-go parts (drawn); the rest are scene models already (the pad, the pegs).
         drawn = boxes[:drawn_count]
@@ -535,7 +597,7 @@ class PsmSceneTask(PsmReachTask):
         self.station.set_scene_poses(self.context, target=yaw)
         scene_parts = self.station.scene_parts
         scene_parts.set_poses(scene_parts.GetMyMutableContextFromRoot(self.context), obstacles=obstacles)
-        self.task_system.set_episode(self.context, goal, gauze, boxes, start_tip, 0.0)
+        self.task_system.set_episode(self.context, goal, gauze, boxes, start_tip, 0.0, start_q=start_q)
         self._goal = np.asarray(goal, float)
 
     def reset(self, rng):

@@ -50,6 +50,8 @@ TASK_FIELDS = [  # (task, YAML, what the message names)
     ("psm-peg-transfer", "tool_radius: 1.0e9", r"PsmPegTransferConfig\.tool_radius: .* in \[0, 0\.01\] m"),
     ("psm-bi-peg-transfer", "tool_length: .nan", r"PsmBiPegTransferConfig\.tool_length: .* got nan"),
     ("psm-needle-regrasp", "collision_penalty: -1", r"PsmNeedleRegraspConfig\.collision_penalty"),
+    ("psm-gauze-retrieve", "shaft_radius: 1.0e9", r"PsmGauzeRetrieveConfig\.shaft_radius: .* in \[0, 0\.01\] m"),
+    ("psm-reach-around", "instrument_contact: shaft", r"instrument_contact: expected one of \('whole', 'distal'\)"),
     ("psm-reach", "success_threshold: 0.003\nsuccess_threshold: 0.5", r"duplicate key 'success_threshold' \(line 2"),
     ("psm-reach", "camera: {width: 320, width: 64}", r"duplicate key 'width'"),
 ]
