@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from diagrams.files import ROOT_MARK, rebase_paths
-from diagrams.tasks.registry import get_task, task_names
+from diagrams.tasks.registry import TaskEntry, as_task_entry, get_task, task_names
 from sf_policy.adl import (
     ACTIVITY_REWARDS,
     ADL_SETS,
@@ -106,12 +106,11 @@ def task_spec_for(task: str, vision: str | None = None):
     """The task's TaskSpec under its default config, with `vision` applied when the task has that option."""
     if task not in task_names():
         raise ValueError(f"task: expected one of {task_names()}, got {task!r}")
-    from diagrams.tasks import default_config, task_spec
-
+    entry = get_task(task)
     config = None
-    if vision is not None and get_task(task).vision:
-        config = replace(default_config(task), vision=vision)
-    return task_spec(task, config)
+    if vision is not None and entry.vision:
+        config = replace(entry.default_config(), vision=vision)
+    return entry.task_spec(config)
 
 
 def pretraining_families(spec, reward_families) -> tuple:
@@ -240,14 +239,16 @@ def load_task_config(task: str, path):
     return config
 
 
-def make_env(task: str, mode: str = "kinematic", vision: str = "analytic", meshcat=None, config=None):
-    """The task's gymnasium env; `config` (a task config) is applied first, then mode and vision."""
+def make_env(task: str | TaskEntry, mode: str = "kinematic", vision: str = "analytic", meshcat=None, config=None):
+    """The gymnasium env of `task` (a name, or the entry a caller resolved it to); `config` (a task config) is
+    applied first, then mode and vision."""
     from diagrams.envs import DvrkTaskEnv
 
+    entry = as_task_entry(task)
     return DvrkTaskEnv(
-        task=task,
+        task=entry,
         mode=mode,
-        vision=vision if get_task(task).vision else None,
+        vision=vision if entry.vision else None,
         meshcat=meshcat,
         config=config,
         normalize=False,

@@ -103,24 +103,21 @@ class Slice:
 
 
 class ProjectSide:
-    """One of this project's registered envs (gym.make) stepped in this process."""
+    """One of this project's registered envs (gym.make of its gym id) stepped in this process; `task` is its
+    registry entry."""
 
-    def __init__(self, task: str, mode_key: str, seed: int):
+    def __init__(self, task, mode_key: str, seed: int):
         import gymnasium as gym
-
-        import diagrams
 
         mode, _, vision = mode_key.partition("-")
         options = {"mode": mode}
         if vision == "rendered":
-            from diagrams.tasks import default_config
-
-            config = default_config(task)
+            config = task.default_config()
             width, height = SURROL_CAMERA
             options.update(
                 vision="rendered", config=replace(config, camera=replace(config.camera, width=width, height=height))
             )
-        self.env = gym.make(diagrams.ENV_IDS[task], **options)
+        self.env = gym.make(task.env_id, **options)
         self.seed, self.episode = seed, 0
         self.rng = np.random.default_rng(seed)
         self.low, self.high = self.env.action_space.low, self.env.action_space.high
@@ -332,11 +329,12 @@ def compare_task(task: str, modes, python: str, seconds: float, rounds: int, see
     """The figures of `task` in each of `modes` that applies to it and of its SurRoL match, timed interleaved."""
     from diagrams.tasks.registry import get_task
 
-    applicable = [mode for mode in modes if not mode.endswith("-rendered") or get_task(task).vision]
+    entry = get_task(task)  # the one lookup of the command line's task name
+    applicable = [mode for mode in modes if not mode.endswith("-rendered") or entry.vision]
     sides = {}
     try:
         for mode in applicable:
-            sides[mode] = ProjectSide(task, mode, seed)
+            sides[mode] = ProjectSide(entry, mode, seed)
         sides["surrol"] = surrol = SurrolSide(python, surrol_matches()[task], seed)
         slices = interleaved(sides, seconds, rounds)
     finally:

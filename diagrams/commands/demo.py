@@ -103,15 +103,16 @@ def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, re
     from diagrams.commands.recording import finish_recording, start_recording, viewer_for
     from diagrams.learners.methods import BuildContext, get_method
     from diagrams.learners.runner import EpisodeRecord, run_episode
-    from diagrams.tasks import default_config
 
     entry = get_method(method)
+    task_entry = get_task(task)  # the worker's one lookup of the task's name
     if entry.runner is not None:
-        return [EpisodeRecord(**r) for r in entry.runner(task, episodes, seed, default_config(task), None)], None
+        records = entry.runner(task_entry, episodes, seed, task_entry.default_config(), None)
+        return [EpisodeRecord(**r) for r in records], None
     meshcat = viewer_for(live=False, record=True) if record_to is not None else None
-    env = make_env(task, meshcat=meshcat)
+    env = make_env(task_entry, meshcat=meshcat)
     agent, _ = entry.build(
-        env.task_spec, seed, BuildContext(checkpoint=None if checkpoint is None else str(checkpoint))
+        env.task_spec, seed, BuildContext(task_entry, checkpoint=None if checkpoint is None else str(checkpoint))
     )
     records, page = [], None
     deployed = None
@@ -136,7 +137,6 @@ def _run_method(method: str, task: str, seed: int, episodes: int, checkpoint, re
 def run(args) -> int:
     from diagrams.experiments.plots import plot_learning_curves
     from diagrams.learners.methods import get_method
-    from diagrams.tasks.registry import get_task
     from sf_policy.metrics import bootstrap_interval, jumpstart
 
     try:
@@ -171,14 +171,15 @@ def run(args) -> int:
     with concurrent.futures.ProcessPoolExecutor(args.workers, mp_context=spawn) as pool:
         pretrained = {(m, t): pool.submit(_checkpoint, m, t, args, out) for t in tasks for m in methods}
         for number, task in enumerate(tasks, start=1):
-            episodes = args.episodes or get_task(task).demo_episodes
+            task_entry = get_task(task)
+            episodes = args.episodes or task_entry.demo_episodes
             row = {"episodes": episodes, "methods": {}}
             curves = {}
             checkpoints = {method: pretrained[method, task].result() for method in methods}
             runs = {}
             for method in methods:
                 for seed in seeds:
-                    first_psm = get_task(task).embodiment == "psm" and "meshcat_page" not in summary
+                    first_psm = task_entry.embodiment == "psm" and "meshcat_page" not in summary
                     record_to = (
                         out / f"{task}-episode1.html"
                         if (first_psm and method == "sf-gpi" and seed == seeds[0])

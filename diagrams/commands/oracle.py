@@ -40,7 +40,7 @@ def register(parser):
 def run(args) -> int:
     from diagrams.commands.recording import finish_recording, start_recording, viewer_for
     from diagrams.deployment import SimulatedEpisodes
-    from diagrams.learners.oracles import make_oracle, physical_env
+    from diagrams.learners.oracles import physical_env
     from diagrams.pipeline import load_task_config
     from diagrams.tasks.registry import get_task
 
@@ -53,10 +53,11 @@ def run(args) -> int:
         print(f"dvrk-sf oracle: {error}")
         return 2
     meshcat = viewer_for(args.meshcat, bool(args.record), args.port)
-    vision = args.vision if get_task(args.task).vision else None
-    task = physical_env(args.task, args.mode, vision, meshcat, task_config).task
+    entry = get_task(args.task)
+    vision = args.vision if entry.vision else None
+    task = physical_env(entry, args.mode, vision, meshcat, task_config).task
     # The oracle inside the task's diagram, as the policy LeafSystem: each episode one AdvanceTo.
-    episodes = SimulatedEpisodes(task, make_oracle(task))
+    episodes = SimulatedEpisodes(task, entry.make_oracle(task))
     if args.meshcat:
         episodes.simulator.set_target_realtime_rate(1.0)  # watch it at the robot's pace
     started = time.perf_counter()

@@ -55,7 +55,7 @@ import numpy as np
 from gymnasium import spaces
 
 from diagrams.tasks import task_names
-from diagrams.tasks.registry import get_task
+from diagrams.tasks.registry import TaskEntry, as_task_entry
 from dvrk_drake import smallvec
 from dvrk_drake.plant import SAP_FAILURE
 from sf_policy.validation import finite_array
@@ -126,7 +126,7 @@ class DvrkTaskEnv(gym.Env):
 
     def __init__(
         self,
-        task: str = "psm-reach",
+        task: str | TaskEntry = "psm-reach",
         mode: str | None = None,
         vision: str | None = None,
         config=None,
@@ -135,7 +135,7 @@ class DvrkTaskEnv(gym.Env):
         normalize: bool = True,
         reward_scale: float | None = None,
     ):
-        if task not in task_names():
+        if not isinstance(task, TaskEntry) and task not in task_names():
             raise ValueError(f"task: expected one of {task_names()}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -143,18 +143,20 @@ class DvrkTaskEnv(gym.Env):
             )
         if not isinstance(normalize, (bool, np.bool_)):
             raise ValueError(f"normalize: expected True or False, got {normalize!r}")
-        # The one lookup of the task's name: everything below (and the wrappers) reads this entry.
-        self.task_entry = get_task(task)
+        # A name (the gym id's kwargs) is looked up here, once: everything below (and the wrappers) reads this entry.
+        self.task_entry = as_task_entry(task)
         config = self.task_entry.default_config() if config is None else config
         if mode is not None:
             config = replace(config, mode=mode)
         if vision is not None:
             if not self.task_entry.vision:
-                raise ValueError(f"vision: task {task!r} has no vision option (only the ECM tracking tasks have one)")
+                raise ValueError(
+                    f"vision: task {self.task_entry.name!r} has no vision option (only the ECM tracking tasks have one)"
+                )
             config = replace(config, vision=vision)
         if render_mode == "rgb_array":  # the ECM camera's view (it also sees the PSM task's tray)
             config = replace(config, camera=replace(config.camera, enabled=True))
-        self.task_name = task
+        self.task_name = self.task_entry.name
         self.render_mode = render_mode
         self.task = self.task_entry.build(config, meshcat)
         self.task_spec = self.task.spec

@@ -15,7 +15,7 @@ from diagrams.experiments.sweep import job_id, run_sweep
 from diagrams.files import write_json_atomic, write_text_atomic
 from diagrams.learners.methods import get_method
 from diagrams.pipeline import task_spec_for
-from diagrams.tasks.registry import task_adl_set
+from diagrams.tasks.registry import get_task, task_adl_set
 
 from .jobs import method_definition, method_pretraining, pretrain_definition, result_logger, run_pretraining
 from .profiles import PAPER_TASKS, PROFILES, ExperimentProfile, task_label
@@ -133,11 +133,12 @@ class StudyResult:
     files: dict = field(default_factory=dict)
 
 
-def _variant_pretraining(variants, tasks, seeds, profile, run_dir, workers, ray_address, log) -> dict:
-    """{(variant label, task, seed): pretraining result}; pretraining seeds vary with the adaptation seeds."""
+def _variant_pretraining(variants, entries, seeds, profile, run_dir, workers, ray_address, log) -> dict:
+    """{(variant label, task name, seed): pretraining result} for the tasks' `entries` ({name: TaskEntry});
+    pretraining seeds vary with the adaptation seeds."""
     definitions = {
         (v.label, t, s): pretrain_definition(
-            t,
+            entry,
             v.activities,
             run_dir / "checkpoints",
             profile,
@@ -148,7 +149,7 @@ def _variant_pretraining(variants, tasks, seeds, profile, run_dir, workers, ray_
             seed=s,
         )
         for v in variants
-        for t in tasks
+        for t, entry in entries.items()
         for s in seeds
     }
     done = run_pretraining(list(definitions.values()), run_dir / "pretrain", workers, ray_address, log)
@@ -259,8 +260,9 @@ def run_study(
     study_tasks, variants, reference = study_variants(study, profile, egodex_dir, tasks)
     tasks = list(study_tasks) if tasks is None else list(tasks)
     _check_adl_channels(study, variants, tasks)
+    entries = {task: get_task(task) for task in tasks}  # each name looked up once; the jobs carry the names
     seeds = list(range(profile.ablation_seeds))
-    pretrained = _variant_pretraining(variants, tasks, seeds, profile, folder, workers, ray_address, log)
+    pretrained = _variant_pretraining(variants, entries, seeds, profile, folder, workers, ray_address, log)
     jobs, labels = [], []
     for variant in variants:
         for task in tasks:
@@ -270,7 +272,7 @@ def run_study(
                         task,
                         "sf-gpi",
                         seed,
-                        profile.episodes_for(task, ablation=True),
+                        profile.episodes_for(entries[task], ablation=True),
                         profile,
                         pretrained[(variant.label, task, seed)],
                         name=f"{variant.label}-{task}-seed{seed}",
@@ -278,16 +280,16 @@ def run_study(
                 )
                 labels.append(variant.label)
     needs = {
-        (c, t, s): method_pretraining(c, t, s, folder / "checkpoints", profile)
+        (c, t, s): method_pretraining(c, entries[t], s, folder / "checkpoints", profile)
         for c in controls
         for t in tasks
         for s in seeds
-        if get_method(c).runs_on(t)
+        if get_method(c).runs_on(entries[t])
     }
     definitions = [d for d in needs.values() if d is not None]
     control_data = run_pretraining(definitions, folder / "pretrain", workers, ray_address, log) if definitions else {}
     for control in controls:
-        for task in (t for t in tasks if get_method(control).runs_on(t)):
+        for task in (t for t in tasks if get_method(control).runs_on(entries[t])):
             for seed in seeds:
                 need = needs[(control, task, seed)]
                 jobs.append(
@@ -295,7 +297,7 @@ def run_study(
                         task,
                         control,
                         seed,
-                        profile.episodes_for(task, ablation=True),
+                        profile.episodes_for(entries[task], ablation=True),
                         profile,
                         None if need is None else control_data[need["name"]],
                     )
@@ -442,7 +444,8 @@ def _run_activations(profile: ExperimentProfile, folder: pathlib.Path, workers, 
         Variant("ours", tuple(adl_set(profile.adl_set))),
         Variant("32-modules", tuple(random_activities(32, profile.adl_seed)), steps=profile.module_count_steps),
     ]
-    pretrained = _variant_pretraining(variants, list(PAPER_TASKS), [0], profile, folder, workers, ray_address, log)
+    entries = {task: get_task(task) for task in PAPER_TASKS}
+    pretrained = _variant_pretraining(variants, entries, [0], profile, folder, workers, ray_address, log)
     jobs = [
         method_definition(
             task,

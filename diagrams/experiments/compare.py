@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field
 from diagrams.experiments.sweep import job_id, load_result, run_sweep
 from diagrams.files import write_json_atomic
 from diagrams.learners.methods import get_method
+from diagrams.tasks.registry import get_task
 
 from .jobs import method_definition, method_pretraining, pretraining_outputs
 from .profiles import DEFAULT_METHODS, PAPER_TASKS, PROFILES, ExperimentProfile, task_names
@@ -79,10 +80,11 @@ def compare(
     for task in tasks:
         if task not in task_names():
             raise ValueError(f"tasks: unknown {task!r}; expected names from {', '.join(task_names())}")
+    entries = {task: get_task(task) for task in tasks}  # each name looked up once; the jobs carry the names
     for method in methods:
-        if not any(get_method(method).runs_on(t) for t in tasks):
+        if not any(get_method(method).runs_on(entries[t]) for t in tasks):
             raise ValueError(f"methods: {method!r} runs on {get_method(method).scope()} only, none of {tasks}")
-    pairs = [(t, m) for t in tasks for m in methods if get_method(m).runs_on(t)]  # the rest show "–"
+    pairs = [(t, m) for t in tasks for m in methods if get_method(m).runs_on(entries[t])]  # the rest show "–"
     run_dir = pathlib.Path(run_dir).resolve()  # absolute: jobs may run in other processes or on Ray nodes
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(
@@ -96,7 +98,7 @@ def compare(
         },
     )
     needs = {
-        (m, t, s): method_pretraining(m, t, s, run_dir / "checkpoints", profile, **data_choice)
+        (m, t, s): method_pretraining(m, entries[t], s, run_dir / "checkpoints", profile, **data_choice)
         for t, m in pairs
         for s in range(profile.seeds)
     }
@@ -105,7 +107,7 @@ def compare(
             t,
             m,
             s,
-            profile.episodes_for(t),
+            profile.episodes_for(entries[t]),
             profile,
             None if needs[(m, t, s)] is None else pretraining_outputs(needs[(m, t, s)]),
             **(data_choice if get_method(m).replay_data is not None and get_method(m).follows_run_data else {}),
@@ -116,9 +118,7 @@ def compare(
     # Longest first, so that parallel workers finish together (the online learners dominate); a pretraining
     # job ranks with its longest dependent, and a job starts as soon as its pretraining is done, so the jobs
     # that need none start at once.
-    from diagrams.tasks import task_spec
-
-    steps = {t: task_spec(t).max_episode_steps * profile.episodes_for(t) for t in tasks}
+    steps = {t: entries[t].task_spec().max_episode_steps * profile.episodes_for(entries[t]) for t in tasks}
 
     def cost(job) -> int:
         kwargs = job["kwargs"]

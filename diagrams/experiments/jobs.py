@@ -19,7 +19,7 @@ import numpy as np
 
 from diagrams.experiments.sweep import job_id, run_sweep
 from diagrams.learners.methods import BuildContext, get_method
-from diagrams.tasks.registry import get_task, task_adl_set
+from diagrams.tasks.registry import TaskEntry, get_task
 from sf_policy.adl.rewards import ACTIVITY_REWARDS
 from sf_policy.threads import pin_native_threads
 
@@ -29,13 +29,10 @@ CHECKPOINT_FILE = "sf-modules.pt"
 TRANSITIONS_FILE = "adl-transitions.npz"
 
 
-def task_config(task: str, mode: str, vision: str):
+def task_config(task: TaskEntry, mode: str, vision: str):
     """The task's default config with the dynamics `mode` and, for a task that has the option, `vision`."""
-    from diagrams.tasks import default_config
-
-    config = default_config(task)
-    config = replace(config, mode=mode)
-    if get_task(task).vision:
+    config = replace(task.default_config(), mode=mode)
+    if task.vision:
         config = replace(config, vision=vision)
     return config
 
@@ -71,7 +68,7 @@ def pretrain_job(out_dir: str, **request) -> dict:
 
 
 def pretrain_definition(
-    task: str,
+    task: TaskEntry,
     activities,
     cache_dir,
     profile: ExperimentProfile,
@@ -90,7 +87,7 @@ def pretrain_definition(
 
     synthesised = adl == "builtin" or adl.startswith("nonhuman")  # the sets that have a trial count
     request = PretrainRequest(
-        task=task,
+        task=task.name,
         skills=tuple(activities),
         adl=adl,
         steps=int(steps or profile.pretrain_steps),
@@ -101,9 +98,9 @@ def pretrain_definition(
         feature_dim=profile.feature_dim,
         reward_families=tuple(reward_families),
         data_seed=profile.adl_seed,
-        vision=profile.vision if get_task(task).vision else None,
+        vision=profile.vision if task.vision else None,
     )
-    label = name or f"pretrain-{task}-{grouping}-{len(activities)}"
+    label = name or f"pretrain-{task.name}-{grouping}-{len(activities)}"
     # keyed relative to the run folder, which may hold the data (an EgoDex-layout set written there)
     out_dir = pathlib.Path(cache_dir) / f"{label}-{request.key(root=pathlib.Path(cache_dir).parent)}"
     return {
@@ -121,7 +118,7 @@ def pretraining_outputs(definition: dict) -> dict:
 
 
 def method_pretraining(
-    method: str, task: str, seed: int, cache_dir, profile: ExperimentProfile, adl: str | None = None, skills=None
+    method: str, task: TaskEntry, seed: int, cache_dir, profile: ExperimentProfile, adl: str | None = None, skills=None
 ) -> dict | None:
     """The pretraining job a method needs on `task` for `seed` (pretraining seeds vary with the run's seed),
     or None. Methods that share a recipe share the job (same name and key). `adl` / `skills`: the run's human
@@ -133,7 +130,7 @@ def method_pretraining(
         return None
     from sf_policy.adl import adl_set
 
-    human_set = task_adl_set(task, profile.adl_set)
+    human_set = task.adl_set_or(profile.adl_set)
     activities = recipe.activities if recipe.activities is not None else tuple(adl_set(human_set))
     nonhuman_match = None
     if recipe.adl == "nonhuman" and (adl not in (None, "builtin") or skills):
@@ -149,9 +146,9 @@ def method_pretraining(
             activities = tuple(load_adl(recipe.adl).activities())
     data = "human" if recipe.adl == "builtin" else recipe.adl.split(":")[0]
     steps = recipe.steps or profile.pretrain_steps
-    from diagrams.pipeline import pretraining_families, task_spec_for
+    from diagrams.pipeline import pretraining_families
 
-    families = "-".join(pretraining_families(task_spec_for(task), recipe.reward_families))
+    families = "-".join(pretraining_families(task.task_spec(), recipe.reward_families))
     adl = recipe.adl if recipe.adl != "nonhuman" else (nonhuman_match or f"nonhuman:{human_set}")
     return pretrain_definition(
         task,
@@ -162,7 +159,7 @@ def method_pretraining(
         steps=steps,
         seed=seed,
         reward_families=recipe.reward_families,
-        name=f"pretrain-{task}-{data}-{families}-{steps}steps-seed{seed}",
+        name=f"pretrain-{task.name}-{data}-{families}-{steps}steps-seed{seed}",
     )
 
 
@@ -190,6 +187,7 @@ class ActivationRecorder:
 
 def build_agent(
     method: str,
+    task: TaskEntry,
     spec,
     seed: int,
     checkpoint: str | None = None,
@@ -200,12 +198,14 @@ def build_agent(
     adl: str | None = None,
     skills=None,
 ):
-    """The agent of `method` (diagrams.learners.methods) for the task `spec`; returns (agent, setup stats). `adl` and
-    `skills`: the run's human data, for the methods whose data follow it."""
+    """The agent of `method` (diagrams.learners.methods) on `task` (its entry) under `spec`, the spec of the env
+    it runs in; returns (agent, setup stats). `adl` and `skills`: the run's human data, for the methods whose
+    data follow it."""
     entry = get_method(method)
     if entry.build is None:
         raise ValueError(f"method {method!r} runs its own training loop (a runner), not an agent")
     context = BuildContext(
+        task,
         checkpoint,
         transitions,
         baseline_profile,
@@ -247,6 +247,7 @@ def method_job(
     torch.manual_seed(int(seed))
     started = time.perf_counter()
     entry = get_method(method)
+    task_entry = get_task(task)  # the job's one lookup of its task's name: everything below takes the entry
 
     def report(record):  # progress on stderr: a long run shows where it is
         print(
@@ -265,10 +266,10 @@ def method_job(
         records = [
             EpisodeRecord(**r)
             for r in entry.runner(
-                task,
+                task_entry,
                 int(episodes),
                 int(seed),
-                task_config(task, mode, vision),
+                task_config(task_entry, mode, vision),
                 report,
                 work_dir=work_dir,
                 output_dir=output_dir,
@@ -278,10 +279,20 @@ def method_job(
     else:
         from diagrams.pipeline import make_env
 
-        env = make_env(task, mode=mode, vision=vision)
+        env = make_env(task_entry, mode=mode, vision=vision)
         spec = env.unwrapped.task_spec
         agent, setup = build_agent(
-            method, spec, int(seed), checkpoint, transitions, baseline_profile, gpi_candidates, composition, adl, skills
+            method,
+            task_entry,
+            spec,
+            int(seed),
+            checkpoint,
+            transitions,
+            baseline_profile,
+            gpi_candidates,
+            composition,
+            adl,
+            skills,
         )
         runner_agent = ActivationRecorder(agent) if record_activations else agent
         setup_seconds = time.perf_counter() - started

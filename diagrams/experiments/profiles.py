@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 from diagrams.learners.methods import METHODS as METHOD_REGISTRY
 from diagrams.learners.methods import method_names
 from diagrams.tasks.registry import TASKS as TASK_REGISTRY
-from diagrams.tasks.registry import get_task, task_names
+from diagrams.tasks.registry import TaskEntry, task_names
 
 # Every registered task may be run (task_names(), read live); compare defaults to the paper's three, the
 # harder tier is named explicitly.
@@ -58,21 +58,22 @@ class ExperimentProfile:
     module_count_tasks: tuple = PAPER_TASKS
     workers: int = 1  # default local worker processes (the CLI's --workers overrides)
 
-    def episodes_for(self, task: str, ablation: bool = False) -> int:
+    def episodes_for(self, task: TaskEntry, ablation: bool = False) -> int:
         count = self.ablation_episodes if ablation else self.episodes
         if count is not None:
             return int(count)
         field_name = "ablation_episodes" if ablation else "episodes"
-        budgets = getattr(get_task(task), field_name)
+        budgets = getattr(task, field_name)
         if self.name not in budgets:
             raise ValueError(
-                f"TaskEntry.{field_name} of {task!r}: no budget for profile {self.name!r} (it has {sorted(budgets)})"
+                f"TaskEntry.{field_name} of {task.name!r}: no budget for profile {self.name!r} "
+                f"(it has {sorted(budgets)})"
             )
         return int(budgets[self.name])
 
     def describe(self, ablation: bool = False) -> str:
         """One line saying what the profile runs (the ablation budgets when `ablation`)."""
-        budgets = ", ".join(f"{get_task(t).label} {self.episodes_for(t, ablation)}" for t in task_names())
+        budgets = ", ".join(f"{task.label} {self.episodes_for(task, ablation)}" for task in TASK_REGISTRY.values())
         seeds = self.ablation_seeds if ablation else self.seeds
         return (
             f"profile '{self.name}': {self.description}; episodes per run: {budgets}; {seeds} seed(s); "

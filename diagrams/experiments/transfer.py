@@ -16,6 +16,7 @@ import pathlib
 
 import numpy as np
 
+from diagrams.tasks.registry import get_task
 from sf_policy.metrics import bootstrap_interval
 
 EARLY_EPISODES = 50
@@ -275,12 +276,13 @@ def evaluate_finished_learners(run_dir, episodes: int = 50, modes=("kinematic", 
         folder = pathlib.Path(value["_folder"])
         if not (folder / POLICY_FILE).is_file():
             continue
+        task = get_task(value["task"])
         for mode in modes:
             path = folder / HELDOUT_FILE.format(mode=mode)
             if path.is_file():
                 continue
             result = evaluate_sb3_policy(
-                folder / POLICY_FILE, value["task"], episodes, task_config=task_config(value["task"], mode, "analytic")
+                folder / POLICY_FILE, task.name, episodes, task_config=task_config(task, mode, "analytic")
             )
             write_json_atomic(path, {**result, "mode": mode})
             written.append(path)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diagrams.tasks.registry import get_task, task_adl_set
+from diagrams.tasks.registry import TaskEntry
 
 # A run that leaves the data open uses the built-in set.
 DEFAULT_ADL = "builtin"
@@ -41,7 +41,7 @@ class ReplayData:
     nonhuman: bool = False
     end_rule: str = "step"
 
-    def resolve(self, task: str, run_adl: str | None = None, run_skills=None) -> tuple[str, tuple | None, bool]:
+    def resolve(self, task: TaskEntry, run_adl: str | None = None, run_skills=None) -> tuple[str, tuple | None, bool]:
         """(load_adl source, activities or None for all of the source's, nonhuman) for `task`."""
         from sf_policy.adl import adl_set
 
@@ -51,7 +51,7 @@ class ReplayData:
         if run_skills:
             return adl, tuple(run_skills), self.nonhuman
         if adl == DEFAULT_ADL:
-            return adl, tuple(adl_set(task_adl_set(task))), self.nonhuman
+            return adl, tuple(adl_set(task.adl_set_or())), self.nonhuman
         return adl, None, self.nonhuman
 
     @property
@@ -79,12 +79,12 @@ def replay_trials(adl: str, activities: tuple | None, nonhuman: bool) -> tuple:
     return trials
 
 
-def replay_floor(task_spec) -> float:
+def replay_floor(task: TaskEntry, task_spec) -> float:
     """The lowest waypoint height in the follower's planning frame: the object's centre (on a reach task the
     gauze's, goal_height below the goal; on a grasp task the object's, the frame's origin)."""
     if task_spec.grasp is not None:
         return 0.0
-    config = get_task(task_spec.name).default_config()
+    config = task.default_config()
     return -float(getattr(config, "goal_height", 0.0))
 
 
@@ -107,25 +107,26 @@ def replayable_trials(task_spec, trials, source: str) -> tuple:
     return usable
 
 
-def _wrist(task_spec):
-    return get_task(task_spec.name).make_wrist_rule(task_spec)
-
-
-def replay_agent(task_spec, seed: int, data: ReplayData, run_adl=None, run_skills=None):
+def replay_agent(task: TaskEntry, task_spec, seed: int, data: ReplayData, run_adl=None, run_skills=None):
+    """The `adl-replay` agent on `task` (its entry) under `task_spec` (the spec of the env it runs in)."""
     from sf_policy.replay import PathFollower, ReplayPlanner
 
-    adl, activities, nonhuman = data.resolve(task_spec.name, run_adl, run_skills)
+    adl, activities, nonhuman = data.resolve(task, run_adl, run_skills)
     source = f"{'nonhuman:' if nonhuman else ''}{adl} {activities or ''}".strip()
     trials = replayable_trials(task_spec, replay_trials(adl, activities, nonhuman), source)
-    planner = ReplayPlanner(trials, task_spec.control_period, floor=replay_floor(task_spec), end_rule=data.end_rule)
+    floor = replay_floor(task, task_spec)
+    planner = ReplayPlanner(trials, task_spec.control_period, floor=floor, end_rule=data.end_rule)
     stats = {"replay_data": {"adl": adl, "activities": list(activities or ()), "nonhuman": nonhuman}}
-    return PathFollower(task_spec, planner, seed=seed, wrist=_wrist(task_spec)), {**stats, "replay_trials": len(trials)}
+    follower = PathFollower(task_spec, planner, seed=seed, wrist=task.make_wrist_rule(task_spec))
+    return follower, {**stats, "replay_trials": len(trials)}
 
 
-def scripted_agent(task_spec, seed: int):
+def scripted_agent(task: TaskEntry, task_spec, seed: int):
+    """The scripted stay-high-then-descend reference on `task` (its entry) under `task_spec`."""
     from sf_policy.replay import PathFollower, scripted_plan, step_bound
 
-    return PathFollower(task_spec, scripted_plan(step_bound(task_spec)), seed=seed, wrist=_wrist(task_spec))
+    plan = scripted_plan(step_bound(task_spec))
+    return PathFollower(task_spec, plan, seed=seed, wrist=task.make_wrist_rule(task_spec))
 
 
 class RandomAgent:
@@ -157,11 +158,11 @@ class OracleAgent:
 
 
 def prior_agent(kind: str, env, seed: int, data: ReplayData | None, run_adl=None, run_skills=None):
-    spec = env.unwrapped.task_spec
+    task, spec = env.unwrapped.task_entry, env.unwrapped.task_spec
     if kind == "replay":
-        return replay_agent(spec, seed, data, run_adl, run_skills)[0]
+        return replay_agent(task, spec, seed, data, run_adl, run_skills)[0]
     if kind == "scripted":
-        return scripted_agent(spec, seed)
+        return scripted_agent(task, spec, seed)
     if kind == "oracle":
         return OracleAgent(env)
     if kind == "random":

@@ -107,14 +107,15 @@ class JumpStart(gym.Wrapper):
         self.window = [bool(value) for value in state[4:]]
 
 
-def make_guide(kind: str, task_spec, seed: int, data=None, run_adl=None, run_skills=None):
-    """The guide of a jump-start arm: 'replay' (retargeted trials of `data`) or 'scripted' (no data)."""
+def make_guide(kind: str, task, task_spec, seed: int, data=None, run_adl=None, run_skills=None):
+    """The guide of a jump-start arm on `task` (its entry) under `task_spec`: 'replay' (retargeted trials of
+    `data`) or 'scripted' (no data)."""
     from diagrams.learners.adl_replay import replay_agent, scripted_agent
 
     if kind == "replay":
         if data is None:
             raise ValueError("jump-start guide 'replay': expected its data (a ReplayData), got None")
-        return replay_agent(task_spec, seed, data, run_adl, run_skills)[0]
+        return replay_agent(task, task_spec, seed, data, run_adl, run_skills)[0]
     if kind == "scripted":
-        return scripted_agent(task_spec, seed)
+        return scripted_agent(task, task_spec, seed)
     raise ValueError(f"jump-start guide: expected one of {GUIDE_KINDS}, got {kind!r}")

@@ -43,7 +43,7 @@ import time
 from dataclasses import dataclass
 
 from diagrams.registry import Registry
-from diagrams.tasks.registry import get_task
+from diagrams.tasks.registry import TaskEntry
 from sf_policy.adl import ACTIVITY_REWARDS, KNOWN_REWARD, NONHUMAN_ACTIVITIES
 
 KINDS = ("ours", "variant", "control", "baseline")
@@ -72,13 +72,13 @@ class Method:
     pretraining: Pretraining | None = None
     uses_transitions: bool = False  # reads the pooled ADL transitions (the ADL baselines)
     online_learner: bool = False  # trains networks at every real step (slow; scheduled first)
-    # run(task, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None) -> episode dicts;
+    # run(task entry, episodes, seed, task_config, on_episode, work_dir=None, output_dir=None) -> episode dicts;
     # work_dir: a folder for its resumable state, output_dir: for its final policy (None: it keeps none)
     runner: object = None
     description: str = ""
     embodiments: tuple = ("psm", "ecm")  # the tasks it runs on; tables show "–" elsewhere
     in_default: bool = True  # in compare's default method list (the probes are run by name)
-    # Beyond the embodiment: task_filter(task name) -> bool, described by task_scope (None: every task).
+    # Beyond the embodiment: task_filter(task entry) -> bool, described by task_scope (None: every task).
     task_filter: object = None
     task_scope: str = ""
     # The ADL trials it executes (diagrams.learners.adl_replay.ReplayData: replay or a learner's prior buffer), or None.
@@ -99,11 +99,10 @@ class Method:
             return self.replay_data.follows_run
         return self.pretraining is not None and self.pretraining.adl == "builtin"
 
-    def runs_on(self, task: str) -> bool:
-        entry = get_task(task)
+    def runs_on(self, task: TaskEntry) -> bool:
         return (
-            entry.embodiment in self.embodiments
-            and (entry.z_space or not self.needs_z)
+            task.embodiment in self.embodiments
+            and (task.z_space or not self.needs_z)
             and (self.task_filter is None or self.task_filter(task))
         )
 
@@ -139,8 +138,10 @@ def label(name: str) -> str:
 
 @dataclass
 class BuildContext:
-    """What a method's agent may be built from (paths from its pretraining job, the profile's options)."""
+    """What a method's agent may be built from (the task's entry, paths from its pretraining job, the profile's
+    options)."""
 
+    task: TaskEntry
     checkpoint: str | None = None
     transitions: str | None = None
     baseline_profile: str = "quick"
@@ -196,7 +197,7 @@ def _fitted_probe(spec, seed, context: BuildContext):
 
     agent, stats = _sf_gpi()(spec, seed, context)
     base = int(seed) * EPISODE_SEED_STRIDE + FITTED_PROBE_SEED_OFFSET
-    data = oracle_transitions(spec.name, range(base, base + FITTED_PROBE_EPISODES))
+    data = oracle_transitions(context.task, range(base, base + FITTED_PROBE_EPISODES))
     fit = agent.fit_reward_weights(data.observations, data.actions, data.rewards)
     return agent, {
         **stats,
@@ -252,13 +253,13 @@ def _sac_sb3(
         prior = None if prior_kind is None else {"kind": prior_kind, "data": data, "adl": adl, "skills": skills}
         jump_start = None if guide_kind is None else {"kind": guide_kind, "data": data, "adl": adl, "skills": skills}
         return run_sb3_sac(
-            task,
+            task.name,
             episodes,
             seed,
             task_config=task_config,
             on_episode=on_episode,
             her=her,
-            grasped_starts=grasped_starts if prior is None else get_task(task).lifts_object,
+            grasped_starts=grasped_starts if prior is None else task.lifts_object,
             progress_path=None if work_dir is None else os.path.join(work_dir, PROGRESS_FILE),
             policy_path=None if output_dir is None else os.path.join(output_dir, POLICY_FILE),
             prior=prior,
@@ -419,7 +420,7 @@ for her, name, label in (
             "from the oracle's grasp (an exploration aid; only the own-start episodes are scored)",
             embodiments=("psm",),
             in_default=False,
-            task_filter=lambda task: get_task(task).lifts_object,
+            task_filter=lambda task: task.lifts_object,
             task_scope="grasp tasks (an object to lift)",
         )
     )
@@ -448,7 +449,7 @@ def _replay(data):
     def build(spec, seed, context: BuildContext):
         from diagrams.learners.adl_replay import replay_agent
 
-        return replay_agent(spec, seed, data, context.adl, context.skills)
+        return replay_agent(context.task, spec, seed, data, context.adl, context.skills)
 
     return build
 
@@ -456,11 +457,11 @@ def _replay(data):
 def _scripted(spec, seed, context: BuildContext):
     from diagrams.learners.adl_replay import scripted_agent
 
-    return scripted_agent(spec, seed), {}
+    return scripted_agent(context.task, spec, seed), {}
 
 
-def _no_object(task: str) -> bool:
-    return not get_task(task).lifts_object
+def _no_object(task: TaskEntry) -> bool:
+    return not task.lifts_object
 
 
 def _data_scope(grasp_channel: bool) -> dict:

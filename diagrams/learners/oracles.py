@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diagrams.tasks.registry import get_task
+from diagrams.tasks.registry import TaskEntry, as_task_entry, get_task
 
 
 def make_oracle(task, gain: float = 1.0):
-    """The registered oracle of a built task (diagrams.tasks.make_task or env.unwrapped.task)."""
+    """The registered oracle of a built task (diagrams.tasks.make_task or env.unwrapped.task), looked up by its
+    name; code that holds the task's entry calls `TaskEntry.make_oracle` instead."""
     return get_task(task.name).make_oracle(task, gain)
 
 
@@ -30,13 +31,14 @@ class OracleEpisode:
     final_distance: float
 
 
-def physical_env(task_name: str, mode: str = "kinematic", vision: str = "analytic", meshcat=None, config=None):
-    """The task's env in physical units (normalize=False), the oracles' view; `vision` only where the task
-    has a camera."""
+def physical_env(task: str | TaskEntry, mode: str = "kinematic", vision: str = "analytic", meshcat=None, config=None):
+    """The env of `task` (a name, or the entry a caller resolved it to) in physical units (normalize=False),
+    the oracles' view; `vision` only where the task has a camera."""
     from diagrams.envs import DvrkTaskEnv
 
-    vision = vision if get_task(task_name).vision else None
-    return DvrkTaskEnv(task_name, mode=mode, vision=vision, meshcat=meshcat, config=config, normalize=False)
+    entry = as_task_entry(task)
+    vision = vision if entry.vision else None
+    return DvrkTaskEnv(entry, mode=mode, vision=vision, meshcat=meshcat, config=config, normalize=False)
 
 
 @dataclass
@@ -78,7 +80,7 @@ def run_oracle(
     if env is None:
         env = physical_env(task_name, mode, vision, meshcat)
     task = env.task
-    oracle = make_oracle(task)
+    oracle = env.task_entry.make_oracle(task)
     results = []
     for index in range(int(episodes)):
         episode_seed = int(seed) + index
@@ -110,13 +112,16 @@ class OracleTransitions:
     successes: int  # episodes in which the env reported success at some step
 
 
-def oracle_transitions(task_name: str, seeds, mode: str = "kinematic", vision: str = "analytic") -> OracleTransitions:
-    """The task's registered oracle run once from each reset seed in `seeds`, every step recorded."""
+def oracle_transitions(
+    task: str | TaskEntry, seeds, mode: str = "kinematic", vision: str = "analytic"
+) -> OracleTransitions:
+    """The registered oracle of `task` (a name or its entry) run once from each reset seed in `seeds`, every
+    step recorded."""
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ValueError("seeds: expected at least one episode seed")
-    env = physical_env(task_name, mode, vision)
-    oracle = make_oracle(env.task)
+    env = physical_env(task, mode, vision)
+    oracle = env.task_entry.make_oracle(env.task)
     steps, successes = [], 0
     try:
         for episode_seed in seeds:

@@ -69,6 +69,7 @@ import gymnasium as gym
 import numpy as np
 
 from diagrams.learners.runner import EPISODE_SEED_STRIDE, EpisodeRecord, episode_score, episode_success
+from diagrams.tasks.registry import get_task
 from sf_policy.threads import pin_native_threads
 
 # Modules that moved since a saved run or policy was written: SB3's pickles inside name the class by module.
@@ -215,6 +216,7 @@ def make_env(
 
         guide = make_guide(
             jump_start["kind"],
+            env.unwrapped.task_entry,
             env.unwrapped.task_spec,
             0 if seed is None else seed,
             jump_start.get("data"),
@@ -413,7 +415,7 @@ def _prior_key(task_name: str, prior: dict | None):
     if prior is None:
         return None
     data = prior.get("data")
-    resolved = None if data is None else data.resolve(task_name, prior.get("adl"), prior.get("skills"))
+    resolved = None if data is None else data.resolve(get_task(task_name), prior.get("adl"), prior.get("skills"))
     return {
         "kind": prior["kind"],
         "data": None if resolved is None else list(resolved),

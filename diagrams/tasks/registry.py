@@ -73,6 +73,10 @@ class TaskEntry:
         """Whether an object the jaw must grasp reaches the goal (the grasp tasks)."""
         return self.goal is not None and self.goal.achieved == "target"
 
+    def adl_set_or(self, default: str = "ours") -> str:
+        """The ADL set the task maps onto (`adl_set`), else `default`."""
+        return self.adl_set or default
+
     def config_type(self) -> type:
         return _load(self.config_class)
 
@@ -180,9 +184,14 @@ def get_task(name: str) -> TaskEntry:
     return TASKS.lookup(name)
 
 
+def as_task_entry(task: str | TaskEntry) -> TaskEntry:
+    """The entry of `task`: a registered name is looked up, an entry already resolved is returned as it is."""
+    return task if isinstance(task, TaskEntry) else get_task(task)
+
+
 def task_adl_set(name: str, default: str = "ours") -> str:
     """The ADL set the task maps onto (TaskEntry.adl_set), else `default`."""
-    return get_task(name).adl_set or default
+    return get_task(name).adl_set_or(default)
 
 
 def task_names(tiers=TIERS) -> tuple:

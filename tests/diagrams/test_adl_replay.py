@@ -26,29 +26,31 @@ def reach_around():
 
 
 def test_replayed_trials_and_the_scripted_path_reach_the_goal_over_the_wall(reach_around):
-    spec = reach_around.unwrapped.task_spec
-    agent, stats = replay_agent(spec, 0, ReplayData())  # the task's own over-object set
+    task, spec = reach_around.unwrapped.task_entry, reach_around.unwrapped.task_spec
+    agent, stats = replay_agent(task, spec, 0, ReplayData())  # the task's own over-object set
     assert stats["replay_data"]["activities"] and stats["replay_trials"] > 0
     replayed = run_episodes(reach_around, agent, spec, 4, seed=0, learn=False)
-    scripted = run_episodes(reach_around, scripted_agent(spec, 0), spec, 4, seed=0, learn=False)
+    scripted = run_episodes(reach_around, scripted_agent(task, spec, 0), spec, 4, seed=0, learn=False)
     assert sum(r.success for r in scripted) == 4
     assert sum(r.success for r in replayed) >= 2  # a replay is not a controller; most arrive
 
 
 def test_the_same_seed_replays_the_same_episodes(reach_around):
-    spec = reach_around.unwrapped.task_spec
-    runs = [run_episodes(reach_around, replay_agent(spec, 0, OURS)[0], spec, 2, seed=3, learn=False) for _ in range(2)]
+    task, spec = reach_around.unwrapped.task_entry, reach_around.unwrapped.task_spec
+    runs = [
+        run_episodes(reach_around, replay_agent(task, spec, 0, OURS)[0], spec, 2, seed=3, learn=False) for _ in range(2)
+    ]
     assert [(r.steps, r.episode_return) for r in runs[0]] == [(r.steps, r.episode_return) for r in runs[1]]
 
 
 def test_a_grasp_task_refuses_trials_without_a_grasp_channel_and_replays_those_with_one():
     env = make_env("psm-gauze-retrieve", config=replace(default_config("psm-gauze-retrieve"), max_episode_steps=150))
-    spec = env.unwrapped.task_spec
+    task, spec = env.unwrapped.task_entry, env.unwrapped.task_spec
     with pytest.raises(ValueError, match="no grasp channel"):
-        replay_agent(spec, 0, OURS)
-    agent, _ = replay_agent(spec, 0, ReplayData())  # the pick-place set
+        replay_agent(task, spec, 0, OURS)
+    agent, _ = replay_agent(task, spec, 0, ReplayData())  # the pick-place set
     records = run_episodes(env, agent, spec, 3, seed=0, learn=False)
-    scripted = run_episodes(env, scripted_agent(spec, 0), spec, 2, seed=0, learn=False)
+    scripted = run_episodes(env, scripted_agent(task, spec, 0), spec, 2, seed=0, learn=False)
     env.close()
     assert sum(r.success for r in scripted) == 2
     assert sum(r.success for r in records) >= 1
@@ -188,7 +190,7 @@ def test_a_multibody_step_the_contact_solver_cannot_take_ends_the_episode_with_i
     # multibody gate); the env must end the episode there and reset cleanly, not raise from step().
     env = make_env("psm-reach-around", mode="multibody")
     spec = env.unwrapped.task_spec
-    agent, _ = replay_agent(spec, 0, ReplayData("builtin", ("hammer",)))
+    agent, _ = replay_agent(env.unwrapped.task_entry, spec, 0, ReplayData("builtin", ("hammer",)))
     observation, _ = env.reset(seed=0)
     agent.reset(seed=0)
     for _ in range(spec.max_episode_steps):
@@ -213,7 +215,7 @@ def test_the_deployed_diagram_ends_such_an_episode_the_same_way():
 
     env = make_env("psm-reach-around", mode="multibody")
     spec = env.unwrapped.task_spec
-    agent, _ = replay_agent(spec, 0, ReplayData("builtin", ("hammer",)))
+    agent, _ = replay_agent(env.unwrapped.task_entry, spec, 0, ReplayData("builtin", ("hammer",)))
     episodes = SimulatedEpisodes(env.unwrapped.task, agent)
     failed = episodes.run(seed=0)
     assert failed.solver_failure and not failed.success and failed.steps > 0
@@ -225,12 +227,14 @@ def test_the_deployed_diagram_ends_such_an_episode_the_same_way():
 def test_the_runs_data_replace_the_human_pretraining_and_the_non_human_control_is_matched_to_them(tmp_path):
     from diagrams.experiments import get_profile
     from diagrams.experiments.jobs import method_pretraining
+    from diagrams.tasks.registry import get_task
     from sf_policy.adl import load_adl
 
     profile = get_profile("quick")
-    human = method_pretraining("sf-gpi", "psm-reach", 0, tmp_path, profile, adl="lasa", skills=("Angle",))
-    control = method_pretraining("sf-gpi-nonhuman", "psm-reach", 0, tmp_path, profile, adl="lasa", skills=("Angle",))
-    default = method_pretraining("sf-gpi-nonhuman", "psm-reach", 0, tmp_path, profile)
+    reach = get_task("psm-reach")
+    human = method_pretraining("sf-gpi", reach, 0, tmp_path, profile, adl="lasa", skills=("Angle",))
+    control = method_pretraining("sf-gpi-nonhuman", reach, 0, tmp_path, profile, adl="lasa", skills=("Angle",))
+    default = method_pretraining("sf-gpi-nonhuman", reach, 0, tmp_path, profile)
     assert (human["kwargs"]["adl"], list(human["kwargs"]["skills"])) == ("lasa", ["Angle"])
     assert control["kwargs"]["adl"] == "nonhuman:lasa#Angle" and default["kwargs"]["adl"] == "nonhuman:ours"
     matched = load_adl(control["kwargs"]["adl"])

@@ -13,6 +13,7 @@ import pytest
 
 from diagrams.benchmarks.surrol import ProjectSide, interleaved, parse_modes, ratios, summary, surrol_matches
 from diagrams.cli import main
+from diagrams.tasks.registry import get_task
 
 SURROL_PYTHON = os.environ.get("DVRK_SF_SURROL_PYTHON")
 
@@ -42,7 +43,7 @@ def test_bad_options_are_refused_before_any_work(capsys):
 
 
 def test_the_project_side_gives_finite_figures_in_interleaved_rounds():
-    side = ProjectSide("psm-reach", "kinematic", seed=0)
+    side = ProjectSide(get_task("psm-reach"), "kinematic", seed=0)
     try:
         slices = interleaved({"kinematic": side}, seconds=0.05, rounds=2)["kinematic"]
     finally:

@@ -196,10 +196,12 @@ def test_joint_increment_control_names_bad_joints():
 
 def test_the_methods_that_act_in_the_adl_space_skip_the_tasks_it_does_not_cover():
     from diagrams.learners.methods import METHODS, get_method
+    from diagrams.tasks.registry import get_task
 
     for task in ("ecm-reach", "ecm-misorient"):
-        runs = {name for name, method in METHODS.items() if method.runs_on(task)}
+        runs = {name for name, method in METHODS.items() if method.runs_on(get_task(task))}
         assert {"sac-sb3", "mbpo"} <= runs
         assert not runs & {"sf-gpi", "greedy-z", "mbpo-adl", "combo-adl", "sf-gpi-nonhuman"}
-    assert get_method("greedy-z").runs_on("ecm-static") and get_method("sf-gpi").runs_on("ecm-active")
+    assert get_method("greedy-z").runs_on(get_task("ecm-static"))
+    assert get_method("sf-gpi").runs_on(get_task("ecm-active"))
     assert "ADL space Z" in get_method("sf-gpi").scope()

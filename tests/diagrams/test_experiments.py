@@ -11,6 +11,7 @@ import pytest
 from diagrams import experiments
 from diagrams.cli import main
 from diagrams.experiments.sweep import RESULT_FILE
+from diagrams.tasks.registry import get_task
 from sf_policy.metrics import summarize
 
 
@@ -207,7 +208,7 @@ def test_recorded_data_study_pretrains_on_the_shipped_human_recordings(tmp_path,
 
 def test_every_profile_budgets_every_registered_task():
     for profile in experiments.PROFILES.values():
-        for task in experiments.task_names():
+        for task in map(get_task, experiments.task_names()):
             assert profile.episodes_for(task) >= 1 and profile.episodes_for(task, ablation=True) >= 1
 
 
@@ -217,7 +218,7 @@ def test_pretraining_jobs_are_pipeline_requests_keyed_like_the_cache(tmp_path):
 
     profile = experiments.get_profile("quick")
     definition = experiments.pretrain_definition(
-        "ecm-static", ["spoon-pick"], tmp_path / "checkpoints", profile, seed=3
+        get_task("ecm-static"), ["spoon-pick"], tmp_path / "checkpoints", profile, seed=3
     )
     assert _resolve(definition["function"]) is experiments.pretrain_job
     kwargs = dict(definition["kwargs"])
@@ -240,7 +241,7 @@ def test_a_moved_run_folder_keeps_the_pretraining_of_data_inside_it(tmp_path):
     ids, folders = [], []
     for root in (tmp_path / "first", tmp_path / "moved"):
         definition = experiments.pretrain_definition(
-            "psm-reach", ["spoon-pick"], root / "checkpoints", profile, adl=f"egodex:{root / 'egodex'}"
+            get_task("psm-reach"), ["spoon-pick"], root / "checkpoints", profile, adl=f"egodex:{root / 'egodex'}"
         )
         ids.append(job_id(definition, root))
         folders.append(pathlib.Path(definition["kwargs"]["out_dir"]).name)
@@ -251,9 +252,10 @@ def test_grasp_tasks_pretrain_on_their_own_set_with_the_grasp_rewards(tmp_path):
     from diagrams.pipeline import PretrainRequest, pretraining_data
 
     profile = experiments.get_profile("quick")
-    human = experiments.method_pretraining("sf-gpi", "psm-gauze-retrieve", 0, tmp_path, profile)["kwargs"]
-    control = experiments.method_pretraining("sf-gpi-nonhuman", "psm-gauze-retrieve", 0, tmp_path, profile)["kwargs"]
-    paper = experiments.method_pretraining("sf-gpi", "psm-reach", 0, tmp_path, profile)["kwargs"]
+    gauze, reach = get_task("psm-gauze-retrieve"), get_task("psm-reach")
+    human = experiments.method_pretraining("sf-gpi", gauze, 0, tmp_path, profile)["kwargs"]
+    control = experiments.method_pretraining("sf-gpi-nonhuman", gauze, 0, tmp_path, profile)["kwargs"]
+    paper = experiments.method_pretraining("sf-gpi", reach, 0, tmp_path, profile)["kwargs"]
     assert human["skills"] == ["tong-pick", "place-object"] and human["adl"] == "builtin"
     assert control["adl"] == "nonhuman:pick-place"
     assert paper["skills"] == ["spoon-pick", "fork-spear", "measuring-cup-scoop-pour"]
@@ -314,8 +316,8 @@ def test_the_fitted_probe_fits_w_on_oracle_episodes_apart_from_the_runs_own(tmp_
     pretrain_checkpoint(
         PretrainRequest(task="psm-reach", skills=("spoon-pick",), steps=20, builtin_trials=4), checkpoint, resume=False
     )
-    spec = make_env("psm-reach").unwrapped.task_spec
-    agent, setup = build_agent("sf-gpi-fitted-probe", spec, 2, str(checkpoint))
+    env = make_env("psm-reach").unwrapped
+    agent, setup = build_agent("sf-gpi-fitted-probe", env.task_entry, env.task_spec, 2, str(checkpoint))
     fit = setup["reward_fit"]
     base = 2 * EPISODE_SEED_STRIDE + FITTED_PROBE_SEED_OFFSET
     assert FITTED_PROBE_SEED_OFFSET > 10_000  # beyond any episode budget the experiments run

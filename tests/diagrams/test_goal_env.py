@@ -103,7 +103,7 @@ def test_only_the_psm_tasks_are_goal_conditioned():
     with pytest.raises(ValueError, match="ecm-static.*TaskEntry.goal"):
         make_goal_env("ecm-static")
     method = get_method("sac-her-sb3")
-    assert method.runs_on("psm-needle-pick") and not method.runs_on("ecm-active")
+    assert method.runs_on(get_task("psm-needle-pick")) and not method.runs_on(get_task("ecm-active"))
     from diagrams.experiments import PROFILES, compare
 
     with pytest.raises(ValueError, match="sac-her-sb3.*psm tasks only"):

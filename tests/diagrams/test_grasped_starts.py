@@ -22,7 +22,7 @@ GRASP_TASKS = ("psm-gauze-retrieve", "psm-needle-pick", "psm-peg-transfer")
 def test_the_grasp_tasks_are_those_whose_object_reaches_the_goal():
     assert tuple(t for t in task_names() if get_task(t).lifts_object) == GRASP_TASKS
     method = get_method("sac-her-sb3-grasped-starts")
-    assert [t for t in task_names() if method.runs_on(t)] == list(GRASP_TASKS)
+    assert [t for t in task_names() if method.runs_on(get_task(t))] == list(GRASP_TASKS)
     from diagrams.experiments import PROFILES, compare
 
     with pytest.raises(ValueError, match="sac-sb3-grasped-starts.*grasp tasks.*only"):

@@ -24,7 +24,7 @@ TASK = "psm-reach-around"
 def _jump_started(kind="scripted", seed=3):
     env = gym.make(diagrams.ENV_IDS[TASK])
     data = ReplayData("builtin", OURS_SET) if kind == "replay" else None
-    guide = make_guide(kind, env.unwrapped.task_spec, seed, data)
+    guide = make_guide(kind, env.unwrapped.task_entry, env.unwrapped.task_spec, seed, data)
     return JumpStart(env, guide, seed), guide
 
 
@@ -101,8 +101,8 @@ def test_its_state_round_trips_and_a_bad_state_or_guide_is_refused():
         with pytest.raises(ValueError, match="the guide must follow a path"):
             JumpStart(env.env, object(), 0)
         with pytest.raises(ValueError, match="guide 'replay': expected its data"):
-            make_guide("replay", env.unwrapped.task_spec, 0)
+            make_guide("replay", env.unwrapped.task_entry, env.unwrapped.task_spec, 0)
         with pytest.raises(ValueError, match="jump-start guide: expected one of"):
-            make_guide("oracle", env.unwrapped.task_spec, 0)
+            make_guide("oracle", env.unwrapped.task_entry, env.unwrapped.task_spec, 0)
     finally:
         env.close()
