@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from dvrk_drake import kinematics, smallvec
+from dvrk_drake import kinematics
 from dvrk_drake.urdf_builder import PSM_FINGER_OFFSET, PSM_FINGER_THICKNESS, PSM_FINGER_WIDTH
 
 INSTRUMENT_PARTS = ("shaft", "wrist", "finger_1", "finger_2")
@@ -34,12 +34,13 @@ def psm_instrument_points(q, jaw: float, finger_inset: float = 0.0) -> list:
     """[adaptor (frame 3), wrist pitch (frame 4), wrist yaw (frame 6), finger 1 tip, finger 2 tip] in the RCM
     frame, as lists of 3 floats, for PSM joints `q` (6 floats) and jaw angle `jaw` (rad); the finger points
     `finger_inset` short of the tips (a capsule of that radius then ends at the tip)."""
-    values = [float(v) for v in q]
-    if len(values) != 6 or not smallvec.all_finite(values) or not math.isfinite(jaw):
+    array = np.asarray(q, dtype=float)
+    frame6 = kinematics._psm_chain_of(array)  # memoised: the task's jaw tip of the same joints computed it
+    if frame6 is None or not math.isfinite(jaw):
         raise ValueError(f"q, jaw: expected 6 finite PSM joint values and a finite jaw angle, got {q!r}, {jaw!r}")
+    values = array.tolist()
     frame3 = kinematics._chain_single(_LINKS, values[:3])
     frame4 = kinematics._chain_single(_LINKS, values[3:4], first=3, frame=frame3)
-    frame6 = kinematics._chain_single(_LINKS, values[4:6], first=4, frame=frame4)
     z6, p6 = frame6[6:9], frame6[9:12]
     if _CLOSED_ENTRIES is not None:  # the tool tip's z: unit, normal to z6
         closed = [sign * frame6[index] for index, sign in _CLOSED_ENTRIES]
