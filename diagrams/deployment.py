@@ -5,8 +5,9 @@
                  task_signals --> EpisodeEnd --episode_end--> AgentPolicySystem
                  StepLog: a periodic publish at the end of every control step (the step's record)
 
-An episode is one ``Simulator.AdvanceTo`` (`run`): the simulator's monitor ends it at the end of the step
-whose ``episode_end`` is 1 or after ``max_steps`` steps, and stops it with a failure status the moment
+An episode is one ``Simulator.AdvanceTo`` (`run`; a multibody task's is one per control step, so that a step
+SAP stalls on can be taken again from its start, as the env does): the simulator's monitor ends it at the end
+of the step whose ``episode_end`` is 1 or after ``max_steps`` steps, and stops it with a failure status the moment
 ``stop_check(context)`` names a reason (an arm fault); `run` then raises `DeploymentStopped`. The agent is
 called only by the policy system, at its ticks, never by a Python loop.
 
@@ -17,6 +18,7 @@ episodes as the env loop); `NormalizedEnvPolicy` is the agent for a policy train
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -25,6 +27,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from diagrams.policy_system import AgentPolicySystem
+from dvrk_drake.plant import advance_past_sap_stalls
 
 # Event times are sums of float periods: a time this close to k * period is the step boundary.
 BOUNDARY_TOLERANCE = 1e-6
@@ -116,6 +119,7 @@ class PolicyDeployment:
         task.deploy_into(self.context, task.diagram.GetMyMutableContextFromRoot(self.context), self.simulator)
         self.simulator.set_monitor(self._monitor)
         self._base = None  # the step index the running phase started at (None: no phase running)
+        self._step_start = None  # the context a multibody step restores when SAP stalls (made on first use)
         self._max_steps = 0
         self._acting = True
         self._stop = None
@@ -135,7 +139,7 @@ class PolicyDeployment:
     # -- running
 
     def run(self, max_steps: int, *, acting: bool = True, stop=None) -> list:
-        """Up to `max_steps` control steps in one AdvanceTo, the policy acting (or paused: zero increments).
+        """Up to `max_steps` control steps in one AdvanceTo (see `_advance`), the policy acting (or paused).
         Ends after the step whose ``episode_end`` is 1 (acting) or whose record ``stop(record)`` accepts.
         Returns the steps' records (``on_step``'s). Raises `DeploymentStopped` when ``stop_check`` stopped it."""
         if max_steps < 1:
@@ -146,14 +150,14 @@ class PolicyDeployment:
         self._max_steps, self._stop, self._records = int(max_steps), stop, []
         self._acting = acting
         try:
-            self.simulator.AdvanceTo((self._base + max_steps) * self.period + 0.5 * BOUNDARY_TOLERANCE)
+            self._advance((self._base + max_steps) * self.period + 0.5 * BOUNDARY_TOLERANCE)
             if acting:
                 # The policy's tick at the boundary hands the agent the last transition (terminal, or truncated
                 # when the step budget is spent) and holds; it comes before every controller's tick of the next
                 # period, so nothing downstream moves.
                 if len(self._records) >= max_steps:
                     self.policy.truncate_episode(self.policy_context)
-                self.simulator.AdvanceTo(self.context.get_time() + 0.5 * self._first_controller_offset())
+                self._advance(self.context.get_time() + 0.5 * self._first_controller_offset())
         except RuntimeError as error:
             if self.stop_reason:
                 raise DeploymentStopped(self.stop_reason) from None
@@ -161,6 +165,24 @@ class PolicyDeployment:
         finally:
             self._base = None
         return self._records
+
+    def _advance(self, end: float) -> None:
+        """``simulator.AdvanceTo(end)``. A multibody task advances one control step at a time past SAP's stalls
+        at rest (dvrk_drake.plant.advance_past_sap_stalls, as the env's steps do), stopping where the monitor
+        ended the run: the same steps and events as one call."""
+        plant = self.task.stepped_plant
+        if plant is None:
+            self.simulator.AdvanceTo(end)
+            return
+        if self._step_start is None:
+            self._step_start = self.context.Clone()
+        while True:
+            now = self.context.get_time()
+            target = min(end, (math.floor(now / self.period + BOUNDARY_TOLERANCE) + 1) * self.period)
+            target = target + 0.5 * BOUNDARY_TOLERANCE if target < end else end
+            self.task.solver_nudges += advance_past_sap_stalls(self.simulator, plant, target, self._step_start)
+            if self.context.get_time() < target or target >= end:  # the monitor ended the run, or done
+                return
 
     def _first_controller_offset(self) -> float:
         timing = self.task.station.scenario.timing
@@ -234,7 +256,7 @@ class DeployedEpisode:
 
 class SimulatedEpisodes:
     """Episodes of a simulated task with `agent` inside its diagram (`PolicyDeployment`): each episode one
-    AdvanceTo, ended by the task's own rule (`task_episode_end`) or its ``max_episode_steps``. ``on_step(record)``
+    `PolicyDeployment.run`, ended by the task's own rule (`task_episode_end`) or its ``max_episode_steps``. ``on_step(record)``
     sees each step's record from the end-of-step publish: episode, step (from 1), the observation before and
     after it, action, reward, terminated, truncated and the task's info, as the env's step gives them."""
 

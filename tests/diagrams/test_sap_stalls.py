@@ -3,6 +3,7 @@ nudge of the plant's velocities no measurement can see (dvrk_drake.plant.advance
 
 import numpy as np
 
+from diagrams.deployment import SimulatedEpisodes
 from diagrams.pipeline import make_env
 from dvrk_drake import plant as plant_module
 from sf_policy.adl import Representation
@@ -44,3 +45,20 @@ def test_a_nudge_is_below_anything_a_measurement_resolves():
     largest = plant_module.SAP_NUDGE * plant_module.SAP_NUDGE_GROWTH ** (plant_module.SAP_RETRIES - 1)
     assert largest <= 1e-6  # rad/s or m/s: 1e-8 rad or m over a 10 ms plant step
     assert np.isclose(plant_module.SAP_NUDGE, 1e-12)
+
+
+def test_a_deployed_episode_goes_on_past_the_stall_as_the_env_does(monkeypatch):
+    """The same greedy-z episode run inside the diagram (one PolicyDeployment, the agent in its LeafSystem)
+    takes the stalled step after a nudge and ends as the env's episode does; without the nudge it ends there."""
+    env = make_env("psm-gauze-retrieve", mode="multibody")
+    looped = greedy_steps(env, 10_000)
+    spec = env.unwrapped.task_spec
+    agent = GreedyZAgent(Representation.robot_side(spec), spec, GPIConfig(candidates=64), seed=0)
+    episodes = SimulatedEpisodes(env.unwrapped.task, agent)
+    deployed = episodes.run(0)
+    assert not deployed.solver_failure and deployed.steps == len(looped) > STALLED_STEP
+    assert env.unwrapped.task.solver_nudges >= 1
+    monkeypatch.setattr(plant_module, "SAP_RETRIES", 0)
+    stalled = episodes.run(0)
+    assert stalled.solver_failure and stalled.steps == STALLED_STEP - 1
+    env.close()
