@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from diagrams.learners.oracles import make_oracle
-
 
 class GraspedStarts(gym.Wrapper):
     """Every second episode (the 2nd, 4th, ...) starts from the oracle's grasp (module docstring)."""
@@ -55,7 +53,7 @@ class GraspedStarts(gym.Wrapper):
 
     def _oracle_grasp(self, observation, info, seed, options):
         base = self.env.unwrapped
-        oracle = make_oracle(base.task)
+        oracle = base.task_entry.make_oracle(base.task, 1.0)
         while not info.get("held", False):
             if self.oracle_steps >= self.oracle_step_limit:
                 return observation, info  # no grasp in time: the learner takes over from here
