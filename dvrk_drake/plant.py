@@ -15,9 +15,9 @@ SAP (Drake 1.51) can fail to converge on a step from a state at rest to within r
 target, velocities about 1e-7 or exactly zero, no limit or contact active): measured on psm-gauze-retrieve,
 where most of greedy-z's episodes ended so. The same step converges from velocities 1e-12 higher.
 `advance_past_sap_stalls` advances a simulator and, from a start at rest, where a step fails so, restores the
-state the call started from, adds `SAP_NUDGE` to every velocity of the plant and advances again (at most
-`SAP_RETRIES` times in one call): a change no measurement can see, taken only where the step could not be
-taken at all.
+state the call started from, adds a nudge to every velocity of the plant and advances again (each of
+`SAP_NUDGES` in turn): a change no measurement can see, taken only where the step could not be taken at
+all.
 
 The movable scene parts (gauze, needle, block, target and distractor cubes, no-go boxes) are not plant bodies:
 ``ScenePartsSource`` registers them with SceneGraph as its own geometry source and poses them from an
@@ -610,22 +610,20 @@ def _pose_from(value) -> RigidTransform:
 
 #: What marks Drake's error for a discrete step SAP could not take.
 SAP_FAILURE = "failed to converge"
-#: Velocity (rad/s or m/s) added to every plant velocity before a failed step is tried again.
-SAP_NUDGE = 1e-12
-#: Each further try's nudge is this many times the last (1e-12, 1e-9, 1e-6: still below any measurement).
-SAP_NUDGE_GROWTH = 1000.0
+#: Velocities (rad/s or m/s) added to every plant velocity, one per try again of a failed step, before the
+#: error goes to the caller. The largest moves a joint 1e-7 rad or m over a 10 ms plant step, below any
+#: measurement; 1e-5 takes the step a joint resting on its limit stalls on, where 1e-6 did not.
+SAP_NUDGES = (1e-12, 1e-9, 1e-6, 1e-5)
 #: Fastest joint speed (rad/s or m/s) at which a step counts as starting at rest, so that its start is saved.
 SAP_REST_SPEED = 1e-3
-#: Tries again per `advance_past_sap_stalls` call, before the error goes to the caller.
-SAP_RETRIES = 3
 
 
 def advance_past_sap_stalls(simulator, plant, time: float, saved) -> int:
     """``simulator.AdvanceTo(time)``; from a start at rest (no plant velocity above SAP_REST_SPEED), where a
     step of `plant` (a subsystem of the simulator's diagram) fails to converge, restore the state the call
-    started from, add SAP_NUDGE to the plant's velocities and advance again. `saved` is a context of the
-    simulator's diagram (a Clone the caller keeps, reused so no step allocates one). Returns the number of
-    nudges; raises the solver's RuntimeError after SAP_RETRIES of them, or at once for any other error."""
+    started from, add the next of SAP_NUDGES to the plant's velocities and advance again. `saved` is a context of
+    the simulator's diagram (a Clone the caller keeps, reused so no step allocates one). Returns the number of
+    nudges; raises the solver's RuntimeError after all of them, or at once for any other error."""
     context = simulator.get_mutable_context()
     if max(map(abs, plant.GetVelocities(plant.GetMyContextFromRoot(context)).tolist())) > SAP_REST_SPEED:
         simulator.AdvanceTo(time)  # moving: the stalls come at rest, and saving a start state costs a step's third
@@ -637,10 +635,9 @@ def advance_past_sap_stalls(simulator, plant, time: float, saved) -> int:
             simulator.AdvanceTo(time)
             return nudges
         except RuntimeError as error:
-            if SAP_FAILURE not in str(error) or nudges >= SAP_RETRIES:
+            if SAP_FAILURE not in str(error) or nudges >= len(SAP_NUDGES):
                 raise
         context.SetTimeStateAndParametersFrom(saved)  # the time the simulator last reached, so it goes on
         nudges += 1
         plant_context = plant.GetMyMutableContextFromRoot(context)
-        nudge = SAP_NUDGE * SAP_NUDGE_GROWTH ** (nudges - 1)
-        plant.SetVelocities(plant_context, plant.GetVelocities(plant_context) + nudge)
+        plant.SetVelocities(plant_context, plant.GetVelocities(plant_context) + SAP_NUDGES[nudges - 1])

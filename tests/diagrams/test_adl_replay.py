@@ -14,6 +14,7 @@ from diagrams.learners.adl_replay import ReplayData, prior_episodes, replay_agen
 from diagrams.learners.runner import run_episodes
 from diagrams.pipeline import make_env
 from diagrams.tasks import default_config
+from dvrk_drake import plant as plant_module
 
 OURS = ReplayData("builtin", ("spoon-pick", "fork-spear", "measuring-cup-scoop-pour"))
 
@@ -185,9 +186,11 @@ def test_compare_gives_the_runs_data_to_the_arms_that_follow_it_and_runs_multibo
     assert {c["mode"] for c in configs} == {"multibody"}
 
 
-def test_a_multibody_step_the_contact_solver_cannot_take_ends_the_episode_with_its_reason():
-    # Replayed in bound, this trial reaches a step SAP cannot take at t = 7.66 s (found while writing the
-    # multibody gate); the env must end the episode there and reset cleanly, not raise from step().
+def test_a_multibody_step_the_contact_solver_cannot_take_ends_the_episode_with_its_reason(monkeypatch):
+    # Replayed in bound, this trial reaches a step SAP stalls on at t = 7.78 s (found while writing the
+    # multibody gate), which only the largest nudge takes: without nudges the env must end the episode there
+    # and reset cleanly, not raise from step().
+    monkeypatch.setattr(plant_module, "SAP_NUDGES", ())
     env = make_env("psm-reach-around", mode="multibody")
     spec = env.unwrapped.task_spec
     agent, _ = replay_agent(env.unwrapped.task_entry, spec, 0, ReplayData("builtin", ("hammer",)))
@@ -210,8 +213,10 @@ def test_a_multibody_step_the_contact_solver_cannot_take_ends_the_episode_with_i
     env.close()
 
 
-def test_the_deployed_diagram_ends_such_an_episode_the_same_way():
+def test_the_deployed_diagram_ends_such_an_episode_the_same_way(monkeypatch):
     from diagrams.deployment import SimulatedEpisodes
+
+    monkeypatch.setattr(plant_module, "SAP_NUDGES", ())
 
     env = make_env("psm-reach-around", mode="multibody")
     spec = env.unwrapped.task_spec
@@ -251,3 +256,20 @@ def test_a_prior_learners_job_reports_what_its_prior_cost(method, monkeypatch):
     monkeypatch.setattr(diagrams.learners.adl_replay, "PRIOR_TRANSITIONS", 60)
     result = method_job("psm-reach-around", method, seed=0, episodes=1)
     assert result["prior_steps"] == 60 and result["prior_episodes"] >= 1 and len(result["scores"]) == 1
+
+
+def test_the_largest_nudge_takes_the_step_a_joint_resting_on_its_limit_stalls_on():
+    # The same trial: pitch and wrist yaw rest on their limits when SAP stalls; nudges of up to 1e-6 do not
+    # take that step, 1e-5 does, and the episode runs to its end.
+    env = make_env("psm-reach-around", mode="multibody")
+    spec = env.unwrapped.task_spec
+    agent, _ = replay_agent(env.unwrapped.task_entry, spec, 0, ReplayData("builtin", ("hammer",)))
+    observation, _ = env.reset(seed=0)
+    agent.reset(seed=0)
+    for steps in range(1, spec.max_episode_steps + 1):
+        observation, reward, terminated, truncated, info = env.step(agent.act(observation))
+        if terminated or truncated:
+            break
+    assert "solver_failure" not in info and steps > 78
+    assert env.unwrapped.task.solver_nudges >= 1
+    env.close()

@@ -1,8 +1,6 @@
 """A multibody step that SAP fails to converge on from a state at rest (to within rounding) is taken after a
 nudge of the plant's velocities no measurement can see (dvrk_drake.plant.advance_past_sap_stalls)."""
 
-import numpy as np
-
 from diagrams.deployment import SimulatedEpisodes
 from diagrams.pipeline import make_env
 from dvrk_drake import plant as plant_module
@@ -35,21 +33,20 @@ def test_a_step_sap_stalls_on_at_rest_is_taken_after_a_nudge(monkeypatch):
     assert len(infos) == STALLED_STEP + 5 and not any("solver_failure" in info for info in infos)
     assert env.unwrapped.task.solver_nudges >= 1
     # Without the nudge the same episode ends at that step, by the solver.
-    monkeypatch.setattr(plant_module, "SAP_RETRIES", 0)
+    monkeypatch.setattr(plant_module, "SAP_NUDGES", ())
     infos = greedy_steps(env, STALLED_STEP + 5)
     assert len(infos) == STALLED_STEP and "failed to converge" in infos[-1]["solver_failure"]
     env.close()
 
 
 def test_a_nudge_is_below_anything_a_measurement_resolves():
-    largest = plant_module.SAP_NUDGE * plant_module.SAP_NUDGE_GROWTH ** (plant_module.SAP_RETRIES - 1)
-    assert largest <= 1e-6  # rad/s or m/s: 1e-8 rad or m over a 10 ms plant step
-    assert np.isclose(plant_module.SAP_NUDGE, 1e-12)
+    assert max(plant_module.SAP_NUDGES) <= 1e-5  # rad/s or m/s: 1e-7 rad or m over a 10 ms plant step
+    assert list(plant_module.SAP_NUDGES) == sorted(plant_module.SAP_NUDGES) and plant_module.SAP_NUDGES[0] == 1e-12
 
 
 def test_a_deployed_episode_goes_on_past_the_stall_as_the_env_does(monkeypatch):
     """The same greedy-z episode run inside the diagram (one PolicyDeployment, the agent in its LeafSystem)
-    takes the stalled step after a nudge and ends as the env's episode does; without the nudge it ends there."""
+    takes the stalled step after a nudge and ends as the env's episode does; without nudges it ends there."""
     env = make_env("psm-gauze-retrieve", mode="multibody")
     looped = greedy_steps(env, 10_000)
     spec = env.unwrapped.task_spec
@@ -58,7 +55,7 @@ def test_a_deployed_episode_goes_on_past_the_stall_as_the_env_does(monkeypatch):
     deployed = episodes.run(0)
     assert not deployed.solver_failure and deployed.steps == len(looped) > STALLED_STEP
     assert env.unwrapped.task.solver_nudges >= 1
-    monkeypatch.setattr(plant_module, "SAP_RETRIES", 0)
+    monkeypatch.setattr(plant_module, "SAP_NUDGES", ())
     stalled = episodes.run(0)
     assert stalled.solver_failure and stalled.steps == STALLED_STEP - 1
     env.close()
