@@ -5,7 +5,7 @@ The instrument's parts follow its collision geometry (``dvrk_drake.urdf_builder`
 axis, the control point), and two fingers from frame 6, each ``PSM_JAW_TIP_OFFSET`` long along the closed jaw's
 direction turned by +-jaw/2 about the wrist-yaw axis (closed, both end at the jaw tip). Each part is a segment
 with a radius; a part touches a box when the segment's distance to the box is below its radius.
-:func:`segment_box_distances` is exact (the squared distance of a point moving along a segment to a box is a
+:func:`segment_box_distance` is exact (the squared distance of a point moving along a segment to a box is a
 convex piecewise quadratic, minimised on each of its pieces).
 """
 
@@ -35,10 +35,11 @@ def psm_instrument_points(q, jaw: float, finger_inset: float = 0.0) -> list:
     frame, as lists of 3 floats, for PSM joints `q` (6 floats) and jaw angle `jaw` (rad); the finger points
     `finger_inset` short of the tips (a capsule of that radius then ends at the tip)."""
     array = np.asarray(q, dtype=float)
-    frame6 = kinematics._psm_chain_of(array)  # memoised: the task's jaw tip of the same joints computed it
-    if frame6 is None or not math.isfinite(jaw):
+    values = array.reshape(-1).tolist()
+    if array.shape != (6,) or not all(map(math.isfinite, values)) or not math.isfinite(jaw):
         raise ValueError(f"q, jaw: expected 6 finite PSM joint values and a finite jaw angle, got {q!r}, {jaw!r}")
-    values = array.tolist()
+    # Memoised: the task's jaw tip of the same joints computed it (None where the tooltip has no float path).
+    frame6 = kinematics._psm_chain_of(array) or kinematics._chain_single(_LINKS, values)
     frame3 = kinematics._chain_single(_LINKS, values[:3])
     frame4 = kinematics._chain_single(_LINKS, values[3:4], first=3, frame=frame3)
     z6, p6 = frame6[6:9], frame6[9:12]
@@ -173,41 +174,10 @@ def _segment_box_distance_squared(a, b, half, grow: float) -> float:
     return best
 
 
-def _in_box_frames(points, boxes, c, s) -> np.ndarray:
-    """Points (S, 3), world, in each box's frame: (B, S, 3)."""
-    dx = points[None, :, 0] - boxes[:, None, 0]
-    dy = points[None, :, 1] - boxes[:, None, 1]
-    dz = points[None, :, 2] - boxes[:, None, 2]
-    return np.stack((dx * c + dy * s, dy * c - dx * s, dz), axis=-1)
-
-
-def segment_box_distances(starts: np.ndarray, ends: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """Exact distance (m; 0 where they meet) of each segment starts[j] -> ends[j] (S, 3), world, to each box
-    [centre 3, half sizes 3, yaw about world z] (B, 7): an array (B, S)."""
-    starts, ends, boxes = (np.asarray(v, dtype=float) for v in (starts, ends, boxes))
-    boxes = boxes.reshape(-1, 7)
-    c, s = np.cos(boxes[:, 6])[:, None], np.sin(boxes[:, 6])[:, None]
-    a = _in_box_frames(starts, boxes, c, s)
-    d = _in_box_frames(ends, boxes, c, s) - a
-    half = boxes[:, None, 3:6]
-    # Where a coordinate crosses a face plane (|a + t d| = half): the pieces' ends.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        crossings = np.concatenate(((half - a) / d, (-half - a) / d), axis=-1)
-    crossings = np.where(np.isfinite(crossings), np.clip(crossings, 0.0, 1.0), 0.0)
-    ends_t = np.sort(np.concatenate((np.zeros(a.shape[:2] + (1,)), np.ones(a.shape[:2] + (1,)), crossings), -1), -1)
-    low, high = ends_t[..., :-1], ends_t[..., 1:]
-    # On each piece the same faces are outside: the minimum of their quadratic, kept within the piece.
-    middle = a[..., None, :] + 0.5 * (low + high)[..., None] * d[..., None, :]
-    above, below = middle > half[..., None, :], middle < -half[..., None, :]
-    offset = np.where(
-        above, a[..., None, :] - half[..., None, :], np.where(below, a[..., None, :] + half[..., None, :], 0.0)
-    )
-    slope = np.where(above | below, d[..., None, :], 0.0)
-    curvature = np.einsum("...i,...i->...", slope, slope)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        stationary = np.where(curvature > 0.0, -np.einsum("...i,...i->...", slope, offset) / curvature, low)
-    stationary = np.clip(stationary, low, high)
-    candidates = np.concatenate((ends_t, stationary), axis=-1)
-    points = a[..., None, :] + candidates[..., None] * d[..., None, :]
-    outside = np.maximum(np.abs(points) - half[..., None, :], 0.0)
-    return np.sqrt(np.min(np.einsum("...i,...i->...", outside, outside), axis=-1))
+def segment_box_distance(start, end, box) -> float:
+    """Exact distance (m; 0 where they meet) of the segment start -> end (world) to the box [centre 3, half
+    sizes 3, yaw about world z]: the exact test the swept check runs, in the world frame."""
+    cx, cy, cz, hx, hy, hz, yaw = (float(v) for v in box)
+    c, s = math.cos(yaw), math.sin(yaw)
+    a, b = (((x - cx) * c + (y - cy) * s, (y - cy) * c - (x - cx) * s, z - cz) for x, y, z in (start, end))
+    return math.sqrt(_segment_box_distance_squared(a, b, (hx, hy, hz), math.inf))

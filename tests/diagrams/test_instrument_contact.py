@@ -9,7 +9,7 @@ import pytest
 
 from diagrams.envs import DvrkTaskEnv
 from dvrk_drake import kinematics
-from dvrk_drake.instrument_contact import psm_instrument_points, segment_box_distances, swept_parts_touch_boxes
+from dvrk_drake.instrument_contact import psm_instrument_points, segment_box_distance, swept_parts_touch_boxes
 
 
 def sampled_distances(starts, ends, boxes, samples=20001):
@@ -32,6 +32,11 @@ def random_boxes(rng, count):
     )
 
 
+def segment_box_distances(starts, ends, boxes) -> np.ndarray:
+    """segment_box_distance of each segment (S) to each box (B): (B, S)."""
+    return np.array([[segment_box_distance(a, b, box) for a, b in zip(starts, ends)] for box in boxes])
+
+
 def test_segment_box_distances_are_exact():
     rng = np.random.default_rng(0)
     for trial in range(40):
@@ -45,7 +50,7 @@ def test_segment_box_distances_are_exact():
         # Never above the truth, and within the sampling's resolution of it.
         assert np.all(exact <= sampled + 1e-12)
         assert np.all(sampled - exact <= 1e-4 * np.linalg.norm(ends - starts, axis=1) + 1e-12)
-    inside = segment_box_distances(np.zeros((1, 3)), np.ones((1, 3)), np.array([0.5, 0.5, 0.5, 0.1, 0.1, 0.1, 0.0]))
+    inside = segment_box_distances(np.zeros((1, 3)), np.ones((1, 3)), np.array([[0.5, 0.5, 0.5, 0.1, 0.1, 0.1, 0.0]]))
     assert inside.tolist() == [[0.0]]
 
 
