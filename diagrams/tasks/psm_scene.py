@@ -396,7 +396,8 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
 
     def _on_tick(self, context, discrete_state):
         state = context.get_discrete_state_vector().get_value().tolist()
-        tip = self._tip(self._q.Eval(context))
+        q = self._q.Eval(context)
+        tip = self._tip(q)
         jaw = float(self._jaw.Eval(context)[0])
         instrument = None
         if self.measured_contact is not None:
@@ -405,7 +406,7 @@ class PsmSceneTaskSystem(NoWitnessLeafSystem):
             touched, instrument = self.instrument.touched(
                 state[_STATE["previous_instrument"]],
                 state[_STATE["previous_tip"]],
-                self._q.Eval(context),
+                q,
                 jaw,
                 tip,
                 self._box_rows(context),
