@@ -36,6 +36,10 @@ NUMBERS = [  # (argv, what stderr names)
     (["bench", "hardware", "--receive-cost", "PSM1", "--rates", "-5"], "--rates: expected rates in (0, 10000] Hz"),
     (["bench", "hardware", "--receive-cost", "FOO"], "arm must start with PSM or ECM (e.g. PSM1, ECM), got 'FOO'"),
     (["bench", "hardware", "--rates", "-5"], "rate must be > 0 Hz, got -5.0"),
+    (
+        ["bench", "envs", "--tasks", "psm-reach-around", "--task-config", "/nonexistent/c.yaml"],
+        "config /nonexistent/c.yaml: cannot read it",
+    ),
 ]
 
 
